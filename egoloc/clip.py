@@ -1,0 +1,501 @@
+"""Clip format v1 (DESIGN.md section 3) and plain video files, behind one `Clip` type.
+
+Frames are streamed: `iter_frames()` decodes sequentially (never trusting frame-position seeking),
+so a 10,000-frame clip never needs all its frames in memory. Depth and masks are per-frame PNGs
+and are read on demand. Every problem with the input raises `InputError` with one line that
+names the file and the problem.
+
+Nothing that localizes or tracks may call `load_annotation()` or read `gt/`: only evaluation and
+the simulated observer do.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Iterable, Iterator, Sequence
+
+import numpy as np
+
+from .errors import InputError
+
+VIDEO_EXTS = (".mp4", ".mov", ".avi", ".mkv", ".m4v", ".webm")
+IMAGE_EXTS = (".png", ".jpg", ".jpeg")
+
+
+@dataclass(frozen=True)
+class Intrinsics:
+    """Pinhole intrinsics in pixels."""
+
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+
+    def matrix(self) -> np.ndarray:
+        return np.array([[self.fx, 0, self.cx], [0, self.fy, self.cy], [0, 0, 1]], dtype=np.float64)
+
+    def to_dict(self) -> dict:
+        return {"fx": self.fx, "fy": self.fy, "cx": self.cx, "cy": self.cy}
+
+    @staticmethod
+    def from_dict(d: dict, source: str = "intrinsics") -> "Intrinsics":
+        if not isinstance(d, dict):
+            raise InputError(f"{source}: intrinsics must be an object with fx, fy, cx, cy")
+        vals = {}
+        for k in ("fx", "fy", "cx", "cy"):
+            if k not in d:
+                raise InputError(f"{source}: intrinsics is missing '{k}'")
+            v = _number(d[k], f"{source}: intrinsics.{k}")
+            vals[k] = v
+        if vals["fx"] <= 0 or vals["fy"] <= 0:
+            raise InputError(f"{source}: intrinsics fx and fy must be positive (got {vals['fx']}, {vals['fy']})")
+        return Intrinsics(**vals)
+
+
+@dataclass(frozen=True)
+class Annotation:
+    """Ground-truth contact and separation frames (0-based)."""
+
+    contact_frame: int
+    separation_frame: int
+
+
+def _number(v, what: str) -> float:
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        raise InputError(f"{what} must be a number (got {v!r})")
+    if not math.isfinite(float(v)):
+        raise InputError(f"{what} must be finite (got {v!r})")
+    return float(v)
+
+
+def _list_images(folder: Path) -> list[Path]:
+    try:
+        files = sorted(p for p in folder.iterdir() if p.suffix.lower() in IMAGE_EXTS and not p.name.startswith("."))
+    except OSError as e:
+        raise InputError(f"{folder}: cannot list folder ({e.strerror or e})")
+    return files
+
+
+def _to_rgb8(img: np.ndarray, path: object) -> np.ndarray:
+    """Any decoded colour image (gray, BGRA, 16-bit) -> HxWx3 uint8 RGB."""
+    import cv2
+
+    if img is None or img.size == 0:
+        raise InputError(f"{path}: unreadable image")
+    if img.dtype == np.uint16:
+        img = (img >> 8).astype(np.uint8)
+    elif img.dtype != np.uint8:
+        img = np.clip(img, 0, 255).astype(np.uint8)
+    if img.ndim == 2:
+        return cv2.cvtColor(img, cv2.COLOR_GRAY2RGB)
+    if img.shape[2] == 4:
+        return cv2.cvtColor(img, cv2.COLOR_BGRA2RGB)
+    if img.shape[2] == 1:
+        return cv2.cvtColor(img[:, :, 0], cv2.COLOR_GRAY2RGB)
+    return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+
+
+def read_image_rgb(path: Path) -> np.ndarray:
+    import cv2
+
+    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if img is None:
+        raise InputError(f"{path}: unreadable image file")
+    return _to_rgb8(img, path)
+
+
+@dataclass(frozen=True)
+class VideoInfo:
+    fps: float
+    num_frames: int
+    width: int
+    height: int
+    container_frames: int  # what the container claims (may differ from what decodes)
+    rotation: int
+
+
+def probe_video(path: Path) -> VideoInfo:
+    """Open a video, read its metadata and count the frames that actually decode (one
+    sequential pass with grab(), which skips colour conversion)."""
+    import cv2
+
+    if not path.exists():
+        raise InputError(f"{path}: no such file")
+    if path.stat().st_size == 0:
+        raise InputError(f"{path}: empty file")
+    cap = cv2.VideoCapture(str(path))
+    try:
+        if not cap.isOpened():
+            raise InputError(f"{path}: not a readable video (corrupt or unsupported container)")
+        fps = float(cap.get(cv2.CAP_PROP_FPS) or 0.0)
+        claimed = int(cap.get(cv2.CAP_PROP_FRAME_COUNT) or 0)
+        rotation = int(cap.get(cv2.CAP_PROP_ORIENTATION_META) or 0)
+        ok, frame = cap.read()
+        if not ok or frame is None:
+            raise InputError(f"{path}: video has no decodable frames")
+        h, w = frame.shape[:2]
+        n = 1
+        while cap.grab():
+            n += 1
+    finally:
+        cap.release()
+    if not math.isfinite(fps) or fps <= 0 or fps > 1000:
+        raise InputError(f"{path}: video reports an invalid frame rate ({fps})")
+    return VideoInfo(fps=fps, num_frames=n, width=w, height=h, container_frames=claimed, rotation=rotation)
+
+
+@dataclass
+class Clip:
+    """One egocentric clip: RGB frames, optional aligned depth, intrinsics and hand masks.
+
+    Build it with `load_clip(path)`. Frame access is streamed (`iter_frames`) or batched over one
+    sequential pass (`read_frames`); depth and masks are random access (one PNG per frame).
+    """
+
+    path: Path
+    name: str
+    fps: float
+    width: int
+    height: int
+    num_frames: int
+    intrinsics: Intrinsics | None = None
+    depth_scale: float = 0.001
+    video_path: Path | None = None            # color.mp4 or the plain video file
+    color_files: list[Path] | None = None     # color/ frame folder
+    depth_files: list[Path] | None = None
+    mask_files: list[Path] | None = None
+    is_dir: bool = False
+    meta: dict = field(default_factory=dict)   # raw clip.json (extra keys kept)
+    warnings: list[str] = field(default_factory=list)
+
+    # ---- properties -------------------------------------------------------------------------
+    @property
+    def has_depth(self) -> bool:
+        return bool(self.depth_files) and self.intrinsics is not None
+
+    @property
+    def has_masks(self) -> bool:
+        return bool(self.mask_files)
+
+    @property
+    def duration_s(self) -> float:
+        return self.num_frames / self.fps
+
+    def time_of(self, frame: int | None) -> float | None:
+        return None if frame is None else frame / self.fps
+
+    # ---- colour -----------------------------------------------------------------------------
+    def iter_frames(self, start: int = 0, stop: int | None = None) -> Iterator[tuple[int, np.ndarray]]:
+        """Yield (index, HxWx3 uint8 RGB) for frames start..stop-1, decoding sequentially."""
+        stop = self.num_frames if stop is None else min(stop, self.num_frames)
+        if self.color_files is not None:
+            for i in range(start, stop):
+                yield i, self._check_size(read_image_rgb(self.color_files[i]), self.color_files[i])
+            return
+        import cv2
+
+        cap = cv2.VideoCapture(str(self.video_path))
+        try:
+            if not cap.isOpened():
+                raise InputError(f"{self.video_path}: cannot open video")
+            i = 0
+            while i < stop:
+                if i < start:
+                    if not cap.grab():
+                        break
+                    i += 1
+                    continue
+                ok, frame = cap.read()
+                if not ok or frame is None:
+                    break
+                yield i, self._check_size(_to_rgb8(frame, self.video_path), self.video_path)
+                i += 1
+        finally:
+            cap.release()
+
+    def read_frames(self, indices: Iterable[int]) -> dict[int, np.ndarray]:
+        """Frames at the given indices, in one sequential pass (only those frames are kept)."""
+        want = sorted({int(i) for i in indices})
+        for i in want:
+            if not 0 <= i < self.num_frames:
+                raise IndexError(f"frame {i} out of range 0..{self.num_frames - 1}")
+        if not want:
+            return {}
+        if self.color_files is not None:
+            return {i: self._check_size(read_image_rgb(self.color_files[i]), self.color_files[i]) for i in want}
+        wanted = set(want)
+        out: dict[int, np.ndarray] = {}
+        for i, rgb in self.iter_frames(want[0], want[-1] + 1):
+            if i in wanted:
+                out[i] = rgb
+        missing = wanted - set(out)
+        if missing:
+            raise InputError(f"{self.video_path}: frame {min(missing)} did not decode")
+        return out
+
+    def frame(self, i: int) -> np.ndarray:
+        return self.read_frames([i])[i]
+
+    def _check_size(self, rgb: np.ndarray, src) -> np.ndarray:
+        if rgb.shape[0] != self.height or rgb.shape[1] != self.width:
+            raise InputError(
+                f"{src}: frame size {rgb.shape[1]}x{rgb.shape[0]} differs from the clip's {self.width}x{self.height}")
+        return rgb
+
+    # ---- depth and masks --------------------------------------------------------------------
+    def depth(self, i: int) -> np.ndarray:
+        """Depth of frame i in metres, float32 HxW, NaN where invalid (0 in the PNG)."""
+        import cv2
+
+        if not self.depth_files:
+            raise InputError(f"{self.path}: clip has no depth")
+        p = self.depth_files[i]
+        d = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
+        if d is None:
+            raise InputError(f"{p}: unreadable depth PNG")
+        if d.ndim != 2:
+            raise InputError(f"{p}: depth must be a single-channel image (got {d.shape[2]} channels)")
+        if d.shape != (self.height, self.width):
+            raise InputError(f"{p}: depth size {d.shape[1]}x{d.shape[0]} differs from color {self.width}x{self.height}")
+        if d.dtype not in (np.uint16, np.uint8, np.float32):
+            raise InputError(f"{p}: depth must be uint16 (got {d.dtype})")
+        m = d.astype(np.float32) * np.float32(self.depth_scale)
+        m[(d == 0) | ~np.isfinite(m)] = np.nan
+        return m
+
+    def mask(self, i: int) -> np.ndarray | None:
+        """Hand mask of frame i (bool HxW) from masks/, or None if the clip has no masks."""
+        import cv2
+
+        if not self.mask_files:
+            return None
+        p = self.mask_files[i]
+        m = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
+        if m is None:
+            raise InputError(f"{p}: unreadable mask PNG")
+        if m.ndim == 3:
+            m = m[:, :, 0]
+        if m.shape != (self.height, self.width):
+            raise InputError(f"{p}: mask size {m.shape[1]}x{m.shape[0]} differs from color {self.width}x{self.height}")
+        return m > 127
+
+    # ---- identity ---------------------------------------------------------------------------
+    def content_key(self) -> str:
+        """A hash that changes when the clip's content changes (names, sizes, clip.json bytes and
+        a sample of the colour data); cheap even for 10,000-frame clips. Used by stage caches."""
+        h = hashlib.sha256()
+        h.update(json.dumps(self.meta, sort_keys=True, default=str).encode())
+        h.update(f"{self.num_frames}:{self.width}x{self.height}@{self.fps}".encode())
+        for group in (self.color_files, self.depth_files, self.mask_files):
+            if group:
+                for p in group:
+                    try:
+                        h.update(f"{p.name}:{p.stat().st_size}".encode())
+                    except OSError:
+                        h.update(p.name.encode())
+                for p in (group[0], group[len(group) // 2], group[-1]):
+                    h.update(_file_digest(p, 1 << 16))
+        if self.video_path is not None:
+            h.update(_file_digest(self.video_path, None))
+        return h.hexdigest()[:20]
+
+
+def _file_digest(p: Path, limit: int | None) -> bytes:
+    h = hashlib.sha256()
+    try:
+        with open(p, "rb") as f:
+            if limit is None:
+                for chunk in iter(lambda: f.read(1 << 20), b""):
+                    h.update(chunk)
+            else:
+                h.update(f.read(limit))
+    except OSError:
+        pass
+    return h.digest()
+
+
+def _clip_name(path: Path) -> str:
+    return path.name if path.is_dir() else path.stem
+
+
+def load_clip(path: str | os.PathLike, *, depth_dir: str | os.PathLike | None = None,
+              intrinsics: Intrinsics | str | os.PathLike | None = None,
+              depth_scale: float | None = None) -> Clip:
+    """Open a clip directory (format v1) or a plain video file, validating what can be checked
+    cheaply: existence, clip.json fields, frame counts, sizes of the first depth/mask frames.
+
+    `depth_dir` and `intrinsics` (a file or an Intrinsics) add depth to a plain video."""
+    path = Path(path)
+    if not path.exists():
+        raise InputError(f"{path}: no such file or directory")
+    if path.is_dir():
+        clip = _load_clip_dir(path)
+    elif path.suffix.lower() in VIDEO_EXTS:
+        info = probe_video(path)
+        clip = Clip(path=path, name=_clip_name(path), fps=info.fps, width=info.width, height=info.height,
+                    num_frames=info.num_frames, video_path=path, meta={"rotation": info.rotation})
+        if info.container_frames and abs(info.container_frames - info.num_frames) > 1:
+            clip.warnings.append(f"container claims {info.container_frames} frames, {info.num_frames} decode")
+    else:
+        raise InputError(f"{path}: not a clip directory or a video file ({', '.join(VIDEO_EXTS)})")
+    if depth_scale is not None:
+        if not (depth_scale > 0 and math.isfinite(depth_scale)):
+            raise InputError(f"--depth-scale must be positive (got {depth_scale})")
+        clip.depth_scale = float(depth_scale)
+    if intrinsics is not None:
+        clip.intrinsics = intrinsics if isinstance(intrinsics, Intrinsics) else load_intrinsics_file(Path(intrinsics))
+    if depth_dir is not None:
+        d = Path(depth_dir)
+        if not d.is_dir():
+            raise InputError(f"{d}: depth folder does not exist")
+        clip.depth_files = _list_images(d)
+        _check_aux(clip, clip.depth_files, d, "depth")
+    if clip.depth_files and clip.intrinsics is None:
+        raise InputError(f"{path}: clip has depth but no intrinsics (add them to clip.json or pass --intrinsics)")
+    return clip
+
+
+def load_intrinsics_file(p: Path) -> Intrinsics:
+    if not p.exists():
+        raise InputError(f"{p}: no such intrinsics file")
+    try:
+        d = json.loads(p.read_text())
+    except (OSError, ValueError) as e:
+        raise InputError(f"{p}: not valid JSON ({e})")
+    if isinstance(d, dict) and "intrinsics" in d:
+        d = d["intrinsics"]
+    return Intrinsics.from_dict(d, str(p))
+
+
+def _load_clip_dir(path: Path) -> Clip:
+    cj = path / "clip.json"
+    meta: dict = {}
+    if cj.exists():
+        try:
+            meta = json.loads(cj.read_text(encoding="utf-8"))
+        except (OSError, ValueError, UnicodeDecodeError) as e:
+            raise InputError(f"{cj}: not valid JSON ({e})")
+        if not isinstance(meta, dict):
+            raise InputError(f"{cj}: must be a JSON object")
+    video = path / "color.mp4"
+    color_dir = path / "color"
+    if not video.exists():
+        vids = [p for p in path.glob("color.*") if p.suffix.lower() in VIDEO_EXTS]
+        video = vids[0] if vids else video
+    color_files = None
+    if color_dir.is_dir():
+        color_files = _list_images(color_dir)
+        if not color_files:
+            raise InputError(f"{color_dir}: no PNG/JPEG frames")
+        first = read_image_rgb(color_files[0])
+        h, w = first.shape[:2]
+        n = len(color_files)
+        fps_container = None
+        video = None
+    elif video.exists():
+        info = probe_video(video)
+        w, h, n, fps_container = info.width, info.height, info.num_frames, info.fps
+    else:
+        raise InputError(f"{path}: no color.mp4 and no color/ frame folder")
+
+    fps = meta.get("fps", fps_container)
+    if fps is None:
+        raise InputError(f"{cj}: missing 'fps' (required for a color/ frame folder)")
+    fps = _number(fps, f"{cj}: fps")
+    if not 0 < fps <= 1000:
+        raise InputError(f"{cj}: fps must be in (0, 1000] (got {fps})")
+    for key, actual in (("width", w), ("height", h)):
+        if key in meta:
+            v = _number(meta[key], f"{cj}: {key}")
+            if int(v) != actual:
+                raise InputError(f"{cj}: {key} is {int(v)} but the color frames are {w}x{h}")
+    intr = Intrinsics.from_dict(meta["intrinsics"], str(cj)) if meta.get("intrinsics") is not None else None
+    scale = meta.get("depth_scale", 0.001)
+    scale = _number(scale, f"{cj}: depth_scale")
+    if scale <= 0:
+        raise InputError(f"{cj}: depth_scale must be positive (got {scale})")
+    clip = Clip(path=path, name=_clip_name(path), fps=fps, width=w, height=h, num_frames=n, intrinsics=intr,
+                depth_scale=scale, video_path=video, color_files=color_files, is_dir=True, meta=meta)
+    ddir, mdir = path / "depth", path / "masks"
+    if ddir.is_dir():
+        clip.depth_files = _list_images(ddir)
+        _check_aux(clip, clip.depth_files, ddir, "depth")
+    if mdir.is_dir():
+        clip.mask_files = _list_images(mdir)
+        _check_aux(clip, clip.mask_files, mdir, "masks")
+    return clip
+
+
+def _check_aux(clip: Clip, files: list[Path], folder: Path, what: str) -> None:
+    import cv2
+
+    if len(files) != clip.num_frames:
+        raise InputError(f"{folder}: {len(files)} {what} frames but {clip.num_frames} color frames")
+    img = cv2.imread(str(files[0]), cv2.IMREAD_UNCHANGED)
+    if img is None:
+        raise InputError(f"{files[0]}: unreadable {what} PNG")
+    if img.shape[:2] != (clip.height, clip.width):
+        raise InputError(f"{files[0]}: {what} size {img.shape[1]}x{img.shape[0]} differs from color {clip.width}x{clip.height}")
+
+
+def load_annotation(clip_or_path: Clip | str | os.PathLike, num_frames: int | None = None) -> Annotation | None:
+    """Ground truth from annotation.json, or None. For evaluation and the simulated observer only."""
+    if isinstance(clip_or_path, Clip):
+        base, num_frames = clip_or_path.path, clip_or_path.num_frames
+    else:
+        base = Path(clip_or_path)
+    p = base / "annotation.json" if base.is_dir() else base.with_name(base.stem + ".annotation.json")
+    if not p.exists():
+        return None
+    try:
+        d = json.loads(p.read_text())
+        c, s = d["contact_frame"], d["separation_frame"]
+    except (OSError, ValueError, KeyError, TypeError) as e:
+        raise InputError(f"{p}: needs integer contact_frame and separation_frame ({e.__class__.__name__})")
+    for k, v in (("contact_frame", c), ("separation_frame", s)):
+        if isinstance(v, bool) or not isinstance(v, int):
+            raise InputError(f"{p}: {k} must be an integer (got {v!r})")
+        if v < 0 or (num_frames is not None and v >= num_frames):
+            raise InputError(f"{p}: {k}={v} is outside the clip's frames 0..{(num_frames or 1) - 1}")
+    if s <= c:
+        raise InputError(f"{p}: separation_frame ({s}) must come after contact_frame ({c})")
+    return Annotation(int(c), int(s))
+
+
+def find_clips(inputs: Sequence[str | os.PathLike]) -> list[Path]:
+    """Expand CLIP arguments: clip directories, video files, folders of them, and globs."""
+    import glob
+
+    out: list[Path] = []
+    for arg in inputs:
+        s = str(arg)
+        matches = [Path(m) for m in sorted(glob.glob(s))] if any(ch in s for ch in "*?[") else [Path(s)]
+        if not matches:
+            raise InputError(f"{s}: no files match")
+        for p in matches:
+            if not p.exists():
+                raise InputError(f"{p}: no such file or directory")
+            if p.is_dir() and not is_clip_dir(p):
+                kids = sorted(k for k in p.iterdir() if not k.name.startswith(".") and
+                              (is_clip_dir(k) or (k.is_file() and k.suffix.lower() in VIDEO_EXTS)))
+                if not kids:
+                    raise InputError(f"{p}: folder holds no clips or videos")
+                out.extend(kids)
+            else:
+                out.append(p)
+    seen, uniq = set(), []
+    for p in out:
+        r = p.resolve()
+        if r not in seen:
+            seen.add(r)
+            uniq.append(p)
+    return uniq
+
+
+def is_clip_dir(p: Path) -> bool:
+    return p.is_dir() and ((p / "clip.json").exists() or (p / "color").is_dir() or
+                           any(q.suffix.lower() in VIDEO_EXTS for q in p.glob("color.*")))

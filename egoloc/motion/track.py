@@ -1,0 +1,90 @@
+"""The output of the motion stage: the per-frame hand track and speed (track.json, DESIGN.md s5).
+
+Unknown values are NaN in memory and null in JSON, never zero: an undetected hand is not a
+still hand.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from ..cache import atomic_write_json, read_json
+
+
+@dataclass
+class Track:
+    fps: float
+    num_frames: int
+    mode: str                      # "3d" | "2d"
+    speed_unit: str                # "m/s" | "px/s"
+    hand_detected: np.ndarray      # (N,) bool: the detector found the hand in this frame
+    hand_px: np.ndarray            # (N,2) float, NaN where unknown: mean of the hand-mask pixels
+    speed: np.ndarray              # (N,) float, NaN where unknown
+    hand_cam: np.ndarray | None = None     # (N,3) metres, camera coordinates (3d)
+    hand_world: np.ndarray | None = None   # (N,3) metres, frame-0 camera coordinates (3d)
+    cam0_from_cam: np.ndarray | None = None  # (N,4,4) estimated ego-motion (3d)
+    interpolated: np.ndarray | None = None   # (N,) bool: position filled across a short gap
+    hand_score: np.ndarray | None = None     # (N,) detector confidence, NaN where none
+    status: str = "ok"                       # "ok" | "no_hand"
+    params: dict = field(default_factory=dict)   # detector, registration, smoothing ... (provenance)
+    diagnostics: dict = field(default_factory=dict)  # registration fitness, fallbacks, timings
+
+    @property
+    def valid_speed(self) -> np.ndarray:
+        return np.isfinite(self.speed)
+
+    def to_dict(self) -> dict:
+        def rows(a):
+            if a is None:
+                return None
+            return [None if not np.all(np.isfinite(r)) else [float(x) for x in r] for r in a]
+
+        d = {
+            "fps": float(self.fps), "num_frames": int(self.num_frames), "mode": self.mode,
+            "speed_unit": self.speed_unit, "status": self.status,
+            "hand_detected": [bool(b) for b in self.hand_detected],
+            "hand_px": rows(self.hand_px),
+            "hand_cam": rows(self.hand_cam) if self.hand_cam is not None else None,
+            "hand_world": rows(self.hand_world) if self.hand_world is not None else None,
+            "cam0_from_cam": self.cam0_from_cam.tolist() if self.cam0_from_cam is not None else None,
+            "speed": [None if not np.isfinite(v) else float(v) for v in self.speed],
+            "interpolated": [bool(b) for b in self.interpolated] if self.interpolated is not None else None,
+            "hand_score": ([None if not np.isfinite(v) else float(v) for v in self.hand_score]
+                           if self.hand_score is not None else None),
+            "params": self.params, "diagnostics": self.diagnostics,
+        }
+        return d
+
+    @staticmethod
+    def from_dict(d: dict) -> "Track":
+        n = int(d["num_frames"])
+
+        def arr(rows, k):
+            if rows is None:
+                return None
+            return np.array([[np.nan] * k if r is None else r for r in rows], dtype=np.float64).reshape(n, k)
+
+        def vec(v, dtype=np.float64):
+            if v is None:
+                return None
+            return np.array([np.nan if x is None else x for x in v], dtype=dtype)
+
+        return Track(
+            fps=float(d["fps"]), num_frames=n, mode=d["mode"], speed_unit=d["speed_unit"],
+            hand_detected=np.array(d["hand_detected"], dtype=bool),
+            hand_px=arr(d["hand_px"], 2), speed=vec(d["speed"]),
+            hand_cam=arr(d.get("hand_cam"), 3), hand_world=arr(d.get("hand_world"), 3),
+            cam0_from_cam=np.array(d["cam0_from_cam"], dtype=np.float64) if d.get("cam0_from_cam") else None,
+            interpolated=np.array(d["interpolated"], dtype=bool) if d.get("interpolated") is not None else None,
+            hand_score=vec(d.get("hand_score")), status=d.get("status", "ok"),
+            params=d.get("params") or {}, diagnostics=d.get("diagnostics") or {},
+        )
+
+    def save(self, path: str | Path) -> None:
+        atomic_write_json(path, self.to_dict())
+
+    @staticmethod
+    def load(path: str | Path) -> "Track":
+        return Track.from_dict(read_json(path))

@@ -1,0 +1,71 @@
+"""The one VLM interface every backend implements.
+
+A backend turns a `VLMRequest` (prompt text + one PNG image + what the image shows) into a
+`VLMReply` (raw text + token counts). Everything else -- the prompt table, parsing, retries,
+the response cache and call accounting -- lives once in `egoloc.vlm.client.VLMClient`, so every
+backend (openai, azure, hf, heuristic, human, sim) is cached, retried and counted the same way.
+"""
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+Event = Literal["contact", "separation"]
+Kind = Literal["tile", "state"]
+
+
+@dataclass(frozen=True)
+class VLMRequest:
+    kind: Kind                 # "tile": which numbered tile; "state": is the hand in contact (separated)?
+    event: Event
+    prompt: str                # the full text sent to the model (from the prompt table)
+    image_png: bytes           # the grid (tile) or the single frame (state), PNG encoded
+    frames: tuple[int, ...]    # clip frame index of each tile, in tile order (state: one frame)
+    trial: int = 0
+
+
+@dataclass
+class VLMReply:
+    text: str
+    prompt_tokens: int | None = None
+    completion_tokens: int | None = None
+    extra: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass
+class ClipContext:
+    """What a backend may know about the clip being processed. Real VLMs need only the image;
+    the offline judge (heuristic) uses the clip's depth/masks and the hand track; the simulated
+    observer reads the annotation (it is evaluation machinery, and marked simulated)."""
+
+    clip: Any                  # egoloc.clip.Clip
+    track: Any = None          # egoloc.motion.track.Track
+
+
+class Backend(ABC):
+    """A VLM backend. Subclasses set `name` (the --vlm spec), `model` and `simulated`."""
+
+    name: str = "backend"
+    model: str = ""
+    simulated: bool = False
+    #: backends that cost money per call set USD per 1M tokens (prompt, completion)
+    price_per_mtok: tuple[float, float] | None = None
+
+    def bind(self, ctx: ClipContext) -> None:
+        """Called once per clip before any request about it."""
+        self.ctx = ctx
+
+    @abstractmethod
+    def complete(self, req: VLMRequest) -> VLMReply:
+        """Answer one request. Raise `egoloc.vlm.errors.TransientError` for retryable failures
+        (timeouts, 429, 5xx, dropped connections) and `PermanentError` for the rest."""
+
+    def params(self) -> dict:
+        """Sampling parameters that change answers (part of the response-cache key)."""
+        return {}
+
+    def cache_scope(self) -> str:
+        """Extra cache-key scope: backends whose answers depend on more than the image (sim,
+        heuristic) return a clip identity here."""
+        return ""
