@@ -1,0 +1,137 @@
+"""THE numbered grid visual prompt (paper Sec. III-C, after T-PIVOT): frames tiled in
+chronological order, each with a large boxed number a VLM can read. Also encodes the single
+frame shown to the discriminator, so every image sent to a VLM is made here.
+
+Size bounds: OpenAI's high-detail mode first shrinks an image to fit 2048x2048 and then shrinks
+it so that its short side is at most 768 px. Every image made here already satisfies both
+(long side <= 2048, short side <= 768), so the model sees exactly the pixels we send and the
+numbers keep the size we drew them at.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Sequence
+
+import numpy as np
+
+MAX_LONG_SIDE = 2048
+MAX_SHORT_SIDE = 768
+GAP = 4                     # px of separator between tiles
+_GAP_COLOUR = (40, 40, 40)
+
+
+@dataclass(frozen=True)
+class GridLayout:
+    cols: int
+    rows: int
+    tile_w: int
+    tile_h: int
+
+    @property
+    def size(self) -> tuple[int, int]:
+        """(width, height) of the whole grid image."""
+        return (self.cols * self.tile_w + (self.cols - 1) * GAP,
+                self.rows * self.tile_h + (self.rows - 1) * GAP)
+
+
+def _fits(w: int, h: int) -> bool:
+    return max(w, h) <= MAX_LONG_SIDE and min(w, h) <= MAX_SHORT_SIDE
+
+
+def grid_layout(n_tiles: int, frame_w: int, frame_h: int, tile_width: int | None = None) -> GridLayout:
+    """Columns = ceil(sqrt(n)) (a square for N_adj^2 tiles), rows as needed; tile width =
+    `tile_width` (default: the frame's own width) shrunk until the whole image is within bounds.
+    The frame's aspect ratio is kept."""
+    if n_tiles < 1:
+        raise ValueError("a grid needs at least one tile")
+    cols = math.ceil(math.sqrt(n_tiles))
+    rows = math.ceil(n_tiles / cols)
+    aspect = frame_w / max(1, frame_h)
+    tw = int(tile_width or frame_w)
+    for _ in range(50):
+        th = max(1, round(tw / aspect))
+        lay = GridLayout(cols, rows, tw, th)
+        w, h = lay.size
+        if _fits(w, h) or tw <= 16:
+            return lay
+        f = min(MAX_LONG_SIDE / max(w, h), MAX_SHORT_SIDE / min(w, h))
+        tw = max(16, min(tw - 1, int(tw * f)))
+    return lay
+
+
+def _draw_label(tile: np.ndarray, text: str) -> None:
+    """A black number in a white box with a black outline, top-left, about a quarter of the tile
+    height tall (readable after any resize the API might still do)."""
+    import cv2
+
+    h = tile.shape[0]
+    font = cv2.FONT_HERSHEY_SIMPLEX
+    target = max(12, int(0.22 * h))
+    scale = target / 22.0
+    thick = max(1, int(round(scale * 2)))
+    (tw, th), base = cv2.getTextSize(text, font, scale, thick)
+    pad = max(3, target // 5)
+    x0, y0 = 2, 2
+    x1, y1 = x0 + tw + 2 * pad, y0 + th + base + 2 * pad
+    cv2.rectangle(tile, (x0, y0), (x1, y1), (255, 255, 255), thickness=-1)
+    cv2.rectangle(tile, (x0, y0), (x1, y1), (0, 0, 0), thickness=max(1, thick // 2 + 1))
+    cv2.putText(tile, text, (x0 + pad, y0 + pad + th), font, scale, (0, 0, 0), thick, cv2.LINE_AA)
+
+
+def _resize(rgb: np.ndarray, w: int, h: int) -> np.ndarray:
+    import cv2
+
+    if rgb.shape[1] == w and rgb.shape[0] == h:
+        return rgb.copy()
+    interp = cv2.INTER_AREA if w < rgb.shape[1] else cv2.INTER_LINEAR
+    return cv2.resize(rgb, (w, h), interpolation=interp)
+
+
+def build_grid(images: Sequence[np.ndarray], labels: Sequence[str] | None = None,
+               tile_width: int | None = None) -> np.ndarray:
+    """Tile `images` (HxWx3 uint8 RGB, chronological) row by row, labelled "1".."k" unless
+    `labels` are given. Returns the RGB grid image (unfilled cells are dark)."""
+    if not images:
+        raise ValueError("a grid needs at least one image")
+    h0, w0 = images[0].shape[:2]
+    lay = grid_layout(len(images), w0, h0, tile_width)
+    labels = list(labels) if labels is not None else [str(i + 1) for i in range(len(images))]
+    if len(labels) != len(images):
+        raise ValueError("one label per image")
+    W, H = lay.size
+    out = np.empty((H, W, 3), np.uint8)
+    out[:] = _GAP_COLOUR
+    for k, (img, lab) in enumerate(zip(images, labels)):
+        r, c = divmod(k, lay.cols)
+        tile = _resize(np.ascontiguousarray(img[:, :, :3]), lay.tile_w, lay.tile_h)
+        _draw_label(tile, lab)
+        y, x = r * (lay.tile_h + GAP), c * (lay.tile_w + GAP)
+        out[y:y + lay.tile_h, x:x + lay.tile_w] = tile
+    return out
+
+
+def frame_image(rgb: np.ndarray, width: int | None = None) -> np.ndarray:
+    """One frame for the discriminator: unlabelled, resized to `width` (default native) and
+    shrunk to the same bounds as a grid."""
+    h0, w0 = rgb.shape[:2]
+    lay = grid_layout(1, w0, h0, width)
+    return _resize(np.ascontiguousarray(rgb[:, :, :3]), lay.tile_w, lay.tile_h)
+
+
+def encode_png(rgb: np.ndarray) -> bytes:
+    """PNG bytes of an RGB image (deterministic for equal pixels, so the response cache hits)."""
+    import cv2
+
+    ok, buf = cv2.imencode(".png", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_PNG_COMPRESSION, 3])
+    if not ok:
+        raise RuntimeError("PNG encoding failed")
+    return buf.tobytes()
+
+
+def decode_png(data: bytes) -> np.ndarray:
+    """RGB image from PNG bytes (tests, the human backend's preview)."""
+    import cv2
+
+    img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
+    return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
