@@ -14,7 +14,7 @@ import sys
 from . import __version__
 from .errors import InputError
 
-COMMANDS = ["demo", "synth", "track", "locate", "evaluate", "bench"]
+COMMANDS = ["demo", "synth", "track", "locate", "evaluate", "bench", "convert"]
 
 
 class _Parser(argparse.ArgumentParser):
