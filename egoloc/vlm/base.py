@@ -47,6 +47,7 @@ class Backend(ABC):
     """A VLM backend. Subclasses set `name` (the --vlm spec), `model` and `simulated`."""
 
     name: str = "backend"
+    spec: str = ""             # the --vlm spec that made it (set by make_backend; provenance)
     model: str = ""
     simulated: bool = False
     #: backends that cost money per call set USD per 1M tokens (prompt, completion)
@@ -69,3 +70,7 @@ class Backend(ABC):
         """Extra cache-key scope: backends whose answers depend on more than the image (sim,
         heuristic) return a clip identity here."""
         return ""
+
+    def redact(self, text: str) -> str:
+        """Remove secrets (API keys) from text before it is logged or recorded."""
+        return text

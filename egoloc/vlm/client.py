@@ -1,0 +1,189 @@
+"""VLMClient: the two questions EgoLoc asks, over any backend, with the one prompt table, parser,
+retry policy and response cache. Callers never see a backend exception for a failed call: they
+get an answer with ok=False and a reason (only InputError, the user's problem, propagates)."""
+from __future__ import annotations
+
+import random
+import threading
+import time
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Callable, Sequence
+
+from ..errors import InputError
+from .accounting import CallStats, cost_usd
+from .base import Backend, ClipContext, VLMReply, VLMRequest
+from .cache import CacheEntry, ResponseCache, request_key
+from .parse import ParsedState, ParsedTile, parse_state, parse_tile
+from .prompts import PROMPT_HASH, build_prompt, reask_prompt
+from .retry import RateLimiter, RetryPolicy, call_with_retry
+
+EVENTS = ("contact", "separation")
+
+
+@dataclass(frozen=True)
+class TileAnswer:
+    ok: bool
+    tile: int | None = None     # 1-based number as shown on the grid
+    frame: int | None = None    # frames[tile - 1]
+    none: bool = False          # the model said -1 / none of the tiles
+    raw: str = ""
+    error: str | None = None
+    cached: bool = False
+
+
+@dataclass(frozen=True)
+class StateAnswer:
+    ok: bool
+    value: bool | None = None   # contact: True = in obvious contact; separation: True = in obvious separation
+    raw: str = ""
+    error: str | None = None
+    cached: bool = False
+
+
+class VLMClient:
+    def __init__(self, backend: Backend, cache_dir: str | Path | None = None, use_cache: bool = True,
+                 max_retries: int = 4, backoff_s: float = 1.0, max_backoff_s: float = 30.0,
+                 rate_limiter: RateLimiter | None = None, *, sleep: Callable[[float], None] = time.sleep,
+                 seed: int | None = None):
+        self.backend = backend
+        self.cache = ResponseCache(cache_dir)
+        self.use_cache = use_cache
+        self.policy = RetryPolicy(max_retries=max(0, int(max_retries)), backoff_s=backoff_s,
+                                  max_backoff_s=max_backoff_s)
+        self.rate_limiter = rate_limiter
+        self._sleep = sleep
+        self._rng = random.Random(seed)
+        self._lock = threading.Lock()
+        self.stats = CallStats()
+
+    # ---- provenance ---------------------------------------------------------------------------
+    @property
+    def simulated(self) -> bool:
+        return bool(self.backend.simulated)
+
+    def describe(self) -> dict:
+        b = self.backend
+        return {"backend": b.name, "spec": getattr(b, "spec", b.name), "model": b.model,
+                "simulated": bool(b.simulated), "params": b.params(), "prompt_hash": PROMPT_HASH,
+                "price_per_mtok": list(b.price_per_mtok) if b.price_per_mtok else None}
+
+    def reset_stats(self) -> CallStats:
+        """Zero the counters (e.g. per clip); returns the previous ones."""
+        with self._lock:
+            old, self.stats = self.stats, CallStats()
+        return old
+
+    def bind(self, ctx: ClipContext) -> None:
+        self.backend.bind(ctx)
+
+    # ---- the two questions --------------------------------------------------------------------
+    def choose_tile(self, event: str, grid_png: bytes, frames: Sequence[int], trial: int = 0) -> TileAnswer:
+        """Which numbered tile of the grid is closest to the start (contact) / end (separation)?"""
+        _check_event(event)
+        frames = tuple(int(f) for f in frames)
+        if not frames:
+            raise ValueError("choose_tile needs at least one frame")
+        n = len(frames)
+        req = VLMRequest(kind="tile", event=event, prompt=build_prompt("tile", event, n),  # type: ignore[arg-type]
+                         image_png=bytes(grid_png), frames=frames, trial=int(trial))
+        parsed, raw, err, cached = self._ask(req, lambda t: parse_tile(t, n))
+        if parsed is None or not parsed.ok:
+            return TileAnswer(ok=False, raw=raw, error=err, cached=cached)
+        assert isinstance(parsed, ParsedTile)
+        frame = frames[parsed.tile - 1] if parsed.tile is not None else None
+        return TileAnswer(ok=True, tile=parsed.tile, frame=frame, none=parsed.none, raw=raw, cached=cached)
+
+    def judge_state(self, event: str, frame_png: bytes, frame: int, trial: int = 0) -> StateAnswer:
+        """Is the hand in obvious contact (event contact) / separation (event separation) in this frame?"""
+        _check_event(event)
+        req = VLMRequest(kind="state", event=event, prompt=build_prompt("state", event),  # type: ignore[arg-type]
+                         image_png=bytes(frame_png), frames=(int(frame),), trial=int(trial))
+        parsed, raw, err, cached = self._ask(req, lambda t: parse_state(t, event))
+        if parsed is None or not parsed.ok:
+            return StateAnswer(ok=False, raw=raw, error=err, cached=cached)
+        assert isinstance(parsed, ParsedState)
+        return StateAnswer(ok=True, value=parsed.value, raw=raw, cached=cached)
+
+    # ---- machinery ----------------------------------------------------------------------------
+    def _ask(self, req: VLMRequest, parse: Callable[[str], ParsedTile | ParsedState]):
+        """-> (parsed or None, raw text, error, cached). Cache, then call; re-ask once if unreadable."""
+        self._count(questions=1)
+        key = request_key(self.backend, req) if self.use_cache else ""
+        if self.use_cache:
+            hit = self.cache.get(key)
+            if hit is not None:
+                p = parse(hit.text)
+                if p.ok:                   # an entry the current parser cannot read is a miss
+                    self._count(cache_hits=1)
+                    return p, hit.text, None, True
+        reply, err = self._call(req)
+        if reply is None:
+            self._count(failures=1)
+            return None, "", err, False
+        p = parse(reply.text)
+        reasked = False
+        if not p.ok:
+            first_error = p.error
+            self._count(reasks=1)
+            reply2, err2 = self._call(replace(req, prompt=reask_prompt(req.prompt)))
+            if reply2 is None:
+                self._count(failures=1)
+                return None, reply.text, f"unreadable reply ({first_error}); re-ask failed: {err2}", False
+            reply, p, reasked = reply2, parse(reply2.text), True
+            if not p.ok:
+                self._count(failures=1)
+                return None, reply.text, f"unreadable reply after one re-ask ({p.error})", False
+        if self.use_cache:
+            self.cache.put(key, CacheEntry(text=reply.text, prompt_tokens=reply.prompt_tokens,
+                                           completion_tokens=reply.completion_tokens,
+                                           latency_s=reply.extra.get("latency_s"), reasked=reasked))
+        return p, reply.text, None, False
+
+    def _call(self, req: VLMRequest) -> tuple[VLMReply | None, str | None]:
+        """One backend question under the retry policy; accounts every attempt."""
+        def attempt() -> VLMReply:
+            t0 = time.perf_counter()
+            try:
+                reply = self.backend.complete(req)
+            finally:
+                self._count(calls=1, latency_s=time.perf_counter() - t0)
+            if not isinstance(reply, VLMReply):
+                reply = VLMReply(text="" if reply is None else str(reply))
+            reply.extra.setdefault("latency_s", time.perf_counter() - t0)
+            self._count(prompt_tokens=reply.prompt_tokens or 0, completion_tokens=reply.completion_tokens or 0,
+                        cost_usd=cost_usd(self.backend.price_per_mtok, reply.prompt_tokens, reply.completion_tokens))
+            return reply
+
+        def guarded() -> VLMReply:
+            try:
+                return attempt()
+            except (InputError, KeyboardInterrupt, SystemExit):
+                raise
+            except Exception as e:
+                from .errors import PermanentError, TransientError
+                if isinstance(e, (TransientError, PermanentError)):
+                    raise
+                raise PermanentError(f"{type(e).__name__}: {e}") from e
+
+        out = call_with_retry(guarded, self.policy, sleep=self._sleep, rng=self._rng,
+                              before_attempt=self.rate_limiter.acquire if self.rate_limiter else None)
+        self._count(retries=out.retries)
+        if out.error is not None:
+            return None, self._redact(out.error)
+        return out.value, None  # type: ignore[return-value]
+
+    def _redact(self, text: str) -> str:
+        red = getattr(self.backend, "redact", None)
+        text = " ".join(str(text).split())[:500]
+        return red(text) if callable(red) else text
+
+    def _count(self, **inc) -> None:
+        with self._lock:
+            for k, v in inc.items():
+                setattr(self.stats, k, getattr(self.stats, k) + v)
+
+
+def _check_event(event: str) -> None:
+    if event not in EVENTS:
+        raise ValueError(f"event must be 'contact' or 'separation', not {event!r}")

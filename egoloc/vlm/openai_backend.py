@@ -1,0 +1,186 @@
+"""`openai:MODEL` and `azure:DEPLOYMENT`: the official openai client, for the OpenAI API and any
+OpenAI-compatible server (vLLM, Ollama, llama.cpp, LM Studio) through a base URL.
+
+The client is built with max_retries=0 so that EgoLoc's retry policy is the only one; failures
+are classified here (TransientError: timeout, connection, 429, 408/409, 5xx, garbled body;
+PermanentError: other 4xx). The key is read from the environment (or a .env the user named)
+only, and is scrubbed from every error text.
+"""
+from __future__ import annotations
+
+import base64
+import email.utils
+import time
+from urllib.parse import urlsplit, urlunsplit
+
+from ..errors import InputError
+from .accounting import price_for
+from .base import Backend, VLMReply, VLMRequest
+from .errors import PermanentError, TransientError
+
+DETAILS = ("high", "low", "auto", "none")
+_REASONING_PREFIXES = ("o1", "o3", "o4", "gpt-5")   # reject temperature/top_p/max_tokens
+LOCAL_KEY = "not-needed"                            # placeholder for keyless local servers
+
+
+def _safe_url(url: str | None) -> str | None:
+    """A base URL without user:password (provenance and cache scope only)."""
+    if not url:
+        return None
+    parts = urlsplit(url)
+    netloc = parts.hostname or ""
+    if parts.port:
+        netloc += f":{parts.port}"
+    return urlunsplit((parts.scheme, netloc, parts.path.rstrip("/"), "", ""))
+
+
+def _retry_after(headers) -> float | None:
+    if headers is None:
+        return None
+    try:
+        ms = headers.get("retry-after-ms")
+        if ms is not None:
+            return float(ms) / 1000.0
+        v = headers.get("retry-after")
+        if v is None:
+            return None
+        try:
+            return float(v)
+        except ValueError:
+            when = email.utils.parsedate_to_datetime(v)
+            return max(0.0, when.timestamp() - time.time())
+    except (TypeError, ValueError, OverflowError):
+        return None
+
+
+class OpenAIBackend(Backend):
+    name = "openai"
+
+    def __init__(self, model: str = "gpt-4o", *, base_url: str | None = None, timeout: float | None = None,
+                 temperature: float | None = None, top_p: float | None = None, detail: str | None = None,
+                 max_tokens: int | None = 64, env: dict[str, str] | None = None):
+        import os
+
+        env = dict(os.environ) if env is None else env
+        self.model = model
+        self.base_url = base_url or env.get("OPENAI_BASE_URL") or None
+        self.timeout = float(timeout) if timeout is not None else 60.0
+        self.temperature = 0.0 if temperature is None else float(temperature)
+        self.top_p = None if top_p is None else float(top_p)
+        self.detail = (detail or "high").lower()
+        if self.detail not in DETAILS:
+            raise InputError(f"--detail {detail!r}: use one of {', '.join(DETAILS)}")
+        if self.timeout <= 0:
+            raise InputError(f"--timeout {timeout!r}: must be positive seconds")
+        self.max_tokens = max_tokens
+        self.reasoning = model.lower().startswith(_REASONING_PREFIXES) and not self.base_url
+        self.price_per_mtok = price_for(model)
+        self._secrets: list[str] = []
+        self._client = self._make_client(env)
+
+    # -- construction (Azure overrides) ---------------------------------------------------------
+    def _make_client(self, env: dict[str, str]):
+        import openai
+
+        key = env.get("OPENAI_API_KEY") or ""
+        if not key:
+            if not self.base_url:
+                raise InputError("--vlm openai: OPENAI_API_KEY is not set (export it, name a .env file, "
+                                 "or give --base-url of a local OpenAI-compatible server)")
+            key = LOCAL_KEY
+        self._remember(key)
+        return openai.OpenAI(api_key=key, base_url=self.base_url, timeout=self.timeout, max_retries=0)
+
+    def _remember(self, secret: str) -> None:
+        if secret and secret != LOCAL_KEY:
+            self._secrets.append(secret)
+
+    # -- Backend --------------------------------------------------------------------------------
+    def params(self) -> dict:
+        p: dict = {"detail": self.detail}
+        if not self.reasoning:
+            p.update(temperature=self.temperature, top_p=self.top_p, max_tokens=self.max_tokens)
+        return p
+
+    def cache_scope(self) -> str:
+        return _safe_url(self.base_url) or ""
+
+    def redact(self, text: str) -> str:
+        for s in self._secrets:
+            text = text.replace(s, "***")
+        return text
+
+    def request_body(self, req: VLMRequest) -> dict:
+        image: dict = {"url": "data:image/png;base64," + base64.b64encode(req.image_png).decode("ascii")}
+        if self.detail != "none":
+            image["detail"] = self.detail
+        body: dict = {
+            "model": self.model,
+            "messages": [{"role": "user", "content": [{"type": "text", "text": req.prompt},
+                                                      {"type": "image_url", "image_url": image}]}],
+        }
+        if not self.reasoning:
+            body["temperature"] = self.temperature
+            if self.top_p is not None:
+                body["top_p"] = self.top_p
+            if self.max_tokens:
+                body["max_tokens"] = self.max_tokens
+        return body
+
+    def complete(self, req: VLMRequest) -> VLMReply:
+        import openai
+
+        try:
+            resp = self._client.chat.completions.create(**self.request_body(req))
+        except openai.APITimeoutError as e:
+            raise TransientError(f"timeout after {self.timeout:g} s") from e
+        except openai.APIConnectionError as e:
+            raise TransientError(self.redact(f"connection error: {e}")) from e
+        except openai.APIStatusError as e:
+            status = e.status_code
+            msg = self.redact(" ".join(str(getattr(e, "message", e)).split())[:300])
+            if status == 429 or status in (408, 409) or status >= 500:
+                raise TransientError(f"HTTP {status}: {msg}", retry_after=_retry_after(e.response.headers)) from e
+            raise PermanentError(f"HTTP {status}: {msg}") from e
+        except (openai.APIResponseValidationError, ValueError) as e:   # 200 with a garbled body
+            raise TransientError(self.redact(f"unreadable response body: {type(e).__name__}")) from e
+        try:
+            choice = resp.choices[0]
+            msg = choice.message
+            text = msg.content if msg.content is not None else (getattr(msg, "refusal", None) or "")
+        except (AttributeError, IndexError, TypeError) as e:
+            raise TransientError("response without choices") from e
+        usage = getattr(resp, "usage", None)
+        return VLMReply(text=str(text),
+                        prompt_tokens=getattr(usage, "prompt_tokens", None) if usage else None,
+                        completion_tokens=getattr(usage, "completion_tokens", None) if usage else None,
+                        extra={"finish_reason": getattr(choice, "finish_reason", None)})
+
+
+class AzureBackend(OpenAIBackend):
+    """Azure OpenAI: the model is a deployment name; AZURE_OPENAI_ENDPOINT, AZURE_OPENAI_API_KEY
+    and OPENAI_API_VERSION (default 2024-06-01) come from the environment."""
+
+    name = "azure"
+    DEFAULT_API_VERSION = "2024-06-01"
+
+    def __init__(self, deployment: str, **kw):
+        kw.pop("base_url", None)
+        super().__init__(deployment, **kw)
+
+    def _make_client(self, env: dict[str, str]):
+        import openai
+
+        endpoint = env.get("AZURE_OPENAI_ENDPOINT")
+        key = env.get("AZURE_OPENAI_API_KEY")
+        missing = [n for n, v in (("AZURE_OPENAI_ENDPOINT", endpoint), ("AZURE_OPENAI_API_KEY", key)) if not v]
+        if missing:
+            raise InputError(f"--vlm azure: {' and '.join(missing)} not set")
+        self._remember(key or "")
+        self.base_url = endpoint
+        self.api_version = env.get("OPENAI_API_VERSION") or self.DEFAULT_API_VERSION
+        return openai.AzureOpenAI(azure_endpoint=endpoint, api_key=key, api_version=self.api_version,
+                                  timeout=self.timeout, max_retries=0)
+
+    def cache_scope(self) -> str:
+        return f"{_safe_url(self.base_url)}|{self.api_version}"

@@ -1,0 +1,205 @@
+"""The one answer parser. Models answer in many shapes ("3", "The answer is 3.", {"answer": 3},
+"**Tile 3**", "Yes, they are touching"); every backend's raw text goes through here so a reply
+means the same thing whoever produced it. Parsing never raises: an unreadable, ambiguous,
+out-of-range or refused reply is a failure with a reason.
+"""
+from __future__ import annotations
+
+import json
+import re
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class ParsedTile:
+    ok: bool
+    tile: int | None = None      # 1-based tile number as shown on the grid
+    none: bool = False           # the model said -1 / none of them
+    error: str | None = None
+
+
+@dataclass(frozen=True)
+class ParsedState:
+    ok: bool
+    value: bool | None = None    # the answer to the question asked (yes = the state after the event)
+    error: str | None = None
+
+
+_MAX_LEN = 20_000   # longer replies are cut: a rambling model must not make parsing slow
+
+_REFUSAL = re.compile(
+    r"\b(?:i\s*(?:can(?:no|')?t|cannot|am\s+(?:not\s+able|unable)|'m\s+(?:not\s+able|unable)|won't|will\s+not)"
+    r"|i\s*am\s+sorry|i'm\s+sorry|sorry,|unable\s+to\s+(?:help|assist|determine|answer)"
+    r"|as\s+an\s+ai)\b", re.I)
+# an integer that is not part of a decimal, a word, or a range like 1-4
+_INT = re.compile(r"(?<![\w.\-])(-?\d{1,6})(?![\w]|\.\d|-\d)")
+_CUE = r"(?:\s*(?:is|would\s+be|will\s+be|should\s+be|was|=|:|-|#|no\.?|number)\s*)*[\s*_`\"'(\[#:]*"
+_ANSWER_CUE = re.compile(r"\b(?:final\s+answer|answer|answered)\b" + _CUE + r"(-?\d{1,6})\b", re.I)
+_OTHER_CUE = re.compile(
+    r"\b(?:number|choice|choose|chose|select|selected|pick|picked|tile|frame|image|picture|option)\b"
+    + _CUE + r"(-?\d{1,6})\b", re.I)
+_NONE_WORDS = re.compile(r"^\W*(?:none(?:\s+of\s+(?:them|the\s+\w+))?|n/?a|no\s+(?:frame|tile|answer))\W*$", re.I)
+_JSON_KEYS = ("answer", "final_answer", "number", "tile", "choice", "frame", "index", "result", "value")
+
+
+def _clean(text: object) -> str:
+    s = text if isinstance(text, str) else ("" if text is None else str(text))
+    s = s[:_MAX_LEN]
+    s = re.sub(r"```[a-zA-Z]*", " ", s)
+    s = re.sub(r"<think>.*?</think>", " ", s, flags=re.S | re.I)   # reasoning models' scratchpad
+    return s.strip()
+
+
+def _json_value(s: str) -> object:
+    """The answer field of a JSON object (or a bare JSON scalar) in the text, else None."""
+    for m in re.finditer(r"\{[^{}]*\}", s):
+        try:
+            obj = json.loads(m.group(0))
+        except (ValueError, RecursionError):
+            continue
+        if isinstance(obj, dict):
+            low = {str(k).lower(): v for k, v in obj.items()}
+            for k in _JSON_KEYS:
+                if k in low:
+                    return low[k]
+    try:
+        obj = json.loads(s)
+    except (ValueError, RecursionError):
+        return None
+    return obj if isinstance(obj, (int, float, str, bool)) else None
+
+
+def _as_int(v: object) -> int | None:
+    if isinstance(v, bool):
+        return None
+    if isinstance(v, int):
+        return v
+    if isinstance(v, float) and v.is_integer() and abs(v) < 1e6:
+        return int(v)
+    if isinstance(v, str):
+        m = re.fullmatch(r"\s*[#(\[]*\s*(-?\d{1,6})(?:\.0+)?\s*[)\].]*\s*", v)
+        if m:
+            return int(m.group(1))
+    return None
+
+
+def _check_tile(v: int, n: int) -> ParsedTile:
+    if v == -1:
+        return ParsedTile(ok=True, none=True)
+    if 1 <= v <= n:
+        return ParsedTile(ok=True, tile=v)
+    return ParsedTile(ok=False, error=f"number {v} is out of range 1..{n}")
+
+
+def _one(values: list[int]) -> int | None | str:
+    distinct = list(dict.fromkeys(values))
+    if not distinct:
+        return None
+    return distinct[0] if len(distinct) == 1 else "ambiguous"
+
+
+def parse_tile(text: object, n_tiles: int) -> ParsedTile:
+    """A tile number in 1..n_tiles, or none (-1); anything else is a failure."""
+    try:
+        return _parse_tile(text, int(n_tiles))
+    except Exception as e:  # pragma: no cover - parsing must never take a run down
+        return ParsedTile(ok=False, error=f"parser error: {type(e).__name__}")
+
+
+def _parse_tile(text: object, n: int) -> ParsedTile:
+    s = _clean(text)
+    if not s:
+        return ParsedTile(ok=False, error="empty reply")
+    j = _as_int(_json_value(s))
+    if j is not None:
+        return _check_tile(j, n)
+    for cue in (_ANSWER_CUE, _OTHER_CUE):
+        v = _one([int(m.group(1)) for m in cue.finditer(s)])
+        if v == "ambiguous":
+            break                         # fall through to the whole-text rule: different numbers -> failure
+        if v is not None:
+            return _check_tile(v, n)
+    nums = [int(m.group(1)) for m in _INT.finditer(s)]
+    if _REFUSAL.search(s):
+        return ParsedTile(ok=False, error="the model declined to answer")
+    v = _one(nums)
+    if v is None:
+        if _NONE_WORDS.match(s):
+            return ParsedTile(ok=True, none=True)
+        return ParsedTile(ok=False, error="no number in the reply")
+    if v == "ambiguous":
+        return ParsedTile(ok=False, error="several different numbers in the reply")
+    return _check_tile(v, n)
+
+
+_YES = {"yes", "y", "yeah", "yep", "true", "correct", "affirmative"}
+_NO = {"no", "n", "nope", "false", "incorrect", "negative"}
+_WORD = re.compile(r"[a-z]+")
+# phrases that state the contact state itself, negated forms first (checked in this order)
+_SEPARATED = re.compile(
+    r"\b(?:not\s+(?:in\s+(?:obvious\s+|clear\s+|any\s+)?contact|touching|holding|grasping|in\s+touch)"
+    r"|no\s+(?:obvious\s+|clear\s+|physical\s+)?contact|(?:are|is)\s+apart|separated|in\s+(?:obvious\s+|clear\s+)?separation"
+    r"|(?:has|have)\s+(?:released|let\s+go))\b", re.I)
+_CONTACT = re.compile(
+    r"\b(?:not\s+(?:separated|apart|in\s+(?:obvious\s+|clear\s+)?separation)|no\s+(?:obvious\s+|clear\s+|visible\s+)?(?:separation|gap)"
+    r"|in\s+(?:obvious\s+|clear\s+|direct\s+|physical\s+)?contact|touching|holding|grasping|gripping)\b", re.I)
+
+
+def _as_bool(v: object) -> bool | None:
+    if isinstance(v, bool):
+        return v
+    if isinstance(v, str):
+        w = v.strip().strip(".!").lower()
+        if w in _YES:
+            return True
+        if w in _NO:
+            return False
+    return None
+
+
+def parse_state(text: object, event: str) -> ParsedState:
+    """Yes/no to the discriminator question of `event`: for "contact", True = in obvious contact;
+    for "separation", True = in obvious separation. Also reads "true/false" and statements of the
+    state ("they are touching", "not in contact", "separated")."""
+    try:
+        return _parse_state(text, event)
+    except Exception as e:  # pragma: no cover
+        return ParsedState(ok=False, error=f"parser error: {type(e).__name__}")
+
+
+def _from_state(in_contact: bool, event: str) -> ParsedState:
+    return ParsedState(ok=True, value=in_contact if event == "contact" else not in_contact)
+
+
+def _parse_state(text: object, event: str) -> ParsedState:
+    s = _clean(text)
+    if not s:
+        return ParsedState(ok=False, error="empty reply")
+    low = s.lower()
+    words = _WORD.findall(low)
+    lead = words[1] if words[:1] == ["answer"] and len(words) > 1 else (words[0] if words else "")
+    if lead in _YES:
+        return ParsedState(ok=True, value=True)
+    if lead in _NO and not low.lstrip("*_`\"' ").startswith(("no contact", "no obvious", "no clear", "no visible", "no gap", "no separation", "no physical")):
+        return ParsedState(ok=True, value=False)
+    jv = _json_value(s)
+    if jv is not None:
+        b = _as_bool(jv)
+        if b is not None:
+            return ParsedState(ok=True, value=b)
+        for k, state in (("contact", True), ("in_contact", True), ("separated", False), ("separation", False)):
+            m = re.search(r'"' + k + r'"\s*:\s*(true|false|"yes"|"no")', low)
+            if m:
+                return _from_state((m.group(1) in ("true", '"yes"')) == state, event)
+    m = re.search(r"\banswer\b\W{0,4}(?:is\W{0,3})?([a-z]+)", low)
+    if m and _as_bool(m.group(1)) is not None:
+        return ParsedState(ok=True, value=_as_bool(m.group(1)))
+    if _REFUSAL.search(s):
+        return ParsedState(ok=False, error="the model declined to answer")
+    sep, con = bool(_SEPARATED.search(s)), bool(_CONTACT.search(_SEPARATED.sub(" ", s)))
+    if sep != con:
+        return _from_state(con, event)
+    yn = {w in _YES for w in words if w in _YES or w in _NO}
+    if len(yn) == 1:
+        return ParsedState(ok=True, value=yn.pop())
+    return ParsedState(ok=False, error="no clear yes or no in the reply")

@@ -1,0 +1,46 @@
+"""The one prompt table: the paper's universal prompts (Sec. IV-B), verbatim, plus the answer
+format instruction that makes replies machine-readable. Nothing else in EgoLoc writes prompt text.
+
+The separation discriminator is not given in the paper; it is the contact discriminator with the
+two states swapped, so that "yes" always means "the frame shows the state after the event".
+"""
+from __future__ import annotations
+
+from ..cache import key_hash
+
+#: the question itself, per request kind and event (the paper's wording)
+QUESTIONS: dict[str, dict[str, str]] = {
+    "tile": {
+        "contact": "Choose the number that is closest to the moment when 'Grasping the object' started",
+        "separation": "Choose the number that is closest to the moment when 'Grasping the object' ended",
+    },
+    "state": {
+        "contact": "Determine whether the hand and the object are in obvious contact rather than separation",
+        "separation": "Determine whether the hand and the object are in obvious separation rather than contact",
+    },
+}
+
+#: how to answer; {n} is the number of tiles in the grid
+ANSWER_FORMAT: dict[str, str] = {
+    "tile": ("The image is a grid of {n} frames in chronological order, numbered 1 to {n}. "
+             "Reply with only the number, or -1 if none of the frames fits."),
+    "state": "Reply with only yes or no.",
+}
+
+#: appended once when a reply could not be parsed (the re-ask)
+REASK = "Your previous reply could not be read. Answer again with nothing but the answer."
+
+PROMPT_HASH: str = key_hash({"questions": QUESTIONS, "format": ANSWER_FORMAT, "reask": REASK})
+
+
+def build_prompt(kind: str, event: str, n_tiles: int = 1) -> str:
+    """The full text sent with one image."""
+    try:
+        question = QUESTIONS[kind][event]
+    except KeyError:
+        raise ValueError(f"no prompt for kind={kind!r}, event={event!r}") from None
+    return f"{question}. {ANSWER_FORMAT[kind].format(n=n_tiles)}"
+
+
+def reask_prompt(prompt: str) -> str:
+    return f"{prompt}\n{REASK}"
