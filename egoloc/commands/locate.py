@@ -1,0 +1,86 @@
+"""`egoloc locate CLIP... --out DIR`: parse the options, build a LocateConfig, hand over to
+egoloc.batch (all logic lives there)."""
+from __future__ import annotations
+
+import argparse
+import sys
+
+
+def register(sub) -> None:
+    p = sub.add_parser(
+        "locate", help="find the contact and separation frames of one clip or a batch of clips",
+        description="One CLIP writes DIR/result.json (and DIR/report.html). Several clips, a folder or a glob "
+                    "write DIR/<clip name>/result.json, DIR/summary.csv and DIR/report.html. "
+                    "Exit status: 0 all clips ran, 1 some clip failed (see summary.csv), 2 bad arguments.")
+    p.add_argument("clips", nargs="+", metavar="CLIP", help="clip directories, video files, folders of them, globs")
+    p.add_argument("--out", required=True, metavar="DIR")
+    p.add_argument("--vlm", metavar="SPEC", default=None,
+                   help="openai:MODEL, azure:DEPLOYMENT, hf:PATH, heuristic, human, sim[:...] "
+                        "(default: openai:gpt-4o with OPENAI_API_KEY, else heuristic)")
+    p.add_argument("--method", default="egoloc", choices=["egoloc", "egoloc-2d", "tpivot", "greedy"])
+    p.add_argument("--grid", type=int, default=2, metavar="N", help="grid of N x N frames (N_adj, 2..4)")
+    p.add_argument("--trials", type=int, default=1, metavar="K")
+    p.add_argument("--seed", type=int, default=0, metavar="S")
+    p.add_argument("--no-feedback", action="store_true", help="no closed-loop feedback (ablation)")
+    p.add_argument("--no-vlm-discriminator", action="store_true")
+    p.add_argument("--no-speed-discriminator", action="store_true")
+    p.add_argument("--feedback-rounds", type=int, default=1, metavar="R")
+    p.add_argument("--n-key", type=int, default=4, metavar="N", help="keyframes per sampling round")
+    p.add_argument("--mu-vel", type=float, default=0.3, metavar="F", help="speed discriminator: slowest fraction")
+    p.add_argument("--hands", default="auto", choices=["auto", "mediapipe", "masks"])
+    p.add_argument("--mode", default=None, choices=["3d", "2d"],
+                   help="default: 3d with depth and intrinsics, else 2d (a plain video)")
+    p.add_argument("--depth", metavar="DIR", default=None, help="aligned uint16 depth PNGs for a plain video")
+    p.add_argument("--intrinsics", metavar="FILE", default=None, help="JSON {fx, fy, cx, cy} for --depth")
+    p.add_argument("--base-url", metavar="URL", default=None, help="OpenAI-compatible server")
+    p.add_argument("--skip-existing", action="store_true",
+                   help="keep clips whose result.json was computed under the same config (resume a batch)")
+    p.add_argument("--jobs", type=int, default=1, metavar="N", help="clips in parallel (worker processes)")
+    p.add_argument("--executor", default="local", choices=["local", "ray"])
+    p.add_argument("--ray-address", metavar="ADDR", default=None, help="an existing Ray cluster (default: local)")
+    p.add_argument("--rate-limit", type=float, default=None, metavar="CALLS_PER_S",
+                   help="VLM calls per second for the whole batch (split between the workers)")
+    p.add_argument("--quiet", action="store_true", help="no progress on stderr")
+    p.add_argument("--no-cache", action="store_true", help="do not read or write the VLM response cache")
+    p.add_argument("--report", dest="report", action="store_true", default=True, help="write report.html (default)")
+    p.add_argument("--no-report", dest="report", action="store_false")
+    p.add_argument("--segment-mp4", action="store_true", help="also write the in-contact segment as segment.mp4")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from ..batch import BatchOptions, run_batch
+    from ..errors import InputError
+    from ..localize import LocateConfig
+
+    if args.ray_address and args.executor != "ray":
+        raise InputError("--ray-address needs --executor ray")
+    cfg = LocateConfig(method=args.method, vlm=args.vlm, n_adj=args.grid, n_key=args.n_key, mu_vel=args.mu_vel,
+                       feedback=not args.no_feedback, vlm_discriminator=not args.no_vlm_discriminator,
+                       speed_discriminator=not args.no_speed_discriminator, feedback_rounds=args.feedback_rounds,
+                       trials=args.trials, seed=args.seed, hands=args.hands, mode=args.mode)
+    cfg.validate()
+    if args.vlm and not args.vlm.lower().startswith("hf:"):  # a bad spec fails before any clip starts
+        # (hf is left to the workers: building it loads the model)
+        from ..vlm import make_backend
+
+        make_backend(args.vlm, base_url=args.base_url)
+    if args.vlm == "human" and args.jobs > 1:
+        raise InputError("--vlm human reads answers from this terminal: use --jobs 1")
+    if args.rate_limit is not None and not args.rate_limit > 0:
+        raise InputError(f"--rate-limit must be positive (got {args.rate_limit})")
+    opts = BatchOptions(jobs=args.jobs, executor=args.executor, ray_address=args.ray_address,
+                        skip_existing=args.skip_existing, report=args.report, segment_mp4=args.segment_mp4,
+                        use_cache=not args.no_cache, base_url=args.base_url, depth_dir=args.depth,
+                        intrinsics=args.intrinsics, rate_limit=args.rate_limit, quiet=args.quiet)
+    res = run_batch(args.clips, args.out, cfg, opts)
+    for o in res.outcomes:
+        c = "-" if o.contact_frame is None else o.contact_frame
+        s = "-" if o.separation_frame is None else o.separation_frame
+        extra = f" ({o.message})" if o.message else ""
+        print(f"{o.clip}: {o.status} contact={c} separation={s} calls={o.calls if o.calls is not None else '-'}{extra}")
+    if not res.single:
+        n_err = len(res.failed)
+        print(f"{len(res.outcomes)} clips, {n_err} failed; summary: {res.out / 'summary.csv'}")
+    sys.stdout.flush()
+    return res.exit_status
