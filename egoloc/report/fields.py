@@ -101,6 +101,11 @@ def round_raw(r: dict) -> str | None:
     return None if v is None else str(v)
 
 
+def round_vlm_raw(r: dict) -> str | None:
+    v = r.get("vlm_raw")
+    return None if v is None else str(v)
+
+
 def round_verdicts(r: dict) -> tuple[Any, Any]:
     """(VLM discriminator, speed discriminator) verdicts; None = not asked."""
     d = r.get("discriminators") if isinstance(r.get("discriminators"), dict) else {}

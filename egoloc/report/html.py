@@ -41,6 +41,7 @@ figcaption{font-size:13px;color:#3b4455;margin-top:3px}
 pre{background:#fff;border:1px solid #d5d9e0;padding:8px;font-size:12px;overflow-x:auto;white-space:pre-wrap}
 .warnbox{background:#fff6e0;border:1px solid #e8c46a;padding:6px 10px;border-radius:4px;font-size:13px}
 a{color:#1b57b5}
+summary{cursor:pointer;font-size:13px;color:#3b4455;margin:4px 0}
 """
 
 
@@ -87,8 +88,10 @@ def _fmt(v: Any, nd: int = 2) -> str:
     return _e(v)
 
 
-def _verdict(v: Any) -> str:
+def _verdict(v: Any, raw: str | None = None) -> str:
     if v is None:
+        if raw:
+            return f'<span class="na">no usable answer</span> <code>{_e(raw)}</code>'
         return '<span class="na">not asked</span>'
     if isinstance(v, dict):
         ok = v.get("ok", v.get("accepted", v.get("verdict")))
@@ -130,13 +133,15 @@ def speed_plot_png(result: dict, speed: Sequence[float | None] | None, unit: str
     fps = float(result.get("fps") or 30.0)
     n = len(speed)
     ys = [float("nan") if v is None else float(v) for v in speed]
-    fig = Figure(figsize=(11, 3.6), dpi=110)
+    fig = Figure(figsize=(11, 4.2), dpi=110)
     FigureCanvasAgg(fig)
     ax = fig.add_subplot(111)
     ax.plot(range(n), ys, color="#33415c", lw=1.4, label="hand speed")
     finite = [v for v in ys if math.isfinite(v)]
     top = max(finite) if finite else 1.0
-    ax.set_ylim(bottom=0, top=top * 1.18 if top > 0 else 1.0)
+    top = top if top > 0 else 1.0
+    ax.set_ylim(bottom=-0.08 * top, top=top * 1.08)
+    rug = {"contact": -0.03 * top, "separation": -0.055 * top}
 
     def y_at(f: int) -> float:
         return ys[f] if 0 <= f < n and math.isfinite(ys[f]) else 0.0
@@ -156,9 +161,9 @@ def speed_plot_png(result: dict, speed: Sequence[float | None] | None, unit: str
             c = colors.get(ev, "#555")
             grid = [f for f in F.round_grid_frames(r) if 0 <= f < n]
             keys = [f for f in F.round_keyframes(r) if 0 <= f < n]
-            if grid:
-                ax.scatter(grid, [y_at(f) for f in grid], s=14, color=c, alpha=.35, marker="|",
-                           label=once(f"grid frames ({ev})"))
+            if grid:  # a rug along the bottom: which frames the grid showed
+                ax.plot(grid, [rug[ev]] * len(grid), linestyle="none", marker="|", markersize=9, color=c,
+                        alpha=.7, label=once(f"grid frames ({ev})"))
             if keys:
                 ax.scatter(keys, [y_at(f) for f in keys], s=34, facecolors="none", edgecolors=c,
                            label=once(f"keyframes ({ev})"))
@@ -185,7 +190,7 @@ def speed_plot_png(result: dict, speed: Sequence[float | None] | None, unit: str
     ax.set_xlabel(f"frame  ({fps:g} fps, {n / fps:.1f} s)")
     ax.set_ylabel(f"speed ({unit})" if unit else "speed")
     ax.grid(alpha=.25)
-    ax.legend(loc="upper right", fontsize=7.5, ncol=3, framealpha=.9)
+    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.2), fontsize=8, ncol=5, frameon=False)
     fig.tight_layout()
     buf = io.BytesIO()
     fig.savefig(buf, format="png")
@@ -208,10 +213,18 @@ def _round_html(r: dict, base: Path, t_i: int) -> str:
         ("VLM answer", f"tile {_fmt(ans_tile)} &rarr; frame {_fmt(ans_frame)}" if ans_tile is not None or ans_frame is not None
          else '<span class="no">no answer</span>'),
         ("raw reply", f"<code>{_e(F.round_raw(r))}</code>" if F.round_raw(r) else "&ndash;"),
-        ("VLM discriminator", _verdict(vlm_v)),
-        ("speed discriminator", _verdict(speed_v)),
+        ("VLM discriminator", _verdict(vlm_v, F.round_vlm_raw(r))),
+        ("speed discriminator", _verdict(speed_v) + (f" <span class='sub'>(speed {_fmt(r.get('speed'), 3)})</span>"
+                                                     if isinstance(r.get("speed"), (int, float)) else "")),
         ("outcome", _e(F.round_outcome(r))),
     ]
+    if r.get("estimate") is not None:
+        rows.insert(6, ("estimate", f"frame {_fmt(r.get('estimate'))} <span class='sub'>"
+                                    f"({_e(r.get('estimate_source') or 'answer')})</span>"))
+    if r.get("error"):
+        rows.append(("call error", _e(r.get("error"))))
+    if r.get("cached"):
+        rows.append(("answer", "replayed from the response cache"))
     if "grid_contains_truth" in r or "contains_true_frame" in r:
         rows.append(("grid contains true frame", _fmt(r.get("grid_contains_truth", r.get("contains_true_frame")))))
     table = "".join(f"<tr><th>{k}</th><td>{v}</td></tr>" for k, v in rows)
@@ -300,7 +313,9 @@ def clip_report_html(result: dict, out_dir: Path) -> str:
     stats = F.vlm_stats(result)
     if stats:
         prov["vlm_stats"] = stats
-    parts.append(f"<pre>{_e(to_json(prov))}</pre>")
+    parts.append(f"<details><summary>provenance: version {_e(prov.get('egoloc_version'))}, method "
+                 f"{_e(result.get('method'))}, VLM {_e(result.get('vlm'))}, seed {_e(prov.get('seed'))} "
+                 f"(click for every parameter)</summary><pre>{_e(to_json(prov))}</pre></details>")
     parts.append(f'<p class="sub">clip path: {_e(result.get("clip_path") or "")}</p>')
     parts.append("</main>")
     title = f"EgoLoc: {name}"
