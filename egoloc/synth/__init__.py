@@ -1,0 +1,19 @@
+"""Synthetic RGB-D egocentric benchmark: a hand reaches, grasps, carries, places and releases an
+object on a desk, seen by a head-mounted camera, ray cast on the CPU with Open3D.
+
+`render_clip` writes one clip directory (format v1) with exact ground truth; `make_dataset` writes
+several; `contact_sheet` draws a few clips as one PNG.
+"""
+from __future__ import annotations
+
+from .dataset import make_dataset, render_clip
+from .render import CONTACT_MM
+
+__all__ = ["render_clip", "make_dataset", "contact_sheet", "CONTACT_MM"]
+
+
+def contact_sheet(clips, out_png, **kw):
+    """See egoloc.synth.sheet.contact_sheet."""
+    from .sheet import contact_sheet as _cs
+
+    return _cs(clips, out_png, **kw)

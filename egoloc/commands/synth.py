@@ -1,0 +1,60 @@
+"""`egoloc synth OUT --clips N ...`: render a synthetic RGB-D egocentric benchmark."""
+from __future__ import annotations
+
+import argparse
+import sys
+
+from ..errors import InputError
+
+
+def _size(s: str) -> tuple[int, int]:
+    try:
+        w, h = (int(x) for x in s.lower().split("x"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--size must look like 640x480 (got {s!r})")
+    if not (16 <= w <= 4096 and 16 <= h <= 4096):
+        raise argparse.ArgumentTypeError(f"--size must be between 16x16 and 4096x4096 (got {s!r})")
+    return w, h
+
+
+def register(sub) -> None:
+    p = sub.add_parser("synth", help="render synthetic RGB-D egocentric clips with exact ground truth",
+                       description="Render N synthetic clips (format v1) into OUT/synth_0000, OUT/synth_0001, ...")
+    p.add_argument("out", metavar="OUT", help="output folder")
+    p.add_argument("--clips", type=int, required=True, metavar="N", help="number of clips")
+    p.add_argument("--seed", type=int, default=0, help="dataset seed (clip k uses seed*1000+k)")
+    p.add_argument("--fps", type=float, default=30.0, help="frame rate (30: ~3.5 s clips; below 15: ~6 s clips)")
+    p.add_argument("--clutter", choices=["low", "medium", "high"], default="low",
+                   help="objects on the desk: low 1, medium 3, high 6 (target included)")
+    p.add_argument("--ego-motion", choices=["none", "mild", "strong"], default="mild", help="head motion")
+    p.add_argument("--size", type=_size, default=(640, 480), metavar="WxH", help="image size (default 640x480)")
+    p.add_argument("--duration", type=float, default=None, metavar="S", help="clip length in seconds")
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    if args.clips < 1:
+        raise InputError(f"--clips must be at least 1 (got {args.clips})")
+    if not (0 < args.fps <= 240):
+        raise InputError(f"--fps must be in (0, 240] (got {args.fps})")
+    if args.duration is not None and not (1.5 <= args.duration <= 600):
+        raise InputError(f"--duration must be in [1.5, 600] seconds (got {args.duration})")
+    from pathlib import Path
+
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise InputError(f"{out}: exists and is not a folder")
+    from ..synth import make_dataset
+
+    def progress(k, n, p):
+        print(f"synth: {k}/{n} {p}", file=sys.stderr)
+
+    paths = make_dataset(out, args.clips, seed=args.seed, fps=args.fps, clutter=args.clutter,
+                         ego_motion=args.ego_motion, size=args.size, duration_s=args.duration, progress=progress)
+    import json
+
+    for p in paths:
+        a = json.loads((p / "annotation.json").read_text())
+        n = len(list((p / "color").iterdir()))
+        print(f"{p.name}: {n} frames, contact {a['contact_frame']}, separation {a['separation_frame']}")
+    return 0

@@ -1,0 +1,456 @@
+"""A randomized desk scene with a reaching, grasping, carrying hand and a head-mounted camera.
+
+World frame: metres, desk top at z=0, z up, the person sits at y<0 looking along +y. Everything
+is a function of time, so frames at any fps sample the same continuous motion.
+
+The hand frame H: origin at the centre of the palm surface, x across the hand, y along the
+fingers, z out of the back of the hand. A grasp is from above: the palm surface rests on the
+target's top, the four fingers curl down the far face, the thumb down the near face.
+"""
+from __future__ import annotations
+
+import colorsys
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.spatial.transform import Rotation, Slerp
+
+from .geometry import Body, Shape, apply, inv_rigid, rigid, rot_x, rot_z
+
+CLUTTER_OBJECTS = {"low": 1, "medium": 3, "high": 6}  # objects on the desk, target included
+EGO_LEVELS = ("none", "mild", "strong")
+
+
+def min_jerk(s):
+    """Minimum-jerk position profile on [0, 1]: zero velocity and acceleration at both ends."""
+    s = np.clip(s, 0.0, 1.0)
+    return s**3 * (10 - 15 * s + 6 * s**2)
+
+
+@dataclass(frozen=True)
+class HandState:
+    pos: np.ndarray       # world position of H's origin
+    rot: np.ndarray       # world_from_H rotation (3x3)
+    closure: float        # 0 open .. 1 closed around the target
+
+
+@dataclass(frozen=True)
+class Segment:
+    """A minimum-jerk move between two hand states (a pause when they are equal); `lift` adds an
+    arc of that height (sin profile) so reaches and carries go over rather than through things."""
+
+    t0: float
+    t1: float
+    a: HandState
+    b: HandState
+    lift: float = 0.0
+    name: str = ""
+
+    def at(self, t: float) -> HandState:
+        u = 0.0 if self.t1 <= self.t0 else (t - self.t0) / (self.t1 - self.t0)
+        s = float(min_jerk(u))
+        pos = (1 - s) * self.a.pos + s * self.b.pos + np.array([0, 0, self.lift * np.sin(np.pi * s)])
+        rots = Rotation.from_matrix(np.stack([self.a.rot, self.b.rot]))
+        rot = Slerp([0.0, 1.0], rots)([s]).as_matrix()[0]
+        return HandState(pos, rot, (1 - s) * self.a.closure + s * self.b.closure)
+
+
+@dataclass(frozen=True)
+class HandModel:
+    """Dimensions of the hand (metres), scaled per clip."""
+
+    scale: float = 1.0
+    skin: tuple[float, float, float] = (0.85, 0.62, 0.5)
+    sleeve: tuple[float, float, float] = (0.2, 0.3, 0.5)
+
+    @property
+    def palm(self) -> tuple[float, float, float]:  # width (x), length (y), thickness (z)
+        return (0.082 * self.scale, 0.088 * self.scale, 0.02 * self.scale)
+
+    @property
+    def finger_r(self) -> float:
+        return 0.0085 * self.scale
+
+    @property
+    def thumb_r(self) -> float:
+        return 0.0095 * self.scale
+
+    def finger_xs(self) -> np.ndarray:
+        pw = self.palm[0]
+        return np.linspace(-pw / 2 + 0.011 * self.scale, pw / 2 - 0.011 * self.scale, 4)
+
+    def finger_lengths(self) -> list[tuple[float, float]]:
+        base = [(0.040, 0.030), (0.044, 0.033), (0.042, 0.031), (0.035, 0.026)]  # index..little
+        return [(a * self.scale, b * self.scale) for a, b in base]
+
+    @property
+    def knuckle_y(self) -> float:
+        return self.palm[1] / 2 - 0.004 * self.scale
+
+    @property
+    def thumb_lengths(self) -> tuple[float, float]:
+        return (0.034 * self.scale, 0.028 * self.scale)
+
+
+@dataclass
+class SceneObject:
+    name: str
+    shape: Shape
+    pose0: np.ndarray   # world_from_shape at rest
+    color: tuple[float, float, float]
+
+    @property
+    def radius(self) -> float:
+        w, d, _ = self.shape.size
+        return float(np.hypot(w, d) / 2) if self.shape.kind == "box" else float(max(w, d))
+
+
+@dataclass
+class Timeline:
+    """Phase boundaries (seconds) of the hand's action."""
+
+    segments: list[Segment]
+    t_lift: float        # object starts moving with the hand
+    t_placed: float      # object is down at its new place
+
+    def segment(self, t: float) -> Segment:
+        for s in self.segments:
+            if t < s.t1:
+                return s
+        return self.segments[-1]
+
+    def hand(self, t: float) -> HandState:
+        return self.segment(t).at(t)
+
+    @property
+    def duration(self) -> float:
+        return self.segments[-1].t1
+
+
+@dataclass
+class Lighting:
+    direction: np.ndarray  # unit vector towards the light (world)
+    sun: np.ndarray        # RGB intensity of the directional light
+    ambient: np.ndarray    # RGB ambient
+
+
+@dataclass
+class CameraPath:
+    """Head-mounted camera: a head position plus a gaze point that turns toward the target, with
+    smooth random sway (sums of low-frequency sinusoids) whose amplitude is the ego-motion level."""
+
+    head0: np.ndarray
+    gaze0: np.ndarray
+    turn: float                       # how far the gaze turns toward the target (0..1)
+    trans_amp: np.ndarray             # (3,) metres
+    rot_amp: np.ndarray               # (3,) radians (pitch, yaw, roll)
+    freqs: np.ndarray                 # (6, 3) Hz
+    phases: np.ndarray                # (6, 3)
+    t_turn: tuple[float, float]       # the gaze turns during this interval
+
+    def world_from_cam(self, t: float, target_pos: np.ndarray) -> np.ndarray:
+        w = np.sin(2 * np.pi * self.freqs * t + self.phases)          # (6, 3)
+        tr = self.trans_amp * w[:3].mean(axis=0) * np.sqrt(3)
+        ang = self.rot_amp * w[3:].mean(axis=0) * np.sqrt(3)
+        a, b = self.t_turn
+        k = self.turn * float(min_jerk((t - a) / max(b - a, 1e-6)))
+        gaze = (1 - k) * self.gaze0 + k * np.array([target_pos[0], target_pos[1], 0.0])
+        pos = self.head0 + tr
+        f = gaze - pos
+        f /= np.linalg.norm(f)
+        x = np.cross(f, [0.0, 0.0, 1.0])
+        x /= np.linalg.norm(x)
+        y = np.cross(f, x)
+        R = np.stack([x, y, f], axis=1)  # OpenCV camera: x right, y down, z forward
+        from .geometry import rot_y
+
+        R = R @ rot_x(ang[0]) @ rot_y(ang[1]) @ rot_z(ang[2])
+        return rigid(R, pos)
+
+
+@dataclass
+class Scene:
+    """Everything needed to pose every body and the camera at any time t (seconds)."""
+
+    seed: int
+    clutter: str
+    ego_motion: str
+    duration: float
+    room: list[Body]
+    target: SceneObject
+    distractors: list[SceneObject]
+    hand: HandModel
+    timeline: Timeline
+    grasp_from_target: np.ndarray     # H_grasp^-1 * target pose at rest
+    camera: CameraPath
+    lighting: Lighting
+    desk_color: tuple[float, float, float] = (0.6, 0.45, 0.3)
+    meta: dict = field(default_factory=dict)
+
+    # ---- poses --------------------------------------------------------------------------
+    def hand_pose(self, t: float) -> tuple[np.ndarray, float]:
+        s = self.timeline.hand(t)
+        return rigid(s.rot, s.pos), s.closure
+
+    def target_pose(self, t: float) -> np.ndarray:
+        tl = self.timeline
+        tt = min(max(t, tl.t_lift), tl.t_placed)
+        if t < tl.t_lift:
+            return self.target.pose0
+        H, _ = self.hand_pose(tt)
+        return H @ self.grasp_from_target
+
+    def world_from_cam(self, t: float) -> np.ndarray:
+        return self.camera.world_from_cam(t, self.target_pose(t)[:3, 3])
+
+    # ---- bodies ---------------------------------------------------------------------------
+    def hand_bodies(self, t: float) -> list[Body]:
+        H, c = self.hand_pose(t)
+        return hand_bodies(self.hand, H, c, self.grasp_closed)
+
+    @property
+    def grasp_closed(self) -> dict:
+        return self.meta["grasp_closed"]
+
+    def bodies(self, t: float) -> list[Body]:
+        out = list(self.room)
+        out += [Body(o.name, o.shape, o.pose0, o.color, "object") for o in self.distractors]
+        out.append(Body("target", self.target.shape, self.target_pose(t), self.target.color, "target"))
+        out += self.hand_bodies(t)
+        return out
+
+
+def _cyl_between(p0: np.ndarray, p1: np.ndarray) -> np.ndarray:
+    """world_from_shape for a canonical cylinder whose axis runs from p0 to p1."""
+    u = p1 - p0
+    u = u / np.linalg.norm(u)
+    a = np.array([1.0, 0, 0]) if abs(u[0]) < 0.9 else np.array([0, 1.0, 0])
+    x = np.cross(a, u)
+    x /= np.linalg.norm(x)
+    y = np.cross(u, x)
+    return rigid(np.stack([x, y, u], axis=1), p0)
+
+
+def hand_bodies(hm: HandModel, H: np.ndarray, closure: float, closed: dict) -> list[Body]:
+    """Palm, back-of-hand dome, four two-segment fingers, thumb and forearm at hand pose H.
+
+    closure 0 = open (fingers slightly raised, thumb spread back); 1 = closed to the angles in
+    `closed` (computed per target so the fingers lie on its far face and the thumb on its near
+    face)."""
+    pw, pl, pt = hm.palm
+    skin = hm.skin
+    out = [Body("palm", Shape("box", (pw, pl, pt)), H, skin, "hand"),
+           Body("palm_back", Shape("ellipsoid", (pw / 2 * 0.98, pl / 2 * 0.98, 0.009 * hm.scale)),
+                H @ rigid(None, (0, 0, pt - 0.009 * hm.scale)), skin, "hand")]
+    c = float(np.clip(closure, 0.0, 1.0))
+    r = hm.finger_r
+    th1 = (1 - c) * np.radians(-12) + c * closed["finger1"]
+    th2 = (1 - c) * np.radians(12) + c * closed["finger2"]
+    to_y = rot_x(-np.pi / 2)  # canonical cylinder axis z -> segment axis y
+    for i, (x, (l1, l2)) in enumerate(zip(hm.finger_xs(), hm.finger_lengths())):
+        k = H @ rigid(rot_x(-th1), (x, hm.knuckle_y, pt / 2))
+        out.append(Body(f"finger{i}a", Shape("cylinder", (r, r, l1)), k @ rigid(to_y), skin, "hand"))
+        j = k @ rigid(rot_x(-th2), (0, l1, 0))
+        out.append(Body(f"finger{i}j", Shape("ellipsoid", (r, r, r)), j @ rigid(None, (0, 0, -r)), skin, "hand"))
+        out.append(Body(f"finger{i}b", Shape("cylinder", (r, r, l2)), j @ rigid(to_y), skin, "hand"))
+        out.append(Body(f"finger{i}t", Shape("ellipsoid", (r, r, r)),
+                        j @ rigid(None, (0, l2, -r)), skin, "hand"))
+    # thumb: rooted at the palm's near-left underside; phi = 0 hangs straight down, phi > 0 spreads back
+    rt = hm.thumb_r
+    phi = (1 - c) * np.radians(60) + c * closed["thumb"]
+    l1, l2 = hm.thumb_lengths
+    root = np.array([-pw / 2 + rt * 1.1, closed["thumb_root_y"], rt * 0.6])
+    k = H @ rigid(rot_x(-(np.pi / 2 + phi)), root)
+    out.append(Body("thumb_a", Shape("cylinder", (rt, rt, l1)), k @ rigid(to_y), skin, "hand"))
+    j = k @ rigid(None, (0, l1, 0))
+    out.append(Body("thumb_j", Shape("ellipsoid", (rt, rt, rt)), j @ rigid(None, (0, 0, -rt)), skin, "hand"))
+    out.append(Body("thumb_b", Shape("cylinder", (rt, rt, l2)), j @ rigid(to_y), skin, "hand"))
+    out.append(Body("thumb_t", Shape("ellipsoid", (rt, rt, rt)), j @ rigid(None, (0, l2, -rt)), skin, "hand"))
+    # forearm: from the wrist toward a fixed point near the body (the elbow side)
+    wrist = apply(H, np.array([0.0, -pl / 2 + 0.012 * hm.scale, pt * 0.55]))
+    body_pt = np.array([0.32, -0.40, -0.12])
+    d = body_pt - wrist
+    elbow = wrist + 0.30 * d / np.linalg.norm(d)
+    fr = 0.027 * hm.scale
+    out.append(Body("forearm", Shape("cylinder", (fr, fr, 0.30)), _cyl_between(wrist, elbow), hm.sleeve, "arm"))
+    out.append(Body("wrist", Shape("ellipsoid", (fr, fr, fr)), rigid(None, wrist - np.array([0, 0, fr])),
+                    hm.sleeve, "arm"))
+    return out
+
+
+# ---------------------------------------------------------------------------------------------
+# random scene generation
+# ---------------------------------------------------------------------------------------------
+
+def _color(rng: np.random.Generator, sat=(0.5, 0.9), val=(0.45, 0.9)) -> tuple[float, float, float]:
+    return tuple(float(x) for x in colorsys.hsv_to_rgb(rng.random(), rng.uniform(*sat), rng.uniform(*val)))
+
+
+def _random_shape(rng: np.random.Generator, target: bool) -> Shape:
+    kind = rng.choice(["box", "cylinder", "sphere"], p=[0.45, 0.4, 0.15])
+    if target:  # graspable from above by a hand of this size (see HandModel)
+        if kind == "box":
+            return Shape("box", (rng.uniform(0.045, 0.085), rng.uniform(0.04, 0.07), rng.uniform(0.08, 0.13)))
+        if kind == "cylinder":
+            r = rng.uniform(0.022, 0.036)
+            return Shape("cylinder", (r, r, rng.uniform(0.08, 0.14)))
+        r = rng.uniform(0.038, 0.045)
+        return Shape("ellipsoid", (r, r, r))
+    if kind == "box":
+        return Shape("box", (rng.uniform(0.04, 0.18), rng.uniform(0.04, 0.16), rng.uniform(0.02, 0.14)))
+    if kind == "cylinder":
+        r = rng.uniform(0.02, 0.06)
+        return Shape("cylinder", (r, r, rng.uniform(0.03, 0.16)))
+    r = rng.uniform(0.025, 0.06)
+    return Shape("ellipsoid", (r, r, r))
+
+
+def _seg_dist(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> float:
+    ab = b - a
+    s = np.clip(np.dot(p - a, ab) / max(np.dot(ab, ab), 1e-12), 0, 1)
+    return float(np.linalg.norm(p - (a + s * ab)))
+
+
+def default_duration(fps: float, rng: np.random.Generator) -> float:
+    """EgoPAT3D-DT-like clips (30 FPS) last a few seconds; DeskTIL-like (5 FPS) about 6 s."""
+    return float(rng.uniform(3.0, 4.0)) if fps >= 15 else float(rng.uniform(5.6, 6.4))
+
+
+def make_scene(seed: int, *, fps: float = 30.0, clutter: str = "low", ego_motion: str = "mild",
+               duration_s: float | None = None) -> Scene:
+    if clutter not in CLUTTER_OBJECTS:
+        raise ValueError(f"clutter must be one of {sorted(CLUTTER_OBJECTS)}")
+    if ego_motion not in EGO_LEVELS:
+        raise ValueError(f"ego_motion must be one of {EGO_LEVELS}")
+    rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0x5E6D]))
+    duration = float(duration_s) if duration_s is not None else default_duration(fps, rng)
+
+    # ---- room: desk (top at z=0), floor, back wall -----------------------------------------
+    desk_color = rng.choice([(0.62, 0.45, 0.30), (0.75, 0.6, 0.42), (0.55, 0.38, 0.25), (0.8, 0.8, 0.78),
+                             (0.45, 0.46, 0.48)])
+    desk_color = tuple(float(x) * rng.uniform(0.9, 1.1) for x in desk_color)
+    wood = bool(rng.random() < 0.8)
+    room = [Body("desk", Shape("box", (1.6, 1.05, 0.03)), rigid(None, (0, 0.38, -0.03)), desk_color, "desk",
+                 "wood" if wood else "speckle"),
+            Body("floor", Shape("box", (6.0, 6.0, 0.02)), rigid(None, (0, 1.0, -0.75)), _color(rng, (0, 0.2), (0.3, 0.5)), "room"),
+            Body("wall", Shape("box", (6.0, 0.02, 3.0)), rigid(None, (0, 1.25, -0.75)), _color(rng, (0.0, 0.25), (0.65, 0.9)), "room")]
+
+    # ---- hand and target --------------------------------------------------------------------
+    hm = HandModel(scale=float(rng.uniform(0.94, 1.06)),
+                   skin=tuple(float(x) for x in colorsys.hsv_to_rgb(rng.uniform(0.03, 0.08), rng.uniform(0.3, 0.55),
+                                                                    rng.uniform(0.55, 0.92))),
+                   sleeve=_color(rng, (0.2, 0.7), (0.2, 0.7)))
+    psi = float(rng.uniform(np.radians(-25), np.radians(15)))  # grasp yaw (fingers' heading)
+    Rg = rot_z(psi)
+    tshape = _random_shape(rng, target=True)
+    tpos = np.array([rng.uniform(-0.06, 0.12), rng.uniform(0.34, 0.48), 0.0])
+    tyaw = psi if tshape.kind == "box" else float(rng.uniform(0, 2 * np.pi))
+    tpose = rigid(rot_z(tyaw), tpos)
+    tcolor = _color(rng, (0.6, 0.95), (0.55, 0.95))
+    target = SceneObject("target", tshape, tpose, tcolor)
+    h = tshape.height
+    a = tshape.size[1] / 2 if tshape.kind == "box" else tshape.size[0]  # half depth along the fingers
+
+    # grasp geometry in H: the closed fingers' inner surface lies on the far face, the thumb's on the
+    # near face, 0.5 mm inside (a firm grip); the palm surface on the top.
+    pw, pl, pt = hm.palm
+    squeeze = 0.0005
+    yc = hm.knuckle_y - hm.finger_r - a + squeeze       # target axis in H (y)
+    near = yc - a
+    thumb_root_y = near - hm.thumb_r + squeeze
+    l_f = max(l1 + l2 for l1, l2 in hm.finger_lengths()) + hm.finger_r
+    reach_f = h + pt / 2 - 0.006                          # keep fingertips 6 mm above the desk
+    fin1 = float(np.arcsin(min(1.0, reach_f / l_f)))
+    l_t = sum(hm.thumb_lengths) + hm.thumb_r
+    reach_t = h - 0.006
+    thumb = float(np.arccos(min(1.0, reach_t / l_t)))
+    closed = {"finger1": fin1, "finger2": 0.0, "thumb": thumb, "thumb_root_y": float(thumb_root_y)}
+    top = tpos + np.array([0, 0, h])
+    p_grasp = top - Rg @ np.array([0.0, yc, 0.0])
+    H_grasp = rigid(Rg, p_grasp)
+    grasp_from_target = inv_rigid(H_grasp) @ tpose
+
+    # place: a short carry across the desk
+    ang = rng.uniform(0, 2 * np.pi)
+    dist = rng.uniform(0.07, 0.15)
+    shift = np.array([np.cos(ang) * dist, 0.6 * np.sin(ang) * dist, 0.0])
+    if not 0.28 <= tpos[1] + shift[1] <= 0.55:
+        shift[1] = -shift[1]
+    p_place = p_grasp + shift
+    place_pos = tpos + shift
+
+    rest = np.array([rng.uniform(0.18, 0.28), rng.uniform(0.02, 0.10), rng.uniform(0.05, 0.10)])
+    rest2 = rest + np.array([rng.uniform(-0.04, 0.04), rng.uniform(-0.03, 0.03), rng.uniform(-0.02, 0.02)])
+    R_rest = rot_z(psi + rng.uniform(0.3, 0.7)) @ rot_x(rng.uniform(-0.45, -0.15))
+    R_rest2 = rot_z(psi + rng.uniform(0.3, 0.8)) @ rot_x(rng.uniform(-0.45, -0.15))
+    p_pre = p_grasp + Rg @ np.array([0.0, -rng.uniform(0.02, 0.05), 0.0]) + np.array([0, 0, rng.uniform(0.04, 0.07)])
+
+    # ---- timeline (nominal seconds, then scaled to the clip's duration) ----------------------
+    u = rng.uniform
+    phases = [("idle", u(0.1, 0.4)), ("reach", u(0.7, 1.0)), ("hover", u(0.0, 0.15)), ("approach", u(0.35, 0.6)),
+              ("grasp", u(0.15, 0.3)), ("hold", u(0.05, 0.2)), ("carry", u(0.55, 0.8)), ("place", u(0.25, 0.45)),
+              ("settle", u(0.05, 0.2)), ("release", u(0.15, 0.3)), ("withdraw", u(0.6, 0.9)), ("end", u(0.1, 0.3))]
+    total = sum(d for _, d in phases)
+    k = duration / total
+    S = HandState
+    s_rest = S(rest, R_rest, 0.2)
+    s_pre = S(p_pre, Rg, 0.0)
+    s_touch = S(p_grasp, Rg, 0.0)
+    s_grip = S(p_grasp, Rg, 1.0)
+    s_above = S(p_place + np.array([0, 0, rng.uniform(0.02, 0.035)]), Rg, 1.0)
+    s_placed = S(p_place, Rg, 1.0)
+    s_open = S(p_place, Rg, 0.0)
+    s_rest2 = S(rest2, R_rest2, 0.2)
+    states = {"idle": (s_rest, s_rest, 0.0), "reach": (s_rest, s_pre, u(0.03, 0.07)), "hover": (s_pre, s_pre, 0.0),
+              "approach": (s_pre, s_touch, 0.0), "grasp": (s_touch, s_grip, 0.0), "hold": (s_grip, s_grip, 0.0),
+              "carry": (s_grip, s_above, u(0.05, 0.1)), "place": (s_above, s_placed, 0.0),
+              "settle": (s_placed, s_placed, 0.0), "release": (s_placed, s_open, 0.0),
+              "withdraw": (s_open, s_rest2, u(0.05, 0.09)), "end": (s_rest2, s_rest2, 0.0)}
+    segs, t = [], 0.0
+    for name, d in phases:
+        a_, b_, lift = states[name]
+        segs.append(Segment(t, t + d * k, a_, b_, lift, name))
+        t += d * k
+    seg_by = {s.name: s for s in segs}
+    timeline = Timeline(segs, t_lift=seg_by["carry"].t0, t_placed=seg_by["place"].t1)
+
+    # ---- distractors: not where the target is or goes, not in the hand's corridor ------------
+    distractors: list[SceneObject] = []
+    tries = 0
+    while len(distractors) < CLUTTER_OBJECTS[clutter] - 1 and tries < 500:
+        tries += 1
+        sh = _random_shape(rng, target=False)
+        p = np.array([rng.uniform(-0.40, 0.40), rng.uniform(0.22, 0.80), 0.0])
+        o = SceneObject(f"distractor{len(distractors)}", sh, rigid(rot_z(rng.uniform(0, np.pi)), p), _color(rng))
+        rad = o.radius
+        clear = [np.linalg.norm(p[:2] - q[:2]) - rad - target.radius for q in (tpos, place_pos)]
+        corridor = min(_seg_dist(p[:2], rest[:2], tpos[:2]), _seg_dist(p[:2], rest2[:2], place_pos[:2]),
+                       _seg_dist(p[:2], tpos[:2], place_pos[:2])) - rad
+        others = [np.linalg.norm(p[:2] - q.pose0[:2, 3]) - rad - q.radius for q in distractors]
+        if min(clear) > 0.04 and corridor > 0.09 and all(x > 0.015 for x in others):
+            distractors.append(o)
+
+    # ---- camera -------------------------------------------------------------------------------
+    amp = {"none": (0.0, 0.0, 0.0, (0.1, 0.5)), "mild": (0.012, np.radians(1.5), 0.35, (0.15, 0.7)),
+           "strong": (0.035, np.radians(4.5), 0.8, (0.3, 1.4))}[ego_motion]
+    head0 = np.array([u(-0.05, 0.03), u(-0.17, -0.10), u(0.42, 0.52)])
+    gaze0 = 0.75 * tpos + 0.25 * np.array([rest[0], rest[1], 0]) + np.array([u(-0.04, 0.04), u(-0.02, 0.06), 0])
+    gaze0[2] = 0.0
+    cam = CameraPath(head0=head0, gaze0=gaze0, turn=amp[2],
+                     trans_amp=amp[0] * np.array([1.0, 0.8, 0.6]),
+                     rot_amp=amp[1] * np.array([1.0, 1.0, 0.6]),
+                     freqs=rng.uniform(*amp[3], size=(6, 3)), phases=rng.uniform(0, 2 * np.pi, size=(6, 3)),
+                     t_turn=(seg_by["reach"].t0, seg_by["approach"].t1))
+
+    # ---- light --------------------------------------------------------------------------------
+    el, az = u(np.radians(45), np.radians(75)), u(0, 2 * np.pi)
+    d = np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])
+    warm = u(-0.08, 0.08)
+    sun = u(0.65, 0.95) * np.array([1 + warm, 1.0, 1 - warm])
+    ambient = u(0.25, 0.4) * np.array([1 - warm / 2, 1.0, 1 + warm / 2])
+    lighting = Lighting(d, sun, ambient)
+
+    return Scene(seed=int(seed), clutter=clutter, ego_motion=ego_motion, duration=duration, room=room,
+                 target=target, distractors=distractors, hand=hm, timeline=timeline,
+                 grasp_from_target=grasp_from_target, camera=cam, lighting=lighting,
+                 desk_color=desk_color, meta={"grasp_closed": closed})
