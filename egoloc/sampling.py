@@ -46,6 +46,25 @@ def separation_segment(num_frames: int, contact: int) -> tuple[int, int]:
     return min(num_frames, contact + 1), num_frames
 
 
+def past_contact_valley(speed: np.ndarray, contact: int, mu_vel: float) -> int:
+    """The first frame after `contact` where the hand is no longer slow (speed above the slowest
+    `mu_vel` of the clip): the end of the contact's own low-speed valley.
+
+    Why: the hand is slowest AT the contact and stays slow while it closes its grip, so the
+    slowest frames "after the contact" would otherwise be the grip itself, not the release.
+    Separation keyframes are drawn from here on (the grid may still show any frame after the
+    contact). Returns contact + 1 when the hand never speeds up again (a brief touch)."""
+    s = np.asarray(speed, dtype=np.float64)
+    thr = slow_threshold(s, mu_vel)
+    n = len(s)
+    if not np.isfinite(thr):
+        return min(n, contact + 1)
+    after = np.nonzero(np.isfinite(s[contact + 1:]) & (s[contact + 1:] > thr))[0]
+    if after.size == 0:
+        return min(n, contact + 1)
+    return int(contact + 1 + after[0])
+
+
 def after_segment(estimate: int, lo: int, hi: int, num_frames: int) -> tuple[int, int]:
     """Re-sampling segment after a visual "no" at `estimate` (paper Sec. III-E: the event must be
     later): ``[estimate + 1, hi)`` of the stage segment; if that is empty, up to the clip end."""

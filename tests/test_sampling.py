@@ -106,3 +106,12 @@ def test_uniform_frames():
     assert S.uniform_frames(0, 100, 4) == [0, 33, 66, 99]
     assert S.uniform_frames(5, 8, 4) == [5, 6, 7]
     assert S.uniform_frames(5, 5, 4) == []
+
+
+def test_past_contact_valley():
+    speed = np.array([9, 9, 1, 0.5, 0.6, 0.7, 9, 9, 9, 0.2, 0.3, 9.0])
+    # threshold (30 % slowest, lower) = 0.6; from contact 3 the hand is slow until frame 6
+    assert S.past_contact_valley(speed, 3, 0.3) == 5        # 0.7 > 0.6 is already "not slow"
+    assert S.past_contact_valley(speed, 3, 0.5) == 6
+    assert S.past_contact_valley(np.zeros(5), 1, 0.3) == 2   # never speeds up: right after contact
+    assert S.past_contact_valley(np.full(5, np.nan), 1, 0.3) == 2

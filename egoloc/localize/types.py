@@ -1,0 +1,124 @@
+"""The small typed records passed between the localization stages, and the user's config."""
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+METHODS = ("egoloc", "egoloc-2d", "tpivot", "greedy")
+EVENTS = ("contact", "separation")
+
+
+@dataclass
+class LocateConfig:
+    """Everything that changes what `locate_clip` finds (recorded in result.json provenance).
+
+    Defaults are the paper's (Sec. IV-B): N_adj=2, N_key=4, mu_vel=30 %, one feedback round."""
+
+    method: str = "egoloc"                 # "egoloc" | "egoloc-2d" | "tpivot" | "greedy"
+    vlm: str | None = None                 # backend spec; None = egoloc.vlm.default_vlm_spec()
+    n_adj: int = 2                         # grid is n_adj x n_adj (2..4)
+    n_key: int = 4                         # keyframes per sampling round
+    mu_vel: float = 0.3                    # speed discriminator: slowest fraction of the clip
+    feedback: bool = True                  # closed-loop feedback on/off (--no-feedback)
+    vlm_discriminator: bool = True
+    speed_discriminator: bool = True
+    feedback_rounds: int = 1               # re-localizations allowed per event
+    skip_contact_valley: bool = True       # separation keyframes start after the contact's slow valley
+    trials: int = 1
+    seed: int = 0
+    tpivot_iterations: int = 4
+    greedy_max_tiles: int = 36             # Greedy VLM: the whole clip, subsampled to this many tiles
+    tile_width: int | None = None          # px per tile (None: the frame's width, within API bounds)
+    hands: str = "auto"
+    mode: str | None = None                # None: "3d" when depth+intrinsics, else "2d"; egoloc-2d: "2d"
+    save_artifacts: bool = True
+
+    def validate(self) -> None:
+        from ..errors import InputError
+
+        if self.method not in METHODS:
+            raise InputError(f"--method must be one of {', '.join(METHODS)} (got {self.method!r})")
+        if not 2 <= int(self.n_adj) <= 4:
+            raise InputError(f"--grid (N_adj) must be 2, 3 or 4 (got {self.n_adj})")
+        if int(self.n_key) < 1:
+            raise InputError(f"N_key must be at least 1 (got {self.n_key})")
+        if not 0 < float(self.mu_vel) <= 1:
+            raise InputError(f"mu_vel must be in (0, 1] (got {self.mu_vel})")
+        if int(self.trials) < 1:
+            raise InputError(f"--trials must be at least 1 (got {self.trials})")
+        if int(self.feedback_rounds) < 0:
+            raise InputError(f"feedback_rounds must be >= 0 (got {self.feedback_rounds})")
+        if int(self.tpivot_iterations) < 1:
+            raise InputError(f"tpivot_iterations must be >= 1 (got {self.tpivot_iterations})")
+        if int(self.greedy_max_tiles) < 2:
+            raise InputError(f"greedy_max_tiles must be >= 2 (got {self.greedy_max_tiles})")
+        if self.mode not in (None, "3d", "2d"):
+            raise InputError(f"--mode must be 3d or 2d (got {self.mode!r})")
+        if self.tile_width is not None and int(self.tile_width) < 16:
+            raise InputError(f"tile width must be at least 16 px (got {self.tile_width})")
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+@dataclass
+class Round:
+    """One localizer call and what followed it (one row of result.json trials[].rounds)."""
+
+    event: str
+    round: int
+    grid_frames: list[int]
+    strategy: dict[str, Any] = field(default_factory=dict)   # keyframes/anchor (egoloc), window (tpivot) ...
+    grid_image: str | None = None          # path relative to the output folder
+    answer_ok: bool = False
+    answer_tile: int | None = None         # 1-based; None when none/failed
+    answer_frame: int | None = None
+    answer_none: bool = False              # the model said no tile fits (-1)
+    raw: str | None = None
+    error: str | None = None
+    cached: bool = False
+    estimate: int | None = None            # the frame this round proposes
+    estimate_source: str = "answer"        # "answer" | "anchor: none" | "anchor: error" | ...
+    vlm_verdict: bool | None = None        # discriminator: True = the state after the event is visible
+    vlm_raw: str | None = None
+    speed: float | None = None
+    speed_verdict: bool | None = None      # within the slowest mu_vel of the clip
+    accepted: bool | None = None           # None: not checked (feedback off or last round)
+    outcome: str = ""
+    grid_contains_truth: bool | None = None   # filled AFTER localization, for reporting only
+    grid_distance_to_truth: int | None = None
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        strat = d.pop("strategy")
+        return {**{k: d[k] for k in ("event", "round")}, **strat, **{k: v for k, v in d.items() if k not in ("event", "round")}}
+
+
+@dataclass
+class EventResult:
+    """One event (contact or separation) of one trial."""
+
+    event: str
+    frame: int | None
+    rounds: list[Round]
+    status: str = "ok"                     # "ok" | "empty" (nothing to search) | "error" (every call failed)
+    note: str | None = None
+
+
+@dataclass
+class TrialResult:
+    trial: int
+    seed: int
+    contact: EventResult
+    separation: EventResult
+
+    @property
+    def rounds(self) -> list[Round]:
+        return self.contact.rounds + self.separation.rounds
+
+    def to_dict(self) -> dict:
+        return {"trial": self.trial, "seed": self.seed,
+                "contact_frame": self.contact.frame, "separation_frame": self.separation.frame,
+                "contact_status": self.contact.status, "separation_status": self.separation.status,
+                "notes": [n for n in (self.contact.note, self.separation.note) if n],
+                "rounds": [r.to_dict() for r in self.rounds]}
