@@ -594,14 +594,20 @@ def _run_ray(tasks: list[ClipTask], opts: BatchOptions, on_done) -> None:
             ray.shutdown()
 
 
-def comparable(result: dict) -> dict:
-    """A result without what legitimately differs between two runs of the same inputs (timings,
-    run ids, absolute paths), for checking that two executors produced the same answers."""
-    drop = {"timings", "run_id", "clip_path", "out_dir"}
+TIMING_KEYS = frozenset({"timings", "latency_s", "run_id"})
+CACHE_KEYS = frozenset({"vlm_stats", "cached", "cost_usd"})
+
+
+def comparable(result: dict, strict: bool = True) -> dict:
+    """A result without what legitimately differs between two runs of the same inputs, for
+    checking that two runs found the same thing. `strict`: drop only wall-clock timings (two
+    runs from empty caches must agree on everything else); otherwise also how each answer was
+    obtained (asked or replayed from the response cache, and so its cost)."""
+    drop = TIMING_KEYS if strict else TIMING_KEYS | CACHE_KEYS
 
     def strip(o):
         if isinstance(o, dict):
-            return {k: strip(v) for k, v in o.items() if k not in drop and not k.endswith("_s_wall")}
+            return {k: strip(v) for k, v in o.items() if k not in drop}
         if isinstance(o, list):
             return [strip(v) for v in o]
         return o

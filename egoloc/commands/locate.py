@@ -44,6 +44,8 @@ def register(sub) -> None:
     p.add_argument("--no-cache", action="store_true", help="do not read or write the VLM response cache")
     p.add_argument("--report", dest="report", action="store_true", default=True, help="write report.html (default)")
     p.add_argument("--no-report", dest="report", action="store_false")
+    p.add_argument("--no-artifacts", action="store_true",
+                   help="save only result.json (no grids, frame images, speed.png): smaller outputs for big batches")
     p.add_argument("--segment-mp4", action="store_true", help="also write the in-contact segment as segment.mp4")
     p.set_defaults(func=run)
 
@@ -58,7 +60,8 @@ def run(args: argparse.Namespace) -> int:
     cfg = LocateConfig(method=args.method, vlm=args.vlm, n_adj=args.grid, n_key=args.n_key, mu_vel=args.mu_vel,
                        feedback=not args.no_feedback, vlm_discriminator=not args.no_vlm_discriminator,
                        speed_discriminator=not args.no_speed_discriminator, feedback_rounds=args.feedback_rounds,
-                       trials=args.trials, seed=args.seed, hands=args.hands, mode=args.mode)
+                       trials=args.trials, seed=args.seed, hands=args.hands, mode=args.mode,
+                       save_artifacts=not args.no_artifacts)
     cfg.validate()
     if args.vlm and not args.vlm.lower().startswith("hf:"):  # a bad spec fails before any clip starts
         # (hf is left to the workers: building it loads the model)
