@@ -33,7 +33,7 @@ _REFUSAL = re.compile(
     r"|as\s+an\s+ai)\b", re.I)
 # an integer that is not part of a decimal, a word, or a range like 1-4
 _INT = re.compile(r"(?<![\w.\-])(-?\d{1,6})(?![\w]|\.\d|-\d)")
-_CUE = r"(?:\s*(?:is|would\s+be|will\s+be|should\s+be|was|=|:|-|#|no\.?|number)\s*)*[\s*_`\"'(\[#:]*"
+_CUE = r"(?:\s*(?:is|would\s+be|will\s+be|should\s+be|was|=|:|#|no\.?|number)\s*)*[\s*_`\"'(\[#:]*"
 _ANSWER_CUE = re.compile(r"\b(?:final\s+answer|answer|answered)\b" + _CUE + r"(-?\d{1,6})\b", re.I)
 _OTHER_CUE = re.compile(
     r"\b(?:number|choice|choose|chose|select|selected|pick|picked|tile|frame|image|picture|option)\b"
@@ -135,14 +135,22 @@ def _parse_tile(text: object, n: int) -> ParsedTile:
 _YES = {"yes", "y", "yeah", "yep", "true", "correct", "affirmative"}
 _NO = {"no", "n", "nope", "false", "incorrect", "negative"}
 _WORD = re.compile(r"[a-z]+")
-# phrases that state the contact state itself, negated forms first (checked in this order)
-_SEPARATED = re.compile(
-    r"\b(?:not\s+(?:in\s+(?:obvious\s+|clear\s+|any\s+)?contact|touching|holding|grasping|in\s+touch)"
-    r"|no\s+(?:obvious\s+|clear\s+|physical\s+)?contact|(?:are|is)\s+apart|separated|in\s+(?:obvious\s+|clear\s+)?separation"
-    r"|(?:has|have)\s+(?:released|let\s+go))\b", re.I)
-_CONTACT = re.compile(
-    r"\b(?:not\s+(?:separated|apart|in\s+(?:obvious\s+|clear\s+)?separation)|no\s+(?:obvious\s+|clear\s+|visible\s+)?(?:separation|gap)"
-    r"|in\s+(?:obvious\s+|clear\s+|direct\s+|physical\s+)?contact|touching|holding|grasping|gripping)\b", re.I)
+# phrases that state the contact state itself; negations are matched (and removed) first
+_M = r"(?:obvious|clear|any|direct|physical|visible)\s+"
+_NEG_CONTACT = re.compile(rf"\b(?:not\s+(?:in\s+(?:{_M})?contact|touching|holding|grasping|gripping|in\s+touch)"
+                          rf"|no\s+(?:{_M})?contact)\b", re.I)
+_NEG_SEPARATION = re.compile(rf"\b(?:not\s+(?:separated|apart|in\s+(?:{_M})?separation)|no\s+(?:{_M})?(?:separation|gap))\b", re.I)
+_SEPARATED = re.compile(rf"\b(?:separated|apart|in\s+(?:{_M})?separation|released|let\s+go)\b", re.I)
+_CONTACT = re.compile(rf"\b(?:in\s+(?:{_M})?contact|touching|holding|grasping|gripping)\b", re.I)
+
+
+def _stated_contact(s: str) -> bool | None:
+    """True/False when the text states contact / separation (and not both), else None."""
+    sep, con = bool(_NEG_CONTACT.search(s)), bool(_NEG_SEPARATION.search(s))
+    rest = _NEG_SEPARATION.sub(" ", _NEG_CONTACT.sub(" ", s))
+    sep |= bool(_SEPARATED.search(rest))
+    con |= bool(_CONTACT.search(rest))
+    return con if sep != con else None
 
 
 def _as_bool(v: object) -> bool | None:
@@ -187,6 +195,7 @@ def _parse_state(text: object, event: str) -> ParsedState:
         b = _as_bool(jv)
         if b is not None:
             return ParsedState(ok=True, value=b)
+    if "{" in s:
         for k, state in (("contact", True), ("in_contact", True), ("separated", False), ("separation", False)):
             m = re.search(r'"' + k + r'"\s*:\s*(true|false|"yes"|"no")', low)
             if m:
@@ -196,9 +205,9 @@ def _parse_state(text: object, event: str) -> ParsedState:
         return ParsedState(ok=True, value=_as_bool(m.group(1)))
     if _REFUSAL.search(s):
         return ParsedState(ok=False, error="the model declined to answer")
-    sep, con = bool(_SEPARATED.search(s)), bool(_CONTACT.search(_SEPARATED.sub(" ", s)))
-    if sep != con:
-        return _from_state(con, event)
+    stated = _stated_contact(s)
+    if stated is not None:
+        return _from_state(stated, event)
     yn = {w in _YES for w in words if w in _YES or w in _NO}
     if len(yn) == 1:
         return ParsedState(ok=True, value=yn.pop())
