@@ -1,0 +1,462 @@
+"""`egoloc evaluate`: several methods over a set of annotated clips, K trials each, scored with the
+paper's metrics (Section IV-C) and written as per_video.csv, metrics.json and metrics.md.
+
+Why it is built this way:
+
+- **Localization never sees the truth.** A job (`run_job`) runs `locate_clip` on one clip for one
+  method variant and returns only what the method found; scoring against annotation.json happens
+  afterwards, here, in the parent.
+- **One job = one (clip, variant), all K trials.** `locate_clip` with `trials=K` gives trial k the
+  VLM trial index k (which keys the response cache and the simulated observer's randomness) and
+  seed `seed + k`, so trials differ the way the paper's 5 repeated trials do, and the clip is
+  tracked once per variant. `run_job` is a top-level function of a picklable `EvalJob`, so an
+  executor (a process pool or Ray) can map it.
+- **Same backend and cache for every method.** Each job makes a fresh `VLMClient` for the same
+  `--vlm` spec over the same response cache, so per-method call counts are separate and a rerun
+  replays answers. A job's returned dict is also saved (`DIR/runs/<variant>/<clip>.json`, keyed by
+  its config hash) so an interrupted evaluation resumes where it stopped.
+- **A failed job is a failure, not a crash.** Its trials enter the metrics as missing estimates
+  (SR failure, MAE = clip length) and it is listed under `failures`.
+
+Per-trial VLM calls are counted from the trial's rounds (one localizer question per round, one
+discriminator question where the round asked it); seconds per video are the job's wall time
+divided by K (tracking amortised over the trials).
+"""
+from __future__ import annotations
+
+import csv
+import io
+import math
+import os
+import sys
+import time
+import traceback
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+from typing import Any, Callable, Iterable, Sequence
+
+from .. import __version__
+from ..cache import atomic_write_json, atomic_write_text, key_hash, read_json
+from ..clip import find_clips, load_annotation, load_clip
+from ..errors import InputError
+from . import metrics as M
+
+METHODS = ("egoloc", "egoloc-2d", "tpivot", "greedy")
+PRETTY = {"egoloc": "EgoLoc", "egoloc-2d": "EgoLoc-2D", "tpivot": "T-PIVOT", "greedy": "Greedy VLM"}
+CSV_FIELDS = ("clip", "method", "trial", "num_frames", "fps", "contact_est", "contact_gt", "contact_err",
+              "separation_est", "separation_gt", "separation_err", "SR@1", "SR@2", "SR@3", "MAE", "MoF", "IoU",
+              "vlm_calls", "seconds", "grids", "grid_recall", "status", "error")
+
+
+# ---- variants and jobs -----------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class Variant:
+    """One row of the table: a method and the LocateConfig fields that differ from the defaults."""
+
+    key: str                      # metrics.json key ("egoloc", or "egoloc (N_adj=3)" when ambiguous)
+    label: str                    # table label ("EgoLoc (N_adj=2)")
+    method: str
+    params: dict = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class EvalJob:
+    """Everything a worker needs to localize one clip with one variant (picklable)."""
+
+    clip_path: str
+    variant: str                  # Variant.key
+    cfg: dict                     # LocateConfig fields
+    run_file: str | None = None   # where the job's outcome is saved (resumption)
+    cache_dir: str | None = None  # EGOLOC_CACHE for workers in other processes
+
+
+def make_variants(methods: Sequence[str], grids: Sequence[int] = (2,), *, feedback: bool = True,
+                  vlm_discriminator: bool = True, speed_discriminator: bool = True, n_key: int | None = None,
+                  mu_vel: float | None = None, extra: dict | None = None) -> list[Variant]:
+    """The table's rows: each method at each N_adj (Greedy VLM has no N_adj: one row), ablation
+    switches applied to the EgoLoc variants (the baselines have no feedback or sampling)."""
+    if not methods:
+        raise InputError("--methods is empty")
+    for m in methods:
+        if m not in METHODS:
+            raise InputError(f"unknown method '{m}' (choose from {', '.join(METHODS)})")
+    if len(set(methods)) != len(methods):
+        raise InputError(f"--methods lists a method twice ({','.join(methods)})")
+    grids = list(grids) or [2]
+    for g in grids:
+        if not 2 <= int(g) <= 4:
+            raise InputError(f"--grid (N_adj) must be 2, 3 or 4 (got {g})")
+    ablation: dict[str, Any] = {}
+    notes: list[str] = []
+    if not feedback:
+        ablation["feedback"] = False
+        notes.append("no feedback")
+    if not vlm_discriminator:
+        ablation["vlm_discriminator"] = False
+        notes.append("no VLM discriminator")
+    if not speed_discriminator:
+        ablation["speed_discriminator"] = False
+        notes.append("no speed discriminator")
+    if n_key is not None:
+        ablation["n_key"] = int(n_key)
+        notes.append(f"N_key={n_key}")
+    if mu_vel is not None:
+        ablation["mu_vel"] = float(mu_vel)
+        notes.append(f"mu_vel={mu_vel:g}")
+    out: list[Variant] = []
+    for m in methods:
+        for g in (grids if m != "greedy" else grids[:1]):
+            params: dict[str, Any] = dict(extra or {})
+            if m != "greedy":
+                params["n_adj"] = int(g)
+            row_notes = [f"N_adj={g}"] if m != "greedy" else []
+            if m.startswith("egoloc"):
+                params.update(ablation)
+                row_notes += notes
+            key = m if len(grids) == 1 or m == "greedy" else f"{m} (N_adj={g})"
+            if m.startswith("egoloc") and notes:
+                key = f"{key} ({', '.join(notes)})"
+            label = PRETTY[m] + (f" ({', '.join(row_notes)})" if row_notes else "")
+            out.append(Variant(key, label, m, params))
+    return out
+
+
+def _locate_config(cfg: dict):
+    from ..localize import LocateConfig
+
+    return LocateConfig(**cfg)
+
+
+def run_job(job: EvalJob) -> dict:
+    """Localize one clip with one variant (all trials). Returns estimates, grids and costs only,
+    never scores: the truth is not read here. Errors are returned, not raised."""
+    if job.cache_dir:
+        os.environ["EGOLOC_CACHE"] = job.cache_dir
+    t0 = time.perf_counter()
+    out: dict[str, Any] = {"clip_path": job.clip_path, "variant": job.variant, "cfg": job.cfg,
+                           "config_hash": key_hash(job.cfg), "egoloc_version": __version__}
+    try:
+        from ..localize import locate_clip
+        from ..vlm import VLMClient, make_backend
+
+        cfg = _locate_config(job.cfg)
+        client = VLMClient(make_backend(cfg.vlm))
+        res = locate_clip(job.clip_path, None, cfg, client=client)
+        out.update(status=res.get("status", "ok"), error=None, simulated=bool(res.get("simulated", client.simulated)),
+                   vlm=client.describe(), vlm_calls=int(res.get("vlm_calls") or client.stats.questions),
+                   stats=client.stats.to_dict(), num_frames=res.get("num_frames"), fps=res.get("fps"),
+                   trials=[_trial_record(t) for t in res.get("trials") or []])
+        if not out["trials"]:  # a result without per-trial records: its final estimate is trial 0
+            out["trials"] = [{"contact_frame": res.get("contact_frame"), "separation_frame": res.get("separation_frame"),
+                              "calls": None, "grids": []}]
+    except InputError as e:
+        out.update(status="error", error=f"InputError: {e}", trials=[], vlm_calls=0)
+    except Exception as e:  # a bug upstream: recorded as a failure of this job
+        out.update(status="error", error=f"{type(e).__name__}: {e}", trials=[], vlm_calls=0,
+                   traceback=traceback.format_exc(limit=8))
+    out["seconds"] = time.perf_counter() - t0
+    if job.run_file and out["status"] != "error":
+        atomic_write_json(job.run_file, out)
+    return out
+
+
+def _trial_record(t: dict) -> dict:
+    """What scoring needs of one trial: the estimates, each grid shown (event + frames) and the
+    questions asked (a localizer question per round, a discriminator question where asked)."""
+    grids, calls = [], 0
+    for r in t.get("rounds") or []:
+        frames = r.get("grid_frames") or r.get("frames") or []
+        if frames:
+            grids.append({"event": r.get("event"), "frames": [int(f) for f in frames]})
+            calls += 1
+        if r.get("vlm_verdict") is not None or r.get("vlm_raw") is not None:
+            calls += 1
+    return {"contact_frame": _int_or_none(t.get("contact_frame")),
+            "separation_frame": _int_or_none(t.get("separation_frame")), "calls": calls, "grids": grids}
+
+
+def _int_or_none(v) -> int | None:
+    return None if v is None else int(v)
+
+
+# ---- scoring ---------------------------------------------------------------------------------
+
+@dataclass
+class ClipTruth:
+    path: str
+    name: str
+    num_frames: int
+    fps: float
+    contact: int
+    separation: int
+
+
+def load_truths(data: str | Path | Sequence[str | Path]) -> list[ClipTruth]:
+    """DATA = a folder of clips, a clip, a list file (one path per line, '#' comments, relative to
+    the list file), or several of them. Every clip needs annotation.json: evaluation needs truth."""
+    items = [data] if isinstance(data, (str, Path)) else list(data)
+    if not items:
+        raise InputError("no DATA given")
+    paths: list[Path] = []
+    for it in items:
+        p = Path(it)
+        if not p.exists():
+            raise InputError(f"{p}: no such file or directory")
+        if p.is_file() and p.suffix.lower() in (".txt", ".lst", ".list"):
+            for i, line in enumerate(p.read_text(encoding="utf-8").splitlines(), start=1):
+                line = line.split("#")[0].strip()
+                if not line:
+                    continue
+                q = Path(line) if Path(line).is_absolute() else p.parent / line
+                if not q.exists():
+                    raise InputError(f"{p}:{i}: {q}: no such clip")
+                paths.append(q)
+        else:
+            paths.extend(find_clips([p]))
+    if not paths:
+        raise InputError(f"{items[0]}: no clips")
+    out, seen = [], set()
+    for p in paths:
+        if p.resolve() in seen:
+            continue
+        seen.add(p.resolve())
+        clip = load_clip(p)
+        ann = load_annotation(clip)
+        if ann is None:
+            where = p / "annotation.json" if p.is_dir() else p.with_name(p.stem + ".annotation.json")
+            raise InputError(f"{p}: no ground truth ({where} is missing); evaluation needs annotated clips")
+        out.append(ClipTruth(str(p), clip.name, clip.num_frames, float(clip.fps),
+                             ann.contact_frame, ann.separation_frame))
+    names = [t.name for t in out]
+    dup = next((n for n in names if names.count(n) > 1), None)
+    if dup:
+        raise InputError(f"two clips are both named '{dup}' (clip names must be unique within DATA)")
+    return out
+
+
+def score_trial(truth: ClipTruth, trial: dict | None, gammas: Sequence[int] = M.GAMMAS,
+                recall_gamma: int = 3) -> dict:
+    """One CSV row's numbers: the paper's metrics plus grid recall for one (clip, trial)."""
+    c = trial.get("contact_frame") if trial else None
+    s = trial.get("separation_frame") if trial else None
+    sc = M.score_video(c, s, truth.contact, truth.separation, truth.num_frames, truth.fps, gammas)
+    grids = (trial or {}).get("grids") or []
+    truth_of = {"contact": truth.contact, "separation": truth.separation}
+    hits = {g: sum(M.grid_hit(gr["frames"], truth_of[gr["event"]], g) for gr in grids if gr.get("event") in truth_of)
+            for g in gammas}
+    n = sum(1 for gr in grids if gr.get("event") in truth_of)
+    row = sc.flat()
+    row.update(contact_est=c, separation_est=s, contact_err=sc.err_contact, separation_err=sc.err_separation,
+               grids=n, grid_hits={g: hits[g] for g in gammas}, recall_gamma=recall_gamma)
+    return row
+
+
+def _pooled_recall(rows: list[dict], gamma: int) -> float:
+    """Grid recall of a trial: the fraction of all grids shown (over all videos and both events)
+    that contained a frame within gamma of the truth; NaN when no grid was shown."""
+    n = sum(r["grids"] for r in rows)
+    return sum(r["grid_hits"].get(gamma, 0) for r in rows) / n if n else float("nan")
+
+
+# ---- the evaluation --------------------------------------------------------------------------
+
+@dataclass
+class EvalOptions:
+    methods: Sequence[str] = ("egoloc", "tpivot", "greedy", "egoloc-2d")
+    vlm: str | None = None
+    trials: int = 5
+    seed: int = 0
+    grids: Sequence[int] = (2,)
+    feedback: bool = True
+    vlm_discriminator: bool = True
+    speed_discriminator: bool = True
+    n_key: int | None = None
+    mu_vel: float | None = None
+    recall_gamma: int = 3
+    resume: bool = True
+    jobs: int = 1
+    extra: dict = field(default_factory=dict)    # other LocateConfig fields (e.g. tpivot_iterations)
+
+
+def evaluate(data: str | Path | Sequence[str | Path], out: str | Path, methods: Sequence[str] | None = None,
+             vlm: str | None = None, trials: int | None = None, *, options: EvalOptions | None = None,
+             progress: Callable[[str], None] | None = None,
+             mapper: Callable[[Callable[[EvalJob], dict], list[EvalJob]], Iterable[dict]] | None = None) -> dict:
+    """Evaluate methods on annotated clips; writes OUT/per_video.csv, OUT/metrics.json, OUT/metrics.md
+    and returns the metrics.json dict. `mapper(fn, jobs)` may run the jobs elsewhere (default: in order)."""
+    opt = replace(options or EvalOptions(), **{k: v for k, v in
+                                               (("methods", methods), ("vlm", vlm), ("trials", trials)) if v is not None})
+    if int(opt.trials) < 1:
+        raise InputError(f"--trials must be at least 1 (got {opt.trials})")
+    if opt.recall_gamma < 0:
+        raise InputError(f"--recall-gamma must be >= 0 (got {opt.recall_gamma})")
+    say = progress or (lambda msg: print(msg, file=sys.stderr, flush=True))
+    spec = opt.vlm
+    if spec is None:
+        from ..vlm import default_vlm_spec
+        spec = default_vlm_spec()
+    variants = make_variants(opt.methods, opt.grids, feedback=opt.feedback, vlm_discriminator=opt.vlm_discriminator,
+                             speed_discriminator=opt.speed_discriminator, n_key=opt.n_key, mu_vel=opt.mu_vel,
+                             extra=opt.extra)
+    # Fail on a bad spec or config before any work: the backend and every LocateConfig are built once here.
+    from ..vlm import make_backend
+    backend = make_backend(spec)
+    for v in variants:
+        cfg = _locate_config(_cfg_dict(v, spec, opt))
+        if hasattr(cfg, "validate"):
+            cfg.validate()
+    truths = load_truths(data)
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    jobs, cached = [], {}
+    for t in truths:
+        for v in variants:
+            cfg = _cfg_dict(v, spec, opt)
+            run_file = out / "runs" / _slug(v.key) / f"{t.name}.json"
+            if opt.resume and run_file.exists():
+                try:
+                    prev = read_json(run_file)
+                    if prev.get("config_hash") == key_hash(cfg) and prev.get("clip_path") == t.path:
+                        cached[(t.name, v.key)] = prev
+                        continue
+                except (OSError, ValueError):
+                    pass
+            jobs.append(EvalJob(t.path, v.key, cfg, str(run_file), os.environ.get("EGOLOC_CACHE")))
+    say(f"evaluate: {len(truths)} clips x {len(variants)} methods x {opt.trials} trials, vlm {spec}"
+        f"{' (SIMULATED observer)' if backend.simulated else ''}; {len(jobs)} jobs to run, {len(cached)} resumed")
+    by_path = {t.path: t for t in truths}
+    outcomes: dict[tuple[str, str], dict] = dict(cached)
+    mapper = mapper or (lambda fn, js: (fn(j) for j in js))
+    for i, res in enumerate(mapper(run_job, jobs), start=1):
+        t = by_path[res["clip_path"]]
+        outcomes[(t.name, res["variant"])] = res
+        tr0 = (res.get("trials") or [{}])[0]
+        msg = res["error"] if res.get("error") else (
+            f"c={tr0.get('contact_frame')} (gt {t.contact}) s={tr0.get('separation_frame')} (gt {t.separation}), "
+            f"{res.get('vlm_calls')} calls")
+        say(f"[{i}/{len(jobs)}] {t.name} {res['variant']}: {msg} ({res.get('seconds', 0):.1f}s)")
+    report = _aggregate(truths, variants, outcomes, opt, spec, backend)
+    _write(out, report, truths, variants, outcomes, opt)
+    return report["metrics"]
+
+
+def _cfg_dict(v: Variant, spec: str, opt: EvalOptions) -> dict:
+    return {"method": v.method, "vlm": spec, "trials": int(opt.trials), "seed": int(opt.seed),
+            "save_artifacts": False, **v.params}
+
+
+def _slug(s: str) -> str:
+    return "".join(ch if ch.isalnum() or ch in "-_." else "_" for ch in s).strip("_")
+
+
+def _aggregate(truths, variants, outcomes, opt: EvalOptions, spec: str, backend) -> dict:
+    K = int(opt.trials)
+    rows: list[dict] = []
+    methods: dict[str, dict] = {}
+    failures: list[dict] = []
+    simulated = bool(backend.simulated)
+    for v in variants:
+        per_trial_rows: list[list[dict]] = [[] for _ in range(K)]
+        calls, secs = [[] for _ in range(K)], []
+        for t in truths:
+            res = outcomes.get((t.name, v.key)) or {"status": "error", "error": "not run", "trials": []}
+            simulated = simulated or bool(res.get("simulated"))
+            if res.get("error"):
+                failures.append({"clip": t.name, "method": v.key, "error": res["error"]})
+            trs = res.get("trials") or []
+            n_calls = res.get("vlm_calls") or 0
+            secs.append(float(res.get("seconds") or 0.0) / K)
+            for k in range(K):
+                tr = trs[k] if k < len(trs) else None
+                row = score_trial(t, tr, recall_gamma=opt.recall_gamma)
+                c = tr.get("calls") if tr else 0
+                if tr is not None and c is None:
+                    c = n_calls / max(1, len(trs))
+                row.update(clip=t.name, method=v.key, trial=k, num_frames=t.num_frames, fps=t.fps,
+                           contact_gt=t.contact, separation_gt=t.separation, vlm_calls=c,
+                           seconds=float(res.get("seconds") or 0.0) / K,
+                           status=(res.get("status") or "ok") if tr is not None else
+                           ("error" if res.get("error") else "missing"), error=res.get("error"))
+                per_trial_rows[k].append(row)
+                calls[k].append(float(c or 0))
+                rows.append(row)
+        trial_means = []
+        for k in range(K):
+            keys = [key for key in per_trial_rows[k][0] if key.startswith(("SR", "MAE", "MoF", "IoU", "missing"))]
+            m = M.mean_over_videos([{key: r[key] for key in keys} for r in per_trial_rows[k]])
+            m["vlm_calls_per_video"] = float(sum(calls[k]) / len(calls[k]))
+            for g in M.GAMMAS:
+                m[f"grid_recall@{g}"] = _pooled_recall(per_trial_rows[k], g)
+            m["grid_recall"] = _pooled_recall(per_trial_rows[k], opt.recall_gamma)
+            m["grids_per_video"] = sum(r["grids"] for r in per_trial_rows[k]) / len(per_trial_rows[k])
+            trial_means.append(m)
+        agg = {k: ms.to_dict() for k, ms in M.mean_std_over_trials(trial_means).items()}
+        spv = sum(secs) / len(secs)
+        agg["seconds_per_video"] = {"mean": spv, "std": None}   # one timing per job (all K trials)
+        agg.update(label=v.label, method=v.method, params=v.params,
+                   failures=sum(1 for f in failures if f["method"] == v.key),
+                   per_trial=[{k: trial_means[i][k] for k in ("SR@1", "SR@2", "SR@3", "MAE", "MoF", "IoU")}
+                              for i in range(K)])
+        methods[v.key] = agg
+    metrics = {"videos": len(truths), "trials": K, "vlm": spec, "simulated": simulated,
+               "gammas": list(M.GAMMAS), "recall_gamma": opt.recall_gamma, "seed": opt.seed,
+               "methods": methods, "failures": failures,
+               "definitions": {
+                   "SR@g": "both contact and separation estimates per video; success if |est-gt| <= g frames; "
+                           "missing = failure",
+                   "MAE": "frames, mean of |est-gt| over both estimates; a missing estimate counts num_frames",
+                   "MoF": "fraction of frames with the right stage: pre f<Tc, in Tc<=f<Ts, post f>=Ts",
+                   "IoU": "IoU of the in-contact frame sets [Tc, Ts)",
+                   "grid_recall": "fraction of grids shown (all videos, both events) containing a frame within "
+                                  "recall_gamma of the event's truth",
+                   "aggregation": "per video -> mean over videos per trial -> mean and population std over trials"},
+               "provenance": {"egoloc_version": __version__, "backend": getattr(backend, "name", spec),
+                              "model": getattr(backend, "model", "")}}
+    return {"metrics": metrics, "rows": rows}
+
+
+def _fmt(ms: dict | None, digits: int = 3) -> str:
+    if not ms or ms.get("mean") is None or (isinstance(ms["mean"], float) and math.isnan(ms["mean"])):
+        return "n/a"
+    return f"{ms['mean']:.{digits}f}±{ms['std']:.{digits}f}"
+
+
+def metrics_markdown(metrics: dict, title: str | None = None) -> str:
+    """A table shaped like the paper's Table I, plus calls, grid recall and seconds per video."""
+    sim = metrics.get("simulated")
+    head = title or "EgoLoc evaluation"
+    lines = [f"## {head}" + (" — SIMULATED observer" if sim else ""), ""]
+    lines.append(f"{metrics['videos']} videos, {metrics['trials']} trials, VLM `{metrics['vlm']}`"
+                 + (" (**SIMULATED observer**: answers come from the annotation, not a model)" if sim else "")
+                 + f". Mean±std over trials; grid recall at γ={metrics['recall_gamma']}.")
+    lines.append("")
+    g = metrics["recall_gamma"]
+    lines.append(f"| Approach | SR(γ=1) ↑ | SR(γ=2) ↑ | SR(γ=3) ↑ | MAE ↓ | MoF ↑ | IoU ↑ | VLM calls/video | "
+                 f"Grid recall (γ={g}) | s/video |")
+    lines.append("|---|---|---|---|---|---|---|---|---|---|")
+    for key, m in metrics["methods"].items():
+        lines.append("| " + " | ".join([
+            m.get("label", key), _fmt(m.get("SR@1")), _fmt(m.get("SR@2")), _fmt(m.get("SR@3")),
+            _fmt(m.get("MAE"), 2), _fmt(m.get("MoF")), _fmt(m.get("IoU")), _fmt(m.get("vlm_calls_per_video"), 1),
+            _fmt(m.get("grid_recall")), f"{m['seconds_per_video']['mean']:.2f}"]) + " |")
+    if metrics.get("failures"):
+        lines += ["", f"{len(metrics['failures'])} failed job(s): "
+                  + "; ".join(f"{f['clip']} {f['method']}: {f['error']}" for f in metrics["failures"][:5])]
+    return "\n".join(lines) + "\n"
+
+
+def _write(out: Path, report: dict, truths, variants, outcomes, opt) -> None:
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=list(CSV_FIELDS), extrasaction="ignore", lineterminator="\n")
+    w.writeheader()
+    for r in report["rows"]:
+        row = dict(r)
+        row["grid_recall"] = (r["grid_hits"].get(opt.recall_gamma, 0) / r["grids"]) if r["grids"] else ""
+        for k in ("MAE", "MoF", "IoU", "seconds", "grid_recall"):
+            if isinstance(row.get(k), float):
+                row[k] = f"{row[k]:.4f}"
+        w.writerow({k: ("" if row.get(k) is None else row.get(k)) for k in CSV_FIELDS})
+    atomic_write_text(out / "per_video.csv", buf.getvalue())
+    atomic_write_json(out / "metrics.json", report["metrics"])
+    atomic_write_text(out / "metrics.md", metrics_markdown(report["metrics"]))
