@@ -25,6 +25,7 @@ def register(sub) -> None:
     p.add_argument("--no-speed-discriminator", action="store_true", help="feedback without the speed discriminator")
     p.add_argument("--tpivot-iterations", type=int, default=None, help="T-PIVOT iterations (default 4)")
     p.add_argument("--recall-gamma", type=int, default=3, help="tolerance for grid recall (default 3 frames)")
+    p.add_argument("--jobs", type=int, default=1, metavar="N", help="worker processes (default 1: in order)")
     p.add_argument("--no-resume", action="store_true", help="recompute jobs already saved under DIR/runs")
     p.set_defaults(func=run)
 
@@ -46,6 +47,8 @@ def run(args: argparse.Namespace) -> int:
     from ..evaluate.run import EvalOptions, evaluate, metrics_markdown
 
     methods = [m.strip() for m in args.methods.split(",") if m.strip()]
+    if args.jobs < 1:
+        raise InputError(f"--jobs must be at least 1 (got {args.jobs})")
     if args.trials < 1:
         raise InputError(f"--trials must be at least 1 (got {args.trials})")
     extra = {}
@@ -54,7 +57,8 @@ def run(args: argparse.Namespace) -> int:
     opt = EvalOptions(methods=methods, vlm=args.vlm, trials=args.trials, seed=args.seed, grids=_grids(args.grid),
                       feedback=not args.no_feedback, vlm_discriminator=not args.no_vlm_discriminator,
                       speed_discriminator=not args.no_speed_discriminator, n_key=args.n_key, mu_vel=args.mu_vel,
-                      recall_gamma=args.recall_gamma, resume=not args.no_resume, extra=extra)
+                      recall_gamma=args.recall_gamma, resume=not args.no_resume, jobs=args.jobs,
+                      extra=extra)
     metrics = evaluate(args.data if len(args.data) > 1 else args.data[0], args.out, options=opt)
     sys.stdout.write(metrics_markdown(metrics))
     print(f"wrote {args.out}/metrics.json, metrics.md, per_video.csv", file=sys.stderr)

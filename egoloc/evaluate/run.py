@@ -327,7 +327,8 @@ def evaluate(data: str | Path | Sequence[str | Path], out: str | Path, methods: 
         f"{' (SIMULATED observer)' if backend.simulated else ''}; {len(jobs)} jobs to run, {len(cached)} resumed")
     by_path = {t.path: t for t in truths}
     outcomes: dict[tuple[str, str], dict] = dict(cached)
-    mapper = mapper or (lambda fn, js: (fn(j) for j in js))
+    if mapper is None:
+        mapper = pool_mapper(int(opt.jobs)) if int(opt.jobs) > 1 else (lambda fn, js: (fn(j) for j in js))
     for i, res in enumerate(mapper(run_job, jobs), start=1):
         t = by_path[res["clip_path"]]
         outcomes[(t.name, res["variant"])] = res
@@ -339,6 +340,22 @@ def evaluate(data: str | Path | Sequence[str | Path], out: str | Path, methods: 
     report = _aggregate(truths, variants, outcomes, opt, spec, backend)
     _write(out, report, truths, variants, outcomes, opt)
     return report["metrics"]
+
+
+def pool_mapper(workers: int) -> Callable[[Callable[[EvalJob], dict], list[EvalJob]], Iterable[dict]]:
+    """Run jobs in `workers` spawned processes, yielding outcomes as they finish (the order of
+    the table does not depend on it). Spawned, not forked: the VLM and Open3D keep threads."""
+    def mapper(fn, jobs):
+        if not jobs:
+            return
+        import multiprocessing as mp
+        from concurrent.futures import ProcessPoolExecutor, as_completed
+
+        with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as ex:
+            futs = [ex.submit(fn, j) for j in jobs]
+            for f in as_completed(futs):
+                yield f.result()
+    return mapper
 
 
 def _cfg_dict(v: Variant, spec: str, opt: EvalOptions) -> dict:
