@@ -21,7 +21,7 @@ from __future__ import annotations
 import csv
 import io
 import os
-import shutil
+import socket
 import sys
 import threading
 import time
@@ -299,7 +299,8 @@ def run_clip(task: ClipTask) -> ClipOutcome:
         return _fail(task, chash, f"internal error: {msg}", time.perf_counter() - t0)
     secs = time.perf_counter() - t0
     stamp = {"config_hash": chash, "run_id": task.run_id, "state": "done", "seconds": round(secs, 3),
-             "clip_path": task.clip_path, "egoloc_version": __version__, "vlm_stats": stats}
+             "clip_path": task.clip_path, "egoloc_version": __version__, "vlm_stats": stats,
+             "worker": {"host": socket.gethostname(), "pid": os.getpid()}}
     atomic_write_json(out / RUN, stamp)
     return _outcome_from_result(task.name, result, "computed", stamp)
 
