@@ -323,26 +323,59 @@ def _fail(task: ClipTask, chash: str, message: str, secs: float) -> ClipOutcome:
     return o
 
 
+class StageProgress:
+    """Per-stage progress of one clip on stderr ("clip: track 40/92"), at most one line a second
+    per stage, so a 10,000-frame clip shows it is alive without flooding a log."""
+
+    def __init__(self, name: str, quiet: bool, stream=None, every_s: float = 1.0):
+        self.name, self.quiet, self.every_s = name, quiet, every_s
+        self.stream = stream or sys.stderr
+        self._last: dict[str, float] = {}
+
+    def stage(self, msg: str) -> None:
+        if not self.quiet:
+            print(f"  {self.name}: {msg}", file=self.stream, flush=True)
+
+    def __call__(self, stage: str, i: int, n: int) -> None:
+        now = time.perf_counter()
+        if self.quiet or (i < n and now - self._last.get(stage, 0.0) < self.every_s):
+            return
+        self._last[stage] = now
+        print(f"  {self.name}: {stage} {i}/{n}", file=self.stream, flush=True)
+
+
 def _locate(task: ClipTask, out: Path) -> tuple[dict, dict]:
     from .clip import load_clip
-    from .localize import locate_clip
+    from .localize import locate_clip, resolve_mode
+    from .motion import compute_track
     from .vlm import VLMClient
 
+    prog = StageProgress(task.name, task.quiet)
     clip = load_clip(task.clip_path, depth_dir=task.depth_dir, intrinsics=task.intrinsics)
     spec = vlm_spec_of(task.cfg)
     cfg = task.cfg if getattr(task.cfg, "vlm", None) else replace(task.cfg, vlm=spec)
+    cfg.validate()
+    mode = resolve_mode(clip, cfg)
+    # the motion stage here (rather than inside locate_clip) only to show its progress;
+    # tests/test_batch.py checks that the result is the same either way
+    prog.stage(f"track ({mode}, {clip.num_frames} frames, {clip.width}x{clip.height})")
+    track = compute_track(clip, hands=cfg.hands, mode=mode, progress=prog)
+    prog.stage(f"localize ({cfg.method}, {spec})")
     client = VLMClient(_backend(spec, task.base_url), use_cache=task.use_cache,
                        rate_limiter=_limiter(task.rate_per_s))
-    result = locate_clip(clip, out, cfg, client=client)
+    result = locate_clip(clip, out, cfg, client=client, track=track)
     stats = client.stats.to_dict() if hasattr(client, "stats") else {}
-    if task.report:
-        from .report.html import write_clip_report
-
-        write_clip_report(result, out)
+    shown = result
     if task.segment_mp4:
         from .report.segment import write_segment_mp4
 
-        write_segment_mp4(clip, result.get("contact_frame"), result.get("separation_frame"), out / "segment.mp4")
+        seg = write_segment_mp4(clip, result.get("contact_frame"), result.get("separation_frame"), out / "segment.mp4")
+        if seg is not None:
+            shown = {**result, "segment_mp4": seg.name}
+    if task.report:
+        from .report.html import write_clip_report
+
+        write_clip_report(shown, out)
     return result, stats
 
 

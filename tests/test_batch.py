@@ -201,3 +201,16 @@ def test_killed_batch_resumes_without_recomputing(hundred, tmp_path, monkeypatch
     rows = read_summary(out / SUMMARY)
     assert [r["clip"] for r in rows] == names and all(r["status"] == "ok" for r in rows)
     assert sum(r["action"] == "skipped" for r in rows) == len(before)
+
+
+def test_batch_result_equals_locate_clip_alone(tmp_path, monkeypatch):
+    """The batch runs the motion stage itself (to show its progress): the result must be what
+    locate_clip finds on its own."""
+    from egoloc.localize import locate_clip
+
+    clip = tiny_clip(tmp_path / "c", 11)
+    cfg = LocateConfig(vlm=SIM, trials=2)
+    run_batch([str(clip)], tmp_path / "a", cfg, BatchOptions(quiet=True, report=False))
+    monkeypatch.setenv("EGOLOC_CACHE", str(tmp_path / "other-cache"))
+    alone = locate_clip(clip, tmp_path / "b", cfg)
+    assert comparable(read_json(tmp_path / "a" / RESULT)) == comparable(alone)
