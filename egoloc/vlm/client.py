@@ -16,7 +16,7 @@ from .base import Backend, ClipContext, VLMReply, VLMRequest
 from .cache import CacheEntry, ResponseCache, request_key
 from .parse import ParsedState, ParsedTile, parse_state, parse_tile
 from .prompts import PROMPT_HASH, build_prompt, reask_prompt
-from .retry import RateLimiter, RetryPolicy, call_with_retry
+from .retry import RateLimiter, RetryPolicy, call_with_retry, policy_from_env
 
 EVENTS = ("contact", "separation")
 
@@ -43,14 +43,16 @@ class StateAnswer:
 
 class VLMClient:
     def __init__(self, backend: Backend, cache_dir: str | Path | None = None, use_cache: bool = True,
-                 max_retries: int = 4, backoff_s: float = 1.0, max_backoff_s: float = 30.0,
+                 max_retries: int | None = None, backoff_s: float | None = None,
+                 max_backoff_s: float | None = None,
                  rate_limiter: RateLimiter | None = None, *, sleep: Callable[[float], None] = time.sleep,
                  seed: int | None = None):
+        """Retry settings left as None come from EGOLOC_VLM_RETRIES (4), EGOLOC_VLM_BACKOFF (1 s)
+        and EGOLOC_VLM_MAX_BACKOFF (30 s), so a whole `egoloc locate/evaluate` run can be tuned."""
         self.backend = backend
         self.cache = ResponseCache(cache_dir)
         self.use_cache = use_cache
-        self.policy = RetryPolicy(max_retries=max(0, int(max_retries)), backoff_s=backoff_s,
-                                  max_backoff_s=max_backoff_s)
+        self.policy = policy_from_env(max_retries, backoff_s, max_backoff_s)
         self.rate_limiter = rate_limiter
         self._sleep = sleep
         self._rng = random.Random(seed)

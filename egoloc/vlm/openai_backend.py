@@ -64,6 +64,11 @@ class OpenAIBackend(Backend):
         env = dict(os.environ) if env is None else env
         self.model = model
         self.base_url = base_url or env.get("OPENAI_BASE_URL") or None
+        if timeout is None and env.get("EGOLOC_VLM_TIMEOUT"):     # per-request seconds for whole runs
+            try:
+                timeout = float(env["EGOLOC_VLM_TIMEOUT"])
+            except ValueError:
+                raise InputError(f"EGOLOC_VLM_TIMEOUT={env['EGOLOC_VLM_TIMEOUT']!r}: not a number") from None
         self.timeout = float(timeout) if timeout is not None else 60.0
         self.temperature = 0.0 if temperature is None else float(temperature)
         self.top_p = None if top_p is None else float(top_p)

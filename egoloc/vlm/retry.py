@@ -31,6 +31,37 @@ class RetryPolicy:
         return max(0.0, min(self.max_backoff_s, d))
 
 
+def env_number(name: str, default: float, *, minimum: float = 0.0, integer: bool = False) -> float:
+    """A non-negative number from the environment variable `name`, else `default`; a bad value
+    is an InputError naming the variable."""
+    import math
+    import os
+
+    from ..errors import InputError
+
+    raw = os.environ.get(name)
+    if raw is None or not raw.strip():
+        return default
+    try:
+        v = int(raw) if integer else float(raw)
+    except ValueError:
+        raise InputError(f"{name}={raw!r}: not a{'n integer' if integer else ' number'}") from None
+    if not math.isfinite(v) or v < minimum:
+        raise InputError(f"{name}={raw!r}: must be at least {minimum:g}")
+    return v
+
+
+def policy_from_env(max_retries: int | None = None, backoff_s: float | None = None,
+                    max_backoff_s: float | None = None) -> RetryPolicy:
+    """The retry policy, explicit arguments first, then EGOLOC_VLM_RETRIES / EGOLOC_VLM_BACKOFF /
+    EGOLOC_VLM_MAX_BACKOFF, then the defaults (4 retries, 1 s doubling, 30 s cap)."""
+    d = RetryPolicy()
+    r = env_number("EGOLOC_VLM_RETRIES", d.max_retries, integer=True) if max_retries is None else max_retries
+    b = env_number("EGOLOC_VLM_BACKOFF", d.backoff_s) if backoff_s is None else backoff_s
+    c = env_number("EGOLOC_VLM_MAX_BACKOFF", d.max_backoff_s) if max_backoff_s is None else max_backoff_s
+    return RetryPolicy(max_retries=max(0, int(r)), backoff_s=float(b), max_backoff_s=float(c))
+
+
 @dataclass
 class Outcome:
     value: object = None
