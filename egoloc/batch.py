@@ -344,6 +344,34 @@ class StageProgress:
         print(f"  {self.name}: {stage} {i}/{n}", file=self.stream, flush=True)
 
 
+class _MutedNativeStderr:
+    """In quiet mode, native libraries (MediaPipe's TFLite/absl) still write log lines straight
+    to file descriptor 2; point it at /dev/null while they run. Python errors still propagate as
+    exceptions and are reported after fd 2 is restored."""
+
+    def __init__(self, enabled: bool):
+        self.enabled = enabled
+        self._saved: int | None = None
+
+    def __enter__(self):
+        if self.enabled:
+            try:
+                sys.stderr.flush()
+                self._saved = os.dup(2)
+                devnull = os.open(os.devnull, os.O_WRONLY)
+                os.dup2(devnull, 2)
+                os.close(devnull)
+            except OSError:
+                self._saved = None
+        return self
+
+    def __exit__(self, *exc):
+        if self._saved is not None:
+            os.dup2(self._saved, 2)
+            os.close(self._saved)
+        return False
+
+
 def _locate(task: ClipTask, out: Path) -> tuple[dict, dict]:
     from .clip import load_clip
     from .localize import locate_clip, resolve_mode
@@ -359,7 +387,8 @@ def _locate(task: ClipTask, out: Path) -> tuple[dict, dict]:
     # the motion stage here (rather than inside locate_clip) only to show its progress;
     # tests/test_batch.py checks that the result is the same either way
     prog.stage(f"track ({mode}, {clip.num_frames} frames, {clip.width}x{clip.height})")
-    track = compute_track(clip, hands=cfg.hands, mode=mode, progress=prog)
+    with _MutedNativeStderr(task.quiet):
+        track = compute_track(clip, hands=cfg.hands, mode=mode, progress=prog)
     prog.stage(f"localize ({cfg.method}, {spec})")
     client = VLMClient(_backend(spec, task.base_url), use_cache=task.use_cache,
                        rate_limiter=_limiter(task.rate_per_s))
