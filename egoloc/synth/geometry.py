@@ -101,11 +101,12 @@ def _mesh(kind: str, size: tuple[float, float, float]) -> tuple[np.ndarray, np.n
         off = np.array([-w / 2, -d / 2, 0.0])
     elif kind == "cylinder":
         r, _, h = size
-        m = o3d.geometry.TriangleMesh.create_cylinder(radius=r, height=h, resolution=40, split=1)
+        m = o3d.geometry.TriangleMesh.create_cylinder(radius=r, height=h, resolution=40 if r > 0.02 else 16, split=1)
         off = np.array([0.0, 0.0, h / 2])
     elif kind == "ellipsoid":
         a, b, c = size
-        m = o3d.geometry.TriangleMesh.create_sphere(radius=1.0, resolution=24)
+        res = 24 if max(size) > 0.02 else 10  # finger joints are tiny: fewer triangles, faster BVH builds
+        m = o3d.geometry.TriangleMesh.create_sphere(radius=1.0, resolution=res)
         v = np.asarray(m.vertices) * np.array([a, b, c]) + np.array([0.0, 0.0, c])
         return v.astype(np.float64), np.asarray(m.triangles, dtype=np.int32)
     else:

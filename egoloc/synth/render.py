@@ -69,12 +69,16 @@ def _hash_noise(x: np.ndarray, y: np.ndarray, cell: float) -> np.ndarray:
 
 def _albedo(body: Body, p: np.ndarray) -> np.ndarray:
     base = np.asarray(body.color, dtype=np.float64)
-    if body.texture == "wood":
-        x, y = p[:, 0], p[:, 1]
-        ring = np.sin(2 * np.pi * (y * 18 + 0.9 * np.sin(x * 6.0 + 0.5) + 0.35 * np.sin(x * 23.0 + y * 3)))
-        fine = _hash_noise(x * 0.2, y, 0.0015)
-        g = 0.86 + 0.09 * ring + 0.05 * fine
-        return base[None] * g[:, None]
+    if body.texture == "wood":  # boards along x: fine warped grain, per-board tone, dark seams
+        x, y = p[:, 0].astype(np.float64), p[:, 1].astype(np.float64)
+        board = np.floor(y / 0.16)
+        tone = 0.92 + 0.12 * _hash_noise(board, board * 0.37, 1.0)
+        warp = 0.004 * np.sin(x * 9.0 + board * 1.7) + 0.002 * np.sin(x * 31.0 + board)
+        grain = np.sin(2 * np.pi * (y + warp) / 0.006 + 3 * np.sin(x * 2.3 + board))
+        fine = _hash_noise(x * 0.05, y, 0.0008)
+        seam = np.abs(y / 0.16 - np.round(y / 0.16)) * 0.16 < 0.0012
+        g = tone * (0.93 + 0.045 * grain + 0.03 * fine) * np.where(seam, 0.55, 1.0)
+        return (base[None] * g[:, None]).astype(np.float32)
     if body.texture == "speckle":
         g = 0.9 + 0.1 * _hash_noise(p[:, 0], p[:, 1], 0.003)
         return base[None] * g[:, None]
@@ -90,7 +94,10 @@ class Renderer:
     def __init__(self, scene, cam: Camera):
         self.scene = scene
         self.cam = cam
-        self.rays_cam = cam.rays_cam().reshape(-1, 3)
+        self.rays_cam = cam.rays_cam().reshape(-1, 3).astype(np.float32)
+        yy, xx = np.mgrid[0:cam.height, 0:cam.width]
+        r2 = ((xx - cam.cx) / cam.width) ** 2 + ((yy - cam.cy) / cam.height) ** 2
+        self.vignette = (1.0 - 0.5 * r2).astype(np.float32)[..., None]
 
     def render(self, t: float, rng: np.random.Generator) -> Frame:
         o3d = _o3d()
@@ -98,68 +105,65 @@ class Renderer:
         bodies = sc.bodies(t)
         rs = o3d.t.geometry.RaycastingScene()
         ids = [_add(rs, b) for b in bodies]
-        by_id = {i: b for i, b in zip(ids, bodies)}
         T = sc.world_from_cam(t)
-        d = self.rays_cam @ T[:3, :3].T
-        o = np.broadcast_to(T[:3, 3], d.shape)
-        rays = np.concatenate([o, d], axis=1).astype(np.float32)
-        hit = rs.cast_rays(o3d.core.Tensor(rays))
-        t_hit = hit["t_hit"].numpy().astype(np.float64)
+        d = self.rays_cam @ T[:3, :3].T.astype(np.float32)
+        o = np.broadcast_to(T[:3, 3].astype(np.float32), d.shape)
+        hit = rs.cast_rays(o3d.core.Tensor(np.concatenate([o, d], axis=1)))
+        t_hit = hit["t_hit"].numpy()
         gid = hit["geometry_ids"].numpy()
-        fn = hit["primitive_normals"].numpy().astype(np.float64)
+        fn = hit["primitive_normals"].numpy()
         ok = np.isfinite(t_hit) & (gid != rs.INVALID_ID)
         n_pix = len(t_hit)
-        p = o + d * np.where(ok, t_hit, 0.0)[:, None]
+        p = o + d * np.where(ok, t_hit, 0.0).astype(np.float32)[:, None]
 
-        normal = np.zeros((n_pix, 3))
-        albedo = np.full((n_pix, 3), 0.12)
-        spec = np.zeros(n_pix)
+        normal = np.zeros((n_pix, 3), np.float32)
+        albedo = np.full((n_pix, 3), 0.12, np.float32)
+        spec = np.zeros(n_pix, np.float32)
         hand = np.zeros(n_pix, bool)
-        for g in np.unique(gid[ok]):
-            b = by_id[int(g)]
+        present = np.bincount(gid[ok], minlength=len(ids)) if ok.any() else np.zeros(len(ids), int)
+        for g, b in zip(ids, bodies):
+            if not present[g]:
+                continue
             idx = np.nonzero(gid == g)[0]
             R = b.pose[:3, :3]
             if b.shape.kind == "box":
                 n = fn[idx]
             else:
-                q = apply(inv_rigid(b.pose), p[idx])
+                q = apply(inv_rigid(b.pose), p[idx].astype(np.float64))
                 n = b.shape.normals(q, fn[idx] @ R) @ R.T
             normal[idx] = n
             albedo[idx] = _albedo(b, p[idx])
-            spec[idx] = {"target": 0.25, "object": 0.2, "hand": 0.06, "arm": 0.03}.get(b.role, 0.02)
+            spec[idx] = {"target": 0.25, "object": 0.2, "hand": 0.06, "arm": 0.04}.get(b.role, 0.03)
             hand[idx] = b.role == "hand"
         # normals face the camera
         flip = np.einsum("ij,ij->i", normal, d) > 0
         normal[flip] *= -1
 
         # shading: Lambert + ambient + a little Blinn-Phong, with cast shadows
-        L = sc.lighting.direction
+        L = sc.lighting.direction.astype(np.float32)
         ndl = np.clip(normal @ L, 0, None)
-        lit = np.zeros(n_pix)
+        lit = np.zeros(n_pix, np.float32)
         cand = np.nonzero(ok & (ndl > 0))[0]
         if len(cand):
             sr = np.concatenate([p[cand] + normal[cand] * 1e-3, np.broadcast_to(L, (len(cand), 3))], axis=1)
-            occ = rs.test_occlusions(o3d.core.Tensor(sr.astype(np.float32)), tnear=1e-4).numpy()
-            lit[cand] = np.where(occ, 0.0, 1.0)
-        view = -d / np.linalg.norm(d, axis=1, keepdims=True)
-        hv = view + L
+            occ = rs.test_occlusions(o3d.core.Tensor(sr), tnear=1e-4).numpy()
+            lit[cand] = ~occ
+        hv = L[None] - d / np.linalg.norm(d, axis=1, keepdims=True)
         hv /= np.linalg.norm(hv, axis=1, keepdims=True)
         sp = spec * lit * np.clip(np.einsum("ij,ij->i", normal, hv), 0, None) ** 40
-        rgb = albedo * (sc.lighting.ambient[None] + sc.lighting.sun[None] * (ndl * lit)[:, None]) + sp[:, None]
+        shade = sc.lighting.ambient.astype(np.float32)[None] + sc.lighting.sun.astype(np.float32)[None] * (ndl * lit)[:, None]
+        rgb = albedo * shade + sp[:, None]
         rgb[~ok] = 0.1
 
         h, w = cam.height, cam.width
-        rgb = rgb.reshape(h, w, 3)
-        yy, xx = np.mgrid[0:h, 0:w]
-        vig = 1.0 - 0.25 * (((xx - cam.cx) / w) ** 2 + ((yy - cam.cy) / h) ** 2) * 2
-        rgb = rgb * vig[..., None]
-        rgb = rgb * 255.0 + rng.normal(0.0, 2.0, rgb.shape)
-        color = np.clip(np.round(rgb), 0, 255).astype(np.uint8)
+        rgb = rgb.reshape(h, w, 3) * self.vignette * np.float32(255.0)
+        rgb += rng.standard_normal(rgb.shape, dtype=np.float32) * np.float32(2.0)
+        color = np.clip(np.rint(rgb), 0, 255).astype(np.uint8)
 
         depth_true = np.where(ok, t_hit, np.inf).reshape(h, w)
         depth_mm = realsense_noise(depth_true, rng)
         mask = (hand.reshape(h, w) * 255).astype(np.uint8)
-        return Frame(color, depth_mm, depth_true, mask, p[hand])
+        return Frame(color, depth_mm, depth_true, mask, p[hand].astype(np.float64))
 
 
 def realsense_noise(z: np.ndarray, rng: np.random.Generator) -> np.ndarray:
@@ -171,17 +175,18 @@ def realsense_noise(z: np.ndarray, rng: np.random.Generator) -> np.ndarray:
 
     h, w = z.shape
     finite = np.isfinite(z)
-    zf = np.where(finite, z, MAX_DEPTH_M * 2)
+    zf = np.where(finite, z, MAX_DEPTH_M * 2).astype(np.float32)
     sigma = 0.0008 + 0.0025 * zf**2
-    small = rng.normal(0.0, 1.0, (max(2, h // 8), max(2, w // 8))).astype(np.float32)
+    small = rng.standard_normal((max(2, h // 8), max(2, w // 8)), dtype=np.float32)
     low = cv2.resize(small, (w, h), interpolation=cv2.INTER_LINEAR)
-    zn = zf + sigma * (0.8 * rng.normal(0.0, 1.0, (h, w)) + 0.6 * low)
+    zn = zf + sigma * (0.8 * rng.standard_normal((h, w), dtype=np.float32) + 0.6 * low)
     # holes at depth edges (stereo matching fails there), a little wider on larger images
     k = 3 if w < 400 else 5
     zmax = cv2.dilate(zf.astype(np.float32), np.ones((k, k), np.uint8))
     zmin = cv2.erode(zf.astype(np.float32), np.ones((k, k), np.uint8))
     edge = (zmax - zmin) > (0.015 + 0.02 * zf)
-    invalid = (edge & (rng.random((h, w)) < 0.75)) | (rng.random((h, w)) < 0.003)
+    u = rng.random((h, w), dtype=np.float32)
+    invalid = (edge & (u < 0.75)) | (u > 0.997)
     for _ in range(int(rng.integers(0, 4))):  # a few small blobs (specular / low texture)
         c = (int(rng.integers(0, w)), int(rng.integers(0, h)))
         ax = (int(rng.integers(1, 4) * w / 160), int(rng.integers(1, 3) * w / 160))
@@ -212,14 +217,21 @@ class TargetDistance:
         o3d = _o3d()
         self.rs = o3d.t.geometry.RaycastingScene()
         v, f = target_shape.mesh()
+        self.lo, self.hi = v.min(axis=0), v.max(axis=0)
         self.rs.add_triangles(o3d.core.Tensor(v.astype(np.float32)), o3d.core.Tensor(f.astype(np.uint32)))
 
     def __call__(self, scene, t: float) -> float:
         o3d = _o3d()
         pts = hand_points(scene.hand_bodies(t))
-        q = apply(inv_rigid(scene.target_pose(t)), pts).astype(np.float32)
-        sd = self.rs.compute_signed_distance(o3d.core.Tensor(q)).numpy()
-        return float(sd.min())
+        q = apply(inv_rigid(scene.target_pose(t)), pts)
+        # exact minimum, but only over the points that can attain it: the distance to the target's
+        # bounding box is a lower bound of the true distance
+        box = np.linalg.norm(np.maximum(np.maximum(self.lo - q, q - self.hi), 0.0), axis=1)
+        i0 = int(np.argmin(box))
+        ub = float(self.rs.compute_distance(o3d.core.Tensor(q[i0:i0 + 1].astype(np.float32))).numpy()[0])
+        cand = q[box <= ub + 1e-6].astype(np.float32)
+        sd = self.rs.compute_signed_distance(o3d.core.Tensor(cand)).numpy()
+        return float(min(sd.min(), ub))
 
 
 def contact_events(dist_m: np.ndarray, threshold_mm: float = CONTACT_MM) -> tuple[int | None, int | None]:

@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
 
-from .geometry import Body, Shape, apply, inv_rigid, rigid, rot_x, rot_z
+from .geometry import Body, Shape, apply, inv_rigid, rigid, rot_x, rot_y, rot_z
 
 CLUTTER_OBJECTS = {"low": 1, "medium": 3, "high": 6}  # objects on the desk, target included
 EGO_LEVELS = ("none", "mild", "strong")
@@ -162,8 +162,6 @@ class CameraPath:
         x /= np.linalg.norm(x)
         y = np.cross(f, x)
         R = np.stack([x, y, f], axis=1)  # OpenCV camera: x right, y down, z forward
-        from .geometry import rot_y
-
         R = R @ rot_x(ang[0]) @ rot_y(ang[1]) @ rot_z(ang[2])
         return rigid(R, pos)
 
@@ -270,9 +268,9 @@ def hand_bodies(hm: HandModel, H: np.ndarray, closure: float, closed: dict) -> l
     wrist = apply(H, np.array([0.0, -pl / 2 + 0.012 * hm.scale, pt * 0.55]))
     body_pt = np.array([0.32, -0.40, -0.12])
     d = body_pt - wrist
-    elbow = wrist + 0.30 * d / np.linalg.norm(d)
-    fr = 0.027 * hm.scale
-    out.append(Body("forearm", Shape("cylinder", (fr, fr, 0.30)), _cyl_between(wrist, elbow), hm.sleeve, "arm"))
+    elbow = wrist + 0.24 * d / np.linalg.norm(d)
+    fr = 0.026 * hm.scale
+    out.append(Body("forearm", Shape("cylinder", (fr, fr, 0.24)), _cyl_between(wrist, elbow), hm.sleeve, "arm"))
     out.append(Body("wrist", Shape("ellipsoid", (fr, fr, fr)), rigid(None, wrist - np.array([0, 0, fr])),
                     hm.sleeve, "arm"))
     return out
@@ -288,14 +286,11 @@ def _color(rng: np.random.Generator, sat=(0.5, 0.9), val=(0.45, 0.9)) -> tuple[f
 
 def _random_shape(rng: np.random.Generator, target: bool) -> Shape:
     kind = rng.choice(["box", "cylinder", "sphere"], p=[0.45, 0.4, 0.15])
-    if target:  # graspable from above by a hand of this size (see HandModel)
-        if kind == "box":
+    if target:  # graspable by a hand of this size (see HandModel); no balls: the palm would hide them
+        if rng.random() < 0.5:
             return Shape("box", (rng.uniform(0.045, 0.085), rng.uniform(0.04, 0.07), rng.uniform(0.08, 0.13)))
-        if kind == "cylinder":
-            r = rng.uniform(0.022, 0.036)
-            return Shape("cylinder", (r, r, rng.uniform(0.08, 0.14)))
-        r = rng.uniform(0.038, 0.045)
-        return Shape("ellipsoid", (r, r, r))
+        r = rng.uniform(0.022, 0.036)
+        return Shape("cylinder", (r, r, rng.uniform(0.08, 0.14)))
     if kind == "box":
         return Shape("box", (rng.uniform(0.04, 0.18), rng.uniform(0.04, 0.16), rng.uniform(0.02, 0.14)))
     if kind == "cylinder":
@@ -336,14 +331,15 @@ def make_scene(seed: int, *, fps: float = 30.0, clutter: str = "low", ego_motion
             Body("wall", Shape("box", (6.0, 0.02, 3.0)), rigid(None, (0, 1.25, -0.75)), _color(rng, (0.0, 0.25), (0.65, 0.9)), "room")]
 
     # ---- hand and target --------------------------------------------------------------------
-    hm = HandModel(scale=float(rng.uniform(0.94, 1.06)),
-                   skin=tuple(float(x) for x in colorsys.hsv_to_rgb(rng.uniform(0.03, 0.08), rng.uniform(0.3, 0.55),
-                                                                    rng.uniform(0.55, 0.92))),
-                   sleeve=_color(rng, (0.2, 0.7), (0.2, 0.7)))
+    skin = tuple(float(x) for x in colorsys.hsv_to_rgb(rng.uniform(0.03, 0.08), rng.uniform(0.3, 0.55),
+                                                       rng.uniform(0.55, 0.92)))
+    sleeve = _color(rng, (0.2, 0.6), (0.45, 0.85))
+    if rng.random() < 0.5:  # a bare forearm: same skin, a touch darker (the mask still excludes it)
+        sleeve = tuple(0.93 * c for c in skin)
+    hm = HandModel(scale=float(rng.uniform(0.94, 1.06)), skin=skin, sleeve=sleeve)
     psi = float(rng.uniform(np.radians(-25), np.radians(15)))  # grasp yaw (fingers' heading)
-    Rg = rot_z(psi)
     tshape = _random_shape(rng, target=True)
-    tpos = np.array([rng.uniform(-0.06, 0.12), rng.uniform(0.34, 0.48), 0.0])
+    tpos = np.array([rng.uniform(-0.06, 0.12), rng.uniform(0.27, 0.40), 0.0])
     tyaw = psi if tshape.kind == "box" else float(rng.uniform(0, 2 * np.pi))
     tpose = rigid(rot_z(tyaw), tpos)
     tcolor = _color(rng, (0.6, 0.95), (0.55, 0.95))
@@ -351,22 +347,31 @@ def make_scene(seed: int, *, fps: float = 30.0, clutter: str = "low", ego_motion
     h = tshape.height
     a = tshape.size[1] / 2 if tshape.kind == "box" else tshape.size[0]  # half depth along the fingers
 
-    # grasp geometry in H: the closed fingers' inner surface lies on the far face, the thumb's on the
-    # near face, 0.5 mm inside (a firm grip); the palm surface on the top.
+    # A top grasp (palm on the top face, fingers down the far face, thumb down the near face) or,
+    # more often, a side grasp: the same hand shape rolled 90 degrees about the fingers' axis, the
+    # palm on the object's right side, thumb on top. The grasp geometry below is in H either way:
+    # the target occupies z_H < 0, its far face is at y_H = yc + a, its near face at yc - a.
     pw, pl, pt = hm.palm
+    side = bool(rng.random() < 0.75)
+    roll = np.pi / 2 if side else 0.0
+    Rg = rot_z(psi) @ rot_y(roll)
     squeeze = 0.0005
     yc = hm.knuckle_y - hm.finger_r - a + squeeze       # target axis in H (y)
     near = yc - a
     thumb_root_y = near - hm.thumb_r + squeeze
-    l_f = max(l1 + l2 for l1, l2 in hm.finger_lengths()) + hm.finger_r
-    reach_f = h + pt / 2 - 0.006                          # keep fingertips 6 mm above the desk
-    fin1 = float(np.arcsin(min(1.0, reach_f / l_f)))
-    l_t = sum(hm.thumb_lengths) + hm.thumb_r
-    reach_t = h - 0.006
-    thumb = float(np.arccos(min(1.0, reach_t / l_t)))
-    closed = {"finger1": fin1, "finger2": 0.0, "thumb": thumb, "thumb_root_y": float(thumb_root_y)}
-    top = tpos + np.array([0, 0, h])
-    p_grasp = top - Rg @ np.array([0.0, yc, 0.0])
+    if side:  # fingers and thumb close fully (horizontal); the palm's lower edge stays above the desk
+        fin1, thumb = np.pi / 2, 0.0
+        zg = max(pw / 2 + 0.006, min(0.55 * h, h - 0.025))
+        half = tshape.size[0] / 2 if tshape.kind == "box" else tshape.size[0]
+        touch = tpos + np.array([0, 0, zg]) + Rg @ np.array([0.0, 0.0, half])
+    else:     # fingertips and thumb tip stay 6 mm above the desk
+        l_f = max(l1 + l2 for l1, l2 in hm.finger_lengths()) + hm.finger_r
+        fin1 = float(np.arcsin(min(1.0, (h + pt / 2 - 0.006) / l_f)))
+        l_t = sum(hm.thumb_lengths) + hm.thumb_r
+        thumb = float(np.arccos(min(1.0, (h - 0.006) / l_t)))
+        touch = tpos + np.array([0, 0, h])
+    closed = {"finger1": float(fin1), "finger2": 0.0, "thumb": float(thumb), "thumb_root_y": float(thumb_root_y)}
+    p_grasp = touch - Rg @ np.array([0.0, yc, 0.0])
     H_grasp = rigid(Rg, p_grasp)
     grasp_from_target = inv_rigid(H_grasp) @ tpose
 
@@ -374,16 +379,17 @@ def make_scene(seed: int, *, fps: float = 30.0, clutter: str = "low", ego_motion
     ang = rng.uniform(0, 2 * np.pi)
     dist = rng.uniform(0.07, 0.15)
     shift = np.array([np.cos(ang) * dist, 0.6 * np.sin(ang) * dist, 0.0])
-    if not 0.28 <= tpos[1] + shift[1] <= 0.55:
+    if not 0.24 <= tpos[1] + shift[1] <= 0.45:
         shift[1] = -shift[1]
     p_place = p_grasp + shift
     place_pos = tpos + shift
 
     rest = np.array([rng.uniform(0.18, 0.28), rng.uniform(0.02, 0.10), rng.uniform(0.05, 0.10)])
     rest2 = rest + np.array([rng.uniform(-0.04, 0.04), rng.uniform(-0.03, 0.03), rng.uniform(-0.02, 0.02)])
-    R_rest = rot_z(psi + rng.uniform(0.3, 0.7)) @ rot_x(rng.uniform(-0.45, -0.15))
-    R_rest2 = rot_z(psi + rng.uniform(0.3, 0.8)) @ rot_x(rng.uniform(-0.45, -0.15))
-    p_pre = p_grasp + Rg @ np.array([0.0, -rng.uniform(0.02, 0.05), 0.0]) + np.array([0, 0, rng.uniform(0.04, 0.07)])
+    R_rest = rot_z(psi + rng.uniform(0.3, 0.7)) @ rot_y(roll * rng.uniform(0.3, 0.7)) @ rot_x(rng.uniform(-0.45, -0.15))
+    R_rest2 = rot_z(psi + rng.uniform(0.3, 0.8)) @ rot_y(roll * rng.uniform(0.2, 0.6)) @ rot_x(rng.uniform(-0.45, -0.15))
+    p_pre = p_grasp + Rg @ np.array([0.0, -rng.uniform(0.02, 0.05), rng.uniform(0.04, 0.07)]) \
+        + np.array([0, 0, rng.uniform(0.0, 0.02) if side else 0.0])
 
     # ---- timeline (nominal seconds, then scaled to the clip's duration) ----------------------
     u = rng.uniform
@@ -433,7 +439,7 @@ def make_scene(seed: int, *, fps: float = 30.0, clutter: str = "low", ego_motion
     # ---- camera -------------------------------------------------------------------------------
     amp = {"none": (0.0, 0.0, 0.0, (0.1, 0.5)), "mild": (0.012, np.radians(1.5), 0.35, (0.15, 0.7)),
            "strong": (0.035, np.radians(4.5), 0.8, (0.3, 1.4))}[ego_motion]
-    head0 = np.array([u(-0.05, 0.03), u(-0.17, -0.10), u(0.42, 0.52)])
+    head0 = np.array([u(-0.05, 0.03), u(-0.12, -0.05), u(0.40, 0.50)])
     gaze0 = 0.75 * tpos + 0.25 * np.array([rest[0], rest[1], 0]) + np.array([u(-0.04, 0.04), u(-0.02, 0.06), 0])
     gaze0[2] = 0.0
     cam = CameraPath(head0=head0, gaze0=gaze0, turn=amp[2],
@@ -443,11 +449,12 @@ def make_scene(seed: int, *, fps: float = 30.0, clutter: str = "low", ego_motion
                      t_turn=(seg_by["reach"].t0, seg_by["approach"].t1))
 
     # ---- light --------------------------------------------------------------------------------
-    el, az = u(np.radians(45), np.radians(75)), u(0, 2 * np.pi)
+    # from above and behind the person (a light beyond the back wall would leave the desk in shadow)
+    el, az = u(np.radians(45), np.radians(75)), u(np.radians(200), np.radians(340))
     d = np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])
     warm = u(-0.08, 0.08)
-    sun = u(0.65, 0.95) * np.array([1 + warm, 1.0, 1 - warm])
-    ambient = u(0.25, 0.4) * np.array([1 - warm / 2, 1.0, 1 + warm / 2])
+    sun = u(0.6, 0.9) * np.array([1 + warm, 1.0, 1 - warm])
+    ambient = u(0.3, 0.45) * np.array([1 - warm / 2, 1.0, 1 + warm / 2])
     lighting = Lighting(d, sun, ambient)
 
     return Scene(seed=int(seed), clutter=clutter, ego_motion=ego_motion, duration=duration, room=room,
