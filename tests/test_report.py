@@ -151,3 +151,13 @@ def test_report_renders_in_headless_chromium(clip_out, tmp_path):
     # the speed plot rendered (the inline image decoded): a large region of varied pixels below the header
     body = im[200:700]
     assert body.std() > 20
+
+
+def test_a_minus_one_answer_is_not_shown_as_a_tile(tmp_path):
+    r = _result()
+    r["trials"][0]["rounds"][0].update(answer_tile=None, answer_frame=None, answer_none=True, raw="-1",
+                                       estimate=26, estimate_source="anchor: none")
+    rnd = r["trials"][0]["rounds"][0]
+    assert F.round_answer_frame(rnd) is None and F.round_answer_tile(rnd) is None
+    page = clip_report_html(r, tmp_path)
+    assert "none of the tiles (-1)" in page and "anchor: none" in page

@@ -83,11 +83,15 @@ def round_grid_image(r: dict) -> str | None:
 
 
 def round_answer_tile(r: dict) -> int | None:
+    if r.get("answer_none"):
+        return None
     return _int_or_none(_first(r, "answer_tile", "tile", "answer"))
 
 
 def round_answer_frame(r: dict) -> int | None:
-    f = _int_or_none(_first(r, "answer_frame", "frame", "estimate"))
+    if r.get("answer_none"):
+        return None
+    f = _int_or_none(_first(r, "answer_frame", "frame"))
     if f is not None:
         return f
     tile, frames = round_answer_tile(r), round_grid_frames(r)

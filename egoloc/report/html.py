@@ -41,6 +41,7 @@ figcaption{font-size:13px;color:#3b4455;margin-top:3px}
 pre{background:#fff;border:1px solid #d5d9e0;padding:8px;font-size:12px;overflow-x:auto;white-space:pre-wrap}
 .warnbox{background:#fff6e0;border:1px solid #e8c46a;padding:6px 10px;border-radius:4px;font-size:13px}
 a{color:#1b57b5}
+img.plot{width:100%}
 summary{cursor:pointer;font-size:13px;color:#3b4455;margin:4px 0}
 """
 
@@ -211,6 +212,7 @@ def _round_html(r: dict, base: Path, t_i: int) -> str:
         ("anchor", _fmt(F.round_anchor(r))),
         ("grid frames", _e(", ".join(f"{i + 1}:{f}" for i, f in enumerate(frames))) or "&ndash;"),
         ("VLM answer", f"tile {_fmt(ans_tile)} &rarr; frame {_fmt(ans_frame)}" if ans_tile is not None or ans_frame is not None
+         else '<span class="no">none of the tiles (-1)</span>' if r.get("answer_none")
          else '<span class="no">no answer</span>'),
         ("raw reply", f"<code>{_e(F.round_raw(r))}</code>" if F.round_raw(r) else "&ndash;"),
         ("VLM discriminator", _verdict(vlm_v, F.round_vlm_raw(r))),
@@ -225,7 +227,7 @@ def _round_html(r: dict, base: Path, t_i: int) -> str:
         rows.append(("call error", _e(r.get("error"))))
     if r.get("cached"):
         rows.append(("answer", "replayed from the response cache"))
-    if "grid_contains_truth" in r or "contains_true_frame" in r:
+    if r.get("grid_contains_truth", r.get("contains_true_frame")) is not None:
         rows.append(("grid contains true frame", _fmt(r.get("grid_contains_truth", r.get("contains_true_frame")))))
     table = "".join(f"<tr><th>{k}</th><td>{v}</td></tr>" for k, v in rows)
     return (f'<div class="round"><div class="img">{_img(F.round_grid_image(r), base, f"{ev} grid")}</div>'
@@ -274,7 +276,7 @@ def clip_report_html(result: dict, out_dir: Path) -> str:
     png = speed_plot_png(result, speed, unit)
     parts.append("<h2>Hand speed, samples and answers</h2>")
     if png:
-        parts.append(f'<img src="{_png_uri(png)}" alt="speed curve">')
+        parts.append(f'<img class="plot" src="{_png_uri(png)}" alt="speed curve">')
     else:
         parts.append('<p class="na">no speed curve recorded</p>')
 
