@@ -219,8 +219,8 @@ def _backend(spec: str, base_url: str | None):
 def _limiter(rate: float | None) -> RateLimiter | None:
     if not rate:
         return None
-    if rate not in _LIMITER:
-        _LIMITER[rate] = RateLimiter(rate)
+    if rate not in _LIMITER:  # burst 1: steady pacing, so N workers never exceed N x rate in any second
+        _LIMITER[rate] = RateLimiter(rate, burst=1)
     return _LIMITER[rate]
 
 
@@ -543,8 +543,7 @@ def plan(inputs: Sequence[str], out: Path, cfg: Any, opts: BatchOptions, run_id:
     if opts.depth_dir and len(paths) != 1:
         raise InputError("--depth and --intrinsics apply to one video; give one CLIP (or use clip directories)")
     names = clip_names(paths)
-    workers = opts.jobs
-    rate = opts.rate_limit / workers if opts.rate_limit else None
+    rate = opts.rate_limit / opts.jobs if opts.rate_limit else None   # execute() refines the share
     cache_dir = str(cache_root().resolve())
     tasks = [ClipTask(clip_path=str(p.resolve()), name=n, out_dir=str(out if single else out / n), cfg=cfg,
                       run_id=run_id, depth_dir=opts.depth_dir, intrinsics=opts.intrinsics, base_url=opts.base_url,
@@ -576,14 +575,23 @@ def run_batch(inputs: Sequence[str], out: str | Path, cfg: Any, opts: BatchOptio
         else:
             _log(out, run_id, o)
 
-    if opts.executor == "ray":
-        _run_ray(tasks, opts, on_done)
-    elif opts.jobs > 1 and len(tasks) > 1:
-        _run_pool(tasks, opts, on_done)
-    else:
-        for i, t in enumerate(tasks):
-            progress.say(f"{progress._bar()} {t.name}: running")
-            on_done(i, run_clip(t))
+    def on_error(i: int, e: BaseException) -> ClipOutcome:
+        return ClipOutcome(clip=tasks[i].name, status="error", action="error",
+                           message=" ".join(f"worker failed: {type(e).__name__}: {e}".split()))
+
+    def share(items: list[ClipTask], concurrency: int) -> list[ClipTask]:
+        # each concurrently running worker gets its share of the batch's VLM rate
+        rate = opts.rate_limit / concurrency if opts.rate_limit else None
+        return [replace(t, rate_per_s=rate) for t in items]
+
+    inline = opts.executor == "local" and (opts.jobs <= 1 or len(tasks) <= 1)
+
+    def fn_inline(t: ClipTask) -> ClipOutcome:
+        progress.say(f"{progress._bar()} {t.name}: running")
+        return run_clip(t)
+
+    execute(fn_inline if inline else run_clip, tasks, on_done, executor=opts.executor, jobs=opts.jobs,
+            ray_address=opts.ray_address, quiet=opts.quiet, on_error=on_error, adjust=share)
     final = [o for o in outcomes if o is not None]
     if not single:
         write_summary(out, final)
@@ -599,26 +607,50 @@ def run_batch(inputs: Sequence[str], out: str | Path, cfg: Any, opts: BatchOptio
     return BatchResult(out=out, outcomes=final, run_id=run_id, single=single)
 
 
-def _run_pool(tasks: list[ClipTask], opts: BatchOptions, on_done) -> None:
-    """Worker processes (spawned: MediaPipe, Open3D and BLAS threads do not survive fork well)."""
+def execute(fn: Callable[[Any], Any], items: Sequence[Any], on_done: Callable[[int, Any], None], *,
+            executor: str = "local", jobs: int = 1, ray_address: str | None = None, quiet: bool = False,
+            on_error: Callable[[int, BaseException], Any] | None = None,
+            adjust: Callable[[list, int], list] | None = None) -> None:
+    """Run `fn(item)` for every item -- in this process, in `jobs` spawned worker processes, or as
+    Ray tasks -- and call `on_done(i, value)` in the caller's thread as each one finishes (so the
+    caller can rewrite its summary files without locks). `fn` and the items must be picklable
+    (a top-level function of dataclasses). A worker that dies becomes `on_error(i, exc)`.
+    `adjust(items, concurrency)` may rewrite the items once the concurrency is known (rate-limit
+    shares). Evaluation and batches share this one executor."""
+    items = list(items)
+    fail = on_error or (lambda i, e: (_ for _ in ()).throw(e))
+    if executor == "ray":
+        _execute_ray(fn, items, on_done, jobs=jobs, ray_address=ray_address, quiet=quiet, on_error=fail,
+                     adjust=adjust)
+        return
+    if executor != "local":
+        raise InputError(f"--executor must be local or ray (got {executor!r})")
+    if adjust is not None:
+        items = adjust(items, max(1, min(jobs, len(items))))
+    if jobs <= 1 or len(items) <= 1:
+        for i, it in enumerate(items):
+            on_done(i, fn(it))
+        return
+    # spawned, not forked: MediaPipe, Open3D and BLAS threads do not survive fork well
     import multiprocessing as mp
     from concurrent.futures import ProcessPoolExecutor, as_completed
 
-    with ProcessPoolExecutor(max_workers=min(opts.jobs, len(tasks)), mp_context=mp.get_context("spawn")) as ex:
-        futs = {ex.submit(run_clip, t): i for i, t in enumerate(tasks)}
+    with ProcessPoolExecutor(max_workers=min(jobs, len(items)), mp_context=mp.get_context("spawn")) as ex:
+        futs = {ex.submit(fn, it): i for i, it in enumerate(items)}
         for f in as_completed(futs):
             i = futs[f]
             try:
-                o = f.result()
-            except Exception as e:  # a worker died (out of memory, segfault in a native library)
-                o = ClipOutcome(clip=tasks[i].name, status="error", action="error",
-                                message=" ".join(f"worker failed: {type(e).__name__}: {e}".split()))
-            on_done(i, o)
+                v = f.result()
+            except Exception as e:  # a worker died (out of memory, a segfault in a native library)
+                v = fail(i, e)
+            on_done(i, v)
 
 
-def _run_ray(tasks: list[ClipTask], opts: BatchOptions, on_done) -> None:
-    """Clips as Ray tasks: on a local instance (2 CPUs, no dashboard) or the cluster at
-    `ray_address`. Workers write straight into the output folder, so DIR and EGOLOC_CACHE must be
+def _execute_ray(fn, items: list, on_done, *, jobs: int, ray_address: str | None, quiet: bool, on_error,
+                 adjust) -> None:
+    """Items as Ray tasks, on a local instance (max(2, jobs) CPUs, no dashboard, shut down after)
+    or the cluster at `ray_address`. At most `jobs` tasks in flight (with jobs 1: the cluster's
+    CPU count). Workers write their outputs themselves, so output folders and EGOLOC_CACHE must be
     on a filesystem every node sees (docs/cluster.md)."""
     try:
         import ray
@@ -626,32 +658,31 @@ def _run_ray(tasks: list[ClipTask], opts: BatchOptions, on_done) -> None:
         raise InputError("--executor ray needs Ray: pip install 'egoloc[ray]'")
     started = False
     if not ray.is_initialized():
-        kw = dict(log_to_driver=not opts.quiet, configure_logging=True, logging_level="ERROR")
-        if opts.ray_address:
-            ray.init(address=opts.ray_address, **kw)
+        kw = dict(log_to_driver=not quiet, configure_logging=True, logging_level="ERROR")
+        if ray_address:
+            ray.init(address=ray_address, **kw)
         else:
-            ray.init(num_cpus=max(2, opts.jobs), include_dashboard=False, **kw)
+            ray.init(num_cpus=max(2, jobs), include_dashboard=False, **kw)
         started = True
     try:
-        remote = ray.remote(num_cpus=1, max_retries=2)(run_clip)
-        limit = opts.jobs if opts.jobs > 1 else max(1, int(ray.cluster_resources().get("CPU", 1)))
-        if opts.rate_limit:  # each in-flight task gets its share of the batch's rate
-            tasks = [replace(t, rate_per_s=opts.rate_limit / limit) for t in tasks]
+        remote = ray.remote(num_cpus=1, max_retries=2)(fn)
+        limit = jobs if jobs > 1 else max(1, int(ray.cluster_resources().get("CPU", 1)))
+        if adjust is not None:
+            items = adjust(items, limit)
         pending: dict = {}
-        queue = list(enumerate(tasks))
+        queue = list(enumerate(items))
         while queue or pending:
             while queue and len(pending) < limit:
-                i, t = queue.pop(0)
-                pending[remote.remote(t)] = i
+                i, it = queue.pop(0)
+                pending[remote.remote(it)] = i
             ready, _ = ray.wait(list(pending), num_returns=1)
             for ref in ready:
                 i = pending.pop(ref)
                 try:
-                    o = ray.get(ref)
-                except Exception as e:
-                    o = ClipOutcome(clip=tasks[i].name, status="error", action="error",
-                                    message=" ".join(f"ray task failed: {type(e).__name__}: {e}".split()))
-                on_done(i, o)
+                    v = ray.get(ref)
+                except Exception as e:  # the task raised, or its worker/node died after retries
+                    v = on_error(i, e)
+                on_done(i, v)
     finally:
         if started:
             ray.shutdown()

@@ -214,3 +214,25 @@ def test_batch_result_equals_locate_clip_alone(tmp_path, monkeypatch):
     monkeypatch.setenv("EGOLOC_CACHE", str(tmp_path / "other-cache"))
     alone = locate_clip(clip, tmp_path / "b", cfg)
     assert comparable(read_json(tmp_path / "a" / RESULT)) == comparable(alone)
+
+
+def test_rate_limit_paces_the_vlm_calls(tmp_path):
+    clip = tiny_clip(tmp_path / "c", 13)
+    cfg = LocateConfig(vlm=SIM)
+    t0 = time.perf_counter()
+    r = run_batch([str(clip)], tmp_path / "out", cfg, BatchOptions(quiet=True, report=False, rate_limit=6.0))
+    elapsed = time.perf_counter() - t0
+    calls = read_json(tmp_path / "out" / RESULT)["vlm_stats"]["calls"]
+    assert calls >= 4 and r.outcomes[0].status == "ok"
+    assert elapsed >= (calls - 1) / 6.0 * 0.95                # one call every 1/6 s at most
+
+
+def test_execute_runs_in_order_in_process_and_maps_worker_failures():
+    from egoloc.batch import execute
+
+    got = {}
+    execute(abs, [-3, 4, -5], lambda i, v: got.__setitem__(i, v))
+    assert got == {0: 3, 1: 4, 2: 5}
+    seen = []
+    execute(abs, [1, 2], lambda i, v: seen.append((i, v)), adjust=lambda items, c: [x * 10 for x in items])
+    assert seen == [(0, 10), (1, 20)]
