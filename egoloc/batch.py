@@ -137,7 +137,9 @@ class ClipOutcome:
         return {"clip": self.clip, "status": self.status, "num_frames": self.frames, "fps": self.fps,
                 "contact_frame": self.contact_frame, "separation_frame": self.separation_frame,
                 "vlm_calls": self.calls, "cost_usd": self.cost, "simulated": self.simulated,
-                "method": self.method, "vlm": self.vlm, "error": self.message or None,
+                "method": self.method, "vlm": self.vlm,
+                "error": (self.message or None) if self.status == "error" else None,
+                "warnings": [self.message] if self.message and self.status != "error" else [],
                 "timings": {"total_s": self.seconds} if self.seconds is not None else None}
 
 
@@ -244,7 +246,7 @@ def _outcome_from_result(name: str, result: dict, action: str, stamp: dict | Non
     secs = stamp.get("seconds")
     return ClipOutcome(
         clip=name, status=str(result.get("status") or "error"), action=action,
-        message=str(result.get("error") or ""), frames=result.get("num_frames"), fps=result.get("fps"),
+        message=str(result.get("error") or "; ".join(F.warnings(result))), frames=result.get("num_frames"), fps=result.get("fps"),
         seconds=float(secs) if isinstance(secs, (int, float)) else F.seconds(result),
         calls=result.get("vlm_calls"), cost=cost, contact_frame=result.get("contact_frame"),
         separation_frame=result.get("separation_frame"), simulated=bool(result.get("simulated")),

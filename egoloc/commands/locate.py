@@ -68,8 +68,8 @@ def run(args: argparse.Namespace) -> int:
         from ..vlm import make_backend
 
         make_backend(args.vlm, base_url=args.base_url)
-    if args.vlm == "human" and args.jobs > 1:
-        raise InputError("--vlm human reads answers from this terminal: use --jobs 1")
+    if args.vlm == "human" and (args.jobs > 1 or args.executor == "ray"):
+        raise InputError("--vlm human reads answers from this terminal: use --jobs 1 and the local executor")
     if args.rate_limit is not None and not args.rate_limit > 0:
         raise InputError(f"--rate-limit must be positive (got {args.rate_limit})")
     opts = BatchOptions(jobs=args.jobs, executor=args.executor, ray_address=args.ray_address,

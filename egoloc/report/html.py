@@ -33,7 +33,7 @@ table{border-collapse:collapse;background:#fff;font-size:13px}
 td,th{border:1px solid #d5d9e0;padding:4px 8px;text-align:left;vertical-align:top}th{background:#eceff3}
 td.n{text-align:right;font-variant-numeric:tabular-nums}
 img{max-width:100%;border:1px solid #c9ced6;border-radius:4px;background:#fff}
-.frames{display:flex;flex-wrap:wrap;gap:14px}.frames figure{margin:0;flex:1 1 300px;max-width:560px}
+.frames{display:flex;flex-wrap:wrap;gap:14px}.frames figure{margin:0;flex:1 1 300px;max-width:560px}.frames img{width:100%}
 figcaption{font-size:13px;color:#3b4455;margin-top:3px}
 .round{display:flex;gap:16px;align-items:flex-start;background:#fff;border:1px solid #d5d9e0;border-radius:6px;padding:10px;margin:10px 0}
 .round .img{flex:0 0 46%}.round .txt{flex:1 1 auto;font-size:13px}
