@@ -129,6 +129,7 @@ def test_stats_reset_and_rate_limiter(key, tmp_path):
     assert old.questions == 2 and set(old.to_dict()) >= {"calls", "cache_hits", "failures", "retries",
                                                          "prompt_tokens", "completion_tokens", "latency_s", "cost_usd"}
     assert c.stats == CallStats()
+    assert CallStats.from_dict(old.to_dict()).add(old).calls == 4
 
 
 def test_min_interval_limiter_spaces_calls():

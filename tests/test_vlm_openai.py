@@ -50,6 +50,7 @@ def test_good_answer_request_shape_and_accounting(key, tmp_path):
     assert (st.prompt_tokens, st.completion_tokens) == (800, 5)
     assert st.cost_usd == pytest.approx((800 * 2.5 + 5 * 10.0) / 1e6)
     assert st.latency_s > 0 and c.describe()["model"] == "gpt-4o" and not c.simulated
+    assert c.describe()["endpoint"] == s.url
 
 
 def test_state_question(key, tmp_path):

@@ -64,5 +64,10 @@ class CallStats:
         d["cost_usd"] = round(self.cost_usd, 6)
         return d
 
+    @classmethod
+    def from_dict(cls, d: dict) -> "CallStats":
+        """Inverse of to_dict (unknown keys ignored), e.g. to sum stats sent back by workers."""
+        return cls(**{k: d[k] for k in cls.__dataclass_fields__ if k in d and d[k] is not None})
+
     def add(self, other: "CallStats") -> "CallStats":
         return CallStats(**{k: getattr(self, k) + getattr(other, k) for k in self.__dataclass_fields__})

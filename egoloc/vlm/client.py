@@ -68,7 +68,8 @@ class VLMClient:
         b = self.backend
         return {"backend": b.name, "spec": getattr(b, "spec", b.name), "model": b.model,
                 "simulated": bool(b.simulated), "params": b.params(), "prompt_hash": PROMPT_HASH,
-                "price_per_mtok": list(b.price_per_mtok) if b.price_per_mtok else None}
+                "price_per_mtok": list(b.price_per_mtok) if b.price_per_mtok else None,
+                **({"endpoint": b.endpoint()} if callable(getattr(b, "endpoint", None)) else {})}
 
     def reset_stats(self) -> CallStats:
         """Zero the counters (e.g. per clip); returns the previous ones."""

@@ -110,6 +110,10 @@ class OpenAIBackend(Backend):
     def cache_scope(self) -> str:
         return _safe_url(self.base_url) or ""
 
+    def endpoint(self) -> str:
+        """Where requests go (provenance), without credentials."""
+        return _safe_url(self.base_url) or "https://api.openai.com/v1"
+
     def redact(self, text: str) -> str:
         for s in self._secrets:
             text = text.replace(s, "***")
