@@ -540,6 +540,9 @@ def plan(inputs: Sequence[str], out: Path, cfg: Any, opts: BatchOptions, run_id:
     for p, what in ((opts.depth_dir, "--depth"), (opts.intrinsics, "--intrinsics")):
         if p and not Path(p).exists():
             raise InputError(f"{p}: no such file or directory ({what})")
+    # the default backend depends on the environment (a key set or not): resolve it once, here,
+    # so that it enters the config hash and every worker uses the driver's choice
+    cfg = replace(cfg, vlm=vlm_spec_of(cfg))
     paths = find_clips(inputs)
     single = not is_batch(inputs, paths)
     if opts.depth_dir and len(paths) != 1:

@@ -236,3 +236,18 @@ def test_execute_runs_in_order_in_process_and_maps_worker_failures():
     seen = []
     execute(abs, [1, 2], lambda i, v: seen.append((i, v)), adjust=lambda items, c: [x * 10 for x in items])
     assert seen == [(0, 10), (1, 20)]
+
+
+def test_the_default_backend_is_resolved_into_the_config_hash(tmp_path, monkeypatch):
+    """No --vlm: the default depends on whether a key is set; a result computed with one default
+    must not be skipped as finished under the other."""
+    from egoloc.batch import plan
+
+    clip = tiny_clip(tmp_path / "c", 2)
+    (t_off,), _ = plan([str(clip)], tmp_path / "o", LocateConfig(), BatchOptions(), "r")
+    monkeypatch.setenv("OPENAI_API_KEY", "sk-test-not-used")
+    (t_on,), _ = plan([str(clip)], tmp_path / "o", LocateConfig(), BatchOptions(), "r")
+    from egoloc.batch import config_hash
+
+    assert t_off.cfg.vlm == "heuristic" and t_on.cfg.vlm.startswith("openai")
+    assert config_hash(t_off) != config_hash(t_on)
