@@ -16,6 +16,8 @@ from egoloc.vlm.prompts import PROMPT_HASH, QUESTIONS, build_prompt, reask_promp
     ("Tile 2 shows the hand far away and tile 3 shows contact. Final answer: 3", 3),
     ("Looking at frames 1-4, I would pick 4", 4),
     ("<think>maybe 1 or 2</think>2", 2),
+    ("2\n\nExplanation: in frame 2 the hand touches; in frame 1 it does not.", 2),
+    ("**4**\nTiles 1-3 show the hand approaching.", 4),
 ])
 def test_tile_numbers(text, tile):
     p = parse_tile(text, 4)
@@ -49,7 +51,7 @@ def test_tile_failures(text, why):
     ("They are in contact.", True, False), ("The hand is touching the object", True, False),
     ("The hand is not in contact with the object", False, True), ("They are separated.", False, True),
     ("No contact is visible", False, True), ('{"contact": true}', True, False), ('{"separated": true}', False, True),
-    ("They are not separated", True, False),
+    ("They are not separated", True, False), ("Contact.", True, False), ("Separation", False, True),
 ])
 def test_state_answers(text, contact_q, separation_q):
     pc, ps = parse_state(text, "contact"), parse_state(text, "separation")

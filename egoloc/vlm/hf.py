@@ -60,6 +60,18 @@ def image_only(processor_cls):
     return type(processor_cls.__name__, (processor_cls,), {"attributes": attrs, "__module__": processor_cls.__module__})
 
 
+def _dtype_kw() -> str:
+    """from_pretrained's dtype argument: `dtype` since transformers 4.56, `torch_dtype` before."""
+    try:
+        import transformers
+
+        major, minor = (int(x) for x in transformers.__version__.split(".")[:2])
+        return "dtype" if (major, minor) >= (4, 56) else "torch_dtype"
+    except (ImportError, ValueError):
+        return "torch_dtype"
+
+
+
 def _first_line(e: BaseException) -> str:
     s = " ".join(str(e).split())
     return f"{type(e).__name__}: {s[:240]}"
@@ -133,12 +145,13 @@ class HFBackend(Backend):
             dtype = torch.bfloat16 if device.startswith("cuda") and torch.cuda.is_bf16_supported() else torch.float32
             model = None
             errors = []
+            dtype_kw = {_dtype_kw(): dtype}
             for auto in ("AutoModelForImageTextToText", "AutoModelForVision2Seq"):
                 cls = getattr(transformers, auto, None)
                 if cls is None:
                     continue
                 try:
-                    model = cls.from_pretrained(self.path, local_files_only=True, dtype=dtype)
+                    model = cls.from_pretrained(self.path, local_files_only=True, **dtype_kw)
                     break
                 except ValueError as e:          # not registered for this auto class
                     errors.append(e)
@@ -152,6 +165,7 @@ class HFBackend(Backend):
         template = getattr(processor, "chat_template", None) or getattr(getattr(processor, "tokenizer", None), "chat_template", None)
         if not template:
             raise InputError(f"{self.path}: the model has no chat template (chat_template.json / .jinja)")
+        processor.chat_template = template
         self._loaded = (processor, model, device)
         return self._loaded
 

@@ -113,6 +113,10 @@ def _parse_tile(text: object, n: int) -> ParsedTile:
     j = _as_int(_json_value(s))
     if j is not None:
         return _check_tile(j, n)
+    first_line = s.splitlines()[0]
+    lead = re.fullmatch(r"[\W_]*?(-?\d{1,6})[\W_]*", first_line)
+    if lead and "\n" in s:                     # "3" on its own line, then an explanation
+        return _check_tile(int(lead.group(1)), n)
     for cue in (_ANSWER_CUE, _OTHER_CUE):
         v = _one([int(m.group(1)) for m in cue.finditer(s)])
         if v == "ambiguous":
@@ -205,6 +209,11 @@ def _parse_state(text: object, event: str) -> ParsedState:
         return ParsedState(ok=True, value=_as_bool(m.group(1)))
     if _REFUSAL.search(s):
         return ParsedState(ok=False, error="the model declined to answer")
+    bare = re.sub(r"[\W_]+", " ", low).strip()
+    if bare in ("contact", "in contact", "touching", "obvious contact"):
+        return _from_state(True, event)
+    if bare in ("separation", "separated", "apart", "obvious separation", "in separation"):
+        return _from_state(False, event)
     stated = _stated_contact(s)
     if stated is not None:
         return _from_state(stated, event)
