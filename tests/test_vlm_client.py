@@ -238,3 +238,24 @@ def test_bad_event_is_a_programming_error(tmp_path):
         c.choose_tile("grasp", PNG, [1])
     with pytest.raises(ValueError):
         c.choose_tile("contact", PNG, [])
+
+
+def test_client_is_thread_safe(tmp_path):
+    """Batch code may share one client between threads: counters and cache stay consistent."""
+    import json as _json
+    from concurrent.futures import ThreadPoolExecutor
+
+    from egoloc.clip import Clip
+    from egoloc.vlm import ClipContext
+
+    clip_dir = tmp_path / "clip"
+    clip_dir.mkdir()
+    (clip_dir / "annotation.json").write_text(_json.dumps({"contact_frame": 50, "separation_frame": 90}))
+    c = VLMClient(make_backend("sim:tau=0,lapse=0"), cache_dir=tmp_path / "vc")
+    c.bind(ClipContext(Clip(path=clip_dir, name="clip", fps=30.0, width=8, height=8, num_frames=120, is_dir=True)))
+    jobs = [(b"g%d" % i, list(range(i, i + 4))) for i in range(40, 60)]
+    with ThreadPoolExecutor(4) as ex:
+        answers = list(ex.map(lambda j: c.choose_tile("contact", j[0], j[1]), jobs * 2))
+    assert all(a.ok for a in answers)
+    assert [a.frame for a in answers[:20]] == [max(f[0], 50) if f[-1] >= 50 else None for _, f in jobs]
+    assert c.stats.questions == 40 and c.stats.calls + c.stats.cache_hits == 40 and c.stats.calls >= 20
