@@ -17,9 +17,15 @@ ROOT = Path(__file__).resolve().parents[1]
 pytestmark = pytest.mark.slow
 
 
-def _locate(clips, out: Path, vlm: str, stdin: str | None = None) -> subprocess.CompletedProcess:
+@pytest.fixture(scope="module")
+def shared_cache(tmp_path_factory) -> Path:
+    """One cache for both tests: the (MediaPipe) hand tracks are computed once."""
+    return tmp_path_factory.mktemp("real-cache")
+
+
+def _locate(clips, out: Path, vlm: str, cache: Path, stdin: str | None = None) -> subprocess.CompletedProcess:
     cmd = [sys.executable, "-m", "egoloc", "locate", *map(str, clips), "--out", str(out), "--vlm", vlm]
-    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    env = dict(os.environ, PYTHONPATH=str(ROOT), EGOLOC_CACHE=str(cache))
     return subprocess.run(cmd, input=stdin, capture_output=True, text=True, timeout=300, env=env)
 
 
@@ -41,26 +47,28 @@ def _check_outputs(out: Path, names: list[str], vlm: str) -> list[dict]:
     return results
 
 
-def test_real_clips_with_the_offline_judge_and_with_a_person(demo_clips, tmp_path):
+def test_real_clips_with_a_person_answering_on_stdin(demo_clips, tmp_path, shared_cache):
     names = [p.stem for p in demo_clips]
     assert names == ["video1", "video2", "video3"]
-
-    out = tmp_path / "heuristic"
-    p = _locate(demo_clips, out, "heuristic")
-    assert p.returncode == 0, p.stderr[-3000:]
-    for res in _check_outputs(out, names, "heuristic"):
-        assert res["status"] == "ok" and res["contact_frame"] < res["separation_frame"]
-        assert res["vlm_calls"] >= 2
-    assert "3 clips, 0 failed" in p.stdout
-    assert "video3: computed" in p.stderr                       # progress went to stderr
-
-    # a person: "2" for every grid, "y" for every check (a re-ask after a mismatch eats the next line)
+    # "2" for every grid, "y" for every check (a re-ask after a mismatch eats the next line)
     out = tmp_path / "human"
-    p = _locate(demo_clips, out, "human", stdin="2\ny\n" * 60)
+    p = _locate(demo_clips, out, "human", shared_cache, stdin="2\ny\n" * 60)
     assert p.returncode == 0, p.stderr[-3000:]
     assert "[egoloc human]" in p.stderr and "image:" in p.stderr
+    assert "video3: computed" in p.stderr                       # progress went to stderr
     for res in _check_outputs(out, names, "human"):
         first = res["trials"][0]["rounds"][0]
         assert first["event"] == "contact" and first["raw"] == "2" and first["answer_tile"] == 2
         assert first["answer_frame"] == first["grid_frames"][1]
         assert res["contact_frame"] is not None
+
+
+def test_real_clips_with_the_offline_judge(demo_clips, tmp_path, shared_cache):
+    names = [p.stem for p in demo_clips]
+    out = tmp_path / "heuristic"
+    p = _locate(demo_clips, out, "heuristic", shared_cache)
+    assert p.returncode == 0, p.stderr[-3000:]
+    for res in _check_outputs(out, names, "heuristic"):
+        assert res["status"] == "ok" and res["contact_frame"] < res["separation_frame"]
+        assert res["vlm_calls"] >= 2
+    assert "3 clips, 0 failed" in p.stdout

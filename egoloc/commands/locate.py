@@ -27,9 +27,12 @@ def register(sub) -> None:
     p.add_argument("--feedback-rounds", type=int, default=1, metavar="R")
     p.add_argument("--n-key", type=int, default=4, metavar="N", help="keyframes per sampling round")
     p.add_argument("--mu-vel", type=float, default=0.3, metavar="F", help="speed discriminator: slowest fraction")
-    p.add_argument("--hands", default="auto", choices=["auto", "mediapipe", "masks"])
-    p.add_argument("--mode", default=None, choices=["3d", "2d"],
-                   help="default: 3d with depth and intrinsics, else 2d (a plain video)")
+    p.add_argument("--hands", default="auto", type=_hands_spec, metavar="auto|mediapipe|masks|grounded-sam:DINO_DIR,SAM_DIR")
+    p.add_argument("--mode", default=None, choices=["3d", "2d", "3d-rgb"],
+                   help="default: 3d with depth and intrinsics, else 2d (a plain video); "
+                        "3d-rgb: approximate m/s from the hand's apparent size (RGB only, no weights)")
+    p.add_argument("--depth-model", metavar="hf:DIR", default=None,
+                   help="Depth Anything pseudo-depth for RGB-only clips from a local directory (hf extra; implies 3d)")
     p.add_argument("--depth", metavar="DIR", default=None, help="aligned uint16 depth PNGs for a plain video")
     p.add_argument("--intrinsics", metavar="FILE", default=None, help="JSON {fx, fy, cx, cy} for --depth")
     p.add_argument("--base-url", metavar="URL", default=None, help="OpenAI-compatible server")
@@ -50,6 +53,12 @@ def register(sub) -> None:
     p.set_defaults(func=run)
 
 
+def _hands_spec(s: str) -> str:
+    if s in ("auto", "mediapipe", "masks") or s.startswith("grounded-sam:"):
+        return s
+    raise argparse.ArgumentTypeError(f"invalid choice: {s!r} (choose auto, mediapipe, masks, grounded-sam:DINO_DIR,SAM_DIR)")
+
+
 def run(args: argparse.Namespace) -> int:
     from ..batch import BatchOptions, run_batch
     from ..errors import InputError
@@ -61,6 +70,7 @@ def run(args: argparse.Namespace) -> int:
                        feedback=not args.no_feedback, vlm_discriminator=not args.no_vlm_discriminator,
                        speed_discriminator=not args.no_speed_discriminator, feedback_rounds=args.feedback_rounds,
                        trials=args.trials, seed=args.seed, hands=args.hands, mode=args.mode,
+                       depth_model=args.depth_model,
                        save_artifacts=not args.no_artifacts)
     cfg.validate()
     if args.vlm and not args.vlm.lower().startswith("hf:"):  # a bad spec fails before any clip starts
@@ -77,13 +87,21 @@ def run(args: argparse.Namespace) -> int:
                         use_cache=not args.no_cache, base_url=args.base_url, depth_dir=args.depth,
                         intrinsics=args.intrinsics, rate_limit=args.rate_limit, quiet=args.quiet)
     res = run_batch(args.clips, args.out, cfg, opts)
+    many = len(res.outcomes) > 20          # a short summary: per clip only for small batches
     for o in res.outcomes:
+        if many and o.status != "error":
+            continue
         c = "-" if o.contact_frame is None else o.contact_frame
         s = "-" if o.separation_frame is None else o.separation_frame
         extra = f" ({o.message})" if o.message else ""
         print(f"{o.clip}: {o.status} contact={c} separation={s} calls={o.calls if o.calls is not None else '-'}{extra}")
     if not res.single:
-        n_err = len(res.failed)
-        print(f"{len(res.outcomes)} clips, {n_err} failed; summary: {res.out / 'summary.csv'}")
+        counts: dict[str, int] = {}
+        for o in res.outcomes:
+            counts[o.status] = counts.get(o.status, 0) + 1
+        skipped = sum(o.action == "skipped" for o in res.outcomes)
+        by = ", ".join(f"{k} {v}" for k, v in sorted(counts.items()))
+        print(f"{len(res.outcomes)} clips, {len(res.failed)} failed ({by}; {skipped} skipped as done); "
+              f"summary: {res.out / 'summary.csv'}")
     sys.stdout.flush()
     return res.exit_status
