@@ -282,6 +282,7 @@ def run_clip(task: ClipTask) -> ClipOutcome:
                 stamp = read_json(out / RUN)
             except (OSError, ValueError):
                 stamp = {}
+            _complete_extras(task, out, done)
             return _outcome_from_result(task.name, done, "skipped", stamp)
     # Invalidate first, then stamp, then work: result.json appears only when the work is whole.
     for stale in (out / RESULT,):
@@ -305,6 +306,25 @@ def run_clip(task: ClipTask) -> ClipOutcome:
              "worker": {"host": socket.gethostname(), "pid": os.getpid()}}
     atomic_write_json(out / RUN, stamp)
     return _outcome_from_result(task.name, result, "computed", stamp)
+
+
+def _complete_extras(task: ClipTask, out: Path, result: dict) -> None:
+    """A kill between result.json and the report (or segment) leaves a finished clip without
+    them: make them from the result, without recomputing anything."""
+    try:
+        if task.segment_mp4 and not (out / "segment.mp4").exists():
+            from .clip import load_clip
+            from .report.segment import write_segment_mp4
+
+            clip = load_clip(task.clip_path, depth_dir=task.depth_dir, intrinsics=task.intrinsics)
+            write_segment_mp4(clip, result.get("contact_frame"), result.get("separation_frame"), out / "segment.mp4")
+        if task.report and not (out / "report.html").exists():
+            from .report.html import write_clip_report
+
+            shown = {**result, "segment_mp4": "segment.mp4"} if (out / "segment.mp4").exists() else result
+            write_clip_report(shown, out)
+    except InputError:  # the input moved away since: the finished result still stands
+        pass
 
 
 def _fail(task: ClipTask, chash: str, message: str, secs: float) -> ClipOutcome:
@@ -390,7 +410,8 @@ def _locate(task: ClipTask, out: Path) -> tuple[dict, dict]:
     # tests/test_batch.py checks that the result is the same either way
     prog.stage(f"track ({mode}, {clip.num_frames} frames, {clip.width}x{clip.height})")
     with _MutedNativeStderr(task.quiet):
-        track = compute_track(clip, hands=cfg.hands, mode=mode, progress=prog)
+        track = compute_track(clip, hands=cfg.hands, mode=mode, progress=prog,
+                              depth_model=getattr(cfg, "depth_model", None))
     prog.stage(f"localize ({cfg.method}, {spec})")
     client = VLMClient(_backend(spec, task.base_url), use_cache=task.use_cache,
                        rate_limiter=_limiter(task.rate_per_s))

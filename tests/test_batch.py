@@ -104,8 +104,10 @@ def test_skip_existing_honours_the_config_hash(tmp_path):
     opts = BatchOptions(skip_existing=True, quiet=True, report=False)
     r1 = run_batch([str(clip)], out, cfg, opts)
     assert r1.single and (out / RESULT).exists() and r1.outcomes[0].action == "computed"
-    r2 = run_batch([str(clip)], out, cfg, opts)
+    assert not (out / "report.html").exists()              # as if killed between result and report
+    r2 = run_batch([str(clip)], out, cfg, BatchOptions(skip_existing=True, quiet=True))
     assert r2.outcomes[0].action == "skipped"
+    assert (out / "report.html").exists()                  # made from the finished result
     assert read_json(out / RUN)["run_id"] == r1.run_id     # not touched by the second run
     r3 = run_batch([str(clip)], out, LocateConfig(vlm=SIM, seed=1), opts)
     assert r3.outcomes[0].action == "computed"              # another config: computed again
