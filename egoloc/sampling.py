@@ -46,6 +46,31 @@ def separation_segment(num_frames: int, contact: int) -> tuple[int, int]:
     return min(num_frames, contact + 1), num_frames
 
 
+def active_span(speed: np.ndarray) -> tuple[int, int]:
+    """``[first, last + 1)`` of the frames where the hand moves faster than the clip's median
+    known speed: the part of the clip between the hand's first and last real movement.
+
+    Why: the paper's premise is that the hand is slow at contact and separation and moves in the
+    stages around them; a hand resting before it first reaches out (or after it has withdrawn)
+    is slow too, but no interaction happens there. Returns (0, n) when nothing moves."""
+    s = np.asarray(speed, dtype=np.float64)
+    n = len(s)
+    ok = np.isfinite(s)
+    if not ok.any():
+        return 0, n
+    med = float(np.median(s[ok]))
+    moving = np.nonzero(ok & (s > med))[0]
+    if moving.size == 0:
+        return 0, n
+    return int(moving[0]), int(moving[-1]) + 1
+
+
+def clip_to(seg: tuple[int, int], span: tuple[int, int]) -> tuple[int, int]:
+    """`seg` intersected with `span`, or `seg` itself when they do not overlap."""
+    lo, hi = max(seg[0], span[0]), min(seg[1], span[1])
+    return (lo, hi) if lo < hi else seg
+
+
 def past_contact_valley(speed: np.ndarray, contact: int, mu_vel: float) -> int:
     """The first frame after `contact` where the hand is no longer slow (speed above the slowest
     `mu_vel` of the clip): the end of the contact's own low-speed valley.

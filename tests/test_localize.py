@@ -145,11 +145,19 @@ def test_more_feedback_rounds(clip):
     assert all(a < b_ for a, b_ in zip(ests, ests[1:]))          # each "no" pushes later
 
 
-def test_none_answer_falls_back_to_anchor(clip):
+def test_none_answer_means_after_the_grid(clip):
     res, _ = run(clip, LocateConfig(feedback=False), backend=Scripted(lambda r: "-1"))
     r0 = res["trials"][0]["rounds"][0]
-    assert r0["answer_none"] and r0["estimate"] == r0["anchor"] and r0["estimate_source"] == "anchor: none"
-    assert res["status"] == "ok" and res["contact_frame"] == r0["anchor"]
+    assert r0["answer_none"] and r0["estimate"] == r0["grid_frames"][-1] + 1
+    assert r0["estimate_source"] == "after grid: none"
+    assert res["status"] == "ok" and res["contact_frame"] == r0["estimate"]
+
+
+def test_unreadable_answer_falls_back_to_anchor(clip):
+    res, _ = run(clip, LocateConfig(feedback=False), backend=Scripted(lambda r: "I cannot tell"))
+    r0 = res["trials"][0]["rounds"][0]
+    assert not r0["answer_ok"] and r0["estimate"] == r0["anchor"] and r0["estimate_source"] == "anchor: error"
+    assert res["status"] == "error" and res["contact_frame"] is None
 
 
 def test_failed_calls_give_status_error(clip):

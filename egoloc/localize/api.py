@@ -44,6 +44,8 @@ def resolve_mode(clip: Clip, cfg: LocateConfig) -> str:
         return "2d"
     if cfg.mode:
         return cfg.mode
+    if getattr(cfg, "depth_model", None):   # pseudo-depth makes an RGB-only clip a 3d one
+        return "3d"
     return "3d" if clip.has_depth else "2d"
 
 
@@ -173,7 +175,7 @@ def locate_clip(clip_or_path: Clip | str | os.PathLike, out_dir: Path | str | No
     if track is None:
         from ..motion import compute_track
 
-        track = compute_track(clip, hands=cfg.hands, mode=mode)
+        track = compute_track(clip, hands=cfg.hands, mode=mode, depth_model=getattr(cfg, "depth_model", None))
     t_track = time.perf_counter() - t0
     if client is None:
         client = make_client(cfg)

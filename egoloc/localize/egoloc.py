@@ -7,13 +7,17 @@ One event, round by round:
 1. keyframes: the N_key slowest frames of the stage segment (contact: first half of the clip;
    separation: after the contact, starting where the hand has left the contact's own low-speed
    valley, `sampling.past_contact_valley`; `skip_contact_valley=False` uses every frame after
-   the contact as the paper states it); anchor drawn uniformly from them; grid = the N_adj^2 frames
+   the contact as the paper states it). With `trim_rest` (default) keyframes are also kept
+   inside the hand's active span (`sampling.active_span`: between its first and last movement
+   faster than the clip's median speed), so a hand resting before it reaches out or after it
+   withdrew is not mistaken for a contact or a release; anchor drawn uniformly from them; grid = the N_adj^2 frames
    around the anchor (clamped to the clip for contact, to the segment after the contact for
    separation).
-2. localizer: the VLM picks a tile -> the round's estimate. No usable answer -- the model said
-   "-1" (no tile fits) or the call failed after the client's retries -- makes the ANCHOR the
-   round's estimate (`estimate_source` "anchor: none" / "anchor: error"), which then goes
-   through the feedback like any other estimate.
+2. localizer: the VLM picks a tile -> the round's estimate. Without a tile: "-1" (no tile
+   fits: every frame shown is before the event) makes the frame AFTER the last tile the
+   estimate (`estimate_source` "after grid: none"; the last tile itself at the end of the
+   range); a call that failed after the client's retries makes the ANCHOR the estimate
+   ("anchor: error"). Either then goes through the feedback like any other estimate.
 3. feedback (when enabled and rounds remain):
    - VLM discriminator on the frame at the estimate. "No" (the after-event state is not visible
      yet) -> re-sample keyframes from the segment after the estimate (`sampling.after_segment`).
@@ -58,8 +62,10 @@ def _localize_event(ss: Session, event: str, seg: tuple[int, int], grid_bounds: 
         rounds.append(rnd)
         if rnd.answer_frame is not None:
             est = rnd.answer_frame
+        elif rnd.answer_none:
+            est, rnd.estimate_source = min(frames[-1] + 1, gb[1] - 1), "after grid: none"
         else:
-            est, rnd.estimate_source = anchor, ("anchor: none" if rnd.answer_none else "anchor: error")
+            est, rnd.estimate_source = anchor, "anchor: error"
         rnd.estimate = est
         v = speed[est]
         rnd.speed = float(v) if np.isfinite(v) else None
@@ -96,7 +102,8 @@ def run_trial(ss: Session, trial: int, seed: int) -> TrialResult:
     """One EgoLoc trial: contact first, then separation after it."""
     rng = np.random.default_rng(seed)
     n = ss.num_frames
-    contact = _localize_event(ss, "contact", S.contact_segment(n), (0, n), trial, rng)
+    span = S.active_span(ss.speed) if ss.cfg.trim_rest else (0, n)
+    contact = _localize_event(ss, "contact", S.clip_to(S.contact_segment(n), span), (0, n), trial, rng)
     if contact.frame is None:
         sep = EventResult("separation", None, [], status="empty", note="separation: no contact to search after")
     else:
@@ -106,5 +113,6 @@ def run_trial(ss: Session, trial: int, seed: int) -> TrialResult:
             start = S.past_contact_valley(ss.speed, contact.frame, ss.cfg.mu_vel)
             if start < seg[1]:
                 kseg = (start, seg[1])
+        kseg = S.clip_to(kseg, span)
         sep = _localize_event(ss, "separation", kseg, seg, trial, rng)
     return TrialResult(trial, seed, contact, sep)

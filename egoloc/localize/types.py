@@ -24,6 +24,7 @@ class LocateConfig:
     speed_discriminator: bool = True
     feedback_rounds: int = 1               # re-localizations allowed per event
     skip_contact_valley: bool = True       # separation keyframes start after the contact's slow valley
+    trim_rest: bool = True                 # keyframes only between the hand's first and last movement
     trials: int = 1
     seed: int = 0
     tpivot_iterations: int = 4
@@ -31,6 +32,7 @@ class LocateConfig:
     tile_width: int | None = None          # px per tile (None: the frame's width, within API bounds)
     hands: str = "auto"
     mode: str | None = None                # None: "3d" when depth+intrinsics, else "2d"; egoloc-2d: "2d"
+    depth_model: str | None = None         # "hf:DIR": Depth Anything pseudo-depth for RGB-only clips (-> 3d)
     save_artifacts: bool = True
 
     def validate(self) -> None:
@@ -52,8 +54,8 @@ class LocateConfig:
             raise InputError(f"tpivot_iterations must be >= 1 (got {self.tpivot_iterations})")
         if int(self.greedy_max_tiles) < 2:
             raise InputError(f"greedy_max_tiles must be >= 2 (got {self.greedy_max_tiles})")
-        if self.mode not in (None, "3d", "2d"):
-            raise InputError(f"--mode must be 3d or 2d (got {self.mode!r})")
+        if self.mode not in (None, "3d", "2d", "3d-rgb"):
+            raise InputError(f"--mode must be 3d, 2d or 3d-rgb (got {self.mode!r})")
         if self.tile_width is not None and int(self.tile_width) < 16:
             raise InputError(f"tile width must be at least 16 px (got {self.tile_width})")
 
