@@ -36,7 +36,7 @@ img{max-width:100%;border:1px solid #c9ced6;border-radius:4px;background:#fff}
 .frames{display:flex;flex-wrap:wrap;gap:14px}.frames figure{margin:0;flex:1 1 300px;max-width:560px}.frames img{width:100%}
 figcaption{font-size:13px;color:#3b4455;margin-top:3px}
 .round{display:flex;gap:16px;align-items:flex-start;background:#fff;border:1px solid #d5d9e0;border-radius:6px;padding:10px;margin:10px 0}
-.round .img{flex:0 0 46%}.round .txt{flex:1 1 auto;font-size:13px}
+.round .img{flex:0 0 46%}.round .img img{width:100%}.round .txt{flex:1 1 auto;font-size:13px}
 .yes{color:#1f7a3a;font-weight:700}.no{color:#b3261e;font-weight:700}.na{color:#6b7280}
 pre{background:#fff;border:1px solid #d5d9e0;padding:8px;font-size:12px;overflow-x:auto;white-space:pre-wrap}
 .warnbox{background:#fff6e0;border:1px solid #e8c46a;padding:6px 10px;border-radius:4px;font-size:13px}
@@ -188,6 +188,9 @@ def speed_plot_png(result: dict, speed: Sequence[float | None] | None, unit: str
         if g is not None:
             ax.axvline(g, color=colors[ev], lw=1.2, ls="--", label=once(f"true {ev} = {g}"))
     ax.set_xlim(0, max(n - 1, 1))
+    from matplotlib.ticker import MaxNLocator
+
+    ax.xaxis.set_major_locator(MaxNLocator(integer=True))
     ax.set_xlabel(f"frame  ({fps:g} fps, {n / fps:.1f} s)")
     ax.set_ylabel(f"speed ({unit})" if unit else "speed")
     ax.grid(alpha=.25)
@@ -220,6 +223,8 @@ def _round_html(r: dict, base: Path, t_i: int) -> str:
                                                      if isinstance(r.get("speed"), (int, float)) else "")),
         ("outcome", _e(F.round_outcome(r))),
     ]
+    if isinstance(r.get("window"), list) and len(r["window"]) == 2:   # T-PIVOT's search window
+        rows.insert(2, ("window", f"frames {_e(r['window'][0])}..{_e(r['window'][1])}"))
     if r.get("estimate") is not None:
         rows.insert(6, ("estimate", f"frame {_fmt(r.get('estimate'))} <span class='sub'>"
                                     f"({_e(r.get('estimate_source') or 'answer')})</span>"))
