@@ -25,9 +25,11 @@ class Track:
     hand_cam: np.ndarray | None = None     # (N,3) metres, camera coordinates (3d)
     hand_world: np.ndarray | None = None   # (N,3) metres, frame-0 camera coordinates (3d)
     cam0_from_cam: np.ndarray | None = None  # (N,4,4) estimated ego-motion (3d)
+    hand_plane: np.ndarray | None = None     # (N,2) px in frame 0's image plane, compensated (2d)
     interpolated: np.ndarray | None = None   # (N,) bool: position filled across a short gap
     hand_score: np.ndarray | None = None     # (N,) detector confidence, NaN where none
-    status: str = "ok"                       # "ok" | "no_hand"
+    hand_landmarks: np.ndarray | None = None  # (N,21,2) px, NaN where none (mediapipe; redraws masks)
+    status: str = "ok"                       # "ok" | "no_hand" | "no_position" (hand seen, never located)
     params: dict = field(default_factory=dict)   # detector, registration, smoothing ... (provenance)
     diagnostics: dict = field(default_factory=dict)  # registration fitness, fallbacks, timings
 
@@ -49,10 +51,13 @@ class Track:
             "hand_cam": rows(self.hand_cam) if self.hand_cam is not None else None,
             "hand_world": rows(self.hand_world) if self.hand_world is not None else None,
             "cam0_from_cam": self.cam0_from_cam.tolist() if self.cam0_from_cam is not None else None,
+            "hand_plane": rows(self.hand_plane) if self.hand_plane is not None else None,
             "speed": [None if not np.isfinite(v) else float(v) for v in self.speed],
             "interpolated": [bool(b) for b in self.interpolated] if self.interpolated is not None else None,
             "hand_score": ([None if not np.isfinite(v) else float(v) for v in self.hand_score]
                            if self.hand_score is not None else None),
+            "hand_landmarks": ([None if not np.all(np.isfinite(r)) else r.round(2).tolist() for r in self.hand_landmarks]
+                               if self.hand_landmarks is not None else None),
             "params": self.params, "diagnostics": self.diagnostics,
         }
         return d
@@ -76,9 +81,12 @@ class Track:
             hand_detected=np.array(d["hand_detected"], dtype=bool),
             hand_px=arr(d["hand_px"], 2), speed=vec(d["speed"]),
             hand_cam=arr(d.get("hand_cam"), 3), hand_world=arr(d.get("hand_world"), 3),
+            hand_plane=arr(d.get("hand_plane"), 2),
             cam0_from_cam=np.array(d["cam0_from_cam"], dtype=np.float64) if d.get("cam0_from_cam") else None,
             interpolated=np.array(d["interpolated"], dtype=bool) if d.get("interpolated") is not None else None,
             hand_score=vec(d.get("hand_score")), status=d.get("status", "ok"),
+            hand_landmarks=(np.array([np.full((21, 2), np.nan) if r is None else r for r in d["hand_landmarks"]],
+                                     dtype=np.float64).reshape(n, 21, 2) if d.get("hand_landmarks") else None),
             params=d.get("params") or {}, diagnostics=d.get("diagnostics") or {},
         )
 

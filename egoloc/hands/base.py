@@ -1,0 +1,98 @@
+"""The hand-detector interface (PySceneDetect-style: small detectors behind one interface).
+
+A detector turns one frame into a `HandObservation`: a hand mask (or none), the 2D hand position
+(the mean of the mask pixels, as the paper does) and a score. Detectors that can see several
+hands report them all in `candidates`; `finish()` then picks one hand per frame with the whole
+clip in view (a choice that one frame alone cannot make, e.g. "the hand that moves most
+consistently"). New backends (e.g. Grounded-SAM with local weights) register with
+`register_detector` and need nothing else from the motion stage.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+
+
+@dataclass
+class HandObservation:
+    """What a detector saw of the hand in one frame. `mask` may be dropped (set to None) once
+    consumed: the motion stage streams and never keeps all masks of a clip in memory."""
+
+    mask: np.ndarray | None = None          # bool HxW
+    centroid_px: np.ndarray | None = None   # (2,) u, v: mean of the mask pixels
+    score: float = float("nan")
+    landmarks: np.ndarray | None = None     # (21, 2) px (mediapipe)
+    handedness: str | None = None           # "right" | "left": the true (egocentric) hand
+    candidates: list["HandObservation"] = field(default_factory=list)  # every hand seen (incl. this)
+
+    @property
+    def detected(self) -> bool:
+        return self.centroid_px is not None
+
+
+NO_HAND = HandObservation
+
+
+def mask_centroid(mask: np.ndarray | None, min_pixels: int = 1) -> np.ndarray | None:
+    """Mean (u, v) of the mask pixels, or None for an empty (or too small) mask.
+    (Image moments: ~10x faster than np.nonzero on a full-HD mask.)"""
+    import cv2
+
+    if mask is None:
+        return None
+    m = cv2.moments(np.ascontiguousarray(mask).view(np.uint8) if mask.dtype == bool else (mask > 0).astype(np.uint8),
+                    binaryImage=True)
+    if m["m00"] < max(1, min_pixels):
+        return None
+    return np.array([m["m10"] / m["m00"], m["m01"] / m["m00"]], dtype=np.float64)
+
+
+class HandDetector:
+    """Base class. Subclasses set `name`, `needs_rgb` and implement `detect`."""
+
+    name = "base"
+    needs_rgb = True
+
+    def detect(self, rgb: np.ndarray | None, index: int) -> HandObservation:  # pragma: no cover
+        raise NotImplementedError
+
+    def finish(self, observations: list[HandObservation]) -> list[HandObservation]:
+        """Whole-clip post-processing (hand choice); the default keeps every frame's best hand."""
+        return observations
+
+    def params(self) -> dict:
+        """Everything that changes the detector's output (provenance and cache keys)."""
+        return {"hands": self.name}
+
+    def mask_for(self, clip, track, i: int, rgb: np.ndarray | None = None) -> np.ndarray | None:
+        """The mask used for frame i of `track`, regenerated without rerunning the whole clip."""
+        if rgb is None and self.needs_rgb:
+            rgb = clip.frame(i)
+        return self.detect(rgb, i).mask
+
+    def close(self) -> None:
+        pass
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+DetectorFactory = Callable[..., HandDetector]   # factory(clip, hand=...) -> HandDetector
+_REGISTRY: dict[str, DetectorFactory] = {}
+
+
+def register_detector(name: str, factory: DetectorFactory) -> None:
+    _REGISTRY[name] = factory
+
+
+def registered_detectors() -> list[str]:
+    return sorted(_REGISTRY)
+
+
+def detector_factory(name: str) -> DetectorFactory | None:
+    return _REGISTRY.get(name)

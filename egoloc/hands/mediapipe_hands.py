@@ -1,0 +1,204 @@
+"""The `mediapipe` detector: legacy MediaPipe Hands (0.10.21, models ship in the wheel).
+
+Why these choices:
+- Tracking mode (static_image_mode=False): the palm detector runs only until a hand is found,
+  then landmarks are tracked from frame to frame, which is faster and steadier than detecting
+  every frame. Up to two hands are followed so that `--hand right|left|auto` has a choice; a frame
+  that tracking misses gets one static-mode "rescue" detection (model_complexity 0, low threshold).
+- MediaPipe assumes a mirrored (selfie) image; an egocentric camera is not mirrored, so its
+  "Left" is the wearer's right hand. `handedness` here is always the true hand.
+- The mask is the filled convex hull of the 21 landmarks, dilated by a fraction of the palm size
+  (landmarks lie on the joint centres, inside the skin outline).
+- `auto` picks the hand (right or left) that is present in most frames with the fewest jumps, so
+  a hand that flashes into view for two frames never wins over the interacting hand.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from .base import HandDetector, HandObservation, mask_centroid
+
+FLIP = {"Left": "right", "Right": "left"}   # mirrored-image label -> true egocentric hand
+HANDS = ("right", "left")
+
+
+def palm_size(landmarks: np.ndarray) -> float:
+    """Wrist to middle-finger MCP distance, px: a scale that does not change as fingers bend."""
+    return float(np.linalg.norm(landmarks[9] - landmarks[0])) or 1.0
+
+
+def landmarks_mask(landmarks: np.ndarray, shape: tuple[int, int], dilate_frac: float = 0.25) -> np.ndarray:
+    """Filled convex hull of the landmarks, dilated by dilate_frac * palm size (bool HxW).
+
+    Drawn inside the hand's bounding box only, and dilated by thresholding a distance transform:
+    cv2.dilate with a palm-sized disc costs ~200 ms on a 1440x1080 frame."""
+    import cv2
+
+    h, w = shape
+    out = np.zeros((h, w), dtype=bool)
+    r = max(0, int(round(dilate_frac * palm_size(landmarks))))
+    lo = np.floor(landmarks.min(axis=0)).astype(int) - r - 1
+    hi = np.ceil(landmarks.max(axis=0)).astype(int) + r + 2
+    x0, y0 = max(lo[0], 0), max(lo[1], 0)
+    x1, y1 = min(hi[0], w), min(hi[1], h)
+    if x1 <= x0 or y1 <= y0:
+        return out
+    m = np.zeros((hi[1] - lo[1], hi[0] - lo[0]), np.uint8)
+    pts = np.round(landmarks - lo).astype(np.int32)
+    cv2.fillConvexPoly(m, cv2.convexHull(pts.reshape(-1, 1, 2)), 1)
+    if r >= 1:   # a disc dilation as a distance threshold: O(area), not O(area * r^2)
+        m = cv2.distanceTransform(1 - m, cv2.DIST_L2, 3) <= r
+    out[y0:y1, x0:x1] = m[y0 - lo[1]:y1 - lo[1], x0 - lo[0]:x1 - lo[0]].astype(bool)
+    return out
+
+
+def choose_hand(candidates: list[list[HandObservation]], hand: str = "auto",
+                max_skip: int = 5, link_scales: float = 1.5) -> tuple[list[HandObservation | None], str | None]:
+    """Pick one hand per frame from each frame's candidates.
+
+    Candidates are linked into tracklets across frames (nearest centroid within `link_scales`
+    palm sizes, across at most `max_skip` missing frames); each tracklet takes the score-weighted
+    majority handedness of its members, which absorbs single-frame label flips. `hand` "right" or
+    "left" keeps that hand; "auto" keeps the hand with most frames plus steady steps (a step
+    under one palm size). Returns the per-frame choice and the chosen hand."""
+    tracklets: list[dict] = []
+    owner: dict[tuple[int, int], int] = {}
+    for i, cands in enumerate(candidates):
+        live = [k for k, t in enumerate(tracklets) if i - t["last"] <= max_skip + 1]
+        pairs = []
+        for j, c in enumerate(cands):
+            for k in live:
+                t = tracklets[k]
+                d = float(np.linalg.norm(c.centroid_px - t["c"])) / t["scale"]
+                if d <= link_scales * (1 + 0.5 * (i - t["last"] - 1)):
+                    pairs.append((d, j, k))
+        used_j, used_k = set(), set()
+        for d, j, k in sorted(pairs):
+            if j in used_j or k in used_k:
+                continue
+            used_j.add(j), used_k.add(k)
+            _extend(tracklets[k], i, cands[j])
+            owner[(i, j)] = k
+        for j, c in enumerate(cands):
+            if j not in used_j:
+                tracklets.append({"members": [], "last": i, "c": c.centroid_px, "scale": 1.0, "votes": {}})
+                _extend(tracklets[-1], i, c)
+                owner[(i, j)] = len(tracklets) - 1
+    label = [max(HANDS, key=lambda h: t["votes"].get(h, 0.0)) for t in tracklets]
+    if hand == "auto":
+        merit = {h: 0.0 for h in HANDS}
+        for t, lab in zip(tracklets, label):
+            merit[lab] += len(t["members"]) + t["steady"]
+        chosen = max(HANDS, key=lambda h: merit[h]) if tracklets else None   # ties -> right
+    else:
+        chosen = hand
+    out: list[HandObservation | None] = []
+    for i, cands in enumerate(candidates):
+        mine = [c for j, c in enumerate(cands) if label[owner[(i, j)]] == chosen]
+        best = max(mine, key=lambda c: c.score) if mine else None
+        if best is not None:
+            best.handedness = chosen
+        out.append(best)
+    return out, chosen
+
+
+def _extend(t: dict, i: int, c: HandObservation) -> None:
+    scale = palm_size(c.landmarks) if c.landmarks is not None else max(t["scale"], 1.0)
+    if t["members"]:
+        step = float(np.linalg.norm(c.centroid_px - t["c"])) / max(scale, 1.0)
+        t["steady"] = t.get("steady", 0) + (1 if (i - t["last"] == 1 and step < 1.0) else 0)
+    else:
+        t["steady"] = 0
+    t["members"].append(i)
+    t["last"], t["c"], t["scale"] = i, c.centroid_px, scale
+    if c.handedness:
+        t["votes"][c.handedness] = t["votes"].get(c.handedness, 0.0) + (c.score if np.isfinite(c.score) else 0.5)
+
+
+class MediapipeDetector(HandDetector):
+    name = "mediapipe"
+    needs_rgb = True
+
+    def __init__(self, clip=None, hand: str = "auto", *, max_num_hands: int = 2, model_complexity: int = 1,
+                 min_detection_confidence: float = 0.5, min_tracking_confidence: float = 0.5,
+                 rescue_confidence: float | None = 0.3, dilate_frac: float = 0.25):
+        if hand not in ("auto", "right", "left"):
+            raise ValueError(f"hand must be auto, right or left (got {hand!r})")
+        self.hand = hand
+        self.cfg = dict(max_num_hands=max_num_hands, model_complexity=model_complexity,
+                        min_detection_confidence=min_detection_confidence,
+                        min_tracking_confidence=min_tracking_confidence)
+        self.rescue_confidence = rescue_confidence
+        self.dilate_frac = dilate_frac
+        self._tracker = None
+        self._rescuer = None
+        self.chosen_hand: str | None = None
+
+    # -- mediapipe objects are built lazily: importing mediapipe costs ~1 s
+    def _make(self, static: bool):
+        from mediapipe.python.solutions import hands as mp_hands
+
+        if static:
+            return mp_hands.Hands(static_image_mode=True, max_num_hands=self.cfg["max_num_hands"],
+                                  model_complexity=0, min_detection_confidence=self.rescue_confidence)
+        return mp_hands.Hands(static_image_mode=False, **self.cfg)
+
+    def _observations(self, result, shape) -> list[HandObservation]:
+        h, w = shape
+        out = []
+        for lms, hd in zip(result.multi_hand_landmarks or [], result.multi_handedness or []):
+            pts = np.array([[p.x * w, p.y * h] for p in lms.landmark], dtype=np.float64)
+            cls = hd.classification[0]
+            m = landmarks_mask(pts, (h, w), self.dilate_frac)
+            c = mask_centroid(m)
+            if c is None:
+                continue
+            out.append(HandObservation(mask=m, centroid_px=c, score=float(cls.score), landmarks=pts,
+                                       handedness=FLIP.get(cls.label)))
+        return _suppress_duplicates(out)
+
+    def detect(self, rgb: np.ndarray, index: int) -> HandObservation:
+        if self._tracker is None:
+            self._tracker = self._make(static=False)
+        rgb = np.ascontiguousarray(rgb)
+        cands = self._observations(self._tracker.process(rgb), rgb.shape[:2])
+        if not cands and self.rescue_confidence is not None:
+            if self._rescuer is None:
+                self._rescuer = self._make(static=True)
+            cands = self._observations(self._rescuer.process(rgb), rgb.shape[:2])
+        if not cands:
+            return HandObservation()
+        best = max(cands, key=lambda c: c.score)
+        return HandObservation(mask=best.mask, centroid_px=best.centroid_px, score=best.score,
+                               landmarks=best.landmarks, handedness=best.handedness, candidates=cands)
+
+    def finish(self, observations: list[HandObservation]) -> list[HandObservation]:
+        chosen, self.chosen_hand = choose_hand([o.candidates for o in observations], self.hand)
+        return [c if c is not None else HandObservation() for c in chosen]
+
+    def mask_for(self, clip, track, i, rgb=None):
+        lm = getattr(track, "hand_landmarks", None)
+        if lm is None or not np.all(np.isfinite(lm[i])):
+            return None
+        return landmarks_mask(lm[i], (clip.height, clip.width), self.dilate_frac)
+
+    def params(self) -> dict:
+        return {"hands": self.name, "hand": self.hand, **self.cfg, "rescue_confidence": self.rescue_confidence,
+                "dilate_frac": self.dilate_frac}
+
+    def close(self) -> None:
+        for m in (self._tracker, self._rescuer):
+            if m is not None:
+                m.close()
+        self._tracker = self._rescuer = None
+
+
+def _suppress_duplicates(cands: list[HandObservation]) -> list[HandObservation]:
+    """MediaPipe sometimes reports one hand twice; keep the higher-scoring of two hands whose
+    centroids are within half a palm of each other."""
+    keep: list[HandObservation] = []
+    for c in sorted(cands, key=lambda c: -c.score):
+        if all(np.linalg.norm(c.centroid_px - k.centroid_px) > 0.5 * min(palm_size(c.landmarks), palm_size(k.landmarks))
+               for k in keep):
+            keep.append(c)
+    return keep

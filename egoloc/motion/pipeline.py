@@ -1,0 +1,242 @@
+"""`compute_track`: hand detection -> 3D lifting -> ego-motion -> speed, in one streaming pass.
+
+One sequential pass over the clip (frames are decoded only when the detector or the 2D mode needs
+them: masks + depth never touch the colour video), then the detector's whole-clip hand choice,
+then positions in frame 0's coordinates, short gaps filled, speed. The finished Track is cached
+under cache_root()/track/<key>/track.json, keyed by the clip's content and every parameter
+(hloc-style), so locate and evaluate reuse it.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from .. import __version__
+from ..cache import cache_root, key_hash
+from ..errors import InputError
+from ..hands import make_detector
+from ..hands.base import HandObservation
+from .lift import LiftConfig, lift_hand
+from .planar import PlanarConfig, PlanarMotion, apply_homography
+from .register import EgoMotion, RegistrationConfig
+from .speed import MAX_GAP, fill_gaps, smooth_positions, speed_from_positions
+from .track import Track
+
+CACHE_VERSION = 1
+Progress = Callable[[str, int, int], None]
+
+
+@dataclass
+class StageTimes:
+    """Wall seconds per stage (bench.json): reading inputs is kept apart from computing."""
+
+    decode: float = 0.0      # colour decoding (only when the detector or 2D mode needs frames)
+    depth_io: float = 0.0    # depth PNG reading
+    hands: float = 0.0       # detection, including reading masks/ PNGs
+    lift: float = 0.0
+    register: float = 0.0    # 3D registration or 2D homographies
+    speed: float = 0.0
+    total: float = 0.0
+
+    def to_dict(self) -> dict:
+        return {k: round(v, 4) for k, v in self.__dict__.items()}
+
+
+def default_mode(clip) -> str:
+    return "3d" if clip.has_depth else "2d"
+
+
+def track_cache_path(key: str) -> Path:
+    return cache_root() / "track" / key / "track.json"
+
+
+def compute_track(clip, *, hands: str = "auto", mode: str = "3d", hand: str = "auto",
+                  smoothing: int | None = None, use_cache: bool = True, progress: Progress | None = None,
+                  compensate: bool = True, max_gap: int = MAX_GAP,
+                  registration: RegistrationConfig | None = None, lift: LiftConfig | None = None,
+                  planar: PlanarConfig | None = None, depth_model: str | None = None,
+                  rgb3d=None) -> Track:
+    """The hand track of `clip` (see module doc).
+
+    hands: "auto" (masks/ if present, else mediapipe) | "mediapipe" | "masks" | a registered name.
+    mode: "3d" (m/s in frame-0 camera coordinates; needs depth + intrinsics) | "2d" (px/s in frame
+    0's image plane). compensate=False skips ego-motion removal (for ablations only).
+    smoothing: None (default, off) or a window in frames for a centred moving average of positions.
+    depth_model: "hf:DIR" adds Depth Anything pseudo-depth to an RGB-only clip (motion/pseudodepth.py).
+    mode "3d-rgb": weight-free metric depth from the hand's apparent size (motion/rgb3d.py).
+    """
+    if depth_model:   # pseudo-depth (issue 9): the clip gains cached depth PNGs + intrinsics
+        from .pseudodepth import with_pseudo_depth
+
+        clip = with_pseudo_depth(clip, depth_model, progress=progress)
+    if mode not in ("3d", "2d", "3d-rgb"):
+        raise InputError(f"--mode must be 3d, 2d or 3d-rgb (got {mode!r})")
+    if mode == "3d" and not clip.has_depth:
+        raise InputError(f"{clip.path}: --mode 3d needs depth and camera intrinsics, and this clip has "
+                         f"{'no depth' if not clip.depth_files else 'no intrinsics'} (use --mode 2d)")
+    if smoothing is not None and (int(smoothing) != smoothing or smoothing < 0):
+        raise InputError(f"smoothing must be a window in frames (got {smoothing!r})")
+    registration = registration or RegistrationConfig()
+    lift = lift or LiftConfig()
+    planar = planar or PlanarConfig()
+    detector = make_detector(hands, clip, hand=hand)
+    if mode == "3d-rgb":
+        from .rgb3d import Rgb3dConfig, adapt_detector, rgb3d_params, run_rgb3d
+
+        detector, rgb3d = adapt_detector(detector), rgb3d or Rgb3dConfig()
+    params = {"hands": detector.name, "hand": hand, "mode": mode, "smoothing": smoothing,
+              "compensate": compensate, "max_gap": max_gap, "detector": detector.params()}
+    if mode == "3d":
+        params["registration"] = registration.to_dict()
+        params["lift"] = lift.__dict__.copy()
+    else:
+        params["planar"] = planar.to_dict()
+    if mode == "3d-rgb":
+        params["rgb3d"] = rgb3d_params(clip, rgb3d)
+    key = key_hash({"clip": clip.content_key(), "params": params, "v": CACHE_VERSION})
+    path = track_cache_path(key)
+    if use_cache and path.exists():
+        try:
+            tr = Track.load(path)
+            tr.diagnostics["cache"] = "hit"
+            return tr
+        except Exception:   # a corrupt or outdated entry is recomputed and overwritten
+            pass
+    try:
+        if mode == "3d-rgb":
+            tr = run_rgb3d(clip, detector, params, rgb3d, planar, compensate, max_gap, smoothing, progress)
+        else:
+            tr = _run(clip, detector, mode, params, lift, registration, planar, compensate, max_gap, smoothing, progress)
+    finally:
+        detector.close()
+    tr.params["cache_key"] = key
+    tr.params["egoloc_version"] = __version__
+    if use_cache:
+        tr.save(path)
+    tr.diagnostics["cache"] = "miss"
+    return tr
+
+
+def _frames(clip, need_rgb: bool, times: StageTimes):
+    if not need_rgb:
+        for i in range(clip.num_frames):
+            yield i, None
+        return
+    it = clip.iter_frames()
+    while True:
+        t0 = time.perf_counter()
+        try:
+            i, rgb = next(it)
+        except StopIteration:
+            return
+        finally:
+            times.decode += time.perf_counter() - t0
+        yield i, rgb
+
+
+def _union(obs: HandObservation) -> np.ndarray | None:
+    ms = [c.mask for c in (obs.candidates or [obs]) if c.mask is not None]
+    if not ms:
+        return None
+    return np.logical_or.reduce(ms) if len(ms) > 1 else ms[0]
+
+
+def _run(clip, detector, mode, params, lift_cfg, reg_cfg, planar_cfg, compensate, max_gap, smoothing,
+         progress) -> Track:
+    n = clip.num_frames
+    times = StageTimes()
+    t_all = time.perf_counter()
+    shape = (clip.height, clip.width)
+    ego = EgoMotion(clip.intrinsics, shape, reg_cfg) if mode == "3d" and compensate else None
+    plane = PlanarMotion(shape, planar_cfg) if mode == "2d" and compensate else None
+    observations: list[HandObservation] = []
+    lifted: list[dict[int, np.ndarray]] = []     # per frame: id(candidate) -> camera point
+    lift_reasons: dict[str, int] = {}
+    seen = 0
+    need_rgb = (detector.needs_rgb or mode == "2d"
+                or (ego is not None and reg_cfg.method in ("auto", "features")))
+    for i, rgb in _frames(clip, need_rgb, times):
+        seen += 1
+        t0 = time.perf_counter()
+        obs = detector.detect(rgb, i)
+        excl = _union(obs)
+        t1 = time.perf_counter()
+        times.hands += t1 - t0
+        pts: dict[int, np.ndarray] = {}
+        if mode == "3d":
+            depth = clip.depth(i)
+            t2 = time.perf_counter()
+            times.depth_io += t2 - t1
+            for c in (obs.candidates or ([obs] if obs.detected else [])):
+                r = lift_hand(depth, c.mask, clip.intrinsics, lift_cfg)
+                pts[id(c)] = r.point
+                lift_reasons[r.reason] = lift_reasons.get(r.reason, 0) + 1
+            t3 = time.perf_counter()
+            times.lift += t3 - t2
+            if ego is not None:
+                ego.add(depth, excl, rgb)
+            times.register += time.perf_counter() - t3
+        elif plane is not None:
+            t2 = time.perf_counter()
+            plane.add(rgb, excl)
+            times.register += time.perf_counter() - t2
+        for c in [obs, *obs.candidates]:   # masks are consumed: never hold a clip's masks in memory
+            c.mask = None
+        observations.append(obs)
+        lifted.append(pts)
+        if progress is not None:
+            progress("track", i + 1, n)
+    if seen != n:
+        raise InputError(f"{clip.path}: only {seen} of {n} frames decoded")
+
+    t0 = time.perf_counter()
+    chosen = detector.finish(observations)
+    times.hands += time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    detected = np.array([o.detected for o in chosen], dtype=bool)
+    hand_px = np.array([o.centroid_px if o.detected else [np.nan, np.nan] for o in chosen], dtype=np.float64)
+    score = np.array([o.score if o.detected else np.nan for o in chosen], dtype=np.float64)
+    has_lm = any(o.landmarks is not None for o in chosen)
+    landmarks = (np.array([o.landmarks if o.landmarks is not None else np.full((21, 2), np.nan) for o in chosen])
+                 if has_lm else None)
+    diag: dict = {"detection_rate": float(detected.mean()) if n else 0.0,
+                  "hand": getattr(detector, "chosen_hand", None) or params["hand"]}
+    hand_cam = cam0_from_cam = None
+    if mode == "3d":
+        hand_cam = np.array([lifted[i].get(id(o), np.full(3, np.nan)) if o.detected else np.full(3, np.nan)
+                             for i, o in enumerate(chosen)], dtype=np.float64).reshape(n, 3)
+        cam0_from_cam = np.stack(ego.poses) if ego is not None else np.tile(np.eye(4), (n, 1, 1))
+        world = np.einsum("nij,nj->ni", cam0_from_cam[:, :3, :3], hand_cam) + cam0_from_cam[:, :3, 3]
+        diag["lift"] = lift_reasons
+        if ego is not None:
+            diag["registration"] = ego.diagnostics()
+    else:
+        H = np.stack(plane.poses) if plane is not None else np.tile(np.eye(3), (n, 1, 1))
+        world = np.array([apply_homography(H[i], hand_px[i]) for i in range(n)]).reshape(n, 2)
+        if plane is not None:
+            diag["planar"] = plane.diagnostics()
+        diag["frame0_from_frame"] = H.round(6).tolist()
+    world_filled, interpolated = fill_gaps(world, max_gap)
+    world_s = smooth_positions(world_filled, smoothing)
+    speed = speed_from_positions(world_s, clip.fps)
+    times.speed += time.perf_counter() - t0
+    times.total = time.perf_counter() - t_all
+
+    status = "ok"
+    if not detected.any():
+        status = "no_hand"
+    elif not np.isfinite(speed).any() and n >= 2:
+        status = "no_position"
+    diag["times_s"] = times.to_dict()
+    diag["unknown_speed_frames"] = int((~np.isfinite(speed)).sum())
+    return Track(fps=clip.fps, num_frames=n, mode=mode, speed_unit="m/s" if mode == "3d" else "px/s",
+                 hand_detected=detected, hand_px=hand_px, speed=speed, hand_cam=hand_cam,
+                 hand_world=world_s if mode == "3d" else None, cam0_from_cam=cam0_from_cam,
+                 hand_plane=world_s if mode == "2d" else None,
+                 interpolated=interpolated, hand_score=score, hand_landmarks=landmarks, status=status,
+                 params=params, diagnostics=diag)

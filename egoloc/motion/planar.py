@@ -1,0 +1,120 @@
+"""2D camera-motion compensation: image-plane hand positions in frame 0's image plane.
+
+For EgoLoc-2D and RGB-only video. Background corners (hand masks and a border removed) are
+tracked with pyramidal Lucas-Kanade from each frame to the next, a forward-backward check drops
+bad tracks, and a RANSAC homography (or a partial affine when too few points support one) maps
+frame t to frame t-1; chaining gives frame0_from_t. A frame with too little texture keeps the
+previous motion (flagged). Works on a copy downscaled to `max_side` pixels for speed.
+"""
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class PlanarConfig:
+    model: str = "homography"       # "homography" | "affine"
+    max_side: int = 640
+    max_corners: int = 400
+    quality: float = 0.01
+    min_distance_frac: float = 0.02  # of the (downscaled) width
+    ransac_px: float = 2.0
+    min_inliers: int = 12
+    fb_max_px: float = 1.0
+    hand_dilate_frac: float = 0.03
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+class PlanarMotion:
+    """Streaming: `add(rgb, hand_mask)` per frame -> frame0_from_frame (3x3, full-resolution px)."""
+
+    def __init__(self, shape: tuple[int, int], cfg: PlanarConfig = PlanarConfig()):
+        h, w = shape
+        self.cfg = cfg
+        self.s = min(1.0, cfg.max_side / max(h, w))
+        self.size = (max(1, int(round(w * self.s))), max(1, int(round(h * self.s))))
+        self.S = np.diag([self.s, self.s, 1.0])
+        self.Sinv = np.diag([1 / self.s, 1 / self.s, 1.0])
+        self.poses: list[np.ndarray] = []
+        self.status: list[str] = []
+        self.inliers: list[int] = []
+        self._prev = None     # (gray, feature mask)
+        self._vel = np.eye(3)
+
+    def _prep(self, rgb: np.ndarray, hand_mask: np.ndarray | None):
+        import cv2
+
+        g = cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY)
+        if self.s != 1.0:
+            g = cv2.resize(g, self.size, interpolation=cv2.INTER_AREA)
+        m = np.full(g.shape, 255, np.uint8)
+        b = max(2, int(0.02 * g.shape[1]))
+        m[:b], m[-b:], m[:, :b], m[:, -b:] = 0, 0, 0, 0
+        if hand_mask is not None and hand_mask.any():
+            hm = cv2.resize(hand_mask.astype(np.uint8), self.size, interpolation=cv2.INTER_NEAREST)
+            r = max(1, int(self.cfg.hand_dilate_frac * g.shape[1]))
+            hm = cv2.dilate(hm, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1)))
+            m[hm > 0] = 0
+        return g, m
+
+    def _relative(self, prev, cur) -> tuple[np.ndarray | None, int]:
+        """cur -> prev transform in downscaled px, or None."""
+        import cv2
+
+        (g0, m0), (g1, m1) = prev, cur
+        c = self.cfg
+        p0 = cv2.goodFeaturesToTrack(g0, c.max_corners, c.quality, max(2.0, c.min_distance_frac * g0.shape[1]), mask=m0)
+        if p0 is None or len(p0) < c.min_inliers:
+            return None, 0
+        p1, st, _ = cv2.calcOpticalFlowPyrLK(g0, g1, p0, None, winSize=(21, 21), maxLevel=3)
+        pb, st2, _ = cv2.calcOpticalFlowPyrLK(g1, g0, p1, None, winSize=(21, 21), maxLevel=3)
+        fb = np.linalg.norm((pb - p0).reshape(-1, 2), axis=1)
+        ok = (st.ravel() == 1) & (st2.ravel() == 1) & (fb < c.fb_max_px)
+        q1 = p1.reshape(-1, 2)
+        inside = (q1[:, 0] >= 0) & (q1[:, 1] >= 0) & (q1[:, 0] < g1.shape[1] - 1) & (q1[:, 1] < g1.shape[0] - 1)
+        ok &= inside
+        ok[inside] &= m1[q1[inside, 1].astype(int), q1[inside, 0].astype(int)] > 0   # not on the current hand
+        a, b = q1[ok], p0.reshape(-1, 2)[ok]
+        if len(a) < c.min_inliers:
+            return None, int(len(a))
+        if c.model == "homography" and len(a) >= 2 * c.min_inliers:
+            H, inl = cv2.findHomography(a, b, cv2.RANSAC, c.ransac_px)
+            if H is not None and inl is not None and inl.sum() >= c.min_inliers:
+                return H, int(inl.sum())
+        A, inl = cv2.estimateAffinePartial2D(a, b, method=cv2.RANSAC, ransacReprojThreshold=c.ransac_px)
+        if A is None or inl is None or inl.sum() < c.min_inliers:
+            return None, int(len(a))
+        return np.vstack([A, [0, 0, 1]]), int(inl.sum())
+
+    def add(self, rgb: np.ndarray, hand_mask: np.ndarray | None) -> np.ndarray:
+        cur = self._prep(rgb, hand_mask)
+        if self._prev is None:
+            pose, st, n = np.eye(3), "ref", 0
+        else:
+            H, n = self._relative(self._prev, cur)
+            if H is None:
+                H, st = self._vel, "failed"
+            else:
+                st, self._vel = "ok", H
+            pose = self.poses[-1] @ (self.Sinv @ H @ self.S)
+        self._prev = cur
+        self.poses.append(pose)
+        self.status.append(st)
+        self.inliers.append(n)
+        return pose
+
+    def diagnostics(self) -> dict:
+        return {"status": self.status, "inliers": self.inliers, "scale": self.s,
+                "failed_frames": [i for i, s in enumerate(self.status) if s == "failed"]}
+
+
+def apply_homography(H: np.ndarray, uv: np.ndarray) -> np.ndarray:
+    """(3x3, (2,)) -> (2,) ; NaN in, NaN out."""
+    if not np.all(np.isfinite(uv)):
+        return np.full(2, np.nan)
+    p = H @ np.array([uv[0], uv[1], 1.0])
+    return p[:2] / p[2]

@@ -1,0 +1,290 @@
+"""Ego-motion: register each RGB-D frame to the previous good one and chain the motions to frame 0.
+
+Why it is built this way (the official code registered full clouds, hand included, to frame 0 with
+point-to-point ICP):
+- the hand (dilated mask) and invalid depth are removed: the hand moves on its own and would pull
+  the camera estimate along with it;
+- each frame is registered to the previous *good* frame and chained:
+  cam0_from_cam[t] = cam0_from_cam[g] @ g_from_t;
+- the estimate comes from the first of these that passes its check:
+  1. RGB-D feature odometry (`odometry.py`; when colour is given: texture constrains what a
+     plane-like desk leaves free), checked by inlier count, ratio and plausible step;
+  2. point-cloud GICP (small_gicp; or Open3D's legacy point-to-plane ICP) of strided,
+     voxel-downsampled background points, initialised from the previous relative motion and
+     checked by fitness (share of source points with a target point within the correspondence
+     distance), inlier RMSE and plausible step;
+  3. the same against the last keyframe (an older good frame, every `keyframe_every` frames);
+  and when all fail the pose is predicted from the last motion, flagged, and the frame is never
+  used as a reference, so one bad frame does not corrupt the rest.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+
+from ..clip import Intrinsics
+from .odometry import FeatureOdometry, OdometryConfig
+
+
+@dataclass(frozen=True)
+class RegistrationConfig:
+    method: str = "auto"            # "auto" (features, then GICP) | "features" | "small_gicp" | "open3d"
+    target_points: int = 12000      # raw background points per frame before voxelisation (sets the stride)
+    voxel_frac: float = 0.012       # voxel = voxel_frac * median scene depth of the first frame ...
+    voxel_min_m: float = 0.005      # ... clamped to [voxel_min_m, voxel_max_m]
+    voxel_max_m: float = 0.05
+    corr_voxels: float = 4.0        # max correspondence distance, in voxels
+    max_iterations: int = 20
+    threads: int = 2
+    hand_dilate_frac: float = 0.02  # the hand mask grows by this share of the image width
+    max_depth_m: float = 10.0
+    min_points: int = 150           # fewer background points: no cloud registration
+    min_fitness: float = 0.6
+    max_rmse_voxels: float = 1.5
+    max_step_m: float = 0.15        # per frame; a head-mounted camera at 30 fps moves far less
+    max_step_deg: float = 15.0
+    keyframe_every: int = 10
+    agree_m: float = 0.006          # a weak estimate may differ this much per frame from the prediction
+    agree_deg: float = 0.8
+    odometry: OdometryConfig = field(default_factory=OdometryConfig)
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+@dataclass
+class FrameReg:
+    status: str          # "ref" | "features" | "recovered" | "gicp" | "keyframe" | "failed" | "no_points"
+    fitness: float = float("nan")   # GICP fitness, or feature inlier ratio
+    rmse: float = float("nan")
+    n_points: int = 0               # background points (GICP) or tracked features
+    reference: int = -1
+    ms: float = 0.0
+
+
+def _rot_deg(T: np.ndarray) -> float:
+    c = (np.trace(T[:3, :3]) - 1) / 2
+    return float(np.degrees(np.arccos(np.clip(c, -1.0, 1.0))))
+
+
+@dataclass
+class _Frame:
+    """What a reference frame keeps: its depth, hand exclusion, features and (lazily) its cloud."""
+
+    index: int
+    depth: np.ndarray
+    excl: np.ndarray | None
+    feat: tuple | None
+    cloud: object = None
+
+
+@dataclass
+class _Cloud:
+    points: np.ndarray       # (M,3) downsampled, for fitness checks
+    native: object           # backend's cloud
+    tree: object | None
+
+
+class EgoMotion:
+    """Streaming registration: call `add(depth, hand_mask, rgb)` once per frame, in order."""
+
+    def __init__(self, K: Intrinsics, shape: tuple[int, int], cfg: RegistrationConfig = RegistrationConfig()):
+        if cfg.method not in ("auto", "features", "small_gicp", "open3d"):
+            raise ValueError(f"unknown registration method {cfg.method!r}")
+        self.K, self.cfg = K, cfg
+        h, w = shape
+        self.stride = max(1, int(round(np.sqrt(h * w / max(cfg.target_points, 1)))))
+        vs, us = np.mgrid[0:h:self.stride, 0:w:self.stride]
+        self._rx = ((us - K.cx) / K.fx).astype(np.float32)
+        self._ry = ((vs - K.cy) / K.fy).astype(np.float32)
+        self._dil = max(0, int(round(cfg.hand_dilate_frac * w)))
+        self.odo = FeatureOdometry(K, shape, cfg.odometry) if cfg.method in ("auto", "features") else None
+        self.use_gicp = cfg.method != "features"
+        self.voxel: float | None = None
+        self.poses: list[np.ndarray] = []
+        self.frames: list[FrameReg] = []
+        self._good: _Frame | None = None
+        self._key: _Frame | None = None
+        self._prev: _Frame | None = None
+        self._vel = np.eye(4)          # last per-frame relative motion (prev_from_cur)
+        self._since_key = 0
+
+    # ---- clouds -------------------------------------------------------------------------
+    def _exclusion(self, hand_mask: np.ndarray | None) -> np.ndarray | None:
+        if hand_mask is None or not hand_mask.any():
+            return None
+        if not self._dil:
+            return hand_mask
+        import cv2
+
+        k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * self._dil + 1,) * 2)
+        return cv2.dilate(hand_mask.astype(np.uint8), k).astype(bool)
+
+    def background_points(self, depth: np.ndarray, excl: np.ndarray | None) -> np.ndarray:
+        """Strided back-projection of the valid depth outside the (dilated) hand mask."""
+        s = self.stride
+        z = depth[::s, ::s]
+        ok = np.isfinite(z) & (z > 0) & (z < self.cfg.max_depth_m)
+        if excl is not None:
+            ok &= ~excl[::s, ::s]
+        zz = z[ok]
+        return np.stack([self._rx[ok] * zz, self._ry[ok] * zz, zz], axis=1).astype(np.float64)
+
+    def _cloud(self, f: _Frame) -> _Cloud | None:
+        if f.cloud is None:
+            pts = self.background_points(f.depth, f.excl)
+            if self.voxel is None:
+                c = self.cfg
+                med = float(np.median(pts[:, 2])) if len(pts) else 1.0
+                self.voxel = float(np.clip(c.voxel_frac * med, c.voxel_min_m, c.voxel_max_m))
+            f.cloud = self._prepare(pts) if len(pts) >= self.cfg.min_points else False
+        return f.cloud or None
+
+    def _prepare(self, pts: np.ndarray) -> _Cloud | bool:
+        if self.cfg.method == "open3d":
+            from .._o3d import open3d
+
+            o3d = open3d()
+            pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts)).voxel_down_sample(self.voxel)
+            pc.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=4 * self.voxel, max_nn=20))
+            cl = _Cloud(np.asarray(pc.points), pc, None)
+        else:
+            import small_gicp
+
+            pc, tree = small_gicp.preprocess_points(pts, downsampling_resolution=self.voxel, num_neighbors=10,
+                                                    num_threads=self.cfg.threads)
+            cl = _Cloud(pc.points()[:, :3], pc, tree)
+        return cl if len(cl.points) >= self.cfg.min_points // 2 else False
+
+    def _align(self, tgt: _Cloud, src: _Cloud, init: np.ndarray) -> tuple[np.ndarray, float, float]:
+        """-> (tgt_from_src, fitness, inlier RMSE in metres)."""
+        corr = self.cfg.corr_voxels * self.voxel
+        if self.cfg.method == "open3d":
+            from .._o3d import open3d
+
+            reg = open3d().pipelines.registration
+            r = reg.registration_icp(src.native, tgt.native, corr, init,
+                                     reg.TransformationEstimationPointToPlane(),
+                                     reg.ICPConvergenceCriteria(max_iteration=self.cfg.max_iterations))
+            return np.asarray(r.transformation), float(r.fitness), float(r.inlier_rmse)
+        import small_gicp
+
+        r = small_gicp.align(tgt.native, src.native, tgt.tree, init_T_target_source=init, registration_type="GICP",
+                             max_correspondence_distance=corr, num_threads=self.cfg.threads,
+                             max_iterations=self.cfg.max_iterations)
+        T = np.asarray(r.T_target_source)
+        moved = src.points @ T[:3, :3].T + T[:3, 3]
+        _, d2 = tgt.tree.batch_nearest_neighbor_search(moved, num_threads=self.cfg.threads)
+        d2 = np.asarray(d2, dtype=np.float64).reshape(-1)
+        inl = d2 <= corr * corr
+        fit = float(inl.mean()) if d2.size else 0.0
+        rmse = float(np.sqrt(d2[inl].mean())) if inl.any() else float("inf")
+        return T, fit, rmse
+
+    def _plausible(self, T: np.ndarray, gap: int) -> bool:
+        return (np.linalg.norm(T[:3, 3]) <= self.cfg.max_step_m * gap
+                and _rot_deg(T) <= self.cfg.max_step_deg * gap)
+
+    # ---- streaming ----------------------------------------------------------------------
+    def add(self, depth: np.ndarray, hand_mask: np.ndarray | None, rgb: np.ndarray | None = None) -> np.ndarray:
+        """Register the next frame; returns its pose cam0_from_cam (4x4)."""
+        t0 = time.perf_counter()
+        t = len(self.poses)
+        excl = self._exclusion(hand_mask)
+        feat = self.odo.prepare(rgb, excl, depth) if (self.odo is not None and rgb is not None) else None
+        cur = _Frame(t, depth, excl, feat)
+        rec = FrameReg(status="no_points")
+        if self._good is None:                         # the first usable frame is the reference
+            pose = self._predict(t)
+            if feat is not None or self._cloud(cur) is not None:
+                self._good = self._key = cur
+                rec.status, rec.reference = ("ref" if t == 0 else "features"), t
+        else:
+            pose, rec = self._register(cur, rec)
+        rec.ms = (time.perf_counter() - t0) * 1e3
+        self._prev = cur
+        self.poses.append(pose)
+        self.frames.append(rec)
+        return pose
+
+    def _predict(self, t: int) -> np.ndarray:
+        if self._good is None:
+            return np.eye(4) if not self.poses else self.poses[-1].copy()
+        g = self._good.index
+        return self.poses[g] @ np.linalg.matrix_power(self._vel, t - g)
+
+    def _agrees(self, T: np.ndarray, guess: np.ndarray, gap: int) -> bool:
+        """A weakly supported estimate must stay near the constant-velocity prediction (head
+        motion is smooth; a wrong RANSAC consensus, e.g. on the forearm, usually is not)."""
+        d = np.linalg.inv(guess) @ T
+        step = np.linalg.norm(guess[:3, 3])
+        return (np.linalg.norm(d[:3, 3]) <= self.cfg.agree_m * gap + 0.5 * step
+                and _rot_deg(d) <= self.cfg.agree_deg * gap + 0.5 * _rot_deg(guess))
+
+    def _accept(self, cur: _Frame, ref: _Frame, T: np.ndarray, rec: FrameReg, status: str,
+                update_velocity: bool = True) -> np.ndarray:
+        if update_velocity and cur.index - ref.index == 1:
+            self._vel = T
+        rec.status, rec.reference = status, ref.index
+        self._good = cur
+        self._since_key += 1
+        if self._since_key >= self.cfg.keyframe_every:
+            self._key, self._since_key = cur, 0
+        return self.poses[ref.index] @ T
+
+    def _register(self, cur: _Frame, rec: FrameReg) -> tuple[np.ndarray, FrameReg]:
+        g, prev = self._good, self._prev
+        t = cur.index
+        guess = np.linalg.matrix_power(self._vel, t - g.index)
+        if cur.feat is not None:
+            # features against the last good frame; after a failure also against the previous
+            # frame (pose predicted), so a run of misses cannot strand the chain on an old frame
+            for ref, status in ((g, "features"), (prev, "recovered")):
+                if ref is None or ref.feat is None or (status == "recovered" and ref is g):
+                    continue
+                gap = t - ref.index
+                init = np.linalg.inv(self.poses[ref.index]) @ self.poses[g.index] @ guess
+                r = self.odo.estimate(ref.feat, cur.feat, ref.depth, cur.depth, init=init if gap > 1 else None)
+                rec.n_points, rec.fitness, rec.rmse = r.n_tracked, r.n_inliers / max(r.n_tracked, 1), r.rmse
+                strong = r.n_inliers >= self.cfg.odometry.strong_ratio * max(r.n_tracked, 1)
+                if r.T is not None and self._plausible(r.T, gap) and (strong or self._agrees(r.T, init, gap)):
+                    return self._accept(cur, ref, r.T, rec, status, update_velocity=strong and gap == 1), rec
+        if self.use_gicp:
+            src = self._cloud(cur)
+            refs = [(g, guess)]
+            k = self._key
+            if k is not g:
+                refs.append((k, np.linalg.inv(self.poses[k.index]) @ self.poses[g.index] @ guess))
+            for (ref, init), status in zip(refs, ("gicp", "keyframe")):
+                tgt = self._cloud(ref)
+                if src is None or tgt is None:
+                    continue
+                T, fit, rmse = self._align(tgt, src, init)
+                rec.fitness, rec.rmse, rec.n_points = fit, rmse, int(len(src.points))
+                if (fit >= self.cfg.min_fitness and rmse <= self.cfg.max_rmse_voxels * self.voxel
+                        and self._plausible(T, t - ref.index)):
+                    return self._accept(cur, ref, T, rec, status), rec
+        rec.status, rec.reference = ("failed" if (cur.feat is not None or self._cloud(cur) is not None)
+                                     else "no_points"), g.index
+        return self._predict(t), rec
+
+    # ---- results ------------------------------------------------------------------------
+    def diagnostics(self) -> dict:
+        st = [f.status for f in self.frames]
+        counts: dict[str, int] = {}
+        for s in st:
+            counts[s] = counts.get(s, 0) + 1
+        return {
+            "method": self.cfg.method, "stride": self.stride, "voxel_m": self.voxel,
+            "counts": counts, "status": st,
+            "fitness": [round(f.fitness, 4) if np.isfinite(f.fitness) else None for f in self.frames],
+            "rmse_m": [round(f.rmse, 5) if np.isfinite(f.rmse) else None for f in self.frames],
+            "n_points": [f.n_points for f in self.frames],
+            "reference": [f.reference for f in self.frames],
+            "failed_frames": [i for i, s in enumerate(st) if s in ("failed", "no_points")],
+            "fallback_frames": [i for i, s in enumerate(st) if s in (("recovered", "gicp", "keyframe") if self.odo
+                                                                       else ("keyframe",))],
+            "ms_mean": float(np.mean([f.ms for f in self.frames])) if self.frames else 0.0,
+        }

@@ -1,0 +1,59 @@
+"""Hand speed from a position track (paper Section III-C): V_t = |H_{t+1} - H_t| / delta, V_N = V_{N-1}.
+
+Unknown stays unknown: a speed is NaN wherever either position is missing. Short gaps (at most
+`MAX_GAP` frames, i.e. 0.1 s at 30 fps: a blink of the detector, a depth hole) are filled by
+linear interpolation between the known positions on both sides and flagged; longer gaps, and
+gaps at the start or end of the clip, are left NaN because a hand that left the view for a while
+may have done anything meanwhile.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+MAX_GAP = 3
+
+
+def fill_gaps(pos: np.ndarray, max_gap: int = MAX_GAP) -> tuple[np.ndarray, np.ndarray]:
+    """Interpolate interior runs of at most max_gap missing rows. -> (filled copy, filled flags)."""
+    pos = np.array(pos, dtype=np.float64, copy=True)
+    flat = pos.reshape(len(pos), -1)
+    ok = np.all(np.isfinite(flat), axis=1)
+    filled = np.zeros(len(pos), dtype=bool)
+    idx = np.flatnonzero(ok)
+    for a, b in zip(idx[:-1], idx[1:]):
+        gap = b - a - 1
+        if 0 < gap <= max_gap:
+            w = (np.arange(1, gap + 1) / (gap + 1))[:, None]
+            flat[a + 1:b] = flat[a] * (1 - w) + flat[b] * w
+            filled[a + 1:b] = True
+    return flat.reshape(pos.shape), filled
+
+
+def smooth_positions(pos: np.ndarray, window: int | None) -> np.ndarray:
+    """Centred moving average over the known positions within +-window//2 frames (off when
+    window is None or < 2). Known positions stay known, unknown ones stay unknown; it trades a
+    little timing sharpness for less depth noise in the speed, which is why it is off by default."""
+    if not window or window < 2:
+        return np.array(pos, dtype=np.float64, copy=True)
+    pos = np.asarray(pos, dtype=np.float64)
+    ok = np.all(np.isfinite(pos), axis=1)
+    r = int(window) // 2
+    out = np.full_like(pos, np.nan)
+    vals = np.where(ok[:, None], pos, 0.0)
+    cs = np.vstack([np.zeros((1, pos.shape[1])), np.cumsum(vals, axis=0)])
+    cn = np.concatenate([[0], np.cumsum(ok)])
+    for t in np.flatnonzero(ok):
+        a, b = max(0, t - r), min(len(pos), t + r + 1)
+        out[t] = (cs[b] - cs[a]) / (cn[b] - cn[a])
+    return out
+
+
+def speed_from_positions(pos: np.ndarray, fps: float) -> np.ndarray:
+    """(N,k) positions -> (N,) speed in position units per second; NaN where unknown."""
+    pos = np.asarray(pos, dtype=np.float64)
+    n = len(pos)
+    v = np.full(n, np.nan)
+    if n >= 2:
+        v[:-1] = np.linalg.norm(pos[1:] - pos[:-1], axis=1) * fps
+        v[-1] = v[-2]
+    return v
