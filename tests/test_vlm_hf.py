@@ -139,8 +139,8 @@ def test_both_questions_through_a_local_model(models, tmp_path, name):
 
 def test_greedy_decoding_is_deterministic(models, tmp_path):
     grid, _ = images()
-    raws = [VLMClient(make_backend(f"hf:{models['qwen2-vl']}"), use_cache=False).choose_tile(
-        "contact", grid, [1, 2, 3, 4]).raw for _ in range(2)]
+    c = VLMClient(make_backend(f"hf:{models['qwen2-vl']}"), use_cache=False)
+    raws = [c.choose_tile("contact", grid, [1, 2, 3, 4]).raw for _ in range(2)]
     assert raws[0] == raws[1] and raws[0] != ""
 
 

@@ -14,6 +14,7 @@ from ..errors import InputError
 from .accounting import CallStats, cost_usd
 from .base import Backend, ClipContext, VLMReply, VLMRequest
 from .cache import CacheEntry, ResponseCache, request_key
+from .errors import PermanentError, TransientError
 from .parse import ParsedState, ParsedTile, parse_state, parse_tile
 from .prompts import PROMPT_HASH, build_prompt, reask_prompt
 from .retry import RateLimiter, RetryPolicy, call_with_retry, policy_from_env
@@ -163,10 +164,9 @@ class VLMClient:
                 return attempt()
             except (InputError, KeyboardInterrupt, SystemExit):
                 raise
-            except Exception as e:
-                from .errors import PermanentError, TransientError
-                if isinstance(e, (TransientError, PermanentError)):
-                    raise
+            except (TransientError, PermanentError):
+                raise
+            except Exception as e:          # a backend bug: recorded as a failed answer, not a crash
                 raise PermanentError(f"{type(e).__name__}: {e}") from e
 
         out = call_with_retry(guarded, self.policy, sleep=self._sleep, rng=self._rng,
