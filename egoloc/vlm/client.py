@@ -67,7 +67,7 @@ class VLMClient:
 
     def describe(self) -> dict:
         b = self.backend
-        return {"backend": b.name, "spec": getattr(b, "spec", b.name), "model": b.model,
+        return {"backend": b.name, "spec": getattr(b, "spec", "") or b.name, "model": b.model,
                 "simulated": bool(b.simulated), "params": b.params(), "prompt_hash": PROMPT_HASH,
                 "price_per_mtok": list(b.price_per_mtok) if b.price_per_mtok else None,
                 **({"endpoint": b.endpoint()} if callable(getattr(b, "endpoint", None)) else {})}
