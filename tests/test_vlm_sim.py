@@ -127,3 +127,39 @@ def test_cache_is_scoped_to_the_clip(tmp_path):
     c.bind(ClipContext(make_clip(tmp_path, contact=101, name="b")))
     a = c.choose_tile("contact", b"g", [99, 100, 101, 102])
     assert a.tile == 3 and not a.cached
+
+
+def masked_clip(root, n=40, contact=12, separation=28):
+    """A tiny annotated clip (64x48, hand given as masks): a disc moves to an object and back."""
+    import cv2
+
+    (root / "color").mkdir(parents=True)
+    (root / "masks").mkdir()
+    for i in range(n):
+        x = int(8 + 40 * (0.5 - 0.5 * np.cos(2 * np.pi * i / (n - 1))))
+        img = np.full((48, 64, 3), 90, np.uint8)
+        m = np.zeros((48, 64), np.uint8)
+        cv2.circle(m, (x, 24), 6, 255, -1)
+        img[m > 0] = (180, 140, 120)
+        cv2.imwrite(str(root / "color" / f"{i:06d}.png"), img)
+        cv2.imwrite(str(root / "masks" / f"{i:06d}.png"), m)
+    (root / "clip.json").write_text(json.dumps({"fps": 30.0, "width": 64, "height": 48}))
+    (root / "annotation.json").write_text(json.dumps({"contact_frame": contact, "separation_frame": separation}))
+    return root
+
+
+def test_a_locate_rerun_is_replayed_from_the_cache(tmp_path, capsys):
+    from egoloc.cli import main
+
+    clip = masked_clip(tmp_path / "clip")
+    results = []
+    for run in ("first", "second"):
+        rc = main(["locate", str(clip), "--out", str(tmp_path / run), "--vlm", "sim:tau=0.05,lapse=0",
+                   "--hands", "masks", "--mode", "2d", "--trials", "2", "--no-report", "--no-artifacts", "--quiet"])
+        assert rc in (0, 1), capsys.readouterr().err
+        results.append(json.loads((tmp_path / run / "result.json").read_text()))
+    first, second = results
+    assert first["simulated"] is True and first["vlm_stats"]["calls"] > 0
+    assert second["vlm_stats"]["calls"] == 0
+    assert second["vlm_stats"]["cache_hits"] == first["vlm_stats"]["questions"] == second["vlm_stats"]["questions"]
+    assert (second["contact_frame"], second["separation_frame"]) == (first["contact_frame"], first["separation_frame"])
