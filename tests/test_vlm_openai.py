@@ -223,3 +223,43 @@ def test_azure_deployment(tmp_path, monkeypatch):
     assert "/openai/deployments/my-gpt4o/chat/completions" in req["path"] and "api-version=2024-10-21" in req["path"]
     assert req["headers"]["api-key"] == SECRET
     assert SECRET not in repr(VLMClient(b).describe()) + b.cache_scope()
+
+
+def test_egoloc_locate_through_a_compatible_server_leaks_no_key(key, tmp_path, capfd):
+    import json
+
+    import cv2
+    import numpy as np
+
+    from egoloc.cli import main
+
+    clip = tmp_path / "clip"
+    (clip / "color").mkdir(parents=True)
+    (clip / "masks").mkdir()
+    for i in range(30):
+        m = np.zeros((48, 64), np.uint8)
+        cv2.circle(m, (int(10 + 40 * abs(np.sin(np.pi * i / 29))), 24), 6, 255, -1)
+        img = np.full((48, 64, 3), 90, np.uint8)
+        img[m > 0] = (180, 140, 120)
+        cv2.imwrite(str(clip / "color" / f"{i:06d}.png"), img)
+        cv2.imwrite(str(clip / "masks" / f"{i:06d}.png"), m)
+    (clip / "clip.json").write_text(json.dumps({"fps": 30.0, "width": 64, "height": 48}))
+
+    def respond(body):
+        text = body["messages"][0]["content"][0]["text"]
+        return completion("Yes." if "yes or no" in text else "The answer is 2.", prompt_tokens=300)
+
+    with FakeOpenAI(responder=respond) as s:
+        rc = main(["locate", str(clip), "--out", str(tmp_path / "out"), "--vlm", "openai:gpt-4o",
+                   "--base-url", s.url, "--hands", "masks", "--mode", "2d", "--no-report", "--quiet"])
+    out, err = capfd.readouterr()
+    assert rc == 0, err
+    res = json.loads((tmp_path / "out" / "result.json").read_text())
+    assert res["status"] == "ok" and res["vlm"] == "openai:gpt-4o" and res["contact_frame"] is not None
+    assert res["vlm_calls"] == len(s.requests) > 0 and res["prompt_tokens"] == 300 * len(s.requests)
+    assert res["provenance"]["vlm"]["endpoint"] == s.url
+    assert all(r["headers"]["authorization"] == f"Bearer {SECRET}" for r in s.requests)
+    for p in [*tmp_path.rglob("*")]:
+        if p.is_file():
+            assert SECRET.encode() not in p.read_bytes(), p
+    assert SECRET not in out + err

@@ -34,8 +34,10 @@ def error(status: int, message: str, headers: dict | None = None) -> Reply:
 
 
 class FakeOpenAI:
-    def __init__(self, script: list[Reply] | None = None):
+    def __init__(self, script: list[Reply] | None = None, responder=None):
+        """`responder(body) -> Reply`, when given, answers every request instead of the script."""
         self.script: list[Reply] = list(script or [completion("1")])
+        self.responder = responder
         self.requests: list[dict] = []
         self._lock = threading.Lock()
         outer = self
@@ -47,10 +49,14 @@ class FakeOpenAI:
             def do_POST(self):
                 n = int(self.headers.get("content-length") or 0)
                 raw = self.rfile.read(n)
+                body_in = json.loads(raw or b"{}")
                 with outer._lock:
                     outer.requests.append({"path": self.path, "headers": {k.lower(): v for k, v in self.headers.items()},
-                                           "body": json.loads(raw or b"{}")})
-                    r = outer.script.pop(0) if len(outer.script) > 1 else outer.script[0]
+                                           "body": body_in})
+                    if outer.responder is not None:
+                        r = outer.responder(body_in)
+                    else:
+                        r = outer.script.pop(0) if len(outer.script) > 1 else outer.script[0]
                 if r.delay_s:
                     time.sleep(r.delay_s)
                 body = r.body
