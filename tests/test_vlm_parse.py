@@ -24,7 +24,8 @@ def test_tile_numbers(text, tile):
     assert p.ok and p.tile == tile and not p.none, (text, p)
 
 
-@pytest.mark.parametrize("text", ["-1", "Answer: -1", '{"answer": -1}', "None of them", "none"])
+@pytest.mark.parametrize("text", ["-1", "Answer: -1", '{"answer": -1}', "None of them", "none",
+                                  "I can't see the hand touching the object in any frame, so -1."])
 def test_tile_none(text):
     p = parse_tile(text, 4)
     assert p.ok and p.none and p.tile is None

@@ -28,9 +28,9 @@ class ParsedState:
 _MAX_LEN = 20_000   # longer replies are cut: a rambling model must not make parsing slow
 
 _REFUSAL = re.compile(
-    r"\b(?:i\s*(?:can(?:no|')?t|cannot|am\s+(?:not\s+able|unable)|'m\s+(?:not\s+able|unable)|won't|will\s+not)"
-    r"|i\s*am\s+sorry|i'm\s+sorry|sorry,|unable\s+to\s+(?:help|assist|determine|answer)"
-    r"|as\s+an\s+ai)\b", re.I)
+    r"\b(?:i\s*(?:can(?:no|')?t|am\s+(?:not\s+able|unable)\s+to|'m\s+(?:not\s+able|unable)\s+to|won't|will\s+not)"
+    r"\s+(?:help|assist|comply|determine|answer|provide|identify|tell|analy[sz]e|process|view|make|say|decide)"
+    r"|unable\s+to\s+(?:help|assist|determine|answer|tell)|i(?:'m|\s+am)\s+sorry|as\s+an\s+ai)\b", re.I)
 # an integer that is not part of a decimal, a word, or a range like 1-4
 _INT = re.compile(r"(?<![\w.\-])(-?\d{1,6})(?![\w]|\.\d|-\d)")
 _CUE = r"(?:\s*(?:is|would\s+be|will\s+be|should\s+be|was|=|:|#|no\.?|number)\s*)*[\s*_`\"'(\[#:]*"
