@@ -7,7 +7,7 @@ several; `contact_sheet` draws a few clips as one PNG.
 from __future__ import annotations
 
 from .dataset import make_dataset, render_clip
-from .render import CONTACT_MM
+from .contact import CONTACT_MM
 
 __all__ = ["render_clip", "make_dataset", "contact_sheet", "CONTACT_MM"]
 

@@ -9,7 +9,8 @@ from pathlib import Path
 import numpy as np
 
 from .geometry import apply, inv_rigid
-from .render import CONTACT_MM, Camera, Renderer, TargetDistance, contact_events
+from .contact import CONTACT_MM, TargetDistance, contact_events
+from .render import Camera, Renderer
 from .scene import CLUTTER_OBJECTS, EGO_LEVELS, make_scene
 
 SYNTH_VERSION = 1

@@ -77,6 +77,16 @@ class Shape:
             n[cap] = face_n[cap]
         return n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
 
+    def contains(self, q: np.ndarray) -> np.ndarray:
+        """Exact inside test for canonical-frame points (Nx3) of the convex primitive (the mesh's
+        ray-parity occupancy can be fooled by rays grazing an edge)."""
+        w, d, h = self.size
+        if self.kind == "box":
+            return (np.abs(q[:, 0]) < w / 2) & (np.abs(q[:, 1]) < d / 2) & (q[:, 2] > 0) & (q[:, 2] < h)
+        if self.kind == "cylinder":
+            return (q[:, 0] ** 2 + q[:, 1] ** 2 < w**2) & (q[:, 2] > 0) & (q[:, 2] < h)
+        return (q[:, 0] / w) ** 2 + (q[:, 1] / d) ** 2 + ((q[:, 2] - h) / h) ** 2 < 1.0
+
     def sample_surface(self, spacing: float, rng: np.random.Generator) -> np.ndarray:
         """Points on the surface, about one per spacing^2 of area (area-weighted, deterministic)."""
         v, f = self.mesh()

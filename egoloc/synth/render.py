@@ -1,20 +1,14 @@
 """CPU ray casting (Open3D RaycastingScene) of a synthetic scene into RGB, depth and hand mask,
-with RealSense-like depth noise, plus the exact hand-target distance used for ground truth."""
+with RealSense-like depth noise."""
 from __future__ import annotations
 
 from dataclasses import dataclass
-from functools import lru_cache
 
 import numpy as np
 
 from .geometry import Body, Shape, apply, inv_rigid
 
-# Contact rule (README "Synthetic benchmark"): the hand (palm + fingers + thumb, not the forearm)
-# is in contact with the target when some point of its surface is within CONTACT_MM of the target
-# surface or inside it. contact = first such frame; separation = first later frame where it is not.
-CONTACT_MM = 3.0
 MIN_DEPTH_M, MAX_DEPTH_M = 0.2, 4.0
-HAND_SAMPLE_SPACING_M = 0.0015
 
 
 @dataclass(frozen=True)
@@ -196,50 +190,3 @@ def realsense_noise(z: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     invalid |= ~finite | (zn < MIN_DEPTH_M) | (zn > MAX_DEPTH_M)
     mm = np.where(invalid, 0, np.round(zn * 1000.0))
     return np.clip(mm, 0, 65535).astype(np.uint16)
-
-
-@lru_cache(maxsize=256)
-def _surface_samples(shape: Shape) -> np.ndarray:
-    rng = np.random.default_rng(12345)  # fixed: the samples (and so the ground truth) are deterministic
-    return shape.sample_surface(HAND_SAMPLE_SPACING_M, rng)
-
-
-def hand_points(bodies: list[Body]) -> np.ndarray:
-    """Dense surface samples of the hand (palm, fingers, thumb; not the forearm), world frame."""
-    return np.concatenate([apply(b.pose, _surface_samples(b.shape)) for b in bodies if b.role == "hand"])
-
-
-class TargetDistance:
-    """Signed distance (metres, negative inside) from the hand surface to the target, from the
-    geometry alone: hand surface samples against the target mesh in the target's own frame."""
-
-    def __init__(self, target_shape: Shape):
-        o3d = _o3d()
-        self.rs = o3d.t.geometry.RaycastingScene()
-        v, f = target_shape.mesh()
-        self.lo, self.hi = v.min(axis=0), v.max(axis=0)
-        self.rs.add_triangles(o3d.core.Tensor(v.astype(np.float32)), o3d.core.Tensor(f.astype(np.uint32)))
-
-    def __call__(self, scene, t: float) -> float:
-        o3d = _o3d()
-        pts = hand_points(scene.hand_bodies(t))
-        q = apply(inv_rigid(scene.target_pose(t)), pts)
-        # exact minimum, but only over the points that can attain it: the distance to the target's
-        # bounding box is a lower bound of the true distance
-        box = np.linalg.norm(np.maximum(np.maximum(self.lo - q, q - self.hi), 0.0), axis=1)
-        i0 = int(np.argmin(box))
-        ub = float(self.rs.compute_distance(o3d.core.Tensor(q[i0:i0 + 1].astype(np.float32))).numpy()[0])
-        cand = q[box <= ub + 1e-6].astype(np.float32)
-        sd = self.rs.compute_signed_distance(o3d.core.Tensor(cand)).numpy()
-        return float(min(sd.min(), ub))
-
-
-def contact_events(dist_m: np.ndarray, threshold_mm: float = CONTACT_MM) -> tuple[int | None, int | None]:
-    """contact = first frame with distance <= threshold; separation = first later frame above it."""
-    touching = dist_m <= threshold_mm / 1000.0
-    on = np.nonzero(touching)[0]
-    if not len(on):
-        return None, None
-    c = int(on[0])
-    off = np.nonzero(~touching[c:])[0]
-    return c, (int(c + off[0]) if len(off) else None)

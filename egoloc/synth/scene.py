@@ -264,12 +264,13 @@ def hand_bodies(hm: HandModel, H: np.ndarray, closure: float, closed: dict) -> l
     out.append(Body("thumb_j", Shape("ellipsoid", (rt, rt, rt)), j @ rigid(None, (0, 0, -rt)), skin, "hand"))
     out.append(Body("thumb_b", Shape("cylinder", (rt, rt, l2)), j @ rigid(to_y), skin, "hand"))
     out.append(Body("thumb_t", Shape("ellipsoid", (rt, rt, rt)), j @ rigid(None, (0, l2, -rt)), skin, "hand"))
-    # forearm: from the wrist toward a fixed point near the body (the elbow side)
-    wrist = apply(H, np.array([0.0, -pl / 2 + 0.012 * hm.scale, pt * 0.55]))
-    body_pt = np.array([0.32, -0.40, -0.12])
+    # forearm: from the wrist (resting just above the palm's plane, so that it never reaches into
+    # what the palm holds) toward a fixed point near the body (the elbow side)
+    fr = 0.023 * hm.scale
+    wrist = apply(H, np.array([0.0, -pl / 2 + 0.006 * hm.scale, fr + 0.001]))
+    body_pt = np.array([0.32, -0.40, -0.04])
     d = body_pt - wrist
     elbow = wrist + 0.24 * d / np.linalg.norm(d)
-    fr = 0.026 * hm.scale
     out.append(Body("forearm", Shape("cylinder", (fr, fr, 0.24)), _cyl_between(wrist, elbow), hm.sleeve, "arm"))
     out.append(Body("wrist", Shape("ellipsoid", (fr, fr, fr)), rigid(None, wrist - np.array([0, 0, fr])),
                     hm.sleeve, "arm"))
@@ -313,11 +314,56 @@ def default_duration(fps: float, rng: np.random.Generator) -> float:
 
 def make_scene(seed: int, *, fps: float = 30.0, clutter: str = "low", ego_motion: str = "mild",
                duration_s: float | None = None) -> Scene:
+    """A random scene for this seed whose motion is physically plausible (see `implausibility`):
+    draws that are not are redrawn, deterministically."""
     if clutter not in CLUTTER_OBJECTS:
         raise ValueError(f"clutter must be one of {sorted(CLUTTER_OBJECTS)}")
     if ego_motion not in EGO_LEVELS:
         raise ValueError(f"ego_motion must be one of {EGO_LEVELS}")
-    rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0x5E6D]))
+    why = ""
+    for attempt in range(40):
+        sc = _draw_scene(seed, attempt, fps=fps, clutter=clutter, ego_motion=ego_motion, duration_s=duration_s)
+        why = implausibility(sc)
+        if not why:
+            sc.meta["attempt"] = attempt
+            return sc
+    raise RuntimeError(f"no plausible scene for seed {seed} in 40 draws (last: {why})")
+
+
+def implausibility(sc: Scene, rate: float = 20.0) -> str:
+    """'' if the hand and arm never pass through the desk, a distractor or (outside the grasp) the
+    target, the hand is well clear of the target before the approach and after the retreat, and
+    the carried target does not pass through a distractor; else what went wrong."""
+    from .contact import TargetDistance, surface_points
+
+    seg = {s.name: s for s in sc.timeline.segments}
+    td = TargetDistance(sc.target.shape)
+    for t in np.arange(0.0, sc.duration, 1.0 / rate):
+        bodies = sc.hand_bodies(t)
+        hand = surface_points(bodies, ("hand",))
+        if hand[:, 2].min() < -0.003:
+            return f"hand below the desk at t={t:.2f}"
+        limb = surface_points(bodies, ("hand", "arm"))
+        T = sc.target_pose(t)
+        carried = surface_points([Body("t", sc.target.shape, T, (0, 0, 0), "target")], ("target",), 0.01) \
+            if sc.timeline.t_lift <= t <= sc.timeline.t_placed else np.zeros((0, 3))
+        for o in sc.distractors:
+            inv = inv_rigid(o.pose0)
+            if o.shape.contains(apply(inv, limb)).any() or o.shape.contains(apply(inv, carried)).any():
+                return f"hand, arm or target passes through {o.name} at t={t:.2f}"
+        if sc.target.shape.contains(apply(inv_rigid(T), surface_points(bodies, ("arm",)))).any():
+            return f"forearm passes through the target at t={t:.2f}"
+        d = td.between(bodies, T, spacing=0.004)  # coarse: the margins below exceed its error
+        if d < -0.0015:
+            return f"hand passes through the target at t={t:.2f} ({d * 1000:.1f} mm)"
+        if (t < seg["approach"].t0 or t >= seg["retreat"].t1) and d < 0.008:
+            return f"hand grazes the target outside the grasp at t={t:.2f}"
+    return ""
+
+
+def _draw_scene(seed: int, attempt: int, *, fps: float, clutter: str, ego_motion: str,
+                duration_s: float | None) -> Scene:
+    rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0x5E6D, attempt]))
     duration = float(duration_s) if duration_s is not None else default_duration(fps, rng)
 
     # ---- room: desk (top at z=0), floor, back wall -----------------------------------------
@@ -395,7 +441,8 @@ def make_scene(seed: int, *, fps: float = 30.0, clutter: str = "low", ego_motion
     u = rng.uniform
     phases = [("idle", u(0.1, 0.4)), ("reach", u(0.7, 1.0)), ("hover", u(0.0, 0.15)), ("approach", u(0.35, 0.6)),
               ("grasp", u(0.15, 0.3)), ("hold", u(0.05, 0.2)), ("carry", u(0.55, 0.8)), ("place", u(0.25, 0.45)),
-              ("settle", u(0.05, 0.2)), ("release", u(0.15, 0.3)), ("withdraw", u(0.6, 0.9)), ("end", u(0.1, 0.3))]
+              ("settle", u(0.05, 0.2)), ("release", u(0.25, 0.45)), ("retreat", u(0.2, 0.35)), ("withdraw", u(0.5, 0.75)),
+              ("end", u(0.1, 0.3))]
     total = sum(d for _, d in phases)
     k = duration / total
     S = HandState
@@ -406,12 +453,16 @@ def make_scene(seed: int, *, fps: float = 30.0, clutter: str = "low", ego_motion
     s_above = S(p_place + np.array([0, 0, rng.uniform(0.02, 0.035)]), Rg, 1.0)
     s_placed = S(p_place, Rg, 1.0)
     s_open = S(p_place, Rg, 0.0)
+    # back off along the palm's normal first, so the opened fingers clear the object before the
+    # hand turns toward its resting place
+    s_off = S(p_place + Rg @ np.array([0.0, -u(0.0, 0.015), u(0.04, 0.06)]) + np.array([0, 0, u(0.0, 0.02)]), Rg, 0.1)
     s_rest2 = S(rest2, R_rest2, 0.2)
     states = {"idle": (s_rest, s_rest, 0.0), "reach": (s_rest, s_pre, u(0.03, 0.07)), "hover": (s_pre, s_pre, 0.0),
               "approach": (s_pre, s_touch, 0.0), "grasp": (s_touch, s_grip, 0.0), "hold": (s_grip, s_grip, 0.0),
               "carry": (s_grip, s_above, u(0.05, 0.1)), "place": (s_above, s_placed, 0.0),
               "settle": (s_placed, s_placed, 0.0), "release": (s_placed, s_open, 0.0),
-              "withdraw": (s_open, s_rest2, u(0.05, 0.09)), "end": (s_rest2, s_rest2, 0.0)}
+              "retreat": (s_open, s_off, 0.0), "withdraw": (s_off, s_rest2, u(0.03, 0.06)),
+              "end": (s_rest2, s_rest2, 0.0)}
     segs, t = [], 0.0
     for name, d in phases:
         a_, b_, lift = states[name]
