@@ -36,7 +36,7 @@ def _fake_mapper(estimates: dict):
                       for c, s, calls, grids in estimates[(name, j.variant)]]
             yield {"clip_path": j.clip_path, "variant": j.variant, "status": "ok", "error": None,
                    "vlm_calls": sum(t["calls"] for t in trials), "trials": trials, "seconds": 2.0,
-                   "simulated": True}
+                   "timings": {"track_s": 1.5, "localize_s": 0.25}, "simulated": True}
     return mapper
 
 
@@ -69,6 +69,8 @@ def test_scoring_and_tables_by_hand(tmp_path):
     #                                             t1 2 grids, a-c (9 vs 3 no), b-s (14 vs 15 yes) -> 1/2
     assert t["grid_recall"]["mean"] == pytest.approx((2 / 3 + 1 / 2) / 2)
     assert t["seconds_per_video"]["mean"] == pytest.approx(1.0)    # 2 s per job / 2 trials
+    assert t["localize_seconds_per_video"]["mean"] == pytest.approx(0.125)
+    assert t["track_seconds_per_video"]["mean"] == pytest.approx(1.5)
     assert m["videos"] == 2 and m["trials"] == 2 and m["simulated"] is True and m["vlm"] == "sim"
 
     out = tmp_path / "out"

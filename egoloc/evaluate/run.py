@@ -19,8 +19,10 @@ Why it is built this way:
   (SR failure, MAE = clip length) and it is listed under `failures`.
 
 Per-trial VLM calls are counted from the trial's rounds (one localizer question per round, one
-discriminator question where the round asked it); seconds per video are the job's wall time
-divided by K (tracking amortised over the trials).
+discriminator question where the round asked it). Times: `seconds_per_video` is the job's wall
+time / K (tracking amortised over the trials, and zero-ish when the track was cached by an
+earlier variant); `localize_seconds_per_video` (the table's column) is the strategy + VLM time of
+one trial, which compares methods fairly; `track_seconds_per_video` is the motion stage per clip.
 """
 from __future__ import annotations
 
@@ -146,6 +148,7 @@ def run_job(job: EvalJob) -> dict:
         out.update(status=res.get("status", "ok"), error=None, simulated=bool(res.get("simulated", client.simulated)),
                    vlm=client.describe(), vlm_calls=int(res.get("vlm_calls") or client.stats.questions),
                    stats=client.stats.to_dict(), num_frames=res.get("num_frames"), fps=res.get("fps"),
+                   timings=res.get("timings") or {},
                    trials=[_trial_record(t) for t in res.get("trials") or []])
         if not out["trials"]:  # a result without per-trial records: its final estimate is trial 0
             out["trials"] = [{"contact_frame": res.get("contact_frame"), "separation_frame": res.get("separation_frame"),
@@ -310,8 +313,10 @@ def evaluate(data: str | Path | Sequence[str | Path], out: str | Path, methods: 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     jobs, cached = [], {}
-    for t in truths:
-        for v in variants:
+    # variant-major: concurrent workers then hold different clips, and a clip's cached track is
+    # already there when its next variant runs
+    for v in variants:
+        for t in truths:
             cfg = _cfg_dict(v, spec, opt)
             run_file = out / "runs" / _slug(v.key) / f"{t.name}.json"
             if opt.resume and run_file.exists():
@@ -411,6 +416,10 @@ def _aggregate(truths, variants, outcomes, opt: EvalOptions, spec: str, backend)
         agg = {k: ms.to_dict() for k, ms in M.mean_std_over_trials(trial_means).items()}
         spv = sum(secs) / len(secs)
         agg["seconds_per_video"] = {"mean": spv, "std": None}   # one timing per job (all K trials)
+        for key, tkey in (("localize_seconds_per_video", "localize_s"), ("track_seconds_per_video", "track_s")):
+            vals = [float(((outcomes.get((t.name, v.key)) or {}).get("timings") or {}).get(tkey) or 0.0)
+                    for t in truths]
+            agg[key] = {"mean": sum(vals) / len(vals) / (K if tkey == "localize_s" else 1), "std": None}
         agg.update(label=v.label, method=v.method, params=v.params,
                    failures=sum(1 for f in failures if f["method"] == v.key),
                    per_trial=[{k: trial_means[i][k] for k in ("SR@1", "SR@2", "SR@3", "MAE", "MoF", "IoU")}
@@ -450,13 +459,14 @@ def metrics_markdown(metrics: dict, title: str | None = None) -> str:
     lines.append("")
     g = metrics["recall_gamma"]
     lines.append(f"| Approach | SR(γ=1) ↑ | SR(γ=2) ↑ | SR(γ=3) ↑ | MAE ↓ | MoF ↑ | IoU ↑ | VLM calls/video | "
-                 f"Grid recall (γ={g}) | s/video |")
+                 f"Grid recall (γ={g}) | localize s/video |")
     lines.append("|---|---|---|---|---|---|---|---|---|---|")
     for key, m in metrics["methods"].items():
         lines.append("| " + " | ".join([
             m.get("label", key), _fmt(m.get("SR@1")), _fmt(m.get("SR@2")), _fmt(m.get("SR@3")),
             _fmt(m.get("MAE"), 2), _fmt(m.get("MoF")), _fmt(m.get("IoU")), _fmt(m.get("vlm_calls_per_video"), 1),
-            _fmt(m.get("grid_recall")), f"{m['seconds_per_video']['mean']:.2f}"]) + " |")
+            _fmt(m.get("grid_recall")), f"{(m.get('localize_seconds_per_video') or m['seconds_per_video'])['mean']:.2f}"])
+            + " |")
     if metrics.get("failures"):
         lines += ["", f"{len(metrics['failures'])} failed job(s): "
                   + "; ".join(f"{f['clip']} {f['method']}: {f['error']}" for f in metrics["failures"][:5])]
