@@ -1,0 +1,227 @@
+"""A misbehaving OpenAI-compatible chat-completions server on 127.0.0.1 (real HTTP, a thread).
+
+Every POST is recorded (path, Host, Authorization, a key of the question = sha256 of the prompt
+text + image URL, the mode it was served with). The mode of each request comes from `policy`,
+a function (request number, question base key, attempt number of that question, re-asks
+included) -> mode; `FaultServer(mode)`
+serves one mode always. The good answer is a deterministic function of the question key, so two
+runs that ask the same questions get the same answers (a re-ask gets its question's answer).
+
+Modes:
+  ok             a valid answer ("3" for a tile question, "Yes"/"No" for a state question)
+  slow           sleeps `hang_s` (beyond the client's timeout) and then answers
+  429            HTTP 429 with Retry-After: `retry_after`
+  500            HTTP 500
+  drop           closes the connection without a response
+  truncated      200, a Content-Length of the full body, half the body, then the connection closes
+  empty_choices  200 with "choices": []
+  refusal        200, content "I'm sorry, but I can't help with that."
+  refusal_field  200, content null and a "refusal" field (the new API shape)
+  huge           200, content "987654321987654321987654321" and usage token counts of 10**15
+  garbage        200, content-type application/json, body of random bytes
+  wrong_json     200, a JSON body that is not a completion ({"foo": [1, 2]})
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import random
+import re
+import socket
+import threading
+import time
+from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
+from typing import Callable
+
+from egoloc.vlm.prompts import REASK
+
+FAULTS = ("slow", "429", "500", "drop", "truncated", "empty_choices", "refusal", "refusal_field", "huge",
+          "garbage", "wrong_json")
+MODES = ("ok",) + FAULTS
+
+Policy = Callable[[int, str, int], str]
+
+
+def question_key(body: dict) -> tuple[str, str, str, int]:
+    """(key, base, kind, tiles) of one request body: key = sha256 of prompt + image as sent;
+    base = the same without the re-ask suffix (a question and its re-ask share it); kind
+    'tile'|'state'; the number of tiles."""
+    text, url = "", ""
+    try:
+        for part in body["messages"][0]["content"]:
+            if part.get("type") == "text":
+                text = part["text"]
+            elif part.get("type") == "image_url":
+                url = part["image_url"]["url"]
+    except (KeyError, IndexError, TypeError, AttributeError):
+        pass
+    key = hashlib.sha256((text + "\0" + url).encode()).hexdigest()
+    base_text = text[: -len("\n" + REASK)] if text.endswith("\n" + REASK) else text
+    base = hashlib.sha256((base_text + "\0" + url).encode()).hexdigest()
+    m = re.search(r"numbered 1 to (\d+)", text)
+    return key, base, ("tile" if m else "state"), int(m.group(1)) if m else 1
+
+
+def good_answer(key: str, kind: str, n: int) -> str:
+    h = int(key[:8], 16)
+    if kind == "tile":
+        return str(h % n + 1)
+    return "Yes." if h % 2 else "No."
+
+
+def completion(content, *, refusal=None, prompt_tokens=900, completion_tokens=2) -> dict:
+    return {"id": "chatcmpl-fault", "object": "chat.completion", "created": int(time.time()), "model": "gpt-4o",
+            "choices": [{"index": 0, "finish_reason": "stop",
+                         "message": {"role": "assistant", "content": content, "refusal": refusal}}],
+            "usage": {"prompt_tokens": prompt_tokens, "completion_tokens": completion_tokens,
+                      "total_tokens": prompt_tokens + completion_tokens}}
+
+
+def constant(mode: str) -> Policy:
+    return lambda n, key, attempt: mode
+
+
+def first_attempts_fail(mode: str, k: int = 1) -> Policy:
+    """Each question's first k attempts get `mode`, later ones are answered."""
+    return lambda n, key, attempt: mode if attempt < k else "ok"
+
+
+def chaos(seed: int, p_fault: float = 0.5, faults=FAULTS) -> Policy:
+    """Each request independently: a random fault with probability p_fault, else ok
+    (deterministic in (seed, question key, attempt))."""
+    def pick(n, key, attempt):
+        r = random.Random(f"{seed}:{key}:{attempt}")
+        return r.choice(faults) if r.random() < p_fault else "ok"
+    return pick
+
+
+class FaultServer:
+    def __init__(self, policy: Policy | str = "ok", *, hang_s: float = 2.0, retry_after: str = "0.05",
+                 port: int = 0):
+        self.policy: Policy = constant(policy) if isinstance(policy, str) else policy
+        self.hang_s = hang_s
+        self.retry_after = retry_after
+        self.requests: list[dict] = []
+        self.attempts: dict[str, int] = {}
+        self.answered: set[str] = set()       # question keys that got a valid answer
+        self._lock = threading.Lock()
+        outer = self
+
+        class Handler(BaseHTTPRequestHandler):
+            protocol_version = "HTTP/1.1"
+
+            def log_message(self, *a):
+                pass
+
+            def do_GET(self):
+                outer._record(self, None, "get")
+                self._send(404, b'{"error": {"message": "not here"}}')
+
+            def do_POST(self):
+                n = int(self.headers.get("content-length") or 0)
+                raw = self.rfile.read(n)
+                try:
+                    body = json.loads(raw or b"{}")
+                except ValueError:
+                    body = {}
+                key, base, kind, tiles = question_key(body)
+                with outer._lock:
+                    attempt = outer.attempts.get(base, 0)
+                    outer.attempts[base] = attempt + 1
+                    idx = len(outer.requests)
+                mode = outer.policy(idx, base, attempt)
+                assert mode in MODES, mode
+                outer._record(self, body, mode, key=key, kind=kind, base=base)
+                try:
+                    self._serve(mode, key, base, kind, tiles)
+                except (BrokenPipeError, ConnectionResetError, OSError):
+                    pass
+
+            def _send(self, status, data: bytes, headers=None, length=None):
+                self.send_response(status)
+                self.send_header("content-type", "application/json")
+                for k, v in (headers or {}).items():
+                    self.send_header(k, v)
+                self.send_header("content-length", str(len(data) if length is None else length))
+                self.end_headers()
+                self.wfile.write(data)
+                self.wfile.flush()
+
+            def _hangup(self):
+                self.close_connection = True
+                try:
+                    self.connection.shutdown(socket.SHUT_RDWR)
+                except OSError:
+                    pass
+
+            def _serve(self, mode, key, base, kind, tiles):
+                if mode in ("ok", "slow"):
+                    if mode == "slow":
+                        time.sleep(outer.hang_s)
+                    data = json.dumps(completion(good_answer(base, kind, tiles))).encode()
+                    self._send(200, data)
+                    if mode == "ok":
+                        with outer._lock:
+                            outer.answered.add(key)
+                elif mode == "429":
+                    self._send(429, b'{"error": {"message": "Rate limit reached", "type": "requests"}}',
+                               {"retry-after": outer.retry_after})
+                elif mode == "500":
+                    self._send(500, b'{"error": {"message": "The server had an error", "type": "server_error"}}')
+                elif mode == "drop":
+                    self._hangup()
+                elif mode == "truncated":
+                    data = json.dumps(completion(good_answer(base, kind, tiles))).encode()
+                    self._send(200, data[: len(data) // 2], length=len(data))
+                    self._hangup()
+                elif mode == "empty_choices":
+                    d = completion("1")
+                    d["choices"] = []
+                    self._send(200, json.dumps(d).encode())
+                elif mode == "refusal":
+                    self._send(200, json.dumps(completion("I'm sorry, but I can't help with that.")).encode())
+                elif mode == "refusal_field":
+                    self._send(200, json.dumps(completion(None, refusal="I can't assist with this request.")).encode())
+                elif mode == "huge":
+                    d = completion("987654321987654321987654321", prompt_tokens=10**15, completion_tokens=10**15)
+                    self._send(200, json.dumps(d).encode())
+                elif mode == "garbage":
+                    self._send(200, bytes(random.Random(key).getrandbits(8) for _ in range(300)))
+                elif mode == "wrong_json":
+                    self._send(200, b'{"foo": [1, 2]}')
+
+        self.httpd = ThreadingHTTPServer(("127.0.0.1", port), Handler)   # port: restart at the same address
+        self.httpd.daemon_threads = True
+        self.thread = threading.Thread(target=self.httpd.serve_forever, daemon=True)
+
+    def _record(self, h, body, mode, key=None, kind=None, base=None):
+        with self._lock:
+            self.requests.append({"path": h.path, "method": h.command, "mode": mode, "key": key, "base": base,
+                                  "kind": kind,
+                                  "host": h.headers.get("host"), "authorization": h.headers.get("authorization"),
+                                  "model": (body or {}).get("model"), "t": time.time()})
+
+    @property
+    def port(self) -> int:
+        return self.httpd.server_address[1]
+
+    @property
+    def url(self) -> str:
+        return f"http://127.0.0.1:{self.port}/v1"
+
+    def modes(self) -> dict[str, int]:
+        out: dict[str, int] = {}
+        for r in self.requests:
+            out[r["mode"]] = out.get(r["mode"], 0) + 1
+        return out
+
+    def faults_served(self) -> int:
+        return sum(1 for r in self.requests if r["mode"] in FAULTS)
+
+    def __enter__(self):
+        self.thread.start()
+        return self
+
+    def __exit__(self, *exc):
+        self.httpd.shutdown()
+        self.httpd.server_close()
