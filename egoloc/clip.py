@@ -411,6 +411,8 @@ def _load_clip_dir(path: Path) -> Clip:
     for key, actual in (("width", w), ("height", h)):
         if key in meta:
             v = _number(meta[key], f"{cj}: {key}")
+            if v != int(v) or v <= 0:
+                raise InputError(f"{cj}: {key} must be a positive integer (got {meta[key]!r})")
             if int(v) != actual:
                 raise InputError(f"{cj}: {key} is {int(v)} but the color frames are {w}x{h}")
     intr = Intrinsics.from_dict(meta["intrinsics"], str(cj)) if meta.get("intrinsics") is not None else None
