@@ -72,6 +72,7 @@ def test_clip_report_is_self_contained_and_shows_every_round(clip_out):
     assert len(imgs) == 1 + 2 + 2  # the speed plot, two grids found, two frames
     for b in imgs:
         Image.open(io.BytesIO(base64.b64decode(b))).verify()
+    assert oct(path.stat().st_mode & 0o777) == "0o644"
     assert "SIMULATED" not in page
     # the answers, verdicts and the grid that is missing on disk
     assert "tile 2 &rarr; frame 60" in page and "tile 1 &rarr; frame 25" in page
@@ -161,3 +162,16 @@ def test_a_minus_one_answer_is_not_shown_as_a_tile(tmp_path):
     assert F.round_answer_frame(rnd) is None and F.round_answer_tile(rnd) is None
     page = clip_report_html(r, tmp_path)
     assert "none of the tiles (-1)" in page and "anchor: none" in page
+
+
+def test_large_grids_are_embedded_as_jpeg(tmp_path):
+    rng = np.random.default_rng(0)
+    big = tmp_path / "grids" / "g.png"
+    big.parent.mkdir()
+    Image.fromarray(rng.integers(0, 255, (480, 640, 3), dtype=np.uint8)).save(big)   # noise: a big PNG
+    r = _result()
+    r["trials"][0]["rounds"][0]["grid_image"] = "grids/g.png"
+    page = clip_report_html(r, tmp_path)
+    m = re.search(r'src="data:image/jpeg;base64,([^"]+)"', page)
+    assert m and len(base64.b64decode(m.group(1))) < big.stat().st_size
+    assert Image.open(io.BytesIO(base64.b64decode(m.group(1)))).size == (640, 480)

@@ -11,6 +11,7 @@ import base64
 import html
 import json
 import math
+import os
 from pathlib import Path
 from typing import Any, Iterable, Sequence
 
@@ -52,12 +53,29 @@ def _e(v: Any) -> str:
     return html.escape("" if v is None else str(v))
 
 
-def data_uri(path: Path) -> str | None:
-    """The file as a data URI (None when missing: a report never fails for one lost image)."""
+JPEG_ABOVE = 120_000  # bytes: larger images are embedded as JPEG (grids are PNGs of ~0.3-1 MB)
+
+
+def data_uri(path: Path, jpeg_above: int | None = JPEG_ABOVE) -> str | None:
+    """The file as a data URI (None when missing: a report never fails for one lost image).
+    A large PNG is re-encoded as JPEG (quality 88) for the page only, which keeps a report of a
+    few dozen grids at a few MB instead of tens; the PNG the VLM saw stays beside it."""
     try:
         data = Path(path).read_bytes()
     except OSError:
         return None
+    if jpeg_above is not None and len(data) > jpeg_above and Path(path).suffix.lower() == ".png":
+        try:
+            import io
+
+            from PIL import Image
+
+            buf = io.BytesIO()
+            Image.open(io.BytesIO(data)).convert("RGB").save(buf, format="JPEG", quality=88)
+            if buf.tell() < len(data):
+                return "data:image/jpeg;base64," + base64.b64encode(buf.getvalue()).decode("ascii")
+        except Exception:  # an odd PNG: embed it as it is
+            pass
     mime = {".png": "image/png", ".jpg": "image/jpeg", ".jpeg": "image/jpeg",
             ".gif": "image/gif", ".svg": "image/svg+xml"}.get(Path(path).suffix.lower(), "application/octet-stream")
     return f"data:{mime};base64," + base64.b64encode(data).decode("ascii")
@@ -340,7 +358,17 @@ def write_clip_report(result: dict, out_dir: Path) -> Path:
     out_dir = Path(out_dir)
     path = out_dir / "report.html"
     atomic_write_text(path, clip_report_html(result, out_dir))
+    _readable(path)
     return path
+
+
+def _readable(path: Path) -> None:
+    """Reports are for sharing (a cluster's shared disk, a web server): rw-r--r--, not the
+    private mode of the temporary file they were written through."""
+    try:
+        os.chmod(path, 0o644)
+    except OSError:
+        pass
 
 
 # ---- batch report ----------------------------------------------------------------------------
@@ -394,6 +422,7 @@ def write_batch_report(results: list[dict], out_dir: Path) -> Path:
     out_dir = Path(out_dir)
     path = out_dir / "report.html"
     atomic_write_text(path, batch_report_html(results, out_dir))
+    _readable(path)
     return path
 
 
