@@ -20,6 +20,7 @@ Modes:
   huge           200, content "987654321987654321987654321" and usage token counts of 10**15
   garbage        200, content-type application/json, body of random bytes
   wrong_json     200, a JSON body that is not a completion ({"foo": [1, 2]})
+  401_echo, 500_echo   an error whose message repeats the Authorization header (key hygiene)
 """
 from __future__ import annotations
 
@@ -37,7 +38,8 @@ from egoloc.vlm.prompts import REASK
 
 FAULTS = ("slow", "429", "500", "drop", "truncated", "empty_choices", "refusal", "refusal_field", "huge",
           "garbage", "wrong_json")
-MODES = ("ok",) + FAULTS
+ECHO = ("401_echo", "500_echo")      # errors whose message repeats the caller's Authorization header
+MODES = ("ok",) + FAULTS + ECHO
 
 Policy = Callable[[int, str, int], str]
 
@@ -187,6 +189,10 @@ class FaultServer:
                     self._send(200, json.dumps(d).encode())
                 elif mode == "garbage":
                     self._send(200, bytes(random.Random(key).getrandbits(8) for _ in range(300)))
+                elif mode in ECHO:
+                    status = int(mode[:3])
+                    msg = f"Incorrect API key provided: {self.headers.get('authorization')} (echoed by a careless server)"
+                    self._send(status, json.dumps({"error": {"message": msg, "type": "invalid_request_error"}}).encode())
                 elif mode == "wrong_json":
                     self._send(200, b'{"foo": [1, 2]}')
 

@@ -1,0 +1,193 @@
+"""Secrets and traffic: the API key comes from the environment (or a .env file the user names)
+only; it never reaches results, caches, reports, logs or the terminal, even when the server
+echoes it back in an error and the openai client logs at debug level; no connection goes
+anywhere but the configured endpoint."""
+from __future__ import annotations
+
+import base64
+import os
+import shutil
+import socket
+import subprocess
+from pathlib import Path
+
+import pytest
+
+from _fault_server import FaultServer
+from egoloc.cli import main
+
+ROOT = Path(__file__).resolve().parents[1]
+EGOLOC = ROOT / ".venv" / "bin" / "egoloc"
+SECRET = "sk-test-SECRET-123"
+KNOBS = {"EGOLOC_VLM_TIMEOUT": "2", "EGOLOC_VLM_RETRIES": "1", "EGOLOC_VLM_BACKOFF": "0.01",
+         "EGOLOC_VLM_MAX_BACKOFF": "0.05"}
+
+
+def needles(secret: str) -> list[bytes]:
+    """The secret as it could appear in a file: raw, base64 (an image-like blob), in a header."""
+    raw = secret.encode()
+    return [raw, base64.b64encode(raw), raw[8:]]
+
+
+def scan(paths: list[Path], secret: str) -> list[str]:
+    """Every file under `paths` (and the file itself) that holds the secret in any form."""
+    hits, seen = [], 0
+    for root in paths:
+        files = [root] if root.is_file() else [p for p in root.rglob("*") if p.is_file()]
+        for p in files:
+            seen += 1
+            data = p.read_bytes()
+            if any(n in data for n in needles(secret)):
+                hits.append(str(p))
+    assert seen > 0, f"nothing to scan under {paths}"
+    return hits
+
+
+@pytest.fixture(scope="module")
+def clips(synth_factory, tmp_path_factory):
+    root = tmp_path_factory.mktemp("secret-clips")
+    for seed in (0, 1):
+        shutil.copytree(synth_factory(seed=seed, fps=10.0, duration_s=2.0), root / f"c{seed}")
+    return root
+
+
+def echo_policy(n, key, attempt):
+    """First attempt: a 500 that echoes the Authorization header (retried); then every fourth
+    question a 401 that echoes it (permanent), the others answered."""
+    if attempt == 0:
+        return "500_echo"
+    return "401_echo" if int(key[:2], 16) % 4 == 0 else "ok"
+
+
+def test_the_key_never_reaches_any_output(clips, tmp_path):
+    out, cache = tmp_path / "out", tmp_path / "cache"
+    env = dict(os.environ, OPENAI_API_KEY=SECRET, EGOLOC_CACHE=str(cache), OPENAI_LOG="debug",
+               EGOLOC_DEBUG="", **KNOBS)
+    with FaultServer(echo_policy) as s:
+        p = subprocess.run([str(EGOLOC), "locate", str(clips), "--out", str(out), "--vlm", "openai:gpt-4o",
+                            "--base-url", s.url, "--segment-mp4"], env=env, capture_output=True, timeout=180)
+        reqs = list(s.requests)
+    assert p.returncode in (0, 1), p.stderr[-3000:]
+    assert b"Traceback" not in p.stderr
+    # the secret did travel, to the configured endpoint, as the bearer token ...
+    modes = {r["mode"] for r in reqs}
+    assert {"500_echo", "ok"} <= modes and len(reqs) >= 6
+    assert all(r["authorization"] == f"Bearer {SECRET}" for r in reqs)
+    assert all(r["host"] == f"127.0.0.1:{s.port}" and r["path"] == "/v1/chat/completions" for r in reqs)
+    # ... and the echoes were recorded, scrubbed
+    results = sorted(out.glob("*/result.json"))
+    text = "".join(r.read_text() for r in results)
+    assert "Incorrect API key provided: Bearer ***" in text
+    # nowhere: results, run stamps, grids, frames, plots, reports, segment videos, summary,
+    # batch.log, the response cache, the track cache, stdout, stderr (with the client at debug)
+    assert (cache / "vlm").is_dir() and list((cache / "vlm").rglob("*.json"))
+    assert (out / "summary.csv").exists() and (out / "report.html").exists()
+    assert scan([out, cache], SECRET) == []
+    assert not any(n in p.stdout + p.stderr for n in needles(SECRET)), p.stderr[-2000:]
+
+
+def test_credentials_in_the_base_url_are_never_recorded(clips, tmp_path):
+    url_secret = "sk-url-SECRET-456"
+    out, cache = tmp_path / "out", tmp_path / "cache"
+    env = dict(os.environ, OPENAI_API_KEY=SECRET, EGOLOC_CACHE=str(cache), **KNOBS)
+    with FaultServer("ok") as s:
+        url = s.url.replace("http://", f"http://user:{url_secret}@")
+        p = subprocess.run([str(EGOLOC), "locate", str(clips / "c0"), "--out", str(out), "--vlm", "openai:gpt-4o",
+                            "--base-url", url], env=env, capture_output=True, timeout=120)
+        assert s.requests and all(r["host"] == f"127.0.0.1:{s.port}" for r in s.requests)
+    assert p.returncode == 0, p.stderr[-3000:]
+    for secret in (url_secret, SECRET):
+        assert scan([out, cache], secret) == []
+        assert secret.encode() not in p.stdout + p.stderr
+
+
+class Recorder:
+    """Where this process opens connections and what it resolves."""
+
+    def __init__(self, monkeypatch):
+        self.connects: list = []
+        self.lookups: list = []
+        real_connect, real_create, real_gai = socket.socket.connect, socket.create_connection, socket.getaddrinfo
+        rec = self
+
+        def connect(sock, address):
+            rec.connects.append(address)
+            return real_connect(sock, address)
+
+        def create_connection(address, *a, **kw):
+            rec.connects.append(address)
+            return real_create(address, *a, **kw)
+
+        def getaddrinfo(host, *a, **kw):
+            rec.lookups.append(host)
+            return real_gai(host, *a, **kw)
+
+        monkeypatch.setattr(socket.socket, "connect", connect)
+        monkeypatch.setattr(socket, "create_connection", create_connection)
+        monkeypatch.setattr(socket, "getaddrinfo", getaddrinfo)
+
+
+def test_no_connection_goes_anywhere_but_the_configured_endpoint(clips, tmp_path, monkeypatch, capsys):
+    monkeypatch.setenv("OPENAI_API_KEY", SECRET)
+    for k, v in KNOBS.items():
+        monkeypatch.setenv(k, v)
+    with FaultServer(lambda n, k, a: "500" if a == 0 else "ok") as s:
+        monkeypatch.setenv("OPENAI_BASE_URL", s.url)            # evaluate reads the endpoint from here
+        mp = pytest.MonkeyPatch()
+        rec = Recorder(mp)
+        try:
+            rc1 = main(["locate", str(clips), "--out", str(tmp_path / "loc"), "--vlm", "openai:gpt-4o",
+                        "--base-url", s.url, "--quiet"])
+            rc2 = main(["evaluate", str(clips), "--out", str(tmp_path / "ev"), "--vlm", "openai:gpt-4o",
+                        "--methods", "egoloc,tpivot", "--trials", "1"])
+        finally:
+            mp.undo()
+        served = len(s.requests)
+    assert rc1 == rc2 == 0
+    capsys.readouterr()
+    assert served >= 8 and rec.connects                         # the recorder saw the real traffic
+    dests = {(str(a[0]), int(a[1])) for a in rec.connects if isinstance(a, tuple)}
+    assert dests == {("127.0.0.1", s.port)}, dests
+    assert not [a for a in rec.connects if not isinstance(a, tuple)]   # no unix sockets either
+    assert set(rec.lookups) <= {"127.0.0.1"}, set(rec.lookups)
+    assert scan([tmp_path / "loc", tmp_path / "ev", Path(os.environ["EGOLOC_CACHE"])], SECRET) == []
+
+
+def test_the_key_comes_from_the_environment_or_a_named_env_file_only(clips, tmp_path, monkeypatch, capsys):
+    stray = "sk-stray-DOTENV-789"
+    for d in (tmp_path / "home", tmp_path / "cwd", clips / "c0"):
+        d.mkdir(exist_ok=True)
+    for d in (tmp_path / "home", tmp_path / "cwd"):
+        (d / ".env").write_text(f"OPENAI_API_KEY={stray}\n")
+    (clips / "c0" / ".env").write_text(f"OPENAI_API_KEY={stray}\n")
+    monkeypatch.setenv("HOME", str(tmp_path / "home"))
+    monkeypatch.chdir(tmp_path / "cwd")
+    for k, v in KNOBS.items():
+        monkeypatch.setenv(k, v)
+    from egoloc.vlm import VLMClient, default_vlm_spec, make_backend
+
+    try:
+        # no key in the environment: .env files lying around are not read
+        assert default_vlm_spec() == "heuristic"
+        with FaultServer("ok") as s:
+            assert main(["locate", str(clips / "c0"), "--out", str(tmp_path / "o1"), "--vlm", "openai:gpt-4o",
+                         "--base-url", s.url, "--quiet", "--no-report"]) == 0
+            sent = {r["authorization"] for r in s.requests}
+        assert sent == {"Bearer not-needed"}                         # a keyless local server, not the stray key
+
+        named = tmp_path / "secrets" / "egoloc.env"
+        named.parent.mkdir()
+        named.write_text(f"# the user's file\nexport OPENAI_API_KEY='{SECRET}'\n")
+        assert default_vlm_spec(named) == "openai:gpt-4o"
+        with FaultServer("ok") as s:
+            c = VLMClient(make_backend("openai:gpt-4o", base_url=s.url, env_file=named), cache_dir=tmp_path / "vc")
+            assert c.choose_tile("contact", b"\x89PNG-not-really", [1, 2, 3, 4]).ok
+            monkeypatch.setenv("OPENAI_API_KEY", "sk-env-WINS-000")     # the environment wins over the file
+            c2 = VLMClient(make_backend("openai:gpt-4o", base_url=s.url, env_file=named), use_cache=False)
+            assert c2.choose_tile("contact", b"\x89PNG-other", [1, 2, 3, 4]).ok
+            sent = [r["authorization"] for r in s.requests]
+        assert sent == [f"Bearer {SECRET}", "Bearer sk-env-WINS-000"]
+        assert scan([tmp_path / "vc", tmp_path / "o1"], SECRET) == []
+    finally:
+        (clips / "c0" / ".env").unlink()
+    capsys.readouterr()
