@@ -385,7 +385,8 @@ def _aggregate(truths, variants, outcomes, opt: EvalOptions, spec: str, backend)
             res = outcomes.get((t.name, v.key)) or {"status": "error", "error": "not run", "trials": []}
             simulated = simulated or bool(res.get("simulated"))
             if res.get("error"):
-                failures.append({"clip": t.name, "method": v.key, "error": res["error"]})
+                failures.append({"clip": t.name, "method": v.key, "error": res["error"],
+                                 **({"traceback": res["traceback"]} if res.get("traceback") else {})})
             trs = res.get("trials") or []
             n_calls = res.get("vlm_calls") or 0
             secs.append(float(res.get("seconds") or 0.0) / K)
