@@ -111,6 +111,12 @@ def test_variants_grid_list_and_ablations():
         make_variants(["egoloc", "pivot"])
     with pytest.raises(InputError):
         make_variants(["egoloc"], [5])
+    t3 = make_variants(["egoloc", "tpivot"], discriminator_table=True, n_key=6)
+    assert [v.key for v in t3] == ["egoloc (N_key=6)", "egoloc (N_key=6, speed discriminator only)",
+                                   "egoloc (N_key=6, VLM discriminator only)", "egoloc (N_key=6, no feedback)", "tpivot"]
+    assert t3[1].params == {"n_adj": 2, "n_key": 6, "vlm_discriminator": False} and t3[4].params == {"n_adj": 2}
+    with pytest.raises(InputError):
+        make_variants(["egoloc"], discriminator_table=True, feedback=False)
 
 
 def test_list_file_and_missing_annotation(tmp_path):

@@ -23,6 +23,8 @@ def register(sub) -> None:
     p.add_argument("--no-feedback", action="store_true", help="EgoLoc without closed-loop feedback")
     p.add_argument("--no-vlm-discriminator", action="store_true", help="feedback without the VLM discriminator")
     p.add_argument("--no-speed-discriminator", action="store_true", help="feedback without the speed discriminator")
+    p.add_argument("--discriminator-table", action="store_true",
+                   help="EgoLoc rows with both, speed-only, VLM-only and no discriminators (paper Table III)")
     p.add_argument("--tpivot-iterations", type=int, default=None, help="T-PIVOT iterations (default 4)")
     p.add_argument("--recall-gamma", type=int, default=3, help="tolerance for grid recall (default 3 frames)")
     p.add_argument("--jobs", type=int, default=1, metavar="N", help="worker processes (default 1: in order)")
@@ -57,8 +59,8 @@ def run(args: argparse.Namespace) -> int:
     opt = EvalOptions(methods=methods, vlm=args.vlm, trials=args.trials, seed=args.seed, grids=_grids(args.grid),
                       feedback=not args.no_feedback, vlm_discriminator=not args.no_vlm_discriminator,
                       speed_discriminator=not args.no_speed_discriminator, n_key=args.n_key, mu_vel=args.mu_vel,
-                      recall_gamma=args.recall_gamma, resume=not args.no_resume, jobs=args.jobs,
-                      extra=extra)
+                      discriminator_table=args.discriminator_table, recall_gamma=args.recall_gamma,
+                      resume=not args.no_resume, jobs=args.jobs, extra=extra)
     metrics = evaluate(args.data if len(args.data) > 1 else args.data[0], args.out, options=opt)
     sys.stdout.write(metrics_markdown(metrics))
     print(f"wrote {args.out}/metrics.json, metrics.md, per_video.csv", file=sys.stderr)

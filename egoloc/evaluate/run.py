@@ -75,9 +75,13 @@ class EvalJob:
 
 def make_variants(methods: Sequence[str], grids: Sequence[int] = (2,), *, feedback: bool = True,
                   vlm_discriminator: bool = True, speed_discriminator: bool = True, n_key: int | None = None,
-                  mu_vel: float | None = None, extra: dict | None = None) -> list[Variant]:
+                  mu_vel: float | None = None, extra: dict | None = None,
+                  discriminator_table: bool = False) -> list[Variant]:
     """The table's rows: each method at each N_adj (Greedy VLM has no N_adj: one row), ablation
-    switches applied to the EgoLoc variants (the baselines have no feedback or sampling)."""
+    switches applied to the EgoLoc variants (the baselines have no feedback or sampling).
+
+    `discriminator_table` gives every EgoLoc variant the four rows of the paper's Table III:
+    both discriminators, speed only, VLM only, and no feedback."""
     if not methods:
         raise InputError("--methods is empty")
     for m in methods:
@@ -89,38 +93,55 @@ def make_variants(methods: Sequence[str], grids: Sequence[int] = (2,), *, feedba
     for g in grids:
         if not 2 <= int(g) <= 4:
             raise InputError(f"--grid (N_adj) must be 2, 3 or 4 (got {g})")
-    ablation: dict[str, Any] = {}
-    notes: list[str] = []
-    if not feedback:
-        ablation["feedback"] = False
-        notes.append("no feedback")
-    if not vlm_discriminator:
-        ablation["vlm_discriminator"] = False
-        notes.append("no VLM discriminator")
-    if not speed_discriminator:
-        ablation["speed_discriminator"] = False
-        notes.append("no speed discriminator")
+    if len(set(grids)) != len(grids):
+        raise InputError(f"--grid lists a value twice ({grids})")
+    base: dict[str, Any] = {}
+    base_notes: list[str] = []
     if n_key is not None:
-        ablation["n_key"] = int(n_key)
-        notes.append(f"N_key={n_key}")
+        base["n_key"] = int(n_key)
+        base_notes.append(f"N_key={n_key}")
     if mu_vel is not None:
-        ablation["mu_vel"] = float(mu_vel)
-        notes.append(f"mu_vel={mu_vel:g}")
+        base["mu_vel"] = float(mu_vel)
+        base_notes.append(f"mu_vel={mu_vel:g}")
+    switches: list[tuple[list[str], dict[str, Any]]]
+    if discriminator_table:
+        if not (feedback and vlm_discriminator and speed_discriminator):
+            raise InputError("--discriminator-table makes its own feedback rows; drop --no-feedback and "
+                             "--no-*-discriminator")
+        switches = [([], {}), (["speed discriminator only"], {"vlm_discriminator": False}),
+                    (["VLM discriminator only"], {"speed_discriminator": False}),
+                    (["no feedback"], {"feedback": False})]
+    else:
+        notes, abl = [], {}
+        if not feedback:
+            abl["feedback"] = False
+            notes.append("no feedback")
+        if not vlm_discriminator:
+            abl["vlm_discriminator"] = False
+            notes.append("no VLM discriminator")
+        if not speed_discriminator:
+            abl["speed_discriminator"] = False
+            notes.append("no speed discriminator")
+        switches = [(notes, abl)]
     out: list[Variant] = []
     for m in methods:
         for g in (grids if m != "greedy" else grids[:1]):
-            params: dict[str, Any] = dict(extra or {})
-            if m != "greedy":
-                params["n_adj"] = int(g)
-            row_notes = [f"N_adj={g}"] if m != "greedy" else []
-            if m.startswith("egoloc"):
-                params.update(ablation)
-                row_notes += notes
-            key = m if len(grids) == 1 or m == "greedy" else f"{m} (N_adj={g})"
-            if m.startswith("egoloc") and notes:
-                key = f"{key} ({', '.join(notes)})"
-            label = PRETTY[m] + (f" ({', '.join(row_notes)})" if row_notes else "")
-            out.append(Variant(key, label, m, params))
+            for sw_notes, sw in (switches if m.startswith("egoloc") else [([], {})]):
+                params: dict[str, Any] = dict(extra or {})
+                if m != "greedy":
+                    params["n_adj"] = int(g)
+                row_notes = [f"N_adj={g}"] if m != "greedy" else []
+                notes = []
+                if m.startswith("egoloc"):
+                    params.update(base)
+                    params.update(sw)
+                    notes = base_notes + sw_notes
+                    row_notes += notes
+                key = m if len(grids) == 1 or m == "greedy" else f"{m} (N_adj={g})"
+                if notes:
+                    key = f"{key} ({', '.join(notes)})"
+                label = PRETTY[m] + (f" ({', '.join(row_notes)})" if row_notes else "")
+                out.append(Variant(key, label, m, params))
     return out
 
 
@@ -276,6 +297,7 @@ class EvalOptions:
     speed_discriminator: bool = True
     n_key: int | None = None
     mu_vel: float | None = None
+    discriminator_table: bool = False
     recall_gamma: int = 3
     resume: bool = True
     jobs: int = 1
@@ -301,7 +323,7 @@ def evaluate(data: str | Path | Sequence[str | Path], out: str | Path, methods: 
         spec = default_vlm_spec()
     variants = make_variants(opt.methods, opt.grids, feedback=opt.feedback, vlm_discriminator=opt.vlm_discriminator,
                              speed_discriminator=opt.speed_discriminator, n_key=opt.n_key, mu_vel=opt.mu_vel,
-                             extra=opt.extra)
+                             extra=opt.extra, discriminator_table=opt.discriminator_table)
     # Fail on a bad spec or config before any work: the backend and every LocateConfig are built once here.
     from ..vlm import make_backend
     backend = make_backend(spec)
