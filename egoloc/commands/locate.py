@@ -73,6 +73,10 @@ def run(args: argparse.Namespace) -> int:
                        depth_model=args.depth_model,
                        save_artifacts=not args.no_artifacts)
     cfg.validate()
+    if args.hands.startswith("grounded-sam") or args.depth_model:   # local weights: fail before any clip
+        from ..motion.pseudodepth import check_options
+
+        check_options(args.hands, args.depth_model)
     if args.vlm and not args.vlm.lower().startswith("hf:"):  # a bad spec fails before any clip starts
         # (hf is left to the workers: building it loads the model)
         from ..vlm import make_backend
