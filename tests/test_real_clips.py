@@ -40,7 +40,7 @@ def _check_outputs(out: Path, names: list[str], vlm: str) -> list[dict]:
         assert res["status"] != "error", res.get("warnings")
         assert rows[n]["status"] == res["status"]
         page = (out / n / "report.html").read_text()
-        assert page.count("data:image/png;base64,") >= 3     # speed plot, found frames, grids
+        assert page.count("data:image/") >= 3     # speed plot, found frames, grids (PNG or JPEG)
         assert "SIMULATED" not in page
         results.append(res)
     assert "video1/report.html" in (out / "report.html").read_text()
