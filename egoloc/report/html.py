@@ -152,7 +152,7 @@ def speed_plot_png(result: dict, speed: Sequence[float | None] | None, unit: str
     fps = float(result.get("fps") or 30.0)
     n = len(speed)
     ys = [float("nan") if v is None else float(v) for v in speed]
-    fig = Figure(figsize=(11, 4.2), dpi=100)
+    fig = Figure(figsize=(11, 3.9), dpi=100)
     FigureCanvasAgg(fig)
     ax = fig.add_subplot(111)
     ax.plot(range(n), ys, color="#33415c", lw=1.4, label="hand speed")
@@ -213,7 +213,7 @@ def speed_plot_png(result: dict, speed: Sequence[float | None] | None, unit: str
     ax.set_ylabel(f"speed ({unit})" if unit else "speed")
     ax.grid(alpha=.25)
     ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.2), fontsize=8, ncol=5, frameon=False)
-    fig.subplots_adjust(left=0.07, right=0.985, top=0.97, bottom=0.36)  # fixed: tight_layout costs 0.15 s a plot
+    fig.subplots_adjust(left=0.07, right=0.985, top=0.97, bottom=0.33)  # fixed: tight_layout costs 0.15 s a plot
     buf = io.BytesIO()
     fig.savefig(buf, format="png")
     return buf.getvalue()
