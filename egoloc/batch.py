@@ -627,6 +627,11 @@ def run_batch(inputs: Sequence[str], out: str | Path, cfg: Any, opts: BatchOptio
             entries = []
             for t, o in zip(tasks, final):
                 e = o.report_entry()
+                try:  # the contact frame's image, for the index's thumbnail
+                    fi = read_json(Path(t.out_dir) / RESULT).get("frame_images") or {}
+                    e["frame_images"] = {k: str(Path(t.out_dir) / v) for k, v in fi.items() if isinstance(v, str)}
+                except (OSError, ValueError):
+                    pass
                 e["report"] = f"{t.name}/report.html" if (Path(t.out_dir) / "report.html").exists() else None
                 entries.append(e)
             write_batch_report(entries, out)

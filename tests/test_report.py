@@ -175,3 +175,11 @@ def test_large_grids_are_embedded_as_jpeg(tmp_path):
     m = re.search(r'src="data:image/jpeg;base64,([^"]+)"', page)
     assert m and len(base64.b64decode(m.group(1))) < big.stat().st_size
     assert Image.open(io.BytesIO(base64.b64decode(m.group(1)))).size == (640, 480)
+
+
+def test_batch_index_has_thumbnails_and_segment_bars(tmp_path, clip_out):
+    r = dict(_result(), frame_images={"contact": str(clip_out / "frames" / "contact.png")})
+    page = batch_report_html([r, dict(clip="b", status="no_hand", num_frames=50)], tmp_path)
+    assert page.count('class="thumb" src="data:image/jpeg;base64,') == 1
+    # contact 25 .. separation 60 of 90 frames: starts at 27.8 %, covers 36 frames = 40 %
+    assert 'left:27.8%;width:40.0%' in page

@@ -43,6 +43,8 @@ pre{background:#fff;border:1px solid #d5d9e0;padding:8px;font-size:12px;overflow
 .warnbox{background:#fff6e0;border:1px solid #e8c46a;padding:6px 10px;border-radius:4px;font-size:13px}
 a{color:#1b57b5}
 img.plot{width:100%}
+img.thumb{width:120px;border-radius:2px}
+.seg{position:relative;width:160px;height:10px;background:#e3e6eb;border-radius:5px;margin-top:4px}.seg span{position:absolute;top:0;height:10px;background:#1f7a3a;border-radius:5px}
 summary{cursor:pointer;font-size:13px;color:#3b4455;margin:4px 0}
 """
 
@@ -399,8 +401,8 @@ def batch_report_html(results: Iterable[dict], out_dir: Path) -> str:
     if any(s is not None for s in secs):
         cards.append(_card("seconds", _fmt(sum(s for s in secs if s is not None), 1)))
     parts.append('<div class="cards">' + "".join(cards) + "</div>")
-    head = ("<tr><th>clip</th><th>status</th><th>frames</th><th>fps</th><th>contact</th><th>separation</th>"
-            "<th>calls</th><th>cost</th><th>seconds</th><th>note</th></tr>")
+    head = ("<tr><th>clip</th><th>contact frame</th><th>status</th><th>frames</th><th>fps</th><th>contact</th>"
+            "<th>separation</th><th>in contact</th><th>calls</th><th>cost</th><th>seconds</th><th>note</th></tr>")
     rows = []
     for r in results:
         name = r.get("clip") or "?"
@@ -408,13 +410,49 @@ def batch_report_html(results: Iterable[dict], out_dir: Path) -> str:
         cell = f'<a href="{_e(link)}">{_e(name)}</a>' if link else _e(name)
         note = r.get("error") or "; ".join(F.warnings(r))
         c = F.cost(r)
-        rows.append(f"<tr><td>{cell}</td><td>{_badge(r.get('status'))}</td><td class=n>{_fmt(r.get('num_frames'))}</td>"
+        rows.append(f"<tr><td>{cell}</td><td>{_thumb(r, out_dir)}</td><td>{_badge(r.get('status'))}</td>"
+                    f"<td class=n>{_fmt(r.get('num_frames'))}</td>"
                     f"<td class=n>{_fmt(r.get('fps'), 2)}</td><td class=n>{_fmt(r.get('contact_frame'))}</td>"
-                    f"<td class=n>{_fmt(r.get('separation_frame'))}</td><td class=n>{_fmt(r.get('vlm_calls'))}</td>"
+                    f"<td class=n>{_fmt(r.get('separation_frame'))}</td><td>{_segment_bar(r)}</td>"
+                    f"<td class=n>{_fmt(r.get('vlm_calls'))}</td>"
                     f"<td class=n>{_fmt(c, 4) if c is not None else '&ndash;'}</td>"
                     f"<td class=n>{_fmt(F.seconds(r), 1)}</td><td>{_e(note)}</td></tr>")
     parts.append("<table>" + head + "".join(rows) + "</table></main>")
     return _page("EgoLoc batch report", "".join(parts))
+
+
+def _thumb(r: dict, out_dir: Path, width: int = 120) -> str:
+    """A small inline JPEG of the contact frame (a few kB: a 1,000-clip index stays a few MB)."""
+    rel = dict(F.found_frame_images(r)).get("contact")
+    if not rel:
+        return ""
+    p = Path(rel)
+    if not p.is_absolute():
+        p = out_dir / str(r.get("clip") or "") / p
+    try:
+        import io
+
+        from PIL import Image
+
+        im = Image.open(p).convert("RGB")
+        im.thumbnail((width, width * 4))
+        buf = io.BytesIO()
+        im.save(buf, format="JPEG", quality=80)
+    except Exception:  # a missing or unreadable image: no thumbnail, never a broken index
+        return ""
+    uri = "data:image/jpeg;base64," + base64.b64encode(buf.getvalue()).decode("ascii")
+    return f'<img class="thumb" src="{uri}" alt="contact frame">'
+
+
+def _segment_bar(r: dict) -> str:
+    """Where the in-contact segment lies in the clip, as a CSS bar (no image, no script)."""
+    n, c, s = r.get("num_frames"), r.get("contact_frame"), r.get("separation_frame")
+    if not isinstance(n, int) or n <= 0 or c is None:
+        return ""
+    end = s if s is not None else n - 1
+    left, width = 100.0 * c / n, max(1.0, 100.0 * (end - c + 1) / n)
+    return (f'<div class="seg" title="frames {c}..{_e(s)} of {n}"><span style="left:{left:.1f}%;'
+            f'width:{min(width, 100 - left):.1f}%"></span></div>')
 
 
 def write_batch_report(results: list[dict], out_dir: Path) -> Path:
