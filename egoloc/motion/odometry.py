@@ -33,7 +33,7 @@ class OdometryConfig:
     inlier_m: float = 0.015      # RANSAC inlier distance at 1 m (scaled by depth^2, floored at 40 %)
     min_inliers: int = 12
     min_inlier_ratio: float = 0.2
-    strong_ratio: float = 0.5    # weaker support must agree with the constant-velocity prediction
+    strong_ratio: float = 0.3    # weaker support must agree with the constant-velocity prediction
     seed: int = 0
 
     def to_dict(self) -> dict:
@@ -46,6 +46,8 @@ class OdometryResult:
     n_tracked: int
     n_inliers: int
     rmse: float              # of the inliers, metres
+    A: np.ndarray | None = None   # inlier 3D points in the current frame ...
+    B: np.ndarray | None = None   # ... and their partners in the reference frame
 
 
 def kabsch(A: np.ndarray, B: np.ndarray, w: np.ndarray | None = None) -> np.ndarray:
@@ -198,6 +200,6 @@ class FeatureOdometry:
         ni = int(best.sum())
         rmse = float(np.sqrt(np.mean(r ** 2)))
         if ni < c.min_inliers or ni < c.min_inlier_ratio * n:
-            return OdometryResult(None, n, ni, rmse)
+            return OdometryResult(None, n, ni, rmse, A[best], B[best])
         cur["corners"] = q1[best].astype(np.float32)   # hand the good tracks on
-        return OdometryResult(T, n, ni, rmse)
+        return OdometryResult(T, n, ni, rmse, A[best], B[best])

@@ -25,13 +25,15 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 
 from ..clip import Intrinsics
+from .joint import JointConfig, RefMaps, reference_maps, refine
 from .odometry import FeatureOdometry, OdometryConfig
 
 
 @dataclass(frozen=True)
 class RegistrationConfig:
-    method: str = "auto"            # "auto" (features, then GICP) | "features" | "small_gicp" | "open3d"
-    target_points: int = 12000      # raw background points per frame before voxelisation (sets the stride)
+    method: str = "auto"            # "auto" (features + point-to-plane jointly, GICP fallback) |
+                                    # "features" | "small_gicp" | "open3d" (geometry only)
+    target_points: int = 6000       # raw background points per frame before voxelisation (sets the stride)
     voxel_frac: float = 0.012       # voxel = voxel_frac * median scene depth of the first frame ...
     voxel_min_m: float = 0.005      # ... clamped to [voxel_min_m, voxel_max_m]
     voxel_max_m: float = 0.05
@@ -48,7 +50,10 @@ class RegistrationConfig:
     keyframe_every: int = 10
     agree_m: float = 0.006          # a weak estimate may differ this much per frame from the prediction
     agree_deg: float = 0.8
+    joint_points: int = 3000        # source points of the joint refinement
+    min_joint_fitness: float = 0.5  # share of source points associated after the joint refinement
     odometry: OdometryConfig = field(default_factory=OdometryConfig)
+    joint: JointConfig = field(default_factory=JointConfig)
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -56,7 +61,7 @@ class RegistrationConfig:
 
 @dataclass
 class FrameReg:
-    status: str          # "ref" | "features" | "recovered" | "gicp" | "keyframe" | "failed" | "no_points"
+    status: str          # "ref" | "joint" | "features" | "recovered" | "gicp" | "keyframe" | "failed" | "no_points"
     fitness: float = float("nan")   # GICP fitness, or feature inlier ratio
     rmse: float = float("nan")
     n_points: int = 0               # background points (GICP) or tracked features
@@ -76,8 +81,9 @@ class _Frame:
     index: int
     depth: np.ndarray
     excl: np.ndarray | None
-    feat: tuple | None
+    feat: dict | None
     cloud: object = None
+    maps: RefMaps | None = None
 
 
 @dataclass
@@ -91,7 +97,7 @@ class EgoMotion:
     """Streaming registration: call `add(depth, hand_mask, rgb)` once per frame, in order."""
 
     def __init__(self, K: Intrinsics, shape: tuple[int, int], cfg: RegistrationConfig = RegistrationConfig()):
-        if cfg.method not in ("auto", "features", "small_gicp", "open3d"):
+        if cfg.method not in ("auto", "joint", "features", "small_gicp", "open3d"):
             raise ValueError(f"unknown registration method {cfg.method!r}")
         self.K, self.cfg = K, cfg
         h, w = shape
@@ -100,8 +106,11 @@ class EgoMotion:
         self._rx = ((us - K.cx) / K.fx).astype(np.float32)
         self._ry = ((vs - K.cy) / K.fy).astype(np.float32)
         self._dil = max(0, int(round(cfg.hand_dilate_frac * w)))
-        self.odo = FeatureOdometry(K, shape, cfg.odometry) if cfg.method in ("auto", "features") else None
-        self.use_gicp = cfg.method != "features"
+        self.odo = FeatureOdometry(K, shape, cfg.odometry) if cfg.method in ("auto", "joint", "features") else None
+        self.use_joint = cfg.method in ("auto", "joint")
+        self.use_gicp = cfg.method in ("auto", "small_gicp", "open3d")
+        self.src_stride = max(1, int(round(np.sqrt(h * w / max(cfg.joint_points, 1)))))
+        self.map_stride = cfg.joint.stride or max(1, int(round(w / 160)))
         self.voxel: float | None = None
         self.poses: list[np.ndarray] = []
         self.frames: list[FrameReg] = []
@@ -234,13 +243,28 @@ class EgoMotion:
             self._key, self._since_key = cur, 0
         return self.poses[ref.index] @ T
 
+    def _maps(self, f: _Frame) -> RefMaps:
+        if f.maps is None:
+            f.maps = reference_maps(f.depth, f.excl, self.K, self.map_stride)
+        return f.maps
+
+    def _source(self, f: _Frame) -> np.ndarray:
+        s = self.src_stride
+        z = f.depth[::s, ::s]
+        ok = np.isfinite(z) & (z < self.cfg.max_depth_m)
+        if f.excl is not None:
+            ok &= ~f.excl[::s, ::s]
+        vs, us = np.nonzero(ok)
+        zz = z[ok].astype(np.float64)
+        return np.stack([(us * s - self.K.cx) / self.K.fx * zz, (vs * s - self.K.cy) / self.K.fy * zz, zz], 1)
+
     def _register(self, cur: _Frame, rec: FrameReg) -> tuple[np.ndarray, FrameReg]:
         g, prev = self._good, self._prev
         t = cur.index
         guess = np.linalg.matrix_power(self._vel, t - g.index)
         if cur.feat is not None:
-            # features against the last good frame; after a failure also against the previous
-            # frame (pose predicted), so a run of misses cannot strand the chain on an old frame
+            # against the last good frame; after a failure also against the previous frame (pose
+            # predicted), so a run of misses cannot strand the chain on an old frame
             for ref, status in ((g, "features"), (prev, "recovered")):
                 if ref is None or ref.feat is None or (status == "recovered" and ref is g):
                     continue
@@ -248,9 +272,19 @@ class EgoMotion:
                 init = np.linalg.inv(self.poses[ref.index]) @ self.poses[g.index] @ guess
                 r = self.odo.estimate(ref.feat, cur.feat, ref.depth, cur.depth, init=init if gap > 1 else None)
                 rec.n_points, rec.fitness, rec.rmse = r.n_tracked, r.n_inliers / max(r.n_tracked, 1), r.rmse
-                strong = r.n_inliers >= self.cfg.odometry.strong_ratio * max(r.n_tracked, 1)
-                if r.T is not None and self._plausible(r.T, gap) and (strong or self._agrees(r.T, init, gap)):
-                    return self._accept(cur, ref, r.T, rec, status, update_velocity=strong and gap == 1), rec
+                strong = r.T is not None and r.n_inliers >= self.cfg.odometry.strong_ratio * max(r.n_tracked, 1)
+                T = r.T if (r.T is not None and self._plausible(r.T, gap)) else None
+                if self.use_joint:
+                    src = self._source(cur)
+                    if len(src) >= self.cfg.min_points:
+                        feats = (r.A, r.B) if r.A is not None else None
+                        Tj, info = refine(T if T is not None else init, src, self._maps(ref), self.K, feats,
+                                          self.cfg.joint)
+                        rec.fitness, rec.rmse = info["fitness"], info["rmse"]
+                        T = Tj if (info["fitness"] >= self.cfg.min_joint_fitness and self._plausible(Tj, gap)) else None
+                if T is not None and (strong or self._agrees(T, init, gap)):
+                    st = status if not self.use_joint else ("joint" if status == "features" else status)
+                    return self._accept(cur, ref, T, rec, st, update_velocity=strong and gap == 1), rec
         if self.use_gicp:
             src = self._cloud(cur)
             refs = [(g, guess)]

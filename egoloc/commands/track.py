@@ -1,0 +1,78 @@
+"""`egoloc track CLIP --out DIR`: hand track and speed -> DIR/track.json and DIR/speed.png."""
+from __future__ import annotations
+
+import argparse
+import sys
+
+
+def _hands_spec(s: str) -> str:
+    if s in ("auto", "mediapipe", "masks") or s.startswith("grounded-sam:"):
+        return s
+    raise argparse.ArgumentTypeError(f"invalid choice: {s!r} (choose auto, mediapipe, masks, grounded-sam:DINO_DIR,SAM_DIR)")
+
+
+def register(sub) -> None:
+    p = sub.add_parser("track", help="hand detection, 3D (or 2D) hand motion and speed of one clip",
+                       description="Writes DIR/track.json (hand positions, ego-motion, speed; unknown values "
+                                   "are null) and DIR/speed.png.")
+    p.add_argument("clip", metavar="CLIP", help="clip directory or video file")
+    p.add_argument("--out", required=True, metavar="DIR")
+    p.add_argument("--hands", default="auto", type=_hands_spec, metavar="auto|mediapipe|masks",
+                   help="hand detector (auto: the clip's masks/ if any, else mediapipe)")
+    p.add_argument("--mode", default=None, choices=["3d", "2d", "3d-rgb"],
+                   help="default: 3d with depth and intrinsics, else 2d")
+    p.add_argument("--hand", default="auto", choices=["auto", "right", "left"],
+                   help="which hand (auto: the one present and moving most consistently)")
+    p.add_argument("--smoothing", type=int, default=None, metavar="FRAMES",
+                   help="centred moving average of positions over this many frames (default: off)")
+    p.add_argument("--no-compensation", action="store_true", help="skip ego-motion removal (ablation)")
+    p.add_argument("--no-cache", action="store_true", help="recompute even if the stage cache has this track")
+    p.add_argument("--depth", metavar="DIR", default=None, help="aligned uint16 depth PNGs for a plain video")
+    p.add_argument("--intrinsics", metavar="FILE", default=None, help="JSON {fx, fy, cx, cy}")
+    p.add_argument("--depth-model", metavar="hf:DIR", default=None,
+                   help="Depth Anything pseudo-depth for RGB-only clips from a local directory (hf extra; implies 3d)")
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    from pathlib import Path
+
+    import numpy as np
+
+    from ..clip import load_clip
+    from ..errors import InputError
+    from ..motion import compute_track, default_mode
+    from ..motion.plot import speed_png
+
+    if args.smoothing is not None and args.smoothing < 0:
+        raise InputError(f"--smoothing must be a number of frames >= 0 (got {args.smoothing})")
+    clip = load_clip(args.clip, depth_dir=args.depth, intrinsics=args.intrinsics)
+    mode = args.mode or ("3d" if args.depth_model else default_mode(clip))
+    if args.hands.startswith("grounded-sam") or args.depth_model:   # local weights: fail fast, one line
+        from ..motion.pseudodepth import check_options
+
+        check_options(args.hands, args.depth_model)
+    out = Path(args.out)
+    last = [-1]
+
+    def progress(stage: str, done: int, total: int) -> None:
+        pct = int(100 * done / max(total, 1))
+        if pct // 10 != last[0] // 10 or done == total:
+            last[0] = pct
+            print(f"\r{clip.name}: {stage} {done}/{total}", end="\n" if done == total else "", file=sys.stderr)
+
+    tr = compute_track(clip, hands=args.hands, mode=mode, hand=args.hand, smoothing=args.smoothing,
+                       use_cache=not args.no_cache, progress=progress, compensate=not args.no_compensation,
+                       depth_model=args.depth_model)
+    out.mkdir(parents=True, exist_ok=True)
+    tr.save(out / "track.json")
+    speed_png(tr, out / "speed.png", title=f"{clip.name}: hand speed ({tr.mode}, {tr.params.get('hands')})")
+    v = tr.speed[np.isfinite(tr.speed)]
+    det = float(np.mean(tr.hand_detected)) if tr.num_frames else 0.0
+    summary = (f"{clip.name}: status {tr.status}, mode {tr.mode}, hand in {det:.0%} of {tr.num_frames} frames, "
+               f"speed known in {v.size}/{tr.num_frames}")
+    if v.size:
+        summary += f", median {np.median(v):.3g} {tr.speed_unit}"
+    print(summary)
+    print(f"wrote {out / 'track.json'} and {out / 'speed.png'}")
+    return 0

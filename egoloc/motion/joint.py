@@ -1,0 +1,148 @@
+"""Joint RGB-D refinement: point-to-plane ICP with projective association plus tracked features,
+in one robust Gauss-Newton problem.
+
+Why: a desk scene is a plane plus a few objects. Its geometry pins down three degrees of freedom
+(distance to the plane, two tilts) very precisely and leaves the in-plane motion almost free;
+wood grain and plank seams do the opposite (tracks slide along them, but they fix the in-plane
+motion). Neither alone is enough (BENCHMARKS.md); together they are. Correspondences are found
+by projecting the current frame's background points into the reference frame's depth image
+(KinectFusion-style, no k-d tree), residuals are weighted by the depth noise (which grows with
+the square of the depth) and by a Huber kernel, so the moving forearm and the carried object,
+which the hand mask does not cover, are down-weighted rather than obeyed.
+"""
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from ..clip import Intrinsics
+
+
+@dataclass(frozen=True)
+class JointConfig:
+    stride: int = 0              # reference vertex-map stride (0: about 160 px wide)
+    iterations: int = 10
+    max_dist_m: float = 0.03     # an association farther than this (at 1 m, scales with depth) is none
+    huber: float = 2.0           # in units of the expected noise
+    sigma_plane_m: float = 0.0015  # point-to-plane noise at 1 m (scales with depth^2), floor 0.5 mm
+    sigma_feat_m: float = 0.004    # feature 3D noise at 1 m (scales with depth^2), floor 1.5 mm
+    feature_weight: float = 1.0
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+@dataclass
+class RefMaps:
+    V: np.ndarray       # (h,w,3) vertex map (strided)
+    N: np.ndarray       # (h,w,3) unit normals
+    ok: np.ndarray      # (h,w) bool
+    stride: int
+
+
+def skew(p: np.ndarray) -> np.ndarray:
+    z = np.zeros(len(p))
+    return np.stack([np.stack([z, -p[:, 2], p[:, 1]], 1), np.stack([p[:, 2], z, -p[:, 0]], 1),
+                     np.stack([-p[:, 1], p[:, 0], z], 1)], 1)
+
+
+def exp_se3(xi: np.ndarray) -> np.ndarray:
+    w, v = xi[:3], xi[3:]
+    th = np.linalg.norm(w)
+    K = np.array([[0, -w[2], w[1]], [w[2], 0, -w[0]], [-w[1], w[0], 0]])
+    if th < 1e-12:
+        R = np.eye(3) + K
+    else:
+        R = np.eye(3) + np.sin(th) / th * K + (1 - np.cos(th)) / th ** 2 * K @ K
+    T = np.eye(4)
+    T[:3, :3], T[:3, 3] = R, v
+    return T
+
+
+def reference_maps(depth: np.ndarray, excl: np.ndarray | None, K: Intrinsics, stride: int) -> RefMaps:
+    """Strided vertex and normal maps of a reference frame (hand and invalid depth removed)."""
+    h, w = depth.shape
+    vs, us = np.mgrid[0:h:stride, 0:w:stride]
+    z = depth[::stride, ::stride].astype(np.float64)
+    ok = np.isfinite(z)
+    if excl is not None:
+        ok &= ~excl[::stride, ::stride]
+    V = np.stack([(us - K.cx) / K.fx * z, (vs - K.cy) / K.fy * z, z], -1)
+    dx = np.zeros_like(V)
+    dy = np.zeros_like(V)
+    dx[:, 1:-1] = V[:, 2:] - V[:, :-2]
+    dy[1:-1] = V[2:] - V[:-2]
+    N = np.cross(dx, dy)
+    nn = np.linalg.norm(N, axis=-1)
+    okn = ok.copy()
+    okn[:, 1:-1] &= ok[:, 2:] & ok[:, :-2]
+    okn[1:-1] &= ok[2:] & ok[:-2]
+    okn[[0, -1]] = False
+    okn[:, [0, -1]] = False
+    # a normal across a depth jump is meaningless
+    span = np.maximum(np.abs(dx[..., 2]), np.abs(dy[..., 2]))
+    okn &= np.isfinite(nn) & (nn > 0) & (span < 0.08 * np.maximum(z, 0.2) * stride)
+    N = np.where(okn[..., None], N / np.where(nn > 0, nn, 1)[..., None], 0.0)
+    N = np.where((np.einsum("hwk,hwk->hw", N, V) > 0)[..., None], -N, N)   # face the camera
+    return RefMaps(V=V, N=N, ok=okn, stride=stride)
+
+
+def refine(T0: np.ndarray, src: np.ndarray, ref: RefMaps, K: Intrinsics, feats: tuple | None,
+           cfg: JointConfig = JointConfig()) -> tuple[np.ndarray, dict]:
+    """ref_from_cur starting at T0. src: (M,3) current background points; feats: (A (cur), B (ref))
+    3D feature pairs or None. Returns (T, info with geometric fitness and RMSE)."""
+    T = T0.copy()
+    hh, ww = ref.ok.shape
+    s = ref.stride
+    info = {"fitness": 0.0, "rmse": np.inf, "n_assoc": 0}
+    if feats is not None and len(feats[0]):
+        A, B = feats
+        zf = np.maximum(0.5 * (A[:, 2] + B[:, 2]), 0.2)
+        sf = np.maximum(cfg.sigma_feat_m * zf ** 2, 0.0015)
+    else:
+        A = None
+    for it in range(cfg.iterations):
+        R, t = T[:3, :3], T[:3, 3]
+        P = src @ R.T + t
+        z = P[:, 2]
+        good = z > 0.05
+        u = np.where(good, K.fx * P[:, 0] / np.where(good, z, 1) + K.cx, -1)
+        v = np.where(good, K.fy * P[:, 1] / np.where(good, z, 1) + K.cy, -1)
+        iu = np.round(u / s).astype(int)
+        iv = np.round(v / s).astype(int)
+        good &= (iu >= 0) & (iv >= 0) & (iu < ww) & (iv < hh)
+        iu, iv = np.where(good, iu, 0), np.where(good, iv, 0)
+        good &= ref.ok[iv, iu]
+        Vt, Nt = ref.V[iv, iu], ref.N[iv, iu]
+        d = P - Vt
+        dist = np.linalg.norm(d, axis=1)
+        good &= dist < cfg.max_dist_m * np.maximum(z, 0.3)
+        Pg, Ng, dg, zg = P[good], Nt[good], d[good], z[good]
+        r = np.einsum("nk,nk->n", Ng, dg)
+        sig = np.maximum(cfg.sigma_plane_m * zg ** 2, 0.0005)
+        info = {"fitness": float(good.mean()) if len(good) else 0.0,
+                "rmse": float(np.sqrt(np.mean(r ** 2))) if len(r) else np.inf, "n_assoc": int(good.sum())}
+        if len(r) < 30:
+            break
+        rn = np.abs(r) / sig
+        w = np.where(rn <= cfg.huber, 1.0, cfg.huber / np.maximum(rn, 1e-12)) / sig ** 2
+        Jp = np.concatenate([np.cross(Pg, Ng), Ng], axis=1)          # (n,6): d r / d (omega, tau)
+        H = (Jp * w[:, None]).T @ Jp
+        g = (Jp * w[:, None]).T @ r
+        if A is not None:
+            Q = A @ R.T + t
+            e = Q - B                                                # (m,3)
+            en = np.linalg.norm(e, axis=1) / sf
+            wf = cfg.feature_weight * np.where(en <= cfg.huber, 1.0, cfg.huber / np.maximum(en, 1e-12)) / sf ** 2
+            Jf = np.concatenate([-skew(Q), np.broadcast_to(np.eye(3), (len(Q), 3, 3))], axis=2)   # (m,3,6)
+            H = H + np.einsum("m,mki,mkj->ij", wf, Jf, Jf)
+            g = g + np.einsum("m,mki,mk->i", wf, Jf, e)
+        try:
+            xi = -np.linalg.solve(H + 1e-9 * np.eye(6), g)
+        except np.linalg.LinAlgError:
+            break
+        T = exp_se3(xi) @ T
+        if np.linalg.norm(xi[:3]) < 1e-5 and np.linalg.norm(xi[3:]) < 1e-5:
+            break
+    return T, info

@@ -1,0 +1,54 @@
+"""`egoloc track` and `egoloc bench` end to end (exit codes, files, schemas)."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from egoloc.cli import main
+
+
+@pytest.fixture(scope="module")
+def clip(synth_factory):
+    return synth_factory(seed=1, ego_motion="strong", duration_s=2.0)
+
+
+def test_track_writes_track_json_and_plot(clip, tmp_path, capsys):
+    out = tmp_path / "out"
+    assert main(["track", str(clip), "--out", str(out)]) == 0
+    d = json.loads((out / "track.json").read_text())
+    n = d["num_frames"]
+    assert d["mode"] == "3d" and d["speed_unit"] == "m/s" and d["status"] == "ok"
+    assert len(d["speed"]) == len(d["hand_px"]) == len(d["hand_world"]) == len(d["cam0_from_cam"]) == n
+    assert np.array(d["cam0_from_cam"]).shape == (n, 4, 4)
+    assert all(r is None or len(r) == 3 for r in d["hand_world"])
+    png = (out / "speed.png").read_bytes()
+    assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 5000
+    assert "status ok" in capsys.readouterr().out
+    assert main(["track", str(clip), "--out", str(out), "--mode", "2d", "--hands", "masks"]) == 0
+    d2 = json.loads((out / "track.json").read_text())
+    assert d2["mode"] == "2d" and d2["speed_unit"] == "px/s" and d2["hand_world"] is None
+
+
+def test_track_bad_input_exits_2(tmp_path, capsys):
+    assert main(["track", str(tmp_path / "nope"), "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("egoloc: error:") and "\n" not in err
+
+
+def test_track_rgb_only_video_refuses_3d_and_masks(tmp_path, capsys, demo_clips):
+    assert main(["track", str(demo_clips[0]), "--out", str(tmp_path / "o"), "--mode", "3d"]) == 2
+    assert "--mode 2d" in capsys.readouterr().err
+    assert main(["track", str(demo_clips[0]), "--out", str(tmp_path / "o"), "--hands", "masks"]) == 2
+
+
+def test_bench_writes_bench_json(tmp_path):
+    out = tmp_path / "b"
+    assert main(["bench", "--out", str(out), "--size", "160x120", "--frames", "45"]) == 0
+    d = json.loads((out / "bench.json").read_text())
+    assert d["frames"] == 45 and d["size"] == [160, 120] and d["video_duration_s"] == pytest.approx(1.5)
+    assert set(d["stages_s"]) >= {"hands", "lift", "register", "speed"}
+    assert d["track_s"] > 0 and d["decode_s"] > 0 and d["peak_rss_mb"] > 0
+    assert sum(d["stages_s"][k] for k in ("hands", "lift", "register", "speed")) <= d["track_s"] * 1.05
+    assert main(["bench", "--out", str(out), "--frames", "1"]) == 2
