@@ -49,6 +49,10 @@ def main(argv: list[str] | None = None) -> int:
     except InputError as e:
         print(f"egoloc: error: {e}", file=sys.stderr)
         return 2
+    except OSError as e:  # the file system refused (output under a file, no permission, disk full)
+        where = f"{e.filename}: " if getattr(e, "filename", None) else ""
+        print(f"egoloc: error: {where}{e.strerror or e}", file=sys.stderr)
+        return 2
     except KeyboardInterrupt:
         print("egoloc: interrupted", file=sys.stderr)
         return 130

@@ -99,10 +99,21 @@ def _to_rgb8(img: np.ndarray, path: object) -> np.ndarray:
     return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
 
 
-def read_image_rgb(path: Path) -> np.ndarray:
+def _imread(path: Path) -> np.ndarray | None:
+    """cv2.imread, except that OpenCV's own refusals (an image header claiming more pixels than
+    CV_IO_MAX_IMAGE_PIXELS, a decoder assertion) are an InputError naming the file, not a crash."""
     import cv2
 
-    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    try:
+        return cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    except cv2.error as e:
+        why = " ".join(str(e).split())
+        why = why.split("error: ")[-1][:160]
+        raise InputError(f"{path}: unreadable image file ({why})") from None
+
+
+def read_image_rgb(path: Path) -> np.ndarray:
+    img = _imread(path)
     if img is None:
         raise InputError(f"{path}: unreadable image file")
     return _to_rgb8(img, path)
@@ -254,7 +265,7 @@ class Clip:
         if not self.depth_files:
             raise InputError(f"{self.path}: clip has no depth")
         p = self.depth_files[i]
-        d = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
+        d = _imread(p)
         if d is None:
             raise InputError(f"{p}: unreadable depth PNG")
         if d.ndim != 2:
@@ -274,7 +285,7 @@ class Clip:
         if not self.mask_files:
             return None
         p = self.mask_files[i]
-        m = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
+        m = _imread(p)
         if m is None:
             raise InputError(f"{p}: unreadable mask PNG")
         if m.ndim == 3:
@@ -437,7 +448,7 @@ def _check_aux(clip: Clip, files: list[Path], folder: Path, what: str) -> None:
 
     if len(files) != clip.num_frames:
         raise InputError(f"{folder}: {len(files)} {what} frames but {clip.num_frames} color frames")
-    img = cv2.imread(str(files[0]), cv2.IMREAD_UNCHANGED)
+    img = _imread(files[0])
     if img is None:
         raise InputError(f"{files[0]}: unreadable {what} PNG")
     if img.shape[:2] != (clip.height, clip.width):

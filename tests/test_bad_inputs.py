@@ -1,0 +1,469 @@
+"""The bad-input corpus: odd, broken and hostile inputs made by the tests in temporary folders
+(no committed binaries), each with its exact expected behaviour -- a one-line error on stderr and
+exit status 2, or a result with the documented non-ok status, or (for inputs that are odd but
+valid) a normal result. Run through `egoloc track`, `egoloc locate --vlm heuristic` and
+`egoloc evaluate` (in-process via egoloc.cli.main, as the console script does), plus a
+10,000-frame clip whose peak memory is measured in a subprocess.
+"""
+from __future__ import annotations
+
+import json
+import os
+import resource
+import struct
+import subprocess
+import sys
+import zlib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+import pytest
+
+from batch_helpers import tiny_clip
+from egoloc.cache import read_json
+from egoloc.cli import main
+
+ROOT = Path(__file__).resolve().parents[1]
+W, H = 64, 48
+
+
+# ---- builders: each writes one input under `tmp` and returns the CLIP argument ---------------
+
+def mp4(path: Path, frames: int, size=(W, H)) -> Path:
+    import cv2
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    w = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), 10.0, size)
+    for i in range(frames):
+        img = np.full((size[1], size[0], 3), 60 + 9 * i, np.uint8)
+        w.write(img)
+    w.release()
+    return path
+
+
+def png(path: Path, img: np.ndarray) -> None:
+    import cv2
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    assert cv2.imwrite(str(path), img), path
+
+
+def clip_dir(tmp: Path, name="clip", *, frames=12, size=(W, H), meta: dict | None = None, color=None,
+             masks="disc", depth=None, intrinsics=True, annotation=None) -> Path:
+    """A clip format v1 directory: a disc ("hand") moving towards a box, masks/ of the disc,
+    optional depth/ (uint16 mm), clip.json (`meta` overrides its fields; None values delete)."""
+    d = tmp / name
+    w, h = size
+    r2 = max(4, w // 16) ** 2                          # the disc's squared radius
+    for i in range(frames):
+        x = int(4 + (w - 12) * i / max(frames - 1, 1))
+        img = np.full((h, w, 3), 90, np.uint8)
+        img[h // 3: 2 * h // 3, w - w // 4:] = (200, 90, 40)
+        m = np.zeros((h, w), np.uint8)
+        if masks == "disc":
+            yy, xx = np.ogrid[:h, :w]
+            m[(xx - x) ** 2 + (yy - h // 2) ** 2 <= r2] = 255
+        elif masks == "two":
+            yy, xx = np.ogrid[:h, :w]
+            m[(xx - x) ** 2 + (yy - h // 3) ** 2 <= 12] = 255
+            m[(xx - (w - 1 - x)) ** 2 + (yy - 2 * h // 3) ** 2 <= 12] = 255
+        img[m > 0] = (200, 160, 130)
+        png(d / "color" / f"{i:06d}.png", color(img, i) if color else img[:, :, ::-1])
+        if masks is not None:
+            png(d / "masks" / f"{i:06d}.png", m)
+        if depth is not None:
+            dep = depth(i, m)
+            if dep is not None:
+                png(d / "depth" / f"{i:06d}.png", dep)
+    cj = {"fps": 10.0, "width": w, "height": h, "depth_scale": 0.001}
+    if intrinsics is True:
+        cj["intrinsics"] = {"fx": 50.0, "fy": 50.0, "cx": w / 2, "cy": h / 2}
+    elif intrinsics is not None and intrinsics is not False:
+        cj["intrinsics"] = intrinsics
+    for k, v in (meta or {}).items():
+        if v is None:
+            cj.pop(k, None)
+        else:
+            cj[k] = v
+    (d / "clip.json").write_text(json.dumps(cj))
+    if annotation is not None:
+        (d / "annotation.json").write_text(json.dumps(annotation))
+    return d
+
+
+def flat_depth(mm: int):
+    def f(i, m):
+        d = np.full(m.shape, mm, np.uint16)
+        d[m > 0] = max(mm - 80, 0) if mm else 0
+        return d
+    return f
+
+
+def png_header_only(path: Path, w: int, h: int) -> None:
+    """A PNG whose IHDR claims w x h but whose image data is a few bytes."""
+    def chunk(t, data):
+        return struct.pack(">I", len(data)) + t + data + struct.pack(">I", zlib.crc32(t + data) & 0xFFFFFFFF)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    ihdr = struct.pack(">IIBBBBB", w, h, 8, 2, 0, 0, 0)
+    path.write_bytes(b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", ihdr) + chunk(b"IDAT", zlib.compress(b"\0" * 16))
+                     + chunk(b"IEND", b""))
+
+
+# ---- the table ---------------------------------------------------------------------------------
+
+@dataclass
+class Case:
+    id: str
+    build: Callable[[Path], list[str]]      # -> argv after the command name, without --out
+    cmd: str = "track"                      # track | locate | evaluate
+    rc: int = 2
+    err: str | None = None                  # the one-line error must contain this
+    status: str | None = None               # result.json / track.json status
+    check: Callable[[dict], None] | None = None
+    extra: list[str] = field(default_factory=list)
+
+
+def _truncated_mp4(t: Path) -> list[str]:
+    p = mp4(t / "full.mp4", 30)
+    data = p.read_bytes()
+    (t / "truncated.mp4").write_bytes(data[: len(data) // 2])
+    return [str(t / "truncated.mp4")]
+
+
+def _corrupt_mp4(t: Path) -> list[str]:
+    p = mp4(t / "full.mp4", 30)
+    data = bytearray(p.read_bytes())
+    rnd = np.random.default_rng(0).integers(0, 256, len(data) - 64, dtype=np.uint8).tobytes()
+    data[32:len(data) - 32] = rnd[: len(data) - 64]
+    (t / "corrupt.mp4").write_bytes(bytes(data))
+    return [str(t / "corrupt.mp4")]
+
+
+def _text_as_mp4(t: Path) -> list[str]:
+    (t / "notes.mp4").write_text("this is not a video\n" * 20)
+    return [str(t / "notes.mp4")]
+
+
+def _empty(t: Path) -> list[str]:
+    (t / "empty.mp4").write_bytes(b"")
+    return [str(t / "empty.mp4")]
+
+
+def _track_ok(mode: str, detected_min: int = 1):
+    def check(tr: dict) -> None:
+        assert tr["mode"] == mode
+        assert sum(tr["hand_detected"]) >= detected_min
+        assert len(tr["speed"]) == tr["num_frames"] == len(tr["hand_detected"])
+    return check
+
+
+def _finite_json(tr: dict) -> None:
+    """Every number in the document is finite (unknown values are null, never NaN or inf)."""
+    def walk(o):
+        if isinstance(o, float):
+            assert np.isfinite(o), o
+        elif isinstance(o, dict):
+            [walk(v) for v in o.values()]
+        elif isinstance(o, list):
+            [walk(v) for v in o]
+    walk(tr)
+    assert sum(v is not None for v in tr["speed"]) >= tr["num_frames"] // 2
+
+
+def _all_speed_unknown(tr: dict) -> None:
+    assert all(v is None for v in tr["speed"])
+
+
+def _unwritable(t: Path) -> list[str]:
+    clip_dir(t)
+    (t / "blocker").write_text("a file where the output folder's parent should be")
+    return [str(t / "clip"), "--out", str(t / "blocker" / "out")]
+
+
+def _sim_bad_annotation(t: Path) -> list[str]:
+    clip_dir(t, annotation={"contact_frame": 9, "separation_frame": 3})
+    return [str(t / "clip"), "--vlm", "sim"]
+
+
+def _eval_data(annotation) -> Callable[[Path], list[str]]:
+    def b(t: Path) -> list[str]:
+        clip_dir(t / "data", "a", annotation=annotation)
+        return [str(t / "data"), "--methods", "egoloc", "--trials", "1", "--vlm", "heuristic"]
+    return b
+
+
+def _depth_nan_like(t: Path) -> list[str]:
+    clip_dir(t, depth=lambda i, m: np.full(m.shape, 65535, np.uint16))
+    return [str(t / "clip"), "--mode", "3d"]
+
+
+def _depth_float(t: Path) -> list[str]:
+    import cv2
+
+    clip_dir(t, depth=flat_depth(800))
+    f = t / "clip" / "depth" / "000000.png"
+    # a float32 depth image (NaN and inf inside) written as TIFF bytes under the .png name
+    a = np.full((H, W), 0.8, np.float32)
+    a[0, :5] = [np.nan, np.inf, -1.0, 1e30, 0.0]
+    ok, buf = cv2.imencode(".tiff", a)
+    assert ok
+    f.write_bytes(buf.tobytes())
+    return [str(t / "clip"), "--mode", "3d"]
+
+
+def _fewer_depth(t: Path) -> list[str]:
+    d = clip_dir(t, depth=flat_depth(800))
+    for p in sorted((d / "depth").iterdir())[-3:]:
+        p.unlink()
+    return [str(d)]
+
+
+def _two_hands_check(tr: dict) -> None:
+    assert tr["mode"] == "2d" and all(tr["hand_detected"])
+    assert sum(v is not None for v in tr["speed"]) >= tr["num_frames"] - 1
+
+
+def _mixed_sizes(t: Path) -> list[str]:
+    d = clip_dir(t)
+    png(d / "color" / "000005.png", np.zeros((H + 2, W, 3), np.uint8))
+    return [str(d)]
+
+
+def _corrupt_png(t: Path) -> list[str]:
+    d = clip_dir(t)
+    (d / "color" / "000004.png").write_bytes(b"\x89PNG\r\n\x1a\n" + b"\x00" * 40)
+    return [str(d)]
+
+
+def _no_hand_video(t: Path) -> list[str]:
+    mp4(t / "empty room.mp4", 8)
+    return [str(t / "empty room.mp4")]
+
+
+def _unicode_path(t: Path) -> list[str]:
+    d = clip_dir(t / "my clips ñ ü 日本", "kitchen run 1 – café", depth=flat_depth(700))
+    return [str(d)]
+
+
+def _gray(t: Path) -> list[str]:
+    clip_dir(t, color=lambda img, i: img.mean(axis=2).astype(np.uint8), depth=flat_depth(700))
+    return [str(t / "clip")]
+
+
+def _sixteen_bit(t: Path) -> list[str]:
+    clip_dir(t, color=lambda img, i: (img[:, :, ::-1].astype(np.uint16) * 257), depth=flat_depth(700))
+    return [str(t / "clip")]
+
+
+def _big_frames(t: Path) -> list[str]:
+    # big but cheap: 4000x3000 flat frames compress to a few kB each
+    clip_dir(t, frames=3, size=(4000, 3000), intrinsics=False)
+    return [str(t / "clip")]
+
+
+def _header_only_huge(t: Path) -> list[str]:
+    d = t / "clip"
+    png_header_only(d / "color" / "000000.png", 60000, 60000)
+    (d / "clip.json").write_text(json.dumps({"fps": 10.0}))
+    return [str(d)]
+
+
+CASES: list[Case] = [
+    # ---- containers and videos
+    Case("empty-file", _empty, err="empty file"),
+    Case("truncated-mp4", _truncated_mp4, err="not a readable video"),
+    Case("corrupt-mp4", _corrupt_mp4, err="not a readable video"),
+    Case("text-file-named-mp4", _text_as_mp4, err="not a readable video"),
+    Case("video-0-frames", lambda t: [str(mp4(t / "v0.mp4", 0))], err="not a readable video"),
+    Case("video-1-frame", lambda t: [str(mp4(t / "v1.mp4", 1))], rc=0, status="no_hand", check=_all_speed_unknown),
+    Case("video-2-frames", lambda t: [str(mp4(t / "v2.mp4", 2))], rc=0, status="no_hand", check=_all_speed_unknown),
+    Case("no-hand-at-all", _no_hand_video, rc=0, status="no_hand", check=_all_speed_unknown),
+    Case("no-such-path", lambda t: [str(t / "nothing here")], err="no such file"),
+    Case("not-a-clip", lambda t: [str((t / "x.txt").write_text("x") and t / "x.txt")], err="not a clip directory"),
+    Case("dir-without-color", lambda t: [str((t / "c").mkdir() or (t / "c"))], err="no color.mp4 and no color/"),
+    # ---- frames
+    Case("huge-resolution-header-only", _header_only_huge, err="unreadable image file"),
+    Case("huge-resolution-claimed", lambda t: [str(clip_dir(t, meta={"width": 100000, "height": 100000}))],
+         err="width is 100000 but the color frames are 64x48"),
+    Case("big-frames-4000x3000", _big_frames, rc=0, status="ok", check=_track_ok("2d", 3)),
+    Case("odd-size-161x121", lambda t: [str(clip_dir(t, size=(161, 121), depth=flat_depth(700)))], rc=0, status="ok",
+         check=_track_ok("3d", 10)),
+    Case("grayscale-frames", _gray, rc=0, status="ok", check=_track_ok("3d", 10)),
+    Case("16-bit-frames", _sixteen_bit, rc=0, status="ok", check=_track_ok("3d", 10)),
+    Case("frames-of-two-sizes", _mixed_sizes, err="differs from the clip's 64x48"),
+    Case("corrupt-png-frame", _corrupt_png, err="unreadable image"),
+    # ---- depth and intrinsics
+    Case("depth-all-zero", lambda t: [str(clip_dir(t, depth=flat_depth(0))), "--mode", "3d"], rc=0,
+         status="no_position", check=_all_speed_unknown),
+    # 65535 is a valid reading by the clip format (0 is the only invalid value): a hand 65.5 m away
+    Case("depth-65535-nan-like", _depth_nan_like, rc=0, status="ok", check=_finite_json),
+    # float32 depth is accepted; its NaN / inf / negative pixels must not leak into the track
+    Case("depth-float-nan-inf", _depth_float, rc=0, status="ok", check=_finite_json),
+    Case("depth-fewer-frames", _fewer_depth, err="9 depth frames but 12 color frames"),
+    Case("depth-other-size", lambda t: [str(clip_dir(t, depth=lambda i, m: np.full((24, 32), 800, np.uint16)))],
+         err="depth size 32x24 differs from color 64x48"),
+    Case("depth-rgb-png", lambda t: [str(clip_dir(t, depth=lambda i, m: np.full((H, W, 3), 80, np.uint8)))],
+         err="depth"),
+    Case("intrinsics-missing", lambda t: [str(clip_dir(t, depth=flat_depth(800), intrinsics=False))],
+         err="clip has depth but no intrinsics"),
+    Case("intrinsics-zero", lambda t: [str(clip_dir(t, depth=flat_depth(800),
+                                                    intrinsics={"fx": 0, "fy": 0, "cx": 32, "cy": 24}))],
+         err="fx and fy must be positive"),
+    Case("intrinsics-negative", lambda t: [str(clip_dir(t, depth=flat_depth(800),
+                                                        intrinsics={"fx": -50, "fy": 50, "cx": 32, "cy": 24}))],
+         err="fx and fy must be positive"),
+    Case("intrinsics-incomplete", lambda t: [str(clip_dir(t, depth=flat_depth(800), intrinsics={"fx": 50}))],
+         err="intrinsics is missing 'fy'"),
+    Case("intrinsics-nan", lambda t: [str(clip_dir(t, depth=flat_depth(800),
+                                                   intrinsics={"fx": "NaN", "fy": 50, "cx": 32, "cy": 24}))],
+         err="must be a number"),
+    # ---- clip.json
+    Case("fps-zero", lambda t: [str(clip_dir(t, meta={"fps": 0}))], err="fps must be in (0, 1000]"),
+    Case("fps-negative", lambda t: [str(clip_dir(t, meta={"fps": -30}))], err="fps must be in (0, 1000]"),
+    Case("fps-string", lambda t: [str(clip_dir(t, meta={"fps": "thirty"}))], err="fps must be a number"),
+    Case("clip-json-missing", lambda t: [str((lambda d: (d / "clip.json").unlink() or d)(clip_dir(t)))],
+         err="missing 'fps'"),
+    Case("clip-json-garbage", lambda t: [str((lambda d: (d / "clip.json").write_text("{fps: 30,") and d)(clip_dir(t)))],
+         err="not valid JSON"),
+    Case("clip-json-a-list", lambda t: [str((lambda d: (d / "clip.json").write_text("[30]") and d)(clip_dir(t)))],
+         err="must be a JSON object"),
+    Case("depth-scale-zero", lambda t: [str(clip_dir(t, depth=flat_depth(800), meta={"depth_scale": 0}))],
+         err="depth_scale must be positive"),
+    # ---- masks and hands
+    Case("masks-empty-everywhere", lambda t: [str(clip_dir(t, masks="none-drawn"))], rc=0, status="no_hand",
+         check=lambda tr: (not any(tr["hand_detected"])) and _all_speed_unknown(tr)),
+    Case("masks-other-size", lambda t: [str((lambda d: png(d / "masks" / "000000.png", np.zeros((10, 10), np.uint8))
+                                             or d)(clip_dir(t)))], err="masks size 10x10 differs from color 64x48"),
+    Case("masks-fewer", lambda t: [str((lambda d: (d / "masks" / "000011.png").unlink() or d)(clip_dir(t)))],
+         err="11 masks frames but 12 color frames"),
+    Case("two-hands", lambda t: [str(clip_dir(t, masks="two"))], rc=0, status="ok", check=_two_hands_check),
+    # ---- paths and outputs
+    Case("path-with-spaces-and-unicode", _unicode_path, rc=0, status="ok", check=_track_ok("3d", 10)),
+    Case("unwritable-output", _unwritable, err="blocker/out: Not a directory"),
+    # ---- locate (heuristic judge) and the simulated observer
+    Case("locate-masks-empty-no-hand", lambda t: [str(clip_dir(t, masks="none-drawn")), "--vlm", "heuristic"],
+         cmd="locate", rc=0, status="no_hand", check=lambda r: r["vlm_calls"] == 0),
+    Case("locate-unicode-path", lambda t: _unicode_path(t) + ["--vlm", "heuristic"], cmd="locate", rc=0,
+         check=lambda r: r["status"] in ("ok", "no_contact", "no_separation") and r["num_frames"] == 12),
+    Case("locate-empty-file", lambda t: _empty(t) + ["--vlm", "heuristic"], cmd="locate", rc=1, status="error",
+         err="empty file"),
+    Case("locate-unwritable-output", lambda t: _unwritable(t) + ["--vlm", "heuristic"], cmd="locate",
+         err="blocker/out: Not a directory"),
+    Case("sim-contact-after-separation", _sim_bad_annotation, cmd="locate", rc=1, status="error",
+         err="separation_frame (3) must come after contact_frame (9)"),
+    Case("sim-without-annotation", lambda t: [str(clip_dir(t)), "--vlm", "sim"], cmd="locate", rc=1, status="error",
+         err="annotation"),
+    # ---- evaluate
+    Case("evaluate-contact-after-separation", _eval_data({"contact_frame": 8, "separation_frame": 2}),
+         cmd="evaluate", err="separation_frame (2) must come after contact_frame (8)"),
+    Case("evaluate-annotation-out-of-range", _eval_data({"contact_frame": 3, "separation_frame": 40}),
+         cmd="evaluate", err="separation_frame=40 is outside the clip's frames 0..11"),
+    Case("evaluate-annotation-negative", _eval_data({"contact_frame": -1, "separation_frame": 4}),
+         cmd="evaluate", err="contact_frame=-1 is outside"),
+    Case("evaluate-annotation-not-int", _eval_data({"contact_frame": "3", "separation_frame": 7}),
+         cmd="evaluate", err="contact_frame must be an integer"),
+    Case("evaluate-no-annotation", lambda t: [str(clip_dir(t / "data", "a").parent), "--vlm", "heuristic"],
+         cmd="evaluate", err="annotation"),
+]
+
+
+def run_cli(argv: list[str], capsys) -> tuple[int, str, str]:
+    try:
+        rc = main(argv)
+    except SystemExit as e:            # argparse usage errors
+        rc = e.code
+    cap = capsys.readouterr()
+    return rc, cap.out, cap.err
+
+
+@pytest.mark.parametrize("case", CASES, ids=[c.id for c in CASES])
+def test_bad_input(case: Case, tmp_path, capsys):
+    args = case.build(tmp_path)
+    if "--out" in args:
+        out = Path(args[args.index("--out") + 1])
+    else:
+        out = tmp_path / "out"
+        args = args + ["--out", str(out)]
+    argv = [case.cmd, *args, *case.extra]
+    if case.cmd != "evaluate":
+        argv.append("--quiet") if case.cmd == "locate" else None
+    rc, so, se = run_cli(argv, capsys)
+    assert "Traceback" not in se + so and "internal error" not in se, se
+    assert rc == case.rc, (rc, se[-2000:])
+    if case.rc == 2:
+        # one error line (progress may precede it on stderr; nothing follows it)
+        assert se.count("egoloc: error: ") == 1 and se.endswith("\n"), se
+        line = se[se.index("egoloc: error: "):]
+        assert "\n" not in line.rstrip("\n") and "\r" not in line, se
+        assert case.err in line, line
+        assert not list(out.rglob("*.json")) if out.is_dir() else True     # nothing half-made
+        return
+    name = {"track": "track.json", "locate": "result.json"}.get(case.cmd)
+    if name:
+        doc = read_json(out / name)
+        if case.status:
+            assert doc["status"] == case.status, doc.get("status")
+        if case.err:
+            assert case.err in doc.get("error", "") + so, (doc.get("error"), so)
+        if case.check:
+            case.check(doc)
+
+
+def test_the_corpus_is_big_enough():
+    assert len(CASES) >= 25 and len({c.id for c in CASES}) == len(CASES)
+
+
+# ---- a 10,000-frame clip: memory stays bounded -------------------------------------------------
+
+RSS_PROBE = r"""
+import resource, subprocess, sys, json
+p = subprocess.run(sys.argv[1:], capture_output=True, text=True)
+print(json.dumps({"rc": p.returncode, "err": p.stderr[-2000:],
+                  "maxrss_mb": resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024}))
+"""
+
+
+def _long_clip(d: Path, n: int) -> Path:
+    """n frames of 32x24 colour + masks (a disc that moves back and forth), as PNG folders."""
+    import cv2
+
+    (d / "color").mkdir(parents=True)
+    (d / "masks").mkdir()
+    bg = np.full((24, 32, 3), 90, np.uint8)
+    for i in range(n):
+        x = 4 + (i % 48 if (i // 48) % 2 == 0 else 47 - i % 48) // 2
+        m = np.zeros((24, 32), np.uint8)
+        cv2.circle(m, (x, 12), 3, 255, -1)
+        img = bg.copy()
+        img[m > 0] = (200, 160, 130)
+        cv2.imwrite(str(d / "color" / f"{i:06d}.png"), img)
+        cv2.imwrite(str(d / "masks" / f"{i:06d}.png"), m)
+    (d / "clip.json").write_text(json.dumps({"fps": 30.0, "width": 32, "height": 24}))
+    return d
+
+
+def _peak_rss(clip: Path, out: Path, env: dict) -> dict:
+    cmd = [sys.executable, "-c", RSS_PROBE, str(ROOT / ".venv" / "bin" / "egoloc"), "track", str(clip),
+           "--out", str(out), "--hands", "masks"]
+    p = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=600)
+    return json.loads(p.stdout.strip().splitlines()[-1])
+
+
+def test_a_10000_frame_clip_runs_in_bounded_memory(tmp_path, capsys):
+    env = dict(os.environ)
+    small = _peak_rss(_long_clip(tmp_path / "short", 100), tmp_path / "o-short", env)
+    big = _peak_rss(_long_clip(tmp_path / "long", 10_000), tmp_path / "o-long", env)
+    assert small["rc"] == 0 and big["rc"] == 0, (small["err"], big["err"])
+    tr = read_json(tmp_path / "o-long" / "track.json")
+    assert tr["num_frames"] == 10_000 and sum(tr["hand_detected"]) == 10_000
+    assert sum(v is not None for v in tr["speed"]) >= 9_990
+    growth = big["maxrss_mb"] - small["maxrss_mb"]
+    with capsys.disabled():
+        print(f"\n10,000-frame clip: peak RSS {big['maxrss_mb']:.0f} MB (100 frames: {small['maxrss_mb']:.0f} MB, "
+              f"+{growth:.0f} MB)")
+    # 10,000 frames of 32x24 RGB are 23 MB decoded; the track (positions, speed, flags) is a few MB.
+    # Keeping every frame would add >= 23 MB plus per-frame Python objects; allow 60 MB of growth.
+    assert growth < 60, (small, big)
+    assert big["maxrss_mb"] < 1024
