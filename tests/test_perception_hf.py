@@ -297,6 +297,12 @@ def test_pseudo_depth_clip_scale_intrinsics_cache(models, rgb_only):
     assert np.nanmedian([np.nanmedian(far.depth(i)) for i in range(clip.num_frames)]) == pytest.approx(1.2, rel=0.02)
     with pytest.raises(InputError):
         with_pseudo_depth(clip, f"hf:{models['depth']}", PseudoDepthConfig(scale="weird"))
+    # --intrinsics overrides the guess (and is part of the cache key)
+    from egoloc.clip import Intrinsics
+
+    given = with_pseudo_depth(load_clip(rgb_only, intrinsics=Intrinsics(90.0, 90.0, 80.0, 60.0)), f"hf:{models['depth']}")
+    assert given.intrinsics.fx == 90.0 and given.meta["pseudo_depth"]["intrinsics"]["source"] == "clip"
+    assert given.depth_files[0] != pc.depth_files[0]
 
 
 def test_track_and_locate_with_pseudo_depth(models, rgb_only, tmp_path, capsys):

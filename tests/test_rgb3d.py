@@ -156,7 +156,7 @@ def test_3d_rgb_guesses_intrinsics_for_a_plain_video_and_caches(synth_factory, t
     clip = load_clip(p)
     vid = tmp_path / "rgb_only.mp4"
     w = cv2.VideoWriter(str(vid), cv2.VideoWriter_fourcc(*"mp4v"), clip.fps, (clip.width, clip.height))
-    for _, rgb in clip.iter_frames():
+    for _, rgb in clip.iter_frames(0, 20):   # short: MediaPipe searches every frame of a hand it never finds
         w.write(cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
     w.release()
     v = load_clip(vid)
