@@ -32,8 +32,8 @@ metric camera pose (cam0_from_cam is null), the homographies are in diagnostics.
 
 Intrinsics: the clip's own (clip.json, or `--intrinsics FILE`), else guessed from a horizontal
 field of view of `hfov_deg` (default 65 degrees: typical of phone main cameras and of head-worn
-cameras in their linear mode; GoPro wide modes are ~120 degrees and need --intrinsics or
---hfov). The guess is recorded in the track's diagnostics.
+cameras in their linear mode; GoPro wide modes are ~120 degrees and need `--intrinsics FILE`, or
+`Rgb3dConfig(hfov_deg=...)` from Python). The guess is recorded in the track's diagnostics.
 
 What the speeds mean: metres per second in the first frame's camera orientation, with a scale
 error equal to the hand-size error (PnP: the wearer vs MediaPipe's average hand; area: the true
