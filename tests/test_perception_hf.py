@@ -200,6 +200,35 @@ def test_grounded_sam_detects_in_batches_with_masks_of_frame_size(models, rgb_on
     assert not any(none.detect(f, i).detected for i, f in enumerate(frames[:2]))
 
 
+def test_grounded_sam_keeps_the_largest_plausible_mask(models, rgb_only, monkeypatch):
+    """The documented choice, on boxes and masks given directly (the networks are random)."""
+    from egoloc.clip import load_clip
+    from egoloc.hands.grounded_sam import GroundedSamDetector
+
+    clip = load_clip(rgb_only)
+    det = GroundedSamDetector(clip, spec=f"{models['dino']},{models['sam']}")
+    h, w = 120, 160
+    frame = np.zeros((h, w, 3), np.uint8)
+    small, big, leaky = np.zeros((h, w), bool), np.zeros((h, w), bool), np.zeros((h, w), bool)
+    small[10:30, 10:30] = True            # 400 px, box score 0.9
+    big[50:100, 60:120] = True            # 3000 px, box score 0.5
+    leaky[:, :] = True                    # SAM spilling over the whole image: clipped to its box
+    boxes = [[(np.array([10, 10, 30, 30.0]), 0.9), (np.array([60, 50, 120, 100.0]), 0.5)],
+             [(np.array([0, 0, 40, 40.0]), 0.8)],
+             [(np.array([0, 0, 100, 100.0]), 0.7)],
+             []]
+    sparse = np.zeros((h, w), bool)
+    sparse[0:3, 0:3] = True               # 9 px in a 10,000 px box: below min_fill
+    masks = [[small, big], [leaky], [sparse], []]
+    monkeypatch.setattr(det, "boxes", lambda frames: boxes)
+    monkeypatch.setattr(det, "masks", lambda frames, b: masks)
+    a, b, c, d = det.detect_batch([frame] * 4)
+    assert a.detected and a.mask.sum() == 3000 and a.score == 0.5 and len(a.candidates) == 2
+    assert tuple(np.round(a.centroid_px, 1)) == (89.5, 74.5)
+    assert b.detected and b.mask.sum() == 40 * 40 and not b.mask[50:, :].any()
+    assert not c.detected and not d.detected and d.candidates == []
+
+
 def test_track_and_locate_with_grounded_sam(models, rgb_only, tmp_path, capsys):
     from egoloc.clip import load_clip
     from egoloc.motion import compute_track
