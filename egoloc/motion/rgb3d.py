@@ -222,11 +222,32 @@ def candidate_depth(c: HandObservation, K: Intrinsics, cfg: Rgb3dConfig) -> tupl
     return float("nan"), "none"
 
 
+def _timed(frames, times):
+    """Frames from an iterator, the decoding time booked as `decode`."""
+    while True:
+        t0 = time.perf_counter()
+        try:
+            item = next(frames)
+        except StopIteration:
+            return
+        finally:
+            times.decode += time.perf_counter() - t0
+        yield item
+
+
+def _union(obs: HandObservation) -> np.ndarray | None:
+    """Every hand the detector saw in this frame (kept out of the camera-motion features)."""
+    ms = [c.mask for c in (obs.candidates or [obs]) if c.mask is not None]
+    if not ms:
+        return None
+    return np.logical_or.reduce(ms) if len(ms) > 1 else ms[0]
+
+
 def run_rgb3d(clip, detector, params: dict, cfg: Rgb3dConfig, planar_cfg, compensate: bool, max_gap: int,
               smoothing: int | None, progress=None):
     """One streaming pass (detection, per-candidate distance, homographies), then the detector's
     hand choice, depth filtering, back-projection, rotation into frame 0, gaps and speed."""
-    from .pipeline import StageTimes, _frames, _union
+    from .pipeline import StageTimes
     from .track import Track
 
     cfg.validate()
@@ -238,7 +259,7 @@ def run_rgb3d(clip, detector, params: dict, cfg: Rgb3dConfig, planar_cfg, compen
     observations: list[HandObservation] = []
     zs: list[dict[int, tuple[float, str]]] = []
     seen = 0
-    for i, rgb in _frames(clip, True, times):
+    for i, rgb in _timed(clip.iter_frames(), times):
         seen += 1
         t0 = time.perf_counter()
         obs = detector.detect(rgb, i)
