@@ -680,7 +680,7 @@ def execute(fn: Callable[[Any], Any], items: Sequence[Any], on_done: Callable[[i
 def _execute_ray(fn, items: list, on_done, *, jobs: int, ray_address: str | None, quiet: bool, on_error,
                  adjust) -> None:
     """Items as Ray tasks, on a local instance (max(2, jobs) CPUs, no dashboard, shut down after)
-    or the cluster at `ray_address`. At most `jobs` tasks in flight (with jobs 1: the cluster's
+    or the cluster at `ray_address` (default: $RAY_ADDRESS). At most `jobs` tasks in flight (with jobs 1: the cluster's
     CPU count). Workers write their outputs themselves, so output folders and EGOLOC_CACHE must be
     on a filesystem every node sees (docs/cluster.md)."""
     try:
@@ -690,10 +690,13 @@ def _execute_ray(fn, items: list, on_done, *, jobs: int, ray_address: str | None
     started = False
     if not ray.is_initialized():
         kw = dict(log_to_driver=not quiet, configure_logging=True, logging_level="ERROR")
-        if ray_address:
-            ray.init(address=ray_address, **kw)
+        address = ray_address or os.environ.get("RAY_ADDRESS")   # Ray's own convention
+        if address:
+            ray.init(address=address, **kw)
         else:
-            ray.init(num_cpus=max(2, jobs), include_dashboard=False, **kw)
+            # address="local": always a new private instance, never a cluster that an earlier
+            # `ray start` left recorded in /tmp/ray (naming a cluster is what --ray-address is for)
+            ray.init(address="local", num_cpus=max(2, jobs), include_dashboard=False, **kw)
         started = True
     try:
         remote = ray.remote(num_cpus=1, max_retries=2)(fn)

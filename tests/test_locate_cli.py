@@ -54,6 +54,7 @@ def test_one_clip_writes_result_and_report(tmp_path, capsys):
     cap = capsys.readouterr()
     assert cap.out.strip().startswith("kitchen: ok contact=")
     assert "kitchen: running" in cap.err and "computed" in cap.err   # progress on stderr
+    assert "kitchen: track (2d, 20 frames" in cap.err and "kitchen: localize (egoloc" in cap.err   # stages
 
 
 def test_several_clips_and_globs_use_the_batch_layout(tmp_path, capsys):

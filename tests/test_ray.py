@@ -23,6 +23,7 @@ def test_ray_run_equals_local_run(tmp_path, monkeypatch):
     tiny_dataset(clips, 6, seed=2)
     (clips / "broken.mp4").write_bytes(b"not a video")
     args = ["--vlm", SIM, "--quiet", "--trials", "2"]
+    monkeypatch.delenv("RAY_ADDRESS", raising=False)    # a private local instance
 
     monkeypatch.setenv("EGOLOC_CACHE", str(tmp_path / "cache-local"))
     rc_local = main(["locate", str(clips), "--out", str(tmp_path / "local"), *args])
