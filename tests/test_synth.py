@@ -209,7 +209,7 @@ def test_hand_slows_near_the_events(synth_factory):
 
 
 def test_five_fps_clips_last_about_six_seconds(synth_factory):
-    p = synth_factory(seed=2, fps=5.0)
+    p = synth_factory(seed=2, fps=5.0, size=(96, 72))
     clip = load_clip(p)
     assert clip.fps == 5.0 and 28 <= clip.num_frames <= 32
     ann = load_annotation(clip)
@@ -235,7 +235,7 @@ def _digest(root):
 
 
 def test_same_seed_same_bytes(tmp_path):
-    kw = dict(size=(64, 48), fps=10.0, duration_s=2.0, clutter="medium")
+    kw = dict(size=(64, 48), fps=5.0, duration_s=2.0, clutter="medium")
     a = render_clip(tmp_path / "a", seed=7, **kw)
     b = render_clip(tmp_path / "b", seed=7, **kw)
     c = render_clip(tmp_path / "c", seed=8, **kw)
@@ -243,18 +243,34 @@ def test_same_seed_same_bytes(tmp_path):
     assert _digest(a) != _digest(c)
 
 
+def test_render_clip_overwrites_only_a_synthetic_clip(tmp_path):
+    from egoloc.errors import InputError
+
+    kw = dict(size=(32, 24), fps=5.0, duration_s=2.0)
+    p = render_clip(tmp_path / "c", seed=1, **kw)
+    render_clip(p, seed=2, **kw)                       # an earlier synthetic clip: replaced
+    assert json.loads((p / "clip.json").read_text())["synth"]["seed"] == 2
+    assert [q.name for q in tmp_path.iterdir()] == ["c"]   # no temporary folder left behind
+    mine = tmp_path / "mine"
+    mine.mkdir()
+    (mine / "thesis.tex").write_text("precious")
+    with pytest.raises(InputError, match="not a synthetic clip"):
+        render_clip(mine, seed=1, **kw)
+    assert (mine / "thesis.tex").read_text() == "precious"
+
+
 def test_cli_synth_writes_loadable_clips(tmp_path, capsys):
     from egoloc.cli import main
 
     out = tmp_path / "data"
     rc = main(["synth", str(out), "--clips", "2", "--seed", "5", "--fps", "5", "--size", "64x48",
-               "--clutter", "medium", "--ego-motion", "none"])
+               "--clutter", "medium", "--ego-motion", "none", "--duration", "2"])
     assert rc == 0
     dirs = sorted(out.iterdir())
     assert [d.name for d in dirs] == ["synth_0000", "synth_0001"]
     for d in dirs:
         clip = load_clip(d)
-        assert (clip.width, clip.height, clip.fps) == (64, 48, 5.0)
+        assert (clip.width, clip.height, clip.fps, clip.num_frames) == (64, 48, 5.0, 10)
         assert load_annotation(clip) is not None
     assert "synth_0001" in capsys.readouterr().out
     assert _digest(dirs[0]) != _digest(dirs[1])

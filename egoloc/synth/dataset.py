@@ -4,10 +4,12 @@ from __future__ import annotations
 import json
 import os
 import shutil
+import tempfile
 from pathlib import Path
 
 import numpy as np
 
+from ..errors import InputError
 from .geometry import apply, inv_rigid
 from .contact import CONTACT_MM, TargetDistance, contact_events
 from .render import Camera, Renderer
@@ -31,10 +33,11 @@ def _json(path: Path, obj) -> None:
 
 def render_clip(out_dir: str | os.PathLike, *, seed: int = 0, fps: float = 30.0, size: tuple[int, int] = (640, 480),
                 clutter: str = "low", ego_motion: str = "mild", duration_s: float | None = None) -> Path:
-    """Render one synthetic RGB-D egocentric clip into `out_dir` (replaced if it exists) and return it.
+    """Render one synthetic RGB-D egocentric clip into `out_dir` and return it. An existing
+    `out_dir` is replaced only if it is empty or an earlier synthetic clip (else InputError).
 
-    Contact/separation ground truth follows the rule in `render.CONTACT_MM` (hand geometry within
-    3 mm of the target surface). Deterministic for a given argument set."""
+    Contact/separation ground truth follows the rule in `contact.py` (hand geometry within
+    CONTACT_MM = 3 mm of the target surface). Deterministic for a given argument set."""
     if clutter not in CLUTTER_OBJECTS:
         raise ValueError(f"clutter must be one of {', '.join(CLUTTER_OBJECTS)} (got {clutter!r})")
     if ego_motion not in EGO_LEVELS:
@@ -47,14 +50,46 @@ def render_clip(out_dir: str | os.PathLike, *, seed: int = 0, fps: float = 30.0,
     if duration_s is not None and not (1.5 <= duration_s <= 600):
         raise ValueError(f"duration_s must be in [1.5, 600] seconds (got {duration_s})")
 
+    final = Path(out_dir)
+    _check_replaceable(final)
     scene = make_scene(seed, fps=fps, clutter=clutter, ego_motion=ego_motion, duration_s=duration_s)
     cam = Camera.realsense_like(w, h)
     n = max(2, int(round(scene.duration * fps)))
     times = np.arange(n) / fps
 
-    out = Path(out_dir)
-    if out.exists():
-        shutil.rmtree(out)
+    final.parent.mkdir(parents=True, exist_ok=True)
+    # render into a hidden sibling and rename at the end: a killed run never leaves half a clip
+    out = Path(tempfile.mkdtemp(prefix=f".{final.name}.", suffix=".tmp", dir=final.parent))
+    try:
+        _render_into(out, scene, cam, n, times, seed, fps, clutter, ego_motion)
+    except BaseException:
+        shutil.rmtree(out, ignore_errors=True)
+        raise
+    os.chmod(out, 0o755)  # mkdtemp made it private
+    if final.exists():
+        shutil.rmtree(final)
+    os.replace(out, final)
+    return final
+
+
+def _check_replaceable(p: Path) -> None:
+    """Only an empty folder or an earlier synthetic clip may be overwritten."""
+    if not p.exists():
+        return
+    if not p.is_dir():
+        raise InputError(f"{p}: exists and is not a folder")
+    if any(p.iterdir()):
+        try:
+            synth = "synth" in json.loads((p / "clip.json").read_text())
+        except (OSError, ValueError):
+            synth = False
+        if not synth:
+            raise InputError(f"{p}: exists and is not a synthetic clip (refusing to overwrite it)")
+
+
+def _render_into(out: Path, scene, cam: Camera, n: int, times: np.ndarray, seed: int, fps: float,
+                 clutter: str, ego_motion: str) -> None:
+    w, h = cam.width, cam.height
     for sub in ("color", "depth", "masks", "gt"):
         (out / sub).mkdir(parents=True, exist_ok=True)
 
@@ -108,7 +143,6 @@ def render_clip(out_dir: str | os.PathLike, *, seed: int = 0, fps: float = 30.0,
         "phases_s": {s.name: [s.t0, s.t1] for s in tl.segments},
         "contact_threshold_mm": CONTACT_MM,
     })
-    return out
 
 
 def make_dataset(out: str | os.PathLike, clips: int, *, seed: int = 0, fps: float = 30.0, clutter: str = "low",

@@ -64,8 +64,8 @@ def _hash_noise(x: np.ndarray, y: np.ndarray, cell: float) -> np.ndarray:
 def _albedo(body: Body, p: np.ndarray) -> np.ndarray:
     base = np.asarray(body.color, dtype=np.float64)
     if body.texture == "wood":  # boards along x: fine warped grain, per-board tone, dark seams
-        x, y = p[:, 0].astype(np.float64), p[:, 1].astype(np.float64)
-        board = np.floor(y / 0.16)
+        x, y = p[:, 0], p[:, 1]
+        board = np.floor(y / np.float32(0.16))
         tone = 0.92 + 0.12 * _hash_noise(board, board * 0.37, 1.0)
         warp = 0.004 * np.sin(x * 9.0 + board * 1.7) + 0.002 * np.sin(x * 31.0 + board)
         grain = np.sin(2 * np.pi * (y + warp) / 0.006 + 3 * np.sin(x * 2.3 + board))
@@ -89,6 +89,7 @@ class Renderer:
         self.scene = scene
         self.cam = cam
         self.rays_cam = cam.rays_cam().reshape(-1, 3).astype(np.float32)
+        self.rays_unit = self.rays_cam / np.linalg.norm(self.rays_cam, axis=1, keepdims=True)
         yy, xx = np.mgrid[0:cam.height, 0:cam.width]
         r2 = ((xx - cam.cx) / cam.width) ** 2 + ((yy - cam.cy) / cam.height) ** 2
         self.vignette = (1.0 - 0.5 * r2).astype(np.float32)[..., None]
@@ -142,7 +143,7 @@ class Renderer:
             sr = np.concatenate([p[cand] + normal[cand] * 1e-3, np.broadcast_to(L, (len(cand), 3))], axis=1)
             occ = rs.test_occlusions(o3d.core.Tensor(sr), tnear=1e-4).numpy()
             lit[cand] = ~occ
-        hv = L[None] - d / np.linalg.norm(d, axis=1, keepdims=True)
+        hv = L[None] - self.rays_unit @ T[:3, :3].T.astype(np.float32)
         hv /= np.linalg.norm(hv, axis=1, keepdims=True)
         sp = spec * lit * np.clip(np.einsum("ij,ij->i", normal, hv), 0, None) ** 40
         shade = sc.lighting.ambient.astype(np.float32)[None] + sc.lighting.sun.astype(np.float32)[None] * (ndl * lit)[:, None]

@@ -11,9 +11,10 @@ from __future__ import annotations
 
 import colorsys
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
-from scipy.spatial.transform import Rotation, Slerp
+from scipy.spatial.transform import Rotation
 
 from .geometry import Body, Shape, apply, inv_rigid, rigid, rot_x, rot_y, rot_z
 
@@ -50,9 +51,21 @@ class Segment:
         u = 0.0 if self.t1 <= self.t0 else (t - self.t0) / (self.t1 - self.t0)
         s = float(min_jerk(u))
         pos = (1 - s) * self.a.pos + s * self.b.pos + np.array([0, 0, self.lift * np.sin(np.pi * s)])
-        rots = Rotation.from_matrix(np.stack([self.a.rot, self.b.rot]))
-        rot = Slerp([0.0, 1.0], rots)([s]).as_matrix()[0]
-        return HandState(pos, rot, (1 - s) * self.a.closure + s * self.b.closure)
+        return HandState(pos, self.a.rot @ _rodrigues(s * self._rotvec), (1 - s) * self.a.closure + s * self.b.closure)
+
+    @cached_property
+    def _rotvec(self) -> np.ndarray:
+        """Axis-angle of a.rot^T b.rot: slerp is a.rot @ exp(s * this)."""
+        return Rotation.from_matrix(self.a.rot.T @ self.b.rot).as_rotvec()
+
+
+def _rodrigues(v: np.ndarray) -> np.ndarray:
+    th = float(np.linalg.norm(v))
+    if th < 1e-12:
+        return np.eye(3)
+    k = v / th
+    K = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+    return np.eye(3) + np.sin(th) * K + (1 - np.cos(th)) * (K @ K)
 
 
 @dataclass(frozen=True)
@@ -270,8 +283,8 @@ def hand_bodies(hm: HandModel, H: np.ndarray, closure: float, closed: dict) -> l
     wrist = apply(H, np.array([0.0, -pl / 2 + 0.006 * hm.scale, fr + 0.001]))
     body_pt = np.array([0.32, -0.40, -0.04])
     d = body_pt - wrist
-    elbow = wrist + 0.24 * d / np.linalg.norm(d)
-    out.append(Body("forearm", Shape("cylinder", (fr, fr, 0.24)), _cyl_between(wrist, elbow), hm.sleeve, "arm"))
+    elbow = wrist + 0.45 * d / np.linalg.norm(d)  # long enough to leave the picture, never cut off in view
+    out.append(Body("forearm", Shape("cylinder", (fr, fr, 0.45)), _cyl_between(wrist, elbow), hm.sleeve, "arm"))
     out.append(Body("wrist", Shape("ellipsoid", (fr, fr, fr)), rigid(None, wrist - np.array([0, 0, fr])),
                     hm.sleeve, "arm"))
     return out
@@ -432,8 +445,9 @@ def _draw_scene(seed: int, attempt: int, *, fps: float, clutter: str, ego_motion
 
     rest = np.array([rng.uniform(0.18, 0.28), rng.uniform(0.02, 0.10), rng.uniform(0.05, 0.10)])
     rest2 = rest + np.array([rng.uniform(-0.04, 0.04), rng.uniform(-0.03, 0.03), rng.uniform(-0.02, 0.02)])
-    R_rest = rot_z(psi + rng.uniform(0.3, 0.7)) @ rot_y(roll * rng.uniform(0.3, 0.7)) @ rot_x(rng.uniform(-0.45, -0.15))
-    R_rest2 = rot_z(psi + rng.uniform(0.3, 0.8)) @ rot_y(roll * rng.uniform(0.2, 0.6)) @ rot_x(rng.uniform(-0.45, -0.15))
+    # at rest the palm faces down, more or less; it rolls into the grasp during the reach
+    R_rest = rot_z(psi + rng.uniform(0.3, 0.7)) @ rot_y(roll * rng.uniform(0.0, 0.3)) @ rot_x(rng.uniform(-0.45, -0.15))
+    R_rest2 = rot_z(psi + rng.uniform(0.3, 0.8)) @ rot_y(roll * rng.uniform(0.0, 0.3)) @ rot_x(rng.uniform(-0.45, -0.15))
     p_pre = p_grasp + Rg @ np.array([0.0, -rng.uniform(0.02, 0.05), rng.uniform(0.04, 0.07)]) \
         + np.array([0, 0, rng.uniform(0.0, 0.02) if side else 0.0])
 
