@@ -353,6 +353,12 @@ CASES: list[Case] = [
          err="blocker/out: Not a directory"),
     Case("sim-contact-after-separation", _sim_bad_annotation, cmd="locate", rc=1, status="error",
          err="separation_frame (3) must come after contact_frame (9)"),
+    Case("sim-annotation-out-of-range", lambda t: [str(clip_dir(t, annotation={"contact_frame": 2,
+                                                                                "separation_frame": 12})),
+                                                   "--vlm", "sim"],
+         cmd="locate", rc=1, status="error", err="separation_frame=12 is outside the clip's frames 0..11"),
+    Case("locate-no-hand-video", lambda t: _no_hand_video(t) + ["--vlm", "heuristic"], cmd="locate", rc=0,
+         status="no_hand", check=lambda r: r["vlm_calls"] == 0 and r["contact_frame"] is None),
     Case("sim-without-annotation", lambda t: [str(clip_dir(t)), "--vlm", "sim"], cmd="locate", rc=1, status="error",
          err="annotation"),
     # ---- evaluate
