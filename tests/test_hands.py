@@ -119,7 +119,7 @@ def test_make_detector_errors(tmp_path):
     assert resolve_spec("auto", clip) == "mediapipe"
 
 
-@pytest.mark.parametrize("name", ["video1", "video2"])
+@pytest.mark.parametrize("name", ["video1"])   # the hardest (motion blur, hand leaves); all three: motion.check real
 def test_mediapipe_finds_the_hand_on_real_clips(demo_clips, name):
     from egoloc.motion import compute_track
 

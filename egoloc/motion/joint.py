@@ -22,7 +22,7 @@ from ..clip import Intrinsics
 @dataclass(frozen=True)
 class JointConfig:
     stride: int = 0              # reference vertex-map stride (0: about 160 px wide)
-    iterations: int = 10
+    iterations: int = 6
     max_dist_m: float = 0.03     # an association farther than this (at 1 m, scales with depth) is none
     huber: float = 2.0           # in units of the expected noise
     sigma_plane_m: float = 0.0015  # point-to-plane noise at 1 m (scales with depth^2), floor 0.5 mm
@@ -138,10 +138,12 @@ def refine(T0: np.ndarray, src: np.ndarray, ref: RefMaps, K: Intrinsics, feats: 
             Jf = np.concatenate([-skew(Q), np.broadcast_to(np.eye(3), (len(Q), 3, 3))], axis=2)   # (m,3,6)
             H = H + np.einsum("m,mki,mkj->ij", wf, Jf, Jf)
             g = g + np.einsum("m,mki,mk->i", wf, Jf, e)
-        try:
-            xi = -np.linalg.solve(H + 1e-9 * np.eye(6), g)
-        except np.linalg.LinAlgError:
+        import cv2   # cv2.solve: a 6x6 solve without LAPACK's per-call threading overhead
+
+        ok_solve, xi = cv2.solve(H + 1e-9 * np.eye(6), -g.reshape(6, 1), flags=cv2.DECOMP_CHOLESKY)
+        if not ok_solve:
             break
+        xi = xi.ravel()
         T = exp_se3(xi) @ T
         if np.linalg.norm(xi[:3]) < 1e-5 and np.linalg.norm(xi[3:]) < 1e-5:
             break

@@ -34,8 +34,8 @@ Progress = Callable[[str, int, int], None]
 class StageTimes:
     """Wall seconds per stage (bench.json): reading inputs is kept apart from computing."""
 
-    decode: float = 0.0      # colour decoding (only when the detector or 2D mode needs frames)
-    depth_io: float = 0.0    # depth PNG reading
+    decode: float = 0.0      # waiting for inputs (colour frames, depth PNGs: read ahead by a thread)
+    depth_io: float = 0.0    # depth reading outside the read-ahead (unused by the 3d/2d modes)
     hands: float = 0.0       # detection, including reading masks/ PNGs
     lift: float = 0.0
     register: float = 0.0    # 3D registration or 2D homographies
@@ -138,6 +138,51 @@ def _frames(clip, need_rgb: bool, times: StageTimes):
         yield i, rgb
 
 
+def _prefetched(clip, need_rgb: bool, need_depth: bool, times: StageTimes, ahead: int = 3):
+    """(i, rgb|None, depth|None) in order, read by a background thread a few frames ahead: PNG and
+    video decoding release the GIL, so on two cores reading overlaps the registration. The time
+    the main loop still waits for inputs is booked as `decode`."""
+    import queue
+    import threading
+
+    q: queue.Queue = queue.Queue(maxsize=ahead)
+    stop = threading.Event()
+    done = object()
+
+    def work():
+        try:
+            frames = clip.iter_frames() if need_rgb else ((i, None) for i in range(clip.num_frames))
+            for i, rgb in frames:
+                item = (i, rgb, clip.depth(i) if need_depth else None)
+                while not stop.is_set():
+                    try:
+                        q.put(item, timeout=0.1)
+                        break
+                    except queue.Full:
+                        continue
+                if stop.is_set():
+                    return
+            q.put(done)
+        except BaseException as e:   # re-raised in the consumer (InputError stays an InputError)
+            q.put(e)
+
+    th = threading.Thread(target=work, name="egoloc-prefetch", daemon=True)
+    th.start()
+    try:
+        while True:
+            t0 = time.perf_counter()
+            item = q.get()
+            times.decode += time.perf_counter() - t0
+            if item is done:
+                return
+            if isinstance(item, BaseException):
+                raise item
+            yield item
+    finally:
+        stop.set()
+        th.join(timeout=5)
+
+
 def _union(obs: HandObservation) -> np.ndarray | None:
     ms = [c.mask for c in (obs.candidates or [obs]) if c.mask is not None]
     if not ms:
@@ -159,7 +204,7 @@ def _run(clip, detector, mode, params, lift_cfg, reg_cfg, planar_cfg, compensate
     seen = 0
     need_rgb = (detector.needs_rgb or mode == "2d"
                 or (ego is not None and reg_cfg.method in ("auto", "features")))
-    for i, rgb in _frames(clip, need_rgb, times):
+    for i, rgb, depth in _prefetched(clip, need_rgb, mode == "3d", times):
         seen += 1
         t0 = time.perf_counter()
         obs = detector.detect(rgb, i)
@@ -168,9 +213,7 @@ def _run(clip, detector, mode, params, lift_cfg, reg_cfg, planar_cfg, compensate
         times.hands += t1 - t0
         pts: dict[int, np.ndarray] = {}
         if mode == "3d":
-            depth = clip.depth(i)
-            t2 = time.perf_counter()
-            times.depth_io += t2 - t1
+            t2 = t1
             for c in (obs.candidates or ([obs] if obs.detected else [])):
                 r = lift_hand(depth, c.mask, clip.intrinsics, lift_cfg)
                 pts[id(c)] = r.point

@@ -50,7 +50,7 @@ class RegistrationConfig:
     keyframe_every: int = 10
     agree_m: float = 0.006          # a weak estimate may differ this much per frame from the prediction
     agree_deg: float = 0.8
-    joint_points: int = 3000        # source points of the joint refinement
+    joint_points: int = 2000        # source points of the joint refinement
     min_joint_fitness: float = 0.5  # share of source points associated after the joint refinement
     odometry: OdometryConfig = field(default_factory=OdometryConfig)
     joint: JointConfig = field(default_factory=JointConfig)
@@ -128,8 +128,8 @@ class EgoMotion:
             return hand_mask
         import cv2
 
-        k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * self._dil + 1,) * 2)
-        return cv2.dilate(hand_mask.astype(np.uint8), k).astype(bool)
+        k = np.ones((2 * self._dil + 1,) * 2, np.uint8)   # a square: separable, so O(1) per pixel
+        return cv2.dilate(hand_mask.view(np.uint8) if hand_mask.dtype == bool else hand_mask, k).astype(bool)
 
     def background_points(self, depth: np.ndarray, excl: np.ndarray | None) -> np.ndarray:
         """Strided back-projection of the valid depth outside the (dilated) hand mask."""

@@ -1,0 +1,112 @@
+"""The motion stage's acceptance measurements (README "Hand motion"), reproducible:
+
+    python -m egoloc.motion.check synth --out out/motion_check [--clips 3] [--size 320x240]
+    python -m egoloc.motion.check real --png docs/tracks_real.png [DIR with video1..3.mp4]
+
+`synth` renders strong-ego-motion clips (or reuses them) and compares each track, made with the
+clips' own masks, against gt/: median 3D hand position error, speed correlation, and the median
+speed error with and without ego-motion compensation. `real` runs MediaPipe in 2D mode on the
+real demo clips and draws their tracks. Evaluation code: it reads gt/, the tracker never does.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+
+def synth_metrics(path: Path) -> dict:
+    from ..clip import load_clip
+    from . import compute_track
+
+    clip = load_clip(path)
+    hand0 = np.load(path / "gt" / "hand_cam0.npy")
+    speed = np.load(path / "gt" / "speed.npy")
+    tr = compute_track(clip, use_cache=False)
+    raw = compute_track(clip, use_cache=False, compensate=False)
+    pos = np.linalg.norm(tr.hand_world - hand0, axis=1)
+    pos_raw = np.linalg.norm(raw.hand_world - hand0, axis=1)
+    ok = np.isfinite(tr.speed) & np.isfinite(speed)
+    err = float(np.median(np.abs(tr.speed[ok] - speed[ok])))
+    err_raw = float(np.median(np.abs(raw.speed[ok] - speed[ok])))
+    return {"clip": path.name, "frames": clip.num_frames, "size": [clip.width, clip.height],
+            "pos_err_median_m": float(np.nanmedian(pos)), "pos_err_p90_m": float(np.nanpercentile(pos, 90)),
+            "pos_err_median_uncompensated_m": float(np.nanmedian(pos_raw)),
+            "speed_corr": float(np.corrcoef(tr.speed[ok], speed[ok])[0, 1]),
+            "speed_corr_uncompensated": float(np.corrcoef(raw.speed[ok], speed[ok])[0, 1]),
+            "speed_err_median": err, "speed_err_median_uncompensated": err_raw,
+            "compensation_gain": err_raw / max(err, 1e-12),
+            "registration": tr.diagnostics.get("registration", {}).get("counts"),
+            "track_s": tr.diagnostics["times_s"]["total"]}
+
+
+def run_synth(args) -> int:
+    from ..synth import render_clip
+
+    out = Path(args.out)
+    w, h = (int(x) for x in args.size.split("x"))
+    rows = []
+    for k in range(args.clips):
+        p = out / f"strong_{w}x{h}_seed{args.seed + k}"
+        if not (p / "gt" / "speed.npy").exists():
+            print(f"rendering {p.name} ...", file=sys.stderr)
+            render_clip(p, size=(w, h), seed=args.seed + k, ego_motion="strong")
+        r = synth_metrics(p)
+        rows.append(r)
+        print(f"{r['clip']}: position error median {r['pos_err_median_m'] * 100:.2f} cm (uncompensated "
+              f"{r['pos_err_median_uncompensated_m'] * 100:.2f}), speed corr {r['speed_corr']:.3f} (uncompensated "
+              f"{r['speed_corr_uncompensated']:.3f}), median speed error {r['speed_err_median']:.3f} vs "
+              f"{r['speed_err_median_uncompensated']:.3f} m/s: {r['compensation_gain']:.1f}x")
+    summary = {k: float(np.median([r[k] for r in rows])) for k in
+               ("pos_err_median_m", "speed_corr", "compensation_gain")}
+    print("median over clips: " + ", ".join(f"{k} {v:.4g}" for k, v in summary.items()))
+    (out / "motion_check.json").write_text(json.dumps({"clips": rows, "median": summary}, indent=2))
+    return 0
+
+
+def run_real(args) -> int:
+    from ..clip import load_clip
+    from . import compute_track
+    from .plot import tracks_sheet
+
+    root = Path(args.dir)
+    items = []
+    for p in sorted(root.glob("*.mp4")):
+        clip = load_clip(p)
+        tr = compute_track(clip, hands="mediapipe", mode="2d")
+        d = tr.diagnostics
+        print(f"{p.stem}: hand in {tr.hand_detected.mean():.1%} of {tr.num_frames} frames "
+              f"({int(tr.hand_detected.sum())}), chosen hand {d.get('hand')}, "
+              f"2D registration failures {len(d.get('planar', {}).get('failed_frames', []))}, "
+              f"track {d['times_s']['total']:.1f} s")
+        items.append((p.stem, clip, tr))
+    if not items:
+        print(f"no .mp4 clips in {root}", file=sys.stderr)
+        return 2
+    tracks_sheet(items, args.png)
+    print(f"wrote {args.png}")
+    return 0
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="python -m egoloc.motion.check")
+    sub = p.add_subparsers(dest="what", required=True)
+    s = sub.add_parser("synth")
+    s.add_argument("--out", default="out/motion_check")
+    s.add_argument("--clips", type=int, default=3)
+    s.add_argument("--seed", type=int, default=1)
+    s.add_argument("--size", default="320x240")
+    s.set_defaults(func=run_synth)
+    r = sub.add_parser("real")
+    r.add_argument("dir", nargs="?", default=str(Path(__file__).resolve().parents[3] / "shared" / "data" / "egoloc-demo"))
+    r.add_argument("--png", default="docs/tracks_real.png")
+    r.set_defaults(func=run_real)
+    args = p.parse_args(argv)
+    return args.func(args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
