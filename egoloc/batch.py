@@ -28,7 +28,7 @@ import time
 import uuid
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
-from typing import Any, Callable, Iterable, Sequence
+from typing import Any, Callable, Iterable, Iterator, Sequence
 
 from . import __version__
 from .cache import atomic_write_json, atomic_write_text, cache_root, key_hash, read_json
@@ -679,14 +679,26 @@ def execute(fn: Callable[[Any], Any], items: Sequence[Any], on_done: Callable[[i
 
 def _execute_ray(fn, items: list, on_done, *, jobs: int, ray_address: str | None, quiet: bool, on_error,
                  adjust) -> None:
-    """Items as Ray tasks, on a local instance (max(2, jobs) CPUs, no dashboard, shut down after)
-    or the cluster at `ray_address` (default: $RAY_ADDRESS). At most `jobs` tasks in flight (with jobs 1: the cluster's
-    CPU count). Workers write their outputs themselves, so output folders and EGOLOC_CACHE must be
-    on a filesystem every node sees (docs/cluster.md)."""
+    for i, v in ray_results(fn, items, jobs=jobs, ray_address=ray_address, quiet=quiet, on_error=on_error,
+                            adjust=adjust):
+        on_done(i, v)
+
+
+def ray_results(fn, items: Sequence[Any], *, jobs: int = 1, ray_address: str | None = None, quiet: bool = False,
+                on_error: Callable[[int, BaseException], Any] | None = None,
+                adjust: Callable[[list, int], list] | None = None) -> Iterator[tuple[int, Any]]:
+    """Yield (index, fn(item)) as Ray tasks finish, on a local instance (max(2, jobs) CPUs, no
+    dashboard, shut down after) or the cluster at `ray_address` (default: $RAY_ADDRESS). At most
+    `jobs` tasks in flight (with jobs 1: the cluster's CPU count). Workers write their outputs
+    themselves, so output folders and EGOLOC_CACHE must be on a filesystem every node sees
+    (docs/cluster.md)."""
     try:
         import ray
     except ImportError:
         raise InputError("--executor ray needs Ray: pip install 'egoloc[ray]'")
+    items = list(items)
+    if not items:
+        return
     started = False
     if not ray.is_initialized():
         kw = dict(log_to_driver=not quiet, configure_logging=True, logging_level="ERROR")
@@ -715,11 +727,22 @@ def _execute_ray(fn, items: list, on_done, *, jobs: int, ray_address: str | None
                 try:
                     v = ray.get(ref)
                 except Exception as e:  # the task raised, or its worker/node died after retries
+                    if on_error is None:
+                        raise
                     v = on_error(i, e)
-                on_done(i, v)
+                yield i, v
     finally:
         if started:
             ray.shutdown()
+
+
+def ray_mapper(jobs: int = 1, ray_address: str | None = None, quiet: bool = False):
+    """A `mapper(fn, jobs)` for `egoloc.evaluate.evaluate(..., mapper=...)`: the evaluation's
+    (clip, method) jobs as Ray tasks, results yielded as they finish."""
+    def mapper(fn, items):
+        for _, v in ray_results(fn, list(items), jobs=jobs, ray_address=ray_address, quiet=quiet):
+            yield v
+    return mapper
 
 
 TIMING_KEYS = frozenset({"timings", "latency_s", "run_id"})

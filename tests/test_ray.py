@@ -50,3 +50,29 @@ def test_ray_run_equals_local_run(tmp_path, monkeypatch):
     strip = lambda rows: [{k: v for k, v in r.items() if k != "seconds"} for r in rows]  # noqa: E731
     assert strip(read_summary(tmp_path / "local" / SUMMARY)) == strip(read_summary(tmp_path / "ray" / SUMMARY))
     assert (tmp_path / "ray" / "report.html").exists()
+
+
+def test_an_evaluation_runs_on_ray_with_the_same_metrics(tmp_path, monkeypatch):
+    from egoloc.batch import ray_mapper
+    from egoloc.evaluate import evaluate
+
+    monkeypatch.delenv("RAY_ADDRESS", raising=False)
+    data = tmp_path / "data"
+    tiny_dataset(data, 3, seed=4)
+    kw = dict(methods=["egoloc", "tpivot"], vlm=SIM, trials=2, progress=lambda m: None)
+
+    def timeless(o):
+        if isinstance(o, dict):
+            return {k: timeless(v) for k, v in o.items() if "seconds" not in k and k not in ("timings", "latency_s")}
+        if isinstance(o, list):
+            return [timeless(v) for v in o]
+        return o
+
+    monkeypatch.setenv("EGOLOC_CACHE", str(tmp_path / "cache-local"))
+    local = evaluate(data, tmp_path / "local", **kw)
+    monkeypatch.setenv("EGOLOC_CACHE", str(tmp_path / "cache-ray"))
+    on_ray = evaluate(data, tmp_path / "ray", mapper=ray_mapper(jobs=2), **kw)
+    assert not ray.is_initialized()
+    assert timeless(local) == timeless(on_ray)
+    assert local["methods"]["egoloc"]["SR@3"]["mean"] is not None
+    assert timeless(read_json(tmp_path / "ray" / "metrics.json")) == timeless(read_json(tmp_path / "local" / "metrics.json"))
