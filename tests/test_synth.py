@@ -304,3 +304,18 @@ def test_cli_synth_refuses_a_file_as_output(tmp_path, capsys):
     f.write_text("x")
     assert main(["synth", str(f), "--clips", "1"]) == 2
     assert str(f) in capsys.readouterr().err
+
+
+def test_contact_sheet_marks_the_true_events(synth_factory, tmp_path):
+    import cv2
+
+    from egoloc.synth import contact_sheet
+
+    p = synth_factory(seed=1)
+    out = contact_sheet([p, p], tmp_path / "sheet.png", tile_width=80, frames_per_clip=5)
+    img = cv2.imread(str(out))[:, :, ::-1]
+    tile_h = 3 * 60 + 8                              # RGB, depth, mask of 80x60 plus the border
+    assert img.shape[0] == 2 * (28 + tile_h + 8)
+    green = (img[..., 1] == 200) & (img[..., 0] == 0) & (img[..., 2] == 0)
+    red = (img[..., 0] == 230) & (img[..., 1] == 0) & (img[..., 2] == 0)
+    assert green.sum() > 2 * 4 * tile_h and red.sum() > 2 * 4 * tile_h   # one border of each per clip

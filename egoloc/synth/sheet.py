@@ -77,6 +77,6 @@ def contact_sheet(clips: Sequence[str | os.PathLike], out_png: str | os.PathLike
     img = np.concatenate(blocks, axis=0)
     out = Path(out_png)
     out.parent.mkdir(parents=True, exist_ok=True)
-    if not cv2.imwrite(str(out), cv2.cvtColor(img, cv2.COLOR_RGB2BGR)):
+    if not cv2.imwrite(str(out), cv2.cvtColor(img, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_PNG_COMPRESSION, 9]):
         raise OSError(f"{out}: cannot write PNG")
     return out
