@@ -1,0 +1,368 @@
+"""`heuristic`: the offline, VLM-free judge (the default when no key is configured).
+
+It answers EgoLoc's two questions from the clip itself -- depth, the hand masks of the track and
+the track's ego-motion and speed -- and NEVER from annotation.json or gt/.
+
+How it decides (3D clips, depth + intrinsics):
+
+1. The target before and after the interaction. In the first frame (hand not yet there) and the
+   last frame (hand withdrawn) the desk plane is fitted by RANSAC; what rises above it, is not
+   hand, and does not touch the image border (the forearm/sleeve enters from the border) is an
+   object candidate, split at depth edges. Candidates are moved into frame-0 coordinates with the
+   track's ego-motion (cam0_from_cam).
+2. Hand-object gap per frame: the distance from the frame's hand points (mask + depth, in
+   frame-0 coordinates) to each candidate's points. The target is the candidate the hand gets
+   closest to.
+3. Contact is where the gap to the object's INITIAL position reaches its plateau (within
+   `plateau_mm` of its minimum): the hand cannot get closer once it touches. Separation is the
+   frame after the gap to the object's FINAL position leaves its plateau for good: the hand lets
+   go and the gap opens. Visible hand points are the back of the fingers, so an absolute "3 mm"
+   test cannot work; the plateau is relative to what this clip shows.
+4. Kinematics settle ties: if no object is found (or the clip is RGB-only), the hand's slow
+   dwells are used instead -- contact at the start of the first dwell after the hand first moved,
+   separation after the last dwell before it last moved (the paper's premise: the hand is slow
+   while it grasps and releases). The fallback used is recorded in `describe()`.
+
+Answers: a grid is answered with the first tile judged "after the event" ("-1" if none), a
+state question with "yes"/"no" ("yes" = in contact for contact, separated for separation).
+The whole-clip estimate is computed once per bound clip (a few ms per frame).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .base import Backend, ClipContext, VLMReply, VLMRequest
+
+
+@dataclass
+class HeuristicEstimate:
+    contact: int | None
+    separation: int | None
+    source: str                               # "geometry" | "kinematics" | "none"
+    gap_start: np.ndarray | None = None       # (N,) m, hand to the object's initial position
+    gap_end: np.ndarray | None = None         # (N,) m, hand to the object's final position
+    notes: list[str] = field(default_factory=list)
+
+
+# ---- geometry helpers -------------------------------------------------------------------------
+
+def _points(depth: np.ndarray, K) -> np.ndarray:
+    h, w = depth.shape
+    vs, us = np.mgrid[0:h, 0:w]
+    return np.dstack([(us - K.cx) / K.fx * depth, (vs - K.cy) / K.fy * depth, depth])
+
+
+def fit_plane(P: np.ndarray, rng: np.random.Generator, iters: int = 80, thr: float = 0.008):
+    """RANSAC plane (unit normal n, offset d with n.x + d = 0) through the most points."""
+    best, best_n = None, -1
+    n = len(P)
+    if n < 3:
+        return None
+    for _ in range(iters):
+        a, b, c = P[rng.choice(n, 3, replace=False)]
+        nv = np.cross(b - a, c - a)
+        nn = np.linalg.norm(nv)
+        if nn < 1e-9:
+            continue
+        nv = nv / nn
+        d = -float(nv @ a)
+        cnt = int(np.sum(np.abs(P @ nv + d) < thr))
+        if cnt > best_n:
+            best_n, best = cnt, (nv, d)
+    return best
+
+
+def object_candidates(depth: np.ndarray, hand: np.ndarray | None, K, rng: np.random.Generator,
+                      min_px: int = 8, above_m: float = 0.012) -> list[np.ndarray]:
+    """3D point sets (camera coordinates) of the things standing on the desk in one frame: off
+    the RANSAC plane, not hand, not touching the image border, split at depth edges."""
+    import cv2
+
+    valid = np.isfinite(depth)
+    P = _points(depth, K)
+    hand = np.zeros_like(valid) if hand is None else hand.astype(bool)
+    grow = max(1, int(round(0.02 * depth.shape[1])))
+    hand_zone = cv2.dilate(hand.astype(np.uint8), np.ones((2 * grow + 1, 2 * grow + 1), np.uint8)).astype(bool)
+    bg = valid & ~hand_zone
+    idx = np.flatnonzero(bg)
+    if idx.size < 50:
+        return []
+    sub = rng.choice(idx, min(2000, idx.size), replace=False)
+    pl = fit_plane(P.reshape(-1, 3)[sub], rng)
+    if pl is None:
+        return []
+    nv, d = pl
+    off = bg & (np.abs(P @ nv + d) > above_m)
+    Dz = np.where(valid, depth, 0).astype(np.float32)
+    k3 = np.ones((3, 3), np.uint8)
+    edge = (cv2.dilate(Dz, k3) - cv2.erode(Dz, k3)) > 0.03
+    src = (off & ~edge).astype(np.uint8)
+    n, lab = cv2.connectedComponents(src, connectivity=4)
+    border = set(np.unique(np.r_[lab[0], lab[-1], lab[:, 0], lab[:, -1]]).tolist())
+    touching = set(np.unique(lab[cv2.dilate(hand_zone.astype(np.uint8), k3).astype(bool)]).tolist())
+    out = []
+    for k in range(1, n):
+        if k in border or k in touching:
+            continue
+        m = lab == k
+        if m.sum() >= min_px:
+            out.append(P[m])
+    return out
+
+
+def _to_world(P: np.ndarray, T: np.ndarray | None) -> np.ndarray:
+    if T is None or not np.all(np.isfinite(T)):
+        return P
+    return P @ T[:3, :3].T + T[:3, 3]
+
+
+def gap(hand_pts: np.ndarray, obj_pts: np.ndarray, q: float = 2.0) -> float:
+    """A robust smallest distance between two point sets (the q-th percentile of each hand
+    point's nearest object distance): depth noise makes the plain minimum jitter."""
+    if len(hand_pts) == 0 or len(obj_pts) == 0:
+        return float("nan")
+    best = np.full(len(hand_pts), np.inf)
+    for s in range(0, len(obj_pts), 512):
+        o = obj_pts[s:s + 512]
+        d2 = ((hand_pts[:, None, :] - o[None, :, :]) ** 2).sum(-1)
+        best = np.minimum(best, d2.min(1))
+    return float(np.sqrt(np.percentile(best, q)))
+
+
+def settle_start(g: np.ndarray, tol: float, near: float, w: int) -> int | None:
+    """First frame where the gap is small (at most `near`) and stops closing: it will not drop
+    by more than `tol` within the next `w` frames (the hand has arrived, e.g. not a pause on
+    the way, which happens farther away)."""
+    ok = np.isfinite(g)
+    if not ok.any():
+        return None
+    for f in np.nonzero(ok & (g <= near))[0]:
+        if g[f] - np.nanmin(g[f:f + w + 1]) <= tol:
+            return int(f)
+    return None
+
+
+def settle_end(g: np.ndarray, tol: float, near: float, w: int) -> int | None:
+    """Last frame where the gap is small (at most `near`) and has not yet opened: it was no
+    more than `tol` below its current value within the previous `w` frames (the hand is still
+    there)."""
+    ok = np.isfinite(g)
+    if not ok.any():
+        return None
+    for b in np.nonzero(ok & (g <= near))[0][::-1]:
+        if g[b] - np.nanmin(g[max(0, b - w):b + 1]) <= tol:
+            return int(b)
+    return None
+
+
+def departure(g: np.ndarray, speed: np.ndarray, start: int, lift: float, w: int, run: int = 2) -> int | None:
+    """First frame from `start` on where the hand moves off -- `run` consecutive frames faster
+    than the clip's median speed (one fast frame is depth noise) -- AND the gap to the object
+    opens by more than `lift` within `w` frames: the hand leaving the object it has let go of
+    (opening the fingers alone moves the visible hand little)."""
+    s = np.asarray(speed, dtype=np.float64)
+    ok = np.isfinite(s)
+    if not ok.any():
+        return None
+    fast = ok & (s > float(np.median(s[ok])))
+    n = len(g)
+    for f in range(max(0, start), n - run + 1):
+        if not (fast[f:f + run].all() and np.isfinite(g[f])):
+            continue
+        ahead = g[f:f + w + 1]
+        if np.isfinite(ahead).any() and np.nanmax(ahead) > g[f] + lift:
+            return f
+    return None
+
+
+def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
+    out, start = [], None
+    for i, v in enumerate(list(mask) + [False]):
+        if v and start is None:
+            start = i
+        elif not v and start is not None:
+            out.append((start, i))
+            start = None
+    return out
+
+
+def kinematic_events(speed: np.ndarray) -> tuple[int | None, int | None]:
+    """Contact at the start of the first slow dwell after the hand first moves fast, separation
+    right after the last slow dwell before it last moves fast ("slow": the slowest 30 % of the
+    known speeds; "fast": above the median)."""
+    s = np.asarray(speed, dtype=np.float64)
+    ok = np.isfinite(s)
+    if ok.sum() < 4:
+        return None, None
+    slow_thr = float(np.quantile(s[ok], 0.3))
+    fast_thr = float(np.median(s[ok]))
+    fast = np.nonzero(ok & (s > fast_thr))[0]
+    if fast.size == 0:
+        return None, None
+    first, last = int(fast[0]), int(fast[-1])
+    slow = ok & (s <= slow_thr)
+    dwells = [r for r in _runs(slow) if r[0] > first and r[1] <= last + 1]
+    if not dwells:
+        return None, None
+    return dwells[0][0], min(len(s) - 1, dwells[-1][1])
+
+
+# ---- the backend ------------------------------------------------------------------------------
+
+class HeuristicBackend(Backend):
+    name = "heuristic"
+    model = "geometry-v1"
+    simulated = False
+
+    def __init__(self, plateau_mm: float = 4.0, near_mm: float = 45.0, settle_s: float = 0.3,
+                 max_points: int = 300, seed: int = 0):
+        self.plateau_mm = float(plateau_mm)
+        self.near_mm = float(near_mm)
+        self.settle_s = float(settle_s)
+        self.max_points = int(max_points)
+        self.seed = int(seed)
+        self.ctx: ClipContext | None = None
+        self._est: HeuristicEstimate | None = None
+
+    def params(self) -> dict:
+        return {"plateau_mm": self.plateau_mm, "near_mm": self.near_mm, "settle_s": self.settle_s,
+                "max_points": self.max_points, "seed": self.seed}
+
+    def bind(self, ctx: ClipContext) -> None:
+        self.ctx = ctx
+        self._est = None
+
+    def cache_scope(self) -> str:
+        if self.ctx is None:
+            return ""
+        clip, tr = self.ctx.clip, self.ctx.track
+        key = clip.content_key() if hasattr(clip, "content_key") else str(getattr(clip, "path", ""))
+        tkey = (getattr(tr, "params", {}) or {}).get("cache_key", "") if tr is not None else ""
+        return f"{key}:{tkey}:{getattr(tr, 'mode', '')}"
+
+    # ---- the whole-clip estimate --------------------------------------------------------------
+    def estimate(self) -> HeuristicEstimate:
+        if self._est is None:
+            self._est = self._compute()
+        return self._est
+
+    def _hand_points(self, i: int, rng: np.random.Generator) -> np.ndarray:
+        import cv2
+
+        from ..hands import frame_mask
+
+        clip, tr = self.ctx.clip, self.ctx.track
+        m = frame_mask(clip, tr, i)
+        if m is None:
+            return np.empty((0, 3))
+        m = cv2.erode(m.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool) if m.sum() > 40 else m
+        D = clip.depth(i)
+        sel = m & np.isfinite(D)
+        if sel.sum() == 0:
+            return np.empty((0, 3))
+        P = _points(D, clip.intrinsics)[sel]
+        if len(P) > self.max_points:
+            P = P[rng.choice(len(P), self.max_points, replace=False)]
+        return _to_world(P, self._pose(i))
+
+    def _pose(self, i: int):
+        T = getattr(self.ctx.track, "cam0_from_cam", None)
+        return None if T is None else T[i]
+
+    def _objects(self, i: int, rng: np.random.Generator) -> list[np.ndarray]:
+        from ..hands import frame_mask
+
+        clip, tr = self.ctx.clip, self.ctx.track
+        cands = object_candidates(clip.depth(i), frame_mask(clip, tr, i), clip.intrinsics, rng)
+        out = []
+        for c in cands:
+            if len(c) > 1500:
+                c = c[rng.choice(len(c), 1500, replace=False)]
+            out.append(_to_world(c, self._pose(i)))
+        return out
+
+    def _compute(self) -> HeuristicEstimate:
+        if self.ctx is None:
+            raise RuntimeError("heuristic backend used before bind()")
+        clip, tr = self.ctx.clip, self.ctx.track
+        speed = np.asarray(tr.speed, dtype=np.float64) if tr is not None else np.full(clip.num_frames, np.nan)
+        kc, ks = kinematic_events(speed)
+        if not clip.has_depth or tr is None or getattr(tr, "mode", "3d") != "3d":
+            return HeuristicEstimate(kc, ks, "kinematics" if kc is not None else "none",
+                                     notes=["no depth: kinematic dwells"])
+        rng = np.random.default_rng(self.seed)
+        n = clip.num_frames
+        detected = np.asarray(tr.hand_detected, dtype=bool)
+        hands = [self._hand_points(i, rng) if detected[i] else np.empty((0, 3)) for i in range(n)]
+        first = self._objects(0, rng)
+        last = self._objects(n - 1, rng)
+        notes: list[str] = []
+
+        def best_curve(objs: list[np.ndarray], lo: int, hi: int) -> np.ndarray | None:
+            """The gap curve of the candidate the hand comes closest to within [lo, hi)."""
+            best, best_min = None, np.inf
+            for o in objs:
+                g = np.array([gap(h, o) for h in hands])
+                part = g[lo:hi]
+                mn = np.nanmin(part) if np.isfinite(part).any() else np.inf
+                if mn < best_min:
+                    best, best_min = g, mn
+            return best
+
+        W = max(2, int(round(self.settle_s * clip.fps)))
+        tol, near, lift_m = self.plateau_mm / 1000.0, self.near_mm / 1000.0, 0.015
+        g0 = best_curve(first, 0, n)
+        contact = separation = None
+        lift = None
+        if g0 is not None:
+            contact = settle_start(g0, tol, near, W)
+            if contact is not None:
+                up = np.nonzero(np.nan_to_num(g0[contact + 1:], nan=-1) > g0[contact] + lift_m)[0]   # the hand has left the spot
+                lift = contact + 1 + int(up[0]) if up.size else contact + 1
+        else:
+            notes.append("no object in the first frame")
+        lo = lift if lift is not None else 0
+        g1 = best_curve(last, lo, n)
+        if g1 is not None:
+            g1c = g1.copy()
+            g1c[:lo] = np.nan
+            placed = settle_start(g1c, tol, near, W)        # the object is down, the hand still on it
+            dep = (departure(g1c, speed, placed, lift_m, W, run=max(2, int(round(0.1 * clip.fps))))
+                   if placed is not None else None)
+            if dep is None:
+                b = settle_end(g1c, tol, near, W)
+                dep = None if b is None else b + 1
+                if dep is not None:
+                    notes.append("separation where the gap opens (no clear departure)")
+            if dep is not None:
+                separation = int(min(n - 1, dep))
+        else:
+            notes.append("no object in the last frame")
+        if contact is None:
+            contact = kc
+            notes.append("contact from kinematics")
+        if separation is None or (contact is not None and separation <= contact):
+            separation = ks if ks is not None and (contact is None or ks > contact) else None
+            notes.append("separation from kinematics")
+        src = "geometry" if not notes else ("geometry+kinematics" if g0 is not None or g1 is not None else "kinematics")
+        return HeuristicEstimate(contact, separation, src, g0, g1, notes)
+
+    # ---- answering ------------------------------------------------------------------------------
+    def after(self, event: str, frame: int) -> bool:
+        """Is `frame` judged to be after `event` (in contact / separated)?"""
+        est = self.estimate()
+        t = est.contact if event == "contact" else est.separation
+        if t is None:
+            return False
+        return frame >= t
+
+    def complete(self, req: VLMRequest) -> VLMReply:
+        if req.kind == "tile":
+            for k, f in enumerate(req.frames):
+                if self.after(req.event, int(f)):
+                    return VLMReply(text=str(k + 1), prompt_tokens=0, completion_tokens=0)
+            return VLMReply(text="-1", prompt_tokens=0, completion_tokens=0)
+        return VLMReply(text="yes" if self.after(req.event, int(req.frames[0])) else "no",
+                        prompt_tokens=0, completion_tokens=0)
