@@ -625,7 +625,9 @@ def run_batch(inputs: Sequence[str], out: str | Path, cfg: Any, opts: BatchOptio
             from .report.html import write_batch_report
 
             entries = []
-            for t, o in zip(tasks, final):
+            for t, o in zip(tasks, outcomes):
+                if o is None:
+                    continue
                 e = o.report_entry()
                 try:  # the contact frame's image, for the index's thumbnail
                     fi = read_json(Path(t.out_dir) / RESULT).get("frame_images") or {}
