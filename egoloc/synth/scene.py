@@ -451,14 +451,19 @@ def _draw_scene(seed: int, attempt: int, *, fps: float, clutter: str, ego_motion
     p_pre = p_grasp + Rg @ np.array([0.0, -rng.uniform(0.02, 0.05), rng.uniform(0.04, 0.07)]) \
         + np.array([0, 0, rng.uniform(0.0, 0.02) if side else 0.0])
 
-    # ---- timeline (nominal seconds, then scaled to the clip's duration) ----------------------
+    # ---- timeline: the action's phases take 55-85 % of the clip (scaled down if their nominal
+    # durations do not fit); the rest is idle time split at random between the start and the end,
+    # so the events do not sit at the same fraction of every clip
     u = rng.uniform
-    phases = [("idle", u(0.1, 0.4)), ("reach", u(0.7, 1.0)), ("hover", u(0.0, 0.15)), ("approach", u(0.35, 0.6)),
-              ("grasp", u(0.15, 0.3)), ("hold", u(0.05, 0.2)), ("carry", u(0.55, 0.8)), ("place", u(0.25, 0.45)),
-              ("settle", u(0.05, 0.2)), ("release", u(0.25, 0.45)), ("retreat", u(0.2, 0.35)), ("withdraw", u(0.5, 0.75)),
-              ("end", u(0.1, 0.3))]
-    total = sum(d for _, d in phases)
-    k = duration / total
+    active = [("reach", u(0.6, 1.1)), ("hover", u(0.0, 0.25)), ("approach", u(0.35, 0.6)),
+              ("grasp", u(0.15, 0.3)), ("hold", u(0.05, 0.45)), ("carry", u(0.5, 0.9)), ("place", u(0.25, 0.45)),
+              ("settle", u(0.05, 0.35)), ("release", u(0.25, 0.45)), ("retreat", u(0.2, 0.35)),
+              ("withdraw", u(0.5, 0.75))]
+    nominal = sum(d for _, d in active)
+    k = min(1.0, u(0.55, 0.85) * duration / nominal)
+    slack = duration - k * nominal
+    head = slack * u(0.15, 0.85)
+    phases = [("idle", head / k)] + active + [("end", (slack - head) / k)]
     S = HandState
     s_rest = S(rest, R_rest, 0.2)
     s_pre = S(p_pre, Rg, 0.0)
