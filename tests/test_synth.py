@@ -319,3 +319,33 @@ def test_contact_sheet_marks_the_true_events(synth_factory, tmp_path):
     green = (img[..., 1] == 200) & (img[..., 0] == 0) & (img[..., 2] == 0)
     red = (img[..., 0] == 230) & (img[..., 1] == 0) & (img[..., 2] == 0)
     assert green.sum() > 2 * 4 * tile_h and red.sum() > 2 * 4 * tile_h   # one border of each per clip
+
+
+def test_mask_is_the_hand_not_the_forearm(synth_factory):
+    """Points on the forearm's axis, projected into the image, land on unmasked pixels whose depth
+    is the forearm's (so it is visible, just not in the mask); the palm centre lands on the mask."""
+    from egoloc.synth.geometry import apply, inv_rigid
+    from egoloc.synth.scene import make_scene
+
+    p = synth_factory(seed=1)
+    clip = load_clip(p)
+    meta = json.loads((p / "clip.json").read_text())["synth"]
+    scene = make_scene(meta["seed"], fps=30.0, clutter=meta["clutter"], ego_motion=meta["ego_motion"])
+    K = clip.intrinsics.matrix()
+    c = load_annotation(clip).contact_frame
+    bodies = {b.name: b for b in scene.hand_bodies(c / 30)}
+    cam_from_world = inv_rigid(scene.world_from_cam(c / 30))
+    mask, depth = clip.mask(c), clip.depth(c)
+    fa = bodies["forearm"]
+    seen = 0
+    for s in np.linspace(0.06, 0.2, 8):
+        X = apply(cam_from_world, apply(fa.pose, np.array([0.0, 0.0, s])))
+        u, v = np.round((K @ X / X[2])[:2]).astype(int)
+        if 0 <= u < clip.width and 0 <= v < clip.height:
+            assert not mask[v, u]
+            if np.isfinite(depth[v, u]) and abs(depth[v, u] - X[2]) < 0.03:   # axis depth minus radius
+                seen += 1
+    assert seen >= 3
+    pc = apply(cam_from_world, apply(bodies["palm"].pose, np.array([0.0, 0.0, 0.01])))
+    u, v = np.round((K @ pc / pc[2])[:2]).astype(int)
+    assert mask[max(v - 2, 0):v + 3, max(u - 2, 0):u + 3].any()
