@@ -97,11 +97,19 @@ def chaos(seed: int, p_fault: float = 0.5, faults=FAULTS) -> Policy:
     return pick
 
 
+class _Server(ThreadingHTTPServer):
+    daemon_threads = True
+
+    def handle_error(self, request, client_address):   # a client killed mid-request is expected here
+        pass
+
+
 class FaultServer:
     def __init__(self, policy: Policy | str = "ok", *, hang_s: float = 2.0, retry_after: str = "0.05",
-                 port: int = 0):
+                 port: int = 0, latency_s: float = 0.0):
         self.policy: Policy = constant(policy) if isinstance(policy, str) else policy
         self.hang_s = hang_s
+        self.latency_s = latency_s            # every answer takes this long (a real API's latency)
         self.retry_after = retry_after
         self.requests: list[dict] = []
         self.attempts: dict[str, int] = {}
@@ -158,8 +166,7 @@ class FaultServer:
 
             def _serve(self, mode, key, base, kind, tiles):
                 if mode in ("ok", "slow"):
-                    if mode == "slow":
-                        time.sleep(outer.hang_s)
+                    time.sleep(outer.hang_s if mode == "slow" else outer.latency_s)
                     data = json.dumps(completion(good_answer(base, kind, tiles))).encode()
                     self._send(200, data)
                     if mode == "ok":
@@ -196,7 +203,7 @@ class FaultServer:
                 elif mode == "wrong_json":
                     self._send(200, b'{"foo": [1, 2]}')
 
-        self.httpd = ThreadingHTTPServer(("127.0.0.1", port), Handler)   # port: restart at the same address
+        self.httpd = _Server(("127.0.0.1", port), Handler)   # port: restart at the same address
         self.httpd.daemon_threads = True
         self.thread = threading.Thread(target=self.httpd.serve_forever, daemon=True)
 

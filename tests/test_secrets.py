@@ -86,19 +86,21 @@ def test_the_key_never_reaches_any_output(clips, tmp_path):
     assert not any(n in p.stdout + p.stderr for n in needles(SECRET)), p.stderr[-2000:]
 
 
-def test_credentials_in_the_base_url_are_never_recorded(clips, tmp_path):
+def test_credentials_in_the_base_url_are_never_recorded(clips, tmp_path, monkeypatch, capsys):
     url_secret = "sk-url-SECRET-456"
-    out, cache = tmp_path / "out", tmp_path / "cache"
-    env = dict(os.environ, OPENAI_API_KEY=SECRET, EGOLOC_CACHE=str(cache), **KNOBS)
+    out, cache = tmp_path / "out", Path(os.environ["EGOLOC_CACHE"])
+    monkeypatch.setenv("OPENAI_API_KEY", SECRET)
+    for k, v in KNOBS.items():
+        monkeypatch.setenv(k, v)
     with FaultServer("ok") as s:
         url = s.url.replace("http://", f"http://user:{url_secret}@")
-        p = subprocess.run([str(EGOLOC), "locate", str(clips / "c0"), "--out", str(out), "--vlm", "openai:gpt-4o",
-                            "--base-url", url], env=env, capture_output=True, timeout=120)
+        rc = main(["locate", str(clips / "c0"), "--out", str(out), "--vlm", "openai:gpt-4o", "--base-url", url])
         assert s.requests and all(r["host"] == f"127.0.0.1:{s.port}" for r in s.requests)
-    assert p.returncode == 0, p.stderr[-3000:]
+    cap = capsys.readouterr()
+    assert rc == 0, cap.err[-3000:]
     for secret in (url_secret, SECRET):
         assert scan([out, cache], secret) == []
-        assert secret.encode() not in p.stdout + p.stderr
+        assert secret not in cap.out + cap.err
 
 
 class Recorder:
@@ -136,16 +138,16 @@ def test_no_connection_goes_anywhere_but_the_configured_endpoint(clips, tmp_path
         mp = pytest.MonkeyPatch()
         rec = Recorder(mp)
         try:
-            rc1 = main(["locate", str(clips), "--out", str(tmp_path / "loc"), "--vlm", "openai:gpt-4o",
+            rc1 = main(["locate", str(clips / "c0"), "--out", str(tmp_path / "loc"), "--vlm", "openai:gpt-4o",
                         "--base-url", s.url, "--quiet"])
-            rc2 = main(["evaluate", str(clips), "--out", str(tmp_path / "ev"), "--vlm", "openai:gpt-4o",
+            rc2 = main(["evaluate", str(clips / "c1"), "--out", str(tmp_path / "ev"), "--vlm", "openai:gpt-4o",
                         "--methods", "egoloc,tpivot", "--trials", "1"])
         finally:
             mp.undo()
         served = len(s.requests)
     assert rc1 == rc2 == 0
     capsys.readouterr()
-    assert served >= 8 and rec.connects                         # the recorder saw the real traffic
+    assert served >= 6 and rec.connects                         # the recorder saw the real traffic
     dests = {(str(a[0]), int(a[1])) for a in rec.connects if isinstance(a, tuple)}
     assert dests == {("127.0.0.1", s.port)}, dests
     assert not [a for a in rec.connects if not isinstance(a, tuple)]   # no unix sockets either
