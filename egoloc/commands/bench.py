@@ -17,6 +17,16 @@ def _size(s: str) -> tuple[int, int]:
     return w, h
 
 
+def _cpu_model() -> str:
+    try:
+        for line in open("/proc/cpuinfo", encoding="utf-8"):
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return "unknown"
+
+
 def register(sub) -> None:
     p = sub.add_parser("bench", help="time the hand-motion stage on a synthetic RGB-D clip",
                        description="Renders a synthetic clip (not timed), then times decoding and each track "
@@ -75,12 +85,12 @@ def run(args) -> int:
 
     best = None
     for _ in range(max(1, args.repeat)):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         tr = compute_track(clip, use_cache=False, registration=RegistrationConfig(method=args.registration))
-        wall = time.perf_counter() - t0
+        wall, cpu = time.perf_counter() - t0, time.process_time() - c0
         if best is None or wall < best[0]:
-            best = (wall, tr)
-    wall, tr = best
+            best = (wall, cpu, tr)
+    wall, cpu, tr = best
     st = tr.diagnostics["times_s"]
     reg = tr.diagnostics.get("registration", {})
     res = {
@@ -91,6 +101,8 @@ def run(args) -> int:
         "stages_s": {"hands": st["hands"], "lift": st["lift"], "register": st["register"], "speed": st["speed"],
                      "decode_in_track": st["decode"], "depth_io_in_track": st["depth_io"]},
         "track_s": round(wall, 4),                 # compute_track wall time, all included
+        "track_cpu_s": round(cpu, 4),              # CPU seconds of all threads (a shared machine's wall
+                                                   # time is inflated by other processes; this is not)
         "track_over_duration": round(wall / clip.duration_s, 3),
         "goal_s": round(clip.duration_s / 2, 3),
         "peak_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
@@ -98,10 +110,11 @@ def run(args) -> int:
         "hands": tr.params.get("hands"), "mode": tr.mode, "decoded_frames": n,
         "render_s": round(render_s, 2),
         "machine": {"cpus": os.cpu_count(), "loadavg_1m": round(os.getloadavg()[0], 2),
+                    "cpu_model": _cpu_model(),
                     "python": platform.python_version(), "platform": platform.platform()},
     }
     atomic_write_json(out / "bench.json", res)
-    print(f"track {wall:.2f} s for {clip.duration_s:.2f} s of video ({wall / clip.duration_s:.2f}x; goal 0.5x): "
+    print(f"track {wall:.2f} s wall ({cpu:.2f} s CPU) for {clip.duration_s:.2f} s of video ({wall / clip.duration_s:.2f}x; goal 0.5x): "
           f"hands {st['hands']:.2f}, lift {st['lift']:.2f}, register {st['register']:.2f}, speed {st['speed']:.3f}, "
           f"decode {st['decode']:.2f}, depth read {st['depth_io']:.2f} s; peak RSS {res['peak_rss_mb']:.0f} MB")
     print(f"wrote {out / 'bench.json'}")

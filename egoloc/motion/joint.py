@@ -145,6 +145,6 @@ def refine(T0: np.ndarray, src: np.ndarray, ref: RefMaps, K: Intrinsics, feats: 
             break
         xi = xi.ravel()
         T = exp_se3(xi) @ T
-        if np.linalg.norm(xi[:3]) < 1e-5 and np.linalg.norm(xi[3:]) < 1e-5:
+        if np.linalg.norm(xi[:3]) < 2e-4 and np.linalg.norm(xi[3:]) < 1e-4:   # 0.01 deg, 0.1 mm
             break
     return T, info

@@ -72,6 +72,14 @@ def kabsch(A: np.ndarray, B: np.ndarray, w: np.ndarray | None = None) -> np.ndar
     return T
 
 
+def inv_rigid(T: np.ndarray) -> np.ndarray:
+    """Inverse of a rigid 4x4 transform (no general matrix inversion)."""
+    out = np.eye(4)
+    out[:3, :3] = T[:3, :3].T
+    out[:3, 3] = -T[:3, :3].T @ T[:3, 3]
+    return out
+
+
 def lift_points(uv: np.ndarray, depth: np.ndarray, K: Intrinsics, agree: float) -> np.ndarray:
     """(n,2) full-resolution pixels -> (n,3) points (NaN where the depth is missing or at an edge)."""
     h, w = depth.shape
@@ -117,15 +125,16 @@ class FeatureOdometry:
         import cv2
 
         g = cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY)
-        ok = np.isfinite(depth)
-        if excl is not None:
-            ok &= ~excl
-        m = ok.astype(np.uint8) * 255
-        z = np.nan_to_num(depth, nan=0.0).astype(np.float32)
-        if self.s != 1.0:
+        z = depth
+        if self.s != 1.0:   # work at tracking scale from here on (nearest keeps NaN as NaN)
             g = cv2.resize(g, self.size, interpolation=cv2.INTER_AREA)
-            m = cv2.resize(m, self.size, interpolation=cv2.INTER_NEAREST)
-            z = cv2.resize(z, self.size, interpolation=cv2.INTER_NEAREST)
+            z = cv2.resize(depth, self.size, interpolation=cv2.INTER_NEAREST)
+        ok = np.isfinite(z)
+        if excl is not None:
+            ok &= ~(cv2.resize(excl.view(np.uint8), self.size, interpolation=cv2.INTER_NEAREST) > 0
+                    if self.s != 1.0 else excl)
+        m = ok.astype(np.uint8) * 255
+        z = np.where(ok, z, 0.0).astype(np.float32)
         # corners on occluding contours (the forearm's silhouette against the desk) are
         # T-junctions that slide as either side moves: keep features off depth edges
         k = np.ones((5, 5), np.uint8)
@@ -160,7 +169,7 @@ class FeatureOdometry:
             return OdometryResult(None, len(p0), 0, np.inf)
         p1, flags = None, 0
         if init is not None:   # predict where the corners went (helps after a gap)
-            Ti = np.linalg.inv(init)
+            Ti = inv_rigid(init)
             q = P0 @ Ti[:3, :3].T + Ti[:3, 3]
             pu = np.stack([q[:, 0] / q[:, 2] * self.K.fx + self.K.cx, q[:, 1] / q[:, 2] * self.K.fy + self.K.cy], 1) * self.s
             pu = np.where(np.isfinite(pu), pu, p0)

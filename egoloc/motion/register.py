@@ -26,7 +26,7 @@ import numpy as np
 
 from ..clip import Intrinsics
 from .joint import JointConfig, RefMaps, reference_maps, refine
-from .odometry import FeatureOdometry, OdometryConfig
+from .odometry import FeatureOdometry, OdometryConfig, inv_rigid
 
 
 @dataclass(frozen=True)
@@ -227,7 +227,7 @@ class EgoMotion:
     def _agrees(self, T: np.ndarray, guess: np.ndarray, gap: int) -> bool:
         """A weakly supported estimate must stay near the constant-velocity prediction (head
         motion is smooth; a wrong RANSAC consensus, e.g. on the forearm, usually is not)."""
-        d = np.linalg.inv(guess) @ T
+        d = inv_rigid(guess) @ T
         step = np.linalg.norm(guess[:3, 3])
         return (np.linalg.norm(d[:3, 3]) <= self.cfg.agree_m * gap + 0.5 * step
                 and _rot_deg(d) <= self.cfg.agree_deg * gap + 0.5 * _rot_deg(guess))
@@ -269,7 +269,7 @@ class EgoMotion:
                 if ref is None or ref.feat is None or (status == "recovered" and ref is g):
                     continue
                 gap = t - ref.index
-                init = np.linalg.inv(self.poses[ref.index]) @ self.poses[g.index] @ guess
+                init = inv_rigid(self.poses[ref.index]) @ self.poses[g.index] @ guess
                 r = self.odo.estimate(ref.feat, cur.feat, ref.depth, cur.depth, init=init if gap > 1 else None)
                 rec.n_points, rec.fitness, rec.rmse = r.n_tracked, r.n_inliers / max(r.n_tracked, 1), r.rmse
                 strong = r.T is not None and r.n_inliers >= self.cfg.odometry.strong_ratio * max(r.n_tracked, 1)
@@ -290,7 +290,7 @@ class EgoMotion:
             refs = [(g, guess)]
             k = self._key
             if k is not g:
-                refs.append((k, np.linalg.inv(self.poses[k.index]) @ self.poses[g.index] @ guess))
+                refs.append((k, inv_rigid(self.poses[k.index]) @ self.poses[g.index] @ guess))
             for (ref, init), status in zip(refs, ("gicp", "keyframe")):
                 tgt = self._cloud(ref)
                 if src is None or tgt is None:
