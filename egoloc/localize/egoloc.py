@@ -29,6 +29,9 @@ One event, round by round:
    - both pass (or are switched off) -> accepted, the event is done.
    The estimate of the last localization is the event's result; it is not checked again (the
    paper's single round: check the first estimate, re-localize once, output the second).
+   - opt-in `edge_shift` (not in the paper): a visual "yes" at an estimate that is the grid's
+     FIRST tile means the event may lie before the grid; the next grid then ends at the
+     estimate (anchor = estimate, placed last) instead of passing on to the speed check.
 4. If every localizer call of the event failed (errors, not "-1"), the event has no result and
    status "error": an anchor alone is not an answer of the method.
 """
@@ -81,6 +84,16 @@ def _localize_event(ss: Session, event: str, seg: tuple[int, int], grid_bounds: 
             if est + 1 < grid_bounds[1]:
                 gb = (max(grid_bounds[0], est + 1), grid_bounds[1])
             reason = f"after visual no at {est}"
+            continue
+        if (cfg.edge_shift and rnd.vlm_verdict is True and rnd.answer_tile == 1
+                and frames[0] > grid_bounds[0]):
+            # not in the paper (opt-in): the state is already visible at the first frame shown,
+            # so the event may precede the grid; show the frames that end at the estimate
+            rnd.accepted, rnd.outcome = False, "visual yes at tile 1: shift the grid earlier"
+            k = cfg.n_adj * cfg.n_adj
+            kf = S.Keyframes((est,), max(grid_bounds[0], est - k + 1), est + 1, "edge shift")
+            gb = (grid_bounds[0], est + 1)
+            reason = f"frames ending at {est}"
             continue
         if cfg.speed_discriminator:
             rnd.speed_verdict = S.is_slow(speed, est, cfg.mu_vel)

@@ -24,6 +24,7 @@ class LocateConfig:
     speed_discriminator: bool = True
     feedback_rounds: int = 1               # re-localizations allowed per event
     skip_contact_valley: bool = True       # separation keyframes start after the contact's slow valley
+    edge_shift: bool = False               # opt-in, not in the paper: "yes" at tile 1 -> look earlier
     trim_rest: bool = True                 # keyframes only between the hand's first and last movement
     trials: int = 1
     seed: int = 0

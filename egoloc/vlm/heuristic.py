@@ -191,14 +191,14 @@ def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
 def kinematic_events(speed: np.ndarray) -> tuple[int | None, int | None]:
     """Contact at the start of the first slow dwell after the hand first moves fast, separation
     right after the last slow dwell before it last moves fast ("slow": the slowest 30 % of the
-    known speeds; "fast": above the median)."""
+    known speeds; "fast": at least the median and not slow)."""
     s = np.asarray(speed, dtype=np.float64)
     ok = np.isfinite(s)
     if ok.sum() < 4:
         return None, None
     slow_thr = float(np.quantile(s[ok], 0.3))
     fast_thr = float(np.median(s[ok]))
-    fast = np.nonzero(ok & (s > fast_thr))[0]
+    fast = np.nonzero(ok & (s >= fast_thr) & (s > slow_thr))[0]
     if fast.size == 0:
         return None, None
     first, last = int(fast[0]), int(fast[-1])

@@ -1,0 +1,104 @@
+"""The offline judge: pure geometry/kinematics helpers, its answers, and that it never needs
+(or reads) ground truth."""
+import shutil
+
+import numpy as np
+import pytest
+
+from egoloc.vlm import VLMClient, make_backend
+from egoloc.vlm.base import ClipContext, VLMRequest
+from egoloc.vlm import heuristic as H
+
+
+def test_plane_fit_and_gap():
+    rng = np.random.default_rng(0)
+    xy = rng.uniform(-1, 1, (500, 2))
+    P = np.c_[xy, 0.5 + 0.1 * xy[:, 0]]
+    P[:50, 2] += 0.2                       # outliers
+    nv, d = H.fit_plane(P, rng)
+    assert np.mean(np.abs(P[50:] @ nv + d) < 1e-6) > 0.99
+    a = np.zeros((1, 3))
+    b = np.array([[0.0, 0.0, 0.03], [1.0, 0.0, 0.0]])
+    assert H.gap(a, b, q=0) == pytest.approx(0.03)
+    assert np.isnan(H.gap(np.empty((0, 3)), b))
+
+
+def test_settle_and_departure():
+    # gap closing from 100 mm to a 20 mm plateau at frame 5, opening again from frame 12
+    g = np.array([100, 80, 60, 40, 25, 20, 21, 20, 19, 20, 21, 20, 30, 50, 80, 100], float) / 1000
+    assert H.settle_start(g, 0.004, 0.045, 3) == 5
+    assert H.settle_end(g, 0.004, 0.045, 3) == 11
+    speed = np.r_[np.full(12, 0.05), np.full(4, 1.0)]
+    assert H.departure(g, speed, 5, 0.015, 3, run=2) == 12
+    assert H.departure(g, np.full(16, 0.05), 5, 0.015, 3) is None
+
+
+def test_kinematic_events():
+    s = np.r_[np.full(5, 0.01), np.full(10, 1.0), np.full(6, 0.02), np.full(10, 1.0), np.full(6, 0.02),
+              np.full(10, 1.0), np.full(5, 0.01)]
+    c, sep = H.kinematic_events(s)
+    assert (c, sep) == (15, 37)   # first dwell after the hand first moves; the frame after the last dwell before it last moves
+    assert H.kinematic_events(np.full(10, np.nan)) == (None, None)
+
+
+def _bound(clip_path):
+    from egoloc.clip import load_clip
+    from egoloc.motion import compute_track
+
+    clip = load_clip(clip_path)
+    b = H.HeuristicBackend()
+    b.bind(ClipContext(clip, compute_track(clip, mode="3d")))
+    return clip, b
+
+
+def test_geometry_finds_contact_and_separation_without_ground_truth(synth_factory, tmp_path):
+    src = synth_factory(seed=0)
+    blind = tmp_path / "blind"
+    shutil.copytree(src, blind)
+    (blind / "annotation.json").unlink()
+    shutil.rmtree(blind / "gt")
+    from egoloc.clip import load_annotation
+
+    truth = load_annotation(src)
+    clip, b = _bound(blind)
+    e = b.estimate()
+    assert e.source == "geometry"
+    assert abs(e.contact - truth.contact_frame) <= 3 and abs(e.separation - truth.separation_frame) <= 3
+    # the same answers with the ground truth files present: it does not read them
+    _, b2 = _bound(src)
+    assert (b2.estimate().contact, b2.estimate().separation) == (e.contact, e.separation)
+
+    # answers: first tile judged after the event, -1 when none; yes/no for a frame
+    c = e.contact
+    req = lambda frames, kind="tile", ev="contact": VLMRequest(kind, ev, "q", b"", tuple(frames))
+    assert b.complete(req([c - 2, c - 1, c, c + 1])).text == "3"
+    assert b.complete(req([c - 4, c - 3, c - 2, c - 1])).text == "-1"
+    assert b.complete(req([c], "state")).text == "yes"
+    assert b.complete(req([e.separation - 1], "state", "separation")).text == "no"
+    # through the client (parser, cache) like any VLM
+    client = VLMClient(b)
+    ans = client.choose_tile("contact", b"png", [c - 1, c, c + 1, c + 2])
+    assert ans.ok and ans.frame == c and not client.simulated
+
+
+def test_registry_default_and_options():
+    b = make_backend("heuristic:plateau_mm=5")
+    assert b.name == "heuristic" and b.params()["plateau_mm"] == 5 and b.simulated is False
+    from egoloc.errors import InputError
+
+    with pytest.raises(InputError):
+        make_backend("heuristic:nonsense=1")
+
+
+def test_rgb_only_falls_back_to_kinematics(tmp_path):
+    from test_localize_helpers import make_clip, make_track
+
+    clip_dir = make_clip(tmp_path / "rgb", 60, 20, 40)
+    from egoloc.clip import load_clip
+
+    s = np.r_[np.full(5, 0.01), np.full(15, 50.0), np.full(8, 1.0), np.full(12, 60.0), np.full(8, 1.0),
+              np.full(12, 50.0)]
+    b = H.HeuristicBackend()
+    b.bind(ClipContext(load_clip(clip_dir), make_track(s)))
+    e = b.estimate()
+    assert e.source == "kinematics" and (e.contact, e.separation) == (20, 48)
