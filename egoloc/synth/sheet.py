@@ -37,9 +37,13 @@ def contact_sheet(clips: Sequence[str | os.PathLike], out_png: str | os.PathLike
         clip = load_clip(c)
         ann = load_annotation(clip)
         n = clip.num_frames
-        picks = set(np.linspace(0, n - 1, max(2, frames_per_clip - 2)).round().astype(int).tolist())
-        if ann:
-            picks |= {ann.contact_frame, ann.separation_frame}
+        events = {ann.contact_frame, ann.separation_frame} if ann else set()
+        picks = set(events)
+        for f in np.linspace(0, n - 1, max(2, frames_per_clip - len(events))).round().astype(int):
+            f = int(f)
+            while f in picks and f + 1 < n:   # keep every row the same length
+                f += 1
+            picks.add(f)
         picks = sorted(picks)
         rgbs = clip.read_frames(picks)
         scale = tile_width / clip.width
