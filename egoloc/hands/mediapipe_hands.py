@@ -136,6 +136,10 @@ class MediapipeDetector(HandDetector):
 
     # -- mediapipe objects are built lazily: importing mediapipe costs ~1 s
     def _make(self, static: bool):
+        import os
+
+        os.environ.setdefault("GLOG_minloglevel", "2")        # MediaPipe's native INFO/WARNING lines
+        os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
         from mediapipe.python.solutions import hands as mp_hands
 
         if static:
