@@ -43,6 +43,9 @@ MODES = ("ok",) + FAULTS + ECHO
 
 Policy = Callable[[int, str, int], str]
 
+#: process-wide counts over every server of a test session (for the reliability summary)
+TOTALS = {"requests": 0, "faults": 0}
+
 
 def question_key(body: dict) -> tuple[str, str, str, int]:
     """(key, base, kind, tiles) of one request body: key = sha256 of prompt + image as sent;
@@ -141,6 +144,9 @@ class FaultServer:
                     idx = len(outer.requests)
                 mode = outer.policy(idx, base, attempt)
                 assert mode in MODES, mode
+                with outer._lock:
+                    TOTALS["requests"] += 1
+                    TOTALS["faults"] += mode != "ok"
                 outer._record(self, body, mode, key=key, kind=kind, base=base)
                 try:
                     self._serve(mode, key, base, kind, tiles)

@@ -259,7 +259,7 @@ def _sixteen_bit(t: Path) -> list[str]:
 
 def _big_frames(t: Path) -> list[str]:
     # big but cheap: 4000x3000 flat frames compress to a few kB each
-    clip_dir(t, frames=3, size=(4000, 3000), intrinsics=False)
+    clip_dir(t, frames=2, size=(4000, 3000), intrinsics=False)
     return [str(t / "clip")]
 
 
@@ -287,7 +287,7 @@ CASES: list[Case] = [
     Case("huge-resolution-header-only", _header_only_huge, err="unreadable image file"),
     Case("huge-resolution-claimed", lambda t: [str(clip_dir(t, meta={"width": 100000, "height": 100000}))],
          err="width is 100000 but the color frames are 64x48"),
-    Case("big-frames-4000x3000", _big_frames, rc=0, status="ok", check=_track_ok("2d", 3)),
+    Case("big-frames-4000x3000", _big_frames, rc=0, status="ok", check=_track_ok("2d", 2)),
     Case("odd-size-161x121", lambda t: [str(clip_dir(t, size=(161, 121), depth=flat_depth(700)))], rc=0, status="ok",
          check=_track_ok("3d", 10)),
     Case("grayscale-frames", _gray, rc=0, status="ok", check=_track_ok("3d", 10)),

@@ -40,6 +40,25 @@ ERROR_TEXT = {
 REASKED = {"refusal", "refusal_field", "huge"}       # a reply that came but does not parse: re-asked once
 
 
+LOST: list[str] = []            # answered questions asked again after a restart (must stay empty)
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _summary(request):
+    """One line at the end of the module: faults injected and survived, answers lost."""
+    from _fault_server import TOTALS
+
+    before = dict(TOTALS)
+    yield
+    tr = request.config.pluginmanager.get_plugin("terminalreporter")
+    cm = request.config.pluginmanager.get_plugin("capturemanager")
+    if tr is not None and cm is not None:
+        with cm.global_and_fixture_disabled():
+            tr.write_line(f"\nfault injection: {TOTALS['requests'] - before['requests']} requests, "
+                          f"{TOTALS['faults'] - before['faults']} faults injected and survived, "
+                          f"{len(LOST)} answers lost")
+
+
 @pytest.fixture(scope="module")
 def clips(synth_factory, tmp_path_factory):
     """Two tiny rendered RGB-D clips (160x120, 20 frames) in one folder."""
@@ -192,6 +211,7 @@ def test_chaotic_batch_then_restart_asks_nothing_answered_again(clips, clean, en
         p2, _ = _run(["locate", str(root), "--out", str(out), "--base-url", s2.url,
                       "--vlm", "openai:gpt-4o", "--no-report", "--no-artifacts"], penv)
         again = [r["key"] for r in s2.requests if r["key"] in answered]
+    LOST.extend(again)
     no_traceback(p2.stderr + p2.stdout)
     assert p2.returncode == 0, p2.stderr[-2000:]
     assert again == [], f"{len(again)} answered questions asked again"
@@ -234,6 +254,7 @@ def test_chaotic_evaluation_then_restart(clips, env, tmp_path, capsys, monkeypat
         assert s2.url == s.url
         rc2 = main(args + ["--no-resume"])               # recompute every job: answers come from the cache
         again = [r["key"] for r in s2.requests if r["key"] in answered]
+    LOST.extend(again)
     cap = capsys.readouterr()
     no_traceback(cap.err + cap.out)
     assert rc2 == 0 and again == []
