@@ -399,10 +399,11 @@ def test_bad_input(case: Case, tmp_path, capsys):
     assert "Traceback" not in se + so and "internal error" not in se, se
     assert rc == case.rc, (rc, se[-2000:])
     if case.rc == 2:
-        # one error line (progress may precede it on stderr; nothing follows it)
-        assert se.count("egoloc: error: ") == 1 and se.endswith("\n"), se
-        line = se[se.index("egoloc: error: "):]
-        assert "\n" not in line.rstrip("\n") and "\r" not in line, se
+        # one error line of its own, the last (progress lines may precede it on stderr)
+        lines = se.split("\n")
+        assert se.endswith("\n") and lines[-1] == "" and lines[-2].startswith("egoloc: error: "), se
+        assert se.count("egoloc: error: ") == 1 and "\r" not in lines[-2], se
+        line = lines[-2]
         assert case.err in line, line
         assert not list(out.rglob("*.json")) if out.is_dir() else True     # nothing half-made
         return

@@ -54,16 +54,23 @@ def run(args) -> int:
         check_options(args.hands, args.depth_model)
     out = Path(args.out)
     last = [-1]
+    open_line = [False]                  # a progress line without its newline is on stderr
 
     def progress(stage: str, done: int, total: int) -> None:
         pct = int(100 * done / max(total, 1))
         if pct // 10 != last[0] // 10 or done == total:
             last[0] = pct
             print(f"\r{clip.name}: {stage} {done}/{total}", end="\n" if done == total else "", file=sys.stderr)
+            open_line[0] = done != total
 
-    tr = compute_track(clip, hands=args.hands, mode=mode, hand=args.hand, smoothing=args.smoothing,
-                       use_cache=not args.no_cache, progress=progress, compensate=not args.no_compensation,
-                       depth_model=args.depth_model)
+    try:
+        tr = compute_track(clip, hands=args.hands, mode=mode, hand=args.hand, smoothing=args.smoothing,
+                           use_cache=not args.no_cache, progress=progress, compensate=not args.no_compensation,
+                           depth_model=args.depth_model)
+    except BaseException:
+        if open_line[0]:                 # end it: the error message gets a line of its own
+            print(file=sys.stderr)
+        raise
     out.mkdir(parents=True, exist_ok=True)
     tr.save(out / "track.json")
     speed_png(tr, out / "speed.png", title=f"{clip.name}: hand speed ({tr.mode}, {tr.params.get('hands')})")
