@@ -312,12 +312,15 @@ def test_pseudo_depth_clip_scale_intrinsics_cache(models, rgb_only):
     assert pc.has_depth and len(pc.depth_files) == clip.num_frames
     assert pc.intrinsics == guess_intrinsics(clip.width, clip.height)
     info = pc.meta["pseudo_depth"]
-    assert info["kind"] == "relative" and info["scale"] == "frame" and info["valid_frames"] == clip.num_frames
+    assert info["kind"] == "relative" and info["scale"] == "chain" and info["valid_frames"] == clip.num_frames
     for i in (0, clip.num_frames - 1):
         raw = cv2.imread(str(pc.depth_files[i]), cv2.IMREAD_UNCHANGED)
         assert raw.dtype == np.uint16 and raw.shape == (clip.height, clip.width)
-        d = pc.depth(i)
-        assert np.nanmedian(d) == pytest.approx(0.6, abs=0.002)       # metres, median = the assumption
+    assert np.nanmedian(pc.depth(0)) == pytest.approx(0.6, abs=0.002)   # metres: frame 0 anchors the assumption
+    assert 0.1 < np.nanmedian(pc.depth(clip.num_frames - 1)) < 6.0
+    per = with_pseudo_depth(clip, f"hf:{models['depth']}", PseudoDepthConfig(scale="frame"))
+    for i in (0, clip.num_frames - 1):
+        assert np.nanmedian(per.depth(i)) == pytest.approx(0.6, abs=0.002)   # every frame at the assumption
     mtime = pc.depth_files[0].stat().st_mtime_ns
     again = with_pseudo_depth(clip, f"hf:{models['depth']}")          # cached: not recomputed
     assert again.depth_files[0].stat().st_mtime_ns == mtime

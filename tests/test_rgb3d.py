@@ -91,6 +91,45 @@ def test_config_validation():
             bad.validate()
 
 
+# ---- pseudo-depth scale handling (egoloc/motion/pseudodepth.py; no weights needed) --------------
+class _ScaledOracle:
+    """A relative-depth 'network' that returns true inverse depth times a per-frame unknown scale."""
+    kind = "relative"
+
+    def __init__(self, depth, scales):
+        self.depth, self.scales, self.i = depth, list(scales), 0
+
+    def predict(self, frames):
+        out = []
+        for _ in frames:
+            out.append(self.scales[self.i] / self.depth)
+            self.i += 1
+        return out
+
+
+def test_pseudo_depth_scales_cancel_a_wobbling_network(synth_factory, tmp_path):
+    import dataclasses
+
+    from egoloc.motion.pseudodepth import PseudoDepthConfig, with_pseudo_depth
+
+    src = load_clip(synth_factory(seed=0, ego_motion="strong", duration_s=2.5))
+    clip = dataclasses.replace(src, depth_files=None, intrinsics=None, num_frames=6)
+    depth = np.linspace(0.4, 1.0, clip.width)[None, :].repeat(clip.height, 0)   # a static slanted scene
+    (tmp_path / "m").mkdir()
+    (tmp_path / "m" / "config.json").write_text("{}")
+    wobble = [1.0, 1.3, 0.7, 1.1, 0.9, 1.25]
+    for scale, leak in (("chain", 0.0), ("frame", 0.0), ("chain", 0.01)):
+        pc = with_pseudo_depth(clip, f"hf:{tmp_path / 'm'}", PseudoDepthConfig(scale=scale, chain_leak=leak),
+                               model=_ScaledOracle(depth, wobble))
+        meds = [float(np.nanmedian(pc.depth(i))) for i in range(6)]
+        assert meds == pytest.approx([0.6] * 6, abs=0.002), (scale, meds)   # the network's wobble is gone
+        assert pc.intrinsics.fx == pytest.approx(guess_intrinsics(clip.width, clip.height).fx)
+    # one clip-wide factor keeps the wobble (what a real relative network's flicker would do)
+    pc = with_pseudo_depth(clip, f"hf:{tmp_path / 'm'}", PseudoDepthConfig(scale="clip"), model=_ScaledOracle(depth, wobble))
+    meds = np.array([np.nanmedian(pc.depth(i)) for i in range(6)])
+    assert np.ptp(meds) > 0.2
+
+
 # ---- the mode on clips ----------------------------------------------------------------------------
 def gt_camera_points(clip_dir) -> np.ndarray:
     gt = np.load(clip_dir / "gt" / "hand_cam0.npy")

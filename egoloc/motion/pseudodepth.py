@@ -44,13 +44,14 @@ from ..hands.grounded_sam import dir_fingerprint, model_dir, require_hf, torch_d
 from .rgb3d import DEFAULT_HFOV_DEG, clip_intrinsics
 
 CACHE_VERSION = 1
-SCALES = ("frame", "clip", "none")
+SCALES = ("frame", "chain", "clip", "none")
 
 
 @dataclass(frozen=True)
 class PseudoDepthConfig:
     median_depth_m: float = 0.6        # assumed median scene depth (relative models)
-    scale: str | None = None           # "frame" | "clip" | "none"; None: frame (relative), none (metric)
+    scale: str | None = None           # "chain" | "frame" | "clip" | "none"; None: chain (relative), none (metric)
+    chain_leak: float = 0.01           # "chain": weight of the frame's own median scale (against drift)
     hfov_deg: float = DEFAULT_HFOV_DEG  # intrinsics guess when the clip has none
     min_disparity_frac: float = 0.02   # below this share of the 99th percentile: invalid
     max_depth_m: float = 10.0          # deeper is invalid (0 in the PNG)
@@ -138,6 +139,16 @@ def frame_scale(depth_rel: np.ndarray, median_depth_m: float) -> float:
     return float(median_depth_m / np.median(depth_rel[ok]))
 
 
+def chain_scale(prev_scaled: np.ndarray, rel: np.ndarray, min_pixels: int = 64) -> float:
+    """The factor that best matches this frame's relative depth to the previous frame's scaled
+    depth, pixel by pixel: the median of the per-pixel ratios (the hand, edges and the small
+    camera motion between frames are a minority of pixels)."""
+    ok = np.isfinite(prev_scaled) & np.isfinite(rel) & (rel > 0)
+    if ok.sum() < min_pixels:
+        return float("nan")
+    return float(np.median(prev_scaled[ok] / rel[ok]))
+
+
 def _write_png(path: Path, depth_m: np.ndarray, max_depth_m: float) -> None:
     import cv2
 
@@ -172,19 +183,30 @@ def with_pseudo_depth(clip, spec: str, cfg: PseudoDepthConfig | None = None, pro
 
 def _compute(clip, path: Path, cfg: PseudoDepthConfig, root: Path, files: list[Path], progress, model) -> dict:
     model = model or DepthModel(path, cfg.device)
-    scale_mode = cfg.scale or ("none" if model.kind == "metric" else "frame")
+    scale_mode = cfg.scale or ("none" if model.kind == "metric" else "chain")
     (root / "depth").mkdir(parents=True, exist_ok=True)
     scales: list[float] = []
     n = clip.num_frames
+
+    prev: list = [None]   # the previous frame's scaled depth ("chain")
 
     def flush(batch, idx):
         for i, raw in zip(idx, model.predict(batch)):
             if model.kind == "metric":
                 d = np.where(np.isfinite(raw) & (raw > 0), raw, np.nan).astype(np.float32)
-                s = 1.0 if scale_mode == "none" else frame_scale(d, cfg.median_depth_m)
             else:
                 d = relative_to_depth(raw, cfg.min_disparity_frac)
-                s = 1.0 if scale_mode == "none" else frame_scale(d, cfg.median_depth_m)
+            if scale_mode == "none":
+                s = 1.0
+            elif scale_mode == "chain" and prev[0] is not None:
+                s, f = chain_scale(prev[0], d), frame_scale(d, cfg.median_depth_m)
+                if not np.isfinite(s):
+                    s = f
+                elif np.isfinite(f) and cfg.chain_leak > 0:   # a slow pull back to the median assumption
+                    s = float(np.exp((1 - cfg.chain_leak) * np.log(s) + cfg.chain_leak * np.log(f)))
+            else:
+                s = frame_scale(d, cfg.median_depth_m)
+            prev[0] = d * s if np.isfinite(s) else None
             scales.append(s)
             _write_png(files[i], d * s if np.isfinite(s) else d * np.nan, cfg.max_depth_m)
             if progress is not None:
@@ -203,13 +225,17 @@ def _compute(clip, path: Path, cfg: PseudoDepthConfig, root: Path, files: list[P
         raise InputError(f"{clip.path}: only {len(scales)} of {n} frames decoded")
     ok = [s for s in scales if np.isfinite(s)]
     med = float(np.median(ok)) if ok else None
+    final = list(scales)
     if scale_mode == "clip" and med is not None:   # per-frame factors -> one factor for the clip
+        final = [med if np.isfinite(s) else s for s in scales]
+    if final != scales:
         import cv2
 
-        for f, s in zip(files, scales):
-            if np.isfinite(s):
+        for f, s, t in zip(files, scales, final):
+            if np.isfinite(s) and np.isfinite(t) and t != s:
                 d = cv2.imread(str(f), cv2.IMREAD_UNCHANGED).astype(np.float64) / 1000.0
                 d[d == 0] = np.nan
-                _write_png(f, d * (med / s), cfg.max_depth_m)
+                _write_png(f, d * (t / s), cfg.max_depth_m)
+        scales = final
     return {"kind": model.kind, "scale": scale_mode, "valid_frames": len(ok), "median_scale": med,
             "frame_scales": [None if not np.isfinite(s) else round(s, 6) for s in scales]}
