@@ -123,7 +123,8 @@ def _render_into(out: Path, scene, cam: Camera, n: int, times: np.ndarray, seed:
         "intrinsics": {"fx": cam.fx, "fy": cam.fy, "cx": cam.cx, "cy": cam.cy},
         "depth_scale": 0.001,
         "synth": {"version": SYNTH_VERSION, "seed": int(seed), "clutter": clutter, "ego_motion": ego_motion,
-                  "objects": 1 + len(scene.distractors), "target_shape": scene.target.shape.kind},
+                  "objects": 1 + len(scene.distractors), "target_shape": scene.target.shape.kind,
+                  "grasp": scene.meta["grasp"]},
     })
     _json(out / "annotation.json", {"contact_frame": contact, "separation_frame": separation,
                                     "rule": f"hand (palm+fingers, not forearm) within {CONTACT_MM:g} mm of the target surface"})

@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .geometry import Body, Shape, apply, inv_rigid
+from .geometry import Body, apply, inv_rigid
 
 MIN_DEPTH_M, MAX_DEPTH_M = 0.2, 4.0
 

@@ -4,8 +4,9 @@ World frame: metres, desk top at z=0, z up, the person sits at y<0 looking along
 is a function of time, so frames at any fps sample the same continuous motion.
 
 The hand frame H: origin at the centre of the palm surface, x across the hand, y along the
-fingers, z out of the back of the hand. A grasp is from above: the palm surface rests on the
-target's top, the four fingers curl down the far face, the thumb down the near face.
+fingers, z out of the back of the hand. In a grasp the palm surface rests on one face of the
+target (its top, or more often its right flank), the four fingers curl over the far face and the
+thumb over the near face.
 """
 from __future__ import annotations
 
@@ -66,6 +67,17 @@ def _rodrigues(v: np.ndarray) -> np.ndarray:
     k = v / th
     K = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
     return np.eye(3) + np.sin(th) * K + (1 - np.cos(th)) * (K @ K)
+
+
+@dataclass(frozen=True)
+class Grip:
+    """Joint angles (radians) of the closed hand around this clip's target, and where the thumb
+    is rooted (y in H) so that it lies on the near face."""
+
+    finger1: float       # knuckle flexion
+    finger2: float       # middle-joint flexion
+    thumb: float         # thumb spread back from straight down (0 = on the near face)
+    thumb_root_y: float
 
 
 @dataclass(frozen=True)
@@ -195,7 +207,7 @@ class Scene:
     grasp_from_target: np.ndarray     # H_grasp^-1 * target pose at rest
     camera: CameraPath
     lighting: Lighting
-    desk_color: tuple[float, float, float] = (0.6, 0.45, 0.3)
+    grip: Grip
     meta: dict = field(default_factory=dict)
 
     # ---- poses --------------------------------------------------------------------------
@@ -217,11 +229,7 @@ class Scene:
     # ---- bodies ---------------------------------------------------------------------------
     def hand_bodies(self, t: float) -> list[Body]:
         H, c = self.hand_pose(t)
-        return hand_bodies(self.hand, H, c, self.grasp_closed)
-
-    @property
-    def grasp_closed(self) -> dict:
-        return self.meta["grasp_closed"]
+        return hand_bodies(self.hand, H, c, self.grip)
 
     def bodies(self, t: float) -> list[Body]:
         out = list(self.room)
@@ -242,12 +250,11 @@ def _cyl_between(p0: np.ndarray, p1: np.ndarray) -> np.ndarray:
     return rigid(np.stack([x, y, u], axis=1), p0)
 
 
-def hand_bodies(hm: HandModel, H: np.ndarray, closure: float, closed: dict) -> list[Body]:
+def hand_bodies(hm: HandModel, H: np.ndarray, closure: float, grip: Grip) -> list[Body]:
     """Palm, back-of-hand dome, four two-segment fingers, thumb and forearm at hand pose H.
 
-    closure 0 = open (fingers slightly raised, thumb spread back); 1 = closed to the angles in
-    `closed` (computed per target so the fingers lie on its far face and the thumb on its near
-    face)."""
+    closure 0 = open (fingers slightly raised, thumb spread back); 1 = closed to `grip` (computed
+    per target so that the fingers lie on its far face and the thumb on its near face)."""
     pw, pl, pt = hm.palm
     skin = hm.skin
     out = [Body("palm", Shape("box", (pw, pl, pt)), H, skin, "hand"),
@@ -255,8 +262,8 @@ def hand_bodies(hm: HandModel, H: np.ndarray, closure: float, closed: dict) -> l
                 H @ rigid(None, (0, 0, pt - 0.009 * hm.scale)), skin, "hand")]
     c = float(np.clip(closure, 0.0, 1.0))
     r = hm.finger_r
-    th1 = (1 - c) * np.radians(-12) + c * closed["finger1"]
-    th2 = (1 - c) * np.radians(12) + c * closed["finger2"]
+    th1 = (1 - c) * np.radians(-12) + c * grip.finger1
+    th2 = (1 - c) * np.radians(12) + c * grip.finger2
     to_y = rot_x(-np.pi / 2)  # canonical cylinder axis z -> segment axis y
     for i, (x, (l1, l2)) in enumerate(zip(hm.finger_xs(), hm.finger_lengths())):
         k = H @ rigid(rot_x(-th1), (x, hm.knuckle_y, pt / 2))
@@ -268,9 +275,9 @@ def hand_bodies(hm: HandModel, H: np.ndarray, closure: float, closed: dict) -> l
                         j @ rigid(None, (0, l2, -r)), skin, "hand"))
     # thumb: rooted at the palm's near-left underside; phi = 0 hangs straight down, phi > 0 spreads back
     rt = hm.thumb_r
-    phi = (1 - c) * np.radians(60) + c * closed["thumb"]
+    phi = (1 - c) * np.radians(60) + c * grip.thumb
     l1, l2 = hm.thumb_lengths
-    root = np.array([-pw / 2 + rt * 1.1, closed["thumb_root_y"], rt * 0.6])
+    root = np.array([-pw / 2 + rt * 1.1, grip.thumb_root_y, rt * 0.6])
     k = H @ rigid(rot_x(-(np.pi / 2 + phi)), root)
     out.append(Body("thumb_a", Shape("cylinder", (rt, rt, l1)), k @ rigid(to_y), skin, "hand"))
     j = k @ rigid(None, (0, l1, 0))
@@ -429,7 +436,7 @@ def _draw_scene(seed: int, attempt: int, *, fps: float, clutter: str, ego_motion
         l_t = sum(hm.thumb_lengths) + hm.thumb_r
         thumb = float(np.arccos(min(1.0, (h - 0.006) / l_t)))
         touch = tpos + np.array([0, 0, h])
-    closed = {"finger1": float(fin1), "finger2": 0.0, "thumb": float(thumb), "thumb_root_y": float(thumb_root_y)}
+    grip = Grip(float(fin1), 0.0, float(thumb), float(thumb_root_y))
     p_grasp = touch - Rg @ np.array([0.0, yc, 0.0])
     H_grasp = rigid(Rg, p_grasp)
     grasp_from_target = inv_rigid(H_grasp) @ tpose
@@ -530,4 +537,4 @@ def _draw_scene(seed: int, attempt: int, *, fps: float, clutter: str, ego_motion
     return Scene(seed=int(seed), clutter=clutter, ego_motion=ego_motion, duration=duration, room=room,
                  target=target, distractors=distractors, hand=hm, timeline=timeline,
                  grasp_from_target=grasp_from_target, camera=cam, lighting=lighting,
-                 desk_color=desk_color, meta={"grasp_closed": closed})
+                 grip=grip, meta={"grasp": "side" if side else "top"})

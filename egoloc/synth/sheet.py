@@ -2,7 +2,6 @@
 true contact and separation, so a person can check at a glance that the benchmark looks right."""
 from __future__ import annotations
 
-import json
 import os
 from pathlib import Path
 from typing import Sequence
