@@ -29,7 +29,8 @@ class Track:
     interpolated: np.ndarray | None = None   # (N,) bool: position filled across a short gap
     hand_score: np.ndarray | None = None     # (N,) detector confidence, NaN where none
     hand_landmarks: np.ndarray | None = None  # (N,21,2) px, NaN where none (mediapipe; redraws masks)
-    status: str = "ok"                       # "ok" | "no_hand" | "no_position" (hand seen, never located)
+    status: str = "ok"                       # "ok" | "no_hand" | "no_position" (hand seen, but no speed:
+                                             # never located in 3D, or only in isolated frames)
     params: dict = field(default_factory=dict)   # detector, registration, smoothing ... (provenance)
     diagnostics: dict = field(default_factory=dict)  # registration fitness, fallbacks, timings
 
