@@ -349,3 +349,9 @@ def test_mask_is_the_hand_not_the_forearm(synth_factory):
     pc = apply(cam_from_world, apply(bodies["palm"].pose, np.array([0.0, 0.0, 0.01])))
     u, v = np.round((K @ pc / pc[2])[:2]).astype(int)
     assert mask[max(v - 2, 0):v + 3, max(u - 2, 0):u + 3].any()
+
+
+def test_too_few_frames_is_bad_input(tmp_path, capsys):
+    assert _exit_code(["synth", str(tmp_path / "o"), "--clips", "1", "--fps", "1", "--size", "32x24"]) == 2
+    err = capsys.readouterr().err
+    assert "at least 8" in err and len(err.strip().splitlines()) == 1

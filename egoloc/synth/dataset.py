@@ -16,6 +16,7 @@ from .render import Camera, Renderer
 from .scene import CLUTTER_OBJECTS, EGO_LEVELS, make_scene
 
 SYNTH_VERSION = 1
+MIN_FRAMES = 8  # reach, contact, hold, separation and withdrawal each need a frame or two
 
 
 def _write_png(path: Path, img: np.ndarray) -> None:
@@ -39,22 +40,25 @@ def render_clip(out_dir: str | os.PathLike, *, seed: int = 0, fps: float = 30.0,
     Contact/separation ground truth follows the rule in `contact.py` (hand geometry within
     CONTACT_MM = 3 mm of the target surface). Deterministic for a given argument set."""
     if clutter not in CLUTTER_OBJECTS:
-        raise ValueError(f"clutter must be one of {', '.join(CLUTTER_OBJECTS)} (got {clutter!r})")
+        raise InputError(f"clutter must be one of {', '.join(CLUTTER_OBJECTS)} (got {clutter!r})")
     if ego_motion not in EGO_LEVELS:
-        raise ValueError(f"ego_motion must be one of {', '.join(EGO_LEVELS)} (got {ego_motion!r})")
+        raise InputError(f"ego_motion must be one of {', '.join(EGO_LEVELS)} (got {ego_motion!r})")
     w, h = int(size[0]), int(size[1])
     if not (16 <= w <= 4096 and 16 <= h <= 4096):
-        raise ValueError(f"size must be between 16x16 and 4096x4096 (got {w}x{h})")
+        raise InputError(f"size must be between 16x16 and 4096x4096 (got {w}x{h})")
     if not (0 < fps <= 240):
-        raise ValueError(f"fps must be in (0, 240] (got {fps})")
+        raise InputError(f"fps must be in (0, 240] (got {fps})")
     if duration_s is not None and not (1.5 <= duration_s <= 600):
-        raise ValueError(f"duration_s must be in [1.5, 600] seconds (got {duration_s})")
+        raise InputError(f"duration_s must be in [1.5, 600] seconds (got {duration_s})")
 
     final = Path(out_dir)
     _check_replaceable(final)
     scene = make_scene(seed, fps=fps, clutter=clutter, ego_motion=ego_motion, duration_s=duration_s)
     cam = Camera.realsense_like(w, h)
-    n = max(2, int(round(scene.duration * fps)))
+    n = int(round(scene.duration * fps))
+    if n < MIN_FRAMES:
+        raise InputError(f"{n} frames ({scene.duration:.1f} s at {fps:g} fps) is too short for a synthetic clip: "
+                         f"it needs at least {MIN_FRAMES} (raise the fps or the duration)")
     times = np.arange(n) / fps
 
     final.parent.mkdir(parents=True, exist_ok=True)
@@ -151,7 +155,7 @@ def make_dataset(out: str | os.PathLike, clips: int, *, seed: int = 0, fps: floa
                  duration_s: float | None = None, progress=None) -> list[Path]:
     """`clips` clips in out/synth_0000, out/synth_0001, ...; clip k uses seed `seed * 1000 + k`."""
     if clips < 1:
-        raise ValueError(f"clips must be at least 1 (got {clips})")
+        raise InputError(f"clips must be at least 1 (got {clips})")
     root = Path(out)
     root.mkdir(parents=True, exist_ok=True)
     paths = []
