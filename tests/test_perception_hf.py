@@ -177,11 +177,11 @@ def test_grounded_sam_detects_in_batches_with_masks_of_frame_size(models, rgb_on
     from egoloc.hands import make_detector
 
     clip = load_clip(rgb_only)
-    det = make_detector(f"grounded-sam:{models['dino']},{models['sam']},batch=4", clip)
+    det = make_detector(f"grounded-sam:{models['dino']},{models['sam']},batch=3", clip)
     assert det.name == "grounded-sam" and det.device in ("cpu", "cuda")
-    frames = [f for _, f in clip.iter_frames(0, 6)]
-    seq = [det.detect(f, i) for i, f in enumerate(frames)]       # read-ahead batches of 4
-    assert set(det._ahead) == {6, 7}   # frames 4..7 were the second batch
+    frames = [f for _, f in clip.iter_frames(0, 4)]
+    seq = [det.detect(f, i) for i, f in enumerate(frames)]       # read-ahead batches of 3
+    assert set(det._ahead) == {4, 5}   # frames 3..5 were the second batch
     for i, o in enumerate(seq):
         one = det.detect_batch([frames[i]])[0]                    # the same frame alone
         assert o.detected == one.detected
@@ -318,15 +318,14 @@ def test_pseudo_depth_clip_scale_intrinsics_cache(models, rgb_only):
         assert raw.dtype == np.uint16 and raw.shape == (clip.height, clip.width)
     assert np.nanmedian(pc.depth(0)) == pytest.approx(0.6, abs=0.002)   # metres: frame 0 anchors the assumption
     assert 0.1 < np.nanmedian(pc.depth(clip.num_frames - 1)) < 6.0
-    per = with_pseudo_depth(clip, f"hf:{models['depth']}", PseudoDepthConfig(scale="frame"))
-    for i in (0, clip.num_frames - 1):
-        assert np.nanmedian(per.depth(i)) == pytest.approx(0.6, abs=0.002)   # every frame at the assumption
+
     mtime = pc.depth_files[0].stat().st_mtime_ns
     again = with_pseudo_depth(clip, f"hf:{models['depth']}")          # cached: not recomputed
     assert again.depth_files[0].stat().st_mtime_ns == mtime
-    far = with_pseudo_depth(clip, f"hf:{models['depth']}", PseudoDepthConfig(median_depth_m=1.2, scale="clip"))
-    assert far.depth_files[0] != pc.depth_files[0]
-    assert np.nanmedian([np.nanmedian(far.depth(i)) for i in range(clip.num_frames)]) == pytest.approx(1.2, rel=0.02)
+    far = with_pseudo_depth(clip, f"hf:{models['depth']}", PseudoDepthConfig(median_depth_m=1.2, scale="frame"))
+    assert far.depth_files[0] != pc.depth_files[0] and far.meta["pseudo_depth"]["scale"] == "frame"
+    for i in (0, clip.num_frames - 1):
+        assert np.nanmedian(far.depth(i)) == pytest.approx(1.2, abs=0.002)   # every frame at the assumption
     with pytest.raises(InputError):
         with_pseudo_depth(clip, f"hf:{models['depth']}", PseudoDepthConfig(scale="weird"))
     # --intrinsics overrides the guess (and is part of the cache key)
