@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import json
 import os
-import resource
 import struct
 import subprocess
 import sys
@@ -21,7 +20,6 @@ from typing import Callable
 import numpy as np
 import pytest
 
-from batch_helpers import tiny_clip
 from egoloc.cache import read_json
 from egoloc.cli import main
 
