@@ -8,19 +8,30 @@ once, reused by track, locate and evaluate).
 
 **Scale is explicit, because relative depth is not metric.** A *relative* Depth Anything model
 (V1/V2 small/base/large; `config.depth_estimation_type == "relative"`) predicts affine-invariant
-*inverse* depth (disparity) with an unknown scale and shift that change from frame to frame. We
-take depth = 1 / disparity (pixels whose disparity is below `min_disparity_frac` of the frame's
-99th percentile are invalid: sky, far walls, or a dead network) and scale it so that the
-**median valid scene depth of every frame is `median_depth_m`** (default 0.6 m: a tabletop seen
-from the head). `scale="clip"` uses one factor for the whole clip instead (the median of the
-per-frame factors), which keeps the network's own frame-to-frame changes, which relative models
-do not guarantee. The unknown shift is ignored (assumed zero), which bends depth along the view.
-So speeds in this mode are "m/s if the scene's median depth is `median_depth_m`": their scale is
-as wrong as that assumption (a scene really at 0.9 m gives speeds 1.5x too small), and the
-registration sees a per-frame renormalised scene; their timing (where the hand is slowest) is
-what EgoLoc uses. A *metric* model (`depth_estimation_type == "metric"`, e.g. the V2 Metric
-Indoor/Outdoor checkpoints) gives metres directly; its output is used as is (`scale="none"`,
-the default for such a model) unless another scale is asked for.
+*inverse* depth (disparity) with an unknown scale and shift that may change from frame to frame.
+We take depth = 1 / disparity (pixels whose disparity is below `min_disparity_frac` of the
+frame's 99th percentile are invalid: sky, far walls, or a dead network; the shift is assumed
+zero, which bends depth along the view) and fix the scale with `scale=`:
+
+- `"chain"` (default): frame 0 is scaled so that its median scene depth is `median_depth_m`
+  (0.6 m: a tabletop seen from the head); every later frame takes the factor that matches it,
+  pixel by pixel (median of ratios), to the previous scaled frame, pulled 1 % (`chain_leak`)
+  toward its own median-depth factor so that it cannot drift far over a long clip. A network
+  whose scale wobbles from frame to frame is cancelled, and the scene keeps its depth when the
+  hand or the view changes what is in the picture;
+- `"frame"`: every frame's median scene depth is `median_depth_m` (also wobble-proof, but the
+  median moves with the content: a hand entering the view rescales the scene, seen as motion);
+- `"clip"`: one factor for the clip (the median of the per-frame ones): right only if the
+  network's scale is stable across frames, which relative models do not promise.
+
+So speeds here are "m/s if the scene's median depth (at frame 0) is `median_depth_m`": their
+scale is as wrong as that assumption (a scene really at 0.9 m gives speeds 1.5x too small).
+Measured with an oracle "network" (true inverse depth of the synthetic clips times a random
+20 % per-frame scale, strong ego-motion, 320x240): speed correlation with ground truth 0.74-0.97
+with "chain", 0.57-0.94 with "frame", about 0 with "clip" (0.93-0.97 without the wobble), against
+0.92-0.99 with the real depth. A *metric* model (`depth_estimation_type == "metric"`, e.g. the V2
+Metric Indoor/Outdoor checkpoints) gives metres directly; its output is used as is
+(`scale="none"`, the default for such a model) unless another scale is asked for.
 
 Intrinsics: the clip's own (clip.json, or --intrinsics), else guessed from a horizontal field of
 view of `hfov_deg` (default 65 degrees, see motion/rgb3d.py), recorded in clip.json's
