@@ -13,10 +13,11 @@ How it decides (3D clips, depth + intrinsics):
 2. Hand-object gap per frame: the distance from the frame's hand points (mask + depth, in
    frame-0 coordinates) to each candidate's points. The target is the candidate the hand gets
    closest to.
-3. Contact is where the gap to the object's INITIAL position reaches its plateau (within
-   `plateau_mm` of its minimum): the hand cannot get closer once it touches. Separation is the
-   frame after the gap to the object's FINAL position leaves its plateau for good: the hand lets
-   go and the gap opens. Visible hand points are the back of the fingers, so an absolute "3 mm"
+3. Contact is the first frame where the gap to the object's INITIAL position is small (under
+   `near_mm`) and stops closing (drops less than `plateau_mm` over the next `settle_s`): the
+   hand cannot get closer once it touches. Separation: once the hand has carried the object off
+   and set it down (the gap to the object's FINAL position settles the same way), the first
+   frame where that gap opens by more than `open_mm` above its plateau and stays open. Visible hand points are the back of the fingers, so an absolute "3 mm"
    test cannot work; the plateau is relative to what this clip shows.
 4. Kinematics settle ties: if no object is found (or the clip is RGB-only), the hand's slow
    dwells are used instead -- contact at the start of the first dwell after the hand first moved,
@@ -157,6 +158,19 @@ def settle_end(g: np.ndarray, tol: float, near: float, w: int) -> int | None:
     return None
 
 
+def gap_opens(g: np.ndarray, start: int, open_m: float, run: int = 2) -> int | None:
+    """First frame after `start` where the gap rises more than `open_m` above its plateau (the
+    median gap since `start`) and stays there for `run` frames: the hand has let go and backs off."""
+    n = len(g)
+    for f in range(start + 1, n - run + 1):
+        base = g[start:f]
+        if not np.isfinite(base).any() or not np.isfinite(g[f:f + run]).all():
+            continue
+        if (g[f:f + run] > float(np.nanmedian(base)) + open_m).all():
+            return f
+    return None
+
+
 def departure(g: np.ndarray, speed: np.ndarray, start: int, lift: float, w: int, run: int = 2) -> int | None:
     """First frame from `start` on where the hand moves off -- `run` consecutive frames faster
     than the clip's median speed (one fast frame is depth noise) -- AND the gap to the object
@@ -216,18 +230,19 @@ class HeuristicBackend(Backend):
     model = "geometry-v1"
     simulated = False
 
-    def __init__(self, plateau_mm: float = 4.0, near_mm: float = 45.0, settle_s: float = 0.3,
+    def __init__(self, plateau_mm: float = 4.0, near_mm: float = 45.0, settle_s: float = 0.3, open_mm: float = 15.0,
                  max_points: int = 300, seed: int = 0):
         self.plateau_mm = float(plateau_mm)
         self.near_mm = float(near_mm)
         self.settle_s = float(settle_s)
+        self.open_mm = float(open_mm)
         self.max_points = int(max_points)
         self.seed = int(seed)
         self.ctx: ClipContext | None = None
         self._est: HeuristicEstimate | None = None
 
     def params(self) -> dict:
-        return {"plateau_mm": self.plateau_mm, "near_mm": self.near_mm, "settle_s": self.settle_s,
+        return {"plateau_mm": self.plateau_mm, "near_mm": self.near_mm, "settle_s": self.settle_s, "open_mm": self.open_mm,
                 "max_points": self.max_points, "seed": self.seed}
 
     def bind(self, ctx: ClipContext) -> None:
@@ -329,8 +344,7 @@ class HeuristicBackend(Backend):
             g1c = g1.copy()
             g1c[:lo] = np.nan
             placed = settle_start(g1c, tol, near, W)        # the object is down, the hand still on it
-            dep = (departure(g1c, speed, placed, lift_m, W, run=max(2, int(round(0.1 * clip.fps))))
-                   if placed is not None else None)
+            dep = gap_opens(g1c, placed, self.open_mm / 1000.0) if placed is not None else None
             if dep is None:
                 b = settle_end(g1c, tol, near, W)
                 dep = None if b is None else b + 1
