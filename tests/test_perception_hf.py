@@ -356,6 +356,13 @@ def test_track_and_locate_with_pseudo_depth(models, rgb_only, tmp_path, capsys):
         d = json.loads((tmp_path / "tr" / "track.json").read_text())
         assert d["mode"] == "3d" and d["speed_unit"] == "m/s"
 
+    # the Python API with the exact simulated observer (independent of the offline judge)
+    from egoloc.localize import LocateConfig, locate_clip
+
+    r = locate_clip(rgb_only, tmp_path / "api", LocateConfig(vlm="sim:tau=0,lapse=0", depth_model=f"hf:{models['depth']}"))
+    assert r["mode"] == "3d" and r["speed_unit"] == "m/s" and r["status"] == "ok"
+    assert r["provenance"]["track"]["params"].get("cache_key") == tr.params["cache_key"]   # the same (cached) track
+
     out = tmp_path / "loc"
     rc, so, err = _cli(["locate", str(rgb_only), "--out", str(out), "--vlm", _judge(), "--depth-model",
                         f"hf:{models['depth']}", "--no-report", "--quiet"], capsys)

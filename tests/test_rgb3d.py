@@ -236,9 +236,52 @@ def test_track_cli_3d_rgb(synth_factory, tmp_path):
     assert any(v is not None for v in d["hand_world"])
 
 
-if __name__ == "__main__":   # the README figures: python tests/test_rgb3d.py CLIP_DIR...
+def measure_pseudo_depth_oracle(clip_dir, scale: str, wobble: float = 0.2, seed: int = 0) -> dict:
+    """--mode 3d on pseudo-depth from an oracle network (true inverse depth x a log-normal
+    per-frame scale), against the synthetic ground truth (docs/perception.md)."""
+    import dataclasses
+    import tempfile
     from pathlib import Path
 
+    from egoloc.motion.pseudodepth import PseudoDepthConfig, with_pseudo_depth
+
+    clip = load_clip(clip_dir)
+    rng = np.random.default_rng(seed)
+
+    class Oracle:
+        kind, i = "relative", 0
+
+        def predict(self, frames):
+            out = []
+            for _ in frames:
+                d = clip.depth(self.i)
+                self.i += 1
+                out.append(np.where(np.isfinite(d), 1.0 / d, 0.0) * float(np.exp(rng.normal(0, wobble))))
+            return out
+
+    rgb = dataclasses.replace(clip, depth_files=None, intrinsics=None)
+    spec = Path(tempfile.mkdtemp())
+    (spec / "config.json").write_text("{}")
+    pc = with_pseudo_depth(rgb, f"hf:{spec}", PseudoDepthConfig(scale=scale), model=Oracle())
+    tr = compute_track(pc, hands="masks", mode="3d", use_cache=False)
+    gs = np.load(clip_dir / "gt" / "speed.npy")
+    ok = np.isfinite(tr.speed) & np.isfinite(gs)
+    return {"scale": scale, "wobble": wobble, "speed_corr": round(float(np.corrcoef(tr.speed[ok], gs[ok])[0, 1]), 4),
+            "speed_ratio": round(float(np.median(tr.speed[ok]) / np.median(gs[ok])), 4)}
+
+
+if __name__ == "__main__":   # the README figures: python tests/test_rgb3d.py [--oracle] CLIP_DIR...
+    from pathlib import Path
+
+    if sys.argv[1:2] == ["--oracle"]:
+        import os
+        import tempfile
+
+        os.environ["EGOLOC_CACHE"] = tempfile.mkdtemp()   # the oracle is not part of the cache key
+        for a in sys.argv[2:]:
+            for sc in ("chain", "frame", "clip"):
+                print(Path(a).name, json.dumps(measure_pseudo_depth_oracle(Path(a), sc)), flush=True)
+        sys.exit(0)
     rows = []
     for a in sys.argv[1:]:
         p = Path(a)

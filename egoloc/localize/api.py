@@ -172,10 +172,14 @@ def locate_clip(clip_or_path: Clip | str | os.PathLike, out_dir: Path | str | No
     clip = clip_or_path if isinstance(clip_or_path, Clip) else load_clip(clip_or_path)
     out = Path(out_dir) if out_dir is not None else None
     mode = resolve_mode(clip, cfg)
+    if getattr(cfg, "depth_model", None):   # the judge sees the pseudo-depth the track used (cached PNGs)
+        from ..motion.pseudodepth import with_pseudo_depth
+
+        clip = with_pseudo_depth(clip, cfg.depth_model)
     if track is None:
         from ..motion import compute_track
 
-        track = compute_track(clip, hands=cfg.hands, mode=mode, depth_model=getattr(cfg, "depth_model", None))
+        track = compute_track(clip, hands=cfg.hands, mode=mode)
     t_track = time.perf_counter() - t0
     if client is None:
         client = make_client(cfg)
