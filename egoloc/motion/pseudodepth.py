@@ -27,8 +27,8 @@ zero, which bends depth along the view) and fix the scale with `scale=`:
 So speeds here are "m/s if the scene's median depth (at frame 0) is `median_depth_m`": their
 scale is as wrong as that assumption (a scene really at 0.9 m gives speeds 1.5x too small).
 Measured with an oracle "network" (true inverse depth of the synthetic clips times a random
-20 % per-frame scale, strong ego-motion, 320x240): speed correlation with ground truth 0.74-0.97
-with "chain", 0.57-0.94 with "frame", about 0 with "clip" (0.93-0.97 without the wobble), against
+20 % per-frame scale, strong ego-motion, 320x240): speed correlation with ground truth 0.74-0.98
+with "chain", 0.56-0.97 with "frame", about 0 with "clip" (0.93-0.97 without the wobble), against
 0.92-0.99 with the real depth. A *metric* model (`depth_estimation_type == "metric"`, e.g. the V2
 Metric Indoor/Outdoor checkpoints) gives metres directly; its output is used as is
 (`scale="none"`, the default for such a model) unless another scale is asked for.
