@@ -568,6 +568,10 @@ def plan(inputs: Sequence[str], out: Path, cfg: Any, opts: BatchOptions, run_id:
     single = not is_batch(inputs, paths)
     if opts.depth_dir and len(paths) != 1:
         raise InputError("--depth and --intrinsics apply to one video; give one CLIP (or use clip directories)")
+    if single:  # one clip: its bad input is the user's error (one line, exit 2), not a failed batch item
+        from .clip import load_clip
+
+        load_clip(paths[0], depth_dir=opts.depth_dir, intrinsics=opts.intrinsics)
     names = clip_names(paths)
     rate = opts.rate_limit / opts.jobs if opts.rate_limit else None   # execute() refines the share
     cache_dir = str(cache_root().resolve())

@@ -345,8 +345,8 @@ CASES: list[Case] = [
          cmd="locate", rc=0, status="no_hand", check=lambda r: r["vlm_calls"] == 0),
     Case("locate-unicode-path", lambda t: _unicode_path(t) + ["--vlm", "heuristic"], cmd="locate", rc=0,
          check=lambda r: r["status"] in ("ok", "no_contact", "no_separation") and r["num_frames"] == 12),
-    Case("locate-empty-file", lambda t: _empty(t) + ["--vlm", "heuristic"], cmd="locate", rc=1, status="error",
-         err="empty file"),
+    # one clip given: its bad input is the user's error (exit 2); inside a batch it is a failed clip (exit 1)
+    Case("locate-empty-file", lambda t: _empty(t) + ["--vlm", "heuristic"], cmd="locate", err="empty file"),
     Case("locate-unwritable-output", lambda t: _unwritable(t) + ["--vlm", "heuristic"], cmd="locate",
          err="blocker/out: Not a directory"),
     Case("sim-contact-after-separation", _sim_bad_annotation, cmd="locate", rc=1, status="error",

@@ -77,8 +77,7 @@ def run(args: argparse.Namespace) -> int:
         from ..motion.pseudodepth import check_options
 
         check_options(args.hands, args.depth_model)
-    if args.vlm and not args.vlm.lower().startswith("hf:"):  # a bad spec fails before any clip starts
-        # (hf is left to the workers: building it loads the model)
+    if args.vlm:  # a bad spec fails before any clip starts (hf: only checks the directory here)
         from ..vlm import make_backend
 
         make_backend(args.vlm, base_url=args.base_url)
