@@ -34,7 +34,7 @@ def demo_clip() -> Path:
     from ..synth import render_clip
 
     w, h = DEMO_SIZE
-    dest = cache_root() / "demo" / f"synth-s{DEMO_SEED}-{w}x{h}-{int(DEMO_FPS)}fps-v{__version__}"
+    dest = cache_root() / "demo" / f"synth-s{DEMO_SEED}-{w}x{h}-{int(DEMO_FPS)}fps-v{__version__}-{_renderer_hash()}"
     if (dest / "clip.json").exists() and (dest / "annotation.json").exists():
         return dest
     dest.parent.mkdir(parents=True, exist_ok=True)
@@ -47,6 +47,19 @@ def demo_clip() -> Path:
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     return dest
+
+
+def _renderer_hash() -> str:
+    """A hash of the renderer's source, so a changed renderer re-renders the cached clip."""
+    import hashlib
+
+    from .. import synth
+
+    h = hashlib.sha256()
+    for p in sorted(Path(synth.__file__).parent.glob("*.py")):
+        h.update(p.name.encode())
+        h.update(p.read_bytes())
+    return h.hexdigest()[:10]
 
 
 def run(args) -> int:
