@@ -19,6 +19,7 @@ point-to-point ICP):
 """
 from __future__ import annotations
 
+import contextlib
 import time
 from dataclasses import asdict, dataclass, field
 
@@ -39,7 +40,11 @@ class RegistrationConfig:
     voxel_max_m: float = 0.05
     corr_voxels: float = 4.0        # max correspondence distance, in voxels
     max_iterations: int = 20
-    threads: int = 2
+    threads: int = 1                # small_gicp / Open3D threads. 1 keeps the track bit-identical
+                                    # across runs: their multi-threaded voxel grids and OpenMP
+                                    # reductions sum in a timing-dependent order (measured: speeds
+                                    # 2e-3 m/s apart between two runs with 2 threads); on 2 busy
+                                    # cores 1 thread was also 1.5-5x faster (no OpenMP spin-waits)
     hand_dilate_frac: float = 0.02  # the hand mask grows by this share of the image width
     max_depth_m: float = 10.0
     min_points: int = 150           # fewer background points: no cloud registration
@@ -67,6 +72,22 @@ class FrameReg:
     n_points: int = 0               # background points (GICP) or tracked features
     reference: int = -1
     ms: float = 0.0
+
+
+@contextlib.contextmanager
+def _o3d_threads(o3d, n: int):
+    """Open3D's thread count is process-wide: set it for one call and put it back (the synthetic
+    renderer in the same process keeps its own setting)."""
+    u = o3d.utility
+    if not hasattr(u, "set_max_threads"):
+        yield
+        return
+    old = u.get_max_threads()
+    u.set_max_threads(max(1, int(n)))
+    try:
+        yield
+    finally:
+        u.set_max_threads(old)
 
 
 def _rot_deg(T: np.ndarray) -> float:
@@ -156,8 +177,9 @@ class EgoMotion:
             from .._o3d import open3d
 
             o3d = open3d()
-            pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts)).voxel_down_sample(self.voxel)
-            pc.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=4 * self.voxel, max_nn=20))
+            with _o3d_threads(o3d, self.cfg.threads):
+                pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts)).voxel_down_sample(self.voxel)
+                pc.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=4 * self.voxel, max_nn=20))
             cl = _Cloud(np.asarray(pc.points), pc, None)
         else:
             import small_gicp
@@ -173,10 +195,12 @@ class EgoMotion:
         if self.cfg.method == "open3d":
             from .._o3d import open3d
 
-            reg = open3d().pipelines.registration
-            r = reg.registration_icp(src.native, tgt.native, corr, init,
-                                     reg.TransformationEstimationPointToPlane(),
-                                     reg.ICPConvergenceCriteria(max_iteration=self.cfg.max_iterations))
+            o3d = open3d()
+            reg = o3d.pipelines.registration
+            with _o3d_threads(o3d, self.cfg.threads):
+                r = reg.registration_icp(src.native, tgt.native, corr, init,
+                                         reg.TransformationEstimationPointToPlane(),
+                                         reg.ICPConvergenceCriteria(max_iteration=self.cfg.max_iterations))
             return np.asarray(r.transformation), float(r.fitness), float(r.inlier_rmse)
         import small_gicp
 
