@@ -23,10 +23,11 @@ from ..hands.base import HandObservation
 from .lift import LiftConfig, lift_hand
 from .planar import PlanarConfig, PlanarMotion, apply_homography
 from .register import EgoMotion, RegistrationConfig
-from .speed import MAX_GAP, fill_gaps, smooth_positions, speed_from_positions
+from .repeats import RepeatConfig, RepeatDetector
+from .speed import MAX_GAP, fill_gaps, fill_repeats, smooth_positions, speed_from_positions
 from .track import Track
 
-CACHE_VERSION = 1
+CACHE_VERSION = 2   # 2: repeated frames interpolated
 Progress = Callable[[str, int, int], None]
 
 
@@ -39,6 +40,7 @@ class StageTimes:
     hands: float = 0.0       # detection, including reading masks/ PNGs
     lift: float = 0.0
     register: float = 0.0    # 3D registration or 2D homographies
+    repeats: float = 0.0     # repeated-frame check (motion/repeats.py)
     speed: float = 0.0
     total: float = 0.0
 
@@ -59,13 +61,15 @@ def compute_track(clip, *, hands: str = "auto", mode: str = "3d", hand: str = "a
                   compensate: bool = True, max_gap: int = MAX_GAP,
                   registration: RegistrationConfig | None = None, lift: LiftConfig | None = None,
                   planar: PlanarConfig | None = None, depth_model: str | None = None,
-                  rgb3d=None) -> Track:
+                  rgb3d=None, repeats: RepeatConfig | None = None) -> Track:
     """The hand track of `clip` (see module doc).
 
     hands: "auto" (masks/ if present, else mediapipe) | "mediapipe" | "masks" | a registered name.
     mode: "3d" (m/s in frame-0 camera coordinates; needs depth + intrinsics) | "2d" (px/s in frame
     0's image plane). compensate=False skips ego-motion removal (for ablations only).
     smoothing: None (default, off) or a window in frames for a centred moving average of positions.
+    repeats: how repeated frames (frame-rate conversion) are found (motion/repeats.py); their hand
+    positions are interpolated and flagged, RepeatConfig(enabled=False) turns that off.
     depth_model: "hf:DIR" adds Depth Anything pseudo-depth to an RGB-only clip (motion/pseudodepth.py).
     mode "3d-rgb": weight-free metric depth from the hand's apparent size (motion/rgb3d.py).
     """
@@ -83,6 +87,7 @@ def compute_track(clip, *, hands: str = "auto", mode: str = "3d", hand: str = "a
     registration = registration or RegistrationConfig()
     lift = lift or LiftConfig()
     planar = planar or PlanarConfig()
+    repeats = repeats or RepeatConfig()
     detector = make_detector(hands, clip, hand=hand)
     if mode == "3d-rgb":
         from .rgb3d import Rgb3dConfig, adapt_detector, rgb3d_params, run_rgb3d
@@ -90,6 +95,8 @@ def compute_track(clip, *, hands: str = "auto", mode: str = "3d", hand: str = "a
         detector, rgb3d = adapt_detector(detector), rgb3d or Rgb3dConfig()
     params = {"hands": detector.name, "hand": hand, "mode": mode, "smoothing": smoothing,
               "compensate": compensate, "max_gap": max_gap, "detector": detector.params()}
+    if mode != "3d-rgb":
+        params["repeats"] = repeats.to_dict()
     if mode == "3d":
         params["registration"] = registration.to_dict()
         params["lift"] = lift.__dict__.copy()
@@ -110,7 +117,8 @@ def compute_track(clip, *, hands: str = "auto", mode: str = "3d", hand: str = "a
         if mode == "3d-rgb":
             tr = run_rgb3d(clip, detector, params, rgb3d, planar, compensate, max_gap, smoothing, progress)
         else:
-            tr = _run(clip, detector, mode, params, lift, registration, planar, compensate, max_gap, smoothing, progress)
+            tr = _run(clip, detector, mode, params, lift, registration, planar, compensate, max_gap, smoothing,
+                      progress, repeats)
     finally:
         detector.close()
     tr.params["cache_key"] = key
@@ -191,13 +199,14 @@ def _union(obs: HandObservation) -> np.ndarray | None:
 
 
 def _run(clip, detector, mode, params, lift_cfg, reg_cfg, planar_cfg, compensate, max_gap, smoothing,
-         progress) -> Track:
+         progress, repeat_cfg: RepeatConfig = RepeatConfig()) -> Track:
     n = clip.num_frames
     times = StageTimes()
     t_all = time.perf_counter()
     shape = (clip.height, clip.width)
     ego = EgoMotion(clip.intrinsics, shape, reg_cfg) if mode == "3d" and compensate else None
     plane = PlanarMotion(shape, planar_cfg) if mode == "2d" and compensate else None
+    repeats = RepeatDetector(repeat_cfg)
     observations: list[HandObservation] = []
     lifted: list[dict[int, np.ndarray]] = []     # per frame: id(candidate) -> camera point
     lift_reasons: dict[str, int] = {}
@@ -207,6 +216,10 @@ def _run(clip, detector, mode, params, lift_cfg, reg_cfg, planar_cfg, compensate
     for i, rgb, depth in _prefetched(clip, need_rgb, mode == "3d", times):
         seen += 1
         t0 = time.perf_counter()
+        repeats.add(rgb)          # colour only: without decoded frames nothing is flagged
+        t1 = time.perf_counter()
+        times.repeats += t1 - t0
+        t0 = t1
         obs = detector.detect(rgb, i)
         excl = _union(obs)
         t1 = time.perf_counter()
@@ -264,7 +277,12 @@ def _run(clip, detector, mode, params, lift_cfg, reg_cfg, planar_cfg, compensate
         if plane is not None:
             diag["planar"] = plane.diagnostics()
         diag["frame0_from_frame"] = H.round(6).tolist()
-    world_filled, interpolated = fill_gaps(world, max_gap)
+    repeated = repeats.repeated()
+    world_r, rep_filled = fill_repeats(world, repeated)
+    world_filled, interpolated = fill_gaps(world_r, max_gap)
+    interpolated |= rep_filled
+    diag["repeated_frames"] = [int(i) for i in np.flatnonzero(repeated)]
+    diag["repeats"] = repeats.diagnostics()
     world_s = smooth_positions(world_filled, smoothing)
     speed = speed_from_positions(world_s, clip.fps)
     times.speed += time.perf_counter() - t0

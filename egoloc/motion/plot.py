@@ -21,8 +21,14 @@ def _speed_axes(ax, track, title: str | None = None) -> None:
     v = np.asarray(track.speed, dtype=float)
     ax.plot(t, v, "-", color="tab:blue", lw=1.5, label=f"speed ({track.speed_unit})")
     if track.interpolated is not None and track.interpolated.any():
-        ii = np.flatnonzero(track.interpolated)
-        ax.plot(ii, v[ii], "o", ms=3, color="tab:orange", label="across a filled gap")
+        rep = np.zeros(len(v), bool)
+        rep[[i for i in (track.diagnostics or {}).get("repeated_frames", []) if 0 <= i < len(v)]] = True
+        ii = np.flatnonzero(track.interpolated & ~rep)
+        if ii.size:
+            ax.plot(ii, v[ii], "o", ms=3, color="tab:orange", label="across a filled gap")
+        ii = np.flatnonzero(track.interpolated & rep)
+        if ii.size:
+            ax.plot(ii, v[ii], ".", ms=3, color="tab:green", label="repeated frame (interpolated)")
     miss = ~np.asarray(track.hand_detected, dtype=bool)
     for i in np.flatnonzero(miss):
         ax.axvspan(i - 0.5, i + 0.5, color="0.85", lw=0)

@@ -57,3 +57,30 @@ def speed_from_positions(pos: np.ndarray, fps: float) -> np.ndarray:
         v[:-1] = np.linalg.norm(pos[1:] - pos[:-1], axis=1) * fps
         v[-1] = v[-2]
     return v
+
+
+def fill_repeats(pos: np.ndarray, repeated: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Positions at repeated frames (motion/repeats.py) -> linear interpolation between the frame
+    whose picture they repeat and the next new picture; NaN where either end is unknown (or at the
+    end of the clip). -> (filled copy, flags of the frames that got an interpolated position)."""
+    pos = np.array(pos, dtype=np.float64, copy=True)
+    flat = pos.reshape(len(pos), -1)
+    rep = np.asarray(repeated, dtype=bool)
+    filled = np.zeros(len(pos), dtype=bool)
+    n, i = len(pos), 0
+    while i < n:
+        if not rep[i]:
+            i += 1
+            continue
+        j = i
+        while j < n and rep[j]:
+            j += 1
+        a, b = i - 1, j            # the repeated picture's first frame, the next new picture
+        if a >= 0 and b < n and np.all(np.isfinite(flat[a])) and np.all(np.isfinite(flat[b])):
+            w = (np.arange(1, b - a) / (b - a))[:, None]
+            flat[i:j] = flat[a] * (1 - w) + flat[b] * w
+            filled[i:j] = True
+        else:
+            flat[i:j] = np.nan
+        i = j
+    return flat.reshape(pos.shape), filled
