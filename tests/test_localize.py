@@ -225,3 +225,17 @@ def test_bad_config_is_input_error(clip):
     for bad in (dict(method="x"), dict(n_adj=5), dict(trials=0), dict(mu_vel=0)):
         with pytest.raises(InputError):
             run(clip, LocateConfig(**bad))
+
+
+def test_visual_no_with_nothing_left_keeps_the_estimate(clip):
+    # the localizer always picks the clip's last frame; "no" there leaves nothing after it to try:
+    # the event keeps its estimate (recorded), it must not crash
+    last = N - 1
+    b = Scripted(lambda r: str(len(r.frames)), lambda r: "no")
+    speed = v_speed(N, (N - 3, N - 2))
+    res, _ = run(clip, LocateConfig(feedback_rounds=3, trim_rest=False, skip_contact_valley=False), backend=b,
+                 speed=speed)
+    assert res["status"] in ("ok", "no_separation")
+    rounds = [r for t in res["trials"] for r in t["rounds"]]
+    assert any("nothing left to re-sample" in r["outcome"] for r in rounds)
+    assert all(0 <= r["estimate"] <= last for r in rounds)

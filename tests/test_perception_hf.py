@@ -124,15 +124,8 @@ def _cli(argv, capsys):
     return rc, cap.out, cap.err
 
 
-KNOWN_LOCALIZER_BUG = "no keyframes to draw an anchor from"
-
-
 def _assert_located(rc, so, err):
-    """locate ran the clip. One failure is not this module's: the EgoLoc localizer (localize/egoloc.py,
-    sampling.draw_anchor) raises on a separation segment without keyframes; that case is an xfail
-    naming the bug, anything else fails."""
-    if rc != 0 and KNOWN_LOCALIZER_BUG in so + err:
-        pytest.xfail(f"localizer bug, not perception: {KNOWN_LOCALIZER_BUG!r} on nonsense (random-weight) speeds")
+    """locate ran the clip to the end (nonsense speeds from random weights included)."""
     assert rc == 0, so + err
 
 
@@ -375,5 +368,6 @@ def test_track_and_locate_with_pseudo_depth(models, rgb_only, tmp_path, capsys):
                         f"hf:{models['depth_dead']}", "--no-report", "--quiet"], capsys)
     _assert_located(rc, so, err)   # no valid speed anywhere: a clear status, not an internal error
     res2 = json.loads((out2 / "result.json").read_text())
-    assert res2["status"] in ("no_hand", "no_contact", "no_separation")
+    assert res2["status"] in ("no_hand", "no_contact", "no_separation") or any(
+        "no hand speed is known" in w for w in res2["warnings"])
     assert all(v is None for v in res2["speed"])

@@ -198,6 +198,9 @@ def locate_clip(clip_or_path: Clip | str | os.PathLike, out_dir: Path | str | No
         status = "no_hand"
         warnings.append("no hand was detected in any frame: nothing was asked")
     else:
+        if not np.isfinite(np.asarray(track.speed, dtype=np.float64)).any():
+            warnings.append(f"no hand speed is known (track status {getattr(track, 'status', '?')}): "
+                            "keyframes are drawn uniformly and the speed discriminator says no")
         run = _strategy(cfg.method)
         for t in range(int(cfg.trials)):
             trials.append(run(ss, t, trial_seed(cfg.seed, t)))

@@ -56,6 +56,11 @@ def _localize_event(ss: Session, event: str, seg: tuple[int, int], grid_bounds: 
     rounds: list[Round] = []
     gb = grid_bounds
     for r in range(max_rounds):
+        if not kf.frames:  # re-sampling found no frame to try (e.g. a "no" at the clip's last frame)
+            if rounds:
+                rounds[-1].outcome += "; nothing left to re-sample: estimate kept"
+                break
+            return EventResult(event, None, [], status="empty", note=f"{event}: no keyframes in [{lo}, {hi})")
         anchor = S.draw_anchor(kf, rng)
         frames = S.adjacent_frames(anchor, cfg.n_adj, *gb)
         rnd = Round(event=event, round=r, grid_frames=frames,
