@@ -17,6 +17,7 @@ from egoloc.motion import Track, compute_track
 from egoloc.motion.joint import exp_se3
 from egoloc.motion.lift import LiftConfig, lift_hand
 from egoloc.motion.odometry import kabsch
+from egoloc.motion.register import RegistrationConfig
 from egoloc.motion.speed import fill_gaps, smooth_positions, speed_from_positions
 
 K = Intrinsics(100.0, 100.0, 40.0, 30.0)
@@ -82,6 +83,22 @@ def test_lift_exact_on_a_plane_and_robust_to_holes_and_outliers():
     np.testing.assert_allclose(r.point, truth, atol=2e-3)
     no_fill = lift_hand(d2, m, K, LiftConfig(fill_holes=False)).point
     assert np.linalg.norm(no_fill - truth) > np.linalg.norm(r.point - truth)
+
+
+def test_lift_treats_implausible_depth_as_holes():
+    d = _plane_depth()
+    m = np.zeros_like(d, bool)
+    m[20:40, 30:50] = True
+    truth = lift_hand(d, m, K).point
+    d2 = d.copy()
+    d2[20:40, 30:34] = 65.535          # uint16 65535 (a sensor's "no data") at 1 mm per unit
+    d2[22, 40] = 0.01                  # 1 cm: closer than any hand
+    r = lift_hand(d2, m, K)
+    assert r.reason == "ok" and r.n_inliers == m.sum() - 81
+    np.testing.assert_allclose(r.point, truth, atol=1e-6)    # filled like holes, never 65 m
+    d3 = np.full_like(d, 65.535)
+    assert lift_hand(d3, m, K).reason == "no_depth"
+    assert lift_hand(d3, m, K, LiftConfig(max_depth_m=70.0)).reason == "ok"   # configurable
 
 
 def test_lift_unknown_without_depth_or_mask():
@@ -211,6 +228,28 @@ def test_depth_invalid_in_the_hand_region(strong_clip, tmp_path):
     assert tr.interpolated[5] and tr.interpolated[6]
     assert np.isnan(tr.speed[13:]).all() and np.isfinite(tr.speed[:13]).all()
     assert tr.diagnostics["lift"].get("no_depth", 0) == 8
+
+
+def test_saturated_depth_is_invalid_in_lifting_and_registration(strong_clip, tmp_path):
+    # a quarter of the background, and the hand in frames 5-6, without depth: as 0 (invalid in the
+    # PNG) and as 65535 (a sensor's "no data", 65.5 m at 1 mm per unit) the track must be the same
+    def blank(value):
+        def f(k, d, m):
+            d = d.copy()
+            d[: d.shape[0] // 2, : d.shape[1] // 2] = value
+            return np.where(m > 0, value, d).astype(np.uint16) if 5 <= k <= 6 else d
+        return f
+
+    zero = compute_track(_subclip(strong_clip, tmp_path / "z", range(20), depth=blank(0)), use_cache=False)
+    sat_clip = _subclip(strong_clip, tmp_path / "s", range(20), depth=blank(65535))
+    sat = compute_track(sat_clip, use_cache=False)
+    assert np.isnan(sat.hand_cam[[5, 6]]).all() and sat.interpolated[5] and sat.interpolated[6]
+    np.testing.assert_array_equal(sat.cam0_from_cam, zero.cam0_from_cam)
+    np.testing.assert_array_equal(sat.speed, zero.speed)
+    # the range is configurable: taken at face value, the 65 m points move the camera estimate
+    far = compute_track(sat_clip, use_cache=False, lift=LiftConfig(max_depth_m=100.0),
+                        registration=RegistrationConfig(max_depth_m=100.0))
+    assert np.abs(far.cam0_from_cam - sat.cam0_from_cam).max() > 1e-3
 
 
 def test_registration_failure_does_not_corrupt_the_rest(strong_clip, tmp_path):

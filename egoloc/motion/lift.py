@@ -10,6 +10,7 @@ hand are the deeper pixels, so averaging only the valid pixels pulls the point t
   and keep their own (u, v), so every hand pixel counts once, as in the paper;
 - the inlier and filled pixels are back-projected and averaged (the mean 3D point, not the
   back-projection of the mean pixel). Error then: 0.5 mm at 320x240, 2.4 mm at 160x120.
+Depth outside a plausible range (LiftConfig.min_depth_m..max_depth_m, 0.1-10 m) counts as a hole.
 A mask with too few valid pixels gives an unknown position (NaN), never a guess.
 """
 from __future__ import annotations
@@ -29,6 +30,8 @@ class LiftConfig:
     fill_holes: bool = True      # invalid pixels take the nearest inlier's depth
     min_points: int = 8          # fewer valid pixels than this: the position is unknown
     min_valid_frac: float = 0.05  # ... or fewer than this share of the mask's pixels
+    min_depth_m: float = 0.1     # depth outside [min_depth_m, max_depth_m] is invalid (a hole), not a
+    max_depth_m: float = 10.0    # measurement: e.g. 65535 in a uint16 PNG is a sensor's "no data", not 65.5 m
 
 
 @dataclass(frozen=True)
@@ -73,7 +76,7 @@ def lift_hand(depth: np.ndarray, mask: np.ndarray | None, K: Intrinsics,
     y0, y1, x0, x1 = vs.min(), vs.max() + 1, us.min(), us.max() + 1
     sub = depth[y0:y1, x0:x1]
     m = core[y0:y1, x0:x1]
-    valid = m & np.isfinite(sub) & (sub > 0)
+    valid = m & np.isfinite(sub) & (sub >= cfg.min_depth_m) & (sub <= cfg.max_depth_m)
     need = max(cfg.min_points, int(cfg.min_valid_frac * vs.size))
     if valid.sum() < need:
         return Lifted(nan, int(valid.sum()), "no_depth")

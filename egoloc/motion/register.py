@@ -46,7 +46,8 @@ class RegistrationConfig:
                                     # 2e-3 m/s apart between two runs with 2 threads); on 2 busy
                                     # cores 1 thread was also 1.5-5x faster (no OpenMP spin-waits)
     hand_dilate_frac: float = 0.02  # the hand mask grows by this share of the image width
-    max_depth_m: float = 10.0
+    min_depth_m: float = 0.1        # depth outside [min_depth_m, max_depth_m] is invalid everywhere
+    max_depth_m: float = 10.0       # (features, joint refinement, GICP): 65535 mm is no data, not 65.5 m
     min_points: int = 150           # fewer background points: no cloud registration
     min_fitness: float = 0.6
     max_rmse_voxels: float = 1.5
@@ -72,6 +73,17 @@ class FrameReg:
     n_points: int = 0               # background points (GICP) or tracked features
     reference: int = -1
     ms: float = 0.0
+
+
+def plausible_depth(depth: np.ndarray, lo: float, hi: float) -> np.ndarray:
+    """depth with values outside [lo, hi] metres set to NaN (a copy only when something changes)."""
+    with np.errstate(invalid="ignore"):
+        bad = (depth < lo) | (depth > hi)
+    if not bad.any():
+        return depth
+    out = np.array(depth, dtype=np.float32, copy=True)
+    out[bad] = np.nan
+    return out
 
 
 @contextlib.contextmanager
@@ -156,7 +168,8 @@ class EgoMotion:
         """Strided back-projection of the valid depth outside the (dilated) hand mask."""
         s = self.stride
         z = depth[::s, ::s]
-        ok = np.isfinite(z) & (z > 0) & (z < self.cfg.max_depth_m)
+        with np.errstate(invalid="ignore"):
+            ok = np.isfinite(z) & (z >= self.cfg.min_depth_m) & (z <= self.cfg.max_depth_m)
         if excl is not None:
             ok &= ~excl[::s, ::s]
         zz = z[ok]
@@ -225,6 +238,7 @@ class EgoMotion:
         """Register the next frame; returns its pose cam0_from_cam (4x4)."""
         t0 = time.perf_counter()
         t = len(self.poses)
+        depth = plausible_depth(depth, self.cfg.min_depth_m, self.cfg.max_depth_m)
         excl = self._exclusion(hand_mask)
         feat = self.odo.prepare(rgb, excl, depth) if (self.odo is not None and rgb is not None) else None
         cur = _Frame(t, depth, excl, feat)
@@ -275,7 +289,7 @@ class EgoMotion:
     def _source(self, f: _Frame) -> np.ndarray:
         s = self.src_stride
         z = f.depth[::s, ::s]
-        ok = np.isfinite(z) & (z < self.cfg.max_depth_m)
+        ok = np.isfinite(z)
         if f.excl is not None:
             ok &= ~f.excl[::s, ::s]
         vs, us = np.nonzero(ok)
