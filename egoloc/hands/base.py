@@ -58,6 +58,11 @@ class HandDetector:
     def detect(self, rgb: np.ndarray | None, index: int) -> HandObservation:  # pragma: no cover
         raise NotImplementedError
 
+    def read_ahead(self, index: int):
+        """Input for frame `index` that can be read off the main thread (the motion stage's
+        read-ahead thread calls it and hands the result to `detect(..., pre=...)`); None: nothing."""
+        return None
+
     def finish(self, observations: list[HandObservation]) -> list[HandObservation]:
         """Whole-clip post-processing (hand choice); the default keeps every frame's best hand."""
         return observations

@@ -20,8 +20,11 @@ class MasksDetector(HandDetector):
         # a handful of stray pixels is noise, not a hand: 0.01 % of the image, at least 4 pixels
         self.min_pixels = min_pixels if min_pixels is not None else max(4, int(1e-4 * clip.width * clip.height))
 
-    def detect(self, rgb: np.ndarray | None, index: int) -> HandObservation:
-        m = self.clip.mask(index)
+    def read_ahead(self, index: int):
+        return self.clip.mask(index)    # PNG decoding, in the read-ahead thread
+
+    def detect(self, rgb: np.ndarray | None, index: int, pre=None) -> HandObservation:
+        m = self.clip.mask(index) if pre is None else pre
         c = mask_centroid(m, self.min_pixels)
         if c is None:
             return HandObservation()

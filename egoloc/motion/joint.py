@@ -61,30 +61,35 @@ def exp_se3(xi: np.ndarray) -> np.ndarray:
 
 
 def reference_maps(depth: np.ndarray, excl: np.ndarray | None, K: Intrinsics, stride: int) -> RefMaps:
-    """Strided vertex and normal maps of a reference frame (hand and invalid depth removed)."""
+    """Strided vertex and normal maps of a reference frame (hand and invalid depth removed).
+    Normals: cross product of the central differences along rows and columns (interior pixels
+    whose four neighbours are valid), computed per component (no (h,w,3) temporaries)."""
     h, w = depth.shape
-    vs, us = np.mgrid[0:h:stride, 0:w:stride]
     z = depth[::stride, ::stride].astype(np.float64)
     ok = np.isfinite(z)
     if excl is not None:
         ok &= ~excl[::stride, ::stride]
-    V = np.stack([(us - K.cx) / K.fx * z, (vs - K.cy) / K.fy * z, z], -1)
-    dx = np.zeros_like(V)
-    dy = np.zeros_like(V)
-    dx[:, 1:-1] = V[:, 2:] - V[:, :-2]
-    dy[1:-1] = V[2:] - V[:-2]
-    N = np.cross(dx, dy)
-    nn = np.linalg.norm(N, axis=-1)
-    okn = ok.copy()
-    okn[:, 1:-1] &= ok[:, 2:] & ok[:, :-2]
-    okn[1:-1] &= ok[2:] & ok[:-2]
-    okn[[0, -1]] = False
-    okn[:, [0, -1]] = False
-    # a normal across a depth jump is meaningless
-    span = np.maximum(np.abs(dx[..., 2]), np.abs(dy[..., 2]))
-    okn &= np.isfinite(nn) & (nn > 0) & (span < 0.08 * np.maximum(z, 0.2) * stride)
-    N = np.where(okn[..., None], N / np.where(nn > 0, nn, 1)[..., None], 0.0)
-    N = np.where((np.einsum("hwk,hwk->hw", N, V) > 0)[..., None], -N, N)   # face the camera
+    X = ((np.arange(0, w, stride) - K.cx) / K.fx)[None, :] * z
+    Y = ((np.arange(0, h, stride) - K.cy) / K.fy)[:, None] * z
+    V = np.stack([X, Y, z], -1)
+    hh, ww = z.shape
+    N = np.zeros((hh, ww, 3))
+    okn = np.zeros((hh, ww), bool)
+    if hh >= 3 and ww >= 3:
+        c = (slice(1, -1), slice(1, -1))
+        ax, ay, az = (A[1:-1, 2:] - A[1:-1, :-2] for A in (X, Y, z))     # along the row
+        bx, by, bz = (A[2:, 1:-1] - A[:-2, 1:-1] for A in (X, Y, z))     # down the column
+        nx, ny, nz = ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx
+        nn = np.sqrt(nx * nx + ny * ny + nz * nz)
+        zc = z[c]
+        with np.errstate(invalid="ignore"):
+            # four valid neighbours, a finite normal, and no depth jump (a normal across one is meaningless)
+            o = (ok[c] & ok[1:-1, 2:] & ok[1:-1, :-2] & ok[2:, 1:-1] & ok[:-2, 1:-1] & np.isfinite(nn) & (nn > 0)
+                 & (np.maximum(np.abs(az), np.abs(bz)) < 0.08 * np.maximum(zc, 0.2) * stride))
+            inv = np.where(o, 1.0 / np.where(o, nn, 1.0), 0.0)
+            inv = np.where(nx * X[c] + ny * Y[c] + nz * zc > 0, -inv, inv)   # face the camera
+        N[c] = np.stack([np.where(o, nx, 0.0) * inv, np.where(o, ny, 0.0) * inv, np.where(o, nz, 0.0) * inv], -1)
+        okn[c] = o
     return RefMaps(V=V, N=N, ok=okn, stride=stride)
 
 
@@ -135,9 +140,10 @@ def refine(T0: np.ndarray, src: np.ndarray, ref: RefMaps, K: Intrinsics, feats: 
             e = Q - B                                                # (m,3)
             en = np.linalg.norm(e, axis=1) / sf
             wf = cfg.feature_weight * np.where(en <= cfg.huber, 1.0, cfg.huber / np.maximum(en, 1e-12)) / sf ** 2
-            Jf = np.concatenate([-skew(Q), np.broadcast_to(np.eye(3), (len(Q), 3, 3))], axis=2)   # (m,3,6)
-            H = H + np.einsum("m,mki,mkj->ij", wf, Jf, Jf)
-            g = g + np.einsum("m,mki,mk->i", wf, Jf, e)
+            Jf = np.concatenate([-skew(Q), np.broadcast_to(np.eye(3), (len(Q), 3, 3))], axis=2).reshape(-1, 6)
+            Jw = Jf * np.repeat(wf, 3)[:, None]                      # (3m,6): BLAS, not einsum
+            H = H + Jw.T @ Jf
+            g = g + Jw.T @ e.reshape(-1)
         import cv2   # cv2.solve: a 6x6 solve without LAPACK's per-call threading overhead
 
         ok_solve, xi = cv2.solve(H + 1e-9 * np.eye(6), -g.reshape(6, 1), flags=cv2.DECOMP_CHOLESKY)

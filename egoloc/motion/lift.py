@@ -89,7 +89,7 @@ def lift_hand(depth: np.ndarray, mask: np.ndarray | None, K: Intrinsics,
         return Lifted(nan, int(inlier.sum()), "no_depth")
     if cfg.fill_holes:
         use = m & (inlier | ~valid)          # outliers leave; holes are filled
-        zf = _nearest_fill(sub, inlier)
+        zf = _nearest_fill(sub, inlier) if (m & ~valid).any() else sub   # (no holes: nothing to fill)
     else:
         use, zf = inlier, sub
     yy, xx = np.nonzero(use)

@@ -146,8 +146,8 @@ def _frames(clip, need_rgb: bool, times: StageTimes):
         yield i, rgb
 
 
-def _prefetched(clip, need_rgb: bool, need_depth: bool, times: StageTimes, ahead: int = 3):
-    """(i, rgb|None, depth|None) in order, read by a background thread a few frames ahead: PNG and
+def _prefetched(clip, need_rgb: bool, need_depth: bool, times: StageTimes, ahead: int = 3, extra=None):
+    """(i, rgb|None, depth|None, extra(i)|None) in order, read by a background thread a few frames ahead: PNG and
     video decoding release the GIL, so on two cores reading overlaps the registration. The time
     the main loop still waits for inputs is booked as `decode`."""
     import queue
@@ -161,7 +161,7 @@ def _prefetched(clip, need_rgb: bool, need_depth: bool, times: StageTimes, ahead
         try:
             frames = clip.iter_frames() if need_rgb else ((i, None) for i in range(clip.num_frames))
             for i, rgb in frames:
-                item = (i, rgb, clip.depth(i) if need_depth else None)
+                item = (i, rgb, clip.depth(i) if need_depth else None, extra(i) if extra is not None else None)
                 while not stop.is_set():
                     try:
                         q.put(item, timeout=0.1)
@@ -213,14 +213,15 @@ def _run(clip, detector, mode, params, lift_cfg, reg_cfg, planar_cfg, compensate
     seen = 0
     need_rgb = (detector.needs_rgb or mode == "2d"
                 or (ego is not None and reg_cfg.method in ("auto", "features")))
-    for i, rgb, depth in _prefetched(clip, need_rgb, mode == "3d", times):
+    read_ahead = getattr(detector, "read_ahead", None)
+    for i, rgb, depth, pre in _prefetched(clip, need_rgb, mode == "3d", times, extra=read_ahead):
         seen += 1
         t0 = time.perf_counter()
         repeats.add(rgb)          # colour only: without decoded frames nothing is flagged
         t1 = time.perf_counter()
         times.repeats += t1 - t0
         t0 = t1
-        obs = detector.detect(rgb, i)
+        obs = detector.detect(rgb, i) if pre is None else detector.detect(rgb, i, pre=pre)
         excl = _union(obs)
         t1 = time.perf_counter()
         times.hands += t1 - t0

@@ -55,13 +55,17 @@ class RepeatDetector:
         h, w = rgb.shape[:2]
         sw = max(c.block, min(c.width, w) // c.block * c.block)
         sh = max(c.block, int(round(sw * h / w / c.block)) * c.block)
-        s = np.ascontiguousarray(rgb[::c.stride, ::c.stride])
-        src = s if s.shape[1] >= 2 * sw else rgb   # area-average the strided copy (cheap) when it is big enough
+        # every stride-th pixel (nearest-neighbour resize: a SIMD copy, cheaper than numpy striding)
+        s = cv2.resize(rgb, ((w + c.stride - 1) // c.stride, (h + c.stride - 1) // c.stride),
+                       interpolation=cv2.INTER_NEAREST) if c.stride > 1 else rgb
+        src = s if s.shape[1] >= 2 * sw else rgb   # area-average the strided copy when it is big enough
         g = cv2.resize(src, (sw, sh), interpolation=cv2.INTER_AREA)
         g = cv2.cvtColor(g, cv2.COLOR_RGB2GRAY) if g.ndim == 3 else g
-        return g.astype(np.float32), s
+        return g, s
 
     def add(self, rgb: np.ndarray | None) -> bool:
+        import cv2
+
         c = self.cfg
         if rgb is None or not c.enabled:
             self._prev = None
@@ -75,9 +79,10 @@ class RepeatDetector:
             g0, s0 = self._prev
             g1, s1 = cur
             hb, wb = g1.shape[0] // c.block, g1.shape[1] // c.block
-            bm = float(np.abs(g1 - g0).reshape(hb, c.block, wb, c.block).mean(axis=(1, 3)).max())
+            d = cv2.absdiff(g1, g0).astype(np.float32)
+            bm = float(cv2.resize(d, (wb, hb), interpolation=cv2.INTER_AREA).max())   # block means
             if bm <= c.block_max:
-                d = np.abs(s1.astype(np.int16) - s0.astype(np.int16))
+                d = cv2.absdiff(s1, s0)
                 if d.ndim == 3:
                     d = d.max(axis=2)
                 nf = float(np.count_nonzero(d <= c.near_levels) / d.size)
