@@ -22,7 +22,7 @@ from ..clip import Intrinsics
 @dataclass(frozen=True)
 class JointConfig:
     stride: int = 0              # reference vertex-map stride (0: about 160 px wide)
-    iterations: int = 3          # measured: 3 is as accurate as 6 or 10 on the synthetic clips, 15 % less CPU
+    iterations: int = 2          # measured: 2 (with 1200 points) is as accurate as 3-10 on 6 synthetic clips (BENCHMARKS.md)
     max_dist_m: float = 0.03     # an association farther than this (at 1 m, scales with depth) is none
     huber: float = 2.0           # in units of the expected noise
     sigma_plane_m: float = 0.0015  # point-to-plane noise at 1 m (scales with depth^2), floor 0.5 mm
