@@ -74,5 +74,12 @@ def test_an_evaluation_runs_on_ray_with_the_same_metrics(tmp_path, monkeypatch):
     on_ray = evaluate(data, tmp_path / "ray", mapper=ray_mapper(jobs=2), **kw)
     assert not ray.is_initialized()
     assert timeless(local) == timeless(on_ray)
+    # the same through the command line
+    from egoloc.cli import main
+
+    monkeypatch.setenv("EGOLOC_CACHE", str(tmp_path / "cache-ray-cli"))
+    assert main(["evaluate", str(data), "--out", str(tmp_path / "ray-cli"), "--methods", "egoloc,tpivot",
+                 "--vlm", SIM, "--trials", "2", "--executor", "ray", "--jobs", "2"]) == 0
+    assert timeless(read_json(tmp_path / "ray-cli" / "metrics.json")) == timeless(local)
     assert local["methods"]["egoloc"]["SR@3"]["mean"] is not None
     assert timeless(read_json(tmp_path / "ray" / "metrics.json")) == timeless(read_json(tmp_path / "local" / "metrics.json"))

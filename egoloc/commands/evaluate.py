@@ -29,6 +29,10 @@ def register(sub) -> None:
     p.add_argument("--recall-gamma", type=int, default=3, help="tolerance for grid recall (default 3 frames)")
     p.add_argument("--jobs", type=int, default=1, metavar="N", help="worker processes (default 1: in order)")
     p.add_argument("--no-resume", action="store_true", help="recompute jobs already saved under DIR/runs")
+    p.add_argument("--executor", choices=["local", "ray"], default="local",
+                   help="run the (clip, method) jobs locally or as Ray tasks (same outputs)")
+    p.add_argument("--ray-address", default=None, metavar="ADDR",
+                   help="an existing Ray cluster (default: $RAY_ADDRESS, else a private local instance)")
     p.set_defaults(func=run)
 
 
@@ -61,7 +65,14 @@ def run(args: argparse.Namespace) -> int:
                       speed_discriminator=not args.no_speed_discriminator, n_key=args.n_key, mu_vel=args.mu_vel,
                       discriminator_table=args.discriminator_table, recall_gamma=args.recall_gamma,
                       resume=not args.no_resume, jobs=args.jobs, extra=extra)
-    metrics = evaluate(args.data if len(args.data) > 1 else args.data[0], args.out, options=opt)
+    if args.ray_address and args.executor != "ray":
+        raise InputError("--ray-address needs --executor ray")
+    mapper = None
+    if args.executor == "ray":
+        from ..batch import ray_mapper
+
+        mapper = ray_mapper(jobs=args.jobs, ray_address=args.ray_address)
+    metrics = evaluate(args.data if len(args.data) > 1 else args.data[0], args.out, options=opt, mapper=mapper)
     sys.stdout.write(metrics_markdown(metrics))
     print(f"wrote {args.out}/metrics.json, metrics.md, per_video.csv", file=sys.stderr)
     return 1 if metrics.get("failures") else 0
