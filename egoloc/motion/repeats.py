@@ -8,7 +8,7 @@ A frame repeats the previous one when both of these hold (cheap: a 64-px-wide gr
 strided view of the full frame):
 - no 8x8 block of the 64-px-wide grey copy changed by more than `block_max` grey levels on
   average: a moving hand, however small, changes its block; compression noise on a repeated
-  frame does not (measured on video3: repeats <= 0.25, new pictures >= 8, video1/2 >= 4.8);
+  frame does not (measured on video3: repeats <= 0.25, new pictures >= 8; video1/2 >= 4.3);
 - at least `near_frac` of the (every 4th row and column) full-resolution pixels are within
   `near_levels` of the previous frame in every channel: a repeat re-encoded by H.264 keeps
   most pixels exactly (video3: >= 0.90), while a new picture from a noisy sensor does not
