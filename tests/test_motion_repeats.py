@@ -87,8 +87,13 @@ def test_repeated_frames_are_interpolated_not_still(synth_factory, tmp_path, mod
     # without the fix the hand "stops" on 2 frames of 3 and jumps on the third
     assert np.median(v0[ok]) < 0.05 * np.max(v0[ok])
     assert np.max(v[ok]) / np.median(v[ok]) < 0.5 * np.max(v0[ok]) / np.median(v0[ok])
-    # each picture's motion is spread over its 3 frames: the mean speed is kept
-    assert abs(np.nanmean(v[:57]) - np.nanmean(v0[:57])) < 0.02 * np.nanmean(v0[:57])
+    # each picture's motion is spread over its 3 frames: the mean speed is kept (2d: up to the
+    # homography chain, which skips the repeats with the fix and chains 2 near-identities more without)
+    tol = 0.02 if mode == "3d" else 0.15
+    assert abs(np.nanmean(v[:57]) - np.nanmean(v0[:57])) < tol * np.nanmean(v0[:57])
+    if mode == "2d":   # a repeat costs no detection and no registration
+        st = tr.diagnostics["planar"]["status"]
+        assert [i for i, x in enumerate(st) if x == "repeat"] == expect
     if mode == "3d":   # against the truth: the speed of the repeated content, averaged over each picture
         gt = np.load(src / "gt" / "speed.npy")[:60]
         avg = np.repeat(gt.reshape(20, 3).mean(axis=1), 3)
@@ -112,5 +117,5 @@ def test_video3_speed_has_no_spike_pattern(demo_clips):
     assert tr.diagnostics["repeated_frames"] == np.flatnonzero(rep).tolist()
     v = tr.speed[np.isfinite(tr.speed)]
     assert len(v) >= 0.8 * clip.num_frames
-    # measured: max/median 303 (median 22 px/s: the repeats) before, 9.7 after
+    # measured: max/median 303 (median 22 px/s: the repeats) before, 6.5 after
     assert np.max(v) / np.median(v) < 20 and np.min(v) > 5

@@ -27,7 +27,7 @@ from .repeats import RepeatConfig, RepeatDetector
 from .speed import MAX_GAP, fill_gaps, fill_repeats, smooth_positions, speed_from_positions
 from .track import Track
 
-CACHE_VERSION = 2   # 2: repeated frames interpolated
+CACHE_VERSION = 3   # 2: repeated frames interpolated; 3: 2d repeats skip detection and registration
 Progress = Callable[[str, int, int], None]
 
 
@@ -191,6 +191,16 @@ def _prefetched(clip, need_rgb: bool, need_depth: bool, times: StageTimes, ahead
         th.join(timeout=5)
 
 
+def _copy_observation(obs: HandObservation) -> HandObservation:
+    """A maskless copy of a frame's observation (candidates copied too, `obs` itself kept in them)."""
+    import dataclasses
+
+    cands = [dataclasses.replace(c, mask=None, candidates=[]) for c in obs.candidates if c is not obs]
+    new = dataclasses.replace(obs, mask=None, candidates=[])
+    new.candidates = [new if c is obs else cands.pop(0) for c in obs.candidates]
+    return new
+
+
 def _union(obs: HandObservation) -> np.ndarray | None:
     ms = [c.mask for c in (obs.candidates or [obs]) if c.mask is not None]
     if not ms:
@@ -217,12 +227,18 @@ def _run(clip, detector, mode, params, lift_cfg, reg_cfg, planar_cfg, compensate
     for i, rgb, depth, pre in _prefetched(clip, need_rgb, mode == "3d", times, extra=read_ahead):
         seen += 1
         t0 = time.perf_counter()
-        repeats.add(rgb)          # colour only: without decoded frames nothing is flagged
+        rep = repeats.add(rgb)    # colour only: without decoded frames nothing is flagged
         t1 = time.perf_counter()
         times.repeats += t1 - t0
         t0 = t1
-        obs = detector.detect(rgb, i) if pre is None else detector.detect(rgb, i, pre=pre)
-        excl = _union(obs)
+        if rep and mode == "2d" and observations:
+            # the same picture again: its detection and its homography are the previous frame's
+            # (the position is interpolated later; saves the detector on 5 of 6 frames of video3)
+            obs, excl = _copy_observation(observations[-1]), None
+        else:
+            rep = False
+            obs = detector.detect(rgb, i) if pre is None else detector.detect(rgb, i, pre=pre)
+            excl = _union(obs)
         t1 = time.perf_counter()
         times.hands += t1 - t0
         pts: dict[int, np.ndarray] = {}
@@ -239,7 +255,7 @@ def _run(clip, detector, mode, params, lift_cfg, reg_cfg, planar_cfg, compensate
             times.register += time.perf_counter() - t3
         elif plane is not None:
             t2 = time.perf_counter()
-            plane.add(rgb, excl)
+            plane.repeat() if rep else plane.add(rgb, excl)
             times.register += time.perf_counter() - t2
         for c in [obs, *obs.candidates]:   # masks are consumed: never hold a clip's masks in memory
             c.mask = None

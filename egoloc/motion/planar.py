@@ -107,6 +107,14 @@ class PlanarMotion:
         self.inliers.append(n)
         return pose
 
+    def repeat(self) -> np.ndarray:
+        """The next frame repeats the previous picture (motion/repeats.py): the same pose, no work."""
+        pose = self.poses[-1].copy() if self.poses else np.eye(3)
+        self.poses.append(pose)
+        self.status.append("repeat" if len(self.poses) > 1 else "ref")
+        self.inliers.append(0)
+        return pose
+
     def diagnostics(self) -> dict:
         return {"status": self.status, "inliers": self.inliers, "scale": self.s,
                 "failed_frames": [i for i, s in enumerate(self.status) if s == "failed"]}
