@@ -193,3 +193,85 @@ def uniform_frames(lo: int, hi: int, k: int) -> list[int]:
     """`k` frames spread evenly over ``[lo, hi)`` including both ends (fewer if the range is
     shorter): the T-PIVOT and Greedy grids."""
     return list(_uniform(lo, hi, k))
+
+
+# ---- adaptive sampling (sampling="adaptive"; not in the paper) -------------------------------
+
+def grid_stride(fps: float, k: int, span_s: float) -> int:
+    """Frames between consecutive tiles so that a grid of `k` tiles spans about `span_s` seconds:
+    ``max(1, round(span_s * fps / (k - 1)))``. At 5 FPS (and for big grids) this is 1, i.e. the
+    paper's consecutive frames; at 30 FPS with k=4 and 0.4 s it is 4."""
+    if k <= 1 or not span_s or span_s <= 0 or not np.isfinite(fps) or fps <= 0:
+        return 1
+    return max(1, int(round(float(span_s) * float(fps) / (k - 1))))
+
+
+def strided_frames(anchor: int, k: int, stride: int, lo: int, hi: int, *, before: int | None = None) -> list[int]:
+    """`k` frames spaced `stride` apart with `anchor` among them, `before` of them before it
+    (default: the layout of `adjacent_frames`, (k-1)//2 before), slid inside ``[lo, hi)``.
+    When the range is shorter than the grid's span the stride shrinks (down to 1; a range
+    shorter than k yields all its frames). Sorted, no duplicates."""
+    lo, hi = int(lo), int(hi)
+    if hi <= lo:
+        return []
+    if hi - lo <= k:
+        return list(range(lo, hi))
+    stride = max(1, min(int(stride), (hi - lo - 1) // (k - 1)))
+    b = (k - 1) // 2 if before is None else min(max(0, int(before)), k - 1)
+    anchor = min(max(int(anchor), lo), hi - 1)
+    start = anchor - b * stride
+    start = max(lo, min(start, hi - 1 - (k - 1) * stride))
+    return [start + j * stride for j in range(k)]
+
+
+def slow_run_edge(speed: np.ndarray, frame: int, thr: float, side: str, lo: int = 0, hi: int | None = None,
+                  gap: int = 0) -> int:
+    """The first (`side="start"`) or last (`side="end"`) frame of the run of slow frames (known
+    speed <= `thr`) that contains `frame`, within ``[lo, hi)``. Up to `gap` consecutive frames
+    that are not slow may interrupt the run (speed noise inside a dwell). A `frame` that is not
+    slow itself is its own run. NaN speeds end a run."""
+    s = np.asarray(speed, dtype=np.float64)
+    hi = len(s) if hi is None else int(hi)
+    lo = int(lo)
+    f = int(frame)
+    if not (lo <= f < hi) or not np.isfinite(thr):
+        return f
+
+    def slow(i: int) -> bool:
+        return bool(np.isfinite(s[i]) and s[i] <= thr)
+
+    if not slow(f):
+        return f
+    step = -1 if side == "start" else 1
+    edge, i, misses = f, f + step, 0
+    while lo <= i < hi:
+        if slow(i):
+            edge, misses = i, 0
+        elif np.isfinite(s[i]) and misses < gap:
+            misses += 1
+        else:
+            break
+        i += step
+    return edge
+
+
+def valley_keyframes(speed: np.ndarray, lo: int, hi: int, n_key: int = 4, *, min_gap: int = 1,
+                     slower_than: float | None = None, exclude: tuple[int, ...] = ()) -> Keyframes:
+    """Like `keyframes`, but with non-maximum suppression: the slowest frame, then the slowest
+    frame at least `min_gap` frames from every one already chosen, and so on: distinct speed
+    valleys instead of `n_key` neighbours inside one dwell. ``min_gap <= 1`` is `keyframes`."""
+    if min_gap <= 1:
+        return keyframes(speed, lo, hi, n_key, slower_than=slower_than, exclude=exclude)
+    base = keyframes(speed, lo, hi, hi - lo if hi > lo else 1, slower_than=slower_than, exclude=exclude)
+    if base.fallback is not None or not base.frames:
+        kf = keyframes(speed, lo, hi, n_key, slower_than=slower_than, exclude=exclude)
+        return kf
+    s = np.asarray(speed, dtype=np.float64)
+    cand = sorted(base.frames, key=lambda f: (s[f], f))
+    chosen: list[int] = []
+    for f in cand:
+        if all(abs(f - c) >= min_gap for c in chosen):
+            chosen.append(f)
+            if len(chosen) == n_key:
+                break
+    return Keyframes(tuple(sorted(chosen)), base.lo, base.hi, None)

@@ -93,7 +93,7 @@ def test_visual_no_resamples_after_the_estimate(clip):
         return "no" if len(said) == 1 else "yes"
 
     b = Scripted(lambda r: "1", state)
-    res, _ = run(clip, LocateConfig(), backend=b)
+    res, _ = run(clip, LocateConfig(sampling="paper"), backend=b)
     rc = [r for r in res["trials"][0]["rounds"] if r["event"] == "contact"]
     assert len(rc) == 2 and rc[0]["vlm_verdict"] is False and rc[0]["accepted"] is False
     est = rc[0]["estimate"]
@@ -105,7 +105,7 @@ def test_visual_no_resamples_after_the_estimate(clip):
 def test_visual_yes_speed_no_resamples_slower_frames(clip):
     speed = v_speed(N, (TC, TS))
     b = Scripted(lambda r: "4", lambda r: "yes")      # the last tile: a fast frame 2 after the minimum
-    res, _ = run(clip, LocateConfig(), backend=b, speed=speed)
+    res, _ = run(clip, LocateConfig(sampling="paper"), backend=b, speed=speed)
     rc = [r for r in res["trials"][0]["rounds"] if r["event"] == "contact"]
     est = rc[0]["estimate"]
     if rc[0]["speed_verdict"] is False:
@@ -114,7 +114,7 @@ def test_visual_yes_speed_no_resamples_slower_frames(clip):
     # force the case: make every estimate fast
     fast = speed.copy()
     b2 = Scripted(lambda r: "4", lambda r: "yes")
-    res2, _ = run(clip, LocateConfig(mu_vel=0.05), backend=b2, speed=fast)
+    res2, _ = run(clip, LocateConfig(mu_vel=0.05, sampling="paper"), backend=b2, speed=fast)
     rc2 = [r for r in res2["trials"][0]["rounds"] if r["event"] == "contact"]
     assert rc2[0]["speed_verdict"] is False and len(rc2) == 2
     assert all(fast[k] < fast[rc2[0]["estimate"]] for k in rc2[1]["keyframes"])
@@ -123,22 +123,23 @@ def test_visual_yes_speed_no_resamples_slower_frames(clip):
 def test_discriminator_switches(clip):
     fast = lambda r: "4"
     # speed discriminator off, VLM yes -> accepted despite the fast estimate
-    res, b = run(clip, LocateConfig(mu_vel=0.05, speed_discriminator=False), backend=Scripted(fast))
+    res, b = run(clip, LocateConfig(mu_vel=0.05, speed_discriminator=False, sampling="paper"), backend=Scripted(fast))
     rc = [r for r in res["trials"][0]["rounds"] if r["event"] == "contact"]
     assert len(rc) == 1 and rc[0]["accepted"] is True and rc[0]["speed_verdict"] is None
     # VLM discriminator off: no state questions, the speed check still runs
-    res, b = run(clip, LocateConfig(mu_vel=0.05, vlm_discriminator=False), backend=Scripted(fast))
+    res, b = run(clip, LocateConfig(mu_vel=0.05, vlm_discriminator=False, sampling="paper"), backend=Scripted(fast))
     assert all(q.kind == "tile" for q in b.log)
     rc = [r for r in res["trials"][0]["rounds"] if r["event"] == "contact"]
     assert rc[0]["vlm_verdict"] is None and rc[0]["speed_verdict"] is False and len(rc) == 2
     # both off: accepted immediately
-    res, b = run(clip, LocateConfig(vlm_discriminator=False, speed_discriminator=False), backend=Scripted(fast))
+    res, b = run(clip, LocateConfig(vlm_discriminator=False, speed_discriminator=False, sampling="paper"),
+                 backend=Scripted(fast))
     assert len(res["trials"][0]["rounds"]) == 2 and all(q.kind == "tile" for q in b.log)
 
 
 def test_more_feedback_rounds(clip):
     b = Scripted(lambda r: "1", lambda r: "no")
-    res, _ = run(clip, LocateConfig(feedback_rounds=3), backend=b)
+    res, _ = run(clip, LocateConfig(feedback_rounds=3, sampling="paper"), backend=b)
     rc = [r for r in res["trials"][0]["rounds"] if r["event"] == "contact"]
     assert len(rc) == 4 and rc[-1]["outcome"] == "final"
     ests = [r["estimate"] for r in rc]
@@ -153,10 +154,12 @@ def test_none_answer_means_after_the_grid(clip):
     assert res["status"] == "ok" and res["contact_frame"] == r0["estimate"]
 
 
-def test_unreadable_answer_falls_back_to_anchor(clip):
-    res, _ = run(clip, LocateConfig(feedback=False), backend=Scripted(lambda r: "I cannot tell"))
+@pytest.mark.parametrize("sampling", ["paper", "adaptive"])
+def test_unreadable_answer_falls_back_to_anchor(clip, sampling):
+    res, _ = run(clip, LocateConfig(feedback=False, sampling=sampling), backend=Scripted(lambda r: "I cannot tell"))
     r0 = res["trials"][0]["rounds"][0]
-    assert not r0["answer_ok"] and r0["estimate"] == r0["anchor"] and r0["estimate_source"] == "anchor: error"
+    anchor = r0["anchor"] if sampling == "paper" else r0["edge_anchor"]
+    assert not r0["answer_ok"] and r0["estimate"] == anchor and r0["estimate_source"] == "anchor: error"
     assert res["status"] == "error" and res["contact_frame"] is None
 
 
@@ -233,9 +236,113 @@ def test_visual_no_with_nothing_left_keeps_the_estimate(clip):
     last = N - 1
     b = Scripted(lambda r: str(len(r.frames)), lambda r: "no")
     speed = v_speed(N, (N - 3, N - 2))
-    res, _ = run(clip, LocateConfig(feedback_rounds=3, trim_rest=False, skip_contact_valley=False), backend=b,
-                 speed=speed)
+    res, _ = run(clip, LocateConfig(feedback_rounds=3, trim_rest=False, skip_contact_valley=False, sampling="paper"),
+                 backend=b, speed=speed)
     assert res["status"] in ("ok", "no_separation")
     rounds = [r for t in res["trials"] for r in t["rounds"]]
     assert any("nothing left to re-sample" in r["outcome"] for r in rounds)
     assert all(0 <= r["estimate"] <= last for r in rounds)
+
+
+# ---- adaptive sampling (the default) ------------------------------------------------------------
+
+def _contact_rounds(res):
+    return [r for r in res["trials"][0]["rounds"] if r["event"] == "contact"]
+
+
+def test_adaptive_is_default_and_recorded(clip):
+    res, _ = run(clip, LocateConfig())
+    p = res["provenance"]["params"]
+    assert p["sampling"] == "adaptive" and p["grid_span_s"] == 0.4 and p["max_calls_per_event"] == 4
+    r0 = _contact_rounds(res)[0]
+    assert r0["stride"] == 4 and len(r0["grid_frames"]) == 4             # 30 FPS, 0.4 s, 2x2
+    assert np.all(np.diff(r0["grid_frames"]) == 4)
+    res, _ = run(clip, LocateConfig(sampling="paper"))
+    assert res["provenance"]["params"]["sampling"] == "paper"
+    assert "stride" not in _contact_rounds(res)[0]
+    with pytest.raises(Exception):
+        LocateConfig(sampling="x").validate()
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_adaptive_perfect_observer_exact_when_minima_are_off_the_truth(clip, seed):
+    # slowest frames 5-8 frames from the events (inside the dwells): the paper's 4 consecutive frames
+    # around them cannot contain the truth; the fps-scaled grid, boundary feedback and refinement do
+    speed = v_speed(N, (TC + 6, TS - 7))
+    tile, state = first_after({"contact": TC, "separation": TS})
+    res, _ = run(clip, LocateConfig(seed=seed), backend=Scripted(tile, state), speed=speed)
+    assert (res["contact_frame"], res["separation_frame"]) == (TC, TS)
+    assert res["vlm_calls"] <= 8
+    for ev in ("contact", "separation"):
+        rs = [r for r in res["trials"][0]["rounds"] if r["event"] == ev]
+        n_q = len(rs) + sum(r["vlm_verdict"] is not None for r in rs)
+        assert n_q <= 4
+    paper, _ = run(clip, LocateConfig(seed=seed, sampling="paper"), backend=Scripted(tile, state), speed=speed)
+    assert (paper["contact_frame"], paper["separation_frame"]) != (TC, TS)
+
+
+def test_adaptive_tile_one_looks_before_the_grid(clip):
+    b = Scripted(lambda r: "1", lambda r: "yes")
+    res, _ = run(clip, LocateConfig(), backend=b)
+    rc = _contact_rounds(res)
+    est = rc[0]["estimate"]
+    assert rc[0]["outcome"] == "tile 1: look before the grid" and rc[0]["vlm_verdict"] is True
+    assert rc[1]["grid_frames"][-1] == est and rc[1]["grid_frames"][0] < est
+    assert rc[1]["stride"] == rc[0]["stride"]
+    # switched off: tile 1 with a visual yes is accepted
+    res, _ = run(clip, LocateConfig(boundary_feedback=False), backend=Scripted(lambda r: "1", lambda r: "yes"))
+    assert len(_contact_rounds(res)) == 1 and _contact_rounds(res)[0]["accepted"] is True
+
+
+def test_adaptive_none_looks_after_the_grid_without_a_discriminator_call(clip):
+    answers = iter(["-1"] + ["2"] * 20)
+    b = Scripted(lambda r: next(answers), lambda r: "yes")
+    res, _ = run(clip, LocateConfig(), backend=b)
+    rc = _contact_rounds(res)
+    assert rc[0]["answer_none"] and rc[0]["vlm_verdict"] is None
+    assert rc[1]["grid_frames"][0] == rc[0]["grid_frames"][-1] + 1
+
+
+def test_adaptive_refines_between_strided_tiles(clip):
+    answers = iter(["3"] + ["2"] * 20)
+    b = Scripted(lambda r: next(answers), lambda r: "yes")
+    res, _ = run(clip, LocateConfig(), backend=b)
+    rc = _contact_rounds(res)
+    g = rc[0]["grid_frames"]
+    assert rc[0]["outcome"] == "refine between tiles"
+    assert rc[1]["stride"] == 1 and rc[1]["grid_frames"] == list(range(g[1] + 1, g[2] + 1))
+    # no refinement: the strided answer stands
+    res, _ = run(clip, LocateConfig(refine=False), backend=Scripted(lambda r: "3", lambda r: "yes"))
+    assert len(_contact_rounds(res)) == 1
+
+
+def test_adaptive_visual_no_looks_after_the_estimate(clip):
+    said = []
+
+    def state(req):
+        said.append(req.frames[0])
+        return "no" if len(said) == 1 else "yes"
+
+    res, _ = run(clip, LocateConfig(), backend=Scripted(lambda r: "2", state))
+    rc = _contact_rounds(res)
+    assert rc[0]["vlm_verdict"] is False and rc[0]["accepted"] is False
+    assert min(rc[1]["grid_frames"]) == rc[0]["estimate"] + 1
+
+
+@pytest.mark.parametrize("budget", [1, 2, 3, 4])
+def test_adaptive_call_budget_per_event(clip, budget):
+    # an observer that keeps sending the search elsewhere never gets more than the budget
+    b = Scripted(lambda r: "1", lambda r: "yes")
+    res, _ = run(clip, LocateConfig(max_calls_per_event=budget, trim_rest=False), backend=b)
+    for ev in ("contact", "separation"):
+        rs = [r for r in res["trials"][0]["rounds"] if r["event"] == ev]
+        assert 1 <= len(rs) + sum(r["vlm_verdict"] is not None for r in rs) <= budget
+    assert res["status"] == "ok"
+
+
+def test_adaptive_stride_is_one_at_low_fps(tmp_path):
+    c = make_clip(tmp_path / "c5", 30, 10, 20, fps=5.0)
+    tr = make_track(v_speed(30, (10, 20)), fps=5.0)
+    res = locate_clip(c, None, LocateConfig(), VLMClient(make_backend("sim:tau=0,lapse=0")), track=tr)
+    assert all(r["stride"] == 1 for r in res["trials"][0]["rounds"])
+    assert (res["contact_frame"], res["separation_frame"]) == (10, 20)

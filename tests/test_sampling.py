@@ -115,3 +115,52 @@ def test_past_contact_valley():
     assert S.past_contact_valley(speed, 3, 0.5) == 6
     assert S.past_contact_valley(np.zeros(5), 1, 0.3) == 2   # never speeds up: right after contact
     assert S.past_contact_valley(np.full(5, np.nan), 1, 0.3) == 2
+
+
+# ---- adaptive sampling helpers ------------------------------------------------------------------
+
+def test_grid_stride_scales_with_fps():
+    assert S.grid_stride(30, 4, 0.4) == 4
+    assert S.grid_stride(5, 4, 0.4) == 1          # the paper's consecutive frames
+    assert S.grid_stride(30, 9, 0.4) == 2
+    assert S.grid_stride(30, 16, 0.4) == 1
+    assert S.grid_stride(60, 4, 0.4) == 8
+    assert S.grid_stride(30, 4, 0) == 1 and S.grid_stride(float("nan"), 4, 0.4) == 1
+
+
+def test_strided_frames_layout_and_clamping():
+    assert S.strided_frames(20, 4, 4, 0, 100) == [16, 20, 24, 28]                # anchor = tile 2
+    assert S.strided_frames(20, 4, 4, 0, 100, before=3) == [8, 12, 16, 20]       # ends at the anchor
+    assert S.strided_frames(20, 4, 4, 0, 100, before=0) == [20, 24, 28, 32]
+    assert S.strided_frames(1, 4, 4, 0, 100) == [0, 4, 8, 12]                    # slid inside
+    assert S.strided_frames(99, 4, 4, 0, 100) == [87, 91, 95, 99]
+    assert S.strided_frames(5, 4, 4, 0, 8) == [1, 3, 5, 7]                       # stride shrinks to fit
+    assert S.strided_frames(5, 4, 4, 3, 6) == [3, 4, 5]
+    assert S.strided_frames(5, 4, 1, 0, 100) == S.adjacent_frames(5, 2, 0, 100)
+
+
+@given(st.integers(0, 200), st.integers(2, 16), st.integers(1, 10), st.integers(0, 150), st.integers(1, 80))
+@settings(max_examples=200, deadline=None)
+def test_strided_frames_properties(anchor, k, stride, lo, length):
+    hi = lo + length
+    f = S.strided_frames(anchor, k, stride, lo, hi)
+    assert f == sorted(set(f)) and all(lo <= x < hi for x in f)
+    assert len(f) == min(k, hi - lo)
+
+
+def test_slow_run_edge():
+    s = np.array([5, 5, 1, 1, 1, 5, 1, 1, 5, 5, np.nan, 1, 1], dtype=float)
+    assert S.slow_run_edge(s, 3, 2.0, "start") == 2
+    assert S.slow_run_edge(s, 3, 2.0, "end") == 4
+    assert S.slow_run_edge(s, 3, 2.0, "end", gap=1) == 7       # one fast frame inside the dwell
+    assert S.slow_run_edge(s, 0, 2.0, "start") == 0            # not slow: its own run
+    assert S.slow_run_edge(s, 11, 2.0, "start", gap=3) == 11   # NaN ends a run
+    assert S.slow_run_edge(s, 3, 2.0, "start", lo=3) == 3
+
+
+def test_valley_keyframes_are_distinct_valleys():
+    s = np.array([9, 1.0, 1.1, 1.2, 9, 9, 9, 2.0, 9, 9], dtype=float)
+    assert S.keyframes(s, 0, 10, 2).frames == (1, 2)
+    assert S.valley_keyframes(s, 0, 10, 2, min_gap=3).frames == (1, 7)
+    assert S.valley_keyframes(s, 0, 10, 2, min_gap=1) == S.keyframes(s, 0, 10, 2)
+    assert S.valley_keyframes(np.full(10, np.nan), 0, 10, 2, min_gap=3).fallback.startswith("uniform")

@@ -18,6 +18,8 @@ def register(sub) -> None:
     p.add_argument("--trials", type=int, default=5, metavar="K", help="trials per clip (default 5)")
     p.add_argument("--seed", type=int, default=0, help="trial k uses seed S+k (default 0)")
     p.add_argument("--grid", default="2", metavar="N[,N..]", help="N_adj (2..4); a list gives one row per value")
+    p.add_argument("--sampling", default=None, choices=["adaptive", "paper"],
+                   help="EgoLoc sampling/feedback (default adaptive; paper = the paper's Sec. III-D/E as written)")
     p.add_argument("--n-key", type=int, default=None, help="EgoLoc keyframes N_key (default 4)")
     p.add_argument("--mu-vel", type=float, default=None, help="speed discriminator threshold (default 0.3)")
     p.add_argument("--no-feedback", action="store_true", help="EgoLoc without closed-loop feedback")
@@ -64,7 +66,7 @@ def run(args: argparse.Namespace) -> int:
                       feedback=not args.no_feedback, vlm_discriminator=not args.no_vlm_discriminator,
                       speed_discriminator=not args.no_speed_discriminator, n_key=args.n_key, mu_vel=args.mu_vel,
                       discriminator_table=args.discriminator_table, recall_gamma=args.recall_gamma,
-                      resume=not args.no_resume, jobs=args.jobs, extra=extra)
+                      resume=not args.no_resume, jobs=args.jobs, extra=extra, sampling=args.sampling)
     if args.ray_address and args.executor != "ray":
         raise InputError("--ray-address needs --executor ray")
     mapper = None

@@ -76,7 +76,7 @@ class EvalJob:
 def make_variants(methods: Sequence[str], grids: Sequence[int] = (2,), *, feedback: bool = True,
                   vlm_discriminator: bool = True, speed_discriminator: bool = True, n_key: int | None = None,
                   mu_vel: float | None = None, extra: dict | None = None,
-                  discriminator_table: bool = False) -> list[Variant]:
+                  discriminator_table: bool = False, sampling: str | None = None) -> list[Variant]:
     """The table's rows: each method at each N_adj (Greedy VLM has no N_adj: one row), ablation
     switches applied to the EgoLoc variants (the baselines have no feedback or sampling).
 
@@ -103,6 +103,9 @@ def make_variants(methods: Sequence[str], grids: Sequence[int] = (2,), *, feedba
     if mu_vel is not None:
         base["mu_vel"] = float(mu_vel)
         base_notes.append(f"mu_vel={mu_vel:g}")
+    if sampling is not None:      # EgoLoc's sampling/feedback ("paper" or "adaptive"); the baselines have none
+        base["sampling"] = str(sampling)
+        base_notes.append(f"{sampling} sampling")
     switches: list[tuple[list[str], dict[str, Any]]]
     if discriminator_table:
         if not (feedback and vlm_discriminator and speed_discriminator):
@@ -302,6 +305,7 @@ class EvalOptions:
     resume: bool = True
     jobs: int = 1
     extra: dict = field(default_factory=dict)    # other LocateConfig fields (e.g. tpivot_iterations)
+    sampling: str | None = None                  # EgoLoc sampling: None = LocateConfig's default (adaptive)
 
 
 def evaluate(data: str | Path | Sequence[str | Path], out: str | Path, methods: Sequence[str] | None = None,
@@ -323,7 +327,7 @@ def evaluate(data: str | Path | Sequence[str | Path], out: str | Path, methods: 
         spec = default_vlm_spec()
     variants = make_variants(opt.methods, opt.grids, feedback=opt.feedback, vlm_discriminator=opt.vlm_discriminator,
                              speed_discriminator=opt.speed_discriminator, n_key=opt.n_key, mu_vel=opt.mu_vel,
-                             extra=opt.extra, discriminator_table=opt.discriminator_table)
+                             extra=opt.extra, discriminator_table=opt.discriminator_table, sampling=opt.sampling)
     # Fail on a bad spec or config before any work: the backend and every LocateConfig are built once here.
     from ..vlm import make_backend
     backend = make_backend(spec)

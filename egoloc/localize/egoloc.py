@@ -116,12 +116,147 @@ def _localize_event(ss: Session, event: str, seg: tuple[int, int], grid_bounds: 
     return EventResult(event, rounds[-1].estimate, rounds)
 
 
+def _edge_anchor(ss: Session, event: str, frame: int, bounds: tuple[int, int]) -> int:
+    """Adaptive sampling: the keyframe moved to the edge of the run of slow frames that holds
+    it -- the first frame of the run for contact (the hand decelerates into the touch and then
+    holds still), the last frame for separation (the hand is still until it lets go)."""
+    cfg, speed = ss.cfg, ss.speed
+    mode = str(cfg.anchor_edge)
+    if mode == "none":
+        return int(frame)
+    v = float(speed[frame])
+    if mode == "clip":
+        thr = S.slow_threshold(speed, cfg.mu_vel)
+    elif mode.startswith("rel:"):
+        thr = float(mode[4:]) * v
+    else:
+        raise ValueError(f"anchor_edge must be none, clip or rel:F (got {mode!r})")
+    if np.isfinite(v):
+        thr = max(thr, v) if np.isfinite(thr) else v
+    gap = int(round(float(cfg.edge_gap_s) * float(ss.clip.fps)))
+    side = "start" if event == "contact" else "end"
+    return S.slow_run_edge(speed, frame, thr, side, bounds[0], bounds[1], gap)
+
+
+def _localize_event_adaptive(ss: Session, event: str, seg: tuple[int, int], grid_bounds: tuple[int, int],
+                             trial: int, rng: np.random.Generator) -> EventResult:
+    cfg, speed = ss.cfg, ss.speed
+    lo, hi = seg
+    if hi <= lo or grid_bounds[1] <= grid_bounds[0]:
+        return EventResult(event, None, [], status="empty", note=f"{event}: nothing to search in frames [{lo}, {hi})")
+    fps = float(ss.clip.fps)
+    k = cfg.n_adj * cfg.n_adj
+    stride = S.grid_stride(fps, k, cfg.grid_span_s)
+    gap = max(1, int(round(float(cfg.keyframe_gap_s) * fps)))
+    budget = max(1, int(cfg.max_calls_per_event)) if cfg.feedback else 1
+    gb0, gb1 = grid_bounds
+    L, R = gb0, gb1 - 1                  # the frames the event can still be at (first frame after it)
+    kf = S.valley_keyframes(speed, lo, hi, cfg.n_key, min_gap=gap)
+    if not kf.frames:
+        return EventResult(event, None, [], status="empty", note=f"{event}: no keyframes in [{lo}, {hi})")
+    key = S.draw_anchor(kf, rng)
+    anchor = _edge_anchor(ss, event, key, grid_bounds)
+    frames = S.strided_frames(anchor, k, stride, gb0, gb1)
+    strat = {"keyframes": list(kf.frames), "keyframe_segment": [kf.lo, kf.hi], "keyframe_fallback": kf.fallback,
+             "sampling": "first round", "anchor": key, "edge_anchor": anchor}
+    rounds: list[Round] = []
+    calls, speed_checked = 0, False
+    for r in range(4 * budget):          # bounded: every round costs at least one call
+        rnd = Round(event=event, round=r, grid_frames=frames,
+                    strategy={**strat, "stride": _stride_of(frames)})
+        ss.ask_tile(event, frames, trial, f"t{trial}_{event}_r{r}", rnd)
+        calls += 1
+        rounds.append(rnd)
+        if rnd.answer_frame is not None:
+            est = rnd.answer_frame
+        elif rnd.answer_none:
+            est, rnd.estimate_source = min(frames[-1] + 1, gb1 - 1), "after grid: none"
+        else:
+            est, rnd.estimate_source = strat["edge_anchor"] if strat.get("edge_anchor") is not None \
+                else frames[len(frames) // 2], "anchor: error"
+            est = min(max(est, gb0), gb1 - 1)
+        rnd.estimate = est
+        v = speed[est]
+        rnd.speed = float(v) if np.isfinite(v) else None
+        left = budget - calls
+        if left <= 0 or not rnd.answer_ok:
+            rnd.outcome = "final" if r > 0 else ("no feedback" if budget == 1 else "final")
+            break
+        nxt, why = None, ""
+        if rnd.answer_frame is not None:
+            i = frames.index(est)
+            verdict = None
+            if cfg.vlm_discriminator and left >= 2:
+                rnd.vlm_verdict, rnd.vlm_raw = ss.ask_state(event, est, trial)
+                verdict = rnd.vlm_verdict
+                calls += 1
+            s_cur = _stride_of(frames)
+            if verdict is False:
+                # the after-event state is not visible at the estimate: the event is later
+                L = max(L, est + 1)
+                if L > R:                # contradicts an earlier answer: the later side is open again
+                    R = gb1 - 1
+                if L <= R:
+                    nxt = S.strided_frames(L, k, s_cur, L, gb1, before=0)
+                    why = f"after visual no at {est}"
+                rnd.accepted, rnd.outcome = False, "visual no: look after the estimate"
+            else:
+                R = min(R, est)
+                if i == 0:
+                    if cfg.boundary_feedback and est > L:
+                        nxt = S.strided_frames(est, k, max(s_cur, stride), L, est + 1, before=k - 1)
+                        why = f"frames ending at {est} (tile 1)"
+                        rnd.accepted, rnd.outcome = False, "tile 1: look before the grid"
+                else:
+                    L = max(L, frames[i - 1] + 1)
+                    if cfg.refine and est - frames[i - 1] > 1:
+                        nb = min(k - 1, est - frames[i - 1] - 1)
+                        nxt = S.strided_frames(est, k, 1, L, gb1, before=nb)
+                        why = f"consecutive frames between tiles {i} and {i + 1}"
+                        rnd.accepted, rnd.outcome = False, "refine between tiles"
+                if nxt is None and cfg.adaptive_speed_check and cfg.speed_discriminator and not speed_checked:
+                    speed_checked = True
+                    rnd.speed_verdict = S.is_slow(speed, est, cfg.mu_vel)
+                    if rnd.speed_verdict is False:
+                        kf = S.valley_keyframes(speed, lo, hi, cfg.n_key, min_gap=gap, slower_than=float(v),
+                                                exclude=(est,))
+                        if kf.frames:
+                            key = S.draw_anchor(kf, rng)
+                            anchor = _edge_anchor(ss, event, key, grid_bounds)
+                            nxt = S.strided_frames(anchor, k, stride, gb0, gb1)
+                            strat = {**strat, "keyframes": list(kf.frames), "keyframe_segment": [kf.lo, kf.hi],
+                                     "keyframe_fallback": kf.fallback, "anchor": key, "edge_anchor": anchor}
+                            L, R = gb0, gb1 - 1
+                            why = f"slower than {est}"
+                            rnd.accepted, rnd.outcome = False, "speed no: re-sample slower frames"
+        else:   # "-1": every frame shown is before the event
+            L = max(L, frames[-1] + 1)
+            if cfg.boundary_feedback and L <= R:
+                nxt = S.strided_frames(L, k, max(_stride_of(frames), stride), L, gb1, before=0)
+                why = f"frames after {frames[-1]} (none)"
+                rnd.accepted, rnd.outcome = False, "none: look after the grid"
+        if nxt is None or nxt == frames:
+            rnd.accepted, rnd.outcome = True, "accepted" if nxt is None else "accepted (nothing new to show)"
+            break
+        frames = nxt
+        strat = {**strat, "sampling": why, "edge_anchor": None}
+    if not any(x.answer_ok for x in rounds):
+        return EventResult(event, None, rounds, status="error",
+                           note=f"{event}: every localizer call failed ({rounds[-1].error})")
+    return EventResult(event, rounds[-1].estimate, rounds)
+
+
+def _stride_of(frames: list[int]) -> int:
+    return int(frames[1] - frames[0]) if len(frames) > 1 else 1
+
+
 def run_trial(ss: Session, trial: int, seed: int) -> TrialResult:
     """One EgoLoc trial: contact first, then separation after it."""
     rng = np.random.default_rng(seed)
     n = ss.num_frames
     span = S.active_span(ss.speed) if ss.cfg.trim_rest else (0, n)
-    contact = _localize_event(ss, "contact", S.clip_to(S.contact_segment(n), span), (0, n), trial, rng)
+    loc = _localize_event_adaptive if ss.cfg.sampling == "adaptive" else _localize_event
+    contact = loc(ss, "contact", S.clip_to(S.contact_segment(n), span), (0, n), trial, rng)
     if contact.frame is None:
         sep = EventResult("separation", None, [], status="empty", note="separation: no contact to search after")
     else:
@@ -132,5 +267,5 @@ def run_trial(ss: Session, trial: int, seed: int) -> TrialResult:
             if start < seg[1]:
                 kseg = (start, seg[1])
         kseg = S.clip_to(kseg, span)
-        sep = _localize_event(ss, "separation", kseg, seg, trial, rng)
+        sep = loc(ss, "separation", kseg, seg, trial, rng)
     return TrialResult(trial, seed, contact, sep)

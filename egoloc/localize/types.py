@@ -6,6 +6,7 @@ from typing import Any
 
 METHODS = ("egoloc", "egoloc-2d", "tpivot", "greedy")
 EVENTS = ("contact", "separation")
+SAMPLINGS = ("adaptive", "paper")
 
 
 @dataclass
@@ -26,6 +27,15 @@ class LocateConfig:
     skip_contact_valley: bool = True       # separation keyframes start after the contact's slow valley
     edge_shift: bool = False               # opt-in, not in the paper: "yes" at tile 1 -> look earlier
     trim_rest: bool = True                 # keyframes only between the hand's first and last movement
+    sampling: str = "adaptive"             # "paper" | "adaptive" (egoloc.localize.egoloc docstring)
+    grid_span_s: float = 0.4               # adaptive: a first grid spans about this long (stride = fps-scaled)
+    anchor_edge: str = "clip"              # adaptive: anchor -> edge of its slow run: "none" | "clip" | "rel:F"
+    edge_gap_s: float = 0.0                # adaptive: non-slow frames (s) a slow run may skip over
+    keyframe_gap_s: float = 0.0            # adaptive: keyframes at least this far apart (0: the N slowest)
+    refine: bool = True                    # adaptive: a strided answer is refined with consecutive frames
+    boundary_feedback: bool = True         # adaptive: tile 1 -> look earlier, -1 -> look later
+    adaptive_speed_check: bool = False     # adaptive: the speed discriminator on an accepted estimate
+    max_calls_per_event: int = 4           # adaptive: VLM questions per event (T-PIVOT: 4)
     trials: int = 1
     seed: int = 0
     tpivot_iterations: int = 4
@@ -57,6 +67,10 @@ class LocateConfig:
             raise InputError(f"greedy_max_tiles must be >= 2 (got {self.greedy_max_tiles})")
         if self.mode not in (None, "3d", "2d", "3d-rgb"):
             raise InputError(f"--mode must be 3d, 2d or 3d-rgb (got {self.mode!r})")
+        if self.sampling not in SAMPLINGS:
+            raise InputError(f"--sampling must be one of {', '.join(SAMPLINGS)} (got {self.sampling!r})")
+        if int(self.max_calls_per_event) < 1:
+            raise InputError(f"max_calls_per_event must be >= 1 (got {self.max_calls_per_event})")
         if self.tile_width is not None and int(self.tile_width) < 16:
             raise InputError(f"tile width must be at least 16 px (got {self.tile_width})")
 
