@@ -295,8 +295,9 @@ CASES: list[Case] = [
     # ---- depth and intrinsics
     Case("depth-all-zero", lambda t: [str(clip_dir(t, depth=flat_depth(0))), "--mode", "3d"], rc=0,
          status="no_position", check=_all_speed_unknown),
-    # 65535 is a valid reading by the clip format (0 is the only invalid value): a hand 65.5 m away
-    Case("depth-65535-nan-like", _depth_nan_like, rc=0, status="ok", check=_finite_json),
+    # 65535 (65.5 m) is outside the plausible depth range (0.1-10 m by default, motion/lift.py and
+    # register.py): invalid like 0, so the hand is seen but never located
+    Case("depth-65535-nan-like", _depth_nan_like, rc=0, status="no_position", check=_all_speed_unknown),
     # float32 depth is accepted; its NaN / inf / negative pixels must not leak into the track
     Case("depth-float-nan-inf", _depth_float, rc=0, status="ok", check=_finite_json),
     Case("depth-fewer-frames", _fewer_depth, err="9 depth frames but 12 color frames"),
