@@ -5,7 +5,6 @@ GICP path (whose multi-threaded voxel grid and OpenMP reductions once made speed
 to 2e-3 m/s between runs); their speed and pose arrays must match bit for bit."""
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 import subprocess
@@ -31,17 +30,24 @@ print(json.dumps(out))
 """
 
 
-def _run(path, tmp_path, k):
+def _start(path, tmp_path, k):
     env = dict(os.environ, EGOLOC_CACHE=str(tmp_path / f"cache{k}"))
-    r = subprocess.run([sys.executable, "-c", CHILD, str(path)], capture_output=True, text=True, env=env,
-                       timeout=120)
-    assert r.returncode == 0, r.stderr[-2000:]
-    return json.loads(r.stdout.strip().splitlines()[-1])
+    return subprocess.Popen([sys.executable, "-c", CHILD, str(path)], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, env=env)
+
+
+def _result(p):
+    out, err = p.communicate(timeout=120)
+    assert p.returncode == 0, err[-2000:]
+    return json.loads(out.strip().splitlines()[-1])
 
 
 def test_3d_track_is_bit_identical_across_processes(synth_factory, tmp_path):
     path = synth_factory(seed=1, ego_motion="strong", duration_s=2.0)
-    a, b = _run(path, tmp_path, 0), _run(path, tmp_path, 1)
+    # both at once: besides halving the wall time, two processes competing for the cores is
+    # exactly when timing-dependent reductions show
+    pa, pb = _start(path, tmp_path, 0), _start(path, tmp_path, 1)
+    a, b = _result(pa), _result(pb)
     for method in ("auto", "small_gicp"):
         assert a[method]["counts"] == b[method]["counts"], method
         if a[method]["speed"] != b[method]["speed"]:
