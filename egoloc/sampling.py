@@ -4,6 +4,10 @@ The hand moves slowly when it touches or lets go of an object, so the slowest fr
 right segment are good first guesses ("keyframes"); one of them, drawn uniformly, is the anchor,
 and the N_adj^2 - 1 frames around it complete the grid.
 
+The "adaptive" sampling (the default of `LocateConfig`, not in the paper) adds `grid_stride`
+(tiles spaced to span a fixed time), `strided_frames`, `slow_run_edge` (a keyframe moved to the
+edge of its dwell) and `valley_keyframes` (keyframes as distinct speed valleys).
+
 Conventions used by every function here:
 - a segment is a half-open frame range ``[lo, hi)``;
 - ``speed`` is float (N,), NaN where unknown. An unknown speed is never treated as slow: NaN frames

@@ -202,3 +202,19 @@ def test_run_job_reports_errors_and_maps_in_processes(tmp_path):
     pooled = sorted(pool_mapper(2)(run_job, jobs), key=lambda r: r["variant"])
     assert [r["variant"] for r in pooled] == ["x", "y"]
     assert all(r["status"] == "error" for r in pooled) and "method" in pooled[1]["error"]
+
+
+def test_sampling_switch_reaches_egoloc_variants_only():
+    vs = {v.method: v for v in make_variants(["egoloc", "tpivot", "greedy"], sampling="paper")}
+    assert vs["egoloc"].params["sampling"] == "paper" and "paper sampling" in vs["egoloc"].label
+    assert "sampling" not in vs["tpivot"].params and "sampling" not in vs["greedy"].params
+    assert "sampling" not in make_variants(["egoloc"])[0].params          # default: LocateConfig's
+    from egoloc.cli import build_parser
+
+    a = build_parser().parse_args(["evaluate", "D", "--out", "O", "--sampling", "paper"])
+    assert a.sampling == "paper"
+    a = build_parser().parse_args(["locate", "C", "--out", "O", "--sampling", "paper"])
+    assert a.sampling == "paper"
+    assert build_parser().parse_args(["locate", "C", "--out", "O"]).sampling == "adaptive"
+    with pytest.raises(SystemExit):
+        build_parser().parse_args(["locate", "C", "--out", "O", "--sampling", "uniform"])

@@ -2,7 +2,40 @@
 numbered grid -> closed-loop feedback, first for contact, then for separation in the segment
 after the contact. EgoLoc-2D is this same strategy on the image-plane (2D) speed curve.
 
-One event, round by round:
+Two samplings, chosen by `LocateConfig.sampling` (CLI `--sampling`), both recorded in
+result.json (provenance params, and per round: keyframes, anchor, grid, stride, reason):
+
+``sampling="adaptive"`` (the default; not in the paper). Why: at 30 FPS the hand stands still
+for 5-15 frames right after the touch (grasp) and right before the release (settle) and its
+speed is noisy there, so the slowest frames sit a few frames to 1 s away from the event; four
+consecutive frames around one of them rarely contain it, and the paper's feedback can only move
+later or to slower frames, never earlier. Per event, at most `max_calls_per_event` (4, T-PIVOT's
+count per event) questions:
+
+1. keyframes as in the paper (the N_key slowest frames of the same segments; `keyframe_gap_s`
+   > 0 makes them distinct valleys, `sampling.valley_keyframes`); the anchor drawn uniformly,
+   then moved to the edge of its slow run (`anchor_edge`: contact -> the run's first frame, the
+   hand decelerates into the touch; separation -> its last frame; "slow" = the speed
+   discriminator's slowest-mu_vel threshold, "rel:F" = F x the keyframe's speed);
+2. the first grid: N_adj^2 frames spaced `sampling.grid_stride` apart, so that it spans about
+   `grid_span_s` (0.4 s) at any frame rate (stride 4 at 30 FPS with 2x2, 1 at 5 FPS = the paper's
+   consecutive frames), the anchor at the paper's tile position;
+3. after each answer (the localizer answers the first tile showing the event's after-state):
+   - a tile i > 1 of a strided grid: the event lies between tiles i-1 and i; with `refine` the
+     next grid shows those frames consecutively (then the tile is exact for a perfect observer);
+   - tile 1 (the state is already visible at the first frame shown) with `boundary_feedback`:
+     the next grid, same stride, ends at the estimate (the event may precede the grid);
+   - "-1" (no tile fits) with `boundary_feedback`: the next grid starts after the last tile; no
+     discriminator question is spent, the answer already says the event is later;
+   - the VLM discriminator is asked at a tile estimate while at least one more localizer call is
+     left: "no" -> the next grid starts after the estimate (the paper's rule);
+   - the speed discriminator only with `adaptive_speed_check` (off: on the synthetic sets the
+     hand is NOT among the slowest frames at 34 of 40 true events at 30 FPS, so a speed "no"
+     mostly moves a right answer away).
+   A consecutive-frame tile i > 1 (or nothing new left to show) is accepted. The estimate of the
+   last localization is the result; the edge cases ("-1", failed calls) are as below.
+
+``sampling="paper"``, the paper's method as written:
 
 1. keyframes: the N_key slowest frames of the stage segment (contact: first half of the clip;
    separation: after the contact, starting where the hand has left the contact's own low-speed

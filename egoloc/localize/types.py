@@ -13,7 +13,10 @@ SAMPLINGS = ("adaptive", "paper")
 class LocateConfig:
     """Everything that changes what `locate_clip` finds (recorded in result.json provenance).
 
-    Defaults are the paper's (Sec. IV-B): N_adj=2, N_key=4, mu_vel=30 %, one feedback round."""
+    Defaults are the paper's (Sec. IV-B) -- N_adj=2, N_key=4, mu_vel=30 %, one feedback round --
+    except `sampling="adaptive"` (fps-scaled grid, refinement, boundary feedback; see
+    egoloc.localize.egoloc). `sampling="paper"` is the paper's sampling and feedback as written;
+    the adaptive-only fields are then ignored (still recorded)."""
 
     method: str = "egoloc"                 # "egoloc" | "egoloc-2d" | "tpivot" | "greedy"
     vlm: str | None = None                 # backend spec; None = egoloc.vlm.default_vlm_spec()
