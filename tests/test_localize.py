@@ -346,3 +346,11 @@ def test_adaptive_stride_is_one_at_low_fps(tmp_path):
     res = locate_clip(c, None, LocateConfig(), VLMClient(make_backend("sim:tau=0,lapse=0")), track=tr)
     assert all(r["stride"] == 1 for r in res["trials"][0]["rounds"])
     assert (res["contact_frame"], res["separation_frame"]) == (10, 20)
+
+
+def test_adaptive_failed_later_call_keeps_the_previous_estimate(clip):
+    answers = iter(["3"] + ["I cannot tell"] * 20)      # (a malformed answer is re-asked once)
+    res, _ = run(clip, LocateConfig(), backend=Scripted(lambda r: next(answers), lambda r: "yes"))
+    rc = _contact_rounds(res)
+    assert rc[1]["estimate_source"] == "previous estimate: error"
+    assert rc[1]["estimate"] == rc[0]["estimate"] == res["trials"][0]["contact_frame"]

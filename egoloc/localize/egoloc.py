@@ -33,7 +33,9 @@ count per event) questions:
      hand is NOT among the slowest frames at 34 of 40 true events at 30 FPS, so a speed "no"
      mostly moves a right answer away).
    A consecutive-frame tile i > 1 (or nothing new left to show) is accepted. The estimate of the
-   last localization is the result; the edge cases ("-1", failed calls) are as below.
+   last localization is the result; "-1" as the last answer -> the frame after the grid; a failed
+   first call -> the (edge) anchor, a failed later call -> the previous round's estimate; an
+   event whose localizer calls all failed has no result (status "error"), as below.
 
 ``sampling="paper"``, the paper's method as written:
 
@@ -204,10 +206,10 @@ def _localize_event_adaptive(ss: Session, event: str, seg: tuple[int, int], grid
             est = rnd.answer_frame
         elif rnd.answer_none:
             est, rnd.estimate_source = min(frames[-1] + 1, gb1 - 1), "after grid: none"
+        elif rounds[:-1]:               # a later call failed: the previous round's estimate stands
+            est, rnd.estimate_source = rounds[-2].estimate, "previous estimate: error"
         else:
-            est, rnd.estimate_source = strat["edge_anchor"] if strat.get("edge_anchor") is not None \
-                else frames[len(frames) // 2], "anchor: error"
-            est = min(max(est, gb0), gb1 - 1)
+            est, rnd.estimate_source = min(max(anchor, gb0), gb1 - 1), "anchor: error"
         rnd.estimate = est
         v = speed[est]
         rnd.speed = float(v) if np.isfinite(v) else None
