@@ -35,6 +35,24 @@ def test_settle_and_departure():
     assert H.gap_opens(g[:13], 5, 0.008) is None  # one frame is not enough
 
 
+def test_arrival_ends_at_the_knee_not_when_the_fingers_stop_closing():
+    # fast approach, then the slow closing of the fingers (the visible gap still shrinks)
+    g = np.array([120, 100, 80, 60, 40, 20, 19, 18, 17, 15, 13, 11, 9, 8, 7, 7, 7, 7, 7, 7], float) / 1000
+    assert H.settle_start(g, 0.004, 0.045, 9) > 5          # "stops closing altogether": late
+    assert H.arrival(g, 0.045, 9, 0.015, 3, 0.004) == 5    # the end of the fast closing
+    # a pause on the way (hover) is not the arrival: a further approach follows
+    h = np.array([120, 80, 42, 42, 42, 42, 25, 12, 11, 10, 9, 8, 8, 8], float) / 1000
+    assert H.arrival(h, 0.045, 5, 0.015, 2, 0.004) == 7
+
+
+def test_separation_after_the_last_settled_frame_not_a_wobble():
+    # on the placed object (~5 mm), a wobble of the plateau (ego-motion error), back on it, then
+    # the hand leaves for good: the first opening is the wobble, the last settled frame + 1 is right
+    g = np.array([5, 5, 6, 5, 30, 35, 8, 6, 5, 5, 6, 5, 5, 40, 70, 90, 95, 95], float) / 1000
+    assert H.gap_opens(g, 0, 0.015) == 4
+    assert H.settle_end(g, 0.004, 0.045, 3) + 1 == 13
+
+
 def test_kinematic_events():
     s = np.r_[np.full(5, 0.01), np.full(10, 1.0), np.full(6, 0.02), np.full(10, 1.0), np.full(6, 0.02),
               np.full(10, 1.0), np.full(5, 0.01)]

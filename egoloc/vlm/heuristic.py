@@ -14,11 +14,18 @@ How it decides (3D clips, depth + intrinsics):
    frame-0 coordinates) to each candidate's points. The target is the candidate the hand gets
    closest to.
 3. Contact is the first frame where the gap to the object's INITIAL position is small (under
-   `near_mm`) and stops closing (drops less than `plateau_mm` over the next `settle_s`): the
-   hand cannot get closer once it touches. Separation: once the hand has carried the object off
-   and set it down (the gap to the object's FINAL position settles the same way), the first
-   frame where that gap opens by more than `open_mm` above its plateau and stays open. Visible hand points are the back of the fingers, so an absolute "3 mm"
-   test cannot work; the plateau is relative to what this clip shows.
+   `near_mm`) and the approach is over: the fast closing has ended (it drops less than
+   `arrive_mm_s` x `arrive_s` over the next `arrive_s`) and no further approach follows (less
+   than `arrive_tol_mm` over the next `settle_s`; a pause on the way is followed by one). The
+   fingers still close around the object after the touch, so waiting until the gap stops
+   shrinking altogether comes several frames late at 30 FPS. Separation: once the hand has
+   carried the object off and set it down (the gap to the object's FINAL position settles, under
+   `plateau_mm` over `settle_s`), the frame where that gap opens by more than `open_mm` above its
+   plateau and stays open -- but never before the LAST frame the hand is still settled on the
+   object (the hand does not come back once it let go; an earlier opening is a wobble of the
+   plateau, e.g. the track's ego-motion error, which is several cm late in a clip). Visible hand
+   points are the back of the fingers, so an absolute "3 mm" test cannot work; the plateau is
+   relative to what this clip shows.
 4. Kinematics settle ties: if no object is found (or the clip is RGB-only), the hand's slow
    dwells are used instead -- contact at the start of the first dwell after the hand first moved,
    separation after the last dwell before it last moved (the paper's premise: the hand is slow
@@ -145,6 +152,21 @@ def settle_start(g: np.ndarray, tol: float, near: float, w: int) -> int | None:
     return None
 
 
+def arrival(g: np.ndarray, near: float, w_long: int, tol_long: float, w_short: int, tol_short: float) -> int | None:
+    """First frame where the gap is small (at most `near`) and the approach is over: within the
+    next `w_short` frames it drops by at most `tol_short` (the fast closing has ended) and within
+    the next `w_long` frames by at most `tol_long` (not a pause on the way, which is followed by
+    a further approach). After the touch the visible gap still shrinks slowly (the fingers close
+    around the object), so "stops closing altogether" comes late at a high frame rate."""
+    ok = np.isfinite(g)
+    if not ok.any():
+        return None
+    for f in np.nonzero(ok & (g <= near))[0]:
+        if g[f] - np.nanmin(g[f:f + w_short + 1]) <= tol_short and g[f] - np.nanmin(g[f:f + w_long + 1]) <= tol_long:
+            return int(f)
+    return None
+
+
 def settle_end(g: np.ndarray, tol: float, near: float, w: int) -> int | None:
     """Last frame where the gap is small (at most `near`) and has not yet opened: it was no
     more than `tol` below its current value within the previous `w` frames (the hand is still
@@ -227,15 +249,19 @@ def kinematic_events(speed: np.ndarray) -> tuple[int | None, int | None]:
 
 class HeuristicBackend(Backend):
     name = "heuristic"
-    model = "geometry-v1"
+    model = "geometry-v3"
     simulated = False
 
     def __init__(self, plateau_mm: float = 4.0, near_mm: float = 45.0, settle_s: float = 0.3, open_mm: float = 15.0,
+                 arrive_s: float = 0.1, arrive_mm_s: float = 40.0, arrive_tol_mm: float = 15.0,
                  max_points: int = 300, seed: int = 0):
         self.plateau_mm = float(plateau_mm)
         self.near_mm = float(near_mm)
         self.settle_s = float(settle_s)
         self.open_mm = float(open_mm)
+        self.arrive_s = float(arrive_s)
+        self.arrive_mm_s = float(arrive_mm_s)
+        self.arrive_tol_mm = float(arrive_tol_mm)
         self.max_points = int(max_points)
         self.seed = int(seed)
         self.ctx: ClipContext | None = None
@@ -243,6 +269,7 @@ class HeuristicBackend(Backend):
 
     def params(self) -> dict:
         return {"plateau_mm": self.plateau_mm, "near_mm": self.near_mm, "settle_s": self.settle_s, "open_mm": self.open_mm,
+                "arrive_s": self.arrive_s, "arrive_mm_s": self.arrive_mm_s, "arrive_tol_mm": self.arrive_tol_mm,
                 "max_points": self.max_points, "seed": self.seed}
 
     def bind(self, ctx: ClipContext) -> None:
@@ -332,7 +359,8 @@ class HeuristicBackend(Backend):
         contact = separation = None
         lift = None
         if g0 is not None:
-            contact = settle_start(g0, tol, near, W)
+            ws = max(1, int(round(self.arrive_s * clip.fps)))
+            contact = arrival(g0, near, W, self.arrive_tol_mm / 1000.0, ws, self.arrive_mm_s / 1000.0 * ws / clip.fps)
             if contact is not None:
                 up = np.nonzero(np.nan_to_num(g0[contact + 1:], nan=-1) > g0[contact] + lift_m)[0]   # the hand has left the spot
                 lift = contact + 1 + int(up[0]) if up.size else contact + 1
@@ -345,6 +373,13 @@ class HeuristicBackend(Backend):
             g1c[:lo] = np.nan
             placed = settle_start(g1c, tol, near, W)        # the object is down, the hand still on it
             dep = gap_opens(g1c, placed, self.open_mm / 1000.0) if placed is not None else None
+            if dep is not None:
+                # the hand is still on the placed object later on (the gap came back down: the
+                # first opening was a wobble of the plateau, e.g. ego-motion error): the
+                # separation is after the LAST such frame -- the hand never returns once it let go
+                b = settle_end(g1c, tol, near, W)
+                if b is not None and b + 1 > dep:
+                    dep = b + 1
             if dep is None:
                 b = settle_end(g1c, tol, near, W)
                 dep = None if b is None else b + 1
