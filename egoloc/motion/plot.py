@@ -43,17 +43,22 @@ def _speed_axes(ax, track, title: str | None = None) -> None:
     ax.legend(fontsize=7, loc="upper right")
 
 
-def speed_png(track, path: str | Path, title: str | None = None) -> Path:
-    """The speed curve; undetected frames shaded, unknown speed left as gaps (never zero)."""
-    plt = _plt()
-    fig, ax = plt.subplots(figsize=(8, 3), dpi=110)
-    _speed_axes(ax, track, title or f"hand speed ({track.mode}, {track.params.get('hands', '?')})")
+def _save(plt, fig, path: str | Path) -> Path:
+    """Lay out, write (creating the folder) and close a figure."""
     fig.tight_layout()
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path)
     plt.close(fig)
     return path
+
+
+def speed_png(track, path: str | Path, title: str | None = None) -> Path:
+    """The speed curve; undetected frames shaded, unknown speed left as gaps (never zero)."""
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(8, 3), dpi=110)
+    _speed_axes(ax, track, title or f"hand speed ({track.mode}, {track.params.get('hands', '?')})")
+    return _save(plt, fig, path)
 
 
 def tracks_sheet(items: list[tuple[str, object, object]], path: str | Path, frames_per_clip: int = 4) -> Path:
@@ -88,9 +93,4 @@ def tracks_sheet(items: list[tuple[str, object, object]], path: str | Path, fram
             ax.axis("off")
         rate = float(np.mean(track.hand_detected))
         _speed_axes(axes[r, -1], track, f"{name}: {track.mode} speed, hand in {rate:.0%} of frames")
-    fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path)
-    plt.close(fig)
-    return path
+    return _save(plt, fig, path)
