@@ -35,6 +35,20 @@ class HandObservation:
 NO_HAND = HandObservation
 
 
+def observation_arrays(chosen: list[HandObservation]):
+    """Per-frame arrays of the chosen hand: detected (N,) bool, centroid (N,2) px, score (N,) and
+    the 21 landmarks (N,21,2) or None when the detector gives none; NaN where not detected."""
+    n = len(chosen)
+    detected = np.array([o.detected for o in chosen], dtype=bool)
+    hand_px = np.array([o.centroid_px if o.detected else [np.nan, np.nan] for o in chosen],
+                       dtype=np.float64).reshape(n, 2)
+    score = np.array([o.score if o.detected else np.nan for o in chosen], dtype=np.float64)
+    landmarks = None
+    if any(o.landmarks is not None for o in chosen):
+        landmarks = np.array([o.landmarks if o.landmarks is not None else np.full((21, 2), np.nan) for o in chosen])
+    return detected, hand_px, score, landmarks
+
+
 def mask_centroid(mask: np.ndarray | None, min_pixels: int = 1) -> np.ndarray | None:
     """Mean (u, v) of the mask pixels, or None for an empty (or too small) mask.
     (Image moments: ~10x faster than np.nonzero on a full-HD mask.)"""

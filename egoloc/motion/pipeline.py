@@ -19,7 +19,7 @@ from .. import __version__
 from ..cache import cache_root, key_hash
 from ..errors import InputError
 from ..hands import make_detector
-from ..hands.base import HandObservation
+from ..hands.base import HandObservation, observation_arrays
 from .lift import LiftConfig, lift_hand
 from .planar import PlanarConfig, PlanarMotion, apply_homography
 from .register import EgoMotion, RegistrationConfig
@@ -271,12 +271,7 @@ def _run(clip, detector, mode, params, lift_cfg, reg_cfg, planar_cfg, compensate
     times.hands += time.perf_counter() - t0
 
     t0 = time.perf_counter()
-    detected = np.array([o.detected for o in chosen], dtype=bool)
-    hand_px = np.array([o.centroid_px if o.detected else [np.nan, np.nan] for o in chosen], dtype=np.float64)
-    score = np.array([o.score if o.detected else np.nan for o in chosen], dtype=np.float64)
-    has_lm = any(o.landmarks is not None for o in chosen)
-    landmarks = (np.array([o.landmarks if o.landmarks is not None else np.full((21, 2), np.nan) for o in chosen])
-                 if has_lm else None)
+    detected, hand_px, score, landmarks = observation_arrays(chosen)
     diag: dict = {"detection_rate": float(detected.mean()) if n else 0.0,
                   "hand": getattr(detector, "chosen_hand", None) or params["hand"]}
     hand_cam = cam0_from_cam = None

@@ -49,7 +49,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from ..clip import Intrinsics
-from ..hands.base import HandObservation
+from ..hands.base import HandObservation, observation_arrays
 from ..hands.mediapipe_hands import MediapipeDetector
 from .planar import PlanarMotion
 from .speed import fill_gaps, smooth_positions, speed_from_positions
@@ -288,12 +288,7 @@ def run_rgb3d(clip, detector, params: dict, cfg: Rgb3dConfig, planar_cfg, compen
     times.hands += time.perf_counter() - t0
 
     t0 = time.perf_counter()
-    detected = np.array([o.detected for o in chosen], dtype=bool)
-    hand_px = np.array([o.centroid_px if o.detected else [np.nan, np.nan] for o in chosen], dtype=np.float64).reshape(n, 2)
-    score = np.array([o.score if o.detected else np.nan for o in chosen], dtype=np.float64)
-    has_lm = any(o.landmarks is not None for o in chosen)
-    landmarks = (np.array([o.landmarks if o.landmarks is not None else np.full((21, 2), np.nan) for o in chosen])
-                 if has_lm else None)
+    detected, hand_px, score, landmarks = observation_arrays(chosen)
     z_raw = np.full(n, np.nan)
     sources: dict[str, int] = {}
     for i, o in enumerate(chosen):
