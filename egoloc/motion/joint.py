@@ -28,9 +28,95 @@ class JointConfig:
     sigma_plane_m: float = 0.0015  # point-to-plane noise at 1 m (scales with depth^2), floor 0.5 mm
     sigma_feat_m: float = 0.004    # feature 3D noise at 1 m (scales with depth^2), floor 1.5 mm
     feature_weight: float = 1.0
+    photo_weight: float = 1.0      # direct photometric term (0 turns it off)
+    sigma_photo: float = 4.0       # grey levels (sensor noise, interpolation, shading changes)
+    photo_points: int = 1500       # high-gradient source pixels per frame
 
     def to_dict(self) -> dict:
         return asdict(self)
+
+
+@dataclass
+class PhotoFrame:
+    """What the photometric term needs of a frame, at tracking scale: the smoothed grey image,
+    its gradients, and (as a source) its high-gradient background pixels lifted to 3D."""
+    grey: np.ndarray          # (h,w) float32, Gaussian-smoothed (a wider basin of convergence)
+    gx: np.ndarray
+    gy: np.ndarray
+    fx: float                 # intrinsics at tracking scale
+    fy: float
+    cx: float
+    cy: float
+    P: np.ndarray             # (M,3) camera points of the selected pixels
+    I: np.ndarray             # (M,) their grey values
+
+
+def photo_frame(g: np.ndarray, depth: np.ndarray, ok: np.ndarray, K: Intrinsics, scale: float,
+                n_points: int) -> PhotoFrame:
+    """g (h,w) float32 smoothed grey and depth (h,w) metres at tracking scale `scale`; ok: usable pixels (valid
+    depth, not the hand, not on a depth edge). Selects the strongest gradient pixel in each cell
+    of a grid sized for about n_points pixels (spread over the image, not all on one edge)."""
+    import cv2
+
+    gx = cv2.Scharr(g, cv2.CV_32F, 1, 0, scale=1 / 32)
+    gy = cv2.Scharr(g, cv2.CV_32F, 0, 1, scale=1 / 32)
+    fx, fy = K.fx * scale, K.fy * scale
+    cx, cy = (K.cx + 0.5) * scale - 0.5, (K.cy + 0.5) * scale - 0.5
+    h, w = g.shape
+    mag = np.where(ok, gx * gx + gy * gy, 0.0)
+    c = max(2, int(np.sqrt(h * w / max(n_points, 1))))
+    hh, ww = h // c, w // c
+    blocks = mag[:hh * c, :ww * c].reshape(hh, c, ww, c).transpose(0, 2, 1, 3).reshape(hh, ww, c * c)
+    arg = blocks.argmax(axis=2)
+    best = np.take_along_axis(blocks, arg[..., None], 2)[..., 0]
+    sel = best > 4.0      # |gradient| > 2 grey levels per pixel: flat cells say nothing
+    bi, bj = np.nonzero(sel)
+    a = arg[sel]
+    v, u = bi * c + a // c, bj * c + a % c
+    z = depth[v, u].astype(np.float64)
+    P = np.stack([(u - cx) / fx * z, (v - cy) / fy * z, z], 1)
+    return PhotoFrame(g, gx, gy, fx, fy, cx, cy, P, g[v, u].astype(np.float64))
+
+
+def _bilinear(img: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    u0, v0 = np.floor(u).astype(int), np.floor(v).astype(int)
+    a, b = u - u0, v - v0
+    return ((1 - a) * (1 - b) * img[v0, u0] + a * (1 - b) * img[v0, u0 + 1]
+            + (1 - a) * b * img[v0 + 1, u0] + a * b * img[v0 + 1, u0 + 1])
+
+
+def photometric_terms(T: np.ndarray, cur: PhotoFrame, ref: PhotoFrame, ref_ok: np.ndarray,
+                      cfg: "JointConfig") -> tuple[np.ndarray, np.ndarray, int] | None:
+    """(H, g, n) of the direct term: residual I_ref(pi(T P)) - I_cur for the current frame's
+    high-gradient pixels, Jacobian grad I_ref * d pi / dX * [-[X]x, I] (left perturbation, as the
+    other terms). Pixels that land outside the image or on an unusable reference pixel (hand,
+    invalid depth, depth edge: possibly occluded) are left out."""
+    if cfg.photo_weight <= 0 or len(cur.P) < 30:
+        return None
+    X = cur.P @ T[:3, :3].T + T[:3, 3]
+    z = X[:, 2]
+    h, w = ref.grey.shape
+    good = z > 0.05
+    zs = np.where(good, z, 1.0)
+    u = ref.fx * X[:, 0] / zs + ref.cx
+    v = ref.fy * X[:, 1] / zs + ref.cy
+    good &= (u >= 0) & (v >= 0) & (u < w - 1) & (v < h - 1)
+    u, v, z, Xg = u[good], v[good], zs[good], X[good]
+    ui, vi = np.rint(u).astype(int), np.rint(v).astype(int)
+    keep = ref_ok[vi, ui]
+    u, v, z, Xg = u[keep], v[keep], z[keep], Xg[keep]
+    if len(u) < 30:
+        return None
+    I0 = cur.I[good][keep]
+    r = _bilinear(ref.grey, u, v) - I0
+    gu, gv = _bilinear(ref.gx, u, v), _bilinear(ref.gy, u, v)
+    # d r / d X = [gu fx / z, gv fy / z, -(gu fx x + gv fy y) / z^2]
+    dX = np.stack([gu * ref.fx / z, gv * ref.fy / z, -(gu * ref.fx * Xg[:, 0] + gv * ref.fy * Xg[:, 1]) / z ** 2], 1)
+    J = np.concatenate([np.cross(Xg, dX), dX], axis=1)     # d r / d (omega, tau): omega . (X x dX)
+    rn = np.abs(r) / cfg.sigma_photo
+    wgt = cfg.photo_weight * np.where(rn <= cfg.huber, 1.0, cfg.huber / np.maximum(rn, 1e-12)) / cfg.sigma_photo ** 2
+    Jw = J * wgt[:, None]
+    return Jw.T @ J, Jw.T @ r, int(len(r))
 
 
 @dataclass
@@ -94,9 +180,10 @@ def reference_maps(depth: np.ndarray, excl: np.ndarray | None, K: Intrinsics, st
 
 
 def refine(T0: np.ndarray, src: np.ndarray, ref: RefMaps, K: Intrinsics, feats: tuple | None,
-           cfg: JointConfig = JointConfig()) -> tuple[np.ndarray, dict]:
+           cfg: JointConfig = JointConfig(), photo: tuple | None = None) -> tuple[np.ndarray, dict]:
     """ref_from_cur starting at T0. src: (M,3) current background points; feats: (A (cur), B (ref))
-    3D feature pairs or None. Returns (T, info with geometric fitness and RMSE)."""
+    3D feature pairs or None; photo: (cur PhotoFrame, ref PhotoFrame, ref usable-pixel mask) or None.
+    Returns (T, info with geometric fitness and RMSE)."""
     T = T0.copy()
     hh, ww = ref.ok.shape
     s = ref.stride
@@ -144,6 +231,11 @@ def refine(T0: np.ndarray, src: np.ndarray, ref: RefMaps, K: Intrinsics, feats: 
             Jw = Jf * np.repeat(wf, 3)[:, None]                      # (3m,6): BLAS, not einsum
             H = H + Jw.T @ Jf
             g = g + Jw.T @ e.reshape(-1)
+        if photo is not None:
+            pt = photometric_terms(T, photo[0], photo[1], photo[2], cfg)
+            if pt is not None:
+                H, g = H + pt[0], g + pt[1]
+                info["n_photo"] = pt[2]
         import cv2   # cv2.solve: a 6x6 solve without LAPACK's per-call threading overhead
 
         ok_solve, xi = cv2.solve(H + 1e-9 * np.eye(6), -g.reshape(6, 1), flags=cv2.DECOMP_CHOLESKY)

@@ -34,6 +34,9 @@ class OdometryConfig:
     min_inliers: int = 12
     min_inlier_ratio: float = 0.2
     strong_ratio: float = 0.3    # weaker support must agree with the constant-velocity prediction
+    grid_x: int = 4              # corners are detected per cell of this grid (see `_detect`)
+    grid_y: int = 3
+    min_isotropy: float = 0.1    # corner's structure-tensor eigenvalue ratio (see `_corners`); 0 = off
     seed: int = 0
 
     def to_dict(self) -> dict:
@@ -140,7 +143,33 @@ class FeatureOdometry:
         k = np.ones((5, 5), np.uint8)
         edge = (cv2.dilate(z, k) - cv2.erode(z, k)) > self.cfg.edge_frac * np.maximum(z, 0.2)
         m[edge] = 0
-        return {"grey": g, "mask": m, "corners": None}
+        gs = cv2.GaussianBlur(g.astype(np.float32), (5, 5), 1.0)   # for the direct term and motion masks
+        return {"grey": g, "mask": m, "corners": None, "z": z, "gs": gs}
+
+    def _detect(self, grey: np.ndarray, mask: np.ndarray, n: int) -> np.ndarray | None:
+        """Shi-Tomasi corners in each cell of a grid_x x grid_y grid, each cell with its own
+        relative quality threshold. Why per cell: one high-contrast object (a green box on a pale
+        desk) otherwise sets the threshold for the whole picture, and the desk's faint texture,
+        which is what stays still, gets no corners at all (measured: 4-10 corners a frame)."""
+        import cv2
+
+        c = self.cfg
+        h, w = grey.shape
+        gx, gy = max(1, c.grid_x), max(1, c.grid_y)
+        per = max(4, int(np.ceil(n / (gx * gy))))
+        dist = max(2.0, c.min_distance_frac * w)
+        out = []
+        for i in range(gy):
+            y0, y1 = i * h // gy, (i + 1) * h // gy
+            for j in range(gx):
+                x0, x1 = j * w // gx, (j + 1) * w // gx
+                m = np.ascontiguousarray(mask[y0:y1, x0:x1])
+                if y1 - y0 < 8 or x1 - x0 < 8 or not m.any():
+                    continue
+                q = cv2.goodFeaturesToTrack(np.ascontiguousarray(grey[y0:y1, x0:x1]), per, c.quality, dist, mask=m)
+                if q is not None:
+                    out.append(q.reshape(-1, 2) + np.array([x0, y0], np.float32))
+        return np.concatenate(out).astype(np.float32) if out else None
 
     def _corners(self, f: dict) -> np.ndarray | None:
         import cv2
@@ -148,14 +177,24 @@ class FeatureOdometry:
         c = self.cfg
         p = f["corners"]
         if p is None or len(p) < c.max_corners // 2:
-            q = cv2.goodFeaturesToTrack(f["grey"], c.max_corners, c.quality,
-                                        max(2.0, c.min_distance_frac * f["grey"].shape[1]), mask=f["mask"])
-            p = None if q is None else q.reshape(-1, 2).astype(np.float32)
+            p = self._detect(f["grey"], f["mask"], c.max_corners * (2 if c.min_isotropy > 0 else 1))
+            if p is not None and c.min_isotropy > 0:
+                # a point on a straight edge (a plank seam, a shadow's border) has one strong
+                # gradient direction: the tracker slides along the edge (measured: 2-3 px a frame
+                # on the synthetic desks) and the motion follows. Keep points textured both ways.
+                ev = cv2.cornerEigenValsAndVecs(f["grey"], 7, 3)
+                iu = np.clip(np.rint(p[:, 0]).astype(int), 0, ev.shape[1] - 1)
+                iv = np.clip(np.rint(p[:, 1]).astype(int), 0, ev.shape[0] - 1)
+                l1, l2 = ev[iv, iu, 0], ev[iv, iu, 1]
+                lo, hi = np.minimum(l1, l2), np.maximum(np.maximum(l1, l2), 1e-12)
+                p = p[lo >= c.min_isotropy * hi][:c.max_corners]
             f["corners"] = p
         return p
 
     def estimate(self, ref: dict, cur: dict, ref_depth: np.ndarray, cur_depth: np.ndarray,
                  init: np.ndarray | None = None) -> OdometryResult:
+        """ref_from_cur from corners tracked ref -> cur. init: predicted motion, the tracker's
+        starting guess (after a gap)."""
         import cv2
 
         c = self.cfg

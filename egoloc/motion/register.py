@@ -26,7 +26,8 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 
 from ..clip import Intrinsics
-from .joint import JointConfig, RefMaps, reference_maps, refine
+from .dynamic import DynamicConfig, moving_mask
+from .joint import JointConfig, PhotoFrame, RefMaps, photo_frame, reference_maps, refine
 from .odometry import FeatureOdometry, OdometryConfig, inv_rigid
 
 
@@ -61,6 +62,7 @@ class RegistrationConfig:
     min_joint_fitness: float = 0.5  # share of source points associated after the joint refinement
     odometry: OdometryConfig = field(default_factory=OdometryConfig)
     joint: JointConfig = field(default_factory=JointConfig)
+    dynamic: DynamicConfig = field(default_factory=DynamicConfig)
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -152,6 +154,8 @@ class EgoMotion:
         self._key: _Frame | None = None
         self._prev: _Frame | None = None
         self._vel = np.eye(4)          # last per-frame relative motion (prev_from_cur)
+        self._moving: np.ndarray | None = None   # last frame's moving-region mask (tracking scale)
+        self.moving_share: list[float] = []
         self._since_key = 0
 
     # ---- clouds -------------------------------------------------------------------------
@@ -246,6 +250,7 @@ class EgoMotion:
         rec = FrameReg(status="no_points")
         if self._good is None:                         # the first usable frame is the reference
             pose = self._predict(t)
+            self.moving_share.append(0.0)
             if feat is not None or self._cloud(cur) is not None:
                 self._good = self._key = cur
                 rec.status, rec.reference = ("ref" if t == 0 else "features"), t
@@ -287,6 +292,16 @@ class EgoMotion:
             f.maps = reference_maps(f.depth, f.excl, self.K, self.map_stride)
         return f.maps
 
+    def _photo(self, f: _Frame) -> PhotoFrame | None:
+        """The frame's photometric data at tracking scale (lazily, once), or None without colour."""
+        if f.feat is None or self.cfg.joint.photo_weight <= 0:
+            return None
+        if "photo" not in f.feat:
+            ft = f.feat
+            f.feat["photo"] = photo_frame(ft["gs"], ft["z"], ft["mask"] > 0, self.K, self.odo.s,
+                                          self.cfg.joint.photo_points)
+        return f.feat["photo"]
+
     def _source(self, f: _Frame) -> np.ndarray:
         s = self.src_stride
         z = f.depth[::s, ::s]
@@ -297,10 +312,50 @@ class EgoMotion:
         zz = z[ok].astype(np.float64)
         return np.stack([(us * s - self.K.cx) / self.K.fx * zz, (vs * s - self.K.cy) / self.K.fy * zz, zz], 1)
 
+    def _moving_mask(self, cur: _Frame, ref: _Frame, ref_from_cur: np.ndarray) -> np.ndarray:
+        o, K = self.odo, self.K
+        s = o.s
+        return moving_mask(ref.feat["gs"], cur.feat["gs"], cur.feat["z"], ref_from_cur, K.fx * s, K.fy * s,
+                           (K.cx + 0.5) * s - 0.5, (K.cy + 0.5) * s - 0.5, self.cfg.dynamic)
+
+    def _exclude(self, cur: _Frame, m: np.ndarray) -> None:
+        """Take mask m (tracking scale) out of the current frame's features, direct term and geometry."""
+        import cv2
+
+        cur.feat["mask"][m] = 0
+        cur.feat.pop("photo", None)
+        h, w = cur.depth.shape
+        full = m if m.shape == (h, w) else cv2.resize(m.view(np.uint8), (w, h), interpolation=cv2.INTER_NEAREST) > 0
+        cur.excl = full if cur.excl is None else (cur.excl | full)
+        cur.cloud = None
+
+    def _joint(self, cur: _Frame, ref: _Frame, T0: np.ndarray, feats):
+        src = self._source(cur)
+        if len(src) < self.cfg.min_points:
+            return None, None
+        pc, pr = self._photo(cur), self._photo(ref)
+        photo = (pc, pr, ref.feat["mask"] > 0) if (pc is not None and pr is not None) else None
+        return refine(T0, src, self._maps(ref), self.K, feats, self.cfg.joint, photo)
+
+    def _feats_outside(self, feats, m: np.ndarray):
+        """The 3D pairs whose current-frame point does not fall in mask m (tracking scale)."""
+        if feats is None:
+            return None
+        A, B = feats
+        K, s = self.K, self.odo.s
+        u = np.rint((A[:, 0] / A[:, 2] * K.fx + K.cx) * s).astype(int).clip(0, m.shape[1] - 1)
+        v = np.rint((A[:, 1] / A[:, 2] * K.fy + K.cy) * s).astype(int).clip(0, m.shape[0] - 1)
+        keep = ~m[v, u]
+        return (A[keep], B[keep]) if keep.sum() >= self.cfg.odometry.min_inliers else None
+
     def _register(self, cur: _Frame, rec: FrameReg) -> tuple[np.ndarray, FrameReg]:
         g, prev = self._good, self._prev
         t = cur.index
         guess = np.linalg.matrix_power(self._vel, t - g.index)
+        dyn = self.cfg.dynamic
+        moving = None
+        if dyn.enabled and cur.feat is not None and self._moving is not None and self._moving.shape == cur.feat["mask"].shape:
+            self._exclude(cur, self._moving)     # what moved in the last frame probably still does
         if cur.feat is not None:
             # against the last good frame; after a failure also against the previous frame (pose
             # predicted), so a run of misses cannot strand the chain on an old frame
@@ -314,16 +369,28 @@ class EgoMotion:
                 strong = r.T is not None and r.n_inliers >= self.cfg.odometry.strong_ratio * max(r.n_tracked, 1)
                 T = r.T if (r.T is not None and self._plausible(r.T, gap)) else None
                 if self.use_joint:
-                    src = self._source(cur)
-                    if len(src) >= self.cfg.min_points:
-                        feats = (r.A, r.B) if r.A is not None else None
-                        Tj, info = refine(T if T is not None else init, src, self._maps(ref), self.K, feats,
-                                          self.cfg.joint)
+                    feats = (r.A, r.B) if r.A is not None else None
+                    Tj, info = self._joint(cur, ref, T if T is not None else init, feats)
+                    if Tj is not None and dyn.enabled and "gs" in ref.feat:
+                        # what the estimate does not explain moved on its own: mask it, solve again
+                        m = self._moving_mask(cur, ref, Tj)
+                        share = float(m.mean())
+                        if dyn.min_share <= share <= dyn.max_share:
+                            moving = m
+                            self._exclude(cur, m)
+                            Tj2, info2 = self._joint(cur, ref, Tj, self._feats_outside(feats, m))
+                            if Tj2 is not None:
+                                Tj, info = Tj2, info2
+                    if Tj is not None:
                         rec.fitness, rec.rmse = info["fitness"], info["rmse"]
                         T = Tj if (info["fitness"] >= self.cfg.min_joint_fitness and self._plausible(Tj, gap)) else None
                 if T is not None and (strong or self._agrees(T, init, gap)):
                     st = status if not self.use_joint else ("joint" if status == "features" else status)
+                    self._moving = moving
+                    self.moving_share.append(float(moving.mean()) if moving is not None else 0.0)
                     return self._accept(cur, ref, T, rec, st, update_velocity=strong and gap == 1), rec
+        self._moving = None
+        self.moving_share.append(0.0)
         if self.use_gicp:
             src = self._cloud(cur)
             refs = [(g, guess)]
@@ -360,4 +427,5 @@ class EgoMotion:
             "fallback_frames": [i for i, s in enumerate(st) if s in (("recovered", "gicp", "keyframe") if self.odo
                                                                        else ("keyframe",))],
             "ms_mean": float(np.mean([f.ms for f in self.frames])) if self.frames else 0.0,
+            "moving_share": [round(x, 4) for x in self.moving_share],   # picture share masked as moving (dynamic.py)
         }

@@ -15,7 +15,7 @@ from .contact import CONTACT_MM, TargetDistance, contact_events
 from .render import Camera, Renderer
 from .scene import CLUTTER_OBJECTS, EGO_LEVELS, make_scene
 
-SYNTH_VERSION = 1
+SYNTH_VERSION = 2   # 2: textures prefiltered (no moire) and a centimetre-scale figure on desks
 MIN_FRAMES = 8  # reach, contact, hold, separation and withdrawal each need a frame or two
 
 

@@ -61,25 +61,123 @@ def _hash_noise(x: np.ndarray, y: np.ndarray, cell: float) -> np.ndarray:
     return h - np.floor(h)
 
 
-def _albedo(body: Body, p: np.ndarray) -> np.ndarray:
+def _value_noise(x: np.ndarray, y: np.ndarray, cell: float, salt: float) -> np.ndarray:
+    """Smooth value noise in [0, 1): hashed lattice values, smoothstep-interpolated (band-limited
+    around a wavelength of two cells, unlike the per-cell hash)."""
+    gx, gy = x / cell, y / cell
+    ix, iy = np.floor(gx), np.floor(gy)
+    fx, fy = gx - ix, gy - iy
+    sx, sy = fx * fx * (3 - 2 * fx), fy * fy * (3 - 2 * fy)
+
+    def h(i, j):
+        return _hash_noise(i + salt, j - 0.5 * salt, 1.0)
+
+    top = h(ix, iy) * (1 - sx) + h(ix + 1, iy) * sx
+    bot = h(ix, iy + 1) * (1 - sx) + h(ix + 1, iy + 1) * sx
+    return top * (1 - sy) + bot * sy
+
+
+def _figure(x: np.ndarray, y: np.ndarray, foot: np.ndarray, octaves: tuple, stretch_x: float = 1.0) -> np.ndarray:
+    """A multi-scale surface pattern (wood figure, laminate mottling) as a factor around 1: the
+    centimetre-scale detail a real desk shows a camera at arm's length. Each octave (cell size,
+    amplitude) fades as the pixel footprint `foot` (m) approaches its cell size (prefiltering)."""
+    g = np.ones_like(x, dtype=np.float64)
+    for k, (cell, amp) in enumerate(octaves):
+        fade = np.exp(-1.4 * (foot / cell) ** 2)
+        g += amp * fade * (2 * _value_noise(x / stretch_x, y, cell, 17.0 * (k + 1)) - 1)
+    return g
+
+
+PSF_PX = 0.8   # the camera's blur (lens and pixel area together), Gaussian sigma in pixels
+WOOD_FIGURE = ((0.05, 0.06), (0.02, 0.05), (0.008, 0.04))      # (cell m along y, amplitude)
+SPECKLE_FIGURE = ((0.03, 0.05), (0.01, 0.05))
+
+
+def _box_cover(d: np.ndarray, half: float, width: np.ndarray) -> np.ndarray:
+    """Share of a pixel's box footprint (`width` wide, centred at signed distance `d` from a band's
+    centre line) that falls on the band of half-width `half`: a line drawn as the camera sees it."""
+    wd = np.maximum(width, 1e-6)
+    lo, hi = np.maximum(d - wd / 2, -half), np.minimum(d + wd / 2, half)
+    return np.clip((hi - lo) / wd, 0.0, 1.0)
+
+
+def _noise_gain(cell: float, area: np.ndarray) -> np.ndarray:
+    """Standard deviation left of a per-cell random texture after averaging over a pixel's
+    footprint `area` (m^2): 1 / sqrt(cells covered), at most 1."""
+    return 1.0 / np.sqrt(np.maximum(1.0, area / (cell * cell)))
+
+
+def _albedo(body: Body, p: np.ndarray, dpx: np.ndarray | None = None, dpy: np.ndarray | None = None) -> np.ndarray:
+    """Surface colour at world points p, prefiltered over each pixel's footprint.
+
+    dpx, dpy: world-space change of the hit point per pixel step along the image's x and y (what a
+    shader's ddx/ddy give). A camera integrates light over the pixel (and its optics blur a little
+    more); a ray tracer that samples one point per pixel instead turns detail finer than a pixel
+    into moire, a pattern that slides across the surface as the camera moves and drags tracked
+    corners with it. So each texture term is averaged over the footprint analytically: sinusoids
+    are attenuated by a Gaussian camera blur (PSF_PX), random cells by the number
+    of cells covered, seams drawn by their coverage of the pixel. Without dpx/dpy: point samples."""
     base = np.asarray(body.color, dtype=np.float64)
+    if dpx is None or dpy is None:
+        dpx = dpy = np.zeros_like(p)
+    area = np.linalg.norm(np.cross(dpx, dpy), axis=1)
+    foot = np.maximum(np.linalg.norm(dpx, axis=1), np.linalg.norm(dpy, axis=1))
     if body.texture == "wood":  # boards along x: fine warped grain, per-board tone, dark seams
         x, y = p[:, 0], p[:, 1]
         board = np.floor(y / np.float32(0.16))
         tone = 0.92 + 0.12 * _hash_noise(board, board * 0.37, 1.0)
         warp = 0.004 * np.sin(x * 9.0 + board * 1.7) + 0.002 * np.sin(x * 31.0 + board)
+        # phase of the grain per pixel step: d/dpixel of 2*pi*(y + warp)/6mm (+ the slow x term)
+        k = 2 * np.pi / 0.006
+        dwarp = 0.004 * 9.0 * np.cos(x * 9.0 + board * 1.7) + 0.002 * 31.0 * np.cos(x * 31.0 + board)
+        dph = [k * (d[:, 1] + dwarp * d[:, 0]) + 3 * 2.3 * np.cos(x * 2.3 + board) * d[:, 0] for d in (dpx, dpy)]
         grain = np.sin(2 * np.pi * (y + warp) / 0.006 + 3 * np.sin(x * 2.3 + board))
-        fine = _hash_noise(x * 0.05, y, 0.0008)
-        seam = np.abs(y / 0.16 - np.round(y / 0.16)) * 0.16 < 0.0012
-        g = tone * (0.93 + 0.045 * grain + 0.03 * fine) * np.where(seam, 0.55, 1.0)
+        grain *= np.exp(-0.5 * PSF_PX ** 2 * (dph[0] ** 2 + dph[1] ** 2))   # Gaussian camera blur
+        fine = 0.5 + (_hash_noise(x * 0.05, y, 0.0008) - 0.5) * _noise_gain(0.0008, area)
+        dseam = (y / 0.16 - np.round(y / 0.16)) * 0.16           # signed distance to the nearest seam
+        wy = np.abs(dpx[:, 1]) + np.abs(dpy[:, 1])               # footprint across the seam (box)
+        seam = np.where(wy > 1e-6, _box_cover(dseam, 0.0012, wy), (np.abs(dseam) < 0.0012).astype(float))
+        fig = _figure(x, y, foot, WOOD_FIGURE, stretch_x=3.0)   # figure elongated along the boards
+        g = tone * fig * (0.93 + 0.045 * grain + 0.03 * fine) * (1.0 - 0.45 * seam)
         return (base[None] * g[:, None]).astype(np.float32)
     if body.texture == "speckle":
-        g = 0.9 + 0.1 * _hash_noise(p[:, 0], p[:, 1], 0.003)
+        g = (0.9 + 0.1 * (0.5 + (_hash_noise(p[:, 0], p[:, 1], 0.003) - 0.5) * _noise_gain(0.003, area))) \
+            * _figure(p[:, 0], p[:, 1], foot, SPECKLE_FIGURE)
         return base[None] * g[:, None]
     if body.role in ("object", "target"):  # faint printed-cardboard / plastic variation
-        g = 0.95 + 0.05 * _hash_noise(p[:, 0] + p[:, 2], p[:, 1] - p[:, 2], 0.004)
+        h = _hash_noise(p[:, 0] + p[:, 2], p[:, 1] - p[:, 2], 0.004)
+        g = 0.95 + 0.05 * (0.5 + (h - 0.5) * _noise_gain(0.004, area))
         return base[None] * g[:, None]
     return np.repeat(base[None], len(p), axis=0)
+
+
+def pixel_footprints(p: np.ndarray, gid: np.ndarray, ok: np.ndarray, h: int, w: int,
+                     dist_per_px: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(dpx, dpy), each (h*w, 3): the hit point's change per pixel step along x and y, by central
+    differences between neighbours on the same body (one-sided at a body's edge). Where neither
+    neighbour is on the same body: an isotropic guess, distance / focal length along every axis."""
+    P = p.reshape(h, w, 3).astype(np.float64)
+    G = np.where(ok, gid, -1).reshape(h, w)
+    fallback = np.repeat(dist_per_px.reshape(h, w, 1), 3, axis=2)
+    out = []
+    for axis in (1, 0):
+        fwd = np.zeros_like(P)
+        bwd = np.zeros_like(P)
+        has_f = np.zeros((h, w), bool)
+        has_b = np.zeros((h, w), bool)
+        sl_a = [slice(None)] * 2
+        sl_b = [slice(None)] * 2
+        sl_a[axis], sl_b[axis] = slice(0, -1), slice(1, None)
+        a, b = tuple(sl_a), tuple(sl_b)
+        same = (G[a] == G[b]) & (G[a] >= 0)
+        fwd[a] = np.where(same[..., None], P[b] - P[a], 0.0)
+        has_f[a] = same
+        bwd[b] = np.where(same[..., None], P[b] - P[a], 0.0)
+        has_b[b] = same
+        n = has_f.astype(float) + has_b.astype(float)
+        d = (fwd + bwd) / np.maximum(n, 1.0)[..., None]
+        out.append(np.where((n > 0)[..., None], d, fallback).reshape(-1, 3))
+    return out[0], out[1]
 
 
 class Renderer:
@@ -116,6 +214,8 @@ class Renderer:
         spec = np.zeros(n_pix, np.float32)
         hand = np.zeros(n_pix, bool)
         present = np.bincount(gid[ok], minlength=len(ids)) if ok.any() else np.zeros(len(ids), int)
+        dist_px = np.where(ok, t_hit, 0.0) * np.linalg.norm(d, axis=1) / np.float32(cam.fx)
+        dpx, dpy = pixel_footprints(p, gid, ok, cam.height, cam.width, dist_px)
         for g, b in zip(ids, bodies):
             if not present[g]:
                 continue
@@ -127,7 +227,7 @@ class Renderer:
                 q = apply(inv_rigid(b.pose), p[idx].astype(np.float64))
                 n = b.shape.normals(q, fn[idx] @ R) @ R.T
             normal[idx] = n
-            albedo[idx] = _albedo(b, p[idx])
+            albedo[idx] = _albedo(b, p[idx], dpx[idx], dpy[idx])
             spec[idx] = {"target": 0.25, "object": 0.2, "hand": 0.06, "arm": 0.04}.get(b.role, 0.03)
             hand[idx] = b.role == "hand"
         # normals face the camera

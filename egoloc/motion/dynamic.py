@@ -1,0 +1,77 @@
+"""What moves in the background besides the hand: the forearm, its cast shadow, a carried object.
+
+Why: the hand mask covers the hand only. On a desk with faint texture the strongest corners and
+edges in the picture are often those of the arm's and hand's cast shadow, which sweeps across
+the desk with the hand; the registration then follows the shadow instead of the desk (measured
+on the synthetic clips: rendered without cast shadows, every strong-ego-motion clip stays under
+1 cm; with them, 2 cm, see README "Hand motion").
+
+How (`register.py` calls it between two solves of each frame's joint refinement): warp the
+reference frame's smoothed grey image into the current frame with the current depth and the
+first solve's camera motion, and compare. A static point keeps its brightness and is misplaced
+only by the estimate's error, well under a pixel; so a brightness change that a shift of
+`max_flow_px` along the local gradient cannot explain ("normal flow") marks something that moved
+on its own. The marks are cleaned (opened) and dilated; the frame is solved again without them,
+and they are also taken out of the next frame before it is registered (a shadow that moved in
+this frame likely still moves). A mask covering more than `max_share` of the picture means the
+first solve is off, not the scene, and is not used. Pure function over arrays at tracking scale;
+no ground truth, no scene knowledge.
+"""
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class DynamicConfig:
+    enabled: bool = True
+    max_flow_px: float = 1.5     # normal flow a static point may show under the estimated motion
+    min_change: float = 10.0     # grey levels: below this no change is "motion" (noise, shading)
+    min_grad: float = 2.0        # grey levels per pixel: gradient floor of the normal-flow ratio
+    dilate_px: int = 8           # growth of the marked regions (tracking pixels)
+    open_px: int = 1             # opening radius that removes isolated marks (noise)
+    min_share: float = 0.002     # fewer marked pixels: nothing to re-solve for
+    max_share: float = 0.35      # more: the estimate itself is off, not the scene (mask not used)
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def moving_mask(ref_grey: np.ndarray, cur_grey: np.ndarray, cur_z: np.ndarray, ref_from_cur: np.ndarray,
+                fx: float, fy: float, cx: float, cy: float, cfg: DynamicConfig = DynamicConfig()) -> np.ndarray:
+    """(h,w) bool at tracking scale: pixels of the current frame whose brightness the estimated
+    camera motion does not explain. ref_grey / cur_grey: float32, smoothed alike; cur_z: metres, 0
+    or NaN where invalid; ref_from_cur: the camera motion; fx..cy: intrinsics at this scale."""
+    import cv2
+
+    h, w = cur_grey.shape
+    z = np.where(np.isfinite(cur_z) & (cur_z > 0), cur_z, 0.0).astype(np.float32)
+    valid = z > 0
+    us = np.arange(w, dtype=np.float32)[None, :]
+    vs = np.arange(h, dtype=np.float32)[:, None]
+    X = (us - cx) / fx * z
+    Y = (vs - cy) / fy * z
+    R, t = ref_from_cur[:3, :3].astype(np.float32), ref_from_cur[:3, 3].astype(np.float32)
+    Xr = R[0, 0] * X + R[0, 1] * Y + R[0, 2] * z + t[0]
+    Yr = R[1, 0] * X + R[1, 1] * Y + R[1, 2] * z + t[1]
+    Zr = R[2, 0] * X + R[2, 1] * Y + R[2, 2] * z + t[2]
+    ok = valid & (Zr > 0.05)
+    Zs = np.where(ok, Zr, 1.0)
+    mu = np.where(ok, fx * Xr / Zs + cx, -10.0).astype(np.float32)
+    mv = np.where(ok, fy * Yr / Zs + cy, -10.0).astype(np.float32)
+    warped = cv2.remap(ref_grey, mu, mv, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=-1.0)
+    ok &= warped >= 0
+    diff = np.abs(warped - cur_grey)
+    gx = cv2.Sobel(cur_grey, cv2.CV_32F, 1, 0, ksize=3, scale=1 / 8)
+    gy = cv2.Sobel(cur_grey, cv2.CV_32F, 0, 1, ksize=3, scale=1 / 8)
+    grad = np.maximum(np.sqrt(gx * gx + gy * gy), cfg.min_grad)
+    moved = ok & (diff > cfg.min_change) & (diff > cfg.max_flow_px * grad)
+    m = moved.astype(np.uint8)
+    if cfg.open_px > 0:
+        k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * cfg.open_px + 1,) * 2)
+        m = cv2.morphologyEx(m, cv2.MORPH_OPEN, k)
+    if cfg.dilate_px > 0:
+        m = cv2.dilate(m, np.ones((2 * cfg.dilate_px + 1,) * 2, np.uint8))
+    return m.astype(bool)
