@@ -45,6 +45,13 @@ def test_arrival_ends_at_the_knee_not_when_the_fingers_stop_closing():
     assert H.arrival(h, 0.045, 5, 0.015, 2, 0.004) == 7
 
 
+def test_a_pass_close_by_is_not_an_arrival():
+    # the hand sweeps past the object (30 mm visible gap, then away), comes back and touches it
+    g = np.array([90, 60, 30, 45, 60, 66, 66, 60, 45, 35, 28, 26, 26, 26, 26, 26, 26], float) / 1000
+    assert H.arrival(g, 0.045, 5, 0.020, 3, 0.004) == 2              # without the stay rule: the pass
+    assert H.arrival(g, 0.045, 5, 0.020, 3, 0.004, stay=0.015) == 10  # the hand stays: the touch
+
+
 def test_separation_after_the_last_settled_frame_not_a_wobble():
     # on the placed object (~5 mm), a wobble of the plateau (ego-motion error), back on it, then
     # the hand leaves for good: the first opening is the wobble, the last settled frame + 1 is right
@@ -101,6 +108,36 @@ def test_geometry_finds_contact_and_separation_without_ground_truth(synth_factor
     client = VLMClient(b)
     ans = client.choose_tile("contact", b"png", [c - 1, c, c + 1, c + 2])
     assert ans.ok and ans.frame == c and not client.simulated
+
+
+def test_estimate_holds_under_ego_motion_drift(synth_factory):
+    """The ego-motion of a whole clip drifts; the judge re-finds the object near each event, so a
+    drift growing to 3 cm by the clip's end (added to the track's poses) moves the events by at most 2
+    frames (measured: contact 34 -> 32, separation unchanged) --
+    without the snapshots the separation moves 6 frames."""
+    import dataclasses
+
+    from egoloc.clip import load_clip
+    from egoloc.motion import compute_track
+
+    clip = load_clip(synth_factory(seed=0))
+    tr = compute_track(clip, mode="3d")
+    n = clip.num_frames
+    drift = np.tile(np.eye(4), (n, 1, 1))
+    drift[:, 0, 3] = np.linspace(0.0, 0.03, n)               # sideways, in frame-0 coordinates
+    bad = dataclasses.replace(tr, cam0_from_cam=drift @ tr.cam0_from_cam)
+
+    def est(track, **kw):
+        b = H.HeuristicBackend(**kw)
+        b.bind(ClipContext(clip, track))
+        e = b.estimate()
+        return e.contact, e.separation
+
+    c, s = est(tr)
+    c2, s2 = est(bad)
+    assert abs(c2 - c) <= 2 and abs(s2 - s) <= 2
+    c3, s3 = est(bad, snapshot_mm=0)                          # off: the gaps are measured to frames 0 and N-1
+    assert abs(c3 - c) + abs(s3 - s) > abs(c2 - c) + abs(s2 - s)
 
 
 def test_registry_default_and_options():

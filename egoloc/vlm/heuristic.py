@@ -10,9 +10,15 @@ How it decides (3D clips, depth + intrinsics):
    hand, and does not touch the image border (the forearm/sleeve enters from the border) is an
    object candidate, split at depth edges. Candidates are moved into frame-0 coordinates with the
    track's ego-motion (cam0_from_cam).
-2. Hand-object gap per frame: the distance from the frame's hand points (mask + depth, in
-   frame-0 coordinates) to each candidate's points. The target is the candidate the hand gets
-   closest to.
+2. Hand-object gap per frame: the distance from the frame's hand points (mask + depth, camera
+   coordinates of that frame) to each candidate's points, brought into the frame with the
+   track's ego-motion. The target is the candidate the hand gets closest to. Then, once, the
+   object is found again in a frame NEAR each event -- the last frame before the contact and the
+   first after the separation where the hand is still (again) `snapshot_mm` away -- and the gap
+   is measured to that snapshot: the ego-motion then only has to hold over the few frames from
+   there, not over the whole clip (measured at 160x120: the chained ego-motion is off by a
+   centimetre or more by the event, and the judge is within 3 frames for 65 % of events with the
+   track's poses against 95 % with the true ones).
 3. Contact is the first frame where the gap to the object's INITIAL position is small (under
    `near_mm`) and the approach is over: the fast closing has ended (it drops less than
    `arrive_mm_s` x `arrive_s` over the next `arrive_s`) and no further approach follows (less
@@ -120,12 +126,6 @@ def object_candidates(depth: np.ndarray, hand: np.ndarray | None, K, rng: np.ran
     return out
 
 
-def _to_world(P: np.ndarray, T: np.ndarray | None) -> np.ndarray:
-    if T is None or not np.all(np.isfinite(T)):
-        return P
-    return P @ T[:3, :3].T + T[:3, 3]
-
-
 def gap(hand_pts: np.ndarray, obj_pts: np.ndarray, q: float = 2.0) -> float:
     """A robust smallest distance between two point sets (the q-th percentile of each hand
     point's nearest object distance): depth noise makes the plain minimum jitter."""
@@ -152,17 +152,21 @@ def settle_start(g: np.ndarray, tol: float, near: float, w: int) -> int | None:
     return None
 
 
-def arrival(g: np.ndarray, near: float, w_long: int, tol_long: float, w_short: int, tol_short: float) -> int | None:
+def arrival(g: np.ndarray, near: float, w_long: int, tol_long: float, w_short: int, tol_short: float,
+            stay: float = np.inf) -> int | None:
     """First frame where the gap is small (at most `near`) and the approach is over: within the
-    next `w_short` frames it drops by at most `tol_short` (the fast closing has ended) and within
-    the next `w_long` frames by at most `tol_long` (not a pause on the way, which is followed by
+    next `w_short` frames it drops by at most `tol_short` (the fast closing has ended) and rises
+    by at most `stay` (the hand stays: a pass close by is not a touch), and within the next
+    `w_long` frames it drops by at most `tol_long` (not a pause on the way, which is followed by
     a further approach). After the touch the visible gap still shrinks slowly (the fingers close
     around the object), so "stops closing altogether" comes late at a high frame rate."""
     ok = np.isfinite(g)
     if not ok.any():
         return None
     for f in np.nonzero(ok & (g <= near))[0]:
-        if g[f] - np.nanmin(g[f:f + w_short + 1]) <= tol_short and g[f] - np.nanmin(g[f:f + w_long + 1]) <= tol_long:
+        short = g[f:f + w_short + 1]
+        if (g[f] - np.nanmin(short) <= tol_short and np.nanmax(short) - g[f] <= stay
+                and g[f] - np.nanmin(g[f:f + w_long + 1]) <= tol_long):
             return int(f)
     return None
 
@@ -249,12 +253,13 @@ def kinematic_events(speed: np.ndarray) -> tuple[int | None, int | None]:
 
 class HeuristicBackend(Backend):
     name = "heuristic"
-    model = "geometry-v3"
+    model = "geometry-v4"   # v4: the object re-found near each event
     simulated = False
 
     def __init__(self, plateau_mm: float = 4.0, near_mm: float = 45.0, settle_s: float = 0.3, open_mm: float = 15.0,
-                 arrive_s: float = 0.1, arrive_mm_s: float = 40.0, arrive_tol_mm: float = 15.0,
-                 max_points: int = 300, seed: int = 0):
+                 arrive_s: float = 0.1, arrive_mm_s: float = 40.0, arrive_tol_mm: float = 20.0, stay_mm: float = 15.0,
+                 max_points: int = 300, snapshot_mm: float = 60.0, match_mm: float = 50.0, snapshot_tries: int = 15,
+                 seed: int = 0):
         self.plateau_mm = float(plateau_mm)
         self.near_mm = float(near_mm)
         self.settle_s = float(settle_s)
@@ -262,15 +267,20 @@ class HeuristicBackend(Backend):
         self.arrive_s = float(arrive_s)
         self.arrive_mm_s = float(arrive_mm_s)
         self.arrive_tol_mm = float(arrive_tol_mm)
+        self.stay_mm = float(stay_mm)
         self.max_points = int(max_points)
+        self.snapshot_mm = float(snapshot_mm)    # the object re-found near each event (module doc, 2.); 0 = off
+        self.match_mm = float(match_mm)
+        self.snapshot_tries = int(snapshot_tries)
         self.seed = int(seed)
         self.ctx: ClipContext | None = None
         self._est: HeuristicEstimate | None = None
 
     def params(self) -> dict:
         return {"plateau_mm": self.plateau_mm, "near_mm": self.near_mm, "settle_s": self.settle_s, "open_mm": self.open_mm,
-                "arrive_s": self.arrive_s, "arrive_mm_s": self.arrive_mm_s, "arrive_tol_mm": self.arrive_tol_mm,
-                "max_points": self.max_points, "seed": self.seed}
+                "arrive_s": self.arrive_s, "arrive_mm_s": self.arrive_mm_s, "arrive_tol_mm": self.arrive_tol_mm, "stay_mm": self.stay_mm,
+                "max_points": self.max_points, "snapshot_mm": self.snapshot_mm, "match_mm": self.match_mm, "snapshot_tries": self.snapshot_tries,
+                "seed": self.seed}
 
     def bind(self, ctx: ClipContext) -> None:
         self.ctx = ctx
@@ -290,40 +300,80 @@ class HeuristicBackend(Backend):
             self._est = self._compute()
         return self._est
 
+    def _pose(self, i: int):
+        T = getattr(self.ctx.track, "cam0_from_cam", None)
+        if T is None or not np.all(np.isfinite(T[i])):
+            return np.eye(4)
+        return T[i]
+
     def _hand_points(self, i: int, rng: np.random.Generator) -> np.ndarray:
+        """The hand's points (eroded mask, valid depth, at most max_points), camera coordinates of i."""
         import cv2
 
         from ..hands import frame_mask
 
         clip, tr = self.ctx.clip, self.ctx.track
         m = frame_mask(clip, tr, i)
-        if m is None:
+        if m is None or not m.any():
             return np.empty((0, 3))
         m = cv2.erode(m.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool) if m.sum() > 40 else m
         D = clip.depth(i)
         sel = m & np.isfinite(D)
-        if sel.sum() == 0:
-            return np.empty((0, 3))
         P = _points(D, clip.intrinsics)[sel]
         if len(P) > self.max_points:
             P = P[rng.choice(len(P), self.max_points, replace=False)]
-        return _to_world(P, self._pose(i))
+        return P
 
-    def _pose(self, i: int):
-        T = getattr(self.ctx.track, "cam0_from_cam", None)
-        return None if T is None else T[i]
-
-    def _objects(self, i: int, rng: np.random.Generator) -> list[np.ndarray]:
+    def _objects(self, i: int, rng: np.random.Generator) -> list[dict]:
+        """The object candidates standing on the desk in frame i: points (camera coordinates of
+        i, at most 1500) and the frame they come from."""
         from ..hands import frame_mask
 
         clip, tr = self.ctx.clip, self.ctx.track
-        cands = object_candidates(clip.depth(i), frame_mask(clip, tr, i), clip.intrinsics, rng)
         out = []
-        for c in cands:
+        for c in object_candidates(clip.depth(i), frame_mask(clip, tr, i), clip.intrinsics, rng):
             if len(c) > 1500:
                 c = c[rng.choice(len(c), 1500, replace=False)]
-            out.append(_to_world(c, self._pose(i)))
+            out.append({"frame": i, "points": c})
         return out
+
+    def _in_frame(self, obj: dict, t: int) -> np.ndarray:
+        """The object's points in frame t's camera coordinates (by the track's ego-motion)."""
+        T = np.linalg.inv(self._pose(t)) @ self._pose(obj["frame"])
+        return obj["points"] @ T[:3, :3].T + T[:3, 3]
+
+    def _gap_curves(self, objs: list[dict], hands: list[np.ndarray]) -> list[np.ndarray]:
+        """Per object, the hand-object gap in every frame (NaN without hand points)."""
+        n = len(hands)
+        curves = [np.full(n, np.nan) for _ in objs]
+        for t in range(n):
+            if len(hands[t]):
+                for k, o in enumerate(objs):
+                    curves[k][t] = gap(hands[t], self._in_frame(o, t))
+        return curves
+
+    def _snapshot(self, obj: dict, g: np.ndarray, frames, hands: list[np.ndarray], rng) -> tuple[dict, np.ndarray] | None:
+        """The same object found again in the first of `frames` where the hand is at least
+        `snapshot_mm` from it and it stands clear in the picture (the candidate nearest to where
+        the track puts `obj`, within `match_mm`; at most `snapshot_tries` frames are tried), with
+        its gap curve; None if there is no such frame."""
+        far = self.snapshot_mm / 1000.0
+        tries = 0
+        for f in frames:
+            if not (np.isfinite(g[f]) and g[f] >= far):
+                continue
+            tries += 1
+            if tries > self.snapshot_tries:
+                return None
+            cands = self._objects(f, rng)      # none when the arm or hand still touches it in the picture
+            if not cands:
+                continue
+            ref = self._in_frame(obj, f).mean(axis=0)
+            d = [np.linalg.norm(c["points"].mean(axis=0) - ref) for c in cands]
+            k = int(np.argmin(d))
+            if d[k] <= self.match_mm / 1000.0:
+                return cands[k], self._gap_curves([cands[k]], hands)[0]
+        return None
 
     def _compute(self) -> HeuristicEstimate:
         if self.ctx is None:
@@ -338,55 +388,46 @@ class HeuristicBackend(Backend):
         n = clip.num_frames
         detected = np.asarray(tr.hand_detected, dtype=bool)
         hands = [self._hand_points(i, rng) if detected[i] else np.empty((0, 3)) for i in range(n)]
-        first = self._objects(0, rng)
-        last = self._objects(n - 1, rng)
+        first, last = self._objects(0, rng), self._objects(n - 1, rng)
+        c_first, c_last = self._gap_curves(first, hands), self._gap_curves(last, hands)
         notes: list[str] = []
-
-        def best_curve(objs: list[np.ndarray], lo: int, hi: int) -> np.ndarray | None:
-            """The gap curve of the candidate the hand comes closest to within [lo, hi)."""
-            best, best_min = None, np.inf
-            for o in objs:
-                g = np.array([gap(h, o) for h in hands])
-                part = g[lo:hi]
-                mn = np.nanmin(part) if np.isfinite(part).any() else np.inf
-                if mn < best_min:
-                    best, best_min = g, mn
-            return best
-
         W = max(2, int(round(self.settle_s * clip.fps)))
-        tol, near, lift_m = self.plateau_mm / 1000.0, self.near_mm / 1000.0, 0.015
-        g0 = best_curve(first, 0, n)
-        contact = separation = None
-        lift = None
-        if g0 is not None:
-            ws = max(1, int(round(self.arrive_s * clip.fps)))
-            contact = arrival(g0, near, W, self.arrive_tol_mm / 1000.0, ws, self.arrive_mm_s / 1000.0 * ws / clip.fps)
+
+        def best(gs: list[np.ndarray], lo: int, hi: int) -> int | None:
+            """Index of the candidate the hand comes closest to within [lo, hi)."""
+            mins = [np.nanmin(g[lo:hi]) if np.isfinite(g[lo:hi]).any() else np.inf for g in gs]
+            return int(np.argmin(mins)) if mins and np.isfinite(min(mins)) else None
+
+        contact = lift = separation = None
+        k0 = best(c_first, 0, n)
+        g0 = g1 = None
+        if k0 is not None:
+            g0 = c_first[k0]
+            contact = self._contact(g0, W, clip.fps)
+            if contact is not None and self.snapshot_mm > 0:
+                snap = self._snapshot(first[k0], g0, range(contact - 1, -1, -1), hands, rng)
+                if snap is not None:
+                    c2 = self._contact(snap[1], W, clip.fps)
+                    if c2 is not None:
+                        contact, g0 = c2, snap[1]
+                        notes.append(f"contact measured to the object as seen in frame {snap[0]['frame']}")
             if contact is not None:
-                up = np.nonzero(np.nan_to_num(g0[contact + 1:], nan=-1) > g0[contact] + lift_m)[0]   # the hand has left the spot
+                up = np.nonzero(np.nan_to_num(g0[contact + 1:], nan=-1) > g0[contact] + 0.015)[0]   # the hand has left the spot
                 lift = contact + 1 + int(up[0]) if up.size else contact + 1
         else:
             notes.append("no object in the first frame")
         lo = lift if lift is not None else 0
-        g1 = best_curve(last, lo, n)
-        if g1 is not None:
-            g1c = g1.copy()
-            g1c[:lo] = np.nan
-            placed = settle_start(g1c, tol, near, W)        # the object is down, the hand still on it
-            dep = gap_opens(g1c, placed, self.open_mm / 1000.0) if placed is not None else None
-            if dep is not None:
-                # the hand is still on the placed object later on (the gap came back down: the
-                # first opening was a wobble of the plateau, e.g. ego-motion error): the
-                # separation is after the LAST such frame -- the hand never returns once it let go
-                b = settle_end(g1c, tol, near, W)
-                if b is not None and b + 1 > dep:
-                    dep = b + 1
-            if dep is None:
-                b = settle_end(g1c, tol, near, W)
-                dep = None if b is None else b + 1
-                if dep is not None:
-                    notes.append("separation where the gap opens (no clear departure)")
-            if dep is not None:
-                separation = int(min(n - 1, dep))
+        k1 = best(c_last, lo, n)
+        if k1 is not None:
+            g1 = c_last[k1]
+            separation = self._separation(g1, lo, W, notes)
+            if separation is not None and self.snapshot_mm > 0:
+                snap = self._snapshot(last[k1], g1, range(separation, n), hands, rng)
+                if snap is not None:
+                    s2 = self._separation(snap[1], lo, W, [])
+                    if s2 is not None:
+                        separation, g1 = s2, snap[1]
+                        notes.append(f"separation measured to the object as seen in frame {snap[0]['frame']}")
         else:
             notes.append("no object in the last frame")
         if contact is None:
@@ -395,8 +436,34 @@ class HeuristicBackend(Backend):
         if separation is None or (contact is not None and separation <= contact):
             separation = ks if ks is not None and (contact is None or ks > contact) else None
             notes.append("separation from kinematics")
-        src = "geometry" if not notes else ("geometry+kinematics" if g0 is not None or g1 is not None else "kinematics")
+        fallback = any(x.startswith(("no object", "contact from", "separation from")) for x in notes)
+        src = "geometry" if not fallback else ("geometry+kinematics" if g0 is not None or g1 is not None else "kinematics")
         return HeuristicEstimate(contact, separation, src, g0, g1, notes)
+
+    def _contact(self, g: np.ndarray, W: int, fps: float) -> int | None:
+        ws = max(1, int(round(self.arrive_s * fps)))
+        return arrival(g, self.near_mm / 1000.0, W, self.arrive_tol_mm / 1000.0, ws, self.arrive_mm_s / 1000.0 * ws / fps,
+                       self.stay_mm / 1000.0)
+
+    def _separation(self, g1: np.ndarray, lo: int, W: int, notes: list[str]) -> int | None:
+        tol, near = self.plateau_mm / 1000.0, self.near_mm / 1000.0
+        g1c = g1.copy()
+        g1c[:lo] = np.nan
+        placed = settle_start(g1c, tol, near, W)        # the object is down, the hand still on it
+        dep = gap_opens(g1c, placed, self.open_mm / 1000.0) if placed is not None else None
+        if dep is not None:
+            # the hand is still on the placed object later on (the gap came back down: the
+            # first opening was a wobble of the plateau, e.g. ego-motion error): the
+            # separation is after the LAST such frame -- the hand never returns once it let go
+            b = settle_end(g1c, tol, near, W)
+            if b is not None and b + 1 > dep:
+                dep = b + 1
+        if dep is None:
+            b = settle_end(g1c, tol, near, W)
+            dep = None if b is None else b + 1
+            if dep is not None:
+                notes.append("separation where the gap opens (no clear departure)")
+        return None if dep is None else int(min(len(g1) - 1, dep))
 
     # ---- answering ------------------------------------------------------------------------------
     def after(self, event: str, frame: int) -> bool:
