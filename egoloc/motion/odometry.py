@@ -108,6 +108,25 @@ def lift_points(uv: np.ndarray, depth: np.ndarray, K: Intrinsics, agree: float) 
     return out
 
 
+def structure_eigenvalues(grey: np.ndarray, pts: np.ndarray, r: int) -> tuple[np.ndarray, np.ndarray]:
+    """(smaller, larger) eigenvalue of the gradient structure tensor summed over the
+    (2r+1)^2 window at each point: computed at the points only (a whole-image eigenvalue map
+    cost 5 ms a frame at 320x240)."""
+    import cv2
+
+    g = grey.astype(np.float32)
+    gx = cv2.Sobel(g, cv2.CV_32F, 1, 0, ksize=3)
+    gy = cv2.Sobel(g, cv2.CV_32F, 0, 1, ksize=3)
+    h, w = g.shape
+    d = np.arange(-r, r + 1)
+    u = np.clip(np.rint(pts[:, 0]).astype(int)[:, None, None] + d[None, None, :], 0, w - 1)
+    v = np.clip(np.rint(pts[:, 1]).astype(int)[:, None, None] + d[None, :, None], 0, h - 1)
+    X, Y = gx[v, u], gy[v, u]
+    a, b, c = (X * X).sum((1, 2)), (X * Y).sum((1, 2)), (Y * Y).sum((1, 2))
+    m, s = 0.5 * (a + c), np.sqrt(0.25 * (a - c) ** 2 + b * b)
+    return m - s, m + s
+
+
 class FeatureOdometry:
     """Prepares frames (downscaled grey + feature mask) and estimates ref_from_cur.
 
@@ -182,12 +201,8 @@ class FeatureOdometry:
                 # a point on a straight edge (a plank seam, a shadow's border) has one strong
                 # gradient direction: the tracker slides along the edge (measured: 2-3 px a frame
                 # on the synthetic desks) and the motion follows. Keep points textured both ways.
-                ev = cv2.cornerEigenValsAndVecs(f["grey"], 7, 3)
-                iu = np.clip(np.rint(p[:, 0]).astype(int), 0, ev.shape[1] - 1)
-                iv = np.clip(np.rint(p[:, 1]).astype(int), 0, ev.shape[0] - 1)
-                l1, l2 = ev[iv, iu, 0], ev[iv, iu, 1]
-                lo, hi = np.minimum(l1, l2), np.maximum(np.maximum(l1, l2), 1e-12)
-                p = p[lo >= c.min_isotropy * hi][:c.max_corners]
+                lo, hi = structure_eigenvalues(f["grey"], p, 3)
+                p = p[lo >= c.min_isotropy * np.maximum(hi, 1e-12)][:c.max_corners]
             f["corners"] = p
         return p
 

@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import contextlib
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 
 import numpy as np
 
@@ -329,13 +329,14 @@ class EgoMotion:
         cur.excl = full if cur.excl is None else (cur.excl | full)
         cur.cloud = None
 
-    def _joint(self, cur: _Frame, ref: _Frame, T0: np.ndarray, feats):
+    def _joint(self, cur: _Frame, ref: _Frame, T0: np.ndarray, feats, iterations: int | None = None):
         src = self._source(cur)
         if len(src) < self.cfg.min_points:
             return None, None
         pc, pr = self._photo(cur), self._photo(ref)
         photo = (pc, pr, ref.feat["mask"] > 0) if (pc is not None and pr is not None) else None
-        return refine(T0, src, self._maps(ref), self.K, feats, self.cfg.joint, photo)
+        cfg = self.cfg.joint if iterations is None else replace(self.cfg.joint, iterations=iterations)
+        return refine(T0, src, self._maps(ref), self.K, feats, cfg, photo)
 
     def _feats_outside(self, feats, m: np.ndarray):
         """The 3D pairs whose current-frame point does not fall in mask m (tracking scale)."""
@@ -378,7 +379,7 @@ class EgoMotion:
                         if dyn.min_share <= share <= dyn.max_share:
                             moving = m
                             self._exclude(cur, m)
-                            Tj2, info2 = self._joint(cur, ref, Tj, self._feats_outside(feats, m))
+                            Tj2, info2 = self._joint(cur, ref, Tj, self._feats_outside(feats, m), dyn.resolve_iterations)
                             if Tj2 is not None:
                                 Tj, info = Tj2, info2
                     if Tj is not None:
