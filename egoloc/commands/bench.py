@@ -4,17 +4,7 @@ The clip is rendered first (not timed), decoded once on its own (decode_s), then
 empty cache; the per-stage times come from the track's own accounting. Writes DIR/bench.json."""
 from __future__ import annotations
 
-import argparse
-
-
-def _size(s: str) -> tuple[int, int]:
-    try:
-        w, h = (int(x) for x in s.lower().split("x"))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"--size must look like 640x480 (got {s!r})")
-    if not (16 <= w <= 4096 and 16 <= h <= 4096):
-        raise argparse.ArgumentTypeError(f"--size must be between 16x16 and 4096x4096 (got {s!r})")
-    return w, h
+from ._args import check_fps, size
 
 
 def _cpu_model() -> str:
@@ -32,7 +22,7 @@ def register(sub) -> None:
                        description="Renders a synthetic clip (not timed), then times decoding and each track "
                                    "stage (hands, lift, register, speed). Writes DIR/bench.json.")
     p.add_argument("--out", required=True, metavar="DIR")
-    p.add_argument("--size", type=_size, default=(640, 480), metavar="WxH")
+    p.add_argument("--size", type=size, default=(640, 480), metavar="WxH")
     p.add_argument("--fps", type=float, default=30.0)
     p.add_argument("--frames", type=int, default=90)
     p.add_argument("--seed", type=int, default=0)
@@ -60,8 +50,7 @@ def run(args) -> int:
 
     if args.frames < 2:
         raise InputError(f"--frames must be at least 2 (got {args.frames})")
-    if not (0 < args.fps <= 240):
-        raise InputError(f"--fps must be in (0, 240] (got {args.fps})")
+    check_fps(args.fps)
     duration = args.frames / args.fps
     if not 1.5 <= duration <= 600:
         raise InputError(f"--frames / --fps must be 1.5 to 600 seconds (got {duration:.2f} s)")

@@ -1,20 +1,10 @@
 """`egoloc synth OUT --clips N ...`: render a synthetic RGB-D egocentric benchmark."""
 from __future__ import annotations
 
-import argparse
 import sys
 
 from ..errors import InputError
-
-
-def _size(s: str) -> tuple[int, int]:
-    try:
-        w, h = (int(x) for x in s.lower().split("x"))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"--size must look like 640x480 (got {s!r})")
-    if not (16 <= w <= 4096 and 16 <= h <= 4096):
-        raise argparse.ArgumentTypeError(f"--size must be between 16x16 and 4096x4096 (got {s!r})")
-    return w, h
+from ._args import check_fps, size
 
 
 def register(sub) -> None:
@@ -27,7 +17,7 @@ def register(sub) -> None:
     p.add_argument("--clutter", choices=["low", "medium", "high"], default="low",
                    help="objects on the desk: low 1, medium 3, high 6 (target included)")
     p.add_argument("--ego-motion", choices=["none", "mild", "strong"], default="mild", help="head motion")
-    p.add_argument("--size", type=_size, default=(640, 480), metavar="WxH", help="image size (default 640x480)")
+    p.add_argument("--size", type=size, default=(640, 480), metavar="WxH", help="image size (default 640x480)")
     p.add_argument("--duration", type=float, default=None, metavar="S", help="clip length in seconds")
     p.set_defaults(func=run)
 
@@ -35,8 +25,7 @@ def register(sub) -> None:
 def run(args) -> int:
     if args.clips < 1:
         raise InputError(f"--clips must be at least 1 (got {args.clips})")
-    if not (0 < args.fps <= 240):
-        raise InputError(f"--fps must be in (0, 240] (got {args.fps})")
+    check_fps(args.fps)
     if args.duration is not None and not (1.5 <= args.duration <= 600):
         raise InputError(f"--duration must be in [1.5, 600] seconds (got {args.duration})")
     from pathlib import Path
