@@ -35,6 +35,7 @@ from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from typing import Callable
 
 from egoloc.vlm.prompts import REASK
+from vlm_server import LocalServer
 
 FAULTS = ("slow", "429", "500", "drop", "truncated", "empty_choices", "refusal", "refusal_field", "huge",
           "garbage", "wrong_json")
@@ -107,7 +108,7 @@ class _Server(ThreadingHTTPServer):
         pass
 
 
-class FaultServer:
+class FaultServer(LocalServer):
     def __init__(self, policy: Policy | str = "ok", *, hang_s: float = 2.0, retry_after: str = "0.05",
                  port: int = 0, latency_s: float = 0.0):
         self.policy: Policy = constant(policy) if isinstance(policy, str) else policy
@@ -209,9 +210,7 @@ class FaultServer:
                 elif mode == "wrong_json":
                     self._send(200, b'{"foo": [1, 2]}')
 
-        self.httpd = _Server(("127.0.0.1", port), Handler)   # port: restart at the same address
-        self.httpd.daemon_threads = True
-        self.thread = threading.Thread(target=self.httpd.serve_forever, daemon=True)
+        self._serve(Handler, port, _Server)   # port: restart at the same address
 
     def _record(self, h, body, mode, key=None, kind=None, base=None):
         with self._lock:
@@ -219,14 +218,6 @@ class FaultServer:
                                   "kind": kind,
                                   "host": h.headers.get("host"), "authorization": h.headers.get("authorization"),
                                   "model": (body or {}).get("model"), "t": time.time()})
-
-    @property
-    def port(self) -> int:
-        return self.httpd.server_address[1]
-
-    @property
-    def url(self) -> str:
-        return f"http://127.0.0.1:{self.port}/v1"
 
     def modes(self) -> dict[str, int]:
         out: dict[str, int] = {}
@@ -236,11 +227,3 @@ class FaultServer:
 
     def faults_served(self) -> int:
         return sum(1 for r in self.requests if r["mode"] in FAULTS)
-
-    def __enter__(self):
-        self.thread.start()
-        return self
-
-    def __exit__(self, *exc):
-        self.httpd.shutdown()
-        self.httpd.server_close()

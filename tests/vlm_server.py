@@ -33,7 +33,33 @@ def error(status: int, message: str, headers: dict | None = None) -> Reply:
                  headers=headers or {})
 
 
-class FakeOpenAI:
+class LocalServer:
+    """An HTTP server on 127.0.0.1 in a daemon thread, as a context manager (the test servers'
+    common part: FakeOpenAI here, FaultServer in _fault_server.py)."""
+
+    def _serve(self, handler, port: int = 0, server_cls=ThreadingHTTPServer) -> None:
+        self.httpd = server_cls(("127.0.0.1", port), handler)
+        self.httpd.daemon_threads = True
+        self.thread = threading.Thread(target=self.httpd.serve_forever, daemon=True)
+
+    @property
+    def port(self) -> int:
+        return self.httpd.server_address[1]
+
+    @property
+    def url(self) -> str:
+        return f"http://127.0.0.1:{self.port}/v1"
+
+    def __enter__(self):
+        self.thread.start()
+        return self
+
+    def __exit__(self, *exc):
+        self.httpd.shutdown()
+        self.httpd.server_close()
+
+
+class FakeOpenAI(LocalServer):
     def __init__(self, script: list[Reply] | None = None, responder=None):
         """`responder(body) -> Reply`, when given, answers every request instead of the script."""
         self.script: list[Reply] = list(script or [completion("1")])
@@ -76,18 +102,4 @@ class FakeOpenAI:
                 except (BrokenPipeError, ConnectionResetError):
                     pass
 
-        self.httpd = ThreadingHTTPServer(("127.0.0.1", 0), Handler)
-        self.httpd.daemon_threads = True
-        self.thread = threading.Thread(target=self.httpd.serve_forever, daemon=True)
-
-    @property
-    def url(self) -> str:
-        return f"http://127.0.0.1:{self.httpd.server_address[1]}/v1"
-
-    def __enter__(self):
-        self.thread.start()
-        return self
-
-    def __exit__(self, *exc):
-        self.httpd.shutdown()
-        self.httpd.server_close()
+        self._serve(Handler)
