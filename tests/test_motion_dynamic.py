@@ -6,7 +6,7 @@ import numpy as np
 
 from egoloc.clip import Intrinsics
 from egoloc.motion.dynamic import DynamicConfig, moving_mask
-from egoloc.motion.odometry import FeatureOdometry, OdometryConfig
+from egoloc.motion.odometry import FeatureOdometry, OdometryConfig, detect_corners
 
 
 def _texture(h, w, seed=0):
@@ -69,11 +69,10 @@ def test_corners_are_found_in_every_cell_even_beside_a_high_contrast_object():
     grey[100:140, 140:180] = 255                    # a bright box with four hard corners ...
     grey[110:130, 150:170] = 0
     grey = grey.astype(np.uint8)
-    K = Intrinsics(fx=250.0, fy=250.0, cx=w / 2, cy=h / 2)
     mask = np.full((h, w), 255, np.uint8)
 
     def cells_hit(cfg):
-        p = FeatureOdometry(K, (h, w), cfg)._detect(grey, mask, 200)
+        p = detect_corners(grey, mask, 1000, cfg.quality, 5.0, cfg.grid_x, cfg.grid_y, 0)
         cx = np.clip((p[:, 0] * 4 // w).astype(int), 0, 3)
         cy = np.clip((p[:, 1] * 3 // h).astype(int), 0, 2)
         return len({(a, b) for a, b in zip(cx, cy)})

@@ -127,6 +127,45 @@ def structure_eigenvalues(grey: np.ndarray, pts: np.ndarray, r: int) -> tuple[np
     return m - s, m + s
 
 
+def detect_corners(grey: np.ndarray, mask: np.ndarray, n: int, quality: float, min_distance: float,
+                   grid_x: int = 4, grid_y: int = 3, min_isotropy: float = 0.1) -> np.ndarray | None:
+    """Up to n Shi-Tomasi corners (float32 (k,2), or None) for tracking, chosen so that they follow
+    the scene and not an artefact of it:
+    - per cell of a grid_x x grid_y grid, each cell with its own relative `quality` threshold: one
+      high-contrast object (a green box on a pale desk) otherwise sets the threshold for the whole
+      picture and the desk's faint texture, which is what stays still, gets no corners at all
+      (measured: 4-10 corners a frame);
+    - only points textured both ways (structure-tensor eigenvalue ratio >= min_isotropy): a point
+      on a straight edge (a plank seam, a shadow's border) has one strong gradient direction, the
+      tracker slides along the edge (measured: 2-3 px a frame on the synthetic desks) and the
+      motion estimate follows it. 0 keeps every point."""
+    import cv2
+
+    h, w = grey.shape
+    gx, gy = max(1, grid_x), max(1, grid_y)
+    per = max(4, int(np.ceil(n * (2 if min_isotropy > 0 else 1) / (gx * gy))))
+    out = []
+    for i in range(gy):
+        y0, y1 = i * h // gy, (i + 1) * h // gy
+        for j in range(gx):
+            x0, x1 = j * w // gx, (j + 1) * w // gx
+            m = np.ascontiguousarray(mask[y0:y1, x0:x1])
+            if y1 - y0 < 8 or x1 - x0 < 8 or not m.any():
+                continue
+            q = cv2.goodFeaturesToTrack(np.ascontiguousarray(grey[y0:y1, x0:x1]), per, quality, min_distance, mask=m)
+            if q is not None:
+                out.append(q.reshape(-1, 2) + np.array([x0, y0], np.float32))
+    if not out:
+        return None
+    p = np.concatenate(out).astype(np.float32)
+    if min_isotropy > 0:
+        lo, hi = structure_eigenvalues(grey, p, 3)
+        p = p[lo >= min_isotropy * np.maximum(hi, 1e-12)]
+    # at most n, in reading order of the cells (spreading the cut evenly over the cells instead
+    # was measured worse: 2 of 15 strong clips over 1 cm instead of 0)
+    return p[:n]
+
+
 class FeatureOdometry:
     """Prepares frames (downscaled grey + feature mask) and estimates ref_from_cur.
 
@@ -165,44 +204,14 @@ class FeatureOdometry:
         gs = cv2.GaussianBlur(g.astype(np.float32), (5, 5), 1.0)   # for the direct term and motion masks
         return {"grey": g, "mask": m, "corners": None, "z": z, "gs": gs}
 
-    def _detect(self, grey: np.ndarray, mask: np.ndarray, n: int) -> np.ndarray | None:
-        """Shi-Tomasi corners in each cell of a grid_x x grid_y grid, each cell with its own
-        relative quality threshold. Why per cell: one high-contrast object (a green box on a pale
-        desk) otherwise sets the threshold for the whole picture, and the desk's faint texture,
-        which is what stays still, gets no corners at all (measured: 4-10 corners a frame)."""
-        import cv2
-
-        c = self.cfg
-        h, w = grey.shape
-        gx, gy = max(1, c.grid_x), max(1, c.grid_y)
-        per = max(4, int(np.ceil(n / (gx * gy))))
-        dist = max(2.0, c.min_distance_frac * w)
-        out = []
-        for i in range(gy):
-            y0, y1 = i * h // gy, (i + 1) * h // gy
-            for j in range(gx):
-                x0, x1 = j * w // gx, (j + 1) * w // gx
-                m = np.ascontiguousarray(mask[y0:y1, x0:x1])
-                if y1 - y0 < 8 or x1 - x0 < 8 or not m.any():
-                    continue
-                q = cv2.goodFeaturesToTrack(np.ascontiguousarray(grey[y0:y1, x0:x1]), per, c.quality, dist, mask=m)
-                if q is not None:
-                    out.append(q.reshape(-1, 2) + np.array([x0, y0], np.float32))
-        return np.concatenate(out).astype(np.float32) if out else None
-
     def _corners(self, f: dict) -> np.ndarray | None:
         import cv2
 
         c = self.cfg
         p = f["corners"]
         if p is None or len(p) < c.max_corners // 2:
-            p = self._detect(f["grey"], f["mask"], c.max_corners * (2 if c.min_isotropy > 0 else 1))
-            if p is not None and c.min_isotropy > 0:
-                # a point on a straight edge (a plank seam, a shadow's border) has one strong
-                # gradient direction: the tracker slides along the edge (measured: 2-3 px a frame
-                # on the synthetic desks) and the motion follows. Keep points textured both ways.
-                lo, hi = structure_eigenvalues(f["grey"], p, 3)
-                p = p[lo >= c.min_isotropy * np.maximum(hi, 1e-12)][:c.max_corners]
+            p = detect_corners(f["grey"], f["mask"], c.max_corners, c.quality,
+                               max(2.0, c.min_distance_frac * f["grey"].shape[1]), c.grid_x, c.grid_y, c.min_isotropy)
             f["corners"] = p
         return p
 

@@ -12,6 +12,8 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
+from .odometry import detect_corners
+
 
 @dataclass(frozen=True)
 class PlanarConfig:
@@ -24,6 +26,10 @@ class PlanarConfig:
     min_inliers: int = 12
     fb_max_px: float = 1.0
     hand_dilate_frac: float = 0.03
+    grid_x: int = 4                  # corners per cell of this grid (odometry.detect_corners); measured on
+    grid_y: int = 3                  # 15 strong synthetic clips: hand position error in frame 0's image
+                                     # 15.6 -> 5.5 px median, worst speed correlation 0.23 -> 0.98 (1x1)
+    min_isotropy: float = 0.0        # dropping edge points did not help here (6.4 px)
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -67,9 +73,11 @@ class PlanarMotion:
 
         (g0, m0), (g1, m1) = prev, cur
         c = self.cfg
-        p0 = cv2.goodFeaturesToTrack(g0, c.max_corners, c.quality, max(2.0, c.min_distance_frac * g0.shape[1]), mask=m0)
+        p0 = detect_corners(g0, m0, c.max_corners, c.quality, max(2.0, c.min_distance_frac * g0.shape[1]),
+                            c.grid_x, c.grid_y, c.min_isotropy)
         if p0 is None or len(p0) < c.min_inliers:
             return None, 0
+        p0 = p0.reshape(-1, 1, 2)
         p1, st, _ = cv2.calcOpticalFlowPyrLK(g0, g1, p0, None, winSize=(21, 21), maxLevel=3)
         pb, st2, _ = cv2.calcOpticalFlowPyrLK(g1, g0, p1, None, winSize=(21, 21), maxLevel=3)
         fb = np.linalg.norm((pb - p0).reshape(-1, 2), axis=1)
