@@ -5,7 +5,8 @@
 
 `synth` renders strong-ego-motion clips (or reuses them) and compares each track, made with the
 clips' own masks, against gt/: median 3D hand position error, speed correlation, and the median
-speed error with and without ego-motion compensation. `real` runs MediaPipe in 2D mode on the
+speed error with and without ego-motion compensation; and, for the 2D mode, the hand's error in
+frame 0's image plane and the image-plane speed correlation. `real` runs MediaPipe in 2D mode on the
 real demo clips and draws their tracks. Evaluation code: it reads gt/, the tracker never does.
 """
 from __future__ import annotations
@@ -32,7 +33,17 @@ def synth_metrics(path: Path) -> dict:
     ok = np.isfinite(tr.speed) & np.isfinite(speed)
     err = float(np.median(np.abs(tr.speed[ok] - speed[ok])))
     err_raw = float(np.median(np.abs(raw.speed[ok] - speed[ok])))
+    # 2D mode: the hand in frame 0's image plane against the projection of gt/hand_cam0 (the
+    # homography is exact only on the desk plane, so part of this error is the hand's parallax)
+    t2 = compute_track(clip, use_cache=False, mode="2d")
+    K = clip.intrinsics
+    uv = np.stack([hand0[:, 0] / hand0[:, 2] * K.fx + K.cx, hand0[:, 1] / hand0[:, 2] * K.fy + K.cy], 1)
+    sp2 = np.linalg.norm(np.diff(uv, axis=0), axis=1) * clip.fps
+    sp2 = np.append(sp2, sp2[-1]) if len(sp2) else sp2
+    ok2 = np.isfinite(t2.speed) & np.isfinite(sp2)
     return {"clip": path.name, "frames": clip.num_frames, "size": [clip.width, clip.height],
+            "pos2d_err_median_px": float(np.nanmedian(np.linalg.norm(t2.hand_plane - uv, axis=1))),
+            "speed2d_corr": float(np.corrcoef(t2.speed[ok2], sp2[ok2])[0, 1]),
             "pos_err_median_m": float(np.nanmedian(pos)), "pos_err_p90_m": float(np.nanpercentile(pos, 90)),
             "pos_err_median_uncompensated_m": float(np.nanmedian(pos_raw)),
             "speed_corr": float(np.corrcoef(tr.speed[ok], speed[ok])[0, 1]),
@@ -59,9 +70,10 @@ def run_synth(args) -> int:
         print(f"{r['clip']}: position error median {r['pos_err_median_m'] * 100:.2f} cm (uncompensated "
               f"{r['pos_err_median_uncompensated_m'] * 100:.2f}), speed corr {r['speed_corr']:.3f} (uncompensated "
               f"{r['speed_corr_uncompensated']:.3f}), median speed error {r['speed_err_median']:.3f} vs "
-              f"{r['speed_err_median_uncompensated']:.3f} m/s: {r['compensation_gain']:.1f}x")
+              f"{r['speed_err_median_uncompensated']:.3f} m/s: {r['compensation_gain']:.1f}x; 2d mode: "
+              f"{r['pos2d_err_median_px']:.1f} px, speed corr {r['speed2d_corr']:.3f}")
     summary = {k: float(np.median([r[k] for r in rows])) for k in
-               ("pos_err_median_m", "speed_corr", "compensation_gain")}
+               ("pos_err_median_m", "speed_corr", "compensation_gain", "pos2d_err_median_px", "speed2d_corr")}
     print("median over clips: " + ", ".join(f"{k} {v:.4g}" for k, v in summary.items()))
     (out / "motion_check.json").write_text(json.dumps({"clips": rows, "median": summary}, indent=2))
     return 0
