@@ -19,7 +19,7 @@ no ground truth, no scene knowledge.
 """
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, dataclass
 
 import numpy as np
 
@@ -32,7 +32,6 @@ class DynamicConfig:
     min_grad: float = 2.0        # grey levels per pixel: gradient floor of the normal-flow ratio
     dilate_px: int = 8           # growth of the marked regions (tracking pixels)
     open_px: int = 1             # opening radius that removes isolated marks (noise)
-    max_width: int = 320         # computed on a copy at most this wide (160: 2 of 15 clips over 1 cm)
     resolve_iterations: int = 1  # Gauss-Newton iterations of the second solve (it starts converged;
                                  # 1 and 2 equally accurate on 15 strong clips)
     min_share: float = 0.002     # fewer marked pixels: nothing to re-solve for
@@ -49,18 +48,6 @@ def moving_mask(ref_grey: np.ndarray, cur_grey: np.ndarray, cur_z: np.ndarray, r
     or NaN where invalid; ref_from_cur: the camera motion; fx..cy: intrinsics at this scale."""
     import cv2
 
-    H, W = cur_grey.shape
-    if W > cfg.max_width:      # work on a smaller copy: intrinsics scale with it
-        s = cfg.max_width / W
-        size = (cfg.max_width, max(2, int(round(H * s))))
-        ref_grey = cv2.resize(ref_grey, size, interpolation=cv2.INTER_AREA)
-        cur_grey = cv2.resize(cur_grey, size, interpolation=cv2.INTER_AREA)
-        cur_z = cv2.resize(np.nan_to_num(cur_z, nan=0.0).astype(np.float32), size, interpolation=cv2.INTER_NEAREST)
-        small = moving_mask(ref_grey, cur_grey, cur_z, ref_from_cur, fx * s, fy * s, (cx + 0.5) * s - 0.5,
-                            (cy + 0.5) * s - 0.5, replace(cfg, max_width=size[0],
-                                                         dilate_px=int(round(cfg.dilate_px * s)),
-                                                         open_px=max(0, int(round(cfg.open_px * s)))))
-        return cv2.resize(small.view(np.uint8), (W, H), interpolation=cv2.INTER_NEAREST) > 0
     h, w = cur_grey.shape
     z = np.where(np.isfinite(cur_z) & (cur_z > 0), cur_z, 0.0).astype(np.float32)
     valid = z > 0

@@ -8,8 +8,7 @@ How it decides (3D clips, depth + intrinsics):
 1. The target before and after the interaction. In the first frame (hand not yet there) and the
    last frame (hand withdrawn) the desk plane is fitted by RANSAC; what rises above it, is not
    hand, and does not touch the image border (the forearm/sleeve enters from the border) is an
-   object candidate, split at depth edges. Candidates are moved into frame-0 coordinates with the
-   track's ego-motion (cam0_from_cam).
+   object candidate, split at depth edges (camera coordinates of the frame they are seen in).
 2. Hand-object gap per frame: the distance from the frame's hand points (mask + depth, camera
    coordinates of that frame) to each candidate's points, brought into the frame with the
    track's ego-motion. The target is the candidate the hand gets closest to. Then, once, the
