@@ -5,7 +5,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 OUT    ?= out/demo
 
-.PHONY: demo test install install-test system-deps clean
+.PHONY: demo test lint install install-test system-deps clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -35,8 +35,13 @@ system-deps:
 demo: install
 	$(BIN)/egoloc demo --out $(OUT)
 
+# Lint first (pyproject.toml [tool.ruff]: real bugs only), then the test suite.
 test: install-test
+	$(BIN)/ruff check egoloc tests
 	$(BIN)/python -m pytest -q
+
+lint: install-test
+	$(BIN)/ruff check egoloc tests
 
 clean:
 	rm -rf $(VENV) out

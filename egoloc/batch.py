@@ -26,7 +26,7 @@ import sys
 import threading
 import time
 import uuid
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any, Callable, Iterable, Iterator, Sequence
 
@@ -500,7 +500,7 @@ class Progress:
 
 
 def clip_names(paths: Sequence[Path]) -> list[str]:
-    """Output folder names: the clip name (DESIGN.md s4); a name two inputs share is prefixed
+    """Output folder names: the clip name (docs/formats.md); a name two inputs share is prefixed
     with its parent folder (GoPro and phone files repeat names across folders)."""
     base = [p.name if p.is_dir() else p.stem for p in paths]
     counts: dict[str, int] = {}

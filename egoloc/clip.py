@@ -1,4 +1,4 @@
-"""Clip format v1 (DESIGN.md section 3) and plain video files, behind one `Clip` type.
+"""Clip format v1 (docs/formats.md) and plain video files, behind one `Clip` type.
 
 Frames are streamed: `iter_frames()` decodes sequentially (never trusting frame-position seeking),
 so a 10,000-frame clip never needs all its frames in memory. Depth and masks are per-frame PNGs
@@ -260,7 +260,6 @@ class Clip:
     # ---- depth and masks --------------------------------------------------------------------
     def depth(self, i: int) -> np.ndarray:
         """Depth of frame i in metres, float32 HxW, NaN where invalid (0 in the PNG)."""
-        import cv2
 
         if not self.depth_files:
             raise InputError(f"{self.path}: clip has no depth")
@@ -280,7 +279,6 @@ class Clip:
 
     def mask(self, i: int) -> np.ndarray | None:
         """Hand mask of frame i (bool HxW) from masks/, or None if the clip has no masks."""
-        import cv2
 
         if not self.mask_files:
             return None
@@ -444,7 +442,6 @@ def _load_clip_dir(path: Path) -> Clip:
 
 
 def _check_aux(clip: Clip, files: list[Path], folder: Path, what: str) -> None:
-    import cv2
 
     if len(files) != clip.num_frames:
         raise InputError(f"{folder}: {len(files)} {what} frames but {clip.num_frames} color frames")

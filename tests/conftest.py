@@ -1,7 +1,6 @@
 """Shared test fixtures. Every test gets its own EGOLOC_CACHE so caches never leak between tests."""
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import pytest

@@ -150,7 +150,7 @@ def test_cli_bad_input_one_line_exit_2(tmp_path, capsys, args, message):
 
 def test_end_to_end_sim_all_methods(tmp_path, synth_factory, capsys):
     """The four methods on two tiny synthetic clips with the simulated observer: the schema of
-    DESIGN.md s5, per-trial call counts that add up to locate_clip's, resumption, and EgoLoc asking
+    docs/formats.md, per-trial call counts that add up to locate_clip's, resumption, and EgoLoc asking
     fewer questions than T-PIVOT at the default settings."""
     data = tmp_path / "data"
     data.mkdir()

@@ -1,4 +1,4 @@
-"""`egoloc locate`: the DESIGN.md s4 contract -- one clip -> DIR/result.json, several -> per-clip
+"""`egoloc locate`: the docs/formats.md contract -- one clip -> DIR/result.json, several -> per-clip
 folders + summary.csv, plain videos in 2D, bad input -> one line and exit 2, progress on stderr
 (silenced by --quiet), a short summary on stdout, the in-contact segment as an mp4."""
 from __future__ import annotations

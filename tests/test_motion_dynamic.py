@@ -1,5 +1,5 @@
 """Moving-region masks, texture prefiltering in the renderer, per-cell corners: the three pieces
-that keep the registration on the static scene (README "Hand motion")."""
+that keep the registration on the static scene (docs/method.md)."""
 from __future__ import annotations
 
 import numpy as np

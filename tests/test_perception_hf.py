@@ -246,7 +246,7 @@ def test_track_and_locate_with_grounded_sam(models, rgb_only, tmp_path, capsys):
 
     if _has_command("track"):
         rc, out, err = _cli(["track", str(rgb_only), "--out", str(tmp_path / "tr"), "--hands", spec, "--mode", "2d"], capsys)
-        assert rc == 0, so + err
+        assert rc == 0, out + err
         d = json.loads((tmp_path / "tr" / "track.json").read_text())
         assert d["num_frames"] == clip.num_frames and d["speed_unit"] == "px/s"
 

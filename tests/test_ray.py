@@ -3,7 +3,6 @@ and the files they write are the same as a local run's (timings aside)."""
 from __future__ import annotations
 
 import os
-from pathlib import Path
 
 import pytest
 

@@ -1,7 +1,7 @@
 """`--mode 3d-rgb`: metric hand distance from apparent size (PnP on MediaPipe world landmarks, or
 the mask's area), the homography transfer to frame 0, and the whole mode on synthetic and real
-clips. Run as a script (`python tests/test_rgb3d.py CLIP...`) it prints the figures quoted in
-the README against the synthetic ground truth."""
+clips. Run as a script (`python tests/test_rgb3d.py CLIP...`) it prints the figures recorded in
+BENCHMARKS.md against the synthetic ground truth."""
 from __future__ import annotations
 
 import json
@@ -270,7 +270,7 @@ def measure_pseudo_depth_oracle(clip_dir, scale: str, wobble: float = 0.2, seed:
             "speed_ratio": round(float(np.median(tr.speed[ok]) / np.median(gs[ok])), 4)}
 
 
-if __name__ == "__main__":   # the README figures: python tests/test_rgb3d.py [--oracle] CLIP_DIR...
+if __name__ == "__main__":   # the BENCHMARKS.md figures: python tests/test_rgb3d.py [--oracle] CLIP_DIR...
     from pathlib import Path
 
     if sys.argv[1:2] == ["--oracle"]:

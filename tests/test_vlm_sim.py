@@ -1,4 +1,4 @@
-"""The simulated observer exactly as DESIGN.md section 6 defines it."""
+"""The simulated observer exactly as docs/formats.md defines it."""
 from __future__ import annotations
 
 import json

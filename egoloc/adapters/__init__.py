@@ -1,4 +1,4 @@
-"""Dataset adapters: other recording layouts -> clip format v1 (DESIGN.md s3).
+"""Dataset adapters: other recording layouts -> clip format v1 (docs/formats.md).
 
 `convert(fmt, src, out, **options)` dispatches on the format name; the layouts are documented in
 docs/datasets.md and in each module's docstring.

@@ -1,5 +1,5 @@
 """Shared pieces of the dataset adapters: camera-info parsing, annotation files, natural frame
-order and writing a clip directory in format v1 (DESIGN.md s3).
+order and writing a clip directory in format v1 (docs/formats.md).
 
 Adapters only reshape files; every check that `load_clip` already does (frame counts, sizes,
 clip.json fields) is reused by loading the written clip at the end, so a converted clip is valid

@@ -13,7 +13,7 @@ import sys
 import tempfile
 from pathlib import Path
 
-DEMO_SEED = 3   # a clip the pipeline handles (seed 7: the track's ego-motion drifts); averages: README
+DEMO_SEED = 3   # a clip the pipeline handles (seed 7: the track's ego-motion drifts); averages: BENCHMARKS.md
 DEMO_SIZE = (320, 240)
 DEMO_FPS = 30.0
 

@@ -1,4 +1,4 @@
-"""The paper's temporal-interaction-localization metrics (EgoLoc, Section IV-C; DESIGN.md s5).
+"""The paper's temporal-interaction-localization metrics (EgoLoc, Section IV-C; docs/formats.md).
 
 Per video, from an estimate (T_c', T_s') -- either may be missing -- and the truth (T_c, T_s):
 

@@ -1,4 +1,4 @@
-"""`locate_clip`: one clip in, result.json (DESIGN.md section 5) out, plus the images beside it.
+"""`locate_clip`: one clip in, result.json (docs/formats.md) out, plus the images beside it.
 
 Trials and consensus: trial t draws its anchors from a Generator seeded with
 SeedSequence([seed, t]) and asks the VLM with trial index t (the response cache keeps trials

@@ -1,4 +1,4 @@
-"""The motion stage's acceptance measurements (README "Hand motion"), reproducible:
+"""The motion stage's acceptance measurements (BENCHMARKS.md), reproducible:
 
     python -m egoloc.motion.check synth --out out/motion_check [--clips 3] [--size 320x240]
     python -m egoloc.motion.check real --png docs/tracks_real.png [DIR with video1..3.mp4]

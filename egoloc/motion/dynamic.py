@@ -4,7 +4,7 @@ Why: the hand mask covers the hand only. On a desk with faint texture the strong
 edges in the picture are often those of the arm's and hand's cast shadow, which sweeps across
 the desk with the hand; the registration then follows the shadow instead of the desk (measured
 on the synthetic clips: rendered without cast shadows, every strong-ego-motion clip stays under
-1 cm; with them, 2 cm, see README "Hand motion").
+1 cm; with them, 2 cm, see BENCHMARKS.md).
 
 How (`register.py` calls it between two solves of each frame's joint refinement): warp the
 reference frame's smoothed grey image into the current frame with the current depth and the

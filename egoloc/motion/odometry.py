@@ -205,7 +205,6 @@ class FeatureOdometry:
         return {"grey": g, "mask": m, "corners": None, "z": z, "gs": gs}
 
     def _corners(self, f: dict) -> np.ndarray | None:
-        import cv2
 
         c = self.cfg
         p = f["corners"]

@@ -9,7 +9,7 @@ under cache_root()/track/<key>/track.json, keyed by the clip's content and every
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
@@ -73,7 +73,7 @@ def compute_track(clip, *, hands: str = "auto", mode: str = "3d", hand: str = "a
     depth_model: "hf:DIR" adds Depth Anything pseudo-depth to an RGB-only clip (motion/pseudodepth.py).
     mode "3d-rgb": weight-free metric depth from the hand's apparent size (motion/rgb3d.py).
     """
-    if depth_model:   # pseudo-depth (issue 9): the clip gains cached depth PNGs + intrinsics
+    if depth_model:   # pseudo-depth: the clip gains cached depth PNGs + intrinsics, then tracks as RGB-D
         from .pseudodepth import with_pseudo_depth
 
         clip = with_pseudo_depth(clip, depth_model, progress=progress)

@@ -181,7 +181,7 @@ def smooth_log_depth(z: np.ndarray, window: int) -> np.ndarray:
 
 # ---- MediaPipe with world landmarks -------------------------------------------------------------
 class MediapipeWorldDetector(MediapipeDetector):
-    """H2's MediaPipe detector, each candidate also carrying `world_landmarks` (21, 3) metres."""
+    """The MediaPipe detector, each candidate also carrying `world_landmarks` (21, 3) metres (for PnP)."""
 
     def _observations(self, result, shape):
         out = super()._observations(result, shape)

@@ -1,4 +1,4 @@
-"""The output of the motion stage: the per-frame hand track and speed (track.json, DESIGN.md s5).
+"""The output of the motion stage: the per-frame hand track and speed (track.json, docs/formats.md).
 
 Unknown values are NaN in memory and null in JSON, never zero: an undetected hand is not a
 still hand.

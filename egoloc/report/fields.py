@@ -1,6 +1,6 @@
 """Read what a report needs out of a result.json dict.
 
-The localizer's result schema (DESIGN.md s5) fixes the top-level keys; the per-round records
+The localizer's result schema (docs/formats.md) fixes the top-level keys; the per-round records
 are extras that may grow. Reading them in one place keeps the HTML code free of key guessing and
 lets an older result.json still render (a missing field shows as "-", never as a crash).
 """

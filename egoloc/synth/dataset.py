@@ -1,4 +1,4 @@
-"""Write synthetic scenes as clip directories (format v1, DESIGN.md section 3) with exact ground truth."""
+"""Write synthetic scenes as clip directories (format v1, docs/formats.md) with exact ground truth."""
 from __future__ import annotations
 
 import json

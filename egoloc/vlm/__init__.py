@@ -1,4 +1,4 @@
-"""The VLM layer: one interface (`base.Backend`), the backends of DESIGN.md section 6, and
+"""The VLM layer: one interface (`base.Backend`), the backends of docs/formats.md, and
 `VLMClient`, which asks EgoLoc's two questions through the one prompt table, parser, retry policy
 and response cache, counting calls, tokens and estimated cost.
 

@@ -1,4 +1,4 @@
-"""`sim`: the simulated observer of DESIGN.md section 6, for offline evaluation only.
+"""`sim`: the simulated observer of docs/formats.md, for offline evaluation only.
 
 For event E at frame T_E, frame f is truly "after E" when f >= T_E. Each shown frame's state is
 perceived wrongly with probability 0.5 * exp(-|f - T_E| / (tau * fps)) (tau = 0: never wrong).
