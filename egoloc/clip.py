@@ -56,12 +56,35 @@ class Intrinsics:
         return Intrinsics(**vals)
 
 
-@dataclass(frozen=True)
-class Annotation:
-    """Ground-truth contact and separation frames (0-based)."""
+HANDS: tuple[str, ...] = ("right", "left")   # named from the wearer's point of view
 
+
+@dataclass(frozen=True)
+class Interaction:
+    """One true interaction: the hand's contact frame and its separation frame (0-based)."""
+
+    hand: str | None               # "right" | "left"; None when the annotation does not say
     contact_frame: int
     separation_frame: int
+    object: str | None = None
+
+
+@dataclass(frozen=True)
+class Annotation:
+    """Ground truth. The top-level frames are the first interaction's (None when the clip holds
+    none); `interactions` is None when the file gives only the top-level pair (one interaction,
+    hand unknown) -- use `all_interactions()` for the list in either case."""
+
+    contact_frame: int | None
+    separation_frame: int | None
+    interactions: tuple[Interaction, ...] | None = None
+
+    def all_interactions(self) -> tuple[Interaction, ...]:
+        if self.interactions is not None:
+            return self.interactions
+        if self.contact_frame is None or self.separation_frame is None:
+            return ()
+        return (Interaction(None, self.contact_frame, self.separation_frame),)
 
 
 def _number(v, what: str) -> float:
@@ -456,7 +479,8 @@ def _check_aux(clip: Clip, files: list[Path], folder: Path, what: str) -> None:
 
 
 def load_annotation(clip_or_path: Clip | str | os.PathLike, num_frames: int | None = None) -> Annotation | None:
-    """Ground truth from annotation.json, or None. For evaluation and the simulated observer only."""
+    """Ground truth from annotation.json, or None. For evaluation and the simulated observer only;
+    the one place that reads and validates annotations."""
     if isinstance(clip_or_path, Clip):
         base, num_frames = clip_or_path.path, clip_or_path.num_frames
     else:
@@ -466,17 +490,68 @@ def load_annotation(clip_or_path: Clip | str | os.PathLike, num_frames: int | No
         return None
     try:
         d = json.loads(p.read_text())
-        c, s = d["contact_frame"], d["separation_frame"]
-    except (OSError, ValueError, KeyError, TypeError) as e:
-        raise InputError(f"{p}: needs integer contact_frame and separation_frame ({e.__class__.__name__})")
-    for k, v in (("contact_frame", c), ("separation_frame", s)):
-        if isinstance(v, bool) or not isinstance(v, int):
-            raise InputError(f"{p}: {k} must be an integer (got {v!r})")
-        if v < 0 or (num_frames is not None and v >= num_frames):
-            raise InputError(f"{p}: {k}={v} is outside the clip's frames 0..{(num_frames or 1) - 1}")
-    if s <= c:
-        raise InputError(f"{p}: separation_frame ({s}) must come after contact_frame ({c})")
-    return Annotation(int(c), int(s))
+    except (OSError, ValueError) as e:
+        raise InputError(f"{p}: unreadable annotation ({e.__class__.__name__})")
+    return parse_annotation(d, str(p), num_frames)
+
+
+def parse_annotation(d: object, where: str, num_frames: int | None = None) -> Annotation:
+    """Validate an annotation object (DESIGN.md s3 and s8); every problem is one InputError line."""
+    if not isinstance(d, dict):
+        raise InputError(f"{where}: the annotation must be a JSON object")
+    if "interactions" not in d:
+        if "contact_frame" not in d or "separation_frame" not in d:
+            raise InputError(f"{where}: needs integer contact_frame and separation_frame (or an interactions list)")
+        c = _frame(d["contact_frame"], f"{where}: contact_frame", num_frames)
+        s = _frame(d["separation_frame"], f"{where}: separation_frame", num_frames)
+        if s <= c:
+            raise InputError(f"{where}: separation_frame ({s}) must come after contact_frame ({c})")
+        return Annotation(c, s)
+    items = d["interactions"]
+    if not isinstance(items, list):
+        raise InputError(f"{where}: interactions must be a list (got {type(items).__name__})")
+    out: list[Interaction] = []
+    for i, it in enumerate(items):
+        what = f"{where}: interactions[{i}]"
+        if not isinstance(it, dict):
+            raise InputError(f"{what} must be an object with hand, contact_frame and separation_frame")
+        for k in ("hand", "contact_frame", "separation_frame"):
+            if k not in it:
+                raise InputError(f"{what} is missing '{k}'")
+        hand = it["hand"]
+        if hand not in HANDS:
+            raise InputError(f"{what}: unknown hand {hand!r} (choose from {', '.join(HANDS)})")
+        c = _frame(it["contact_frame"], f"{what}.contact_frame", num_frames)
+        s = _frame(it["separation_frame"], f"{what}.separation_frame", num_frames)
+        if s <= c:
+            raise InputError(f"{what}: separation_frame ({s}) must come after contact_frame ({c})")
+        obj = it.get("object")
+        if obj is not None and not isinstance(obj, str):
+            raise InputError(f"{what}: object must be a string (got {obj!r})")
+        out.append(Interaction(hand, c, s, obj))
+    out.sort(key=lambda x: x.contact_frame)   # stable: the file's order breaks ties
+    for h in HANDS:                 # one hand holds one interaction at a time: [contact, separation) disjoint
+        mine = [x for x in out if x.hand == h]
+        for a, b in zip(mine, mine[1:]):
+            if b.contact_frame < a.separation_frame:
+                raise InputError(f"{where}: two interactions of the {h} hand overlap "
+                                 f"(contact {b.contact_frame} before separation {a.separation_frame})")
+    first = out[0] if out else None
+    for k in ("contact_frame", "separation_frame"):
+        if k in d:
+            want = getattr(first, k) if first else None
+            got = d[k] if d[k] is None else _frame(d[k], f"{where}: {k}", num_frames)
+            if got != want:
+                raise InputError(f"{where}: top-level {k} is {got} but must be the first interaction's ({want})")
+    return Annotation(first.contact_frame if first else None, first.separation_frame if first else None, tuple(out))
+
+
+def _frame(v: object, what: str, num_frames: int | None) -> int:
+    if isinstance(v, bool) or not isinstance(v, int):
+        raise InputError(f"{what} must be an integer frame (got {v!r})")
+    if v < 0 or (num_frames is not None and v >= num_frames):
+        raise InputError(f"{what}={v} is outside the clip's frames 0..{(num_frames or 1) - 1}")
+    return int(v)
 
 
 def find_clips(inputs: Sequence[str | os.PathLike]) -> list[Path]:

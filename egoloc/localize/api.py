@@ -220,7 +220,8 @@ def locate_clip(clip_or_path: Clip | str | os.PathLike, out_dir: Path | str | No
                 warnings.append(f"trial {t.trial}: {ev.note}")
 
     ann = load_annotation(clip)   # reporting only: everything above is already decided
-    truth = {"contact": ann.contact_frame, "separation": ann.separation_frame} if ann else {}
+    truth = {k: v for k, v in (("contact", ann.contact_frame), ("separation", ann.separation_frame))
+             if v is not None} if ann else {}
     grid_recall = _grid_truth(trials, truth) if truth else None
 
     found = {"contact": contact, "separation": separation}
