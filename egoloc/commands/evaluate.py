@@ -28,6 +28,9 @@ def register(sub) -> None:
     p.add_argument("--discriminator-table", action="store_true",
                    help="EgoLoc rows with both, speed-only, VLM-only and no discriminators (paper Table III)")
     p.add_argument("--tpivot-iterations", type=int, default=None, help="T-PIVOT iterations (default 4)")
+    p.add_argument("--interactions", choices=["one", "all"], default="one",
+                   help="one: the first interaction per clip, the paper's metrics (default); all: every "
+                        "interaction of both hands, event P/R/F1 and interaction F1 (docs/metrics.md)")
     p.add_argument("--recall-gamma", type=int, default=3, help="tolerance for grid recall (default 3 frames)")
     p.add_argument("--jobs", type=int, default=1, metavar="N", help="worker processes (default 1: in order)")
     p.add_argument("--no-resume", action="store_true", help="recompute jobs already saved under DIR/runs")
@@ -52,7 +55,7 @@ def _grids(text: str) -> list[int]:
 
 def run(args: argparse.Namespace) -> int:
     from ..errors import InputError
-    from ..evaluate.run import EvalOptions, evaluate, metrics_markdown
+    from ..evaluate.run import EvalOptions, evaluate, render_markdown
 
     methods = [m.strip() for m in args.methods.split(",") if m.strip()]
     if args.jobs < 1:
@@ -66,7 +69,8 @@ def run(args: argparse.Namespace) -> int:
                       feedback=not args.no_feedback, vlm_discriminator=not args.no_vlm_discriminator,
                       speed_discriminator=not args.no_speed_discriminator, n_key=args.n_key, mu_vel=args.mu_vel,
                       discriminator_table=args.discriminator_table, recall_gamma=args.recall_gamma,
-                      resume=not args.no_resume, jobs=args.jobs, extra=extra, sampling=args.sampling)
+                      resume=not args.no_resume, jobs=args.jobs, extra=extra, sampling=args.sampling,
+                      interactions=args.interactions)
     if args.ray_address and args.executor != "ray":
         raise InputError("--ray-address needs --executor ray")
     mapper = None
@@ -75,6 +79,6 @@ def run(args: argparse.Namespace) -> int:
 
         mapper = ray_mapper(jobs=args.jobs, ray_address=args.ray_address)
     metrics = evaluate(args.data if len(args.data) > 1 else args.data[0], args.out, options=opt, mapper=mapper)
-    sys.stdout.write(metrics_markdown(metrics))
+    sys.stdout.write(render_markdown(metrics))
     print(f"wrote {args.out}/metrics.json, metrics.md, per_video.csv", file=sys.stderr)
     return 1 if metrics.get("failures") else 0

@@ -41,6 +41,7 @@ from .. import __version__
 from ..cache import atomic_write_json, atomic_write_text, key_hash, read_json
 from ..clip import find_clips, load_annotation, load_clip
 from ..errors import InputError
+from . import events as E
 from . import metrics as M
 
 METHODS = ("egoloc", "egoloc-2d", "tpivot", "greedy")
@@ -48,6 +49,13 @@ PRETTY = {"egoloc": "EgoLoc", "egoloc-2d": "EgoLoc-2D", "tpivot": "T-PIVOT", "gr
 CSV_FIELDS = ("clip", "method", "trial", "num_frames", "fps", "contact_est", "contact_gt", "contact_err",
               "separation_est", "separation_gt", "separation_err", "SR@1", "SR@2", "SR@3", "MAE", "MoF", "IoU",
               "vlm_calls", "seconds", "grids", "grid_recall", "status", "error")
+#: per_video.csv of `--interactions all`: a "clip" row per (clip, method, trial), then one row per
+#: true interaction ("truth") and per predicted interaction that matched none ("prediction")
+CSV_FIELDS_ALL = ("clip", "method", "trial", "kind", "hand", "contact_gt", "contact_est", "contact_err",
+                  "separation_gt", "separation_est", "separation_err", "pred_hand", "tIoU", "num_frames", "fps",
+                  "true_interactions", "predicted_interactions", "event_F1@1", "event_F1@2", "event_F1@3",
+                  "vlm_calls", "seconds", "status", "error")
+INTERACTION_MODES = ("one", "all")
 
 
 # ---- variants and jobs -----------------------------------------------------------------------
@@ -170,13 +178,19 @@ def run_job(job: EvalJob) -> dict:
         client = VLMClient(make_backend(cfg.vlm))
         res = locate_clip(job.clip_path, None, cfg, client=client)
         out.update(status=res.get("status", "ok"), error=None, simulated=bool(res.get("simulated", client.simulated)),
+                   hand=result_hand(res),
                    vlm=client.describe(), vlm_calls=int(res.get("vlm_calls") or client.stats.questions),
                    stats=client.stats.to_dict(), num_frames=res.get("num_frames"), fps=res.get("fps"),
                    timings=res.get("timings") or {},
                    trials=[_trial_record(t) for t in res.get("trials") or []])
-        if not out["trials"]:  # a result without per-trial records: its final estimate is trial 0
+        if not out["trials"] or (isinstance(res.get("interactions"), list) and
+                                 not any("interactions" in t for t in out["trials"])):
+            # a result without per-trial records (or with interactions only at the top): its final
+            # estimate is trial 0
             out["trials"] = [{"contact_frame": res.get("contact_frame"), "separation_frame": res.get("separation_frame"),
-                              "calls": None, "grids": []}]
+                              "calls": None, "grids": [],
+                              **({"interactions": res["interactions"]} if isinstance(res.get("interactions"), list)
+                                 else {})}]
     except InputError as e:
         out.update(status="error", error=f"InputError: {e}", trials=[], vlm_calls=0)
     except Exception as e:  # a bug upstream: recorded as a failure of this job
@@ -199,8 +213,23 @@ def _trial_record(t: dict) -> dict:
             calls += 1
         if r.get("vlm_verdict") is not None or r.get("vlm_raw") is not None:
             calls += 1
-    return {"contact_frame": _int_or_none(t.get("contact_frame")),
-            "separation_frame": _int_or_none(t.get("separation_frame")), "calls": calls, "grids": grids}
+    rec = {"contact_frame": _int_or_none(t.get("contact_frame")),
+           "separation_frame": _int_or_none(t.get("separation_frame")), "calls": calls, "grids": grids}
+    if isinstance(t.get("interactions"), list):
+        rec["interactions"] = [{k: it.get(k) for k in ("hand", "contact_frame", "separation_frame")}
+                               for it in t["interactions"] if isinstance(it, dict)]
+    return rec
+
+
+def result_hand(res: dict) -> str | None:
+    """The hand a one-interaction result is about, when the track says ("right"/"left"), else None."""
+    from ..clip import HANDS
+
+    track = (res.get("provenance") or {}).get("track") or {}
+    for h in (res.get("hand"), track.get("hand"), (track.get("params") or {}).get("hand")):
+        if h in HANDS:
+            return h
+    return None
 
 
 def _int_or_none(v) -> int | None:
@@ -215,13 +244,17 @@ class ClipTruth:
     name: str
     num_frames: int
     fps: float
-    contact: int
-    separation: int
+    contact: int | None              # the first interaction's (None: the clip holds none)
+    separation: int | None
+    interactions: tuple = ()         # every true interaction (egoloc.clip.Interaction)
 
 
-def load_truths(data: str | Path | Sequence[str | Path]) -> list[ClipTruth]:
+def load_truths(data: str | Path | Sequence[str | Path], interactions: str = "one") -> list[ClipTruth]:
     """DATA = a folder of clips, a clip, a list file (one path per line, '#' comments, relative to
-    the list file), or several of them. Every clip needs annotation.json: evaluation needs truth."""
+    the list file), or several of them. Every clip needs annotation.json: evaluation needs truth.
+    `interactions="one"` scores the first interaction only, so it needs clips that hold one."""
+    if interactions not in INTERACTION_MODES:
+        raise InputError(f"--interactions must be one of {', '.join(INTERACTION_MODES)} (got {interactions!r})")
     items = [data] if isinstance(data, (str, Path)) else list(data)
     if not items:
         raise InputError("no DATA given")
@@ -253,8 +286,10 @@ def load_truths(data: str | Path | Sequence[str | Path]) -> list[ClipTruth]:
         if ann is None:
             where = p / "annotation.json" if p.is_dir() else p.with_name(p.stem + ".annotation.json")
             raise InputError(f"{p}: no ground truth ({where} is missing); evaluation needs annotated clips")
+        if interactions == "one" and ann.contact_frame is None:
+            raise InputError(f"{p}: the annotation holds no interaction; score such clips with --interactions all")
         out.append(ClipTruth(str(p), clip.name, clip.num_frames, float(clip.fps),
-                             ann.contact_frame, ann.separation_frame))
+                             ann.contact_frame, ann.separation_frame, ann.all_interactions()))
     names = [t.name for t in out]
     dup = next((n for n in names if names.count(n) > 1), None)
     if dup:
@@ -306,6 +341,7 @@ class EvalOptions:
     jobs: int = 1
     extra: dict = field(default_factory=dict)    # other LocateConfig fields (e.g. tpivot_iterations)
     sampling: str | None = None                  # EgoLoc sampling: None = LocateConfig's default (adaptive)
+    interactions: str = "one"                    # "one": the paper's task; "all": every interaction (DESIGN s8)
 
 
 def evaluate(data: str | Path | Sequence[str | Path], out: str | Path, methods: Sequence[str] | None = None,
@@ -335,7 +371,7 @@ def evaluate(data: str | Path | Sequence[str | Path], out: str | Path, methods: 
         cfg = _locate_config(_cfg_dict(v, spec, opt))
         if hasattr(cfg, "validate"):
             cfg.validate()
-    truths = load_truths(data)
+    truths = load_truths(data, opt.interactions)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     jobs, cached = [], {}
@@ -366,9 +402,12 @@ def evaluate(data: str | Path | Sequence[str | Path], out: str | Path, methods: 
         tr0 = (res.get("trials") or [{}])[0]
         msg = res["error"] if res.get("error") else (
             f"c={tr0.get('contact_frame')} (gt {t.contact}) s={tr0.get('separation_frame')} (gt {t.separation}), "
+            f"{res.get('vlm_calls')} calls" if opt.interactions == "one" else
+            f"{len(E.segments_from_result(tr0))} interactions found ({len(t.interactions)} true), "
             f"{res.get('vlm_calls')} calls")
         say(f"[{i}/{len(jobs)}] {t.name} {res['variant']}: {msg} ({res.get('seconds', 0):.1f}s)")
-    report = _aggregate(truths, variants, outcomes, opt, spec, backend)
+    report = (_aggregate if opt.interactions == "one" else _aggregate_all)(truths, variants, outcomes, opt, spec,
+                                                                           backend)
     _write(out, report, truths, variants, outcomes, opt)
     return report["metrics"]
 
@@ -390,8 +429,19 @@ def pool_mapper(workers: int) -> Callable[[Callable[[EvalJob], dict], list[EvalJ
 
 
 def _cfg_dict(v: Variant, spec: str, opt: EvalOptions) -> dict:
-    return {"method": v.method, "vlm": spec, "trials": int(opt.trials), "seed": int(opt.seed),
-            "save_artifacts": False, **v.params}
+    cfg = {"method": v.method, "vlm": spec, "trials": int(opt.trials), "seed": int(opt.seed),
+           "save_artifacts": False, **v.params}
+    if opt.interactions != "one" and _locate_has("interactions"):   # a localizer that finds every interaction
+        cfg["interactions"] = opt.interactions
+    return cfg
+
+
+def _locate_has(name: str) -> bool:
+    import dataclasses
+
+    from ..localize import LocateConfig
+
+    return any(f.name == name for f in dataclasses.fields(LocateConfig))
 
 
 def _slug(s: str) -> str:
@@ -469,6 +519,117 @@ def _aggregate(truths, variants, outcomes, opt: EvalOptions, spec: str, backend)
     return {"metrics": metrics, "rows": rows}
 
 
+def predicted_segments(trial: dict | None, hand: str | None) -> list[E.Segment]:
+    """A trial's predicted interactions: its `interactions` list, else its one contact/separation
+    pair as one interaction of the tracked hand (hand-less when the track does not say)."""
+    return E.segments_from_result(trial, hand)
+
+
+def _aggregate_all(truths, variants, outcomes, opt: EvalOptions, spec: str, backend) -> dict:
+    """`--interactions all`: the DESIGN s8 metrics, counts pooled over the clips of a trial, then
+    mean and std over trials."""
+    K = int(opt.trials)
+    rows: list[dict] = []
+    methods: dict[str, dict] = {}
+    failures: list[dict] = []
+    simulated = bool(backend.simulated)
+    minutes = sum(t.num_frames / t.fps for t in truths) / 60.0
+    for v in variants:
+        scores: list[list[E.ClipInteractionScore]] = [[] for _ in range(K)]
+        calls = [0.0] * K
+        secs = []
+        for t in truths:
+            res = outcomes.get((t.name, v.key)) or {"status": "error", "error": "not run", "trials": []}
+            simulated = simulated or bool(res.get("simulated"))
+            if res.get("error"):
+                failures.append({"clip": t.name, "method": v.key, "error": res["error"],
+                                 **({"traceback": res["traceback"]} if res.get("traceback") else {})})
+            trs = res.get("trials") or []
+            n_calls = res.get("vlm_calls") or 0
+            secs.append(float(res.get("seconds") or 0.0) / K)
+            true = [E.Segment(i.hand, i.contact_frame, i.separation_frame) for i in t.interactions]
+            for k in range(K):
+                tr = trs[k] if k < len(trs) else None
+                sc = E.score_clip(predicted_segments(tr, res.get("hand")), true, t.num_frames)
+                scores[k].append(sc)
+                c = tr.get("calls") if tr else 0
+                if tr is not None and c is None:
+                    c = n_calls / max(1, len(trs))
+                calls[k] += float(c or 0)
+                base = {"clip": t.name, "method": v.key, "trial": k, "num_frames": t.num_frames, "fps": t.fps}
+                clip_m = E.summarize([sc], calls=float(c or 0), minutes=t.num_frames / t.fps / 60.0, buckets=())
+                rows.append({**base, "kind": "clip", "true_interactions": sc.n_true,
+                             "predicted_interactions": sc.n_pred,
+                             **{f"event_F1@{g}": clip_m[f"event_F1@{g}"] for g in E.GAMMAS},
+                             "vlm_calls": c, "seconds": float(res.get("seconds") or 0.0) / K,
+                             "status": (res.get("status") or "ok") if tr is not None else
+                             ("error" if res.get("error") else "missing"), "error": res.get("error")})
+                rows.extend({**base, **r} for r in sc.rows)
+        buckets = set().union(*(s.buckets() for sk in scores for s in sk))
+        trial_means = [E.summarize(scores[k], calls=calls[k], minutes=minutes, buckets=buckets) for k in range(K)]
+        for k in range(K):
+            trial_means[k]["vlm_calls_per_video"] = calls[k] / len(truths)
+        flat = {k: ms.to_dict() for k, ms in M.mean_std_over_trials(trial_means).items()}
+        agg: dict[str, Any] = {k: val for k, val in flat.items() if "/" not in k}
+        agg["per_hand"] = {h: {k.split("/", 1)[1]: val for k, val in flat.items() if k.startswith(h + "/")}
+                           for h in E.HAND_BUCKETS if h in buckets}
+        spv = sum(secs) / len(secs)
+        agg["seconds_per_video"] = {"mean": spv, "std": None}
+        agg.update(label=v.label, method=v.method, params=v.params,
+                   failures=sum(1 for f in failures if f["method"] == v.key),
+                   per_trial=[{k: trial_means[i][k] for k in ("event_F1@1", "event_F1@2", "event_F1@3", "MAE",
+                                                               "F1@tIoU0.5")} for i in range(K)])
+        methods[v.key] = agg
+    metrics = {"videos": len(truths), "trials": K, "vlm": spec, "simulated": simulated, "interactions": "all",
+               "true_interactions": sum(len(t.interactions) for t in truths), "minutes": minutes,
+               "gammas": list(E.GAMMAS), "tious": list(E.TIOUS), "seed": opt.seed,
+               "methods": methods, "failures": failures,
+               "definitions": {
+                   "event_P/R/F1@g": "per event type, predicted events matched one-to-one to true events of a "
+                                     "compatible hand by optimal assignment on |frame difference|, pairs within g "
+                                     "frames only; contacts and separations pooled over the clips of a trial",
+                   "MAE": "frames, mean |difference| of the events paired by the assignment with no tolerance",
+                   "F1@tIoUx": "predicted [contact, separation) segments matched one-to-one to true ones of a "
+                               "compatible hand with temporal IoU >= x",
+                   "hands": "a prediction without a hand may match either hand; per-hand figures count a true "
+                            "event for its hand, an unmatched hand-less prediction for the nearest true event's",
+                   "empty": "P = R = F1 = 1 with no true and no predicted events; else a zero denominator gives 0",
+                   "vlm_calls_per_interaction": "VLM calls of a trial / true interactions",
+                   "vlm_calls_per_minute": "VLM calls of a trial / minutes of video",
+                   "aggregation": "counts pooled over clips per trial -> mean and population std over trials"},
+               "provenance": {"egoloc_version": __version__, "backend": getattr(backend, "name", spec),
+                              "model": getattr(backend, "model", "")}}
+    return {"metrics": metrics, "rows": rows}
+
+
+def metrics_markdown_all(metrics: dict, title: str | None = None) -> str:
+    """The several-interaction table: one row per method and hand (overall first)."""
+    sim = metrics.get("simulated")
+    head = title or "EgoLoc evaluation, every interaction"
+    lines = [f"## {head}" + (" — SIMULATED observer" if sim else ""), ""]
+    lines.append(f"{metrics['videos']} videos ({metrics['true_interactions']} interactions, "
+                 f"{metrics['minutes']:.2f} min), {metrics['trials']} trials, VLM `{metrics['vlm']}`"
+                 + (" (**SIMULATED observer**: answers come from the annotation, not a model)" if sim else "")
+                 + ". Event P/R/F1 at γ frames, interaction F1 at temporal IoU; mean±std over trials.")
+    lines.append("")
+    cols = ["event_P@1", "event_R@1", "event_F1@1", "event_F1@2", "event_F1@3", "MAE",
+            "F1@tIoU0.3", "F1@tIoU0.5", "F1@tIoU0.7"]
+    lines.append("| Approach | Hand | P@1 ↑ | R@1 ↑ | F1@1 ↑ | F1@2 ↑ | F1@3 ↑ | MAE ↓ | F1@tIoU.3 ↑ | F1@tIoU.5 ↑ | "
+                 "F1@tIoU.7 ↑ | calls/interaction | calls/min |")
+    lines.append("|---|---|" + "---|" * (len(cols) + 2))
+    for key, m in metrics["methods"].items():
+        blocks = [("all", m)] + list((m.get("per_hand") or {}).items())
+        for hand, b in blocks:
+            cells = [_fmt(b.get(c), 2 if c == "MAE" else 3) for c in cols]
+            extra = ([_fmt(m.get("vlm_calls_per_interaction"), 1), _fmt(m.get("vlm_calls_per_minute"), 1)]
+                     if hand == "all" else ["", ""])
+            lines.append("| " + " | ".join([m.get("label", key) if hand == "all" else "", hand, *cells, *extra]) + " |")
+    if metrics.get("failures"):
+        lines += ["", f"{len(metrics['failures'])} failed job(s): "
+                  + "; ".join(f"{f['clip']} {f['method']}: {f['error']}" for f in metrics["failures"][:5])]
+    return "\n".join(lines) + "\n"
+
+
 def _fmt(ms: dict | None, digits: int = 3) -> str:
     if not ms or ms.get("mean") is None or (isinstance(ms["mean"], float) and math.isnan(ms["mean"])):
         return "n/a"
@@ -501,16 +662,24 @@ def metrics_markdown(metrics: dict, title: str | None = None) -> str:
 
 
 def _write(out: Path, report: dict, truths, variants, outcomes, opt) -> None:
+    every = opt.interactions == "all"
+    fields = CSV_FIELDS_ALL if every else CSV_FIELDS
     buf = io.StringIO()
-    w = csv.DictWriter(buf, fieldnames=list(CSV_FIELDS), extrasaction="ignore", lineterminator="\n")
+    w = csv.DictWriter(buf, fieldnames=list(fields), extrasaction="ignore", lineterminator="\n")
     w.writeheader()
     for r in report["rows"]:
         row = dict(r)
-        row["grid_recall"] = (r["grid_hits"].get(opt.recall_gamma, 0) / r["grids"]) if r["grids"] else ""
-        for k in ("MAE", "MoF", "IoU", "seconds", "grid_recall"):
+        if not every:
+            row["grid_recall"] = (r["grid_hits"].get(opt.recall_gamma, 0) / r["grids"]) if r["grids"] else ""
+        for k in ("MAE", "MoF", "IoU", "seconds", "grid_recall", "tIoU", "event_F1@1", "event_F1@2", "event_F1@3"):
             if isinstance(row.get(k), float):
                 row[k] = f"{row[k]:.4f}"
-        w.writerow({k: ("" if row.get(k) is None else row.get(k)) for k in CSV_FIELDS})
+        w.writerow({k: ("" if row.get(k) is None else row.get(k)) for k in fields})
     atomic_write_text(out / "per_video.csv", buf.getvalue())
     atomic_write_json(out / "metrics.json", report["metrics"])
-    atomic_write_text(out / "metrics.md", metrics_markdown(report["metrics"]))
+    atomic_write_text(out / "metrics.md", render_markdown(report["metrics"]))
+
+
+def render_markdown(metrics: dict) -> str:
+    """metrics.md of either mode."""
+    return (metrics_markdown_all if metrics.get("interactions") == "all" else metrics_markdown)(metrics)
