@@ -351,3 +351,107 @@ def test_interactions_all_end_to_end_with_a_real_method(tmp_path, synth_factory,
     assert m["event_P@3"]["mean"] == pytest.approx(tp / pred_n if pred_n else 0.0)
     assert m["event_R@3"]["mean"] == pytest.approx(tp / 4)
     assert m["vlm_calls_per_interaction"]["mean"] == pytest.approx(run["vlm_calls"] / 2)
+
+
+# ---- the simulated observer with several interactions -----------------------------------------
+
+# answers of the one-interaction observer (contact 100, separation 180, 30 FPS, 300 frames,
+# sim:tau=0.5,lapse=0.2,seed=3) recorded before it learned several interactions:
+# (kind, event, frames, trial, answer)
+PINNED = [('state', 'separation', (123,), 2, 'no'), ('tile', 'contact', (200, 203, 220, 234), 2, '1'), ('tile', 'contact', (86, 97, 108, 109), 0, '3'), ('state', 'separation', (111,), 0, 'no'), ('tile', 'contact', (163, 164, 175, 196), 0, '1'), ('tile', 'separation', (102, 103, 107, 108, 115, 119, 130, 131, 132), 0, '-1'), ('state', 'contact', (114,), 0, 'yes'), ('tile', 'separation', (145, 151, 155, 159, 163, 169, 174, 177, 179), 2, '8'), ('tile', 'separation', (151, 154, 156, 157, 165, 168, 173, 175, 179), 1, '8'), ('state', 'separation', (74,), 2, 'no'), ('tile', 'separation', (153, 154, 166, 178, 179, 180, 184, 186, 187), 0, '3'), ('tile', 'separation', (133, 135, 139, 142, 154, 156, 161, 163, 170), 0, '-1'), ('state', 'separation', (108,), 1, 'no'), ('tile', 'separation', (88, 90, 97, 105, 106, 107, 108, 115, 116), 1, '-1'), ('tile', 'separation', (103, 107, 109, 112), 2, '3'), ('state', 'contact', (94,), 2, 'yes'), ('tile', 'contact', (132, 135, 140, 141, 152, 155, 158, 164, 166), 1, '1'), ('tile', 'separation', (165, 166, 168, 174, 175, 187, 190, 192, 201), 0, '6'), ('state', 'contact', (185,), 0, 'yes'), ('tile', 'contact', (104, 121, 132, 137), 0, '2'), ('tile', 'contact', (165, 172, 178, 194), 1, '4'), ('state', 'separation', (98,), 1, 'no'), ('tile', 'separation', (184, 188, 189, 192, 193, 199, 202, 204, 213), 0, '1'), ('tile', 'separation', (200, 204, 218, 232), 2, '1'), ('state', 'separation', (215,), 0, 'yes'), ('tile', 'separation', (210, 217, 228, 230), 2, '1'), ('tile', 'contact', (174, 176, 193, 195), 1, '1'), ('state', 'contact', (84,), 1, 'yes'), ('tile', 'separation', (153, 170, 171, 176), 0, '3'), ('tile', 'contact', (192, 193, 201, 210), 2, '1'), ('state', 'contact', (204,), 2, 'yes'), ('tile', 'contact', (170, 171, 186, 189), 2, '1'), ('tile', 'separation', (166, 171, 186, 190), 0, '-1'), ('state', 'contact', (76,), 2, 'no'), ('tile', 'separation', (189, 190, 203, 216), 0, '2'), ('tile', 'contact', (202, 206, 207, 221), 0, '3'), ('state', 'separation', (132,), 2, 'no'), ('tile', 'contact', (129, 134, 148, 152, 155, 159, 160, 163, 164), 2, '1'), ('tile', 'contact', (172, 181, 183, 210), 0, '1'), ('state', 'contact', (220,), 2, 'yes')]
+
+
+def _sim(tmp_path, annotation: dict, spec="sim:tau=0.5,lapse=0.2,seed=3", name="clip", n=300):
+    from egoloc.clip import Clip
+    from egoloc.vlm import ClipContext, make_backend
+
+    p = tmp_path / name
+    p.mkdir(parents=True, exist_ok=True)
+    (p / "annotation.json").write_text(json.dumps(annotation))
+    b = make_backend(spec)
+    b.bind(ClipContext(Clip(path=p, name="clip", fps=30.0, width=8, height=8, num_frames=n, is_dir=True)))
+    return b
+
+
+def _ask(b, kind, event, frames, trial=0, hand=None):
+    from egoloc.vlm.base import VLMRequest
+
+    return b.complete(VLMRequest(kind=kind, event=event, prompt="p", image_png=b"x", frames=tuple(frames),
+                                 trial=trial, hand=hand)).text
+
+
+@pytest.mark.parametrize("annotation, hand", [
+    ({"contact_frame": 100, "separation_frame": 180}, None),
+    (_ann(("right", 100, 180)), None),
+    (_ann(("right", 100, 180)), "right"),
+    (_ann(("left", 100, 180), top=False), "left"),
+])
+def test_one_interaction_answers_are_todays(tmp_path, annotation, hand):
+    b = _sim(tmp_path, annotation)
+    assert [_ask(b, k, e, f, t, hand) for k, e, f, t, _ in PINNED] == [a for *_, a in PINNED]
+
+
+def test_questions_are_scored_against_the_nearest_event_of_the_hand(tmp_path):
+    ann = _ann(("right", 20, 60), ("left", 40, 100), ("right", 120, 160))
+    b = _sim(tmp_path, ann, "sim:tau=0,lapse=0")
+    grid = [110, 115, 118, 120, 125, 130]                 # middle 120: the right contact at 120
+    assert _ask(b, "tile", "contact", grid, hand="right") == "4"
+    assert _ask(b, "tile", "contact", grid, hand="left") == "1"   # left contact 40: every tile is after it
+    assert _ask(b, "tile", "contact", grid) == "4"                 # either hand: 120 is nearest
+    assert _ask(b, "tile", "separation", [90, 95, 98, 101], hand="left") == "4"
+    assert _ask(b, "tile", "separation", [90, 95, 98, 101], hand="right") == "1"   # right 60 is nearer than 160
+    # a tie between 20 and 60 (middle 40) goes to the earlier event
+    assert b.event_for("contact", [0, 80], "right") == 20 and b.event_for("separation", [0, 110], "right") == 60
+    assert b.event_for("separation", [40], None) == 60
+    assert _ask(b, "state", "contact", [125], hand="right") == "yes"
+    assert _ask(b, "state", "contact", [125], hand="left") == "yes"     # nearest left contact 40: after it
+    # a hand with no event: every frame is before it
+    one = _sim(tmp_path / "r", _ann(("right", 20, 60)), "sim:tau=0,lapse=0")
+    assert _ask(one, "tile", "contact", [10, 30, 50], hand="left") == "-1"
+    assert _ask(one, "state", "separation", [80], hand="left") == "no"
+
+
+def test_pair_questions(tmp_path):
+    ann = _ann(("right", 20, 60), ("left", 40, 100))
+    b = _sim(tmp_path, ann, "sim:tau=0,lapse=0")
+    assert _ask(b, "pair", "change", [10, 30], hand="right") == "contact"
+    assert _ask(b, "pair", "change", [50, 70], hand="right") == "separation"
+    assert _ask(b, "pair", "change", [30, 50], hand="right") == "neither"      # in contact at both
+    assert _ask(b, "pair", "change", [30, 50], hand="left") == "contact"
+    assert _ask(b, "pair", "change", [10, 70], hand="right") == "neither"      # out at both ends
+    # no hand: the hand of the nearest true event to the middle (95 -> left separation 100)
+    assert _ask(b, "pair", "change", [90, 100]) == "separation"
+    assert _ask(b, "pair", "change", [15, 25]) == "contact"                    # right contact 20
+    # errors near an event: tau large -> a frame at an event is a coin flip, far frames are clear
+    noisy = _sim(tmp_path / "n", ann, "sim:tau=1,lapse=0")
+    at = [_ask(noisy, "pair", "change", [19, 20], t, "right") for t in range(200)]
+    assert 0.2 < at.count("contact") / 200 < 0.8
+    far = _sim(tmp_path / "f", _ann(("right", 100, 200)), "sim:tau=0.05,lapse=0", n=400)
+    assert {_ask(far, "pair", "change", [20, 150], t, "right") for t in range(50)} == {"contact"}
+
+
+def test_the_client_asks_pair_and_hand_questions_through_the_cache(tmp_path):
+    from egoloc.clip import Clip
+    from egoloc.vlm import ClipContext, VLMClient, make_backend
+    from egoloc.vlm.parse import parse_pair
+    from egoloc.vlm.prompts import build_prompt
+
+    p = _clip(tmp_path, "c", 120, _ann(("right", 20, 60), ("left", 40, 100)))
+    c = VLMClient(make_backend("sim:tau=0,lapse=0"), cache_dir=tmp_path / "cache")
+    c.bind(ClipContext(load_clip(p)))
+    assert c.judge_pair(b"img", 10, 30, hand="right").value == "contact"
+    assert c.judge_pair(b"img", 10, 30, hand="left").value == "neither"     # not the cached right answer
+    assert c.choose_tile("contact", b"g", [35, 38, 41, 44], hand="left").frame == 41
+    assert c.judge_state("separation", b"f", 70, hand="right").value is True
+    assert c.stats.questions == 4 and c.stats.cache_hits == 0
+    assert c.judge_pair(b"img", 10, 30, hand="left").cached
+    with pytest.raises(ValueError):
+        c.judge_pair(b"img", 30, 10)
+    with pytest.raises(ValueError):
+        c.choose_tile("contact", b"g", [1], hand="both")
+    assert build_prompt("state", "contact") == build_prompt("state", "contact", hand=None)
+    assert "right hand" in build_prompt("tile", "contact", 4, hand="right")
+    for text, want in (("contact", "contact"), ("Separation.", "separation"), ("**Neither**", "neither"),
+                       ('{"answer": "contact"}', "contact"), ("No change between them", "neither")):
+        assert parse_pair(text).value == want, text
+    assert not parse_pair("contact or separation").ok and not parse_pair("").ok

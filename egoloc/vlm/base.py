@@ -11,18 +11,21 @@ from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
-Event = Literal["contact", "separation"]
-Kind = Literal["tile", "state"]
+Event = Literal["contact", "separation", "change"]
+Kind = Literal["tile", "state", "pair"]
+Hand = Literal["right", "left"]
 
 
 @dataclass(frozen=True)
 class VLMRequest:
     kind: Kind                 # "tile": which numbered tile; "state": is the hand in contact (separated)?
-    event: Event
+                               # "pair": between two frames, did a contact, a separation or neither happen?
+    event: Event               # "change" for a pair question (it asks about both event types)
     prompt: str                # the full text sent to the model (from the prompt table)
-    image_png: bytes           # the grid (tile) or the single frame (state), PNG encoded
-    frames: tuple[int, ...]    # clip frame index of each tile, in tile order (state: one frame)
+    image_png: bytes           # the grid (tile), the single frame (state) or the two frames (pair), PNG
+    frames: tuple[int, ...]    # clip frame index of each tile, in tile order (state: one; pair: (a, b))
     trial: int = 0
+    hand: Hand | None = None   # the wearer's hand asked about; None: whichever hand acts (one-hand methods)
 
 
 @dataclass

@@ -45,6 +45,8 @@ def request_key(backend: Backend, req: VLMRequest) -> str:
         "frames": list(req.frames),
         "trial": req.trial,
     }
+    if getattr(req, "hand", None) is not None:     # absent for one-hand questions: their keys stay as they were
+        material["hand"] = req.hand
     data = json.dumps(material, sort_keys=True, default=str, separators=(",", ":")).encode()
     return hashlib.sha256(data).hexdigest()
 

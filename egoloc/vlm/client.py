@@ -15,11 +15,12 @@ from .accounting import CallStats, cost_usd
 from .base import Backend, ClipContext, VLMReply, VLMRequest
 from .cache import CacheEntry, ResponseCache, request_key
 from .errors import PermanentError, TransientError
-from .parse import ParsedState, ParsedTile, parse_state, parse_tile
+from .parse import ParsedPair, ParsedState, ParsedTile, parse_pair, parse_state, parse_tile
 from .prompts import PROMPT_HASH, build_prompt, reask_prompt
 from .retry import RateLimiter, RetryPolicy, call_with_retry, policy_from_env
 
 EVENTS = ("contact", "separation")
+HANDS = ("right", "left")
 
 
 @dataclass(frozen=True)
@@ -37,6 +38,15 @@ class TileAnswer:
 class StateAnswer:
     ok: bool
     value: bool | None = None   # contact: True = in obvious contact; separation: True = in obvious separation
+    raw: str = ""
+    error: str | None = None
+    cached: bool = False
+
+
+@dataclass(frozen=True)
+class PairAnswer:
+    ok: bool
+    value: str | None = None    # "contact" | "separation" | "neither" between the two frames
     raw: str = ""
     error: str | None = None
     cached: bool = False
@@ -82,15 +92,18 @@ class VLMClient:
         self.backend.bind(ctx)
 
     # ---- the two questions --------------------------------------------------------------------
-    def choose_tile(self, event: str, grid_png: bytes, frames: Sequence[int], trial: int = 0) -> TileAnswer:
-        """Which numbered tile of the grid is closest to the start (contact) / end (separation)?"""
+    def choose_tile(self, event: str, grid_png: bytes, frames: Sequence[int], trial: int = 0,
+                    hand: str | None = None) -> TileAnswer:
+        """Which numbered tile of the grid is closest to the start (contact) / end (separation)?
+        `hand` asks about one of the wearer's hands (None: whichever hand acts)."""
         _check_event(event)
+        _check_hand(hand)
         frames = tuple(int(f) for f in frames)
         if not frames:
             raise ValueError("choose_tile needs at least one frame")
         n = len(frames)
-        req = VLMRequest(kind="tile", event=event, prompt=build_prompt("tile", event, n),  # type: ignore[arg-type]
-                         image_png=bytes(grid_png), frames=frames, trial=int(trial))
+        req = VLMRequest(kind="tile", event=event, prompt=build_prompt("tile", event, n, hand),  # type: ignore[arg-type]
+                         image_png=bytes(grid_png), frames=frames, trial=int(trial), hand=hand)  # type: ignore[arg-type]
         parsed, raw, err, cached = self._ask(req, lambda t: parse_tile(t, n))
         if parsed is None or not parsed.ok:
             return TileAnswer(ok=False, raw=raw, error=err, cached=cached)
@@ -98,19 +111,35 @@ class VLMClient:
         frame = frames[parsed.tile - 1] if parsed.tile is not None else None
         return TileAnswer(ok=True, tile=parsed.tile, frame=frame, none=parsed.none, raw=raw, cached=cached)
 
-    def judge_state(self, event: str, frame_png: bytes, frame: int, trial: int = 0) -> StateAnswer:
+    def judge_state(self, event: str, frame_png: bytes, frame: int, trial: int = 0,
+                    hand: str | None = None) -> StateAnswer:
         """Is the hand in obvious contact (event contact) / separation (event separation) in this frame?"""
         _check_event(event)
-        req = VLMRequest(kind="state", event=event, prompt=build_prompt("state", event),  # type: ignore[arg-type]
-                         image_png=bytes(frame_png), frames=(int(frame),), trial=int(trial))
+        _check_hand(hand)
+        req = VLMRequest(kind="state", event=event, prompt=build_prompt("state", event, hand=hand),  # type: ignore[arg-type]
+                         image_png=bytes(frame_png), frames=(int(frame),), trial=int(trial), hand=hand)  # type: ignore[arg-type]
         parsed, raw, err, cached = self._ask(req, lambda t: parse_state(t, event))
         if parsed is None or not parsed.ok:
             return StateAnswer(ok=False, raw=raw, error=err, cached=cached)
         assert isinstance(parsed, ParsedState)
         return StateAnswer(ok=True, value=parsed.value, raw=raw, cached=cached)
 
+    def judge_pair(self, pair_png: bytes, a: int, b: int, trial: int = 0, hand: str | None = None) -> PairAnswer:
+        """Between frame a and the later frame b (shown side by side), did the hand make contact,
+        separate, or neither?"""
+        _check_hand(hand)
+        if not int(a) < int(b):
+            raise ValueError(f"judge_pair needs a < b (got {a}, {b})")
+        req = VLMRequest(kind="pair", event="change", prompt=build_prompt("pair", "change", hand=hand),
+                         image_png=bytes(pair_png), frames=(int(a), int(b)), trial=int(trial), hand=hand)  # type: ignore[arg-type]
+        parsed, raw, err, cached = self._ask(req, parse_pair)
+        if parsed is None or not parsed.ok:
+            return PairAnswer(ok=False, raw=raw, error=err, cached=cached)
+        assert isinstance(parsed, ParsedPair)
+        return PairAnswer(ok=True, value=parsed.value, raw=raw, cached=cached)
+
     # ---- machinery ----------------------------------------------------------------------------
-    def _ask(self, req: VLMRequest, parse: Callable[[str], ParsedTile | ParsedState]):
+    def _ask(self, req: VLMRequest, parse: Callable[[str], ParsedTile | ParsedState | ParsedPair]):
         """-> (parsed or None, raw text, error, cached). Cache, then call; re-ask once if unreadable."""
         self._count(questions=1)
         key = request_key(self.backend, req) if self.use_cache else ""
@@ -185,6 +214,11 @@ class VLMClient:
         with self._lock:
             for k, v in inc.items():
                 setattr(self.stats, k, getattr(self.stats, k) + v)
+
+
+def _check_hand(hand: str | None) -> None:
+    if hand is not None and hand not in HANDS:
+        raise ValueError(f"hand must be 'right', 'left' or None, not {hand!r}")
 
 
 def _check_event(event: str) -> None:

@@ -474,6 +474,10 @@ class HeuristicBackend(Backend):
         return frame >= t
 
     def complete(self, req: VLMRequest) -> VLMReply:
+        if req.kind == "pair":   # in contact = after the contact and not yet after the separation
+            a, b = (self.after("contact", int(f)) and not self.after("separation", int(f)) for f in req.frames[:2])
+            text = "contact" if (b and not a) else "separation" if (a and not b) else "neither"
+            return VLMReply(text=text, prompt_tokens=0, completion_tokens=0)
         if req.kind == "tile":
             for k, f in enumerate(req.frames):
                 if self.after(req.event, int(f)):

@@ -26,8 +26,9 @@ class HumanBackend(Backend):
         path = self.image_dir / f"{hashlib.sha256(req.image_png).hexdigest()[:16]}.png"
         if not path.exists():
             atomic_write_bytes(path, req.image_png)
-        hint = f"a number 1..{len(req.frames)} or -1" if req.kind == "tile" else "y or n"
-        where = f"frames {list(req.frames)}" if req.kind == "tile" else f"frame {req.frames[0]}"
+        hint = {"tile": f"a number 1..{len(req.frames)} or -1", "pair": "contact, separation or neither"}.get(
+            req.kind, "y or n")
+        where = f"frames {list(req.frames)}" if req.kind in ("tile", "pair") else f"frame {req.frames[0]}"
         print(f"\n[egoloc human] {req.event}, {where}\n  image: {path}\n  {req.prompt}\n  answer ({hint})> ",
               end="", file=err, flush=True)
         line = stdin.readline()

@@ -221,3 +221,39 @@ def _parse_state(text: object, event: str) -> ParsedState:
     if len(yn) == 1:
         return ParsedState(ok=True, value=yn.pop())
     return ParsedState(ok=False, error="no clear yes or no in the reply")
+
+
+@dataclass(frozen=True)
+class ParsedPair:
+    ok: bool
+    value: str | None = None     # "contact" | "separation" | "neither"
+    error: str | None = None
+
+
+PAIR_VALUES = ("contact", "separation", "neither")
+_PAIR_WORDS = {"contact": "contact", "contacted": "contact", "touch": "contact", "touching": "contact",
+               "grasp": "contact", "separation": "separation", "separated": "separation", "release": "separation",
+               "released": "separation", "neither": "neither", "none": "neither", "nothing": "neither"}
+
+
+def parse_pair(text: object) -> ParsedPair:
+    """The answer to the pair question: one of contact, separation or neither (also read from a
+    JSON answer field, or as the one such word in the reply)."""
+    try:
+        s = _clean(text)
+        if not s:
+            return ParsedPair(ok=False, error="empty reply")
+        jv = _json_value(s)
+        if isinstance(jv, str) and _PAIR_WORDS.get(jv.strip().strip(".!").lower()):
+            return ParsedPair(ok=True, value=_PAIR_WORDS[jv.strip().strip(".!").lower()])
+        low = s.lower()
+        if re.search(r"\bno\s+(?:change|event)\b", low):
+            return ParsedPair(ok=True, value="neither")
+        if _REFUSAL.search(s):
+            return ParsedPair(ok=False, error="the model declined to answer")
+        found = {_PAIR_WORDS[w] for w in _WORD.findall(low) if w in _PAIR_WORDS}
+        if len(found) == 1:
+            return ParsedPair(ok=True, value=found.pop())
+        return ParsedPair(ok=False, error="no single answer of contact, separation or neither in the reply")
+    except Exception as e:  # pragma: no cover
+        return ParsedPair(ok=False, error=f"parser error: {type(e).__name__}")

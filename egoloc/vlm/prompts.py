@@ -18,6 +18,10 @@ QUESTIONS: dict[str, dict[str, str]] = {
         "contact": "Determine whether the hand and the object are in obvious contact rather than separation",
         "separation": "Determine whether the hand and the object are in obvious separation rather than contact",
     },
+    "pair": {
+        "change": "Between the first and the second frame, determine whether the hand started touching an object "
+                  "(contact), stopped touching an object (separation), or neither",
+    },
 }
 
 #: how to answer; {n} is the number of tiles in the grid
@@ -25,21 +29,27 @@ ANSWER_FORMAT: dict[str, str] = {
     "tile": ("The image is a grid of {n} frames in chronological order, numbered 1 to {n}. "
              "Reply with only the number, or -1 if none of the frames fits."),
     "state": "Reply with only yes or no.",
+    "pair": ("The image shows two frames of the video side by side, the earlier one on the left. "
+             "Reply with only one word: contact, separation or neither."),
 }
+
+#: prefixed when a question is about one of the wearer's hands
+HAND_PREFIX = "Look only at the wearer's {hand} hand. "
 
 #: appended once when a reply could not be parsed (the re-ask)
 REASK = "Your previous reply could not be read. Answer again with nothing but the answer."
 
-PROMPT_HASH: str = key_hash({"questions": QUESTIONS, "format": ANSWER_FORMAT, "reask": REASK})
+PROMPT_HASH: str = key_hash({"questions": QUESTIONS, "format": ANSWER_FORMAT, "reask": REASK, "hand": HAND_PREFIX})
 
 
-def build_prompt(kind: str, event: str, n_tiles: int = 1) -> str:
-    """The full text sent with one image."""
+def build_prompt(kind: str, event: str, n_tiles: int = 1, hand: str | None = None) -> str:
+    """The full text sent with one image (a hand's name, when given, leads the question)."""
     try:
         question = QUESTIONS[kind][event]
     except KeyError:
         raise ValueError(f"no prompt for kind={kind!r}, event={event!r}") from None
-    return f"{question}. {ANSWER_FORMAT[kind].format(n=n_tiles)}"
+    lead = HAND_PREFIX.format(hand=hand) if hand is not None else ""
+    return f"{lead}{question}. {ANSWER_FORMAT[kind].format(n=n_tiles)}"
 
 
 def reask_prompt(prompt: str) -> str:

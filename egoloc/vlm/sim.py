@@ -1,4 +1,4 @@
-"""`sim`: the simulated observer of DESIGN.md section 6, for offline evaluation only.
+"""`sim`: the simulated observer of DESIGN.md sections 6 and 8, for offline evaluation only.
 
 For event E at frame T_E, frame f is truly "after E" when f >= T_E. Each shown frame's state is
 perceived wrongly with probability 0.5 * exp(-|f - T_E| / (tau * fps)) (tau = 0: never wrong).
@@ -7,6 +7,18 @@ probability `lapse` a uniformly random tile is answered instead. A state questio
 perceived state of its one frame ("yes" = after E: in contact for contact, separated for
 separation). Answers are text, so they pass through the same parser and cache as a real VLM's.
 Randomness comes from a numpy Generator seeded by (seed, clip, kind, event, frames, trial).
+
+Several interactions (section 8): a question about event type E of hand h is scored against the
+true E event of hand h nearest to the middle of the frames shown (ties: the earlier), then by the
+rule above, so a clip with one interaction gets exactly the one-interaction answers; with no hand
+given the nearest E event of either hand counts, and an annotation that names no hand matches
+every hand. With no such event, every frame is before E (no tile is after it, the state is "no").
+A pair question (a, b) perceives each frame as in or out of contact -- in contact while some
+interaction of hand h holds, [contact, separation) -- wrongly with probability
+0.5 * exp(-d / (tau * fps)), d = the frame's distance to the nearest true event of hand h (no
+hand given: the hand of the true event nearest to the pair's middle), and answers "contact" for
+out -> in, "separation" for in -> out, "neither" otherwise. The random draws do not depend on the
+hand asked about.
 """
 from __future__ import annotations
 
@@ -32,7 +44,9 @@ class SimBackend(Backend):
             raise InputError(f"--vlm sim: lapse must be within 0..1 (got {lapse})")
         self.tau, self.lapse, self.seed = float(tau), float(lapse), int(seed)
         self.ctx = None
-        self._truth: dict[str, int] = {}
+        self._truth: dict[str, int | None] = {}
+        self._interactions: list[tuple[str | None, int, int]] = []
+        self._bound = False
         self._fps = 0.0
         self._clip_id = ""
 
@@ -44,10 +58,15 @@ class SimBackend(Backend):
             raise InputError(f"{getattr(ctx.clip, 'path', ctx.clip)}: --vlm sim needs the clip's annotation.json "
                              "(the simulated observer is for evaluation on annotated clips only)")
         self.ctx = ctx
-        self._truth = {"contact": int(ann.contact_frame), "separation": int(ann.separation_frame)}
+        inter = ann.all_interactions()
+        self._truth = {"contact": ann.contact_frame, "separation": ann.separation_frame}
+        self._interactions = [(i.hand, int(i.contact_frame), int(i.separation_frame)) for i in inter]
         self._fps = float(ctx.clip.fps)
         key = ctx.clip.content_key() if hasattr(ctx.clip, "content_key") else str(getattr(ctx.clip, "path", ""))
         self._clip_id = f"{getattr(ctx.clip, 'name', '')}:{key}:{self._truth['contact']}:{self._truth['separation']}"
+        if len(inter) > 1:      # one interaction keeps the one-interaction identity (and so its answers)
+            self._clip_id += ":" + hashlib.sha256(json.dumps(self._interactions).encode()).hexdigest()[:12]
+        self._bound = True
 
     def params(self) -> dict:
         return {"tau": self.tau, "lapse": self.lapse, "seed": self.seed}
@@ -55,8 +74,8 @@ class SimBackend(Backend):
     def cache_scope(self) -> str:
         return self._clip_id
 
-    def error_prob(self, f: int, t_event: int) -> float:
-        if self.tau == 0:
+    def error_prob(self, f: int, t_event: int | None) -> float:
+        if self.tau == 0 or t_event is None:
             return 0.0
         return 0.5 * math.exp(-abs(f - t_event) / (self.tau * self._fps))
 
@@ -65,19 +84,60 @@ class SimBackend(Backend):
         digest = hashlib.sha256(material.encode()).digest()
         return np.random.default_rng(np.frombuffer(digest, dtype=np.uint32))
 
+    def _events(self, event: str, hand: str | None) -> list[tuple[str | None, int]]:
+        """True (hand, frame) events of type `event` a question about `hand` may be scored against."""
+        k = 1 if event == "contact" else 2
+        return [(i[0], i[k]) for i in self._interactions if hand is None or i[0] is None or i[0] == hand]
+
+    def event_for(self, event: str, frames, hand: str | None = None) -> int | None:
+        """The true frame a question about `event` of `hand` over `frames` is scored against:
+        the nearest such event to the middle of the frames shown (ties: the earlier)."""
+        evs = self._events(event, hand)
+        if not evs:
+            return None
+        mid = (min(frames) + max(frames)) / 2
+        return min((f for _, f in evs), key=lambda f: (abs(f - mid), f))
+
     def perceive(self, req: VLMRequest) -> tuple[list[bool], float, int]:
         """Per-frame perceived "after E", the lapse draw and the lapse tile (fixed draw order)."""
-        if not self._truth:
+        if not getattr(self, "_bound", False):
             raise InputError("--vlm sim: bind() the clip before asking (the observer needs its annotation)")
-        t_e = self._truth[req.event]
+        t_e = self.event_for(req.event, req.frames, getattr(req, "hand", None))
         rng = self._rng(req)
         u = rng.random(len(req.frames))
         lapse_u = float(rng.random())
         lapse_tile = int(rng.integers(1, len(req.frames) + 1))
-        seen = [(f >= t_e) != bool(u[i] < self.error_prob(f, t_e)) for i, f in enumerate(req.frames)]
+        seen = [(t_e is not None and f >= t_e) != bool(u[i] < self.error_prob(f, t_e))
+                for i, f in enumerate(req.frames)]
         return seen, lapse_u, lapse_tile
 
+    def perceive_pair(self, req: VLMRequest) -> tuple[bool, bool]:
+        """Perceived in-contact state of the pair's two frames (DESIGN.md s8)."""
+        if not getattr(self, "_bound", False):
+            raise InputError("--vlm sim: bind() the clip before asking (the observer needs its annotation)")
+        hand = getattr(req, "hand", None)
+        a, b = req.frames
+        if hand is None:                 # the hand of the true event nearest to the pair's middle
+            evs = [(h, f) for it in self._interactions for h, f in ((it[0], it[1]), (it[0], it[2]))]
+            mid = (a + b) / 2
+            hand = min(evs, key=lambda e: (abs(e[1] - mid), e[1]))[0] if evs else None
+        mine = [i for i in self._interactions if hand is None or i[0] is None or i[0] == hand]
+        ev_frames = [f for i in mine for f in (i[1], i[2])]
+        rng = self._rng(req)
+        u = rng.random(2)
+        out = []
+        for x, f in enumerate((a, b)):
+            truth = any(c <= f < s for _, c, s in mine)
+            d = min((abs(f - e) for e in ev_frames), default=None)
+            p = 0.0 if d is None else self.error_prob(0, d)
+            out.append(truth != bool(u[x] < p))
+        return out[0], out[1]
+
     def complete(self, req: VLMRequest) -> VLMReply:
+        if req.kind == "pair":
+            in_a, in_b = self.perceive_pair(req)
+            return VLMReply(text="contact" if (not in_a and in_b) else "separation" if (in_a and not in_b)
+                            else "neither")
         seen, lapse_u, lapse_tile = self.perceive(req)
         if req.kind == "state":
             return VLMReply(text="yes" if seen[0] else "no")
