@@ -12,7 +12,7 @@ from egoloc.adapters import convert
 from egoloc.adapters.common import parse_camera_info, read_annotation_table
 from egoloc.adapters.realsense import load_in_place
 from egoloc.cli import main
-from egoloc.clip import Annotation, load_annotation, load_clip
+from egoloc.clip import Annotation, Interaction, load_annotation, load_clip
 from egoloc.errors import InputError
 
 W, H = 32, 24
@@ -131,10 +131,15 @@ def test_egopat3d_convert(tmp_path):
 def test_egopat3d_txt_and_json_tables(tmp_path):
     t = tmp_path / "a.txt"
     t.write_text("# seq contact separation\nclip_000 3 9\nclip_001, 1, 4\n")
-    assert read_annotation_table(t) == {"clip_000": (3, 9), "clip_001": (1, 4)}
+    assert read_annotation_table(t) == {"clip_000": [Interaction(None, 3, 9)], "clip_001": [Interaction(None, 1, 4)]}
     j = tmp_path / "a.json"
-    j.write_text(json.dumps({"x": {"contact_frame": 1, "separation_frame": 2}, "y": [4, 6]}))
-    assert read_annotation_table(j) == {"x": (1, 2), "y": (4, 6)}
+    j.write_text(json.dumps({"x": {"contact_frame": 1, "separation_frame": 2}, "y": [4, 6],
+                             "z": [{"hand": "L", "contact": 1, "separation": 3}, {"hand": "right", "contact": 2,
+                                                                                  "separation": 5}], "e": []}))
+    assert read_annotation_table(j) == {"x": [Interaction(None, 1, 2)], "y": [Interaction(None, 4, 6)],
+                                        "z": [Interaction("left", 1, 3), Interaction("right", 2, 5)], "e": []}
+    t.write_text("clip_000 3 9 right\nclip_000 10 12 right\n")
+    assert read_annotation_table(t) == {"clip_000": [Interaction("right", 3, 9), Interaction("right", 10, 12)]}
 
 
 @pytest.mark.parametrize("breakage, message", [
@@ -181,3 +186,60 @@ def test_convert_cli(tmp_path, capsys):
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "no such folder" in err
     assert main(["convert", "--from", "realsense", str(rec), str(tmp_path / "clip")]) == 2  # not empty
+
+
+def test_egopat3d_several_rows_per_sequence(tmp_path):
+    src = _egopat(tmp_path / "src")
+    (src / "annotations.csv").write_text(
+        "sequence,hand,contact_frame,separation_frame,object\n"
+        "1/bathroomCabinet_1/clip_000,right,5,9,cup\n1/bathroomCabinet_1/clip_000,left,1,4,\n"
+        "1/bathroomCabinet_1/clip_000,right,2,5,\n1/bathroomCabinet_1/clip_001,,,\n")
+    a, b = convert("egopat3d", src, tmp_path / "out")
+    ann = load_annotation(a)
+    assert (ann.contact_frame, ann.separation_frame) == (1, 4)          # the first interaction's
+    assert ann.all_interactions() == (Interaction("left", 1, 4), Interaction("right", 2, 5),
+                                      Interaction("right", 5, 9, "cup"))
+    assert load_annotation(b) == Annotation(None, None, ())              # annotated: no interaction
+    assert json.loads((tmp_path / "out" / b.name / "annotation.json").read_text())["interactions"] == []
+
+
+@pytest.mark.parametrize("rows, message", [
+    ("clip_000,right,2,6\nclip_000,right,4,8\n", "right hand overlap"),
+    ("clip_000,,2,4\nclip_000,left,5,8\n", "each needs a hand"),
+    ("clip_000,both,2,4\n", "unknown hand 'both'"),
+    ("clip_000,right,2,x\n", "integer"),
+    ("clip_000,right,2,30\n", "outside"),
+])
+def test_interaction_tables_are_checked(tmp_path, rows, message):
+    src = _egopat(tmp_path / "src")
+    (src / "annotations.csv").write_text("sequence,hand,contact,separation\n" + rows + "clip_001,right,1,5\n")
+    with pytest.raises(InputError, match=message):
+        convert("egopat3d", src, tmp_path / "out")
+
+
+def test_plain_csv_table_of_videos_and_frame_folders(tmp_path, capsys):
+    root = tmp_path / "rec"
+    (root / "kitchen").mkdir(parents=True)
+    vw = cv2.VideoWriter(str(root / "kitchen" / "take01.mp4"), cv2.VideoWriter_fourcc(*"mp4v"), 15.0, (W, H))
+    for i in range(20):
+        vw.write(np.full((H, W, 3), i * 10, np.uint8))
+    vw.release()
+    _frames(root / "desk", 6)
+    table = root / "interactions.csv"
+    table.write_text("sequence,hand,contact,separation\n"
+                     "kitchen/take01.mp4,right,2,9\nkitchen/take01.mp4,left,5,15\nkitchen/take01.mp4,right,12,19\n"
+                     "desk,,1,4\n")
+    assert main(["convert", "--from", "csv", str(table), str(tmp_path / "out"), "--fps", "10"]) == 0
+    take = load_clip(tmp_path / "out" / "kitchen__take01")
+    assert take.num_frames == 20 and take.fps == 10.0
+    assert [(i.hand, i.contact_frame) for i in load_annotation(take).all_interactions()] == \
+        [("right", 2), ("left", 5), ("right", 12)]
+    assert load_annotation(load_clip(tmp_path / "out" / "desk")) == Annotation(1, 4)   # one row, no hand
+    capsys.readouterr()
+    # a frame folder needs a rate; a missing recording is named
+    assert main(["convert", "--from", "csv", str(table), str(tmp_path / "o2")]) == 2
+    assert "--fps" in capsys.readouterr().err
+    table.write_text("sequence,hand,contact,separation\nnope.mp4,right,1,2\n")
+    assert main(["convert", "--from", "csv", str(table), str(tmp_path / "o3")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "nope.mp4" in err and "neither a video" in err

@@ -9,9 +9,9 @@ from pathlib import Path
 
 from ..clip import Clip
 from ..errors import InputError
-from . import egopat3d, realsense
+from . import egopat3d, realsense, table
 
-FORMATS = {"realsense": realsense.convert, "egopat3d": egopat3d.convert}
+FORMATS = {"realsense": realsense.convert, "egopat3d": egopat3d.convert, "csv": table.convert}
 
 
 def convert(fmt: str, src: str | Path, out: str | Path, **options) -> list[Clip]:
@@ -23,4 +23,4 @@ def convert(fmt: str, src: str | Path, out: str | Path, **options) -> list[Clip]
     return FORMATS[fmt](Path(src), Path(out), **options)
 
 
-__all__ = ["FORMATS", "convert", "realsense", "egopat3d"]
+__all__ = ["FORMATS", "convert", "realsense", "egopat3d", "table"]

@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 
 from ..cache import atomic_write_json
-from ..clip import IMAGE_EXTS, VIDEO_EXTS, Clip, Intrinsics, load_annotation, load_clip, probe_video
+from ..clip import IMAGE_EXTS, VIDEO_EXTS, Clip, Interaction, Intrinsics, load_annotation, load_clip, probe_video
 from ..errors import InputError
 
 _NUM = re.compile(r"(\d+)")
@@ -172,20 +172,31 @@ def _pair(c: Any, s: Any, source: str) -> tuple[int, int]:
     return int(c), int(s)
 
 
-def read_annotation_table(path: Path) -> dict[str, tuple[int, int]]:
-    """A dataset-level annotation file -> {sequence id: (contact, separation)}.
+def read_annotation_table(path: Path) -> dict[str, list[Interaction]]:
+    """A dataset-level annotation file -> {sequence id: [interaction, ...]} (several rows of a
+    sequence are several interactions; a row with empty contact and separation says the sequence
+    holds none). A row's hand is None when the table has no hand column.
 
-    - CSV with a header naming a sequence column (`sequence`, `clip`, `video` or `name`) and
-      `contact_frame`/`contact` and `separation_frame`/`separation` columns;
-    - JSON: {"seq": {"contact_frame": .., "separation_frame": ..}} or {"seq": [c, s]}, or a list
-      of objects with a sequence key;
-    - TXT: one `sequence contact separation` per line (whitespace or commas), '#' comments.
+    - CSV with a header naming a sequence column (`sequence`, `clip`, `video` or `name`),
+      `contact_frame`/`contact` and `separation_frame`/`separation` columns, and optionally
+      `hand` and `object`;
+    - JSON: {"seq": {"contact_frame": .., "separation_frame": .., "hand": ..}}, {"seq": [c, s]},
+      {"seq": [{...}, {...}]} (several interactions), or a list of objects with a sequence key;
+    - TXT: one `sequence contact separation [hand]` per line (whitespace or commas), '#' comments.
     """
     if not path.is_file():
         raise InputError(f"{path}: no such annotation file")
     src = str(path)
     ext = path.suffix.lower()
-    out: dict[str, tuple[int, int]] = {}
+    out: dict[str, list[Interaction]] = {}
+
+    def add(seq: str, c: Any, s: Any, hand: Any, obj: Any, where: str) -> None:
+        rows = out.setdefault(str(seq), [])
+        if c in (None, "") and s in (None, ""):
+            return                      # annotated, no interaction
+        c, s = _pair(c, s, where)
+        rows.append(Interaction(_hand(hand), c, s, None if obj in (None, "") else str(obj)))
+
     if ext == ".json":
         data = _read_structured(path)
         items = data.items() if isinstance(data, dict) else (
@@ -193,13 +204,17 @@ def read_annotation_table(path: Path) -> dict[str, tuple[int, int]]:
         if items is None:
             raise InputError(f"{src}: expected an object or a list")
         for seq, v in items:
-            if isinstance(v, dict):
-                out[str(seq)] = _pair(v.get("contact_frame", v.get("contact")),
-                                      v.get("separation_frame", v.get("separation")), f"{src}: {seq}")
-            elif isinstance(v, (list, tuple)) and len(v) == 2:
-                out[str(seq)] = _pair(v[0], v[1], f"{src}: {seq}")
-            else:
-                raise InputError(f"{src}: entry {seq!r} needs contact_frame and separation_frame")
+            where = f"{src}: {seq}"
+            if isinstance(v, (list, tuple)) and len(v) == 2 and not any(isinstance(x, dict) for x in v):
+                add(seq, v[0], v[1], None, None, where)
+                continue
+            for it in (v if isinstance(v, list) else [v]):
+                if not isinstance(it, dict):
+                    raise InputError(f"{src}: entry {seq!r} needs contact_frame and separation_frame")
+                add(seq, it.get("contact_frame", it.get("contact")), it.get("separation_frame", it.get("separation")),
+                    it.get("hand"), it.get("object"), where)
+            if isinstance(v, list) and not v:
+                out.setdefault(str(seq), [])
     elif ext == ".csv":
         with open(path, newline="", encoding="utf-8") as f:
             rows = list(csv.DictReader(f))
@@ -210,19 +225,49 @@ def read_annotation_table(path: Path) -> dict[str, tuple[int, int]]:
             s = r.get("separation_frame", r.get("separation"))
             if c is None or s is None:
                 raise InputError(f"{src}: needs contact_frame and separation_frame columns")
-            out[seq] = _pair(c, s, f"{src}:{i}")
+            add(seq, c, s, r.get("hand"), r.get("object"), f"{src}:{i}")
     else:
         for i, line in enumerate(path.read_text(encoding="utf-8").splitlines(), start=1):
             line = line.split("#")[0].strip()
             if not line:
                 continue
             toks = [t for t in re.split(r"[\s,;]+", line) if t]
-            if len(toks) != 3:
-                raise InputError(f"{src}:{i}: expected 'sequence contact separation'")
-            out[toks[0]] = _pair(toks[1], toks[2], f"{src}:{i}")
+            if len(toks) not in (3, 4):
+                raise InputError(f"{src}:{i}: expected 'sequence contact separation [hand]'")
+            add(toks[0], toks[1], toks[2], toks[3] if len(toks) == 4 else None, None, f"{src}:{i}")
     if not out:
         raise InputError(f"{src}: no annotations")
     return out
+
+
+def _hand(v: Any) -> str | None:
+    """A table's hand name: right/left in any case, or R/L; anything else is passed on for the
+    annotation check to refuse."""
+    if v in (None, ""):
+        return None
+    w = str(v).strip().lower()
+    return {"r": "right", "l": "left"}.get(w, w)
+
+
+def annotation_json(ann: tuple[int, int] | list[Interaction] | dict, where: str = "annotation") -> dict:
+    """annotation.json for a clip (DESIGN.md s3, s8): a (contact, separation) pair or one hand-less
+    interaction keeps the one-interaction form; several interactions (or any with a hand) give an
+    `interactions` list, each with its hand; an empty list says the clip holds none."""
+    if isinstance(ann, dict):
+        return ann
+    if isinstance(ann, tuple):
+        return {"contact_frame": int(ann[0]), "separation_frame": int(ann[1])}
+    items = sorted(ann, key=lambda x: x.contact_frame)
+    if len(items) == 1 and items[0].hand is None:
+        return {"contact_frame": items[0].contact_frame, "separation_frame": items[0].separation_frame}
+    if any(x.hand is None for x in items):
+        raise InputError(f"{where}: {len(items)} interactions, so each needs a hand (right or left)")
+    first = items[0] if items else None
+    return {"contact_frame": first.contact_frame if first else None,
+            "separation_frame": first.separation_frame if first else None,
+            "interactions": [{"hand": x.hand, **({"object": x.object} if x.object else {}),
+                              "contact_frame": x.contact_frame, "separation_frame": x.separation_frame}
+                             for x in items]}
 
 
 def _seq_of(r: Any, src: str) -> str:
@@ -276,7 +321,7 @@ def color_size(color_files: list[Path] | None, video: Path | None) -> tuple[int,
 
 def write_clip(out: Path, *, color_files: list[Path] | None = None, video: Path | None = None,
                depth_files: list[Path] | None = None, fps: float, intrinsics: Intrinsics | None,
-               depth_scale: float | None, annotation: tuple[int, int] | None, source: dict,
+               depth_scale: float | None, annotation: tuple[int, int] | list[Interaction] | dict | None, source: dict,
                link: bool = False) -> Clip:
     """Write clip format v1 into OUT (frames renumbered 000000..), then load and return it."""
     if (color_files is None) == (video is None):
@@ -310,10 +355,10 @@ def write_clip(out: Path, *, color_files: list[Path] | None = None, video: Path 
     meta["source"] = source
     atomic_write_json(out / "clip.json", meta)
     if annotation is not None:
-        atomic_write_json(out / "annotation.json", {"contact_frame": annotation[0], "separation_frame": annotation[1]})
+        atomic_write_json(out / "annotation.json", annotation_json(annotation, str(out / "annotation.json")))
     clip = load_clip(out)
     if annotation is not None:
-        load_annotation(clip)  # validates 0 <= contact < separation < frames
+        load_annotation(clip)  # validates frames, hands and overlaps against the written clip
     return clip
 
 

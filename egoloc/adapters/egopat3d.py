@@ -1,11 +1,11 @@
-"""EgoPAT3D-DT-style datasets: many short HOI sequences plus one contact/separation annotation file.
+"""EgoPAT3D-DT-style datasets: many HOI sequences plus one annotation table (a row per interaction).
 
 EgoPAT3D ships each recording as `rgb_video.mp4` (Azure Kinect, 30 FPS) with extracted colour
 frames; the DT subset the paper uses cuts it into single-interaction sequences. The layout read
 here (docs/datasets.md):
 
     SRC/
-      annotations.csv | annotations.json | annotations.txt   contact/separation frame per sequence
+      annotations.csv | annotations.json | annotations.txt   contact/separation frames: a row per interaction
       intrinsics.json                                        optional, shared by all sequences
       <sequence>/  (may be nested: <scene>/<recording>/<clip>/)
         rgb_video.mp4 | rgb.mp4 | color.mp4 | rgb/ | color/ | color_frames/   colour (video or frames)
@@ -16,6 +16,8 @@ here (docs/datasets.md):
 A sequence's id is its path relative to SRC ('1/bathroomCabinet_1/clip_003'); the converted clip
 is OUT/<id with '/' -> '__'>. Every sequence needs an annotation (this layout exists to be
 evaluated); the frame rate is taken from the video, the camera file, --fps, or EgoPAT3D's 30 FPS.
+A sequence with one row and no hand keeps the one-interaction annotation.json; several rows (each
+with a hand) give an `interactions` list (DESIGN.md s8).
 """
 from __future__ import annotations
 
@@ -23,8 +25,8 @@ from pathlib import Path
 
 from ..clip import Clip
 from ..errors import InputError
-from .common import (CameraInfo, find_camera_info, find_color_source, list_frames, parse_annotation_pair,
-                     read_annotation_table, read_camera_file, write_clip)
+from .common import (CameraInfo, annotation_json, find_camera_info, find_color_source, list_frames,
+                     parse_annotation_pair, read_annotation_table, read_camera_file, write_clip)
 
 COLOR_DIRS = ("rgb", "color", "color_frames", "frames")
 VIDEOS = ("rgb_video.mp4", "rgb.mp4", "color.mp4", "video.mp4")
@@ -74,10 +76,11 @@ def convert(src: Path, out: Path, *, annotations: Path | None = None, fps: float
         ann = None
         for name in ("annotation.json", "annotation.txt"):
             if (seq / name).is_file():
-                ann = parse_annotation_pair((seq / name).read_text(encoding="utf-8"), str(seq / name))
+                ann = own_annotation(seq / name)
                 break
         if ann is None:
-            ann = table.get(sid, table.get(seq.name))
+            rows = table.get(sid, table.get(seq.name))
+            ann = None if rows is None else annotation_json(rows, f"{table_path}: sequence '{sid}'")
         if ann is None:
             where = table_path or f"{src}/annotations.csv"
             raise InputError(f"{seq}: no contact/separation annotation (no entry '{sid}' in {where})")
@@ -108,3 +111,19 @@ def convert(src: Path, out: Path, *, annotations: Path | None = None, fps: float
                                 annotation=ann, source={"format": "egopat3d", "path": str(seq), "sequence": sid},
                                 link=link))
     return clips
+
+
+def own_annotation(path: Path) -> tuple[int, int] | dict:
+    """A sequence's own annotation file: an annotation.json with an `interactions` list as it is
+    (checked once the clip is written), else a contact/separation pair."""
+    import json
+
+    text = path.read_text(encoding="utf-8")
+    if text.lstrip().startswith("{"):
+        try:
+            d = json.loads(text)
+        except ValueError as e:
+            raise InputError(f"{path}: not valid JSON ({e})")
+        if isinstance(d, dict) and "interactions" in d:
+            return d
+    return parse_annotation_pair(text, str(path))

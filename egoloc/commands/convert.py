@@ -8,7 +8,8 @@ import sys
 def register(sub) -> None:
     p = sub.add_parser("convert", help="convert a RealSense recording or an EgoPAT3D-DT-style dataset to clips",
                        description="Convert a dataset layout (docs/datasets.md) into clip format v1 directories.")
-    p.add_argument("--from", dest="fmt", required=True, choices=["realsense", "egopat3d"], help="source layout")
+    p.add_argument("--from", dest="fmt", required=True, choices=["realsense", "egopat3d", "csv"],
+                   help="source layout (csv: SRC is a table of interactions naming videos or frame folders)")
     p.add_argument("src", metavar="SRC", help="recording folder, folder of recordings, or dataset root")
     p.add_argument("out", metavar="OUT", help="output clip folder (one recording) or folder of clips")
     p.add_argument("--fps", type=float, default=None, help="frame rate when the source does not record it")
