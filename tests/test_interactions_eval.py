@@ -255,8 +255,41 @@ def test_one_interaction_method_scored_on_every_interaction_by_hand(tmp_path):
     assert "| | right |" in md.replace("|  |", "| |")
 
 
+def test_one_interaction_method_with_a_tracked_hand_two_trials_by_hand(tmp_path):
+    """Example 2: a one-interaction method whose track names the right hand, 2 trials.
+    Clip p (50 frames, 10 FPS): the one-interaction annotation (10, 20), hand unknown.
+    Clip q (100 frames): right [5,15), right [40,60), left [20,70)."""
+    data = tmp_path / "data"
+    _clip(data, "p", 50, {"contact_frame": 10, "separation_frame": 20})
+    _clip(data, "q", 100, _ann(("right", 5, 15), ("left", 20, 70), ("right", 40, 60)))
+    tr = lambda c, s, calls: {"contact_frame": c, "separation_frame": s, "calls": calls}
+    table = {("p", "egoloc"): ("right", [tr(11, 20, 4), tr(None, None, 0)]),
+             ("q", "egoloc"): ("right", [tr(41, 61, 6), tr(22, 69, 8)])}
+    opt = EvalOptions(methods=["egoloc"], vlm="sim", trials=2, interactions="all")
+    g = evaluate(data, tmp_path / "out", options=opt, mapper=_mapper(table), progress=lambda s: None)["methods"]["egoloc"]
+    # trial 0: p 11~10, 20=20 (the unknown hand matches the right one); q 41~40, 61~60; missed
+    #   5, 15 (right) and 20, 70 (left): TP 4 FP 0 FN 4 at every gamma -> P 1, R 1/2, F1 2/3
+    # trial 1: p found nothing (FN 2); q 22 and 69 are 17 and 9 frames from the nearest right
+    #   events, and the left ones are the wrong hand: FP 2, FN 6 -> 0
+    assert g["event_F1@1"] == {"mean": pytest.approx(1 / 3), "std": pytest.approx(1 / 3)}
+    assert g["event_F1@3"]["mean"] == pytest.approx(1 / 3)
+    assert (g["event_P@1"]["mean"], g["event_R@2"]["mean"]) == (0.5, 0.25)
+    # MAE: trial 0 (1 + 0 + 1 + 1)/4 = 0.75; trial 1 |22-5| = 17, |69-60| = 9 -> 13
+    assert g["MAE"]["mean"] == pytest.approx((0.75 + 13) / 2)
+    # spans, trial 0: [11,20) 9/10, [41,61) 19/21: TP 2 FN 2 -> 2/3 at every threshold;
+    # trial 1: [22,69) vs right [40,60) = 20/47 = 0.43: TP at 0.3 (FN 3: F1 2/5), FP at 0.5 and 0.7
+    assert g["F1@tIoU0.3"]["mean"] == pytest.approx((2 / 3 + 2 / 5) / 2)
+    assert g["F1@tIoU0.5"]["mean"] == pytest.approx(1 / 3) and g["F1@tIoU0.7"]["mean"] == pytest.approx(1 / 3)
+    # per hand, any gamma: unknown (clip p) 1 then 0; right 2/3 then 0; left 0 twice
+    ph = g["per_hand"]
+    assert [ph[h]["event_F1@2"]["mean"] for h in ("unknown", "right", "left")] == pytest.approx([0.5, 1 / 3, 0.0])
+    # calls 10 and 8 over 4 true interactions and 15 s of video
+    assert g["vlm_calls_per_interaction"]["mean"] == pytest.approx(2.25)
+    assert g["vlm_calls_per_minute"]["mean"] == pytest.approx(36.0)
+
+
 def test_every_interaction_method_two_trials_by_hand(tmp_path):
-    """Example 2: a method that lists interactions with hands (DESIGN s8 result schema), 2 trials.
+    """Example 3: a method that lists interactions with hands (DESIGN s8 result schema), 2 trials.
     Clip z (200 frames, 20 FPS): right [20,60), left [40,100), right [120,160)."""
     data = tmp_path / "data"
     _clip(data, "z", 200, _ann(("right", 20, 60), ("left", 40, 100), ("right", 120, 160)), fps=20.0)
@@ -455,3 +488,21 @@ def test_the_client_asks_pair_and_hand_questions_through_the_cache(tmp_path):
                        ('{"answer": "contact"}', "contact"), ("No change between them", "neither")):
         assert parse_pair(text).value == want, text
     assert not parse_pair("contact or separation").ok and not parse_pair("").ok
+
+
+def test_interactions_one_scores_the_first_interaction_as_before(tmp_path):
+    data = tmp_path / "data"
+    _clip(data, "m", 100, _ann(("left", 10, 30), ("right", 20, 60)))
+    opt = EvalOptions(methods=["greedy"], vlm="sim", trials=1)
+    m = evaluate(data, tmp_path / "out", options=opt, progress=lambda s: None,
+                 mapper=_mapper({("m", "greedy"): (None, [{"contact_frame": 11, "separation_frame": 60, "calls": 2}])}))
+    g = m["methods"]["greedy"]
+    # against the first interaction (10, 30): contact 1 off, separation 30 off
+    assert (g["SR@1"]["mean"], g["MAE"]["mean"]) == (0.5, 15.5) and "interactions" not in m
+
+
+def test_the_observer_on_a_clip_with_no_interaction(tmp_path):
+    b = _sim(tmp_path, _ann(), "sim:tau=0.5,lapse=0")
+    assert _ask(b, "tile", "contact", [10, 20, 30, 40]) == "-1"
+    assert _ask(b, "state", "separation", [10], hand="left") == "no"
+    assert _ask(b, "pair", "change", [10, 20]) == "neither"
