@@ -22,7 +22,8 @@ method, trial) and pools the counts.
   event counts (matched or missed) for its own hand ("unknown" when the annotation names none);
   an unmatched prediction for its own hand, a hand-less one for the hand of the nearest true
   event of its type (ties: the earlier) -- the simulated observer's rule -- and for "unknown" when
-  there is none. So the hands' counts always add up to the overall counts.
+  there is none (an unmatched hand-less interaction: the hand of the nearest true contact). So the
+  hands' counts always add up to the overall counts.
 - **Empty cases.** P = TP/(TP+FP), R = TP/(TP+FN), F1 = 2TP/(2TP+FP+FN). With no true and no
   predicted events all three are 1 (nothing to find, nothing claimed); otherwise a zero
   denominator gives 0 (predictions on a clip with no interaction: R = 0; no predictions on a clip

@@ -519,12 +519,6 @@ def _aggregate(truths, variants, outcomes, opt: EvalOptions, spec: str, backend)
     return {"metrics": metrics, "rows": rows}
 
 
-def predicted_segments(trial: dict | None, hand: str | None) -> list[E.Segment]:
-    """A trial's predicted interactions: its `interactions` list, else its one contact/separation
-    pair as one interaction of the tracked hand (hand-less when the track does not say)."""
-    return E.segments_from_result(trial, hand)
-
-
 def _aggregate_all(truths, variants, outcomes, opt: EvalOptions, spec: str, backend) -> dict:
     """`--interactions all`: the DESIGN s8 metrics, counts pooled over the clips of a trial, then
     mean and std over trials."""
@@ -550,7 +544,7 @@ def _aggregate_all(truths, variants, outcomes, opt: EvalOptions, spec: str, back
             true = [E.Segment(i.hand, i.contact_frame, i.separation_frame) for i in t.interactions]
             for k in range(K):
                 tr = trs[k] if k < len(trs) else None
-                sc = E.score_clip(predicted_segments(tr, res.get("hand")), true, t.num_frames)
+                sc = E.score_clip(E.segments_from_result(tr, res.get("hand")), true, t.num_frames)
                 scores[k].append(sc)
                 c = tr.get("calls") if tr else 0
                 if tr is not None and c is None:
