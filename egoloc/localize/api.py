@@ -220,7 +220,8 @@ def locate_clip(clip_or_path: Clip | str | os.PathLike, out_dir: Path | str | No
                 warnings.append(f"trial {t.trial}: {ev.note}")
 
     ann = load_annotation(clip)   # reporting only: everything above is already decided
-    truth = {"contact": ann.contact_frame, "separation": ann.separation_frame} if ann else {}
+    truth = {k: v for k, v in (("contact", ann.contact_frame), ("separation", ann.separation_frame))
+             if v is not None} if ann else {}
     grid_recall = _grid_truth(trials, truth) if truth else None
 
     found = {"contact": contact, "separation": separation}
@@ -257,7 +258,8 @@ def locate_clip(clip_or_path: Clip | str | os.PathLike, out_dir: Path | str | No
             "params": {**cfg.to_dict(), "vlm": spec, "mode": mode},
             "seed": cfg.seed, "trial_seeds": [t.seed for t in trials],
             "consensus": "lower median of the trials' estimates",
-            "track": {"mode": track.mode, "speed_unit": track.speed_unit, "params": getattr(track, "params", {})},
+            "track": {"mode": track.mode, "speed_unit": track.speed_unit, "params": getattr(track, "params", {}),
+                      "hand": (getattr(track, "diagnostics", None) or {}).get("hand")},
         },
         "mode": mode,
         "calls": {"localizer": ss.tile_calls, "discriminator": ss.state_calls, "total": ss.calls},
