@@ -464,7 +464,6 @@ def test_pair_questions(tmp_path):
 
 
 def test_the_client_asks_pair_and_hand_questions_through_the_cache(tmp_path):
-    from egoloc.clip import Clip
     from egoloc.vlm import ClipContext, VLMClient, make_backend
     from egoloc.vlm.parse import parse_pair
     from egoloc.vlm.prompts import build_prompt
