@@ -1,0 +1,140 @@
+"""How sure a localization is, per event and per interaction, in [0, 1], from its own record only.
+
+One definition for every consumer (the review queue, reports, the localizer of every
+interaction). It reads what the localizer recorded -- never the truth -- and combines four signals:
+
+- **agreement** (weight 0.5): the fraction of trials whose estimate of the event lies within
+  `tol` frames of the reported (consensus) frame; a trial without an estimate disagrees. Left out
+  when there is only one trial (nothing to agree with).
+- **resolution** (weight 0.25): the fraction of trials whose last grid for the event showed
+  consecutive frames (stride 1), so the answer was chosen frame by frame, not between strided tiles.
+- **discriminators** (weight 0.25): the fraction of the feedback verdicts asked about the event
+  (VLM discriminator, speed discriminator, over all rounds of all trials) that confirmed the
+  localizer's answer. Left out when none was asked.
+- **failures** (a factor): the fraction of trials whose event search ended "ok" (not "error" or
+  "empty"), times the fraction of the event's localizer rounds that got an answer without an error.
+
+confidence = failures x (weighted mean of the signals present). A missing frame has confidence 0.
+An interaction's confidence is the lower of its contact and separation; a clip's is the lowest
+of its interactions (the least certain event decides where the clip goes in a review queue), 0
+when the clip failed (status "error" / "no_hand") and 0.5 for an "ok" clip without any interaction
+(nothing to judge). The record may be a whole result.json (one interaction: its top-level frames
+and `trials`) or one entry of its `interactions` list (the same keys, its own `trials`); an entry
+that carries only a recorded `confidence` (no trials) keeps that number.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+EVENTS = ("contact", "separation")
+WEIGHTS = {"agreement": 0.5, "resolution": 0.25, "discriminators": 0.25}
+DEFAULT_TOL = 3   # frames: the paper's loosest success tolerance (SR@3)
+
+
+@dataclass(frozen=True)
+class EventConfidence:
+    """One event's confidence and the signals it came from (None = not measurable)."""
+
+    event: str
+    frame: int | None
+    confidence: float
+    agreement: float | None = None
+    resolution: float | None = None
+    discriminators: float | None = None
+    failures: float = 1.0
+    trials: int = 0
+
+    def to_dict(self) -> dict:
+        return {k: getattr(self, k) for k in ("event", "frame", "confidence", "agreement", "resolution",
+                                              "discriminators", "failures", "trials")}
+
+
+@dataclass(frozen=True)
+class InteractionConfidence:
+    confidence: float
+    events: dict[str, EventConfidence] = field(default_factory=dict)
+
+    def to_dict(self) -> dict:
+        return {"confidence": self.confidence, "events": {k: v.to_dict() for k, v in self.events.items()}}
+
+
+@dataclass(frozen=True)
+class ClipConfidence:
+    confidence: float
+    interactions: list[InteractionConfidence] = field(default_factory=list)
+
+    def to_dict(self) -> dict:
+        return {"confidence": self.confidence, "interactions": [i.to_dict() for i in self.interactions]}
+
+
+def _int(v: Any) -> int | None:
+    if v is None or isinstance(v, bool):
+        return None
+    try:
+        return int(v)
+    except (TypeError, ValueError):
+        return None
+
+
+def _consecutive(frames: list) -> bool:
+    fs = [f for f in (_int(x) for x in frames) if f is not None]
+    return len(fs) >= 1 and all(b - a == 1 for a, b in zip(fs, fs[1:]))
+
+
+def event_confidence(record: dict, event: str, tol: int = DEFAULT_TOL) -> EventConfidence:
+    """Confidence of one event ("contact" or "separation") of a result or interaction record."""
+    frame = _int(record.get(f"{event}_frame"))
+    trials = [t for t in (record.get("trials") or []) if isinstance(t, dict)]
+    if frame is None:
+        return EventConfidence(event, None, 0.0, failures=0.0, trials=len(trials))
+    if not trials:
+        rec = record.get("confidence")
+        c = float(rec) if isinstance(rec, (int, float)) and not isinstance(rec, bool) else 0.5
+        return EventConfidence(event, frame, max(0.0, min(1.0, c)))
+    est = [_int(t.get(f"{event}_frame")) for t in trials]
+    agreement = (sum(e is not None and abs(e - frame) <= tol for e in est) / len(est)) if len(est) > 1 else None
+    finals, verdicts, asked, answered, ok_trials = [], [], 0, 0, 0
+    for t in trials:
+        rounds = [r for r in (t.get("rounds") or []) if isinstance(r, dict) and r.get("event") == event]
+        if rounds and rounds[-1].get("grid_frames"):
+            finals.append(_consecutive(rounds[-1]["grid_frames"]))
+        for r in rounds:
+            if r.get("grid_frames"):
+                asked += 1
+                answered += bool(r.get("answer_ok", True)) and not r.get("error")
+            for key in ("vlm_verdict", "speed_verdict"):
+                if isinstance(r.get(key), bool):
+                    verdicts.append(r[key])
+        ok_trials += (t.get(f"{event}_status") or "ok") == "ok"
+    resolution = sum(finals) / len(finals) if finals else None
+    discriminators = sum(verdicts) / len(verdicts) if verdicts else None
+    failures = (ok_trials / len(trials)) * (answered / asked if asked else 1.0)
+    signals = {"agreement": agreement, "resolution": resolution, "discriminators": discriminators}
+    present = {k: v for k, v in signals.items() if v is not None}
+    if present:
+        wsum = sum(WEIGHTS[k] for k in present)
+        base = sum(WEIGHTS[k] * v for k, v in present.items()) / wsum
+    else:
+        base = 0.5
+    return EventConfidence(event, frame, round(max(0.0, min(1.0, failures * base)), 4), agreement, resolution,
+                           discriminators, round(failures, 4), len(trials))
+
+
+def interaction_confidence(record: dict, tol: int = DEFAULT_TOL) -> InteractionConfidence:
+    events = {e: event_confidence(record, e, tol) for e in EVENTS}
+    return InteractionConfidence(min(ev.confidence for ev in events.values()), events)
+
+
+def clip_confidence(result: dict, tol: int = DEFAULT_TOL) -> ClipConfidence:
+    """Per interaction and per clip; a result with an `interactions` list is judged by its entries."""
+    status = result.get("status") or "ok"
+    inters = result.get("interactions")
+    records = [r for r in inters if isinstance(r, dict)] if isinstance(inters, list) else [result]
+    if isinstance(inters, list) and not records:
+        return ClipConfidence(0.5 if status == "ok" else 0.0, [])
+    per = [interaction_confidence(r, tol) for r in records]
+    c = min(p.confidence for p in per)
+    if status in ("error", "no_hand"):
+        c = 0.0
+    return ClipConfidence(c, per)

@@ -1,0 +1,295 @@
+"""The review state of a localization output: what the localizer found, what a person decided.
+
+An output folder is a batch (`OUT/<clip>/result.json`, `OUT/summary.csv`) or one result
+(`OUT/result.json`). Each clip's decisions live in `<clip folder>/review.json`, beside the result,
+which is never modified. review.json holds, per interaction of the result (one for a
+single-interaction result), the frames as the reviewer left them and two flags (`accepted`,
+`rejected` = "no interaction here"), a note, and a history of every change (who, when, what).
+
+The decision of an interaction follows from those: "rejected", else "corrected" (a frame differs
+from the result), else "accepted", else none (not reviewed yet: the result stands).
+"""
+from __future__ import annotations
+
+import datetime as _dt
+import getpass
+import hashlib
+import threading
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from ..cache import atomic_write_json, read_json
+from ..clip import VIDEO_EXTS
+from ..errors import InputError
+from ..localize.confidence import ClipConfidence, clip_confidence
+
+REVIEW = "review.json"
+RESULT = "result.json"
+FORMAT = "egoloc-review/1"
+EVENTS = ("contact", "separation")
+MAX_NOTE = 4000
+
+
+def reviewer_name(given: str | None = None) -> str:
+    if given:
+        return str(given).strip()[:200] or "unknown"
+    try:
+        return getpass.getuser()
+    except Exception:  # no login name (a container without a passwd entry)
+        return "unknown"
+
+
+def now_iso() -> str:
+    return _dt.datetime.now(_dt.timezone.utc).astimezone().isoformat(timespec="seconds")
+
+
+def _int(v: Any) -> int | None:
+    if v is None or isinstance(v, bool):
+        return None
+    try:
+        return int(v)
+    except (TypeError, ValueError):
+        return None
+
+
+def inside(root: Path, p: Path) -> bool:
+    """True when `p`, with every symlink resolved, lies within `root` (resolved)."""
+    try:
+        return Path(p).resolve().is_relative_to(Path(root).resolve())
+    except (OSError, RuntimeError):
+        return False
+
+
+def original_interactions(result: dict) -> list[dict]:
+    """The result's interactions as review rows: its `interactions` list, else the one
+    interaction of the top-level frames. A result that found none gives one row marked
+    `rejected` (the reviewer may confirm that, or type the frames)."""
+    inters = result.get("interactions")
+    if isinstance(inters, list):
+        rows = [{"hand": r.get("hand"), "object": r.get("object"),
+                 "contact_frame": _int(r.get("contact_frame")), "separation_frame": _int(r.get("separation_frame")),
+                 "rejected": False, "confidence": r.get("confidence")} for r in inters if isinstance(r, dict)]
+        if rows:
+            return rows
+        return [{"hand": None, "object": None, "contact_frame": None, "separation_frame": None, "rejected": True}]
+    return [{"hand": result.get("hand"), "object": result.get("object"),
+             "contact_frame": _int(result.get("contact_frame")),
+             "separation_frame": _int(result.get("separation_frame")), "rejected": False}]
+
+
+def decision(orig: dict, cur: dict) -> str | None:
+    if cur.get("rejected") and not orig.get("rejected"):
+        return "rejected"
+    if any(cur.get(f"{e}_frame") != orig.get(f"{e}_frame") for e in EVENTS) or \
+            bool(cur.get("rejected")) != bool(orig.get("rejected")):
+        return "corrected"
+    if cur.get("accepted"):
+        return "rejected" if cur.get("rejected") else "accepted"
+    return None
+
+
+@dataclass
+class ReviewItem:
+    """One clip of the output: its result, where its frames are, and its review state."""
+
+    name: str
+    out_dir: Path                       # resolved, inside OUT
+    result: dict
+    source: Path | None                 # the clip the result was computed from (directory or video)
+    confidence: ClipConfidence
+    original: list[dict]
+    review: dict | None = None
+    lock: threading.Lock = field(default_factory=threading.Lock, repr=False)
+
+    @property
+    def num_frames(self) -> int | None:
+        return _int(self.result.get("num_frames"))
+
+    @property
+    def fps(self) -> float | None:
+        v = self.result.get("fps")
+        return float(v) if isinstance(v, (int, float)) and not isinstance(v, bool) and v > 0 else None
+
+    def current(self) -> list[dict]:
+        """The interactions as they stand now (review where there is one, else the result)."""
+        if self.review and len(self.review.get("interactions") or []) == len(self.original):
+            return [dict(r) for r in self.review["interactions"]]
+        return [{**{k: o.get(k) for k in ("hand", "object", "contact_frame", "separation_frame")},
+                 "rejected": bool(o.get("rejected")), "accepted": False, "decision": None} for o in self.original]
+
+    def reviewed(self) -> bool:
+        return all(r.get("decision") for r in self.current())
+
+
+def _result_digest(p: Path) -> str:
+    try:
+        return hashlib.sha256(p.read_bytes()).hexdigest()[:16]
+    except OSError:
+        return ""
+
+
+def _source_of(clip_dir: Path, result: dict, data: Path | None) -> Path | None:
+    recorded = []
+    for f in (clip_dir / "run.json", clip_dir / RESULT):
+        try:
+            d = read_json(f) if f.exists() else {}
+        except (OSError, ValueError):
+            d = {}
+        if isinstance(d, dict) and isinstance(d.get("clip_path"), str):
+            recorded.append(Path(d["clip_path"]))
+    if data is not None:
+        name = str(result.get("clip") or clip_dir.name)
+        recorded.insert(0, data / name)
+        recorded[1:1] = [data / f"{name}{ext}" for ext in VIDEO_EXTS]
+    for p in recorded:
+        if p.exists():
+            return p
+    return None
+
+
+def load_output(out: str | Path, data: str | Path | None = None) -> list[ReviewItem]:
+    """Every clip of OUT, least certain first (ties by name). Clip folders that resolve outside
+    OUT (a symlink elsewhere) are refused: a review never writes outside the folder it was given."""
+    root = Path(out)
+    if not root.is_dir():
+        raise InputError(f"{root}: no such output folder")
+    data_dir = Path(data) if data is not None else None
+    if data_dir is not None and not data_dir.is_dir():
+        raise InputError(f"--data {data_dir}: no such folder")
+    if (root / RESULT).is_file():
+        dirs = [root]
+    else:
+        try:
+            dirs = sorted(p for p in root.iterdir() if not p.name.startswith(".") and (p / RESULT).is_file())
+        except OSError as e:
+            raise InputError(f"{root}: cannot list folder ({e.strerror or e})")
+    if not dirs:
+        raise InputError(f"{root}: no result.json here or in its subfolders (not a locate output)")
+    items: list[ReviewItem] = []
+    for d in dirs:
+        if not inside(root, d):
+            continue
+        try:
+            result = read_json(d / RESULT)
+        except (OSError, ValueError) as e:
+            raise InputError(f"{d / RESULT}: unreadable ({e})")
+        if not isinstance(result, dict):
+            raise InputError(f"{d / RESULT}: must be a JSON object")
+        item = ReviewItem(name=str(result.get("clip") or d.name), out_dir=d.resolve(), result=result,
+                          source=_source_of(d, result, data_dir), confidence=clip_confidence(result),
+                          original=original_interactions(result))
+        rp = d / REVIEW
+        if rp.exists() and inside(root, rp):
+            try:
+                rv = read_json(rp)
+                item.review = rv if isinstance(rv, dict) else None
+            except (OSError, ValueError) as e:
+                raise InputError(f"{rp}: unreadable ({e}); move it away to start this clip's review afresh")
+        items.append(item)
+    items.sort(key=lambda it: (it.confidence.confidence, it.name))
+    return items
+
+
+class ReviewError(ValueError):
+    """A correction that cannot be saved (a frame outside the clip, separation before contact)."""
+
+
+def _frame(v: Any, n: int | None, what: str) -> int | None:
+    if v is None:
+        return None
+    if isinstance(v, bool) or not isinstance(v, int):
+        raise ReviewError(f"{what} must be a whole frame number (got {v!r})")
+    if v < 0 or (n is not None and v >= n):
+        raise ReviewError(f"{what} {v} is outside the clip's frames 0..{(n or 1) - 1}")
+    return v
+
+
+def apply_update(item: ReviewItem, body: Any, reviewer: str) -> dict:
+    """Validate a page's new state of one clip, record what changed and save review.json
+    atomically. Returns the saved review (unchanged state: nothing written)."""
+    if not isinstance(body, dict) or not isinstance(body.get("interactions"), list):
+        raise ReviewError("expected {\"interactions\": [...], \"note\": str}")
+    rows = body["interactions"]
+    if len(rows) != len(item.original):
+        raise ReviewError(f"this clip has {len(item.original)} interaction(s), got {len(rows)}")
+    note = body.get("note", "")
+    if not isinstance(note, str):
+        raise ReviewError("note must be text")
+    note = note[:MAX_NOTE]
+    n = item.num_frames
+    with item.lock:
+        before = item.current()
+        prev_note = (item.review or {}).get("note", "")
+        new = []
+        for i, (row, orig) in enumerate(zip(rows, item.original)):
+            if not isinstance(row, dict):
+                raise ReviewError(f"interaction {i} must be an object")
+            cur = {"hand": orig.get("hand"), "object": orig.get("object"),
+                   "contact_frame": _frame(row.get("contact_frame"), n, "contact frame"),
+                   "separation_frame": _frame(row.get("separation_frame"), n, "separation frame"),
+                   "rejected": bool(row.get("rejected")), "accepted": bool(row.get("accepted"))}
+            c, s = cur["contact_frame"], cur["separation_frame"]
+            if c is not None and s is not None and s <= c:
+                raise ReviewError(f"separation ({s}) must come after contact ({c})")
+            cur["decision"] = decision(orig, cur)
+            if cur["decision"] in ("accepted", "corrected") and not cur["rejected"] and (c is None or s is None):
+                raise ReviewError("set both frames, or mark the interaction as no interaction")
+            new.append(cur)
+        changes = []
+        for i, (a, b) in enumerate(zip(before, new)):
+            for k in ("contact_frame", "separation_frame", "rejected", "accepted"):
+                av, bv = a.get(k), b.get(k)
+                if k in ("rejected", "accepted"):
+                    av, bv = bool(av), bool(bv)
+                if av != bv:
+                    changes.append({"interaction": i, "field": k, "from": av, "to": bv})
+        if note != prev_note:
+            changes.append({"field": "note", "from": prev_note, "to": note})
+        if not changes and item.review is not None:
+            return item.review
+        stamp = now_iso()
+        history = list((item.review or {}).get("history") or [])
+        if changes:
+            history.append({"time": stamp, "reviewer": reviewer, "changes": changes})
+        review = {"format": FORMAT, "clip": item.name, "result": RESULT,
+                  "result_sha256": _result_digest(item.out_dir / RESULT),
+                  "reviewer": reviewer, "time": stamp, "note": note,
+                  "reviewed": all(r["decision"] for r in new), "interactions": new, "history": history}
+        target = item.out_dir / REVIEW
+        if target.is_symlink():
+            raise ReviewError(f"{target} is a symbolic link; refusing to write through it")
+        atomic_write_json(target, review)
+        item.review = review
+        return review
+
+
+def summary(item: ReviewItem, index: int) -> dict:
+    """One queue row for the page (JSON; every string is shown as text, never as markup)."""
+    r = item.result
+    calls = r.get("calls") if isinstance(r.get("calls"), dict) else {}
+    from ..report import fields as F
+
+    cur = item.current()
+    return {"id": index, "name": item.name, "status": r.get("status"), "method": r.get("method"),
+            "vlm": r.get("vlm"), "simulated": bool(r.get("simulated")),
+            "num_frames": item.num_frames, "fps": item.fps,
+            "contact_frame": _int(r.get("contact_frame")), "separation_frame": _int(r.get("separation_frame")),
+            "contact_time_s": r.get("contact_time_s"), "separation_time_s": r.get("separation_time_s"),
+            "confidence": item.confidence.confidence,
+            "questions": _int(r.get("vlm_calls")) if r.get("vlm_calls") is not None else _int(calls.get("total")),
+            "cost_usd": F.cost(r), "interactions": len(item.original),
+            "reviewed": all(x.get("decision") for x in cur),
+            "decisions": [x.get("decision") for x in cur], "has_frames": item.source is not None,
+            "error": r.get("error")}
+
+
+def detail(item: ReviewItem, index: int) -> dict:
+    out = summary(item, index)
+    conf = item.confidence.interactions
+    out.update(original=item.original, current=item.current(), note=(item.review or {}).get("note", ""),
+               history=((item.review or {}).get("history") or [])[-20:],
+               confidence_detail=[c.to_dict() for c in conf],
+               warnings=[str(w) for w in (item.result.get("warnings") or [])][:20],
+               speed_plot=bool((item.out_dir / "speed.png").is_file()))
+    return out
