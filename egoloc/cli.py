@@ -14,7 +14,7 @@ import sys
 from . import __version__
 from .errors import InputError
 
-COMMANDS = ["demo", "synth", "track", "locate", "evaluate", "bench", "convert"]
+COMMANDS = ["demo", "synth", "track", "locate", "evaluate", "bench", "convert", "review"]
 
 
 class _Parser(argparse.ArgumentParser):
