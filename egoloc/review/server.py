@@ -102,7 +102,9 @@ class _Handler(BaseHTTPRequestHandler):
             self.wfile.write(body)
 
     def _json(self, status: int, obj) -> None:
-        self._send(status, json.dumps(obj, ensure_ascii=True).encode(), "application/json")
+        # <, > and & only occur inside strings: escaped, no response can be read as markup
+        text = json.dumps(obj, ensure_ascii=True).replace("<", "\\u003c").replace(">", "\\u003e").replace("&", "\\u0026")
+        self._send(status, text.encode(), "application/json")
 
     def _error(self, status: int, msg: str) -> None:
         self._json(status, {"error": msg})
