@@ -1,0 +1,139 @@
+"""The review page in a real browser (headless Chromium driven by Playwright): a person goes through
+a 20-clip batch with the keyboard (and a few clicks), and what review.json holds afterwards is
+exactly what they did. Skipped, with the reason, where Playwright or Chromium is missing."""
+from __future__ import annotations
+
+import json
+import os
+import shutil
+from pathlib import Path
+
+import pytest
+
+from review_helpers import ODD_NAMES, Running, make_batch, replicate
+
+sync_api = pytest.importorskip("playwright.sync_api", reason="playwright is not installed (pip install -e '.[test]')")
+CHROMIUM = next((p for p in (shutil.which("chromium"), shutil.which("chromium-browser"), "/usr/bin/chromium")
+                 if p and Path(p).exists()), None)
+FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--no-first-run", "--disable-background-networking",
+         "--disable-component-update", "--disable-sync"]
+pytestmark = [pytest.mark.skipif(CHROMIUM is None, reason="chromium is not installed (make system-deps)"),
+              pytest.mark.timeout(600)]
+
+
+@pytest.fixture(scope="module")
+def batch20(tmp_path_factory):
+    root = tmp_path_factory.mktemp("review20")
+    data, out = make_batch(root)
+    names = replicate(out, root / "out20", 20)
+    return root / "out20", names
+
+
+@pytest.fixture
+def browser():
+    with sync_api.sync_playwright() as p:
+        try:
+            b = p.chromium.launch(executable_path=CHROMIUM, args=FLAGS)
+        except Exception as e:  # a Chromium that cannot start here (missing libraries, sandbox)
+            pytest.skip(f"chromium at {CHROMIUM} does not start: {str(e).splitlines()[0]}")
+        yield b
+        b.close()
+
+
+def _wait_saved(page):
+    # expect(), not wait_for_function(): the page's CSP forbids evaluating strings, rightly
+    sync_api.expect(page.locator("#saved")).to_have_text("saved", timeout=20000)
+
+
+def test_keyboard_review_of_a_20_clip_batch(batch20, browser, tmp_path):
+    out, names = batch20
+    problems: list[str] = []
+    with Running(out, reviewer="kb") as srv:
+        page = browser.new_page(viewport={"width": 1280, "height": 860})
+        page.on("pageerror", lambda e: problems.append(f"page error: {e}"))
+        page.on("dialog", lambda d: (problems.append(f"dialog: {d.message}"), d.dismiss()))
+        page.goto(srv.url)
+        page.wait_for_selector("body[data-ready='1']", timeout=20000)
+        # odd names are shown as text, never as markup
+        rows = page.locator("#rows td.name").all_inner_texts()
+        assert sorted(rows) == sorted(names)
+        assert page.locator("#rows img, img[src='x']").count() == 0
+        by_name = {it.name: it for it in srv.app.items}
+        expect: dict[str, dict] = {}
+        for step in range(len(names)):
+            name = page.locator("#clipname").inner_text()
+            assert name not in expect, f"{name} shown twice"
+            o = by_name[name].original[0]
+            c, s = o["contact_frame"], o["separation_frame"]
+            case = step % 6
+            if case == 0:                                  # contact two frames later
+                page.keyboard.press("ArrowRight")
+                page.keyboard.press("ArrowRight")
+                want = {"contact_frame": c + 2, "separation_frame": s, "decision": "corrected"}
+            elif case == 1:                                # separation ten frames earlier
+                page.keyboard.press("s")
+                page.keyboard.press("Shift+ArrowLeft")
+                want = {"contact_frame": c, "separation_frame": s - 10, "decision": "corrected"}
+            elif case == 2:                                # no interaction
+                page.keyboard.press("x")
+                want = {"contact_frame": c, "separation_frame": s, "rejected": True, "decision": "rejected"}
+            elif case == 3:                                # type a frame
+                page.keyboard.press("g")
+                page.keyboard.type(str(c - 1))
+                page.keyboard.press("Enter")
+                want = {"contact_frame": c - 1, "separation_frame": s, "decision": "corrected"}
+            elif case == 4:                                # a note, then accept as found
+                page.keyboard.press("m")
+                page.keyboard.type(f"checked <{step}> \u00e9")
+                page.keyboard.press("Escape")
+                want = {"contact_frame": c, "separation_frame": s, "decision": "accepted", "note": f"checked <{step}> \u00e9"}
+            else:                                          # click a thumbnail of the contact strip, then +10 -1
+                page.locator(f".event[data-event='contact'] .thumb[data-frame='{c - 2}']").click()
+                page.keyboard.press("e")
+                page.keyboard.press("Shift+ArrowRight")
+                page.keyboard.press("h")
+                want = {"contact_frame": c - 2, "separation_frame": s + 9, "decision": "corrected"}
+            expect[name] = want
+            page.keyboard.press("Enter")
+            if step + 1 < len(names):
+                sync_api.expect(page.locator("#clipname")).not_to_have_text(name, timeout=20000)
+            _wait_saved(page)
+        sync_api.expect(page.locator("#progress")).to_have_text("20/20 reviewed", timeout=20000)
+        shot = os.environ.get("EGOLOC_REVIEW_SCREENSHOT")
+        page.keyboard.press("k")
+        page.wait_for_timeout(300)
+        page.screenshot(path=shot or str(tmp_path / "review.png"))
+        assert not problems, problems
+    assert len(expect) == 20
+    for name, want in expect.items():
+        rv = json.loads((by_name[name].out_dir / "review.json").read_text())
+        got = rv["interactions"][0]
+        assert rv["reviewer"] == "kb" and rv["reviewed"] is True, name
+        for k in ("contact_frame", "separation_frame", "decision"):
+            assert got[k] == want[k], (name, k, got, want)
+        assert got["rejected"] is bool(want.get("rejected"))
+        assert rv["note"] == want.get("note", "")
+        assert rv["history"] and all(h["reviewer"] == "kb" for h in rv["history"])
+    # the originals are untouched
+    for it in srv.app.items:
+        assert json.loads((it.out_dir / "result.json").read_text())["contact_frame"] == it.original[0]["contact_frame"]
+
+
+def test_a_refused_correction_is_shown_and_not_saved(batch20, browser, tmp_path):
+    out = tmp_path / "o"
+    shutil.copytree(batch20[0], out, ignore=shutil.ignore_patterns("review.json"))
+    with Running(out, reviewer="kb") as srv:
+        page = browser.new_page()
+        page.goto(srv.url)
+        page.wait_for_selector("body[data-ready='1']", timeout=20000)
+        name = page.locator("#clipname").inner_text()
+        it = next(x for x in srv.app.items if x.name == name)
+        o = it.original[0]
+        page.keyboard.press("g")
+        page.keyboard.type(str(o["separation_frame"] + 1))     # a contact after the separation
+        page.keyboard.press("Enter")
+        assert "before separation" in page.locator("#message").inner_text()
+        assert not (it.out_dir / "review.json").exists()
+        page.keyboard.press("u")                               # nothing to undo: still nothing written
+        page.wait_for_timeout(200)
+        assert not (it.out_dir / "review.json").exists()
