@@ -281,6 +281,7 @@ def summary(item: ReviewItem, index: int) -> dict:
             "cost_usd": F.cost(r), "interactions": len(item.original),
             "reviewed": all(x.get("decision") for x in cur),
             "decisions": [x.get("decision") for x in cur], "has_frames": item.source is not None,
+            "current": {k: cur[0].get(k) for k in ("contact_frame", "separation_frame")} if cur else {},
             "error": r.get("error")}
 
 

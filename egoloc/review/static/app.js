@@ -38,10 +38,13 @@ function say(msg, bad) {
 
 // ---- queue --------------------------------------------------------------------------------
 const MARK = { accepted: "\u2713 accepted", corrected: "\u270e corrected", rejected: "\u2717 no interaction" };
+const SIGN = { accepted: "\u2713", corrected: "\u270e", rejected: "\u2717" };
 function reviewText(c) {
   if (!c.decisions.some((x) => x)) return "";
-  const ds = [...new Set(c.decisions.filter((x) => x))].map((x) => MARK[x] || x);
-  return (c.reviewed ? "" : "partly: ") + ds.join(", ");
+  const ds = [...new Set(c.decisions.filter((x) => x))].map((x) => SIGN[x] || x).join("");
+  const f = c.current || {};
+  const fr = c.decisions.includes("corrected") && f.contact_frame !== null ? ` ${f.contact_frame}\u2013${f.separation_frame}` : "";
+  return (c.reviewed ? "" : "\u2026") + ds + fr;
 }
 function renderRows() {
   const tb = $("rows");
@@ -54,7 +57,7 @@ function renderRows() {
       el("td", { cls: "conf", text: fmtNum(c.confidence, 2) }),
       el("td", { text: c.questions === null ? "\u2014" : String(c.questions) }),
       el("td", { text: c.cost_usd === null ? "\u2014" : "$" + fmtNum(c.cost_usd, 4) }),
-      el("td", { cls: "rev", text: reviewText(c) }));
+      el("td", { cls: "rev", text: reviewText(c), title: c.decisions.map((x) => MARK[x] || "not reviewed").join(", ") }));
     tb.appendChild(tr);
   });
   const done = S.clips.filter((c) => c.reviewed).length;
