@@ -160,6 +160,7 @@ def test_server_serves_json_and_frames_behind_its_token(out):
         assert srv.request("GET", "api/clip/99/frame/1.jpg")[0] == 404
         st, page, _ = srv.request("GET", "")
         assert st == 200 and b"static/app.js" in page
+        assert srv.request("GET", f"/{srv.app.token}", token=False)[0] == 301
         # no token, a wrong token, a token prefix: nothing
         for path in ("/", "/api/clips", f"/{'x' * len(srv.app.token)}/api/clips", f"/{srv.app.token[:-1]}/api/clips"):
             assert srv.request("GET", path, token=False)[0] == 404, path
@@ -372,3 +373,19 @@ def test_video_frames_by_timestamp_match_sequential_decoding(tmp_path):
     src = FrameSource(p, tmp_path / "cache")
     jpg = src.jpeg(200, 160)
     assert jpg[:2] == b"\xff\xd8" and list((tmp_path / "cache").rglob("0000200.jpg"))
+
+
+def test_a_single_result_folder_is_reviewed_and_exported(out, tmp_path):
+    one = tmp_path / "one"
+    shutil.copytree(load_output(out)[0].out_dir, one)
+    items = load_output(one)
+    assert len(items) == 1 and items[0].out_dir == one.resolve() and items[0].source is not None
+    o = items[0].original[0]
+    apply_update(items[0], {"interactions": [{"contact_frame": o["contact_frame"],
+                                              "separation_frame": o["separation_frame"] - 1}]}, "x")
+    assert (one / "review.json").is_file()
+    dest = tmp_path / "e"
+    r = subprocess.run(EGOLOC + ["review", str(one), "--export", str(dest)], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    ann = json.loads((dest / items[0].name / "annotation.json").read_text())
+    assert ann["separation_frame"] == o["separation_frame"] - 1 and ann["source"] == "review"

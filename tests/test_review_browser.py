@@ -137,3 +137,33 @@ def test_a_refused_correction_is_shown_and_not_saved(batch20, browser, tmp_path)
         page.keyboard.press("u")                               # nothing to undo: still nothing written
         page.wait_for_timeout(200)
         assert not (it.out_dir / "review.json").exists()
+
+
+def test_each_interaction_of_a_recording_is_reviewed_in_turn(batch20, browser, tmp_path):
+    src = sorted(p for p in batch20[0].iterdir() if (p / "result.json").is_file())[:2]
+    out = tmp_path / "o"
+    for p in src:
+        shutil.copytree(p, out / p.name, ignore=shutil.ignore_patterns("review.json"))
+    rp = out / src[0].name / "result.json"
+    res = json.loads(rp.read_text())
+    c, s = res["contact_frame"], res["separation_frame"]
+    res["interactions"] = [{"hand": "right", "contact_frame": c, "separation_frame": s, "status": "ok", "confidence": 0.4},
+                           {"hand": "left", "contact_frame": s + 2, "separation_frame": s + 6, "status": "ok",
+                            "confidence": 0.1}]
+    rp.write_text(json.dumps(res))
+    with Running(out, reviewer="kb") as srv:
+        page = browser.new_page(viewport={"width": 1280, "height": 860})
+        page.goto(srv.url)
+        page.wait_for_selector("body[data-ready='1']", timeout=20000)
+        sync_api.expect(page.locator("#clipname")).to_have_text(src[0].name)   # the least certain first
+        assert page.locator("#inters button").count() == 2
+        page.keyboard.press("ArrowLeft")                 # interaction 1: contact one frame earlier
+        page.keyboard.press("Enter")                     # -> interaction 2 of the same clip
+        sync_api.expect(page.locator("#inters button.sel")).to_contain_text("#2")
+        page.keyboard.press("x")                         # interaction 2 is not one
+        page.keyboard.press("Enter")                     # -> the next clip
+        sync_api.expect(page.locator("#clipname")).to_have_text(src[1].name)
+        _wait_saved(page)
+    rv = json.loads((out / src[0].name / "review.json").read_text())
+    got = [(r["hand"], r["contact_frame"], r["decision"]) for r in rv["interactions"]]
+    assert got == [("right", c - 1, "corrected"), ("left", s + 2, "rejected")] and rv["reviewed"] is True

@@ -126,6 +126,12 @@ class _Handler(BaseHTTPRequestHandler):
             return None
         path = urlsplit(self.path).path
         parts = path.split("/")
+        if len(parts) == 2 and hmac.compare_digest(parts[1].encode(), self.app.token.encode()):
+            self.send_response(HTTPStatus.MOVED_PERMANENTLY)
+            self.send_header("Location", f"/{self.app.token}/")
+            self.send_header("Content-Length", "0")
+            self.end_headers()
+            return None
         if len(parts) < 3 or parts[0] != "" or not hmac.compare_digest(parts[1].encode(), self.app.token.encode()):
             self._error(HTTPStatus.NOT_FOUND, "not found")
             return None
@@ -259,6 +265,9 @@ def serve(app: ReviewApp, host: str, port: int, open_browser: bool, stream=None)
     srv, url = make_server(app, host, port)
     out = stream or sys.stdout
     print(f"review: {len(app.items)} clip(s) of {app.out}", file=sys.stderr)
+    if host not in ("127.0.0.1", "localhost", "::1"):
+        print(f"review: listening on {host}: whoever can reach this machine and knows the URL can change the "
+              f"review", file=sys.stderr)
     print(url, file=out, flush=True)
     if open_browser:
         import webbrowser
