@@ -389,3 +389,52 @@ def test_a_single_result_folder_is_reviewed_and_exported(out, tmp_path):
     assert r.returncode == 0, r.stderr
     ann = json.loads((dest / items[0].name / "annotation.json").read_text())
     assert ann["separation_frame"] == o["separation_frame"] - 1 and ann["source"] == "review"
+
+
+def test_a_video_clip_is_served_by_timestamp_and_exported_as_a_link(tmp_path):
+    import cv2
+
+    from egoloc.clip import load_annotation, load_clip
+
+    video = tmp_path / "videos" / "take 1.mp4"
+    video.parent.mkdir()
+    w = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"mp4v"), 25, (96, 64))
+    for i in range(120):
+        w.write(np.full((64, 96, 3), i * 2, np.uint8))
+    w.release()
+    out = tmp_path / "out"
+    (out / "take 1").mkdir(parents=True)
+    (out / "take 1" / "result.json").write_text(json.dumps(
+        {"clip": "take 1", "status": "ok", "contact_frame": 40, "separation_frame": 90, "num_frames": 120,
+         "fps": 25.0, "trials": []}))
+    (out / "take 1" / "run.json").write_text(json.dumps({"clip_path": str(video)}))
+    with Running(out) as srv:
+        st, img, _ = srv.request("GET", "api/clip/0/frame/100.jpg?w=160")
+        assert st == 200
+        import cv2 as _cv
+
+        gray = _cv.imdecode(np.frombuffer(img, np.uint8), _cv.IMREAD_GRAYSCALE)
+        assert abs(float(gray.mean()) - 200) < 6                  # frame 100, not its neighbours (+-2 per frame)
+        st, _ = srv.post_review(0, {"interactions": [{"contact_frame": 41, "separation_frame": 90, "accepted": True}]})
+        assert st == 200
+    dest = tmp_path / "export"
+    r = subprocess.run(EGOLOC + ["review", str(out), "--export", str(dest)], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    link = dest / "take 1" / "color.mp4"
+    assert link.is_symlink() and link.resolve() == video.resolve()
+    clip = load_clip(dest / "take 1")
+    assert clip.num_frames == 120 and load_annotation(clip).contact_frame == 41
+
+
+def test_moved_clips_are_found_with_data_and_skipped_without(out, batch, tmp_path):
+    for rj in out.glob("*/run.json"):
+        d = json.loads(rj.read_text())
+        d["clip_path"] = str(tmp_path / "gone" / rj.parent.name)
+        rj.write_text(json.dumps(d))
+    assert all(it.source is None for it in load_output(out))
+    assert all(it.source == batch[0] / it.name for it in load_output(out, data=batch[0]))
+    r = subprocess.run(EGOLOC + ["review", str(out), "--export", str(tmp_path / "e")], capture_output=True, text=True)
+    assert r.returncode == 0 and r.stderr.count("skipped") == len(ODD_NAMES) and "--data" in r.stderr
+    r = subprocess.run(EGOLOC + ["review", str(out), "--data", str(batch[0]), "--export", str(tmp_path / "e2")],
+                       capture_output=True, text=True)
+    assert r.returncode == 0 and "exported 3 clip(s)" in r.stdout
