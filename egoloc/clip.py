@@ -512,11 +512,11 @@ def parse_annotation(d: object, where: str, num_frames: int | None = None) -> An
         what = f"{where}: interactions[{i}]"
         if not isinstance(it, dict):
             raise InputError(f"{what} must be an object with hand, contact_frame and separation_frame")
-        for k in ("hand", "contact_frame", "separation_frame"):
+        for k in ("contact_frame", "separation_frame"):
             if k not in it:
                 raise InputError(f"{what} is missing '{k}'")
-        hand = it["hand"]
-        if hand not in HANDS:
+        hand = it.get("hand")              # null or absent: the annotation does not say which hand
+        if hand is not None and hand not in HANDS:
             raise InputError(f"{what}: unknown hand {hand!r} (choose from {', '.join(HANDS)})")
         c = _frame(it["contact_frame"], f"{what}.contact_frame", num_frames)
         s = _frame(it["separation_frame"], f"{what}.separation_frame", num_frames)

@@ -17,7 +17,7 @@ import pytest
 from egoloc.localize.confidence import clip_confidence, event_confidence
 from egoloc.review.store import ReviewError, apply_update, load_output
 
-from review_helpers import ODD_NAMES, Running, make_batch, replicate
+from review_helpers import ODD_NAMES, Running, make_batch
 
 EGOLOC = [sys.executable, "-m", "egoloc.cli"]
 

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from review_helpers import ODD_NAMES, Running, make_batch, replicate
+from review_helpers import Running, make_batch, replicate
 
 sync_api = pytest.importorskip("playwright.sync_api", reason="playwright is not installed (pip install -e '.[test]')")
 CHROMIUM = next((p for p in (shutil.which("chromium"), shutil.which("chromium-browser"), "/usr/bin/chromium")
