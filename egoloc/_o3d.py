@@ -2,7 +2,8 @@
 
 open3d-cpu 0.20.0 links against libusb-1.0.so.0 at import time even though EgoLoc never touches a
 RealSense device. Debian's libusb-1.0-0 may be absent, so the copy shipped in the `libusb-package`
-wheel is loaded first with RTLD_GLOBAL, which satisfies the dynamic linker.
+wheel is loaded first with RTLD_GLOBAL, which satisfies the dynamic linker. Open3D is the `synth`
+extra: without it, a one-line error names the install command.
 """
 from __future__ import annotations
 
@@ -20,6 +21,10 @@ def open3d():
             ctypes.CDLL(str(path), mode=ctypes.RTLD_GLOBAL)
     except Exception:  # pragma: no cover - best effort, the import below reports the real error
         pass
-    import open3d as o3d
+    try:
+        import open3d as o3d
+    except ImportError as e:  # the synth extra (open3d-cpu) or the user's own Open3D build
+        from .errors import missing_dependency
 
+        raise missing_dependency(e) from None
     return o3d

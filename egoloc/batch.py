@@ -32,7 +32,7 @@ from typing import Any, Callable, Iterable, Iterator, Sequence
 
 from . import __version__
 from .cache import atomic_write_json, atomic_write_text, cache_root, key_hash, read_json
-from .errors import InputError
+from .errors import InputError, MissingDependency, missing_dependency
 
 RESULT = "result.json"
 RUN = "run.json"
@@ -96,6 +96,9 @@ class ClipTask:
     depth_dir: str | None = None
     intrinsics: str | None = None
     base_url: str | None = None
+    vlm_timeout: float | None = None       # HTTP backends (openai:, azure:); None = the backend's default
+    vlm_temperature: float | None = None
+    vlm_detail: str | None = None
     use_cache: bool = True
     skip_existing: bool = False
     report: bool = True
@@ -183,8 +186,12 @@ def config_hash(task: ClipTask) -> str:
     for p in (task.depth_dir, task.intrinsics):
         if p:
             extra[p] = _input_identity(Path(p)) if Path(p).exists() else None
-    return key_hash({"v": __version__, "cfg": _cfg_dict(task.cfg), "base_url": task.base_url,
-                     "clip": _input_identity(Path(task.clip_path)), "aux": extra}, n=20)
+    d = {"v": __version__, "cfg": _cfg_dict(task.cfg), "base_url": task.base_url,
+         "clip": _input_identity(Path(task.clip_path)), "aux": extra}
+    for k in ("vlm_temperature", "vlm_detail"):   # only when set: a hash without them stays valid
+        if getattr(task, k) is not None:
+            d[k] = getattr(task, k)
+    return key_hash(d, n=20)
 
 
 def finished(out_dir: Path, chash: str) -> dict | None:
@@ -208,13 +215,15 @@ _BACKENDS: dict = {}
 _LIMITER: dict = {}
 
 
-def _backend(spec: str, base_url: str | None):
-    """One backend per process and spec: a local model (hf) is loaded once, not once per clip."""
+def _backend(spec: str, base_url: str | None, **http):
+    """One backend per process and spec: a local model (hf) is loaded once, not once per clip.
+    `http`: timeout, temperature, detail of the HTTP backends (None = their default)."""
     from .vlm import make_backend
 
-    key = (spec, base_url)
+    http = {k: v for k, v in http.items() if v is not None}
+    key = (spec, base_url, tuple(sorted(http.items())))
     if key not in _BACKENDS:
-        _BACKENDS[key] = make_backend(spec, base_url=base_url) if base_url else make_backend(spec)
+        _BACKENDS[key] = make_backend(spec, base_url=base_url, **http) if base_url or http else make_backend(spec)
     return _BACKENDS[key]
 
 
@@ -295,6 +304,10 @@ def run_clip(task: ClipTask) -> ClipOutcome:
                                   "clip_path": task.clip_path, "egoloc_version": __version__})
     try:
         result, stats = _locate(task, out)
+    except MissingDependency:  # the installation, not this clip: every clip would fail alike
+        raise
+    except ImportError as e:
+        raise missing_dependency(e) from None
     except InputError as e:
         return _fail(task, chash, str(e), time.perf_counter() - t0)
     except Exception as e:  # a bug on one clip must not kill a thousand-clip batch
@@ -413,7 +426,8 @@ def _locate(task: ClipTask, out: Path) -> tuple[dict, dict]:
         track = compute_track(clip, hands=cfg.hands, mode=mode, progress=prog,
                               depth_model=getattr(cfg, "depth_model", None))
     prog.stage(f"localize ({cfg.method}, {spec})")
-    client = VLMClient(_backend(spec, task.base_url), use_cache=task.use_cache,
+    client = VLMClient(_backend(spec, task.base_url, timeout=task.vlm_timeout, temperature=task.vlm_temperature,
+                                detail=task.vlm_detail), use_cache=task.use_cache,
                        rate_limiter=_limiter(task.rate_per_s))
     result = locate_clip(clip, out, cfg, client=client, track=track)
     stats = client.stats.to_dict() if hasattr(client, "stats") else {}
@@ -445,6 +459,9 @@ class BatchOptions:
     segment_mp4: bool = False
     use_cache: bool = True
     base_url: str | None = None
+    vlm_timeout: float | None = None
+    vlm_temperature: float | None = None
+    vlm_detail: str | None = None
     depth_dir: str | None = None
     intrinsics: str | None = None
     rate_limit: float | None = None        # VLM calls per second for the whole batch
@@ -577,6 +594,7 @@ def plan(inputs: Sequence[str], out: Path, cfg: Any, opts: BatchOptions, run_id:
     cache_dir = str(cache_root().resolve())
     tasks = [ClipTask(clip_path=str(p.resolve()), name=n, out_dir=str(out if single else out / n), cfg=cfg,
                       run_id=run_id, depth_dir=opts.depth_dir, intrinsics=opts.intrinsics, base_url=opts.base_url,
+                      vlm_timeout=opts.vlm_timeout, vlm_temperature=opts.vlm_temperature, vlm_detail=opts.vlm_detail,
                       use_cache=opts.use_cache, skip_existing=opts.skip_existing, report=opts.report,
                       segment_mp4=opts.segment_mp4, rate_per_s=rate, cache_dir=cache_dir, quiet=opts.quiet)
              for p, n in zip(paths, names)]
@@ -678,6 +696,9 @@ def execute(fn: Callable[[Any], Any], items: Sequence[Any], on_done: Callable[[i
             i = futs[f]
             try:
                 v = f.result()
+            except MissingDependency:   # every other clip would fail alike: stop the batch now
+                ex.shutdown(wait=False, cancel_futures=True)
+                raise
             except Exception as e:  # a worker died (out of memory, a segfault in a native library)
                 v = fail(i, e)
             on_done(i, v)

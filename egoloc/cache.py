@@ -1,16 +1,19 @@
 """On-disk caches: stage outputs (hloc-style, keyed by clip content + parameters) and atomic writes.
 
 Every cache file is written to a temporary name in the same directory and renamed into place, so a
-process killed at any moment leaves each file either whole or absent.
+process killed at any moment leaves each file either whole or absent; it gets the mode the umask
+gives a new file (0644 under umask 022), not the temporary file's private 0600.
 """
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import os
 import tempfile
+import threading
 from pathlib import Path
-from typing import Any
+from typing import Any, Iterator
 
 import numpy as np
 
@@ -28,15 +31,43 @@ def key_hash(obj: Any, n: int = 16) -> str:
     return hashlib.sha256(data).hexdigest()[:n]
 
 
-def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
+_UMASK_LOCK = threading.Lock()
+
+
+def current_umask() -> int:
+    """The process umask (read without a race where Linux reports it, else set-and-restore)."""
+    try:
+        with open("/proc/self/status", encoding="ascii") as f:
+            for line in f:
+                if line.startswith("Umask:"):
+                    return int(line.split()[1], 8)
+    except (OSError, ValueError):
+        pass
+    with _UMASK_LOCK:
+        m = os.umask(0o022)
+        os.umask(m)
+    return m
+
+
+def default_mode(directory: bool = False) -> int:
+    """The mode open() or mkdir() would give a new file (0o666) or folder (0o777) under the umask:
+    what a temporary file from mkstemp (0o600) or mkdtemp (0o700) must be set to before it is
+    renamed into place, so that colleagues on a shared disk can read results and caches."""
+    return (0o777 if directory else 0o666) & ~current_umask()
+
+
+@contextlib.contextmanager
+def atomic_path(path: str | os.PathLike, suffix: str = ".tmp") -> Iterator[Path]:
+    """Yield a hidden temporary path beside `path` for the caller to write; on success it gets the
+    umask's mode and is renamed onto `path` (whole or absent at any kill), on failure it is
+    removed. The one place outputs and caches are made: every writer goes through here."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix="." + path.name + ".", suffix=".tmp")
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix="." + path.name + ".", suffix=suffix)
+    os.close(fd)
     try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
+        yield Path(tmp)
+        os.chmod(tmp, default_mode())
         os.replace(tmp, path)
     except BaseException:
         try:
@@ -44,6 +75,14 @@ def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
         except OSError:
             pass
         raise
+
+
+def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
+    with atomic_path(path) as tmp:
+        with open(tmp, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
 
 
 def atomic_write_text(path: str | os.PathLike, text: str) -> None:

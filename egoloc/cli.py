@@ -2,7 +2,7 @@
 
 Each subcommand lives in `egoloc/commands/<name>.py` with `register(subparsers)`; its handler
 receives the parsed args and returns an exit status. Bad input raises InputError, printed here as
-one line on stderr with exit status 2.
+one line on stderr with exit status 2; so is a missing package (with the command that installs it).
 """
 from __future__ import annotations
 
@@ -12,8 +12,9 @@ import os
 import sys
 
 from . import __version__
-from .errors import InputError
+from .errors import InputError, missing_dependency
 
+DEBUG_HELP = "show tracebacks of unexpected errors (anywhere on the command line)"
 COMMANDS = ["demo", "synth", "track", "locate", "evaluate", "bench", "convert"]
 
 
@@ -25,7 +26,7 @@ class _Parser(argparse.ArgumentParser):
 def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog="egoloc", description="Find hand-object contact and separation frames in egocentric video.")
     p.add_argument("--version", action="version", version=f"egoloc {__version__}")
-    p.add_argument("--debug", action="store_true", help="show tracebacks of unexpected errors")
+    p.add_argument("--debug", action="store_true", help=DEBUG_HELP)
     sub = p.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     sub.required = True
     for name in COMMANDS:
@@ -36,6 +37,8 @@ def build_parser() -> argparse.ArgumentParser:
                 continue
             raise
         mod.register(sub)
+    for sp in sub.choices.values():   # `egoloc locate ... --debug` works as well as `egoloc --debug locate`
+        sp.add_argument("--debug", action="store_true", default=argparse.SUPPRESS, help=DEBUG_HELP)
     return p
 
 
@@ -51,6 +54,11 @@ def main(argv: list[str] | None = None) -> int:
         return int(rc or 0)
     except InputError as e:
         print(f"egoloc: error: {e}", file=sys.stderr)
+        return 2
+    except ImportError as e:  # a part of the installation is missing: name the install command
+        if debug:
+            raise
+        print(f"egoloc: error: {missing_dependency(e)}", file=sys.stderr)
         return 2
     except OSError as e:  # the file system refused (output under a file, no permission, disk full)
         where = f"{e.filename}: " if getattr(e, "filename", None) else ""

@@ -18,3 +18,41 @@ class InputError(EgoLocError):
 
 class VLMError(EgoLocError):
     """A VLM call failed after its bounded retries (recorded as a failure, never a crash)."""
+
+
+class MissingDependency(InputError):
+    """An optional (or broken) part of the installation is missing; the message names the command
+    that installs it. Raised before work starts where possible, and never recorded as a clip's own
+    failure: it would fail every clip of a batch the same way."""
+
+
+#: top-level module -> (what needs it, how to install it). One home for every install hint.
+INSTALL_HINTS: dict[str, tuple[str, str]] = {
+    "mediapipe": ("hand detection (MediaPipe Hands)",
+                  "pip install mediapipe==0.10.21 (a core dependency: reinstall egoloc with `pip install egoloc`)"),
+    "open3d": ("Open3D (synthetic clips: synth, demo, bench; --registration open3d)", "pip install 'egoloc[synth]'"),
+    "libusb_package": ("Open3D (synthetic clips: synth, demo, bench; --registration open3d)",
+                       "pip install 'egoloc[synth]'"),
+    "torch": ("torch (hf: models, grounded-sam, --depth-model)", "pip install 'egoloc[hf]'"),
+    "transformers": ("transformers (hf: models, grounded-sam, --depth-model)", "pip install 'egoloc[hf]'"),
+    "ray": ("Ray (--executor ray)", "pip install 'egoloc[ray]'"),
+    "tqdm": ("the progress bar", "pip install tqdm"),
+    "yaml": ("reading YAML", "pip install pyyaml"),
+}
+
+
+def missing_dependency(e: ImportError, what: str | None = None) -> MissingDependency:
+    """The one-line error for an ImportError: which part needs the module and how to install it.
+    A native library that failed to load (OpenCV's libGL.so.1 on a bare server) gets its own hint."""
+    name = (getattr(e, "name", None) or "").split(".")[0]
+    msg = str(e)
+    if "libGL.so" in msg:
+        return MissingDependency(f"OpenCV cannot load libGL.so.1 ({msg}): install the system library "
+                                 "(Debian/Ubuntu: apt-get install libgl1), see docs/install.md")
+    hint = INSTALL_HINTS.get(name)
+    if hint is None:
+        lead = f"{what} needs the Python package '{name or msg}'" if what else f"the Python package '{name or msg}'"
+        return MissingDependency(f"{lead} is not installed: reinstall egoloc (pip install egoloc), "
+                                 "see docs/install.md")
+    need, how = hint
+    return MissingDependency(f"{what or need} needs the Python package '{name}', which is not installed: {how}")

@@ -39,6 +39,13 @@ def register(sub) -> None:
     p.add_argument("--depth", metavar="DIR", default=None, help="aligned uint16 depth PNGs for a plain video")
     p.add_argument("--intrinsics", metavar="FILE", default=None, help="JSON {fx, fy, cx, cy} for --depth")
     p.add_argument("--base-url", metavar="URL", default=None, help="OpenAI-compatible server")
+    p.add_argument("--detail", default=None, choices=["high", "low", "auto", "none"],
+                   help="image detail sent to openai:/azure: (default high; none leaves the field out, "
+                        "for servers that reject it)")
+    p.add_argument("--timeout", type=float, default=None, metavar="SECONDS",
+                   help="seconds per VLM request for openai:/azure: (default 60, or $EGOLOC_VLM_TIMEOUT)")
+    p.add_argument("--temperature", type=float, default=None, metavar="T",
+                   help="sampling temperature for openai:/azure: (default 0)")
     p.add_argument("--skip-existing", action="store_true",
                    help="keep clips whose result.json was computed under the same config (resume a batch)")
     p.add_argument("--jobs", type=int, default=1, metavar="N", help="clips in parallel (worker processes)")
@@ -80,17 +87,30 @@ def run(args: argparse.Namespace) -> int:
         from ..motion.pseudodepth import check_options
 
         check_options(args.hands, args.depth_model)
-    if args.vlm:  # a bad spec fails before any clip starts (hf: only checks the directory here)
+    http = {"timeout": args.timeout, "temperature": args.temperature, "detail": args.detail}
+    given = [f"--{k}" for k, v in http.items() if v is not None]
+    if given:
+        from ..batch import vlm_spec_of
+
+        spec = vlm_spec_of(cfg)
+        if spec.split(":", 1)[0].lower() not in ("openai", "azure"):
+            raise InputError(f"{'/'.join(given)} {'applies' if len(given) == 1 else 'apply'} to the openai: and "
+                             f"azure: backends only (--vlm is {spec})")
+    if args.temperature is not None and not 0 <= args.temperature <= 2:
+        raise InputError(f"--temperature must be between 0 and 2 (got {args.temperature:g})")
+    if args.vlm or given:  # a bad spec fails before any clip starts (hf: only checks the directory here)
+        from ..batch import vlm_spec_of
         from ..vlm import make_backend
 
-        make_backend(args.vlm, base_url=args.base_url)
+        make_backend(vlm_spec_of(cfg), base_url=args.base_url, **{k: v for k, v in http.items() if v is not None})
     if args.vlm == "human" and (args.jobs > 1 or args.executor == "ray"):
         raise InputError("--vlm human reads answers from this terminal: use --jobs 1 and the local executor")
     if args.rate_limit is not None and not args.rate_limit > 0:
         raise InputError(f"--rate-limit must be positive (got {args.rate_limit})")
     opts = BatchOptions(jobs=args.jobs, executor=args.executor, ray_address=args.ray_address,
                         skip_existing=args.skip_existing, report=args.report, segment_mp4=args.segment_mp4,
-                        use_cache=not args.no_cache, base_url=args.base_url, depth_dir=args.depth,
+                        use_cache=not args.no_cache, base_url=args.base_url, vlm_timeout=args.timeout,
+                        vlm_temperature=args.temperature, vlm_detail=args.detail, depth_dir=args.depth,
                         intrinsics=args.intrinsics, rate_limit=args.rate_limit, quiet=args.quiet)
     res = run_batch(args.clips, args.out, cfg, opts)
     many = len(res.outcomes) > 20          # a short summary: per clip only for small batches

@@ -17,6 +17,7 @@ from __future__ import annotations
 import numpy as np
 
 from .base import HandDetector, HandObservation, mask_centroid
+from .._native import muted_stderr, quiet_native_env
 
 FLIP = {"Left": "right", "Right": "left"}   # mirrored-image label -> true egocentric hand
 HANDS = ("right", "left")
@@ -136,16 +137,19 @@ class MediapipeDetector(HandDetector):
 
     # -- mediapipe objects are built lazily: importing mediapipe costs ~1 s
     def _make(self, static: bool):
-        import os
+        quiet_native_env()
+        try:
+            from mediapipe.python.solutions import hands as mp_hands
+        except ImportError as e:
+            from ..errors import missing_dependency
 
-        os.environ.setdefault("GLOG_minloglevel", "2")        # MediaPipe's native INFO/WARNING lines
-        os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
-        from mediapipe.python.solutions import hands as mp_hands
+            raise missing_dependency(e, "hand detection on a clip without masks/") from None
 
-        if static:
-            return mp_hands.Hands(static_image_mode=True, max_num_hands=self.cfg["max_num_hands"],
-                                  model_complexity=0, min_detection_confidence=self.rescue_confidence)
-        return mp_hands.Hands(static_image_mode=False, **self.cfg)
+        with muted_stderr():
+            if static:
+                return mp_hands.Hands(static_image_mode=True, max_num_hands=self.cfg["max_num_hands"],
+                                      model_complexity=0, min_detection_confidence=self.rescue_confidence)
+            return mp_hands.Hands(static_image_mode=False, **self.cfg)
 
     def _observations(self, result, shape) -> list[HandObservation]:
         h, w = shape
@@ -165,11 +169,15 @@ class MediapipeDetector(HandDetector):
         if self._tracker is None:
             self._tracker = self._make(static=False)
         rgb = np.ascontiguousarray(rgb)
-        cands = self._observations(self._tracker.process(rgb), rgb.shape[:2])
+        with muted_stderr():   # TF-Lite/absl print from their threads during the first frames
+            res = self._tracker.process(rgb)
+        cands = self._observations(res, rgb.shape[:2])
         if not cands and self.rescue_confidence is not None:
             if self._rescuer is None:
                 self._rescuer = self._make(static=True)
-            cands = self._observations(self._rescuer.process(rgb), rgb.shape[:2])
+            with muted_stderr():
+                res = self._rescuer.process(rgb)
+            cands = self._observations(res, rgb.shape[:2])
         if not cands:
             return HandObservation()
         best = max(cands, key=lambda c: c.score)
@@ -193,7 +201,8 @@ class MediapipeDetector(HandDetector):
     def close(self) -> None:
         for m in (self._tracker, self._rescuer):
             if m is not None:
-                m.close()
+                with muted_stderr():
+                    m.close()
         self._tracker = self._rescuer = None
 
 

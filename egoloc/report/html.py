@@ -11,7 +11,6 @@ import base64
 import html
 import json
 import math
-import os
 from pathlib import Path
 from typing import Any, Iterable, Sequence
 
@@ -360,17 +359,7 @@ def write_clip_report(result: dict, out_dir: Path) -> Path:
     out_dir = Path(out_dir)
     path = out_dir / "report.html"
     atomic_write_text(path, clip_report_html(result, out_dir))
-    _readable(path)
     return path
-
-
-def _readable(path: Path) -> None:
-    """Reports are for sharing (a cluster's shared disk, a web server): rw-r--r--, not the
-    private mode of the temporary file they were written through."""
-    try:
-        os.chmod(path, 0o644)
-    except OSError:
-        pass
 
 
 # ---- batch report ----------------------------------------------------------------------------
@@ -460,7 +449,6 @@ def write_batch_report(results: list[dict], out_dir: Path) -> Path:
     out_dir = Path(out_dir)
     path = out_dir / "report.html"
     atomic_write_text(path, batch_report_html(results, out_dir))
-    _readable(path)
     return path
 
 

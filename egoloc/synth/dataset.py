@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..cache import default_mode
 from ..errors import InputError
 from .geometry import apply, inv_rigid
 from .contact import CONTACT_MM, TargetDistance, contact_events
@@ -69,7 +70,7 @@ def render_clip(out_dir: str | os.PathLike, *, seed: int = 0, fps: float = 30.0,
     except BaseException:
         shutil.rmtree(out, ignore_errors=True)
         raise
-    os.chmod(out, 0o755)  # mkdtemp made it private
+    os.chmod(out, default_mode(directory=True))  # mkdtemp made it private
     if final.exists():
         shutil.rmtree(final)
     os.replace(out, final)
