@@ -11,15 +11,24 @@ $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install -q --upgrade pip
 
-# mediapipe 0.10.21 declares jax/jaxlib (~360 MB) that Hands never imports: install it without deps;
-# its real runtime dependencies are core dependencies of egoloc (pyproject.toml).
-$(VENV)/.core: $(BIN)/python pyproject.toml
+# The fast path. A plain `pip install .` works too (docs/install.md), but mediapipe 0.10.21 declares
+# jax/jaxlib (~330 MB) that Hands never imports: here it is installed without its dependencies, and
+# egoloc's own requirements (mediapipe's real runtime imports among them) are installed from the
+# list tools/requirements.py prints, since letting pip resolve egoloc would bring jax back.
+REQS = $(BIN)/python tools/requirements.py
+
+$(VENV)/.core: $(BIN)/python pyproject.toml tools/requirements.py
 	$(BIN)/pip install -q --no-deps mediapipe==0.10.21
-	$(BIN)/pip install -q -e .
+	$(REQS) core synth > $(VENV)/requirements-core.txt
+	$(BIN)/pip install -q -r $(VENV)/requirements-core.txt
+	$(BIN)/pip install -q --no-deps -e .
 	touch $@
 
+# torch 2.13.0 explicitly: the CPU wheel on local disk here (the hf extra itself asks only torch>=2.2).
 $(VENV)/.test: $(VENV)/.core
-	$(BIN)/pip install -q -e '.[test,hf,ray]'
+	$(BIN)/pip install -q torch==2.13.0
+	$(REQS) test hf ray > $(VENV)/requirements-test.txt
+	$(BIN)/pip install -q -r $(VENV)/requirements-test.txt
 	touch $@
 
 install: $(VENV)/.core
