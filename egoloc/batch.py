@@ -32,6 +32,7 @@ from typing import Any, Callable, Iterable, Iterator, Sequence
 
 from . import __version__
 from .cache import atomic_write_json, atomic_write_text, cache_root, key_hash, read_json
+from ._native import muted_stderr
 from .errors import InputError, MissingDependency, missing_dependency
 
 RESULT = "result.json"
@@ -272,9 +273,10 @@ def _error_result(task: ClipTask, message: str) -> dict:
             "provenance": {"egoloc_version": __version__, "params": _cfg_dict(cfg), "seed": getattr(cfg, "seed", None)}}
 
 
-def run_clip(task: ClipTask) -> ClipOutcome:
+def run_clip(task: ClipTask, progress=None) -> ClipOutcome:
     """Localize one clip into task.out_dir, or skip it when already finished under the same
-    config; never raises for a bad clip (the failure becomes an "error" outcome)."""
+    config; never raises for a bad clip (the failure becomes an "error" outcome). `progress`
+    (in-process runs only): a stage reporter, `.stage(msg)` and `(stage, i, n)`."""
     if task.cache_dir:
         os.environ["EGOLOC_CACHE"] = task.cache_dir
     out = Path(task.out_dir)
@@ -303,7 +305,7 @@ def run_clip(task: ClipTask) -> ClipOutcome:
     atomic_write_json(out / RUN, {"config_hash": chash, "run_id": task.run_id, "state": "running",
                                   "clip_path": task.clip_path, "egoloc_version": __version__})
     try:
-        result, stats = _locate(task, out)
+        result, stats = _locate(task, out, progress)
     except MissingDependency:  # the installation, not this clip: every clip would fail alike
         raise
     except ImportError as e:
@@ -358,62 +360,24 @@ def _fail(task: ClipTask, chash: str, message: str, secs: float) -> ClipOutcome:
     return o
 
 
-class StageProgress:
-    """Per-stage progress of one clip on stderr ("clip: track 40/92"), at most one line a second
-    per stage, so a 10,000-frame clip shows it is alive without flooding a log."""
-
-    def __init__(self, name: str, quiet: bool, stream=None, every_s: float = 1.0):
-        self.name, self.quiet, self.every_s = name, quiet, every_s
-        self.stream = stream or sys.stderr
-        self._last: dict[str, float] = {}
+class _NoStages:
+    """Stage progress of a clip run in a worker process: nothing (only the parent writes to the
+    terminal, so lines of parallel workers never interleave)."""
 
     def stage(self, msg: str) -> None:
-        if not self.quiet:
-            print(f"  {self.name}: {msg}", file=self.stream, flush=True)
+        pass
 
     def __call__(self, stage: str, i: int, n: int) -> None:
-        now = time.perf_counter()
-        if self.quiet or (i < n and now - self._last.get(stage, 0.0) < self.every_s):
-            return
-        self._last[stage] = now
-        print(f"  {self.name}: {stage} {i}/{n}", file=self.stream, flush=True)
+        pass
 
 
-class _MutedNativeStderr:
-    """In quiet mode, native libraries (MediaPipe's TFLite/absl) still write log lines straight
-    to file descriptor 2; point it at /dev/null while they run. Python errors still propagate as
-    exceptions and are reported after fd 2 is restored."""
-
-    def __init__(self, enabled: bool):
-        self.enabled = enabled
-        self._saved: int | None = None
-
-    def __enter__(self):
-        if self.enabled:
-            try:
-                sys.stderr.flush()
-                self._saved = os.dup(2)
-                devnull = os.open(os.devnull, os.O_WRONLY)
-                os.dup2(devnull, 2)
-                os.close(devnull)
-            except OSError:
-                self._saved = None
-        return self
-
-    def __exit__(self, *exc):
-        if self._saved is not None:
-            os.dup2(self._saved, 2)
-            os.close(self._saved)
-        return False
-
-
-def _locate(task: ClipTask, out: Path) -> tuple[dict, dict]:
+def _locate(task: ClipTask, out: Path, prog=None) -> tuple[dict, dict]:
     from .clip import load_clip
     from .localize import locate_clip, resolve_mode
     from .motion import compute_track
     from .vlm import VLMClient
 
-    prog = StageProgress(task.name, task.quiet)
+    prog = prog or _NoStages()
     clip = load_clip(task.clip_path, depth_dir=task.depth_dir, intrinsics=task.intrinsics)
     spec = vlm_spec_of(task.cfg)
     cfg = task.cfg if getattr(task.cfg, "vlm", None) else replace(task.cfg, vlm=spec)
@@ -422,14 +386,16 @@ def _locate(task: ClipTask, out: Path) -> tuple[dict, dict]:
     # the motion stage here (rather than inside locate_clip) only to show its progress;
     # tests/test_batch.py checks that the result is the same either way
     prog.stage(f"track ({mode}, {clip.num_frames} frames, {clip.width}x{clip.height})")
-    with _MutedNativeStderr(task.quiet):
+    t_track = time.perf_counter()
+    with muted_stderr(task.quiet):
         track = compute_track(clip, hands=cfg.hands, mode=mode, progress=prog,
                               depth_model=getattr(cfg, "depth_model", None))
+    t_track = time.perf_counter() - t_track
     prog.stage(f"localize ({cfg.method}, {spec})")
     client = VLMClient(_backend(spec, task.base_url, timeout=task.vlm_timeout, temperature=task.vlm_temperature,
                                 detail=task.vlm_detail), use_cache=task.use_cache,
                        rate_limiter=_limiter(task.rate_per_s))
-    result = locate_clip(clip, out, cfg, client=client, track=track)
+    result = locate_clip(clip, out, cfg, client=client, track=track, track_s=t_track)
     stats = client.stats.to_dict() if hasattr(client, "stats") else {}
     shown = result
     if task.segment_mp4:
@@ -485,35 +451,127 @@ class BatchResult:
         return 1 if self.failed else 0
 
 
-class Progress:
-    """Progress lines on stderr (one per clip start and end, and stage messages when sequential).
-    Quiet mode prints nothing. Thread-safe."""
+def _is_terminal(stream) -> bool:
+    try:
+        return bool(stream.isatty()) and os.environ.get("TERM") != "dumb"
+    except (AttributeError, ValueError):
+        return False
 
-    def __init__(self, total: int, quiet: bool = False, stream=None):
+
+def _hms(secs: float) -> str:
+    secs = int(round(max(0.0, secs)))
+    h, rem = divmod(secs, 3600)
+    m, s = divmod(rem, 60)
+    return f"{h}:{m:02d}:{s:02d}" if h else f"{m}:{s:02d}"
+
+
+class Progress:
+    """A batch's progress on stderr. On a terminal: one tqdm bar for the whole batch (clips done,
+    rate, ETA; the running clip's stage and the status counts beside it; failed clips printed
+    above it). Elsewhere (a log file, a pipe): one plain line per finished clip with its status,
+    elapsed time and ETA, plus, for a single clip, a line when each stage starts. Only the
+    parent process writes, so parallel workers never interleave. Quiet: nothing. Thread-safe."""
+
+    def __init__(self, total: int, quiet: bool = False, stream=None, bar: bool | None = None,
+                 every_s: float = 30.0):
         self.total, self.quiet = total, quiet
         self.stream = stream or sys.stderr
+        self.bar = (not quiet) and (_is_terminal(self.stream) if bar is None else bar)
+        self.every_s = every_s
         self.done = 0
-        self._lock = threading.Lock()
+        self.counts: dict[str, int] = {}
+        self._lock = threading.RLock()
         self._t0 = time.perf_counter()
+        self._last = 0.0
+        self._stage = ""
+        self._tq = None
+        if self.bar:
+            try:
+                from tqdm import tqdm
+            except ImportError:
+                self.bar = False
+            else:
+                self._tq = tqdm(total=total, file=self.stream, unit="clip", desc="egoloc", dynamic_ncols=True,
+                                smoothing=0.05, leave=True)
 
     def say(self, msg: str) -> None:
         if self.quiet:
             return
         with self._lock:
-            print(msg, file=self.stream, flush=True)
+            if self._tq is not None:
+                self._tq.write(msg, file=self.stream)
+            else:
+                print(msg, file=self.stream, flush=True)
 
-    def _bar(self) -> str:
-        w = 20
-        k = int(w * self.done / max(self.total, 1))
-        return "[" + "#" * k + "." * (w - k) + f"] {self.done}/{self.total}"
+    def _postfix(self) -> None:
+        if self._tq is None:
+            return
+        counts = " ".join(f"{k} {v}" for k, v in sorted(self.counts.items()))
+        self._tq.set_postfix_str(" | ".join(x for x in (counts, self._stage) if x), refresh=True)
+
+    def for_clip(self, name: str) -> "ClipStages":
+        return ClipStages(self, name)
+
+    def stage(self, name: str, msg: str, line: bool = True) -> None:
+        """The running clip's stage: beside the bar, or (one clip, not a terminal) a plain line
+        when the stage starts and at most every `every_s` while it runs."""
+        if self.quiet:
+            return
+        with self._lock:
+            self._stage = f"{name}: {msg}"
+            if self._tq is not None:
+                self._postfix()
+                return
+            now = time.perf_counter()
+            if self.total == 1 and (line or now - self._last >= self.every_s):
+                self._last = now
+                print(f"  {name}: {msg}", file=self.stream, flush=True)
+
+    def eta_s(self) -> float | None:
+        if not self.done:
+            return None
+        return (time.perf_counter() - self._t0) / self.done * (self.total - self.done)
 
     def clip_done(self, o: ClipOutcome) -> None:
         with self._lock:
             self.done += 1
-        found = f"contact={_s(o.contact_frame) or '-'} separation={_s(o.separation_frame) or '-'}"
-        tail = f" {o.message}" if o.message else ""
-        self.say(f"{self._bar()} {o.clip}: {o.action} {o.status} {found}"
-                 f" ({(o.seconds or 0):.1f}s, {time.perf_counter() - self._t0:.0f}s elapsed){tail}")
+            self.counts[o.status] = self.counts.get(o.status, 0) + 1
+            self._stage = ""
+            if self.quiet:
+                return
+            found = f"contact={_s(o.contact_frame) or '-'} separation={_s(o.separation_frame) or '-'}"
+            tail = f" {o.message}" if o.message else ""
+            line = f"{o.clip}: {o.action} {o.status} {found} ({(o.seconds or 0):.1f}s){tail}"
+            if self._tq is not None:
+                if o.status == "error":
+                    self._tq.write(f"egoloc: {line}", file=self.stream)
+                self._tq.update(1)
+                self._postfix()
+                return
+            elapsed = time.perf_counter() - self._t0
+            eta = self.eta_s()
+            when = f"elapsed {_hms(elapsed)}" + (f", ETA {_hms(eta)}" if eta is not None and self.done < self.total else "")
+            print(f"[{self.done}/{self.total}] {line} [{when}]", file=self.stream, flush=True)
+
+    def close(self) -> None:
+        with self._lock:
+            if self._tq is not None:
+                self._tq.close()
+                self._tq = None
+
+
+class ClipStages:
+    """What one in-process clip reports: `.stage(msg)` when a stage starts, `(stage, i, n)` as
+    it goes (the signature compute_track calls)."""
+
+    def __init__(self, progress: Progress, name: str):
+        self.progress, self.name = progress, name
+
+    def stage(self, msg: str) -> None:
+        self.progress.stage(self.name, msg)
+
+    def __call__(self, stage: str, i: int, n: int) -> None:
+        self.progress.stage(self.name, f"{stage} {i}/{n}", line=False)
 
 
 def clip_names(paths: Sequence[Path]) -> list[str]:
@@ -608,7 +666,9 @@ def run_batch(inputs: Sequence[str], out: str | Path, cfg: Any, opts: BatchOptio
     run_id = time.strftime("%Y%m%dT%H%M%S") + "-" + uuid.uuid4().hex[:8]
     tasks, single = plan(inputs, out, cfg, opts, run_id)
     out.mkdir(parents=True, exist_ok=True)
-    progress = progress or Progress(len(tasks), quiet=opts.quiet)
+    # the human backend asks its questions on this terminal: plain lines, no bar to redraw over them
+    progress = progress or Progress(len(tasks), quiet=opts.quiet,
+                                    bar=False if vlm_spec_of(cfg) == "human" else None)
     progress.say(f"egoloc: {len(tasks)} clip{'s' if len(tasks) != 1 else ''} -> {out} "
                  f"(method {getattr(cfg, 'method', '?')}, vlm {vlm_spec_of(cfg)}, executor {opts.executor}, "
                  f"jobs {opts.jobs}, run {run_id})")
@@ -633,13 +693,18 @@ def run_batch(inputs: Sequence[str], out: str | Path, cfg: Any, opts: BatchOptio
         return [replace(t, rate_per_s=rate) for t in items]
 
     inline = opts.executor == "local" and (opts.jobs <= 1 or len(tasks) <= 1)
+    if not inline:   # workers never write to the terminal (their native libraries' lines included)
+        tasks = [replace(t, quiet=True) for t in tasks]
 
     def fn_inline(t: ClipTask) -> ClipOutcome:
-        progress.say(f"{progress._bar()} {t.name}: running")
-        return run_clip(t)
+        progress.stage(t.name, "starting", line=False)
+        return run_clip(t, progress.for_clip(t.name))
 
-    execute(fn_inline if inline else run_clip, tasks, on_done, executor=opts.executor, jobs=opts.jobs,
-            ray_address=opts.ray_address, quiet=opts.quiet, on_error=on_error, adjust=share)
+    try:
+        execute(fn_inline if inline else run_clip, tasks, on_done, executor=opts.executor, jobs=opts.jobs,
+                ray_address=opts.ray_address, quiet=opts.quiet, on_error=on_error, adjust=share)
+    finally:
+        progress.close()
     final = [o for o in outcomes if o is not None]
     if not single:
         write_summary(out, final)

@@ -27,6 +27,7 @@ class GridLayout:
     rows: int
     tile_w: int
     tile_h: int
+    n: int = 0                  # tiles (0: every cell); a last row with fewer tiles is centred
 
     @property
     def size(self) -> tuple[int, int]:
@@ -34,30 +35,65 @@ class GridLayout:
         return (self.cols * self.tile_w + (self.cols - 1) * GAP,
                 self.rows * self.tile_h + (self.rows - 1) * GAP)
 
+    def position(self, k: int) -> tuple[int, int]:
+        """(x, y) of tile k (0-based, row by row, chronological)."""
+        r, c = divmod(k, self.cols)
+        n = self.n or self.cols * self.rows
+        in_row = min(self.cols, n - r * self.cols)
+        x0 = (self.cols - in_row) * (self.tile_w + GAP) // 2
+        return x0 + c * (self.tile_w + GAP), r * (self.tile_h + GAP)
+
 
 def _fits(w: int, h: int) -> bool:
     return max(w, h) <= MAX_LONG_SIDE and min(w, h) <= MAX_SHORT_SIDE
 
 
-def grid_layout(n_tiles: int, frame_w: int, frame_h: int, tile_width: int | None = None) -> GridLayout:
-    """Columns = ceil(sqrt(n)) (a square for N_adj^2 tiles), rows as needed; tile width =
-    `tile_width` (default: the frame's own width) shrunk until the whole image is within bounds.
-    The frame's aspect ratio is kept."""
-    if n_tiles < 1:
-        raise ValueError("a grid needs at least one tile")
-    cols = math.ceil(math.sqrt(n_tiles))
-    rows = math.ceil(n_tiles / cols)
-    aspect = frame_w / max(1, frame_h)
-    tw = int(tile_width or frame_w)
+def _fit(cols: int, rows: int, n: int, aspect: float, tw: int) -> GridLayout:
+    """Shrink the tile width from `tw` until the whole image is within bounds."""
     for _ in range(50):
         th = max(1, round(tw / aspect))
-        lay = GridLayout(cols, rows, tw, th)
+        lay = GridLayout(cols, rows, tw, th, n)
         w, h = lay.size
         if _fits(w, h) or tw <= 16:
             return lay
         f = min(MAX_LONG_SIDE / max(w, h), MAX_SHORT_SIDE / min(w, h))
         tw = max(16, min(tw - 1, int(tw * f)))
     return lay
+
+
+def grid_layout(n_tiles: int, frame_w: int, frame_h: int, tile_width: int | None = None) -> GridLayout:
+    """The arrangement of `n_tiles` frames whose tiles are largest within the size bounds: a
+    square for N_adj^2 tiles; for other counts (a grid cut short by the clip's end) rows that the
+    tiles fill exactly when that keeps the tiles at least 60 % as large as the best arrangement
+    (3 tiles: one row, no empty grey cell), else the best arrangement with its shorter last row
+    centred. Ties go to the squarer arrangement. Tile width = `tile_width` (default: the frame's
+    own width) shrunk until the whole image is within bounds; the frame's aspect ratio is kept."""
+    if n_tiles < 1:
+        raise ValueError("a grid needs at least one tile")
+    aspect = frame_w / max(1, frame_h)
+    tw = int(tile_width or frame_w)
+    side = math.isqrt(n_tiles)
+    if side * side == n_tiles:                 # N_adj^2: the paper's square grid
+        return _fit(side, side, n_tiles, aspect, tw)
+    cands = []
+    for cols in range(math.ceil(math.sqrt(n_tiles)), n_tiles + 1):   # landscape: cols >= rows
+        rows = math.ceil(n_tiles / cols)
+        if (rows - 1) * cols >= n_tiles or cols > 5 * rows:   # an empty last row; a long strip
+            continue
+        lay = _fit(cols, rows, n_tiles, aspect, tw)
+        cands.append((lay, lay.tile_w * lay.tile_h, (cols * rows - n_tiles, abs(cols - rows)), cols * rows == n_tiles))
+    # at most one cell short: a centred last row then leaves under half a tile on either side
+    cands = [c for c in cands if c[2][0] <= 1] or cands
+    best_area = max(a for _, a, _, _ in cands)
+
+    def pick(pool):
+        top = max(a for _, a, _, _ in pool)
+        return min((c for c in pool if c[1] >= 0.98 * top), key=lambda c: (c[2], -c[1]))[0]
+
+    exact = [c for c in cands if c[3]]
+    if exact and max(a for _, a, _, _ in exact) >= 0.6 * best_area:
+        return pick(exact)
+    return pick(cands)
 
 
 def _draw_label(tile: np.ndarray, text: str) -> None:
@@ -91,7 +127,7 @@ def _resize(rgb: np.ndarray, w: int, h: int) -> np.ndarray:
 def build_grid(images: Sequence[np.ndarray], labels: Sequence[str] | None = None,
                tile_width: int | None = None) -> np.ndarray:
     """Tile `images` (HxWx3 uint8 RGB, chronological) row by row, labelled "1".."k" unless
-    `labels` are given. Returns the RGB grid image (unfilled cells are dark)."""
+    `labels` are given. Returns the RGB grid image (tiles on a dark background, GAP apart)."""
     if not images:
         raise ValueError("a grid needs at least one image")
     h0, w0 = images[0].shape[:2]
@@ -103,10 +139,9 @@ def build_grid(images: Sequence[np.ndarray], labels: Sequence[str] | None = None
     out = np.empty((H, W, 3), np.uint8)
     out[:] = _GAP_COLOUR
     for k, (img, lab) in enumerate(zip(images, labels)):
-        r, c = divmod(k, lay.cols)
         tile = _resize(np.ascontiguousarray(img[:, :, :3]), lay.tile_w, lay.tile_h)
         _draw_label(tile, lab)
-        y, x = r * (lay.tile_h + GAP), c * (lay.tile_w + GAP)
+        x, y = lay.position(k)
         out[y:y + lay.tile_h, x:x + lay.tile_w] = tile
     return out
 

@@ -8,18 +8,45 @@ def _frames(k, w=160, h=120):
     return [np.full((h, w, 3), 20 * i % 256, np.uint8) for i in range(k)]
 
 
-@pytest.mark.parametrize("k", [4, 9, 16, 36, 5])
+@pytest.mark.parametrize("k", [4, 9, 16, 36, 5, 3, 7])
 def test_grid_shape_and_order(k):
     img = G.build_grid(_frames(k))
     lay = G.grid_layout(k, 160, 120)
     assert img.shape == (lay.size[1], lay.size[0], 3)
-    assert lay.cols == int(np.ceil(np.sqrt(k))) and lay.rows == int(np.ceil(k / lay.cols))
-    # chronological: the centre pixel of tile i has frame i's colour (away from the label)
+    if int(np.sqrt(k)) ** 2 == k:            # N_adj^2 tiles: the paper's square grid
+        assert lay.cols == lay.rows == int(np.sqrt(k))
+    assert lay.cols * lay.rows >= k > lay.cols * (lay.rows - 1)
+    # chronological, row by row: the corner pixel of tile i has frame i's colour (away from the label)
     for i in range(k):
-        r, c = divmod(i, lay.cols)
-        y = r * (lay.tile_h + G.GAP) + lay.tile_h - 5
-        x = c * (lay.tile_w + G.GAP) + lay.tile_w - 5
-        assert img[y, x, 0] == 20 * i % 256
+        x, y = lay.position(i)
+        assert y == (i // lay.cols) * (lay.tile_h + G.GAP)
+        assert img[y + lay.tile_h - 5, x + lay.tile_w - 5, 0] == 20 * i % 256
+
+
+@pytest.mark.parametrize("k", range(1, 17))
+@pytest.mark.parametrize("w,h", [(160, 120), (640, 480), (1440, 1080), (1920, 1080)])
+def test_no_empty_cell_in_a_short_grid(k, w, h):
+    """A grid cut short by the clip's end (any tile count) shows no tile-sized empty cell: the
+    tiles fill their rows, or the shorter last row is centred."""
+    frames = [np.full((h, w, 3), 200, np.uint8) for _ in range(k)]
+    img = G.build_grid(frames)
+    lay = G.grid_layout(k, w, h)
+    assert lay.cols >= lay.rows or lay.cols * lay.rows == k   # landscape (or a single column of 1)
+    bg = (img == G._GAP_COLOUR).all(axis=2)
+    for r in range(lay.rows):
+        band = bg[r * (lay.tile_h + G.GAP) + lay.tile_h // 2]   # a pixel row through this row of tiles
+        run = longest = 0
+        for v in band:
+            run = run + 1 if v else 0
+            longest = max(longest, run)
+        assert longest < lay.tile_w, (k, w, h, r, longest, lay)
+    if k in (2, 3, 6, 8, 12):                # counts with an exact, not too elongated arrangement
+        assert lay.cols * lay.rows == k
+
+
+def test_three_tiles_make_one_row():
+    lay = G.grid_layout(3, 640, 480)
+    assert (lay.cols, lay.rows) == (3, 1)
 
 
 @pytest.mark.parametrize("w,h,k,tw", [(1920, 1080, 4, None), (640, 480, 36, 640), (4000, 300, 16, None),

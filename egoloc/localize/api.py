@@ -160,12 +160,13 @@ def _speed_plot(path: Path, speed: np.ndarray, unit: str, trials: list[TrialResu
 
 
 def locate_clip(clip_or_path: Clip | str | os.PathLike, out_dir: Path | str | None, cfg: LocateConfig | None = None,
-                client=None, *, track=None) -> dict:
+                client=None, *, track=None, track_s: float | None = None) -> dict:
     """Localize contact and separation in one clip; returns the result.json dict and, when
     `out_dir` is given, writes it there atomically with grids/, frames/ and speed.png beside it.
 
     `client` (an egoloc.vlm.VLMClient) may be shared across clips (batches): the calls, tokens
-    and cost reported here are this clip's share. `track` skips the (cached) motion stage."""
+    and cost reported here are this clip's share. `track` skips the (cached) motion stage;
+    `track_s` is then the seconds the caller spent making it (timings, the report)."""
     cfg = cfg or LocateConfig()
     cfg.validate()
     t0 = time.perf_counter()
@@ -180,6 +181,7 @@ def locate_clip(clip_or_path: Clip | str | os.PathLike, out_dir: Path | str | No
         from ..motion import compute_track
 
         track = compute_track(clip, hands=cfg.hands, mode=mode)
+    t0 -= float(track_s or 0.0)   # the caller's tracking time counts in track_s and total_s
     t_track = time.perf_counter() - t0
     if client is None:
         client = make_client(cfg)
@@ -229,20 +231,27 @@ def locate_clip(clip_or_path: Clip | str | os.PathLike, out_dir: Path | str | No
     if out is not None and cfg.save_artifacts:
         from .. import grid as G
 
-        shown = {ev: f for ev, f in found.items() if f is not None}
+        # each found frame and the frame before it: the pair a reader checks the event against
+        shown: dict[str, int] = {}
+        for ev, f in found.items():
+            if f is not None:
+                shown[ev] = f
+                if f > 0:
+                    shown[f"{ev}_before"] = f - 1
         if shown:
-            imgs = clip.read_frames(list(shown.values()))
-            for ev, f in shown.items():
-                rel = f"frames/{ev}_{f:06d}.png"
+            imgs = clip.read_frames(sorted(set(shown.values())))
+            for key, f in shown.items():
+                rel = f"frames/{key}_{f:06d}.png"
                 atomic_write_bytes(out / rel, G.encode_png(imgs[f]))
-                frame_images[ev] = rel
+                frame_images[key] = rel
         _speed_plot(out / "speed.png", speed, track.speed_unit, trials, cfg.mu_vel, found, truth,
                     f"{clip.name}: {cfg.method}, {spec}")
 
     stats = _diff(_stats(client), before)
     fps = float(clip.fps)
     res: dict[str, Any] = {
-        "clip": clip.name, "method": cfg.method, "vlm": spec,
+        "clip": clip.name, "clip_path": str(clip.path) if getattr(clip, "path", None) else None,
+        "method": cfg.method, "vlm": spec,
         "simulated": bool(getattr(client, "simulated", False)),
         "status": status,
         "contact_frame": contact, "separation_frame": separation,

@@ -207,6 +207,21 @@ def found_frame_images(result: dict) -> list[tuple[str, str]]:
     return out
 
 
+def event_frame_pairs(result: dict) -> list[tuple[str, int | None, str | None, str | None]]:
+    """[(event, found frame, image of the frame before it, image of the found frame)]: the pair a
+    reader checks each event against (the frame before may be missing: frame 0, older results)."""
+    imgs = result.get("frame_images") if isinstance(result.get("frame_images"), dict) else {}
+    found = dict(found_frame_images(result))
+    out = []
+    for ev in ("contact", "separation"):
+        before, at = imgs.get(f"{ev}_before"), found.get(ev)
+        if before is None and at is None:
+            continue
+        f = result.get(f"{ev}_frame")
+        out.append((ev, f if isinstance(f, int) else None, before if isinstance(before, str) else None, at))
+    return out
+
+
 def consensus_note(result: dict) -> str:
     c = (result.get("provenance") or {}).get("consensus") or result.get("consensus")
     return str(c) if c else "consensus of the trials"

@@ -54,31 +54,40 @@ def _e(v: Any) -> str:
     return html.escape("" if v is None else str(v))
 
 
-JPEG_ABOVE = 120_000  # bytes: larger images are embedded as JPEG (grids are PNGs of ~0.3-1 MB)
+EMBED_MAX_SIDE = 960   # px: the page shows grids at ~540 px and frames at ~560 px (x1.7 for HiDPI)
+JPEG_QUALITY = 82
 
 
-def data_uri(path: Path, jpeg_above: int | None = JPEG_ABOVE) -> str | None:
+def data_uri(path: Path, max_side: int | None = EMBED_MAX_SIDE) -> str | None:
     """The file as a data URI (None when missing: a report never fails for one lost image).
-    A large PNG is re-encoded as JPEG (quality 88) for the page only, which keeps a report of a
-    few dozen grids at a few MB instead of tens; the PNG the VLM saw stays beside it."""
+    A raster image larger than `max_side` is shrunk to it, and embedded as JPEG when that is
+    smaller than the file: a 1440x1080 clip's report stays a few hundred kB instead of MB. The
+    full-size PNG the VLM saw stays beside the report."""
     try:
         data = Path(path).read_bytes()
     except OSError:
         return None
-    if jpeg_above is not None and len(data) > jpeg_above and Path(path).suffix.lower() == ".png":
+    suffix = Path(path).suffix.lower()
+    if max_side is not None and suffix in (".png", ".jpg", ".jpeg"):
         try:
             import io
 
             from PIL import Image
 
-            buf = io.BytesIO()
-            Image.open(io.BytesIO(data)).convert("RGB").save(buf, format="JPEG", quality=88)
-            if buf.tell() < len(data):
-                return "data:image/jpeg;base64," + base64.b64encode(buf.getvalue()).decode("ascii")
-        except Exception:  # an odd PNG: embed it as it is
+            im = Image.open(io.BytesIO(data))
+            shrink = max(im.size) > max_side
+            if shrink or len(data) > 60_000:
+                im = im.convert("RGB")
+                if shrink:
+                    im.thumbnail((max_side, max_side), Image.LANCZOS)
+                buf = io.BytesIO()
+                im.save(buf, format="JPEG", quality=JPEG_QUALITY, optimize=True)
+                if shrink or buf.tell() < len(data):
+                    return "data:image/jpeg;base64," + base64.b64encode(buf.getvalue()).decode("ascii")
+        except Exception:  # an odd image: embed it as it is
             pass
     mime = {".png": "image/png", ".jpg": "image/jpeg", ".jpeg": "image/jpeg",
-            ".gif": "image/gif", ".svg": "image/svg+xml"}.get(Path(path).suffix.lower(), "application/octet-stream")
+            ".gif": "image/gif", ".svg": "image/svg+xml"}.get(suffix, "application/octet-stream")
     return f"data:{mime};base64," + base64.b64encode(data).decode("ascii")
 
 
@@ -294,7 +303,10 @@ def clip_report_html(result: dict, out_dir: Path) -> str:
               _card("cost (USD)", _fmt(cost, 4) if cost is not None else "&ndash;")]
     secs = F.seconds(result)
     if secs is not None:
-        cards.append(_card("seconds", _fmt(secs, 1)))
+        t = result.get("timings") if isinstance(result.get("timings"), dict) else {}
+        split = (f' <span class="sub">(track {_fmt(t.get("track_s"), 1)}, localize {_fmt(t.get("localize_s"), 1)})</span>'
+                 if isinstance(t.get("track_s"), (int, float)) and isinstance(t.get("localize_s"), (int, float)) else "")
+        cards.append(_card("seconds", _fmt(secs, 1) + split))
     parts.append('<div class="cards">' + "".join(cards) + "</div>")
 
     png = speed_plot_png(result, speed, unit)
@@ -304,15 +316,21 @@ def clip_report_html(result: dict, out_dir: Path) -> str:
     else:
         parts.append('<p class="na">no speed curve recorded</p>')
 
-    found = F.found_frame_images(result)
+    pairs = F.event_frame_pairs(result)
     parts.append("<h2>Found frames</h2>")
-    if found:
+    if pairs:
         figs = []
-        for ev, path in found:
-            f = cf if ev == "contact" else sf if ev == "separation" else None
-            figs.append(f"<figure>{_img(path, out_dir, ev)}<figcaption><b>{_e(ev)}</b>"
-                        + (f" &middot; frame {f}" if f is not None else "") + "</figcaption></figure>")
-        parts.append('<div class="frames">' + "".join(figs) + "</div>")
+        for ev, f, before, at in pairs:
+            fb = f"frame {f - 1}" if f is not None and f > 0 else "the frame before"
+            fa = f"frame {f}" if f is not None else ev
+            if before:
+                figs.append(f"<figure>{_img(before, out_dir, f'before {ev}')}<figcaption>{_e(fb)} &middot; "
+                            f"before {_e(ev)}</figcaption></figure>")
+            if at:
+                figs.append(f"<figure>{_img(at, out_dir, ev)}<figcaption><b>{_e(fa)} &middot; {_e(ev)}</b>"
+                            f"</figcaption></figure>")
+            parts.append(f'<h3>{_e(ev)}</h3><div class="frames">' + "".join(figs) + "</div>")
+            figs = []
     else:
         parts.append('<p class="na">no frame images recorded</p>')
     seg = result.get("segment_mp4")
@@ -342,7 +360,8 @@ def clip_report_html(result: dict, out_dir: Path) -> str:
     parts.append(f"<details><summary>provenance: version {_e(prov.get('egoloc_version'))}, method "
                  f"{_e(result.get('method'))}, VLM {_e(result.get('vlm'))}, seed {_e(prov.get('seed'))} "
                  f"(click for every parameter)</summary><pre>{_e(to_json(prov))}</pre></details>")
-    parts.append(f'<p class="sub">clip path: {_e(result.get("clip_path") or "")}</p>')
+    if result.get("clip_path"):
+        parts.append(f'<p class="sub">clip path: {_e(result.get("clip_path"))}</p>')
     parts.append("</main>")
     title = f"EgoLoc: {name}"
     return _page(title, "".join(parts))
