@@ -74,7 +74,13 @@ def test_perfect_observer_egoloc_exact_with_speed_minima_at_truth(clip, tmp_path
     assert (tmp_path / "o" / "speed.png").stat().st_size > 1000
     for r in saved["trials"][0]["rounds"]:
         assert (tmp_path / "o" / r["grid_image"]).exists()
-    assert set(saved["frame_images"]) == {"contact", "separation"}
+    # each found frame and the one before it (the pair the report shows at each event)
+    assert saved["frame_images"] == {"contact": f"frames/contact_{TC:06d}.png",
+                                     "contact_before": f"frames/contact_before_{TC - 1:06d}.png",
+                                     "separation": f"frames/separation_{TS:06d}.png",
+                                     "separation_before": f"frames/separation_before_{TS - 1:06d}.png"}
+    for rel in saved["frame_images"].values():
+        assert (tmp_path / "o" / rel).stat().st_size > 100
 
 
 def test_feedback_off_is_one_localizer_call_per_event(clip):

@@ -16,7 +16,10 @@ def register(sub) -> None:
     p.add_argument("--out", required=True, metavar="DIR")
     p.add_argument("--vlm", metavar="SPEC", default=None,
                    help="openai:MODEL, azure:DEPLOYMENT, hf:PATH, heuristic, human, sim[:...] "
-                        "(default: openai:gpt-4o with OPENAI_API_KEY, else heuristic)")
+                        "(default: openai:gpt-4o with OPENAI_API_KEY, else heuristic). human: you answer "
+                        "each question in this terminal, looking at the image it names, saved under the "
+                        "clip's output folder in human/ (DIR/human/, or DIR/<clip name>/human/ for several "
+                        "clips; also with --no-cache)")
     p.add_argument("--method", default="egoloc", choices=["egoloc", "egoloc-2d", "tpivot", "greedy"])
     p.add_argument("--grid", type=int, default=2, metavar="N", help="grid of N x N frames (N_adj, 2..4)")
     p.add_argument("--trials", type=int, default=1, metavar="K")

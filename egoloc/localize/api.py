@@ -187,7 +187,7 @@ def locate_clip(clip_or_path: Clip | str | os.PathLike, out_dir: Path | str | No
         client = make_client(cfg)
     from ..vlm.base import ClipContext
 
-    client.bind(ClipContext(clip, track))
+    client.bind(ClipContext(clip, track, out_dir=out, questions=cfg.question_budget()))
     before = _stats(client)
     describe = client.describe() if hasattr(client, "describe") else {}
     spec = cfg.vlm or describe.get("spec") or describe.get("backend") or "?"

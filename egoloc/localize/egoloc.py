@@ -33,7 +33,8 @@ count per event) questions:
      hand is NOT among the slowest frames at 34 of 40 true events at 30 FPS, so a speed "no"
      mostly moves a right answer away).
    A consecutive-frame tile i > 1 (or nothing new left to show) is accepted. The estimate of the
-   last localization is the result; "-1" as the last answer -> the frame after the grid; a failed
+   last localization is the result; "-1" as the last answer -> the frame after the grid (no
+   frame, status "none" with a warning, when the grid already ends at the clip's end); a failed
    first call -> the (edge) anchor, a failed later call -> the previous round's estimate; an
    event whose localizer calls all failed has no result (status "error"), as below.
 
@@ -50,8 +51,8 @@ count per event) questions:
    separation).
 2. localizer: the VLM picks a tile -> the round's estimate. Without a tile: "-1" (no tile
    fits: every frame shown is before the event) makes the frame AFTER the last tile the
-   estimate (`estimate_source` "after grid: none"; the last tile itself at the end of the
-   range); a call that failed after the client's retries makes the ANCHOR the estimate
+   estimate (`estimate_source` "after grid: none"; at the end of the range, where no frame
+   follows, the event is not found if that is the last answer); a call that failed after the client's retries makes the ANCHOR the estimate
    ("anchor: error"). Either then goes through the feedback like any other estimate.
 3. feedback (when enabled and rounds remain):
    - VLM discriminator on the frame at the estimate. "No" (the after-event state is not visible
@@ -148,7 +149,20 @@ def _localize_event(ss: Session, event: str, seg: tuple[int, int], grid_bounds: 
     if not any(x.answer_ok for x in rounds):
         return EventResult(event, None, rounds, status="error",
                            note=f"{event}: every localizer call failed ({rounds[-1].error})")
-    return EventResult(event, rounds[-1].estimate, rounds)
+    return _result(event, rounds, grid_bounds[1])
+
+
+def _result(event: str, rounds: list[Round], end: int) -> EventResult:
+    """The event's result from its last round. A last answer of "-1" (no tile shows the event)
+    on a grid that already ends at the last frame the event can be at says the event is not in
+    the clip: no frame (status "none", a warning), not that last frame as if it had been seen."""
+    last = rounds[-1]
+    if last.answer_none and last.grid_frames and last.grid_frames[-1] >= end - 1:
+        last.outcome = (last.outcome + "; " if last.outcome else "") + "none of the tiles, up to the clip's end: not found"
+        return EventResult(event, None, rounds, status="none",
+                           note=f"{event}: not found (the answer was -1, none of the tiles, on a grid ending at "
+                                f"frame {last.grid_frames[-1]}, the last frame it can be at)")
+    return EventResult(event, last.estimate, rounds)
 
 
 def _edge_anchor(ss: Session, event: str, frame: int, bounds: tuple[int, int]) -> int:
@@ -278,7 +292,7 @@ def _localize_event_adaptive(ss: Session, event: str, seg: tuple[int, int], grid
     if not any(x.answer_ok for x in rounds):
         return EventResult(event, None, rounds, status="error",
                            note=f"{event}: every localizer call failed ({rounds[-1].error})")
-    return EventResult(event, rounds[-1].estimate, rounds)
+    return _result(event, rounds, gb1)
 
 
 def _stride_of(frames: list[int]) -> int:

@@ -77,6 +77,20 @@ class LocateConfig:
         if self.tile_width is not None and int(self.tile_width) < 16:
             raise InputError(f"tile width must be at least 16 px (got {self.tile_width})")
 
+    def question_budget(self) -> int:
+        """About how many VLM questions one clip costs at most (both events, every trial): the
+        human backend's "question k of about N"."""
+        if self.method == "greedy":
+            per_event = 1
+        elif self.method == "tpivot":
+            per_event = int(self.tpivot_iterations)
+        elif self.sampling == "adaptive":
+            per_event = int(self.max_calls_per_event) if self.feedback else 1
+        else:
+            rounds = 1 + (int(self.feedback_rounds) if self.feedback else 0)
+            per_event = rounds + (rounds - 1 if self.vlm_discriminator else 0)
+        return 2 * per_event * int(self.trials)
+
     def to_dict(self) -> dict:
         return asdict(self)
 
@@ -122,6 +136,7 @@ class EventResult:
     frame: int | None
     rounds: list[Round]
     status: str = "ok"                     # "ok" | "empty" (nothing to search) | "error" (every call failed)
+                                           # | "none" (the last answer: no tile, up to the clip's end)
     note: str | None = None
 
 

@@ -41,6 +41,8 @@ class ClipContext:
 
     clip: Any                  # egoloc.clip.Clip
     track: Any = None          # egoloc.motion.track.Track
+    out_dir: Any = None        # the clip's output folder, when there is one (the human backend's images)
+    questions: int | None = None   # about how many questions the method asks for this clip
 
 
 class Backend(ABC):

@@ -1,15 +1,21 @@
-"""`human`: a person answers in the terminal. The image is written to a file (its path is shown,
-since a terminal cannot show a PNG), the question goes to stderr, the answer is read from stdin.
-End of input is a recorded failure, not a crash. Answers are cached like any backend's."""
+"""`human`: a person answers in the terminal. A terminal cannot show a PNG, so each image is
+written to a file under the clip's output folder (`OUT/human/`, or a temporary folder for a
+caller without one; never the response cache, so --no-cache changes nothing here) and its path
+is shown with the question, the same text a VLM gets. What a VLM is not told (frame numbers) is
+not shown either: the person answers from the image alone. End of input is a recorded failure,
+not a crash. Answers are cached like any backend's."""
 from __future__ import annotations
 
 import hashlib
 import sys
+import tempfile
 from pathlib import Path
 
-from ..cache import atomic_write_bytes, cache_root
-from .base import Backend, VLMReply, VLMRequest
+from ..cache import atomic_write_bytes
+from .base import Backend, ClipContext, VLMReply, VLMRequest
 from .errors import PermanentError
+
+IMAGE_FOLDER = "human"   # under the clip's output folder
 
 
 class HumanBackend(Backend):
@@ -17,18 +23,38 @@ class HumanBackend(Backend):
     model = "human"
 
     def __init__(self, image_dir: str | Path | None = None, stdin=None, stderr=None):
-        self.image_dir = Path(image_dir) if image_dir else cache_root() / "human-images"
+        self._fixed_dir = Path(image_dir) if image_dir else None
+        self.image_dir: Path | None = self._fixed_dir
         self._stdin, self._stderr = stdin, stderr
+        self._asked = 0
+        self._expected: int | None = None
+
+    def bind(self, ctx: ClipContext) -> None:
+        super().bind(ctx)
+        self._asked = 0
+        self._expected = getattr(ctx, "questions", None)
+        out = getattr(ctx, "out_dir", None)
+        if self._fixed_dir is None:
+            self.image_dir = Path(out) / IMAGE_FOLDER if out is not None else None
+
+    def _dir(self) -> Path:
+        if self.image_dir is None:   # no output folder (the Python API without out_dir)
+            self.image_dir = Path(tempfile.mkdtemp(prefix="egoloc-human-"))
+        return self.image_dir
 
     def complete(self, req: VLMRequest) -> VLMReply:
         stdin = self._stdin or sys.stdin
         err = self._stderr or sys.stderr
-        path = self.image_dir / f"{hashlib.sha256(req.image_png).hexdigest()[:16]}.png"
+        name = f"{req.kind}_{req.event}_{hashlib.sha256(req.image_png).hexdigest()[:12]}.png"
+        path = self._dir() / name
         if not path.exists():
             atomic_write_bytes(path, req.image_png)
-        hint = f"a number 1..{len(req.frames)} or -1" if req.kind == "tile" else "y or n"
-        where = f"frames {list(req.frames)}" if req.kind == "tile" else f"frame {req.frames[0]}"
-        print(f"\n[egoloc human] {req.event}, {where}\n  image: {path}\n  {req.prompt}\n  answer ({hint})> ",
+        self._asked += 1
+        n = max(self._expected or 0, self._asked)
+        count = f"question {self._asked} of about {n}" if self._expected else f"question {self._asked}"
+        what = f"{req.event}, a grid of {len(req.frames)} frames" if req.kind == "tile" else f"{req.event}, one frame"
+        hint = f"a number 1..{len(req.frames)}, or -1" if req.kind == "tile" else "yes or no"
+        print(f"\n[egoloc human] {count}: {what}\n  image: {path}\n  {req.prompt}\n  answer ({hint})> ",
               end="", file=err, flush=True)
         line = stdin.readline()
         if not line:
