@@ -53,7 +53,7 @@ def test_one_clip_writes_result_and_report(tmp_path, capsys):
     assert not (out / SUMMARY).exists()                       # one clip: no batch layout
     cap = capsys.readouterr()
     assert cap.out.strip().startswith("kitchen: ok contact=")
-    assert "kitchen: running" in cap.err and "computed" in cap.err   # progress on stderr
+    assert "[1/1] kitchen: computed ok" in cap.err                # progress on stderr, one line per clip
     assert "kitchen: track (2d, 20 frames" in cap.err and "kitchen: localize (egoloc" in cap.err   # stages
 
 
