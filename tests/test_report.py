@@ -183,3 +183,31 @@ def test_batch_index_has_thumbnails_and_segment_bars(tmp_path, clip_out):
     assert page.count('class="thumb" src="data:image/jpeg;base64,') == 1
     # contact 25 .. separation 60 of 90 frames: starts at 27.8 %, covers 36 frames = 40 %
     assert 'left:27.8%;width:40.0%' in page
+
+
+def test_event_pairs_seconds_and_clip_path(tmp_path):
+    out = tmp_path / "k"
+    for name, c in (("contact_before", (1, 1, 1)), ("contact", (2, 2, 2)), ("separation", (3, 3, 3))):
+        _png(out / "frames" / f"{name}.png", c)
+    r = dict(_result(), frame_images={"contact_before": "frames/contact_before.png", "contact": "frames/contact.png",
+                                      "separation": "frames/separation.png"},
+             timings={"track_s": 5.6, "localize_s": 1.2, "total_s": 7.1})
+    page = clip_report_html(r, out)
+    assert "frame 24 &middot; before contact" in page and "<b>frame 25 &middot; contact</b>" in page
+    assert "<b>frame 60 &middot; separation</b>" in page and "before separation" not in page   # no image: no caption
+    assert "7.1" in page and "track 5.6, localize 1.2" in page
+    assert "clip path:" not in page                                        # nothing recorded: no empty line
+    assert "clip path: /data/k.mp4" in clip_report_html(dict(r, clip_path="/data/k.mp4"), out)
+
+
+def test_embedded_images_are_shrunk_for_the_page(tmp_path):
+    rng = np.random.default_rng(1)
+    big = tmp_path / "frames" / "contact.png"
+    big.parent.mkdir()
+    Image.fromarray(rng.integers(0, 255, (1080, 1440, 3), dtype=np.uint8)).save(big)
+    r = dict(_result(), frame_images={"contact": "frames/contact.png"})
+    page = clip_report_html(r, tmp_path)
+    m = re.search(r'src="data:image/jpeg;base64,([^"]+)"', page)
+    im = Image.open(io.BytesIO(base64.b64decode(m.group(1))))
+    assert max(im.size) == 960 and im.size[0] / im.size[1] == pytest.approx(1440 / 1080, rel=0.01)
+    assert len(base64.b64decode(m.group(1))) < big.stat().st_size / 5
