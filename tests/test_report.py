@@ -211,3 +211,22 @@ def test_embedded_images_are_shrunk_for_the_page(tmp_path):
     im = Image.open(io.BytesIO(base64.b64decode(m.group(1))))
     assert max(im.size) == 960 and im.size[0] / im.size[1] == pytest.approx(1440 / 1080, rel=0.01)
     assert len(base64.b64decode(m.group(1))) < big.stat().st_size / 5
+
+
+def test_cli_run_times_its_tracking_and_records_the_clip_path(tmp_path):
+    import json
+
+    from egoloc.cli import main
+    from batch_helpers import tiny_clip
+
+    clip = tiny_clip(tmp_path / "kitchen", 3)
+    out = tmp_path / "o"
+    assert main(["locate", str(clip), "--out", str(out), "--vlm", "sim:tau=0,lapse=0", "--quiet"]) == 0
+    res = json.loads((out / "result.json").read_text())
+    t = res["timings"]
+    assert t["track_s"] > 0 and t["total_s"] >= t["track_s"] + t["localize_s"] - 1e-3
+    run = json.loads((out / "run.json").read_text())
+    assert t["total_s"] <= run["seconds"] + 1e-3 and t["total_s"] > 0.5 * run["seconds"]
+    assert res["clip_path"] == str(clip.resolve())
+    page = (out / "report.html").read_text()
+    assert f"clip path: {clip.resolve()}" in page and f"track {t['track_s']:.1f}" in page
