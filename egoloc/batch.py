@@ -491,8 +491,13 @@ class Progress:
             except ImportError:
                 self.bar = False
             else:
-                self._tq = tqdm(total=total, file=self.stream, unit="clip", desc="egoloc", dynamic_ncols=True,
-                                smoothing=0.05, leave=True)
+                try:
+                    cols = os.get_terminal_size(self.stream.fileno()).columns
+                except (AttributeError, ValueError, OSError, io.UnsupportedOperation):
+                    cols = 0
+                size = dict(dynamic_ncols=True) if cols > 0 else dict(ncols=100, nrows=50)   # a pty of unknown size
+                self._tq = tqdm(total=total, file=self.stream, unit="clip", desc="egoloc", smoothing=0.05,
+                                leave=True, **size)
 
     def say(self, msg: str) -> None:
         if self.quiet:
