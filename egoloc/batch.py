@@ -33,7 +33,7 @@ from typing import Any, Callable, Iterable, Iterator, Sequence
 from . import __version__
 from .cache import atomic_write_json, atomic_write_text, cache_root, key_hash, read_json
 from ._native import muted_stderr
-from .errors import InputError, MissingDependency, missing_dependency
+from .errors import InputError, MissingDependency, is_missing_package, missing_dependency
 
 RESULT = "result.json"
 RUN = "run.json"
@@ -309,7 +309,10 @@ def run_clip(task: ClipTask, progress=None) -> ClipOutcome:
     except MissingDependency:  # the installation, not this clip: every clip would fail alike
         raise
     except ImportError as e:
-        raise missing_dependency(e) from None
+        if is_missing_package(e):
+            raise missing_dependency(e) from None
+        msg = " ".join(f"{type(e).__name__}: {e}".split())
+        return _fail(task, chash, f"internal error: {msg}", time.perf_counter() - t0)
     except InputError as e:
         return _fail(task, chash, str(e), time.perf_counter() - t0)
     except Exception as e:  # a bug on one clip must not kill a thousand-clip batch

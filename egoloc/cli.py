@@ -12,7 +12,7 @@ import os
 import sys
 
 from . import __version__
-from .errors import InputError, missing_dependency
+from .errors import InputError, is_missing_package, missing_dependency
 
 DEBUG_HELP = "show tracebacks of unexpected errors (anywhere on the command line)"
 COMMANDS = ["demo", "synth", "track", "locate", "evaluate", "bench", "convert"]
@@ -58,8 +58,10 @@ def main(argv: list[str] | None = None) -> int:
     except ImportError as e:  # a part of the installation is missing: name the install command
         if debug:
             raise
-        print(f"egoloc: error: {missing_dependency(e)}", file=sys.stderr)
-        return 2
+        if is_missing_package(e):
+            print(f"egoloc: error: {missing_dependency(e)}", file=sys.stderr)
+            return 2
+        return _internal(e)
     except OSError as e:  # the file system refused (output under a file, no permission, disk full)
         where = f"{e.filename}: " if getattr(e, "filename", None) else ""
         print(f"egoloc: error: {where}{e.strerror or e}", file=sys.stderr)
@@ -70,9 +72,13 @@ def main(argv: list[str] | None = None) -> int:
     except Exception as e:  # an EgoLoc bug, not the user's input: one line unless --debug
         if debug:
             raise
-        msg = " ".join(f"{type(e).__name__}: {e}".split())
-        print(f"egoloc: internal error: {msg} (rerun with --debug for a traceback)", file=sys.stderr)
-        return 1
+        return _internal(e)
+
+
+def _internal(e: BaseException) -> int:
+    msg = " ".join(f"{type(e).__name__}: {e}".split())
+    print(f"egoloc: internal error: {msg} (rerun with --debug for a traceback)", file=sys.stderr)
+    return 1
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -41,6 +41,17 @@ INSTALL_HINTS: dict[str, tuple[str, str]] = {
 }
 
 
+def is_missing_package(e: BaseException) -> bool:
+    """An ImportError that says a package (or OpenCV's libGL) is missing, not an EgoLoc bug
+    such as a wrong import inside egoloc itself."""
+    if not isinstance(e, ImportError):
+        return False
+    if "libGL.so" in str(e):
+        return True
+    name = (getattr(e, "name", None) or "").split(".")[0]
+    return isinstance(e, ModuleNotFoundError) and bool(name) and name != "egoloc"
+
+
 def missing_dependency(e: ImportError, what: str | None = None) -> MissingDependency:
     """The one-line error for an ImportError: which part needs the module and how to install it.
     A native library that failed to load (OpenCV's libGL.so.1 on a bare server) gets its own hint."""

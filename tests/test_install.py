@@ -123,6 +123,16 @@ def test_an_import_error_anywhere_is_exit_2_not_internal_error(monkeypatch, caps
     assert isinstance(missing_dependency(ModuleNotFoundError(name="ray")), MissingDependency)
 
 
+def test_an_import_bug_inside_egoloc_stays_an_internal_error(monkeypatch, capsys, tmp_path):
+    import egoloc.commands.track as track
+
+    def boom(args):
+        raise ImportError("cannot import name 'nope' from 'egoloc.motion'", name="egoloc.motion")
+    monkeypatch.setattr(track, "run", boom)
+    assert main(["track", str(tmp_path), "--out", str(tmp_path / "o")]) == 1
+    assert "internal error: ImportError" in capsys.readouterr().err
+
+
 @pytest.mark.parametrize("where", ["before", "after"])
 def test_debug_is_accepted_before_or_after_the_subcommand(where, tmp_path, monkeypatch):
     import egoloc.commands.track as track
