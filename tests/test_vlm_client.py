@@ -179,7 +179,8 @@ def test_human_answers_from_stdin(tmp_path, monkeypatch, capsys):
     s = c.judge_state("contact", PNG, 7)
     assert a.ok and a.tile == 3 and a.frame == 7 and s.ok and s.value is True
     err = capsys.readouterr().err
-    assert "Grasping the object" in err and "obvious contact" in err and "answer (a number 1..4 or -1)" in err
+    assert "Grasping the object" in err and "obvious contact" in err and "answer (a number 1..4, or -1)" in err
+    assert "answer (yes or no)" in err and "question 2" in err and "[5, 6, 7, 8]" not in err
     shown = [w for w in err.split() if w.endswith(".png")]
     assert shown and open(shown[0], "rb").read() == PNG
     monkeypatch.setattr("sys.stdin", io.StringIO(""))  # cached: no question asked again
