@@ -51,19 +51,26 @@ def clips(synth_factory, tmp_path_factory):
     return root
 
 
-def echo_policy(n, key, attempt):
+def echo_policy():
     """First attempt: a 500 that echoes the Authorization header (retried); then every fourth
-    question a 401 that echoes it (permanent), the others answered."""
-    if attempt == 0:
-        return "500_echo"
-    return "401_echo" if int(key[:2], 16) % 4 == 0 else "ok"
+    distinct question (in the order asked, not by hash) a 401 that echoes it (permanent), the
+    others answered."""
+    seen: list[str] = []
+
+    def pick(n, key, attempt):
+        if attempt == 0:
+            return "500_echo"
+        if key not in seen:
+            seen.append(key)
+        return "401_echo" if seen.index(key) % 4 == 0 else "ok"
+    return pick
 
 
 def test_the_key_never_reaches_any_output(clips, tmp_path):
     out, cache = tmp_path / "out", tmp_path / "cache"
     env = dict(os.environ, OPENAI_API_KEY=SECRET, EGOLOC_CACHE=str(cache), OPENAI_LOG="debug",
                EGOLOC_DEBUG="", **KNOBS)
-    with FaultServer(echo_policy) as s:
+    with FaultServer(echo_policy()) as s:
         p = subprocess.run([str(EGOLOC), "locate", str(clips), "--out", str(out), "--vlm", "openai:gpt-4o",
                             "--base-url", s.url, "--segment-mp4"], env=env, capture_output=True, timeout=180)
         reqs = list(s.requests)
