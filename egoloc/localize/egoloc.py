@@ -52,8 +52,8 @@ count per event) questions:
 2. localizer: the VLM picks a tile -> the round's estimate. Without a tile: "-1" (no tile
    fits: every frame shown is before the event) makes the frame AFTER the last tile the
    estimate (`estimate_source` "after grid: none"; at the end of the range, where no frame
-   follows, the event is not found if that is the last answer); a call that failed after the client's retries makes the ANCHOR the estimate
-   ("anchor: error"). Either then goes through the feedback like any other estimate.
+   follows, the event is not found if that is the last answer); a call that failed after the
+   client's retries makes the ANCHOR the estimate ("anchor: error"). Either then goes through the feedback like any other estimate.
 3. feedback (when enabled and rounds remain):
    - VLM discriminator on the frame at the estimate. "No" (the after-event state is not visible
      yet) -> re-sample keyframes from the segment after the estimate (`sampling.after_segment`).
