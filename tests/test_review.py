@@ -427,7 +427,7 @@ def test_a_video_clip_is_served_by_timestamp_and_exported_as_a_link(tmp_path):
 
 
 def test_moved_clips_are_found_with_data_and_skipped_without(out, batch, tmp_path):
-    for rj in out.glob("*/run.json"):
+    for rj in [*out.glob("*/run.json"), *out.glob("*/result.json")]:      # both record the clip's path
         d = json.loads(rj.read_text())
         d["clip_path"] = str(tmp_path / "gone" / rj.parent.name)
         rj.write_text(json.dumps(d))
