@@ -13,6 +13,10 @@ Why it is built this way:
 - **The same task function everywhere.** `run_clip(ClipTask) -> ClipOutcome` is a plain top-level
   function of picklable dataclasses, run in-process, in a process pool (`--jobs N`) or as a Ray
   task (`--executor ray`); the outputs are the same files whichever ran it.
+- **An unreachable VLM stops the batch, not each clip slowly.** The endpoint is checked once before
+  the first clip; if it goes away mid-batch, after `STOP_AFTER_UNREACHABLE` clips in a row whose
+  every VLM call failed to connect, no further clip starts: the rest are listed as "not_run" in
+  summary.csv (no result.json), so `--skip-existing` resumes exactly them.
 - **A VLM rate limit shared by the workers.** A token bucket (`RateLimiter`) per process; with N
   worker processes each gets rate/N, so the batch as a whole never exceeds the configured rate.
 """
@@ -38,6 +42,9 @@ RESULT = "result.json"
 RUN = "run.json"
 SUMMARY = "summary.csv"
 LOG = "batch.log"
+STOP_AFTER_UNREACHABLE = 3     # clips in a row whose every VLM call failed to connect: stop the batch
+NOT_RUN = "not_run"
+RAY_CONNECT_TIMEOUT_S = 5.0    # --ray-address must accept a TCP connection within this
 SUMMARY_FIELDS = ("clip", "status", "frames", "seconds", "calls", "cost", "contact_frame", "separation_frame",
                   "action", "message")
 
@@ -124,6 +131,7 @@ class ClipOutcome:
     method: str | None = None
     vlm: str | None = None
     run_id: str | None = None
+    unreachable: bool = False              # every VLM call of this clip failed to reach the server
 
     def row(self) -> dict:
         return {"clip": self.clip, "status": self.status, "frames": _s(self.frames),
@@ -244,13 +252,15 @@ def _outcome_from_result(name: str, result: dict, action: str, stamp: dict | Non
     if cost is None and isinstance(stats.get("cost_usd"), (int, float)):
         cost = float(stats["cost_usd"])
     secs = stamp.get("seconds")
+    calls = stats.get("calls")
+    unreachable = isinstance(calls, int) and calls > 0 and (stats.get("connection_failures") or 0) >= calls
     return ClipOutcome(
         clip=name, status=str(result.get("status") or "error"), action=action,
         message=str(result.get("error") or "; ".join(F.warnings(result))), frames=result.get("num_frames"), fps=result.get("fps"),
         seconds=float(secs) if isinstance(secs, (int, float)) else F.seconds(result),
         calls=result.get("vlm_calls"), cost=cost, contact_frame=result.get("contact_frame"),
         separation_frame=result.get("separation_frame"), simulated=bool(result.get("simulated")),
-        method=result.get("method"), vlm=result.get("vlm"), run_id=stamp.get("run_id"))
+        method=result.get("method"), vlm=result.get("vlm"), run_id=stamp.get("run_id"), unreachable=unreachable)
 
 
 def _error_result(task: ClipTask, message: str) -> dict:
@@ -458,13 +468,15 @@ class BatchResult:
     run_id: str
     single: bool = False
 
+    stopped: str | None = None             # why the batch stopped early (its remaining clips: not_run)
+
     @property
     def failed(self) -> list[ClipOutcome]:
-        return [o for o in self.outcomes if o.status == "error"]
+        return [o for o in self.outcomes if o.status in ("error", NOT_RUN)]
 
     @property
     def exit_status(self) -> int:
-        """0 when every clip ran (whatever it found), 1 when some clip failed."""
+        """0 when every clip ran (whatever it found), 1 when some clip failed or was not run."""
         return 1 if self.failed else 0
 
 
@@ -595,9 +607,14 @@ def run_batch(inputs: Sequence[str], out: str | Path, cfg: Any, opts: BatchOptio
                  f"(method {getattr(cfg, 'method', '?')}, vlm {vlm_spec_of(cfg)}, executor {opts.executor}, "
                  f"jobs {opts.jobs}, run {run_id})")
     outcomes: list[ClipOutcome | None] = [None] * len(tasks)
+    streak, stopped = [0], [None]
 
     def on_done(i: int, o: ClipOutcome) -> None:
         outcomes[i] = o
+        streak[0] = streak[0] + 1 if o.unreachable else 0
+        if streak[0] >= STOP_AFTER_UNREACHABLE and stopped[0] is None:
+            stopped[0] = (f"stopped: {streak[0]} clips in a row could not reach the VLM endpoint "
+                          f"({_endpoint_of(cfg, opts)}); rerun with --skip-existing to resume")
         progress.clip_done(o)
         if not single:
             _log(out, run_id, o)
@@ -621,7 +638,15 @@ def run_batch(inputs: Sequence[str], out: str | Path, cfg: Any, opts: BatchOptio
         return run_clip(t)
 
     execute(fn_inline if inline else run_clip, tasks, on_done, executor=opts.executor, jobs=opts.jobs,
-            ray_address=opts.ray_address, quiet=opts.quiet, on_error=on_error, adjust=share)
+            ray_address=opts.ray_address, quiet=opts.quiet, on_error=on_error, adjust=share,
+            stop=lambda: stopped[0] is not None)
+    if stopped[0] is not None:
+        print(f"egoloc: {stopped[0]}", file=sys.stderr, flush=True)
+        for i, t in enumerate(tasks):
+            if outcomes[i] is None:   # never started: nothing written, so --skip-existing runs it
+                outcomes[i] = ClipOutcome(clip=t.name, status=NOT_RUN, action=NOT_RUN, message=f"not run ({stopped[0]})",
+                                          method=getattr(cfg, "method", None), vlm=vlm_spec_of(cfg), run_id=run_id)
+                _log(out, run_id, outcomes[i])
     final = [o for o in outcomes if o is not None]
     if not single:
         write_summary(out, final)
@@ -641,24 +666,37 @@ def run_batch(inputs: Sequence[str], out: str | Path, cfg: Any, opts: BatchOptio
                 e["report"] = f"{t.name}/report.html" if (Path(t.out_dir) / "report.html").exists() else None
                 entries.append(e)
             write_batch_report(entries, out)
-    return BatchResult(out=out, outcomes=final, run_id=run_id, single=single)
+    return BatchResult(out=out, outcomes=final, run_id=run_id, single=single, stopped=stopped[0])
+
+
+def _endpoint_of(cfg: Any, opts: BatchOptions) -> str:
+    """The VLM endpoint of a batch, without credentials (for messages)."""
+    from .vlm.endpoint import safe_url
+
+    url = opts.base_url or os.environ.get("OPENAI_BASE_URL") or ("https://api.openai.com/v1"
+                                                                if vlm_spec_of(cfg).startswith("openai") else "")
+    if vlm_spec_of(cfg).startswith("azure"):
+        url = os.environ.get("AZURE_OPENAI_ENDPOINT") or url
+    return safe_url(url) or vlm_spec_of(cfg)
 
 
 def execute(fn: Callable[[Any], Any], items: Sequence[Any], on_done: Callable[[int, Any], None], *,
             executor: str = "local", jobs: int = 1, ray_address: str | None = None, quiet: bool = False,
             on_error: Callable[[int, BaseException], Any] | None = None,
-            adjust: Callable[[list, int], list] | None = None) -> None:
+            adjust: Callable[[list, int], list] | None = None, stop: Callable[[], bool] | None = None) -> None:
     """Run `fn(item)` for every item -- in this process, in `jobs` spawned worker processes, or as
     Ray tasks -- and call `on_done(i, value)` in the caller's thread as each one finishes (so the
     caller can rewrite its summary files without locks). `fn` and the items must be picklable
     (a top-level function of dataclasses). A worker that dies becomes `on_error(i, exc)`.
     `adjust(items, concurrency)` may rewrite the items once the concurrency is known (rate-limit
-    shares). Evaluation and batches share this one executor."""
+    shares). Once `stop()` is true no further item starts (items already running finish and are
+    reported). Evaluation and batches share this one executor."""
+    stop = stop or (lambda: False)
     items = list(items)
     fail = on_error or (lambda i, e: (_ for _ in ()).throw(e))
     if executor == "ray":
         _execute_ray(fn, items, on_done, jobs=jobs, ray_address=ray_address, quiet=quiet, on_error=fail,
-                     adjust=adjust)
+                     adjust=adjust, stop=stop)
         return
     if executor != "local":
         raise InputError(f"--executor must be local or ray (got {executor!r})")
@@ -666,6 +704,8 @@ def execute(fn: Callable[[Any], Any], items: Sequence[Any], on_done: Callable[[i
         items = adjust(items, max(1, min(jobs, len(items))))
     if jobs <= 1 or len(items) <= 1:
         for i, it in enumerate(items):
+            if stop():
+                return
             on_done(i, fn(it))
         return
     # spawned, not forked: MediaPipe, Open3D and BLAS threads do not survive fork well
@@ -676,23 +716,29 @@ def execute(fn: Callable[[Any], Any], items: Sequence[Any], on_done: Callable[[i
         futs = {ex.submit(fn, it): i for i, it in enumerate(items)}
         for f in as_completed(futs):
             i = futs[f]
+            if f.cancelled():
+                continue
             try:
                 v = f.result()
             except Exception as e:  # a worker died (out of memory, a segfault in a native library)
                 v = fail(i, e)
             on_done(i, v)
+            if stop():
+                for other in futs:
+                    other.cancel()       # those not started yet; running ones finish
 
 
 def _execute_ray(fn, items: list, on_done, *, jobs: int, ray_address: str | None, quiet: bool, on_error,
-                 adjust) -> None:
+                 adjust, stop=None) -> None:
     for i, v in ray_results(fn, items, jobs=jobs, ray_address=ray_address, quiet=quiet, on_error=on_error,
-                            adjust=adjust):
+                            adjust=adjust, stop=stop):
         on_done(i, v)
 
 
 def ray_results(fn, items: Sequence[Any], *, jobs: int = 1, ray_address: str | None = None, quiet: bool = False,
                 on_error: Callable[[int, BaseException], Any] | None = None,
-                adjust: Callable[[list, int], list] | None = None) -> Iterator[tuple[int, Any]]:
+                adjust: Callable[[list, int], list] | None = None,
+                stop: Callable[[], bool] | None = None) -> Iterator[tuple[int, Any]]:
     """Yield (index, fn(item)) as Ray tasks finish, on a local instance (max(2, jobs) CPUs, no
     dashboard, shut down after) or the cluster at `ray_address` (default: $RAY_ADDRESS). At most
     `jobs` tasks in flight (with jobs 1: the cluster's CPU count). Workers write their outputs
@@ -710,6 +756,7 @@ def ray_results(fn, items: Sequence[Any], *, jobs: int = 1, ray_address: str | N
         kw = dict(log_to_driver=not quiet, configure_logging=True, logging_level="ERROR")
         address = ray_address or os.environ.get("RAY_ADDRESS")   # Ray's own convention
         if address:
+            check_ray_address(address)
             ray.init(address=address, **kw)
         else:
             # address="local": always a new private instance, never a cluster that an earlier
@@ -724,6 +771,10 @@ def ray_results(fn, items: Sequence[Any], *, jobs: int = 1, ray_address: str | N
         pending: dict = {}
         queue = list(enumerate(items))
         while queue or pending:
+            if stop is not None and stop():
+                queue.clear()            # nothing new starts; tasks in flight finish
+                if not pending:
+                    break
             while queue and len(pending) < limit:
                 i, it = queue.pop(0)
                 pending[remote.remote(it)] = i
@@ -740,6 +791,30 @@ def ray_results(fn, items: Sequence[Any], *, jobs: int = 1, ray_address: str | N
     finally:
         if started:
             ray.shutdown()
+
+
+def check_ray_address(address: str, timeout_s: float = RAY_CONNECT_TIMEOUT_S) -> None:
+    """InputError unless `address` (host:port, or ray://host:port) accepts a TCP connection within
+    `timeout_s`: Ray itself waits minutes, silently, for a cluster that is not there. "auto" and
+    "local" are Ray's own lookups and pass through."""
+    from urllib.parse import urlsplit
+
+    a = address.strip()
+    if a in ("auto", "local"):
+        return
+    try:
+        parts = urlsplit(a if "://" in a else f"ray://{a}")
+        host, port = parts.hostname, parts.port
+    except ValueError as e:
+        raise InputError(f"--ray-address {address!r}: not HOST:PORT ({e})") from None
+    if not host or not port:
+        raise InputError(f"--ray-address {address!r}: give HOST:PORT (or ray://HOST:PORT), or auto")
+    try:
+        socket.create_connection((host, port), timeout=timeout_s).close()
+    except OSError as e:
+        why = "timed out" if isinstance(e, socket.timeout) else (e.strerror or type(e).__name__)
+        raise InputError(f"--ray-address {address}: cannot reach {host}:{port} within {timeout_s:g} s ({why})") \
+            from None
 
 
 def ray_mapper(jobs: int = 1, ray_address: str | None = None, quiet: bool = False):

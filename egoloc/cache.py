@@ -22,6 +22,26 @@ def cache_root() -> Path:
     return root
 
 
+def check_cache_root() -> Path:
+    """The cache root, made if needed, if it is a directory this process can write; else
+    InputError naming $EGOLOC_CACHE (or the default place), before any work starts."""
+    from .errors import InputError
+
+    root = cache_root()
+    what = f"EGOLOC_CACHE={str(root)!r}" if os.environ.get("EGOLOC_CACHE") else f"the cache directory {root}"
+    if root.exists() and not root.is_dir():
+        raise InputError(f"{what}: not a directory")
+    try:
+        root.mkdir(parents=True, exist_ok=True)
+        fd, probe = tempfile.mkstemp(dir=root, prefix=".write-check.", suffix=".tmp")
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as e:
+        raise InputError(f"{what}: cannot write there ({e.strerror or e}); point EGOLOC_CACHE at a writable "
+                         f"directory") from None
+    return root
+
+
 def key_hash(obj: Any, n: int = 16) -> str:
     """A stable short hash of a JSON-serializable object (dict keys sorted)."""
     data = json.dumps(obj, sort_keys=True, default=str, separators=(",", ":")).encode()

@@ -15,6 +15,7 @@ from . import __version__
 from .errors import InputError
 
 COMMANDS = ["demo", "synth", "track", "locate", "evaluate", "bench", "convert"]
+USE_CACHE = {"demo", "track", "locate", "evaluate", "bench"}     # commands that write under EGOLOC_CACHE
 
 
 class _Parser(argparse.ArgumentParser):
@@ -47,6 +48,10 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     debug = args.debug or bool(os.environ.get("EGOLOC_DEBUG"))
     try:
+        if args.command in USE_CACHE:
+            from .cache import check_cache_root
+
+            check_cache_root()
         rc = args.func(args)
         return int(rc or 0)
     except InputError as e:

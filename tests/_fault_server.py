@@ -20,10 +20,21 @@ Modes:
   huge           200, content "987654321987654321987654321" and usage token counts of 10**15
   garbage        200, content-type application/json, body of random bytes
   wrong_json     200, a JSON body that is not a completion ({"foo": [1, 2]})
-  401_echo, 500_echo   an error whose message repeats the Authorization header (key hygiene)
+Echo modes (key hygiene: the caller's key quoted back in every shape a careless server might):
+  401_echo, 500_echo   an error whose message repeats the Authorization header
+  400_masked     400, the key masked the way the OpenAI API does it ("sk-te***...-123": head and tail)
+  403_tail       403, only the key's last 8 characters
+  502_html       502, a text/html page (not JSON) quoting the header
+  200_echo       200, a valid answer that quotes the bearer token ("authorised with Bearer sk-...")
+  200_b64        200, a valid answer that quotes the key base64-encoded
+  200_fields     200, a valid answer with the key in finish_reason, model and system_fingerprint
+
+`by_question(fn)` makes a policy from the order in which questions first arrive: fn(question
+index, attempt) -> mode, the same whatever the prompts and images are (no hash luck).
 """
 from __future__ import annotations
 
+import base64
 import hashlib
 import json
 import random
@@ -39,7 +50,7 @@ from vlm_server import LocalServer
 
 FAULTS = ("slow", "429", "500", "drop", "truncated", "empty_choices", "refusal", "refusal_field", "huge",
           "garbage", "wrong_json")
-ECHO = ("401_echo", "500_echo")      # errors whose message repeats the caller's Authorization header
+ECHO = ("401_echo", "500_echo", "400_masked", "403_tail", "502_html", "200_echo", "200_b64", "200_fields")
 MODES = ("ok",) + FAULTS + ECHO
 
 Policy = Callable[[int, str, int], str]
@@ -90,6 +101,20 @@ def constant(mode: str) -> Policy:
 def first_attempts_fail(mode: str, k: int = 1) -> Policy:
     """Each question's first k attempts get `mode`, later ones are answered."""
     return lambda n, key, attempt: mode if attempt < k else "ok"
+
+
+class by_question:
+    """A policy by question order: fn(index of the question in order of first arrival, attempt)."""
+
+    def __init__(self, fn: Callable[[int, int], str]):
+        self.fn = fn
+        self.order: dict[str, int] = {}
+        self._lock = threading.Lock()
+
+    def __call__(self, n: int, key: str, attempt: int) -> str:
+        with self._lock:
+            idx = self.order.setdefault(key, len(self.order))
+        return self.fn(idx, attempt)
 
 
 def chaos(seed: int, p_fault: float = 0.5, faults=FAULTS) -> Policy:
@@ -164,6 +189,35 @@ class FaultServer(LocalServer):
                 self.wfile.write(data)
                 self.wfile.flush()
 
+            def _echo(self, mode, answer):
+                auth = self.headers.get("authorization") or ""
+                key = auth.split()[-1] if auth.split() else ""
+                status = int(mode[:3])
+                if status == 200:
+                    d = completion({"200_echo": f"Request authorised with {auth}. Answer: {answer}",
+                                    "200_b64": f"token={base64.b64encode(key.encode()).decode()} Answer: {answer}",
+                                    "200_fields": answer}[mode])
+                    if mode == "200_fields":
+                        d["choices"][0]["finish_reason"] = f"stop ({key})"
+                        d["model"] = key
+                        d["system_fingerprint"] = auth
+                    self._send(200, json.dumps(d).encode())
+                    return
+                if mode == "502_html":
+                    self.send_response(502)
+                    data = f"<html><body><h1>Bad gateway</h1><p>upstream said: {auth}</p></body></html>".encode()
+                    self.send_header("content-type", "text/html")
+                    self.send_header("x-echo", auth)
+                    self.send_header("content-length", str(len(data)))
+                    self.end_headers()
+                    self.wfile.write(data)
+                    return
+                msg = {"400_masked": f"Incorrect API key provided: {key[:5]}{'*' * 20}{key[-4:]}.",
+                       "403_tail": f"Key ending in ...{key[-8:]} is not allowed.",
+                       }.get(mode, f"Incorrect API key provided: {auth} (echoed by a careless server)")
+                self._send(status, json.dumps({"error": {"message": msg, "type": "invalid_request_error"}}).encode(),
+                           {"x-echo": auth})
+
             def _hangup(self):
                 self.close_connection = True
                 try:
@@ -204,9 +258,7 @@ class FaultServer(LocalServer):
                 elif mode == "garbage":
                     self._send(200, bytes(random.Random(key).getrandbits(8) for _ in range(300)))
                 elif mode in ECHO:
-                    status = int(mode[:3])
-                    msg = f"Incorrect API key provided: {self.headers.get('authorization')} (echoed by a careless server)"
-                    self._send(status, json.dumps({"error": {"message": msg, "type": "invalid_request_error"}}).encode())
+                    self._echo(mode, good_answer(base, kind, tiles))
                 elif mode == "wrong_json":
                     self._send(200, b'{"foo": [1, 2]}')
 
@@ -219,9 +271,14 @@ class FaultServer(LocalServer):
                                   "host": h.headers.get("host"), "authorization": h.headers.get("authorization"),
                                   "model": (body or {}).get("model"), "t": time.time()})
 
+    def posts(self) -> list[dict]:
+        """The chat-completion requests (not the pre-flight GET)."""
+        return [r for r in self.requests if r["method"] == "POST"]
+
     def modes(self) -> dict[str, int]:
+        """How many chat-completion requests got each mode."""
         out: dict[str, int] = {}
-        for r in self.requests:
+        for r in self.posts():
             out[r["mode"]] = out.get(r["mode"], 0) + 1
         return out
 

@@ -19,13 +19,12 @@ from pathlib import Path
 
 import pytest
 
+from egoloc_command import EGOLOC
 from _fault_server import FaultServer
 from batch_helpers import tiny_clip
 from egoloc.batch import comparable, read_summary
 from egoloc.cache import read_json
 
-ROOT = Path(__file__).resolve().parents[1]
-EGOLOC = ROOT / ".venv" / "bin" / "egoloc"
 SECRET = "sk-test-SECRET-123"
 KILLS = 3
 JOBS = 1
@@ -44,7 +43,7 @@ def data(tmp_path_factory) -> Path:
 
 
 def cmd(data: Path, out: Path, url: str) -> list[str]:
-    return [str(EGOLOC), "locate", str(data), "--out", str(out), "--vlm", "openai:gpt-4o", "--base-url", url,
+    return [*EGOLOC, "locate", str(data), "--out", str(out), "--vlm", "openai:gpt-4o", "--base-url", url,
             "--skip-existing", "--jobs", str(JOBS), "--quiet", "--trials", "2"]
 
 

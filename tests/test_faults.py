@@ -16,13 +16,12 @@ from pathlib import Path
 
 import pytest
 
+from egoloc_command import EGOLOC
 from _fault_server import FAULTS, FaultServer, chaos, first_attempts_fail
 from egoloc.batch import comparable, read_summary
 from egoloc.cache import read_json
 from egoloc.cli import main
 
-ROOT = Path(__file__).resolve().parents[1]
-EGOLOC = ROOT / ".venv" / "bin" / "egoloc"
 SECRET = "sk-test-SECRET-123"
 TIMEOUT_S = 0.4
 KNOBS = {"EGOLOC_VLM_TIMEOUT": str(TIMEOUT_S), "EGOLOC_VLM_RETRIES": "1", "EGOLOC_VLM_BACKOFF": "0.01",
@@ -177,7 +176,7 @@ def test_one_bad_attempt_per_question_changes_nothing(fault, clips, clean, env, 
 
 def _run(args: list[str], env: dict, timeout: float = 120) -> tuple[subprocess.CompletedProcess, float]:
     t0 = time.perf_counter()
-    p = subprocess.run([str(EGOLOC), *args], env=env, capture_output=True, text=True, timeout=timeout)
+    p = subprocess.run([*EGOLOC, *args], env=env, capture_output=True, text=True, timeout=timeout)
     return p, time.perf_counter() - t0
 
 

@@ -13,11 +13,10 @@ from pathlib import Path
 
 import pytest
 
-from _fault_server import FaultServer
+from egoloc_command import EGOLOC
+from _fault_server import FaultServer, by_question
 from egoloc.cli import main
 
-ROOT = Path(__file__).resolve().parents[1]
-EGOLOC = ROOT / ".venv" / "bin" / "egoloc"
 SECRET = "sk-test-SECRET-123"
 KNOBS = {"EGOLOC_VLM_TIMEOUT": "2", "EGOLOC_VLM_RETRIES": "1", "EGOLOC_VLM_BACKOFF": "0.01",
          "EGOLOC_VLM_MAX_BACKOFF": "0.05"}
@@ -51,27 +50,32 @@ def clips(synth_factory, tmp_path_factory):
     return root
 
 
-def echo_policy(n, key, attempt):
-    """First attempt: a 500 that echoes the Authorization header (retried); then every fourth
-    question a 401 that echoes it (permanent), the others answered."""
+def _echo_schedule(question: int, attempt: int) -> str:
+    """First attempt: a 500 that echoes the Authorization header (retried); then every third
+    question, from the second on, a 401 that echoes it (permanent), the others answered. By
+    question order, so the run gets both echoes whatever its prompts and images are."""
     if attempt == 0:
         return "500_echo"
-    return "401_echo" if int(key[:2], 16) % 4 == 0 else "ok"
+    return "401_echo" if question % 3 == 1 else "ok"
+
+
+def echo_policy():
+    return by_question(_echo_schedule)
 
 
 def test_the_key_never_reaches_any_output(clips, tmp_path):
     out, cache = tmp_path / "out", tmp_path / "cache"
     env = dict(os.environ, OPENAI_API_KEY=SECRET, EGOLOC_CACHE=str(cache), OPENAI_LOG="debug",
                EGOLOC_DEBUG="", **KNOBS)
-    with FaultServer(echo_policy) as s:
-        p = subprocess.run([str(EGOLOC), "locate", str(clips), "--out", str(out), "--vlm", "openai:gpt-4o",
+    with FaultServer(echo_policy()) as s:
+        p = subprocess.run([*EGOLOC, "locate", str(clips), "--out", str(out), "--vlm", "openai:gpt-4o",
                             "--base-url", s.url, "--segment-mp4"], env=env, capture_output=True, timeout=180)
-        reqs = list(s.requests)
+        reqs = s.posts()
     assert p.returncode in (0, 1), p.stderr[-3000:]
     assert b"Traceback" not in p.stderr
     # the secret did travel, to the configured endpoint, as the bearer token ...
     modes = {r["mode"] for r in reqs}
-    assert {"500_echo", "ok"} <= modes and len(reqs) >= 6
+    assert {"500_echo", "401_echo", "ok"} <= modes and len(reqs) >= 6
     assert all(r["authorization"] == f"Bearer {SECRET}" for r in reqs)
     assert all(r["host"] == f"127.0.0.1:{s.port}" and r["path"] == "/v1/chat/completions" for r in reqs)
     # ... and the echoes were recorded, scrubbed

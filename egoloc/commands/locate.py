@@ -80,14 +80,15 @@ def run(args: argparse.Namespace) -> int:
         from ..motion.pseudodepth import check_options
 
         check_options(args.hands, args.depth_model)
-    if args.vlm:  # a bad spec fails before any clip starts (hf: only checks the directory here)
-        from ..vlm import make_backend
-
-        make_backend(args.vlm, base_url=args.base_url)
     if args.vlm == "human" and (args.jobs > 1 or args.executor == "ray"):
         raise InputError("--vlm human reads answers from this terminal: use --jobs 1 and the local executor")
     if args.rate_limit is not None and not args.rate_limit > 0:
         raise InputError(f"--rate-limit must be positive (got {args.rate_limit})")
+    # the VLM setup fails before any clip starts: settings, base URL, spec (hf: only checks the
+    # directory here) and whether the server answers at all
+    from ..vlm import default_vlm_spec, preflight
+
+    preflight(args.vlm or default_vlm_spec(), base_url=args.base_url)
     opts = BatchOptions(jobs=args.jobs, executor=args.executor, ray_address=args.ray_address,
                         skip_existing=args.skip_existing, report=args.report, segment_mp4=args.segment_mp4,
                         use_cache=not args.no_cache, base_url=args.base_url, depth_dir=args.depth,

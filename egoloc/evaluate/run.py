@@ -329,8 +329,8 @@ def evaluate(data: str | Path | Sequence[str | Path], out: str | Path, methods: 
                              speed_discriminator=opt.speed_discriminator, n_key=opt.n_key, mu_vel=opt.mu_vel,
                              extra=opt.extra, discriminator_table=opt.discriminator_table, sampling=opt.sampling)
     # Fail on a bad spec or config before any work: the backend and every LocateConfig are built once here.
-    from ..vlm import make_backend
-    backend = make_backend(spec)
+    from ..vlm import preflight
+    backend = preflight(spec)
     for v in variants:
         cfg = _locate_config(_cfg_dict(v, spec, opt))
         if hasattr(cfg, "validate"):

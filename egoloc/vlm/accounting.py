@@ -45,7 +45,8 @@ class CallStats:
     """What a client spent. `calls` counts backend invocations made in this process (retries and
     re-asks included); tokens, latency and cost are for those calls only, so a fully cached
     replay reports zero. `questions` counts choose_tile/judge_state calls, `failures` the
-    questions whose answer is ok=False."""
+    questions whose answer is ok=False, `connection_failures` the calls that never reached the
+    server (refused, DNS, dropped)."""
 
     calls: int = 0
     cache_hits: int = 0
@@ -57,6 +58,7 @@ class CallStats:
     cost_usd: float = 0.0
     questions: int = 0
     reasks: int = 0
+    connection_failures: int = 0     # calls that could not reach the server at all
 
     def to_dict(self) -> dict:
         d = asdict(self)

@@ -71,6 +71,25 @@ class Backend(ABC):
         heuristic) return a clip identity here."""
         return ""
 
+    def secrets(self) -> tuple[str, ...]:
+        """The credentials this backend sends (API keys, URL passwords); empty for local backends."""
+        return ()
+
     def redact(self, text: str) -> str:
-        """Remove secrets (API keys) from text before it is logged or recorded."""
-        return text
+        """`text` with every recognisable piece of `secrets()` masked (egoloc.vlm.secrets). The
+        client applies it to every reply and every error before anything parses, stores, caches,
+        logs or shows them, so each backend only has to say what its secrets are."""
+        from .secrets import Scrubber
+
+        secrets = tuple(self.secrets())
+        if not secrets:
+            return text
+        cached = getattr(self, "_scrubber", None)
+        if cached is None or cached[0] != secrets:
+            cached = (secrets, Scrubber(secrets))
+            self._scrubber = cached
+        return cached[1](text)
+
+    def check_endpoint(self) -> None:
+        """Raise InputError when the backend's server cannot be reached (a cheap request, bounded
+        in time); backends without a server do nothing."""

@@ -57,16 +57,31 @@ class ResponseCache:
         return self.root / key[:2] / f"{key[2:]}.json"
 
     def get(self, key: str) -> CacheEntry | None:
+        """The entry stored under `key`, or None: absent, unreadable, or JSON of another shape
+        (a list, a string, a dict without the fields or with fields of the wrong type) is a miss,
+        rewritten by the next answer."""
         try:
             with open(self.path(key), "r", encoding="utf-8") as f:
                 d = json.load(f)
-            if d.get("format") != FORMAT or not isinstance(d.get("text"), str):
-                return None
-            return CacheEntry(**{k: d.get(k) for k in CacheEntry.__dataclass_fields__ if k in d})
-        except (OSError, ValueError, TypeError):
-            return None          # absent or damaged: treated as a miss and rewritten
+        except (OSError, ValueError, RecursionError):
+            return None
+        return _entry(d)
 
     def put(self, key: str, entry: CacheEntry) -> None:
         if not entry.created:
             entry.created = time.time()
         atomic_write_json(self.path(key), {"format": FORMAT, **asdict(entry)})
+
+
+def _entry(d) -> CacheEntry | None:
+    if not isinstance(d, dict) or d.get("format") != FORMAT or not isinstance(d.get("text"), str):
+        return None
+    num = (int, float)
+    for k, types in (("prompt_tokens", (int,)), ("completion_tokens", (int,)), ("latency_s", num),
+                     ("created", num)):
+        v = d.get(k)
+        if v is not None and (isinstance(v, bool) or not isinstance(v, types)):
+            return None
+    if not isinstance(d.get("reasked", False), bool):
+        return None
+    return CacheEntry(**{k: d[k] for k in CacheEntry.__dataclass_fields__ if k in d and d[k] is not None})

@@ -18,6 +18,7 @@ from .errors import PermanentError, TransientError
 from .parse import ParsedState, ParsedTile, parse_state, parse_tile
 from .prompts import PROMPT_HASH, build_prompt, reask_prompt
 from .retry import RateLimiter, RetryPolicy, call_with_retry, policy_from_env
+from .secrets import scrub_value
 
 EVENTS = ("contact", "separation")
 
@@ -117,10 +118,11 @@ class VLMClient:
         if self.use_cache:
             hit = self.cache.get(key)
             if hit is not None:
-                p = parse(hit.text)
+                text = self._redact_text(hit.text)
+                p = parse(text)
                 if p.ok:                   # an entry the current parser cannot read is a miss
                     self._count(cache_hits=1)
-                    return p, hit.text, None, True
+                    return p, text, None, True
         reply, err = self._call(req)
         if reply is None:
             self._count(failures=1)
@@ -154,6 +156,11 @@ class VLMClient:
                 self._count(calls=1, latency_s=time.perf_counter() - t0)
             if not isinstance(reply, VLMReply):
                 reply = VLMReply(text="" if reply is None else str(reply))
+            # the one place a server's words enter EgoLoc: scrubbed before anything parses,
+            # caches, records or shows them
+            reply = VLMReply(text=self._redact_text(reply.text), prompt_tokens=reply.prompt_tokens,
+                             completion_tokens=reply.completion_tokens,
+                             extra=scrub_value(dict(reply.extra), self._redact_text))
             reply.extra.setdefault("latency_s", time.perf_counter() - t0)
             self._count(prompt_tokens=reply.prompt_tokens or 0, completion_tokens=reply.completion_tokens or 0,
                         cost_usd=cost_usd(self.backend.price_per_mtok, reply.prompt_tokens, reply.completion_tokens))
@@ -164,7 +171,11 @@ class VLMClient:
                 return attempt()
             except (InputError, KeyboardInterrupt, SystemExit):
                 raise
-            except (TransientError, PermanentError):
+            except TransientError as e:
+                if e.connection:
+                    self._count(connection_failures=1)
+                raise
+            except PermanentError:
                 raise
             except Exception as e:          # a backend bug: recorded as a failed answer, not a crash
                 raise PermanentError(f"{type(e).__name__}: {e}") from e
@@ -177,9 +188,12 @@ class VLMClient:
         return out.value, None  # type: ignore[return-value]
 
     def _redact(self, text: str) -> str:
+        """An error message for the record: one line, scrubbed, at most 500 characters."""
+        return self._redact_text(" ".join(self._redact_text(str(text)).split()))[:500]
+
+    def _redact_text(self, text: str) -> str:
         red = getattr(self.backend, "redact", None)
-        text = " ".join(str(text).split())[:500]
-        return red(text) if callable(red) else text
+        return red(text) if callable(red) and isinstance(text, str) else text
 
     def _count(self, **inc) -> None:
         with self._lock:

@@ -4,34 +4,26 @@ OpenAI-compatible server (vLLM, Ollama, llama.cpp, LM Studio) through a base URL
 The client is built with max_retries=0 so that EgoLoc's retry policy is the only one; failures
 are classified here (TransientError: timeout, connection, 429, 408/409, 5xx, garbled body;
 PermanentError: other 4xx). The key is read from the environment (or a .env the user named)
-only, and is scrubbed from every error text.
+only. Every reply and error text is scrubbed of it (and of URL credentials) by the client
+(`Backend.redact`). Requests stay on the configured origin: a redirect elsewhere is a failed call.
 """
 from __future__ import annotations
 
 import base64
 import email.utils
 import time
-from urllib.parse import urlsplit, urlunsplit
 
 from ..errors import InputError
 from .accounting import price_for
 from .base import Backend, VLMReply, VLMRequest
+from .endpoint import (PROBE_TIMEOUT_S, RedirectRefused, check_base_url, refuse_cross_origin_redirects, safe_url,
+                       url_credentials)
 from .errors import PermanentError, TransientError
+from .retry import env_setting
 
 DETAILS = ("high", "low", "auto", "none")
 _REASONING_PREFIXES = ("o1", "o3", "o4", "gpt-5")   # reject temperature/top_p/max_tokens
 LOCAL_KEY = "not-needed"                            # placeholder for keyless local servers
-
-
-def _safe_url(url: str | None) -> str | None:
-    """A base URL without user:password (provenance and cache scope only)."""
-    if not url:
-        return None
-    parts = urlsplit(url)
-    netloc = parts.hostname or ""
-    if parts.port:
-        netloc += f":{parts.port}"
-    return urlunsplit((parts.scheme, netloc, parts.path.rstrip("/"), "", ""))
 
 
 def _retry_after(headers) -> float | None:
@@ -64,18 +56,17 @@ class OpenAIBackend(Backend):
         env = dict(os.environ) if env is None else env
         self.model = model
         self.base_url = base_url or env.get("OPENAI_BASE_URL") or None
-        if timeout is None and env.get("EGOLOC_VLM_TIMEOUT"):     # per-request seconds for whole runs
-            try:
-                timeout = float(env["EGOLOC_VLM_TIMEOUT"])
-            except ValueError:
-                raise InputError(f"EGOLOC_VLM_TIMEOUT={env['EGOLOC_VLM_TIMEOUT']!r}: not a number") from None
-        self.timeout = float(timeout) if timeout is not None else 60.0
+        if self.base_url:
+            check_base_url(self.base_url, "--base-url" if base_url else "OPENAI_BASE_URL")
+        if timeout is None:     # per-request seconds for whole runs
+            timeout = env_setting("EGOLOC_VLM_TIMEOUT", env)
+        self.timeout = float(timeout)
         self.temperature = 0.0 if temperature is None else float(temperature)
         self.top_p = None if top_p is None else float(top_p)
         self.detail = (detail or "high").lower()
         if self.detail not in DETAILS:
             raise InputError(f"--detail {detail!r}: use one of {', '.join(DETAILS)}")
-        if self.timeout <= 0:
+        if not self.timeout > 0:
             raise InputError(f"--timeout {timeout!r}: must be positive seconds")
         self.max_tokens = max_tokens
         self.reasoning = model.lower().startswith(_REASONING_PREFIXES) and not self.base_url
@@ -90,15 +81,27 @@ class OpenAIBackend(Backend):
         key = env.get("OPENAI_API_KEY") or ""
         if not key:
             if not self.base_url:
-                raise InputError("--vlm openai: OPENAI_API_KEY is not set (export it, name a .env file, "
+                raise InputError("--vlm openai: OPENAI_API_KEY is not set (export it, "
                                  "or give --base-url of a local OpenAI-compatible server)")
             key = LOCAL_KEY
         self._remember(key)
-        return openai.OpenAI(api_key=key, base_url=self.base_url, timeout=self.timeout, max_retries=0)
+        return openai.OpenAI(api_key=key, base_url=self.base_url, timeout=self.timeout, max_retries=0,
+                             http_client=self._http_client())
+
+    def _http_client(self):
+        """The openai client's defaults, plus the hook that refuses redirects to another origin."""
+        import openai
+
+        return openai.DefaultHttpxClient(timeout=self.timeout,
+                                         event_hooks={"request": [], "response": [refuse_cross_origin_redirects]})
 
     def _remember(self, secret: str) -> None:
         if secret and secret != LOCAL_KEY:
             self._secrets.append(secret)
+        self._secrets.extend(url_credentials(self.base_url))
+
+    def secrets(self) -> tuple[str, ...]:
+        return tuple(dict.fromkeys(self._secrets))
 
     # -- Backend --------------------------------------------------------------------------------
     def params(self) -> dict:
@@ -108,16 +111,27 @@ class OpenAIBackend(Backend):
         return p
 
     def cache_scope(self) -> str:
-        return _safe_url(self.base_url) or ""
+        return safe_url(self.base_url) or ""
 
     def endpoint(self) -> str:
         """Where requests go (provenance), without credentials."""
-        return _safe_url(self.base_url) or "https://api.openai.com/v1"
+        return safe_url(self.base_url) or "https://api.openai.com/v1"
 
-    def redact(self, text: str) -> str:
-        for s in self._secrets:
-            text = text.replace(s, "***")
-        return text
+    def check_endpoint(self, timeout_s: float = PROBE_TIMEOUT_S) -> None:
+        """One cheap request (GET models, no retries, `timeout_s`): any HTTP answer, an error
+        status or a redirect included, means the server is there; no answer is an InputError."""
+        import openai
+
+        try:
+            self._client.with_options(timeout=timeout_s, max_retries=0).models.list()
+        except openai.APITimeoutError:
+            raise InputError(f"VLM endpoint {self.endpoint()} did not answer within {timeout_s:g} s") from None
+        except openai.APIConnectionError as e:
+            if not _too_many_redirects(e):
+                raise InputError(f"cannot reach the VLM endpoint {self.endpoint()} ({_cause(e, self.redact)})") \
+                    from None
+        except Exception:   # an HTTP answer of any kind (404, 401, a redirect, an odd body): reachable
+            pass
 
     def request_body(self, req: VLMRequest) -> dict:
         image: dict = {"url": "data:image/png;base64," + base64.b64encode(req.image_png).decode("ascii")}
@@ -141,10 +155,15 @@ class OpenAIBackend(Backend):
 
         try:
             resp = self._client.chat.completions.create(**self.request_body(req))
+        except RedirectRefused as e:
+            raise PermanentError(str(e)) from e
         except openai.APITimeoutError as e:
             raise TransientError(f"timeout after {self.timeout:g} s") from e
         except openai.APIConnectionError as e:
-            raise TransientError(self.redact(f"connection error: {e}")) from e
+            if _too_many_redirects(e):
+                raise PermanentError(f"too many redirects within {self.endpoint()}") from e
+            raise TransientError(f"connection error: {_cause(e, self.redact)} (endpoint {self.endpoint()})",
+                                 connection=True) from e
         except openai.APIStatusError as e:
             status = e.status_code
             msg = self.redact(" ".join(str(getattr(e, "message", e)).split())[:300])
@@ -166,6 +185,18 @@ class OpenAIBackend(Backend):
                         extra={"finish_reason": getattr(choice, "finish_reason", None)})
 
 
+def _cause(e: BaseException, redact) -> str:
+    """The low-level reason of a connection error ("[Errno 111] Connection refused"), scrubbed."""
+    cause = e.__cause__ or e.__context__
+    text = str(cause or e) or type(cause or e).__name__
+    return redact(" ".join(text.split())[:200])
+
+
+def _too_many_redirects(e: BaseException) -> bool:
+    cause = e.__cause__ or e.__context__
+    return type(cause).__name__ == "TooManyRedirects"
+
+
 class AzureBackend(OpenAIBackend):
     """Azure OpenAI: the model is a deployment name; AZURE_OPENAI_ENDPOINT, AZURE_OPENAI_API_KEY
     and OPENAI_API_VERSION (default 2024-06-01) come from the environment."""
@@ -185,11 +216,12 @@ class AzureBackend(OpenAIBackend):
         missing = [n for n, v in (("AZURE_OPENAI_ENDPOINT", endpoint), ("AZURE_OPENAI_API_KEY", key)) if not v]
         if missing:
             raise InputError(f"--vlm azure: {' and '.join(missing)} not set")
-        self._remember(key or "")
+        check_base_url(endpoint or "", "AZURE_OPENAI_ENDPOINT")
         self.base_url = endpoint
+        self._remember(key or "")
         self.api_version = env.get("OPENAI_API_VERSION") or self.DEFAULT_API_VERSION
         return openai.AzureOpenAI(azure_endpoint=endpoint, api_key=key, api_version=self.api_version,
-                                  timeout=self.timeout, max_retries=0)
+                                  timeout=self.timeout, max_retries=0, http_client=self._http_client())
 
     def cache_scope(self) -> str:
-        return f"{_safe_url(self.base_url)}|{self.api_version}"
+        return f"{safe_url(self.base_url)}|{self.api_version}"

@@ -31,34 +31,61 @@ class RetryPolicy:
         return max(0.0, min(self.max_backoff_s, d))
 
 
-def env_number(name: str, default: float, *, minimum: float = 0.0, integer: bool = False) -> float:
-    """A non-negative number from the environment variable `name`, else `default`; a bad value
-    is an InputError naming the variable."""
+#: every EGOLOC_VLM_* variable: (default, integer, positive (> 0, else >= 0), maximum)
+ENV_SETTINGS: dict[str, tuple[float, bool, bool, float]] = {
+    "EGOLOC_VLM_RETRIES": (4, True, False, 100),
+    "EGOLOC_VLM_BACKOFF": (1.0, False, False, 600.0),
+    "EGOLOC_VLM_MAX_BACKOFF": (30.0, False, False, 3600.0),
+    "EGOLOC_VLM_TIMEOUT": (60.0, False, True, 3600.0),
+}
+
+
+def env_number(name: str, default: float, *, minimum: float = 0.0, integer: bool = False, positive: bool = False,
+               maximum: float | None = None, env: dict | None = None) -> float:
+    """A finite number from the environment variable `name` (>= minimum, > 0 when `positive`,
+    <= maximum), else `default`; a bad value is an InputError naming the variable."""
     import math
     import os
 
     from ..errors import InputError
 
-    raw = os.environ.get(name)
-    if raw is None or not raw.strip():
+    raw = (os.environ if env is None else env).get(name)
+    if raw is None or not str(raw).strip():
         return default
     try:
         v = int(raw) if integer else float(raw)
     except ValueError:
         raise InputError(f"{name}={raw!r}: not a{'n integer' if integer else ' number'}") from None
-    if not math.isfinite(v) or v < minimum:
+    if not math.isfinite(v):
+        raise InputError(f"{name}={raw!r}: not a finite number")
+    if positive and not v > 0:
+        raise InputError(f"{name}={raw!r}: must be more than 0")
+    if v < minimum:
         raise InputError(f"{name}={raw!r}: must be at least {minimum:g}")
+    if maximum is not None and v > maximum:
+        raise InputError(f"{name}={raw!r}: must be at most {maximum:g}")
     return v
+
+
+def env_setting(name: str, env: dict | None = None) -> float:
+    default, integer, positive, maximum = ENV_SETTINGS[name]
+    return env_number(name, default, integer=integer, positive=positive, maximum=maximum, env=env)
+
+
+def check_environment(env: dict | None = None) -> None:
+    """Every EGOLOC_VLM_* setting parses (InputError naming the first bad one), so a run fails
+    before its first clip rather than on each."""
+    for name in ENV_SETTINGS:
+        env_setting(name, env)
 
 
 def policy_from_env(max_retries: int | None = None, backoff_s: float | None = None,
                     max_backoff_s: float | None = None) -> RetryPolicy:
     """The retry policy, explicit arguments first, then EGOLOC_VLM_RETRIES / EGOLOC_VLM_BACKOFF /
     EGOLOC_VLM_MAX_BACKOFF, then the defaults (4 retries, 1 s doubling, 30 s cap)."""
-    d = RetryPolicy()
-    r = env_number("EGOLOC_VLM_RETRIES", d.max_retries, integer=True) if max_retries is None else max_retries
-    b = env_number("EGOLOC_VLM_BACKOFF", d.backoff_s) if backoff_s is None else backoff_s
-    c = env_number("EGOLOC_VLM_MAX_BACKOFF", d.max_backoff_s) if max_backoff_s is None else max_backoff_s
+    r = env_setting("EGOLOC_VLM_RETRIES") if max_retries is None else max_retries
+    b = env_setting("EGOLOC_VLM_BACKOFF") if backoff_s is None else backoff_s
+    c = env_setting("EGOLOC_VLM_MAX_BACKOFF") if max_backoff_s is None else max_backoff_s
     return RetryPolicy(max_retries=max(0, int(r)), backoff_s=float(b), max_backoff_s=float(c))
 
 
