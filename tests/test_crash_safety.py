@@ -98,7 +98,7 @@ def test_repeated_sigkill_then_finish_equals_an_uninterrupted_run(data, tmp_path
     with FaultServer("ok") as s:
         p = subprocess.run(cmd(data, ref, s.url), env=environ(tmp_path / "cache-ref"), capture_output=True,
                            text=True, timeout=240)
-        ref_keys = [r["key"] for r in s.requests]
+        ref_keys = [r["key"] for r in s.posts()]
         ref_requests = len(ref_keys)
     assert p.returncode == 0, p.stderr[-3000:]
     assert ref_requests >= 2 * len(names)
@@ -111,9 +111,9 @@ def test_repeated_sigkill_then_finish_equals_an_uninterrupted_run(data, tmp_path
             proc = subprocess.Popen(cmd(data, out, s.url), env=environ(cache), start_new_session=True,
                                     stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
             # a random point of the work: after 1-6 more answers, plus up to 0.3 s
-            target = len(s.requests) + rng.randint(1, 6)
+            target = len(s.posts()) + rng.randint(1, 6)
             deadline = time.time() + 120
-            while proc.poll() is None and len(s.requests) < target and time.time() < deadline:
+            while proc.poll() is None and len(s.posts()) < target and time.time() < deadline:
                 time.sleep(0.01)
             time.sleep(rng.uniform(0.0, 0.3))
             if proc.poll() is None:
@@ -124,9 +124,9 @@ def test_repeated_sigkill_then_finish_equals_an_uninterrupted_run(data, tmp_path
             n, d = check_whole([out, cache])
             files_checked += n
             debris.update(d)
-        before_final = len(s.requests)
+        before_final = len(s.posts())
         p = subprocess.run(cmd(data, out, s.url), env=environ(cache), capture_output=True, text=True, timeout=240)
-        keys = [r["key"] for r in s.requests]
+        keys = [r["key"] for r in s.posts()]
     assert p.returncode == 0, p.stderr[-3000:]
     assert kills >= 2, "the batch finished before it could be killed: make it longer"
     assert before_final > 0                       # the kills did land while answers were being paid for
