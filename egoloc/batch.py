@@ -754,7 +754,7 @@ def ray_results(fn, items: Sequence[Any], *, jobs: int = 1, ray_address: str | N
     started = False
     if not ray.is_initialized():
         kw = dict(log_to_driver=not quiet, configure_logging=True, logging_level="ERROR")
-        address = ray_address or os.environ.get("RAY_ADDRESS")   # Ray's own convention
+        address = ray_address_of(ray_address)
         if address:
             check_ray_address(address)
             ray.init(address=address, **kw)
@@ -791,6 +791,11 @@ def ray_results(fn, items: Sequence[Any], *, jobs: int = 1, ray_address: str | N
     finally:
         if started:
             ray.shutdown()
+
+
+def ray_address_of(ray_address: str | None) -> str | None:
+    """The cluster to join: --ray-address, else $RAY_ADDRESS (Ray's own convention), else None."""
+    return ray_address or os.environ.get("RAY_ADDRESS") or None
 
 
 def check_ray_address(address: str, timeout_s: float = RAY_CONNECT_TIMEOUT_S) -> None:

@@ -204,9 +204,9 @@ def test_env_file_supplies_the_key(tmp_path):
 
 def test_bad_http_options():
     with pytest.raises(InputError, match="--detail"):
-        make_backend("openai:gpt-4o", base_url="http://127.0.0.1:9/v1", detail="ultra")
+        make_backend("openai:gpt-4o", base_url="http://127.0.0.1/v1", detail="ultra")
     with pytest.raises(InputError, match="--timeout"):
-        make_backend("openai:gpt-4o", base_url="http://127.0.0.1:9/v1", timeout=0)
+        make_backend("openai:gpt-4o", base_url="http://127.0.0.1/v1", timeout=0)
 
 
 def test_azure_deployment(tmp_path, monkeypatch):

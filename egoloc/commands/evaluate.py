@@ -71,7 +71,10 @@ def run(args: argparse.Namespace) -> int:
         raise InputError("--ray-address needs --executor ray")
     mapper = None
     if args.executor == "ray":
-        from ..batch import ray_mapper
+        from ..batch import check_ray_address, ray_address_of, ray_mapper
+
+        if ray_address_of(args.ray_address):
+            check_ray_address(ray_address_of(args.ray_address))
 
         mapper = ray_mapper(jobs=args.jobs, ray_address=args.ray_address)
     metrics = evaluate(args.data if len(args.data) > 1 else args.data[0], args.out, options=opt, mapper=mapper)

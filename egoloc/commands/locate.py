@@ -84,6 +84,11 @@ def run(args: argparse.Namespace) -> int:
         raise InputError("--vlm human reads answers from this terminal: use --jobs 1 and the local executor")
     if args.rate_limit is not None and not args.rate_limit > 0:
         raise InputError(f"--rate-limit must be positive (got {args.rate_limit})")
+    if args.executor == "ray":   # an address that cannot be reached fails in seconds, not minutes
+        from ..batch import check_ray_address, ray_address_of
+
+        if ray_address_of(args.ray_address):
+            check_ray_address(ray_address_of(args.ray_address))
     # the VLM setup fails before any clip starts: settings, base URL, spec (hf: only checks the
     # directory here) and whether the server answers at all
     from ..vlm import default_vlm_spec, preflight

@@ -29,7 +29,7 @@ from .types import EVENTS, LocateConfig, TrialResult
 
 GAMMAS = (0, 1, 2, 3)
 _STATS_KEYS = ("questions", "calls", "cache_hits", "failures", "retries", "reasks", "prompt_tokens",
-               "completion_tokens", "latency_s", "cost_usd")
+               "completion_tokens", "latency_s", "cost_usd", "connection_failures")
 
 
 def _strategy(method: str):
