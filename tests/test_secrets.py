@@ -5,6 +5,7 @@ anywhere but the configured endpoint."""
 from __future__ import annotations
 
 import base64
+import json
 import os
 import shutil
 import socket
@@ -16,6 +17,8 @@ import pytest
 from egoloc_command import EGOLOC
 from _fault_server import FaultServer, by_question
 from egoloc.cli import main
+from egoloc.vlm import VLMClient, make_backend
+from vlm_server import FakeOpenAI, Reply, completion, error
 
 SECRET = "sk-test-SECRET-123"
 KNOBS = {"EGOLOC_VLM_TIMEOUT": "2", "EGOLOC_VLM_RETRIES": "1", "EGOLOC_VLM_BACKOFF": "0.01",
@@ -197,3 +200,102 @@ def test_the_key_comes_from_the_environment_or_a_named_env_file_only(clips, tmp_
     finally:
         (clips / "c0" / ".env").unlink()
     capsys.readouterr()
+
+
+# ---- every echo shape, every status: scrubbed before anything parses, stores or shows it -------
+
+ECHO_KEY = "sk-proj-Qm3vT9wLx2Zq8Rk7Jc4Y"
+
+
+def pieces(key: str) -> list[str]:
+    """What must never appear: the key, its tail (last 4 and 8 characters), a middle stretch,
+    its base64 form (raw and as HTTP Basic credentials)."""
+    return [key, key[-4:], key[-8:], key[8:20], base64.b64encode(key.encode()).decode(),
+            base64.b64encode(f"user:{key}".encode()).decode()[:-4]]
+
+
+SHAPES = {
+    "raw": lambda k: k,
+    "bearer": lambda k: f"Bearer {k}",
+    "masked like the OpenAI API": lambda k: f"{k[:5]}{'*' * 20}{k[-4:]}",
+    "tail only": lambda k: f"...{k[-4:]}",
+    "last eight": lambda k: f"key ending in {k[-8:]}",
+    "middle": lambda k: f"part {k[8:20]} of it",
+    "json-quoted": lambda k: json.dumps({"authorization": f"Bearer {k}"}),
+    "base64": lambda k: base64.b64encode(k.encode()).decode(),
+    "basic credentials": lambda k: "Basic " + base64.b64encode(f"user:{k}".encode()).decode(),
+    "url": lambda k: f"https://proxy.example/?api_key={k}&x=1",
+    "twice, glued": lambda k: k + k,
+}
+STATUSES = (200, 400, 401, 403, 429, 500, 503)
+
+
+@pytest.mark.parametrize("status", STATUSES)
+@pytest.mark.parametrize("shape", sorted(SHAPES))
+def test_no_echo_shape_survives_in_any_reply(shape, status, tmp_path, monkeypatch, capfd):
+    monkeypatch.setenv("OPENAI_API_KEY", ECHO_KEY)
+    echo = SHAPES[shape](ECHO_KEY)
+    if status == 200:
+        reply = completion(f"Request authorised with {echo}. Answer: 2")
+    elif status == 503:                            # a gateway's HTML page, not JSON
+        reply = Reply(status=status, body=f"<html><p>upstream: {echo}</p></html>", headers={"x-echo": echo})
+    else:
+        reply = error(status, f"Incorrect API key provided: {echo}", {"retry-after": "0", "x-echo": echo})
+    with FakeOpenAI([reply]) as s:
+        c = VLMClient(make_backend("openai:gpt-4o", base_url=s.url), cache_dir=tmp_path / "vc", max_retries=1,
+                      sleep=lambda d: None)
+        a = c.choose_tile("contact", b"\x89PNG-echo", [1, 2, 3, 4])
+        st = c.judge_state("contact", b"\x89PNG-echo", 3)
+    assert s.requests[0]["headers"]["authorization"] == f"Bearer {ECHO_KEY}"     # the key did travel
+    if status == 200:
+        assert a.ok and a.tile == 2 and "***" in a.raw, a
+    else:
+        assert not a.ok and f"HTTP {status}" in a.error and ("***" in a.error or status == 503), a
+    seen = repr(a) + repr(st) + "".join(p.read_text() for p in (tmp_path / "vc").rglob("*.json"))
+    out, err = capfd.readouterr()
+    for piece in pieces(ECHO_KEY):
+        assert piece not in seen + out + err, (piece, seen[:500])
+
+
+def _every_echo(question: int, attempt: int) -> str:
+    """Question k's first attempt gets echo shape k (mod their number), the retry is answered:
+    every shape is served in one run, by question order (no hash luck)."""
+    from _fault_server import ECHO
+
+    return ECHO[question % len(ECHO)] if attempt == 0 else "ok"
+
+
+def scan_pieces(paths: list[Path], key: str, extra: bytes = b"") -> list[str]:
+    """Files (and `extra` output) holding any piece of the key: the 4-character tail is looked
+    for in text files only (by chance it turns up in a few MB of image bytes)."""
+    hits = []
+    text_suffixes = {".json", ".html", ".csv", ".log", ".txt", ".md", ".svg"}
+    for root in paths:
+        for p in [p for p in root.rglob("*") if p.is_file()]:
+            data = p.read_bytes()
+            ps = pieces(key) if p.suffix in text_suffixes else [x for x in pieces(key) if len(x) >= 8]
+            if any(x.encode() in data for x in ps):
+                hits.append(str(p))
+    if any(x.encode() in extra for x in pieces(key)):
+        hits.append("<stdout/stderr>")
+    return hits
+
+
+def test_no_echo_shape_reaches_any_output_of_a_whole_run(clips, tmp_path):
+    from _fault_server import ECHO
+
+    out, cache = tmp_path / "out", tmp_path / "cache"
+    env = dict(os.environ, OPENAI_API_KEY=ECHO_KEY, EGOLOC_CACHE=str(cache), OPENAI_LOG="debug",
+               EGOLOC_DEBUG="", **KNOBS)
+    with FaultServer(by_question(_every_echo)) as s:
+        p = subprocess.run([*EGOLOC, "locate", str(clips), "--out", str(out), "--vlm", "openai:gpt-4o",
+                            "--base-url", s.url, "--segment-mp4", "--trials", "2"], env=env, capture_output=True,
+                           timeout=240)
+        modes = s.modes()
+    assert p.returncode in (0, 1), p.stderr[-3000:]
+    assert b"Traceback" not in p.stderr
+    assert set(ECHO) <= set(modes), modes                         # every shape was served
+    results = "".join(r.read_text() for r in out.glob("*/result.json"))
+    assert "Bearer ***" in results and "Answer: " in results       # the 200 echoes were kept, scrubbed
+    assert (out / "report.html").exists() and list((cache / "vlm").rglob("*.json"))
+    assert scan_pieces([out, cache], ECHO_KEY, p.stdout + p.stderr) == []

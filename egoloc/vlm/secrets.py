@@ -18,13 +18,16 @@ MASK = "***"
 
 
 def _forms(secret: str) -> set[str]:
+    """The secret, and the base64 text of any byte string containing it: at each of the three
+    alignments, the stretch of base64 characters made of the secret's bits only (so the key
+    inside "Basic base64(user:key)" or any other encoded blob is found too)."""
     raw = secret.encode("utf-8")
     forms = {secret}
     for enc in (base64.b64encode, base64.urlsafe_b64encode):
-        b = enc(raw).decode("ascii")
-        forms.add(b)
-        forms.add(b.rstrip("="))
-    return forms
+        for o in range(3):
+            b = enc(b"\0" * o + raw).decode("ascii")
+            forms.add(b[-(-8 * o // 6):(8 * (o + len(raw))) // 6])
+    return {f for f in forms if len(f) >= MIN_FRAGMENT}
 
 
 class Scrubber:
