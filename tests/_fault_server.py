@@ -118,12 +118,13 @@ class by_question:
 
 
 def chaos(seed: int, p_fault: float = 0.5, faults=FAULTS) -> Policy:
-    """Each request independently: a random fault with probability p_fault, else ok
-    (deterministic in (seed, question key, attempt))."""
-    def pick(n, key, attempt):
-        r = random.Random(f"{seed}:{key}:{attempt}")
+    """Each request independently: a random fault with probability p_fault, else ok,
+    deterministic in (seed, question order, attempt): the same schedule whatever the prompts and
+    images are."""
+    def pick(question: int, attempt: int) -> str:
+        r = random.Random(f"{seed}:{question}:{attempt}")
         return r.choice(faults) if r.random() < p_fault else "ok"
-    return pick
+    return by_question(pick)
 
 
 class _Server(ThreadingHTTPServer):

@@ -76,10 +76,10 @@ class Backend(ABC):
         return ()
 
     def redact(self, text: str) -> str:
-        """`text` with every recognisable piece of `secrets()` masked (egoloc.vlm.secrets). The
+        """`text` with every recognisable piece of `secrets()` masked (egoloc.vlm.redact). The
         client applies it to every reply and every error before anything parses, stores, caches,
         logs or shows them, so each backend only has to say what its secrets are."""
-        from .secrets import Scrubber
+        from .redact import Scrubber
 
         secrets = tuple(self.secrets())
         if not secrets:

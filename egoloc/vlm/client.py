@@ -18,7 +18,7 @@ from .errors import PermanentError, TransientError
 from .parse import ParsedState, ParsedTile, parse_state, parse_tile
 from .prompts import PROMPT_HASH, build_prompt, reask_prompt
 from .retry import RateLimiter, RetryPolicy, call_with_retry, policy_from_env
-from .secrets import scrub_value
+from .redact import scrub_value
 
 EVENTS = ("contact", "separation")
 

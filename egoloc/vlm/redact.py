@@ -2,8 +2,8 @@
 
 A careless or hostile server may quote the caller's key anywhere: in an error message, inside a
 normal answer ("authorised with sk-...; Answer: 2"), as "Bearer <key>", masked ("sk-ab...wxyz"),
-or base64-encoded (HTTP Basic credentials). `Scrubber` replaces, in any text, every run of at
-least `MIN_FRAGMENT` characters that is a piece of a secret (or of its base64 form) with "***", so
+or base64/hex-encoded (HTTP Basic credentials). `Scrubber` replaces, in any text, every run of at
+least `MIN_FRAGMENT` characters that is a piece of a secret (or of its base64 or hex forms) with "***", so
 neither the whole key nor a recognisable part of it (its tail, a prefix, a middle stretch) survives.
 Secrets shorter than `MIN_SECRET` characters are not scrubbed: they would match ordinary words.
 """
@@ -18,11 +18,11 @@ MASK = "***"
 
 
 def _forms(secret: str) -> set[str]:
-    """The secret, and the base64 text of any byte string containing it: at each of the three
+    """The secret, its hex form, and the base64 text of any byte string containing it: at each of the three
     alignments, the stretch of base64 characters made of the secret's bits only (so the key
     inside "Basic base64(user:key)" or any other encoded blob is found too)."""
     raw = secret.encode("utf-8")
-    forms = {secret}
+    forms = {secret, raw.hex(), raw.hex().upper()}
     for enc in (base64.b64encode, base64.urlsafe_b64encode):
         for o in range(3):
             b = enc(b"\0" * o + raw).decode("ascii")
