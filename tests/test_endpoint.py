@@ -166,7 +166,7 @@ def test_locate_against_a_redirecting_endpoint_records_the_failure(code, clips, 
 # ---- base URL, EGOLOC_VLM_*, EGOLOC_CACHE: one line, exit 2, before any clip -----------------
 
 BAD_URLS = ["http://a:b@[::1/v1", "not a url", "file:///etc/passwd", "http://127.0.0.1:99999/v1",
-            "ftp://example.com/v1", "ws://127.0.0.1/v1", "http:///v1", "http://:80/v1", "localhost:8000/v1",
+            "ftp://example.com/v1", "ws://127.0.0.1/v1", "http:///v1", "http://:80/v1", "localhost:65536/v1",
             "127.0.0.1/v1", "javascript:alert(1)", "data:text/plain,hi", "http://h:-1/v1", "http://h:abc/v1",
             "http://h:0/v1", "http://[::1/v1", "http://exa mple.com/v1", " http://127.0.0.1/v1", "http://h/\nv1",
             "", "//127.0.0.1/v1"]
