@@ -30,7 +30,7 @@ import sys
 import threading
 import time
 import uuid
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any, Callable, Iterable, Iterator, Sequence
 
@@ -644,8 +644,9 @@ def run_batch(inputs: Sequence[str], out: str | Path, cfg: Any, opts: BatchOptio
         print(f"egoloc: {stopped[0]}", file=sys.stderr, flush=True)
         for i, t in enumerate(tasks):
             if outcomes[i] is None:   # never started: nothing written, so --skip-existing runs it
-                outcomes[i] = ClipOutcome(clip=t.name, status=NOT_RUN, action=NOT_RUN, message=f"not run ({stopped[0]})",
-                                          method=getattr(cfg, "method", None), vlm=vlm_spec_of(cfg), run_id=run_id)
+                outcomes[i] = ClipOutcome(clip=t.name, status=NOT_RUN, action=NOT_RUN,
+                                          message=f"not run ({stopped[0]})", method=getattr(cfg, "method", None),
+                                          vlm=vlm_spec_of(cfg), run_id=run_id)
                 _log(out, run_id, outcomes[i])
     final = [o for o in outcomes if o is not None]
     if not single:

@@ -17,8 +17,8 @@ from .cache import CacheEntry, ResponseCache, request_key
 from .errors import PermanentError, TransientError
 from .parse import ParsedState, ParsedTile, parse_state, parse_tile
 from .prompts import PROMPT_HASH, build_prompt, reask_prompt
-from .retry import RateLimiter, RetryPolicy, call_with_retry, policy_from_env
 from .redact import scrub_value
+from .retry import RateLimiter, call_with_retry, policy_from_env
 
 EVENTS = ("contact", "separation")
 
