@@ -364,6 +364,24 @@ def test_a_batch_stops_after_consecutive_unreachable_clips_and_resumes(clips, en
     assert all(r["status"] in ("ok", "no_contact", "no_separation") for r in rows), rows
 
 
+def test_a_parallel_batch_stops_too(env, tmp_path, capsys):
+    clips = tmp_path / "clips"
+    for i in range(12):
+        tiny_clip(clips / f"p{i:02d}", 90 + i)
+    out = tmp_path / "out"
+    args = ["locate", str(clips), "--out", str(out), "--vlm", "openai:gpt-4o", "--no-report", "--quiet",
+            "--jobs", "2"]
+    with FaultServer("drop") as s:
+        rc = main([*args, "--base-url", s.url])
+    cap = capsys.readouterr()
+    assert rc == 1 and "stopped:" in cap.err, cap.err[-2000:]
+    rows = read_summary(out / "summary.csv")
+    statuses = [r["status"] for r in rows]
+    assert len(rows) == 12 and set(statuses) == {"error", NOT_RUN}
+    assert statuses.count("error") >= STOP_AFTER_UNREACHABLE and statuses.count(NOT_RUN) >= 1
+    assert all(not (out / r["clip"]).exists() for r in rows if r["status"] == NOT_RUN)
+
+
 def test_a_single_unreachable_clip_is_just_a_failed_clip(clips, env, tmp_path, capsys):
     with FaultServer("drop") as s:
         rc = main(["locate", str(clips / "t0"), "--out", str(tmp_path / "o"), "--vlm", "openai:gpt-4o",
