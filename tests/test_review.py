@@ -171,7 +171,7 @@ def test_server_refuses_foreign_hosts_and_origins(out):
         body = {"interactions": [{"contact_frame": 1, "separation_frame": 5, "accepted": True}], "note": ""}
         # DNS rebinding: the right token, but the page's own host name
         assert srv.request("GET", "api/clips", headers={"Host": f"evil.example:{srv.port}"})[0] == 403
-        assert srv.request("GET", "api/clips", headers={"Host": "127.0.0.1:1"})[0] == 403
+        assert srv.request("GET", "api/clips", headers={"Host": f"127.0.0.1:{srv.port % 65535 + 1}"})[0] == 403
         # another site's page in the same browser
         assert srv.request("GET", "api/clips", headers={"Origin": "http://evil.example"})[0] == 403
         assert srv.request("GET", "api/clips", headers={"Sec-Fetch-Site": "cross-site"})[0] == 403

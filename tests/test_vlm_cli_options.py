@@ -54,7 +54,7 @@ def test_timeout_applies_per_request(tmp_path, monkeypatch):
 ])
 def test_bad_options_are_one_line_errors(tmp_path, capsys, argv, needle):
     clip = tiny_clip(tmp_path / "k", 3)
-    base = ["--vlm", "openai:gpt-4o", "--base-url", "http://127.0.0.1:9/v1"] if "--vlm" not in argv else []
+    base = ["--vlm", "openai:gpt-4o", "--base-url", "http://egoloc-test.invalid/v1"] if "--vlm" not in argv else []
     try:
         rc = main(["locate", str(clip), "--out", str(tmp_path / "o"), *base, *argv])
     except SystemExit as e:   # argparse's own usage errors
