@@ -103,6 +103,7 @@ class ClipTask:
     rate_per_s: float | None = None        # this worker's share of the VLM rate limit
     cache_dir: str | None = None           # EGOLOC_CACHE the workers must use (shared disk on a cluster)
     quiet: bool = True
+    single: bool = False                   # the only clip given: its bad input is the user's error (exit 2)
 
 
 @dataclass
@@ -124,6 +125,7 @@ class ClipOutcome:
     method: str | None = None
     vlm: str | None = None
     run_id: str | None = None
+    input_error: bool = False              # failed on bad input (the message is the one-line error)
 
     def row(self) -> dict:
         return {"clip": self.clip, "status": self.status, "frames": _s(self.frames),
@@ -296,7 +298,13 @@ def run_clip(task: ClipTask) -> ClipOutcome:
     try:
         result, stats = _locate(task, out)
     except InputError as e:
-        return _fail(task, chash, str(e), time.perf_counter() - t0)
+        if task.single:   # the user's error, reported as such by run_batch: no error result left behind
+            _discard(out)
+            return ClipOutcome(clip=task.name, status="error", action="error", message=str(e), input_error=True,
+                               seconds=time.perf_counter() - t0, run_id=task.run_id)
+        o = _fail(task, chash, str(e), time.perf_counter() - t0)
+        o.input_error = True
+        return o
     except Exception as e:  # a bug on one clip must not kill a thousand-clip batch
         msg = " ".join(f"{type(e).__name__}: {e}".split())
         return _fail(task, chash, f"internal error: {msg}", time.perf_counter() - t0)
@@ -306,6 +314,16 @@ def run_clip(task: ClipTask) -> ClipOutcome:
              "worker": {"host": socket.gethostname(), "pid": os.getpid()}}
     atomic_write_json(out / RUN, stamp)
     return _outcome_from_result(task.name, result, "computed", stamp)
+
+
+def _discard(out: Path) -> None:
+    """Remove the stamp of a clip that failed on its input (result.json is already gone), so its
+    folder holds no result-like file to mistake for an outcome."""
+    for name in (RUN, RESULT):
+        try:
+            (out / name).unlink()
+        except FileNotFoundError:
+            pass
 
 
 def _complete_extras(task: ClipTask, out: Path, result: dict) -> None:
@@ -578,7 +596,8 @@ def plan(inputs: Sequence[str], out: Path, cfg: Any, opts: BatchOptions, run_id:
     tasks = [ClipTask(clip_path=str(p.resolve()), name=n, out_dir=str(out if single else out / n), cfg=cfg,
                       run_id=run_id, depth_dir=opts.depth_dir, intrinsics=opts.intrinsics, base_url=opts.base_url,
                       use_cache=opts.use_cache, skip_existing=opts.skip_existing, report=opts.report,
-                      segment_mp4=opts.segment_mp4, rate_per_s=rate, cache_dir=cache_dir, quiet=opts.quiet)
+                      segment_mp4=opts.segment_mp4, rate_per_s=rate, cache_dir=cache_dir, quiet=opts.quiet,
+                      single=single)
              for p, n in zip(paths, names)]
     return tasks, single
 
@@ -623,6 +642,10 @@ def run_batch(inputs: Sequence[str], out: str | Path, cfg: Any, opts: BatchOptio
     execute(fn_inline if inline else run_clip, tasks, on_done, executor=opts.executor, jobs=opts.jobs,
             ray_address=opts.ray_address, quiet=opts.quiet, on_error=on_error, adjust=share)
     final = [o for o in outcomes if o is not None]
+    if single and final and final[0].input_error:
+        # one clip given: bad input found while working is the same one-line error, exit 2, as one
+        # found before (load_clip in plan) -- and as `egoloc track` gives for the same clip
+        raise InputError(final[0].message)
     if not single:
         write_summary(out, final)
         if opts.report:

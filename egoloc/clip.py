@@ -14,6 +14,7 @@ import hashlib
 import json
 import math
 import os
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Iterable, Iterator, Sequence
@@ -21,9 +22,14 @@ from typing import Iterable, Iterator, Sequence
 import numpy as np
 
 from .errors import InputError
+from .inputs import read_json_input
 
 VIDEO_EXTS = (".mp4", ".mov", ".avi", ".mkv", ".m4v", ".webm")
 IMAGE_EXTS = (".png", ".jpg", ".jpeg")
+AUX_DIRS = ("depth", "masks", "masks_right", "masks_left")   # per-frame folders paired with the colour frames
+# a pinhole focal length in pixels: below 1 px or above 1e6 px no real camera made the image
+# (and the 3D lifting divides by it, so absurd values only turn into overflow)
+FOCAL_RANGE = (1.0, 1e6)
 
 
 @dataclass(frozen=True)
@@ -53,6 +59,14 @@ class Intrinsics:
             vals[k] = v
         if vals["fx"] <= 0 or vals["fy"] <= 0:
             raise InputError(f"{source}: intrinsics fx and fy must be positive (got {vals['fx']}, {vals['fy']})")
+        lo, hi = FOCAL_RANGE
+        for k in ("fx", "fy"):
+            if not lo <= vals[k] <= hi:
+                raise InputError(f"{source}: intrinsics {k}={vals[k]:g} is not a focal length in pixels "
+                                 f"({lo:g} to {hi:g})")
+        for k in ("cx", "cy"):
+            if abs(vals[k]) > hi:
+                raise InputError(f"{source}: intrinsics {k}={vals[k]:g} is not a principal point in pixels")
         return Intrinsics(**vals)
 
 
@@ -72,12 +86,93 @@ def _number(v, what: str) -> float:
     return float(v)
 
 
-def _list_images(folder: Path) -> list[Path]:
+_LAST_NUMBER = re.compile(r"(\d+)(?!.*\d)")
+
+
+@dataclass(frozen=True)
+class FrameFiles:
+    """An image folder's frames in frame order: ordered by the number in each file name (the
+    last run of digits: `12.png`, `000012.png`, `frame_12.png`), never as text, so `%d.png`
+    names as ffmpeg writes them keep their order. `numbers[i]` is the number of `files[i]`."""
+
+    folder: Path
+    files: tuple[Path, ...]
+    numbers: tuple[int, ...]
+
+    def __len__(self) -> int:
+        return len(self.files)
+
+    def gaps(self) -> list[tuple[int, int]]:
+        """Missing number ranges (first, last) between the lowest and the highest number."""
+        return [(a + 1, b - 1) for a, b in zip(self.numbers, self.numbers[1:]) if b - a > 1]
+
+
+def list_frames(folder: Path, what: str = "frames") -> FrameFiles:
+    """The image files of `folder` ordered by frame number; a name without a number, or two
+    files with the same number, is an InputError (the frame order would be a guess)."""
     try:
-        files = sorted(p for p in folder.iterdir() if p.suffix.lower() in IMAGE_EXTS and not p.name.startswith("."))
+        files = [p for p in folder.iterdir() if p.suffix.lower() in IMAGE_EXTS and not p.name.startswith(".")
+                 and not p.is_dir()]
     except OSError as e:
         raise InputError(f"{folder}: cannot list folder ({e.strerror or e})")
-    return files
+    numbered: dict[int, Path] = {}
+    for p in sorted(files):
+        m = _LAST_NUMBER.search(p.stem)
+        if m is None:
+            raise InputError(f"{p}: {what} file name has no frame number (name frames 0.png, 1.png, ... "
+                             "or 000000.png, ...)")
+        n = int(m.group(1))
+        if n in numbered:
+            raise InputError(f"{p}: two {what} files are frame number {n} (also {numbered[n].name})")
+        numbered[n] = p
+    order = sorted(numbered)
+    return FrameFiles(folder, tuple(numbered[n] for n in order), tuple(order))
+
+
+def _ranges(spans: list[tuple[int, int]], limit: int = 4) -> str:
+    txt = [str(a) if a == b else f"{a}-{b}" for a, b in spans[:limit]]
+    return ", ".join(txt) + (f" and {len(spans) - limit} more" if len(spans) > limit else "")
+
+
+def _number_spans(nums: Sequence[int]) -> list[tuple[int, int]]:
+    out: list[tuple[int, int]] = []
+    for n in sorted(nums):
+        if out and n == out[-1][1] + 1:
+            out[-1] = (out[-1][0], n)
+        else:
+            out.append((n, n))
+    return out
+
+
+def pair_frames(color: FrameFiles | int, aux: FrameFiles, what: str) -> list[Path]:
+    """`aux`'s files in colour-frame order. With a colour folder, frames pair by the number in
+    their names; with a video (`color` = its frame count), by order, and the numbers must run
+    without gaps. Anything that does not pair up is one InputError line."""
+    if isinstance(color, int):
+        n = color
+        if aux.gaps():
+            raise InputError(f"{aux.folder}: {what} frame numbers skip {_ranges(aux.gaps())}; "
+                             f"a video's {what} frames must be numbered without gaps")
+        if len(aux) != n:
+            raise InputError(f"{aux.folder}: {len(aux)} {what} frames but {n} color frames")
+        return list(aux.files)
+    by_num = dict(zip(aux.numbers, aux.files))
+    missing = [k for k in color.numbers if k not in by_num]
+    extra = sorted(set(aux.numbers) - set(color.numbers))
+    if missing or extra:
+        count = f"{len(aux)} {what} frames but {len(color)} color frames"
+        if missing:
+            why = f"no {what} frame numbered {_ranges(_number_spans(missing))}"
+        else:
+            why = f"{what} frame numbered {_ranges(_number_spans(extra))} has no color frame"
+        raise InputError(f"{aux.folder}: {count} ({why}; {what} and color frames pair by the number in "
+                         "their file names)" if len(aux) != len(color) else
+                         f"{aux.folder}: {why} ({what} and color frames pair by the number in their file names)")
+    return [by_num[k] for k in color.numbers]
+
+
+def _list_images(folder: Path) -> list[Path]:
+    return list(list_frames(folder).files)
 
 
 def _to_rgb8(img: np.ndarray, path: object) -> np.ndarray:
@@ -119,6 +214,22 @@ def read_image_rgb(path: Path) -> np.ndarray:
     return _to_rgb8(img, path)
 
 
+_IMAGE_MAGIC = ((b"\x89PNG\r\n\x1a\n", "PNG"), (b"\xff\xd8\xff", "JPEG"), (b"GIF8", "GIF"), (b"BM", "BMP"),
+                (b"II*\x00", "TIFF"), (b"MM\x00*", "TIFF"), (b"\x00\x00\x00\x0cjP  ", "JPEG 2000"))
+
+
+def _image_kind(path: Path) -> str | None:
+    """The still-image format `path` holds by its first bytes (whatever its name says), or None."""
+    try:
+        with open(path, "rb") as f:
+            head = f.read(16)
+    except OSError:
+        return None
+    if head[:4] == b"RIFF" and head[8:12] == b"WEBP":
+        return "WebP"
+    return next((k for magic, k in _IMAGE_MAGIC if head.startswith(magic)), None)
+
+
 @dataclass(frozen=True)
 class VideoInfo:
     fps: float
@@ -138,6 +249,9 @@ def probe_video(path: Path) -> VideoInfo:
         raise InputError(f"{path}: no such file")
     if path.stat().st_size == 0:
         raise InputError(f"{path}: empty file")
+    kind = _image_kind(path)
+    if kind:   # FFmpeg opens a lone image as a one-frame "video" with a nonsense frame count
+        raise InputError(f"{path}: is a {kind} image, not a video (put image frames in a clip's color/ folder)")
     cap = cv2.VideoCapture(str(path))
     try:
         if not cap.isOpened():
@@ -176,9 +290,10 @@ class Clip:
     intrinsics: Intrinsics | None = None
     depth_scale: float = 0.001
     video_path: Path | None = None            # color.mp4 or the plain video file
-    color_files: list[Path] | None = None     # color/ frame folder
-    depth_files: list[Path] | None = None
+    color_files: list[Path] | None = None     # color/ frame folder, in frame order
+    depth_files: list[Path] | None = None     # paired with the colour frames (same positions)
     mask_files: list[Path] | None = None
+    hand_mask_files: dict[str, list[Path]] = field(default_factory=dict)   # "right"/"left": masks_<hand>/
     is_dir: bool = False
     meta: dict = field(default_factory=dict)   # raw clip.json (extra keys kept)
     warnings: list[str] = field(default_factory=list)
@@ -198,6 +313,14 @@ class Clip:
 
     def time_of(self, frame: int | None) -> float | None:
         return None if frame is None else frame / self.fps
+
+    def frame_name(self, frame: int | None) -> str | None:
+        """The colour file of frame position `frame` (None for a video, where the position is the
+        frame): outputs name it beside every reported frame, so 0-based positions and the user's
+        file numbering never get confused."""
+        if frame is None or self.color_files is None or not 0 <= int(frame) < len(self.color_files):
+            return None
+        return self.color_files[int(frame)].name
 
     # ---- colour -----------------------------------------------------------------------------
     def iter_frames(self, start: int = 0, stop: int | None = None) -> Iterator[tuple[int, np.ndarray]]:
@@ -268,23 +391,18 @@ class Clip:
         d = _imread(p)
         if d is None:
             raise InputError(f"{p}: unreadable depth PNG")
-        if d.ndim != 2:
-            raise InputError(f"{p}: depth must be a single-channel image (got {d.shape[2]} channels)")
-        if d.shape != (self.height, self.width):
-            raise InputError(f"{p}: depth size {d.shape[1]}x{d.shape[0]} differs from color {self.width}x{self.height}")
-        if d.dtype not in (np.uint16, np.uint8, np.float32):
-            raise InputError(f"{p}: depth must be uint16 (got {d.dtype})")
+        check_depth_image(d, p, (self.height, self.width))
         m = d.astype(np.float32) * np.float32(self.depth_scale)
         m[(d == 0) | ~np.isfinite(m)] = np.nan
         return m
 
-    def mask(self, i: int) -> np.ndarray | None:
-        """Hand mask of frame i (bool HxW) from masks/, or None if the clip has no masks."""
-        import cv2
-
-        if not self.mask_files:
+    def mask(self, i: int, hand: str | None = None) -> np.ndarray | None:
+        """Hand mask of frame i (bool HxW) from masks/ (or masks_<hand>/ for one hand's own), or
+        None if the clip has no such masks."""
+        files = self.mask_files if hand is None else self.hand_mask_files.get(hand)
+        if not files:
             return None
-        p = self.mask_files[i]
+        p = files[i]
         m = _imread(p)
         if m is None:
             raise InputError(f"{p}: unreadable mask PNG")
@@ -301,7 +419,7 @@ class Clip:
         h = hashlib.sha256()
         h.update(json.dumps(self.meta, sort_keys=True, default=str).encode())
         h.update(f"{self.num_frames}:{self.width}x{self.height}@{self.fps}".encode())
-        for group in (self.color_files, self.depth_files, self.mask_files):
+        for group in (self.color_files, self.depth_files, self.mask_files, *self.hand_mask_files.values()):
             if group:
                 for p in group:
                     try:
@@ -313,6 +431,18 @@ class Clip:
         if self.video_path is not None:
             h.update(_file_digest(self.video_path, None))
         return h.hexdigest()[:20]
+
+
+def check_depth_image(d: np.ndarray, p: Path, shape: tuple[int, int] | None) -> None:
+    """A decoded depth frame must be one channel of 16-bit integers (DESIGN s3; float32 metres
+    are also read), of the colour frames' size. 8-bit depth has no useful range: refused."""
+    if d.ndim != 2:
+        raise InputError(f"{p}: depth must be a single-channel 16-bit PNG (got {d.shape[2]} channels, {d.dtype})")
+    if d.dtype not in (np.uint16, np.float32):
+        bits = f"{d.dtype.itemsize * 8}-bit" if d.dtype.kind in "ui" else str(d.dtype)
+        raise InputError(f"{p}: depth must be a single-channel 16-bit PNG (got {bits} grey)")
+    if shape is not None and d.shape != shape:
+        raise InputError(f"{p}: depth size {d.shape[1]}x{d.shape[0]} differs from color {shape[1]}x{shape[0]}")
 
 
 def _file_digest(p: Path, limit: int | None) -> bytes:
@@ -363,8 +493,7 @@ def load_clip(path: str | os.PathLike, *, depth_dir: str | os.PathLike | None = 
         d = Path(depth_dir)
         if not d.is_dir():
             raise InputError(f"{d}: depth folder does not exist")
-        clip.depth_files = _list_images(d)
-        _check_aux(clip, clip.depth_files, d, "depth")
+        clip.depth_files = _aux_files(clip, None, d, "depth")
     if clip.depth_files and clip.intrinsics is None:
         raise InputError(f"{path}: clip has depth but no intrinsics (add them to clip.json or pass --intrinsics)")
     return clip
@@ -373,33 +502,25 @@ def load_clip(path: str | os.PathLike, *, depth_dir: str | os.PathLike | None = 
 def load_intrinsics_file(p: Path) -> Intrinsics:
     if not p.exists():
         raise InputError(f"{p}: no such intrinsics file")
-    try:
-        d = json.loads(p.read_text())
-    except (OSError, ValueError) as e:
-        raise InputError(f"{p}: not valid JSON ({e})")
-    if isinstance(d, dict) and "intrinsics" in d:
+    d = read_json_input(p)
+    if "intrinsics" in d:
         d = d["intrinsics"]
     return Intrinsics.from_dict(d, str(p))
 
 
 def _load_clip_dir(path: Path) -> Clip:
     cj = path / "clip.json"
-    meta: dict = {}
-    if cj.exists():
-        try:
-            meta = json.loads(cj.read_text(encoding="utf-8"))
-        except (OSError, ValueError, UnicodeDecodeError) as e:
-            raise InputError(f"{cj}: not valid JSON ({e})")
-        if not isinstance(meta, dict):
-            raise InputError(f"{cj}: must be a JSON object")
+    meta: dict = read_json_input(cj) if cj.exists() else {}
     video = path / "color.mp4"
     color_dir = path / "color"
     if not video.exists():
         vids = [p for p in path.glob("color.*") if p.suffix.lower() in VIDEO_EXTS]
         video = vids[0] if vids else video
     color_files = None
+    frames: FrameFiles | None = None
     if color_dir.is_dir():
-        color_files = _list_images(color_dir)
+        frames = list_frames(color_dir, "color")
+        color_files = list(frames.files)
         if not color_files:
             raise InputError(f"{color_dir}: no PNG/JPEG frames")
         first = read_image_rgb(color_files[0])
@@ -433,26 +554,35 @@ def _load_clip_dir(path: Path) -> Clip:
         raise InputError(f"{cj}: depth_scale must be positive (got {scale})")
     clip = Clip(path=path, name=_clip_name(path), fps=fps, width=w, height=h, num_frames=n, intrinsics=intr,
                 depth_scale=scale, video_path=video, color_files=color_files, is_dir=True, meta=meta)
-    ddir, mdir = path / "depth", path / "masks"
-    if ddir.is_dir():
-        clip.depth_files = _list_images(ddir)
-        _check_aux(clip, clip.depth_files, ddir, "depth")
-    if mdir.is_dir():
-        clip.mask_files = _list_images(mdir)
-        _check_aux(clip, clip.mask_files, mdir, "masks")
+    if frames is not None and frames.gaps():
+        clip.warnings.append(f"{color_dir.name}/ frame numbers skip {_ranges(frames.gaps())} ({len(frames)} frames "
+                             f"numbered {frames.numbers[0]}-{frames.numbers[-1]}); frame indices are positions "
+                             "in number order")
+    for sub in AUX_DIRS:
+        folder = path / sub
+        if not folder.is_dir():
+            continue
+        files = _aux_files(clip, frames, folder, sub)
+        if sub == "depth":
+            clip.depth_files = files
+        elif sub == "masks":
+            clip.mask_files = files
+        else:
+            clip.hand_mask_files[sub.split("_", 1)[1]] = files
     return clip
 
 
-def _check_aux(clip: Clip, files: list[Path], folder: Path, what: str) -> None:
-    import cv2
-
-    if len(files) != clip.num_frames:
-        raise InputError(f"{folder}: {len(files)} {what} frames but {clip.num_frames} color frames")
-    img = _imread(files[0])
+def _aux_files(clip: Clip, color: FrameFiles | None, folder: Path, what: str) -> list[Path]:
+    """A depth or mask folder's files in colour-frame order, its first frame checked (type, size)."""
+    files = pair_frames(color if color is not None else clip.num_frames, list_frames(folder, what), what)
+    img = _imread(files[0]) if files else None
     if img is None:
-        raise InputError(f"{files[0]}: unreadable {what} PNG")
+        raise InputError(f"{files[0] if files else folder}: unreadable {what} PNG")
+    if what == "depth":
+        check_depth_image(img, files[0], None)
     if img.shape[:2] != (clip.height, clip.width):
         raise InputError(f"{files[0]}: {what} size {img.shape[1]}x{img.shape[0]} differs from color {clip.width}x{clip.height}")
+    return files
 
 
 def load_annotation(clip_or_path: Clip | str | os.PathLike, num_frames: int | None = None) -> Annotation | None:
@@ -464,11 +594,11 @@ def load_annotation(clip_or_path: Clip | str | os.PathLike, num_frames: int | No
     p = base / "annotation.json" if base.is_dir() else base.with_name(base.stem + ".annotation.json")
     if not p.exists():
         return None
+    d = read_json_input(p)
     try:
-        d = json.loads(p.read_text())
         c, s = d["contact_frame"], d["separation_frame"]
-    except (OSError, ValueError, KeyError, TypeError) as e:
-        raise InputError(f"{p}: needs integer contact_frame and separation_frame ({e.__class__.__name__})")
+    except KeyError as e:
+        raise InputError(f"{p}: needs integer contact_frame and separation_frame (no {e})")
     for k, v in (("contact_frame", c), ("separation_frame", s)):
         if isinstance(v, bool) or not isinstance(v, int):
             raise InputError(f"{p}: {k} must be an integer (got {v!r})")

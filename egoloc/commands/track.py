@@ -39,6 +39,7 @@ def run(args) -> int:
 
     import numpy as np
 
+    from ..cache import atomic_write_json
     from ..clip import load_clip
     from ..errors import InputError
     from ..motion import compute_track, default_mode
@@ -72,7 +73,11 @@ def run(args) -> int:
             print(file=sys.stderr)
         raise
     out.mkdir(parents=True, exist_ok=True)
-    tr.save(out / "track.json")
+    doc = tr.to_dict()
+    doc["warnings"] = list(clip.warnings)
+    if clip.color_files is not None:   # position i of every per-frame list is this colour file
+        doc["frame_files"] = [p.name for p in clip.color_files]
+    atomic_write_json(out / "track.json", doc)
     speed_png(tr, out / "speed.png", title=f"{clip.name}: hand speed ({tr.mode}, {tr.params.get('hands')})")
     v = tr.speed[np.isfinite(tr.speed)]
     det = float(np.mean(tr.hand_detected)) if tr.num_frames else 0.0
@@ -81,5 +86,7 @@ def run(args) -> int:
     if v.size:
         summary += f", median {np.median(v):.3g} {tr.speed_unit}"
     print(summary)
+    for w in clip.warnings:
+        print(f"egoloc: warning: {clip.name}: {w}", file=sys.stderr)
     print(f"wrote {out / 'track.json'} and {out / 'speed.png'}")
     return 0

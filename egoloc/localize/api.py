@@ -246,12 +246,15 @@ def locate_clip(clip_or_path: Clip | str | os.PathLike, out_dir: Path | str | No
         "simulated": bool(getattr(client, "simulated", False)),
         "status": status,
         "contact_frame": contact, "separation_frame": separation,
+        # the colour file of each reported frame (image folders; null for a video)
+        "contact_file": clip.frame_name(contact), "separation_file": clip.frame_name(separation),
         "contact_time_s": None if contact is None else contact / fps,
         "separation_time_s": None if separation is None else separation / fps,
         "fps": fps, "num_frames": int(clip.num_frames),
         "vlm_calls": ss.calls,
         "prompt_tokens": stats.get("prompt_tokens"), "completion_tokens": stats.get("completion_tokens"),
-        "trials": [t.to_dict() for t in trials],
+        "trials": [{**t.to_dict(), "contact_file": clip.frame_name(t.contact.frame),
+                    "separation_file": clip.frame_name(t.separation.frame)} for t in trials],
         "provenance": {
             "egoloc_version": __version__, "method": cfg.method, "vlm": describe, "mode": mode,
             "params": {**cfg.to_dict(), "vlm": spec, "mode": mode},
