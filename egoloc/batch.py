@@ -20,11 +20,13 @@ from __future__ import annotations
 
 import csv
 import io
+import json
 import os
 import socket
 import sys
 import threading
 import time
+import unicodedata
 import uuid
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
@@ -38,6 +40,14 @@ RESULT = "result.json"
 RUN = "run.json"
 SUMMARY = "summary.csv"
 LOG = "batch.log"
+REPORT = "report.html"
+INTERACTIONS = "interactions.csv"
+# What a batch writes (or may write) at the top of DIR beside the clip folders. A clip folder
+# never takes one of these names, nor any name ending like a batch file (so a batch file added
+# later is covered too): `clip_folder_name` gives such a clip another, stable folder.
+BATCH_FILES = frozenset({SUMMARY, LOG, REPORT, INTERACTIONS})
+BATCH_SUFFIXES = frozenset({".csv", ".html", ".htm", ".log", ".json", ".jsonl", ".txt", ".md"})
+RESERVED_SUFFIX = ".clip"
 SUMMARY_FIELDS = ("clip", "status", "frames", "seconds", "calls", "cost", "contact_frame", "separation_frame",
                   "action", "message")
 
@@ -199,6 +209,8 @@ def finished(out_dir: Path, chash: str) -> dict | None:
         stamp, result = read_json(run), read_json(res)
     except (OSError, ValueError):
         return None
+    if not (isinstance(stamp, dict) and isinstance(result, dict)):   # not ours: redo the clip
+        return None
     if stamp.get("config_hash") != chash or result.get("status") == "error":
         return None
     return result
@@ -284,6 +296,7 @@ def run_clip(task: ClipTask) -> ClipOutcome:
                 stamp = read_json(out / RUN)
             except (OSError, ValueError):
                 stamp = {}
+            stamp = stamp if isinstance(stamp, dict) else {}
             _complete_extras(task, out, done)
             return _outcome_from_result(task.name, done, "skipped", stamp)
     # Invalidate first, then stamp, then work: result.json appears only when the work is whole.
@@ -418,7 +431,7 @@ def _locate(task: ClipTask, out: Path) -> tuple[dict, dict]:
     from .motion import compute_track
     from .vlm import VLMClient
 
-    prog = StageProgress(task.name, task.quiet)
+    prog = StageProgress(shown_name(task.name), task.quiet)
     clip = load_clip(task.clip_path, depth_dir=task.depth_dir, intrinsics=task.intrinsics)
     spec = vlm_spec_of(task.cfg)
     cfg = task.cfg if getattr(task.cfg, "vlm", None) else replace(task.cfg, vlm=spec)
@@ -513,18 +526,40 @@ class Progress:
             self.done += 1
         found = f"contact={_s(o.contact_frame) or '-'} separation={_s(o.separation_frame) or '-'}"
         tail = f" {o.message}" if o.message else ""
-        self.say(f"{self._bar()} {o.clip}: {o.action} {o.status} {found}"
+        self.say(f"{self._bar()} {shown_name(o.clip)}: {o.action} {o.status} {found}"
                  f" ({(o.seconds or 0):.1f}s, {time.perf_counter() - self._t0:.0f}s elapsed){tail}")
 
 
+def clip_folder_name(name: str) -> str:
+    """The output folder of a clip called `name` (docs/inputs.md): the name itself, except that
+    control characters become "_", and a name a batch file has or could have (summary.csv,
+    report.html, anything.csv, ...; compared ignoring case, for case-insensitive disks) or a name
+    of dots only gets ".clip" appended. Stable: the same name always gives the same folder."""
+    safe = "".join("_" if unicodedata.category(ch) == "Cc" else ch for ch in name) or "_"
+    low = safe.casefold()
+    if (low in {f.casefold() for f in BATCH_FILES} or os.path.splitext(low)[1] in BATCH_SUFFIXES
+            or set(safe) <= {"."}):
+        safe += RESERVED_SUFFIX
+    return safe
+
+
+def shown_name(name: str) -> str:
+    """A clip name for one-line records (batch.log, progress): quoted with escapes when it holds
+    spaces, quotes, '=' or control characters, so one clip is always one line and one field."""
+    if name and not any(ch.isspace() or ch in "\"'=\\" or unicodedata.category(ch) == "Cc" for ch in name):
+        return name
+    return json.dumps(name, ensure_ascii=False)
+
+
 def clip_names(paths: Sequence[Path]) -> list[str]:
-    """Output folder names: the clip name (DESIGN.md s4); a name two inputs share is prefixed
-    with its parent folder (GoPro and phone files repeat names across folders)."""
-    base = [p.name if p.is_dir() else p.stem for p in paths]
+    """Output folder names: the clip name (DESIGN.md s4, made safe by `clip_folder_name`); a name
+    two inputs share is prefixed with its parent folder (GoPro and phone files repeat names across
+    folders)."""
+    base = [clip_folder_name(p.name if p.is_dir() else p.stem) for p in paths]
     counts: dict[str, int] = {}
     for b in base:
         counts[b] = counts.get(b, 0) + 1
-    names = [f"{p.resolve().parent.name}_{b}" if counts[b] > 1 else b for p, b in zip(paths, base)]
+    names = [clip_folder_name(f"{p.resolve().parent.name}_{b}") if counts[b] > 1 else b for p, b in zip(paths, base)]
     seen: dict[str, Path] = {}
     for p, n in zip(paths, names):
         if n in seen:
@@ -560,7 +595,8 @@ def read_summary(path: Path) -> list[dict]:
 
 def _log(out: Path, run_id: str, o: ClipOutcome) -> None:
     """batch.log: one line per clip per run (appended; the proof of what each run computed)."""
-    line = f"{time.strftime('%Y-%m-%dT%H:%M:%S')} run={run_id} clip={o.clip} action={o.action} status={o.status}\n"
+    line = (f"{time.strftime('%Y-%m-%dT%H:%M:%S')} run={run_id} clip={shown_name(o.clip)} action={o.action} "
+            f"status={o.status}\n")
     with open(out / LOG, "a", encoding="utf-8") as f:
         f.write(line)
         f.flush()
@@ -636,7 +672,7 @@ def run_batch(inputs: Sequence[str], out: str | Path, cfg: Any, opts: BatchOptio
     inline = opts.executor == "local" and (opts.jobs <= 1 or len(tasks) <= 1)
 
     def fn_inline(t: ClipTask) -> ClipOutcome:
-        progress.say(f"{progress._bar()} {t.name}: running")
+        progress.say(f"{progress._bar()} {shown_name(t.name)}: running")
         return run_clip(t)
 
     execute(fn_inline if inline else run_clip, tasks, on_done, executor=opts.executor, jobs=opts.jobs,
@@ -657,11 +693,13 @@ def run_batch(inputs: Sequence[str], out: str | Path, cfg: Any, opts: BatchOptio
                     continue
                 e = o.report_entry()
                 try:  # the contact frame's image, for the index's thumbnail
-                    fi = read_json(Path(t.out_dir) / RESULT).get("frame_images") or {}
+                    doc = read_json(Path(t.out_dir) / RESULT)
+                    fi = doc.get("frame_images") if isinstance(doc, dict) else None
+                    fi = fi if isinstance(fi, dict) else {}
                     e["frame_images"] = {k: str(Path(t.out_dir) / v) for k, v in fi.items() if isinstance(v, str)}
                 except (OSError, ValueError):
                     pass
-                e["report"] = f"{t.name}/report.html" if (Path(t.out_dir) / "report.html").exists() else None
+                e["report"] = f"{t.name}/{REPORT}" if (Path(t.out_dir) / REPORT).exists() else None
                 entries.append(e)
             write_batch_report(entries, out)
     return BatchResult(out=out, outcomes=final, run_id=run_id, single=single)

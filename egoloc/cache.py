@@ -85,8 +85,13 @@ def atomic_write_json(path: str | os.PathLike, obj: Any, indent: int | None = 2)
 
 
 def read_json(path: str | os.PathLike) -> Any:
+    """One of EgoLoc's own JSON files. Every way it can be unreadable as JSON is a ValueError
+    (a RecursionError too), which callers treat as a missing or stale file."""
     with open(path, "r", encoding="utf-8") as f:
-        return json.load(f)
+        try:
+            return json.load(f)
+        except RecursionError:
+            raise ValueError(f"{path}: JSON nested too deeply") from None
 
 
 def atomic_save_npz(path: str | os.PathLike, **arrays: np.ndarray) -> None:

@@ -8,6 +8,7 @@ by construction or the conversion fails with one `InputError` line.
 from __future__ import annotations
 
 import csv
+import io
 import json
 import os
 import re
@@ -21,6 +22,7 @@ import numpy as np
 from ..cache import atomic_write_json
 from ..clip import IMAGE_EXTS, VIDEO_EXTS, Clip, Intrinsics, load_annotation, load_clip, probe_video
 from ..errors import InputError
+from ..inputs import parse_json_input, read_text_input
 
 _NUM = re.compile(r"(\d+)")
 
@@ -50,7 +52,7 @@ class CameraInfo:
 
 
 def _read_structured(path: Path) -> Any:
-    text = path.read_text(encoding="utf-8", errors="replace")
+    text = read_text_input(path)
     if path.suffix.lower() in (".yaml", ".yml"):
         try:
             import yaml
@@ -62,10 +64,7 @@ def _read_structured(path: Path) -> Any:
             return yaml.safe_load(text)
         except yaml.YAMLError as e:
             raise InputError(f"{path}: not valid YAML ({str(e).splitlines()[0]})")
-    try:
-        return json.loads(text)
-    except ValueError as e:
-        raise InputError(f"{path}: not valid JSON ({e})")
+    return parse_json_input(text, str(path))
 
 
 def _num(d: dict, *keys: str) -> float | None:
@@ -149,11 +148,10 @@ def parse_annotation_pair(text: str, source: str) -> tuple[int, int]:
     separation_frame, 'key: value' / 'key=value' lines, or two integers."""
     s = text.strip()
     if s.startswith("{"):
-        try:
-            d = json.loads(s)
-            return _pair(d.get("contact_frame", d.get("contact")), d.get("separation_frame", d.get("separation")), source)
-        except ValueError as e:
-            raise InputError(f"{source}: not valid JSON ({e})")
+        d = parse_json_input(s, source)
+        if not isinstance(d, dict):
+            raise InputError(f"{source}: expected a JSON object with contact_frame and separation_frame")
+        return _pair(d.get("contact_frame", d.get("contact")), d.get("separation_frame", d.get("separation")), source)
     kv = dict(re.findall(r"(contact|separation)(?:_frame)?\s*[:=]\s*(-?\d+)", s))
     if len(kv) == 2:
         return _pair(int(kv["contact"]), int(kv["separation"]), source)
@@ -201,8 +199,7 @@ def read_annotation_table(path: Path) -> dict[str, tuple[int, int]]:
             else:
                 raise InputError(f"{src}: entry {seq!r} needs contact_frame and separation_frame")
     elif ext == ".csv":
-        with open(path, newline="", encoding="utf-8") as f:
-            rows = list(csv.DictReader(f))
+        rows = list(csv.DictReader(io.StringIO(read_text_input(path), newline="")))
         for i, r in enumerate(rows, start=2):
             r = {(k or "").strip().lower(): (v or "").strip() for k, v in r.items()}
             seq = _seq_of(r, f"{src}:{i}")
@@ -212,7 +209,7 @@ def read_annotation_table(path: Path) -> dict[str, tuple[int, int]]:
                 raise InputError(f"{src}: needs contact_frame and separation_frame columns")
             out[seq] = _pair(c, s, f"{src}:{i}")
     else:
-        for i, line in enumerate(path.read_text(encoding="utf-8").splitlines(), start=1):
+        for i, line in enumerate(read_text_input(path).splitlines(), start=1):
             line = line.split("#")[0].strip()
             if not line:
                 continue

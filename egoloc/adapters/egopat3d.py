@@ -23,6 +23,7 @@ from pathlib import Path
 
 from ..clip import Clip
 from ..errors import InputError
+from ..inputs import read_text_input
 from .common import (CameraInfo, find_camera_info, find_color_source, list_frames, parse_annotation_pair,
                      read_annotation_table, read_camera_file, write_clip)
 
@@ -74,7 +75,7 @@ def convert(src: Path, out: Path, *, annotations: Path | None = None, fps: float
         ann = None
         for name in ("annotation.json", "annotation.txt"):
             if (seq / name).is_file():
-                ann = parse_annotation_pair((seq / name).read_text(encoding="utf-8"), str(seq / name))
+                ann = parse_annotation_pair(read_text_input(seq / name), str(seq / name))
                 break
         if ann is None:
             ann = table.get(sid, table.get(seq.name))

@@ -19,6 +19,7 @@ from pathlib import Path
 
 from ..clip import Clip
 from ..errors import InputError
+from ..inputs import read_text_input
 from .common import (CameraInfo, find_camera_info, find_color_source, list_frames, parse_annotation_pair,
                      read_camera_file, write_clip)
 
@@ -35,7 +36,7 @@ def _annotation(rec: Path) -> tuple[int, int] | None:
     for name in ("annotation.json", "annotation.txt", "annotations.txt"):
         p = rec / name
         if p.is_file():
-            return parse_annotation_pair(p.read_text(encoding="utf-8"), str(p))
+            return parse_annotation_pair(read_text_input(p), str(p))
     return None
 
 

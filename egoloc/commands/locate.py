@@ -63,7 +63,7 @@ def _hands_spec(s: str) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..batch import BatchOptions, run_batch
+    from ..batch import BatchOptions, run_batch, shown_name
     from ..errors import InputError
     from ..localize import LocateConfig
 
@@ -100,7 +100,7 @@ def run(args: argparse.Namespace) -> int:
         c = "-" if o.contact_frame is None else o.contact_frame
         s = "-" if o.separation_frame is None else o.separation_frame
         extra = f" ({o.message})" if o.message else ""
-        print(f"{o.clip}: {o.status} contact={c} separation={s} calls={o.calls if o.calls is not None else '-'}{extra}")
+        print(f"{shown_name(o.clip)}: {o.status} contact={c} separation={s} calls={o.calls if o.calls is not None else '-'}{extra}")
     if not res.single:
         counts: dict[str, int] = {}
         for o in res.outcomes:

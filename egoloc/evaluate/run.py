@@ -41,6 +41,7 @@ from .. import __version__
 from ..cache import atomic_write_json, atomic_write_text, key_hash, read_json
 from ..clip import find_clips, load_annotation, load_clip
 from ..errors import InputError
+from ..inputs import read_text_input
 from . import metrics as M
 
 METHODS = ("egoloc", "egoloc-2d", "tpivot", "greedy")
@@ -231,7 +232,7 @@ def load_truths(data: str | Path | Sequence[str | Path]) -> list[ClipTruth]:
         if not p.exists():
             raise InputError(f"{p}: no such file or directory")
         if p.is_file() and p.suffix.lower() in (".txt", ".lst", ".list"):
-            for i, line in enumerate(p.read_text(encoding="utf-8").splitlines(), start=1):
+            for i, line in enumerate(read_text_input(p).splitlines(), start=1):
                 line = line.split("#")[0].strip()
                 if not line:
                     continue

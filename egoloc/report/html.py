@@ -14,6 +14,7 @@ import math
 import os
 from pathlib import Path
 from typing import Any, Iterable, Sequence
+from urllib.parse import quote
 
 from ..cache import atomic_write_text, to_json
 from . import fields as F
@@ -407,7 +408,7 @@ def batch_report_html(results: Iterable[dict], out_dir: Path) -> str:
     for r in results:
         name = r.get("clip") or "?"
         link = r.get("report") or (f"{name}/report.html" if (out_dir / str(name) / "report.html").exists() else None)
-        cell = f'<a href="{_e(link)}">{_e(name)}</a>' if link else _e(name)
+        cell = f'<a href="{_e(quote(str(link), safe="/"))}">{_e(name)}</a>' if link else _e(name)
         note = r.get("error") or "; ".join(F.warnings(r))
         c = F.cost(r)
         rows.append(f"<tr><td>{cell}</td><td>{_thumb(r, out_dir)}</td><td>{_badge(r.get('status'))}</td>"
