@@ -22,6 +22,7 @@ import csv
 import io
 import json
 import os
+import signal
 import socket
 import sys
 import threading
@@ -729,19 +730,91 @@ def execute(fn: Callable[[Any], Any], items: Sequence[Any], on_done: Callable[[i
         for i, it in enumerate(items):
             on_done(i, fn(it))
         return
-    # spawned, not forked: MediaPipe, Open3D and BLAS threads do not survive fork well
+    for i, v, err in pool_results(fn, items, min(jobs, len(items))):
+        # err: a worker died (out of memory, a segfault in a native library) or fn raised
+        on_done(i, fail(i, err) if err is not None else v)
+
+
+# ---- worker processes that stop when asked -----------------------------------------------------
+
+_IN_TASK = False
+STOP_GRACE_S = 5.0             # a stopped worker unwinds within this, else it is killed
+
+
+class _WorkerStop(BaseException):
+    """Raised in a worker's task by SIGTERM: unwinds it (atomic writes remove their temporaries)."""
+
+
+def _worker_init() -> None:
+    # Ctrl-C reaches the terminal's whole process group: the parent alone decides, and stops the
+    # workers with SIGTERM (so a worker never records a half-done clip as failed)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, _worker_sigterm)
+
+
+def _worker_sigterm(signum, frame) -> None:
+    if _IN_TASK:
+        # once: a second SIGTERM (the pool sends its own when it sees a worker go) must not
+        # interrupt the unwinding, or an atomic write could leave its temporary behind
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)
+        raise _WorkerStop()
+    os._exit(128 + signum)      # idle: nothing to unwind
+
+
+def _worker_call(fn: Callable[[Any], Any], item: Any) -> Any:
+    global _IN_TASK
+    _IN_TASK = True
+    try:
+        return fn(item)
+    except _WorkerStop:
+        pass
+    finally:
+        _IN_TASK = False
+    os._exit(128 + signal.SIGTERM)   # stopped: never take the next task
+
+
+def pool_results(fn: Callable[[Any], Any], items: Sequence[Any], workers: int
+                 ) -> Iterator[tuple[int, Any, BaseException | None]]:
+    """Yield (index, fn(item), None) -- or (index, None, exception) -- as `workers` spawned
+    processes finish the items. If the caller stops early (Ctrl-C, SIGTERM, any exception), the
+    queued items are cancelled and the workers are stopped at once: SIGTERM (each unwinds its
+    task; what it wrote atomically is whole, what it had not finished is absent), then SIGKILL
+    after STOP_GRACE_S. No worker outlives the call, so an interrupted batch pays for no more
+    VLM calls. Spawned, not forked: MediaPipe, Open3D and BLAS threads do not survive fork."""
     import multiprocessing as mp
     from concurrent.futures import ProcessPoolExecutor, as_completed
 
-    with ProcessPoolExecutor(max_workers=min(jobs, len(items)), mp_context=mp.get_context("spawn")) as ex:
-        futs = {ex.submit(fn, it): i for i, it in enumerate(items)}
+    items = list(items)
+    ex = ProcessPoolExecutor(max_workers=max(1, workers), mp_context=mp.get_context("spawn"),
+                             initializer=_worker_init)
+    whole = False
+    try:
+        futs = {ex.submit(_worker_call, fn, it): i for i, it in enumerate(items)}
         for f in as_completed(futs):
-            i = futs[f]
-            try:
-                v = f.result()
-            except Exception as e:  # a worker died (out of memory, a segfault in a native library)
-                v = fail(i, e)
-            on_done(i, v)
+            err = f.exception()
+            yield futs[f], None if err is not None else f.result(), err
+        whole = True
+    finally:
+        if whole:
+            ex.shutdown(wait=True)
+        else:
+            _stop_pool(ex)
+
+
+def _stop_pool(ex) -> None:
+    procs = list((getattr(ex, "_processes", None) or {}).values())
+    ex.shutdown(wait=False, cancel_futures=True)
+    for p in procs:
+        try:
+            p.terminate()
+        except (OSError, ValueError):
+            pass
+    deadline = time.monotonic() + STOP_GRACE_S
+    for p in procs:
+        p.join(max(0.0, deadline - time.monotonic()))
+        if p.is_alive():
+            p.kill()
+            p.join(1.0)
 
 
 def _execute_ray(fn, items: list, on_done, *, jobs: int, ray_address: str | None, quiet: bool, on_error,

@@ -9,10 +9,13 @@ from __future__ import annotations
 import argparse
 import importlib
 import os
+import signal
 import sys
+import threading
+import warnings
 
 from . import __version__
-from .errors import InputError
+from .errors import InputError, Interrupted
 
 COMMANDS = ["demo", "synth", "track", "locate", "evaluate", "bench", "convert"]
 
@@ -46,6 +49,18 @@ def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     debug = args.debug or bool(os.environ.get("EGOLOC_DEBUG"))
+    # SIGTERM (timeout, systemd, Kubernetes) stops a run like Ctrl-C does: unwinding, so atomic
+    # writes clean up, worker processes are stopped, and the exit status says which signal
+    main_thread = threading.current_thread() is threading.main_thread()
+    old_term = signal.signal(signal.SIGTERM, _raise_interrupted) if main_thread else None
+    old_pw = os.environ.get("PYTHONWARNINGS")
+    quiet_numpy = warnings.catch_warnings()
+    quiet_numpy.__enter__()
+    if not debug:
+        # numpy's divide/overflow/invalid warnings: the pipeline turns such values into NaN (unknown)
+        # itself, so they are noise, not news; PYTHONWARNINGS carries the choice to worker processes
+        warnings.filterwarnings("ignore", category=RuntimeWarning)
+        os.environ["PYTHONWARNINGS"] = ",".join(filter(None, [old_pw, "ignore::RuntimeWarning"]))
     try:
         rc = args.func(args)
         return int(rc or 0)
@@ -56,15 +71,29 @@ def main(argv: list[str] | None = None) -> int:
         where = f"{e.filename}: " if getattr(e, "filename", None) else ""
         print(f"egoloc: error: {where}{e.strerror or e}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
-        print("egoloc: interrupted", file=sys.stderr)
-        return 130
+    except KeyboardInterrupt as e:
+        signum = getattr(e, "signum", signal.SIGINT)
+        print(f"egoloc: interrupted ({signal.Signals(signum).name}); finished outputs are kept "
+              "(a batch resumes with --skip-existing)", file=sys.stderr)
+        return 128 + signum
     except Exception as e:  # an EgoLoc bug, not the user's input: one line unless --debug
         if debug:
             raise
         msg = " ".join(f"{type(e).__name__}: {e}".split())
         print(f"egoloc: internal error: {msg} (rerun with --debug for a traceback)", file=sys.stderr)
         return 1
+    finally:
+        quiet_numpy.__exit__(None, None, None)
+        if old_pw is None:
+            os.environ.pop("PYTHONWARNINGS", None)
+        else:
+            os.environ["PYTHONWARNINGS"] = old_pw
+        if main_thread:
+            signal.signal(signal.SIGTERM, old_term)
+
+
+def _raise_interrupted(signum, frame):
+    raise Interrupted(signum)
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -18,3 +18,13 @@ class InputError(EgoLocError):
 
 class VLMError(EgoLocError):
     """A VLM call failed after its bounded retries (recorded as a failure, never a crash)."""
+
+
+class Interrupted(KeyboardInterrupt):
+    """A signal (SIGTERM from timeout, systemd or Kubernetes; SIGINT) asked the run to stop.
+    A KeyboardInterrupt, so every path that handles Ctrl-C handles it; the exit status is
+    128 + the signal's number (143 for SIGTERM, 130 for SIGINT)."""
+
+    def __init__(self, signum: int):
+        super().__init__(f"signal {signum}")
+        self.signum = int(signum)

@@ -380,13 +380,12 @@ def pool_mapper(workers: int) -> Callable[[Callable[[EvalJob], dict], list[EvalJ
     def mapper(fn, jobs):
         if not jobs:
             return
-        import multiprocessing as mp
-        from concurrent.futures import ProcessPoolExecutor, as_completed
+        from ..batch import pool_results   # the batch's pool: stops its workers on Ctrl-C / SIGTERM
 
-        with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as ex:
-            futs = [ex.submit(fn, j) for j in jobs]
-            for f in as_completed(futs):
-                yield f.result()
+        for _, v, err in pool_results(fn, jobs, workers):
+            if err is not None:
+                raise err
+            yield v
     return mapper
 
 
