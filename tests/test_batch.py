@@ -253,3 +253,85 @@ def test_the_default_backend_is_resolved_into_the_config_hash(tmp_path, monkeypa
 
     assert t_off.cfg.vlm == "heuristic" and t_on.cfg.vlm.startswith("openai")
     assert config_hash(t_off) != config_hash(t_on)
+
+
+# ---- signals: Ctrl-C and SIGTERM stop a parallel batch at once ---------------------------------
+
+def _alive(pids: list[int]) -> list[int]:
+    import psutil
+
+    out = []
+    for pid in pids:
+        try:
+            if psutil.Process(pid).status() != psutil.STATUS_ZOMBIE:
+                out.append(pid)
+        except psutil.NoSuchProcess:
+            pass
+    return out
+
+
+@pytest.mark.parametrize("how", ["ctrl-c", "sigterm"])
+def test_a_signal_stops_a_parallel_batch_and_skip_existing_resumes(how, tmp_path):
+    """A real batch (--jobs 2, the openai backend over HTTP to a slow local server) gets the
+    terminal's Ctrl-C (SIGINT to the whole process group) or SIGTERM (to the parent only, as
+    `timeout` and Kubernetes send it) after two clips finished: it exits promptly with 130 / 143,
+    its worker processes are gone, no VLM request starts afterwards, every result.json present is
+    whole and no temporary is left; --skip-existing then finishes the rest without redoing any."""
+    import psutil
+
+    from vlm_server import FakeOpenAI, completion
+
+    data = tmp_path / "data"
+    tiny_dataset(data, 6, seed=4)
+    arrivals: list[float] = []
+
+    def slow(body):
+        arrivals.append(time.monotonic())
+        r = completion("1")
+        r.delay_s = 0.2
+        return r
+
+    out = tmp_path / "out"
+    with FakeOpenAI(responder=slow) as server:
+        env = dict(os.environ, OPENAI_API_KEY="sk-test-signal", EGOLOC_CACHE=str(tmp_path / "cache"),
+                   PYTHONPATH=str(ROOT))
+        cmd = [sys.executable, "-m", "egoloc", "locate", str(data), "--out", str(out), "--vlm", "openai:gpt-4o",
+               "--base-url", server.url, "--jobs", "2", "--quiet", "--skip-existing", "--no-report"]
+        proc = subprocess.Popen(cmd, env=env, start_new_session=True, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+        deadline = time.time() + 120
+        while time.time() < deadline and proc.poll() is None and len(list(out.glob(f"*/{RESULT}"))) < 2:
+            time.sleep(0.05)
+        assert proc.poll() is None, proc.stderr.read().decode()[-2000:]
+        workers = [c.pid for c in psutil.Process(proc.pid).children(recursive=True)]
+        assert len(workers) >= 2
+        t0 = time.monotonic()
+        if how == "ctrl-c":
+            os.killpg(proc.pid, signal.SIGINT)
+        else:
+            proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=30)
+        stopped = time.monotonic() - t0
+        assert proc.returncode == (130 if how == "ctrl-c" else 143), err.decode()[-2000:]
+        assert stopped < 8, stopped
+        assert "Traceback" not in err.decode() and "interrupted" in err.decode()
+        time.sleep(1.0)
+        assert _alive(workers) == [], "worker processes outlived the batch"
+        # a request already on the wire may finish; none may start after the stop
+        assert not [t for t in arrivals if t > t0 + stopped + 0.05], (len(arrivals), stopped)
+        assert not list(out.rglob("*.tmp"))
+        finished_before = {}
+        for p in out.glob(f"*/{RESULT}"):
+            doc = read_json(p)                          # whole: parses, and is a finished result
+            assert doc["status"] == "ok" and doc["vlm_calls"] > 0
+            finished_before[p.parent.name] = p.stat().st_mtime_ns
+        assert 2 <= len(finished_before) < 6
+        rows = read_summary(out / SUMMARY)              # written atomically after each clip: whole
+        assert {r["clip"] for r in rows} <= {p.name for p in data.iterdir()}
+
+        done = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr[-2000:]
+    rows = {r["clip"]: r for r in read_summary(out / SUMMARY)}
+    assert len(rows) == 6 and all(r["status"] == "ok" for r in rows.values())
+    for name, mtime in finished_before.items():
+        assert rows[name]["action"] == "skipped" and (out / name / RESULT).stat().st_mtime_ns == mtime
+    assert sum(r["action"] == "computed" for r in rows.values()) == 6 - len(finished_before)
