@@ -599,13 +599,19 @@ def load_annotation(clip_or_path: Clip | str | os.PathLike, num_frames: int | No
         c, s = d["contact_frame"], d["separation_frame"]
     except KeyError as e:
         raise InputError(f"{p}: needs integer contact_frame and separation_frame (no {e})")
+    return check_annotation(c, s, num_frames, p)
+
+
+def check_annotation(c: object, s: object, num_frames: int | None, source: object) -> Annotation:
+    """Integer frames with 0 <= contact < separation < num_frames, else one InputError line
+    naming `source` (the file the user wrote)."""
     for k, v in (("contact_frame", c), ("separation_frame", s)):
         if isinstance(v, bool) or not isinstance(v, int):
-            raise InputError(f"{p}: {k} must be an integer (got {v!r})")
+            raise InputError(f"{source}: {k} must be an integer (got {v!r})")
         if v < 0 or (num_frames is not None and v >= num_frames):
-            raise InputError(f"{p}: {k}={v} is outside the clip's frames 0..{(num_frames or 1) - 1}")
+            raise InputError(f"{source}: {k}={v} is outside the clip's frames 0..{(num_frames or 1) - 1}")
     if s <= c:
-        raise InputError(f"{p}: separation_frame ({s}) must come after contact_frame ({c})")
+        raise InputError(f"{source}: separation_frame ({s}) must come after contact_frame ({c})")
     return Annotation(int(c), int(s))
 
 

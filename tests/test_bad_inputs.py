@@ -268,6 +268,173 @@ def _header_only_huge(t: Path) -> list[str]:
     return [str(d)]
 
 
+# ---- frame file names (ordered and paired by the number in each name) ---------------------------
+
+def renamed(d: Path, sub: str, name: Callable[[int], str]) -> None:
+    """Rename `d/sub`'s 000000.png ... to name(i) (i = the frame's position)."""
+    for p in sorted((d / sub).iterdir()):
+        p.rename(p.with_name(name(int(p.stem))))
+
+
+def _named_frames(color: Callable[[int], str], masks: Callable[[int], str] | None = None,
+                  depth: Callable[[int], str] | None = None, frames: int = 12) -> Callable[[Path], list[str]]:
+    def b(t: Path) -> list[str]:
+        d = clip_dir(t, frames=frames, depth=flat_depth(700) if depth else None)
+        renamed(d, "color", color)
+        renamed(d, "masks", masks or color)
+        if depth:
+            renamed(d, "depth", depth)
+        return [str(d)]
+    return b
+
+
+def _moves_right(names: list[str]):
+    """The disc moves right in every frame: the track is in frame order; frame_files as named."""
+    def check(tr: dict) -> None:
+        xs = [p[0] for p in tr["hand_px"]]
+        assert all(b > a for a, b in zip(xs, xs[1:])), xs
+        assert tr["frame_files"] == names
+    return check
+
+
+def _gap_clip(t: Path) -> list[str]:
+    """Frames numbered 0-4 and 8-14 (5, 6, 7 missing), as `%d.png`."""
+    d = clip_dir(t, frames=12)
+    num = lambda i: i if i < 5 else i + 3          # noqa: E731
+    renamed(d, "color", lambda i: f"{num(i)}.png")
+    renamed(d, "masks", lambda i: f"{num(i)}.png")
+    return [str(d)]
+
+
+GAP_NAMES = [f"{i if i < 5 else i + 3}.png" for i in range(12)]
+
+
+def _gap_track(tr: dict) -> None:
+    assert any("skip 5-7" in w for w in tr["warnings"]), tr["warnings"]
+    assert tr["frame_files"] == GAP_NAMES and tr["num_frames"] == 12
+
+
+def _gap_locate(r: dict) -> None:
+    assert any("skip 5-7" in w for w in r["warnings"]), r["warnings"]
+    for key in ("contact", "separation"):
+        f = r[f"{key}_frame"]
+        assert r[f"{key}_file"] == (None if f is None else GAP_NAMES[f])
+    assert r["contact_frame"] is not None
+
+
+def _file_as(d: Path, rel: str, data: bytes) -> Path:
+    (d / rel).write_bytes(data)
+    return d
+
+
+def _masks_shifted(t: Path) -> list[str]:
+    # as many masks as colour frames, but numbered 1..12 against colour 0..11
+    d = clip_dir(t)
+    for p in sorted((d / "masks").iterdir(), reverse=True):
+        p.rename(p.with_name(f"{int(p.stem) + 1:06d}.png"))
+    return [str(d)]
+
+
+def _hand_masks_unpaired(t: Path) -> list[str]:
+    d = clip_dir(t)
+    (d / "masks_right").mkdir()
+    for p in sorted((d / "masks").iterdir())[:-1]:
+        (d / "masks_right" / p.name).write_bytes(p.read_bytes())
+    return [str(d)]
+
+
+def _duplicate_number(t: Path) -> list[str]:
+    d = clip_dir(t)
+    (d / "color" / "3.png").write_bytes((d / "color" / "000003.png").read_bytes())
+    return [str(d)]
+
+
+def _unnumbered(t: Path) -> list[str]:
+    d = clip_dir(t)
+    (d / "color" / "cover.png").write_bytes((d / "color" / "000003.png").read_bytes())
+    return [str(d)]
+
+
+# ---- JSON inputs: deep, huge, not UTF-8, the wrong shape ---------------------------------------
+
+DEEP = "[" * 200_000 + "]" * 200_000
+
+
+def _clip_json(text: str | bytes, **kw) -> Callable[[Path], list[str]]:
+    def b(t: Path) -> list[str]:
+        d = clip_dir(t, **kw)
+        (d / "clip.json").write_bytes(text if isinstance(text, bytes) else text.encode())
+        return [str(d)]
+    return b
+
+
+def _huge_file(p: Path, size: int = (64 << 20) + 10) -> None:
+    with open(p, "wb") as f:       # sparse: cheap on disk, still too big to read
+        f.truncate(size)
+
+
+def _clip_json_huge(t: Path) -> list[str]:
+    d = clip_dir(t)
+    _huge_file(d / "clip.json")
+    return [str(d)]
+
+
+def _nested_object(depth: int) -> str:
+    return '{"fps": 10.0, "extra": ' + '{"a": ' * depth + "1" + "}" * depth + "}"
+
+
+def _eval_annotation_text(text: bytes) -> Callable[[Path], list[str]]:
+    def b(t: Path) -> list[str]:
+        clip_dir(t / "data", "a", annotation={"contact_frame": 2, "separation_frame": 8})
+        (t / "data" / "a" / "annotation.json").write_bytes(text)
+        return [str(t / "data"), "--methods", "egoloc", "--trials", "1", "--vlm", "heuristic"]
+    return b
+
+
+def _eval_list(text: bytes) -> Callable[[Path], list[str]]:
+    def b(t: Path) -> list[str]:
+        clip_dir(t / "data", "a", annotation={"contact_frame": 2, "separation_frame": 8})
+        (t / "data" / "clips.txt").write_bytes(text)
+        return [str(t / "data" / "clips.txt"), "--methods", "egoloc", "--trials", "1", "--vlm", "heuristic"]
+    return b
+
+
+def _intrinsics_file(text: bytes) -> Callable[[Path], list[str]]:
+    def b(t: Path) -> list[str]:
+        v = mp4(t / "v.mp4", 6)
+        (t / "depth").mkdir()
+        for i in range(6):
+            png(t / "depth" / f"{i}.png", np.full((H, W), 700, np.uint16))
+        (t / "K.json").write_bytes(text)
+        return [str(v), "--depth", str(t / "depth"), "--intrinsics", str(t / "K.json")]
+    return b
+
+
+# ---- depth type, disguised files, absurd intrinsics --------------------------------------------
+
+def _depth_frame_replaced(i: int, img: np.ndarray) -> Callable[[Path], list[str]]:
+    def b(t: Path) -> list[str]:
+        d = clip_dir(t, depth=flat_depth(800))
+        png(d / "depth" / f"{i:06d}.png", img)
+        return [str(d)]
+    return b
+
+
+def _image_as_video(ext: str, name: str) -> Callable[[Path], list[str]]:
+    def b(t: Path) -> list[str]:
+        import cv2
+
+        ok, buf = cv2.imencode(ext, np.full((H, W, 3), 120, np.uint8))
+        assert ok
+        (t / name).write_bytes(buf.tobytes())
+        return [str(t / name)]
+    return b
+
+
+def _focal(fx: float) -> Callable[[Path], list[str]]:
+    return lambda t: [str(clip_dir(t, depth=flat_depth(800), intrinsics={"fx": fx, "fy": fx, "cx": 32, "cy": 24}))]
+
+
 CASES: list[Case] = [
     # ---- containers and videos
     Case("empty-file", _empty, err="empty file"),
@@ -371,6 +538,82 @@ CASES: list[Case] = [
          cmd="evaluate", err="contact_frame must be an integer"),
     Case("evaluate-no-annotation", lambda t: [str(clip_dir(t / "data", "a").parent), "--vlm", "heuristic"],
          cmd="evaluate", err="annotation"),
+    # ---- frame file names: ordered and paired by the number in each name
+    Case("frames-unpadded-%d", _named_frames(lambda i: f"{i}.png"), rc=0, status="ok",
+         check=_moves_right([f"{i}.png" for i in range(12)])),
+    Case("frames-unpadded-from-1", _named_frames(lambda i: f"{i + 1}.png"), rc=0, status="ok",
+         check=_moves_right([f"{i + 1}.png" for i in range(12)])),
+    Case("frames-mixed-widths", _named_frames(lambda i: f"{i:03d}.png" if i % 2 else f"{i}.png"), rc=0,
+         status="ok", check=_moves_right([f"{i:03d}.png" if i % 2 else f"{i}.png" for i in range(12)])),
+    Case("frames-prefixed-depth-other-names", _named_frames(lambda i: f"frame_{i}.png", lambda i: f"mask-{i:04d}.png",
+                                                            lambda i: f"depth_{i:06d}.png"), rc=0, status="ok",
+         check=lambda tr: tr["mode"] == "3d" and _moves_right([f"frame_{i}.png" for i in range(12)])(tr)),
+    Case("frames-gap-is-a-warning", _gap_clip, rc=0, status="ok", check=_gap_track),
+    Case("locate-frames-gap-reports-file-names", lambda t: _gap_clip(t) + ["--vlm", "heuristic"], cmd="locate",
+         rc=0, check=_gap_locate),
+    Case("masks-numbered-off-by-one", _masks_shifted, err="no masks frame numbered 0"),
+    Case("depth-extra-number", lambda t: [str(_file_as(clip_dir(t, depth=flat_depth(800)), "depth/000012.png",
+                                                       (t / "clip" / "depth" / "000000.png").read_bytes()))],
+         err="depth frame numbered 12 has no color frame"),
+    Case("masks-right-unpaired", _hand_masks_unpaired, err="11 masks_right frames but 12 color frames"),
+    Case("frames-duplicate-number", _duplicate_number, err="two color files are frame number 3"),
+    Case("frames-name-without-number", _unnumbered, err="cover.png: color file name has no frame number"),
+    # ---- one code path for a bad frame found while working: track and single-clip locate alike
+    Case("depth-later-frame-other-size", _depth_frame_replaced(5, np.full((24, 32), 800, np.uint16)),
+         err="000005.png: depth size 32x24 differs from color 64x48"),
+    Case("locate-depth-later-frame-other-size",
+         lambda t: _depth_frame_replaced(5, np.full((24, 32), 800, np.uint16))(t) + ["--vlm", "heuristic"],
+         cmd="locate", err="000005.png: depth size 32x24 differs from color 64x48"),
+    # ---- depth must be 16-bit
+    Case("depth-8-bit-grey", lambda t: [str(clip_dir(t, depth=lambda i, m: np.full(m.shape, 80, np.uint8)))],
+         err="depth must be a single-channel 16-bit PNG (got 8-bit grey)"),
+    Case("depth-8-bit-rgb", lambda t: [str(clip_dir(t, depth=lambda i, m: np.full((H, W, 3), 80, np.uint8)))],
+         err="depth must be a single-channel 16-bit PNG (got 3 channels, uint8)"),
+    Case("depth-8-bit-later-frame", _depth_frame_replaced(7, np.full((H, W), 80, np.uint8)),
+         err="000007.png: depth must be a single-channel 16-bit PNG (got 8-bit grey)"),
+    Case("locate-depth-8-bit-later-frame",
+         lambda t: _depth_frame_replaced(7, np.full((H, W), 80, np.uint8))(t) + ["--vlm", "heuristic"],
+         cmd="locate", err="000007.png: depth must be a single-channel 16-bit PNG (got 8-bit grey)"),
+    # ---- files that are not what their name says
+    Case("png-renamed-mp4", _image_as_video(".png", "frame.mp4"), err="is a PNG image, not a video"),
+    Case("jpeg-renamed-mov", _image_as_video(".jpg", "still.mov"), err="is a JPEG image, not a video"),
+    Case("locate-png-renamed-mp4", lambda t: _image_as_video(".png", "frame.mp4")(t) + ["--vlm", "heuristic"],
+         cmd="locate", err="is a PNG image, not a video"),
+    # ---- absurd intrinsics (the lifting divides by them: only overflow would come out)
+    Case("intrinsics-fx-1e-300", _focal(1e-300), err="fx=1e-300 is not a focal length in pixels"),
+    Case("intrinsics-fx-1e300", _focal(1e300), err="fx=1e+300 is not a focal length in pixels"),
+    Case("intrinsics-cx-1e200", lambda t: [str(clip_dir(t, depth=flat_depth(800),
+                                                        intrinsics={"fx": 50, "fy": 50, "cx": 1e200, "cy": 24}))],
+         err="cx=1e+200 is not a principal point"),
+    # ---- JSON inputs: nested, huge, not UTF-8, the wrong shape
+    Case("clip-json-nested-200000", _clip_json(DEEP), err="clip.json: not valid JSON (nested more than 64 levels"),
+    Case("clip-json-nested-object-1000", _clip_json(_nested_object(1000)), err="nested more than 64 levels"),
+    Case("clip-json-huge", _clip_json_huge, err="clip.json: larger than 64 MB"),
+    Case("clip-json-not-utf8", _clip_json(b'{"fps": 10.0, "note": "caf\xe9"}'), err="clip.json: not UTF-8 text"),
+    Case("clip-json-utf16", _clip_json('{"fps": 10.0}'.encode("utf-16")), err="clip.json: not UTF-8 text"),
+    Case("clip-json-a-string", _clip_json('"fps=10"'), err="clip.json: must be a JSON object (got a string)"),
+    Case("clip-json-null", _clip_json("null"), err="clip.json: must be a JSON object (got null)"),
+    Case("clip-json-intrinsics-a-list", _clip_json('{"fps": 10, "intrinsics": [50, 50, 32, 24]}', depth=flat_depth(800)),
+         err="intrinsics must be an object"),
+    Case("clip-json-with-bom", _clip_json(b"\xef\xbb\xbf" + json.dumps({"fps": 10.0}).encode()), rc=0, status="ok",
+         check=_track_ok("2d", 10)),
+    Case("intrinsics-file-nested", _intrinsics_file(DEEP.encode()), err="K.json: not valid JSON (nested"),
+    Case("intrinsics-file-not-utf8", _intrinsics_file(b'{"fx": 50, "fy": 50, "cx": 32, "cy": 24, "n": "\xff"}'),
+         err="K.json: not UTF-8 text"),
+    Case("intrinsics-file-a-list", _intrinsics_file(b"[50, 50, 32, 24]"), err="K.json: must be a JSON object"),
+    Case("evaluate-annotation-nested", _eval_annotation_text(DEEP.encode()), cmd="evaluate",
+         err="annotation.json: not valid JSON (nested"),
+    Case("evaluate-annotation-a-list", _eval_annotation_text(b"[2, 8]"), cmd="evaluate",
+         err="annotation.json: must be a JSON object (got an array)"),
+    Case("evaluate-annotation-not-utf8", _eval_annotation_text(b'{"contact_frame": 2, "separation_frame": 8, "x": "\xff"}'),
+         cmd="evaluate", err="annotation.json: not UTF-8 text"),
+    Case("evaluate-annotation-missing-key", _eval_annotation_text(b'{"contact_frame": 2}'), cmd="evaluate",
+         err="needs integer contact_frame and separation_frame (no 'separation_frame')"),
+    Case("evaluate-list-not-utf8", _eval_list(b"a\n\xff\xfe\xfd/clip\n"), cmd="evaluate", err="clips.txt: not UTF-8 text"),
+    Case("evaluate-list-huge", lambda t: (_eval_list(b"")(t), _huge_file(t / "data" / "clips.txt"))[0], cmd="evaluate",
+         err="clips.txt: larger than 64 MB"),
+    Case("sim-annotation-nested", lambda t: [str(_file_as(clip_dir(t), "annotation.json", DEEP.encode())), "--vlm", "sim"],
+         cmd="locate", err="annotation.json: not valid JSON (nested"),
 ]
 
 
@@ -396,6 +639,7 @@ def test_bad_input(case: Case, tmp_path, capsys):
         argv.append("--quiet") if case.cmd == "locate" else None
     rc, so, se = run_cli(argv, capsys)
     assert "Traceback" not in se + so and "internal error" not in se, se
+    assert "Warning" not in se, se                     # no numpy/Python warnings, with or without --quiet
     assert rc == case.rc, (rc, se[-2000:])
     if case.rc == 2:
         # one error line of its own, the last (progress lines may precede it on stderr)

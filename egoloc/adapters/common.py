@@ -20,7 +20,8 @@ from typing import Any
 import numpy as np
 
 from ..cache import atomic_write_json
-from ..clip import IMAGE_EXTS, VIDEO_EXTS, Clip, Intrinsics, load_annotation, load_clip, probe_video
+from ..clip import (IMAGE_EXTS, VIDEO_EXTS, Clip, Intrinsics, check_annotation, load_annotation, load_clip,
+                    probe_video)
 from ..errors import InputError
 from ..inputs import parse_json_input, read_text_input
 
@@ -274,13 +275,17 @@ def color_size(color_files: list[Path] | None, video: Path | None) -> tuple[int,
 def write_clip(out: Path, *, color_files: list[Path] | None = None, video: Path | None = None,
                depth_files: list[Path] | None = None, fps: float, intrinsics: Intrinsics | None,
                depth_scale: float | None, annotation: tuple[int, int] | None, source: dict,
-               link: bool = False) -> Clip:
-    """Write clip format v1 into OUT (frames renumbered 000000..), then load and return it."""
+               link: bool = False, annotation_source: object = "annotation") -> Clip:
+    """Write clip format v1 into OUT (frames renumbered 000000..), then load and return it.
+    Everything that can be checked on the sources is checked before the first write, so an
+    error names the user's file (`annotation_source` for the annotation), never the copy."""
     if (color_files is None) == (video is None):
         raise ValueError("exactly one of color_files and video")
     if out.exists() and any(out.iterdir()):
         raise InputError(f"{out}: output folder exists and is not empty")
     w, h, n, _ = color_size(color_files, video)
+    if annotation is not None:
+        check_annotation(annotation[0], annotation[1], n, annotation_source)
     if depth_files:
         if len(depth_files) != n:
             raise InputError(f"{depth_files[0].parent}: {len(depth_files)} depth frames but {n} colour frames")

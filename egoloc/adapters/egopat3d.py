@@ -72,23 +72,24 @@ def convert(src: Path, out: Path, *, annotations: Path | None = None, fps: float
     jobs = []
     for seq in seqs:
         sid = seq.relative_to(src).as_posix()
-        ann = None
+        ann, ann_src = None, None
         for name in ("annotation.json", "annotation.txt"):
             if (seq / name).is_file():
-                ann = parse_annotation_pair(read_text_input(seq / name), str(seq / name))
+                ann, ann_src = parse_annotation_pair(read_text_input(seq / name), str(seq / name)), seq / name
                 break
         if ann is None:
-            ann = table.get(sid, table.get(seq.name))
+            key = sid if sid in table else seq.name
+            ann, ann_src = table.get(key), f"{table_path}: entry '{key}'"
         if ann is None:
             where = table_path or f"{src}/annotations.csv"
             raise InputError(f"{seq}: no contact/separation annotation (no entry '{sid}' in {where})")
-        jobs.append((seq, sid, ann))
-    known = {sid for _, sid, _ in jobs} | {s.name for s, _, _ in jobs}
+        jobs.append((seq, sid, ann, ann_src))
+    known = {j[1] for j in jobs} | {j[0].name for j in jobs}
     unknown = sorted(set(table) - known)
     if unknown:
         raise InputError(f"{table_path}: annotation for missing sequence '{unknown[0]}' ({len(unknown)} in all)")
     clips = []
-    for seq, sid, ann in jobs:
+    for seq, sid, ann, ann_src in jobs:
         color_files, video = find_color_source(seq, COLOR_DIRS, VIDEOS)
         depth_files = list_frames(seq / "depth") if (seq / "depth").is_dir() else None
         if depth_files == []:
@@ -106,6 +107,7 @@ def convert(src: Path, out: Path, *, annotations: Path | None = None, fps: float
         clips.append(write_clip(out / name, color_files=color_files, video=video, depth_files=depth_files,
                                 fps=rate, intrinsics=cam.intrinsics,
                                 depth_scale=depth_scale if depth_scale is not None else cam.depth_scale,
-                                annotation=ann, source={"format": "egopat3d", "path": str(seq), "sequence": sid},
+                                annotation=ann, annotation_source=ann_src,
+                                source={"format": "egopat3d", "path": str(seq), "sequence": sid},
                                 link=link))
     return clips

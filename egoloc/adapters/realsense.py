@@ -32,12 +32,12 @@ def is_recording(p: Path) -> bool:
     return p.is_dir() and any((p / d).is_dir() for d in COLOR_DIRS + DEPTH_DIRS)
 
 
-def _annotation(rec: Path) -> tuple[int, int] | None:
+def _annotation(rec: Path) -> tuple[tuple[int, int] | None, Path | None]:
     for name in ("annotation.json", "annotation.txt", "annotations.txt"):
         p = rec / name
         if p.is_file():
-            return parse_annotation_pair(read_text_input(p), str(p))
-    return None
+            return parse_annotation_pair(read_text_input(p), str(p)), p
+    return None, None
 
 
 def _camera(rec: Path, intrinsics: Path | None) -> CameraInfo:
@@ -76,9 +76,11 @@ def convert_recording(rec: Path, out: Path, *, fps: float | None = None, intrins
         if img is not None and (img.shape[1], img.shape[0]) != (cam.width, cam.height):
             raise InputError(f"{rec}: camera info is for {cam.width}x{cam.height} but colour frames are "
                              f"{img.shape[1]}x{img.shape[0]}")
+    ann, ann_src = _annotation(rec)
     return write_clip(Path(out), color_files=color_files, video=video, depth_files=depth_files, fps=rate,
                       intrinsics=cam.intrinsics, depth_scale=depth_scale if depth_scale is not None else cam.depth_scale,
-                      annotation=_annotation(rec), source={"format": "realsense", "path": str(rec)}, link=link)
+                      annotation=ann, annotation_source=ann_src, source={"format": "realsense", "path": str(rec)},
+                      link=link)
 
 
 def convert(src: Path, out: Path, **kw) -> list[Clip]:
