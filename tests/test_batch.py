@@ -3,6 +3,7 @@ honours the config hash, no paid answer is lost, and a batch killed with SIGKILL
 recomputing anything finished and ends with the same results as an uninterrupted run."""
 from __future__ import annotations
 
+import json
 import os
 import re
 import signal
@@ -335,3 +336,81 @@ def test_a_signal_stops_a_parallel_batch_and_skip_existing_resumes(how, tmp_path
     for name, mtime in finished_before.items():
         assert rows[name]["action"] == "skipped" and (out / name / RESULT).stat().st_mtime_ns == mtime
     assert sum(r["action"] == "computed" for r in rows.values()) == 6 - len(finished_before)
+
+
+# ---- clip names: batch files are never a clip's folder; one clip is one log line ------------------
+
+RESERVED_CLIPS = ["summary.csv", "report.html", "batch.log", "interactions.csv", "Summary.CSV", "later-file.json"]
+
+
+def test_clips_named_like_batch_files_get_their_own_folders(tmp_path, capsys):
+    from egoloc.batch import BATCH_FILES, clip_folder_name
+
+    clips = tmp_path / "clips"
+    for i, n in enumerate(RESERVED_CLIPS):
+        tiny_clip(clips / n, 20 + i)
+    import shutil
+
+    shutil.copy(ROOT / "tests" / "test_batch.py", clips / "not-a-clip.txt")   # a stray file: ignored
+    out = tmp_path / "out"
+    argv = ["locate", str(clips), "--out", str(out), "--vlm", SIM, "--quiet", "--skip-existing"]
+    assert main(argv) == 0
+    rows = {r["clip"]: r for r in read_summary(out / SUMMARY)}   # summary.csv is the batch's, whole
+    folders = {n: clip_folder_name(n) for n in RESERVED_CLIPS}
+    assert set(rows) == set(folders.values()) and all(r["status"] == "ok" for r in rows.values())
+    for name, folder in folders.items():
+        assert folder == name + ".clip" and (out / folder / RESULT).is_file()
+        assert read_json(out / folder / RESULT)["clip"] == name
+    assert "<html" in (out / "report.html").read_text().lower()       # the batch index, not a clip
+    assert (out / LOG).is_file() and len((out / LOG).read_text().splitlines()) == len(RESERVED_CLIPS)
+    for f in BATCH_FILES:                                             # none of them a folder
+        assert not (out / f).is_dir()
+    # stable: the rerun finds the same folders finished
+    capsys.readouterr()
+    assert main(argv) == 0
+    assert {r["action"] for r in read_summary(out / SUMMARY)} == {"skipped"}
+    # a video named like a batch file too (its stem is the clip name)
+    assert clip_names([tmp_path / "summary.csv.mp4", tmp_path / "..mp4", tmp_path / "ok.mp4"]) == [
+        "summary.csv.clip", "..clip", "ok"]
+
+
+def test_control_characters_in_clip_names_never_split_a_log_line(tmp_path, capsys):
+    clips = tmp_path / "clips"
+    names = ["new\nline", "tab\there", "carriage\rreturn", "plain", "with space", 'quote"d']
+    for i, n in enumerate(names):
+        tiny_clip(clips / n, 40 + i)
+    out = tmp_path / "out"
+    import warnings
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        assert main(["locate", str(clips), "--out", str(out), "--vlm", SIM, "--quiet"]) == 0
+    assert not [w for w in caught if issubclass(w.category, UserWarning)], [str(w.message) for w in caught]
+    so = capsys.readouterr().out
+    log = (out / LOG).read_bytes().decode()
+    lines = log.split("\n")[:-1]
+    assert len(lines) == len(names) and all(" action=computed status=ok" in ln for ln in lines), log
+    assert "\r" not in log and "\t" not in log
+    logged = set()
+    for ln in lines:
+        m = re.search(r' clip=("(?:[^"\\]|\\.)*"|\S+) action=', ln)
+        logged.add(json.loads(m.group(1)) if m.group(1).startswith('"') else m.group(1))
+    folders = {n.replace("\n", "_").replace("\t", "_").replace("\r", "_") for n in names}
+    assert logged == folders
+    assert {r["clip"] for r in read_summary(out / SUMMARY)} == folders
+    assert {p.name for p in out.iterdir() if p.is_dir()} == folders
+    assert len([ln for ln in so.splitlines() if ": ok contact=" in ln]) == len(names)
+
+
+def test_output_files_of_the_wrong_shape_are_redone_not_a_crash(tmp_path):
+    """--skip-existing over a folder whose result.json / run.json hold valid JSON that is not an
+    object, or JSON nested 200,000 deep: the clip is computed again."""
+    clip = tiny_clip(tmp_path / "c", 3)
+    out = tmp_path / "out"
+    opts = BatchOptions(skip_existing=True, quiet=True)
+    for result, run in (("[1, 2]", "{}"), ("{}", "[1, 2]"), ("[" * 200_000 + "]" * 200_000, "{}"), ("7", "null")):
+        out.mkdir(exist_ok=True)
+        (out / RESULT).write_text(result)
+        (out / RUN).write_text(run)
+        r = run_batch([str(clip)], out, LocateConfig(vlm=SIM), opts)
+        assert r.outcomes[0].action == "computed" and read_json(out / RESULT)["status"] == "ok"

@@ -148,7 +148,9 @@ def _speed_plot(path: Path, speed: np.ndarray, unit: str, trials: list[TrialResu
             ax.axvline(truth[ev], color=col, lw=1, ls="--", label=f"true {ev}")
     ax.set_xlabel("frame")
     ax.set_ylabel(unit)
-    ax.set_title(title, fontsize=10)
+    from ..motion.plot import printable
+
+    ax.set_title(printable(title), fontsize=10)
     ax.legend(fontsize=7, ncol=3, loc="upper right")
     fig.tight_layout()
     import io

@@ -16,6 +16,12 @@ def _plt():
     return plt
 
 
+def printable(text: str) -> str:
+    """A title without control characters (a clip may be named "a\nb"; fonts have no glyph
+    for them, and matplotlib would warn on stderr)."""
+    return "".join(ch if ch.isprintable() else " " for ch in text)
+
+
 def _speed_axes(ax, track, title: str | None = None) -> None:
     t = np.arange(track.num_frames)
     v = np.asarray(track.speed, dtype=float)
@@ -39,7 +45,7 @@ def _speed_axes(ax, track, title: str | None = None) -> None:
     ax.set_ylabel(track.speed_unit)
     ax.grid(alpha=0.3)
     if title:
-        ax.set_title(title, fontsize=9)
+        ax.set_title(printable(title), fontsize=9)
     ax.legend(fontsize=7, loc="upper right")
 
 
@@ -89,7 +95,7 @@ def tracks_sheet(items: list[tuple[str, object, object]], path: str | Path, fram
                 ax.plot(trail[ok, 0], trail[ok, 1], "-", color="yellow", lw=1)
             if np.all(np.isfinite(track.hand_px[i])):
                 ax.plot(*track.hand_px[i], "o", color="red", ms=5)
-            ax.set_title(f"{name} frame {i}" + ("" if track.hand_detected[i] else " (no hand)"), fontsize=8)
+            ax.set_title(printable(f"{name} frame {i}") + ("" if track.hand_detected[i] else " (no hand)"), fontsize=8)
             ax.axis("off")
         rate = float(np.mean(track.hand_detected))
         _speed_axes(axes[r, -1], track, f"{name}: {track.mode} speed, hand in {rate:.0%} of frames")
