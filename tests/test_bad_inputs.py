@@ -718,3 +718,84 @@ def test_a_10000_frame_clip_runs_in_bounded_memory(tmp_path, capsys):
     # 32x24 and at 320x240 peak alike. Keeping decoded frames or masks would scale with their size.
     assert growth < 150, (small, big)
     assert big["maxrss_mb"] < 1024
+
+
+# ---- convert: validate the sources first, write all or nothing -----------------------------------
+
+def _recording(root: Path, n: int = 8, annotation: dict | bytes | None = None, depth_dtype=np.uint16) -> Path:
+    """A RealSense-viewer-style recording: color/ and depth/ frames and intrinsics.json."""
+    for i in range(n):
+        png(root / "color" / f"_Color_{i}.png", np.full((H, W, 3), 20 * i % 255, np.uint8))
+        png(root / "depth" / f"_Depth_{i}.png", np.full((H, W), 700, depth_dtype))
+    (root / "intrinsics.json").write_text(json.dumps({"width": W, "height": H, "fx": 50.0, "fy": 50.0, "ppx": 32.0,
+                                                      "ppy": 24.0, "depth_scale": 0.001, "fps": 10}))
+    if annotation is not None:
+        data = annotation if isinstance(annotation, bytes) else json.dumps(annotation).encode()
+        (root / "annotation.json").write_bytes(data)
+    return root
+
+
+def _convert(argv: list[str], capsys) -> tuple[int, str]:
+    rc, _, se = run_cli(["convert", *argv], capsys)
+    assert "Traceback" not in se and "internal error" not in se, se
+    return rc, se
+
+
+def _only_error_line(se: str) -> str:
+    lines = se.splitlines()
+    assert len(lines) == 1 and lines[0].startswith("egoloc: error: "), se
+    return lines[0]
+
+
+def _nothing_written(out: Path) -> None:
+    assert not out.exists(), list(out.rglob("*"))
+    assert not [p for p in out.parent.iterdir() if p.name.startswith(f".{out.name}.")]   # no staging left
+
+
+@pytest.mark.parametrize("bad, expect", [
+    ({"contact_frame": 6, "separation_frame": 2}, "annotation.json: separation_frame (2) must come after contact_frame (6)"),
+    ({"contact_frame": 2, "separation_frame": 8}, "annotation.json: separation_frame=8 is outside the clip's frames 0..7"),
+    (DEEP.encode(), "annotation.json: not valid JSON (nested"),
+    (b'{"contact_frame": 1, "separation_frame": 4, "by": "\xff"}', "annotation.json: not UTF-8 text"),
+])
+def test_convert_validates_the_annotation_first_and_writes_nothing(tmp_path, capsys, bad, expect):
+    rec = _recording(tmp_path / "rec", annotation=bad)
+    out = tmp_path / "clips" / "rec"
+    rc, se = _convert(["--from", "realsense", str(rec), str(out)], capsys)
+    line = _only_error_line(se)
+    assert rc == 2 and expect in line and str(rec / "annotation.json") in line, line
+    assert str(out) not in line                    # the user's file is named, not the copy
+    _nothing_written(out)
+    (rec / "annotation.json").write_text(json.dumps({"contact_frame": 2, "separation_frame": 6}))
+    rc, se = _convert(["--from", "realsense", str(rec), str(out)], capsys)   # the rerun is not blocked
+    assert rc == 0, se
+    assert read_json(out / "annotation.json") == {"contact_frame": 2, "separation_frame": 6}
+
+
+def test_convert_of_several_recordings_is_all_or_nothing(tmp_path, capsys):
+    src = tmp_path / "recs"
+    _recording(src / "a", annotation={"contact_frame": 1, "separation_frame": 5})
+    _recording(src / "b", depth_dtype=np.uint8)            # found only after a/ was converted
+    out = tmp_path / "clips"
+    rc, se = _convert(["--from", "realsense", str(src), str(out)], capsys)
+    line = _only_error_line(se)
+    assert rc == 2 and "_Depth_0.png: depth must be a single-channel uint16 PNG" in line, line
+    _nothing_written(out)                                  # not even a/
+    _recording(src / "b")
+    rc, se = _convert(["--from", "realsense", str(src), str(out)], capsys)
+    assert rc == 0, se
+    assert sorted(p.name for p in out.iterdir()) == ["a", "b"]
+
+
+def test_convert_egopat3d_table_error_names_the_table(tmp_path, capsys):
+    src = tmp_path / "src"
+    for s in ("s1", "s2"):
+        _recording(src / "scene" / s)
+        (src / "scene" / s / "color").rename(src / "scene" / s / "rgb")
+    (src / "annotations.csv").write_text("sequence,contact_frame,separation_frame\nscene/s1,1,4\nscene/s2,6,3\n")
+    out = tmp_path / "out"
+    rc, se = _convert(["--from", "egopat3d", str(src), str(out), "--intrinsics", str(src / "scene" / "s1" /
+                                                                                       "intrinsics.json")], capsys)
+    line = _only_error_line(se)
+    assert rc == 2 and str(src / "annotations.csv") in line and "must come after contact_frame (6)" in line, line
+    _nothing_written(out)

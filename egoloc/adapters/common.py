@@ -148,8 +148,10 @@ def parse_annotation_pair(text: str, source: str) -> tuple[int, int]:
     """A contact/separation pair from a small annotation file: JSON with contact_frame and
     separation_frame, 'key: value' / 'key=value' lines, or two integers."""
     s = text.strip()
-    if s.startswith("{"):
+    if s[:1] in ("{", "["):
         d = parse_json_input(s, source)
+        if isinstance(d, list) and len(d) == 2:
+            return _pair(d[0], d[1], source)
         if not isinstance(d, dict):
             raise InputError(f"{source}: expected a JSON object with contact_frame and separation_frame")
         return _pair(d.get("contact_frame", d.get("contact")), d.get("separation_frame", d.get("separation")), source)
