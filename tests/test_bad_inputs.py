@@ -799,3 +799,27 @@ def test_convert_egopat3d_table_error_names_the_table(tmp_path, capsys):
     line = _only_error_line(se)
     assert rc == 2 and str(src / "annotations.csv") in line and "must come after contact_frame (6)" in line, line
     _nothing_written(out)
+
+
+def test_numeric_warnings_never_reach_stderr(tmp_path, monkeypatch, capsys):
+    """The pipeline turns overflow and 0/0 into NaN (unknown) itself: numpy's RuntimeWarnings are
+    not shown (with or without --quiet), except under --debug."""
+    import warnings
+
+    import egoloc.motion as motion
+
+    real = motion.compute_track
+
+    def noisy(*a, **k):
+        np.log(np.zeros(2))                              # divide by zero
+        np.float64(1e308) * 10                           # overflow
+        return real(*a, **k)
+
+    monkeypatch.setattr(motion, "compute_track", noisy)
+    clip = clip_dir(tmp_path)
+    for extra, shown in (([], False), (["--debug"], True)):
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            assert main([*extra, "track", str(clip), "--out", str(tmp_path / "o")]) == 0
+        assert any(issubclass(w.category, RuntimeWarning) for w in caught) == shown
+    capsys.readouterr()
