@@ -823,3 +823,21 @@ def test_numeric_warnings_never_reach_stderr(tmp_path, monkeypatch, capsys):
             assert main([*extra, "track", str(clip), "--out", str(tmp_path / "o")]) == 0
         assert any(issubclass(w.category, RuntimeWarning) for w in caught) == shown
     capsys.readouterr()
+
+
+@pytest.mark.parametrize("text", [DEEP, "[1, 2]", '"speed"', '{"speed": ' + "[" * 5000 + "]" * 5000 + "}"])
+def test_a_track_json_read_back_of_the_wrong_shape_is_ignored(tmp_path, monkeypatch, capsys, text):
+    """track.json is read back from the track cache and beside a result (the report's speed
+    curve): deep, non-object or foreign content there is a miss, recomputed, never a crash."""
+    from egoloc.report import fields as F
+
+    monkeypatch.setenv("EGOLOC_CACHE", str(tmp_path / "cache"))
+    clip = clip_dir(tmp_path)
+    assert main(["track", str(clip), "--out", str(tmp_path / "o1")]) == 0
+    [cached] = (tmp_path / "cache" / "track").glob("*/track.json")
+    cached.write_text(text)
+    assert main(["track", str(clip), "--out", str(tmp_path / "o2")]) == 0
+    assert read_json(tmp_path / "o2" / "track.json")["diagnostics"]["cache"] == "miss"
+    (tmp_path / "o2" / "track.json").write_text(text)
+    assert F.speed_curve({"speed_unit": "px/s"}, tmp_path / "o2") == (None, "px/s")
+    capsys.readouterr()

@@ -143,7 +143,8 @@ def speed_curve(result: dict, out_dir: Path) -> tuple[list[float | None] | None,
                 from ..cache import read_json
 
                 d = read_json(p)
-                sp, unit = d.get("speed"), d.get("speed_unit", unit)
+                if isinstance(d, dict):   # anything else is not a track: no curve
+                    sp, unit = d.get("speed"), d.get("speed_unit", unit)
             except (OSError, ValueError):
                 sp = None
     if not isinstance(sp, list):
