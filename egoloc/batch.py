@@ -29,7 +29,7 @@ import threading
 import time
 import unicodedata
 import uuid
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any, Callable, Iterable, Iterator, Sequence
 
@@ -553,7 +553,7 @@ def shown_name(name: str) -> str:
 
 
 def clip_names(paths: Sequence[Path]) -> list[str]:
-    """Output folder names: the clip name (DESIGN.md s4, made safe by `clip_folder_name`); a name
+    """Output folder names: the clip name (docs/formats.md, made safe by `clip_folder_name`); a name
     two inputs share is prefixed with its parent folder (GoPro and phone files repeat names across
     folders)."""
     base = [clip_folder_name(p.name if p.is_dir() else p.stem) for p in paths]

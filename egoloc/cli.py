@@ -17,7 +17,7 @@ import warnings
 from . import __version__
 from .errors import InputError, Interrupted
 
-COMMANDS = ["demo", "synth", "track", "locate", "evaluate", "bench", "convert"]
+COMMANDS = ["demo", "synth", "track", "locate", "evaluate", "bench", "convert", "review"]
 
 
 class _Parser(argparse.ArgumentParser):

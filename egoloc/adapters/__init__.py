@@ -1,4 +1,4 @@
-"""Dataset adapters: other recording layouts -> clip format v1 (DESIGN.md s3).
+"""Dataset adapters: other recording layouts -> clip format v1 (docs/formats.md).
 
 `convert(fmt, src, out, **options)` dispatches on the format name; the layouts are documented in
 docs/datasets.md and in each module's docstring.
@@ -12,9 +12,9 @@ from pathlib import Path
 
 from ..clip import Clip, load_clip
 from ..errors import InputError
-from . import egopat3d, realsense
+from . import egopat3d, realsense, table
 
-FORMATS = {"realsense": realsense.convert, "egopat3d": egopat3d.convert}
+FORMATS = {"realsense": realsense.convert, "egopat3d": egopat3d.convert, "csv": table.convert}
 
 
 def convert(fmt: str, src: str | Path, out: str | Path, **options) -> list[Clip]:
@@ -57,4 +57,4 @@ def _move_into_place(stage: Path, out: Path, made: list[Path]) -> list[Path]:
     return [dst for _, dst in pairs]
 
 
-__all__ = ["FORMATS", "convert", "realsense", "egopat3d"]
+__all__ = ["FORMATS", "convert", "realsense", "egopat3d", "table"]
