@@ -608,7 +608,7 @@ CASES: list[Case] = [
     Case("evaluate-annotation-not-utf8", _eval_annotation_text(b'{"contact_frame": 2, "separation_frame": 8, "x": "\xff"}'),
          cmd="evaluate", err="annotation.json: not UTF-8 text"),
     Case("evaluate-annotation-missing-key", _eval_annotation_text(b'{"contact_frame": 2}'), cmd="evaluate",
-         err="needs integer contact_frame and separation_frame (no 'separation_frame')"),
+         err="annotation.json: needs integer contact_frame and separation_frame"),
     Case("evaluate-list-not-utf8", _eval_list(b"a\n\xff\xfe\xfd/clip\n"), cmd="evaluate", err="clips.txt: not UTF-8 text"),
     Case("evaluate-list-huge", lambda t: (_eval_list(b"")(t), _huge_file(t / "data" / "clips.txt"))[0], cmd="evaluate",
          err="clips.txt: larger than 64 MB"),
