@@ -57,10 +57,13 @@ def main(argv: list[str] | None = None) -> int:
     quiet_numpy = warnings.catch_warnings()
     quiet_numpy.__enter__()
     if not debug:
-        # numpy's divide/overflow/invalid warnings: the pipeline turns such values into NaN (unknown)
-        # itself, so they are noise, not news; PYTHONWARNINGS carries the choice to worker processes
+        # noise, not news: numpy's divide/overflow/invalid warnings (the pipeline turns such values
+        # into NaN, unknown, itself) and matplotlib's "Glyph ... missing from font" for a clip name
+        # its font cannot draw; PYTHONWARNINGS carries the choice to worker processes
         warnings.filterwarnings("ignore", category=RuntimeWarning)
-        os.environ["PYTHONWARNINGS"] = ",".join(filter(None, [old_pw, "ignore::RuntimeWarning"]))
+        warnings.filterwarnings("ignore", message="Glyph", category=UserWarning)
+        os.environ["PYTHONWARNINGS"] = ",".join(filter(None, [old_pw, "ignore::RuntimeWarning",
+                                                               "ignore:Glyph:UserWarning"]))
     try:
         rc = args.func(args)
         return int(rc or 0)

@@ -511,6 +511,8 @@ CASES: list[Case] = [
     # ---- locate (heuristic judge) and the simulated observer
     Case("locate-masks-empty-no-hand", lambda t: [str(clip_dir(t, masks="none-drawn")), "--vlm", "heuristic"],
          cmd="locate", rc=0, status="no_hand", check=lambda r: r["vlm_calls"] == 0),
+    Case("locate-cjk-and-emoji-name", lambda t: [str(clip_dir(t, "台所 🍳 漢字")), "--vlm", "heuristic"], cmd="locate",
+         rc=0, check=lambda r: r["clip"] == "台所 🍳 漢字" and r["num_frames"] == 12),
     Case("locate-unicode-path", lambda t: _unicode_path(t) + ["--vlm", "heuristic"], cmd="locate", rc=0,
          check=lambda r: r["status"] in ("ok", "no_contact", "no_separation") and r["num_frames"] == 12),
     # one clip given: its bad input is the user's error (exit 2); inside a batch it is a failed clip (exit 1)
@@ -618,12 +620,19 @@ CASES: list[Case] = [
 
 
 def run_cli(argv: list[str], capsys) -> tuple[int, str, str]:
-    try:
-        rc = main(argv)
-    except SystemExit as e:            # argparse usage errors
-        rc = e.code
+    """main(argv) as the console script runs it; a Python warning it lets through (which the
+    console script would print on stderr) is appended to the returned stderr."""
+    import warnings
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        try:
+            rc = main(argv)
+        except SystemExit as e:            # argparse usage errors
+            rc = e.code
     cap = capsys.readouterr()
-    return rc, cap.out, cap.err
+    shown = "".join(f"{w.category.__name__}: {w.message}\n" for w in caught)
+    return rc, cap.out, shown + cap.err
 
 
 @pytest.mark.parametrize("case", CASES, ids=[c.id for c in CASES])
