@@ -24,11 +24,14 @@ from __future__ import annotations
 
 import csv
 import io
+import json
 import os
+import signal
 import socket
 import sys
 import threading
 import time
+import unicodedata
 import uuid
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
@@ -46,6 +49,14 @@ LOG = "batch.log"
 STOP_AFTER_UNREACHABLE = 3     # clips in a row whose every VLM call failed to connect: stop the batch
 NOT_RUN = "not_run"
 RAY_CONNECT_TIMEOUT_S = 5.0    # --ray-address must accept a TCP connection within this
+REPORT = "report.html"
+INTERACTIONS = "interactions.csv"
+# What a batch writes (or may write) at the top of DIR beside the clip folders. A clip folder
+# never takes one of these names, nor any name ending like a batch file (so a batch file added
+# later is covered too): `clip_folder_name` gives such a clip another, stable folder.
+BATCH_FILES = frozenset({SUMMARY, LOG, REPORT, INTERACTIONS})
+BATCH_SUFFIXES = frozenset({".csv", ".html", ".htm", ".log", ".json", ".jsonl", ".txt", ".md"})
+RESERVED_SUFFIX = ".clip"
 SUMMARY_FIELDS = ("clip", "status", "frames", "seconds", "calls", "cost", "contact_frame", "separation_frame",
                   "action", "message")
 
@@ -114,6 +125,7 @@ class ClipTask:
     rate_per_s: float | None = None        # this worker's share of the VLM rate limit
     cache_dir: str | None = None           # EGOLOC_CACHE the workers must use (shared disk on a cluster)
     quiet: bool = True
+    single: bool = False                   # the only clip given: its bad input is the user's error (exit 2)
 
 
 @dataclass
@@ -136,6 +148,7 @@ class ClipOutcome:
     vlm: str | None = None
     run_id: str | None = None
     unreachable: bool = False              # every VLM call of this clip failed to reach the server
+    input_error: bool = False              # failed on bad input (the message is the one-line error)
 
     def row(self) -> dict:
         return {"clip": self.clip, "status": self.status, "frames": _s(self.frames),
@@ -212,6 +225,8 @@ def finished(out_dir: Path, chash: str) -> dict | None:
     try:
         stamp, result = read_json(run), read_json(res)
     except (OSError, ValueError):
+        return None
+    if not (isinstance(stamp, dict) and isinstance(result, dict)):   # not ours: redo the clip
         return None
     if stamp.get("config_hash") != chash or result.get("status") == "error":
         return None
@@ -303,6 +318,7 @@ def run_clip(task: ClipTask, progress=None) -> ClipOutcome:
                 stamp = read_json(out / RUN)
             except (OSError, ValueError):
                 stamp = {}
+            stamp = stamp if isinstance(stamp, dict) else {}
             _complete_extras(task, out, done)
             return _outcome_from_result(task.name, done, "skipped", stamp)
     # Invalidate first, then stamp, then work: result.json appears only when the work is whole.
@@ -324,7 +340,13 @@ def run_clip(task: ClipTask, progress=None) -> ClipOutcome:
         msg = " ".join(f"{type(e).__name__}: {e}".split())
         return _fail(task, chash, f"internal error: {msg}", time.perf_counter() - t0)
     except InputError as e:
-        return _fail(task, chash, str(e), time.perf_counter() - t0)
+        if task.single:   # the user's error, reported as such by run_batch: no error result left behind
+            _discard(out)
+            return ClipOutcome(clip=task.name, status="error", action="error", message=str(e), input_error=True,
+                               seconds=time.perf_counter() - t0, run_id=task.run_id)
+        o = _fail(task, chash, str(e), time.perf_counter() - t0)
+        o.input_error = True
+        return o
     except Exception as e:  # a bug on one clip must not kill a thousand-clip batch
         msg = " ".join(f"{type(e).__name__}: {e}".split())
         return _fail(task, chash, f"internal error: {msg}", time.perf_counter() - t0)
@@ -334,6 +356,16 @@ def run_clip(task: ClipTask, progress=None) -> ClipOutcome:
              "worker": {"host": socket.gethostname(), "pid": os.getpid()}}
     atomic_write_json(out / RUN, stamp)
     return _outcome_from_result(task.name, result, "computed", stamp)
+
+
+def _discard(out: Path) -> None:
+    """Remove the stamp of a clip that failed on its input (result.json is already gone), so its
+    folder holds no result-like file to mistake for an outcome."""
+    for name in (RUN, RESULT):
+        try:
+            (out / name).unlink()
+        except FileNotFoundError:
+            pass
 
 
 def _complete_extras(task: ClipTask, out: Path, result: dict) -> None:
@@ -561,7 +593,7 @@ class Progress:
                 return
             found = f"contact={_s(o.contact_frame) or '-'} separation={_s(o.separation_frame) or '-'}"
             tail = f" {o.message}" if o.message else ""
-            line = f"{o.clip}: {o.action} {o.status} {found} ({(o.seconds or 0):.1f}s){tail}"
+            line = f"{shown_name(o.clip)}: {o.action} {o.status} {found} ({(o.seconds or 0):.1f}s){tail}"
             if self._tq is not None:
                 if o.status == "error":
                     self._tq.write(f"egoloc: {line}", file=self.stream)
@@ -594,14 +626,36 @@ class ClipStages:
         self.progress.stage(self.name, f"{stage} {i}/{n}", line=False)
 
 
+def clip_folder_name(name: str) -> str:
+    """The output folder of a clip called `name` (docs/inputs.md): the name itself, except that
+    control characters become "_", and a name a batch file has or could have (summary.csv,
+    report.html, anything.csv, ...; compared ignoring case, for case-insensitive disks) or a name
+    of dots only gets ".clip" appended. Stable: the same name always gives the same folder."""
+    safe = "".join("_" if unicodedata.category(ch) == "Cc" else ch for ch in name) or "_"
+    low = safe.casefold()
+    if (low in {f.casefold() for f in BATCH_FILES} or os.path.splitext(low)[1] in BATCH_SUFFIXES
+            or set(safe) <= {"."}):
+        safe += RESERVED_SUFFIX
+    return safe
+
+
+def shown_name(name: str) -> str:
+    """A clip name for one-line records (batch.log, progress): quoted with escapes when it holds
+    spaces, quotes, '=' or control characters, so one clip is always one line and one field."""
+    if name and not any(ch.isspace() or ch in "\"'=\\" or unicodedata.category(ch) == "Cc" for ch in name):
+        return name
+    return json.dumps(name, ensure_ascii=False)
+
+
 def clip_names(paths: Sequence[Path]) -> list[str]:
-    """Output folder names: the clip name (docs/formats.md); a name two inputs share is prefixed
-    with its parent folder (GoPro and phone files repeat names across folders)."""
-    base = [p.name if p.is_dir() else p.stem for p in paths]
+    """Output folder names: the clip name (docs/formats.md, made safe by `clip_folder_name`); a name
+    two inputs share is prefixed with its parent folder (GoPro and phone files repeat names across
+    folders)."""
+    base = [clip_folder_name(p.name if p.is_dir() else p.stem) for p in paths]
     counts: dict[str, int] = {}
     for b in base:
         counts[b] = counts.get(b, 0) + 1
-    names = [f"{p.resolve().parent.name}_{b}" if counts[b] > 1 else b for p, b in zip(paths, base)]
+    names = [clip_folder_name(f"{p.resolve().parent.name}_{b}") if counts[b] > 1 else b for p, b in zip(paths, base)]
     seen: dict[str, Path] = {}
     for p, n in zip(paths, names):
         if n in seen:
@@ -637,7 +691,8 @@ def read_summary(path: Path) -> list[dict]:
 
 def _log(out: Path, run_id: str, o: ClipOutcome) -> None:
     """batch.log: one line per clip per run (appended; the proof of what each run computed)."""
-    line = f"{time.strftime('%Y-%m-%dT%H:%M:%S')} run={run_id} clip={o.clip} action={o.action} status={o.status}\n"
+    line = (f"{time.strftime('%Y-%m-%dT%H:%M:%S')} run={run_id} clip={shown_name(o.clip)} action={o.action} "
+            f"status={o.status}\n")
     with open(out / LOG, "a", encoding="utf-8") as f:
         f.write(line)
         f.flush()
@@ -674,7 +729,8 @@ def plan(inputs: Sequence[str], out: Path, cfg: Any, opts: BatchOptions, run_id:
                       run_id=run_id, depth_dir=opts.depth_dir, intrinsics=opts.intrinsics, base_url=opts.base_url,
                       vlm_timeout=opts.vlm_timeout, vlm_temperature=opts.vlm_temperature, vlm_detail=opts.vlm_detail,
                       use_cache=opts.use_cache, skip_existing=opts.skip_existing, report=opts.report,
-                      segment_mp4=opts.segment_mp4, rate_per_s=rate, cache_dir=cache_dir, quiet=opts.quiet)
+                      segment_mp4=opts.segment_mp4, rate_per_s=rate, cache_dir=cache_dir, quiet=opts.quiet,
+                      single=single)
              for p, n in zip(paths, names)]
     return tasks, single
 
@@ -740,6 +796,10 @@ def run_batch(inputs: Sequence[str], out: str | Path, cfg: Any, opts: BatchOptio
                                           vlm=vlm_spec_of(cfg), run_id=run_id)
                 _log(out, run_id, outcomes[i])
     final = [o for o in outcomes if o is not None]
+    if single and final and final[0].input_error:
+        # one clip given: bad input found while working is the same one-line error, exit 2, as one
+        # found before (load_clip in plan) -- and as `egoloc track` gives for the same clip
+        raise InputError(final[0].message)
     if not single:
         write_summary(out, final)
         if opts.report:
@@ -751,11 +811,13 @@ def run_batch(inputs: Sequence[str], out: str | Path, cfg: Any, opts: BatchOptio
                     continue
                 e = o.report_entry()
                 try:  # the contact frame's image, for the index's thumbnail
-                    fi = read_json(Path(t.out_dir) / RESULT).get("frame_images") or {}
+                    doc = read_json(Path(t.out_dir) / RESULT)
+                    fi = doc.get("frame_images") if isinstance(doc, dict) else None
+                    fi = fi if isinstance(fi, dict) else {}
                     e["frame_images"] = {k: str(Path(t.out_dir) / v) for k, v in fi.items() if isinstance(v, str)}
                 except (OSError, ValueError):
                     pass
-                e["report"] = f"{t.name}/report.html" if (Path(t.out_dir) / "report.html").exists() else None
+                e["report"] = f"{t.name}/{REPORT}" if (Path(t.out_dir) / REPORT).exists() else None
                 entries.append(e)
             write_batch_report(entries, out)
     return BatchResult(out=out, outcomes=final, run_id=run_id, single=single, stopped=stopped[0])
@@ -800,27 +862,95 @@ def execute(fn: Callable[[Any], Any], items: Sequence[Any], on_done: Callable[[i
                 return
             on_done(i, fn(it))
         return
-    # spawned, not forked: MediaPipe, Open3D and BLAS threads do not survive fork well
+    for i, v, err in pool_results(fn, items, min(jobs, len(items))):
+        # err: a worker died (out of memory, a segfault in a native library) or fn raised
+        if isinstance(err, MissingDependency):   # every other clip would fail alike: stop the batch now
+            raise err
+        on_done(i, fail(i, err) if err is not None else v)
+        if stop():   # leaving stops the workers; clips they had not finished stay absent (not_run)
+            break
+
+
+# ---- worker processes that stop when asked -----------------------------------------------------
+
+_IN_TASK = False
+STOP_GRACE_S = 5.0             # a stopped worker unwinds within this, else it is killed
+
+
+class _WorkerStop(BaseException):
+    """Raised in a worker's task by SIGTERM: unwinds it (atomic writes remove their temporaries)."""
+
+
+def _worker_init() -> None:
+    # Ctrl-C reaches the terminal's whole process group: the parent alone decides, and stops the
+    # workers with SIGTERM (so a worker never records a half-done clip as failed)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, _worker_sigterm)
+
+
+def _worker_sigterm(signum, frame) -> None:
+    if _IN_TASK:
+        # once: a second SIGTERM (the pool sends its own when it sees a worker go) must not
+        # interrupt the unwinding, or an atomic write could leave its temporary behind
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)
+        raise _WorkerStop()
+    os._exit(128 + signum)      # idle: nothing to unwind
+
+
+def _worker_call(fn: Callable[[Any], Any], item: Any) -> Any:
+    global _IN_TASK
+    _IN_TASK = True
+    try:
+        return fn(item)
+    except _WorkerStop:
+        pass
+    finally:
+        _IN_TASK = False
+    os._exit(128 + signal.SIGTERM)   # stopped: never take the next task
+
+
+def pool_results(fn: Callable[[Any], Any], items: Sequence[Any], workers: int
+                 ) -> Iterator[tuple[int, Any, BaseException | None]]:
+    """Yield (index, fn(item), None) -- or (index, None, exception) -- as `workers` spawned
+    processes finish the items. If the caller stops early (Ctrl-C, SIGTERM, any exception), the
+    queued items are cancelled and the workers are stopped at once: SIGTERM (each unwinds its
+    task; what it wrote atomically is whole, what it had not finished is absent), then SIGKILL
+    after STOP_GRACE_S. No worker outlives the call, so an interrupted batch pays for no more
+    VLM calls. Spawned, not forked: MediaPipe, Open3D and BLAS threads do not survive fork."""
     import multiprocessing as mp
     from concurrent.futures import ProcessPoolExecutor, as_completed
 
-    with ProcessPoolExecutor(max_workers=min(jobs, len(items)), mp_context=mp.get_context("spawn")) as ex:
-        futs = {ex.submit(fn, it): i for i, it in enumerate(items)}
+    items = list(items)
+    ex = ProcessPoolExecutor(max_workers=max(1, workers), mp_context=mp.get_context("spawn"),
+                             initializer=_worker_init)
+    whole = False
+    try:
+        futs = {ex.submit(_worker_call, fn, it): i for i, it in enumerate(items)}
         for f in as_completed(futs):
-            i = futs[f]
-            if f.cancelled():
-                continue
-            try:
-                v = f.result()
-            except MissingDependency:   # every other clip would fail alike: stop the batch now
-                ex.shutdown(wait=False, cancel_futures=True)
-                raise
-            except Exception as e:  # a worker died (out of memory, a segfault in a native library)
-                v = fail(i, e)
-            on_done(i, v)
-            if stop():
-                for other in futs:
-                    other.cancel()       # those not started yet; running ones finish
+            err = f.exception()
+            yield futs[f], None if err is not None else f.result(), err
+        whole = True
+    finally:
+        if whole:
+            ex.shutdown(wait=True)
+        else:
+            _stop_pool(ex)
+
+
+def _stop_pool(ex) -> None:
+    procs = list((getattr(ex, "_processes", None) or {}).values())
+    ex.shutdown(wait=False, cancel_futures=True)
+    for p in procs:
+        try:
+            p.terminate()
+        except (OSError, ValueError):
+            pass
+    deadline = time.monotonic() + STOP_GRACE_S
+    for p in procs:
+        p.join(max(0.0, deadline - time.monotonic()))
+        if p.is_alive():
+            p.kill()
+            p.join(1.0)
 
 
 def _execute_ray(fn, items: list, on_done, *, jobs: int, ray_address: str | None, quiet: bool, on_error,

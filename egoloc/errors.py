@@ -67,3 +67,13 @@ def missing_dependency(e: ImportError, what: str | None = None) -> MissingDepend
                                  "see docs/install.md")
     need, how = hint
     return MissingDependency(f"{what or need} needs the Python package '{name}', which is not installed: {how}")
+
+
+class Interrupted(KeyboardInterrupt):
+    """A signal (SIGTERM from timeout, systemd or Kubernetes; SIGINT) asked the run to stop.
+    A KeyboardInterrupt, so every path that handles Ctrl-C handles it; the exit status is
+    128 + the signal's number (143 for SIGTERM, 130 for SIGINT)."""
+
+    def __init__(self, signum: int):
+        super().__init__(f"signal {signum}")
+        self.signum = int(signum)

@@ -8,7 +8,7 @@ by construction or the conversion fails with one `InputError` line.
 from __future__ import annotations
 
 import csv
-import json
+import io
 import os
 import re
 import shutil
@@ -19,8 +19,10 @@ from typing import Any
 import numpy as np
 
 from ..cache import atomic_write_json
-from ..clip import IMAGE_EXTS, VIDEO_EXTS, Clip, Interaction, Intrinsics, load_annotation, load_clip, probe_video
+from ..clip import (IMAGE_EXTS, VIDEO_EXTS, Clip, Interaction, Intrinsics, load_annotation, load_clip,
+                    parse_annotation, probe_video)
 from ..errors import InputError
+from ..inputs import parse_json_input, read_text_input
 
 _NUM = re.compile(r"(\d+)")
 
@@ -50,7 +52,7 @@ class CameraInfo:
 
 
 def _read_structured(path: Path) -> Any:
-    text = path.read_text(encoding="utf-8", errors="replace")
+    text = read_text_input(path)
     if path.suffix.lower() in (".yaml", ".yml"):
         try:
             import yaml
@@ -62,10 +64,7 @@ def _read_structured(path: Path) -> Any:
             return yaml.safe_load(text)
         except yaml.YAMLError as e:
             raise InputError(f"{path}: not valid YAML ({str(e).splitlines()[0]})")
-    try:
-        return json.loads(text)
-    except ValueError as e:
-        raise InputError(f"{path}: not valid JSON ({e})")
+    return parse_json_input(text, str(path))
 
 
 def _num(d: dict, *keys: str) -> float | None:
@@ -148,12 +147,13 @@ def parse_annotation_pair(text: str, source: str) -> tuple[int, int]:
     """A contact/separation pair from a small annotation file: JSON with contact_frame and
     separation_frame, 'key: value' / 'key=value' lines, or two integers."""
     s = text.strip()
-    if s.startswith("{"):
-        try:
-            d = json.loads(s)
-            return _pair(d.get("contact_frame", d.get("contact")), d.get("separation_frame", d.get("separation")), source)
-        except ValueError as e:
-            raise InputError(f"{source}: not valid JSON ({e})")
+    if s[:1] in ("{", "["):
+        d = parse_json_input(s, source)
+        if isinstance(d, list) and len(d) == 2:
+            return _pair(d[0], d[1], source)
+        if not isinstance(d, dict):
+            raise InputError(f"{source}: expected a JSON object with contact_frame and separation_frame")
+        return _pair(d.get("contact_frame", d.get("contact")), d.get("separation_frame", d.get("separation")), source)
     kv = dict(re.findall(r"(contact|separation)(?:_frame)?\s*[:=]\s*(-?\d+)", s))
     if len(kv) == 2:
         return _pair(int(kv["contact"]), int(kv["separation"]), source)
@@ -216,8 +216,7 @@ def read_annotation_table(path: Path) -> dict[str, list[Interaction]]:
             if isinstance(v, list) and not v:
                 out.setdefault(str(seq), [])
     elif ext == ".csv":
-        with open(path, newline="", encoding="utf-8") as f:
-            rows = list(csv.DictReader(f))
+        rows = list(csv.DictReader(io.StringIO(read_text_input(path), newline="")))
         for i, r in enumerate(rows, start=2):
             r = {(k or "").strip().lower(): (v or "").strip() for k, v in r.items()}
             seq = _seq_of(r, f"{src}:{i}")
@@ -227,7 +226,7 @@ def read_annotation_table(path: Path) -> dict[str, list[Interaction]]:
                 raise InputError(f"{src}: needs contact_frame and separation_frame columns")
             add(seq, c, s, r.get("hand"), r.get("object"), f"{src}:{i}")
     else:
-        for i, line in enumerate(path.read_text(encoding="utf-8").splitlines(), start=1):
+        for i, line in enumerate(read_text_input(path).splitlines(), start=1):
             line = line.split("#")[0].strip()
             if not line:
                 continue
@@ -322,13 +321,18 @@ def color_size(color_files: list[Path] | None, video: Path | None) -> tuple[int,
 def write_clip(out: Path, *, color_files: list[Path] | None = None, video: Path | None = None,
                depth_files: list[Path] | None = None, fps: float, intrinsics: Intrinsics | None,
                depth_scale: float | None, annotation: tuple[int, int] | list[Interaction] | dict | None, source: dict,
-               link: bool = False) -> Clip:
-    """Write clip format v1 into OUT (frames renumbered 000000..), then load and return it."""
+               link: bool = False, annotation_source: object = "annotation") -> Clip:
+    """Write clip format v1 into OUT (frames renumbered 000000..), then load and return it.
+    Everything that can be checked on the sources is checked before the first write, so an
+    error names the user's file (`annotation_source` for the annotation), never the copy."""
     if (color_files is None) == (video is None):
         raise ValueError("exactly one of color_files and video")
     if out.exists() and any(out.iterdir()):
         raise InputError(f"{out}: output folder exists and is not empty")
     w, h, n, _ = color_size(color_files, video)
+    if annotation is not None:
+        where = str(annotation_source)
+        parse_annotation(annotation_json(annotation, where), where, n)
     if depth_files:
         if len(depth_files) != n:
             raise InputError(f"{depth_files[0].parent}: {len(depth_files)} depth frames but {n} colour frames")

@@ -25,6 +25,7 @@ from pathlib import Path
 
 from ..clip import Clip
 from ..errors import InputError
+from ..inputs import parse_json_input, read_text_input
 from .common import (CameraInfo, annotation_json, find_camera_info, find_color_source, list_frames,
                      parse_annotation_pair, read_annotation_table, read_camera_file, write_clip)
 
@@ -73,24 +74,25 @@ def convert(src: Path, out: Path, *, annotations: Path | None = None, fps: float
     jobs = []
     for seq in seqs:
         sid = seq.relative_to(src).as_posix()
-        ann = None
+        ann, ann_src = None, None
         for name in ("annotation.json", "annotation.txt"):
             if (seq / name).is_file():
-                ann = own_annotation(seq / name)
+                ann, ann_src = own_annotation(seq / name), seq / name
                 break
         if ann is None:
             rows = table.get(sid, table.get(seq.name))
-            ann = None if rows is None else annotation_json(rows, f"{table_path}: sequence '{sid}'")
+            ann_src = f"{table_path}: sequence '{sid}'"
+            ann = None if rows is None else annotation_json(rows, ann_src)
         if ann is None:
             where = table_path or f"{src}/annotations.csv"
             raise InputError(f"{seq}: no contact/separation annotation (no entry '{sid}' in {where})")
-        jobs.append((seq, sid, ann))
-    known = {sid for _, sid, _ in jobs} | {s.name for s, _, _ in jobs}
+        jobs.append((seq, sid, ann, ann_src))
+    known = {j[1] for j in jobs} | {j[0].name for j in jobs}
     unknown = sorted(set(table) - known)
     if unknown:
         raise InputError(f"{table_path}: annotation for missing sequence '{unknown[0]}' ({len(unknown)} in all)")
     clips = []
-    for seq, sid, ann in jobs:
+    for seq, sid, ann, ann_src in jobs:
         color_files, video = find_color_source(seq, COLOR_DIRS, VIDEOS)
         depth_files = list_frames(seq / "depth") if (seq / "depth").is_dir() else None
         if depth_files == []:
@@ -108,7 +110,8 @@ def convert(src: Path, out: Path, *, annotations: Path | None = None, fps: float
         clips.append(write_clip(out / name, color_files=color_files, video=video, depth_files=depth_files,
                                 fps=rate, intrinsics=cam.intrinsics,
                                 depth_scale=depth_scale if depth_scale is not None else cam.depth_scale,
-                                annotation=ann, source={"format": "egopat3d", "path": str(seq), "sequence": sid},
+                                annotation=ann, annotation_source=ann_src,
+                                source={"format": "egopat3d", "path": str(seq), "sequence": sid},
                                 link=link))
     return clips
 
@@ -116,14 +119,9 @@ def convert(src: Path, out: Path, *, annotations: Path | None = None, fps: float
 def own_annotation(path: Path) -> tuple[int, int] | dict:
     """A sequence's own annotation file: an annotation.json with an `interactions` list as it is
     (checked once the clip is written), else a contact/separation pair."""
-    import json
-
-    text = path.read_text(encoding="utf-8")
+    text = read_text_input(path)
     if text.lstrip().startswith("{"):
-        try:
-            d = json.loads(text)
-        except ValueError as e:
-            raise InputError(f"{path}: not valid JSON ({e})")
+        d = parse_json_input(text, str(path))
         if isinstance(d, dict) and "interactions" in d:
             return d
     return parse_annotation_pair(text, str(path))

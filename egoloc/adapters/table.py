@@ -43,18 +43,19 @@ def convert(src: Path, out: Path, *, annotations: Path | None = None, fps: float
         if rate is None and video is None:
             raise InputError(f"{src}: sequence '{seq}' is a frame folder: give its frame rate with --fps")
         name = (Path(seq).with_suffix("") if video is not None else Path(seq)).as_posix().strip("/").replace("/", "__")
-        jobs.append((seq, video, frames, rate, name, annotation_json(rows, f"{src}: sequence '{seq}'")))
+        jobs.append((seq, video, frames, rate, name, annotation_json(rows, f"{src}: sequence '{seq}'"),
+                     f"{src}: sequence '{seq}'"))
     names = [j[4] for j in jobs]
     dup = next((n for n in names if names.count(n) > 1), None)
     if dup:
         raise InputError(f"{src}: two sequences would both be written to {out / dup}")
     clips = []
-    for seq, video, frames, rate, name, ann in jobs:
+    for seq, video, frames, rate, name, ann, ann_src in jobs:
         if rate is None:
             from ..clip import probe_video
             rate = probe_video(video).fps
         clips.append(write_clip(out / name, color_files=frames, video=video, depth_files=None, fps=rate,
                                 intrinsics=cam.intrinsics if cam is not None else None,
-                                depth_scale=depth_scale, annotation=ann,
+                                depth_scale=depth_scale, annotation=ann, annotation_source=ann_src,
                                 source={"format": "csv", "table": str(src), "sequence": seq}, link=link))
     return clips

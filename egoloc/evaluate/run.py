@@ -41,6 +41,7 @@ from .. import __version__
 from ..cache import atomic_write_json, atomic_write_text, key_hash, read_json
 from ..clip import find_clips, load_annotation, load_clip
 from ..errors import InputError
+from ..inputs import read_text_input
 from . import events as E
 from . import metrics as M
 
@@ -264,7 +265,7 @@ def load_truths(data: str | Path | Sequence[str | Path], interactions: str = "on
         if not p.exists():
             raise InputError(f"{p}: no such file or directory")
         if p.is_file() and p.suffix.lower() in (".txt", ".lst", ".list"):
-            for i, line in enumerate(p.read_text(encoding="utf-8").splitlines(), start=1):
+            for i, line in enumerate(read_text_input(p).splitlines(), start=1):
                 line = line.split("#")[0].strip()
                 if not line:
                     continue
@@ -418,13 +419,12 @@ def pool_mapper(workers: int) -> Callable[[Callable[[EvalJob], dict], list[EvalJ
     def mapper(fn, jobs):
         if not jobs:
             return
-        import multiprocessing as mp
-        from concurrent.futures import ProcessPoolExecutor, as_completed
+        from ..batch import pool_results   # the batch's pool: stops its workers on Ctrl-C / SIGTERM
 
-        with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as ex:
-            futs = [ex.submit(fn, j) for j in jobs]
-            for f in as_completed(futs):
-                yield f.result()
+        for _, v, err in pool_results(fn, jobs, workers):
+            if err is not None:
+                raise err
+            yield v
     return mapper
 
 
