@@ -22,6 +22,7 @@ import pytest
 
 from egoloc.cache import read_json
 from egoloc.cli import main
+from egoloc_command import EGOLOC
 
 ROOT = Path(__file__).resolve().parents[1]
 W, H = 64, 48
@@ -704,7 +705,7 @@ def _long_clip(d: Path, n: int) -> Path:
 
 
 def _peak_rss(clip: Path, out: Path, env: dict) -> dict:
-    cmd = [sys.executable, "-c", RSS_PROBE, str(ROOT / ".venv" / "bin" / "egoloc"), "track", str(clip),
+    cmd = [sys.executable, "-c", RSS_PROBE, *EGOLOC, "track", str(clip),
            "--out", str(out), "--hands", "masks"]
     p = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=600)
     return json.loads(p.stdout.strip().splitlines()[-1])
