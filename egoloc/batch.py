@@ -862,13 +862,11 @@ def execute(fn: Callable[[Any], Any], items: Sequence[Any], on_done: Callable[[i
                 return
             on_done(i, fn(it))
         return
-    for i, v, err in pool_results(fn, items, min(jobs, len(items))):
+    for i, v, err in pool_results(fn, items, min(jobs, len(items)), stop=stop):
         # err: a worker died (out of memory, a segfault in a native library) or fn raised
         if isinstance(err, MissingDependency):   # every other clip would fail alike: stop the batch now
             raise err
         on_done(i, fail(i, err) if err is not None else v)
-        if stop():   # leaving stops the workers; clips they had not finished stay absent (not_run)
-            break
 
 
 # ---- worker processes that stop when asked -----------------------------------------------------
@@ -909,8 +907,8 @@ def _worker_call(fn: Callable[[Any], Any], item: Any) -> Any:
     os._exit(128 + signal.SIGTERM)   # stopped: never take the next task
 
 
-def pool_results(fn: Callable[[Any], Any], items: Sequence[Any], workers: int
-                 ) -> Iterator[tuple[int, Any, BaseException | None]]:
+def pool_results(fn: Callable[[Any], Any], items: Sequence[Any], workers: int,
+                 stop: Callable[[], bool] | None = None) -> Iterator[tuple[int, Any, BaseException | None]]:
     """Yield (index, fn(item), None) -- or (index, None, exception) -- as `workers` spawned
     processes finish the items. If the caller stops early (Ctrl-C, SIGTERM, any exception), the
     queued items are cancelled and the workers are stopped at once: SIGTERM (each unwinds its
@@ -927,8 +925,13 @@ def pool_results(fn: Callable[[Any], Any], items: Sequence[Any], workers: int
     try:
         futs = {ex.submit(_worker_call, fn, it): i for i, it in enumerate(items)}
         for f in as_completed(futs):
+            if f.cancelled():      # not started when stop() asked for no more
+                continue
             err = f.exception()
             yield futs[f], None if err is not None else f.result(), err
+            if stop is not None and stop():
+                for other in futs:
+                    other.cancel()     # those not started yet; running ones finish and are reported
         whole = True
     finally:
         if whole:

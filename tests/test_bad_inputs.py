@@ -298,9 +298,12 @@ def _moves_right(names: list[str]):
     return check
 
 
-def _gap_clip(t: Path) -> list[str]:
-    """Frames numbered 0-4 and 8-14 (5, 6, 7 missing), as `%d.png`."""
+def _gap_clip(t: Path, annotate: bool = False) -> list[str]:
+    """Frames numbered 0-4 and 8-14 (5, 6, 7 missing), as `%d.png` (positions 3 and 9 annotated:
+    files 3.png and 12.png)."""
     d = clip_dir(t, frames=12)
+    if annotate:
+        (d / "annotation.json").write_text(json.dumps({"contact_frame": 3, "separation_frame": 9}))
     num = lambda i: i if i < 5 else i + 3          # noqa: E731
     renamed(d, "color", lambda i: f"{num(i)}.png")
     renamed(d, "masks", lambda i: f"{num(i)}.png")
@@ -320,7 +323,7 @@ def _gap_locate(r: dict) -> None:
     for key in ("contact", "separation"):
         f = r[f"{key}_frame"]
         assert r[f"{key}_file"] == (None if f is None else GAP_NAMES[f])
-    assert r["contact_frame"] is not None
+    assert (r["contact_file"], r["separation_file"]) == ("3.png", "12.png"), r["status"]
 
 
 def _file_as(d: Path, rel: str, data: bytes) -> Path:
@@ -552,8 +555,8 @@ CASES: list[Case] = [
                                                             lambda i: f"depth_{i:06d}.png"), rc=0, status="ok",
          check=lambda tr: tr["mode"] == "3d" and _moves_right([f"frame_{i}.png" for i in range(12)])(tr)),
     Case("frames-gap-is-a-warning", _gap_clip, rc=0, status="ok", check=_gap_track),
-    Case("locate-frames-gap-reports-file-names", lambda t: _gap_clip(t) + ["--vlm", "heuristic"], cmd="locate",
-         rc=0, check=_gap_locate),
+    Case("locate-frames-gap-reports-file-names", lambda t: _gap_clip(t, annotate=True) + ["--vlm", "sim:tau=0,lapse=0"],
+         cmd="locate", rc=0, check=_gap_locate),
     Case("masks-numbered-off-by-one", _masks_shifted, err="no masks frame numbered 0"),
     Case("depth-extra-number", lambda t: [str(_file_as(clip_dir(t, depth=flat_depth(800)), "depth/000012.png",
                                                        (t / "clip" / "depth" / "000000.png").read_bytes()))],
