@@ -135,3 +135,20 @@ def decode_png(data: bytes) -> np.ndarray:
 
     img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
     return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+
+
+#: the smallest tile (long side, px, as the model sees it) that the fast sampling sends
+MIN_TILE_LONG_SIDE = 320
+
+
+def min_tile_width(frame_w: int, frame_h: int, min_long: int = MIN_TILE_LONG_SIDE) -> int:
+    """The tile width whose long side is `min_long` px (the frame's own width when the frame is
+    smaller): the cheapest tile that stays legible. Why: a high-detail image is billed per
+    512-px square, so a 3x3 grid of 320x240 tiles (968x728) costs 4 squares where native
+    960x540 tiles cost 6, and the hand and object stay recognisable at 320 px."""
+    w, h = int(frame_w), int(frame_h)
+    if max(w, h) <= min_long:
+        return w
+    if w >= h:
+        return int(min_long)
+    return int(math.ceil(min_long * w / h))

@@ -18,8 +18,10 @@ def register(sub) -> None:
     p.add_argument("--trials", type=int, default=5, metavar="K", help="trials per clip (default 5)")
     p.add_argument("--seed", type=int, default=0, help="trial k uses seed S+k (default 0)")
     p.add_argument("--grid", default="2", metavar="N[,N..]", help="N_adj (2..4); a list gives one row per value")
-    p.add_argument("--sampling", default=None, choices=["adaptive", "paper"],
-                   help="EgoLoc sampling/feedback (default adaptive; paper = the paper's Sec. III-D/E as written)")
+    p.add_argument("--sampling", default=None, choices=["adaptive", "paper", "fast"],
+                   help="EgoLoc sampling/feedback (default adaptive; paper = the paper's Sec. III-D/E as written; "
+                        "fast = at most 2 questions per event)")
+    p.add_argument("--object", default=None, metavar="TEXT", help="name the target in the prompts")
     p.add_argument("--n-key", type=int, default=None, help="EgoLoc keyframes N_key (default 4)")
     p.add_argument("--mu-vel", type=float, default=None, help="speed discriminator threshold (default 0.3)")
     p.add_argument("--no-feedback", action="store_true", help="EgoLoc without closed-loop feedback")
@@ -62,6 +64,8 @@ def run(args: argparse.Namespace) -> int:
     extra = {}
     if args.tpivot_iterations is not None:
         extra["tpivot_iterations"] = args.tpivot_iterations
+    if args.object is not None:
+        extra["object"] = args.object
     opt = EvalOptions(methods=methods, vlm=args.vlm, trials=args.trials, seed=args.seed, grids=_grids(args.grid),
                       feedback=not args.no_feedback, vlm_discriminator=not args.no_vlm_discriminator,
                       speed_discriminator=not args.no_speed_discriminator, n_key=args.n_key, mu_vel=args.mu_vel,

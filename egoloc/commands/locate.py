@@ -25,9 +25,12 @@ def register(sub) -> None:
     p.add_argument("--no-vlm-discriminator", action="store_true")
     p.add_argument("--no-speed-discriminator", action="store_true")
     p.add_argument("--feedback-rounds", type=int, default=1, metavar="R")
-    p.add_argument("--sampling", default="adaptive", choices=["adaptive", "paper"],
+    p.add_argument("--sampling", default="adaptive", choices=["adaptive", "paper", "fast"],
                    help="EgoLoc sampling/feedback: adaptive (default: fps-scaled grid, refinement, boundary "
-                        "feedback) or paper (the paper's Sec. III-D/E as written)")
+                        "feedback), paper (the paper's Sec. III-D/E as written) or fast (at most 2 questions "
+                        "per event, 3x3 grids; docs/sampling.md)")
+    p.add_argument("--object", default=None, metavar="TEXT",
+                   help='name the target in the prompts, e.g. "the red mug" (default: the universal prompt)')
     p.add_argument("--n-key", type=int, default=4, metavar="N", help="keyframes per sampling round")
     p.add_argument("--mu-vel", type=float, default=0.3, metavar="F", help="speed discriminator: slowest fraction")
     p.add_argument("--hands", default="auto", type=_hands_spec, metavar="auto|mediapipe|masks|grounded-sam:DINO_DIR,SAM_DIR")
@@ -73,7 +76,7 @@ def run(args: argparse.Namespace) -> int:
                        feedback=not args.no_feedback, vlm_discriminator=not args.no_vlm_discriminator,
                        speed_discriminator=not args.no_speed_discriminator, feedback_rounds=args.feedback_rounds,
                        trials=args.trials, seed=args.seed, hands=args.hands, sampling=args.sampling, mode=args.mode,
-                       depth_model=args.depth_model,
+                       object=args.object, depth_model=args.depth_model,
                        save_artifacts=not args.no_artifacts)
     cfg.validate()
     if args.hands.startswith("grounded-sam") or args.depth_model:   # local weights: fail before any clip

@@ -30,6 +30,7 @@ import csv
 import io
 import math
 import os
+import statistics
 import sys
 import time
 import traceback
@@ -191,7 +192,9 @@ def run_job(job: EvalJob) -> dict:
 def _trial_record(t: dict) -> dict:
     """What scoring needs of one trial: the estimates, each grid shown (event + frames) and the
     questions asked (a localizer question per round, a discriminator question where asked)."""
-    grids, calls = [], 0
+    from ..vlm.accounting import images_cost
+
+    grids, calls, sizes = [], 0, []
     for r in t.get("rounds") or []:
         frames = r.get("grid_frames") or r.get("frames") or []
         if frames:
@@ -199,8 +202,11 @@ def _trial_record(t: dict) -> dict:
             calls += 1
         if r.get("vlm_verdict") is not None or r.get("vlm_raw") is not None:
             calls += 1
+        sizes += [sz for sz in (r.get("image_size"), r.get("state_image_size")) if sz]
     return {"contact_frame": _int_or_none(t.get("contact_frame")),
-            "separation_frame": _int_or_none(t.get("separation_frame")), "calls": calls, "grids": grids}
+            "separation_frame": _int_or_none(t.get("separation_frame")), "calls": calls, "grids": grids,
+            "cost": {m: v["usd"] for m, v in images_cost(sizes)["models"].items()},
+            "image_tokens": {m: v["image_tokens"] for m, v in images_cost(sizes)["models"].items()}}
 
 
 def _int_or_none(v) -> int | None:
@@ -407,6 +413,7 @@ def _aggregate(truths, variants, outcomes, opt: EvalOptions, spec: str, backend)
     for v in variants:
         per_trial_rows: list[list[dict]] = [[] for _ in range(K)]
         calls, secs = [[] for _ in range(K)], []
+        costs: list[dict] = []           # per (video, trial): questions, image tokens, USD per model
         for t in truths:
             res = outcomes.get((t.name, v.key)) or {"status": "error", "error": "not run", "trials": []}
             simulated = simulated or bool(res.get("simulated"))
@@ -429,6 +436,9 @@ def _aggregate(truths, variants, outcomes, opt: EvalOptions, spec: str, backend)
                            ("error" if res.get("error") else "missing"), error=res.get("error"))
                 per_trial_rows[k].append(row)
                 calls[k].append(float(c or 0))
+                if tr is not None:
+                    costs.append({"questions": float(c or 0), "usd": tr.get("cost") or {},
+                                  "image_tokens": tr.get("image_tokens") or {}})
                 rows.append(row)
         trial_means = []
         for k in range(K):
@@ -447,6 +457,7 @@ def _aggregate(truths, variants, outcomes, opt: EvalOptions, spec: str, backend)
             vals = [float(((outcomes.get((t.name, v.key)) or {}).get("timings") or {}).get(tkey) or 0.0)
                     for t in truths]
             agg[key] = {"mean": sum(vals) / len(vals) / (K if tkey == "localize_s" else 1), "std": None}
+        agg["cost_per_video"] = _cost_summary(costs)
         agg.update(label=v.label, method=v.method, params=v.params,
                    failures=sum(1 for f in failures if f["method"] == v.key),
                    per_trial=[{k: trial_means[i][k] for k in ("SR@1", "SR@2", "SR@3", "MAE", "MoF", "IoU")}
@@ -467,6 +478,44 @@ def _aggregate(truths, variants, outcomes, opt: EvalOptions, spec: str, backend)
                "provenance": {"egoloc_version": __version__, "backend": getattr(backend, "name", spec),
                               "model": getattr(backend, "model", "")}}
     return {"metrics": metrics, "rows": rows}
+
+
+def _cost_summary(costs: list[dict]) -> dict:
+    """Questions (median and mean over every video and trial), image tokens and estimated USD per
+    video for each priced model (egoloc.vlm.accounting: the provider's counting rule for the
+    image sizes sent)."""
+    from ..vlm.accounting import COST_MODELS, PRICES_AS_OF
+
+    q = [c["questions"] for c in costs]
+    out: dict[str, Any] = {"videos_x_trials": len(costs),
+                           "questions_median": float(statistics.median(q)) if q else None,
+                           "questions_mean": float(statistics.fmean(q)) if q else None, "prices_as_of": PRICES_AS_OF}
+    for m in COST_MODELS:
+        tok = [float(c["image_tokens"].get(m, 0)) for c in costs]
+        usd = [float(c["usd"].get(m, 0.0)) for c in costs]
+        out[m] = {"image_tokens_mean": float(statistics.fmean(tok)) if tok else None,
+                  "usd_mean": float(statistics.fmean(usd)) if usd else None}
+    return out
+
+
+def cost_markdown(metrics: dict) -> str:
+    """The cost table: questions per video (median, mean), image tokens and USD per video."""
+    lines = ["| Approach | questions/video (median) | mean | gpt-4o image tokens | gpt-4o USD | "
+             "gpt-4o-mini image tokens | gpt-4o-mini USD |", "|---|---|---|---|---|---|---|"]
+    for key, m in metrics["methods"].items():
+        c = m.get("cost_per_video") or {}
+        if c.get("questions_median") is None:
+            continue
+        a, b = c.get("gpt-4o") or {}, c.get("gpt-4o-mini") or {}
+        lines.append(f"| {m.get('label', key)} | {c['questions_median']:.1f} | {c['questions_mean']:.2f} | "
+                     f"{a.get('image_tokens_mean') or 0:.0f} | {a.get('usd_mean') or 0:.4f} | "
+                     f"{b.get('image_tokens_mean') or 0:.0f} | {b.get('usd_mean') or 0:.4f} |")
+    if len(lines) == 2:
+        return ""
+    from ..vlm.accounting import PRICES_AS_OF
+
+    return ("\n### Cost per video (estimated for the image sizes sent; prices: " + PRICES_AS_OF + ")\n\n"
+            + "\n".join(lines) + "\n")
 
 
 def _fmt(ms: dict | None, digits: int = 3) -> str:
@@ -494,6 +543,9 @@ def metrics_markdown(metrics: dict, title: str | None = None) -> str:
             _fmt(m.get("MAE"), 2), _fmt(m.get("MoF")), _fmt(m.get("IoU")), _fmt(m.get("vlm_calls_per_video"), 1),
             _fmt(m.get("grid_recall")), f"{(m.get('localize_seconds_per_video') or m['seconds_per_video'])['mean']:.2f}"])
             + " |")
+    cost = cost_markdown(metrics)
+    if cost:
+        lines.append(cost)
     if metrics.get("failures"):
         lines += ["", f"{len(metrics['failures'])} failed job(s): "
                   + "; ".join(f"{f['clip']} {f['method']}: {f['error']}" for f in metrics["failures"][:5])]

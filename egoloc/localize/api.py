@@ -203,7 +203,7 @@ def locate_clip(clip_or_path: Clip | str | os.PathLike, out_dir: Path | str | No
                             "keyframes are drawn uniformly and the speed discriminator says no")
         run = _strategy(cfg.method)
         for t in range(int(cfg.trials)):
-            trials.append(run(ss, t, trial_seed(cfg.seed, t)))
+            trials.append(ss.to_clip_frames(run(ss, t, trial_seed(cfg.seed, t))))
         status = "ok"
     t_loc = time.perf_counter() - t0 - t_track
 
@@ -240,6 +240,11 @@ def locate_clip(clip_or_path: Clip | str | os.PathLike, out_dir: Path | str | No
                     f"{clip.name}: {cfg.method}, {spec}")
 
     stats = _diff(_stats(client), before)
+    from ..vlm.accounting import images_cost
+    from ..vlm.prompts import prompt_hash
+
+    cost = images_cost(sizes for t in trials for r in t.rounds
+                       for sizes in (r.image_size, r.state_image_size) if sizes)
     fps = float(clip.fps)
     res: dict[str, Any] = {
         "clip": clip.name, "method": cfg.method, "vlm": spec,
@@ -257,11 +262,14 @@ def locate_clip(clip_or_path: Clip | str | os.PathLike, out_dir: Path | str | No
             "params": {**cfg.to_dict(), "vlm": spec, "mode": mode},
             "seed": cfg.seed, "trial_seeds": [t.seed for t in trials],
             "consensus": "lower median of the trials' estimates",
+            "prompts": {"object": cfg.object, "hash": prompt_hash(cfg.object)},
+            "distinct_pictures": ss.num_frames,
             "track": {"mode": track.mode, "speed_unit": track.speed_unit, "params": getattr(track, "params", {})},
         },
         "mode": mode,
         "calls": {"localizer": ss.tile_calls, "discriminator": ss.state_calls, "total": ss.calls},
         "vlm_stats": stats, "cost_usd": stats.get("cost_usd"),
+        "cost": cost,
         "latency_s": stats.get("latency_s"),
         "grid_recall": grid_recall,
         "timings": {"track_s": round(t_track, 4), "localize_s": round(t_loc, 4),

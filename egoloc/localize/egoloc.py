@@ -117,7 +117,7 @@ def _localize_event(ss: Session, event: str, seg: tuple[int, int], grid_bounds: 
             break
         # closed-loop feedback on this round's estimate
         if cfg.vlm_discriminator:
-            rnd.vlm_verdict, rnd.vlm_raw = ss.ask_state(event, est, trial)
+            rnd.vlm_verdict, rnd.vlm_raw = ss.ask_state(event, est, trial, rnd)
         if rnd.vlm_verdict is False:
             rnd.accepted, rnd.outcome = False, "visual no: re-sample after the estimate"
             kf = S.keyframes(speed, *S.after_segment(est, lo, hi, n), cfg.n_key)
@@ -168,7 +168,7 @@ def _edge_anchor(ss: Session, event: str, frame: int, bounds: tuple[int, int]) -
         raise ValueError(f"anchor_edge must be none, clip or rel:F (got {mode!r})")
     if np.isfinite(v):
         thr = max(thr, v) if np.isfinite(thr) else v
-    gap = int(round(float(cfg.edge_gap_s) * float(ss.clip.fps)))
+    gap = int(round(float(cfg.edge_gap_s) * float(ss.fps)))
     side = "start" if event == "contact" else "end"
     return S.slow_run_edge(speed, frame, thr, side, bounds[0], bounds[1], gap)
 
@@ -179,7 +179,7 @@ def _localize_event_adaptive(ss: Session, event: str, seg: tuple[int, int], grid
     lo, hi = seg
     if hi <= lo or grid_bounds[1] <= grid_bounds[0]:
         return EventResult(event, None, [], status="empty", note=f"{event}: nothing to search in frames [{lo}, {hi})")
-    fps = float(ss.clip.fps)
+    fps = float(ss.fps)
     k = cfg.n_adj * cfg.n_adj
     stride = S.grid_stride(fps, k, cfg.grid_span_s)
     gap = max(1, int(round(float(cfg.keyframe_gap_s) * fps)))
@@ -222,7 +222,7 @@ def _localize_event_adaptive(ss: Session, event: str, seg: tuple[int, int], grid
             i = frames.index(est)
             verdict = None
             if cfg.vlm_discriminator and left >= 2:
-                rnd.vlm_verdict, rnd.vlm_raw = ss.ask_state(event, est, trial)
+                rnd.vlm_verdict, rnd.vlm_raw = ss.ask_state(event, est, trial, rnd)
                 verdict = rnd.vlm_verdict
                 calls += 1
             s_cur = _stride_of(frames)
@@ -290,7 +290,10 @@ def run_trial(ss: Session, trial: int, seed: int) -> TrialResult:
     rng = np.random.default_rng(seed)
     n = ss.num_frames
     span = S.active_span(ss.speed) if ss.cfg.trim_rest else (0, n)
-    loc = _localize_event_adaptive if ss.cfg.sampling == "adaptive" else _localize_event
+    if ss.cfg.sampling == "fast":
+        from .fast import localize_event as loc
+    else:
+        loc = _localize_event_adaptive if ss.cfg.sampling == "adaptive" else _localize_event
     contact = loc(ss, "contact", S.clip_to(S.contact_segment(n), span), (0, n), trial, rng)
     if contact.frame is None:
         sep = EventResult("separation", None, [], status="empty", note="separation: no contact to search after")

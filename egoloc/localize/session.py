@@ -3,6 +3,13 @@ the speed curve, the VLM client, the grid images it saves, and the count of ques
 
 Strategies only decide WHICH frames to show; showing them (one grid builder, one PNG encoder,
 one VLM client with its prompt table and cache) happens here, identically for all of them.
+
+Distinct pictures: a video stored at a higher frame rate than it was shot (each picture
+repeated, motion/repeats.py) would put copies of one picture side by side in a grid, and the
+answer among them would be arbitrary. So strategies work on PICTURE indices 0..P-1, each the
+first frame of its run of repeats (`pictures`); `speed`, `num_frames` and `fps` are those of
+the pictures, and `to_clip_frames` turns a finished trial back into clip frame numbers. Without
+repeats the two numberings are the same.
 """
 from __future__ import annotations
 
@@ -14,7 +21,12 @@ import numpy as np
 
 from .. import grid as G
 from ..cache import atomic_write_bytes
-from .types import LocateConfig, Round
+from .types import EventResult, LocateConfig, Round, TrialResult
+
+#: strategy-record keys holding one picture index / a list of them / a half-open range
+_FRAME_KEYS = ("anchor", "edge_anchor")
+_LIST_KEYS = ("keyframes",)
+_RANGE_KEYS = ("keyframe_segment", "window", "segment")
 
 
 @dataclass
@@ -27,14 +39,59 @@ class Session:
     tile_calls: int = 0
     state_calls: int = 0
     _frames: dict[int, np.ndarray] = field(default_factory=dict)
+    pictures: list[int] = field(default_factory=list)   # clip frame of each distinct picture
+
+    def __post_init__(self) -> None:
+        if not self.pictures:
+            from ..motion.repeats import distinct_pictures
+
+            diag = getattr(self.track, "diagnostics", None) or {}
+            self.pictures = distinct_pictures(int(self.clip.num_frames), diag.get("repeated_frames"))
 
     @property
     def speed(self) -> np.ndarray:
-        return np.asarray(self.track.speed, dtype=np.float64)
+        return np.asarray(self.track.speed, dtype=np.float64)[self.pictures]
 
     @property
     def num_frames(self) -> int:
-        return int(self.clip.num_frames)
+        return len(self.pictures)
+
+    @property
+    def fps(self) -> float:
+        """Pictures per second (the clip's frame rate when no frame repeats)."""
+        n = int(self.clip.num_frames)
+        return float(self.clip.fps) * (len(self.pictures) / n if n else 1.0)
+
+    def clip_frame(self, p: int) -> int:
+        return int(self.pictures[int(p)])
+
+    def clip_bound(self, p: int) -> int:
+        """A half-open range end in pictures -> in clip frames."""
+        p = int(p)
+        return int(self.pictures[p]) if p < len(self.pictures) else int(self.clip.num_frames)
+
+    def to_clip_frames(self, t: TrialResult) -> TrialResult:
+        """Rewrite a finished trial from picture indices to clip frame numbers (in place)."""
+        if len(self.pictures) == int(self.clip.num_frames):
+            return t
+        cf = self.clip_frame
+        for ev in (t.contact, t.separation):
+            ev.frame = None if ev.frame is None else cf(ev.frame)
+            for r in ev.rounds:
+                r.grid_frames = [cf(f) for f in r.grid_frames]
+                r.answer_frame = None if r.answer_frame is None else cf(r.answer_frame)
+                r.estimate = None if r.estimate is None else cf(r.estimate)
+                st = r.strategy
+                for k in _FRAME_KEYS:
+                    if st.get(k) is not None:
+                        st[k] = cf(st[k])
+                for k in _LIST_KEYS:
+                    if st.get(k) is not None:
+                        st[k] = [cf(f) for f in st[k]]
+                for k in _RANGE_KEYS:
+                    if st.get(k) is not None:
+                        st[k] = [self.clip_bound(st[k][0]), self.clip_bound(st[k][1])]
+        return t
 
     @property
     def calls(self) -> int:
@@ -43,6 +100,7 @@ class Session:
     def images(self, frames: list[int]) -> list[np.ndarray]:
         """RGB frames, decoded in one sequential pass for the ones not seen yet (kept small:
         only frames that were shown)."""
+        frames = [self.clip_frame(p) for p in frames]
         missing = [f for f in frames if f not in self._frames]
         if missing:
             self._frames.update(self.clip.read_frames(missing))
@@ -57,10 +115,12 @@ class Session:
 
     def ask_tile(self, event: str, frames: list[int], trial: int, name: str, rnd: Round) -> None:
         """Show `frames` as one numbered grid and record the localizer's answer in `rnd`."""
-        png = G.encode_png(G.build_grid(self.images(frames), tile_width=self.cfg.tile_width))
+        img = G.build_grid(self.images(frames), tile_width=self._tile_width(len(frames)))
+        png = G.encode_png(img)
         rnd.grid_image = self._save(name, png)
+        rnd.image_size = [int(img.shape[1]), int(img.shape[0])]
         self.tile_calls += 1
-        ans = self.client.choose_tile(event, png, list(frames), trial)
+        ans = self.client.choose_tile(event, png, [self.clip_frame(p) for p in frames], trial, target=self.cfg.object)
         rnd.answer_ok = bool(ans.ok)
         rnd.answer_none = bool(getattr(ans, "none", False))
         rnd.raw = ans.raw
@@ -68,13 +128,26 @@ class Session:
         rnd.cached = bool(getattr(ans, "cached", False))
         if ans.ok and not rnd.answer_none and ans.tile is not None:
             rnd.answer_tile = int(ans.tile)
-            rnd.answer_frame = int(ans.frame) if ans.frame is not None else int(frames[int(ans.tile) - 1])
+            rnd.answer_frame = int(frames[int(ans.tile) - 1])
 
-    def ask_state(self, event: str, frame: int, trial: int) -> tuple[bool | None, str | None]:
+    def _tile_width(self, n_tiles: int) -> int | None:
+        """The tile width sent: the configured one, else the sampling's size policy (the fast
+        sampling: the smallest legible tile, grid.min_tile_width), else the frame's own."""
+        if self.cfg.tile_width is not None:
+            return int(self.cfg.tile_width)
+        if self.cfg.sampling == "fast" and self.cfg.method in ("egoloc", "egoloc-2d"):
+            return G.min_tile_width(int(self.clip.width), int(self.clip.height))
+        return None
+
+    def ask_state(self, event: str, frame: int, trial: int, rnd: Round | None = None) -> tuple[bool | None, str | None]:
         """The VLM discriminator on one frame: True = the state after `event` is visible, None =
         no usable answer."""
-        png = G.encode_png(G.frame_image(self.images([frame])[0], self.cfg.tile_width))
+        img = G.frame_image(self.images([frame])[0], self.cfg.tile_width)
+        png = G.encode_png(img)
+        if rnd is not None:
+            rnd.state_image_size = [int(img.shape[1]), int(img.shape[0])]
         self.state_calls += 1
-        ans = self.client.judge_state(event, png, int(frame), 0 if trial is None else trial)
+        ans = self.client.judge_state(event, png, self.clip_frame(frame), 0 if trial is None else trial,
+                                      target=self.cfg.object)
         raw = ans.raw if ans.raw is not None else ans.error
         return (bool(ans.value) if ans.ok and ans.value is not None else None), raw

@@ -6,7 +6,8 @@ from typing import Any
 
 METHODS = ("egoloc", "egoloc-2d", "tpivot", "greedy")
 EVENTS = ("contact", "separation")
-SAMPLINGS = ("adaptive", "paper")
+SAMPLINGS = ("adaptive", "paper", "fast")
+MAX_OBJECT_CHARS = 100
 
 
 @dataclass
@@ -39,6 +40,8 @@ class LocateConfig:
     boundary_feedback: bool = True         # adaptive: tile 1 -> look earlier, -1 -> look later
     adaptive_speed_check: bool = False     # adaptive: the speed discriminator on an accepted estimate
     max_calls_per_event: int = 4           # adaptive: VLM questions per event (T-PIVOT: 4)
+    fast_calls_per_event: int = 2          # fast: questions per event (egoloc.localize.fast)
+    object: str | None = None              # names the target in the prompts (None: the universal prompt)
     trials: int = 1
     seed: int = 0
     tpivot_iterations: int = 4
@@ -74,6 +77,13 @@ class LocateConfig:
             raise InputError(f"--sampling must be one of {', '.join(SAMPLINGS)} (got {self.sampling!r})")
         if int(self.max_calls_per_event) < 1:
             raise InputError(f"max_calls_per_event must be >= 1 (got {self.max_calls_per_event})")
+        if int(self.fast_calls_per_event) < 1:
+            raise InputError(f"fast_calls_per_event must be >= 1 (got {self.fast_calls_per_event})")
+        if self.object is not None:
+            o = str(self.object)
+            if not o.strip() or len(o) > MAX_OBJECT_CHARS or any(ch in o for ch in "\n\r\t"):
+                raise InputError(f"--object must be a short one-line phrase of 1..{MAX_OBJECT_CHARS} characters "
+                                 f"(got {o[:40]!r})")
         if self.tile_width is not None and int(self.tile_width) < 16:
             raise InputError(f"tile width must be at least 16 px (got {self.tile_width})")
 
@@ -105,6 +115,8 @@ class Round:
     speed_verdict: bool | None = None      # within the slowest mu_vel of the clip
     accepted: bool | None = None           # None: not checked (feedback off or last round)
     outcome: str = ""
+    image_size: list[int] | None = None       # [w, h] of the grid image sent (cost accounting)
+    state_image_size: list[int] | None = None  # [w, h] of the discriminator's frame, when asked
     grid_contains_truth: bool | None = None   # filled AFTER localization, for reporting only
     grid_distance_to_truth: int | None = None
 

@@ -117,3 +117,12 @@ class RepeatDetector:
         return {"checked": any(b is not None for b in self.block_max) or len(self.flags) <= 1,
                 "count": int(rep.sum()), "still_runs_kept": int((np.array(self.flags, bool) & ~rep).sum()),
                 "config": self.cfg.to_dict()}
+
+
+def distinct_pictures(num_frames: int, repeated_frames) -> list[int]:
+    """The frames that show a new picture, in order: every frame that is not flagged as a repeat
+    (`Track.diagnostics["repeated_frames"]`). Each stands for its run of repeats and is that
+    run's first frame, so a grid built from these never shows one picture twice."""
+    rep = {int(i) for i in (repeated_frames or ()) if 0 <= int(i) < num_frames}
+    out = [f for f in range(int(num_frames)) if f not in rep]
+    return out or list(range(min(1, int(num_frames))))

@@ -6,7 +6,9 @@ Azure or proxy pricing differs. Unknown models (local servers, hf) cost 0 in the
 """
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass
+from typing import Iterable
 
 PRICES_PER_MTOK: dict[str, tuple[float, float]] = {
     "gpt-4o-mini": (0.15, 0.60),
@@ -71,3 +73,55 @@ class CallStats:
 
     def add(self, other: "CallStats") -> "CallStats":
         return CallStats(**{k: getattr(self, k) + getattr(other, k) for k in self.__dataclass_fields__})
+
+
+# ---- image tokens and the cost of the images sent ---------------------------------------------
+#
+# OpenAI's published rule for a high-detail image (platform.openai.com/docs/guides/vision,
+# "Calculating costs"): the image is scaled to fit within 2048 x 2048, then so that its short side
+# is at most 768 px (only ever shrunk); the result is cut into 512-px squares and billed
+# base + per_tile x squares tokens. gpt-4o: 85 + 170; gpt-4o-mini: 2833 + 5667 (its image tokens
+# are multiplied so that an image costs about as much as on gpt-4o at its lower token price).
+
+#: (base, per 512-px square) image tokens at high detail
+IMAGE_TOKENS_HIGH: dict[str, tuple[int, int]] = {"gpt-4o": (85, 170), "gpt-4o-mini": (2833, 5667)}
+#: the models the cost estimate of every result is given for
+COST_MODELS = ("gpt-4o", "gpt-4o-mini")
+#: when the prices above were taken from the provider's list (USD per 1M tokens)
+PRICES_AS_OF = "2025 list prices (openai.com/api/pricing); used unchanged 2026-12-14"
+#: text tokens of one question (prompt + message framing) and of its reply, estimated
+TEXT_TOKENS_PER_QUESTION = 80
+COMPLETION_TOKENS_PER_QUESTION = 2
+
+
+def high_detail_size(w: int, h: int) -> tuple[int, int]:
+    """The size the provider scales a high-detail image to (fit 2048x2048, then short side <= 768)."""
+    w, h = float(w), float(h)
+    f = min(1.0, 2048.0 / max(w, h))
+    w, h = w * f, h * f
+    f = min(1.0, 768.0 / min(w, h))
+    return int(math.floor(w * f)), int(math.floor(h * f))
+
+
+def image_tokens(model: str, w: int, h: int) -> int:
+    """Prompt tokens one high-detail image of w x h px costs on `model` (gpt-4o's rule for models
+    without their own entry)."""
+    base, per = IMAGE_TOKENS_HIGH.get(model, IMAGE_TOKENS_HIGH["gpt-4o"])
+    sw, sh = high_detail_size(w, h)
+    return base + per * math.ceil(sw / 512) * math.ceil(sh / 512)
+
+
+def images_cost(sizes: Iterable[tuple[int, int]], models: Iterable[str] = COST_MODELS) -> dict:
+    """Questions, image tokens and estimated USD per model for the images sent (one per
+    question): what these questions would cost on each model, whichever backend answered."""
+    sizes = [(int(w), int(h)) for w, h in sizes]
+    out: dict = {"questions": len(sizes), "models": {}}
+    for m in models:
+        img = sum(image_tokens(m, w, h) for w, h in sizes)
+        prompt = img + TEXT_TOKENS_PER_QUESTION * len(sizes)
+        completion = COMPLETION_TOKENS_PER_QUESTION * len(sizes)
+        out["models"][m] = {"image_tokens": img, "prompt_tokens": prompt, "completion_tokens": completion,
+                            "usd": round(cost_usd(price_for(m), prompt, completion), 6)}
+    out["prices_per_mtok"] = {m: list(price_for(m) or (0.0, 0.0)) for m in models}
+    out["prices_as_of"] = PRICES_AS_OF
+    return out

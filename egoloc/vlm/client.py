@@ -82,14 +82,16 @@ class VLMClient:
         self.backend.bind(ctx)
 
     # ---- the two questions --------------------------------------------------------------------
-    def choose_tile(self, event: str, grid_png: bytes, frames: Sequence[int], trial: int = 0) -> TileAnswer:
-        """Which numbered tile of the grid is closest to the start (contact) / end (separation)?"""
+    def choose_tile(self, event: str, grid_png: bytes, frames: Sequence[int], trial: int = 0, *,
+                    target: str | None = None) -> TileAnswer:
+        """Which numbered tile of the grid is closest to the start (contact) / end (separation)?
+        `target` names the object in the prompt (prompts.build_prompt)."""
         _check_event(event)
         frames = tuple(int(f) for f in frames)
         if not frames:
             raise ValueError("choose_tile needs at least one frame")
         n = len(frames)
-        req = VLMRequest(kind="tile", event=event, prompt=build_prompt("tile", event, n),  # type: ignore[arg-type]
+        req = VLMRequest(kind="tile", event=event, prompt=build_prompt("tile", event, n, target),  # type: ignore[arg-type]
                          image_png=bytes(grid_png), frames=frames, trial=int(trial))
         parsed, raw, err, cached = self._ask(req, lambda t: parse_tile(t, n))
         if parsed is None or not parsed.ok:
@@ -98,10 +100,11 @@ class VLMClient:
         frame = frames[parsed.tile - 1] if parsed.tile is not None else None
         return TileAnswer(ok=True, tile=parsed.tile, frame=frame, none=parsed.none, raw=raw, cached=cached)
 
-    def judge_state(self, event: str, frame_png: bytes, frame: int, trial: int = 0) -> StateAnswer:
+    def judge_state(self, event: str, frame_png: bytes, frame: int, trial: int = 0, *,
+                    target: str | None = None) -> StateAnswer:
         """Is the hand in obvious contact (event contact) / separation (event separation) in this frame?"""
         _check_event(event)
-        req = VLMRequest(kind="state", event=event, prompt=build_prompt("state", event),  # type: ignore[arg-type]
+        req = VLMRequest(kind="state", event=event, prompt=build_prompt("state", event, 1, target),  # type: ignore[arg-type]
                          image_png=bytes(frame_png), frames=(int(frame),), trial=int(trial))
         parsed, raw, err, cached = self._ask(req, lambda t: parse_state(t, event))
         if parsed is None or not parsed.ok:

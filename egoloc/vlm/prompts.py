@@ -3,6 +3,9 @@ format instruction that makes replies machine-readable. Nothing else in EgoLoc w
 
 The separation discriminator is not given in the paper; it is the contact discriminator with the
 two states swapped, so that "yes" always means "the frame shows the state after the event".
+
+A named target (`--object "the red mug"`, for scenes with several objects) replaces the words
+"the object" in the questions; without it the prompts are the universal ones, verbatim.
 """
 from __future__ import annotations
 
@@ -32,13 +35,25 @@ REASK = "Your previous reply could not be read. Answer again with nothing but th
 
 PROMPT_HASH: str = key_hash({"questions": QUESTIONS, "format": ANSWER_FORMAT, "reask": REASK})
 
+#: the words of the universal prompts that a named target replaces
+UNIVERSAL_TARGET = "the object"
 
-def build_prompt(kind: str, event: str, n_tiles: int = 1) -> str:
-    """The full text sent with one image."""
+
+def prompt_hash(target: str | None = None) -> str:
+    """The hash recorded in provenance: PROMPT_HASH for the universal prompts."""
+    if not target:
+        return PROMPT_HASH
+    return key_hash({"questions": QUESTIONS, "format": ANSWER_FORMAT, "reask": REASK, "object": str(target)})
+
+
+def build_prompt(kind: str, event: str, n_tiles: int = 1, target: str | None = None) -> str:
+    """The full text sent with one image; `target` names the object ("the red mug")."""
     try:
         question = QUESTIONS[kind][event]
     except KeyError:
         raise ValueError(f"no prompt for kind={kind!r}, event={event!r}") from None
+    if target:
+        question = question.replace(UNIVERSAL_TARGET, " ".join(str(target).split()))
     return f"{question}. {ANSWER_FORMAT[kind].format(n=n_tiles)}"
 
 

@@ -1,0 +1,149 @@
+"""EgoLoc's fast sampling (`--sampling fast`, not in the paper): at most two questions per
+event (`LocateConfig.fast_calls_per_event`), every grid a 3x3 of distinct pictures.
+
+Why: every question is a paid, slow high-detail VLM call. A 3x3 grid can resolve 9 candidate
+frames at once, so a first grid whose tiles are at most 9 frames apart, followed by one grid of
+the consecutive frames between the two tiles that bracket the answer, pins the event to the
+frame in two questions -- the search T-PIVOT spreads over four halvings, done in two steps.
+
+Per event (the same stage segments as the other samplings: contact in the first half of the
+hand's active span, separation after the contact's own low-speed valley; `egoloc.run_trial`):
+
+1. the first grid (no VLM needed to place it): 9 tiles spread evenly over the keyframe
+   segment when it is at most `8 * 9 + 1` frames long (every gap <= 9 frames); a longer segment
+   gets 9 tiles 9 frames apart centred on the speed prior -- an anchor drawn from the segment's
+   slowest frames and moved to the edge of its slow run (contact: the run's first frame, the hand
+   decelerates into the touch; separation: its last);
+2. the answer (the first tile showing the after-event state) brackets the event:
+   - tile i > 1: the event is in (tile i-1, tile i]; the second grid shows those frames
+     consecutively, padded with their neighbours on both sides to 9 (a first answer one tile
+     off is still inside it);
+   - tile 1: the event is at or before the first tile; the second grid ends there;
+   - "-1": the event is after the last tile; the second grid starts after it;
+   (for these two, spaced a third of the first grid's gap apart, at least 1);
+   - a first grid that was already consecutive is final (a second look would show the same);
+3. the second answer is the estimate ("-1": the frame after its last tile); a failed question
+   keeps the previous estimate, a failed first question is asked once more.
+
+No state (discriminator) question is asked: a grid of consecutive frames already shows the
+before and after states side by side. Tiles are sent at the smallest legible size
+(grid.min_tile_width), and the tile count stays 9 (the limits a real model can read).
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from .. import sampling as S
+from .session import Session
+from .types import EventResult, Round
+
+GRID = 3                      # the fast sampling's grid is GRID x GRID
+K = GRID * GRID
+MAX_GAP = K                   # a refinement grid of K consecutive frames resolves a gap of K
+
+
+def first_grid(lo: int, hi: int, prior: int, bounds: tuple[int, int], k: int = K) -> list[int]:
+    """The first grid's pictures: `k` spread evenly over ``[lo, hi)`` when no two are more than
+    `MAX_GAP` apart, else `k` frames `MAX_GAP` apart centred on `prior`, inside `bounds`."""
+    lo, hi = int(lo), int(hi)
+    if hi - lo <= (k - 1) * MAX_GAP + 1:
+        return S.uniform_frames(lo, hi, k)
+    return S.strided_frames(prior, k, MAX_GAP, bounds[0], bounds[1])
+
+
+def bracket_grid(prev: int, cur: int, bounds: tuple[int, int], k: int = K) -> list[int]:
+    """`k` consecutive pictures holding every frame of (prev, cur], the rest split between the
+    frames before and after them, slid inside `bounds`."""
+    cand = max(1, int(cur) - int(prev))
+    extra = max(0, k - cand)
+    start = int(prev) + 1 - extra // 2
+    start = max(bounds[0], min(start, bounds[1] - k))
+    return list(range(max(bounds[0], start), min(bounds[1], max(bounds[0], start) + k)))
+
+
+def outside_grid(edge: int, gap: int, side: str, bounds: tuple[int, int], k: int = K) -> list[int]:
+    """`k` pictures ending at (`side="before"`) or starting after (`"after"`) `edge`, spaced a
+    third of `gap` apart (at least 1), inside `bounds`."""
+    step = max(1, int(gap) // 3)
+    if side == "before":
+        return S.strided_frames(edge, k, step, bounds[0], min(bounds[1], edge + 1), before=k - 1)
+    return S.strided_frames(edge + 1, k, step, min(bounds[1] - 1, edge + 1), bounds[1], before=0)
+
+
+def _prior(ss: Session, event: str, lo: int, hi: int, bounds: tuple[int, int],
+           rng: np.random.Generator) -> tuple[S.Keyframes, int, int]:
+    from .egoloc import _edge_anchor
+
+    kf = S.keyframes(ss.speed, lo, hi, ss.cfg.n_key)
+    key = S.draw_anchor(kf, rng)
+    return kf, key, _edge_anchor(ss, event, key, bounds)
+
+
+def _estimate(rnd: Round, frames: list[int], bounds: tuple[int, int], fallback: int) -> int:
+    if rnd.answer_frame is not None:
+        return rnd.answer_frame
+    if rnd.answer_none:
+        rnd.estimate_source = "after grid: none"
+        return min(frames[-1] + 1, bounds[1] - 1)
+    rnd.estimate_source = "previous estimate: error"
+    return fallback
+
+
+def localize_event(ss: Session, event: str, seg: tuple[int, int], bounds: tuple[int, int],
+                   trial: int, rng: np.random.Generator) -> EventResult:
+    """One event with at most `fast_calls_per_event` questions (module docstring)."""
+    lo, hi = seg
+    b0, b1 = bounds
+    if hi <= lo or b1 <= b0:
+        return EventResult(event, None, [], status="empty", note=f"{event}: nothing to search in frames [{lo}, {hi})")
+    budget = max(1, int(ss.cfg.fast_calls_per_event)) if ss.cfg.feedback else 1
+    kf, key, prior = _prior(ss, event, lo, hi, bounds, rng)
+    frames = first_grid(lo, hi, prior, bounds)
+    strat = {"keyframes": list(kf.frames), "keyframe_segment": [kf.lo, kf.hi], "keyframe_fallback": kf.fallback,
+             "anchor": key, "edge_anchor": prior, "sampling": "first grid: the segment"
+             if hi - lo <= (K - 1) * MAX_GAP + 1 else "first grid: around the speed prior"}
+    rounds: list[Round] = []
+    est: int | None = None
+    for r in range(budget):
+        gaps = np.diff(frames)
+        rnd = Round(event=event, round=r, grid_frames=list(frames),
+                    strategy={**strat, "stride": int(gaps.max()) if gaps.size else 1})
+        ss.ask_tile(event, frames, trial, f"t{trial}_{event}_r{r}", rnd)
+        rounds.append(rnd)
+        fallback = est if est is not None else min(max(prior, b0), b1 - 1)
+        if est is None and not rnd.answer_ok:
+            rnd.estimate_source = "anchor: error"
+        est = _estimate(rnd, frames, bounds, fallback)
+        rnd.estimate = est
+        v = ss.speed[est]
+        rnd.speed = float(v) if np.isfinite(v) else None
+        if r == budget - 1:
+            rnd.outcome = "final"
+            break
+        nxt, why = None, ""
+        if not rnd.answer_ok:
+            if r == 0:
+                nxt, why = list(frames), "the first question failed: asked once more"
+        elif gaps.size and gaps.max() <= 1:
+            nxt = None                                   # consecutive already: nothing finer to show
+        elif rnd.answer_frame is not None:
+            i = frames.index(rnd.answer_frame)
+            if i > 0:
+                nxt = bracket_grid(frames[i - 1], frames[i], bounds)
+                why = f"consecutive frames between tiles {i} and {i + 1}"
+            elif frames[0] > b0:
+                nxt = outside_grid(frames[0], int(gaps.max()), "before", bounds)
+                why = f"frames ending at {frames[0]} (tile 1)"
+        elif frames[-1] + 1 < b1:                        # "-1": the event is after every tile
+            nxt = outside_grid(frames[-1], int(gaps.max()), "after", bounds)
+            why = f"frames after {frames[-1]} (none)"
+        if nxt is None or (nxt == frames and rnd.answer_ok):
+            rnd.accepted, rnd.outcome = True, "accepted"
+            break
+        rnd.accepted, rnd.outcome = False, why
+        frames = nxt
+        strat = {**strat, "sampling": why, "edge_anchor": None}
+    if not any(x.answer_ok for x in rounds):
+        return EventResult(event, None, rounds, status="error",
+                           note=f"{event}: every localizer call failed ({rounds[-1].error})")
+    return EventResult(event, rounds[-1].estimate, rounds)
