@@ -125,7 +125,12 @@ def localize_event(ss: Session, event: str, seg: tuple[int, int], bounds: tuple[
             if r == 0:
                 nxt, why = list(frames), "the first question failed: asked once more"
         elif gaps.size and gaps.max() <= 1:
-            nxt = None                                   # consecutive already: nothing finer to show
+            if rnd.answer_frame is not None:             # consecutive already: a second look centred on it
+                nxt = S.strided_frames(rnd.answer_frame, K, 1, b0, b1, before=K // 2)
+                why = f"consecutive frames centred on {rnd.answer_frame}"
+            elif frames[-1] + 1 < b1:
+                nxt = S.strided_frames(frames[-1] + 1, K, 1, b0, b1, before=0)
+                why = f"frames after {frames[-1]} (none)"
         elif rnd.answer_frame is not None:
             i = frames.index(rnd.answer_frame)
             if i > 0:

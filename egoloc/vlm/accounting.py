@@ -121,7 +121,7 @@ def images_cost(sizes: Iterable[tuple[int, int]], models: Iterable[str] = COST_M
         prompt = img + TEXT_TOKENS_PER_QUESTION * len(sizes)
         completion = COMPLETION_TOKENS_PER_QUESTION * len(sizes)
         out["models"][m] = {"image_tokens": img, "prompt_tokens": prompt, "completion_tokens": completion,
-                            "usd": round(cost_usd(price_for(m), prompt, completion), 6)}
+                            "usd": round(cost_usd(price_for(m), prompt, completion), 9)}
     out["prices_per_mtok"] = {m: list(price_for(m) or (0.0, 0.0)) for m in models}
     out["prices_as_of"] = PRICES_AS_OF
     return out

@@ -1,0 +1,209 @@
+"""The fast sampling (two questions per event), distinct pictures in every grid, the tile-size
+limits, the image-token and USD accounting, and --object in the prompts and provenance."""
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from egoloc import grid as G
+from egoloc.localize import LocateConfig, locate_clip
+from egoloc.localize.fast import K, bracket_grid, first_grid, outside_grid
+from egoloc.motion.repeats import distinct_pictures
+from egoloc.vlm import VLMClient, make_backend
+from egoloc.vlm.accounting import high_detail_size, image_tokens, images_cost
+from egoloc.vlm.prompts import PROMPT_HASH, build_prompt, prompt_hash
+from test_localize_helpers import Scripted, make_clip, make_track, v_speed
+
+N, TC, TS = 90, 31, 63
+
+
+def _run(clip, cfg, backend, speed, track=None):
+    tr = track or make_track(speed)
+    return locate_clip(clip, None, cfg, VLMClient(backend), track=tr)
+
+
+def _questions(res):
+    return [(r["event"], r["vlm_verdict"] is not None) for t in res["trials"] for r in t["rounds"]]
+
+
+@pytest.fixture
+def clip(tmp_path):
+    return make_clip(tmp_path / "c", N, TC, TS)
+
+
+# ---- the question budget -----------------------------------------------------------------------
+
+@pytest.mark.parametrize("minima", [(TC, TS), (TC + 12, TS - 15), (5, 85), (45, 46)])
+@pytest.mark.parametrize("lapse", [0.0, 0.3])
+def test_at_most_two_questions_per_event_and_no_state_question(clip, minima, lapse):
+    backend = make_backend(f"sim:tau=0.1,lapse={lapse}")
+    res = _run(clip, LocateConfig(method="egoloc", sampling="fast", trials=3), backend, v_speed(N, minima))
+    for t in res["trials"]:
+        for ev in ("contact", "separation"):
+            rounds = [r for r in t["rounds"] if r["event"] == ev]
+            assert 1 <= len(rounds) <= 2
+            assert all(r["vlm_verdict"] is None and r["state_image_size"] is None for r in rounds)
+            assert all(len(r["grid_frames"]) <= 9 for r in rounds)
+    assert res["calls"]["discriminator"] == 0
+    assert res["cost"]["questions"] == res["vlm_calls"] <= 4 * 3
+
+
+def test_perfect_observer_exact_in_two_questions_when_speed_is_off(clip):
+    # speed minima 10 frames away from the events: the first grid brackets, the second pins
+    res = _run(clip, LocateConfig(method="egoloc-2d", sampling="fast", trials=2),
+               make_backend("sim:tau=0,lapse=0"), v_speed(N, (TC + 10, TS - 10)))
+    assert (res["contact_frame"], res["separation_frame"]) == (TC, TS)
+    assert res["vlm_calls"] <= 8
+
+
+def test_first_question_failure_is_asked_once_more(clip):
+    seen = []
+
+    def tile(req):
+        seen.append(req.frames)
+        return "no idea" if len(seen) <= 2 else "1"     # unreadable, then its re-ask: a failed question
+    res = _run(clip, LocateConfig(sampling="fast"), Scripted(tile), v_speed(N, (TC, TS)))
+    c = [r for r in res["trials"][0]["rounds"] if r["event"] == "contact"]
+    assert len(c) == 2 and not c[0]["answer_ok"] and c[1]["answer_ok"]
+    assert c[0]["grid_frames"] == c[1]["grid_frames"]
+
+
+def test_grid_helpers():
+    f = first_grid(10, 60, 30, (0, 90))
+    assert len(f) == K and f[0] == 10 and f[-1] == 59 and max(np.diff(f)) <= K
+    far = first_grid(0, 400, 200, (0, 400))
+    assert len(far) == K and set(np.diff(far)) == {K} and far[4] == 200
+    b = bracket_grid(20, 26, (0, 90))
+    assert len(b) == K and set(range(21, 27)) <= set(b) and b == list(range(b[0], b[0] + K))
+    assert bracket_grid(0, 3, (0, 5)) == [0, 1, 2, 3, 4]
+    before = outside_grid(30, 6, "before", (0, 90))
+    assert before[-1] == 30 and len(before) == K and set(np.diff(before)) == {2}
+    after = outside_grid(30, 6, "after", (0, 90))
+    assert after[0] == 31 and len(after) == K
+
+
+def test_paper_and_adaptive_unchanged_by_the_new_value(clip):
+    cfg = LocateConfig(sampling="paper")
+    res = _run(clip, cfg, make_backend("sim:tau=0,lapse=0"), v_speed(N, (TC, TS)))
+    assert all(len(r["grid_frames"]) == 4 for t in res["trials"] for r in t["rounds"])
+    assert LocateConfig().sampling == "adaptive"
+
+
+# ---- distinct pictures -------------------------------------------------------------------------
+
+def _repeated_clip(tmp_path, pictures=20, rep=6):
+    """A 5-picture-per-second video stored at 30 FPS: every picture shown `rep` frames."""
+    import cv2
+
+    d = tmp_path / "rep"
+    (d / "color").mkdir(parents=True)
+    for i in range(pictures * rep):
+        img = np.full((24, 32, 3), 10 * (i // rep) % 256, np.uint8)
+        cv2.imwrite(str(d / "color" / f"{i:06d}.png"), img)
+    (d / "clip.json").write_text(json.dumps({"fps": 30.0, "width": 32, "height": 24}))
+    (d / "annotation.json").write_text(json.dumps({"contact_frame": 6 * 5, "separation_frame": 6 * 13}))
+    n = pictures * rep
+    tr = make_track(v_speed(n, (33, 75)))
+    tr.diagnostics = {"repeated_frames": [i for i in range(n) if i % rep]}
+    return d, tr
+
+
+def test_distinct_pictures_helper():
+    assert distinct_pictures(8, [1, 2, 4, 5, 6]) == [0, 3, 7]
+    assert distinct_pictures(3, None) == [0, 1, 2]
+
+
+@pytest.mark.parametrize("method,sampling", [("egoloc", "fast"), ("egoloc", "adaptive"), ("egoloc", "paper"),
+                                             ("egoloc-2d", "fast"), ("tpivot", "adaptive"), ("greedy", "adaptive")])
+def test_every_tile_is_a_distinct_picture_first_of_its_repeats(tmp_path, method, sampling):
+    d, tr = _repeated_clip(tmp_path)
+    backend = Scripted(lambda req: "2")
+    res = _run(d, LocateConfig(method=method, sampling=sampling, trials=2), backend, None, track=tr)
+    assert backend.log
+    for req in backend.log:
+        assert all(f % 6 == 0 for f in req.frames), req.frames             # the first of its repeats
+        assert len(set(f // 6 for f in req.frames)) == len(req.frames)    # no picture twice
+    for t in res["trials"]:
+        for r in t["rounds"]:
+            assert all(f % 6 == 0 for f in r["grid_frames"])
+            assert r["estimate"] is None or r["estimate"] % 6 == 0
+    assert res["provenance"]["distinct_pictures"] == 20
+
+
+def test_fast_on_repeats_uses_the_picture_rate(tmp_path):
+    # 5 pictures a second: the first grid spans the segment in consecutive pictures (no refinement)
+    d, tr = _repeated_clip(tmp_path)
+    res = _run(d, LocateConfig(sampling="fast"), make_backend("sim:tau=0,lapse=0"), None, track=tr)
+    assert res["contact_frame"] == 30 and res["separation_frame"] == 78
+
+
+# ---- tile size limits --------------------------------------------------------------------------
+
+@pytest.mark.parametrize("w,h", [(1920, 1080), (1440, 1080), (960, 540), (1080, 1920), (640, 480),
+                                 (3840, 960), (320, 240), (160, 120)])
+def test_fast_tiles_are_legible_after_the_providers_scaling(w, h):
+    tw = G.min_tile_width(w, h)
+    lay = G.grid_layout(K, w, h, tw)
+    gw, gh = lay.size
+    sw, sh = high_detail_size(gw, gh)
+    seen_long = max(lay.tile_w, lay.tile_h) * sw / gw
+    assert seen_long >= min(320, max(w, h)) - 1e-9
+    assert (sw, sh) == (gw, gh)                    # the provider does not shrink it further
+    assert lay.cols * lay.rows <= 9
+
+
+def test_fast_grids_sent_are_the_small_tiles(tmp_path):
+    d = make_clip(tmp_path / "big", 40, 12, 28, size=(960, 540))
+    res = _run(d, LocateConfig(sampling="fast", save_artifacts=False), make_backend("sim:tau=0,lapse=0"),
+               v_speed(40, (12, 28)))
+    sizes = {tuple(r["image_size"]) for t in res["trials"] for r in t["rounds"]}
+    assert sizes <= {(968, 548), (644, 364), (644, 180), (320, 180), (968, 364), (968, 180)}
+    assert res["cost"]["models"]["gpt-4o"]["image_tokens"] <= 765 * res["cost"]["questions"]
+
+
+# ---- image tokens and USD ----------------------------------------------------------------------
+
+def test_image_tokens_follow_the_published_rule():
+    assert high_detail_size(2048, 4096) == (768, 1536)
+    assert image_tokens("gpt-4o", 2048, 4096) == 85 + 170 * 6
+    assert image_tokens("gpt-4o", 1024, 1024) == 765           # 768x768: 4 squares
+    assert image_tokens("gpt-4o", 512, 512) == 255
+    assert image_tokens("gpt-4o-mini", 512, 512) == 2833 + 5667
+    assert image_tokens("gpt-4o-mini", 968, 728) == 2833 + 4 * 5667
+    c = images_cost([(968, 728), (512, 384)])
+    assert c["questions"] == 2
+    a = c["models"]["gpt-4o"]
+    assert a["image_tokens"] == 765 + 255
+    assert a["usd"] == pytest.approx((a["prompt_tokens"] * 2.5 + a["completion_tokens"] * 10.0) / 1e6)
+    m = c["models"]["gpt-4o-mini"]
+    assert m["usd"] == pytest.approx((m["prompt_tokens"] * 0.15 + m["completion_tokens"] * 0.6) / 1e6)
+    assert m["usd"] > a["usd"]                     # the mini model's image tokens cost more here
+
+
+# ---- --object ----------------------------------------------------------------------------------
+
+def test_object_in_prompts_and_provenance(clip):
+    assert "the red mug" not in build_prompt("tile", "contact", 9)
+    p = build_prompt("tile", "contact", 9, "the red mug")
+    assert "'Grasping the red mug' started" in p
+    assert "the hand and the red mug are in obvious separation" in build_prompt("state", "separation", 1, "the red mug")
+    assert prompt_hash(None) == PROMPT_HASH != prompt_hash("the red mug")
+    backend = Scripted(lambda req: "2", lambda req: "yes")
+    res = _run(clip, LocateConfig(object="the red mug"), backend, v_speed(N, (TC, TS)))
+    assert backend.log and all("the red mug" in r.prompt and "the object" not in r.prompt for r in backend.log)
+    assert res["provenance"]["prompts"] == {"object": "the red mug", "hash": prompt_hash("the red mug")}
+    assert res["provenance"]["params"]["object"] == "the red mug"
+    plain = Scripted(lambda req: "2", lambda req: "yes")
+    res2 = _run(clip, LocateConfig(), plain, v_speed(N, (TC, TS)))
+    assert all("the object" in r.prompt for r in plain.log)
+    assert res2["provenance"]["prompts"]["object"] is None
+
+
+@pytest.mark.parametrize("bad", ["", "   ", "a\nb", "x" * 101])
+def test_bad_object_is_a_one_line_error(clip, tmp_path, bad):
+    r = subprocess.run([sys.executable, "-m", "egoloc", "locate", str(clip), "--out", str(tmp_path / "o"),
+                        "--vlm", "heuristic", "--object", bad], capture_output=True, text=True)
+    assert r.returncode == 2 and "Traceback" not in r.stderr
+    assert "--object" in r.stderr and len(r.stderr.strip().splitlines()) == 1
