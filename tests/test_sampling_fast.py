@@ -207,3 +207,41 @@ def test_bad_object_is_a_one_line_error(clip, tmp_path, bad):
                         "--vlm", "heuristic", "--object", bad], capture_output=True, text=True)
     assert r.returncode == 2 and "Traceback" not in r.stderr
     assert "--object" in r.stderr and len(r.stderr.strip().splitlines()) == 1
+
+
+# ---- the cost table and the figure --------------------------------------------------------------
+
+def _metrics(tmp_path):
+    from egoloc.evaluate.run import _cost_summary
+
+    costs = [{"questions": q, "usd": {"gpt-4o": 0.002 * q, "gpt-4o-mini": 0.004 * q},
+              "image_tokens": {"gpt-4o": 765 * q, "gpt-4o-mini": 25501 * q}} for q in (3, 4, 4, 9)]
+    m = {"vlm": "sim", "simulated": True, "methods": {
+        "egoloc": {"label": "EgoLoc (fast sampling)", "method": "egoloc", "params": {},
+                   "SR@3": {"mean": 0.8, "std": 0.05}, "cost_per_video": _cost_summary(costs)},
+        "tpivot": {"label": "T-PIVOT", "method": "tpivot", "params": {"tpivot_iterations": 2},
+                   "SR@3": {"mean": 0.5, "std": 0.0}, "cost_per_video": _cost_summary(costs[:1])}}}
+    f = tmp_path / "metrics.json"
+    f.write_text(json.dumps(m))
+    return m, f
+
+
+def test_cost_summary_median_and_mean(tmp_path):
+    from egoloc.evaluate.run import cost_markdown
+
+    m, _ = _metrics(tmp_path)
+    c = m["methods"]["egoloc"]["cost_per_video"]
+    assert c["questions_median"] == 4.0 and c["questions_mean"] == 5.0
+    assert c["gpt-4o"]["image_tokens_mean"] == 765 * 5
+    md = cost_markdown(m)
+    assert "| EgoLoc (fast sampling) | 4.0 | 5.00 | 3825 |" in md
+
+
+def test_questions_vs_sr_figure(tmp_path):
+    from egoloc.evaluate.plot import collect, plot_questions_vs_sr
+
+    _, f = _metrics(tmp_path)
+    pts = collect([f])
+    assert {p["label"] for p in pts} == {"EgoLoc (fast sampling)", "T-PIVOT (2 it.)"}
+    out = plot_questions_vs_sr({"a": [f], "b": [f]}, tmp_path / "fig.png", ncols=2)
+    assert out.stat().st_size > 5000 and out.read_bytes()[:4] == b"\x89PNG"

@@ -134,7 +134,8 @@ def make_variants(methods: Sequence[str], grids: Sequence[int] = (2,), *, feedba
                 params: dict[str, Any] = dict(extra or {})
                 if m != "greedy":
                     params["n_adj"] = int(g)
-                row_notes = [f"N_adj={g}"] if m != "greedy" else []
+                fast = m.startswith("egoloc") and sampling == "fast"    # its own 3x3 grid
+                row_notes = [f"N_adj={g}"] if m != "greedy" and not fast else []
                 notes = []
                 if m.startswith("egoloc"):
                     params.update(base)
