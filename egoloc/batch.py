@@ -39,7 +39,7 @@ RUN = "run.json"
 SUMMARY = "summary.csv"
 LOG = "batch.log"
 SUMMARY_FIELDS = ("clip", "status", "frames", "seconds", "calls", "cost", "contact_frame", "separation_frame",
-                  "action", "message")
+                  "action", "message", "image_tokens_gpt4o", "usd_gpt4o_est", "usd_gpt4o_mini_est")
 
 
 # ---- rate limit ------------------------------------------------------------------------------
@@ -124,13 +124,19 @@ class ClipOutcome:
     method: str | None = None
     vlm: str | None = None
     run_id: str | None = None
+    estimate: dict | None = None           # result.json "cost": what the questions cost per model
 
     def row(self) -> dict:
+        models = (self.estimate or {}).get("models") or {}
+        a, b = models.get("gpt-4o") or {}, models.get("gpt-4o-mini") or {}
         return {"clip": self.clip, "status": self.status, "frames": _s(self.frames),
                 "seconds": "" if self.seconds is None else f"{self.seconds:.3f}",
                 "calls": _s(self.calls), "cost": "" if self.cost is None else f"{self.cost:.6f}",
                 "contact_frame": _s(self.contact_frame), "separation_frame": _s(self.separation_frame),
-                "action": self.action, "message": self.message}
+                "action": self.action, "message": self.message,
+                "image_tokens_gpt4o": _s(a.get("image_tokens")),
+                "usd_gpt4o_est": "" if a.get("usd") is None else f"{a['usd']:.6f}",
+                "usd_gpt4o_mini_est": "" if b.get("usd") is None else f"{b['usd']:.6f}"}
 
     def report_entry(self) -> dict:
         """The keys the batch HTML report reads (result.json's names)."""
@@ -250,7 +256,8 @@ def _outcome_from_result(name: str, result: dict, action: str, stamp: dict | Non
         seconds=float(secs) if isinstance(secs, (int, float)) else F.seconds(result),
         calls=result.get("vlm_calls"), cost=cost, contact_frame=result.get("contact_frame"),
         separation_frame=result.get("separation_frame"), simulated=bool(result.get("simulated")),
-        method=result.get("method"), vlm=result.get("vlm"), run_id=stamp.get("run_id"))
+        method=result.get("method"), vlm=result.get("vlm"), run_id=stamp.get("run_id"),
+        estimate=result.get("cost") if isinstance(result.get("cost"), dict) else None)
 
 
 def _error_result(task: ClipTask, message: str) -> dict:
