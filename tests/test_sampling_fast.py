@@ -245,3 +245,14 @@ def test_questions_vs_sr_figure(tmp_path):
     assert {p["label"] for p in pts} == {"EgoLoc (fast sampling)", "T-PIVOT (2 it.)"}
     out = plot_questions_vs_sr({"a": [f], "b": [f]}, tmp_path / "fig.png", ncols=2)
     assert out.stat().st_size > 5000 and out.read_bytes()[:4] == b"\x89PNG"
+
+
+def test_summary_row_has_the_cost_estimate():
+    from egoloc.batch import SUMMARY_FIELDS, ClipOutcome
+
+    est = images_cost([(968, 728)] * 4)
+    row = ClipOutcome("c", "ok", "computed", estimate=est).row()
+    assert set(row) == set(SUMMARY_FIELDS)
+    assert row["image_tokens_gpt4o"] == "3060"
+    assert float(row["usd_gpt4o_est"]) == pytest.approx(est["models"]["gpt-4o"]["usd"], abs=1e-6)
+    assert ClipOutcome("c", "error", "error").row()["usd_gpt4o_est"] == ""

@@ -21,7 +21,7 @@ import numpy as np
 
 from .. import grid as G
 from ..cache import atomic_write_bytes
-from .types import EventResult, LocateConfig, Round, TrialResult
+from .types import LocateConfig, Round, TrialResult
 
 #: strategy-record keys holding one picture index / a list of them / a half-open range
 _FRAME_KEYS = ("anchor", "edge_anchor")
