@@ -37,17 +37,37 @@ def clip(tmp_path):
 
 @pytest.mark.parametrize("minima", [(TC, TS), (TC + 12, TS - 15), (5, 85), (45, 46)])
 @pytest.mark.parametrize("lapse", [0.0, 0.3])
-def test_at_most_two_questions_per_event_and_no_state_question(clip, minima, lapse):
+@pytest.mark.parametrize("tiebreak", [True, False])
+def test_question_budget_per_event_and_no_state_question(clip, minima, lapse, tiebreak):
     backend = make_backend(f"sim:tau=0.1,lapse={lapse}")
-    res = _run(clip, LocateConfig(method="egoloc", sampling="fast", trials=3), backend, v_speed(N, minima))
+    res = _run(clip, LocateConfig(method="egoloc", sampling="fast", trials=3, fast_tiebreak=tiebreak), backend,
+               v_speed(N, minima))
     for t in res["trials"]:
         for ev in ("contact", "separation"):
             rounds = [r for r in t["rounds"] if r["event"] == ev]
-            assert 1 <= len(rounds) <= 2
+            assert 1 <= len(rounds) <= (3 if tiebreak else 2)
+            if len(rounds) == 3:                      # a third question only when the answers disagree
+                assert rounds[2]["sampling"].startswith("answers disagree")
             assert all(r["vlm_verdict"] is None and r["state_image_size"] is None for r in rounds)
             assert all(len(r["grid_frames"]) <= 9 for r in rounds)
     assert res["calls"]["discriminator"] == 0
-    assert res["cost"]["questions"] == res["vlm_calls"] <= 4 * 3
+    assert res["cost"]["questions"] == res["vlm_calls"] <= (6 if tiebreak else 4) * 3
+
+
+def test_agreeing_answers_stop_at_two_and_disagreeing_ones_get_a_third(tmp_path):
+    d = make_clip(tmp_path / "c5", 30, 8, 20, fps=5.0)
+    speed = v_speed(30, (8, 20))
+    res = _run(d, LocateConfig(sampling="fast"), make_backend("sim:tau=0,lapse=0"), speed)
+    assert [len([r for r in res["trials"][0]["rounds"] if r["event"] == e]) for e in ("contact", "separation")] == [2, 2]
+    # "-1" on the refinement contradicts the first answer: a third look after it
+    answers = iter(["6", "-1", "3"])
+    res = _run(d, LocateConfig(sampling="fast"), Scripted(lambda req: next(answers, "2")), speed)
+    c = [r for r in res["trials"][0]["rounds"] if r["event"] == "contact"]
+    assert len(c) == 3 and c[2]["sampling"].startswith("answers disagree")
+    assert c[2]["grid_frames"][0] == c[1]["grid_frames"][-1] + 1 and len(c[2]["grid_frames"]) == 9
+    assert res["trials"][0]["contact_frame"] == c[2]["grid_frames"][2]
+    res = _run(d, LocateConfig(sampling="fast", fast_tiebreak=False), Scripted(lambda req: "-1"), speed)
+    assert all(len([r for r in t["rounds"] if r["event"] == "contact"]) <= 2 for t in res["trials"])
 
 
 def test_perfect_observer_exact_in_two_questions_when_speed_is_off(clip):

@@ -1,5 +1,6 @@
-"""EgoLoc's fast sampling (`--sampling fast`, not in the paper): at most two questions per
-event (`LocateConfig.fast_calls_per_event`), every grid a 3x3 of distinct pictures.
+"""EgoLoc's fast sampling (`--sampling fast`, not in the paper): two questions per event
+(`LocateConfig.fast_calls_per_event`), a third only when those two disagree
+(`fast_tiebreak`), every grid a 3x3 of distinct pictures.
 
 Why: every question is a paid, slow high-detail VLM call. A 3x3 grid can resolve 9 candidate
 frames at once, so a first grid whose tiles are at most 9 frames apart, followed by one grid of
@@ -23,7 +24,12 @@ hand's active span, separation after the contact's own low-speed valley; `egoloc
    (for these two, spaced a third of the first grid's gap apart, at least 1);
    - a first grid that was already consecutive is final (a second look would show the same);
 3. the second answer is the estimate ("-1": the frame after its last tile); a failed question
-   keeps the previous estimate, a failed first question is asked once more.
+   keeps the previous estimate, a failed first question is asked once more;
+4. only when the second answer contradicts the first (`_doubt`: after a consecutive first grid,
+   answers more than a frame apart; after a bracket, "-1") one more grid settles it (around the
+   second answer; after the refinement) and its answer is the estimate. Why: one careless answer
+   (a random tile) otherwise decides the event, and a contradiction is the one sign of it that
+   costs nothing to see.
 
 No state (discriminator) question is asked: a grid of consecutive frames already shows the
 before and after states side by side. Tiles are sent at the smallest legible size
@@ -79,6 +85,37 @@ def _prior(ss: Session, event: str, lo: int, hi: int, bounds: tuple[int, int],
     return kf, key, _edge_anchor(ss, event, key, bounds)
 
 
+def _doubt(rnd: Round, frames: list[int], first: dict) -> str | None:
+    """Why the second answer contradicts the first (None when it does not): after a consecutive
+    first grid, the two answers more than one frame apart; after a bracket, "-1" (every frame of
+    the refinement, the whole bracket included, is before the event). An answer on the
+    refinement's first frame is not taken as doubt: an observer unsure near the event answers
+    early more often than late, so looking earlier still would mostly move a good answer away."""
+    if not rnd.answer_ok:
+        return None
+    e1 = first.get("estimate")
+    if e1 is None:
+        return None
+    if first["consecutive"]:
+        if rnd.answer_frame is None:
+            return "none after a tile answer"
+        return f"{rnd.answer_frame} vs {e1}" if abs(rnd.answer_frame - e1) > 1 else None
+    if rnd.answer_none:
+        return "none: the event is after the refinement"
+    return None
+
+
+def _tiebreak_grid(rnd: Round, frames: list[int], first: dict, bounds: tuple[int, int]) -> list[int]:
+    """The third grid: around the second answer (consecutive case), or after the refinement,
+    spaced half the first grid's gap."""
+    if first["consecutive"]:
+        if rnd.answer_frame is not None:
+            return S.strided_frames(rnd.answer_frame, K, 1, bounds[0], bounds[1], before=K // 2)
+        return S.strided_frames(frames[-1] + 1, K, 1, bounds[0], bounds[1], before=0)
+    step = max(2, first["gap"] // 2) * 3              # outside_grid spaces a third of this
+    return outside_grid(frames[-1], step, "after", bounds)
+
+
 def _estimate(rnd: Round, frames: list[int], bounds: tuple[int, int], fallback: int) -> int:
     if rnd.answer_frame is not None:
         return rnd.answer_frame
@@ -104,7 +141,9 @@ def localize_event(ss: Session, event: str, seg: tuple[int, int], bounds: tuple[
              if hi - lo <= (K - 1) * MAX_GAP + 1 else "first grid: around the speed prior"}
     rounds: list[Round] = []
     est: int | None = None
-    for r in range(budget):
+    tiebreak = bool(ss.cfg.fast_tiebreak) and budget >= 2
+    first: dict = {}                                     # what the first answer said
+    for r in range(budget + (1 if tiebreak else 0)):
         gaps = np.diff(frames)
         rnd = Round(event=event, round=r, grid_frames=list(frames),
                     strategy={**strat, "stride": int(gaps.max()) if gaps.size else 1})
@@ -117,11 +156,17 @@ def localize_event(ss: Session, event: str, seg: tuple[int, int], bounds: tuple[
         rnd.estimate = est
         v = ss.speed[est]
         rnd.speed = float(v) if np.isfinite(v) else None
-        if r == budget - 1:
-            rnd.outcome = "final"
-            break
+        if r == 0:
+            first = {"consecutive": bool(gaps.size == 0 or gaps.max() <= 1), "estimate": rnd.answer_frame,
+                     "gap": int(gaps.max()) if gaps.size else 1}
         nxt, why = None, ""
-        if not rnd.answer_ok:
+        if r >= budget - 1:
+            doubt = _doubt(rnd, frames, first) if tiebreak and r == budget - 1 else None
+            if doubt is None:
+                rnd.outcome = "final"
+                break
+            nxt, why = _tiebreak_grid(rnd, frames, first, bounds), f"answers disagree: {doubt}"
+        elif not rnd.answer_ok:
             if r == 0:
                 nxt, why = list(frames), "the first question failed: asked once more"
         elif gaps.size and gaps.max() <= 1:

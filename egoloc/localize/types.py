@@ -41,6 +41,7 @@ class LocateConfig:
     adaptive_speed_check: bool = False     # adaptive: the speed discriminator on an accepted estimate
     max_calls_per_event: int = 4           # adaptive: VLM questions per event (T-PIVOT: 4)
     fast_calls_per_event: int = 2          # fast: questions per event (egoloc.localize.fast)
+    fast_tiebreak: bool = True             # fast: one more question only when the two answers disagree
     object: str | None = None              # names the target in the prompts (None: the universal prompt)
     trials: int = 1
     seed: int = 0
