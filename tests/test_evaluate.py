@@ -215,6 +215,6 @@ def test_sampling_switch_reaches_egoloc_variants_only():
     assert a.sampling == "paper"
     a = build_parser().parse_args(["locate", "C", "--out", "O", "--sampling", "paper"])
     assert a.sampling == "paper"
-    assert build_parser().parse_args(["locate", "C", "--out", "O"]).sampling == "adaptive"
+    assert build_parser().parse_args(["locate", "C", "--out", "O"]).sampling == "fast"
     with pytest.raises(SystemExit):
         build_parser().parse_args(["locate", "C", "--out", "O", "--sampling", "uniform"])

@@ -66,7 +66,7 @@ def test_perfect_observer_answers_truth_whenever_grid_contains_it(clip, method, 
 
 
 def test_perfect_observer_egoloc_exact_with_speed_minima_at_truth(clip, tmp_path):
-    res, _ = run(clip, LocateConfig(), out=tmp_path / "o")
+    res, _ = run(clip, LocateConfig(sampling="adaptive"), out=tmp_path / "o")    # grids around the minima
     assert (res["status"], res["contact_frame"], res["separation_frame"]) == ("ok", TC, TS)
     assert res["contact_time_s"] == pytest.approx(TC / 30)
     saved = json.loads((tmp_path / "o" / "result.json").read_text())
@@ -244,14 +244,14 @@ def test_visual_no_with_nothing_left_keeps_the_estimate(clip):
     assert all(0 <= r["estimate"] <= last for r in rounds)
 
 
-# ---- adaptive sampling (the default) ------------------------------------------------------------
+# ---- adaptive sampling ------------ ------------------------------------------------------------
 
 def _contact_rounds(res):
     return [r for r in res["trials"][0]["rounds"] if r["event"] == "contact"]
 
 
-def test_adaptive_is_default_and_recorded(clip):
-    res, _ = run(clip, LocateConfig())
+def test_adaptive_is_recorded(clip):
+    res, _ = run(clip, LocateConfig(sampling="adaptive"))
     p = res["provenance"]["params"]
     assert p["sampling"] == "adaptive" and p["grid_span_s"] == 0.4 and p["max_calls_per_event"] == 4
     r0 = _contact_rounds(res)[0]
@@ -270,7 +270,7 @@ def test_adaptive_perfect_observer_exact_when_minima_are_off_the_truth(clip, see
     # around them cannot contain the truth; the fps-scaled grid, boundary feedback and refinement do
     speed = v_speed(N, (TC + 6, TS - 7))
     tile, state = first_after({"contact": TC, "separation": TS})
-    res, _ = run(clip, LocateConfig(seed=seed), backend=Scripted(tile, state), speed=speed)
+    res, _ = run(clip, LocateConfig(seed=seed, sampling="adaptive"), backend=Scripted(tile, state), speed=speed)
     assert (res["contact_frame"], res["separation_frame"]) == (TC, TS)
     assert res["vlm_calls"] <= 8
     for ev in ("contact", "separation"):
@@ -283,21 +283,21 @@ def test_adaptive_perfect_observer_exact_when_minima_are_off_the_truth(clip, see
 
 def test_adaptive_tile_one_looks_before_the_grid(clip):
     b = Scripted(lambda r: "1", lambda r: "yes")
-    res, _ = run(clip, LocateConfig(), backend=b)
+    res, _ = run(clip, LocateConfig(sampling="adaptive"), backend=b)
     rc = _contact_rounds(res)
     est = rc[0]["estimate"]
     assert rc[0]["outcome"] == "tile 1: look before the grid" and rc[0]["vlm_verdict"] is True
     assert rc[1]["grid_frames"][-1] == est and rc[1]["grid_frames"][0] < est
     assert rc[1]["stride"] == rc[0]["stride"]
     # switched off: tile 1 with a visual yes is accepted
-    res, _ = run(clip, LocateConfig(boundary_feedback=False), backend=Scripted(lambda r: "1", lambda r: "yes"))
+    res, _ = run(clip, LocateConfig(boundary_feedback=False, sampling="adaptive"), backend=Scripted(lambda r: "1", lambda r: "yes"))
     assert len(_contact_rounds(res)) == 1 and _contact_rounds(res)[0]["accepted"] is True
 
 
 def test_adaptive_none_looks_after_the_grid_without_a_discriminator_call(clip):
     answers = iter(["-1"] + ["2"] * 20)
     b = Scripted(lambda r: next(answers), lambda r: "yes")
-    res, _ = run(clip, LocateConfig(), backend=b)
+    res, _ = run(clip, LocateConfig(sampling="adaptive"), backend=b)
     rc = _contact_rounds(res)
     assert rc[0]["answer_none"] and rc[0]["vlm_verdict"] is None
     assert rc[1]["grid_frames"][0] == rc[0]["grid_frames"][-1] + 1
@@ -306,13 +306,13 @@ def test_adaptive_none_looks_after_the_grid_without_a_discriminator_call(clip):
 def test_adaptive_refines_between_strided_tiles(clip):
     answers = iter(["3"] + ["2"] * 20)
     b = Scripted(lambda r: next(answers), lambda r: "yes")
-    res, _ = run(clip, LocateConfig(), backend=b)
+    res, _ = run(clip, LocateConfig(sampling="adaptive"), backend=b)
     rc = _contact_rounds(res)
     g = rc[0]["grid_frames"]
     assert rc[0]["outcome"] == "refine between tiles"
     assert rc[1]["stride"] == 1 and rc[1]["grid_frames"] == list(range(g[1] + 1, g[2] + 1))
     # no refinement: the strided answer stands
-    res, _ = run(clip, LocateConfig(refine=False), backend=Scripted(lambda r: "3", lambda r: "yes"))
+    res, _ = run(clip, LocateConfig(refine=False, sampling="adaptive"), backend=Scripted(lambda r: "3", lambda r: "yes"))
     assert len(_contact_rounds(res)) == 1
 
 
@@ -323,7 +323,7 @@ def test_adaptive_visual_no_looks_after_the_estimate(clip):
         said.append(req.frames[0])
         return "no" if len(said) == 1 else "yes"
 
-    res, _ = run(clip, LocateConfig(), backend=Scripted(lambda r: "2", state))
+    res, _ = run(clip, LocateConfig(sampling="adaptive"), backend=Scripted(lambda r: "2", state))
     rc = _contact_rounds(res)
     assert rc[0]["vlm_verdict"] is False and rc[0]["accepted"] is False
     assert min(rc[1]["grid_frames"]) == rc[0]["estimate"] + 1
@@ -333,7 +333,7 @@ def test_adaptive_visual_no_looks_after_the_estimate(clip):
 def test_adaptive_call_budget_per_event(clip, budget):
     # an observer that keeps sending the search elsewhere never gets more than the budget
     b = Scripted(lambda r: "1", lambda r: "yes")
-    res, _ = run(clip, LocateConfig(max_calls_per_event=budget, trim_rest=False), backend=b)
+    res, _ = run(clip, LocateConfig(max_calls_per_event=budget, trim_rest=False, sampling="adaptive"), backend=b)
     for ev in ("contact", "separation"):
         rs = [r for r in res["trials"][0]["rounds"] if r["event"] == ev]
         assert 1 <= len(rs) + sum(r["vlm_verdict"] is not None for r in rs) <= budget
@@ -343,14 +343,14 @@ def test_adaptive_call_budget_per_event(clip, budget):
 def test_adaptive_stride_is_one_at_low_fps(tmp_path):
     c = make_clip(tmp_path / "c5", 30, 10, 20, fps=5.0)
     tr = make_track(v_speed(30, (10, 20)), fps=5.0)
-    res = locate_clip(c, None, LocateConfig(), VLMClient(make_backend("sim:tau=0,lapse=0")), track=tr)
+    res = locate_clip(c, None, LocateConfig(sampling="adaptive"), VLMClient(make_backend("sim:tau=0,lapse=0")), track=tr)
     assert all(r["stride"] == 1 for r in res["trials"][0]["rounds"])
     assert (res["contact_frame"], res["separation_frame"]) == (10, 20)
 
 
 def test_adaptive_failed_later_call_keeps_the_previous_estimate(clip):
     answers = iter(["3"] + ["I cannot tell"] * 20)      # (a malformed answer is re-asked once)
-    res, _ = run(clip, LocateConfig(), backend=Scripted(lambda r: next(answers), lambda r: "yes"))
+    res, _ = run(clip, LocateConfig(sampling="adaptive"), backend=Scripted(lambda r: next(answers), lambda r: "yes"))
     rc = _contact_rounds(res)
     assert rc[1]["estimate_source"] == "previous estimate: error"
     assert rc[1]["estimate"] == rc[0]["estimate"] == res["trials"][0]["contact_frame"]

@@ -34,7 +34,8 @@ def _video(path: Path, frames: int = 12, size=(64, 48), fps: float = 10.0) -> Pa
 def test_one_clip_writes_result_and_report(tmp_path, capsys):
     clip = tiny_clip(tmp_path / "kitchen", 3)
     out = tmp_path / "out"
-    rc = main(["locate", str(clip), "--out", str(out), "--vlm", SIM, "--grid", "3", "--trials", "2"])
+    rc = main(["locate", str(clip), "--out", str(out), "--vlm", SIM, "--grid", "3", "--trials", "2",
+               "--sampling", "adaptive"])     # --grid sizes the adaptive/paper grids
     assert rc == 0
     res = read_json(out / RESULT)
     for k, t in SCHEMA.items():
@@ -42,7 +43,9 @@ def test_one_clip_writes_result_and_report(tmp_path, capsys):
     ann = json.loads((clip / "annotation.json").read_text())
     assert res["clip"] == "kitchen" and res["simulated"] is True and res["status"] == "ok"
     assert res["provenance"]["params"]["n_adj"] == 3 and len(res["trials"]) == 2
-    assert all(len(r["grid_frames"]) == 9 for t in res["trials"] for r in t["rounds"])
+    # 3x3 grids of distinct pictures (this noiseless clip's near-still frames count as repeats)
+    assert all(len(set(r["grid_frames"])) == len(r["grid_frames"]) <= 9 for t in res["trials"] for r in t["rounds"])
+    assert any(len(r["grid_frames"]) > 4 for t in res["trials"] for r in t["rounds"])
     # a perfect observer finds the true frames whenever its grid showed them
     for ev in ("contact", "separation"):
         if any(r["grid_contains_truth"] for t in res["trials"] for r in t["rounds"] if r["event"] == ev):
@@ -66,7 +69,8 @@ def test_several_clips_and_globs_use_the_batch_layout(tmp_path, capsys):
     rows = read_summary(out / SUMMARY)
     assert [r["clip"] for r in rows] == ["c0", "c1", "c2"]
     assert list(rows[0]) == ["clip", "status", "frames", "seconds", "calls", "cost", "contact_frame",
-                             "separation_frame", "action", "message"]
+                             "separation_frame", "action", "message", "image_tokens_gpt4o", "usd_gpt4o_est",
+                             "usd_gpt4o_mini_est"]
     for r in rows:
         res = read_json(out / r["clip"] / RESULT)
         assert int(r["frames"]) == res["num_frames"] == 20 and r["status"] == res["status"]

@@ -108,7 +108,7 @@ def test_paper_and_adaptive_unchanged_by_the_new_value(clip):
     cfg = LocateConfig(sampling="paper")
     res = _run(clip, cfg, make_backend("sim:tau=0,lapse=0"), v_speed(N, (TC, TS)))
     assert all(len(r["grid_frames"]) == 4 for t in res["trials"] for r in t["rounds"])
-    assert LocateConfig().sampling == "adaptive"
+    assert LocateConfig().sampling == "fast"
 
 
 # ---- distinct pictures -------------------------------------------------------------------------

@@ -19,8 +19,8 @@ def register(sub) -> None:
     p.add_argument("--seed", type=int, default=0, help="trial k uses seed S+k (default 0)")
     p.add_argument("--grid", default="2", metavar="N[,N..]", help="N_adj (2..4); a list gives one row per value")
     p.add_argument("--sampling", default=None, choices=["adaptive", "paper", "fast"],
-                   help="EgoLoc sampling/feedback (default adaptive; paper = the paper's Sec. III-D/E as written; "
-                        "fast = at most 2 questions per event)")
+                   help="EgoLoc sampling/feedback (default fast: 2 questions per event; adaptive; paper = the "
+                        "paper's Sec. III-D/E as written)")
     p.add_argument("--object", default=None, metavar="TEXT", help="name the target in the prompts")
     p.add_argument("--n-key", type=int, default=None, help="EgoLoc keyframes N_key (default 4)")
     p.add_argument("--mu-vel", type=float, default=None, help="speed discriminator threshold (default 0.3)")

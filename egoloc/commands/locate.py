@@ -25,10 +25,10 @@ def register(sub) -> None:
     p.add_argument("--no-vlm-discriminator", action="store_true")
     p.add_argument("--no-speed-discriminator", action="store_true")
     p.add_argument("--feedback-rounds", type=int, default=1, metavar="R")
-    p.add_argument("--sampling", default="adaptive", choices=["adaptive", "paper", "fast"],
-                   help="EgoLoc sampling/feedback: adaptive (default: fps-scaled grid, refinement, boundary "
-                        "feedback), paper (the paper's Sec. III-D/E as written) or fast (at most 2 questions "
-                        "per event, 3x3 grids; docs/sampling.md)")
+    p.add_argument("--sampling", default="fast", choices=["fast", "adaptive", "paper"],
+                   help="EgoLoc sampling/feedback: fast (default: 2 questions per event on 3x3 grids, a third "
+                        "only when they disagree; docs/sampling.md), adaptive (fps-scaled 2x2 grids, refinement, "
+                        "boundary feedback) or paper (the paper's Sec. III-D/E as written)")
     p.add_argument("--object", default=None, metavar="TEXT",
                    help='name the target in the prompts, e.g. "the red mug" (default: the universal prompt)')
     p.add_argument("--n-key", type=int, default=4, metavar="N", help="keyframes per sampling round")

@@ -312,7 +312,7 @@ class EvalOptions:
     resume: bool = True
     jobs: int = 1
     extra: dict = field(default_factory=dict)    # other LocateConfig fields (e.g. tpivot_iterations)
-    sampling: str | None = None                  # EgoLoc sampling: None = LocateConfig's default (adaptive)
+    sampling: str | None = None                  # EgoLoc sampling: None = LocateConfig's default (fast)
 
 
 def evaluate(data: str | Path | Sequence[str | Path], out: str | Path, methods: Sequence[str] | None = None,

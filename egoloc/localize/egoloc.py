@@ -2,10 +2,11 @@
 numbered grid -> closed-loop feedback, first for contact, then for separation in the segment
 after the contact. EgoLoc-2D is this same strategy on the image-plane (2D) speed curve.
 
-Two samplings, chosen by `LocateConfig.sampling` (CLI `--sampling`), both recorded in
-result.json (provenance params, and per round: keyframes, anchor, grid, stride, reason):
+Two of the samplings chosen by `LocateConfig.sampling` (CLI `--sampling`; the third and default,
+"fast", is egoloc.localize.fast), both recorded in result.json (provenance params, and per
+round: keyframes, anchor, grid, stride, reason):
 
-``sampling="adaptive"`` (the default; not in the paper). Why: at 30 FPS the hand stands still
+``sampling="adaptive"`` (not in the paper). Why: at 30 FPS the hand stands still
 for 5-15 frames right after the touch (grasp) and right before the release (settle) and its
 speed is noisy there, so the slowest frames sit a few frames to 1 s away from the event; four
 consecutive frames around one of them rarely contain it, and the paper's feedback can only move

@@ -163,7 +163,7 @@ def localize_event(ss: Session, event: str, seg: tuple[int, int], bounds: tuple[
         if r >= budget - 1:
             doubt = _doubt(rnd, frames, first) if tiebreak and r == budget - 1 else None
             if doubt is None:
-                rnd.outcome = "final"
+                rnd.outcome = "final" if budget > 1 else "no feedback"
                 break
             nxt, why = _tiebreak_grid(rnd, frames, first, bounds), f"answers disagree: {doubt}"
         elif not rnd.answer_ok:

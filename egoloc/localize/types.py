@@ -15,9 +15,12 @@ class LocateConfig:
     """Everything that changes what `locate_clip` finds (recorded in result.json provenance).
 
     Defaults are the paper's (Sec. IV-B) -- N_adj=2, N_key=4, mu_vel=30 %, one feedback round --
-    except `sampling="adaptive"` (fps-scaled grid, refinement, boundary feedback; see
-    egoloc.localize.egoloc). `sampling="paper"` is the paper's sampling and feedback as written;
-    the adaptive-only fields are then ignored (still recorded)."""
+    except `sampling="fast"` (two 3x3 grids per event, a third only when their answers disagree;
+    egoloc.localize.fast: it asks about half the questions of "adaptive" at equal or better
+    accuracy on the synthetic sets, docs/sampling.md). `sampling="adaptive"` is the fps-scaled
+    grid with refinement and boundary feedback, `sampling="paper"` the paper's sampling and
+    feedback as written (egoloc.localize.egoloc); fields of the other samplings are then ignored
+    (still recorded)."""
 
     method: str = "egoloc"                 # "egoloc" | "egoloc-2d" | "tpivot" | "greedy"
     vlm: str | None = None                 # backend spec; None = egoloc.vlm.default_vlm_spec()
@@ -31,7 +34,7 @@ class LocateConfig:
     skip_contact_valley: bool = True       # separation keyframes start after the contact's slow valley
     edge_shift: bool = False               # opt-in, not in the paper: "yes" at tile 1 -> look earlier
     trim_rest: bool = True                 # keyframes only between the hand's first and last movement
-    sampling: str = "adaptive"             # "paper" | "adaptive" (egoloc.localize.egoloc docstring)
+    sampling: str = "fast"                 # "fast" (egoloc.localize.fast) | "adaptive" | "paper" (localize.egoloc)
     grid_span_s: float = 0.4               # adaptive: a first grid spans about this long (stride = fps-scaled)
     anchor_edge: str = "clip"              # adaptive: anchor -> edge of its slow run: "none" | "clip" | "rel:F"
     edge_gap_s: float = 0.0                # adaptive: non-slow frames (s) a slow run may skip over
