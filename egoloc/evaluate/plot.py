@@ -27,7 +27,9 @@ def collect(metrics_files: Sequence[str | Path], gamma: int = 3) -> list[dict]:
         m = json.loads(Path(f).read_text())
         for key, v in m["methods"].items():
             c = v.get("cost_per_video") or {}
-            label = v.get("label", key)
+            label = v.get("label", key).replace("N_adj=2, ", "").replace(" (N_adj=2)", "")
+            if v.get("method") == "greedy":
+                label = f"{label} (whole clip, up to {(v.get('params') or {}).get('greedy_max_tiles', 36)} tiles)"
             it = (v.get("params") or {}).get("tpivot_iterations")
             if v.get("method") == "tpivot":
                 label = f"T-PIVOT ({it or 4} it.)"
