@@ -220,7 +220,7 @@ def test_batch_result_equals_locate_clip_alone(tmp_path, monkeypatch):
 
 def test_rate_limit_paces_the_vlm_calls(tmp_path):
     clip = tiny_clip(tmp_path / "c", 13)
-    cfg = LocateConfig(vlm=SIM)
+    cfg = LocateConfig(vlm=SIM, sampling="adaptive")     # enough questions to pace
     t0 = time.perf_counter()
     r = run_batch([str(clip)], tmp_path / "out", cfg, BatchOptions(quiet=True, report=False, rate_limit=6.0))
     elapsed = time.perf_counter() - t0

@@ -276,3 +276,12 @@ def test_summary_row_has_the_cost_estimate():
     assert row["image_tokens_gpt4o"] == "3060"
     assert float(row["usd_gpt4o_est"]) == pytest.approx(est["models"]["gpt-4o"]["usd"], abs=1e-6)
     assert ClipOutcome("c", "error", "error").row()["usd_gpt4o_est"] == ""
+
+
+@pytest.mark.parametrize("n", [2, 3, 5])
+def test_tiny_clips_do_not_crash(tmp_path, n):
+    d = make_clip(tmp_path / "t", n, 0, n - 1)
+    for answer, ok in (("1", True), ("-1", True), ("no idea", False)):
+        res = _run(d, LocateConfig(sampling="fast", trials=2), Scripted(lambda req, a=answer: a), np.linspace(5, 1, n))
+        assert res["status"] in (("ok", "no_contact", "no_separation") if ok else ("error",))
+        assert all(len(set(r["grid_frames"])) == len(r["grid_frames"]) for t in res["trials"] for r in t["rounds"])

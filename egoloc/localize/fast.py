@@ -145,8 +145,9 @@ def localize_event(ss: Session, event: str, seg: tuple[int, int], bounds: tuple[
     first: dict = {}                                     # what the first answer said
     for r in range(budget + (1 if tiebreak else 0)):
         gaps = np.diff(frames)
+        gap = int(gaps.max()) if gaps.size else 1        # a one-tile grid has no gap
         rnd = Round(event=event, round=r, grid_frames=list(frames),
-                    strategy={**strat, "stride": int(gaps.max()) if gaps.size else 1})
+                    strategy={**strat, "stride": gap})
         ss.ask_tile(event, frames, trial, f"t{trial}_{event}_r{r}", rnd)
         rounds.append(rnd)
         fallback = est if est is not None else min(max(prior, b0), b1 - 1)
@@ -157,8 +158,7 @@ def localize_event(ss: Session, event: str, seg: tuple[int, int], bounds: tuple[
         v = ss.speed[est]
         rnd.speed = float(v) if np.isfinite(v) else None
         if r == 0:
-            first = {"consecutive": bool(gaps.size == 0 or gaps.max() <= 1), "estimate": rnd.answer_frame,
-                     "gap": int(gaps.max()) if gaps.size else 1}
+            first = {"consecutive": gap <= 1, "estimate": rnd.answer_frame, "gap": gap}
         nxt, why = None, ""
         if r >= budget - 1:
             doubt = _doubt(rnd, frames, first) if tiebreak and r == budget - 1 else None
@@ -169,7 +169,7 @@ def localize_event(ss: Session, event: str, seg: tuple[int, int], bounds: tuple[
         elif not rnd.answer_ok:
             if r == 0:
                 nxt, why = list(frames), "the first question failed: asked once more"
-        elif gaps.size and gaps.max() <= 1:
+        elif gap <= 1:
             if rnd.answer_frame is not None:             # consecutive already: a second look centred on it
                 nxt = S.strided_frames(rnd.answer_frame, K, 1, b0, b1, before=K // 2)
                 why = f"consecutive frames centred on {rnd.answer_frame}"
@@ -182,10 +182,10 @@ def localize_event(ss: Session, event: str, seg: tuple[int, int], bounds: tuple[
                 nxt = bracket_grid(frames[i - 1], frames[i], bounds)
                 why = f"consecutive frames between tiles {i} and {i + 1}"
             elif frames[0] > b0:
-                nxt = outside_grid(frames[0], int(gaps.max()), "before", bounds)
+                nxt = outside_grid(frames[0], gap, "before", bounds)
                 why = f"frames ending at {frames[0]} (tile 1)"
         elif frames[-1] + 1 < b1:                        # "-1": the event is after every tile
-            nxt = outside_grid(frames[-1], int(gaps.max()), "after", bounds)
+            nxt = outside_grid(frames[-1], gap, "after", bounds)
             why = f"frames after {frames[-1]} (none)"
         if nxt is None or (nxt == frames and rnd.answer_ok):
             rnd.accepted, rnd.outcome = True, "accepted"
