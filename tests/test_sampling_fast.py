@@ -285,3 +285,9 @@ def test_tiny_clips_do_not_crash(tmp_path, n):
         res = _run(d, LocateConfig(sampling="fast", trials=2), Scripted(lambda req, a=answer: a), np.linspace(5, 1, n))
         assert res["status"] in (("ok", "no_contact", "no_separation") if ok else ("error",))
         assert all(len(set(r["grid_frames"])) == len(r["grid_frames"]) for t in res["trials"] for r in t["rounds"])
+
+
+def test_bad_object_stops_evaluate_before_any_clip(tmp_path):
+    r = subprocess.run([sys.executable, "-m", "egoloc", "evaluate", str(tmp_path), "--out", str(tmp_path / "e"),
+                        "--object", "a\nb"], capture_output=True, text=True)
+    assert r.returncode == 2 and "--object" in r.stderr and "Traceback" not in r.stderr

@@ -65,6 +65,9 @@ def run(args: argparse.Namespace) -> int:
     if args.tpivot_iterations is not None:
         extra["tpivot_iterations"] = args.tpivot_iterations
     if args.object is not None:
+        from ..localize import LocateConfig
+
+        LocateConfig(object=args.object).validate()     # a bad phrase stops before any clip
         extra["object"] = args.object
     opt = EvalOptions(methods=methods, vlm=args.vlm, trials=args.trials, seed=args.seed, grids=_grids(args.grid),
                       feedback=not args.no_feedback, vlm_discriminator=not args.no_vlm_discriminator,
