@@ -58,7 +58,7 @@ BATCH_FILES = frozenset({SUMMARY, LOG, REPORT, INTERACTIONS})
 BATCH_SUFFIXES = frozenset({".csv", ".html", ".htm", ".log", ".json", ".jsonl", ".txt", ".md"})
 RESERVED_SUFFIX = ".clip"
 SUMMARY_FIELDS = ("clip", "status", "frames", "seconds", "calls", "cost", "contact_frame", "separation_frame",
-                  "action", "message")
+                  "action", "message", "image_tokens_gpt4o", "usd_gpt4o_est", "usd_gpt4o_mini_est")
 
 
 # ---- rate limit ------------------------------------------------------------------------------
@@ -149,13 +149,19 @@ class ClipOutcome:
     run_id: str | None = None
     unreachable: bool = False              # every VLM call of this clip failed to reach the server
     input_error: bool = False              # failed on bad input (the message is the one-line error)
+    estimate: dict | None = None           # result.json "cost": what the questions cost per model
 
     def row(self) -> dict:
+        models = (self.estimate or {}).get("models") or {}
+        a, b = models.get("gpt-4o") or {}, models.get("gpt-4o-mini") or {}
         return {"clip": self.clip, "status": self.status, "frames": _s(self.frames),
                 "seconds": "" if self.seconds is None else f"{self.seconds:.3f}",
                 "calls": _s(self.calls), "cost": "" if self.cost is None else f"{self.cost:.6f}",
                 "contact_frame": _s(self.contact_frame), "separation_frame": _s(self.separation_frame),
-                "action": self.action, "message": self.message}
+                "action": self.action, "message": self.message,
+                "image_tokens_gpt4o": _s(a.get("image_tokens")),
+                "usd_gpt4o_est": "" if a.get("usd") is None else f"{a['usd']:.6f}",
+                "usd_gpt4o_mini_est": "" if b.get("usd") is None else f"{b['usd']:.6f}"}
 
     def report_entry(self) -> dict:
         """The keys the batch HTML report reads (result.json's names)."""
@@ -285,7 +291,8 @@ def _outcome_from_result(name: str, result: dict, action: str, stamp: dict | Non
         seconds=float(secs) if isinstance(secs, (int, float)) else F.seconds(result),
         calls=result.get("vlm_calls"), cost=cost, contact_frame=result.get("contact_frame"),
         separation_frame=result.get("separation_frame"), simulated=bool(result.get("simulated")),
-        method=result.get("method"), vlm=result.get("vlm"), run_id=stamp.get("run_id"), unreachable=unreachable)
+        method=result.get("method"), vlm=result.get("vlm"), run_id=stamp.get("run_id"), unreachable=unreachable,
+        estimate=result.get("cost") if isinstance(result.get("cost"), dict) else None)
 
 
 def _error_result(task: ClipTask, message: str) -> dict:

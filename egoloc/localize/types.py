@@ -6,7 +6,8 @@ from typing import Any
 
 METHODS = ("egoloc", "egoloc-2d", "tpivot", "greedy")
 EVENTS = ("contact", "separation")
-SAMPLINGS = ("adaptive", "paper")
+SAMPLINGS = ("adaptive", "paper", "fast")
+MAX_OBJECT_CHARS = 100
 
 
 @dataclass
@@ -14,9 +15,12 @@ class LocateConfig:
     """Everything that changes what `locate_clip` finds (recorded in result.json provenance).
 
     Defaults are the paper's (Sec. IV-B) -- N_adj=2, N_key=4, mu_vel=30 %, one feedback round --
-    except `sampling="adaptive"` (fps-scaled grid, refinement, boundary feedback; see
-    egoloc.localize.egoloc). `sampling="paper"` is the paper's sampling and feedback as written;
-    the adaptive-only fields are then ignored (still recorded)."""
+    except `sampling="fast"` (two 3x3 grids per event, a third only when their answers disagree;
+    egoloc.localize.fast: it asks about half the questions of "adaptive" at equal or better
+    accuracy on the synthetic sets, docs/sampling.md). `sampling="adaptive"` is the fps-scaled
+    grid with refinement and boundary feedback, `sampling="paper"` the paper's sampling and
+    feedback as written (egoloc.localize.egoloc); fields of the other samplings are then ignored
+    (still recorded)."""
 
     method: str = "egoloc"                 # "egoloc" | "egoloc-2d" | "tpivot" | "greedy"
     vlm: str | None = None                 # backend spec; None = egoloc.vlm.default_vlm_spec()
@@ -30,7 +34,7 @@ class LocateConfig:
     skip_contact_valley: bool = True       # separation keyframes start after the contact's slow valley
     edge_shift: bool = False               # opt-in, not in the paper: "yes" at tile 1 -> look earlier
     trim_rest: bool = True                 # keyframes only between the hand's first and last movement
-    sampling: str = "adaptive"             # "paper" | "adaptive" (egoloc.localize.egoloc docstring)
+    sampling: str = "fast"                 # "fast" (egoloc.localize.fast) | "adaptive" | "paper" (localize.egoloc)
     grid_span_s: float = 0.4               # adaptive: a first grid spans about this long (stride = fps-scaled)
     anchor_edge: str = "clip"              # adaptive: anchor -> edge of its slow run: "none" | "clip" | "rel:F"
     edge_gap_s: float = 0.0                # adaptive: non-slow frames (s) a slow run may skip over
@@ -39,6 +43,9 @@ class LocateConfig:
     boundary_feedback: bool = True         # adaptive: tile 1 -> look earlier, -1 -> look later
     adaptive_speed_check: bool = False     # adaptive: the speed discriminator on an accepted estimate
     max_calls_per_event: int = 4           # adaptive: VLM questions per event (T-PIVOT: 4)
+    fast_calls_per_event: int = 2          # fast: questions per event (egoloc.localize.fast)
+    fast_tiebreak: bool = True             # fast: one more question only when the two answers disagree
+    object: str | None = None              # names the target in the prompts (None: the universal prompt)
     trials: int = 1
     seed: int = 0
     tpivot_iterations: int = 4
@@ -74,6 +81,13 @@ class LocateConfig:
             raise InputError(f"--sampling must be one of {', '.join(SAMPLINGS)} (got {self.sampling!r})")
         if int(self.max_calls_per_event) < 1:
             raise InputError(f"max_calls_per_event must be >= 1 (got {self.max_calls_per_event})")
+        if int(self.fast_calls_per_event) < 1:
+            raise InputError(f"fast_calls_per_event must be >= 1 (got {self.fast_calls_per_event})")
+        if self.object is not None:
+            o = str(self.object)
+            if not o.strip() or len(o) > MAX_OBJECT_CHARS or any(ch in o for ch in "\n\r\t"):
+                raise InputError(f"--object must be a short one-line phrase of 1..{MAX_OBJECT_CHARS} characters "
+                                 f"(got {o[:40]!r})")
         if self.tile_width is not None and int(self.tile_width) < 16:
             raise InputError(f"tile width must be at least 16 px (got {self.tile_width})")
 
@@ -119,6 +133,8 @@ class Round:
     speed_verdict: bool | None = None      # within the slowest mu_vel of the clip
     accepted: bool | None = None           # None: not checked (feedback off or last round)
     outcome: str = ""
+    image_size: list[int] | None = None       # [w, h] of the grid image sent (cost accounting)
+    state_image_size: list[int] | None = None  # [w, h] of the discriminator's frame, when asked
     grid_contains_truth: bool | None = None   # filled AFTER localization, for reporting only
     grid_distance_to_truth: int | None = None
 

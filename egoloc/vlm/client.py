@@ -94,16 +94,17 @@ class VLMClient:
 
     # ---- the two questions --------------------------------------------------------------------
     def choose_tile(self, event: str, grid_png: bytes, frames: Sequence[int], trial: int = 0,
-                    hand: str | None = None) -> TileAnswer:
+                    hand: str | None = None, *, target: str | None = None) -> TileAnswer:
         """Which numbered tile of the grid is closest to the start (contact) / end (separation)?
-        `hand` asks about one of the wearer's hands (None: whichever hand acts)."""
+        `hand` asks about one of the wearer's hands (None: whichever hand acts); `target` names the
+        object in the prompt (prompts.build_prompt)."""
         _check_event(event)
         _check_hand(hand)
         frames = tuple(int(f) for f in frames)
         if not frames:
             raise ValueError("choose_tile needs at least one frame")
         n = len(frames)
-        req = VLMRequest(kind="tile", event=event, prompt=build_prompt("tile", event, n, hand),  # type: ignore[arg-type]
+        req = VLMRequest(kind="tile", event=event, prompt=build_prompt("tile", event, n, hand, target),  # type: ignore[arg-type]
                          image_png=bytes(grid_png), frames=frames, trial=int(trial), hand=hand)  # type: ignore[arg-type]
         parsed, raw, err, cached = self._ask(req, lambda t: parse_tile(t, n))
         if parsed is None or not parsed.ok:
@@ -113,11 +114,11 @@ class VLMClient:
         return TileAnswer(ok=True, tile=parsed.tile, frame=frame, none=parsed.none, raw=raw, cached=cached)
 
     def judge_state(self, event: str, frame_png: bytes, frame: int, trial: int = 0,
-                    hand: str | None = None) -> StateAnswer:
+                    hand: str | None = None, *, target: str | None = None) -> StateAnswer:
         """Is the hand in obvious contact (event contact) / separation (event separation) in this frame?"""
         _check_event(event)
         _check_hand(hand)
-        req = VLMRequest(kind="state", event=event, prompt=build_prompt("state", event, hand=hand),  # type: ignore[arg-type]
+        req = VLMRequest(kind="state", event=event, prompt=build_prompt("state", event, 1, hand, target),  # type: ignore[arg-type]
                          image_png=bytes(frame_png), frames=(int(frame),), trial=int(trial), hand=hand)  # type: ignore[arg-type]
         parsed, raw, err, cached = self._ask(req, lambda t: parse_state(t, event))
         if parsed is None or not parsed.ok:
