@@ -355,3 +355,20 @@ def test_too_few_frames_is_bad_input(tmp_path, capsys):
     assert _exit_code(["synth", str(tmp_path / "o"), "--clips", "1", "--fps", "1", "--size", "32x24"]) == 2
     err = capsys.readouterr().err
     assert "at least 8" in err and len(err.strip().splitlines()) == 1
+
+
+# Digests of clips rendered by the version-2 generator before the multi-interaction generator
+# existed: without the new options a clip stays byte for byte the same.
+VERSION2_DIGESTS = [
+    (dict(seed=11, size=(64, 48), fps=10.0, clutter="medium", ego_motion="strong"),
+     "b35c009a2c66789634464ee761dbfce0fcc11ddf0a47804f15055ddc35c56078"),
+    (dict(seed=3, size=(96, 72), fps=5.0, duration_s=3.0),
+     "009bd0e71e6eef0d4219ae3132892cf20d700651fb6ecd1e1130727d5523d9b2"),
+]
+
+
+@pytest.mark.parametrize("kw,digest", VERSION2_DIGESTS)
+def test_default_clips_are_byte_identical_to_version_2(tmp_path, kw, digest):
+    assert _digest(render_clip(tmp_path / "a", **kw)) == digest
+    # asking for one right-hand interaction, or for version 2, is the same request
+    assert _digest(render_clip(tmp_path / "b", interactions=1, hand="right", version=2, **kw)) == digest

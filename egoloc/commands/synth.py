@@ -19,6 +19,14 @@ def register(sub) -> None:
     p.add_argument("--ego-motion", choices=["none", "mild", "strong"], default="mild", help="head motion")
     p.add_argument("--size", type=size, default=(640, 480), metavar="WxH", help="image size (default 640x480)")
     p.add_argument("--duration", type=float, default=None, metavar="S", help="clip length in seconds")
+    p.add_argument("--interactions", type=int, default=None, metavar="K",
+                   help="interactions per clip, in sequence with idle stretches and non-contact motions "
+                        "(default 1; more than 1 renders synth version 3)")
+    p.add_argument("--hand", choices=["right", "left", "both"], default=None,
+                   help="the hand(s) that act (default right; left or both render synth version 3)")
+    p.add_argument("--synth-version", type=int, choices=[2, 3], default=None, metavar="V",
+                   help="generator version: 2 = one right-hand interaction (the default without "
+                        "--interactions/--hand), 3 = several interactions, one hand or both")
     p.set_defaults(func=run)
 
 
@@ -28,6 +36,10 @@ def run(args) -> int:
     check_fps(args.fps)
     if args.duration is not None and not (1.5 <= args.duration <= 600):
         raise InputError(f"--duration must be in [1.5, 600] seconds (got {args.duration})")
+    from ..synth.dataset import MAX_INTERACTIONS
+
+    if args.interactions is not None and not 1 <= args.interactions <= MAX_INTERACTIONS:
+        raise InputError(f"--interactions must be in 1..{MAX_INTERACTIONS} (got {args.interactions})")
     from pathlib import Path
 
     out = Path(args.out)
@@ -39,11 +51,16 @@ def run(args) -> int:
         print(f"synth: {k}/{n} {p}", file=sys.stderr)
 
     paths = make_dataset(out, args.clips, seed=args.seed, fps=args.fps, clutter=args.clutter,
-                         ego_motion=args.ego_motion, size=args.size, duration_s=args.duration, progress=progress)
+                         ego_motion=args.ego_motion, size=args.size, duration_s=args.duration,
+                         interactions=args.interactions, hand=args.hand, version=args.synth_version, progress=progress)
     import json
 
     for p in paths:
         a = json.loads((p / "annotation.json").read_text())
         n = len(list((p / "color").iterdir()))
-        print(f"{p.name}: {n} frames, contact {a['contact_frame']}, separation {a['separation_frame']}")
+        if "interactions" in a:
+            ev = ", ".join(f"{e['hand']} {e['contact_frame']}-{e['separation_frame']}" for e in a["interactions"])
+            print(f"{p.name}: {n} frames, {len(a['interactions'])} interactions: {ev}")
+        else:
+            print(f"{p.name}: {n} frames, contact {a['contact_frame']}, separation {a['separation_frame']}")
     return 0

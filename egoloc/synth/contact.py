@@ -78,3 +78,13 @@ def contact_events(dist_m: np.ndarray, threshold_mm: float = CONTACT_MM) -> tupl
     c = int(on[0])
     off = np.nonzero(~touching[c:])[0]
     return c, (int(c + off[0]) if len(off) else None)
+
+
+def contact_intervals(dist_m: np.ndarray, threshold_mm: float = CONTACT_MM) -> list[tuple[int, int | None]]:
+    """Every touching stretch as (contact, separation): contact = a frame with distance <= threshold
+    after one above it (or frame 0), separation = the next frame above it (None if none)."""
+    touching = np.asarray(dist_m) <= threshold_mm / 1000.0
+    edges = np.diff(np.concatenate([[False], touching, [False]]).astype(np.int8))
+    on, off = np.nonzero(edges == 1)[0], np.nonzero(edges == -1)[0]
+    n = len(touching)
+    return [(int(c), int(s) if s < n else None) for c, s in zip(on, off)]

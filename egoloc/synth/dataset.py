@@ -16,6 +16,8 @@ from .render import Camera, Renderer
 from .scene import CLUTTER_OBJECTS, EGO_LEVELS, make_scene
 
 SYNTH_VERSION = 2   # 2: textures prefiltered (no moire) and a centimetre-scale figure on desks
+MULTI_VERSION = 3   # 3: recordings with several interactions, one hand or both (egoloc.synth.multi)
+VERSIONS = (SYNTH_VERSION, MULTI_VERSION)
 MIN_FRAMES = 8  # reach, contact, hold, separation and withdrawal each need a frame or two
 
 
@@ -32,13 +34,31 @@ def _json(path: Path, obj) -> None:
     path.write_text(json.dumps(obj, indent=1) + "\n")
 
 
+def synth_version(interactions: int | None, hand: str | None, version: int | None) -> int:
+    """The generator a request needs: version 2 (one interaction, right hand) unless more
+    interactions or another hand are asked for, which exist from version 3 on."""
+    multi = (interactions is not None and interactions != 1) or (hand is not None and hand != "right")
+    if version is None:
+        return MULTI_VERSION if multi else SYNTH_VERSION
+    if version not in VERSIONS:
+        raise InputError(f"synth version must be one of {', '.join(map(str, VERSIONS))} (got {version})")
+    if multi and version < MULTI_VERSION:
+        raise InputError(f"synth version {version} has one right-hand interaction per clip; "
+                         f"--interactions and --hand need version {MULTI_VERSION}")
+    return version
+
+
 def render_clip(out_dir: str | os.PathLike, *, seed: int = 0, fps: float = 30.0, size: tuple[int, int] = (640, 480),
-                clutter: str = "low", ego_motion: str = "mild", duration_s: float | None = None) -> Path:
+                clutter: str = "low", ego_motion: str = "mild", duration_s: float | None = None,
+                interactions: int | None = None, hand: str | None = None, version: int | None = None) -> Path:
     """Render one synthetic RGB-D egocentric clip into `out_dir` and return it. An existing
     `out_dir` is replaced only if it is empty or an earlier synthetic clip (else InputError).
 
     Contact/separation ground truth follows the rule in `contact.py` (hand geometry within
-    CONTACT_MM = 3 mm of the target surface). Deterministic for a given argument set."""
+    CONTACT_MM = 3 mm of an object's surface). Deterministic for a given argument set. Without
+    `interactions`/`hand`/`version` the clip is a version-2 clip (one right-hand interaction),
+    byte for byte what earlier releases wrote; see `synth_version`."""
+    version = synth_version(interactions, hand, version)
     if clutter not in CLUTTER_OBJECTS:
         raise InputError(f"clutter must be one of {', '.join(CLUTTER_OBJECTS)} (got {clutter!r})")
     if ego_motion not in EGO_LEVELS:
@@ -53,6 +73,10 @@ def render_clip(out_dir: str | os.PathLike, *, seed: int = 0, fps: float = 30.0,
 
     final = Path(out_dir)
     _check_replaceable(final)
+    if version == MULTI_VERSION:
+        return _render_multi(final, seed=seed, fps=fps, size=(w, h), clutter=clutter, ego_motion=ego_motion,
+                             duration_s=duration_s, interactions=1 if interactions is None else interactions,
+                             hand=hand or "right")
     scene = make_scene(seed, fps=fps, clutter=clutter, ego_motion=ego_motion, duration_s=duration_s)
     cam = Camera.realsense_like(w, h)
     n = int(round(scene.duration * fps))
@@ -61,11 +85,15 @@ def render_clip(out_dir: str | os.PathLike, *, seed: int = 0, fps: float = 30.0,
                          f"it needs at least {MIN_FRAMES} (raise the fps or the duration)")
     times = np.arange(n) / fps
 
+    return _write_atomically(final, lambda out: _render_into(out, scene, cam, n, times, seed, fps, clutter, ego_motion))
+
+
+def _write_atomically(final: Path, fill) -> Path:
+    """Render into a hidden sibling and rename at the end: a killed run never leaves half a clip."""
     final.parent.mkdir(parents=True, exist_ok=True)
-    # render into a hidden sibling and rename at the end: a killed run never leaves half a clip
     out = Path(tempfile.mkdtemp(prefix=f".{final.name}.", suffix=".tmp", dir=final.parent))
     try:
-        _render_into(out, scene, cam, n, times, seed, fps, clutter, ego_motion)
+        fill(out)
     except BaseException:
         shutil.rmtree(out, ignore_errors=True)
         raise
@@ -152,17 +180,176 @@ def _render_into(out: Path, scene, cam: Camera, n: int, times: np.ndarray, seed:
 
 def make_dataset(out: str | os.PathLike, clips: int, *, seed: int = 0, fps: float = 30.0, clutter: str = "low",
                  ego_motion: str = "mild", size: tuple[int, int] = (640, 480),
-                 duration_s: float | None = None, progress=None) -> list[Path]:
+                 duration_s: float | None = None, interactions: int | None = None, hand: str | None = None,
+                 version: int | None = None, progress=None) -> list[Path]:
     """`clips` clips in out/synth_0000, out/synth_0001, ...; clip k uses seed `seed * 1000 + k`."""
     if clips < 1:
         raise InputError(f"clips must be at least 1 (got {clips})")
+    synth_version(interactions, hand, version)   # refuse a bad combination before rendering anything
     root = Path(out)
     root.mkdir(parents=True, exist_ok=True)
     paths = []
     for k in range(clips):
         p = render_clip(root / f"synth_{k:04d}", seed=int(seed) * 1000 + k, fps=fps, size=size, clutter=clutter,
-                        ego_motion=ego_motion, duration_s=duration_s)
+                        ego_motion=ego_motion, duration_s=duration_s, interactions=interactions, hand=hand,
+                        version=version)
         paths.append(p)
         if progress:
             progress(k + 1, clips, p)
     return paths
+
+
+# ---------------------------------------------------------------------------------------------
+# version 3: several interactions, one hand or both
+# ---------------------------------------------------------------------------------------------
+
+MAX_INTERACTIONS = 50
+HAND_REACH_M = 0.14   # no hand surface point is farther than this from the hand frame's origin
+
+
+def _render_multi(final: Path, *, seed: int, fps: float, size: tuple[int, int], clutter: str, ego_motion: str,
+                  duration_s: float | None, interactions: int, hand: str) -> Path:
+    from .multi import HAND_MODES, DurationTooShort, make_multi_scene
+
+    if not 1 <= interactions <= MAX_INTERACTIONS:
+        raise InputError(f"interactions must be in 1..{MAX_INTERACTIONS} (got {interactions})")
+    if hand not in HAND_MODES:
+        raise InputError(f"hand must be one of {', '.join(HAND_MODES)} (got {hand!r})")
+    try:
+        scene = make_multi_scene(seed, interactions=interactions, hand_mode=hand, clutter=clutter,
+                                 ego_motion=ego_motion, duration_s=duration_s)
+    except DurationTooShort as e:
+        raise InputError(str(e))
+    cam = Camera.realsense_like(*size)
+    n = int(round(scene.duration * fps))
+    if n < MIN_FRAMES:
+        raise InputError(f"{n} frames ({scene.duration:.1f} s at {fps:g} fps) is too short for a synthetic clip: "
+                         f"it needs at least {MIN_FRAMES} (raise the fps or the duration)")
+    times = np.arange(n) / fps
+    dist = multi_distances(scene, times)
+    events = multi_events(scene, dist, seed)
+    return _write_atomically(final, lambda out: _render_multi_into(out, scene, cam, times, seed, fps, clutter,
+                                                                   ego_motion, dist, events))
+
+
+def multi_distances(scene, times: np.ndarray) -> dict[str, np.ndarray]:
+    """hand -> (N, objects) signed hand-object distance (metres): exact within 3 cm, beyond it a
+    lower bound (the hand's reach around its frame origin against the object's bounding sphere)."""
+    tds = [TargetDistance(o.shape) for o in scene.objects]
+    out = {}
+    for h in scene.hands:
+        d = np.zeros((len(times), len(scene.objects)))
+        for i, t in enumerate(times):
+            tp = scene.plan_time(float(t))
+            s, _ = scene.tracks[h].at(tp)
+            origin = s.pos * (np.array([-1.0, 1, 1]) if h == "left" else 1.0)
+            bodies = None
+            for j, o in enumerate(scene.objects):
+                P = o.pose(tp, scene.tracks)
+                half = o.shape.height / 2
+                c = P[:3, 3] + P[:3, 2] * half
+                bound = float(np.linalg.norm(origin - c)) - HAND_REACH_M - float(np.hypot(o.radius, half))
+                if bound > 0.03:
+                    d[i, j] = bound
+                    continue
+                if bodies is None:
+                    bodies = scene.hand_bodies_of(h, float(t))
+                d[i, j] = tds[j].between(bodies, P)
+        out[h] = d
+    return out
+
+
+def multi_events(scene, dist: dict[str, np.ndarray], seed: int) -> list[dict]:
+    """The interactions the geometry shows, one per touching stretch of a hand and an object,
+    checked against the plan (one stretch per planned contact, none unplanned)."""
+    from .contact import contact_intervals
+
+    events = []
+    for h in scene.hands:
+        for j, o in enumerate(scene.objects):
+            for c, s in contact_intervals(dist[h][:, j]):
+                if s is None:
+                    raise RuntimeError(f"synthetic clip seed={seed}: the {h} hand still holds {o.name} at the end")
+                events.append({"hand": h, "object": o.name, "contact_frame": c, "separation_frame": s})
+    planned = sorted((p.hand, p.obj) for p in scene.planned)
+    seen = sorted((e["hand"], e["object"]) for e in events)
+    if planned != seen:
+        raise RuntimeError(f"synthetic clip seed={seed}: planned contacts {planned} but the geometry shows {seen}")
+    events.sort(key=lambda e: (e["contact_frame"], e["hand"]))
+    return events
+
+
+def _render_multi_into(out: Path, scene, cam: Camera, times: np.ndarray, seed: int, fps: float, clutter: str,
+                       ego_motion: str, dist: dict[str, np.ndarray], events: list[dict]) -> None:
+    from .multi import HANDS
+    from .render import OWNERS
+
+    n = len(times)
+    w, h = cam.width, cam.height
+    for sub in ("color", "depth", "masks", "masks_right", "masks_left", "gt"):
+        (out / sub).mkdir(parents=True, exist_ok=True)
+    renderer = Renderer(scene, cam)
+    noise_rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0xD3, w, h, MULTI_VERSION]))
+    cam0_from_world = inv_rigid(scene.world_from_cam(0.0))
+    hand_cam0 = np.full((n, 3), np.nan)
+    per_hand = {k: np.full((n, 3), np.nan) for k in HANDS}
+    poses = np.zeros((n, 4, 4))
+    empty = np.zeros((h, w), np.uint8)
+    for i, t in enumerate(times):
+        fr = renderer.render(float(t), noise_rng)
+        name = f"{i:06d}.png"
+        _write_png(out / "color" / name, fr.color)
+        _write_png(out / "depth" / name, fr.depth_mm)
+        _write_png(out / "masks" / name, fr.mask)
+        for k in HANDS:
+            code = OWNERS.index(k) + 1
+            m = empty if fr.owner is None else ((fr.owner == code) * 255).astype(np.uint8)
+            _write_png(out / f"masks_{k}" / name, m)
+            if fr.owner_world is not None and (fr.owner_world == code).any():
+                per_hand[k][i] = apply(cam0_from_world, fr.hand_world[fr.owner_world == code]).mean(axis=0)
+        if len(fr.hand_world):
+            hand_cam0[i] = apply(cam0_from_world, fr.hand_world).mean(axis=0)
+        poses[i] = cam0_from_world @ scene.world_from_cam(float(t))
+
+    def speed(x):
+        v = np.linalg.norm(np.diff(x, axis=0), axis=1) * fps
+        return np.append(v, v[-1]) if len(v) else np.zeros(1)
+
+    first = events[0] if events else None
+    _json(out / "clip.json", {
+        "fps": float(fps), "width": w, "height": h,
+        "intrinsics": {"fx": cam.fx, "fy": cam.fy, "cx": cam.cx, "cy": cam.cy},
+        "depth_scale": 0.001,
+        "synth": {"version": MULTI_VERSION, "seed": int(seed), "clutter": clutter, "ego_motion": ego_motion,
+                  "objects": len(scene.objects), "interactions": len(events), "hand": scene.hand_mode},
+    })
+    _json(out / "annotation.json", {
+        "contact_frame": first["contact_frame"] if first else None,
+        "separation_frame": first["separation_frame"] if first else None,
+        "interactions": events,
+        "rule": f"hand (palm+fingers, not forearm) within {CONTACT_MM:g} mm of the object surface"})
+    g = out / "gt"
+    np.save(g / "hand_cam0.npy", hand_cam0)
+    np.save(g / "cam0_from_cam.npy", poses)
+    np.save(g / "speed.npy", speed(hand_cam0))
+    thr = CONTACT_MM / 1000.0
+    for k in HANDS:
+        np.save(g / f"hand_{k}_cam0.npy", per_hand[k])
+        np.save(g / f"speed_{k}.npy", speed(per_hand[k]))
+        d = dist.get(k, np.full((n, len(scene.objects)), np.inf))
+        np.save(g / f"hand_object_distance_{k}.npy", d)
+        touching = d <= thr
+        np.save(g / f"contact_{k}.npy", np.where(touching.any(axis=1), touching.argmax(axis=1), -1).astype(np.int16))
+    n_desk = cam0_from_world[:3, :3] @ np.array([0.0, 0.0, 1.0])
+    _json(g / "scene.json", {
+        "world_from_cam0": inv_rigid(cam0_from_world).tolist(),
+        "desk_plane_cam0": {"normal": n_desk.tolist(), "offset": float(-n_desk @ cam0_from_world[:3, 3])},
+        "desk_extent_world": {"x": [-0.8, 0.8], "y": [-0.145, 0.905]},
+        "objects": [{"name": o.name, "shape": o.shape.kind, "size": list(o.shape.size),
+                     "world_from_object_at_rest": o.pose0.tolist()} for o in scene.objects],
+        "hands": scene.hands,
+        "episodes_s": [{"kind": k, "start": float(np.interp(a, scene.warp.plan_knots, scene.warp.clip_knots)),
+                        "end": float(np.interp(b, scene.warp.plan_knots, scene.warp.clip_knots))}
+                       for k, a, b in scene.episodes],
+        "contact_threshold_mm": CONTACT_MM,
+    })

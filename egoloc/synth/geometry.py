@@ -135,3 +135,4 @@ class Body:
     color: tuple[float, float, float]
     role: str            # 'desk' | 'room' | 'target' | 'object' | 'hand' | 'arm'
     texture: str = ""    # '' | 'wood'
+    owner: str = ""      # hand bodies of a two-hand scene: 'right' | 'left' (per-hand masks)

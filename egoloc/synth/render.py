@@ -40,6 +40,11 @@ class Frame:
     depth_true: np.ndarray   # HxW float64 metres, inf where nothing is hit
     mask: np.ndarray         # HxW uint8, 255 = hand (not forearm)
     hand_world: np.ndarray   # (M, 3) world points of the visible hand surface (noise-free)
+    owner: np.ndarray | None = None       # HxW uint8 hand label (OWNERS index + 1, 0 = none); two-hand scenes only
+    owner_world: np.ndarray | None = None  # (M,) the label of each hand_world point
+
+
+OWNERS = ("right", "left")   # label k + 1 in Frame.owner
 
 
 def _o3d():
@@ -213,6 +218,7 @@ class Renderer:
         albedo = np.full((n_pix, 3), 0.12, np.float32)
         spec = np.zeros(n_pix, np.float32)
         hand = np.zeros(n_pix, bool)
+        owner = np.zeros(n_pix, np.uint8) if any(b.owner for b in bodies) else None
         present = np.bincount(gid[ok], minlength=len(ids)) if ok.any() else np.zeros(len(ids), int)
         dist_px = np.where(ok, t_hit, 0.0) * np.linalg.norm(d, axis=1) / np.float32(cam.fx)
         dpx, dpy = pixel_footprints(p, gid, ok, cam.height, cam.width, dist_px)
@@ -230,6 +236,8 @@ class Renderer:
             albedo[idx] = _albedo(b, p[idx], dpx[idx], dpy[idx])
             spec[idx] = {"target": 0.25, "object": 0.2, "hand": 0.06, "arm": 0.04}.get(b.role, 0.03)
             hand[idx] = b.role == "hand"
+            if owner is not None and b.role == "hand" and b.owner:
+                owner[idx] = OWNERS.index(b.owner) + 1
         # normals face the camera
         flip = np.einsum("ij,ij->i", normal, d) > 0
         normal[flip] *= -1
@@ -258,7 +266,9 @@ class Renderer:
         depth_true = np.where(ok, t_hit, np.inf).reshape(h, w)
         depth_mm = realsense_noise(depth_true, rng)
         mask = (hand.reshape(h, w) * 255).astype(np.uint8)
-        return Frame(color, depth_mm, depth_true, mask, p[hand].astype(np.float64))
+        if owner is None:
+            return Frame(color, depth_mm, depth_true, mask, p[hand].astype(np.float64))
+        return Frame(color, depth_mm, depth_true, mask, p[hand].astype(np.float64), owner.reshape(h, w), owner[hand])
 
 
 def realsense_noise(z: np.ndarray, rng: np.random.Generator) -> np.ndarray:

@@ -297,6 +297,45 @@ def hand_bodies(hm: HandModel, H: np.ndarray, closure: float, grip: Grip) -> lis
     return out
 
 
+
+def grasp_geometry(hm: HandModel, shape: Shape, pos: np.ndarray, psi: float, side: bool,
+                   turned: bool = False) -> tuple[np.ndarray, np.ndarray, Grip]:
+    """(world_from_H rotation, H origin, Grip) of a right hand grasping an upright object whose base
+    centre is at `pos`, the fingers heading at yaw `psi` (a box's faces must be aligned with it).
+
+    The grasp geometry is in H either way: the object occupies z_H < 0, its far face is at
+    y_H = yc + a, its near face at yc - a. Side grasp: palm on the object's right side, fingers and
+    thumb closed fully, the palm's lower edge above the desk; top grasp: fingertips and thumb tip
+    6 mm above the object's base. `turned`: the box's y axis (not its x axis) runs across the palm."""
+    h = shape.height
+    if shape.kind == "box":
+        a = (shape.size[0] if turned else shape.size[1]) / 2      # half depth along the fingers
+    else:
+        a = shape.size[0]
+    pw, pl, pt = hm.palm
+    roll = np.pi / 2 if side else 0.0
+    Rg = rot_z(psi) @ rot_y(roll)
+    squeeze = 0.0005
+    yc = hm.knuckle_y - hm.finger_r - a + squeeze       # object axis in H (y)
+    near = yc - a
+    thumb_root_y = near - hm.thumb_r + squeeze
+    if side:
+        fin1, thumb = np.pi / 2, 0.0
+        zg = max(pw / 2 + 0.006, min(0.55 * h, h - 0.025))
+        if shape.kind == "box":
+            half = (shape.size[1] if turned else shape.size[0]) / 2
+        else:
+            half = shape.size[0]
+        touch = pos + np.array([0, 0, zg]) + Rg @ np.array([0.0, 0.0, half])
+    else:
+        l_f = max(l1 + l2 for l1, l2 in hm.finger_lengths()) + hm.finger_r
+        fin1 = float(np.arcsin(min(1.0, (h + pt / 2 - 0.006) / l_f)))
+        l_t = sum(hm.thumb_lengths) + hm.thumb_r
+        thumb = float(np.arccos(min(1.0, (h - 0.006) / l_t)))
+        touch = pos + np.array([0, 0, h])
+    grip = Grip(float(fin1), 0.0, float(thumb), float(thumb_root_y))
+    return Rg, touch - Rg @ np.array([0.0, yc, 0.0]), grip
+
 # ---------------------------------------------------------------------------------------------
 # random scene generation
 # ---------------------------------------------------------------------------------------------
@@ -410,34 +449,12 @@ def _draw_scene(seed: int, attempt: int, *, fps: float, clutter: str, ego_motion
     tpose = rigid(rot_z(tyaw), tpos)
     tcolor = _color(rng, (0.6, 0.95), (0.55, 0.95))
     target = SceneObject("target", tshape, tpose, tcolor)
-    h = tshape.height
-    a = tshape.size[1] / 2 if tshape.kind == "box" else tshape.size[0]  # half depth along the fingers
-
     # A top grasp (palm on the top face, fingers down the far face, thumb down the near face) or,
     # more often, a side grasp: the same hand shape rolled 90 degrees about the fingers' axis, the
-    # palm on the object's right side, thumb on top. The grasp geometry below is in H either way:
-    # the target occupies z_H < 0, its far face is at y_H = yc + a, its near face at yc - a.
-    pw, pl, pt = hm.palm
+    # palm on the object's right side, thumb on top (see grasp_geometry).
     side = bool(rng.random() < 0.75)
     roll = np.pi / 2 if side else 0.0
-    Rg = rot_z(psi) @ rot_y(roll)
-    squeeze = 0.0005
-    yc = hm.knuckle_y - hm.finger_r - a + squeeze       # target axis in H (y)
-    near = yc - a
-    thumb_root_y = near - hm.thumb_r + squeeze
-    if side:  # fingers and thumb close fully (horizontal); the palm's lower edge stays above the desk
-        fin1, thumb = np.pi / 2, 0.0
-        zg = max(pw / 2 + 0.006, min(0.55 * h, h - 0.025))
-        half = tshape.size[0] / 2 if tshape.kind == "box" else tshape.size[0]
-        touch = tpos + np.array([0, 0, zg]) + Rg @ np.array([0.0, 0.0, half])
-    else:     # fingertips and thumb tip stay 6 mm above the desk
-        l_f = max(l1 + l2 for l1, l2 in hm.finger_lengths()) + hm.finger_r
-        fin1 = float(np.arcsin(min(1.0, (h + pt / 2 - 0.006) / l_f)))
-        l_t = sum(hm.thumb_lengths) + hm.thumb_r
-        thumb = float(np.arccos(min(1.0, (h - 0.006) / l_t)))
-        touch = tpos + np.array([0, 0, h])
-    grip = Grip(float(fin1), 0.0, float(thumb), float(thumb_root_y))
-    p_grasp = touch - Rg @ np.array([0.0, yc, 0.0])
+    Rg, p_grasp, grip = grasp_geometry(hm, tshape, tpos, psi, side)
     H_grasp = rigid(Rg, p_grasp)
     grasp_from_target = inv_rigid(H_grasp) @ tpose
 

@@ -1,0 +1,160 @@
+"""Synthetic recordings with several interactions (synth version 3): the interactions are there, in
+order, agree with the geometry, and the per-hand files agree with the union."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from egoloc.clip import load_clip
+from egoloc.synth import CONTACT_MM, render_clip
+from egoloc.synth.contact import contact_intervals
+
+SMALL = dict(size=(64, 48), fps=5.0)
+
+
+@pytest.fixture(scope="module")
+def both(tmp_path_factory):
+    return render_clip(tmp_path_factory.mktemp("multi") / "both", seed=2, interactions=4, hand="both", **SMALL)
+
+
+@pytest.fixture(scope="module")
+def left(tmp_path_factory):
+    return render_clip(tmp_path_factory.mktemp("multi") / "left", seed=5, interactions=2, hand="left", **SMALL)
+
+
+def _ann(p):
+    return json.loads((p / "annotation.json").read_text())
+
+
+def _png(path):
+    import cv2
+
+    return cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+
+
+def test_k_interactions_present_ordered_and_first_on_top(both, left):
+    for p, k in ((both, 4), (left, 2)):
+        a = _ann(p)
+        ev = a["interactions"]
+        assert len(ev) == k
+        assert [e["contact_frame"] for e in ev] == sorted(e["contact_frame"] for e in ev)
+        assert (a["contact_frame"], a["separation_frame"]) == (ev[0]["contact_frame"], ev[0]["separation_frame"])
+        n = load_clip(p).num_frames
+        for e in ev:
+            assert e["hand"] in ("right", "left") and isinstance(e["object"], str)
+            assert 0 < e["contact_frame"] < e["separation_frame"] < n
+        meta = json.loads((p / "clip.json").read_text())["synth"]
+        assert meta["version"] == 3 and meta["interactions"] == k
+    assert {e["hand"] for e in _ann(left)["interactions"]} == {"left"}
+
+
+def test_interactions_of_one_hand_do_not_overlap(both):
+    ev = _ann(both)["interactions"]
+    for h in ("right", "left"):
+        mine = sorted((e["contact_frame"], e["separation_frame"]) for e in ev if e["hand"] == h)
+        for (c0, s0), (c1, _) in zip(mine, mine[1:]):
+            assert s0 <= c1
+
+
+def test_interactions_follow_the_distance_rule(both):
+    """Every interaction is a stretch where that hand is within CONTACT_MM of that object, and
+    every such stretch is an interaction."""
+    meta = json.loads((both / "gt" / "scene.json").read_text())
+    names = [o["name"] for o in meta["objects"]]
+    ev = {(e["hand"], e["object"], e["contact_frame"], e["separation_frame"]) for e in _ann(both)["interactions"]}
+    found = set()
+    for h in ("right", "left"):
+        d = np.load(both / "gt" / f"hand_object_distance_{h}.npy")
+        assert d.shape == (load_clip(both).num_frames, len(names))
+        for j, name in enumerate(names):
+            for c, s in contact_intervals(d[:, j], CONTACT_MM):
+                found.add((h, name, c, s))
+        touching = np.load(both / "gt" / f"contact_{h}.npy")
+        assert ((touching >= 0) == (d <= CONTACT_MM / 1000).any(axis=1)).all()
+    assert found == ev
+
+
+def test_per_hand_masks_make_up_the_union(both):
+    clip = load_clip(both)
+    seen = {"right": 0, "left": 0}
+    for i in range(clip.num_frames):
+        name = f"{i:06d}.png"
+        u = _png(both / "masks" / name) > 0
+        r = _png(both / "masks_right" / name) > 0
+        l_ = _png(both / "masks_left" / name) > 0
+        assert not (r & l_).any()
+        assert ((r | l_) == u).all()
+        seen["right"] += r.any()
+        seen["left"] += l_.any()
+    assert seen["right"] > 0 and seen["left"] > 0     # both hands are rendered
+
+
+def test_per_hand_gt_arrays(both, left):
+    n = load_clip(both).num_frames
+    g = both / "gt"
+    for h in ("right", "left"):
+        pos = np.load(g / f"hand_{h}_cam0.npy")
+        sp = np.load(g / f"speed_{h}.npy")
+        assert pos.shape == (n, 3) and sp.shape == (n,)
+        assert np.isfinite(pos).any(axis=1).sum() > n // 4
+        np.testing.assert_allclose(sp[:-1], np.linalg.norm(np.diff(pos, axis=0), axis=1) * 5.0, equal_nan=True)
+        # each hand's mean lies on its own mask
+        clip = load_clip(both)
+        K = clip.intrinsics.matrix()
+        poses = np.load(g / "cam0_from_cam.npy")
+        for i in range(0, n, 9):
+            m = _png(both / f"masks_{h}" / f"{i:06d}.png") > 0
+            if m.sum() < 8:
+                continue
+            X = np.linalg.inv(poses[i]) @ np.append(pos[i], 1.0)
+            uv = (K @ X[:3] / X[2])[:2]
+            ys, xs = np.nonzero(m)
+            assert xs.min() - 2 <= uv[0] <= xs.max() + 2 and ys.min() - 2 <= uv[1] <= ys.max() + 2
+    # a clip of the left hand alone: the right hand's arrays say it is never seen
+    assert np.isnan(np.load(left / "gt" / "hand_right_cam0.npy")).all()
+    assert not any((_png(left / "masks_right" / f"{i:06d}.png") > 0).any() for i in range(0, 20))
+
+
+def test_same_seed_same_bytes_other_seed_other_clip(tmp_path, left):
+    from test_synth import _digest
+
+    again = render_clip(tmp_path / "again", seed=5, interactions=2, hand="left", **SMALL)
+    assert _digest(again) == _digest(left)
+    other = render_clip(tmp_path / "other", seed=6, interactions=2, hand="left", **SMALL)
+    assert _digest(other) != _digest(left)
+
+
+def test_duration_stretches_idle_time_only(tmp_path):
+    p = render_clip(tmp_path / "long", seed=5, interactions=2, hand="left", duration_s=40.0, **SMALL)
+    assert load_clip(p).num_frames == 200
+    assert len(_ann(p)["interactions"]) == 2
+
+
+def _exit_code(argv) -> int:
+    from egoloc.cli import main
+
+    try:
+        return main(argv)
+    except SystemExit as e:
+        return e.code
+
+
+@pytest.mark.parametrize("bad", [["--interactions", "0"], ["--interactions", "3", "--synth-version", "2"],
+                                 ["--hand", "both", "--synth-version", "2"], ["--hand", "third"],
+                                 ["--interactions", "6", "--duration", "3"], ["--synth-version", "9"]])
+def test_cli_bad_multi_arguments_exit_2(tmp_path, capsys, bad):
+    assert _exit_code(["synth", str(tmp_path / "o"), "--clips", "1", "--size", "32x24", "--fps", "5"] + bad) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("egoloc: error:") and "\n" not in err
+
+
+def test_cli_writes_multi_clips(tmp_path, capsys):
+    from egoloc.cli import main
+
+    out = tmp_path / "d"
+    assert main(["synth", str(out), "--clips", "1", "--interactions", "2", "--hand", "right", "--size", "32x24",
+                 "--fps", "5", "--seed", "1"]) == 0
+    assert "2 interactions" in capsys.readouterr().out
+    assert len(_ann(out / "synth_0000")["interactions"]) == 2
