@@ -204,7 +204,6 @@ def make_dataset(out: str | os.PathLike, clips: int, *, seed: int = 0, fps: floa
 # ---------------------------------------------------------------------------------------------
 
 MAX_INTERACTIONS = 50
-HAND_REACH_M = 0.14   # no hand surface point is farther than this from the hand frame's origin
 
 
 def _render_multi(final: Path, *, seed: int, fps: float, size: tuple[int, int], clutter: str, ego_motion: str,
@@ -235,6 +234,8 @@ def _render_multi(final: Path, *, seed: int, fps: float, size: tuple[int, int], 
 def multi_distances(scene, times: np.ndarray) -> dict[str, np.ndarray]:
     """hand -> (N, objects) signed hand-object distance (metres): exact within 3 cm, beyond it a
     lower bound (the hand's reach around its frame origin against the object's bounding sphere)."""
+    from .multi import flip_pt, reach_bound
+
     tds = [TargetDistance(o.shape) for o in scene.objects]
     out = {}
     for h in scene.hands:
@@ -242,13 +243,11 @@ def multi_distances(scene, times: np.ndarray) -> dict[str, np.ndarray]:
         for i, t in enumerate(times):
             tp = scene.plan_time(float(t))
             s, _ = scene.tracks[h].at(tp)
-            origin = s.pos * (np.array([-1.0, 1, 1]) if h == "left" else 1.0)
+            origin = flip_pt(h, s.pos)
             bodies = None
             for j, o in enumerate(scene.objects):
                 P = o.pose(tp, scene.tracks)
-                half = o.shape.height / 2
-                c = P[:3, 3] + P[:3, 2] * half
-                bound = float(np.linalg.norm(origin - c)) - HAND_REACH_M - float(np.hypot(o.radius, half))
+                bound = reach_bound(origin, o, P)
                 if bound > 0.03:
                     d[i, j] = bound
                     continue

@@ -32,6 +32,7 @@ HAND_MODES = ("right", "left", "both")
 MIRROR = np.diag([-1.0, 1.0, 1.0, 1.0])
 REST_GRIP = Grip(np.radians(55), np.radians(25), np.radians(20), 0.0)
 REACH_X = (-0.08, 0.13)   # hand space: objects a hand picks lie left of its resting place, not straight ahead
+GAP_M = 0.07    # between objects on the desk: room for a hand to open between them
 CLEAR_M = 0.005            # a hand that is not meant to touch an object stays this far from it
 
 
@@ -235,6 +236,17 @@ class MultiScene:
 # planning
 # ---------------------------------------------------------------------------------------------
 
+HAND_REACH_M = 0.14   # no hand surface point is farther than this from the hand frame's origin
+
+
+def reach_bound(origin: np.ndarray, o: ObjectTrack, P: np.ndarray) -> float:
+    """A lower bound of the distance between a hand whose frame origin is at `origin` (world) and
+    object o posed at P: the hand's reach against the object's bounding sphere."""
+    half = o.shape.height / 2
+    c = P[:3, 3] + P[:3, 2] * half
+    return float(np.linalg.norm(origin - c)) - HAND_REACH_M - float(np.hypot(o.radius, half))
+
+
 class PlanError(Exception):
     """An episode draw that is not physically plausible (redrawn)."""
 
@@ -316,11 +328,11 @@ class Planner:
                 if q is o:
                     continue
                 starts = [q.pose0] + [self.obj_pose(q, hd.t0) for hd in q.holds]
-                if any(np.linalg.norm(p[:2] - P[:2, 3]) < o.radius + q.radius + 0.035 for P in starts):
+                if any(np.linalg.norm(p[:2] - P[:2, 3]) < o.radius + q.radius + GAP_M for P in starts):
                     ok = False
                 for tt in (t, others_t):
                     qp = self.obj_pose(q, tt)[:3, 3]
-                    if np.linalg.norm(p[:2] - qp[:2]) < o.radius + q.radius + 0.035:
+                    if np.linalg.norm(p[:2] - qp[:2]) < o.radius + q.radius + GAP_M:
                         ok = False
             if ok:
                 return p
@@ -460,7 +472,7 @@ class Planner:
         R, p, G, t_touch = self.take(giver, o, P0, side=True)
         ga.go("hold", self.u(0.05, 0.3))
         t_lift = ga.t
-        mid = np.array([self.u(-0.03, 0.03), self.u(0.16, 0.22), self.u(0.12, 0.17)])   # object base, world
+        mid = np.array([self.u(-0.03, 0.03), self.u(0.12, 0.17), self.u(0.13, 0.18)])   # object base, world
         shift = flip_pt(giver, mid) - flip(giver, P0)[:3, 3]
         ga.go("carry", self.u(0.6, 0.95), HandState(p + shift, R, 1.0), lift=self.u(0.02, 0.05))
         t_mid = ga.t
@@ -533,7 +545,7 @@ class Planner:
         return 0.2 - low + 0.001
 
     # ---- checks ---------------------------------------------------------------------------
-    def check(self, t0: float, t1: float, rate: float = 15.0) -> None:
+    def check(self, t0: float, t1: float, rate: float = 12.0) -> None:
         """PlanError if in [t0, t1] a hand goes below the desk, a hand or arm passes through an
         object, a carried object passes through another, or a hand touches an object outside a
         planned contact."""
@@ -556,14 +568,17 @@ class Planner:
                 if hand[:, 2].min() < -0.003:
                     raise PlanError(f"{h} hand below the desk at t={t:.2f}")
                 arm = surface_points(bodies, ("arm",))
-                centre = hand.mean(axis=0)
+                origin = flip_pt(h, s.pos)
                 for o in self.objects:
                     P = poses[o.name]
-                    if np.linalg.norm(centre[:2] - P[:2, 3]) > 0.3:
+                    if reach_bound(origin, o, P) > 0.02 and _seg_dist(P[:2, 3], origin[:2], arm[:, :2].mean(axis=0)) \
+                            > o.radius + 0.12:
                         continue
                     inv = inv_rigid(P)
                     if o.shape.contains(apply(inv, arm)).any():
                         raise PlanError(f"{h} forearm passes through {o.name} at t={t:.2f}")
+                    if reach_bound(origin, o, P) > 0.02:
+                        continue
                     planned = any(pl.hand == h and pl.obj == o.name and pl.t_touch - 0.7 <= t <= pl.t_leave + 0.5
                                   for pl in self.planned) or self._open_contact(h, o.name, t)
                     d = self.dist[o.name].between(bodies, P, spacing=0.004)
@@ -598,7 +613,7 @@ def _layout(rng: np.random.Generator, n: int, hand_mode: str) -> list[ObjectTrac
         p = np.array([rng.uniform(*xr), rng.uniform(0.26, 0.45), 0.0])
         yaw = float(rng.uniform(np.radians(-30), np.radians(30)))
         o = ObjectTrack(f"object{len(objs)}", sh, rigid(rot_z(yaw), p), _color(rng, (0.6, 0.95), (0.55, 0.95)))
-        if all(np.linalg.norm(p[:2] - q.pose0[:2, 3]) > o.radius + q.radius + 0.05 for q in objs):
+        if all(np.linalg.norm(p[:2] - q.pose0[:2, 3]) > o.radius + q.radius + GAP_M for q in objs):
             objs.append(o)
     if len(objs) < 2:
         raise PlanError("could not lay out the desk")
@@ -652,50 +667,65 @@ def _draw(rng, seed, attempt, K, hand_mode, clutter, ego_motion, duration_s) -> 
     t = float(u(0.4, 1.2))
     done = 0
     k_ep = 0
+    def tryout(key: tuple, plan) -> tuple[str, float, int] | None:
+        """Run plan(t0) -> (kind, end, interactions) on its own random stream and keep it if it
+        passes the checks; else undo it."""
+        pl.rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0xE915, attempt, *key]))
+        snaps = {h: tr.snapshot() for h, tr in pl.tracks.items()}
+        hold_n = {o.name: len(o.holds) for o in objects}
+        n_pl, n_fc = len(pl.planned), len(pl.focus)
+        try:
+            kind, t1, n = plan(t)
+            t1 = max(t1, *(tr.t for tr in pl.tracks.values()))
+            pl.check(t, t1)
+            return kind, t1, n
+        except PlanError:
+            for h, tr in pl.tracks.items():
+                tr.restore(snaps[h])
+            for o in objects:
+                del o.holds[hold_n[o.name]:]
+            del pl.planned[n_pl:], pl.focus[n_fc:]
+            return None
+
+    def single(h: str, kind: str):
+        return lambda t0: (kind, pl.pick(h, t0, kind)[1], 1)
+
     while done < K:
         k_ep += 1
-        for tries in range(30):
-            er = np.random.default_rng(np.random.SeedSequence([int(seed), 0xE915, attempt, k_ep, tries]))
-            pl.rng = er
-            snaps = {h: tr.snapshot() for h, tr in pl.tracks.items()}
-            hold_n = {o.name: len(o.holds) for o in objects}
-            n_pl, n_fc = len(pl.planned), len(pl.focus)
-            left = K - done
-            try:
-                t0 = t
-                gesture_first = er.random() < 0.45
-                if gesture_first:
-                    gh = hands[int(er.integers(len(hands)))]
-                    t0 = pl.gesture(gh, t0, str(er.choice(GESTURES))) + float(er.uniform(0.2, 0.8))
-                    for h in hands:   # the others wait too: one thing happens at a time
-                        pl.tracks[h].until(t0)
-                if hand_mode == "both" and left >= 2 and er.random() < 0.5:
-                    a = hands[int(er.integers(2))]
-                    b = "left" if a == "right" else "right"
-                    if er.random() < 0.5:
-                        kind, t1, n = "handover", pl.handover(a, b, t0), 2
-                    else:
-                        kind, t1, n = "hold_while_other_acts", pl.hold_while_other_acts(a, b, t0), 2
-                else:
-                    h = hands[int(er.integers(len(hands)))]
-                    kind = str(er.choice(list(EPISODE_KINDS), p=list(EPISODE_KINDS.values())))
-                    _, t1 = pl.pick(h, t0, kind)
-                    n = 1
-                t1 = max(t1, *(tr.t for tr in pl.tracks.values()))
-                pl.check(t, t1)
-            except PlanError:
-                for h, tr in pl.tracks.items():
-                    tr.restore(snaps[h])
-                for o in objects:
-                    del o.holds[hold_n[o.name]:]
-                del pl.planned[n_pl:], pl.focus[n_fc:]
-                continue
-            episodes.append((kind, t, t1))
-            done += n
-            t = t1 + float(er.uniform(0.4, 1.5))
-            break
-        else:
+        cr = np.random.default_rng(np.random.SeedSequence([int(seed), 0xC401, attempt, k_ep]))
+        if cr.random() < 0.45:   # a slow motion near an object first (skipped if none fits)
+            gh, gk = hands[int(cr.integers(len(hands)))], str(cr.choice(GESTURES))
+            for tries in range(10):
+                got = tryout((k_ep, 0, tries), lambda t0: (gk, pl.gesture(gh, t0, gk), 0))
+                if got:
+                    episodes.append((got[0], t, got[1]))
+                    t = got[1] + float(cr.uniform(0.2, 0.8))
+                    for tr in pl.tracks.values():   # one thing at a time: the other hand waits too
+                        tr.until(t)
+                    break
+        h = hands[int(cr.integers(len(hands)))]
+        other = "left" if h == "right" else "right"
+        kind = str(cr.choice(list(EPISODE_KINDS), p=list(EPISODE_KINDS.values())))
+        plans = []
+        if hand_mode == "both" and K - done >= 2 and cr.random() < 0.5:
+            if cr.random() < 0.5:
+                plans.append(lambda t0: ("handover", pl.handover(h, other, t0), 2))
+            else:
+                plans.append(lambda t0: ("hold_while_other_acts", pl.hold_while_other_acts(h, other, t0), 2))
+        plans += [single(h, kind), single(h, "pick_place")]
+        got = None
+        for k_plan, plan in enumerate(plans):
+            for tries in range(25):
+                got = tryout((k_ep, 1 + k_plan, tries), plan)
+                if got:
+                    break
+            if got:
+                break
+        if not got:
             raise PlanError(f"episode {k_ep} could not be drawn")
+        episodes.append((got[0], t, got[1]))
+        done += got[2]
+        t = got[1] + float(cr.uniform(0.4, 1.5))
     pl.rng = rng
     for tr in pl.tracks.values():
         tr.until(t)
