@@ -158,3 +158,22 @@ def test_cli_writes_multi_clips(tmp_path, capsys):
                  "--fps", "5", "--seed", "1"]) == 0
     assert "2 interactions" in capsys.readouterr().out
     assert len(_ann(out / "synth_0000")["interactions"]) == 2
+
+
+def test_timeline_sheet_draws_every_interaction(both, tmp_path):
+    import cv2
+
+    from egoloc.synth import timeline_sheet
+
+    img = cv2.imread(str(timeline_sheet([both, both], tmp_path / "t.png", tile_width=64)))[:, :, ::-1]
+    ev = _ann(both)["interactions"]
+    tiles = min(8, 2 * len(ev))
+    green = (img[..., 0] == 0) & (img[..., 1] == 170) & (img[..., 2] == 0)
+    red = (img[..., 0] == 230) & (img[..., 1] == 0) & (img[..., 2] == 0)
+    assert green.any() and red.any()
+    # one lane per hand: each hand's bar colour appears once per interaction of that hand
+    for h, rgb in (("right", (220, 40, 40)), ("left", (30, 120, 220))):
+        lane = (img == np.array(rgb)).all(axis=2)
+        bars = cv2.connectedComponents(lane.astype(np.uint8))[0] - 1
+        assert bars >= 2 * sum(e["hand"] == h for e in ev)
+    assert img.shape[1] >= tiles * (64 + 8)

@@ -2,14 +2,15 @@
 object on a desk, seen by a head-mounted camera, ray cast on the CPU with Open3D.
 
 `render_clip` writes one clip directory (format v1) with exact ground truth; `make_dataset` writes
-several; `contact_sheet` draws a few clips as one PNG.
+several; `contact_sheet` draws a few clips as one PNG, `timeline_sheet` clips of several
+interactions with a timeline per hand.
 """
 from __future__ import annotations
 
 from .dataset import make_dataset, render_clip
 from .contact import CONTACT_MM
 
-__all__ = ["render_clip", "make_dataset", "contact_sheet", "CONTACT_MM"]
+__all__ = ["render_clip", "make_dataset", "contact_sheet", "timeline_sheet", "CONTACT_MM"]
 
 
 def contact_sheet(clips, out_png, **kw):
@@ -17,3 +18,10 @@ def contact_sheet(clips, out_png, **kw):
     from .sheet import contact_sheet as _cs
 
     return _cs(clips, out_png, **kw)
+
+
+def timeline_sheet(clips, out_png, **kw):
+    """See egoloc.synth.sheet.timeline_sheet."""
+    from .sheet import timeline_sheet as _ts
+
+    return _ts(clips, out_png, **kw)

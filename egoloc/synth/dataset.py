@@ -206,6 +206,10 @@ def make_dataset(out: str | os.PathLike, clips: int, *, seed: int = 0, fps: floa
 MAX_INTERACTIONS = 50
 
 
+class PlanMismatch(RuntimeError):
+    """The contacts the geometry shows at the clip's frame rate are not the planned ones."""
+
+
 def _render_multi(final: Path, *, seed: int, fps: float, size: tuple[int, int], clutter: str, ego_motion: str,
                   duration_s: float | None, interactions: int, hand: str) -> Path:
     from .multi import HAND_MODES, DurationTooShort, make_multi_scene
@@ -214,19 +218,27 @@ def _render_multi(final: Path, *, seed: int, fps: float, size: tuple[int, int], 
         raise InputError(f"interactions must be in 1..{MAX_INTERACTIONS} (got {interactions})")
     if hand not in HAND_MODES:
         raise InputError(f"hand must be one of {', '.join(HAND_MODES)} (got {hand!r})")
-    try:
-        scene = make_multi_scene(seed, interactions=interactions, hand_mode=hand, clutter=clutter,
-                                 ego_motion=ego_motion, duration_s=duration_s)
-    except DurationTooShort as e:
-        raise InputError(str(e))
     cam = Camera.realsense_like(*size)
-    n = int(round(scene.duration * fps))
-    if n < MIN_FRAMES:
-        raise InputError(f"{n} frames ({scene.duration:.1f} s at {fps:g} fps) is too short for a synthetic clip: "
-                         f"it needs at least {MIN_FRAMES} (raise the fps or the duration)")
-    times = np.arange(n) / fps
-    dist = multi_distances(scene, times)
-    events = multi_events(scene, dist, seed)
+    attempt = 0
+    for _ in range(8):   # the plan is checked at 12 Hz; a touch it missed at this frame rate: redraw
+        try:
+            scene = make_multi_scene(seed, interactions=interactions, hand_mode=hand, clutter=clutter,
+                                     ego_motion=ego_motion, duration_s=duration_s, first_attempt=attempt)
+        except DurationTooShort as e:
+            raise InputError(str(e))
+        n = int(round(scene.duration * fps))
+        if n < MIN_FRAMES:
+            raise InputError(f"{n} frames ({scene.duration:.1f} s at {fps:g} fps) is too short for a synthetic clip: "
+                             f"it needs at least {MIN_FRAMES} (raise the fps or the duration)")
+        times = np.arange(n) / fps
+        dist = multi_distances(scene, times)
+        try:
+            events = multi_events(scene, dist, seed)
+            break
+        except PlanMismatch:
+            attempt = scene.meta["attempt"] + 1
+    else:
+        raise RuntimeError(f"synthetic clip seed={seed}: no draw whose contacts match its plan")
     return _write_atomically(final, lambda out: _render_multi_into(out, scene, cam, times, seed, fps, clutter,
                                                                    ego_motion, dist, events))
 
@@ -268,12 +280,12 @@ def multi_events(scene, dist: dict[str, np.ndarray], seed: int) -> list[dict]:
         for j, o in enumerate(scene.objects):
             for c, s in contact_intervals(dist[h][:, j]):
                 if s is None:
-                    raise RuntimeError(f"synthetic clip seed={seed}: the {h} hand still holds {o.name} at the end")
+                    raise PlanMismatch(f"synthetic clip seed={seed}: the {h} hand still holds {o.name} at the end")
                 events.append({"hand": h, "object": o.name, "contact_frame": c, "separation_frame": s})
     planned = sorted((p.hand, p.obj) for p in scene.planned)
     seen = sorted((e["hand"], e["object"]) for e in events)
     if planned != seen:
-        raise RuntimeError(f"synthetic clip seed={seed}: planned contacts {planned} but the geometry shows {seen}")
+        raise PlanMismatch(f"synthetic clip seed={seed}: planned contacts {planned} but the geometry shows {seen}")
     events.sort(key=lambda e: (e["contact_frame"], e["hand"]))
     return events
 

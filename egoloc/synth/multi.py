@@ -621,9 +621,11 @@ def _layout(rng: np.random.Generator, n: int, hand_mode: str) -> list[ObjectTrac
 
 
 def make_multi_scene(seed: int, *, interactions: int, hand_mode: str = "right", fps: float = 30.0,
-                     clutter: str = "low", ego_motion: str = "mild", duration_s: float | None = None) -> MultiScene:
+                     clutter: str = "low", ego_motion: str = "mild", duration_s: float | None = None,
+                     first_attempt: int = 0) -> MultiScene:
     """A random recording with `interactions` contacts (a handover or a hold-while-the-other-acts
-    counts two). Deterministic for its arguments (fps only picks the default duration)."""
+    counts two). Deterministic for its arguments; `first_attempt` skips the draws before it (the
+    caller found them wanting at its frame rate)."""
     if hand_mode not in HAND_MODES:
         raise ValueError(f"hand must be one of {HAND_MODES}")
     if clutter not in CLUTTER_OBJECTS:
@@ -631,7 +633,7 @@ def make_multi_scene(seed: int, *, interactions: int, hand_mode: str = "right", 
     if ego_motion not in EGO_LEVELS:
         raise ValueError(f"ego_motion must be one of {EGO_LEVELS}")
     why = ""
-    for attempt in range(12):
+    for attempt in range(first_attempt, first_attempt + 12):
         rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0x3A17, attempt]))
         try:
             sc = _draw(rng, seed, attempt, interactions, hand_mode, clutter, ego_motion, duration_s)
