@@ -359,8 +359,9 @@ def _render_multi_into(out: Path, scene, cam: Camera, times: np.ndarray, seed: i
         "objects": [{"name": o.name, "shape": o.shape.kind, "size": list(o.shape.size),
                      "world_from_object_at_rest": o.pose0.tolist()} for o in scene.objects],
         "hands": scene.hands,
-        "episodes_s": [{"kind": k, "start": float(np.interp(a, scene.warp.plan_knots, scene.warp.clip_knots)),
+        "episodes_s": [{"kind": k, "hands": list(who),
+                        "start": float(np.interp(a, scene.warp.plan_knots, scene.warp.clip_knots)),
                         "end": float(np.interp(b, scene.warp.plan_knots, scene.warp.clip_knots))}
-                       for k, a, b in scene.episodes],
+                       for k, a, b, who in scene.episodes],
         "contact_threshold_mm": CONTACT_MM,
     })

@@ -182,7 +182,7 @@ class MultiScene:
     hand: HandModel
     tracks: dict[str, HandTrack]       # the hands in the scene (hand space)
     planned: list[Planned]
-    episodes: list[tuple[str, float, float]]   # (kind, t0, t1) on the plan clock
+    episodes: list[tuple[str, float, float, tuple[str, ...]]]   # (kind, t0, t1, hands) on the plan clock
     focus: list[tuple[float, np.ndarray]]      # (plan time, world xy) the gaze turns toward
     warp: TimeWarp
     camera: CameraPath
@@ -305,6 +305,16 @@ class Planner:
                 out.append(o)
         return out
 
+    def choose(self, hand: str, t: float) -> ObjectTrack:
+        """A random free object for this hand, another one than it last handled where it can."""
+        cand = self.free(hand, t)
+        if not cand:
+            raise PlanError(f"no object within reach of the {hand} hand")
+        last = [p.obj for p in self.planned if p.hand == hand][-1:]
+        fresh = [o for o in cand if o.name not in last]
+        cand = fresh or cand
+        return cand[int(self.rng.integers(len(cand)))]
+
     def path_clear(self, a: np.ndarray, b: np.ndarray, t: float, skip: tuple[str, ...], margin: float) -> bool:
         """No object at rest at time t (other than `skip`) within `margin` of the xy segment a-b."""
         for q in self.objects:
@@ -403,10 +413,7 @@ class Planner:
         the time its lift ends (where a hold begins)."""
         tr = self.tracks[hand]
         tr.until(t0)
-        cand = self.free(hand, t0)
-        if not cand:
-            raise PlanError(f"no object within reach of the {hand} hand")
-        o = cand[int(self.rng.integers(len(cand)))]
+        o = self.choose(hand, t0)
         P0 = self.obj_pose(o, t0)
         self.focus.append((t0, P0[:2, 3].copy()))
         R, p, G, t_touch = self.take(hand, o, P0)
@@ -436,10 +443,7 @@ class Planner:
         """`hand` lifts an object and holds it while `other` picks and places another one."""
         tr = self.tracks[hand]
         tr.until(t0)
-        cand = self.free(hand, t0)
-        if not cand:
-            raise PlanError(f"no object within reach of the {hand} hand")
-        o = cand[int(self.rng.integers(len(cand)))]
+        o = self.choose(hand, t0)
         P0 = self.obj_pose(o, t0)
         self.focus.append((t0, P0[:2, 3].copy()))
         R, p, G, t_touch = self.take(hand, o, P0)
@@ -463,10 +467,7 @@ class Planner:
         """`giver` picks an object, lifts it to the middle, `taker` takes it and places it on its side."""
         ga, tk = self.tracks[giver], self.tracks[taker]
         ga.until(t0)
-        cand = self.free(giver, t0)
-        if not cand:
-            raise PlanError(f"no object within reach of the {giver} hand")
-        o = cand[int(self.rng.integers(len(cand)))]
+        o = self.choose(giver, t0)
         P0 = self.obj_pose(o, t0)
         self.focus.append((t0, P0[:2, 3].copy()))
         R, p, G, t_touch = self.take(giver, o, P0, side=True)
@@ -700,7 +701,7 @@ def _draw(rng, seed, attempt, K, hand_mode, clutter, ego_motion, duration_s) -> 
             for tries in range(10):
                 got = tryout((k_ep, 0, tries), lambda t0: (gk, pl.gesture(gh, t0, gk), 0))
                 if got:
-                    episodes.append((got[0], t, got[1]))
+                    episodes.append((got[0], t, got[1], (gh,)))
                     t = got[1] + float(cr.uniform(0.2, 0.8))
                     for tr in pl.tracks.values():   # one thing at a time: the other hand waits too
                         tr.until(t)
@@ -711,12 +712,12 @@ def _draw(rng, seed, attempt, K, hand_mode, clutter, ego_motion, duration_s) -> 
         plans = []
         if hand_mode == "both" and K - done >= 2 and cr.random() < 0.5:
             if cr.random() < 0.5:
-                plans.append(lambda t0: ("handover", pl.handover(h, other, t0), 2))
+                plans.append((lambda t0: ("handover", pl.handover(h, other, t0), 2), (h, other)))
             else:
-                plans.append(lambda t0: ("hold_while_other_acts", pl.hold_while_other_acts(h, other, t0), 2))
-        plans += [single(h, kind), single(h, "pick_place")]
+                plans.append((lambda t0: ("hold_while_other_acts", pl.hold_while_other_acts(h, other, t0), 2), (h, other)))
+        plans += [(single(h, kind), (h,)), (single(h, "pick_place"), (h,))]
         got = None
-        for k_plan, plan in enumerate(plans):
+        for k_plan, (plan, who) in enumerate(plans):
             for tries in range(25):
                 got = tryout((k_ep, 1 + k_plan, tries), plan)
                 if got:
@@ -725,7 +726,7 @@ def _draw(rng, seed, attempt, K, hand_mode, clutter, ego_motion, duration_s) -> 
                 break
         if not got:
             raise PlanError(f"episode {k_ep} could not be drawn")
-        episodes.append((got[0], t, got[1]))
+        episodes.append((got[0], t, got[1], who))
         done += got[2]
         t = got[1] + float(cr.uniform(0.4, 1.5))
     pl.rng = rng
@@ -734,7 +735,7 @@ def _draw(rng, seed, attempt, K, hand_mode, clutter, ego_motion, duration_s) -> 
     plan_total = t
 
     # the clip clock: idle gaps stretch (or shrink) to fill the requested duration
-    busy = sum(b - a for _, a, b in episodes)
+    busy = sum(b - a for _, a, b, _ in episodes)
     idle = plan_total - busy
     duration = plan_total if duration_s is None else float(duration_s)
     scale = (duration - busy) / idle
@@ -742,7 +743,7 @@ def _draw(rng, seed, attempt, K, hand_mode, clutter, ego_motion, duration_s) -> 
         raise DurationTooShort(f"a duration of {duration:g} s is too short for {K} interactions "
                                f"(this draw needs at least {busy + 0.15 * idle:.1f} s)")
     cut = [0.0]
-    for _, a, b in episodes:
+    for _, a, b, _ in episodes:
         cut += [a, b]
     cut.append(plan_total)
     clip_knots, plan_knots, tc = [0.0], [0.0], 0.0

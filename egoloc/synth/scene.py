@@ -336,6 +336,72 @@ def grasp_geometry(hm: HandModel, shape: Shape, pos: np.ndarray, psi: float, sid
     grip = Grip(float(fin1), 0.0, float(thumb), float(thumb_root_y))
     return Rg, touch - Rg @ np.array([0.0, yc, 0.0]), grip
 
+
+def lifelike_hand_bodies(hm: HandModel, H: np.ndarray, closure: float, grip: Grip, pointing: float = 0.0) -> list[Body]:
+    """The version-3 hand: what a hand detector looks for. Same hand frame, joint angles and
+    contact surfaces as `hand_bodies` (so grasps and the contact rule carry over), but each finger
+    has three tapering phalanges (proximal as long as the middle and distal together, the distal
+    joint bending two thirds of the middle one), knuckle bumps on the back, a thenar pad joining
+    the thumb to the palm, a rounded palm edge and a bare, slimmer wrist: the outline of a hand,
+    not of a glove of sausages. `pointing` (0..1) straightens the index finger of a closed hand."""
+    pw, pl, pt = hm.palm
+    skin = hm.skin
+    palm_tone = tuple(min(1.0, 1.04 * c) for c in skin)
+    knuckle_tone = tuple(0.9 * c for c in skin)
+    sc = hm.scale
+    out = [Body("palm", Shape("box", (pw, pl, pt)), H, palm_tone, "hand"),
+           Body("palm_back", Shape("ellipsoid", (pw / 2 * 0.98, pl / 2 * 0.98, 0.009 * sc)),
+                H @ rigid(None, (0, 0, pt - 0.009 * sc)), skin, "hand"),
+           Body("palm_heel", Shape("ellipsoid", (pw / 2 * 0.9, 0.016 * sc, pt / 2 * 1.05)),
+                H @ rigid(None, (0, -pl / 2 + 0.006 * sc, 0.0)), skin, "hand"),
+           Body("thenar", Shape("ellipsoid", (0.016 * sc, 0.03 * sc, 0.011 * sc)),
+                H @ rigid(rot_z(np.radians(-20)), (-pw / 2 + 0.008 * sc, -0.012 * sc, -0.002 * sc)), palm_tone, "hand")]
+    c = float(np.clip(closure, 0.0, 1.0))
+    r0 = hm.finger_r
+    to_y = rot_x(-np.pi / 2)
+    for i, (x, (l1, l2)) in enumerate(zip(hm.finger_xs(), hm.finger_lengths())):
+        ci = c * (1 - pointing) if i == 0 else c
+        th1 = (1 - ci) * np.radians(-12) + ci * grip.finger1
+        th2 = (1 - ci) * np.radians(8) + ci * grip.finger2
+        rs = (r0 * (1.0 - 0.06 * i), r0 * (0.93 - 0.06 * i), r0 * (0.86 - 0.06 * i))
+        la, lb = 0.58 * l2, 0.42 * l2 + 0.003 * sc
+        k = H @ rigid(rot_x(-th1), (x, hm.knuckle_y, pt / 2))
+        out.append(Body(f"knuckle{i}", Shape("ellipsoid", (rs[0] * 1.05, rs[0] * 1.05, rs[0] * 1.05)),
+                        k @ rigid(None, (0, 0, -rs[0] * 0.95)), knuckle_tone, "hand"))
+        out.append(Body(f"finger{i}a", Shape("cylinder", (rs[0], rs[0], l1)), k @ rigid(to_y), skin, "hand"))
+        j = k @ rigid(rot_x(-th2), (0, l1, 0))
+        out.append(Body(f"finger{i}j", Shape("ellipsoid", (rs[0], rs[0], rs[0])), j @ rigid(None, (0, 0, -rs[0])),
+                        knuckle_tone, "hand"))
+        out.append(Body(f"finger{i}b", Shape("cylinder", (rs[1], rs[1], la)), j @ rigid(to_y), skin, "hand"))
+        j2 = j @ rigid(rot_x(-th2 * 2 / 3), (0, la, 0))
+        out.append(Body(f"finger{i}k", Shape("ellipsoid", (rs[1], rs[1], rs[1])), j2 @ rigid(None, (0, 0, -rs[1])),
+                        skin, "hand"))
+        out.append(Body(f"finger{i}c", Shape("cylinder", (rs[2], rs[2], lb)), j2 @ rigid(to_y), skin, "hand"))
+        out.append(Body(f"finger{i}t", Shape("ellipsoid", (rs[2], rs[2] * 1.1, rs[2])),
+                        j2 @ rigid(None, (0, lb, -rs[2])), palm_tone, "hand"))
+    rt = hm.thumb_r
+    phi = (1 - c) * np.radians(60) + c * grip.thumb
+    l1, l2 = hm.thumb_lengths
+    root = np.array([-pw / 2 + rt * 1.1, grip.thumb_root_y, rt * 0.6])
+    k = H @ rigid(rot_x(-(np.pi / 2 + phi)), root)
+    out.append(Body("thumb_root", Shape("ellipsoid", (rt * 1.25, rt * 1.25, rt * 1.25)), k @ rigid(None, (0, 0, -rt * 1.25)),
+                    skin, "hand"))
+    out.append(Body("thumb_a", Shape("cylinder", (rt, rt, l1)), k @ rigid(to_y), skin, "hand"))
+    j = k @ rigid(rot_x(-0.25 * c), (0, l1, 0))
+    out.append(Body("thumb_j", Shape("ellipsoid", (rt, rt, rt)), j @ rigid(None, (0, 0, -rt)), knuckle_tone, "hand"))
+    out.append(Body("thumb_b", Shape("cylinder", (rt * 0.9, rt * 0.9, l2)), j @ rigid(to_y), skin, "hand"))
+    out.append(Body("thumb_t", Shape("ellipsoid", (rt * 0.9, rt * 1.0, rt * 0.9)), j @ rigid(None, (0, l2, -rt * 0.9)),
+                    palm_tone, "hand"))
+    fr = 0.02 * sc
+    wrist = apply(H, np.array([0.0, -pl / 2 + 0.004 * sc, fr + 0.001]))
+    body_pt = np.array([0.32, -0.40, -0.04])
+    d = body_pt - wrist
+    elbow = wrist + 0.45 * d / np.linalg.norm(d)
+    out.append(Body("forearm", Shape("cylinder", (fr, fr, 0.45)), _cyl_between(wrist, elbow), hm.sleeve, "arm"))
+    out.append(Body("wrist", Shape("ellipsoid", (fr, fr, fr)), rigid(None, wrist - np.array([0, 0, fr])),
+                    hm.sleeve, "arm"))
+    return out
+
 # ---------------------------------------------------------------------------------------------
 # random scene generation
 # ---------------------------------------------------------------------------------------------

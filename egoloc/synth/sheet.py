@@ -124,7 +124,8 @@ def timeline_sheet(clips: Sequence[str | os.PathLike], out_png: str | os.PathLik
         width = max(width, 640)
         # ---- timelines
         lane_h, left_pad = 26, 60
-        hands = [h for h in ("right", "left") if (base / f"masks_{h}").is_dir()]
+        hands = [h for h in ("right", "left") if h in scene.get("hands", ("right", "left"))
+                 and (base / f"masks_{h}").is_dir()]
         tl = np.full((lane_h * len(hands) + 30, width, 3), 255, np.uint8)
         x_of = lambda f: int(round(left_pad + (width - left_pad - 10) * f / max(n - 1, 1)))
         for k, h in enumerate(hands):
@@ -132,9 +133,11 @@ def timeline_sheet(clips: Sequence[str | os.PathLike], out_png: str | os.PathLik
             cv2.putText(tl, h, (4, y0 + 17), cv2.FONT_HERSHEY_SIMPLEX, 0.5, HAND_RGB[h], 1, cv2.LINE_AA)
             cv2.line(tl, (left_pad, y0 + 12), (width - 10, y0 + 12), (200, 200, 200), 1)
             for ep in scene.get("episodes_s", []):
-                if ep["kind"] in ("hover", "rest_beside", "point"):
+                if ep["kind"] in ("hover", "rest_beside", "point") and h in ep.get("hands", [h]):
                     f0, f1 = ep["start"] * fps, ep["end"] * fps
                     cv2.rectangle(tl, (x_of(f0), y0 + 16), (x_of(f1), y0 + 20), (170, 170, 170), -1)
+                    cv2.putText(tl, ep["kind"].replace("_", " "), (x_of(f0), y0 + 12), cv2.FONT_HERSHEY_SIMPLEX, 0.33,
+                                (120, 120, 120), 1, cv2.LINE_AA)
             for e in inter:
                 if e["hand"] != h:
                     continue
