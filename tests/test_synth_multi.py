@@ -158,6 +158,12 @@ def test_cli_writes_multi_clips(tmp_path, capsys):
                  "--fps", "5", "--seed", "1"]) == 0
     assert "2 interactions" in capsys.readouterr().out
     assert len(_ann(out / "synth_0000")["interactions"]) == 2
+    # version 3 asked for with one interaction: the multi-interaction format with one entry
+    assert main(["synth", str(tmp_path / "e"), "--clips", "1", "--synth-version", "3", "--size", "32x24",
+                 "--fps", "5"]) == 0
+    a = _ann(tmp_path / "e" / "synth_0000")
+    assert len(a["interactions"]) == 1 and a["interactions"][0]["hand"] == "right"
+    assert json.loads((tmp_path / "e" / "synth_0000" / "clip.json").read_text())["synth"]["version"] == 3
 
 
 def test_timeline_sheet_draws_every_interaction(both, tmp_path):
@@ -177,3 +183,83 @@ def test_timeline_sheet_draws_every_interaction(both, tmp_path):
         bars = cv2.connectedComponents(lane.astype(np.uint8))[0] - 1
         assert bars >= 2 * sum(e["hand"] == h for e in ev)
     assert img.shape[1] >= tiles * (64 + 8)
+
+
+def _two_hand_episode(kind):
+    """The first seed whose two-hand episode of this kind passes the planner's checks, planned
+    alone on a desk of four objects, with each hand's distance to each object at 10 Hz."""
+    from egoloc.synth import multi as M
+    from egoloc.synth.contact import TargetDistance
+    from egoloc.synth.scene import HandModel
+
+    for seed in range(20):
+        rng = np.random.default_rng(seed)
+        objs = M._layout(rng, 4, "both")
+        pl = M.Planner(rng, HandModel(), objs, ["right", "left"])
+        a, b = ("right", "left") if seed % 2 else ("left", "right")
+        try:
+            t1 = pl.handover(a, b, 0.5) if kind == "handover" else pl.hold_while_other_acts(a, b, 0.5)
+            pl.check(0.5, t1)
+        except M.PlanError:
+            continue
+        times = np.arange(0.0, t1 + 0.5, 0.1)
+        dist = {}
+        for h in ("right", "left"):
+            for o in objs:
+                td = TargetDistance(o.shape)
+                dist[h, o.name] = np.array([td.between(
+                    _bodies(pl, h, t), o.pose(t, pl.tracks)) for t in times])
+        return pl, a, b, times, dist
+    pytest.fail(f"no seed gives a plausible {kind}")
+
+
+def _bodies(pl, hand, t):
+    from dataclasses import replace
+
+    from egoloc.synth.geometry import rigid
+    from egoloc.synth.multi import flip
+    from egoloc.synth.scene import hand_bodies
+
+    s, g = pl.tracks[hand].at(t)
+    return [replace(b, pose=flip(hand, b.pose)) for b in hand_bodies(pl.hm, rigid(s.rot, s.pos), s.closure, g)]
+
+
+def _stretches(d):
+    return contact_intervals(d, CONTACT_MM)
+
+
+def test_handover_passes_the_object_from_hand_to_hand():
+    pl, giver, taker, times, dist = _two_hand_episode("handover")
+    obj = pl.planned[0].obj
+    assert [(p.hand, p.obj) for p in pl.planned] == [(giver, obj), (taker, obj)]
+    (gc, gs), = _stretches(dist[giver, obj])
+    (tc, ts), = _stretches(dist[taker, obj])
+    assert gc < tc < gs < ts                      # the taker holds it before the giver lets go
+    o = next(x for x in pl.objects if x.name == obj)
+    z = np.array([o.pose(t, pl.tracks)[2, 3] for t in times])
+    assert z[gc] < 0.005 and z[(tc + gs) // 2] > 0.08 and z[-1] < 0.005   # desk -> in the air -> desk
+    steps = np.linalg.norm(np.diff([o.pose(t, pl.tracks)[:3, 3] for t in times], axis=0), axis=1)
+    assert steps.max() < 0.1                       # moved continuously, never jumped at the switch
+    for (h, name), d in dist.items():
+        if name != obj:
+            assert d.min() > CONTACT_MM / 1000     # nothing else was touched
+
+
+def test_one_hand_holds_while_the_other_acts():
+    pl, holder, other, times, dist = _two_hand_episode("hold")
+    held = next(p.obj for p in pl.planned if p.hand == holder)
+    moved = next(p.obj for p in pl.planned if p.hand == other)
+    assert held != moved
+    (hc, hs), = _stretches(dist[holder, held])
+    (oc, os_), = _stretches(dist[other, moved])
+    assert hc < oc < os_ < hs                       # the other hand's whole interaction inside the hold
+
+
+def test_detectability_counts_each_visible_hand(both):
+    pytest.importorskip("mediapipe")
+    from egoloc.synth.detectability import MIN_PX, detectability
+
+    r = detectability(both)
+    visible = sum(int((_png(both / f"masks_{h}" / f"{i:06d}.png") > 0).sum() >= MIN_PX)
+                  for h in ("right", "left") for i in range(load_clip(both).num_frames))
+    assert r.visible == visible and 0 <= r.found <= r.visible
