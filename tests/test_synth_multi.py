@@ -114,7 +114,7 @@ def test_per_hand_gt_arrays(both, left):
             assert xs.min() - 2 <= uv[0] <= xs.max() + 2 and ys.min() - 2 <= uv[1] <= ys.max() + 2
     # a clip of the left hand alone: the right hand's arrays say it is never seen
     assert np.isnan(np.load(left / "gt" / "hand_right_cam0.npy")).all()
-    assert not any((_png(left / "masks_right" / f"{i:06d}.png") > 0).any() for i in range(0, 20))
+    assert not any((_png(left / "masks_right" / f"{i:06d}.png") > 0).any() for i in range(20))
 
 
 def test_same_seed_same_bytes_other_seed_other_clip(tmp_path, left):
@@ -246,7 +246,7 @@ def test_handover_passes_the_object_from_hand_to_hand():
 
 
 def test_one_hand_holds_while_the_other_acts():
-    pl, holder, other, times, dist = _two_hand_episode("hold")
+    pl, holder, other, _, dist = _two_hand_episode("hold")
     held = next(p.obj for p in pl.planned if p.hand == holder)
     moved = next(p.obj for p in pl.planned if p.hand == other)
     assert held != moved

@@ -7,10 +7,10 @@ interactions with a timeline per hand.
 """
 from __future__ import annotations
 
-from .dataset import make_dataset, render_clip
 from .contact import CONTACT_MM
+from .dataset import make_dataset, render_clip
 
-__all__ = ["render_clip", "make_dataset", "contact_sheet", "timeline_sheet", "CONTACT_MM"]
+__all__ = ["CONTACT_MM", "contact_sheet", "make_dataset", "render_clip", "timeline_sheet"]
 
 
 def contact_sheet(clips, out_png, **kw):

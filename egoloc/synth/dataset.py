@@ -10,8 +10,8 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError
-from .geometry import apply, inv_rigid
 from .contact import CONTACT_MM, TargetDistance, contact_events
+from .geometry import apply, inv_rigid
 from .render import Camera, Renderer
 from .scene import CLUTTER_OBJECTS, EGO_LEVELS, make_scene
 

@@ -23,7 +23,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from .contact import TargetDistance, surface_points
-from .geometry import Body, Shape, apply, inv_rigid, rigid, rot_x, rot_y, rot_z
+from .geometry import Body, Shape, apply, inv_rigid, rigid, rot_x, rot_z
 from .scene import (CLUTTER_OBJECTS, EGO_LEVELS, CameraPath, Grip, HandModel, HandState, Lighting, Segment,
                     _color, _random_shape, _seg_dist, grasp_geometry, hand_bodies, min_jerk)
 
@@ -699,7 +699,7 @@ def _draw(rng, seed, attempt, K, hand_mode, clutter, ego_motion, duration_s) -> 
         if cr.random() < 0.45:   # a slow motion near an object first (skipped if none fits)
             gh, gk = hands[int(cr.integers(len(hands)))], str(cr.choice(GESTURES))
             for tries in range(10):
-                got = tryout((k_ep, 0, tries), lambda t0: (gk, pl.gesture(gh, t0, gk), 0))
+                got = tryout((k_ep, 0, tries), lambda t0, gh=gh, gk=gk: (gk, pl.gesture(gh, t0, gk), 0))
                 if got:
                     episodes.append((got[0], t, got[1], (gh,)))
                     t = got[1] + float(cr.uniform(0.2, 0.8))
@@ -712,9 +712,10 @@ def _draw(rng, seed, attempt, K, hand_mode, clutter, ego_motion, duration_s) -> 
         plans = []
         if hand_mode == "both" and K - done >= 2 and cr.random() < 0.5:
             if cr.random() < 0.5:
-                plans.append((lambda t0: ("handover", pl.handover(h, other, t0), 2), (h, other)))
+                plans.append((lambda t0, a=h, b=other: ("handover", pl.handover(a, b, t0), 2), (h, other)))
             else:
-                plans.append((lambda t0: ("hold_while_other_acts", pl.hold_while_other_acts(h, other, t0), 2), (h, other)))
+                plans.append((lambda t0, a=h, b=other: ("hold_while_other_acts", pl.hold_while_other_acts(a, b, t0), 2),
+                              (h, other)))
         plans += [(single(h, kind), (h,)), (single(h, "pick_place"), (h,))]
         got = None
         for k_plan, (plan, who) in enumerate(plans):

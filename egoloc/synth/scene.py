@@ -312,7 +312,7 @@ def grasp_geometry(hm: HandModel, shape: Shape, pos: np.ndarray, psi: float, sid
         a = (shape.size[0] if turned else shape.size[1]) / 2      # half depth along the fingers
     else:
         a = shape.size[0]
-    pw, pl, pt = hm.palm
+    pw, _, pt = hm.palm
     roll = np.pi / 2 if side else 0.0
     Rg = rot_z(psi) @ rot_y(roll)
     squeeze = 0.0005

@@ -3,8 +3,8 @@ true contact and separation, so a person can check at a glance that the benchmar
 from __future__ import annotations
 
 import os
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Sequence
 
 import numpy as np
 
@@ -127,7 +127,9 @@ def timeline_sheet(clips: Sequence[str | os.PathLike], out_png: str | os.PathLik
         hands = [h for h in ("right", "left") if h in scene.get("hands", ("right", "left"))
                  and (base / f"masks_{h}").is_dir()]
         tl = np.full((lane_h * len(hands) + 30, width, 3), 255, np.uint8)
-        x_of = lambda f: int(round(left_pad + (width - left_pad - 10) * f / max(n - 1, 1)))
+
+        def x_of(f, left_pad=left_pad, width=width, n=n):
+            return round(left_pad + (width - left_pad - 10) * f / max(n - 1, 1))
         for k, h in enumerate(hands):
             y0 = 4 + k * lane_h
             cv2.putText(tl, h, (4, y0 + 17), cv2.FONT_HERSHEY_SIMPLEX, 0.5, HAND_RGB[h], 1, cv2.LINE_AA)
