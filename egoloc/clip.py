@@ -456,7 +456,7 @@ class Clip:
 
 
 def check_depth_image(d: np.ndarray, p: Path, shape: tuple[int, int] | None) -> None:
-    """A decoded depth frame must be one channel of 16-bit integers (DESIGN s3; float32 metres
+    """A decoded depth frame must be one channel of 16-bit integers (docs/formats.md §3; float32 metres
     are also read), of the colour frames' size. 8-bit depth has no useful range: refused."""
     if d.ndim != 2:
         raise InputError(f"{p}: depth must be a single-channel 16-bit PNG (got {d.shape[2]} channels, {d.dtype})")

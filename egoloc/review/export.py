@@ -4,8 +4,8 @@ Each clip becomes `DIR/<clip>/` holding symbolic links to the original clip's fr
 depth, masks and clip.json (never copies) and a new `annotation.json`: the reviewed frames where the
 clip was reviewed, the result's otherwise, with `"source": "review" | "result"` saying which (per
 clip and per interaction). A clip or interaction marked "no interaction" is left out of
-`interactions`; a clip with none left has `"interactions": []` and null top-level frames (DESIGN
-s8). `DIR/interactions.csv` lists every interaction of every clip. A clip whose result found
+`interactions`; a clip with none left has `"interactions": []` and null top-level frames
+(docs/formats.md §8). `DIR/interactions.csv` lists every interaction of every clip. A clip whose result found
 nothing and that nobody reviewed has no annotation to give and is skipped (listed on stderr and in
 `DIR/export.json`).
 """

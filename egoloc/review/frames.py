@@ -1,6 +1,6 @@
 """Frames of a clip on demand, as small JPEGs, for the review page's strips.
 
-An image folder is random access already. A video is read by timestamps (DESIGN s7): seek to a
+An image folder is random access already. A video is read by timestamps (docs/formats.md §7): seek to a
 time before the wanted frame (the decoder lands on the keyframe before it), decode forward and
 number each decoded frame by its presentation timestamp, so a strip at frame f of an hour-long
 recording costs a GOP, not f frames; a window of frames around the wanted one is decoded at once
