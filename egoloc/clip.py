@@ -1,7 +1,8 @@
 """Clip format v1 (DESIGN.md section 3) and plain video files, behind one `Clip` type.
 
-Frames are streamed: `iter_frames()` decodes sequentially (never trusting frame-position seeking),
-so a 10,000-frame clip never needs all its frames in memory. Depth and masks are per-frame PNGs
+Frames are streamed: `iter_frames()` decodes sequentially, so a 10,000-frame clip never needs all
+its frames in memory; `read_frames()` is random access by presentation timestamps (a frame costs
+the decoding of its group of pictures, egoloc/video.py), and image folders read the one file. Depth and masks are per-frame PNGs
 and are read on demand. Every problem with the input raises `InputError` with one line that
 names the file and the problem.
 
@@ -21,6 +22,7 @@ from typing import Iterable, Iterator, Sequence
 import numpy as np
 
 from .errors import InputError
+from .video import VideoIndex, VideoReader, index_video
 
 VIDEO_EXTS = (".mp4", ".mov", ".avi", ".mkv", ".m4v", ".webm")
 IMAGE_EXTS = (".png", ".jpg", ".jpeg")
@@ -119,52 +121,20 @@ def read_image_rgb(path: Path) -> np.ndarray:
     return _to_rgb8(img, path)
 
 
-@dataclass(frozen=True)
-class VideoInfo:
-    fps: float
-    num_frames: int
-    width: int
-    height: int
-    container_frames: int  # what the container claims (may differ from what decodes)
-    rotation: int
-
-
-def probe_video(path: Path) -> VideoInfo:
-    """Open a video, read its metadata and count the frames that actually decode (one
-    sequential pass with grab(), which skips colour conversion)."""
-    import cv2
-
-    if not path.exists():
-        raise InputError(f"{path}: no such file")
-    if path.stat().st_size == 0:
-        raise InputError(f"{path}: empty file")
-    cap = cv2.VideoCapture(str(path))
-    try:
-        if not cap.isOpened():
-            raise InputError(f"{path}: not a readable video (corrupt or unsupported container)")
-        fps = float(cap.get(cv2.CAP_PROP_FPS) or 0.0)
-        claimed = int(cap.get(cv2.CAP_PROP_FRAME_COUNT) or 0)
-        rotation = int(cap.get(cv2.CAP_PROP_ORIENTATION_META) or 0)
-        ok, frame = cap.read()
-        if not ok or frame is None:
-            raise InputError(f"{path}: video has no decodable frames")
-        h, w = frame.shape[:2]
-        n = 1
-        while cap.grab():
-            n += 1
-    finally:
-        cap.release()
-    if not math.isfinite(fps) or fps <= 0 or fps > 1000:
-        raise InputError(f"{path}: video reports an invalid frame rate ({fps})")
-    return VideoInfo(fps=fps, num_frames=n, width=w, height=h, container_frames=claimed, rotation=rotation)
+def probe_video(path: Path) -> VideoIndex:
+    """Open a video and index the frames that actually decode (egoloc/video.py): frame rate,
+    size, each frame's presentation timestamp and keyframe flag."""
+    return index_video(path)
 
 
 @dataclass
 class Clip:
     """One egocentric clip: RGB frames, optional aligned depth, intrinsics and hand masks.
 
-    Build it with `load_clip(path)`. Frame access is streamed (`iter_frames`) or batched over one
-    sequential pass (`read_frames`); depth and masks are random access (one PNG per frame).
+    Build it with `load_clip(path)`. Frame access is streamed (`iter_frames`) or random access
+    (`read_frames`, by timestamps); depth and masks are random access (one PNG per frame).
+    `times_s` holds each frame's time in seconds: the container's presentation timestamps when it
+    has them (variable-frame-rate video), else frame / fps.
     """
 
     path: Path
@@ -179,6 +149,8 @@ class Clip:
     color_files: list[Path] | None = None     # color/ frame folder
     depth_files: list[Path] | None = None
     mask_files: list[Path] | None = None
+    hand_mask_files: dict[str, list[Path]] = field(default_factory=dict)   # "right"/"left" -> masks_<hand>/
+    video_index: VideoIndex | None = None
     is_dir: bool = False
     meta: dict = field(default_factory=dict)   # raw clip.json (extra keys kept)
     warnings: list[str] = field(default_factory=list)
@@ -193,43 +165,51 @@ class Clip:
         return bool(self.mask_files)
 
     @property
+    def times_s(self) -> np.ndarray:
+        """(N,) seconds of each frame from the first: presentation timestamps, else frame / fps."""
+        t = self.video_index.times_s() if self.video_index is not None else None
+        if t is None or len(t) != self.num_frames:
+            return np.arange(self.num_frames, dtype=np.float64) / self.fps
+        return t
+
+    @property
     def duration_s(self) -> float:
+        t = self.times_s
+        if self.num_frames >= 2 and self.video_index is not None and self.video_index.pts is not None:
+            return float(t[-1] + (t[-1] - t[-2]))   # the last frame lasts as long as the one before
         return self.num_frames / self.fps
 
     def time_of(self, frame: int | None) -> float | None:
-        return None if frame is None else frame / self.fps
+        """Seconds of a frame (None stays None); frames past the end extrapolate at fps."""
+        if frame is None:
+            return None
+        f = int(frame)
+        if 0 <= f < self.num_frames:
+            return float(self.times_s[f])
+        return f / self.fps
 
     # ---- colour -----------------------------------------------------------------------------
     def iter_frames(self, start: int = 0, stop: int | None = None) -> Iterator[tuple[int, np.ndarray]]:
-        """Yield (index, HxWx3 uint8 RGB) for frames start..stop-1, decoding sequentially."""
+        """Yield (index, HxWx3 uint8 RGB) for frames start..stop-1, decoding sequentially (from
+        the keyframe before `start`)."""
         stop = self.num_frames if stop is None else min(stop, self.num_frames)
         if self.color_files is not None:
             for i in range(start, stop):
                 yield i, self._check_size(read_image_rgb(self.color_files[i]), self.color_files[i])
             return
-        import cv2
+        for i, rgb in self.reader().iter(start, stop):
+            yield i, self._check_size(rgb, self.video_path)
 
-        cap = cv2.VideoCapture(str(self.video_path))
-        try:
-            if not cap.isOpened():
-                raise InputError(f"{self.video_path}: cannot open video")
-            i = 0
-            while i < stop:
-                if i < start:
-                    if not cap.grab():
-                        break
-                    i += 1
-                    continue
-                ok, frame = cap.read()
-                if not ok or frame is None:
-                    break
-                yield i, self._check_size(_to_rgb8(frame, self.video_path), self.video_path)
-                i += 1
-        finally:
-            cap.release()
+    def reader(self) -> VideoReader:
+        """The random-access reader of the colour video (PyAV, by presentation timestamps)."""
+        if self.video_index is None:
+            self.video_index = index_video(self.video_path)
+        return VideoReader(self.video_path, self.video_index)
 
     def read_frames(self, indices: Iterable[int]) -> dict[int, np.ndarray]:
-        """Frames at the given indices, in one sequential pass (only those frames are kept)."""
+        """Frames at the given indices by random access: a video decodes from the keyframe before
+        each wanted run of frames (located and checked by timestamps), an image folder reads the
+        one file per frame."""
         want = sorted({int(i) for i in indices})
         for i in want:
             if not 0 <= i < self.num_frames:
@@ -238,15 +218,7 @@ class Clip:
             return {}
         if self.color_files is not None:
             return {i: self._check_size(read_image_rgb(self.color_files[i]), self.color_files[i]) for i in want}
-        wanted = set(want)
-        out: dict[int, np.ndarray] = {}
-        for i, rgb in self.iter_frames(want[0], want[-1] + 1):
-            if i in wanted:
-                out[i] = rgb
-        missing = wanted - set(out)
-        if missing:
-            raise InputError(f"{self.video_path}: frame {min(missing)} did not decode")
-        return out
+        return {i: self._check_size(rgb, self.video_path) for i, rgb in self.reader().read(want).items()}
 
     def frame(self, i: int) -> np.ndarray:
         return self.read_frames([i])[i]
@@ -278,13 +250,13 @@ class Clip:
         m[(d == 0) | ~np.isfinite(m)] = np.nan
         return m
 
-    def mask(self, i: int) -> np.ndarray | None:
-        """Hand mask of frame i (bool HxW) from masks/, or None if the clip has no masks."""
-        import cv2
-
-        if not self.mask_files:
+    def mask(self, i: int, hand: str | None = None) -> np.ndarray | None:
+        """Hand mask of frame i (bool HxW) from masks/ (or masks_right/ / masks_left/ for one
+        hand), or None if the clip has no such masks."""
+        files = self.mask_files if hand is None else self.hand_mask_files.get(hand)
+        if not files:
             return None
-        p = self.mask_files[i]
+        p = files[i]
         m = _imread(p)
         if m is None:
             raise InputError(f"{p}: unreadable mask PNG")
@@ -301,7 +273,7 @@ class Clip:
         h = hashlib.sha256()
         h.update(json.dumps(self.meta, sort_keys=True, default=str).encode())
         h.update(f"{self.num_frames}:{self.width}x{self.height}@{self.fps}".encode())
-        for group in (self.color_files, self.depth_files, self.mask_files):
+        for group in (self.color_files, self.depth_files, self.mask_files, *self.hand_mask_files.values()):
             if group:
                 for p in group:
                     try:
@@ -348,7 +320,8 @@ def load_clip(path: str | os.PathLike, *, depth_dir: str | os.PathLike | None = 
     elif path.suffix.lower() in VIDEO_EXTS:
         info = probe_video(path)
         clip = Clip(path=path, name=_clip_name(path), fps=info.fps, width=info.width, height=info.height,
-                    num_frames=info.num_frames, video_path=path, meta={"rotation": info.rotation})
+                    num_frames=info.num_frames, video_path=path, meta={"rotation": info.rotation},
+                    video_index=info)
         if info.container_frames and abs(info.container_frames - info.num_frames) > 1:
             clip.warnings.append(f"container claims {info.container_frames} frames, {info.num_frames} decode")
     else:
@@ -407,6 +380,7 @@ def _load_clip_dir(path: Path) -> Clip:
         n = len(color_files)
         fps_container = None
         video = None
+        info = None
     elif video.exists():
         info = probe_video(video)
         w, h, n, fps_container = info.width, info.height, info.num_frames, info.fps
@@ -432,7 +406,8 @@ def _load_clip_dir(path: Path) -> Clip:
     if scale <= 0:
         raise InputError(f"{cj}: depth_scale must be positive (got {scale})")
     clip = Clip(path=path, name=_clip_name(path), fps=fps, width=w, height=h, num_frames=n, intrinsics=intr,
-                depth_scale=scale, video_path=video, color_files=color_files, is_dir=True, meta=meta)
+                depth_scale=scale, video_path=video, color_files=color_files, is_dir=True, meta=meta,
+                video_index=info)
     ddir, mdir = path / "depth", path / "masks"
     if ddir.is_dir():
         clip.depth_files = _list_images(ddir)
@@ -440,6 +415,11 @@ def _load_clip_dir(path: Path) -> Clip:
     if mdir.is_dir():
         clip.mask_files = _list_images(mdir)
         _check_aux(clip, clip.mask_files, mdir, "masks")
+    for hand in ("right", "left"):          # per-hand masks (DESIGN.md section 8)
+        hdir = path / f"masks_{hand}"
+        if hdir.is_dir():
+            clip.hand_mask_files[hand] = _list_images(hdir)
+            _check_aux(clip, clip.hand_mask_files[hand], hdir, f"masks_{hand}")
     return clip
 
 

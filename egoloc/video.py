@@ -1,0 +1,227 @@
+"""Video decoding with PyAV: one indexing pass, sequential streaming, and random access by
+presentation timestamps (DESIGN.md section 7).
+
+`index_video` decodes the file once (no colour conversion) and keeps each frame's presentation
+timestamp (PTS) and keyframe flag, in presentation order: frame i of the clip is the i-th frame
+that decodes. `VideoReader.read(indices)` seeks to the keyframe before each wanted frame by its
+PTS, decodes forward and identifies every decoded frame by its PTS, so a frame at position f of
+an hour-long recording costs one group of pictures, not f frames, and a container whose seek
+lands elsewhere is caught (and read from an earlier keyframe) instead of returning the wrong
+picture. A container's frame-number seek is never used.
+
+Pixels are converted with the same YUV->RGB matrix as OpenCV's FFmpeg backend (BT.601), so the
+frames do not depend on the access path or on which library decoded them.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from fractions import Fraction
+from pathlib import Path
+from typing import Iterable, Iterator
+
+import numpy as np
+
+from .errors import InputError
+
+
+@dataclass(frozen=True)
+class VideoIndex:
+    """What one decoding pass learns about a video stream."""
+
+    fps: float
+    width: int
+    height: int
+    pts: np.ndarray | None        # (N,) int64 presentation timestamps in `time_base`; None: the container has none
+    keyframe: np.ndarray          # (N,) bool
+    time_base: Fraction
+    container_frames: int         # what the container claims (may differ from what decodes)
+    rotation: int
+
+    @property
+    def num_frames(self) -> int:
+        return int(len(self.keyframe))
+
+    def times_s(self) -> np.ndarray | None:
+        """Seconds of each frame from the first frame's timestamp, or None without timestamps."""
+        if self.pts is None:
+            return None
+        return ((self.pts - self.pts[0]).astype(np.float64) * float(self.time_base))
+
+
+def _open(path: Path):
+    import av
+
+    try:
+        container = av.open(str(path))
+    except (av.error.FFmpegError, OSError, UnicodeDecodeError) as e:
+        raise InputError(f"{path}: not a readable video (corrupt or unsupported container: {_why(e)})") from None
+    if not container.streams.video:
+        container.close()
+        raise InputError(f"{path}: file has no video stream")
+    stream = container.streams.video[0]
+    stream.thread_type = "AUTO"   # frame threads: decoding a GOP in parallel
+    return container, stream
+
+
+def _why(e: BaseException) -> str:
+    return " ".join(str(e).split())[:120]
+
+
+def _rgb(frame) -> np.ndarray:
+    return frame.reformat(format="rgb24", src_colorspace="ITU601").to_ndarray()
+
+
+def index_video(path: Path) -> VideoIndex:
+    """Decode every frame once (no colour conversion) and record timestamps and keyframes."""
+    import av
+
+    if not path.exists():
+        raise InputError(f"{path}: no such file")
+    if path.stat().st_size == 0:
+        raise InputError(f"{path}: empty file")
+    container, stream = _open(path)
+    pts: list[int | None] = []
+    key: list[bool] = []
+    w = h = 0
+    rotation = 0
+    try:
+        try:
+            for frame in container.decode(stream):
+                if not pts:
+                    w, h = frame.width, frame.height
+                    rotation = int(getattr(frame, "rotation", 0) or 0)
+                pts.append(frame.pts)
+                key.append(bool(frame.key_frame))
+        except av.error.FFmpegError:   # a damaged tail: the frames before it are the clip
+            pass
+        rate = stream.average_rate or stream.guessed_rate or stream.base_rate
+        fps = float(rate) if rate else 0.0
+        time_base = stream.time_base or Fraction(1, 1)
+        claimed = int(stream.frames or 0)
+    finally:
+        container.close()
+    if not pts:
+        raise InputError(f"{path}: video has no decodable frames")
+    if not math.isfinite(fps) or fps <= 0 or fps > 1000:
+        raise InputError(f"{path}: video reports an invalid frame rate ({fps})")
+    p = None
+    if all(t is not None for t in pts):
+        arr = np.array(pts, dtype=np.int64)
+        if len(arr) == 1 or np.all(np.diff(arr) > 0):   # unique and increasing: usable as frame identities
+            p = arr
+    k = np.array(key, dtype=bool)
+    k[0] = True
+    return VideoIndex(fps=fps, width=w, height=h, pts=p, keyframe=k, time_base=Fraction(time_base),
+                      container_frames=claimed, rotation=rotation)
+
+
+class VideoReader:
+    """Frames of one video by position, decoded with PyAV. `decoded` counts the frames that the
+    last `read` decoded (what random access costs)."""
+
+    def __init__(self, path: Path, index: VideoIndex):
+        self.path, self.index = Path(path), index
+        self.decoded = 0
+        self._pos = ({int(t): i for i, t in enumerate(index.pts)} if index.pts is not None else None)
+        self._keys = np.flatnonzero(index.keyframe)
+
+    def iter(self, start: int = 0, stop: int | None = None) -> Iterator[tuple[int, np.ndarray]]:
+        """(index, HxWx3 uint8 RGB) for frames start..stop-1, decoding forward from the keyframe
+        before `start`."""
+        n = self.index.num_frames
+        stop = n if stop is None else min(stop, n)
+        if start >= stop:
+            return
+        container, stream = _open(self.path)
+        try:
+            for i, frame in self._frames_from(container, stream, self._keyframe_before(start)):
+                if i >= stop:
+                    return
+                if i >= start:
+                    yield i, _rgb(frame)
+        finally:
+            container.close()
+
+    def read(self, indices: Iterable[int]) -> dict[int, np.ndarray]:
+        """Frames at the given positions; each run of wanted frames is decoded from the keyframe
+        before it, and a gap that holds a keyframe is skipped by seeking again."""
+        want = sorted({int(i) for i in indices})
+        n = self.index.num_frames
+        for i in want:
+            if not 0 <= i < n:
+                raise IndexError(f"frame {i} out of range 0..{n - 1}")
+        self.decoded = 0
+        out: dict[int, np.ndarray] = {}
+        container, stream = _open(self.path)
+        try:
+            j = 0
+            while j < len(want):
+                k = self._keyframe_before(want[j])
+                for i, frame in self._frames_from(container, stream, k):
+                    if i == want[j]:
+                        out[i] = _rgb(frame)
+                        j += 1
+                        if j == len(want) or self._keyframe_before(want[j]) > i:
+                            break        # done, or the next wanted frame is nearer from a later keyframe
+                    elif i > want[j]:
+                        raise InputError(f"{self.path}: frame {want[j]} did not decode")
+                else:
+                    raise InputError(f"{self.path}: frame {want[j]} did not decode")
+        finally:
+            container.close()
+        return out
+
+    # ---- helpers ------------------------------------------------------------------------------
+    def _keyframe_before(self, i: int) -> int:
+        """The last keyframe at or before position i (0 without timestamps: no seeking then)."""
+        if self._pos is None or i <= 0:
+            return 0
+        return int(self._keys[np.searchsorted(self._keys, i, side="right") - 1])
+
+    def _frames_from(self, container, stream, k: int) -> Iterator[tuple[int, object]]:
+        """(position, av frame) from keyframe k on, each identified by its timestamp. A seek that
+        lands after keyframe k (an inexact container index) is redone from an earlier keyframe."""
+        while True:
+            if k > 0:
+                container.seek(int(self.index.pts[k]), stream=stream, backward=True, any_frame=False)
+            else:
+                container.seek(int(self.index.pts[0]) if self._pos is not None else 0, stream=stream,
+                               backward=True, any_frame=False)
+            prev, restart = -1, False
+            for frame in _decode(container, stream):
+                self.decoded += 1
+                if self._pos is None:
+                    i = prev + 1
+                else:
+                    i = self._pos.get(frame.pts)
+                    if i is None:
+                        raise InputError(f"{self.path}: decoded a frame whose timestamp {frame.pts} is not in "
+                                         "the index (the file changed?)")
+                    if prev < 0 and i > k:   # started too late: the wanted frames are behind us
+                        if k == 0:
+                            raise InputError(f"{self.path}: cannot seek back to the first frame")
+                        earlier = self._keys[self._keys < k]
+                        k, restart = int(earlier[-1]), True
+                        break
+                    if i <= prev or i < k:   # a leading frame of an open GOP: not ours
+                        continue
+                prev = i
+                yield i, frame
+            if not restart:
+                return
+
+
+def _decode(container, stream):
+    """Frames in presentation order; a damaged tail ends the stream instead of raising."""
+    import av
+
+    it = container.decode(stream)
+    while True:
+        try:
+            frame = next(it)
+        except StopIteration:
+            return
+        except av.error.FFmpegError:
+            return
+        yield frame
