@@ -56,3 +56,32 @@ def write_video(path: Path, n: int, size: tuple[int, int] = (320, 240), fps: int
         for p in s.encode():
             out.mux(p)
     return path
+
+
+def letterbox(rgb: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+    """Fit inside size (w, h), keeping the aspect ratio, on black."""
+    import cv2
+
+    w, h = size
+    s = min(w / rgb.shape[1], h / rgb.shape[0])
+    nw, nh = int(round(rgb.shape[1] * s)), int(round(rgb.shape[0] * s))
+    out = np.zeros((h, w, 3), np.uint8)
+    x, y = (w - nw) // 2, (h - nh) // 2
+    out[y:y + nh, x:x + nw] = cv2.resize(rgb, (nw, nh), interpolation=cv2.INTER_AREA)
+    return out
+
+
+def join_videos(paths: Sequence[Path], out: Path, size: tuple[int, int] = (960, 540), fps: int = 30) -> list[int]:
+    """One recording from several videos, each letterboxed to `size`; returns the first frame of
+    every piece after the first (the joins)."""
+    import av
+
+    frames, joins = [], []
+    for p in paths:
+        if frames:
+            joins.append(len(frames))
+        with av.open(str(p)) as c:
+            for f in c.decode(video=0):
+                frames.append(letterbox(f.to_ndarray(format="rgb24"), size))
+    write_video(out, len(frames), size=size, fps=fps, gop=60, frame=lambda i, _s: frames[i], crf=20)
+    return joins

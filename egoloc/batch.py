@@ -39,7 +39,7 @@ RUN = "run.json"
 SUMMARY = "summary.csv"
 LOG = "batch.log"
 SUMMARY_FIELDS = ("clip", "status", "frames", "seconds", "calls", "cost", "contact_frame", "separation_frame",
-                  "action", "message")
+                  "contact_time_s", "separation_time_s", "action", "message")
 
 
 # ---- rate limit ------------------------------------------------------------------------------
@@ -120,6 +120,8 @@ class ClipOutcome:
     cost: float | None = None
     contact_frame: int | None = None
     separation_frame: int | None = None
+    contact_time_s: float | None = None      # the frames' presentation times (result.json)
+    separation_time_s: float | None = None
     simulated: bool = False
     method: str | None = None
     vlm: str | None = None
@@ -130,6 +132,7 @@ class ClipOutcome:
                 "seconds": "" if self.seconds is None else f"{self.seconds:.3f}",
                 "calls": _s(self.calls), "cost": "" if self.cost is None else f"{self.cost:.6f}",
                 "contact_frame": _s(self.contact_frame), "separation_frame": _s(self.separation_frame),
+                "contact_time_s": _t(self.contact_time_s), "separation_time_s": _t(self.separation_time_s),
                 "action": self.action, "message": self.message}
 
     def report_entry(self) -> dict:
@@ -145,6 +148,15 @@ class ClipOutcome:
 
 def _s(v: Any) -> str:
     return "" if v is None else str(v)
+
+
+def _t(v: float | None) -> str:
+    """Seconds with millisecond precision (what a frame time needs); empty when unknown."""
+    return "" if v is None else f"{v:.3f}"
+
+
+def _num(v: Any) -> float | None:
+    return float(v) if isinstance(v, (int, float)) and not isinstance(v, bool) else None
 
 
 # ---- config hash -----------------------------------------------------------------------------
@@ -249,7 +261,8 @@ def _outcome_from_result(name: str, result: dict, action: str, stamp: dict | Non
         message=str(result.get("error") or "; ".join(F.warnings(result))), frames=result.get("num_frames"), fps=result.get("fps"),
         seconds=float(secs) if isinstance(secs, (int, float)) else F.seconds(result),
         calls=result.get("vlm_calls"), cost=cost, contact_frame=result.get("contact_frame"),
-        separation_frame=result.get("separation_frame"), simulated=bool(result.get("simulated")),
+        separation_frame=result.get("separation_frame"), contact_time_s=_num(result.get("contact_time_s")),
+        separation_time_s=_num(result.get("separation_time_s")), simulated=bool(result.get("simulated")),
         method=result.get("method"), vlm=result.get("vlm"), run_id=stamp.get("run_id"))
 
 

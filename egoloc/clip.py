@@ -173,6 +173,12 @@ class Clip:
         return t
 
     @property
+    def variable_rate(self) -> bool:
+        """Frame durations differ from 1/fps by more than 1 % somewhere (variable-frame-rate video)."""
+        t = self.times_s
+        return len(t) >= 2 and bool(np.max(np.abs(np.diff(t) * self.fps - 1.0)) > 0.01)
+
+    @property
     def duration_s(self) -> float:
         t = self.times_s
         if self.num_frames >= 2 and self.video_index is not None and self.video_index.pts is not None:

@@ -21,8 +21,9 @@ def register(sub) -> None:
                    help="hand detector (auto: the clip's masks/ if any, else mediapipe)")
     p.add_argument("--mode", default=None, choices=["3d", "2d", "3d-rgb"],
                    help="default: 3d with depth and intrinsics, else 2d")
-    p.add_argument("--hand", default="auto", choices=["auto", "right", "left"],
-                   help="which hand (auto: the one present and moving most consistently)")
+    p.add_argument("--hand", default="auto", choices=["auto", "right", "left", "both"],
+                   help="which hand, from the wearer's view (auto: the one present and moving most consistently; "
+                        "both: each hand's own curves under \"hands\" in track.json, the auto hand at the top level)")
     p.add_argument("--smoothing", type=int, default=None, metavar="FRAMES",
                    help="centred moving average of positions over this many frames (default: off)")
     p.add_argument("--no-compensation", action="store_true", help="skip ego-motion removal (ablation)")
@@ -80,6 +81,11 @@ def run(args) -> int:
                f"speed known in {v.size}/{tr.num_frames}")
     if v.size:
         summary += f", median {np.median(v):.3g} {tr.speed_unit}"
+    if tr.cuts:
+        summary += f", scene cuts at frames {', '.join(map(str, tr.cuts))}"
     print(summary)
+    for h, ht in (tr.hands or {}).items():
+        hv = ht.speed[np.isfinite(ht.speed)]
+        print(f"  {h} hand: in {float(np.mean(ht.hand_detected)):.0%} of frames, speed known in {hv.size}/{tr.num_frames}")
     print(f"wrote {out / 'track.json'} and {out / 'speed.png'}")
     return 0

@@ -25,13 +25,13 @@ register_detector("masks", MasksDetector)
 register_detector("mediapipe", MediapipeDetector)
 register_detector("grounded-sam", _grounded_sam)
 
-HAND_CHOICES = ("auto", "right", "left")
+HAND_CHOICES = ("auto", "right", "left", "both")
 
 
 def resolve_spec(spec: str, clip) -> str:
     """"auto" -> masks when the clip has a masks/ folder, else mediapipe."""
     if spec == "auto":
-        return "masks" if clip.has_masks else "mediapipe"
+        return "masks" if (clip.has_masks or clip.hand_mask_files) else "mediapipe"
     return spec
 
 
@@ -59,8 +59,9 @@ def frame_mask(clip, track, i: int, rgb: np.ndarray | None = None) -> np.ndarray
         return None
     p = dict(track.params.get("detector") or {})
     name = p.pop("hands", track.params.get("hands"))
-    if name == "masks":
-        return clip.mask(i)
+    if name == "masks":   # per-hand folders when the track used them: the hand it keeps at the top level
+        hand = track.diagnostics.get("hand") if p.get("sources") else None
+        return clip.mask(i, hand if hand in clip.hand_mask_files else None)
     if name == "mediapipe":
         lm = track.hand_landmarks
         if lm is None or not np.all(np.isfinite(lm[i])):

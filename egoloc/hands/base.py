@@ -77,9 +77,19 @@ class HandDetector:
         read-ahead thread calls it and hands the result to `detect(..., pre=...)`); None: nothing."""
         return None
 
-    def finish(self, observations: list[HandObservation]) -> list[HandObservation]:
-        """Whole-clip post-processing (hand choice); the default keeps every frame's best hand."""
+    def finish(self, observations: list[HandObservation], cuts=()) -> list[HandObservation]:
+        """Whole-clip post-processing (hand choice); the default keeps every frame's best hand.
+        `cuts`: frames that start a new scene (nothing is linked across them)."""
         return observations
+
+    def finish_hands(self, observations: list[HandObservation], cuts=()) -> dict[str, list[HandObservation]]:
+        """Per hand ("right", "left"), its observation in every frame (`--hand both`); sets
+        `chosen_hand` to the hand that `--hand auto` would keep. Detectors that cannot tell the
+        hands apart raise InputError."""
+        from ..errors import InputError
+
+        raise InputError(f"--hand both needs a detector that tells the hands apart (mediapipe, or masks with "
+                         f"masks_right/ and masks_left/), not {self.name}")
 
     def params(self) -> dict:
         """Everything that changes the detector's output (provenance and cache keys)."""

@@ -52,61 +52,96 @@ def landmarks_mask(landmarks: np.ndarray, shape: tuple[int, int], dilate_frac: f
     return out
 
 
-def choose_hand(candidates: list[list[HandObservation]], hand: str = "auto",
-                max_skip: int = 5, link_scales: float = 1.5) -> tuple[list[HandObservation | None], str | None]:
-    """Pick one hand per frame from each frame's candidates.
+def link_hands(candidates: list[list[HandObservation]], cuts=(), max_skip: int = 5,
+               link_scales: float = 1.5) -> tuple[list[list[str]], dict[str, float]]:
+    """Give every candidate of every frame a hand ("right"/"left") with the whole clip in view.
 
-    Candidates are linked into tracklets across frames (nearest centroid within `link_scales`
-    palm sizes, across at most `max_skip` missing frames); each tracklet takes the score-weighted
-    majority handedness of its members, which absorbs single-frame label flips. `hand` "right" or
-    "left" keeps that hand; "auto" keeps the hand with most frames plus steady steps (a step
-    under one palm size). Returns the per-frame choice and the chosen hand."""
+    Candidates are linked into tracklets across frames: each tracklet predicts its next position
+    from its last step (constant velocity), and each frame's candidates are assigned to the live
+    tracklets jointly (minimum total distance, gated at `link_scales` palm sizes, growing across
+    at most `max_skip` missing frames), so two hands that cross keep their tracklets. A scene cut
+    ends every tracklet. Each tracklet then takes the score-weighted majority of its members'
+    per-frame handedness, which absorbs single-frame label flips; a hand that leaves and re-enters
+    starts a new tracklet that is named the same way. Returns the per-frame labels and each
+    hand's merit (frames plus steady steps, for the "auto" choice)."""
+    from scipy.optimize import linear_sum_assignment
+
+    cut_set = {int(c) for c in cuts}
     tracklets: list[dict] = []
     owner: dict[tuple[int, int], int] = {}
     for i, cands in enumerate(candidates):
+        if i in cut_set:
+            for t in tracklets:
+                t["last"] = -10 ** 9          # closed: nothing links across a cut
         live = [k for k, t in enumerate(tracklets) if i - t["last"] <= max_skip + 1]
-        pairs = []
+        matched: set[int] = set()
+        if cands and live:
+            cost = np.full((len(cands), len(live)), np.inf)
+            for j, c in enumerate(cands):
+                for m, k in enumerate(live):
+                    t = tracklets[k]
+                    gap = i - t["last"]
+                    pred = t["c"] + t["vel"] * gap
+                    d = float(np.linalg.norm(c.centroid_px - pred)) / t["scale"]
+                    if d <= link_scales * (1 + 0.5 * (gap - 1)):
+                        cost[j, m] = d
+            big = 1e6
+            rows, cols = linear_sum_assignment(np.where(np.isfinite(cost), cost, big))
+            for j, m in zip(rows, cols):
+                if np.isfinite(cost[j, m]):
+                    _extend(tracklets[live[m]], i, cands[j])
+                    owner[(i, j)] = live[m]
+                    matched.add(j)
         for j, c in enumerate(cands):
-            for k in live:
-                t = tracklets[k]
-                d = float(np.linalg.norm(c.centroid_px - t["c"])) / t["scale"]
-                if d <= link_scales * (1 + 0.5 * (i - t["last"] - 1)):
-                    pairs.append((d, j, k))
-        used_j, used_k = set(), set()
-        for d, j, k in sorted(pairs):
-            if j in used_j or k in used_k:
-                continue
-            used_j.add(j), used_k.add(k)
-            _extend(tracklets[k], i, cands[j])
-            owner[(i, j)] = k
-        for j, c in enumerate(cands):
-            if j not in used_j:
-                tracklets.append({"members": [], "last": i, "c": c.centroid_px, "scale": 1.0, "votes": {}})
+            if j not in matched:
+                tracklets.append({"members": [], "last": i, "c": c.centroid_px, "vel": np.zeros(2),
+                                  "scale": 1.0, "votes": {}})
                 _extend(tracklets[-1], i, c)
                 owner[(i, j)] = len(tracklets) - 1
     label = [max(HANDS, key=lambda h: t["votes"].get(h, 0.0)) for t in tracklets]
-    if hand == "auto":
-        merit = {h: 0.0 for h in HANDS}
-        for t, lab in zip(tracklets, label):
-            merit[lab] += len(t["members"]) + t["steady"]
-        chosen = max(HANDS, key=lambda h: merit[h]) if tracklets else None   # ties -> right
-    else:
-        chosen = hand
-    out: list[HandObservation | None] = []
-    for i, cands in enumerate(candidates):
-        mine = [c for j, c in enumerate(cands) if label[owner[(i, j)]] == chosen]
-        best = max(mine, key=lambda c: c.score) if mine else None
-        if best is not None:
-            best.handedness = chosen
-        out.append(best)
-    return out, chosen
+    merit = {h: 0.0 for h in HANDS}
+    for t, lab in zip(tracklets, label):
+        merit[lab] += len(t["members"]) + t["steady"]
+    labels = [[label[owner[(i, j)]] for j in range(len(cands))] for i, cands in enumerate(candidates)]
+    return labels, merit
+
+
+def split_hands(candidates: list[list[HandObservation]], cuts=(), **kw
+                ) -> tuple[dict[str, list[HandObservation | None]], str | None]:
+    """Per hand, its best candidate in each frame (None where absent), and the "auto" hand: the
+    one with most frames plus steady steps (a step under one palm size; ties -> right)."""
+    labels, merit = link_hands(candidates, cuts, **kw)
+    per: dict[str, list[HandObservation | None]] = {h: [] for h in HANDS}
+    for cands, labs in zip(candidates, labels):
+        for h in HANDS:
+            mine = [c for c, lab in zip(cands, labs) if lab == h]
+            best = max(mine, key=lambda c: c.score) if mine else None
+            if best is not None:
+                best.handedness = h
+            per[h].append(best)
+    auto = max(HANDS, key=lambda h: merit[h]) if any(len(c) for c in candidates) else None
+    return per, auto
+
+
+def choose_hand(candidates: list[list[HandObservation]], hand: str = "auto", cuts=(),
+                **kw) -> tuple[list[HandObservation | None], str | None]:
+    """One hand per frame: `hand` "right" or "left" keeps that hand, "auto" the one that
+    `split_hands` picks. Returns the per-frame choice and the chosen hand."""
+    per, auto = split_hands(candidates, cuts, **kw)
+    chosen = auto if hand == "auto" else hand
+    if chosen is None:
+        return [None] * len(candidates), None
+    return per[chosen], chosen
 
 
 def _extend(t: dict, i: int, c: HandObservation) -> None:
     scale = palm_size(c.landmarks) if c.landmarks is not None else max(t["scale"], 1.0)
     if t["members"]:
-        step = float(np.linalg.norm(c.centroid_px - t["c"])) / max(scale, 1.0)
-        t["steady"] = t.get("steady", 0) + (1 if (i - t["last"] == 1 and step < 1.0) else 0)
+        step_v = c.centroid_px - t["c"]
+        step = float(np.linalg.norm(step_v)) / max(scale, 1.0)
+        consecutive = i - t["last"] == 1
+        t["steady"] = t.get("steady", 0) + (1 if (consecutive and step < 1.0) else 0)
+        t["vel"] = step_v / max(i - t["last"], 1)
     else:
         t["steady"] = 0
     t["members"].append(i)
@@ -122,8 +157,8 @@ class MediapipeDetector(HandDetector):
     def __init__(self, clip=None, hand: str = "auto", *, max_num_hands: int = 2, model_complexity: int = 1,
                  min_detection_confidence: float = 0.5, min_tracking_confidence: float = 0.5,
                  rescue_confidence: float | None = 0.3, dilate_frac: float = 0.25):
-        if hand not in ("auto", "right", "left"):
-            raise ValueError(f"hand must be auto, right or left (got {hand!r})")
+        if hand not in ("auto", "right", "left", "both"):
+            raise ValueError(f"hand must be auto, right, left or both (got {hand!r})")
         self.hand = hand
         self.cfg = dict(max_num_hands=max_num_hands, model_complexity=model_complexity,
                         min_detection_confidence=min_detection_confidence,
@@ -176,9 +211,13 @@ class MediapipeDetector(HandDetector):
         return HandObservation(mask=best.mask, centroid_px=best.centroid_px, score=best.score,
                                landmarks=best.landmarks, handedness=best.handedness, candidates=cands)
 
-    def finish(self, observations: list[HandObservation]) -> list[HandObservation]:
-        chosen, self.chosen_hand = choose_hand([o.candidates for o in observations], self.hand)
+    def finish(self, observations: list[HandObservation], cuts=()) -> list[HandObservation]:
+        chosen, self.chosen_hand = choose_hand([o.candidates for o in observations], self.hand, cuts)
         return [c if c is not None else HandObservation() for c in chosen]
+
+    def finish_hands(self, observations: list[HandObservation], cuts=()):
+        per, self.chosen_hand = split_hands([o.candidates for o in observations], cuts)
+        return {h: [c if c is not None else HandObservation() for c in obs] for h, obs in per.items()}
 
     def mask_for(self, clip, track, i, rgb=None):
         lm = getattr(track, "hand_landmarks", None)

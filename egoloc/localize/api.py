@@ -246,8 +246,8 @@ def locate_clip(clip_or_path: Clip | str | os.PathLike, out_dir: Path | str | No
         "simulated": bool(getattr(client, "simulated", False)),
         "status": status,
         "contact_frame": contact, "separation_frame": separation,
-        "contact_time_s": None if contact is None else contact / fps,
-        "separation_time_s": None if separation is None else separation / fps,
+        "contact_time_s": clip.time_of(contact),        # presentation timestamps (DESIGN.md s3)
+        "separation_time_s": clip.time_of(separation),
         "fps": fps, "num_frames": int(clip.num_frames),
         "vlm_calls": ss.calls,
         "prompt_tokens": stats.get("prompt_tokens"), "completion_tokens": stats.get("completion_tokens"),

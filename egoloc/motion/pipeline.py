@@ -23,11 +23,12 @@ from ..hands.base import HandObservation, observation_arrays
 from .lift import LiftConfig, lift_hand
 from .planar import PlanarConfig, PlanarMotion, apply_homography
 from .register import EgoMotion, RegistrationConfig
+from .cuts import CutConfig, CutDetector, RestartingMotion, depth_picture
 from .repeats import RepeatConfig, RepeatDetector
-from .speed import MAX_GAP, fill_gaps, fill_repeats, smooth_positions, speed_from_positions
-from .track import Track
+from .speed import MAX_GAP, scene_speed
+from .track import HandTrack, Track
 
-CACHE_VERSION = 3   # 2: repeated frames interpolated; 3: 2d repeats skip detection and registration
+CACHE_VERSION = 4   # 2: repeated frames interpolated; 3: 2d repeats skip detection and registration; 4: cuts, hands
 Progress = Callable[[str, int, int], None]
 
 
@@ -61,7 +62,7 @@ def compute_track(clip, *, hands: str = "auto", mode: str = "3d", hand: str = "a
                   compensate: bool = True, max_gap: int = MAX_GAP,
                   registration: RegistrationConfig | None = None, lift: LiftConfig | None = None,
                   planar: PlanarConfig | None = None, depth_model: str | None = None,
-                  rgb3d=None, repeats: RepeatConfig | None = None) -> Track:
+                  rgb3d=None, repeats: RepeatConfig | None = None, cuts: CutConfig | None = None) -> Track:
     """The hand track of `clip` (see module doc).
 
     hands: "auto" (masks/ if present, else mediapipe) | "mediapipe" | "masks" | a registered name.
@@ -70,6 +71,10 @@ def compute_track(clip, *, hands: str = "auto", mode: str = "3d", hand: str = "a
     smoothing: None (default, off) or a window in frames for a centred moving average of positions.
     repeats: how repeated frames (frame-rate conversion) are found (motion/repeats.py); their hand
     positions are interpolated and flagged, RepeatConfig(enabled=False) turns that off.
+    hand: "auto" (the detector's whole-clip choice), "right" | "left" (that hand, from the wearer's
+    view), "both" (each hand's curves in `Track.hands`; the top-level keys keep the "auto" hand).
+    cuts: scene-cut detection (motion/cuts.py): the ego-motion chain restarts at a cut and no
+    speed is taken across it; CutConfig(enabled=False) turns it off.
     depth_model: "hf:DIR" adds Depth Anything pseudo-depth to an RGB-only clip (motion/pseudodepth.py).
     mode "3d-rgb": weight-free metric depth from the hand's apparent size (motion/rgb3d.py).
     """
@@ -88,6 +93,9 @@ def compute_track(clip, *, hands: str = "auto", mode: str = "3d", hand: str = "a
     lift = lift or LiftConfig()
     planar = planar or PlanarConfig()
     repeats = repeats or RepeatConfig()
+    cuts = cuts or CutConfig()
+    if hand == "both" and mode == "3d-rgb":
+        raise InputError("--hand both is not available with --mode 3d-rgb (use 3d or 2d)")
     detector = make_detector(hands, clip, hand=hand)
     if mode == "3d-rgb":
         from .rgb3d import Rgb3dConfig, adapt_detector, rgb3d_params, run_rgb3d
@@ -97,6 +105,7 @@ def compute_track(clip, *, hands: str = "auto", mode: str = "3d", hand: str = "a
               "compensate": compensate, "max_gap": max_gap, "detector": detector.params()}
     if mode != "3d-rgb":
         params["repeats"] = repeats.to_dict()
+        params["cuts"] = cuts.to_dict()
     if mode == "3d":
         params["registration"] = registration.to_dict()
         params["lift"] = lift.__dict__.copy()
@@ -118,7 +127,7 @@ def compute_track(clip, *, hands: str = "auto", mode: str = "3d", hand: str = "a
             tr = run_rgb3d(clip, detector, params, rgb3d, planar, compensate, max_gap, smoothing, progress)
         else:
             tr = _run(clip, detector, mode, params, lift, registration, planar, compensate, max_gap, smoothing,
-                      progress, repeats)
+                      progress, repeats, cuts, both=hand == "both")
     finally:
         detector.close()
     tr.params["cache_key"] = key
@@ -209,14 +218,16 @@ def _union(obs: HandObservation) -> np.ndarray | None:
 
 
 def _run(clip, detector, mode, params, lift_cfg, reg_cfg, planar_cfg, compensate, max_gap, smoothing,
-         progress, repeat_cfg: RepeatConfig = RepeatConfig()) -> Track:
+         progress, repeat_cfg: RepeatConfig = RepeatConfig(), cut_cfg: CutConfig = CutConfig(),
+         both: bool = False) -> Track:
     n = clip.num_frames
     times = StageTimes()
     t_all = time.perf_counter()
     shape = (clip.height, clip.width)
-    ego = EgoMotion(clip.intrinsics, shape, reg_cfg) if mode == "3d" and compensate else None
-    plane = PlanarMotion(shape, planar_cfg) if mode == "2d" and compensate else None
+    ego = RestartingMotion(lambda: EgoMotion(clip.intrinsics, shape, reg_cfg)) if mode == "3d" and compensate else None
+    plane = RestartingMotion(lambda: PlanarMotion(shape, planar_cfg)) if mode == "2d" and compensate else None
     repeats = RepeatDetector(repeat_cfg)
+    cutter = CutDetector(cut_cfg)
     observations: list[HandObservation] = []
     lifted: list[dict[int, np.ndarray]] = []     # per frame: id(candidate) -> camera point
     lift_reasons: dict[str, int] = {}
@@ -227,6 +238,11 @@ def _run(clip, detector, mode, params, lift_cfg, reg_cfg, planar_cfg, compensate
     for i, rgb, depth, pre in _prefetched(clip, need_rgb, mode == "3d", times, extra=read_ahead):
         seen += 1
         t0 = time.perf_counter()
+        # a new scene: the ego-motion chain restarts (pictures: colour if decoded, else depth)
+        if cutter.add(rgb if rgb is not None else depth_picture(depth)):
+            for m in (ego, plane):
+                if m is not None:
+                    m.restart()
         rep = repeats.add(rgb)    # colour only: without decoded frames nothing is flagged
         t1 = time.perf_counter()
         times.repeats += t1 - t0
@@ -267,49 +283,69 @@ def _run(clip, detector, mode, params, lift_cfg, reg_cfg, planar_cfg, compensate
         raise InputError(f"{clip.path}: only {seen} of {n} frames decoded")
 
     t0 = time.perf_counter()
-    chosen = detector.finish(observations)
+    cuts = list(cutter.cuts)
+    if both:
+        per_hand = detector.finish_hands(observations, cuts=cuts)
+        chosen = per_hand[detector.chosen_hand or "right"]
+    else:
+        per_hand = None
+        chosen = detector.finish(observations, cuts=cuts)
     times.hands += time.perf_counter() - t0
 
     t0 = time.perf_counter()
-    detected, hand_px, score, landmarks = observation_arrays(chosen)
-    diag: dict = {"detection_rate": float(detected.mean()) if n else 0.0,
-                  "hand": getattr(detector, "chosen_hand", None) or params["hand"]}
-    hand_cam = cam0_from_cam = None
+    diag: dict = {"hand": getattr(detector, "chosen_hand", None) or params["hand"]}
+    cam0_from_cam = H = None
     if mode == "3d":
-        hand_cam = np.array([lifted[i].get(id(o), np.full(3, np.nan)) if o.detected else np.full(3, np.nan)
-                             for i, o in enumerate(chosen)], dtype=np.float64).reshape(n, 3)
         cam0_from_cam = np.stack(ego.poses) if ego is not None else np.tile(np.eye(4), (n, 1, 1))
-        world = np.einsum("nij,nj->ni", cam0_from_cam[:, :3, :3], hand_cam) + cam0_from_cam[:, :3, 3]
         diag["lift"] = lift_reasons
         if ego is not None:
             diag["registration"] = ego.diagnostics()
     else:
         H = np.stack(plane.poses) if plane is not None else np.tile(np.eye(3), (n, 1, 1))
-        world = np.array([apply_homography(H[i], hand_px[i]) for i in range(n)]).reshape(n, 2)
         if plane is not None:
             diag["planar"] = plane.diagnostics()
         diag["frame0_from_frame"] = H.round(6).tolist()
     repeated = repeats.repeated()
-    world_r, rep_filled = fill_repeats(world, repeated)
-    world_filled, interpolated = fill_gaps(world_r, max_gap)
-    interpolated |= rep_filled
+    times_s = clip.times_s
+    curve = dict(mode=mode, lifted=lifted, cam0_from_cam=cam0_from_cam, H=H, repeated=repeated, cuts=cuts,
+                 max_gap=max_gap, smoothing=smoothing, fps=clip.fps,
+                 times_s=times_s if clip.variable_rate else None)
+    top, landmarks = _hand_curves(chosen, **curve)
+    hands = ({h: _hand_curves(obs, **curve)[0] for h, obs in per_hand.items()} if per_hand is not None else None)
+    diag["detection_rate"] = float(top.hand_detected.mean()) if n else 0.0
     diag["repeated_frames"] = [int(i) for i in np.flatnonzero(repeated)]
     diag["repeats"] = repeats.diagnostics()
-    world_s = smooth_positions(world_filled, smoothing)
-    speed = speed_from_positions(world_s, clip.fps)
+    diag["cuts"] = cutter.diagnostics()
     times.speed += time.perf_counter() - t0
     times.total = time.perf_counter() - t_all
+    diag["times_s"] = times.to_dict()
+    diag["unknown_speed_frames"] = int((~np.isfinite(top.speed)).sum())
+    return Track(fps=clip.fps, num_frames=n, mode=mode, speed_unit="m/s" if mode == "3d" else "px/s",
+                 hand_detected=top.hand_detected, hand_px=top.hand_px, speed=top.speed, hand_cam=top.hand_cam,
+                 hand_world=top.hand_world, cam0_from_cam=cam0_from_cam, hand_plane=top.hand_plane,
+                 interpolated=top.interpolated, hand_score=top.hand_score, hand_landmarks=landmarks,
+                 status=top.status, times_s=times_s, cuts=cuts, hands=hands, params=params, diagnostics=diag)
 
+
+def _hand_curves(chosen: list[HandObservation], *, mode, lifted, cam0_from_cam, H, repeated, cuts, max_gap,
+                 smoothing, fps, times_s) -> tuple[HandTrack, np.ndarray | None]:
+    """One hand's per-frame observations -> its positions (frame 0's coordinates), gaps filled,
+    speed, status; and its landmarks (mediapipe) or None."""
+    n = len(chosen)
+    detected, hand_px, score, landmarks = observation_arrays(chosen)
+    hand_cam = None
+    if mode == "3d":
+        hand_cam = np.array([lifted[i].get(id(o), np.full(3, np.nan)) if o.detected else np.full(3, np.nan)
+                             for i, o in enumerate(chosen)], dtype=np.float64).reshape(n, 3)
+        world = np.einsum("nij,nj->ni", cam0_from_cam[:, :3, :3], hand_cam) + cam0_from_cam[:, :3, 3]
+    else:
+        world = np.array([apply_homography(H[i], hand_px[i]) for i in range(n)]).reshape(n, 2)
+    world_s, speed, interpolated = scene_speed(world, repeated, cuts, max_gap, smoothing, fps, times_s)
     status = "ok"
     if not detected.any():
         status = "no_hand"
     elif not np.isfinite(speed).any() and n >= 2:
         status = "no_position"
-    diag["times_s"] = times.to_dict()
-    diag["unknown_speed_frames"] = int((~np.isfinite(speed)).sum())
-    return Track(fps=clip.fps, num_frames=n, mode=mode, speed_unit="m/s" if mode == "3d" else "px/s",
-                 hand_detected=detected, hand_px=hand_px, speed=speed, hand_cam=hand_cam,
-                 hand_world=world_s if mode == "3d" else None, cam0_from_cam=cam0_from_cam,
-                 hand_plane=world_s if mode == "2d" else None,
-                 interpolated=interpolated, hand_score=score, hand_landmarks=landmarks, status=status,
-                 params=params, diagnostics=diag)
+    return HandTrack(hand_detected=detected, hand_px=hand_px, speed=speed, hand_cam=hand_cam,
+                     hand_world=world_s if mode == "3d" else None, hand_plane=world_s if mode == "2d" else None,
+                     interpolated=interpolated, hand_score=score, status=status), landmarks

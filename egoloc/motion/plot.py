@@ -19,7 +19,12 @@ def _plt():
 def _speed_axes(ax, track, title: str | None = None) -> None:
     t = np.arange(track.num_frames)
     v = np.asarray(track.speed, dtype=float)
+    if getattr(track, "hands", None):
+        for (h, ht), col in zip(sorted(track.hands.items()), ("tab:purple", "tab:red")):
+            ax.plot(t, ht.speed, "-", color=col, lw=1.0, alpha=0.8, label=f"{h} hand")
     ax.plot(t, v, "-", color="tab:blue", lw=1.5, label=f"speed ({track.speed_unit})")
+    for k, c in enumerate(getattr(track, "cuts", None) or []):
+        ax.axvline(c - 0.5, color="black", ls="--", lw=0.8, label="scene cut" if k == 0 else None)
     if track.interpolated is not None and track.interpolated.any():
         rep = np.zeros(len(v), bool)
         rep[[i for i in (track.diagnostics or {}).get("repeated_frames", []) if 0 <= i < len(v)]] = True
@@ -30,8 +35,9 @@ def _speed_axes(ax, track, title: str | None = None) -> None:
         if ii.size:
             ax.plot(ii, v[ii], ".", ms=3, color="tab:green", label="repeated frame (interpolated)")
     miss = ~np.asarray(track.hand_detected, dtype=bool)
-    for i in np.flatnonzero(miss):
-        ax.axvspan(i - 0.5, i + 0.5, color="0.85", lw=0)
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], miss.view(np.int8), [0]])))
+    for a, b in zip(edges[::2], edges[1::2]):      # one shaded span per run of missed frames
+        ax.axvspan(a - 0.5, b - 0.5, color="0.85", lw=0)
     if miss.any():
         ax.axvspan(-1, -1, color="0.85", label="no hand detected")
     ax.set_xlim(-0.5, track.num_frames - 0.5)

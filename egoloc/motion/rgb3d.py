@@ -329,4 +329,4 @@ def run_rgb3d(clip, detector, params: dict, cfg: Rgb3dConfig, planar_cfg, compen
                  hand_detected=detected, hand_px=hand_px, speed=speed, hand_cam=hand_cam,
                  hand_world=world_s, cam0_from_cam=None, hand_plane=None,
                  interpolated=interpolated, hand_score=score, hand_landmarks=landmarks, status=status,
-                 params=params, diagnostics=diag)
+                 times_s=clip.times_s, params=params, diagnostics=diag)

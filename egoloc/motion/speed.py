@@ -48,15 +48,43 @@ def smooth_positions(pos: np.ndarray, window: int | None) -> np.ndarray:
     return out
 
 
-def speed_from_positions(pos: np.ndarray, fps: float) -> np.ndarray:
-    """(N,k) positions -> (N,) speed in position units per second; NaN where unknown."""
+def speed_from_positions(pos: np.ndarray, fps: float, times_s: np.ndarray | None = None) -> np.ndarray:
+    """(N,k) positions -> (N,) speed in position units per second; NaN where unknown. With
+    `times_s` (variable-frame-rate video) each step is divided by its own duration."""
     pos = np.asarray(pos, dtype=np.float64)
     n = len(pos)
     v = np.full(n, np.nan)
     if n >= 2:
-        v[:-1] = np.linalg.norm(pos[1:] - pos[:-1], axis=1) * fps
+        step = np.linalg.norm(pos[1:] - pos[:-1], axis=1)
+        if times_s is None:
+            v[:-1] = step * fps
+        else:
+            dt = np.diff(np.asarray(times_s, dtype=np.float64))
+            v[:-1] = np.where(dt > 0, step / np.where(dt > 0, dt, 1.0), np.nan)
         v[-1] = v[-2]
     return v
+
+
+def scene_speed(world: np.ndarray, repeated: np.ndarray, cuts, max_gap: int, smoothing: int | None, fps: float,
+                times_s: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Positions -> (filled and smoothed positions, speed, interpolated flags), scene by scene:
+    repeats and gaps are filled, positions smoothed and speeds taken within each scene between
+    cuts (motion/cuts.py), so nothing is interpolated, averaged or differenced across a cut; the
+    last frame of a scene repeats its previous speed, like the last frame of a clip."""
+    from .cuts import segments
+
+    world = np.asarray(world, dtype=np.float64)
+    n = len(world)
+    out = np.full_like(world, np.nan)
+    speed = np.full(n, np.nan)
+    interp = np.zeros(n, dtype=bool)
+    for a, b in segments(n, cuts):
+        w_r, rep_filled = fill_repeats(world[a:b], repeated[a:b])
+        w_f, filled = fill_gaps(w_r, max_gap)
+        out[a:b] = smooth_positions(w_f, smoothing)
+        interp[a:b] = filled | rep_filled
+        speed[a:b] = speed_from_positions(out[a:b], fps, None if times_s is None else times_s[a:b])
+    return out, speed, interp
 
 
 def fill_repeats(pos: np.ndarray, repeated: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -13,6 +13,57 @@ import numpy as np
 from ..cache import atomic_write_json, read_json
 
 
+def _rows(a):
+    if a is None:
+        return None
+    return [None if not np.all(np.isfinite(r)) else [float(x) for x in r] for r in a]
+
+
+def _vals(v):
+    return None if v is None else [None if not np.isfinite(x) else float(x) for x in v]
+
+
+def _arr(rows, n, k):
+    if rows is None:
+        return None
+    return np.array([[np.nan] * k if r is None else r for r in rows], dtype=np.float64).reshape(n, k)
+
+
+def _vec(v):
+    return None if v is None else np.array([np.nan if x is None else x for x in v], dtype=np.float64)
+
+
+@dataclass
+class HandTrack:
+    """One hand's curves (`--hand both`): the same per-frame meaning as Track's top-level keys."""
+
+    hand_detected: np.ndarray               # (N,) bool
+    hand_px: np.ndarray                     # (N,2) px
+    speed: np.ndarray                       # (N,) m/s or px/s
+    hand_cam: np.ndarray | None = None      # (N,3) metres (3d)
+    hand_world: np.ndarray | None = None    # (N,3) metres, frame-0 camera coordinates (3d)
+    hand_plane: np.ndarray | None = None    # (N,2) px in frame 0's image plane (2d)
+    interpolated: np.ndarray | None = None
+    hand_score: np.ndarray | None = None
+    status: str = "ok"
+
+    def to_dict(self) -> dict:
+        return {"status": self.status, "hand_detected": [bool(b) for b in self.hand_detected],
+                "hand_px": _rows(self.hand_px), "hand_cam": _rows(self.hand_cam), "hand_world": _rows(self.hand_world),
+                "hand_plane": _rows(self.hand_plane), "speed": _vals(self.speed),
+                "interpolated": None if self.interpolated is None else [bool(b) for b in self.interpolated],
+                "hand_score": _vals(self.hand_score)}
+
+    @staticmethod
+    def from_dict(d: dict, n: int) -> "HandTrack":
+        return HandTrack(hand_detected=np.array(d["hand_detected"], dtype=bool), hand_px=_arr(d["hand_px"], n, 2),
+                         speed=_vec(d["speed"]), hand_cam=_arr(d.get("hand_cam"), n, 3),
+                         hand_world=_arr(d.get("hand_world"), n, 3), hand_plane=_arr(d.get("hand_plane"), n, 2),
+                         interpolated=(np.array(d["interpolated"], dtype=bool) if d.get("interpolated") is not None
+                                       else None),
+                         hand_score=_vec(d.get("hand_score")), status=d.get("status", "ok"))
+
+
 @dataclass
 class Track:
     fps: float
@@ -31,6 +82,9 @@ class Track:
     hand_landmarks: np.ndarray | None = None  # (N,21,2) px, NaN where none (mediapipe; redraws masks)
     status: str = "ok"                       # "ok" | "no_hand" | "no_position" (hand seen, but no speed:
                                              # never located in 3D, or only in isolated frames)
+    times_s: np.ndarray | None = None        # (N,) seconds: presentation timestamps, else frame / fps
+    cuts: list[int] = field(default_factory=list)   # frames that start a new scene (no speed across)
+    hands: dict[str, HandTrack] | None = None       # per hand ("right", "left"), with --hand both
     params: dict = field(default_factory=dict)   # detector, registration, smoothing ... (provenance)
     diagnostics: dict = field(default_factory=dict)  # registration fitness, fallbacks, timings
 
@@ -61,6 +115,11 @@ class Track:
                                if self.hand_landmarks is not None else None),
             "params": self.params, "diagnostics": self.diagnostics,
         }
+        if self.times_s is not None:
+            d["time_s"] = [round(float(t), 6) for t in self.times_s]
+        d["cuts"] = [int(c) for c in self.cuts]
+        if self.hands is not None:
+            d["hands"] = {h: ht.to_dict() for h, ht in self.hands.items()}
         return d
 
     @staticmethod
@@ -88,6 +147,8 @@ class Track:
             hand_score=vec(d.get("hand_score")), status=d.get("status", "ok"),
             hand_landmarks=(np.array([np.full((21, 2), np.nan) if r is None else r for r in d["hand_landmarks"]],
                                      dtype=np.float64).reshape(n, 21, 2) if d.get("hand_landmarks") else None),
+            times_s=vec(d.get("time_s")), cuts=[int(c) for c in d.get("cuts") or []],
+            hands=({h: HandTrack.from_dict(v, n) for h, v in d["hands"].items()} if d.get("hands") else None),
             params=d.get("params") or {}, diagnostics=d.get("diagnostics") or {},
         )
 
