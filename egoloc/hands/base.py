@@ -77,6 +77,9 @@ class HandDetector:
         read-ahead thread calls it and hands the result to `detect(..., pre=...)`); None: nothing."""
         return None
 
+    def new_scene(self) -> None:
+        """The next frame starts a new scene (a cut): forget any frame-to-frame tracking state."""
+
     def finish(self, observations: list[HandObservation], cuts=()) -> list[HandObservation]:
         """Whole-clip post-processing (hand choice); the default keeps every frame's best hand.
         `cuts`: frames that start a new scene (nothing is linked across them)."""

@@ -211,6 +211,12 @@ class MediapipeDetector(HandDetector):
         return HandObservation(mask=best.mask, centroid_px=best.centroid_px, score=best.score,
                                landmarks=best.landmarks, handedness=best.handedness, candidates=cands)
 
+    def new_scene(self) -> None:
+        """Landmark tracking would look for the hand where it was in the other scene."""
+        if self._tracker is not None:
+            self._tracker.close()
+            self._tracker = None
+
     def finish(self, observations: list[HandObservation], cuts=()) -> list[HandObservation]:
         chosen, self.chosen_hand = choose_hand([o.candidates for o in observations], self.hand, cuts)
         return [c if c is not None else HandObservation() for c in chosen]

@@ -3,11 +3,16 @@
     python -m egoloc.motion.check synth --out out/motion_check [--clips 3] [--size 320x240]
     python -m egoloc.motion.check real --png docs/tracks_real.png [DIR with video1..3.mp4]
 
+    python -m egoloc.motion.check hands CLIP... [--mode 3d|2d]
+
 `synth` renders strong-ego-motion clips (or reuses them) and compares each track, made with the
 clips' own masks, against gt/: median 3D hand position error, speed correlation, and the median
 speed error with and without ego-motion compensation; and, for the 2D mode, the hand's error in
 frame 0's image plane and the image-plane speed correlation. `real` runs MediaPipe in 2D mode on the
-real demo clips and draws their tracks. Evaluation code: it reads gt/, the tracker never does.
+real demo clips and draws their tracks. `hands` tracks two-hand clips with `--hand both` and
+their per-hand masks (masks_right/, masks_left/) and scores each hand against its own ground truth
+(gt/hand_cam0_right.npy, gt/hand_cam0_left.npy, gt/speed_right.npy, gt/speed_left.npy): median
+3D position error and speed correlation, per hand. Evaluation code: it reads gt/, the tracker never does.
 """
 from __future__ import annotations
 
@@ -79,6 +84,42 @@ def run_synth(args) -> int:
     return 0
 
 
+HAND_GT = {h: (f"hand_cam0_{h}.npy", f"speed_{h}.npy") for h in ("right", "left")}
+
+
+def hands_metrics(path: Path) -> dict:
+    """Per-hand 3D accuracy of a `--hand both` track with the clip's per-hand masks."""
+    from ..clip import load_clip
+    from . import compute_track
+
+    clip = load_clip(path)
+    tr = compute_track(clip, hands="masks", hand="both", use_cache=False)
+    out: dict = {"clip": Path(path).name, "frames": clip.num_frames, "auto_hand": tr.diagnostics.get("hand"),
+                 "cuts": tr.cuts, "track_s": tr.diagnostics["times_s"]["total"]}
+    for h, (pos_f, speed_f) in HAND_GT.items():
+        gt_pos, gt_speed = np.load(path / "gt" / pos_f), np.load(path / "gt" / speed_f)
+        ht = tr.hands[h]
+        err = np.linalg.norm(ht.hand_world - gt_pos, axis=1)
+        ok = np.isfinite(ht.speed) & np.isfinite(gt_speed)
+        out[h] = {"detected": float(ht.hand_detected.mean()), "status": ht.status,
+                  "pos_err_median_m": float(np.nanmedian(err)) if np.isfinite(err).any() else None,
+                  "speed_corr": float(np.corrcoef(ht.speed[ok], gt_speed[ok])[0, 1]) if ok.sum() > 2 else None}
+    return out
+
+
+def run_hands(args) -> int:
+    rows = []
+    for p in args.clips:
+        r = hands_metrics(Path(p))
+        rows.append(r)
+        print(f"{r['clip']}: " + "; ".join(
+            f"{h} hand in {r[h]['detected']:.0%} of frames, position error median "
+            f"{r[h]['pos_err_median_m'] * 100:.2f} cm, speed corr {r[h]['speed_corr']:.3f}" for h in HAND_GT))
+    if args.json:
+        Path(args.json).write_text(json.dumps(rows, indent=2))
+    return 0
+
+
 def run_real(args) -> int:
     from ..clip import load_clip
     from . import compute_track
@@ -116,6 +157,10 @@ def main(argv=None) -> int:
     r.add_argument("dir", nargs="?", default=str(Path(__file__).resolve().parents[3] / "shared" / "data" / "egoloc-demo"))
     r.add_argument("--png", default="docs/tracks_real.png")
     r.set_defaults(func=run_real)
+    h = sub.add_parser("hands")
+    h.add_argument("clips", nargs="+", metavar="CLIP")
+    h.add_argument("--json", default=None, metavar="FILE")
+    h.set_defaults(func=run_hands)
     args = p.parse_args(argv)
     return args.func(args)
 

@@ -240,6 +240,7 @@ def _run(clip, detector, mode, params, lift_cfg, reg_cfg, planar_cfg, compensate
         t0 = time.perf_counter()
         # a new scene: the ego-motion chain restarts (pictures: colour if decoded, else depth)
         if cutter.add(rgb if rgb is not None else depth_picture(depth)):
+            detector.new_scene()
             for m in (ego, plane):
                 if m is not None:
                     m.restart()
