@@ -115,10 +115,8 @@ def split_hands(candidates: list[list[HandObservation]], cuts=(), **kw
     for cands, labs in zip(candidates, labels):
         for h in HANDS:
             mine = [c for c, lab in zip(cands, labs) if lab == h]
-            best = max(mine, key=lambda c: c.score) if mine else None
-            if best is not None:
-                best.handedness = h
-            per[h].append(best)
+            # the observation keeps its own per-frame label: a second split sees the same votes
+            per[h].append(max(mine, key=lambda c: c.score) if mine else None)
     auto = max(HANDS, key=lambda h: merit[h]) if any(len(c) for c in candidates) else None
     return per, auto
 
