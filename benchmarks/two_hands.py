@@ -2,13 +2,12 @@
 
 The wearer's left hand is the right hand mirrored about the image's vertical centre line (the
 rendering camera has cx = (W-1)/2, so a mirrored pixel at the same depth is the point (-x, y, z)):
-colour, depth and mask of the hand are pasted with a depth test against the scene and the other
-hand, so the composite is a consistent RGB-D picture of two hands that approach each other, cross
-and occlude. Ground truth per hand comes from the renderer's: the right hand's is the source's
+colour, depth and mask of the hand are pasted over the scene (a hand held in front of it) with a
+depth test against the other hand, so the two hands approach each other, cross and occlude. Ground truth per hand comes from the renderer's: the right hand's is the source's
 gt/hand_cam0.npy, the left hand's the same point mirrored in each frame's camera coordinates
 (x -> -x), both in frame-0 camera coordinates: gt/hand_cam0_right.npy, gt/hand_cam0_left.npy,
-gt/speed_right.npy, gt/speed_left.npy (where one hand hides part of the other, the visible
-surface differs from the renderer's by up to a few millimetres).
+gt/speed_right.npy, gt/speed_left.npy (only where one hand hides part of the other does the
+visible surface differ from the renderer's).
 """
 from __future__ import annotations
 
@@ -44,7 +43,7 @@ def compose_two_hands(src: Path, out: Path) -> Path:
         dep = cv2.imread(str(src / "depth" / name), cv2.IMREAD_UNCHANGED)
         m = cv2.imread(str(src / "masks" / name), cv2.IMREAD_UNCHANGED) > 127
         rgb_m, dep_m, m_m = rgb[:, ::-1], dep[:, ::-1], m[:, ::-1]
-        nearer = (dep == 0) | ((dep_m > 0) & (dep_m < dep))
+        nearer = ~m | (dep == 0) | ((dep_m > 0) & (dep_m < dep))   # in front of the scene; depth test with the right hand
         left = m_m & nearer
         right = m & ~left
         rgb_o, dep_o = rgb.copy(), dep.copy()
