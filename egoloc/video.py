@@ -58,7 +58,7 @@ def _open(path: Path):
         raise InputError(f"{path}: not a readable video (corrupt or unsupported container: {_why(e)})") from None
     if not container.streams.video:
         container.close()
-        raise InputError(f"{path}: file has no video stream")
+        raise InputError(f"{path}: not a readable video (no video stream)")
     stream = container.streams.video[0]
     stream.thread_type = "AUTO"   # frame threads: decoding a GOP in parallel
     return container, stream
