@@ -66,7 +66,7 @@ def test_several_clips_and_globs_use_the_batch_layout(tmp_path, capsys):
     rows = read_summary(out / SUMMARY)
     assert [r["clip"] for r in rows] == ["c0", "c1", "c2"]
     assert list(rows[0]) == ["clip", "status", "frames", "seconds", "calls", "cost", "contact_frame",
-                             "separation_frame", "action", "message"]
+                             "separation_frame", "contact_time_s", "separation_time_s", "action", "message"]
     for r in rows:
         res = read_json(out / r["clip"] / RESULT)
         assert int(r["frames"]) == res["num_frames"] == 20 and r["status"] == res["status"]
@@ -148,3 +148,37 @@ def test_depth_and_intrinsics_make_a_plain_video_3d(tmp_path):
                "--vlm", "heuristic", "--quiet", "--no-report"])
     assert rc == 0
     assert read_json(out / RESULT)["mode"] == "3d"
+
+
+def test_variable_frame_rate_times_in_result_and_summary(tmp_path):
+    """A clip whose color.mp4 runs at 60 fps, then 4 fps: times are its timestamps, not frame / fps."""
+    import shutil
+    import sys
+
+    import cv2
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    from videos import write_video
+
+    times = np.concatenate([np.arange(10) / 60.0, 9 / 60.0 + np.arange(1, 11) / 4.0])
+    clips = []
+    for k in range(2):
+        c = tiny_clip(tmp_path / "clips" / f"v{k}", 40 + k)
+        pngs = sorted((c / "color").iterdir())
+        write_video(c / "color.mp4", len(pngs), size=(64, 48), times_s=times, gop=6, crf=10,
+                    frame=lambda i, _s: cv2.imread(str(pngs[i]))[:, :, ::-1].copy())
+        shutil.rmtree(c / "color")
+        (c / "clip.json").write_text("{}")        # fps from the container
+        clips.append(c)
+    out = tmp_path / "out"
+    assert main(["locate", str(tmp_path / "clips" / "v*"), "--out", str(out), "--vlm", SIM, "--quiet", "--no-report"]) == 0
+    rows = {r["clip"]: r for r in read_summary(out / SUMMARY)}
+    for c in clips:
+        res = read_json(out / c.name / RESULT)
+        for ev in ("contact", "separation"):
+            f = res[f"{ev}_frame"]
+            assert f is not None
+            assert res[f"{ev}_time_s"] == pytest.approx(times[f], abs=1e-3)
+            assert float(rows[c.name][f"{ev}_time_s"]) == pytest.approx(times[f], abs=1e-3)
+        f = res["separation_frame"]
+        assert f >= 10 and abs(times[f] - f / res["fps"]) > 0.1    # frame / fps would be wrong
