@@ -180,5 +180,5 @@ def test_variable_frame_rate_times_in_result_and_summary(tmp_path):
             assert f is not None
             assert res[f"{ev}_time_s"] == pytest.approx(times[f], abs=1e-3)
             assert float(rows[c.name][f"{ev}_time_s"]) == pytest.approx(times[f], abs=1e-3)
-        f = res["separation_frame"]
-        assert f >= 10 and abs(times[f] - f / res["fps"]) > 0.1    # frame / fps would be wrong
+        f = res["contact_frame"]
+        assert f < 10 and abs(times[f] - f / res["fps"]) > 0.3    # in the 60-fps part frame / fps is wrong
