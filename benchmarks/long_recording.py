@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import resource
 import subprocess
 import sys
 import time
@@ -98,13 +97,17 @@ def access(clip_path: Path, tiles: int = 4, span_s: float = 0.4) -> list[dict]:
 def track(clip_path: Path, out: Path, compensate: bool = True) -> dict:
     cmd = [sys.executable, "-m", "egoloc", "track", str(clip_path), "--out", str(out), "--hands", "masks",
            "--mode", "2d", "--no-cache"] + ([] if compensate else ["--no-compensation"])
+    # a fresh intermediate process per run: RUSAGE_CHILDREN is the maximum over all children
+    wrap = ("import resource, subprocess, sys; r = subprocess.run(sys.argv[1:], capture_output=True, text=True); "
+            "sys.stdout.write(r.stdout); sys.stderr.write(r.stderr); "
+            "print('RSS_KB', resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss); sys.exit(r.returncode)")
     t0 = time.perf_counter()
-    r = subprocess.run(cmd, capture_output=True, text=True)
+    r = subprocess.run([sys.executable, "-c", wrap, *cmd], capture_output=True, text=True)
     wall = time.perf_counter() - t0
-    rss_mb = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024
     if r.returncode:
         print(r.stderr, file=sys.stderr)
         raise SystemExit(r.returncode)
+    rss_mb = int(r.stdout.strip().splitlines()[-1].split()[1]) / 1024
     res = {"clip": str(clip_path), "compensate": compensate, "seconds": round(wall, 1), "peak_rss_mb": round(rss_mb, 1),
            "summary": r.stdout.strip().splitlines()[0]}
     print(json.dumps(res))
