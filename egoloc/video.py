@@ -135,7 +135,7 @@ class VideoReader:
             return
         container, stream = _open(self.path)
         try:
-            for i, frame in self._frames_from(container, stream, self._keyframe_before(start)):
+            for i, frame in self._frames_from(container, stream, self._keyframe_before(start), [False]):
                 if i >= stop:
                     return
                 if i >= start:
@@ -155,10 +155,10 @@ class VideoReader:
         out: dict[int, np.ndarray] = {}
         container, stream = _open(self.path)
         try:
-            j = 0
+            j, started = 0, [False]
             while j < len(want):
                 k = self._keyframe_before(want[j])
-                for i, frame in self._frames_from(container, stream, k):
+                for i, frame in self._frames_from(container, stream, k, started):
                     if i == want[j]:
                         out[i] = _rgb(frame)
                         j += 1
@@ -179,15 +179,16 @@ class VideoReader:
             return 0
         return int(self._keys[np.searchsorted(self._keys, i, side="right") - 1])
 
-    def _frames_from(self, container, stream, k: int) -> Iterator[tuple[int, object]]:
+    def _frames_from(self, container, stream, k: int, started: list[bool]) -> Iterator[tuple[int, object]]:
         """(position, av frame) from keyframe k on, each identified by its timestamp. A seek that
         lands after keyframe k (an inexact container index) is redone from an earlier keyframe."""
         while True:
             if k > 0:
                 container.seek(int(self.index.pts[k]), stream=stream, backward=True, any_frame=False)
-            else:
+            elif started[0]:          # a just-opened file starts at frame 0 anyway
                 container.seek(int(self.index.pts[0]) if self._pos is not None else 0, stream=stream,
                                backward=True, any_frame=False)
+            started[0] = True
             prev, restart = -1, False
             for frame in _decode(container, stream):
                 self.decoded += 1
