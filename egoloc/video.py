@@ -36,7 +36,12 @@ class VideoIndex:
     keyframe: np.ndarray          # (N,) bool
     time_base: Fraction
     container_frames: int         # what the container claims (may differ from what decodes)
-    rotation: int
+    rotation: int                 # clockwise degrees (0/90/180/270) that make the picture upright
+
+    @property
+    def turns(self) -> int:
+        """np.rot90 turns (counterclockwise) that apply `rotation`."""
+        return {90: -1, 180: 2, 270: 1}.get(self.rotation, 0)
 
     @property
     def num_frames(self) -> int:
@@ -68,8 +73,11 @@ def _why(e: BaseException) -> str:
     return " ".join(str(e).split())[:120]
 
 
-def _rgb(frame) -> np.ndarray:
-    return frame.reformat(format="rgb24", src_colorspace="ITU601").to_ndarray()
+def _rgb(frame, turns: int = 0) -> np.ndarray:
+    """RGB pixels, turned upright as the container's display matrix says (as players and OpenCV
+    do: a phone video shot in portrait is decoded in portrait)."""
+    rgb = frame.reformat(format="rgb24", src_colorspace="ITU601").to_ndarray()
+    return np.ascontiguousarray(np.rot90(rgb, turns)) if turns else rgb
 
 
 def index_video(path: Path) -> VideoIndex:
@@ -89,8 +97,9 @@ def index_video(path: Path) -> VideoIndex:
         try:
             for frame in container.decode(stream):
                 if not pts:
-                    w, h = frame.width, frame.height
-                    rotation = int(getattr(frame, "rotation", 0) or 0)
+                    # display matrix: counterclockwise degrees; upright needs the same clockwise
+                    rotation = int(round(-float(getattr(frame, "rotation", 0) or 0) / 90.0)) * 90 % 360
+                    w, h = (frame.height, frame.width) if rotation in (90, 270) else (frame.width, frame.height)
                 pts.append(frame.pts)
                 key.append(bool(frame.key_frame))
         except av.error.FFmpegError:   # a damaged tail: the frames before it are the clip
@@ -139,7 +148,7 @@ class VideoReader:
                 if i >= stop:
                     return
                 if i >= start:
-                    yield i, _rgb(frame)
+                    yield i, _rgb(frame, self.index.turns)
         finally:
             container.close()
 
@@ -160,7 +169,7 @@ class VideoReader:
                 k = self._keyframe_before(want[j])
                 for i, frame in self._frames_from(container, stream, k, started):
                     if i == want[j]:
-                        out[i] = _rgb(frame)
+                        out[i] = _rgb(frame, self.index.turns)
                         j += 1
                         if j == len(want) or self._keyframe_before(want[j]) > i:
                             break        # done, or the next wanted frame is nearer from a later keyframe

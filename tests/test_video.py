@@ -100,3 +100,30 @@ def test_out_of_range_frame_is_an_index_error(gop_video):
     clip = load_clip(gop_video)
     with pytest.raises(IndexError):
         clip.read_frames([240])
+
+
+def test_display_rotation_turns_the_picture_upright():
+    """A phone's portrait video: the display matrix says "rotate 90 degrees clockwise" (frame.rotation
+    -90, counterclockwise); the decoded picture is turned so (OpenCV's autorotation does the same)."""
+    from fractions import Fraction
+
+    from egoloc.video import VideoIndex, _rgb
+
+    class Fake:
+        def __init__(self, a):
+            self.a = a
+
+        def reformat(self, **kw):
+            return self
+
+        def to_ndarray(self):
+            return self.a
+
+    a = np.zeros((4, 6, 3), np.uint8)
+    a[:, 0] = 255                                         # left column white
+    idx = VideoIndex(fps=30, width=4, height=6, pts=None, keyframe=np.ones(1, bool), time_base=Fraction(1, 30),
+                     container_frames=1, rotation=90)
+    up = _rgb(Fake(a), idx.turns)
+    assert up.shape == (6, 4, 3) and up[0].min() == 255 and up[1:].max() == 0     # -> top row
+    assert VideoIndex(**{**idx.__dict__, "rotation": 270}).turns == 1
+    assert VideoIndex(**{**idx.__dict__, "rotation": 0}).turns == 0
