@@ -5,7 +5,7 @@ rendering camera has cx = (W-1)/2, so a mirrored pixel at the same depth is the 
 colour, depth and mask of the hand are pasted over the scene (a hand held in front of it) with a
 depth test against the other hand, so the two hands approach each other, cross and occlude. Ground truth per hand comes from the renderer's: the right hand's is the source's
 gt/hand_cam0.npy, the left hand's the same point mirrored in each frame's camera coordinates
-(x -> -x), both in frame-0 camera coordinates: gt/hand_cam0_right.npy, gt/hand_cam0_left.npy,
+(x -> -x), both in frame-0 camera coordinates: gt/hand_right_cam0.npy, gt/hand_left_cam0.npy,
 gt/speed_right.npy, gt/speed_left.npy (only where one hand hides part of the other does the
 visible surface differ from the renderer's).
 """
@@ -56,7 +56,7 @@ def compose_two_hands(src: Path, out: Path) -> Path:
         left_gt.append(R @ (flip @ (R.T @ (right_gt[t] - c))) + c)
     for h, pos in (("right", right_gt), ("left", np.array(left_gt))):
         v = np.linalg.norm(np.diff(pos, axis=0), axis=1) * fps
-        np.save(out / "gt" / f"hand_cam0_{h}.npy", pos)
+        np.save(out / "gt" / f"hand_{h}_cam0.npy", pos)
         np.save(out / "gt" / f"speed_{h}.npy", np.append(v, v[-1]))
     return out
 

@@ -11,7 +11,7 @@ speed error with and without ego-motion compensation; and, for the 2D mode, the 
 frame 0's image plane and the image-plane speed correlation. `real` runs MediaPipe in 2D mode on the
 real demo clips and draws their tracks. `hands` tracks two-hand clips with `--hand both` and
 their per-hand masks (masks_right/, masks_left/) and scores each hand against its own ground truth
-(gt/hand_cam0_right.npy, gt/hand_cam0_left.npy, gt/speed_right.npy, gt/speed_left.npy): median
+(gt/hand_right_cam0.npy, gt/hand_left_cam0.npy, gt/speed_right.npy, gt/speed_left.npy): median
 3D position error and speed correlation, per hand. Evaluation code: it reads gt/, the tracker never does.
 """
 from __future__ import annotations
@@ -84,7 +84,7 @@ def run_synth(args) -> int:
     return 0
 
 
-HAND_GT = {h: (f"hand_cam0_{h}.npy", f"speed_{h}.npy") for h in ("right", "left")}
+HAND_GT = {h: (f"hand_{h}_cam0.npy", f"speed_{h}.npy") for h in ("right", "left")}
 
 
 def hands_metrics(path: Path) -> dict:
