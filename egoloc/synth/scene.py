@@ -297,6 +297,111 @@ def hand_bodies(hm: HandModel, H: np.ndarray, closure: float, grip: Grip) -> lis
     return out
 
 
+
+def grasp_geometry(hm: HandModel, shape: Shape, pos: np.ndarray, psi: float, side: bool,
+                   turned: bool = False) -> tuple[np.ndarray, np.ndarray, Grip]:
+    """(world_from_H rotation, H origin, Grip) of a right hand grasping an upright object whose base
+    centre is at `pos`, the fingers heading at yaw `psi` (a box's faces must be aligned with it).
+
+    The grasp geometry is in H either way: the object occupies z_H < 0, its far face is at
+    y_H = yc + a, its near face at yc - a. Side grasp: palm on the object's right side, fingers and
+    thumb closed fully, the palm's lower edge above the desk; top grasp: fingertips and thumb tip
+    6 mm above the object's base. `turned`: the box's y axis (not its x axis) runs across the palm."""
+    h = shape.height
+    if shape.kind == "box":
+        a = (shape.size[0] if turned else shape.size[1]) / 2      # half depth along the fingers
+    else:
+        a = shape.size[0]
+    pw, pl, pt = hm.palm
+    roll = np.pi / 2 if side else 0.0
+    Rg = rot_z(psi) @ rot_y(roll)
+    squeeze = 0.0005
+    yc = hm.knuckle_y - hm.finger_r - a + squeeze       # object axis in H (y)
+    near = yc - a
+    thumb_root_y = near - hm.thumb_r + squeeze
+    if side:
+        fin1, thumb = np.pi / 2, 0.0
+        zg = max(pw / 2 + 0.006, min(0.55 * h, h - 0.025))
+        if shape.kind == "box":
+            half = (shape.size[1] if turned else shape.size[0]) / 2
+        else:
+            half = shape.size[0]
+        touch = pos + np.array([0, 0, zg]) + Rg @ np.array([0.0, 0.0, half])
+    else:
+        l_f = max(l1 + l2 for l1, l2 in hm.finger_lengths()) + hm.finger_r
+        fin1 = float(np.arcsin(min(1.0, (h + pt / 2 - 0.006) / l_f)))
+        l_t = sum(hm.thumb_lengths) + hm.thumb_r
+        thumb = float(np.arccos(min(1.0, (h - 0.006) / l_t)))
+        touch = pos + np.array([0, 0, h])
+    grip = Grip(float(fin1), 0.0, float(thumb), float(thumb_root_y))
+    return Rg, touch - Rg @ np.array([0.0, yc, 0.0]), grip
+
+
+def lifelike_hand_bodies(hm: HandModel, H: np.ndarray, closure: float, grip: Grip, pointing: float = 0.0) -> list[Body]:
+    """The version-3 hand: what a hand detector looks for. Same hand frame, joint angles and
+    contact surfaces as `hand_bodies` (so grasps and the contact rule carry over), but each finger
+    has three tapering phalanges (proximal as long as the middle and distal together, the distal
+    joint bending two thirds of the middle one), knuckle bumps on the back, a thenar pad joining
+    the thumb to the palm, a rounded palm edge and a bare, slimmer wrist: the outline of a hand,
+    not of a glove of sausages. `pointing` (0..1) straightens the index finger of a closed hand."""
+    pw, pl, pt = hm.palm
+    skin = hm.skin
+    palm_tone = tuple(min(1.0, 1.04 * c) for c in skin)
+    knuckle_tone = tuple(0.9 * c for c in skin)
+    sc = hm.scale
+    out = [Body("palm", Shape("box", (pw, pl, pt)), H, palm_tone, "hand"),
+           Body("palm_back", Shape("ellipsoid", (pw / 2 * 0.98, pl / 2 * 0.98, 0.009 * sc)),
+                H @ rigid(None, (0, 0, pt - 0.009 * sc)), skin, "hand"),
+           Body("palm_heel", Shape("ellipsoid", (pw / 2 * 0.9, 0.016 * sc, pt / 2 * 1.05)),
+                H @ rigid(None, (0, -pl / 2 + 0.006 * sc, 0.0)), skin, "hand"),
+           Body("thenar", Shape("ellipsoid", (0.016 * sc, 0.03 * sc, 0.011 * sc)),
+                H @ rigid(rot_z(np.radians(-20)), (-pw / 2 + 0.008 * sc, -0.012 * sc, -0.002 * sc)), palm_tone, "hand")]
+    c = float(np.clip(closure, 0.0, 1.0))
+    r0 = hm.finger_r
+    to_y = rot_x(-np.pi / 2)
+    for i, (x, (l1, l2)) in enumerate(zip(hm.finger_xs(), hm.finger_lengths())):
+        ci = c * (1 - pointing) if i == 0 else c
+        th1 = (1 - ci) * np.radians(-12) + ci * grip.finger1
+        th2 = (1 - ci) * np.radians(8) + ci * grip.finger2
+        rs = (r0 * (1.0 - 0.06 * i), r0 * (0.93 - 0.06 * i), r0 * (0.86 - 0.06 * i))
+        la, lb = 0.58 * l2, 0.42 * l2 + 0.003 * sc
+        k = H @ rigid(rot_x(-th1), (x, hm.knuckle_y, pt / 2))
+        out.append(Body(f"knuckle{i}", Shape("ellipsoid", (rs[0] * 1.05, rs[0] * 1.05, rs[0] * 1.05)),
+                        k @ rigid(None, (0, 0, -rs[0] * 0.95)), knuckle_tone, "hand"))
+        out.append(Body(f"finger{i}a", Shape("cylinder", (rs[0], rs[0], l1)), k @ rigid(to_y), skin, "hand"))
+        j = k @ rigid(rot_x(-th2), (0, l1, 0))
+        out.append(Body(f"finger{i}j", Shape("ellipsoid", (rs[0], rs[0], rs[0])), j @ rigid(None, (0, 0, -rs[0])),
+                        knuckle_tone, "hand"))
+        out.append(Body(f"finger{i}b", Shape("cylinder", (rs[1], rs[1], la)), j @ rigid(to_y), skin, "hand"))
+        j2 = j @ rigid(rot_x(-th2 * 2 / 3), (0, la, 0))
+        out.append(Body(f"finger{i}k", Shape("ellipsoid", (rs[1], rs[1], rs[1])), j2 @ rigid(None, (0, 0, -rs[1])),
+                        skin, "hand"))
+        out.append(Body(f"finger{i}c", Shape("cylinder", (rs[2], rs[2], lb)), j2 @ rigid(to_y), skin, "hand"))
+        out.append(Body(f"finger{i}t", Shape("ellipsoid", (rs[2], rs[2] * 1.1, rs[2])),
+                        j2 @ rigid(None, (0, lb, -rs[2])), palm_tone, "hand"))
+    rt = hm.thumb_r
+    phi = (1 - c) * np.radians(60) + c * grip.thumb
+    l1, l2 = hm.thumb_lengths
+    root = np.array([-pw / 2 + rt * 1.1, grip.thumb_root_y, rt * 0.6])
+    k = H @ rigid(rot_x(-(np.pi / 2 + phi)), root)
+    out.append(Body("thumb_root", Shape("ellipsoid", (rt * 1.25, rt * 1.25, rt * 1.25)), k @ rigid(None, (0, 0, -rt * 1.25)),
+                    skin, "hand"))
+    out.append(Body("thumb_a", Shape("cylinder", (rt, rt, l1)), k @ rigid(to_y), skin, "hand"))
+    j = k @ rigid(rot_x(-0.25 * c), (0, l1, 0))
+    out.append(Body("thumb_j", Shape("ellipsoid", (rt, rt, rt)), j @ rigid(None, (0, 0, -rt)), knuckle_tone, "hand"))
+    out.append(Body("thumb_b", Shape("cylinder", (rt * 0.9, rt * 0.9, l2)), j @ rigid(to_y), skin, "hand"))
+    out.append(Body("thumb_t", Shape("ellipsoid", (rt * 0.9, rt * 1.0, rt * 0.9)), j @ rigid(None, (0, l2, -rt * 0.9)),
+                    palm_tone, "hand"))
+    fr = 0.02 * sc
+    wrist = apply(H, np.array([0.0, -pl / 2 + 0.004 * sc, fr + 0.001]))
+    body_pt = np.array([0.32, -0.40, -0.04])
+    d = body_pt - wrist
+    elbow = wrist + 0.45 * d / np.linalg.norm(d)
+    out.append(Body("forearm", Shape("cylinder", (fr, fr, 0.45)), _cyl_between(wrist, elbow), hm.sleeve, "arm"))
+    out.append(Body("wrist", Shape("ellipsoid", (fr, fr, fr)), rigid(None, wrist - np.array([0, 0, fr])),
+                    hm.sleeve, "arm"))
+    return out
+
 # ---------------------------------------------------------------------------------------------
 # random scene generation
 # ---------------------------------------------------------------------------------------------
@@ -410,34 +515,12 @@ def _draw_scene(seed: int, attempt: int, *, fps: float, clutter: str, ego_motion
     tpose = rigid(rot_z(tyaw), tpos)
     tcolor = _color(rng, (0.6, 0.95), (0.55, 0.95))
     target = SceneObject("target", tshape, tpose, tcolor)
-    h = tshape.height
-    a = tshape.size[1] / 2 if tshape.kind == "box" else tshape.size[0]  # half depth along the fingers
-
     # A top grasp (palm on the top face, fingers down the far face, thumb down the near face) or,
     # more often, a side grasp: the same hand shape rolled 90 degrees about the fingers' axis, the
-    # palm on the object's right side, thumb on top. The grasp geometry below is in H either way:
-    # the target occupies z_H < 0, its far face is at y_H = yc + a, its near face at yc - a.
-    pw, pl, pt = hm.palm
+    # palm on the object's right side, thumb on top (see grasp_geometry).
     side = bool(rng.random() < 0.75)
     roll = np.pi / 2 if side else 0.0
-    Rg = rot_z(psi) @ rot_y(roll)
-    squeeze = 0.0005
-    yc = hm.knuckle_y - hm.finger_r - a + squeeze       # target axis in H (y)
-    near = yc - a
-    thumb_root_y = near - hm.thumb_r + squeeze
-    if side:  # fingers and thumb close fully (horizontal); the palm's lower edge stays above the desk
-        fin1, thumb = np.pi / 2, 0.0
-        zg = max(pw / 2 + 0.006, min(0.55 * h, h - 0.025))
-        half = tshape.size[0] / 2 if tshape.kind == "box" else tshape.size[0]
-        touch = tpos + np.array([0, 0, zg]) + Rg @ np.array([0.0, 0.0, half])
-    else:     # fingertips and thumb tip stay 6 mm above the desk
-        l_f = max(l1 + l2 for l1, l2 in hm.finger_lengths()) + hm.finger_r
-        fin1 = float(np.arcsin(min(1.0, (h + pt / 2 - 0.006) / l_f)))
-        l_t = sum(hm.thumb_lengths) + hm.thumb_r
-        thumb = float(np.arccos(min(1.0, (h - 0.006) / l_t)))
-        touch = tpos + np.array([0, 0, h])
-    grip = Grip(float(fin1), 0.0, float(thumb), float(thumb_root_y))
-    p_grasp = touch - Rg @ np.array([0.0, yc, 0.0])
+    Rg, p_grasp, grip = grasp_geometry(hm, tshape, tpos, psi, side)
     H_grasp = rigid(Rg, p_grasp)
     grasp_from_target = inv_rigid(H_grasp) @ tpose
 
