@@ -126,3 +126,14 @@ def test_track_cli_hand_both(two_hand_clip, tmp_path):
     bad = subprocess.run([sys.executable, "-m", "egoloc", "track", str(two_hand_clip), "--out", str(out),
                           "--hand", "both", "--mode", "3d-rgb"], capture_output=True, text=True)
     assert bad.returncode == 2 and "Traceback" not in bad.stderr and len(bad.stderr.strip().splitlines()) == 1
+
+
+def test_per_hand_tracks_on_a_rendered_two_hand_clip(tmp_path):
+    """The synthetic renderer's own two-hand clips (both hands act, per-hand masks and ground truth)."""
+    from egoloc.synth import render_clip
+
+    clip = render_clip(tmp_path / "c", size=(160, 120), seed=5, ego_motion="strong", interactions=2, hand="both")
+    r = hands_metrics(clip)
+    for h in ("right", "left"):
+        assert r[h]["pos_err_median_m"] <= 0.01, r
+        assert r[h]["speed_corr"] >= 0.95, r
