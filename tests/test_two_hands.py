@@ -132,7 +132,7 @@ def test_per_hand_tracks_on_a_rendered_two_hand_clip(tmp_path):
     """The synthetic renderer's own two-hand clips (both hands act, per-hand masks and ground truth)."""
     from egoloc.synth import render_clip
 
-    clip = render_clip(tmp_path / "c", size=(160, 120), seed=5, ego_motion="strong", interactions=2, hand="both")
+    clip = render_clip(tmp_path / "c", size=(240, 180), seed=5, ego_motion="strong", interactions=2, hand="both")
     r = hands_metrics(clip)
     for h in ("right", "left"):
         assert r[h]["pos_err_median_m"] <= 0.01, r
