@@ -265,8 +265,8 @@ def locate_clip(clip_or_path: Clip | str | os.PathLike, out_dir: Path | str | No
         "contact_frame": contact, "separation_frame": separation,
         # the colour file of each reported frame (image folders; null for a video)
         "contact_file": clip.frame_name(contact), "separation_file": clip.frame_name(separation),
-        "contact_time_s": None if contact is None else contact / fps,
-        "separation_time_s": None if separation is None else separation / fps,
+        "contact_time_s": clip.time_of(contact),        # presentation timestamps (docs/formats.md §3)
+        "separation_time_s": clip.time_of(separation),
         "fps": fps, "num_frames": int(clip.num_frames),
         "vlm_calls": ss.calls,
         "prompt_tokens": stats.get("prompt_tokens"), "completion_tokens": stats.get("completion_tokens"),
