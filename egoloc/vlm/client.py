@@ -104,7 +104,7 @@ class VLMClient:
         if not frames:
             raise ValueError("choose_tile needs at least one frame")
         n = len(frames)
-        req = VLMRequest(kind="tile", event=event, prompt=build_prompt("tile", event, n, hand, target),  # type: ignore[arg-type]
+        req = VLMRequest(kind="tile", event=event, prompt=build_prompt("tile", event, n, target, hand=hand),  # type: ignore[arg-type]
                          image_png=bytes(grid_png), frames=frames, trial=int(trial), hand=hand)  # type: ignore[arg-type]
         parsed, raw, err, cached = self._ask(req, lambda t: parse_tile(t, n))
         if parsed is None or not parsed.ok:
@@ -118,7 +118,7 @@ class VLMClient:
         """Is the hand in obvious contact (event contact) / separation (event separation) in this frame?"""
         _check_event(event)
         _check_hand(hand)
-        req = VLMRequest(kind="state", event=event, prompt=build_prompt("state", event, 1, hand, target),  # type: ignore[arg-type]
+        req = VLMRequest(kind="state", event=event, prompt=build_prompt("state", event, 1, target, hand=hand),  # type: ignore[arg-type]
                          image_png=bytes(frame_png), frames=(int(frame),), trial=int(trial), hand=hand)  # type: ignore[arg-type]
         parsed, raw, err, cached = self._ask(req, lambda t: parse_state(t, event))
         if parsed is None or not parsed.ok:

@@ -55,8 +55,8 @@ def prompt_hash(target: str | None = None) -> str:
     return key_hash({"questions": QUESTIONS, "format": ANSWER_FORMAT, "reask": REASK, "object": str(target)})
 
 
-def build_prompt(kind: str, event: str, n_tiles: int = 1, hand: str | None = None,
-                 target: str | None = None) -> str:
+def build_prompt(kind: str, event: str, n_tiles: int = 1, target: str | None = None, *,
+                 hand: str | None = None) -> str:
     """The full text sent with one image: a hand's name, when given, leads the question; `target`
     names the object ("the red mug")."""
     try:
