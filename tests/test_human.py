@@ -54,18 +54,19 @@ def test_images_go_under_the_output_folder_never_the_cache(tmp_path, use_cache):
 
 
 def test_questions_are_counted_and_show_no_frame_numbers(tmp_path):
-    cfg = LocateConfig()
+    cfg = LocateConfig(sampling="adaptive")     # asks state questions too
     res, err = _run(tmp_path, lambda n: "2", cfg=cfg)
     asked = res["vlm_calls"]
     heads = re.findall(r"\[egoloc human\] question (\d+) of about (\d+): (\w+), (.*)", err)
     assert [int(k) for k, _, _, _ in heads] == list(range(1, asked + 1))
     assert all(int(n) == max(cfg.question_budget(), int(k)) for k, n, _, _ in heads)
-    assert {w for _, _, _, w in heads} <= {"a grid of 4 frames", "one frame"}
+    n_tiles = cfg.n_adj ** 2 if cfg.sampling != "fast" else 9
+    assert {w for _, _, _, w in heads} <= {f"a grid of {n} frames" for n in range(1, n_tiles + 1)} | {"one frame"}
     # the frame numbers of the clip are not shown (the VLM is not told them either)
     frames = {f for t in res["trials"] for r in t["rounds"] for f in r["grid_frames"]}
     body = re.sub(r"image: \S+", "", err)
     assert not re.search(r"frames? \[|frame \d", body)
-    assert not any(re.search(rf"\b{f}\b", line) for f in frames if f > 4 for line in body.splitlines()
+    assert not any(re.search(rf"\b{f}\b", line) for f in frames if f > n_tiles for line in body.splitlines()
                    if "question" not in line), body
     # the hint says what the prompt asks: "yes or no"
     assert "y or n" not in err and "Reply with only yes or no" in err and "answer (yes or no)>" in err
@@ -97,7 +98,7 @@ def test_minus_one_on_the_last_grid_is_not_a_found_last_frame(tmp_path):
 
 def test_minus_one_everywhere_finds_no_contact(tmp_path):
     # enough questions for the grids to move, after each "-1", up to the clip's end
-    res, _ = _run(tmp_path, lambda n: "-1", cfg=LocateConfig(max_calls_per_event=40))
+    res, _ = _run(tmp_path, lambda n: "-1", cfg=LocateConfig(sampling="adaptive", max_calls_per_event=40))
     assert res["trials"][0]["rounds"][-1]["grid_frames"][-1] == N - 1
     assert res["status"] == "no_contact" and res["contact_frame"] is None
     assert any("contact: not found" in w for w in res["warnings"])

@@ -78,7 +78,7 @@ import numpy as np
 
 from .. import sampling as S
 from .session import Session
-from .types import EventResult, Round, TrialResult
+from .types import EventResult, Round, TrialResult, final_result
 
 
 def _localize_event(ss: Session, event: str, seg: tuple[int, int], grid_bounds: tuple[int, int],
@@ -150,20 +150,7 @@ def _localize_event(ss: Session, event: str, seg: tuple[int, int], grid_bounds: 
     if not any(x.answer_ok for x in rounds):
         return EventResult(event, None, rounds, status="error",
                            note=f"{event}: every localizer call failed ({rounds[-1].error})")
-    return _result(event, rounds, grid_bounds[1])
-
-
-def _result(event: str, rounds: list[Round], end: int) -> EventResult:
-    """The event's result from its last round. A last answer of "-1" (no tile shows the event)
-    on a grid that already ends at the last frame the event can be at says the event is not in
-    the clip: no frame (status "none", a warning), not that last frame as if it had been seen."""
-    last = rounds[-1]
-    if last.answer_none and last.grid_frames and last.grid_frames[-1] >= end - 1:
-        last.outcome = (last.outcome + "; " if last.outcome else "") + "none of the tiles, up to the clip's end: not found"
-        return EventResult(event, None, rounds, status="none",
-                           note=f"{event}: not found (the answer was -1, none of the tiles, on a grid ending at "
-                                f"frame {last.grid_frames[-1]}, the last frame it can be at)")
-    return EventResult(event, last.estimate, rounds)
+    return final_result(event, rounds, grid_bounds[1])
 
 
 def _edge_anchor(ss: Session, event: str, frame: int, bounds: tuple[int, int]) -> int:
@@ -293,7 +280,7 @@ def _localize_event_adaptive(ss: Session, event: str, seg: tuple[int, int], grid
     if not any(x.answer_ok for x in rounds):
         return EventResult(event, None, rounds, status="error",
                            note=f"{event}: every localizer call failed ({rounds[-1].error})")
-    return _result(event, rounds, gb1)
+    return final_result(event, rounds, gb1)
 
 
 def _stride_of(frames: list[int]) -> int:

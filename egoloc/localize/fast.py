@@ -41,7 +41,7 @@ import numpy as np
 
 from .. import sampling as S
 from .session import Session
-from .types import EventResult, Round
+from .types import EventResult, Round, final_result
 
 GRID = 3                      # the fast sampling's grid is GRID x GRID
 K = GRID * GRID
@@ -196,4 +196,4 @@ def localize_event(ss: Session, event: str, seg: tuple[int, int], bounds: tuple[
     if not any(x.answer_ok for x in rounds):
         return EventResult(event, None, rounds, status="error",
                            note=f"{event}: every localizer call failed ({rounds[-1].error})")
-    return EventResult(event, rounds[-1].estimate, rounds)
+    return final_result(event, rounds, b1)

@@ -100,6 +100,8 @@ class LocateConfig:
             per_event = int(self.tpivot_iterations)
         elif self.sampling == "adaptive":
             per_event = int(self.max_calls_per_event) if self.feedback else 1
+        elif self.sampling == "fast":
+            per_event = (int(self.fast_calls_per_event) + (1 if self.fast_tiebreak else 0)) if self.feedback else 1
         else:
             rounds = 1 + (int(self.feedback_rounds) if self.feedback else 0)
             per_event = rounds + (rounds - 1 if self.vlm_discriminator else 0)
@@ -173,3 +175,16 @@ class TrialResult:
                 "contact_status": self.contact.status, "separation_status": self.separation.status,
                 "notes": [n for n in (self.contact.note, self.separation.note) if n],
                 "rounds": [r.to_dict() for r in self.rounds]}
+
+
+def final_result(event: str, rounds: list[Round], end: int) -> EventResult:
+    """The event's result from its last round. A last answer of "-1" (no tile shows the event)
+    on a grid that already ends at the last frame the event can be at says the event is not in
+    the clip: no frame (status "none", a warning), not that last frame as if it had been seen."""
+    last = rounds[-1]
+    if last.answer_none and last.grid_frames and last.grid_frames[-1] >= end - 1:
+        last.outcome = (last.outcome + "; " if last.outcome else "") + "none of the tiles, up to the clip's end: not found"
+        return EventResult(event, None, rounds, status="none",
+                           note=f"{event}: not found (the answer was -1, none of the tiles, on a grid ending at "
+                                f"frame {last.grid_frames[-1]}, the last frame it can be at)")
+    return EventResult(event, last.estimate, rounds)
