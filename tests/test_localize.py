@@ -157,7 +157,10 @@ def test_none_answer_means_after_the_grid(clip):
     r0 = res["trials"][0]["rounds"][0]
     assert r0["answer_none"] and r0["estimate"] == r0["grid_frames"][-1] + 1
     assert r0["estimate_source"] == "after grid: none"
-    assert res["status"] == "ok" and res["contact_frame"] == r0["estimate"]
+    assert res["contact_frame"] == r0["estimate"]
+    # separation: "-1" too; where its grid already ends at the clip's last frame it is not found
+    last = res["trials"][0]["rounds"][-1]
+    assert res["status"] == ("no_separation" if last["grid_frames"][-1] == N - 1 else "ok")
 
 
 @pytest.mark.parametrize("sampling", ["paper", "adaptive"])
