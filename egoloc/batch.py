@@ -163,7 +163,7 @@ def _num(v: Any) -> float | None:
 
 def _cfg_dict(cfg: Any) -> dict:
     try:
-        d = asdict(cfg)
+        d = cfg.to_dict() if callable(getattr(cfg, "to_dict", None)) else asdict(cfg)
     except TypeError:
         d = dict(vars(cfg))
     return {k: v for k, v in d.items() if not callable(v) and not k.startswith("_")}
@@ -424,7 +424,8 @@ def _locate(task: ClipTask, out: Path) -> tuple[dict, dict]:
     prog.stage(f"track ({mode}, {clip.num_frames} frames, {clip.width}x{clip.height})")
     with _MutedNativeStderr(task.quiet):
         track = compute_track(clip, hands=cfg.hands, mode=mode, progress=prog,
-                              depth_model=getattr(cfg, "depth_model", None))
+                              depth_model=getattr(cfg, "depth_model", None),
+                              **({"hand": cfg.track_hand} if cfg.track_hand != "auto" else {}))
     prog.stage(f"localize ({cfg.method}, {spec})")
     client = VLMClient(_backend(spec, task.base_url), use_cache=task.use_cache,
                        rate_limiter=_limiter(task.rate_per_s))
@@ -608,6 +609,8 @@ def run_batch(inputs: Sequence[str], out: str | Path, cfg: Any, opts: BatchOptio
                  f"(method {getattr(cfg, 'method', '?')}, vlm {vlm_spec_of(cfg)}, executor {opts.executor}, "
                  f"jobs {opts.jobs}, run {run_id})")
     outcomes: list[ClipOutcome | None] = [None] * len(tasks)
+    found_all = bool(getattr(cfg, "finds_all", False))
+    inter_rows: dict[int, dict] = {}       # clip index -> its result's interactions (interactions.csv)
 
     def on_done(i: int, o: ClipOutcome) -> None:
         outcomes[i] = o
@@ -615,6 +618,15 @@ def run_batch(inputs: Sequence[str], out: str | Path, cfg: Any, opts: BatchOptio
         if not single:
             _log(out, run_id, o)
             write_summary(out, [x for x in outcomes if x is not None])
+            if found_all:
+                from .localize.outputs import write_interactions_csv
+
+                try:
+                    r = read_json(Path(tasks[i].out_dir) / RESULT)
+                    inter_rows[i] = {"clip": o.clip, "interactions": r.get("interactions") or []}
+                except (OSError, ValueError):
+                    inter_rows[i] = {"clip": o.clip, "interactions": []}
+                write_interactions_csv(out / "interactions.csv", [inter_rows[k] for k in sorted(inter_rows)])
         else:
             _log(out, run_id, o)
 

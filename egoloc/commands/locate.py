@@ -17,7 +17,11 @@ def register(sub) -> None:
     p.add_argument("--vlm", metavar="SPEC", default=None,
                    help="openai:MODEL, azure:DEPLOYMENT, hf:PATH, heuristic, human, sim[:...] "
                         "(default: openai:gpt-4o with OPENAI_API_KEY, else heuristic)")
-    p.add_argument("--method", default="egoloc", choices=["egoloc", "egoloc-2d", "tpivot", "greedy"])
+    p.add_argument("--method", default="egoloc", choices=["egoloc", "egoloc-2d", "tpivot", "greedy", "egoloc-long-published"],
+                   help="egoloc-long-published: the published long-video algorithm (every interaction, right hand)")
+    p.add_argument("--interactions", default="one", choices=["one", "all"],
+                   help="one: a contact and a separation (the paper's task); all: every interaction of both hands, "
+                        "interactions.csv beside result.json")
     p.add_argument("--grid", type=int, default=2, metavar="N", help="grid of N x N frames (N_adj, 2..4)")
     p.add_argument("--trials", type=int, default=1, metavar="K")
     p.add_argument("--seed", type=int, default=0, metavar="S")
@@ -73,7 +77,7 @@ def run(args: argparse.Namespace) -> int:
                        feedback=not args.no_feedback, vlm_discriminator=not args.no_vlm_discriminator,
                        speed_discriminator=not args.no_speed_discriminator, feedback_rounds=args.feedback_rounds,
                        trials=args.trials, seed=args.seed, hands=args.hands, sampling=args.sampling, mode=args.mode,
-                       depth_model=args.depth_model,
+                       depth_model=args.depth_model, interactions=args.interactions,
                        save_artifacts=not args.no_artifacts)
     cfg.validate()
     if args.hands.startswith("grounded-sam") or args.depth_model:   # local weights: fail before any clip
@@ -101,6 +105,16 @@ def run(args: argparse.Namespace) -> int:
         s = "-" if o.separation_frame is None else o.separation_frame
         extra = f" ({o.message})" if o.message else ""
         print(f"{o.clip}: {o.status} contact={c} separation={s} calls={o.calls if o.calls is not None else '-'}{extra}")
+        if "--interactions all" in (o.message or "") and not args.quiet:
+            print(f"egoloc: warning: {o.clip}: {o.message}", file=sys.stderr)
+    if cfg.finds_all:
+        from ..localize.outputs import read_interactions_csv
+
+        path = res.out / "interactions.csv"
+        if path.exists():
+            rows = read_interactions_csv(path)
+            unpaired = sum(r["status"] == "unpaired" for r in rows)
+            print(f"{len(rows)} interactions ({unpaired} unpaired): {path}")
     if not res.single:
         counts: dict[str, int] = {}
         for o in res.outcomes:

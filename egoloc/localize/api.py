@@ -179,7 +179,8 @@ def locate_clip(clip_or_path: Clip | str | os.PathLike, out_dir: Path | str | No
     if track is None:
         from ..motion import compute_track
 
-        track = compute_track(clip, hands=cfg.hands, mode=mode)
+        track = compute_track(clip, hands=cfg.hands, mode=mode,
+                              **({"hand": cfg.track_hand} if cfg.track_hand != "auto" else {}))
     t_track = time.perf_counter() - t0
     if client is None:
         client = make_client(cfg)
@@ -193,11 +194,20 @@ def locate_clip(clip_or_path: Clip | str | os.PathLike, out_dir: Path | str | No
 
     ss = Session(clip, track, client, cfg, out)
     trials: list[TrialResult] = []
+    found_all: dict | None = None
     hand = bool(np.asarray(track.hand_detected).any()) and getattr(track, "status", "ok") != "no_hand"
     if not hand:
         status = "no_hand"
         warnings.append("no hand was detected in any frame: nothing was asked")
+    elif cfg.finds_all:
+        from . import interactions as I
+
+        found_all = I.run_published(ss, cfg) if cfg.method == I.PUBLISHED else I.run_all(ss, cfg)
+        status = "ok"
     else:
+        hint = long_clip_hint(clip, track)
+        if hint:
+            warnings.append(hint)
         if not np.isfinite(np.asarray(track.speed, dtype=np.float64)).any():
             warnings.append(f"no hand speed is known (track status {getattr(track, 'status', '?')}): "
                             "keyframes are drawn uniformly and the speed discriminator says no")
@@ -209,7 +219,16 @@ def locate_clip(clip_or_path: Clip | str | os.PathLike, out_dir: Path | str | No
 
     contact = lower_median([t.contact.frame for t in trials])
     separation = lower_median([t.separation.frame for t in trials])
-    if status == "ok":
+    if found_all is not None:
+        inter = found_all["interactions"]
+        contact = inter[0]["contact_frame"] if inter else None
+        separation = inter[0]["separation_frame"] if inter else None
+        if not inter:
+            failed = [e for e in found_all["events"] if e["status"] == "error"]
+            status = "error" if failed or found_all.get("gave_up") else "no_contact"
+        if found_all.get("gave_up"):
+            warnings.append(f"gave up after {ss.calls} questions: too many failed VLM calls")
+    elif status == "ok":
         if contact is None:
             status = "error" if any(t.contact.status == "error" for t in trials) else "no_contact"
         elif separation is None:
@@ -231,6 +250,8 @@ def locate_clip(clip_or_path: Clip | str | os.PathLike, out_dir: Path | str | No
         from .. import grid as G
 
         shown = {ev: f for ev, f in found.items() if f is not None}
+        if found_all is not None:
+            _event_images(clip, out, found_all)
         if shown:
             imgs = clip.read_frames(list(shown.values()))
             for ev, f in shown.items():
@@ -277,6 +298,69 @@ def locate_clip(clip_or_path: Clip | str | os.PathLike, out_dir: Path | str | No
     if truth:
         res["ground_truth"] = {"contact_frame": truth["contact"], "separation_frame": truth["separation"],
                                "note": "read after localization, for reporting only"}
+    if found_all is not None:
+        res["interactions"] = found_all["interactions"]
+        res["events"] = found_all["events"]
+        res["brackets"] = found_all["brackets"]
+        res["hands"] = found_all["hands"]
+        res["hand_speed"] = {h: [None if not np.isfinite(v) else float(v) for v in sp]
+                             for h, sp, _ in _hand_speeds(track)}
+        if ann is not None and ann.all_interactions():
+            res["ground_truth"] = {**res.get("ground_truth", {}), "interactions": [
+                {"hand": i.hand, "contact_frame": i.contact_frame, "separation_frame": i.separation_frame}
+                for i in ann.all_interactions()], "note": "read after localization, for reporting only"}
+        if out is not None:
+            from .outputs import write_interactions_csv
+
+            write_interactions_csv(out / "interactions.csv", [res])
     if out is not None:
         atomic_write_json(out / "result.json", res)
     return res
+
+
+def _hand_speeds(track):
+    from .interactions import hand_curves
+
+    return hand_curves(track)
+
+
+def _event_images(clip: Clip, out: Path, found: dict) -> None:
+    """frames/<hand>_<event>_<frame>.png for every event found (the report shows them)."""
+    from .. import grid as G
+
+    frames = sorted({e["frame"] for e in found["events"] if e.get("frame") is not None})
+    for chunk in range(0, len(frames), 64):       # bounded memory on long recordings
+        imgs = clip.read_frames(frames[chunk:chunk + 64])
+        for e in found["events"]:
+            f = e.get("frame")
+            if f in imgs:
+                rel = f"frames/{e['hand'] or 'hand'}_{e['event']}_{f:06d}.png"
+                atomic_write_bytes(out / rel, G.encode_png(imgs[f]))
+                e["image"] = rel
+    for it in found["interactions"]:
+        for name, ev in (it.get("events") or {}).items():
+            match = next((e for e in found["events"] if e["hand"] == ev["hand"] and e["event"] == ev["event"]
+                          and e["frame"] == ev["frame"]), None)
+            if match and match.get("image"):
+                ev["image"] = match["image"]
+
+
+#: `--interactions one` on a recording longer than this suggests `--interactions all`
+LONG_CLIP_S = 20.0
+
+
+def long_clip_hint(clip: Clip, track) -> str | None:
+    """A warning when a one-interaction run is given a recording that looks like it holds several:
+    longer than LONG_CLIP_S, or with more slow valleys between movements than one reach, carry and
+    withdrawal make (far apart: more than a second each)."""
+    from .candidates import valleys
+
+    dur = float(clip.num_frames) / float(clip.fps) if clip.fps else 0.0
+    fps = float(clip.fps) or 1.0
+    v = [x for x in valleys(np.asarray(track.speed, dtype=np.float64), fps) if x[1] - x[0] >= 1]
+    far = [b for a, b in zip(v, v[1:]) if (b[0] - a[1]) / fps > 1.0]
+    if dur > LONG_CLIP_S or len(far) >= 3:
+        why = f"{dur:.0f} s long" if dur > LONG_CLIP_S else f"{len(v)} slow valleys far apart"
+        return (f"this recording is {why}: --interactions one finds a single contact and separation; "
+                "use --interactions all to find every interaction")
+    return None

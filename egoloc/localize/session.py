@@ -17,6 +17,9 @@ from ..cache import atomic_write_bytes
 from .types import LocateConfig, Round
 
 
+FRAME_CACHE = 256   # decoded frames kept for re-use (a grid's neighbours are often shown again)
+
+
 @dataclass
 class Session:
     clip: Any                       # egoloc.clip.Clip
@@ -24,12 +27,16 @@ class Session:
     client: Any                     # egoloc.vlm.VLMClient (bound to this clip)
     cfg: LocateConfig
     out_dir: Path | None = None
+    hand: str | None = None         # ask about one of the wearer's hands (None: whichever acts)
+    speed_curve: np.ndarray | None = None   # that hand's speed (None: the track's)
     tile_calls: int = 0
     state_calls: int = 0
     _frames: dict[int, np.ndarray] = field(default_factory=dict)
 
     @property
     def speed(self) -> np.ndarray:
+        if self.speed_curve is not None:
+            return np.asarray(self.speed_curve, dtype=np.float64)
         return np.asarray(self.track.speed, dtype=np.float64)
 
     @property
@@ -46,7 +53,10 @@ class Session:
         missing = [f for f in frames if f not in self._frames]
         if missing:
             self._frames.update(self.clip.read_frames(missing))
-        return [self._frames[f] for f in frames]
+        out = [self._frames[f] for f in frames]
+        while len(self._frames) > FRAME_CACHE:   # bounded for long recordings: oldest first
+            self._frames.pop(next(iter(self._frames)))
+        return out
 
     def _save(self, name: str, png: bytes) -> str | None:
         if self.out_dir is None or not self.cfg.save_artifacts:
@@ -60,7 +70,8 @@ class Session:
         png = G.encode_png(G.build_grid(self.images(frames), tile_width=self.cfg.tile_width))
         rnd.grid_image = self._save(name, png)
         self.tile_calls += 1
-        ans = self.client.choose_tile(event, png, list(frames), trial)
+        kw = {"hand": self.hand} if self.hand is not None else {}
+        ans = self.client.choose_tile(event, png, list(frames), trial, **kw)
         rnd.answer_ok = bool(ans.ok)
         rnd.answer_none = bool(getattr(ans, "none", False))
         rnd.raw = ans.raw
@@ -75,6 +86,19 @@ class Session:
         no usable answer."""
         png = G.encode_png(G.frame_image(self.images([frame])[0], self.cfg.tile_width))
         self.state_calls += 1
-        ans = self.client.judge_state(event, png, int(frame), 0 if trial is None else trial)
+        kw = {"hand": self.hand} if self.hand is not None else {}
+        ans = self.client.judge_state(event, png, int(frame), 0 if trial is None else trial, **kw)
         raw = ans.raw if ans.raw is not None else ans.error
         return (bool(ans.value) if ans.ok and ans.value is not None else None), raw
+
+    def ask_pair(self, a: int, b: int, trial: int, name: str | None = None) -> tuple[str | None, dict]:
+        """The state question on frames a < b side by side: "contact", "separation", "neither",
+        or None (no usable answer); with the record of what was shown and answered."""
+        png = G.encode_png(G.build_grid(self.images([a, b]), tile_width=self.cfg.tile_width))
+        rel = self._save(name, png) if name else None
+        self.state_calls += 1
+        kw = {"hand": self.hand} if self.hand is not None else {}
+        ans = self.client.judge_pair(png, int(a), int(b), trial, **kw)
+        value = ans.value if ans.ok else None
+        return value, {"frames": [int(a), int(b)], "image": rel, "answer": value, "raw": ans.raw,
+                       "error": ans.error, "cached": bool(getattr(ans, "cached", False))}

@@ -4,7 +4,8 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
-METHODS = ("egoloc", "egoloc-2d", "tpivot", "greedy")
+METHODS = ("egoloc", "egoloc-2d", "tpivot", "greedy", "egoloc-long-published")
+INTERACTION_MODES = ("one", "all")
 EVENTS = ("contact", "separation")
 SAMPLINGS = ("adaptive", "paper")
 
@@ -48,6 +49,22 @@ class LocateConfig:
     mode: str | None = None                # None: "3d" when depth+intrinsics, else "2d"; egoloc-2d: "2d"
     depth_model: str | None = None         # "hf:DIR": Depth Anything pseudo-depth for RGB-only clips (-> 3d)
     save_artifacts: bool = True
+    interactions: str = "one"              # "one": the paper's task; "all": every interaction of both hands
+
+    @property
+    def finds_all(self) -> bool:
+        """Whether this configuration looks for every interaction: EgoLoc and EgoLoc-2D with
+        interactions="all", and the published long-video method always. T-PIVOT and Greedy VLM
+        have no multi-interaction form; with "all" they still find one (scored as one interaction)."""
+        return (self.interactions == "all" and self.method in ("egoloc", "egoloc-2d")) \
+            or self.method == "egoloc-long-published"
+
+    @property
+    def track_hand(self) -> str:
+        """The hand(s) the motion stage follows for this configuration."""
+        if self.method == "egoloc-long-published":
+            return "right"
+        return "both" if self.finds_all else "auto"
 
     def validate(self) -> None:
         from ..errors import InputError
@@ -74,11 +91,16 @@ class LocateConfig:
             raise InputError(f"--sampling must be one of {', '.join(SAMPLINGS)} (got {self.sampling!r})")
         if int(self.max_calls_per_event) < 1:
             raise InputError(f"max_calls_per_event must be >= 1 (got {self.max_calls_per_event})")
+        if self.interactions not in INTERACTION_MODES:
+            raise InputError(f"--interactions must be one or all (got {self.interactions!r})")
         if self.tile_width is not None and int(self.tile_width) < 16:
             raise InputError(f"tile width must be at least 16 px (got {self.tile_width})")
 
     def to_dict(self) -> dict:
-        return asdict(self)
+        d = asdict(self)
+        if d["interactions"] == "one":   # the one-interaction task records (and hashes) exactly as before
+            del d["interactions"]
+        return d
 
 
 @dataclass

@@ -1,0 +1,312 @@
+"""Every interaction in a recording, by either hand (`--interactions all`), and the published
+long-video algorithm it is compared against (`--method egoloc-long-published`).
+
+EgoLoc's per-event machinery (grids, the paper's prompts, the localizer and its feedback in
+`egoloc.localize.egoloc`) is reused unchanged; what is new is where it looks and what it pairs.
+
+For each hand the track follows (`track --hand both`; a one-hand track is one hand):
+
+1. **Brackets** (`candidates.partition`): the recording is cut at frame 0, the peak of every
+   fast movement, the middle of every slow valley between two movements and the last frame
+   (and at scene cuts). A contact or separation happens at a slow moment after a fast one, so
+   each bracket holds at most one state change. Brackets where the hand is never seen are
+   skipped (no question).
+2. **Classification**: one state question per bracket on its two end frames shown side by side
+   (`VLMClient.judge_pair`, the hand named in the prompt): "contact", "separation" or
+   "neither". A hand whose first event is a separation is asked whether it is already in
+   contact at frame 0 (then the contact is frame 0: nothing before it can be shown).
+3. **Localization**: each contact or separation is localized inside its bracket with the
+   EgoLoc localizer (numbered grid, the paper's prompts, closed-loop feedback) on that hand's
+   speed, once per trial; the reported frame is the lower median of the trials.
+4. **Pairing**, per hand, in time order: a contact followed by a separation is an interaction
+   (status "ok"); a contact followed by another contact, or a separation with no contact before
+   it, is reported on its own with status "unpaired" -- two interactions are never merged and
+   no event is dropped.
+
+Questions: one per bracket (about two per fast movement of a hand) plus at most
+`max_calls_per_event` per event and trial: they grow with the number of movements and
+interactions, not with the recording's length.
+
+Confidence: `egoloc.localize.confidence` (one definition), per event and per interaction.
+
+The published algorithm (`run_published`), written from its description: the right hand only;
+speed minima of a heavily smoothed curve; a before/after pair at a fixed offset around each
+minimum classifies it; the paper's grid localization with one feedback round; each contact is
+paired with the next separation. Its known failures are kept: the smoothing finds no minimum
+in most clips of 200-2000 frames, a missed separation merges two interactions, an event at
+frame 0 cannot be a minimum, and it gives up on a recording after 5 failed VLM calls.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from . import candidates as C
+from .confidence import event_confidence, interaction_confidence
+from .types import EventResult
+
+HANDS = ("right", "left")
+PUBLISHED = "egoloc-long-published"
+PUBLISHED_MAX_FAILURES = 5
+PUBLISHED_SMOOTH_FRAMES = 51        # a fixed Savitzky-Golay-like window, in frames (not seconds)
+PUBLISHED_MIN_DISTANCE = 150        # frames between two minima
+PUBLISHED_PAIR_OFFSET = 15          # frames before / after a minimum for the classification pair
+
+
+@dataclass
+class FoundEvent:
+    """One contact or separation of one hand, with how it was found."""
+
+    hand: str | None
+    event: str                       # "contact" | "separation"
+    frame: int | None
+    bracket: tuple[int, int]
+    source: str                      # "pair" | "start state"
+    pair: dict = field(default_factory=dict)
+    trials: list[EventResult] = field(default_factory=list)
+    status: str = "ok"               # "ok" | "error" (every localizer call failed) | "empty"
+
+    def to_dict(self, clip) -> dict:
+        return {"hand": self.hand, "event": self.event, "frame": self.frame, "time_s": clip.time_of(self.frame),
+                "bracket": list(self.bracket), "source": self.source, "status": self.status, "pair": self.pair}
+
+
+def hand_curves(track, only: str | None = None) -> list[tuple[str | None, np.ndarray, np.ndarray]]:
+    """(hand, speed, detected) for every hand the track follows that is seen at least once."""
+    out = []
+    if getattr(track, "hands", None):
+        for h in HANDS:
+            ht = track.hands.get(h)
+            if ht is None or (only and h != only):
+                continue
+            det = np.asarray(ht.hand_detected, dtype=bool)
+            if det.any():
+                out.append((h, np.asarray(ht.speed, dtype=np.float64), det))
+        return out
+    hand = (getattr(track, "diagnostics", None) or {}).get("hand")
+    hand = hand if hand in HANDS else None
+    if only and hand not in (None, only):
+        return []
+    det = np.asarray(track.hand_detected, dtype=bool)
+    return [(hand, np.asarray(track.speed, dtype=np.float64), det)] if det.any() else []
+
+
+def _localize(ss, event: str, lo: int, hi: int, trials: int, rngs, localizer) -> tuple[int | None, list, str]:
+    """One event inside frames [lo, hi) for every trial: (lower-median frame, per-trial results, status)."""
+    from .api import lower_median
+
+    res = [localizer(ss, event, lo, hi, t, rngs[t]) for t in range(trials)]
+    frame = lower_median([r.frame for r in res])
+    status = "ok" if frame is not None else ("error" if any(r.status == "error" for r in res) else "empty")
+    return frame, res, status
+
+
+def find_events(ss, speed: np.ndarray, detected: np.ndarray, trials: int, seed: int,
+                cand: C.CandidateConfig = C.CandidateConfig(), cuts: tuple[int, ...] = ()) -> tuple[list[FoundEvent], list]:
+    """Steps 1-3 of the module doc for the hand of `ss` -> (events in time order, brackets)."""
+    from .api import trial_seed
+    from .egoloc import localize_in_bracket as localizer
+
+    fps = float(ss.clip.fps)
+    ss.speed_curve = speed
+    rngs = [np.random.default_rng(trial_seed(seed, t)) for t in range(trials)]
+    brackets = C.partition(speed, fps, cand, cuts)
+    tag = ss.hand or "hand"
+    events: list[FoundEvent] = []
+    for k, br in enumerate(brackets):
+        if not detected[br.a:br.b + 1].any():
+            continue
+        value, rec = ss.ask_pair(br.a, br.b, 0, f"pair_{tag}_{br.a:06d}_{br.b:06d}")
+        rec["kind"] = br.kind
+        if value not in ("contact", "separation"):
+            continue
+        frame, res, status = _localize(ss, value, br.a + 1, br.b + 1, trials, rngs, localizer)
+        events.append(FoundEvent(ss.hand, value, frame, (br.a, br.b), "pair", rec, res, status))
+    if events and events[0].event == "separation" and detected[0]:
+        verdict, raw = ss.ask_state("contact", 0, 0)
+        if verdict:
+            events.insert(0, FoundEvent(ss.hand, "contact", 0, (0, 0), "start state",
+                                        {"frames": [0], "answer": "in contact", "raw": raw}, [], "ok"))
+    return events, brackets
+
+
+def _trial_records(c: FoundEvent | None, s: FoundEvent | None, trials: int) -> list[dict]:
+    """Per-trial records of one interaction in result.json's `trials` form (for confidence and review)."""
+    out = []
+    for t in range(trials):
+        rec: dict[str, Any] = {"trial": t, "rounds": []}
+        for ev, name in ((c, "contact"), (s, "separation")):
+            if ev is None:
+                rec[f"{name}_frame"], rec[f"{name}_status"] = None, "empty"
+            elif ev.trials:
+                er = ev.trials[t]
+                rec[f"{name}_frame"], rec[f"{name}_status"] = er.frame, er.status
+                rec["rounds"] += [r.to_dict() for r in er.rounds]
+            else:                        # found without localizing (the state at frame 0)
+                rec[f"{name}_frame"], rec[f"{name}_status"] = ev.frame, ev.status
+        out.append(rec)
+    return out
+
+
+def pair_events(events: list[FoundEvent], merge_missing: bool = False) -> list[tuple[FoundEvent | None, FoundEvent | None]]:
+    """Step 4 (one hand's events in time order) -> (contact, separation) pairs; None = no partner.
+
+    `merge_missing=True` is the published pairing (each contact with the NEXT separation, extra
+    contacts before it dropped, a separation without a contact dropped): kept for the baseline only."""
+    evs = sorted((e for e in events if e.frame is not None or e.status != "ok"),
+                 key=lambda e: (e.frame if e.frame is not None else e.bracket[1], e.event != "contact"))
+    out: list[tuple[FoundEvent | None, FoundEvent | None]] = []
+    if merge_missing:
+        open_c = None
+        for e in evs:
+            if e.event == "contact":
+                open_c = open_c or e
+            elif open_c is not None:
+                out.append((open_c, e))
+                open_c = None
+        return out
+    open_c = None
+    for e in evs:
+        if e.event == "contact":
+            if open_c is not None:
+                out.append((open_c, None))
+            open_c = e
+        else:
+            out.append((open_c, e))
+            open_c = None
+    if open_c is not None:
+        out.append((open_c, None))
+    return out
+
+
+def interaction_records(clip, pairs, trials: int) -> list[dict]:
+    """result.json `interactions` entries (docs/formats.md), with per-event and per-interaction confidence."""
+    rows = []
+    for c, s in pairs:
+        hand = (c or s).hand
+        rec: dict[str, Any] = {
+            "hand": hand,
+            "contact_frame": c.frame if c else None, "separation_frame": s.frame if s else None,
+            "contact_time_s": clip.time_of(c.frame) if c else None,
+            "separation_time_s": clip.time_of(s.frame) if s else None,
+        }
+        if c is None or s is None:
+            status = "unpaired"
+        elif c.frame is None or s.frame is None:
+            status = "error"
+        else:
+            status = "ok"
+        rec["status"] = status
+        rec["trials"] = _trial_records(c, s, trials)
+        conf = interaction_confidence(rec)
+        rec["confidence"] = conf.confidence
+        rec["contact_confidence"] = conf.events["contact"].confidence if c else None
+        rec["separation_confidence"] = conf.events["separation"].confidence if s else None
+        rec["events"] = {name: ev.to_dict(clip) for name, ev in (("contact", c), ("separation", s)) if ev}
+        rows.append(rec)
+    rows.sort(key=lambda r: (r["contact_frame"] if r["contact_frame"] is not None else
+                             r["separation_frame"] if r["separation_frame"] is not None else 1 << 60,
+                             r["hand"] or ""))
+    return rows
+
+
+def run_all(ss, cfg, cand: C.CandidateConfig = C.CandidateConfig()) -> dict:
+    """Every interaction of both hands -> {"interactions", "events", "brackets", "hands"}."""
+    track = ss.track
+    cuts = tuple(int(c) for c in (getattr(track, "cuts", None) or ()))
+    all_pairs, events, brackets, hands = [], [], {}, []
+    for hand, speed, det in hand_curves(track):
+        ss.hand = hand
+        evs, brs = find_events(ss, speed, det, int(cfg.trials), int(cfg.seed), cand, cuts)
+        hands.append(hand)
+        brackets[hand or "hand"] = [[b.a, b.b, b.kind] for b in brs]
+        events += evs
+        all_pairs += pair_events(evs)
+    ss.hand, ss.speed_curve = None, None
+    return {"interactions": interaction_records(ss.clip, all_pairs, int(cfg.trials)),
+            "events": [_event_entry(ss.clip, e) for e in events], "brackets": brackets, "hands": hands}
+
+
+def _event_entry(clip, e: FoundEvent) -> dict:
+    d = e.to_dict(clip)
+    rec = {f"{e.event}_frame": e.frame, "trials": [{"trial": t, f"{e.event}_frame": r.frame, f"{e.event}_status": r.status,
+                                                   "rounds": [x.to_dict() for x in r.rounds]}
+                                                  for t, r in enumerate(e.trials)]}
+    d["confidence"] = event_confidence(rec, e.event).confidence if e.trials else (0.5 if e.frame is not None else 0.0)
+    return d
+
+
+# ---- the published long-video algorithm -------------------------------------------------------
+
+class _GaveUp(Exception):
+    pass
+
+
+def published_minima(speed: np.ndarray) -> list[int]:
+    """Local minima of the speed after smoothing with a fixed window in frames; endpoints are
+    never minima (so an event at frame 0 or the last frame is never a candidate)."""
+    from scipy.signal import find_peaks
+
+    s = np.asarray(speed, dtype=np.float64)
+    ok = np.isfinite(s)
+    if ok.sum() < 3:
+        return []
+    idx = np.arange(len(s))
+    v = np.interp(idx, idx[ok], s[ok])
+    w = PUBLISHED_SMOOTH_FRAMES
+    if len(v) > w:
+        v = np.convolve(v, np.ones(w) / w, mode="same")
+    prom = float(np.std(v))
+    peaks, _ = find_peaks(-v, distance=PUBLISHED_MIN_DISTANCE, prominence=prom)
+    return [int(p) for p in peaks]
+
+
+def run_published(ss, cfg) -> dict:
+    """The published algorithm (module doc), right hand only."""
+    from .api import lower_median, trial_seed
+    from .egoloc import _localize_event
+
+    track = ss.track
+    curves = hand_curves(track, only="right")
+    if not curves:
+        return {"interactions": [], "events": [], "brackets": {}, "hands": [], "gave_up": False}
+    hand, speed, det = curves[0]
+    ss.hand, ss.speed_curve = hand, speed
+    n = ss.num_frames
+    failures = 0
+    events: list[FoundEvent] = []
+    gave_up = False
+
+    def count(ok: bool) -> None:
+        nonlocal failures
+        failures += not ok
+        if failures >= PUBLISHED_MAX_FAILURES:
+            raise _GaveUp
+
+    rngs = [np.random.default_rng(trial_seed(cfg.seed, t)) for t in range(int(cfg.trials))]
+    try:
+        for m in published_minima(speed):
+            a, b = max(0, m - PUBLISHED_PAIR_OFFSET), min(n - 1, m + PUBLISHED_PAIR_OFFSET)
+            if not a < b:
+                continue
+            value, rec = ss.ask_pair(a, b, 0, f"pair_pub_{a:06d}_{b:06d}")
+            count(value is not None)
+            if value not in ("contact", "separation"):
+                continue
+            res = []
+            for t in range(int(cfg.trials)):
+                er = _localize_event(ss, value, (a, b + 1), (a, b + 1), t, rngs[t])
+                for r in er.rounds:
+                    count(r.answer_ok)
+                res.append(er)
+            frame = lower_median([r.frame for r in res])
+            events.append(FoundEvent(hand, value, frame, (a, b), "pair", rec, res, "ok" if frame is not None else "error"))
+    except _GaveUp:
+        gave_up = True
+    ss.hand, ss.speed_curve = None, None
+    pairs = pair_events([e for e in events if e.frame is not None], merge_missing=True)
+    return {"interactions": interaction_records(ss.clip, pairs, int(cfg.trials)),
+            "events": [_event_entry(ss.clip, e) for e in events], "brackets": {}, "hands": [hand],
+            "gave_up": gave_up}
