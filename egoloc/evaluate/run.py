@@ -45,7 +45,8 @@ from . import events as E
 from . import metrics as M
 
 METHODS = ("egoloc", "egoloc-2d", "tpivot", "greedy", "egoloc-long-published")
-PRETTY = {"egoloc": "EgoLoc", "egoloc-2d": "EgoLoc-2D", "tpivot": "T-PIVOT", "greedy": "Greedy VLM"}
+PRETTY = {"egoloc": "EgoLoc", "egoloc-2d": "EgoLoc-2D", "tpivot": "T-PIVOT", "greedy": "Greedy VLM",
+          "egoloc-long-published": "EgoLoc long (published)"}
 CSV_FIELDS = ("clip", "method", "trial", "num_frames", "fps", "contact_est", "contact_gt", "contact_err",
               "separation_est", "separation_gt", "separation_err", "SR@1", "SR@2", "SR@3", "MAE", "MoF", "IoU",
               "vlm_calls", "seconds", "grids", "grid_recall", "status", "error")

@@ -273,7 +273,7 @@ def locate_clip(clip_or_path: Clip | str | os.PathLike, out_dir: Path | str | No
         "fps": fps, "num_frames": int(clip.num_frames),
         "vlm_calls": ss.calls,
         "prompt_tokens": stats.get("prompt_tokens"), "completion_tokens": stats.get("completion_tokens"),
-        "trials": [t.to_dict() for t in trials],
+        "trials": found_all["trials"] if found_all is not None else [t.to_dict() for t in trials],
         "provenance": {
             "egoloc_version": __version__, "method": cfg.method, "vlm": describe, "mode": mode,
             "params": {**cfg.to_dict(), "vlm": spec, "mode": mode},
@@ -352,14 +352,13 @@ LONG_CLIP_S = 20.0
 def long_clip_hint(clip: Clip, track) -> str | None:
     """A warning when a one-interaction run is given a recording that looks like it holds several:
     longer than LONG_CLIP_S, or with more slow valleys between movements than one reach, carry and
-    withdrawal make (far apart: more than a second each)."""
+    withdrawal make (four or more, spread over more than 6 s)."""
     from .candidates import valleys
 
-    dur = float(clip.num_frames) / float(clip.fps) if clip.fps else 0.0
     fps = float(clip.fps) or 1.0
-    v = [x for x in valleys(np.asarray(track.speed, dtype=np.float64), fps) if x[1] - x[0] >= 1]
-    far = [b for a, b in zip(v, v[1:]) if (b[0] - a[1]) / fps > 1.0]
-    if dur > LONG_CLIP_S or len(far) >= 3:
+    dur = float(clip.num_frames) / fps
+    v = [(a + b) / 2 / fps for a, b in valleys(np.asarray(track.speed, dtype=np.float64), fps) if b - a >= 0.3 * fps]
+    if dur > LONG_CLIP_S or (len(v) >= 4 and v[-1] - v[0] > 6.0):
         why = f"{dur:.0f} s long" if dur > LONG_CLIP_S else f"{len(v)} slow valleys far apart"
         return (f"this recording is {why}: --interactions one finds a single contact and separation; "
                 "use --interactions all to find every interaction")

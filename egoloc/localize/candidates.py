@@ -32,6 +32,8 @@ class CandidateConfig:
     fast_frac: float = 0.3         # a movement starts above this fraction of the 98th percentile
     slow_frac: float = 0.15        # ... and ends below this fraction
     floor_ratio: float = 2.0       # the fast level is at least this times the median smoothed speed
+    noise_k: float = 6.0           # ... and this many robust standard deviations above the median
+    top_q: float = 0.995           # "the hand's fast movements": this quantile of its smoothed speed
     min_run_s: float = 0.1         # shorter movements are noise
     merge_gap_s: float = 0.4       # movements closer than this are one
 
@@ -73,9 +75,10 @@ def levels(smoothed: np.ndarray, cfg: CandidateConfig = CandidateConfig()) -> tu
     v = smoothed[np.isfinite(smoothed)]
     if v.size < 3:
         return float("nan"), float("nan")
-    top = float(np.quantile(v, 0.98))
+    top = float(np.quantile(v, cfg.top_q))
     med = float(np.median(v))
-    fast = max(cfg.fast_frac * top, cfg.floor_ratio * med)
+    noise = med + cfg.noise_k * 1.4826 * float(np.median(np.abs(v - med)))
+    fast = max(cfg.fast_frac * top, cfg.floor_ratio * med, noise)
     slow = min(fast * 0.999, max(cfg.slow_frac * top, med))
     return fast, slow
 

@@ -212,6 +212,33 @@ def interaction_records(clip, pairs, trials: int) -> list[dict]:
     return rows
 
 
+def trial_records(clip, pairs, trials: int, seed: int) -> list[dict]:
+    """result.json `trials`: per trial, the interactions with that trial's frames (the same
+    classified events; the lower median over trials is the reported `interactions`)."""
+    from .api import trial_seed
+
+    out = []
+    for t in range(trials):
+        inter, rounds = [], []
+        for c, s in pairs:
+            rec = {"hand": (c or s).hand}
+            for ev, name in ((c, "contact"), (s, "separation")):
+                if ev is None:
+                    rec[f"{name}_frame"] = None
+                elif ev.trials:
+                    rec[f"{name}_frame"] = ev.trials[t].frame
+                    rounds += [r.to_dict() for r in ev.trials[t].rounds]
+                else:
+                    rec[f"{name}_frame"] = ev.frame
+            inter.append(rec)
+        inter.sort(key=lambda r: (r["contact_frame"] if r["contact_frame"] is not None else
+                                  r["separation_frame"] if r["separation_frame"] is not None else 1 << 60))
+        first = inter[0] if inter else {}
+        out.append({"trial": t, "seed": trial_seed(seed, t), "contact_frame": first.get("contact_frame"),
+                    "separation_frame": first.get("separation_frame"), "interactions": inter, "rounds": rounds})
+    return out
+
+
 def run_all(ss, cfg, cand: C.CandidateConfig = C.CandidateConfig()) -> dict:
     """Every interaction of both hands -> {"interactions", "events", "brackets", "hands"}."""
     track = ss.track
@@ -226,6 +253,7 @@ def run_all(ss, cfg, cand: C.CandidateConfig = C.CandidateConfig()) -> dict:
         all_pairs += pair_events(evs)
     ss.hand, ss.speed_curve = None, None
     return {"interactions": interaction_records(ss.clip, all_pairs, int(cfg.trials)),
+            "trials": trial_records(ss.clip, all_pairs, int(cfg.trials), int(cfg.seed)),
             "events": [_event_entry(ss.clip, e) for e in events], "brackets": brackets, "hands": hands}
 
 
@@ -271,7 +299,8 @@ def run_published(ss, cfg) -> dict:
     track = ss.track
     curves = hand_curves(track, only="right")
     if not curves:
-        return {"interactions": [], "events": [], "brackets": {}, "hands": [], "gave_up": False}
+        return {"interactions": [], "trials": trial_records(ss.clip, [], int(cfg.trials), int(cfg.seed)),
+                "events": [], "brackets": {}, "hands": [], "gave_up": False}
     hand, speed, det = curves[0]
     ss.hand, ss.speed_curve = hand, speed
     n = ss.num_frames
@@ -308,5 +337,6 @@ def run_published(ss, cfg) -> dict:
     ss.hand, ss.speed_curve = None, None
     pairs = pair_events([e for e in events if e.frame is not None], merge_missing=True)
     return {"interactions": interaction_records(ss.clip, pairs, int(cfg.trials)),
+            "trials": trial_records(ss.clip, pairs, int(cfg.trials), int(cfg.seed)),
             "events": [_event_entry(ss.clip, e) for e in events], "brackets": {}, "hands": [hand],
             "gave_up": gave_up}

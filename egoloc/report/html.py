@@ -35,6 +35,7 @@ td,th{border:1px solid #d5d9e0;padding:4px 8px;text-align:left;vertical-align:to
 td.n{text-align:right;font-variant-numeric:tabular-nums}
 img{max-width:100%;border:1px solid #c9ced6;border-radius:4px;background:#fff}
 .frames{display:flex;flex-wrap:wrap;gap:14px}.frames figure{margin:0;flex:1 1 300px;max-width:560px}.frames img{width:100%}
+.inter img{width:180px;display:block;margin-top:4px}.timeline{max-width:100%;height:auto}
 figcaption{font-size:13px;color:#3b4455;margin-top:3px}
 .round{display:flex;gap:16px;align-items:flex-start;background:#fff;border:1px solid #d5d9e0;border-radius:6px;padding:10px;margin:10px 0}
 .round .img{flex:0 0 46%}.round .img img{width:100%}.round .txt{flex:1 1 auto;font-size:13px}
@@ -298,6 +299,9 @@ def clip_report_html(result: dict, out_dir: Path) -> str:
         cards.append(_card("seconds", _fmt(secs, 1)))
     parts.append('<div class="cards">' + "".join(cards) + "</div>")
 
+    if isinstance(result.get("interactions"), list):
+        parts.append(interactions_html(result, out_dir))
+
     png = speed_plot_png(result, speed, unit)
     parts.append("<h2>Hand speed, samples and answers</h2>")
     if png:
@@ -347,6 +351,90 @@ def clip_report_html(result: dict, out_dir: Path) -> str:
     parts.append("</main>")
     title = f"EgoLoc: {name}"
     return _page(title, "".join(parts))
+
+
+_STATUS_FILL = {"ok": "#2e7d32", "unpaired": "#e08a00", "error": "#b3261e"}
+
+
+def timeline_svg(result: dict, width: int = 900) -> str:
+    """Per hand, one row: each interaction found as a bar from contact to separation (an unpaired
+    event as a marker), coloured by status; true interactions (annotated clips) as thin grey bars."""
+    n = max(1, int(result.get("num_frames") or 1))
+    inter = [i for i in result.get("interactions") or [] if isinstance(i, dict)]
+    truth = [i for i in ((result.get("ground_truth") or {}).get("interactions") or []) if isinstance(i, dict)]
+    hands = [h for h in ("right", "left") if any(i.get("hand") == h for i in inter + truth)]
+    hands += [None] if any(i.get("hand") is None for i in inter + truth) else []
+    hands = hands or list(result.get("hands") or []) or ["right"]
+    left, row_h = 60, 34
+    scale = (width - left - 10) / n
+    h_total = 20 + row_h * len(hands) + 18
+    out = [f'<svg class="timeline" width="{width}" height="{h_total}" viewBox="0 0 {width} {h_total}" '
+           'xmlns="http://www.w3.org/2000/svg" role="img" aria-label="interactions per hand">']
+    fps = float(result.get("fps") or 0) or None
+
+    def x(f):
+        return left + scale * min(max(int(f), 0), n)
+
+    for r, h in enumerate(hands):
+        y = 14 + r * row_h
+        out.append(f'<text x="4" y="{y + 16}" font-size="12">{_e(h or "hand")}</text>')
+        out.append(f'<rect x="{left}" y="{y}" width="{width - left - 10}" height="{row_h - 8}" fill="#f3f3f3"/>')
+        for t in truth:
+            if t.get("hand") not in (h, None) or t.get("contact_frame") is None:
+                continue
+            x0, x1 = x(t["contact_frame"]), x(t.get("separation_frame") or n)
+            out.append(f'<rect x="{x0:.1f}" y="{y + row_h - 12}" width="{max(1.0, x1 - x0):.1f}" height="3" '
+                       f'fill="#777"><title>true {t["contact_frame"]}-{t.get("separation_frame")}</title></rect>')
+        for k, it in enumerate(inter):
+            if it.get("hand") != h:
+                continue
+            c, sep, st = it.get("contact_frame"), it.get("separation_frame"), it.get("status") or "ok"
+            fill = _STATUS_FILL.get(st, "#555")
+            tip = f"#{k} {st}: contact {c}, separation {sep}, confidence {it.get('confidence')}"
+            if c is not None and sep is not None:
+                out.append(f'<rect x="{x(c):.1f}" y="{y + 2}" width="{max(2.0, x(sep) - x(c)):.1f}" height="{row_h - 16}" '
+                           f'fill="{fill}" opacity="0.85"><title>{_e(tip)}</title></rect>')
+            for f, mark in ((c, "C"), (sep, "S")):
+                if f is not None:
+                    out.append(f'<line x1="{x(f):.1f}" x2="{x(f):.1f}" y1="{y}" y2="{y + row_h - 8}" stroke="{fill}" '
+                               f'stroke-width="2"><title>{_e(tip)}</title></line>')
+                    if c is None or sep is None:
+                        out.append(f'<text x="{x(f) + 2:.1f}" y="{y + 12}" font-size="10" fill="{fill}">{mark}?</text>')
+    yb = 14 + row_h * len(hands) + 10
+    for j in range(6):
+        f = round(j * (n - 1) / 5)
+        lab = f"{f}" + (f" ({f / fps:.1f} s)" if fps else "")
+        out.append(f'<text x="{x(f) - (0 if j == 0 else 30 if j == 5 else 15):.1f}" y="{yb}" font-size="10" '
+                   f'fill="#555">{_e(lab)}</text>')
+    out.append("</svg>")
+    return "".join(out)
+
+
+def interactions_html(result: dict, out_dir: Path) -> str:
+    """The interactions section: the per-hand timeline, then one row per interaction with its
+    frames, times, status, confidence and the frame at each event."""
+    inter = [i for i in result.get("interactions") or [] if isinstance(i, dict)]
+    parts = [f"<h2>Interactions ({len(inter)})</h2>", timeline_svg(result),
+             '<p class="sub">bars: contact to separation (green ok, orange unpaired: an event without a partner, '
+             'red error); grey: the annotation, where there is one</p>']
+    if not inter:
+        parts.append('<p class="na">no interaction found</p>')
+        return "".join(parts)
+    rows = []
+    for k, it in enumerate(inter):
+        evs = it.get("events") or {}
+        cells = []
+        for name in ("contact", "separation"):
+            f, t = it.get(f"{name}_frame"), it.get(f"{name}_time_s")
+            img = (evs.get(name) or {}).get("image")
+            pic = _img(img, Path(out_dir), f"{name} {f}") if img else ""
+            cells.append(f"<td>{_fmt(f)}" + (f' <span class="sub">({_fmt(t)} s)</span>' if f is not None else "")
+                         + (f"<br>{pic}" if pic else "") + "</td>")
+        rows.append(f"<tr><td class=n>{k}</td><td>{_e(it.get('hand') or '-')}</td>"
+                    f"<td>{_badge(it.get('status'))}</td>{''.join(cells)}<td class=n>{_fmt(it.get('confidence'))}</td></tr>")
+    parts.append('<table class="inter"><tr><th>#</th><th>hand</th><th>status</th><th>contact</th><th>separation</th>'
+                 "<th>confidence</th></tr>" + "".join(rows) + "</table>")
+    return "".join(parts)
 
 
 def _page(title: str, body: str) -> str:

@@ -39,6 +39,22 @@ How it decides (3D clips, depth + intrinsics):
 Answers: a grid is answered with the first tile judged "after the event" ("-1" if none), a
 state question with "yes"/"no" ("yes" = in contact for contact, separated for separation).
 The whole-clip estimate is computed once per bound clip (a few ms per frame).
+
+Questions about one hand (`--interactions all`: several interactions, both hands) use a
+per-frame rule instead, computed once per hand (`hand_intervals`):
+
+5. In each frame, the desk plane is fitted (RANSAC, hands left out); the points standing off it
+   that are not a hand and not connected to the image border (the forearm) are "things"; the
+   hand's gap is the robust distance from its own mask's depth points (`masks_right/`,
+   `masks_left/`, or the tracked hand's mask) to them, in that frame alone (no ego-motion
+   needed, so several objects that move between interactions are followed). The hand is in
+   contact while the gap is at most `touch_mm` (runs shorter than `min_touch_s` are noise;
+   breaks of up to 2 frames are bridged). Contact = the first frame of a run, separation = the
+   first frame after it. Without depth or a mask of that hand: one interaction per scene (between
+   scene cuts) from the kinematic dwells of that hand's speed (rule 4).
+6. A question about event E of hand h is answered against the estimated E event of h nearest to
+   the middle of the frames shown (ties: the earlier), and a pair question by the estimated
+   in-contact state of its two frames.
 """
 from __future__ import annotations
 
@@ -258,7 +274,7 @@ class HeuristicBackend(Backend):
     def __init__(self, plateau_mm: float = 4.0, near_mm: float = 45.0, settle_s: float = 0.3, open_mm: float = 15.0,
                  arrive_s: float = 0.1, arrive_mm_s: float = 40.0, arrive_tol_mm: float = 20.0, stay_mm: float = 15.0,
                  max_points: int = 300, snapshot_mm: float = 60.0, match_mm: float = 50.0, snapshot_tries: int = 15,
-                 seed: int = 0):
+                 seed: int = 0, touch_mm: float = 16.0, min_touch_s: float = 0.2):
         self.plateau_mm = float(plateau_mm)
         self.near_mm = float(near_mm)
         self.settle_s = float(settle_s)
@@ -272,8 +288,11 @@ class HeuristicBackend(Backend):
         self.match_mm = float(match_mm)
         self.snapshot_tries = int(snapshot_tries)
         self.seed = int(seed)
+        self.touch_mm = float(touch_mm)
+        self.min_touch_s = float(min_touch_s)
         self.ctx: ClipContext | None = None
         self._est: HeuristicEstimate | None = None
+        self._hand_iv: dict[str, list[tuple[int, int]]] = {}
 
     def params(self) -> dict:
         return {"plateau_mm": self.plateau_mm, "near_mm": self.near_mm, "settle_s": self.settle_s, "open_mm": self.open_mm,
@@ -284,6 +303,7 @@ class HeuristicBackend(Backend):
     def bind(self, ctx: ClipContext) -> None:
         self.ctx = ctx
         self._est = None
+        self._hand_iv = {}
 
     def cache_scope(self) -> str:
         if self.ctx is None:
@@ -291,7 +311,7 @@ class HeuristicBackend(Backend):
         clip, tr = self.ctx.clip, self.ctx.track
         key = clip.content_key() if hasattr(clip, "content_key") else str(getattr(clip, "path", ""))
         tkey = (getattr(tr, "params", {}) or {}).get("cache_key", "") if tr is not None else ""
-        return f"{key}:{tkey}:{getattr(tr, 'mode', '')}"
+        return f"{key}:{tkey}:{getattr(tr, 'mode', '')}:touch{self.touch_mm:g}/{self.min_touch_s:g}"
 
     # ---- the whole-clip estimate --------------------------------------------------------------
     def estimate(self) -> HeuristicEstimate:
@@ -473,7 +493,126 @@ class HeuristicBackend(Backend):
             return False
         return frame >= t
 
+    # ---- one hand, several interactions (module doc, 5.-6.) ------------------------------------
+    def _hand_mask(self, i: int, hand: str) -> np.ndarray | None:
+        clip, tr = self.ctx.clip, self.ctx.track
+        if hand in getattr(clip, "hand_mask_files", {}):
+            return clip.mask(i, hand)
+        if (getattr(tr, "diagnostics", None) or {}).get("hand") == hand and not getattr(tr, "hands", None):
+            from ..hands import frame_mask
+
+            return frame_mask(clip, tr, i)
+        return None
+
+    def _hand_speed(self, hand: str) -> np.ndarray:
+        tr = self.ctx.track
+        hands = getattr(tr, "hands", None) or {}
+        if hand in hands:
+            return np.asarray(hands[hand].speed, dtype=np.float64)
+        return np.asarray(tr.speed, dtype=np.float64)
+
+    def _geometric_gaps(self, hand: str) -> np.ndarray | None:
+        """Per frame, the gap (m) from `hand` to the nearest thing standing on the desk (NaN
+        without hand points); None when the clip has no depth or no mask of this hand."""
+        import cv2
+
+        clip, tr = self.ctx.clip, self.ctx.track
+        if not clip.has_depth or (tr is not None and getattr(tr, "mode", "3d") != "3d"):
+            return None
+        if self._hand_mask(0, hand) is None and not (hand in getattr(clip, "hand_mask_files", {})):
+            return None
+        rng = np.random.default_rng(self.seed)
+        n = clip.num_frames
+        out = np.full(n, np.nan)
+        k3 = np.ones((3, 3), np.uint8)
+        for t in range(n):
+            m = self._hand_mask(t, hand)
+            if m is None or not m.any():
+                continue
+            D = clip.depth(t)
+            U = clip.mask(t) if clip.mask_files else m
+            U = m if U is None else (U | m)
+            valid = np.isfinite(D)
+            P = _points(D, clip.intrinsics)
+            bg = valid & ~cv2.dilate(U.astype(np.uint8), k3).astype(bool)
+            idx = np.flatnonzero(bg)
+            if idx.size < 50:
+                continue
+            pl = fit_plane(P.reshape(-1, 3)[rng.choice(idx, min(2000, idx.size), replace=False)], rng)
+            if pl is None:
+                continue
+            nv, d = pl
+            off = bg & (np.abs(P @ nv + d) > 0.012)
+            nl, lab = cv2.connectedComponents(off.astype(np.uint8), connectivity=4)
+            border = np.unique(np.r_[lab[0], lab[-1], lab[:, 0], lab[:, -1]])
+            keep = off & ~np.isin(lab, border[border > 0])
+            O = P[keep]
+            if len(O) == 0:
+                continue
+            if len(O) > 1500:
+                O = O[rng.choice(len(O), 1500, replace=False)]
+            mm = cv2.erode(m.astype(np.uint8), k3).astype(bool) if m.sum() > 40 else m
+            H = P[mm & valid]
+            if len(H) > self.max_points:
+                H = H[rng.choice(len(H), self.max_points, replace=False)]
+            out[t] = gap(H, O)
+        return out
+
+    def hand_intervals(self, hand: str) -> list[tuple[int, int]]:
+        """The [contact, separation) spans of `hand` this judge sees (module doc, 5.); a span still
+        open at the last frame ends at the clip's length."""
+        if hand in self._hand_iv:
+            return self._hand_iv[hand]
+        clip, tr = self.ctx.clip, self.ctx.track
+        n = clip.num_frames
+        g = self._geometric_gaps(hand)
+        spans: list[tuple[int, int]] = []
+        if g is not None:
+            touch = np.nan_to_num(g, nan=np.inf) <= self.touch_mm / 1000.0
+            for a, b in _runs(touch):          # bridge breaks of up to 2 frames
+                if spans and a - spans[-1][1] <= 2:
+                    spans[-1] = (spans[-1][0], b)
+                else:
+                    spans.append((a, b))
+            min_len = max(1, int(round(self.min_touch_s * clip.fps)))
+            spans = [(a, b) for a, b in spans if b - a >= min_len]
+        else:                                   # one interaction per scene, from that hand's dwells
+            speed = self._hand_speed(hand)
+            cuts = [0] + [int(c) for c in (getattr(tr, "cuts", None) or []) if 0 < int(c) < n] + [n]
+            for lo, hi in zip(cuts, cuts[1:]):
+                c, s = kinematic_events(speed[lo:hi])
+                if c is not None and s is not None and s > c:
+                    spans.append((lo + c, lo + s))
+        self._hand_iv[hand] = spans
+        return spans
+
+    def _hand_after(self, event: str, frames, hand: str) -> list[bool]:
+        spans = self.hand_intervals(hand)
+        evs = [a if event == "contact" else b for a, b in spans if event == "contact" or b < self.ctx.clip.num_frames]
+        if not evs:
+            return [False] * len(frames)
+        mid = (min(frames) + max(frames)) / 2
+        t = min(evs, key=lambda f: (abs(f - mid), f))
+        return [int(f) >= t for f in frames]
+
+    def _in_contact(self, frame: int, hand: str) -> bool:
+        return any(a <= frame < b for a, b in self.hand_intervals(hand))
+
+    def _complete_hand(self, req: VLMRequest) -> VLMReply:
+        hand = str(req.hand)
+        if req.kind == "pair":
+            a, b = (self._in_contact(int(f), hand) for f in req.frames[:2])
+            text = "contact" if (b and not a) else "separation" if (a and not b) else "neither"
+        elif req.kind == "tile":
+            after = self._hand_after(req.event, req.frames, hand)
+            text = str(next((k + 1 for k, v in enumerate(after) if v), -1))
+        else:
+            text = "yes" if self._hand_after(req.event, req.frames[:1], hand)[0] else "no"
+        return VLMReply(text=text, prompt_tokens=0, completion_tokens=0)
+
     def complete(self, req: VLMRequest) -> VLMReply:
+        if getattr(req, "hand", None) is not None:
+            return self._complete_hand(req)
         if req.kind == "pair":   # in contact = after the contact and not yet after the separation
             a, b = (self.after("contact", int(f)) and not self.after("separation", int(f)) for f in req.frames[:2])
             text = "contact" if (b and not a) else "separation" if (a and not b) else "neither"

@@ -1,0 +1,251 @@
+"""`locate --interactions all`: brackets from the speed curve, pairing, outputs, the published
+method, the one-interaction mode unchanged, and end to end on a rendered two-hand clip."""
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from egoloc.localize import LocateConfig, locate_clip
+from egoloc.localize import candidates as C
+from egoloc.localize.api import long_clip_hint
+from egoloc.localize.interactions import FoundEvent, pair_events, published_minima
+from egoloc.localize.outputs import FIELDS, read_interactions_csv
+
+GOLDEN = Path(__file__).parent / "data" / "locate_one_golden.json"
+
+
+# ---- speed curves with known movements ------------------------------------------------------
+
+def _curve(n: int, fps: float, moves: list[tuple[float, float]], seed: int = 0, idle: float = 0.01) -> np.ndarray:
+    """Idle jitter plus a bell-shaped movement of 0.3 m/s peak per (start_s, length_s)."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(n) / fps
+    v = np.abs(rng.normal(0, idle, n))
+    for a, d in moves:
+        u = (t - a) / d
+        v += np.where((u >= 0) & (u <= 1), 0.3 * np.sin(np.pi * np.clip(u, 0, 1)) ** 2, 0)
+    return v
+
+
+def _events_between(moves):
+    """Where events happen on such a curve: in the slow valley between two movements."""
+    return [(a1 + d1 + a2) / 2 for (a1, d1), (a2, _) in zip(moves, moves[1:])]
+
+
+@pytest.mark.parametrize("n,fps", [(200, 15.0), (2000, 15.0), (20000, 30.0)])
+def test_brackets_cover_the_clip_and_hold_one_valley_each(n, fps):
+    dur = n / fps
+    moves = [(dur * f, 0.8) for f in (0.1, 0.25, 0.4, 0.55, 0.7, 0.85)]
+    v = _curve(n, fps, moves, seed=n)
+    br = C.partition(v, fps)
+    assert br[0].a == 0 and br[-1].b == n - 1
+    assert all(x.b == y.a for x, y in zip(br, br[1:])) and all(x.a < x.b for x in br)
+    runs = C.motion_runs(v, fps)
+    assert len(runs) == len(moves)          # found at every length, idle jitter is not a movement
+    for ev_s in _events_between(moves):     # an event in a valley: inside exactly one bracket
+        f = int(ev_s * fps)
+        assert sum(x.a < f <= x.b for x in br) == 1
+    assert len(br) == 2 * len(moves)        # peaks + valley middles: grows with movements, not frames
+
+
+def test_a_long_rest_adds_no_bracket():
+    fps = 15.0
+    moves = [(2.0, 0.8), (5.0, 0.8), (8.0, 0.8)]
+    short = C.partition(_curve(int(12 * fps), fps, moves), fps)
+    long_ = C.partition(_curve(int(600 * fps), fps, moves, seed=3), fps)   # the same, then ten minutes still
+    assert len(short) == len(long_)
+
+
+def test_unknown_speed_and_cuts():
+    fps = 15.0
+    v = _curve(300, fps, [(3.0, 0.8), (10.0, 0.8)])
+    v[100:140] = np.nan
+    br = C.partition(v, fps, cuts=(200,))
+    assert any(x.a == 200 or x.b == 200 for x in br)
+    assert C.partition(np.full(50, np.nan), fps) == [C.Bracket(0, 49, "start")]
+    assert C.partition(np.zeros(1), fps) == []
+
+
+# ---- pairing --------------------------------------------------------------------------------
+
+def _ev(event, frame, hand="right"):
+    return FoundEvent(hand, event, frame, (max(0, frame - 5), frame + 5), "pair")
+
+
+def test_pairing_never_merges_or_drops():
+    evs = [_ev("contact", 10), _ev("contact", 50), _ev("separation", 70), _ev("separation", 90),
+           _ev("contact", 120)]
+    pairs = [(c and c.frame, s and s.frame) for c, s in pair_events(evs)]
+    assert pairs == [(10, None), (50, 70), (None, 90), (120, None)]
+    # the published pairing merges 10..70 and drops the others (kept for the baseline only)
+    merged = [(c.frame, s.frame) for c, s in pair_events(evs, merge_missing=True)]
+    assert merged == [(10, 70)]
+
+
+def test_events_at_the_first_and_last_frame_are_kept():
+    pairs = pair_events([_ev("separation", 40), _ev("contact", 0), _ev("contact", 99)])
+    assert [(c and c.frame, s and s.frame) for c, s in pairs] == [(0, 40), (99, None)]
+
+
+def test_published_minima_miss_short_clips_and_endpoints():
+    fps = 15.0
+    moves = [(2.0, 0.8), (5.0, 0.8), (8.0, 0.8), (11.0, 0.8)]
+    v = _curve(int(14 * fps), fps, moves)            # 210 frames: the fixed window smooths it flat
+    assert published_minima(v) == []
+    v2 = np.r_[np.zeros(5), _curve(3000, fps, [(30.0 * k, 2.0) for k in range(1, 6)])]
+    mins = published_minima(v2)
+    assert mins and 0 not in mins and len(v2) - 1 not in mins
+
+
+# ---- the one-interaction mode ---------------------------------------------------------------
+
+def _strip(d):
+    if isinstance(d, dict):
+        return {k: _strip(v) for k, v in d.items() if k not in ("timings", "latency_s")}
+    if isinstance(d, list):
+        return [_strip(v) for v in d]
+    return d
+
+
+def test_one_mode_is_unchanged(synth_factory, tmp_path, monkeypatch):
+    """result.json of `--interactions one` equals what the code wrote before several interactions
+    existed (tests/data/locate_one_golden.json, same clip and settings), timings aside."""
+    import shutil
+
+    clip = synth_factory(seed=0)
+    golden = json.loads(GOLDEN.read_text())
+    cfgs = {"sim": LocateConfig(vlm="sim:tau=0.1,lapse=0.05", trials=2),
+            "heuristic": LocateConfig(vlm="heuristic", interactions="one"),
+            "tpivot": LocateConfig(method="tpivot", vlm="sim:tau=0.1,lapse=0.05")}
+    for name, cfg in cfgs.items():
+        monkeypatch.setenv("EGOLOC_CACHE", str(tmp_path / f"cache-{name}"))
+        res = locate_clip(clip, tmp_path / name, cfg)
+        got = json.loads(json.dumps(_strip(res), sort_keys=True))
+        assert got == golden[name], name
+        assert "interactions" not in res and not (tmp_path / name / "interactions.csv").exists()
+        shutil.rmtree(tmp_path / f"cache-{name}", ignore_errors=True)
+
+
+def test_one_mode_warns_on_a_long_recording():
+    fps = 15.0
+    short = SimpleNamespace(num_frames=60, fps=fps)
+    moves1 = [(0.5, 0.8), (2.0, 0.8)]
+    assert long_clip_hint(short, SimpleNamespace(speed=_curve(60, fps, moves1))) is None
+    long_ = SimpleNamespace(num_frames=int(25 * fps), fps=fps)
+    hint = long_clip_hint(long_, SimpleNamespace(speed=_curve(long_.num_frames, fps, moves1)))
+    assert hint and "--interactions all" in hint
+    many = [(1.0 + 2.5 * k, 0.8) for k in range(6)]
+    clip = SimpleNamespace(num_frames=int(17 * fps), fps=fps)
+    assert "valleys" in long_clip_hint(clip, SimpleNamespace(speed=_curve(clip.num_frames, fps, many)))
+
+
+# ---- end to end on a rendered two-hand clip -------------------------------------------------
+
+@pytest.fixture(scope="module")
+def two_hands(tmp_path_factory):
+    from egoloc.synth import render_clip
+
+    return render_clip(tmp_path_factory.mktemp("two") / "clip", seed=7, interactions=3, hand="both",
+                       size=(96, 72), fps=8.0)
+
+
+def _truth(clip):
+    return json.loads((Path(clip) / "annotation.json").read_text())["interactions"]
+
+
+def test_perfect_observer_finds_every_interaction(two_hands, tmp_path):
+    out = tmp_path / "o"
+    res = locate_clip(two_hands, out, LocateConfig(vlm="sim:tau=0,lapse=0", interactions="all", trials=2))
+    true = sorted((t["hand"], t["contact_frame"], t["separation_frame"]) for t in _truth(two_hands))
+    found = sorted((i["hand"], i["contact_frame"], i["separation_frame"]) for i in res["interactions"])
+    assert found == true
+    assert res["status"] == "ok" and res["simulated"]
+    first = res["interactions"][0]
+    assert (res["contact_frame"], res["separation_frame"]) == (first["contact_frame"], first["separation_frame"])
+    for it in res["interactions"]:      # DESIGN s8 keys, confidence in [0, 1], times from the clip
+        assert {"hand", "contact_frame", "separation_frame", "contact_time_s", "separation_time_s", "status",
+                "confidence"} <= set(it)
+        assert it["status"] == "ok" and 0 <= it["confidence"] <= 1
+        assert it["contact_time_s"] == pytest.approx(it["contact_frame"] / 8.0)
+        assert all(Path(out, e["image"]).exists() for e in it["events"].values())
+    assert len(res["trials"]) == 2 and all(len(t["interactions"]) == len(true) for t in res["trials"])
+    # questions grow with interactions: a few per event, not one per frame
+    assert res["vlm_calls"] < 25 * len(true) and res["vlm_calls"] < res["num_frames"]
+    rows = read_interactions_csv(out / "interactions.csv")
+    assert list(rows[0]) == list(FIELDS) and len(rows) == len(true)
+    assert [int(r["contact_frame"]) for r in rows] == [i["contact_frame"] for i in res["interactions"]]
+    assert float(rows[0]["contact_time_s"]) == pytest.approx(first["contact_time_s"], abs=1e-3)
+    html = (out / "report.html").read_text() if (out / "report.html").exists() else None
+    if html is None:
+        from egoloc.report.html import write_clip_report
+
+        html = write_clip_report(res, out).read_text()
+    assert "Interactions (" in html and "<svg" in html
+
+
+def test_offline_judge_follows_both_hands(two_hands, tmp_path):
+    res = locate_clip(two_hands, None, LocateConfig(vlm="heuristic", interactions="all"))
+    assert res["status"] in ("ok", "no_contact") and not res["simulated"]
+    hands = {i["hand"] for i in res["interactions"]}
+    assert hands <= {"right", "left"}
+    true = _truth(two_hands)
+    near = [t for t in true if any(i["hand"] == t["hand"] and i["contact_frame"] is not None
+                                   and abs(i["contact_frame"] - t["contact_frame"]) <= 3 for i in res["interactions"])]
+    assert len(near) >= len(true) - 1
+
+
+def test_published_method_runs_and_gives_up_after_failures(two_hands, tmp_path):
+    res = locate_clip(two_hands, tmp_path / "p", LocateConfig(method="egoloc-long-published", vlm="sim:tau=0,lapse=0"))
+    assert res["method"] == "egoloc-long-published" and isinstance(res["interactions"], list)
+    assert all(i["hand"] == "right" for i in res["interactions"])
+    assert (tmp_path / "p" / "interactions.csv").exists()
+
+    from egoloc.localize import interactions as I
+    from egoloc.vlm import VLMClient
+    from egoloc.vlm.base import Backend
+    from egoloc.vlm.errors import PermanentError
+
+    class Down(Backend):
+        name, model = "down", "down"
+
+        def complete(self, req):
+            raise PermanentError("HTTP 400")
+
+    old = I.published_minima
+    I.published_minima = lambda s: list(range(10, len(s) - 10, 12))     # many candidates to fail on
+    try:
+        client = VLMClient(Down(), use_cache=False, max_retries=0)
+        res = locate_clip(two_hands, None, LocateConfig(method="egoloc-long-published", vlm="heuristic"), client=client)
+    finally:
+        I.published_minima = old
+    assert res["status"] == "error" and res["vlm_calls"] == I.PUBLISHED_MAX_FAILURES
+    assert any("gave up" in w for w in res["warnings"])
+
+
+def test_cli_batch_writes_one_interactions_csv(two_hands, tmp_path):
+    import shutil
+
+    from egoloc.cli import main
+
+    for k in ("a", "b"):
+        shutil.copytree(two_hands, tmp_path / "in" / k)
+    rc = main(["locate", str(tmp_path / "in"), "--out", str(tmp_path / "out"), "--interactions", "all",
+               "--vlm", "sim:tau=0,lapse=0", "--quiet", "--no-report"])
+    assert rc == 0
+    with open(tmp_path / "out" / "interactions.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert {r["clip"] for r in rows} == {"a", "b"} and len(rows) == 2 * len(_truth(two_hands))
+    assert (tmp_path / "out" / "a" / "interactions.csv").exists()
+
+
+def test_cli_rejects_a_bad_interactions_mode(tmp_path, capsys):
+    from egoloc.cli import main
+
+    with pytest.raises(SystemExit) as e:
+        main(["locate", str(tmp_path), "--out", str(tmp_path / "o"), "--interactions", "some"])
+    assert e.value.code == 2
