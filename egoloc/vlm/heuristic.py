@@ -48,7 +48,7 @@ per-frame rule instead, computed once per hand (`hand_intervals`):
    hand's gap is the robust distance from its own mask's depth points (`masks_right/`,
    `masks_left/`, or the tracked hand's mask) to them, in that frame alone (no ego-motion
    needed, so several objects that move between interactions are followed). The hand is in
-   contact while the gap is at most `touch_mm` (runs shorter than `min_touch_s` are noise;
+   contact while the gap is at most `touch_mm` plus `touch_px` pixels at the hand's depth (runs shorter than `min_touch_s` are noise;
    breaks of up to 2 frames are bridged). Contact = the first frame of a run, separation = the
    first frame after it. Without depth or a mask of that hand: one interaction per scene (between
    scene cuts) from the kinematic dwells of that hand's speed (rule 4).
@@ -274,7 +274,7 @@ class HeuristicBackend(Backend):
     def __init__(self, plateau_mm: float = 4.0, near_mm: float = 45.0, settle_s: float = 0.3, open_mm: float = 15.0,
                  arrive_s: float = 0.1, arrive_mm_s: float = 40.0, arrive_tol_mm: float = 20.0, stay_mm: float = 15.0,
                  max_points: int = 300, snapshot_mm: float = 60.0, match_mm: float = 50.0, snapshot_tries: int = 15,
-                 seed: int = 0, touch_mm: float = 16.0, min_touch_s: float = 0.2):
+                 seed: int = 0, touch_mm: float = 8.0, touch_px: float = 2.0, min_touch_s: float = 0.2):
         self.plateau_mm = float(plateau_mm)
         self.near_mm = float(near_mm)
         self.settle_s = float(settle_s)
@@ -289,6 +289,7 @@ class HeuristicBackend(Backend):
         self.snapshot_tries = int(snapshot_tries)
         self.seed = int(seed)
         self.touch_mm = float(touch_mm)
+        self.touch_px = float(touch_px)
         self.min_touch_s = float(min_touch_s)
         self.ctx: ClipContext | None = None
         self._est: HeuristicEstimate | None = None
@@ -311,7 +312,7 @@ class HeuristicBackend(Backend):
         clip, tr = self.ctx.clip, self.ctx.track
         key = clip.content_key() if hasattr(clip, "content_key") else str(getattr(clip, "path", ""))
         tkey = (getattr(tr, "params", {}) or {}).get("cache_key", "") if tr is not None else ""
-        return f"{key}:{tkey}:{getattr(tr, 'mode', '')}:touch{self.touch_mm:g}/{self.min_touch_s:g}"
+        return f"{key}:{tkey}:{getattr(tr, 'mode', '')}:touch{self.touch_mm:g}/{self.touch_px:g}/{self.min_touch_s:g}"
 
     # ---- the whole-clip estimate --------------------------------------------------------------
     def estimate(self) -> HeuristicEstimate:
@@ -512,8 +513,10 @@ class HeuristicBackend(Backend):
         return np.asarray(tr.speed, dtype=np.float64)
 
     def _geometric_gaps(self, hand: str) -> np.ndarray | None:
-        """Per frame, the gap (m) from `hand` to the nearest thing standing on the desk (NaN
-        without hand points); None when the clip has no depth or no mask of this hand."""
+        """Per frame, the gap from `hand` to the nearest thing standing on the desk, less the
+        contact tolerance of that frame (`touch_mm` + `touch_px` pixels at the hand's depth: the
+        visible gap of a touching hand is a few pixels, whatever the resolution); <= 0 = touching,
+        NaN without hand points. None when the clip has no depth or no mask of this hand."""
         import cv2
 
         clip, tr = self.ctx.clip, self.ctx.track
@@ -555,7 +558,8 @@ class HeuristicBackend(Backend):
             H = P[mm & valid]
             if len(H) > self.max_points:
                 H = H[rng.choice(len(H), self.max_points, replace=False)]
-            out[t] = gap(H, O)
+            px = float(np.median(H[:, 2])) / float(clip.intrinsics.fx)
+            out[t] = gap(H, O) - (self.touch_mm / 1000.0 + self.touch_px * px)
         return out
 
     def hand_intervals(self, hand: str) -> list[tuple[int, int]]:
@@ -568,7 +572,7 @@ class HeuristicBackend(Backend):
         g = self._geometric_gaps(hand)
         spans: list[tuple[int, int]] = []
         if g is not None:
-            touch = np.nan_to_num(g, nan=np.inf) <= self.touch_mm / 1000.0
+            touch = np.nan_to_num(g, nan=np.inf) <= 0.0
             for a, b in _runs(touch):          # bridge breaks of up to 2 frames
                 if spans and a - spans[-1][1] <= 2:
                     spans[-1] = (spans[-1][0], b)
