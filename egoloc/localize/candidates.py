@@ -7,12 +7,15 @@ in seconds, so the same settings hold for a 200-frame clip and a 20000-frame rec
   `smooth_s` long, over the known frames; unknown frames stay unknown.
 - `motion_runs`: the hand's fast movements -- maximal runs where the smoothed speed exceeds the
   "fast" level -- with hysteresis: a run starts above `fast` and ends below `slow`; runs shorter
-  than `min_run_s` are dropped. The levels are relative to the hand's own movement
-  (`fast_frac` / `slow_frac` of the 98th percentile of its smoothed speed, and at least
-  `floor_ratio` times its median), so a hand that rests most of an hour-long recording still
-  has its movements found, and idle jitter is not a movement.
+  than `min_run_s` are dropped, runs closer than `merge_gap_s` are one. The levels are relative
+  to the hand's own movement: `fast_frac` / `slow_frac` of the speed its smoothed curve exceeds
+  for `top_s` seconds in all, and at least `floor_ratio` times its idle speed (the median of its
+  stillest quarter) and `noise_k` robust standard deviations above that. So a hand that rests
+  most of an hour-long recording still has its movements found (one is enough), and idle
+  jitter is not a movement.
 - `partition`: the frames that cut the recording into brackets: frame 0, the peak of every
-  movement, the middle of every slow valley between two movements, the last frame. A contact
+  movement, the middle of every slow valley between two movements, the last frame (per scene,
+  when scene cuts are given). A contact
   or separation happens at a slow moment after a fast one (the hand decelerates into a grasp,
   holds still before it lets go, then moves off), so each event falls between a movement's
   peak and the next valley's middle, or between that middle and the next peak: one state
@@ -29,13 +32,13 @@ import numpy as np
 @dataclass(frozen=True)
 class CandidateConfig:
     smooth_s: float = 0.2          # running median, then running mean, of this length (s)
-    fast_frac: float = 0.3         # a movement starts above this fraction of the 98th percentile
-    slow_frac: float = 0.15        # ... and ends below this fraction
-    floor_ratio: float = 2.0       # the fast level is at least this times the median smoothed speed
-    noise_k: float = 6.0           # ... and this many robust standard deviations above the median
-    top_q: float = 0.995           # "the hand's fast movements": this quantile of its smoothed speed
+    fast_frac: float = 0.2         # a movement starts above this fraction of the top speed
+    slow_frac: float = 0.1         # ... and ends below this fraction
+    floor_ratio: float = 3.0       # the fast level is at least this times the idle speed (the stillest quarter's median)
+    noise_k: float = 6.0           # ... and this many of its robust standard deviations above it
+    top_s: float = 0.5             # "the hand's fast movements": the speed it exceeds for this long in all
     min_run_s: float = 0.1         # shorter movements are noise
-    merge_gap_s: float = 0.4       # movements closer than this are one
+    merge_gap_s: float = 0.15      # movements closer than this are one
 
 
 @dataclass(frozen=True)
@@ -70,23 +73,25 @@ def smooth_speed(speed: np.ndarray, fps: float, smooth_s: float = 0.2) -> np.nda
     return out
 
 
-def levels(smoothed: np.ndarray, cfg: CandidateConfig = CandidateConfig()) -> tuple[float, float]:
+def levels(smoothed: np.ndarray, cfg: CandidateConfig = CandidateConfig(), fps: float = 30.0) -> tuple[float, float]:
     """(fast, slow) speed levels of one hand (NaN, NaN when nothing is known)."""
     v = smoothed[np.isfinite(smoothed)]
     if v.size < 3:
         return float("nan"), float("nan")
-    top = float(np.quantile(v, cfg.top_q))
-    med = float(np.median(v))
-    noise = med + cfg.noise_k * 1.4826 * float(np.median(np.abs(v - med)))
-    fast = max(cfg.fast_frac * top, cfg.floor_ratio * med, noise)
-    slow = min(fast * 0.999, max(cfg.slow_frac * top, med))
+    k = max(1, min(v.size, int(round(cfg.top_s * fps))))
+    top = float(np.partition(v, v.size - k)[v.size - k])   # exceeded during top_s seconds in all
+    rest = v[v <= np.quantile(v, 0.25)]           # the hand's stillest quarter: its idle level and noise
+    base = float(np.median(rest))
+    noise = base + cfg.noise_k * 1.4826 * float(np.median(np.abs(rest - base)))
+    fast = max(cfg.fast_frac * top, cfg.floor_ratio * base, noise)
+    slow = min(fast * 0.999, max(cfg.slow_frac * top, base))
     return fast, slow
 
 
 def motion_runs(speed: np.ndarray, fps: float, cfg: CandidateConfig = CandidateConfig()) -> list[tuple[int, int]]:
     """The hand's movements as half-open frame runs [start, end), in order (module doc)."""
     sm = smooth_speed(speed, fps, cfg.smooth_s)
-    fast, slow = levels(sm, cfg)
+    fast, slow = levels(sm, cfg, fps)
     if not np.isfinite(fast) or fast <= 0:
         return []
     runs: list[list[int]] = []
@@ -114,35 +119,31 @@ def motion_runs(speed: np.ndarray, fps: float, cfg: CandidateConfig = CandidateC
 def partition(speed: np.ndarray, fps: float, cfg: CandidateConfig = CandidateConfig(),
               cuts: tuple[int, ...] = ()) -> list[Bracket]:
     """The brackets of one hand (module doc), covering frames 0..n-1 end to end. A scene cut
-    adds a cut point (nothing is known across it). Empty for a clip shorter than 2 frames."""
+    splits the recording into scenes, each with its own speed levels (a scene may be filmed at
+    another scale), and no bracket spans a cut. Empty for a clip shorter than 2 frames."""
     s = np.asarray(speed, dtype=np.float64)
     n = len(s)
     if n < 2:
         return []
-    sm = smooth_speed(s, fps, cfg.smooth_s)
-    runs = motion_runs(s, fps, cfg)
-    points: list[tuple[int, str]] = [(0, "start")]
-    for k, (a, b) in enumerate(runs):
-        seg = np.where(np.isfinite(sm[a:b]), sm[a:b], -np.inf)
-        peak = a + int(np.argmax(seg))
-        points.append((peak, "peak"))
-        nxt = runs[k + 1][0] if k + 1 < len(runs) else None
-        if nxt is not None:
-            points.append(((b + nxt) // 2, "valley"))
-    points.append((n - 1, "end"))
-    for c in cuts:
-        if 0 < int(c) < n - 1:
-            points.append((int(c), "cut"))
-    pts: dict[int, str] = {}
-    for f, k in sorted(points):
-        pts.setdefault(f, k)
-    fs = sorted(pts)
-    out = []
-    for x, y in zip(fs, fs[1:]):
-        kind = ("start" if x == 0 and pts[x] == "start" and not runs else
-                "entry" if pts[x] in ("peak",) else "exit" if pts[x] == "valley" else
-                "start" if x == 0 else "end" if y == n - 1 and pts[x] != "peak" else "other")
-        out.append(Bracket(int(x), int(y), kind))
+    bounds = [0] + sorted({int(c) for c in cuts if 0 < int(c) < n}) + [n]
+    out: list[Bracket] = []
+    for lo, hi in zip(bounds, bounds[1:]):
+        if hi - lo < 2:
+            continue
+        seg = s[lo:hi]
+        sm = smooth_speed(seg, fps, cfg.smooth_s)
+        runs = motion_runs(seg, fps, cfg)
+        pts: dict[int, str] = {0: "start"}
+        for k, (a, b) in enumerate(runs):
+            v = np.where(np.isfinite(sm[a:b]), sm[a:b], -np.inf)
+            pts.setdefault(a + int(np.argmax(v)), "peak")
+            if k + 1 < len(runs):
+                pts.setdefault((b + runs[k + 1][0]) // 2, "valley")
+        pts.setdefault(hi - lo - 1, "end")
+        fs = sorted(pts)
+        for x, y in zip(fs, fs[1:]):
+            kind = {"peak": "entry", "valley": "exit"}.get(pts[x], "start" if x == 0 else "other")
+            out.append(Bracket(lo + int(x), lo + int(y), kind))
     return out
 
 
