@@ -117,7 +117,8 @@ def test_one_mode_is_unchanged(synth_factory, tmp_path, monkeypatch):
     existed (tests/data/locate_one_golden.json, same clip and settings), timings aside."""
     import shutil
 
-    clip = synth_factory(seed=0)
+    clip = tmp_path / "clip"             # the clip's name enters the observer's draws: the golden run's name
+    shutil.copytree(synth_factory(seed=0), clip)
     golden = json.loads(GOLDEN.read_text())
     cfgs = {"sim": LocateConfig(vlm="sim:tau=0.1,lapse=0.05", trials=2),
             "heuristic": LocateConfig(vlm="heuristic", interactions="one"),

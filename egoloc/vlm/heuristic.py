@@ -558,6 +558,8 @@ class HeuristicBackend(Backend):
             H = P[mm & valid]
             if len(H) > self.max_points:
                 H = H[rng.choice(len(H), self.max_points, replace=False)]
+            if len(H) == 0:
+                continue
             px = float(np.median(H[:, 2])) / float(clip.intrinsics.fx)
             out[t] = gap(H, O) - (self.touch_mm / 1000.0 + self.touch_px * px)
         return out
