@@ -62,9 +62,7 @@ class LocateConfig:
     @property
     def track_hand(self) -> str:
         """The hand(s) the motion stage follows for this configuration."""
-        if self.method == "egoloc-long-published":
-            return "right"
-        return "both" if self.finds_all else "auto"
+        return "both" if self.finds_all else "auto"   # the published method reads the right hand's curve
 
     def validate(self) -> None:
         from ..errors import InputError
