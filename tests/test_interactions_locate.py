@@ -251,3 +251,44 @@ def test_cli_rejects_a_bad_interactions_mode(tmp_path, capsys):
     with pytest.raises(SystemExit) as e:
         main(["locate", str(tmp_path), "--out", str(tmp_path / "o"), "--interactions", "some"])
     assert e.value.code == 2
+
+
+def test_confidence_of_a_bracket_search_counts_a_pinned_frame_as_resolved():
+    from egoloc.localize.confidence import event_confidence, interaction_confidence
+
+    def rec(exact):
+        r = {"event": "contact", "grid_frames": [10, 14, 18, 22], "answer_ok": True, "vlm_verdict": True}
+        if exact:
+            r["exact"] = True
+        return {"contact_frame": 14, "separation_frame": None,
+                "trials": [{"contact_frame": 14, "contact_status": "ok", "rounds": [r]}]}
+
+    assert event_confidence(rec(True), "contact").confidence == 1.0
+    assert event_confidence(rec(False), "contact").confidence == 0.5
+    assert interaction_confidence(rec(True)).confidence == 0.0       # the missing separation decides
+
+
+def test_openai_backend_over_http_and_contacts_without_separations(two_hands, monkeypatch, tmp_path):
+    """The real OpenAI client against a local server that calls every change a contact: each
+    contact is its own `unpaired` interaction (never merged), over real HTTP with the hand named."""
+    import sys
+
+    sys.path.insert(0, str(Path(__file__).parent))
+    from vlm_server import FakeOpenAI, completion
+
+    from egoloc.vlm import VLMClient, make_backend
+
+    def answer(body):
+        text = body["messages"][0]["content"][0]["text"]
+        return completion("Contact." if "(contact), stopped touching" in text else "yes" if "yes or no" in text else "2")
+
+    monkeypatch.setenv("OPENAI_API_KEY", "sk-test-local")
+    with FakeOpenAI(responder=answer) as s:
+        client = VLMClient(make_backend("openai:gpt-4o", base_url=s.url, timeout=5.0), cache_dir=tmp_path / "c")
+        res = locate_clip(two_hands, None, LocateConfig(vlm="openai:gpt-4o", interactions="all"), client=client)
+        prompts = [r["body"]["messages"][0]["content"][0]["text"] for r in s.requests]
+    assert res["interactions"] and all(i["status"] == "unpaired" and i["separation_frame"] is None
+                                       for i in res["interactions"])
+    assert len(res["interactions"]) == sum(e["event"] == "contact" for e in res["events"])
+    assert any("wearer's right hand" in p for p in prompts) and any("wearer's left hand" in p for p in prompts)
+    assert res["prompt_tokens"] > 0 and res["vlm_calls"] == len(prompts)

@@ -7,7 +7,8 @@ interaction). It reads what the localizer recorded -- never the truth -- and com
   `tol` frames of the reported (consensus) frame; a trial without an estimate disagrees. Left out
   when there is only one trial (nothing to agree with).
 - **resolution** (weight 0.25): the fraction of trials whose last grid for the event showed
-  consecutive frames (stride 1), so the answer was chosen frame by frame, not between strided tiles.
+  consecutive frames (stride 1), or whose last answer left a single frame possible (the round
+  says `"exact": true`), so the answer was chosen frame by frame, not between strided tiles.
 - **discriminators** (weight 0.25): the fraction of the feedback verdicts asked about the event
   (VLM discriminator, speed discriminator, over all rounds of all trials) that confirmed the
   localizer's answer. Left out when none was asked.
@@ -98,7 +99,7 @@ def event_confidence(record: dict, event: str, tol: int = DEFAULT_TOL) -> EventC
     for t in trials:
         rounds = [r for r in (t.get("rounds") or []) if isinstance(r, dict) and r.get("event") == event]
         if rounds and rounds[-1].get("grid_frames"):
-            finals.append(_consecutive(rounds[-1]["grid_frames"]))
+            finals.append(_consecutive(rounds[-1]["grid_frames"]) or rounds[-1].get("exact") is True)
         for r in rounds:
             if r.get("grid_frames"):
                 asked += 1

@@ -348,6 +348,8 @@ def localize_in_bracket(ss: Session, event: str, lo: int, hi: int, trial: int,
                 L = max(L, frames[i - 1] + 1)
             est = R if consecutive or L == R else None
             rnd.estimate = rnd.answer_frame
+            if est is not None and not consecutive:
+                rnd.strategy["exact"] = True     # the answer left one frame possible
         elif rnd.answer_none:
             L = frames[-1] + 1
             rnd.estimate_source = "after grid: none"
@@ -357,6 +359,8 @@ def localize_in_bracket(ss: Session, event: str, lo: int, hi: int, trial: int,
             else:
                 rnd.estimate = L
                 est = L if L == R else None
+                if est is not None:
+                    rnd.strategy["exact"] = True
         else:                            # a failed call: the middle of what is left stands
             rnd.estimate_source = "middle: error"
             rnd.estimate = (L + R) // 2
