@@ -204,7 +204,10 @@ def make_dataset(out: str | os.PathLike, clips: int, *, seed: int = 0, fps: floa
 # ---------------------------------------------------------------------------------------------
 
 MAX_INTERACTIONS = 50
-HAND_REACH_M = 0.14   # no hand surface point is farther than this from the hand frame's origin
+
+
+class PlanMismatch(RuntimeError):
+    """The contacts the geometry shows at the clip's frame rate are not the planned ones."""
 
 
 def _render_multi(final: Path, *, seed: int, fps: float, size: tuple[int, int], clutter: str, ego_motion: str,
@@ -215,19 +218,27 @@ def _render_multi(final: Path, *, seed: int, fps: float, size: tuple[int, int], 
         raise InputError(f"interactions must be in 1..{MAX_INTERACTIONS} (got {interactions})")
     if hand not in HAND_MODES:
         raise InputError(f"hand must be one of {', '.join(HAND_MODES)} (got {hand!r})")
-    try:
-        scene = make_multi_scene(seed, interactions=interactions, hand_mode=hand, clutter=clutter,
-                                 ego_motion=ego_motion, duration_s=duration_s)
-    except DurationTooShort as e:
-        raise InputError(str(e))
     cam = Camera.realsense_like(*size)
-    n = int(round(scene.duration * fps))
-    if n < MIN_FRAMES:
-        raise InputError(f"{n} frames ({scene.duration:.1f} s at {fps:g} fps) is too short for a synthetic clip: "
-                         f"it needs at least {MIN_FRAMES} (raise the fps or the duration)")
-    times = np.arange(n) / fps
-    dist = multi_distances(scene, times)
-    events = multi_events(scene, dist, seed)
+    attempt = 0
+    for _ in range(8):   # the plan is checked at 12 Hz; a touch it missed at this frame rate: redraw
+        try:
+            scene = make_multi_scene(seed, interactions=interactions, hand_mode=hand, clutter=clutter,
+                                     ego_motion=ego_motion, duration_s=duration_s, first_attempt=attempt)
+        except DurationTooShort as e:
+            raise InputError(str(e))
+        n = int(round(scene.duration * fps))
+        if n < MIN_FRAMES:
+            raise InputError(f"{n} frames ({scene.duration:.1f} s at {fps:g} fps) is too short for a synthetic clip: "
+                             f"it needs at least {MIN_FRAMES} (raise the fps or the duration)")
+        times = np.arange(n) / fps
+        dist = multi_distances(scene, times)
+        try:
+            events = multi_events(scene, dist, seed)
+            break
+        except PlanMismatch:
+            attempt = scene.meta["attempt"] + 1
+    else:
+        raise RuntimeError(f"synthetic clip seed={seed}: no draw whose contacts match its plan")
     return _write_atomically(final, lambda out: _render_multi_into(out, scene, cam, times, seed, fps, clutter,
                                                                    ego_motion, dist, events))
 
@@ -235,6 +246,8 @@ def _render_multi(final: Path, *, seed: int, fps: float, size: tuple[int, int], 
 def multi_distances(scene, times: np.ndarray) -> dict[str, np.ndarray]:
     """hand -> (N, objects) signed hand-object distance (metres): exact within 3 cm, beyond it a
     lower bound (the hand's reach around its frame origin against the object's bounding sphere)."""
+    from .multi import flip_pt, reach_bound
+
     tds = [TargetDistance(o.shape) for o in scene.objects]
     out = {}
     for h in scene.hands:
@@ -242,13 +255,11 @@ def multi_distances(scene, times: np.ndarray) -> dict[str, np.ndarray]:
         for i, t in enumerate(times):
             tp = scene.plan_time(float(t))
             s, _ = scene.tracks[h].at(tp)
-            origin = s.pos * (np.array([-1.0, 1, 1]) if h == "left" else 1.0)
+            origin = flip_pt(h, s.pos)
             bodies = None
             for j, o in enumerate(scene.objects):
                 P = o.pose(tp, scene.tracks)
-                half = o.shape.height / 2
-                c = P[:3, 3] + P[:3, 2] * half
-                bound = float(np.linalg.norm(origin - c)) - HAND_REACH_M - float(np.hypot(o.radius, half))
+                bound = reach_bound(origin, o, P)
                 if bound > 0.03:
                     d[i, j] = bound
                     continue
@@ -269,12 +280,12 @@ def multi_events(scene, dist: dict[str, np.ndarray], seed: int) -> list[dict]:
         for j, o in enumerate(scene.objects):
             for c, s in contact_intervals(dist[h][:, j]):
                 if s is None:
-                    raise RuntimeError(f"synthetic clip seed={seed}: the {h} hand still holds {o.name} at the end")
+                    raise PlanMismatch(f"synthetic clip seed={seed}: the {h} hand still holds {o.name} at the end")
                 events.append({"hand": h, "object": o.name, "contact_frame": c, "separation_frame": s})
     planned = sorted((p.hand, p.obj) for p in scene.planned)
     seen = sorted((e["hand"], e["object"]) for e in events)
     if planned != seen:
-        raise RuntimeError(f"synthetic clip seed={seed}: planned contacts {planned} but the geometry shows {seen}")
+        raise PlanMismatch(f"synthetic clip seed={seed}: planned contacts {planned} but the geometry shows {seen}")
     events.sort(key=lambda e: (e["contact_frame"], e["hand"]))
     return events
 
@@ -348,8 +359,9 @@ def _render_multi_into(out: Path, scene, cam: Camera, times: np.ndarray, seed: i
         "objects": [{"name": o.name, "shape": o.shape.kind, "size": list(o.shape.size),
                      "world_from_object_at_rest": o.pose0.tolist()} for o in scene.objects],
         "hands": scene.hands,
-        "episodes_s": [{"kind": k, "start": float(np.interp(a, scene.warp.plan_knots, scene.warp.clip_knots)),
+        "episodes_s": [{"kind": k, "hands": list(who),
+                        "start": float(np.interp(a, scene.warp.plan_knots, scene.warp.clip_knots)),
                         "end": float(np.interp(b, scene.warp.plan_knots, scene.warp.clip_knots))}
-                       for k, a, b in scene.episodes],
+                       for k, a, b, who in scene.episodes],
         "contact_threshold_mm": CONTACT_MM,
     })
