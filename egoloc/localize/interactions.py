@@ -13,7 +13,9 @@ For each hand the track follows (`track --hand both`; a one-hand track is one ha
    skipped (no question).
 2. **Classification**: one state question per bracket on its two end frames shown side by side
    (`VLMClient.judge_pair`, the hand named in the prompt): "contact", "separation" or
-   "neither". A hand whose first event is a separation is asked whether it is already in
+   "neither". A "neither" bracket of at least `SPLIT_MIN_S` is split once more at its own
+   movements (levels relative to its own fastest motion) and each part asked again: a slow pick
+   and put-back holds two changes between the same states. A hand whose first event is a separation is asked whether it is already in
    contact at frame 0 (then the contact is frame 0: nothing before it can be shown).
 3. **Localization**: each contact or separation is localized inside its bracket with the
    EgoLoc localizer (numbered grid, the paper's prompts, closed-loop feedback) on that hand's
@@ -49,6 +51,8 @@ from .types import EventResult
 
 HANDS = ("right", "left")
 PUBLISHED = "egoloc-long-published"
+MAX_SPLIT_DEPTH = 1                 # a "neither" bracket is split once by its own movements
+SPLIT_MIN_S = 1.0                   # ... when it lasts at least this long
 PUBLISHED_MAX_FAILURES = 5
 PUBLISHED_SMOOTH_FRAMES = 51        # a fixed Savitzky-Golay-like window, in frames (not seconds)
 PUBLISHED_MIN_DISTANCE = 150        # frames between two minima
@@ -115,15 +119,25 @@ def find_events(ss, speed: np.ndarray, detected: np.ndarray, trials: int, seed: 
     brackets = C.partition(speed, fps, cand, cuts)
     tag = ss.hand or "hand"
     events: list[FoundEvent] = []
-    for k, br in enumerate(brackets):
+    todo = [(br, 0) for br in brackets]
+    while todo:
+        br, depth = todo.pop(0)
         if not detected[br.a:br.b + 1].any():
             continue
         value, rec = ss.ask_pair(br.a, br.b, 0, f"pair_{tag}_{br.a:06d}_{br.b:06d}")
-        rec["kind"] = br.kind
+        rec["kind"], rec["depth"] = br.kind, depth
+        if value == "neither" and depth < MAX_SPLIT_DEPTH and br.b - br.a >= SPLIT_MIN_S * fps:
+            # the same state at both ends, but the hand may have touched and let go in between
+            # (a slow pick and put-back): the bracket's own movements, by its own levels
+            sub = [C.Bracket(br.a + x.a, br.a + x.b, x.kind) for x in C.partition(speed[br.a:br.b + 1], fps, cand)]
+            if len(sub) > 1:
+                todo = [(x, depth + 1) for x in sub] + todo
+            continue
         if value not in ("contact", "separation"):
             continue
         frame, res, status = _localize(ss, value, br.a + 1, br.b + 1, trials, rngs, localizer)
         events.append(FoundEvent(ss.hand, value, frame, (br.a, br.b), "pair", rec, res, status))
+    events.sort(key=lambda e: e.bracket)
     if events and events[0].event == "separation" and detected[0]:
         verdict, raw = ss.ask_state("contact", 0, 0)
         if verdict:
