@@ -331,11 +331,17 @@ def clip_report_html(result: dict, out_dir: Path) -> str:
                        f"<td class=n>{_fmt(t.get('separation_frame'))}</td></tr>" for i, t in enumerate(trials))
         parts.append("<table><tr><th>trial</th><th>contact</th><th>separation</th></tr>" + rows + "</table>"
                      f'<p class="sub">reported frames: {_e(F.consensus_note(result))}</p>')
-    any_round = False
+    any_round, shown = False, 0
     for t_i, t in enumerate(trials):
         for r in F.rounds(t):
             any_round = True
-            parts.append(_round_html(r, out_dir, t_i))
+            if shown < MAX_ROUNDS_SHOWN:
+                parts.append(_round_html(r, out_dir, t_i))
+            shown += 1
+    if shown > MAX_ROUNDS_SHOWN:
+        parts.append(f'<p class="sub">{shown - MAX_ROUNDS_SHOWN} more rounds are in result.json and their '
+                     'images in grids/ (a long recording\'s page shows the first '
+                     f'{MAX_ROUNDS_SHOWN})</p>')
     if not any_round:
         parts.append('<p class="na">no VLM rounds recorded</p>')
 
@@ -353,6 +359,7 @@ def clip_report_html(result: dict, out_dir: Path) -> str:
     return _page(title, "".join(parts))
 
 
+MAX_ROUNDS_SHOWN = 60   # grids drawn on one page (a recording with hundreds of interactions stays a few MB)
 _STATUS_FILL = {"ok": "#2e7d32", "unpaired": "#e08a00", "error": "#b3261e"}
 
 
@@ -427,7 +434,7 @@ def interactions_html(result: dict, out_dir: Path) -> str:
         for name in ("contact", "separation"):
             f, t = it.get(f"{name}_frame"), it.get(f"{name}_time_s")
             img = (evs.get(name) or {}).get("image")
-            pic = _img(img, Path(out_dir), f"{name} {f}") if img else ""
+            pic = thumb_img(Path(out_dir) / img, 180, f"{name} {f}") if img else ""
             cells.append(f"<td>{_fmt(f)}" + (f' <span class="sub">({_fmt(t)} s)</span>' if f is not None else "")
                          + (f"<br>{pic}" if pic else "") + "</td>")
         rows.append(f"<tr><td class=n>{k}</td><td>{_e(it.get('hand') or '-')}</td>"
@@ -517,6 +524,11 @@ def _thumb(r: dict, out_dir: Path, width: int = 120) -> str:
     p = Path(rel)
     if not p.is_absolute():
         p = out_dir / str(r.get("clip") or "") / p
+    return thumb_img(p, width, "contact frame")
+
+
+def thumb_img(p: Path, width: int, alt: str) -> str:
+    """A small inline JPEG of an image file ("" when it cannot be read)."""
     try:
         import io
 
@@ -529,7 +541,7 @@ def _thumb(r: dict, out_dir: Path, width: int = 120) -> str:
     except Exception:  # a missing or unreadable image: no thumbnail, never a broken index
         return ""
     uri = "data:image/jpeg;base64," + base64.b64encode(buf.getvalue()).decode("ascii")
-    return f'<img class="thumb" src="{uri}" alt="contact frame">'
+    return f'<img class="thumb" src="{uri}" alt="{_e(alt)}">'
 
 
 def _segment_bar(r: dict) -> str:
