@@ -292,3 +292,18 @@ def test_openai_backend_over_http_and_contacts_without_separations(two_hands, mo
     assert len(res["interactions"]) == sum(e["event"] == "contact" for e in res["events"])
     assert any("wearer's right hand" in p for p in prompts) and any("wearer's left hand" in p for p in prompts)
     assert res["prompt_tokens"] > 0 and res["vlm_calls"] == len(prompts)
+
+
+def test_report_of_a_long_recording_stays_small(tmp_path):
+    from egoloc.report.html import MAX_ROUNDS_SHOWN, clip_report_html
+
+    rounds = [{"event": "contact", "round": k, "grid_frames": [k, k + 1, k + 2, k + 3], "answer_tile": 1}
+              for k in range(3 * MAX_ROUNDS_SHOWN)]
+    inter = [{"hand": "right" if k % 2 else "left", "contact_frame": 10 * k, "separation_frame": 10 * k + 5,
+              "status": "ok" if k % 3 else "unpaired", "confidence": 0.5} for k in range(100)]
+    res = {"clip": "long", "status": "ok", "num_frames": 1000, "fps": 15.0, "interactions": inter,
+           "trials": [{"trial": 0, "rounds": rounds, "interactions": inter}]}
+    html = clip_report_html(res, tmp_path)
+    assert html.count("<th>grid frames</th>") == MAX_ROUNDS_SHOWN
+    assert f"{2 * MAX_ROUNDS_SHOWN} more rounds" in html
+    assert html.count("<rect") >= 100 and "Interactions (100)" in html
