@@ -195,7 +195,7 @@ def _num(v: Any) -> float | None:
 
 def _cfg_dict(cfg: Any) -> dict:
     try:
-        d = asdict(cfg)
+        d = cfg.to_dict() if callable(getattr(cfg, "to_dict", None)) else asdict(cfg)
     except TypeError:
         d = dict(vars(cfg))
     return {k: v for k, v in d.items() if not callable(v) and not k.startswith("_")}
@@ -455,7 +455,8 @@ def _locate(task: ClipTask, out: Path, prog=None) -> tuple[dict, dict]:
     t_track = time.perf_counter()
     with muted_stderr(task.quiet):
         track = compute_track(clip, hands=cfg.hands, mode=mode, progress=prog,
-                              depth_model=getattr(cfg, "depth_model", None))
+                              depth_model=getattr(cfg, "depth_model", None),
+                              **({"hand": cfg.track_hand} if cfg.track_hand != "auto" else {}))
     t_track = time.perf_counter() - t_track
     prog.stage(f"localize ({cfg.method}, {spec})")
     client = VLMClient(_backend(spec, task.base_url, timeout=task.vlm_timeout, temperature=task.vlm_temperature,
@@ -771,6 +772,8 @@ def run_batch(inputs: Sequence[str], out: str | Path, cfg: Any, opts: BatchOptio
                  f"jobs {opts.jobs}, run {run_id})")
     outcomes: list[ClipOutcome | None] = [None] * len(tasks)
     streak, stopped = [0], [None]
+    found_all = bool(getattr(cfg, "finds_all", False))
+    inter_rows: dict[int, dict] = {}       # clip index -> its result's interactions (interactions.csv)
 
     def on_done(i: int, o: ClipOutcome) -> None:
         outcomes[i] = o
@@ -782,6 +785,15 @@ def run_batch(inputs: Sequence[str], out: str | Path, cfg: Any, opts: BatchOptio
         if not single:
             _log(out, run_id, o)
             write_summary(out, [x for x in outcomes if x is not None])
+            if found_all:
+                from .localize.outputs import write_interactions_csv
+
+                try:
+                    r = read_json(Path(tasks[i].out_dir) / RESULT)
+                    inter_rows[i] = {"clip": o.clip, "interactions": r.get("interactions") or []}
+                except (OSError, ValueError):
+                    inter_rows[i] = {"clip": o.clip, "interactions": []}
+                write_interactions_csv(out / "interactions.csv", [inter_rows[k] for k in sorted(inter_rows)])
         else:
             _log(out, run_id, o)
 

@@ -182,7 +182,8 @@ def locate_clip(clip_or_path: Clip | str | os.PathLike, out_dir: Path | str | No
     if track is None:
         from ..motion import compute_track
 
-        track = compute_track(clip, hands=cfg.hands, mode=mode)
+        track = compute_track(clip, hands=cfg.hands, mode=mode,
+                              **({"hand": cfg.track_hand} if cfg.track_hand != "auto" else {}))
     t0 -= float(track_s or 0.0)   # the caller's tracking time counts in track_s and total_s
     t_track = time.perf_counter() - t0
     if client is None:
@@ -195,13 +196,23 @@ def locate_clip(clip_or_path: Clip | str | os.PathLike, out_dir: Path | str | No
     spec = cfg.vlm or describe.get("spec") or describe.get("backend") or "?"
     warnings: list[str] = list(getattr(clip, "warnings", []))
 
-    ss = Session(clip, track, client, cfg, out)
+    # every interaction: brackets and pairs are in clip frames, so the pictures are the frames
+    ss = Session(clip, track, client, cfg, out, pictures=list(range(int(clip.num_frames))) if cfg.finds_all else [])
     trials: list[TrialResult] = []
+    found_all: dict | None = None
     hand = bool(np.asarray(track.hand_detected).any()) and getattr(track, "status", "ok") != "no_hand"
     if not hand:
         status = "no_hand"
         warnings.append("no hand was detected in any frame: nothing was asked")
+    elif cfg.finds_all:
+        from . import interactions as I
+
+        found_all = I.run_published(ss, cfg) if cfg.method == I.PUBLISHED else I.run_all(ss, cfg)
+        status = "ok"
     else:
+        hint = long_clip_hint(clip, track)
+        if hint:
+            warnings.append(hint)
         if not np.isfinite(np.asarray(track.speed, dtype=np.float64)).any():
             warnings.append(f"no hand speed is known (track status {getattr(track, 'status', '?')}): "
                             "keyframes are drawn uniformly and the speed discriminator says no")
@@ -213,7 +224,16 @@ def locate_clip(clip_or_path: Clip | str | os.PathLike, out_dir: Path | str | No
 
     contact = lower_median([t.contact.frame for t in trials])
     separation = lower_median([t.separation.frame for t in trials])
-    if status == "ok":
+    if found_all is not None:
+        inter = found_all["interactions"]
+        contact = inter[0]["contact_frame"] if inter else None
+        separation = inter[0]["separation_frame"] if inter else None
+        if not inter:
+            failed = [e for e in found_all["events"] if e["status"] == "error"]
+            status = "error" if failed or found_all.get("gave_up") else "no_contact"
+        if found_all.get("gave_up"):
+            warnings.append(f"gave up after {ss.calls} questions: too many failed VLM calls")
+    elif status == "ok":
         if contact is None:
             status = "error" if any(t.contact.status == "error" for t in trials) else "no_contact"
         elif separation is None:
@@ -241,6 +261,8 @@ def locate_clip(clip_or_path: Clip | str | os.PathLike, out_dir: Path | str | No
                 shown[ev] = f
                 if f > 0:
                     shown[f"{ev}_before"] = f - 1
+        if found_all is not None:
+            _event_images(clip, out, found_all)
         if shown:
             imgs = clip.read_frames(sorted(set(shown.values())))
             for key, f in shown.items():
@@ -270,7 +292,8 @@ def locate_clip(clip_or_path: Clip | str | os.PathLike, out_dir: Path | str | No
         "fps": fps, "num_frames": int(clip.num_frames),
         "vlm_calls": ss.calls,
         "prompt_tokens": stats.get("prompt_tokens"), "completion_tokens": stats.get("completion_tokens"),
-        "trials": [{**t.to_dict(), "contact_file": clip.frame_name(t.contact.frame),
+        "trials": found_all["trials"] if found_all is not None else
+                  [{**t.to_dict(), "contact_file": clip.frame_name(t.contact.frame),
                     "separation_file": clip.frame_name(t.separation.frame)} for t in trials],
         "provenance": {
             "egoloc_version": __version__, "method": cfg.method, "vlm": describe, "mode": mode,
@@ -299,6 +322,68 @@ def locate_clip(clip_or_path: Clip | str | os.PathLike, out_dir: Path | str | No
     if truth:
         res["ground_truth"] = {"contact_frame": truth["contact"], "separation_frame": truth["separation"],
                                "note": "read after localization, for reporting only"}
+    if found_all is not None:
+        res["interactions"] = found_all["interactions"]
+        res["events"] = found_all["events"]
+        res["brackets"] = found_all["brackets"]
+        res["hands"] = found_all["hands"]
+        res["hand_speed"] = {h: [None if not np.isfinite(v) else float(v) for v in sp]
+                             for h, sp, _ in _hand_speeds(track)}
+        if ann is not None and ann.all_interactions():
+            res["ground_truth"] = {**res.get("ground_truth", {}), "interactions": [
+                {"hand": i.hand, "contact_frame": i.contact_frame, "separation_frame": i.separation_frame}
+                for i in ann.all_interactions()], "note": "read after localization, for reporting only"}
+        if out is not None:
+            from .outputs import write_interactions_csv
+
+            write_interactions_csv(out / "interactions.csv", [res])
     if out is not None:
         atomic_write_json(out / "result.json", res)
     return res
+
+
+def _hand_speeds(track):
+    from .interactions import hand_curves
+
+    return hand_curves(track)
+
+
+def _event_images(clip: Clip, out: Path, found: dict) -> None:
+    """frames/<hand>_<event>_<frame>.png for every event found (the report shows them)."""
+    from .. import grid as G
+
+    frames = sorted({e["frame"] for e in found["events"] if e.get("frame") is not None})
+    for chunk in range(0, len(frames), 64):       # bounded memory on long recordings
+        imgs = clip.read_frames(frames[chunk:chunk + 64])
+        for e in found["events"]:
+            f = e.get("frame")
+            if f in imgs:
+                rel = f"frames/{e['hand'] or 'hand'}_{e['event']}_{f:06d}.png"
+                atomic_write_bytes(out / rel, G.encode_png(imgs[f]))
+                e["image"] = rel
+    for it in found["interactions"]:
+        for name, ev in (it.get("events") or {}).items():
+            match = next((e for e in found["events"] if e["hand"] == ev["hand"] and e["event"] == ev["event"]
+                          and e["frame"] == ev["frame"]), None)
+            if match and match.get("image"):
+                ev["image"] = match["image"]
+
+
+#: `--interactions one` on a recording longer than this suggests `--interactions all`
+LONG_CLIP_S = 20.0
+
+
+def long_clip_hint(clip: Clip, track) -> str | None:
+    """A warning when a one-interaction run is given a recording that looks like it holds several:
+    longer than LONG_CLIP_S, or with more slow valleys between movements than one reach, carry and
+    withdrawal make (four or more, spread over more than 6 s)."""
+    from .candidates import valleys
+
+    fps = float(clip.fps) or 1.0
+    dur = float(clip.num_frames) / fps
+    v = [(a + b) / 2 / fps for a, b in valleys(np.asarray(track.speed, dtype=np.float64), fps) if b - a >= 0.3 * fps]
+    if dur > LONG_CLIP_S or (len(v) >= 4 and v[-1] - v[0] > 6.0):
+        why = f"{dur:.0f} s long" if dur > LONG_CLIP_S else f"{len(v)} slow valleys far apart"
+        return (f"this recording is {why}: --interactions one finds a single contact and separation; "
+                "use --interactions all to find every interaction")
+    return None
