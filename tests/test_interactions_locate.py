@@ -106,7 +106,7 @@ def test_published_minima_miss_short_clips_and_endpoints():
 
 def _strip(d):
     if isinstance(d, dict):
-        return {k: _strip(v) for k, v in d.items() if k not in ("timings", "latency_s")}
+        return {k: _strip(v) for k, v in d.items() if k not in ("timings", "latency_s", "clip_path")}
     if isinstance(d, list):
         return [_strip(v) for v in d]
     return d
