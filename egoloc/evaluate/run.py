@@ -456,6 +456,16 @@ def _slug(s: str) -> str:
     return "".join(ch if ch.isalnum() or ch in "-_." else "_" for ch in s).strip("_")
 
 
+
+def _job_result(outcomes: dict, clip: str, key: str, failures: list[dict]) -> dict:
+    """One (clip, method) job's result for scoring; a failed or missing job is recorded in
+    `failures` and scores as an error result with no trials."""
+    res = outcomes.get((clip, key)) or {"status": "error", "error": "not run", "trials": []}
+    if res.get("error"):
+        failures.append({"clip": clip, "method": key, "error": res["error"],
+                         **({"traceback": res["traceback"]} if res.get("traceback") else {})})
+    return res
+
 def _aggregate(truths, variants, outcomes, opt: EvalOptions, spec: str, backend) -> dict:
     K = int(opt.trials)
     rows: list[dict] = []
@@ -467,11 +477,8 @@ def _aggregate(truths, variants, outcomes, opt: EvalOptions, spec: str, backend)
         calls, secs = [[] for _ in range(K)], []
         costs: list[dict] = []           # per (video, trial): questions, image tokens, USD per model
         for t in truths:
-            res = outcomes.get((t.name, v.key)) or {"status": "error", "error": "not run", "trials": []}
+            res = _job_result(outcomes, t.name, v.key, failures)
             simulated = simulated or bool(res.get("simulated"))
-            if res.get("error"):
-                failures.append({"clip": t.name, "method": v.key, "error": res["error"],
-                                 **({"traceback": res["traceback"]} if res.get("traceback") else {})})
             trs = res.get("trials") or []
             n_calls = res.get("vlm_calls") or 0
             secs.append(float(res.get("seconds") or 0.0) / K)
@@ -546,11 +553,8 @@ def _aggregate_all(truths, variants, outcomes, opt: EvalOptions, spec: str, back
         calls = [0.0] * K
         secs = []
         for t in truths:
-            res = outcomes.get((t.name, v.key)) or {"status": "error", "error": "not run", "trials": []}
+            res = _job_result(outcomes, t.name, v.key, failures)
             simulated = simulated or bool(res.get("simulated"))
-            if res.get("error"):
-                failures.append({"clip": t.name, "method": v.key, "error": res["error"],
-                                 **({"traceback": res["traceback"]} if res.get("traceback") else {})})
             trs = res.get("trials") or []
             n_calls = res.get("vlm_calls") or 0
             secs.append(float(res.get("seconds") or 0.0) / K)

@@ -69,7 +69,8 @@ class ClipConfidence:
         return {"confidence": self.confidence, "interactions": [i.to_dict() for i in self.interactions]}
 
 
-def _int(v: Any) -> int | None:
+def as_int(v: Any) -> int | None:
+    """An integer field of a result read back (None for null, booleans and non-numbers)."""
     if v is None or isinstance(v, bool):
         return None
     try:
@@ -79,13 +80,13 @@ def _int(v: Any) -> int | None:
 
 
 def _consecutive(frames: list) -> bool:
-    fs = [f for f in (_int(x) for x in frames) if f is not None]
+    fs = [f for f in (as_int(x) for x in frames) if f is not None]
     return len(fs) >= 1 and all(b - a == 1 for a, b in zip(fs, fs[1:]))
 
 
 def event_confidence(record: dict, event: str, tol: int = DEFAULT_TOL) -> EventConfidence:
     """Confidence of one event ("contact" or "separation") of a result or interaction record."""
-    frame = _int(record.get(f"{event}_frame"))
+    frame = as_int(record.get(f"{event}_frame"))
     trials = [t for t in (record.get("trials") or []) if isinstance(t, dict)]
     if frame is None:
         return EventConfidence(event, None, 0.0, failures=0.0, trials=len(trials))
@@ -93,7 +94,7 @@ def event_confidence(record: dict, event: str, tol: int = DEFAULT_TOL) -> EventC
         rec = record.get("confidence")
         c = float(rec) if isinstance(rec, (int, float)) and not isinstance(rec, bool) else 0.5
         return EventConfidence(event, frame, max(0.0, min(1.0, c)))
-    est = [_int(t.get(f"{event}_frame")) for t in trials]
+    est = [as_int(t.get(f"{event}_frame")) for t in trials]
     agreement = (sum(e is not None and abs(e - frame) <= tol for e in est) / len(est)) if len(est) > 1 else None
     finals, verdicts, asked, answered, ok_trials = [], [], 0, 0, 0
     for t in trials:

@@ -22,7 +22,7 @@ from typing import Any
 from ..cache import atomic_write_json, read_json
 from ..clip import VIDEO_EXTS
 from ..errors import InputError
-from ..localize.confidence import ClipConfidence, clip_confidence
+from ..localize.confidence import ClipConfidence, as_int, clip_confidence
 
 REVIEW = "review.json"
 RESULT = "result.json"
@@ -44,15 +44,6 @@ def now_iso() -> str:
     return _dt.datetime.now(_dt.timezone.utc).astimezone().isoformat(timespec="seconds")
 
 
-def _int(v: Any) -> int | None:
-    if v is None or isinstance(v, bool):
-        return None
-    try:
-        return int(v)
-    except (TypeError, ValueError):
-        return None
-
-
 def inside(root: Path, p: Path) -> bool:
     """True when `p`, with every symlink resolved, lies within `root` (resolved)."""
     try:
@@ -68,14 +59,14 @@ def original_interactions(result: dict) -> list[dict]:
     inters = result.get("interactions")
     if isinstance(inters, list):
         rows = [{"hand": r.get("hand"), "object": r.get("object"),
-                 "contact_frame": _int(r.get("contact_frame")), "separation_frame": _int(r.get("separation_frame")),
+                 "contact_frame": as_int(r.get("contact_frame")), "separation_frame": as_int(r.get("separation_frame")),
                  "rejected": False, "confidence": r.get("confidence")} for r in inters if isinstance(r, dict)]
         if rows:
             return rows
         return [{"hand": None, "object": None, "contact_frame": None, "separation_frame": None, "rejected": True}]
     return [{"hand": result.get("hand"), "object": result.get("object"),
-             "contact_frame": _int(result.get("contact_frame")),
-             "separation_frame": _int(result.get("separation_frame")), "rejected": False}]
+             "contact_frame": as_int(result.get("contact_frame")),
+             "separation_frame": as_int(result.get("separation_frame")), "rejected": False}]
 
 
 def decision(orig: dict, cur: dict) -> str | None:
@@ -104,7 +95,7 @@ class ReviewItem:
 
     @property
     def num_frames(self) -> int | None:
-        return _int(self.result.get("num_frames"))
+        return as_int(self.result.get("num_frames"))
 
     @property
     def fps(self) -> float | None:
@@ -274,10 +265,10 @@ def summary(item: ReviewItem, index: int) -> dict:
     return {"id": index, "name": item.name, "status": r.get("status"), "method": r.get("method"),
             "vlm": r.get("vlm"), "simulated": bool(r.get("simulated")),
             "num_frames": item.num_frames, "fps": item.fps,
-            "contact_frame": _int(r.get("contact_frame")), "separation_frame": _int(r.get("separation_frame")),
+            "contact_frame": as_int(r.get("contact_frame")), "separation_frame": as_int(r.get("separation_frame")),
             "contact_time_s": r.get("contact_time_s"), "separation_time_s": r.get("separation_time_s"),
             "confidence": item.confidence.confidence,
-            "questions": _int(r.get("vlm_calls")) if r.get("vlm_calls") is not None else _int(calls.get("total")),
+            "questions": as_int(r.get("vlm_calls")) if r.get("vlm_calls") is not None else as_int(calls.get("total")),
             "cost_usd": F.cost(r), "interactions": len(item.original),
             "reviewed": all(x.get("decision") for x in cur),
             "decisions": [x.get("decision") for x in cur], "has_frames": item.source is not None,
