@@ -27,7 +27,7 @@ $(VENV)/.core: $(BIN)/python pyproject.toml tools/requirements.py
 # torch 2.13.0 explicitly: the CPU wheel on local disk here (the hf extra itself asks only torch>=2.2).
 $(VENV)/.test: $(VENV)/.core
 	$(BIN)/pip install -q torch==2.13.0
-	$(REQS) test hf ray > $(VENV)/requirements-test.txt
+	$(REQS) core synth test hf ray > $(VENV)/requirements-test.txt   # with the core pins: protobuf stays <5 for MediaPipe
 	$(BIN)/pip install -q -r $(VENV)/requirements-test.txt
 	touch $@
 
