@@ -349,7 +349,7 @@ class EvalOptions:
     resume: bool = True
     jobs: int = 1
     extra: dict = field(default_factory=dict)    # other LocateConfig fields (e.g. tpivot_iterations)
-    sampling: str | None = None                  # EgoLoc sampling: None = LocateConfig's default (adaptive)
+    sampling: str | None = None                  # EgoLoc sampling: None = LocateConfig's default (fast)
     interactions: str = "one"                    # "one": the paper's task; "all": every interaction (docs/formats.md §8)
 
 
