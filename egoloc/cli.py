@@ -66,8 +66,11 @@ def main(argv: list[str] | None = None) -> int:
         # its font cannot draw; PYTHONWARNINGS carries the choice to worker processes
         warnings.filterwarnings("ignore", category=RuntimeWarning)
         warnings.filterwarnings("ignore", message="Glyph", category=UserWarning)
+        # libraries' notes to their own developers (protobuf's C types on Python 3.12, PyAV renames)
+        warnings.filterwarnings("ignore", category=DeprecationWarning)
         os.environ["PYTHONWARNINGS"] = ",".join(filter(None, [old_pw, "ignore::RuntimeWarning",
-                                                               "ignore:Glyph:UserWarning"]))
+                                                               "ignore:Glyph:UserWarning",
+                                                               "ignore::DeprecationWarning"]))
     try:
         if args.command in USE_CACHE:
             from .cache import check_cache_root

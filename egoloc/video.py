@@ -65,7 +65,7 @@ def _open(path: Path):
         container.close()
         raise InputError(f"{path}: not a readable video (no video stream)")
     stream = container.streams.video[0]
-    stream.thread_type = "AUTO"   # frame threads: decoding a GOP in parallel
+    stream.codec_context.thread_type = "AUTO"   # frame threads: decoding a GOP in parallel
     return container, stream
 
 

@@ -3,6 +3,7 @@ motion stage: the speed curve is given, so each test controls exactly what sampl
 from __future__ import annotations
 
 import json
+import uuid
 from pathlib import Path
 from typing import Callable
 
@@ -53,13 +54,14 @@ class Scripted(Backend):
     def __init__(self, tile: Callable[[VLMRequest], str], state: Callable[[VLMRequest], str] | None = None):
         self._tile, self._state = tile, state or (lambda r: "yes")
         self.log: list[VLMRequest] = []
+        self._scope = uuid.uuid4().hex      # never shared: id() is reused once an instance is freed
 
     def complete(self, req: VLMRequest) -> VLMReply:
         self.log.append(req)
         return VLMReply(text=(self._tile if req.kind == "tile" else self._state)(req))
 
     def cache_scope(self) -> str:
-        return str(id(self))
+        return self._scope
 
 
 def first_after(truth: dict[str, int]):

@@ -2,6 +2,8 @@
 the scene geometry they were rendered from."""
 from __future__ import annotations
 
+import sys
+
 import hashlib
 import json
 
@@ -367,6 +369,9 @@ VERSION2_DIGESTS = [
 ]
 
 
+@pytest.mark.skipif(sys.version_info[:2] != (3, 11),
+                    reason="digests recorded with Python 3.11; from 3.12 the built-in sum() of floats is "
+                           "compensated, so renders can differ in the last bits")
 @pytest.mark.parametrize("kw,digest", VERSION2_DIGESTS)
 def test_default_clips_are_byte_identical_to_version_2(tmp_path, kw, digest):
     assert _digest(render_clip(tmp_path / "a", **kw)) == digest
