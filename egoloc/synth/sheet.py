@@ -74,15 +74,7 @@ def contact_sheet(clips: Sequence[str | os.PathLike], out_png: str | os.PathLike
         bar = np.full((28, row.shape[1], 3), 255, np.uint8)
         cv2.putText(bar, title, (6, 20), cv2.FONT_HERSHEY_SIMPLEX, 0.55, (0, 0, 0), 1, cv2.LINE_AA)
         blocks.append(np.concatenate([bar, row], axis=0))
-    width = max(b.shape[1] for b in blocks)
-    blocks = [cv2.copyMakeBorder(b, 0, 8, 0, width - b.shape[1], cv2.BORDER_CONSTANT, value=(255, 255, 255))
-              for b in blocks]
-    img = np.concatenate(blocks, axis=0)
-    out = Path(out_png)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    if not cv2.imwrite(str(out), cv2.cvtColor(img, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_PNG_COMPRESSION, 9]):
-        raise OSError(f"{out}: cannot write PNG")
-    return out
+    return _write_sheet(blocks, out_png, gap=8)
 
 
 
@@ -180,8 +172,15 @@ def timeline_sheet(clips: Sequence[str | os.PathLike], out_png: str | os.PathLik
         bar = np.full((22, width, 3), 255, np.uint8)
         cv2.putText(bar, title, (4, 15), cv2.FONT_HERSHEY_SIMPLEX, 0.42, (0, 0, 0), 1, cv2.LINE_AA)
         blocks.append(np.concatenate([bar, tl, row[:, :width]], axis=0))
+    return _write_sheet(blocks, out_png, gap=10)
+
+
+def _write_sheet(blocks: list[np.ndarray], out_png, gap: int) -> Path:
+    """Stack RGB blocks of any widths (padded white on the right, `gap` px below each) into one PNG."""
+    import cv2
+
     width = max(b.shape[1] for b in blocks)
-    blocks = [cv2.copyMakeBorder(b, 0, 10, 0, width - b.shape[1], cv2.BORDER_CONSTANT, value=(255, 255, 255))
+    blocks = [cv2.copyMakeBorder(b, 0, gap, 0, width - b.shape[1], cv2.BORDER_CONSTANT, value=(255, 255, 255))
               for b in blocks]
     img = np.concatenate(blocks, axis=0)
     out = Path(out_png)
