@@ -408,15 +408,22 @@ class Planner:
         tr.go("place", self.u(0.25, 0.45), HandState(p_place, R, 1.0))
 
     # ---- episodes -------------------------------------------------------------------------
-    def pick(self, hand: str, t0: float, kind: str) -> tuple[ObjectTrack, float]:
-        """pick_place | pick_back | lift_hold by one hand, starting at t0; returns the object and
-        the time its lift ends (where a hold begins)."""
-        tr = self.tracks[hand]
-        tr.until(t0)
+    def reach_and_take(self, hand: str, t0: float):
+        """The opening of every episode that grasps: from t0, `hand` picks an object, reaches it
+        and closes on it; returns (object, its pose at t0, hand rotation, hand position, grasp,
+        touch time)."""
+        self.tracks[hand].until(t0)
         o = self.choose(hand, t0)
         P0 = self.obj_pose(o, t0)
         self.focus.append((t0, P0[:2, 3].copy()))
         R, p, G, t_touch = self.take(hand, o, P0)
+        return o, P0, R, p, G, t_touch
+
+    def pick(self, hand: str, t0: float, kind: str) -> tuple[ObjectTrack, float]:
+        """pick_place | pick_back | lift_hold by one hand, starting at t0; returns the object and
+        the time its lift ends (where a hold begins)."""
+        tr = self.tracks[hand]
+        o, _, R, p, G, t_touch = self.reach_and_take(hand, t0)
         tr.go("hold", self.u(0.05, 0.45))
         t_lift = tr.t
         if kind == "pick_place":
@@ -442,11 +449,7 @@ class Planner:
     def hold_while_other_acts(self, hand: str, other: str, t0: float) -> float:
         """`hand` lifts an object and holds it while `other` picks and places another one."""
         tr = self.tracks[hand]
-        tr.until(t0)
-        o = self.choose(hand, t0)
-        P0 = self.obj_pose(o, t0)
-        self.focus.append((t0, P0[:2, 3].copy()))
-        R, p, G, t_touch = self.take(hand, o, P0)
+        o, P0, R, p, G, t_touch = self.reach_and_take(hand, t0)
         tr.go("hold", self.u(0.05, 0.3))
         t_lift = tr.t
         o.holds.append(Hold(hand, t_lift, np.inf, G))   # held until further notice: the other hand leaves it
