@@ -78,7 +78,7 @@ import numpy as np
 
 from .. import sampling as S
 from .session import Session
-from .types import EventResult, Round, TrialResult, final_result
+from .types import EventResult, Round, TrialResult, all_calls_failed, final_result
 
 
 def _localize_event(ss: Session, event: str, seg: tuple[int, int], grid_bounds: tuple[int, int],
@@ -147,9 +147,6 @@ def _localize_event(ss: Session, event: str, seg: tuple[int, int], grid_bounds: 
             continue
         rnd.accepted, rnd.outcome = True, "accepted"
         break
-    if not any(x.answer_ok for x in rounds):
-        return EventResult(event, None, rounds, status="error",
-                           note=f"{event}: every localizer call failed ({rounds[-1].error})")
     return final_result(event, rounds, grid_bounds[1])
 
 
@@ -277,9 +274,6 @@ def _localize_event_adaptive(ss: Session, event: str, seg: tuple[int, int], grid
             break
         frames = nxt
         strat = {**strat, "sampling": why, "edge_anchor": None}
-    if not any(x.answer_ok for x in rounds):
-        return EventResult(event, None, rounds, status="error",
-                           note=f"{event}: every localizer call failed ({rounds[-1].error})")
     return final_result(event, rounds, gb1)
 
 
@@ -388,9 +382,9 @@ def localize_in_bracket(ss: Session, event: str, lo: int, hi: int, trial: int,
                 continue
         rnd.accepted, rnd.outcome = True, "accepted"
         break
-    if not any(x.answer_ok for x in rounds):
-        return EventResult(event, None, rounds, status="error",
-                           note=f"{event}: every localizer call failed ({rounds[-1].error if rounds else ''})")
+    failed = all_calls_failed(event, rounds)
+    if failed is not None:
+        return failed
     last = next((x for x in reversed(rounds) if x.estimate is not None), rounds[-1])
     if rounds[-1].outcome in ("narrowed", "error"):
         rounds[-1].outcome = "final (question budget spent)"

@@ -193,7 +193,4 @@ def localize_event(ss: Session, event: str, seg: tuple[int, int], bounds: tuple[
         rnd.accepted, rnd.outcome = False, why
         frames = nxt
         strat = {**strat, "sampling": why, "edge_anchor": None}
-    if not any(x.answer_ok for x in rounds):
-        return EventResult(event, None, rounds, status="error",
-                           note=f"{event}: every localizer call failed ({rounds[-1].error})")
     return final_result(event, rounds, b1)

@@ -197,10 +197,23 @@ class TrialResult:
                 "rounds": [r.to_dict() for r in self.rounds]}
 
 
+def all_calls_failed(event: str, rounds: list[Round]) -> EventResult | None:
+    """An event none of whose localizer calls gave a usable answer has no result (status
+    "error"); None when some call answered."""
+    if any(x.answer_ok for x in rounds):
+        return None
+    return EventResult(event, None, rounds, status="error",
+                       note=f"{event}: every localizer call failed ({rounds[-1].error if rounds else ''})")
+
+
 def final_result(event: str, rounds: list[Round], end: int) -> EventResult:
-    """The event's result from its last round. A last answer of "-1" (no tile shows the event)
-    on a grid that already ends at the last frame the event can be at says the event is not in
-    the clip: no frame (status "none", a warning), not that last frame as if it had been seen."""
+    """The event's result from its last round: an error when every call failed. A last answer of
+    "-1" (no tile shows the event) on a grid that already ends at the last frame the event can be
+    at says the event is not in the clip: no frame (status "none", a warning), not that last frame
+    as if it had been seen."""
+    failed = all_calls_failed(event, rounds)
+    if failed is not None:
+        return failed
     last = rounds[-1]
     if last.answer_none and last.grid_frames and last.grid_frames[-1] >= end - 1:
         last.outcome = (last.outcome + "; " if last.outcome else "") + "none of the tiles, up to the clip's end: not found"
