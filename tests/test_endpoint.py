@@ -24,6 +24,7 @@ from egoloc.errors import InputError
 from egoloc.vlm import VLMClient, VLMRequest, make_backend
 from egoloc.vlm.cache import request_key
 from egoloc.vlm.prompts import build_prompt
+from egoloc.vlm.redact import Scrubber
 from vlm_server import FakeOpenAI, Reply, completion
 
 SECRET = "sk-test-ENDPOINT-5150"
@@ -115,11 +116,13 @@ def test_a_redirect_to_another_origin_is_a_failed_call_never_followed(code, wher
             posts = len(s.requests)
         time.sleep(0.05)
         reached = other.connections
-    assert not a.ok and f"refused a redirect (HTTP {code}) from http://127.0.0.1:{s.port}" in a.error, a.error
+    # the message is scrubbed like every reply: a port may share 4 digits with the key's hex form
+    scrub = Scrubber([SECRET])
+    assert not a.ok and scrub(f"refused a redirect (HTTP {code}) from http://127.0.0.1:{s.port}") in a.error, a.error
     shown = {"other port": f"http://127.0.0.1:{other.port}", "other host": f"http://localhost:{s.port}",
              "other scheme": f"https://127.0.0.1:{s.port}",
              "relative, other authority": f"http://127.0.0.2:{other.port}"}[where]
-    assert shown in a.error, a.error
+    assert scrub(shown) in a.error, a.error
     assert posts == 1 and c.stats.retries == 0 and c.stats.calls == 1      # a permanent failure: no retry storm
     assert reached == 0                                                    # nothing went to the other origin
     assert not list((tmp_path / "c").rglob("*.json")) if (tmp_path / "c").exists() else True
