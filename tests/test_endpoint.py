@@ -6,6 +6,7 @@ goes away stops instead of failing every clip slowly, and resumes with --skip-ex
 HTTP to local servers on ports the OS picks (a test below checks that no test names a port)."""
 from __future__ import annotations
 
+import base64
 import json
 import re
 import socket
@@ -116,13 +117,11 @@ def test_a_redirect_to_another_origin_is_a_failed_call_never_followed(code, wher
             posts = len(s.requests)
         time.sleep(0.05)
         reached = other.connections
-    # the message is scrubbed like every reply: a port may share 4 digits with the key's hex form
-    scrub = Scrubber([SECRET])
-    assert not a.ok and scrub(f"refused a redirect (HTTP {code}) from http://127.0.0.1:{s.port}") in a.error, a.error
+    assert not a.ok and f"refused a redirect (HTTP {code}) from http://127.0.0.1:{s.port}" in a.error, a.error
     shown = {"other port": f"http://127.0.0.1:{other.port}", "other host": f"http://localhost:{s.port}",
              "other scheme": f"https://127.0.0.1:{s.port}",
              "relative, other authority": f"http://127.0.0.2:{other.port}"}[where]
-    assert scrub(shown) in a.error, a.error
+    assert shown in a.error, a.error
     assert posts == 1 and c.stats.retries == 0 and c.stats.calls == 1      # a permanent failure: no retry storm
     assert reached == 0                                                    # nothing went to the other origin
     assert not list((tmp_path / "c").rglob("*.json")) if (tmp_path / "c").exists() else True
@@ -426,3 +425,21 @@ def test_no_test_names_a_fixed_port():
                 if 1 <= port <= 65535:
                     hits.append(f"{f.name}:{n}: {line.strip()}")
     assert hits == [], hits
+
+
+@pytest.mark.parametrize("port", range(1024, 65536, 997))
+def test_port_numbers_survive_scrubbing(port):
+    """Four hex digits of the key ("2d45" .. "3530") also occur in port numbers: only the plain key's
+    pieces are masked at 4 characters, its encoded forms from 8 on."""
+    scrub = Scrubber([SECRET])
+    text = f"refused a redirect from http://127.0.0.1:{port}/v1 after 4 retries"
+    assert scrub(text) == text
+
+
+def test_scrubber_fragment_bounds():
+    scrub = Scrubber([SECRET])
+    hexed = SECRET.encode().hex()
+    b64 = base64.b64encode(("user:" + SECRET).encode()).decode()
+    for leak in (SECRET, SECRET[-4:], SECRET[3:9], hexed, hexed[10:18], hexed.upper()[:8], b64, b64[8:16]):
+        assert "***" in scrub(f"x {leak} y") and leak not in scrub(f"x {leak} y"), leak
+    assert scrub(f"x {hexed[10:17]} y") == f"x {hexed[10:17]} y"       # 7 hex digits: 3.5 key characters
