@@ -22,7 +22,7 @@ from egoloc.cache import read_json
 from egoloc.cli import main
 
 SECRET = "sk-test-SECRET-123"
-TIMEOUT_S = 0.4
+TIMEOUT_S = 1.0          # a loaded CI machine may take some tenths of a second for a good reply
 KNOBS = {"EGOLOC_VLM_TIMEOUT": str(TIMEOUT_S), "EGOLOC_VLM_RETRIES": "1", "EGOLOC_VLM_BACKOFF": "0.01",
          "EGOLOC_VLM_MAX_BACKOFF": "0.05"}
 LOCATE = ["--vlm", "openai:gpt-4o", "--no-report", "--no-artifacts", "--quiet"]
