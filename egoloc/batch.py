@@ -254,22 +254,6 @@ def finished(out_dir: Path, chash: str) -> dict | None:
 
 # ---- one clip --------------------------------------------------------------------------------
 
-_BACKENDS: dict = {}
-_LIMITER: dict = {}
-
-
-def _backend(spec: str, base_url: str | None, **http):
-    """One backend per process and spec: a local model (hf) is loaded once, not once per clip.
-    `http`: timeout, temperature, detail of the HTTP backends (None = their default)."""
-    from .vlm import make_backend
-
-    http = {k: v for k, v in http.items() if v is not None}
-    key = (spec, base_url, tuple(sorted(http.items())))
-    if key not in _BACKENDS:
-        _BACKENDS[key] = make_backend(spec, base_url=base_url, **http) if base_url or http else make_backend(spec)
-    return _BACKENDS[key]
-
-
 def _limiter(rate: float | None) -> RateLimiter | None:
     if not rate:
         return None
@@ -440,8 +424,7 @@ class _NoStages:
 def _locate(task: ClipTask, out: Path, prog=None) -> tuple[dict, dict]:
     from .clip import load_clip
     from .localize import locate_clip, resolve_mode
-    from .motion import compute_track
-    from .vlm import VLMClient
+    from .stages import client_for, track_for
 
     prog = prog or _NoStages()
     clip = load_clip(task.clip_path, depth_dir=task.depth_dir, intrinsics=task.intrinsics)
@@ -454,14 +437,12 @@ def _locate(task: ClipTask, out: Path, prog=None) -> tuple[dict, dict]:
     prog.stage(f"track ({mode}, {clip.num_frames} frames, {clip.width}x{clip.height})")
     t_track = time.perf_counter()
     with muted_stderr(task.quiet):
-        track = compute_track(clip, hands=cfg.hands, mode=mode, progress=prog,
-                              depth_model=getattr(cfg, "depth_model", None),
-                              **({"hand": cfg.track_hand} if cfg.track_hand != "auto" else {}))
+        track = track_for(clip, cfg, progress=prog)
     t_track = time.perf_counter() - t_track
     prog.stage(f"localize ({cfg.method}, {spec})")
-    client = VLMClient(_backend(spec, task.base_url, timeout=task.vlm_timeout, temperature=task.vlm_temperature,
-                                detail=task.vlm_detail), use_cache=task.use_cache,
-                       rate_limiter=_limiter(task.rate_per_s))
+    client = client_for(spec, base_url=task.base_url, timeout=task.vlm_timeout, temperature=task.vlm_temperature,
+                        detail=task.vlm_detail, use_cache=task.use_cache, rate_limiter=_limiter(task.rate_per_s),
+                        shared=True)
     result = locate_clip(clip, out, cfg, client=client, track=track, track_s=t_track)
     stats = client.stats.to_dict() if hasattr(client, "stats") else {}
     shown = result
@@ -766,7 +747,7 @@ def run_batch(inputs: Sequence[str], out: str | Path, cfg: Any, opts: BatchOptio
     out.mkdir(parents=True, exist_ok=True)
     # the human backend asks its questions on this terminal: plain lines, no bar to redraw over them
     progress = progress or Progress(len(tasks), quiet=opts.quiet,
-                                    bar=False if vlm_spec_of(cfg) == "human" else None)
+                                    bar=False if _interactive(cfg) else None)
     progress.say(f"egoloc: {len(tasks)} clip{'s' if len(tasks) != 1 else ''} -> {out} "
                  f"(method {getattr(cfg, 'method', '?')}, vlm {vlm_spec_of(cfg)}, executor {opts.executor}, "
                  f"jobs {opts.jobs}, run {run_id})")
@@ -856,14 +837,23 @@ def run_batch(inputs: Sequence[str], out: str | Path, cfg: Any, opts: BatchOptio
     return BatchResult(out=out, outcomes=final, run_id=run_id, single=single, stopped=stopped[0])
 
 
+def _interactive(cfg: Any) -> bool:
+    """Whether the batch's backend asks the person at this terminal."""
+    from .vlm.registry import backend_entry
+
+    e = backend_entry(vlm_spec_of(cfg))
+    return bool(e is not None and e.interactive)
+
+
 def _endpoint_of(cfg: Any, opts: BatchOptions) -> str:
     """The VLM endpoint of a batch, without credentials (for messages)."""
     from .vlm.endpoint import safe_url
 
-    url = opts.base_url or os.environ.get("OPENAI_BASE_URL") or ("https://api.openai.com/v1"
-                                                                if vlm_spec_of(cfg).startswith("openai") else "")
-    if vlm_spec_of(cfg).startswith("azure"):
-        url = os.environ.get("AZURE_OPENAI_ENDPOINT") or url
+    from .vlm.registry import backend_entry
+
+    e = backend_entry(vlm_spec_of(cfg))
+    url = e.endpoint(dict(os.environ), opts.base_url) if e is not None and e.endpoint is not None else \
+        (opts.base_url or os.environ.get("OPENAI_BASE_URL") or "")
     return safe_url(url) or vlm_spec_of(cfg)
 
 

@@ -101,7 +101,7 @@ def test_failed_job_counts_as_missing(tmp_path):
 
 
 def test_variants_grid_list_and_ablations():
-    vs = make_variants(["egoloc", "greedy", "tpivot"], [2, 3], feedback=False)
+    vs = make_variants(["egoloc", "greedy", "tpivot"], [2, 3], {"feedback": False})
     assert [v.key for v in vs] == ["egoloc (N_adj=2) (no feedback)", "egoloc (N_adj=3) (no feedback)", "greedy",
                                    "tpivot (N_adj=2)", "tpivot (N_adj=3)"]
     assert vs[0].params == {"n_adj": 2, "feedback": False} and vs[3].params == {"n_adj": 2}
@@ -111,12 +111,12 @@ def test_variants_grid_list_and_ablations():
         make_variants(["egoloc", "pivot"])
     with pytest.raises(InputError):
         make_variants(["egoloc"], [5])
-    t3 = make_variants(["egoloc", "tpivot"], discriminator_table=True, n_key=6)
+    t3 = make_variants(["egoloc", "tpivot"], params={"n_key": 6}, discriminator_table=True)
     assert [v.key for v in t3] == ["egoloc (N_key=6)", "egoloc (N_key=6, speed discriminator only)",
                                    "egoloc (N_key=6, VLM discriminator only)", "egoloc (N_key=6, no feedback)", "tpivot"]
     assert t3[1].params == {"n_adj": 2, "n_key": 6, "vlm_discriminator": False} and t3[4].params == {"n_adj": 2}
     with pytest.raises(InputError):
-        make_variants(["egoloc"], discriminator_table=True, feedback=False)
+        make_variants(["egoloc"], params={"feedback": False}, discriminator_table=True)
 
 
 def test_list_file_and_missing_annotation(tmp_path):
@@ -205,7 +205,7 @@ def test_run_job_reports_errors_and_maps_in_processes(tmp_path):
 
 
 def test_sampling_switch_reaches_egoloc_variants_only():
-    vs = {v.method: v for v in make_variants(["egoloc", "tpivot", "greedy"], sampling="paper")}
+    vs = {v.method: v for v in make_variants(["egoloc", "tpivot", "greedy"], params={"sampling": "paper"})}
     assert vs["egoloc"].params["sampling"] == "paper" and "paper sampling" in vs["egoloc"].label
     assert "sampling" not in vs["tpivot"].params and "sampling" not in vs["greedy"].params
     assert "sampling" not in make_variants(["egoloc"])[0].params          # default: LocateConfig's

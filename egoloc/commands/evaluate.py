@@ -4,8 +4,6 @@ from __future__ import annotations
 import argparse
 import sys
 
-DEFAULT_METHODS = "egoloc,tpivot,greedy,egoloc-2d"
-
 
 def register(sub) -> None:
     p = sub.add_parser("evaluate", help="score methods on annotated clips (SR, MAE, MoF, IoU; Table I)",
@@ -13,28 +11,29 @@ def register(sub) -> None:
                                    "DIR/per_video.csv, DIR/metrics.json and DIR/metrics.md.")
     p.add_argument("data", metavar="DATA", nargs="+", help="folder of clips, clip(s), or a list file (.txt)")
     p.add_argument("--out", required=True, metavar="DIR")
-    p.add_argument("--methods", default=DEFAULT_METHODS, help=f"comma list (default {DEFAULT_METHODS})")
+    from ..evaluate.run import EvalOptions
+    from ..localize.methods import METHODS, compared_methods
+    from ._config import add_method_args
+
+    default_methods = ",".join(compared_methods())
+    p.add_argument("--methods", default=default_methods,
+                   help=f"comma list of {', '.join(METHODS.names())} (default {default_methods})")
     p.add_argument("--vlm", default=None, metavar="SPEC", help="backend for every method (default: as locate)")
-    p.add_argument("--trials", type=int, default=5, metavar="K", help="trials per clip (default 5)")
-    p.add_argument("--seed", type=int, default=0, help="trial k uses seed S+k (default 0)")
-    p.add_argument("--grid", default="2", metavar="N[,N..]", help="N_adj (2..4); a list gives one row per value")
-    p.add_argument("--sampling", default=None, choices=["adaptive", "paper", "fast"],
-                   help="EgoLoc sampling/feedback (default fast: 2 questions per event; adaptive; paper = the "
-                        "paper's Sec. III-D/E as written)")
-    p.add_argument("--object", default=None, metavar="TEXT", help="name the target in the prompts")
-    p.add_argument("--n-key", type=int, default=None, help="EgoLoc keyframes N_key (default 4)")
-    p.add_argument("--mu-vel", type=float, default=None, help="speed discriminator threshold (default 0.3)")
-    p.add_argument("--no-feedback", action="store_true", help="EgoLoc without closed-loop feedback")
-    p.add_argument("--no-vlm-discriminator", action="store_true", help="feedback without the VLM discriminator")
-    p.add_argument("--no-speed-discriminator", action="store_true", help="feedback without the speed discriminator")
+    p.add_argument("--trials", type=int, default=EvalOptions.trials, metavar="K",
+                   help=f"trials per clip (default {EvalOptions.trials})")
+    p.add_argument("--seed", type=int, default=EvalOptions.seed,
+                   help=f"trial k uses seed S+k (default {EvalOptions.seed})")
+    p.add_argument("--grid", default=None, metavar="N[,N..]", help="N_adj (2..4); a list gives one row per value")
+    add_method_args(p, evaluate=True)
     p.add_argument("--discriminator-table", action="store_true",
                    help="EgoLoc rows with both, speed-only, VLM-only and no discriminators (paper Table III)")
-    p.add_argument("--tpivot-iterations", type=int, default=None, help="T-PIVOT iterations (default 4)")
     p.add_argument("--interactions", choices=["one", "all"], default="one",
                    help="one: the first interaction per clip, the paper's metrics (default); all: every "
                         "interaction of both hands, event P/R/F1 and interaction F1 (docs/metrics.md)")
-    p.add_argument("--recall-gamma", type=int, default=3, help="tolerance for grid recall (default 3 frames)")
-    p.add_argument("--jobs", type=int, default=1, metavar="N", help="worker processes (default 1: in order)")
+    p.add_argument("--recall-gamma", type=int, default=EvalOptions.recall_gamma,
+                   help=f"tolerance for grid recall (default {EvalOptions.recall_gamma} frames)")
+    p.add_argument("--jobs", type=int, default=EvalOptions.jobs, metavar="N",
+                   help="worker processes (default 1: in order)")
     p.add_argument("--no-resume", action="store_true", help="recompute jobs already saved under DIR/runs")
     p.add_argument("--executor", choices=["local", "ray"], default="local",
                    help="run the (clip, method) jobs locally or as Ray tasks (same outputs)")
@@ -43,9 +42,12 @@ def register(sub) -> None:
     p.set_defaults(func=run)
 
 
-def _grids(text: str) -> list[int]:
+def _grids(text: str | None) -> list[int]:
     from ..errors import InputError
+    from ..evaluate.run import EvalOptions
 
+    if text is None:
+        return list(EvalOptions.grids)
     try:
         vals = [int(t) for t in text.split(",") if t.strip()]
     except ValueError:
@@ -58,26 +60,21 @@ def _grids(text: str) -> list[int]:
 def run(args: argparse.Namespace) -> int:
     from ..errors import InputError
     from ..evaluate.run import EvalOptions, evaluate, render_markdown
+    from ._config import evaluate_params
 
     methods = [m.strip() for m in args.methods.split(",") if m.strip()]
     if args.jobs < 1:
         raise InputError(f"--jobs must be at least 1 (got {args.jobs})")
     if args.trials < 1:
         raise InputError(f"--trials must be at least 1 (got {args.trials})")
-    extra = {}
-    if args.tpivot_iterations is not None:
-        extra["tpivot_iterations"] = args.tpivot_iterations
+    params = evaluate_params(args, methods)
     if args.object is not None:
         from ..localize import LocateConfig
 
         LocateConfig(object=args.object).validate()     # a bad phrase stops before any clip
-        extra["object"] = args.object
     opt = EvalOptions(methods=methods, vlm=args.vlm, trials=args.trials, seed=args.seed, grids=_grids(args.grid),
-                      feedback=not args.no_feedback, vlm_discriminator=not args.no_vlm_discriminator,
-                      speed_discriminator=not args.no_speed_discriminator, n_key=args.n_key, mu_vel=args.mu_vel,
-                      discriminator_table=args.discriminator_table, recall_gamma=args.recall_gamma,
-                      resume=not args.no_resume, jobs=args.jobs, extra=extra, sampling=args.sampling,
-                      interactions=args.interactions)
+                      params=params, discriminator_table=args.discriminator_table, recall_gamma=args.recall_gamma,
+                      resume=not args.no_resume, jobs=args.jobs, interactions=args.interactions)
     if args.ray_address and args.executor != "ray":
         raise InputError("--ray-address needs --executor ray")
     mapper = None

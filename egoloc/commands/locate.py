@@ -14,38 +14,17 @@ def register(sub) -> None:
                     "Exit status: 0 all clips ran, 1 some clip failed (see summary.csv), 2 bad arguments.")
     p.add_argument("clips", nargs="+", metavar="CLIP", help="clip directories, video files, folders of them, globs")
     p.add_argument("--out", required=True, metavar="DIR")
+    from ..vlm.registry import BACKENDS, spec_help
+
     p.add_argument("--vlm", metavar="SPEC", default=None,
-                   help="openai:MODEL, azure:DEPLOYMENT, hf:PATH, heuristic, human, sim[:...] "
-                        "(default: openai:gpt-4o with OPENAI_API_KEY, else heuristic). human: you answer "
-                        "each question in this terminal, looking at the image it names, saved under the "
-                        "clip's output folder in human/ (DIR/human/, or DIR/<clip name>/human/ for several "
-                        "clips; also with --no-cache)")
-    p.add_argument("--method", default="egoloc", choices=["egoloc", "egoloc-2d", "tpivot", "greedy", "egoloc-long-published"],
-                   help="egoloc-long-published: the published long-video algorithm (every interaction, right hand)")
-    p.add_argument("--interactions", default="one", choices=["one", "all"],
-                   help="one: a contact and a separation (the paper's task); all: every interaction of both hands, "
-                        "interactions.csv beside result.json")
-    p.add_argument("--grid", type=int, default=2, metavar="N", help="grid of N x N frames (N_adj, 2..4)")
-    p.add_argument("--trials", type=int, default=1, metavar="K")
-    p.add_argument("--seed", type=int, default=0, metavar="S")
-    p.add_argument("--no-feedback", action="store_true", help="no closed-loop feedback (ablation)")
-    p.add_argument("--no-vlm-discriminator", action="store_true")
-    p.add_argument("--no-speed-discriminator", action="store_true")
-    p.add_argument("--feedback-rounds", type=int, default=1, metavar="R")
-    p.add_argument("--sampling", default="fast", choices=["fast", "adaptive", "paper"],
-                   help="EgoLoc sampling/feedback: fast (default: 2 questions per event on 3x3 grids, a third "
-                        "only when they disagree; docs/sampling.md), adaptive (fps-scaled 2x2 grids, refinement, "
-                        "boundary feedback) or paper (the paper's Sec. III-D/E as written)")
-    p.add_argument("--object", default=None, metavar="TEXT",
-                   help='name the target in the prompts, e.g. "the red mug" (default: the universal prompt)')
-    p.add_argument("--n-key", type=int, default=4, metavar="N", help="keyframes per sampling round")
-    p.add_argument("--mu-vel", type=float, default=0.3, metavar="F", help="speed discriminator: slowest fraction")
-    p.add_argument("--hands", default="auto", type=_hands_spec, metavar="auto|mediapipe|masks|grounded-sam:DINO_DIR,SAM_DIR")
-    p.add_argument("--mode", default=None, choices=["3d", "2d", "3d-rgb"],
-                   help="default: 3d with depth and intrinsics, else 2d (a plain video); "
-                        "3d-rgb: approximate m/s from the hand's apparent size (RGB only, no weights)")
-    p.add_argument("--depth-model", metavar="hf:DIR", default=None,
-                   help="Depth Anything pseudo-depth for RGB-only clips from a local directory (hf extra; implies 3d)")
+                   help=f"{spec_help()} (default: the first of "
+                        f"{', '.join(b.name for b in BACKENDS if b.preferred)} whose key is set, else "
+                        f"{', '.join(b.name for b in BACKENDS if b.fallback)}); " + BACKENDS.help()
+                        + ". An interactive backend saves each image it asks about under the clip's output "
+                          "folder in human/ (also with --no-cache)")
+    from ._config import add_method_args
+
+    add_method_args(p)
     p.add_argument("--depth", metavar="DIR", default=None, help="aligned uint16 depth PNGs for a plain video")
     p.add_argument("--intrinsics", metavar="FILE", default=None, help="JSON {fx, fy, cx, cy} for --depth")
     p.add_argument("--base-url", metavar="URL", default=None, help="OpenAI-compatible server")
@@ -73,39 +52,34 @@ def register(sub) -> None:
     p.set_defaults(func=run)
 
 
-def _hands_spec(s: str) -> str:
-    if s in ("auto", "mediapipe", "masks") or s.startswith("grounded-sam:"):
-        return s
-    raise argparse.ArgumentTypeError(f"invalid choice: {s!r} (choose auto, mediapipe, masks, grounded-sam:DINO_DIR,SAM_DIR)")
-
-
 def run(args: argparse.Namespace) -> int:
     from ..batch import BatchOptions, run_batch, shown_name
     from ..errors import InputError
-    from ..localize import LocateConfig
+    from ._config import locate_config
 
     if args.ray_address and args.executor != "ray":
         raise InputError("--ray-address needs --executor ray")
-    cfg = LocateConfig(method=args.method, vlm=args.vlm, n_adj=args.grid, n_key=args.n_key, mu_vel=args.mu_vel,
-                       feedback=not args.no_feedback, vlm_discriminator=not args.no_vlm_discriminator,
-                       speed_discriminator=not args.no_speed_discriminator, feedback_rounds=args.feedback_rounds,
-                       trials=args.trials, seed=args.seed, hands=args.hands, sampling=args.sampling, mode=args.mode,
-                       object=args.object, depth_model=args.depth_model, interactions=args.interactions,
-                       save_artifacts=not args.no_artifacts)
-    cfg.validate()
-    if args.hands.startswith("grounded-sam") or args.depth_model:   # local weights: fail before any clip
+    cfg = locate_config(args)
+    from ..hands import check_spec
+
+    check_spec(args.hands)                 # local weights: fail before any clip
+    if args.depth_model:
         from ..motion.pseudodepth import check_options
 
-        check_options(args.hands, args.depth_model)
+        check_options(None, args.depth_model)
     http = {"timeout": args.timeout, "temperature": args.temperature, "detail": args.detail}
     given = [f"--{k}" for k, v in http.items() if v is not None]
     if given:
         from ..batch import vlm_spec_of
 
+        from ..vlm.registry import BACKENDS, backend_entry
+
         spec = vlm_spec_of(cfg)
-        if spec.split(":", 1)[0].lower() not in ("openai", "azure"):
-            raise InputError(f"{'/'.join(given)} {'applies' if len(given) == 1 else 'apply'} to the openai: and "
-                             f"azure: backends only (--vlm is {spec})")
+        e = backend_entry(spec)
+        if e is not None and not e.http:
+            over = " and ".join(f"{b.name}:" for b in BACKENDS if b.http)
+            raise InputError(f"{'/'.join(given)} {'applies' if len(given) == 1 else 'apply'} to the {over} "
+                             f"backends only (--vlm is {spec})")
     if args.temperature is not None and not 0 <= args.temperature <= 2:
         raise InputError(f"--temperature must be between 0 and 2 (got {args.temperature:g})")
     if args.vlm or given:  # a bad spec fails before any clip starts (hf: only checks the directory here)
@@ -113,8 +87,11 @@ def run(args: argparse.Namespace) -> int:
         from ..vlm import make_backend
 
         make_backend(vlm_spec_of(cfg), base_url=args.base_url, **{k: v for k, v in http.items() if v is not None})
-    if args.vlm == "human" and (args.jobs > 1 or args.executor == "ray"):
-        raise InputError("--vlm human reads answers from this terminal: use --jobs 1 and the local executor")
+    from ..vlm.registry import backend_entry
+
+    interactive = backend_entry(args.vlm)
+    if interactive is not None and interactive.interactive and (args.jobs > 1 or args.executor == "ray"):
+        raise InputError(f"--vlm {args.vlm} reads answers from this terminal: use --jobs 1 and the local executor")
     if args.rate_limit is not None and not args.rate_limit > 0:
         raise InputError(f"--rate-limit must be positive (got {args.rate_limit})")
     if args.executor == "ray":   # an address that cannot be reached fails in seconds, not minutes

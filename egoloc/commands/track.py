@@ -5,20 +5,15 @@ import argparse
 import sys
 
 
-def _hands_spec(s: str) -> str:
-    if s in ("auto", "mediapipe", "masks") or s.startswith("grounded-sam:"):
-        return s
-    raise argparse.ArgumentTypeError(f"invalid choice: {s!r} (choose auto, mediapipe, masks, grounded-sam:DINO_DIR,SAM_DIR)")
-
-
 def register(sub) -> None:
     p = sub.add_parser("track", help="hand detection, 3D (or 2D) hand motion and speed of one clip",
                        description="Writes DIR/track.json (hand positions, ego-motion, speed; unknown values "
                                    "are null) and DIR/speed.png.")
     p.add_argument("clip", metavar="CLIP", help="clip directory or video file")
     p.add_argument("--out", required=True, metavar="DIR")
-    p.add_argument("--hands", default="auto", type=_hands_spec, metavar="auto|mediapipe|masks",
-                   help="hand detector (auto: the clip's masks/ if any, else mediapipe)")
+    from ..hands import detector_spec, hands_help
+
+    p.add_argument("--hands", default="auto", type=detector_spec, metavar="SPEC", help=hands_help())
     p.add_argument("--mode", default=None, choices=["3d", "2d", "3d-rgb"],
                    help="default: 3d with depth and intrinsics, else 2d")
     p.add_argument("--hand", default="auto", choices=["auto", "right", "left", "both"],
@@ -43,17 +38,20 @@ def run(args) -> int:
     from ..cache import atomic_write_json
     from ..clip import load_clip
     from ..errors import InputError
-    from ..motion import compute_track, default_mode
+    from ..hands import check_spec
+    from ..motion import compute_track
+    from ..stages import speed_mode
     from ..motion.plot import speed_png
 
     if args.smoothing is not None and args.smoothing < 0:
         raise InputError(f"--smoothing must be a number of frames >= 0 (got {args.smoothing})")
     clip = load_clip(args.clip, depth_dir=args.depth, intrinsics=args.intrinsics)
-    mode = args.mode or ("3d" if args.depth_model else default_mode(clip))
-    if args.hands.startswith("grounded-sam") or args.depth_model:   # local weights: fail fast, one line
+    mode = speed_mode(clip, args.mode, args.depth_model)
+    check_spec(args.hands)                 # local weights: fail fast, one line
+    if args.depth_model:
         from ..motion.pseudodepth import check_options
 
-        check_options(args.hands, args.depth_model)
+        check_options(None, args.depth_model)
     out = Path(args.out)
     last = [-1]
     open_line = [False]                  # a progress line without its newline is on stderr

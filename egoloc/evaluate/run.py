@@ -45,10 +45,8 @@ from ..errors import InputError
 from ..inputs import read_text_input
 from . import events as E
 from . import metrics as M
+from ..localize.types import INTERACTION_MODES
 
-METHODS = ("egoloc", "egoloc-2d", "tpivot", "greedy", "egoloc-long-published")
-PRETTY = {"egoloc": "EgoLoc", "egoloc-2d": "EgoLoc-2D", "tpivot": "T-PIVOT", "greedy": "Greedy VLM",
-          "egoloc-long-published": "EgoLoc long (published)"}
 CSV_FIELDS = ("clip", "method", "trial", "num_frames", "fps", "contact_est", "contact_gt", "contact_err",
               "separation_est", "separation_gt", "separation_err", "SR@1", "SR@2", "SR@3", "MAE", "MoF", "IoU",
               "vlm_calls", "seconds", "grids", "grid_recall", "status", "error")
@@ -58,7 +56,7 @@ CSV_FIELDS_ALL = ("clip", "method", "trial", "kind", "hand", "contact_gt", "cont
                   "separation_gt", "separation_est", "separation_err", "pred_hand", "tIoU", "num_frames", "fps",
                   "true_interactions", "predicted_interactions", "event_F1@1", "event_F1@2", "event_F1@3",
                   "vlm_calls", "seconds", "status", "error")
-INTERACTION_MODES = ("one", "all")
+
 
 
 # ---- variants and jobs -----------------------------------------------------------------------
@@ -84,20 +82,55 @@ class EvalJob:
     cache_dir: str | None = None  # EGOLOC_CACHE for workers in other processes
 
 
-def make_variants(methods: Sequence[str], grids: Sequence[int] = (2,), *, feedback: bool = True,
-                  vlm_discriminator: bool = True, speed_discriminator: bool = True, n_key: int | None = None,
-                  mu_vel: float | None = None, extra: dict | None = None,
-                  discriminator_table: bool = False, sampling: str | None = None) -> list[Variant]:
-    """The table's rows: each method at each N_adj (Greedy VLM has no N_adj: one row), ablation
-    switches applied to the EgoLoc variants (the baselines have no feedback or sampling).
+#: how an option appears in a row's label and key (others: "name=value")
+_NOTES = {"n_key": lambda v: f"N_key={v}", "mu_vel": lambda v: f"mu_vel={float(v):g}",
+          "sampling": lambda v: f"{v} sampling", "feedback": lambda v: None if v else "no feedback",
+          "vlm_discriminator": lambda v: None if v else "no VLM discriminator",
+          "speed_discriminator": lambda v: None if v else "no speed discriminator",
+          "object": lambda v: None}
+_TABLE_III = [([], {}), (["speed discriminator only"], {"vlm_discriminator": False}),
+              (["VLM discriminator only"], {"speed_discriminator": False}),
+              (["no feedback"], {"feedback": False})]
 
-    `discriminator_table` gives every EgoLoc variant the four rows of the paper's Table III:
-    both discriminators, speed only, VLM only, and no feedback."""
+
+def _note(key: str, value: Any) -> str | None:
+    f = _NOTES.get(key)
+    return f(value) if f else f"{key}={value}"
+
+
+def _applies(key: str, method, sampling: str | None) -> bool:
+    """Whether option `key` is one of `method`'s (its config, its sampling's when it samples)."""
+    from ..localize.methods import SAMPLINGS
+    from ..registry import config_fields
+
+    if key == "sampling":
+        return method.sampled
+    if key in config_fields(method.config):
+        return True
+    if method.sampled:
+        s = SAMPLINGS.find(sampling) if sampling else None
+        return s is not None and key in config_fields(s.config)
+    return False
+
+
+def make_variants(methods: Sequence[str], grids: Sequence[int] = (2,), params: dict | None = None, *,
+                  discriminator_table: bool = False) -> list[Variant]:
+    """The table's rows: each method at each N_adj (a method without N_adj has one row), with
+    `params` (LocateConfig options by name) given to every method they are an option of: shared
+    fields to all, EgoLoc's feedback switches to EgoLoc's variants only, and so on. Each option
+    that differs from the defaults is named in the row's label.
+
+    `discriminator_table` gives every method with a VLM discriminator the four rows of the
+    paper's Table III: both discriminators, speed only, VLM only, and no feedback."""
+    from ..localize.methods import METHODS, SAMPLINGS
+    from ..localize.types import LocateConfig
+    from ..registry import config_fields
+
     if not methods:
         raise InputError("--methods is empty")
     for m in methods:
         if m not in METHODS:
-            raise InputError(f"unknown method '{m}' (choose from {', '.join(METHODS)})")
+            raise InputError(f"unknown method '{m}' (choose from {', '.join(METHODS.names())})")
     if len(set(methods)) != len(methods):
         raise InputError(f"--methods lists a method twice ({','.join(methods)})")
     grids = list(grids) or [2]
@@ -106,57 +139,41 @@ def make_variants(methods: Sequence[str], grids: Sequence[int] = (2,), *, feedba
             raise InputError(f"--grid (N_adj) must be 2, 3 or 4 (got {g})")
     if len(set(grids)) != len(grids):
         raise InputError(f"--grid lists a value twice ({grids})")
-    base: dict[str, Any] = {}
-    base_notes: list[str] = []
-    if n_key is not None:
-        base["n_key"] = int(n_key)
-        base_notes.append(f"N_key={n_key}")
-    if mu_vel is not None:
-        base["mu_vel"] = float(mu_vel)
-        base_notes.append(f"mu_vel={mu_vel:g}")
-    if sampling is not None:      # EgoLoc's sampling/feedback ("paper" or "adaptive"); the baselines have none
-        base["sampling"] = str(sampling)
-        base_notes.append(f"{sampling} sampling")
-    switches: list[tuple[list[str], dict[str, Any]]]
-    if discriminator_table:
-        if not (feedback and vlm_discriminator and speed_discriminator):
-            raise InputError("--discriminator-table makes its own feedback rows; drop --no-feedback and "
-                             "--no-*-discriminator")
-        switches = [([], {}), (["speed discriminator only"], {"vlm_discriminator": False}),
-                    (["VLM discriminator only"], {"speed_discriminator": False}),
-                    (["no feedback"], {"feedback": False})]
-    else:
-        notes, abl = [], {}
-        if not feedback:
-            abl["feedback"] = False
-            notes.append("no feedback")
-        if not vlm_discriminator:
-            abl["vlm_discriminator"] = False
-            notes.append("no VLM discriminator")
-        if not speed_discriminator:
-            abl["speed_discriminator"] = False
-            notes.append("no speed discriminator")
-        switches = [(notes, abl)]
+    params = dict(params or {})
+    shared = set(config_fields(LocateConfig)) - {"method", "method_config", "sampling_config"}
+    sampling = params.get("sampling")
+    unused = [k for k in params if k not in shared and
+              not any(_applies(k, METHODS.get(m), sampling or LocateConfig.sampling) for m in methods)]
+    if unused:
+        raise InputError(f"{', '.join(unused)}: not an option of any of the methods {', '.join(methods)}")
+    if discriminator_table and any(params.get(k) is False for k in ("feedback", "vlm_discriminator",
+                                                                       "speed_discriminator")):
+        raise InputError("--discriminator-table makes its own feedback rows; drop --no-feedback and "
+                         "--no-*-discriminator")
     out: list[Variant] = []
     for m in methods:
-        for g in (grids if m != "greedy" else grids[:1]):
-            for sw_notes, sw in (switches if m.startswith("egoloc") else [([], {})]):
-                params: dict[str, Any] = dict(extra or {})
-                if m != "greedy":
-                    params["n_adj"] = int(g)
-                fast = m.startswith("egoloc") and sampling == "fast"    # its own 3x3 grid
-                row_notes = [f"N_adj={g}"] if m != "greedy" and not fast else []
-                notes = []
-                if m.startswith("egoloc"):
-                    params.update(base)
-                    params.update(sw)
-                    notes = base_notes + sw_notes
-                    row_notes += notes
-                key = m if len(grids) == 1 or m == "greedy" else f"{m} (N_adj={g})"
+        entry = METHODS.get(m)
+        s_name = sampling or LocateConfig.sampling
+        has_grid = "n_adj" in config_fields(entry.config)
+        table = discriminator_table and "vlm_discriminator" in config_fields(entry.config)
+        own_grid = entry.sampled and sampling is not None and SAMPLINGS.get(sampling).own_grid
+        for g in (grids if has_grid else grids[:1]):
+            for sw_notes, sw in (_TABLE_III if table else [([], {})]):
+                p: dict[str, Any] = {k: v for k, v in params.items()
+                                     if k in shared and k != "sampling" and k not in sw}
+                if has_grid:
+                    p["n_adj"] = int(g)
+                given = {k: v for k, v in params.items()
+                         if (k not in shared or k == "sampling") and _applies(k, entry, s_name)}
+                p.update(given)
+                p.update(sw)
+                notes = [n for k, v in given.items() if (n := _note(k, v))] + sw_notes
+                row_notes = ([f"N_adj={g}"] if has_grid and not own_grid else []) + notes
+                key = m if len(grids) == 1 or not has_grid else f"{m} (N_adj={g})"
                 if notes:
                     key = f"{key} ({', '.join(notes)})"
-                label = PRETTY[m] + (f" ({', '.join(row_notes)})" if row_notes else "")
-                out.append(Variant(key, label, m, params))
+                label = entry.label + (f" ({', '.join(row_notes)})" if row_notes else "")
+                out.append(Variant(key, label, m, p))
     return out
 
 
@@ -176,10 +193,10 @@ def run_job(job: EvalJob) -> dict:
                            "config_hash": key_hash(job.cfg), "egoloc_version": __version__}
     try:
         from ..localize import locate_clip
-        from ..vlm import VLMClient, make_backend
+        from ..stages import client_for
 
         cfg = _locate_config(job.cfg)
-        client = VLMClient(make_backend(cfg.vlm))
+        client = client_for(cfg.vlm)
         res = locate_clip(job.clip_path, None, cfg, client=client)
         out.update(status=res.get("status", "ok"), error=None, simulated=bool(res.get("simulated", client.simulated)),
                    hand=result_hand(res),
@@ -332,24 +349,27 @@ def _pooled_recall(rows: list[dict], gamma: int) -> float:
 
 # ---- the evaluation --------------------------------------------------------------------------
 
+def _compared_methods() -> tuple[str, ...]:
+    from ..localize.methods import compared_methods
+
+    return tuple(compared_methods())
+
+
 @dataclass
 class EvalOptions:
-    methods: Sequence[str] = ("egoloc", "tpivot", "greedy", "egoloc-2d")
+    """How to evaluate; the methods' own options are LocateConfig fields in `params` (given to
+    each method they are an option of, make_variants)."""
+
+    methods: Sequence[str] = field(default_factory=_compared_methods)
     vlm: str | None = None
     trials: int = 5
     seed: int = 0
     grids: Sequence[int] = (2,)
-    feedback: bool = True
-    vlm_discriminator: bool = True
-    speed_discriminator: bool = True
-    n_key: int | None = None
-    mu_vel: float | None = None
+    params: dict = field(default_factory=dict)   # LocateConfig options by name (--set, --n-key, --no-feedback ...)
     discriminator_table: bool = False
     recall_gamma: int = 3
     resume: bool = True
     jobs: int = 1
-    extra: dict = field(default_factory=dict)    # other LocateConfig fields (e.g. tpivot_iterations)
-    sampling: str | None = None                  # EgoLoc sampling: None = LocateConfig's default (fast)
     interactions: str = "one"                    # "one": the paper's task; "all": every interaction (docs/formats.md §8)
 
 
@@ -370,9 +390,7 @@ def evaluate(data: str | Path | Sequence[str | Path], out: str | Path, methods: 
     if spec is None:
         from ..vlm import default_vlm_spec
         spec = default_vlm_spec()
-    variants = make_variants(opt.methods, opt.grids, feedback=opt.feedback, vlm_discriminator=opt.vlm_discriminator,
-                             speed_discriminator=opt.speed_discriminator, n_key=opt.n_key, mu_vel=opt.mu_vel,
-                             extra=opt.extra, discriminator_table=opt.discriminator_table, sampling=opt.sampling)
+    variants = make_variants(opt.methods, opt.grids, opt.params, discriminator_table=opt.discriminator_table)
     # Fail on a bad spec or config before any work: the backend and every LocateConfig are built once here.
     from ..vlm import preflight
     backend = preflight(spec)
@@ -439,17 +457,9 @@ def pool_mapper(workers: int) -> Callable[[Callable[[EvalJob], dict], list[EvalJ
 def _cfg_dict(v: Variant, spec: str, opt: EvalOptions) -> dict:
     cfg = {"method": v.method, "vlm": spec, "trials": int(opt.trials), "seed": int(opt.seed),
            "save_artifacts": False, **v.params}
-    if opt.interactions != "one" and _locate_has("interactions"):   # a localizer that finds every interaction
+    if opt.interactions != "one":   # a localizer that finds every interaction
         cfg["interactions"] = opt.interactions
     return cfg
-
-
-def _locate_has(name: str) -> bool:
-    import dataclasses
-
-    from ..localize import LocateConfig
-
-    return any(f.name == name for f in dataclasses.fields(LocateConfig))
 
 
 def _slug(s: str) -> str:

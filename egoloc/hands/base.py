@@ -14,6 +14,8 @@ from typing import Callable
 
 import numpy as np
 
+from ..registry import Entry, Registry
+
 
 @dataclass
 class HandObservation:
@@ -114,17 +116,36 @@ class HandDetector:
         self.close()
 
 
-DetectorFactory = Callable[..., HandDetector]   # factory(clip, hand=...) -> HandDetector
-_REGISTRY: dict[str, DetectorFactory] = {}
+DetectorFactory = Callable[..., HandDetector]   # factory(clip, hand=..., **kw) -> HandDetector
 
 
-def register_detector(name: str, factory: DetectorFactory) -> None:
-    _REGISTRY[name] = factory
+@dataclass(frozen=True)
+class Detector(Entry):
+    """A hand detector: `run(clip, hand=..., **kw) -> HandDetector`. `arg` names the argument a
+    spec "NAME:ARG" carries (empty: none, e.g. grounded-sam's "DINO_DIR,SAM_DIR"); `check(arg)`
+    fails fast on a bad one (before any clip); `auto(clip)` says whether "auto" picks it for a
+    clip (the first registered detector that says yes); `frame_mask(clip, track, i, params)`
+    gives back the mask a computed track used without re-running the detector (None: rebuild
+    the detector from the recorded params and ask it)."""
+
+    arg: str = ""
+    check: Callable[[str], None] | None = None
+    auto: Callable[[object], bool] | None = None
+    frame_mask: Callable[..., object] | None = None
+
+
+DETECTORS: Registry[Detector] = Registry("hand detector", "--hands", package=__package__)
+
+
+def register_detector(name: str, factory: DetectorFactory, label: str = "", **kw) -> Detector:
+    """Register a hand detector under `name` (see Detector for the optional hooks)."""
+    return DETECTORS.register(Detector(name=name, label=label or name, run=factory, **kw), replace=True)
 
 
 def registered_detectors() -> list[str]:
-    return sorted(_REGISTRY)
+    return DETECTORS.names()
 
 
 def detector_factory(name: str) -> DetectorFactory | None:
-    return _REGISTRY.get(name)
+    e = DETECTORS.find(name)
+    return None if e is None else e.run

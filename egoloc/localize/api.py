@@ -32,21 +32,11 @@ _STATS_KEYS = ("questions", "calls", "cache_hits", "failures", "retries", "reask
                "completion_tokens", "latency_s", "cost_usd", "connection_failures")
 
 
-def _strategy(method: str):
-    from . import egoloc, greedy, tpivot
-
-    return {"egoloc": egoloc, "egoloc-2d": egoloc, "tpivot": tpivot, "greedy": greedy}[method].run_trial
-
-
 def resolve_mode(clip: Clip, cfg: LocateConfig) -> str:
-    """egoloc-2d always 2d; otherwise cfg.mode, else 3d when the clip has depth + intrinsics."""
-    if cfg.method == "egoloc-2d":
-        return "2d"
-    if cfg.mode:
-        return cfg.mode
-    if getattr(cfg, "depth_model", None):   # pseudo-depth makes an RGB-only clip a 3d one
-        return "3d"
-    return "3d" if clip.has_depth else "2d"
+    """The speed mode `cfg` tracks `clip` in (egoloc.stages.speed_mode)."""
+    from ..stages import config_mode
+
+    return config_mode(clip, cfg)
 
 
 def trial_seed(seed: int, trial: int) -> int:
@@ -59,9 +49,9 @@ def lower_median(values: list[int]) -> int | None:
 
 
 def make_client(cfg: LocateConfig):
-    from ..vlm import VLMClient, default_vlm_spec, make_backend
+    from ..stages import client_for
 
-    return VLMClient(make_backend(cfg.vlm or default_vlm_spec()))
+    return client_for(cfg.vlm)
 
 
 def _stats(client) -> dict:
@@ -175,15 +165,14 @@ def locate_clip(clip_or_path: Clip | str | os.PathLike, out_dir: Path | str | No
     clip = clip_or_path if isinstance(clip_or_path, Clip) else load_clip(clip_or_path)
     out = Path(out_dir) if out_dir is not None else None
     mode = resolve_mode(clip, cfg)
-    if getattr(cfg, "depth_model", None):   # the judge sees the pseudo-depth the track used (cached PNGs)
+    if track is None:
+        from ..stages import track_for
+
+        track = track_for(clip, cfg)
+    if cfg.depth_model:   # the judge sees the pseudo-depth the track used (cached PNGs)
         from ..motion.pseudodepth import with_pseudo_depth
 
         clip = with_pseudo_depth(clip, cfg.depth_model)
-    if track is None:
-        from ..motion import compute_track
-
-        track = compute_track(clip, hands=cfg.hands, mode=mode,
-                              **({"hand": cfg.track_hand} if cfg.track_hand != "auto" else {}))
     t0 -= float(track_s or 0.0)   # the caller's tracking time counts in track_s and total_s
     t_track = time.perf_counter() - t0
     if client is None:
@@ -205,9 +194,7 @@ def locate_clip(clip_or_path: Clip | str | os.PathLike, out_dir: Path | str | No
         status = "no_hand"
         warnings.append("no hand was detected in any frame: nothing was asked")
     elif cfg.finds_all:
-        from . import interactions as I
-
-        found_all = I.run_published(ss, cfg) if cfg.method == I.PUBLISHED else I.run_all(ss, cfg)
+        found_all = cfg.entry.run_all(ss, cfg)
         status = "ok"
     else:
         hint = long_clip_hint(clip, track)
@@ -216,7 +203,7 @@ def locate_clip(clip_or_path: Clip | str | os.PathLike, out_dir: Path | str | No
         if not np.isfinite(np.asarray(track.speed, dtype=np.float64)).any():
             warnings.append(f"no hand speed is known (track status {getattr(track, 'status', '?')}): "
                             "keyframes are drawn uniformly and the speed discriminator says no")
-        run = _strategy(cfg.method)
+        run = cfg.entry.run
         for t in range(int(cfg.trials)):
             trials.append(ss.to_clip_frames(run(ss, t, trial_seed(cfg.seed, t))))
         status = "ok"
@@ -269,7 +256,7 @@ def locate_clip(clip_or_path: Clip | str | os.PathLike, out_dir: Path | str | No
                 rel = f"frames/{key}_{f:06d}.png"
                 atomic_write_bytes(out / rel, G.encode_png(imgs[f]))
                 frame_images[key] = rel
-        _speed_plot(out / "speed.png", speed, track.speed_unit, trials, cfg.mu_vel, found, truth,
+        _speed_plot(out / "speed.png", speed, track.speed_unit, trials, cfg.to_dict()["mu_vel"], found, truth,
                     f"{clip.name}: {cfg.method}, {spec}")
 
     stats = _diff(_stats(client), before)

@@ -286,10 +286,9 @@ def run_trial(ss: Session, trial: int, seed: int) -> TrialResult:
     rng = np.random.default_rng(seed)
     n = ss.num_frames
     span = S.active_span(ss.speed) if ss.cfg.trim_rest else (0, n)
-    if ss.cfg.sampling == "fast":
-        from .fast import localize_event as loc
-    else:
-        loc = _localize_event_adaptive if ss.cfg.sampling == "adaptive" else _localize_event
+    from .methods import SAMPLINGS
+
+    loc = SAMPLINGS.get(ss.cfg.sampling).run
     contact = loc(ss, "contact", S.clip_to(S.contact_segment(n), span), (0, n), trial, rng)
     if contact.frame is None:
         sep = EventResult("separation", None, [], status="empty", note="separation: no contact to search after")

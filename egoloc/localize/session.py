@@ -146,8 +146,11 @@ class Session:
         sampling: the smallest legible tile, grid.min_tile_width), else the frame's own."""
         if self.cfg.tile_width is not None:
             return int(self.cfg.tile_width)
-        if self.cfg.sampling == "fast" and self.cfg.method in ("egoloc", "egoloc-2d"):
-            return G.min_tile_width(int(self.clip.width), int(self.clip.height))
+        if self.cfg.entry.sampled:
+            from .methods import SAMPLINGS
+
+            if SAMPLINGS.get(self.cfg.sampling).own_grid:
+                return G.min_tile_width(int(self.clip.width), int(self.clip.height))
         return None
 
     def ask_state(self, event: str, frame: int, trial: int, rnd: Round | None = None) -> tuple[bool | None, str | None]:

@@ -1,70 +1,121 @@
 """The small typed records passed between the localization stages, and the user's config."""
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, fields
 from typing import Any
 
-METHODS = ("egoloc", "egoloc-2d", "tpivot", "greedy", "egoloc-long-published")
+from .methods import DEFAULT_METHOD, DEFAULT_SAMPLING
+
 INTERACTION_MODES = ("one", "all")
 EVENTS = ("contact", "separation")
-SAMPLINGS = ("adaptive", "paper", "fast")
 MAX_OBJECT_CHARS = 100
+MODES = ("3d", "2d", "3d-rgb")
 
 
-@dataclass
+@dataclass(init=False)
 class LocateConfig:
     """Everything that changes what `locate_clip` finds (recorded in result.json provenance).
 
+    The fields here are the ones every method shares; a method's own options (EgoLoc's N_adj,
+    N_key, mu_vel, feedback ...; T-PIVOT's iterations) live in its config dataclass
+    (`method_config`, egoloc.localize.methods) and those of EgoLoc's sampling in
+    `sampling_config`. Both are given by name: ``LocateConfig(method="tpivot", n_adj=3)``, and
+    read by name: ``cfg.n_adj``. A name that is no option of the selected method or sampling is
+    an InputError at `validate()`.
+
     Defaults are the paper's (Sec. IV-B) -- N_adj=2, N_key=4, mu_vel=30 %, one feedback round --
     except `sampling="fast"` (two 3x3 grids per event, a third only when their answers disagree;
-    egoloc.localize.fast: it asks about half the questions of "adaptive" at equal or better
-    accuracy on the synthetic sets, docs/sampling.md). `sampling="adaptive"` is the fps-scaled
-    grid with refinement and boundary feedback, `sampling="paper"` the paper's sampling and
-    feedback as written (egoloc.localize.egoloc); fields of the other samplings are then ignored
-    (still recorded)."""
+    docs/sampling.md)."""
 
-    method: str = "egoloc"                 # "egoloc" | "egoloc-2d" | "tpivot" | "greedy"
+    method: str = DEFAULT_METHOD
     vlm: str | None = None                 # backend spec; None = egoloc.vlm.default_vlm_spec()
-    n_adj: int = 2                         # grid is n_adj x n_adj (2..4)
-    n_key: int = 4                         # keyframes per sampling round
-    mu_vel: float = 0.3                    # speed discriminator: slowest fraction of the clip
-    feedback: bool = True                  # closed-loop feedback on/off (--no-feedback)
-    vlm_discriminator: bool = True
-    speed_discriminator: bool = True
-    feedback_rounds: int = 1               # re-localizations allowed per event
-    skip_contact_valley: bool = True       # separation keyframes start after the contact's slow valley
-    edge_shift: bool = False               # opt-in, not in the paper: "yes" at tile 1 -> look earlier
-    trim_rest: bool = True                 # keyframes only between the hand's first and last movement
-    sampling: str = "fast"                 # "fast" (egoloc.localize.fast) | "adaptive" | "paper" (localize.egoloc)
-    grid_span_s: float = 0.4               # adaptive: a first grid spans about this long (stride = fps-scaled)
-    anchor_edge: str = "clip"              # adaptive: anchor -> edge of its slow run: "none" | "clip" | "rel:F"
-    edge_gap_s: float = 0.0                # adaptive: non-slow frames (s) a slow run may skip over
-    keyframe_gap_s: float = 0.0            # adaptive: keyframes at least this far apart (0: the N slowest)
-    refine: bool = True                    # adaptive: a strided answer is refined with consecutive frames
-    boundary_feedback: bool = True         # adaptive: tile 1 -> look earlier, -1 -> look later
-    adaptive_speed_check: bool = False     # adaptive: the speed discriminator on an accepted estimate
-    max_calls_per_event: int = 4           # adaptive: VLM questions per event (T-PIVOT: 4)
-    fast_calls_per_event: int = 2          # fast: questions per event (egoloc.localize.fast)
-    fast_tiebreak: bool = True             # fast: one more question only when the two answers disagree
+    sampling: str = DEFAULT_SAMPLING       # EgoLoc's event localizer (methods whose entry is `sampled`)
     object: str | None = None              # names the target in the prompts (None: the universal prompt)
     trials: int = 1
     seed: int = 0
-    tpivot_iterations: int = 4
-    greedy_max_tiles: int = 36             # Greedy VLM: the whole clip, subsampled to this many tiles
     tile_width: int | None = None          # px per tile (None: the frame's width, within API bounds)
-    hands: str = "auto"
-    mode: str | None = None                # None: "3d" when depth+intrinsics, else "2d"; egoloc-2d: "2d"
+    hands: str = "auto"                    # hand detector spec (egoloc.hands.DETECTORS)
+    mode: str | None = None                # None: the rule of egoloc.stages.speed_mode
     depth_model: str | None = None         # "hf:DIR": Depth Anything pseudo-depth for RGB-only clips (-> 3d)
     save_artifacts: bool = True
     interactions: str = "one"              # "one": the paper's task; "all": every interaction of both hands
+    method_config: Any = None              # the method's options (its entry's config dataclass)
+    sampling_config: Any = None            # the sampling's options (None for methods that do not sample)
+
+    def __init__(self, **kw: Any) -> None:
+        own = {f.name: f for f in fields(LocateConfig)}
+        for name, f in own.items():
+            object.__setattr__(self, name, kw.pop(name) if name in kw else f.default)
+        self.__dict__["_unknown"] = {}
+        self._build(kw)
+
+    def _build(self, options: dict) -> None:
+        """Make method_config and sampling_config of the selected entries: the given instance
+        when it has the entry's type, else a new one carrying over the fields it shares, then
+        `options` applied on top."""
+        from .methods import METHODS, SAMPLINGS
+
+        m = METHODS.find(self.method)
+        s = SAMPLINGS.find(self.sampling) if m is not None and m.sampled else None
+        left = dict(options)
+        for attr, entry in (("method_config", m), ("sampling_config", s)):
+            old = self.__dict__.get(attr)
+            cls = entry.config if entry is not None else None
+            if cls is None:
+                object.__setattr__(self, attr, None)
+                continue
+            names = {f.name for f in fields(cls)}
+            base = {} if old is None else {k: v for k, v in asdict(old).items() if k in names}
+            base.update({k: left.pop(k) for k in list(left) if k in names})
+            object.__setattr__(self, attr, cls(**base))
+        self.__dict__["_unknown"].update(left)
+
+    def _configs(self) -> list:
+        d = self.__dict__
+        return [c for c in (d.get("method_config"), d.get("sampling_config")) if c is not None]
+
+    def __getattr__(self, name: str) -> Any:
+        if name.startswith("_"):
+            raise AttributeError(name)
+        for c in self._configs():
+            if name in c.__dataclass_fields__:
+                return getattr(c, name)
+        raise AttributeError(f"{name!r} is not an option of method {self.__dict__.get('method')!r}"
+                             + (f" with sampling {self.__dict__.get('sampling')!r}"
+                                if self.__dict__.get("sampling_config") is not None else ""))
+
+    def __setattr__(self, name: str, value: Any) -> None:
+        if name in LocateConfig.__dataclass_fields__:
+            object.__setattr__(self, name, value)
+            if name in ("method", "sampling"):
+                self._build({})
+            return
+        for c in self._configs():
+            if name in c.__dataclass_fields__:
+                setattr(c, name, value)
+                return
+        raise AttributeError(f"{name!r} is not an option of method {self.method!r}")
+
+    def options(self) -> dict:
+        """The selected method's and sampling's options by name."""
+        out: dict = {}
+        for c in self._configs():
+            out.update(asdict(c))
+        return out
+
+    @property
+    def entry(self):
+        """The method's registry entry (egoloc.localize.methods.METHODS)."""
+        from .methods import METHODS
+
+        return METHODS.get(self.method)
 
     @property
     def finds_all(self) -> bool:
-        """Whether this configuration looks for every interaction: EgoLoc and EgoLoc-2D with
-        interactions="all", and the published long-video method always. T-PIVOT and Greedy VLM
-        have no multi-interaction form; with "all" they still find one (scored as one interaction)."""
-        return (self.interactions == "all" and self.method in ("egoloc", "egoloc-2d")) \
-            or self.method == "egoloc-long-published"
+        """Whether this configuration looks for every interaction: the method's scope ("all":
+        always; "either": with interactions="all"). Methods of scope "one" find one even then
+        (scored as one interaction)."""
+        return self.entry.finds_all(self.interactions)
 
     @property
     def track_hand(self) -> str:
@@ -73,31 +124,19 @@ class LocateConfig:
 
     def validate(self) -> None:
         from ..errors import InputError
+        from .methods import METHODS, SAMPLINGS
 
-        if self.method not in METHODS:
-            raise InputError(f"--method must be one of {', '.join(METHODS)} (got {self.method!r})")
-        if not 2 <= int(self.n_adj) <= 4:
-            raise InputError(f"--grid (N_adj) must be 2, 3 or 4 (got {self.n_adj})")
-        if int(self.n_key) < 1:
-            raise InputError(f"N_key must be at least 1 (got {self.n_key})")
-        if not 0 < float(self.mu_vel) <= 1:
-            raise InputError(f"mu_vel must be in (0, 1] (got {self.mu_vel})")
+        m = METHODS.get(self.method)
+        SAMPLINGS.get(self.sampling)
+        if self._unknown:
+            allowed = sorted(self.options())
+            raise InputError(f"{', '.join(sorted(self._unknown))}: not an option of method {self.method}"
+                             + (f" with sampling {self.sampling}" if m.sampled else "")
+                             + f" (options: {', '.join(allowed) or 'none'})")
         if int(self.trials) < 1:
             raise InputError(f"--trials must be at least 1 (got {self.trials})")
-        if int(self.feedback_rounds) < 0:
-            raise InputError(f"feedback_rounds must be >= 0 (got {self.feedback_rounds})")
-        if int(self.tpivot_iterations) < 1:
-            raise InputError(f"tpivot_iterations must be >= 1 (got {self.tpivot_iterations})")
-        if int(self.greedy_max_tiles) < 2:
-            raise InputError(f"greedy_max_tiles must be >= 2 (got {self.greedy_max_tiles})")
-        if self.mode not in (None, "3d", "2d", "3d-rgb"):
+        if self.mode is not None and self.mode not in MODES:
             raise InputError(f"--mode must be 3d, 2d or 3d-rgb (got {self.mode!r})")
-        if self.sampling not in SAMPLINGS:
-            raise InputError(f"--sampling must be one of {', '.join(SAMPLINGS)} (got {self.sampling!r})")
-        if int(self.max_calls_per_event) < 1:
-            raise InputError(f"max_calls_per_event must be >= 1 (got {self.max_calls_per_event})")
-        if int(self.fast_calls_per_event) < 1:
-            raise InputError(f"fast_calls_per_event must be >= 1 (got {self.fast_calls_per_event})")
         if self.object is not None:
             o = str(self.object)
             if not o.strip() or len(o) > MAX_OBJECT_CHARS or any(ch in o for ch in "\n\r\t"):
@@ -107,25 +146,27 @@ class LocateConfig:
             raise InputError(f"--interactions must be one or all (got {self.interactions!r})")
         if self.tile_width is not None and int(self.tile_width) < 16:
             raise InputError(f"tile width must be at least 16 px (got {self.tile_width})")
+        for c in self._configs():
+            c.validate()
 
     def question_budget(self) -> int:
         """About how many VLM questions one clip costs at most (both events, every trial): the
         human backend's "question k of about N"."""
-        if self.method == "greedy":
-            per_event = 1
-        elif self.method == "tpivot":
-            per_event = int(self.tpivot_iterations)
-        elif self.sampling == "adaptive":
-            per_event = int(self.max_calls_per_event) if self.feedback else 1
-        elif self.sampling == "fast":
-            per_event = (int(self.fast_calls_per_event) + (1 if self.fast_tiebreak else 0)) if self.feedback else 1
-        else:
-            rounds = 1 + (int(self.feedback_rounds) if self.feedback else 0)
-            per_event = rounds + (rounds - 1 if self.vlm_discriminator else 0)
-        return 2 * per_event * int(self.trials)
+        return 2 * int(self.entry.questions_per_event(self)) * int(self.trials)
 
     def to_dict(self) -> dict:
-        d = asdict(self)
+        """The flat record of every option (result.json provenance params, config hashes): the
+        shared fields, the selected entries' options, and every other registered option at its
+        default, so that records of different methods have the same keys."""
+        from .methods import METHODS, SAMPLINGS
+
+        d = {f.name: getattr(self, f.name) for f in fields(LocateConfig)
+             if f.name not in ("method_config", "sampling_config")}
+        for e in [*METHODS.entries(), *SAMPLINGS.entries()]:
+            if e.config is not None:
+                for k, v in asdict(e.config()).items():
+                    d.setdefault(k, v)
+        d.update(self.options())
         if d["interactions"] == "one":   # the one-interaction task records (and hashes) exactly as before
             del d["interactions"]
         return d

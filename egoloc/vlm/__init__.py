@@ -15,11 +15,11 @@ from .base import Backend, ClipContext, VLMReply, VLMRequest
 from .client import StateAnswer, TileAnswer, VLMClient
 from .errors import PermanentError, TransientError
 from .prompts import PROMPT_HASH, build_prompt
-from .registry import SPECS, default_vlm_spec, make_backend, preflight
+from .registry import BACKENDS, BackendEntry, default_vlm_spec, make_backend, preflight
 from .retry import MinIntervalLimiter, RetryPolicy
 
 __all__ = [
     "Backend", "CallStats", "ClipContext", "MinIntervalLimiter", "PRICES_PER_MTOK", "PROMPT_HASH",
-    "PermanentError", "RetryPolicy", "SPECS", "StateAnswer", "TileAnswer", "TransientError",
+    "BACKENDS", "BackendEntry", "PermanentError", "RetryPolicy", "StateAnswer", "TileAnswer", "TransientError",
     "VLMClient", "VLMReply", "VLMRequest", "build_prompt", "default_vlm_spec", "make_backend", "preflight", "price_for",
 ]

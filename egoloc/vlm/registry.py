@@ -1,14 +1,77 @@
-"""`--vlm SPEC` -> a Backend. Backends are imported lazily so the core needs neither torch nor a
-network client it does not use."""
+"""`--vlm SPEC` -> a Backend, through the registry of backends (`BACKENDS`). A spec is
+"NAME[:ARG]"; each entry builds its backend from ARG (a model, a deployment, a path, or
+key=value options checked against its config dataclass). Backends are imported lazily so the
+core needs neither torch nor a network client it does not use."""
 from __future__ import annotations
 
 import os
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any, Callable
 
 from ..errors import InputError
+from ..registry import Entry, Registry, config_fields, opt, parse_value
 from .base import Backend
 
-SPECS = "openai[:MODEL], azure:DEPLOYMENT, hf:PATH, heuristic, human, sim[:tau=0.1,lapse=0.05,seed=0]"
+
+@dataclass(frozen=True)
+class BackendEntry(Entry):
+    """A VLM backend: `run(arg, spec, http) -> Backend`. `arg` describes what follows "NAME:"
+    ("MODEL"; "" when it takes key=value options or nothing), `default_arg` fills it in when
+    omitted; `http`: it talks HTTP and takes the base URL, timeout, temperature and detail
+    options; `interactive`: it asks the person at the terminal (one worker, no progress bar);
+    `preferred(env)`: the default backend when this says yes (the first registered that does),
+    `fallback`: the default otherwise."""
+
+    arg: str = ""
+    default_arg: str = ""
+    http: bool = False
+    interactive: bool = False
+    preferred: Callable[[dict], bool] | None = None
+    fallback: bool = False
+    endpoint: Callable[[dict, str | None], str] | None = None   # (env, base_url) -> URL shown in messages
+
+
+BACKENDS: Registry[BackendEntry] = Registry("VLM backend", "--vlm", package=__package__)
+
+
+def spec_help() -> str:
+    """The spec forms of every registered backend ("openai[:MODEL], ..., sim[:tau=0.1,...]")."""
+    out = []
+    for e in BACKENDS:
+        if e.arg:
+            out.append(f"{e.name}[:{e.arg}]" if e.default_arg else f"{e.name}:{e.arg}")
+        elif e.config is not None and config_fields(e.config):
+            from ..registry import field_default
+
+            kv = ",".join(f"{k}={field_default(e.config, k)}" for k in config_fields(e.config))
+            out.append(f"{e.name}[:{kv}]")
+        else:
+            out.append(e.name)
+    return ", ".join(out)
+
+
+def backend_entry(spec: str | None) -> BackendEntry | None:
+    """The entry a spec names (None: unknown)."""
+    return BACKENDS.find(str(spec or "").strip().partition(":")[0].lower())
+
+
+def config_options(spec: str, cls: type, text: str) -> dict:
+    """"k=v,k=v" -> typed options of config dataclass `cls` (InputError naming the allowed keys)."""
+    opts: dict = {}
+    allowed = config_fields(cls)
+    for part in filter(None, (p.strip() for p in text.split(","))):
+        if "=" not in part:
+            raise InputError(f"--vlm {spec}: option '{part}' must be key=value")
+        k, v = (x.strip() for x in part.split("=", 1))
+        if k not in allowed:
+            raise InputError(f"--vlm {spec}: unknown option '{k}' (allowed: {', '.join(allowed)})")
+        try:
+            opts[k] = parse_value(cls, k, v)
+        except ValueError:
+            raise InputError(f"--vlm {spec}: option {k}={v!r} is not a valid "
+                             f"{getattr(allowed[k].type, '__name__', allowed[k].type)}") from None
+    return opts
 
 
 def read_env_file(path: str | os.PathLike) -> dict[str, str]:
@@ -45,63 +108,29 @@ def environment(env_file: str | os.PathLike | None = None) -> dict[str, str]:
 
 
 def default_vlm_spec(env_file: str | os.PathLike | None = None) -> str:
-    """openai:gpt-4o when an OpenAI key is configured, else the offline judge."""
-    return "openai:gpt-4o" if environment(env_file).get("OPENAI_API_KEY") else "heuristic"
-
-
-def _options(spec: str, text: str, allowed: dict[str, type]) -> dict:
-    opts: dict = {}
-    for part in filter(None, (p.strip() for p in text.split(","))):
-        if "=" not in part:
-            raise InputError(f"--vlm {spec}: option '{part}' must be key=value")
-        k, v = (x.strip() for x in part.split("=", 1))
-        if k not in allowed:
-            raise InputError(f"--vlm {spec}: unknown option '{k}' (allowed: {', '.join(allowed)})")
-        try:
-            opts[k] = allowed[k](v)
-        except ValueError:
-            raise InputError(f"--vlm {spec}: option {k}={v!r} is not a valid {allowed[k].__name__}") from None
-    return opts
+    """The first backend that says it is preferred in this environment (an API key is set), else
+    the offline fallback."""
+    env = environment(env_file)
+    for e in BACKENDS:
+        if e.preferred is not None and e.preferred(env):
+            return f"{e.name}:{e.default_arg}" if e.default_arg else e.name
+    return next(e.name for e in BACKENDS if e.fallback)
 
 
 def make_backend(spec: str, *, base_url: str | None = None, timeout: float | None = None,
                  temperature: float | None = None, top_p: float | None = None, detail: str | None = None,
                  env_file: str | os.PathLike | None = None) -> Backend:
     """Build the backend a --vlm spec names. InputError (exit 2) on a bad spec or missing setup.
-    HTTP options (base_url, timeout, temperature, top_p, detail, env_file) apply to openai/azure."""
+    HTTP options (base_url, timeout, temperature, top_p, detail, env_file) apply to the entries
+    that talk HTTP."""
     spec = (spec or "").strip()
     name, _, arg = spec.partition(":")
-    name = name.lower()
+    entry = BACKENDS.find(name.lower())
+    if entry is None:
+        raise InputError(f"--vlm {spec!r}: unknown VLM backend (use one of: {spec_help()})")
     http = dict(base_url=base_url, timeout=timeout, temperature=temperature, top_p=top_p, detail=detail,
                 env=environment(env_file))
-    backend: Backend
-    if name == "openai":
-        from .openai_backend import OpenAIBackend
-        backend = OpenAIBackend(arg or "gpt-4o", **http)
-    elif name == "azure":
-        if not arg:
-            raise InputError("--vlm azure:DEPLOYMENT needs the deployment name")
-        from .openai_backend import AzureBackend
-        http.pop("base_url")
-        backend = AzureBackend(arg, **http)
-    elif name == "hf":
-        if not arg:
-            raise InputError("--vlm hf:PATH needs the path of a local model directory")
-        from .hf import HFBackend
-        backend = HFBackend(arg)
-    elif name == "sim":
-        from .sim import SimBackend
-        backend = SimBackend(**_options(spec, arg, {"tau": float, "lapse": float, "seed": int}))
-    elif name == "human":
-        if arg:
-            raise InputError(f"--vlm {spec}: human takes no options")
-        from .human import HumanBackend
-        backend = HumanBackend()
-    elif name == "heuristic":
-        from .heuristic import HeuristicBackend
-        backend = HeuristicBackend(**_heuristic_options(spec, arg)) if arg else HeuristicBackend()
-    else:
-        raise InputError(f"--vlm {spec!r}: unknown VLM backend (use one of: {SPECS})")
+    backend = entry.run(arg or entry.default_arg, spec, http)
     backend.spec = spec
     return backend
 
@@ -136,9 +165,93 @@ def _heuristic_options(spec: str, arg: str) -> dict:
             except ValueError:
                 opts[k] = v
     try:
-        from .heuristic import HeuristicBackend
         import inspect
+
+        from .heuristic import HeuristicBackend
         inspect.signature(HeuristicBackend).bind(**opts)
     except TypeError as e:
         raise InputError(f"--vlm {spec}: {e}") from None
     return opts
+
+
+# ---- the built-in backends -------------------------------------------------------------------
+
+def _openai(arg: str, spec: str, http: dict) -> Backend:
+    from .openai_backend import OpenAIBackend
+
+    return OpenAIBackend(arg, **http)
+
+
+def _azure(arg: str, spec: str, http: dict) -> Backend:
+    if not arg:
+        raise InputError(f"--vlm {spec.partition(':')[0]}:DEPLOYMENT needs the deployment name")
+    from .openai_backend import AzureBackend
+
+    http.pop("base_url")
+    return AzureBackend(arg, **http)
+
+
+def _hf(arg: str, spec: str, http: dict) -> Backend:
+    if not arg:
+        raise InputError(f"--vlm {spec.partition(':')[0]}:PATH needs the path of a local model directory")
+    from .hf import HFBackend
+
+    return HFBackend(arg)
+
+
+@dataclass
+class SimConfig:
+    """The simulated observer (egoloc.vlm.sim): answers from the truth with human-like noise."""
+
+    tau: float = opt(0.1, "timing noise, seconds")
+    lapse: float = opt(0.05, "probability of a random answer")
+    seed: int = opt(0, "its random seed")
+
+
+def _sim(arg: str, spec: str, http: dict) -> Backend:
+    from .sim import SimBackend
+
+    return SimBackend(**config_options(spec, SimConfig, arg))
+
+
+def _human(arg: str, spec: str, http: dict) -> Backend:
+    if arg:
+        raise InputError(f"--vlm {spec}: takes no options")
+    from .human import HumanBackend
+
+    return HumanBackend()
+
+
+def _heuristic(arg: str, spec: str, http: dict) -> Backend:
+    from .heuristic import HeuristicBackend
+
+    return HeuristicBackend(**_heuristic_options(spec, arg)) if arg else HeuristicBackend()
+
+
+def _openai_url(env: dict, base_url: str | None) -> str:
+    return base_url or env.get("OPENAI_BASE_URL") or "https://api.openai.com/v1"
+
+
+def _azure_url(env: dict, base_url: str | None) -> str:
+    return env.get("AZURE_OPENAI_ENDPOINT") or base_url or env.get("OPENAI_BASE_URL") or ""
+
+
+BACKENDS.register(BackendEntry(
+    name="openai", label="OpenAI or an OpenAI-compatible server (--base-url)", run=_openai, arg="MODEL",
+    default_arg="gpt-4o", http=True, preferred=lambda env: bool(env.get("OPENAI_API_KEY")), endpoint=_openai_url))
+BACKENDS.register(BackendEntry(
+    name="azure", label="Azure OpenAI", run=_azure, arg="DEPLOYMENT", http=True, endpoint=_azure_url))
+BACKENDS.register(BackendEntry(name="hf", label="a local Hugging Face model directory (hf extra)", run=_hf,
+                               arg="PATH"))
+BACKENDS.register(BackendEntry(name="heuristic", label="the offline judge (hand speed and depth, no model)",
+                               run=_heuristic, fallback=True))
+BACKENDS.register(BackendEntry(name="human", label="you answer each question in this terminal", run=_human,
+                               interactive=True))
+BACKENDS.register(BackendEntry(name="sim", label="the simulated observer (reads the truth: evaluation only)",
+                               run=_sim, config=SimConfig))
+
+
+def __getattr__(name: str) -> Any:
+    if name == "SPECS":            # the spec forms, read when asked (a registered backend adds its own)
+        return spec_help()
+    raise AttributeError(name)

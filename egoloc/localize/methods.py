@@ -1,0 +1,242 @@
+"""The localization methods and EgoLoc's samplings, each a registry entry with its own config.
+
+A method's `run(ss, trial, seed) -> TrialResult` finds one contact and separation per trial;
+`run_all(ss, cfg) -> dict` (optional) finds every interaction (`interactions="all"`, or always
+when `scope == "all"`). A sampling's `run(ss, event, seg, bounds, trial, rng) -> EventResult`
+localizes one event for the methods whose entry says `sampled`. `questions_per_event(cfg)` is
+about how many VLM questions one event costs (the human backend's "question k of about N").
+
+Options of one method or sampling live in its config dataclass; `LocateConfig` holds only what
+every method shares and reads the selected entries' options by name (`cfg.n_key`).
+A new method or sampling is one module in this package calling `METHODS.register` or
+`SAMPLINGS.register` (docs/extending.md).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Callable
+
+from ..errors import InputError
+from ..registry import Entry, Registry, opt
+
+METHODS: Registry["Method"] = Registry("method", "--method", package=__package__)
+SAMPLINGS: Registry["Sampling"] = Registry("sampling", "--sampling", package=__package__)
+
+
+@dataclass(frozen=True)
+class Method(Entry):
+    run_all: Callable[..., dict] | None = None    # every interaction (None: one per clip only)
+    scope: str = "one"             # "one": one interaction even with interactions="all"; "either"; "all"
+    mode: str | None = None        # a speed mode this method always uses ("2d"), else the clip's
+    sampled: bool = False          # its event localizer is the selected sampling's
+    compare: int | None = None     # its place in `egoloc evaluate`'s default comparison (None: not in it)
+    questions_per_event: Callable[[Any], int] = lambda cfg: 1
+
+    def finds_all(self, interactions: str) -> bool:
+        return self.scope == "all" or (self.scope == "either" and interactions == "all")
+
+
+@dataclass(frozen=True)
+class Sampling(Entry):
+    own_grid: bool = False         # its own grid size (N_adj does not apply) at the smallest legible tile
+    questions_per_event: Callable[[Any], int] = lambda cfg: 1
+
+
+# ---- configs ---------------------------------------------------------------------------------
+
+def _check(ok: bool, msg: str) -> None:
+    if not ok:
+        raise InputError(msg)
+
+
+def _check_grid(n_adj: int) -> None:
+    _check(2 <= int(n_adj) <= 4, f"--grid (N_adj) must be 2, 3 or 4 (got {n_adj})")
+
+
+def _check_anchor_edge(value: str) -> None:
+    a = str(value)
+    ok = a in ("none", "clip")
+    if a.startswith("rel:"):
+        try:
+            float(a[4:])
+            ok = True
+        except ValueError:
+            ok = False
+    _check(ok, f"anchor_edge must be none, clip or rel:F (got {a!r})")
+
+
+@dataclass
+class EgoLocConfig:
+    """EgoLoc's keyframes, grid and closed-loop feedback (paper Sec. III-C..E, defaults Sec. IV-B)."""
+
+    n_adj: int = opt(2, "grid is N_adj x N_adj (2..4)")
+    n_key: int = opt(4, "keyframes per sampling round")
+    mu_vel: float = opt(0.3, "speed discriminator: the slowest fraction of the clip")
+    feedback: bool = opt(True, "closed-loop feedback")
+    vlm_discriminator: bool = opt(True, "feedback asks the VLM whether the state after the event is visible")
+    speed_discriminator: bool = opt(True, "feedback checks the estimate is among the slowest frames")
+    feedback_rounds: int = opt(1, "re-localizations allowed per event")
+    skip_contact_valley: bool = opt(True, "separation keyframes start after the contact's slow valley")
+    edge_shift: bool = opt(False, "not in the paper: a yes at tile 1 looks earlier")
+    trim_rest: bool = opt(True, "keyframes only between the hand's first and last movement")
+    max_calls_per_event: int = opt(4, "VLM questions per event (adaptive sampling, every-interaction search)")
+    anchor_edge: str = opt("clip", "fast, adaptive: anchor -> edge of its slow run: none, clip or rel:F")
+    edge_gap_s: float = opt(0.0, "fast, adaptive: non-slow seconds a slow run may skip over")
+
+    def validate(self) -> None:
+        _check_anchor_edge(self.anchor_edge)
+        _check_grid(self.n_adj)
+        _check(int(self.n_key) >= 1, f"N_key must be at least 1 (got {self.n_key})")
+        _check(0 < float(self.mu_vel) <= 1, f"mu_vel must be in (0, 1] (got {self.mu_vel})")
+        _check(int(self.feedback_rounds) >= 0, f"feedback_rounds must be >= 0 (got {self.feedback_rounds})")
+        _check(int(self.max_calls_per_event) >= 1,
+               f"max_calls_per_event must be >= 1 (got {self.max_calls_per_event})")
+
+
+@dataclass
+class TPivotConfig:
+    n_adj: int = opt(2, "grid is N_adj x N_adj (2..4)")
+    tpivot_iterations: int = opt(4, "re-centre-and-halve iterations per event")
+
+    def validate(self) -> None:
+        _check_grid(self.n_adj)
+        _check(int(self.tpivot_iterations) >= 1, f"tpivot_iterations must be >= 1 (got {self.tpivot_iterations})")
+
+
+@dataclass
+class GreedyConfig:
+    greedy_max_tiles: int = opt(36, "the whole clip, subsampled to at most this many tiles")
+
+    def validate(self) -> None:
+        _check(int(self.greedy_max_tiles) >= 2, f"greedy_max_tiles must be >= 2 (got {self.greedy_max_tiles})")
+
+
+@dataclass
+class FastConfig:
+    fast_calls_per_event: int = opt(2, "questions per event")
+    fast_tiebreak: bool = opt(True, "one more question only when the two answers disagree")
+
+    def validate(self) -> None:
+        _check(int(self.fast_calls_per_event) >= 1,
+               f"fast_calls_per_event must be >= 1 (got {self.fast_calls_per_event})")
+
+
+@dataclass
+class AdaptiveConfig:
+    grid_span_s: float = opt(0.4, "a first grid spans about this long (fps-scaled stride)")
+    keyframe_gap_s: float = opt(0.0, "keyframes at least this far apart (0: the N slowest)")
+    refine: bool = opt(True, "a strided answer is refined with consecutive frames")
+    boundary_feedback: bool = opt(True, "tile 1 -> look earlier, -1 -> look later")
+    adaptive_speed_check: bool = opt(False, "the speed discriminator on an accepted estimate")
+
+    def validate(self) -> None:
+        pass
+
+
+@dataclass
+class PaperConfig:
+    """The paper's sampling and feedback as written: EgoLoc's own options only."""
+
+    def validate(self) -> None:
+        pass
+
+
+# ---- question budgets --------------------------------------------------------------------------
+
+def _sampled_budget(cfg) -> int:
+    return SAMPLINGS.get(cfg.sampling).questions_per_event(cfg)
+
+
+def _paper_budget(cfg) -> int:
+    rounds = 1 + (int(cfg.feedback_rounds) if cfg.feedback else 0)
+    return rounds + (rounds - 1 if cfg.vlm_discriminator else 0)
+
+
+# ---- run functions (imported on use: the strategies import this module's registries) -------------
+
+def _egoloc_trial(ss, trial, seed):
+    from .egoloc import run_trial
+
+    return run_trial(ss, trial, seed)
+
+
+def _tpivot_trial(ss, trial, seed):
+    from .tpivot import run_trial
+
+    return run_trial(ss, trial, seed)
+
+
+def _greedy_trial(ss, trial, seed):
+    from .greedy import run_trial
+
+    return run_trial(ss, trial, seed)
+
+
+def _every_interaction(ss, cfg):
+    from .interactions import run_all
+
+    return run_all(ss, cfg)
+
+
+def _published(ss, cfg):
+    from .interactions import run_published
+
+    return run_published(ss, cfg)
+
+
+def _fast_event(ss, event, seg, bounds, trial, rng):
+    from .fast import localize_event
+
+    return localize_event(ss, event, seg, bounds, trial, rng)
+
+
+def _adaptive_event(ss, event, seg, bounds, trial, rng):
+    from .egoloc import _localize_event_adaptive
+
+    return _localize_event_adaptive(ss, event, seg, bounds, trial, rng)
+
+
+def _paper_event(ss, event, seg, bounds, trial, rng):
+    from .egoloc import _localize_event
+
+    return _localize_event(ss, event, seg, bounds, trial, rng)
+
+
+DEFAULT_METHOD = METHODS.register(Method(
+    name="egoloc", label="EgoLoc", run=_egoloc_trial, config=EgoLocConfig, run_all=_every_interaction,
+    scope="either", sampled=True, questions_per_event=_sampled_budget, compare=0,
+    help="keyframes from the hand speed, grids of neighbouring frames, closed-loop feedback")).name
+METHODS.register(Method(
+    name="egoloc-2d", label="EgoLoc-2D", run=_egoloc_trial, config=EgoLocConfig, run_all=_every_interaction,
+    scope="either", mode="2d", sampled=True, questions_per_event=_sampled_budget, compare=3,
+    help="EgoLoc on the 2D image-plane speed, depth unused"))
+METHODS.register(Method(
+    name="tpivot", label="T-PIVOT", run=_tpivot_trial, config=TPivotConfig,
+    questions_per_event=lambda cfg: int(cfg.tpivot_iterations), compare=1,
+    help="baseline: uniform grids over a window re-centred and halved each iteration"))
+METHODS.register(Method(
+    name="greedy", label="Greedy VLM", run=_greedy_trial, config=GreedyConfig, compare=2,
+    help="baseline: one grid of the whole clip per event"))
+METHODS.register(Method(
+    name="egoloc-long-published", label="EgoLoc long (published)", run=None, config=EgoLocConfig,
+    run_all=_published, scope="all", questions_per_event=_paper_budget,
+    help="the published long-video algorithm (every interaction, right hand)"))
+
+DEFAULT_SAMPLING = SAMPLINGS.register(Sampling(
+    name="fast", label="fast", run=_fast_event, config=FastConfig, own_grid=True,
+    questions_per_event=lambda cfg: (int(cfg.fast_calls_per_event) + (1 if cfg.fast_tiebreak else 0))
+    if cfg.feedback else 1,
+    help="2 questions per event on 3x3 grids, a third only when they disagree (docs/sampling.md)")).name
+SAMPLINGS.register(Sampling(
+    name="adaptive", label="adaptive", run=_adaptive_event, config=AdaptiveConfig,
+    questions_per_event=lambda cfg: int(cfg.max_calls_per_event) if cfg.feedback else 1,
+    help="fps-scaled 2x2 grids, refinement, boundary feedback"))
+SAMPLINGS.register(Sampling(
+    name="paper", label="paper", run=_paper_event, config=PaperConfig, questions_per_event=_paper_budget,
+    help="the paper's Sec. III-D/E as written"))
+
+
+def compared_methods() -> list[str]:
+    """`egoloc evaluate`'s default methods, in table order."""
+    ms = sorted((m for m in METHODS if m.compare is not None), key=lambda m: m.compare)
+    return [m.name for m in ms]
