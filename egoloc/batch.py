@@ -254,6 +254,9 @@ def finished(out_dir: Path, chash: str) -> dict | None:
 
 # ---- one clip --------------------------------------------------------------------------------
 
+_LIMITER: dict = {}
+
+
 def _limiter(rate: float | None) -> RateLimiter | None:
     if not rate:
         return None

@@ -13,8 +13,7 @@ from pathlib import Path
 from ..clip import Clip, load_clip
 from ..errors import InputError
 from . import egopat3d, realsense, table
-
-FORMATS = {"realsense": realsense.convert, "egopat3d": egopat3d.convert, "csv": table.convert}
+from .common import ADAPTERS, Adapter
 
 
 def convert(fmt: str, src: str | Path, out: str | Path, **options) -> list[Clip]:
@@ -23,10 +22,15 @@ def convert(fmt: str, src: str | Path, out: str | Path, **options) -> list[Clip]
     All or nothing: the clips are written into a hidden folder beside OUT and moved into place
     only when every one of them is whole, so a failed conversion leaves nothing that blocks
     (or is mistaken for) a finished one."""
-    if fmt not in FORMATS:
-        raise InputError(f"unknown dataset format '{fmt}' (choose from {', '.join(FORMATS)})")
-    if fmt == "realsense" and options.pop("annotations", None) is not None:
-        raise InputError("--annotations is for egopat3d; put annotation.json in each RealSense recording")
+    entry = ADAPTERS.find(fmt)
+    if entry is None:
+        raise InputError(f"unknown dataset format '{fmt}' (choose from {', '.join(ADAPTERS.names())})")
+    if not entry.annotations and options.get("annotations") is not None:
+        takes = ", ".join(a.name for a in ADAPTERS if a.annotations)
+        raise InputError(f"--annotations is for {takes}" + (f"; {entry.annotations_hint}" if entry.annotations_hint
+                                                             else ""))
+    if not entry.annotations:
+        options.pop("annotations", None)
     out = Path(out)
     if out.exists() and not out.is_dir():
         raise InputError(f"{out}: exists and is not a folder")
@@ -34,7 +38,7 @@ def convert(fmt: str, src: str | Path, out: str | Path, **options) -> list[Clip]
     stage = out.parent / f".{out.name}.converting-{os.getpid()}-{uuid.uuid4().hex[:8]}"
     try:
         try:
-            made = [c.path for c in FORMATS[fmt](Path(src), stage, **options)]
+            made = [c.path for c in entry.run(Path(src), stage, **options)]
         except InputError as e:   # name the output the user asked for, not the hidden folder
             raise InputError(str(e).replace(str(stage), str(out))) from None
         final = _move_into_place(stage, out, made)
@@ -57,4 +61,4 @@ def _move_into_place(stage: Path, out: Path, made: list[Path]) -> list[Path]:
     return [dst for _, dst in pairs]
 
 
-__all__ = ["FORMATS", "convert", "realsense", "egopat3d", "table"]
+__all__ = ["ADAPTERS", "Adapter", "convert", "realsense", "egopat3d", "table"]

@@ -19,10 +19,24 @@ from typing import Any
 import numpy as np
 
 from ..cache import atomic_write_json
+from ..registry import Entry, Registry
 from ..clip import (IMAGE_EXTS, VIDEO_EXTS, Clip, Interaction, Intrinsics, load_annotation, load_clip,
                     parse_annotation, probe_video)
 from ..errors import InputError
 from ..inputs import parse_json_input, read_text_input
+
+
+@dataclass(frozen=True)
+class Adapter(Entry):
+    """A dataset layout `egoloc convert --from NAME` reads: `run(src, out, **options) -> [Clip]`
+    writes clip format v1 directories under `out`. `annotations`: it takes an annotation table
+    (--annotations); `annotations_hint`: where the annotations of this layout come from instead."""
+
+    annotations: bool = False
+    annotations_hint: str = ""
+
+
+ADAPTERS: Registry[Adapter] = Registry("dataset format", "--from", package=__package__)
 
 _NUM = re.compile(r"(\d+)")
 

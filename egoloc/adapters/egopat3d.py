@@ -26,7 +26,7 @@ from pathlib import Path
 from ..clip import Clip
 from ..errors import InputError
 from ..inputs import parse_json_input, read_text_input
-from .common import (CameraInfo, annotation_json, find_camera_info, find_color_source, list_frames,
+from .common import (ADAPTERS, Adapter, CameraInfo, annotation_json, find_camera_info, find_color_source, list_frames,
                      parse_annotation_pair, read_annotation_table, read_camera_file, write_clip)
 
 COLOR_DIRS = ("rgb", "color", "color_frames", "frames")
@@ -125,3 +125,7 @@ def own_annotation(path: Path) -> tuple[int, int] | dict:
         if isinstance(d, dict) and "interactions" in d:
             return d
     return parse_annotation_pair(text, str(path))
+
+
+ADAPTERS.register(Adapter(name="egopat3d", label="an EgoPAT3D-DT-style dataset root with an annotation table", run=convert, annotations=True,
+                          annotations_hint=""))

@@ -20,7 +20,7 @@ from pathlib import Path
 from ..clip import Clip
 from ..errors import InputError
 from ..inputs import read_text_input
-from .common import (CameraInfo, find_camera_info, find_color_source, list_frames, parse_annotation_pair,
+from .common import (ADAPTERS, Adapter, CameraInfo, find_camera_info, find_color_source, list_frames, parse_annotation_pair,
                      read_camera_file, write_clip)
 
 COLOR_DIRS = ("color", "rgb", "Color")
@@ -128,3 +128,7 @@ def load_in_place(rec: Path, *, fps: float | None = None, intrinsics: Path | Non
             clip.depth_files = files
             break
     return clip
+
+
+ADAPTERS.register(Adapter(name="realsense", label="a RealSense recording (or a folder of them)", run=convert, annotations=False,
+                          annotations_hint="put annotation.json in each RealSense recording"))

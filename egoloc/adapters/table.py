@@ -19,7 +19,7 @@ from pathlib import Path
 
 from ..clip import Clip, VIDEO_EXTS
 from ..errors import InputError
-from .common import annotation_json, find_camera_info, list_frames, read_annotation_table, read_camera_file, write_clip
+from .common import ADAPTERS, Adapter, annotation_json, find_camera_info, list_frames, read_annotation_table, read_camera_file, write_clip
 
 
 def convert(src: Path, out: Path, *, annotations: Path | None = None, fps: float | None = None,
@@ -59,3 +59,7 @@ def convert(src: Path, out: Path, *, annotations: Path | None = None, fps: float
                                 depth_scale=depth_scale, annotation=ann, annotation_source=ann_src,
                                 source={"format": "csv", "table": str(src), "sequence": seq}, link=link))
     return clips
+
+
+ADAPTERS.register(Adapter(name="csv", label="a table of interactions naming videos or frame folders (SRC is the table)", run=convert, annotations=False,
+                          annotations_hint="with --from csv, SRC is the table itself"))

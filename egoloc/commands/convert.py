@@ -8,14 +8,16 @@ import sys
 def register(sub) -> None:
     p = sub.add_parser("convert", help="convert a RealSense recording or an EgoPAT3D-DT-style dataset to clips",
                        description="Convert a dataset layout (docs/datasets.md) into clip format v1 directories.")
-    p.add_argument("--from", dest="fmt", required=True, choices=["realsense", "egopat3d", "csv"],
-                   help="source layout (csv: SRC is a table of interactions naming videos or frame folders)")
+    from ..adapters import ADAPTERS
+
+    p.add_argument("--from", dest="fmt", required=True, choices=ADAPTERS.names(), help=ADAPTERS.help())
     p.add_argument("src", metavar="SRC", help="recording folder, folder of recordings, or dataset root")
     p.add_argument("out", metavar="OUT", help="output clip folder (one recording) or folder of clips")
     p.add_argument("--fps", type=float, default=None, help="frame rate when the source does not record it")
     p.add_argument("--intrinsics", default=None, help="camera file (JSON/YAML) overriding the source's")
     p.add_argument("--depth-scale", type=float, default=None, help="metres per depth unit (default: file, else 0.001)")
-    p.add_argument("--annotations", default=None, help="egopat3d: annotation table (csv/json/txt)")
+    p.add_argument("--annotations", default=None,
+                   help=f"annotation table (csv/json/txt) for {', '.join(a.name for a in ADAPTERS if a.annotations)}")
     p.add_argument("--link", action="store_true", help="hard-link frames instead of copying where possible")
     p.set_defaults(func=run)
 

@@ -1,7 +1,6 @@
 """`egoloc track CLIP --out DIR`: hand track and speed -> DIR/track.json and DIR/speed.png."""
 from __future__ import annotations
 
-import argparse
 import sys
 
 
