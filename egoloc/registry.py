@@ -172,19 +172,19 @@ def parse_value(cls: type, name: str, text: str) -> Any:
 
 
 def parse_settings(pairs: list[str] | None, configs: list[type], *, flag: str = "--set",
-                   context: str = "") -> dict[str, Any]:
+                   context: str = "", skip: tuple[str, ...] = ()) -> dict[str, Any]:
     """`key=value` strings -> {key: typed value}, each key a field of one of `configs` (the
     selected method's and sampling's, and the shared one). InputError on an unknown key or a bad
-    value, naming the allowed keys."""
+    value, naming the allowed keys; `skip` names fields that are not settable this way."""
     out: dict[str, Any] = {}
     for pair in pairs or []:
         key, sep, text = pair.partition("=")
         key = key.strip().replace("-", "_")
         if not sep or not key:
             raise InputError(f"{flag} expects key=value (got {pair!r})")
-        owner = next((c for c in configs if key in config_fields(c)), None)
+        owner = next((c for c in configs if key in config_fields(c)), None) if key not in skip else None
         if owner is None:
-            known = sorted({k for c in configs for k in config_fields(c)})
+            known = sorted({k for c in configs for k in config_fields(c)} - set(skip))
             raise InputError(f"{flag} {key}: unknown option{context} (options: {', '.join(known)})")
         try:
             out[key] = parse_value(owner, key, text)

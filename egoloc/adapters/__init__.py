@@ -61,4 +61,4 @@ def _move_into_place(stage: Path, out: Path, made: list[Path]) -> list[Path]:
     return [dst for _, dst in pairs]
 
 
-__all__ = ["ADAPTERS", "Adapter", "convert", "realsense", "egopat3d", "table"]
+__all__ = ["ADAPTERS", "Adapter", "convert"]

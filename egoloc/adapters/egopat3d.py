@@ -111,7 +111,7 @@ def convert(src: Path, out: Path, *, annotations: Path | None = None, fps: float
                                 fps=rate, intrinsics=cam.intrinsics,
                                 depth_scale=depth_scale if depth_scale is not None else cam.depth_scale,
                                 annotation=ann, annotation_source=ann_src,
-                                source={"format": "egopat3d", "path": str(seq), "sequence": sid},
+                                source={"format": ADAPTER.name, "path": str(seq), "sequence": sid},
                                 link=link))
     return clips
 
@@ -127,5 +127,5 @@ def own_annotation(path: Path) -> tuple[int, int] | dict:
     return parse_annotation_pair(text, str(path))
 
 
-ADAPTERS.register(Adapter(name="egopat3d", label="an EgoPAT3D-DT-style dataset root with an annotation table", run=convert, annotations=True,
+ADAPTER = ADAPTERS.register(Adapter(name="egopat3d", label="an EgoPAT3D-DT-style dataset root with an annotation table", run=convert, annotations=True,
                           annotations_hint=""))

@@ -79,7 +79,7 @@ def convert_recording(rec: Path, out: Path, *, fps: float | None = None, intrins
     ann, ann_src = _annotation(rec)
     return write_clip(Path(out), color_files=color_files, video=video, depth_files=depth_files, fps=rate,
                       intrinsics=cam.intrinsics, depth_scale=depth_scale if depth_scale is not None else cam.depth_scale,
-                      annotation=ann, annotation_source=ann_src, source={"format": "realsense", "path": str(rec)},
+                      annotation=ann, annotation_source=ann_src, source={"format": ADAPTER.name, "path": str(rec)},
                       link=link)
 
 
@@ -115,7 +115,7 @@ def load_in_place(rec: Path, *, fps: float | None = None, intrinsics: Path | Non
         raise InputError(f"{rec}: frame rate unknown (add \"fps\" to intrinsics.json or pass --fps)")
     clip = Clip(path=rec, name=rec.name, fps=float(rate), width=w, height=h, num_frames=n,
                 intrinsics=cam.intrinsics, depth_scale=depth_scale or cam.depth_scale or 0.001,
-                color_files=color_files, is_dir=True, meta={"source": {"format": "realsense", "path": str(rec)}})
+                color_files=color_files, is_dir=True, meta={"source": {"format": ADAPTER.name, "path": str(rec)}})
     for d in DEPTH_DIRS:
         if (rec / d).is_dir():
             files = list_frames(rec / d)
@@ -130,5 +130,5 @@ def load_in_place(rec: Path, *, fps: float | None = None, intrinsics: Path | Non
     return clip
 
 
-ADAPTERS.register(Adapter(name="realsense", label="a RealSense recording (or a folder of them)", run=convert, annotations=False,
+ADAPTER = ADAPTERS.register(Adapter(name="realsense", label="a RealSense recording (or a folder of them)", run=convert, annotations=False,
                           annotations_hint="put annotation.json in each RealSense recording"))

@@ -57,9 +57,9 @@ def convert(src: Path, out: Path, *, annotations: Path | None = None, fps: float
         clips.append(write_clip(out / name, color_files=frames, video=video, depth_files=None, fps=rate,
                                 intrinsics=cam.intrinsics if cam is not None else None,
                                 depth_scale=depth_scale, annotation=ann, annotation_source=ann_src,
-                                source={"format": "csv", "table": str(src), "sequence": seq}, link=link))
+                                source={"format": ADAPTER.name, "table": str(src), "sequence": seq}, link=link))
     return clips
 
 
-ADAPTERS.register(Adapter(name="csv", label="a table of interactions naming videos or frame folders (SRC is the table)", run=convert, annotations=False,
+ADAPTER = ADAPTERS.register(Adapter(name="csv", label="a table of interactions naming videos or frame folders (SRC is the table)", run=convert, annotations=False,
                           annotations_hint="with --from csv, SRC is the table itself"))

@@ -108,14 +108,8 @@ def _configs_for(methods: list[str], sampling: str | None) -> list[type]:
 
 def _settings(args: argparse.Namespace, methods: list[str], sampling: str | None) -> dict[str, Any]:
     names = ", ".join(methods)
-    given = parse_settings(args.settings, _configs_for(methods, sampling),
-                           context=f" of {'method' if len(methods) == 1 else 'methods'} {names}")
-    bad = [k for k in given if k in _NOT_SETTABLE]
-    if bad:
-        from ..errors import InputError
-
-        raise InputError(f"--set {bad[0]}: use its own option (--{bad[0].replace('_', '-')})")
-    return given
+    return parse_settings(args.settings, _configs_for(methods, sampling), skip=_NOT_SETTABLE,
+                          context=f" of {'method' if len(methods) == 1 else 'methods'} {names}")
 
 
 def locate_config(args: argparse.Namespace) -> LocateConfig:

@@ -65,13 +65,14 @@ def _renderer_hash() -> str:
 def run(args) -> int:
     from ..clip import load_annotation, load_clip
     from ..localize import LocateConfig, locate_clip
+    from ..vlm.registry import offline_vlm_spec
 
     out = Path(args.out)
     print("demo: preparing the embedded synthetic clip (rendered once, then cached) ...", file=sys.stderr)
     clip = load_clip(demo_clip())
     print(f"demo: {clip.num_frames} frames {clip.width}x{clip.height} @ {clip.fps:g} FPS; tracking the hand "
           "and localizing with the offline heuristic judge ...", file=sys.stderr)
-    res = locate_clip(clip, out, LocateConfig(method="egoloc", vlm="heuristic"))
+    res = locate_clip(clip, out, LocateConfig(vlm=offline_vlm_spec()))
     report = write_report(res, out)
     ann = load_annotation(clip)
     truth = (f" (true {ann.contact_frame})", f" (true {ann.separation_frame})") if ann else ("", "")

@@ -6,34 +6,44 @@ import json
 from pathlib import Path
 from typing import Mapping, Sequence
 
-def _style(label: str) -> tuple[str, str]:
-    """(colour, marker) by method and sampling; EgoLoc-2D is drawn in a lighter shade."""
-    if label.startswith("T-PIVOT"):
-        return "#1f7a3a", "^"
-    if label.startswith("Greedy"):
-        return "#7a1f6e", "D"
-    two_d = label.startswith("EgoLoc-2D")
-    if "fast" in label:
-        return ("#e8837c" if two_d else "#b3261e"), ("P" if two_d else "*")
-    if "paper" in label:
-        return ("#aaaaaa" if two_d else "#555555"), "s"
-    return ("#7fa6e0" if two_d else "#1b57b5"), ("h" if two_d else "o")
+def _style(point: dict) -> tuple[str, str]:
+    """(colour, marker): the method's own, else its sampling's; a method that fixes the speed
+    mode (EgoLoc-2D) is drawn in the sampling's lighter shade."""
+    from ..localize.methods import METHODS, SAMPLINGS
+
+    m = METHODS.find(point.get("method") or "")
+    if m is not None and m.plot_style is not None:
+        return m.plot_style
+    from ..localize.methods import Sampling
+
+    s = SAMPLINGS.find(point.get("sampling") or "")
+    colour, marker, colour_2d, marker_2d = s.plot_style if s is not None else Sampling.plot_style
+    return (colour_2d, marker_2d) if m is not None and m.mode else (colour, marker)
+
+
+def _baseline_style(point: dict) -> tuple[str, str] | None:
+    from ..localize.methods import METHODS
+
+    m = METHODS.find(point.get("method") or "")
+    return m.plot_style if m is not None else None
 
 
 def collect(metrics_files: Sequence[str | Path], gamma: int = 3) -> list[dict]:
     """One point per (file, method): label, questions per video (mean, median), SR@gamma."""
+    from ..localize.methods import METHODS
+
     pts = []
     for f in metrics_files:
         m = json.loads(Path(f).read_text())
         for key, v in m["methods"].items():
             c = v.get("cost_per_video") or {}
             label = v.get("label", key).replace("N_adj=2, ", "").replace(" (N_adj=2)", "")
-            if v.get("method") == "greedy":
-                label = f"{label} (whole clip, up to {(v.get('params') or {}).get('greedy_max_tiles', 36)} tiles)"
-            it = (v.get("params") or {}).get("tpivot_iterations")
-            if v.get("method") == "tpivot":
-                label = f"T-PIVOT ({it or 4} it.)"
-            pts.append({"label": label, "vlm": m.get("vlm"), "simulated": m.get("simulated"),
+            params = v.get("params") or {}
+            entry = METHODS.find(v.get("method") or "")
+            if entry is not None and entry.plot_label is not None:
+                label = entry.plot_label(entry.label if entry.plot_style else label, params)
+            pts.append({"label": label, "method": v.get("method"), "sampling": params.get("sampling"),
+                        "vlm": m.get("vlm"), "simulated": m.get("simulated"),
                         "questions_mean": c.get("questions_mean", (v.get("vlm_calls_per_video") or {}).get("mean")),
                         "questions_median": c.get("questions_median"),
                         "sr": (v.get(f"SR@{gamma}") or {}).get("mean"), "sr_std": (v.get(f"SR@{gamma}") or {}).get("std"),
@@ -55,18 +65,20 @@ def plot_questions_vs_sr(panels: Mapping[str, Sequence[str | Path]], out: str | 
     handles: dict[str, object] = {}
     for ax, title in zip(axes.flat, titles):
         pts = collect(panels[title], gamma)
-        tp = sorted((p for p in pts if p["label"].startswith("T-PIVOT")), key=lambda p: p["questions_mean"])
-        if len(tp) > 1:
-            ax.plot([p["questions_mean"] for p in tp], [p["sr"] for p in tp], color=_style("T-PIVOT")[0], lw=1, alpha=0.6)
+        series: dict[str, list[dict]] = {}     # a baseline's settings (T-PIVOT's iterations) joined by a line
         for p in pts:
-            col, mk = _style(p["label"])
-            name = "T-PIVOT (2-4 iterations)" if p["label"].startswith("T-PIVOT") else p["label"]
+            if _style(p) == _baseline_style(p):
+                series.setdefault(p["method"], []).append(p)
+        for ms in series.values():
+            ms.sort(key=lambda p: p["questions_mean"])
+            if len(ms) > 1:
+                ax.plot([p["questions_mean"] for p in ms], [p["sr"] for p in ms], color=_style(ms[0])[0], lw=1,
+                        alpha=0.6)
+        for p in pts:
+            col, mk = _style(p)
             h = ax.errorbar(p["questions_mean"], p["sr"], yerr=p["sr_std"] or 0, fmt=mk, color=col,
                             ms=11 if mk == "*" else 7, capsize=2, lw=0.8)
-            handles.setdefault(name, h)
-            if p["label"].startswith("T-PIVOT"):
-                ax.annotate(p["label"][9:10], (p["questions_mean"], p["sr"]), fontsize=7,
-                            xytext=(4, -9), textcoords="offset points", color=col)
+            handles.setdefault(p["label"], h)
         ax.set_title(title, fontsize=9)
         ax.set_xlabel("VLM questions per video (mean)", fontsize=8)
         ax.set_ylabel(f"SR@{gamma}", fontsize=8)

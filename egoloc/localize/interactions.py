@@ -50,7 +50,6 @@ from .confidence import event_confidence, interaction_confidence
 from .types import EventResult
 
 HANDS = ("right", "left")
-PUBLISHED = "egoloc-long-published"
 MAX_SPLIT_DEPTH = 1                 # a "neither" bracket is split once by its own movements
 SPLIT_MIN_S = 1.0                   # ... when it lasts at least this long
 PUBLISHED_MAX_FAILURES = 5

@@ -30,6 +30,8 @@ class Method(Entry):
     mode: str | None = None        # a speed mode this method always uses ("2d"), else the clip's
     sampled: bool = False          # its event localizer is the selected sampling's
     compare: int | None = None     # its place in `egoloc evaluate`'s default comparison (None: not in it)
+    plot_style: tuple[str, str] | None = None   # (colour, marker) in evaluate.plot (None: by sampling)
+    plot_label: Callable[[str, dict], str] | None = None   # (label, params) -> its label there
     questions_per_event: Callable[[Any], int] = lambda cfg: 1
 
     def finds_all(self, interactions: str) -> bool:
@@ -39,6 +41,7 @@ class Method(Entry):
 @dataclass(frozen=True)
 class Sampling(Entry):
     own_grid: bool = False         # its own grid size (N_adj does not apply) at the smallest legible tile
+    plot_style: tuple[str, str, str, str] = ("#1b57b5", "o", "#7fa6e0", "h")   # colour, marker; 2D's
     questions_per_event: Callable[[Any], int] = lambda cfg: 1
 
 
@@ -212,10 +215,13 @@ METHODS.register(Method(
     help="EgoLoc on the 2D image-plane speed, depth unused"))
 METHODS.register(Method(
     name="tpivot", label="T-PIVOT", run=_tpivot_trial, config=TPivotConfig,
-    questions_per_event=lambda cfg: int(cfg.tpivot_iterations), compare=1,
+    questions_per_event=lambda cfg: int(cfg.tpivot_iterations), compare=1, plot_style=("#1f7a3a", "^"),
+    plot_label=lambda label, p: f"{label} ({p.get('tpivot_iterations') or TPivotConfig.tpivot_iterations} it.)",
     help="baseline: uniform grids over a window re-centred and halved each iteration"))
 METHODS.register(Method(
     name="greedy", label="Greedy VLM", run=_greedy_trial, config=GreedyConfig, compare=2,
+    plot_style=("#7a1f6e", "D"), plot_label=lambda label, p: f"{label} (whole clip, up to "
+                                                             f"{p.get('greedy_max_tiles', GreedyConfig.greedy_max_tiles)} tiles)",
     help="baseline: one grid of the whole clip per event"))
 METHODS.register(Method(
     name="egoloc-long-published", label="EgoLoc long (published)", run=None, config=EgoLocConfig,
@@ -223,16 +229,18 @@ METHODS.register(Method(
     help="the published long-video algorithm (every interaction, right hand)"))
 
 DEFAULT_SAMPLING = SAMPLINGS.register(Sampling(
-    name="fast", label="fast", run=_fast_event, config=FastConfig, own_grid=True,
+    name="fast", label="Fast (2-3 questions per event)", run=_fast_event, config=FastConfig, own_grid=True,
+    plot_style=("#b3261e", "*", "#e8837c", "P"),
     questions_per_event=lambda cfg: (int(cfg.fast_calls_per_event) + (1 if cfg.fast_tiebreak else 0))
     if cfg.feedback else 1,
     help="2 questions per event on 3x3 grids, a third only when they disagree (docs/sampling.md)")).name
 SAMPLINGS.register(Sampling(
-    name="adaptive", label="adaptive", run=_adaptive_event, config=AdaptiveConfig,
+    name="adaptive", label="Adaptive (fps-scaled grids)", run=_adaptive_event, config=AdaptiveConfig,
     questions_per_event=lambda cfg: int(cfg.max_calls_per_event) if cfg.feedback else 1,
     help="fps-scaled 2x2 grids, refinement, boundary feedback"))
 SAMPLINGS.register(Sampling(
-    name="paper", label="paper", run=_paper_event, config=PaperConfig, questions_per_event=_paper_budget,
+    name="paper", label="Paper (Sec. III-D/E)", run=_paper_event, config=PaperConfig, questions_per_event=_paper_budget,
+    plot_style=("#555555", "s", "#aaaaaa", "s"),
     help="the paper's Sec. III-D/E as written"))
 
 

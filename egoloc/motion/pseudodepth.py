@@ -94,12 +94,10 @@ def parse_depth_model(spec: str) -> Path:
 
 def check_options(hands: str | None = None, depth_model: str | None = None) -> None:
     """Fail fast (before any clip starts) on a bad grounded-sam spec or depth-model directory."""
-    from ..hands.grounded_sam import parse_spec
+    if hands:
+        from ..hands import check_spec
 
-    if hands and hands.startswith("grounded-sam"):
-        dino, sam, _ = parse_spec(hands.partition(":")[2])
-        model_dir(dino, "Grounding DINO")
-        model_dir(sam, "SAM")
+        check_spec(hands)
     if depth_model:
         parse_depth_model(depth_model)
 

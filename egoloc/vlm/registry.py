@@ -114,6 +114,11 @@ def default_vlm_spec(env_file: str | os.PathLike | None = None) -> str:
     for e in BACKENDS:
         if e.preferred is not None and e.preferred(env):
             return f"{e.name}:{e.default_arg}" if e.default_arg else e.name
+    return offline_vlm_spec()
+
+
+def offline_vlm_spec() -> str:
+    """The backend that needs neither a key nor a model (the demo's)."""
     return next(e.name for e in BACKENDS if e.fallback)
 
 
