@@ -177,6 +177,13 @@ def test_toy_method_detector_and_backend_run_through_locate(toys, tmp_path, caps
     assert res["contact_frame"] == grid[int(np.argmin(speed[grid]))]     # the backend's answer, used
 
 
+def test_toy_detector_runs_through_track(toys, tmp_path, capsys):
+    clip = tiny_clip(tmp_path / "clip", 5, frames=16)
+    assert main(["track", str(clip), "--out", str(tmp_path / "t"), "--hands", "toy-colour", "--no-cache"]) == 0
+    tr = json.loads((tmp_path / "t" / "track.json").read_text())
+    assert tr["params"]["detector"]["hands"] == "toy-colour" and all(tr["hand_detected"])
+
+
 def test_toy_method_runs_through_evaluate(toys, tmp_path, capsys):
     tiny_clip(tmp_path / "d" / "a", 4, frames=24)
     rc = main(["evaluate", str(tmp_path / "d"), "--out", str(tmp_path / "ev"), "--methods", "toy-uniform,greedy",

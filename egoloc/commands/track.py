@@ -10,12 +10,13 @@ def register(sub) -> None:
                                    "are null) and DIR/speed.png.")
     p.add_argument("clip", metavar="CLIP", help="clip directory or video file")
     p.add_argument("--out", required=True, metavar="DIR")
-    from ..hands import detector_spec, hands_help
+    from ..hands import HAND_CHOICES, detector_spec, hands_help
+    from ..localize.types import MODES
 
     p.add_argument("--hands", default="auto", type=detector_spec, metavar="SPEC", help=hands_help())
-    p.add_argument("--mode", default=None, choices=["3d", "2d", "3d-rgb"],
+    p.add_argument("--mode", default=None, choices=MODES,
                    help="default: 3d with depth and intrinsics, else 2d")
-    p.add_argument("--hand", default="auto", choices=["auto", "right", "left", "both"],
+    p.add_argument("--hand", default=HAND_CHOICES[0], choices=HAND_CHOICES,
                    help="which hand, from the wearer's view (auto: the one present and moving most consistently; "
                         "both: each hand's own curves under \"hands\" in track.json, the auto hand at the top level)")
     p.add_argument("--smoothing", type=int, default=None, metavar="FRAMES",
