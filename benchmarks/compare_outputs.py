@@ -66,8 +66,10 @@ def load(path: Path, root: Path) -> Any:
     return _norm(rows, str(root))
 
 
-def compare(before: Path, after: Path) -> tuple[int, list[str]]:
+def compare(before: Path, after: Path, only: str | None = None) -> tuple[int, list[str]]:
     fa, fb = files_of(before), files_of(after)
+    if only:
+        fa, fb = ([p for p in f if p.as_posix().startswith(only)] for f in (fa, fb))
     out = [f"{p}: only in before" for p in sorted(set(fa) - set(fb))]
     out += [f"{p}: only in after" for p in sorted(set(fb) - set(fa))]
     both = sorted(set(fa) & set(fb))
@@ -80,8 +82,9 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("before", type=Path)
     ap.add_argument("after", type=Path)
+    ap.add_argument("--only", metavar="SUBDIR", help="compare only the files under this path of both trees")
     a = ap.parse_args(argv)
-    n, out = compare(a.before.resolve(), a.after.resolve())
+    n, out = compare(a.before.resolve(), a.after.resolve(), a.only)
     for line in out[:200]:
         print(line)
     if len(out) > 200:

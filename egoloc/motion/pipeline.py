@@ -49,10 +49,6 @@ class StageTimes:
         return {k: round(v, 4) for k, v in self.__dict__.items()}
 
 
-def default_mode(clip) -> str:
-    return "3d" if clip.has_depth else "2d"
-
-
 def track_cache_path(key: str) -> Path:
     return cache_root() / "track" / key / "track.json"
 
