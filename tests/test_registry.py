@@ -236,3 +236,33 @@ def test_entries_carry_what_the_special_cases_did():
     with pytest.raises(AttributeError):
         LocateConfig(method="greedy").n_adj        # greedy has no grid size
     assert LocateConfig(method="greedy").question_budget() == 2
+
+
+def test_cli_defaults_and_help_come_from_the_configs(toys):
+    from dataclasses import fields
+
+    from egoloc.cli import build_parser
+    from egoloc.evaluate.run import EvalOptions
+
+    p = build_parser()
+    sub = next(a for a in p._actions if a.__class__.__name__ == "_SubParsersAction").choices
+    loc = {a.dest: a for a in sub["locate"]._actions}
+    ev = {a.dest: a for a in sub["evaluate"]._actions}
+    for name in ("method", "sampling", "trials", "seed", "hands", "mode", "object", "depth_model", "interactions"):
+        assert loc[name].default == getattr(LocateConfig(), name), name
+    assert ev["trials"].default == EvalOptions.trials and ev["seed"].default == EvalOptions.seed
+    assert set(loc["method"].choices) == set(METHODS.names()) and "toy-uniform" in loc["method"].choices
+    assert set(loc["sampling"].choices) == set(SAMPLINGS.names())
+    helptext = loc["settings"].help
+    for e in [*METHODS.entries(), *SAMPLINGS.entries()]:
+        for f in fields(e.config) if e.config else ():
+            assert f"{f.name}={f.default}" in helptext, f.name      # every option, with its default
+    assert "toy-slowest" in sub["locate"].format_help()              # a registered backend is listed
+
+
+def test_evaluate_set_checks_every_listed_method(tmp_path, capsys):
+    tiny_clip(tmp_path / "d" / "a", 4)
+    rc = main(["evaluate", str(tmp_path / "d"), "--out", str(tmp_path / "ev"), "--methods", "greedy,tpivot",
+               "--vlm", "sim", "--set", "n_key=3"])
+    err = capsys.readouterr().err
+    assert rc == 2 and "--set n_key: unknown option of methods greedy, tpivot" in err and err.count("\n") == 1
