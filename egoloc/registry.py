@@ -103,8 +103,8 @@ class Registry(Generic[E]):
         return e
 
     def help(self) -> str:
-        """One line per entry: "name: label" (argparse help, docs)."""
-        return "; ".join(f"{e.name}: {e.label}" for e in self.entries())
+        """ "name: what it is" for each entry (argparse help, docs)."""
+        return "; ".join(f"{e.name}: {e.help or e.label}" for e in self.entries())
 
 
 # ---- config dataclasses ----------------------------------------------------------------------
