@@ -123,10 +123,10 @@ def locate_config(args: argparse.Namespace) -> LocateConfig:
     cfg = LocateConfig(method=args.method, vlm=args.vlm, sampling=args.sampling, trials=args.trials, seed=args.seed,
                        hands=args.hands, mode=args.mode, object=args.object, depth_model=args.depth_model,
                        interactions=args.interactions, save_artifacts=not args.no_artifacts, **options)
-    if cfg._unknown:
+    if cfg.unknown_options():
         flags = {"n_adj": "--grid", "feedback": "--no-feedback", "vlm_discriminator": "--no-vlm-discriminator",
                  "speed_discriminator": "--no-speed-discriminator"}
-        k = sorted(cfg._unknown)[0]
+        k = cfg.unknown_options()[0]
         raise InputError(f"{flags.get(k, '--' + k.replace('_', '-'))}: not an option of method {args.method} "
                          f"(its options: {', '.join(sorted(cfg.options())) or 'none'})")
     cfg.validate()

@@ -96,6 +96,10 @@ class LocateConfig:
                 return
         raise AttributeError(f"{name!r} is not an option of method {self.method!r}")
 
+    def unknown_options(self) -> list[str]:
+        """Names given that are no option of the selected method or sampling (validate() refuses them)."""
+        return sorted(self.__dict__["_unknown"])
+
     def options(self) -> dict:
         """The selected method's and sampling's options by name."""
         out: dict = {}
