@@ -1,14 +1,7 @@
 """`egoloc track CLIP --out DIR`: hand track and speed -> DIR/track.json and DIR/speed.png."""
 from __future__ import annotations
 
-import argparse
 import sys
-
-
-def _hands_spec(s: str) -> str:
-    if s in ("auto", "mediapipe", "masks") or s.startswith("grounded-sam:"):
-        return s
-    raise argparse.ArgumentTypeError(f"invalid choice: {s!r} (choose auto, mediapipe, masks, grounded-sam:DINO_DIR,SAM_DIR)")
 
 
 def register(sub) -> None:
@@ -17,11 +10,13 @@ def register(sub) -> None:
                                    "are null) and DIR/speed.png.")
     p.add_argument("clip", metavar="CLIP", help="clip directory or video file")
     p.add_argument("--out", required=True, metavar="DIR")
-    p.add_argument("--hands", default="auto", type=_hands_spec, metavar="auto|mediapipe|masks",
-                   help="hand detector (auto: the clip's masks/ if any, else mediapipe)")
-    p.add_argument("--mode", default=None, choices=["3d", "2d", "3d-rgb"],
+    from ..hands import HAND_CHOICES, detector_spec, hands_help
+    from ..localize.types import MODES
+
+    p.add_argument("--hands", default="auto", type=detector_spec, metavar="SPEC", help=hands_help())
+    p.add_argument("--mode", default=None, choices=MODES,
                    help="default: 3d with depth and intrinsics, else 2d")
-    p.add_argument("--hand", default="auto", choices=["auto", "right", "left", "both"],
+    p.add_argument("--hand", default=HAND_CHOICES[0], choices=HAND_CHOICES,
                    help="which hand, from the wearer's view (auto: the one present and moving most consistently; "
                         "both: each hand's own curves under \"hands\" in track.json, the auto hand at the top level)")
     p.add_argument("--smoothing", type=int, default=None, metavar="FRAMES",
@@ -43,17 +38,20 @@ def run(args) -> int:
     from ..cache import atomic_write_json
     from ..clip import load_clip
     from ..errors import InputError
-    from ..motion import compute_track, default_mode
+    from ..hands import check_spec
+    from ..motion import compute_track
+    from ..stages import speed_mode
     from ..motion.plot import speed_png
 
     if args.smoothing is not None and args.smoothing < 0:
         raise InputError(f"--smoothing must be a number of frames >= 0 (got {args.smoothing})")
     clip = load_clip(args.clip, depth_dir=args.depth, intrinsics=args.intrinsics)
-    mode = args.mode or ("3d" if args.depth_model else default_mode(clip))
-    if args.hands.startswith("grounded-sam") or args.depth_model:   # local weights: fail fast, one line
+    mode = speed_mode(clip, args.mode, args.depth_model)
+    check_spec(args.hands)                 # local weights: fail fast, one line
+    if args.depth_model:
         from ..motion.pseudodepth import check_options
 
-        check_options(args.hands, args.depth_model)
+        check_options(None, args.depth_model)
     out = Path(args.out)
     last = [-1]
     open_line = [False]                  # a progress line without its newline is on stderr
