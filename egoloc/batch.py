@@ -41,6 +41,7 @@ from . import __version__
 from .cache import atomic_write_json, atomic_write_text, cache_root, key_hash, read_json
 from ._native import muted_stderr
 from .errors import InputError, MissingDependency, is_missing_package, missing_dependency
+from .result import LocateResult, Provenance, Timings, read_result
 
 RESULT = "result.json"
 RUN = "run.json"
@@ -167,15 +168,15 @@ class ClipOutcome:
                 "usd_gpt4o_est": "" if a.get("usd") is None else f"{a['usd']:.6f}",
                 "usd_gpt4o_mini_est": "" if b.get("usd") is None else f"{b['usd']:.6f}"}
 
-    def report_entry(self) -> dict:
-        """The keys the batch HTML report reads (result.json's names)."""
-        return {"clip": self.clip, "status": self.status, "num_frames": self.frames, "fps": self.fps,
-                "contact_frame": self.contact_frame, "separation_frame": self.separation_frame,
-                "vlm_calls": self.calls, "cost_usd": self.cost, "simulated": self.simulated,
-                "method": self.method, "vlm": self.vlm,
-                "error": (self.message or None) if self.status == "error" else None,
-                "warnings": [self.message] if self.message and self.status != "error" else [],
-                "timings": {"total_s": self.seconds} if self.seconds is not None else None}
+    def report_entry(self) -> LocateResult:
+        """The batch HTML report's row: this outcome as a (partial) result."""
+        return LocateResult(clip=self.clip, status=self.status, num_frames=self.frames, fps=self.fps,
+                            contact_frame=self.contact_frame, separation_frame=self.separation_frame,
+                            vlm_calls=self.calls, cost_usd=self.cost, simulated=self.simulated,
+                            method=self.method, vlm=self.vlm,
+                            error=(self.message or None) if self.status == "error" else None,
+                            warnings=[self.message] if self.message and self.status != "error" else [],
+                            timings=Timings(total_s=self.seconds) if self.seconds is not None else None)
 
 
 def _s(v: Any) -> str:
@@ -235,19 +236,19 @@ def config_hash(task: ClipTask) -> str:
     return key_hash(d, n=20)
 
 
-def finished(out_dir: Path, chash: str) -> dict | None:
-    """The result.json of a finished clip computed under `chash`, else None. An error result is
+def finished(out_dir: Path, chash: str) -> LocateResult | None:
+    """The result of a finished clip computed under `chash`, else None. An error result is
     not finished (the input may have been fixed since)."""
     res, run = out_dir / RESULT, out_dir / RUN
     if not (res.exists() and run.exists()):
         return None
     try:
-        stamp, result = read_json(run), read_json(res)
-    except (OSError, ValueError):
+        stamp, result = read_json(run), read_result(res)
+    except (OSError, ValueError, InputError):   # not ours (or not a result): redo the clip
         return None
-    if not (isinstance(stamp, dict) and isinstance(result, dict)):   # not ours: redo the clip
+    if not isinstance(stamp, dict):
         return None
-    if stamp.get("config_hash") != chash or result.get("status") == "error":
+    if stamp.get("config_hash") != chash or result.status == "error":
         return None
     return result
 
@@ -287,36 +288,33 @@ def vlm_spec_of(cfg: Any) -> str:
     return default_vlm_spec()
 
 
-def _outcome_from_result(name: str, result: dict, action: str, stamp: dict | None = None) -> ClipOutcome:
-    from .report import fields as F
-
+def _outcome_from_result(name: str, result: LocateResult, action: str, stamp: dict | None = None) -> ClipOutcome:
     stamp = stamp or {}
     stats = stamp.get("vlm_stats") or {}
-    cost = F.cost(result)
+    cost = result.usd
     if cost is None and isinstance(stats.get("cost_usd"), (int, float)):
         cost = float(stats["cost_usd"])
     secs = stamp.get("seconds")
     calls = stats.get("calls")
     unreachable = isinstance(calls, int) and calls > 0 and (stats.get("connection_failures") or 0) >= calls
     return ClipOutcome(
-        clip=name, status=str(result.get("status") or "error"), action=action,
-        message=str(result.get("error") or "; ".join(F.warnings(result))), frames=result.get("num_frames"), fps=result.get("fps"),
-        seconds=float(secs) if isinstance(secs, (int, float)) else F.seconds(result),
-        calls=result.get("vlm_calls"), cost=cost, contact_frame=result.get("contact_frame"),
-        separation_frame=result.get("separation_frame"), contact_time_s=_num(result.get("contact_time_s")),
-        separation_time_s=_num(result.get("separation_time_s")), simulated=bool(result.get("simulated")),
-        method=result.get("method"), vlm=result.get("vlm"), run_id=stamp.get("run_id"), unreachable=unreachable,
-        estimate=result.get("cost") if isinstance(result.get("cost"), dict) else None)
+        clip=name, status=str(result.status or "error"), action=action,
+        message=str(result.error or "; ".join(str(w) for w in result.warnings)), frames=result.num_frames,
+        fps=result.fps, seconds=float(secs) if isinstance(secs, (int, float)) else result.total_s,
+        calls=result.vlm_calls, cost=cost, contact_frame=result.contact_frame,
+        separation_frame=result.separation_frame, contact_time_s=_num(result.contact_time_s),
+        separation_time_s=_num(result.separation_time_s), simulated=bool(result.simulated),
+        method=result.method, vlm=result.vlm, run_id=stamp.get("run_id"), unreachable=unreachable,
+        estimate=result.cost.to_dict() if result.cost is not None else None)
 
 
-def _error_result(task: ClipTask, message: str) -> dict:
+def _error_result(task: ClipTask, message: str) -> LocateResult:
     cfg = task.cfg
-    return {"clip": task.name, "method": getattr(cfg, "method", None), "vlm": getattr(cfg, "vlm", None),
-            "simulated": False, "status": "error", "error": message,
-            "contact_frame": None, "separation_frame": None, "contact_time_s": None, "separation_time_s": None,
-            "fps": None, "num_frames": None, "vlm_calls": 0, "prompt_tokens": None, "completion_tokens": None,
-            "trials": [], "clip_path": task.clip_path,
-            "provenance": {"egoloc_version": __version__, "params": _cfg_dict(cfg), "seed": getattr(cfg, "seed", None)}}
+    return LocateResult.failed(
+        clip=task.name, method=getattr(cfg, "method", None), vlm=getattr(cfg, "vlm", None), error=message,
+        clip_path=task.clip_path,
+        provenance=Provenance(egoloc_version=__version__, params=_cfg_dict(cfg), seed=getattr(cfg, "seed", None),
+                              layout=("egoloc_version", "params", "seed")))
 
 
 def run_clip(task: ClipTask, progress=None) -> ClipOutcome:
@@ -389,7 +387,7 @@ def _discard(out: Path) -> None:
             pass
 
 
-def _complete_extras(task: ClipTask, out: Path, result: dict) -> None:
+def _complete_extras(task: ClipTask, out: Path, result: LocateResult) -> None:
     """A kill between result.json and the report (or segment) leaves a finished clip without
     them: make them from the result, without recomputing anything."""
     try:
@@ -398,12 +396,11 @@ def _complete_extras(task: ClipTask, out: Path, result: dict) -> None:
             from .report.segment import write_segment_mp4
 
             clip = load_clip(task.clip_path, depth_dir=task.depth_dir, intrinsics=task.intrinsics)
-            write_segment_mp4(clip, result.get("contact_frame"), result.get("separation_frame"), out / "segment.mp4")
+            write_segment_mp4(clip, result.contact_frame, result.separation_frame, out / "segment.mp4")
         if task.report and not (out / "report.html").exists():
             from .report.html import write_clip_report
 
-            shown = {**result, "segment_mp4": "segment.mp4"} if (out / "segment.mp4").exists() else result
-            write_clip_report(shown, out)
+            write_clip_report(result, out, "segment.mp4" if (out / "segment.mp4").exists() else None)
     except InputError:  # the input moved away since: the finished result still stands
         pass
 
@@ -411,7 +408,7 @@ def _complete_extras(task: ClipTask, out: Path, result: dict) -> None:
 def _fail(task: ClipTask, chash: str, message: str, secs: float) -> ClipOutcome:
     out = Path(task.out_dir)
     result = _error_result(task, message)
-    atomic_write_json(out / RESULT, result)
+    atomic_write_json(out / RESULT, result.to_dict())
     atomic_write_json(out / RUN, {"config_hash": chash, "run_id": task.run_id, "state": "error",
                                   "seconds": round(secs, 3), "clip_path": task.clip_path, "error": message})
     if task.report:
@@ -437,9 +434,10 @@ class _NoStages:
         pass
 
 
-def _locate(task: ClipTask, out: Path, prog=None) -> tuple[dict, dict]:
+def _locate(task: ClipTask, out: Path, prog=None) -> tuple[LocateResult, dict]:
     from .clip import load_clip
-    from .localize import locate_clip, resolve_mode
+    from .evaluate.truth import annotator
+    from .localize import locate, resolve_mode
     from .motion import compute_track
     from .vlm import VLMClient
 
@@ -462,19 +460,17 @@ def _locate(task: ClipTask, out: Path, prog=None) -> tuple[dict, dict]:
     client = VLMClient(_backend(spec, task.base_url, timeout=task.vlm_timeout, temperature=task.vlm_temperature,
                                 detail=task.vlm_detail), use_cache=task.use_cache,
                        rate_limiter=_limiter(task.rate_per_s))
-    result = locate_clip(clip, out, cfg, client=client, track=track, track_s=t_track)
+    result = locate(clip, out, cfg, client=client, track=track, track_s=t_track, annotate=annotator(clip))
     stats = client.stats.to_dict() if hasattr(client, "stats") else {}
-    shown = result
+    seg = None
     if task.segment_mp4:
         from .report.segment import write_segment_mp4
 
-        seg = write_segment_mp4(clip, result.get("contact_frame"), result.get("separation_frame"), out / "segment.mp4")
-        if seg is not None:
-            shown = {**result, "segment_mp4": seg.name}
+        seg = write_segment_mp4(clip, result.contact_frame, result.separation_frame, out / "segment.mp4")
     if task.report:
         from .report.html import write_clip_report
 
-        write_clip_report(shown, out)
+        write_clip_report(result, out, seg.name if seg is not None else None)
     return result, stats
 
 
@@ -789,10 +785,10 @@ def run_batch(inputs: Sequence[str], out: str | Path, cfg: Any, opts: BatchOptio
                 from .localize.outputs import write_interactions_csv
 
                 try:
-                    r = read_json(Path(tasks[i].out_dir) / RESULT)
-                    inter_rows[i] = {"clip": o.clip, "interactions": r.get("interactions") or []}
-                except (OSError, ValueError):
-                    inter_rows[i] = {"clip": o.clip, "interactions": []}
+                    inter = read_result(Path(tasks[i].out_dir) / RESULT).interactions or []
+                except InputError:   # no result (a failed clip) or not one: no rows
+                    inter = []
+                inter_rows[i] = LocateResult(clip=o.clip, interactions=inter)
                 write_interactions_csv(out / "interactions.csv", [inter_rows[k] for k in sorted(inter_rows)])
         else:
             _log(out, run_id, o)
@@ -838,21 +834,19 @@ def run_batch(inputs: Sequence[str], out: str | Path, cfg: Any, opts: BatchOptio
         if opts.report:
             from .report.html import write_batch_report
 
-            entries = []
+            entries, links = [], {}
             for t, o in zip(tasks, outcomes):
                 if o is None:
                     continue
                 e = o.report_entry()
                 try:  # the contact frame's image, for the index's thumbnail
-                    doc = read_json(Path(t.out_dir) / RESULT)
-                    fi = doc.get("frame_images") if isinstance(doc, dict) else None
-                    fi = fi if isinstance(fi, dict) else {}
-                    e["frame_images"] = {k: str(Path(t.out_dir) / v) for k, v in fi.items() if isinstance(v, str)}
-                except (OSError, ValueError):
+                    fi = read_result(Path(t.out_dir) / RESULT).frame_images
+                    e.frame_images = {k: str(Path(t.out_dir) / v) for k, v in fi.items() if isinstance(v, str)}
+                except InputError:   # no result (not run) or not one: no thumbnail
                     pass
-                e["report"] = f"{t.name}/{REPORT}" if (Path(t.out_dir) / REPORT).exists() else None
+                links[o.clip] = f"{t.name}/{REPORT}" if (Path(t.out_dir) / REPORT).exists() else None
                 entries.append(e)
-            write_batch_report(entries, out)
+            write_batch_report(entries, out, links)
     return BatchResult(out=out, outcomes=final, run_id=run_id, single=single, stopped=stopped[0])
 
 

@@ -842,7 +842,8 @@ def test_numeric_warnings_never_reach_stderr(tmp_path, monkeypatch, capsys):
 def test_a_track_json_read_back_of_the_wrong_shape_is_ignored(tmp_path, monkeypatch, capsys, text):
     """track.json is read back from the track cache and beside a result (the report's speed
     curve): deep, non-object or foreign content there is a miss, recomputed, never a crash."""
-    from egoloc.report import fields as F
+    from egoloc.report.plot import speed_curve
+    from egoloc.result import LocateResult
 
     monkeypatch.setenv("EGOLOC_CACHE", str(tmp_path / "cache"))
     clip = clip_dir(tmp_path)
@@ -852,5 +853,5 @@ def test_a_track_json_read_back_of_the_wrong_shape_is_ignored(tmp_path, monkeypa
     assert main(["track", str(clip), "--out", str(tmp_path / "o2")]) == 0
     assert read_json(tmp_path / "o2" / "track.json")["diagnostics"]["cache"] == "miss"
     (tmp_path / "o2" / "track.json").write_text(text)
-    assert F.speed_curve({"speed_unit": "px/s"}, tmp_path / "o2") == (None, "px/s")
+    assert speed_curve(LocateResult(speed_unit="px/s"), tmp_path / "o2") == (None, "px/s")
     capsys.readouterr()

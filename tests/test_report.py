@@ -13,7 +13,8 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from egoloc.report import fields as F
+from egoloc.report.plot import speed_curve
+from egoloc.result import LocateResult, Round
 from egoloc.report.html import (batch_report_html, clip_report_html, speed_plot_png, write_batch_report,
                                 write_clip_report)
 
@@ -91,7 +92,7 @@ def test_simulated_results_carry_the_banner(clip_out):
 
 
 def test_speed_plot_is_a_png_and_tolerates_missing_speed():
-    png = speed_plot_png(_result(), F.speed_curve(_result(), Path("."))[0], "m/s")
+    png = speed_plot_png(_result(), speed_curve(LocateResult.from_dict(_result()), Path("."))[0], "m/s")
     assert png[:8] == b"\x89PNG\r\n\x1a\n"
     im = Image.open(io.BytesIO(png))
     assert im.size[0] > 600
@@ -102,7 +103,7 @@ def test_speed_curve_falls_back_to_track_json(tmp_path):
     (tmp_path / "track.json").write_text('{"speed": [0.1, null, 0.3], "speed_unit": "px/s"}')
     r = _result()
     del r["speed"]
-    sp, unit = F.speed_curve(r, tmp_path)
+    sp, unit = speed_curve(LocateResult.from_dict(r), tmp_path)
     assert sp == [0.1, None, 0.3] and unit == "px/s"
 
 
@@ -159,7 +160,8 @@ def test_a_minus_one_answer_is_not_shown_as_a_tile(tmp_path):
     r["trials"][0]["rounds"][0].update(answer_tile=None, answer_frame=None, answer_none=True, raw="-1",
                                        estimate=26, estimate_source="anchor: none")
     rnd = r["trials"][0]["rounds"][0]
-    assert F.round_answer_frame(rnd) is None and F.round_answer_tile(rnd) is None
+    rnd = Round.from_dict(rnd)
+    assert rnd.answered_frame is None and rnd.answered_tile is None
     page = clip_report_html(r, tmp_path)
     assert "none of the tiles (-1)" in page and "anchor: none" in page
 

@@ -63,24 +63,25 @@ def _renderer_hash() -> str:
 
 
 def run(args) -> int:
-    from ..clip import load_annotation, load_clip
-    from ..localize import LocateConfig, locate_clip
+    from ..clip import load_clip
+    from ..evaluate.truth import annotator, read_truth
+    from ..localize import LocateConfig, locate
 
     out = Path(args.out)
     print("demo: preparing the embedded synthetic clip (rendered once, then cached) ...", file=sys.stderr)
     clip = load_clip(demo_clip())
     print(f"demo: {clip.num_frames} frames {clip.width}x{clip.height} @ {clip.fps:g} FPS; tracking the hand "
           "and localizing with the offline heuristic judge ...", file=sys.stderr)
-    res = locate_clip(clip, out, LocateConfig(method="egoloc", vlm="heuristic"))
+    res = locate(clip, out, LocateConfig(method="egoloc", vlm="heuristic"), annotate=annotator(clip))
     report = write_report(res, out)
-    ann = load_annotation(clip)
+    ann = read_truth(clip)
     truth = (f" (true {ann.contact_frame})", f" (true {ann.separation_frame})") if ann else ("", "")
-    print(f"demo: contact frame {res['contact_frame']}{truth[0]}, separation frame {res['separation_frame']}"
-          f"{truth[1]}, status {res['status']}, {res['vlm_calls']} judge calls -> {report}")
+    print(f"demo: contact frame {res.contact_frame}{truth[0]}, separation frame {res.separation_frame}"
+          f"{truth[1]}, status {res.status}, {res.vlm_calls} judge calls -> {report}")
     return 0
 
 
-def write_report(result: dict, out: Path) -> Path:
+def write_report(result, out: Path) -> Path:
     from ..report.html import write_clip_report
 
     return write_clip_report(result, out)

@@ -170,4 +170,7 @@ def mean_std_over_trials(per_trial: Sequence[Mapping[str, float]]) -> dict[str, 
 
 def grid_hit(frames: Iterable[int], truth: int, gamma: int) -> bool:
     """Grid recall of one grid: does it show a frame within gamma frames of the truth?"""
-    return any(abs(int(f) - int(truth)) <= gamma for f in frames)
+    from .grids import grid_distance
+
+    frames = list(frames)
+    return bool(frames) and grid_distance(frames, truth) <= gamma

@@ -40,11 +40,14 @@ from typing import Any, Callable, Iterable, Sequence
 
 from .. import __version__
 from ..cache import atomic_write_json, atomic_write_text, key_hash, read_json
-from ..clip import find_clips, load_annotation, load_clip
+from ..clip import find_clips, load_clip
 from ..errors import InputError
 from ..inputs import read_text_input
+from ..result import LocateResult, Trial
 from . import events as E
 from . import metrics as M
+from .grids import grid_hits
+from .truth import read_truth
 
 METHODS = ("egoloc", "egoloc-2d", "tpivot", "greedy", "egoloc-long-published")
 PRETTY = {"egoloc": "EgoLoc", "egoloc-2d": "EgoLoc-2D", "tpivot": "T-PIVOT", "greedy": "Greedy VLM",
@@ -175,26 +178,13 @@ def run_job(job: EvalJob) -> dict:
     out: dict[str, Any] = {"clip_path": job.clip_path, "variant": job.variant, "cfg": job.cfg,
                            "config_hash": key_hash(job.cfg), "egoloc_version": __version__}
     try:
-        from ..localize import locate_clip
+        from ..localize import locate
         from ..vlm import VLMClient, make_backend
 
         cfg = _locate_config(job.cfg)
         client = VLMClient(make_backend(cfg.vlm))
-        res = locate_clip(job.clip_path, None, cfg, client=client)
-        out.update(status=res.get("status", "ok"), error=None, simulated=bool(res.get("simulated", client.simulated)),
-                   hand=result_hand(res),
-                   vlm=client.describe(), vlm_calls=int(res.get("vlm_calls") or client.stats.questions),
-                   stats=client.stats.to_dict(), num_frames=res.get("num_frames"), fps=res.get("fps"),
-                   timings=res.get("timings") or {},
-                   trials=[_trial_record(t) for t in res.get("trials") or []])
-        if not out["trials"] or (isinstance(res.get("interactions"), list) and
-                                 not any("interactions" in t for t in out["trials"])):
-            # a result without per-trial records (or with interactions only at the top): its final
-            # estimate is trial 0
-            out["trials"] = [{"contact_frame": res.get("contact_frame"), "separation_frame": res.get("separation_frame"),
-                              "calls": None, "grids": [],
-                              **({"interactions": res["interactions"]} if isinstance(res.get("interactions"), list)
-                                 else {})}]
+        res = locate(job.clip_path, None, cfg, client=client)
+        out.update(job_record(res, client))
     except InputError as e:
         out.update(status="error", error=f"InputError: {e}", trials=[], vlm_calls=0)
     except Exception as e:  # a bug upstream: recorded as a failure of this job
@@ -206,43 +196,40 @@ def run_job(job: EvalJob) -> dict:
     return out
 
 
-def _trial_record(t: dict) -> dict:
+def job_record(res: LocateResult, client) -> dict:
+    """What scoring needs of one result (a job's outcome, saved for resumption): status, costs,
+    and per trial the estimates, grids and questions."""
+    out: dict[str, Any] = dict(
+        status=res.status, error=None, simulated=bool(res.simulated), hand=res.hand,
+        vlm=client.describe(), vlm_calls=int(res.vlm_calls or client.stats.questions),
+        stats=client.stats.to_dict(), num_frames=res.num_frames, fps=res.fps,
+        timings=res.timings.to_dict() if res.timings is not None else {},
+        trials=[trial_record(t) for t in res.trials])
+    if not out["trials"] or (res.interactions is not None and not any(t.interactions is not None for t in res.trials)):
+        # a result without per-trial records (or with interactions only at the top): its final
+        # estimate is trial 0
+        out["trials"] = [{"contact_frame": res.contact_frame, "separation_frame": res.separation_frame,
+                          "calls": None, "grids": [],
+                          **({"interactions": [i.to_dict() for i in res.interactions]}
+                             if res.interactions is not None else {})}]
+    return out
+
+
+def trial_record(t: Trial) -> dict:
     """What scoring needs of one trial: the estimates, each grid shown (event + frames) and the
     questions asked (a localizer question per round, a discriminator question where asked)."""
     from ..vlm.accounting import images_cost
 
-    grids, calls, sizes = [], 0, []
-    for r in t.get("rounds") or []:
-        frames = r.get("grid_frames") or r.get("frames") or []
-        if frames:
-            grids.append({"event": r.get("event"), "frames": [int(f) for f in frames]})
-            calls += 1
-        if r.get("vlm_verdict") is not None or r.get("vlm_raw") is not None:
-            calls += 1
-        sizes += [sz for sz in (r.get("image_size"), r.get("state_image_size")) if sz]
-    rec = {"contact_frame": _int_or_none(t.get("contact_frame")),
-           "separation_frame": _int_or_none(t.get("separation_frame")), "calls": calls, "grids": grids,
-           "cost": {m: v["usd"] for m, v in images_cost(sizes)["models"].items()},
-           "image_tokens": {m: v["image_tokens"] for m, v in images_cost(sizes)["models"].items()}}
-    if isinstance(t.get("interactions"), list):
-        rec["interactions"] = [{k: it.get(k) for k in ("hand", "contact_frame", "separation_frame")}
-                               for it in t["interactions"] if isinstance(it, dict)]
+    sizes = [sz for r in t.rounds for sz in (r.image_size, r.state_image_size) if sz]
+    cost = images_cost(sizes)["models"]
+    rec = {"contact_frame": t.contact_frame, "separation_frame": t.separation_frame, "calls": t.questions,
+           "grids": [{"event": r.event, "frames": [int(f) for f in r.grid_frames]} for r in t.rounds if r.grid_frames],
+           "cost": {m: v["usd"] for m, v in cost.items()},
+           "image_tokens": {m: v["image_tokens"] for m, v in cost.items()}}
+    if t.interactions is not None:
+        rec["interactions"] = [{"hand": it.hand, "contact_frame": it.contact_frame,
+                                "separation_frame": it.separation_frame} for it in t.interactions]
     return rec
-
-
-def result_hand(res: dict) -> str | None:
-    """The hand a one-interaction result is about, when the track says ("right"/"left"), else None."""
-    from ..clip import HANDS
-
-    track = (res.get("provenance") or {}).get("track") or {}
-    for h in (res.get("hand"), track.get("hand"), (track.get("params") or {}).get("hand")):
-        if h in HANDS:
-            return h
-    return None
-
-
-def _int_or_none(v) -> int | None:
-    return None if v is None else int(v)
 
 
 # ---- scoring ---------------------------------------------------------------------------------
@@ -291,7 +278,7 @@ def load_truths(data: str | Path | Sequence[str | Path], interactions: str = "on
             continue
         seen.add(p.resolve())
         clip = load_clip(p)
-        ann = load_annotation(clip)
+        ann = read_truth(clip)
         if ann is None:
             where = p / "annotation.json" if p.is_dir() else p.with_name(p.stem + ".annotation.json")
             raise InputError(f"{p}: no ground truth ({where} is missing); evaluation needs annotated clips")
@@ -312,11 +299,8 @@ def score_trial(truth: ClipTruth, trial: dict | None, gammas: Sequence[int] = M.
     c = trial.get("contact_frame") if trial else None
     s = trial.get("separation_frame") if trial else None
     sc = M.score_video(c, s, truth.contact, truth.separation, truth.num_frames, truth.fps, gammas)
-    grids = (trial or {}).get("grids") or []
-    truth_of = {"contact": truth.contact, "separation": truth.separation}
-    hits = {g: sum(M.grid_hit(gr["frames"], truth_of[gr["event"]], g) for gr in grids if gr.get("event") in truth_of)
-            for g in gammas}
-    n = sum(1 for gr in grids if gr.get("event") in truth_of)
+    grids = [(gr.get("event"), gr["frames"]) for gr in (trial or {}).get("grids") or []]
+    n, hits = grid_hits(grids, {"contact": truth.contact, "separation": truth.separation}, gammas)
     row = sc.flat()
     row.update(contact_est=c, separation_est=s, contact_err=sc.err_contact, separation_err=sc.err_separation,
                grids=n, grid_hits={g: hits[g] for g in gammas}, recall_gamma=recall_gamma)

@@ -1,9 +1,10 @@
 """Localization strategies over one VLM interface: EgoLoc (and EgoLoc-2D), T-PIVOT, Greedy VLM.
 
-Public API: `LocateConfig`, `locate_clip(clip_or_path, out_dir, cfg, client=None) -> dict`.
+Public API: `LocateConfig`, `locate(clip_or_path, out_dir, cfg, client=None) -> LocateResult`
+(egoloc.result) and `locate_clip(...)`, the same as the result.json dict.
 """
-from .api import locate_clip, lower_median, resolve_mode, trial_seed
+from .api import locate, locate_clip, lower_median, resolve_mode, trial_seed
 from .types import EVENTS, METHODS, EventResult, LocateConfig, Round, TrialResult
 
-__all__ = ["LocateConfig", "locate_clip", "METHODS", "EVENTS", "Round", "EventResult", "TrialResult",
+__all__ = ["LocateConfig", "locate", "locate_clip", "METHODS", "EVENTS", "Round", "EventResult", "TrialResult",
            "lower_median", "resolve_mode", "trial_seed"]

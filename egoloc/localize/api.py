@@ -17,17 +17,17 @@ from __future__ import annotations
 import os
 import time
 from pathlib import Path
-from typing import Any
+from typing import Callable
 
 import numpy as np
 
 from .. import __version__
 from ..cache import atomic_write_bytes, atomic_write_json
-from ..clip import Clip, load_annotation, load_clip
+from ..clip import Clip, load_clip
+from ..result import Calls, EventRecord, Interaction, LocateResult, Provenance, Timings, Trial, VLMCost
 from .session import Session
-from .types import EVENTS, LocateConfig, TrialResult
+from .types import LocateConfig, TrialResult
 
-GAMMAS = (0, 1, 2, 3)
 _STATS_KEYS = ("questions", "calls", "cache_hits", "failures", "retries", "reasks", "prompt_tokens",
                "completion_tokens", "latency_s", "cost_usd", "connection_failures")
 
@@ -83,92 +83,24 @@ def _diff(after: dict, before: dict) -> dict:
     return out
 
 
-def _grid_truth(trials: list[TrialResult], truth: dict[str, int]) -> dict:
-    """Mark every grid with whether it showed the true frame (reporting only: runs after
-    localization) and summarise the grid recall."""
-    dists: dict[str, list[int]] = {e: [] for e in EVENTS}
-    for t in trials:
-        for r in t.rounds:
-            tf = truth.get(r.event)
-            if tf is None or not r.grid_frames:
-                continue
-            d = int(min(abs(f - tf) for f in r.grid_frames))
-            r.grid_distance_to_truth, r.grid_contains_truth = d, d == 0
-            dists[r.event].append(d)
-    alld = dists["contact"] + dists["separation"]
-    out: dict[str, Any] = {"grids": len(alld)}
-    for g in GAMMAS:
-        key = "exact" if g == 0 else f"within_{g}"
-        out[key] = float(np.mean([d <= g for d in alld])) if alld else None
-    for e in EVENTS:
-        out[e] = float(np.mean([d == 0 for d in dists[e]])) if dists[e] else None
-    # first-round grids: the sampling's own ceiling before any feedback
-    first = [r.grid_contains_truth for t in trials for r in t.rounds if r.round == 0 and r.grid_contains_truth is not None]
-    out["first_round"] = float(np.mean(first)) if first else None
-    return out
-
-
-def _speed_plot(path: Path, speed: np.ndarray, unit: str, trials: list[TrialResult], mu_vel: float,
-                found: dict, truth: dict, title: str) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from ..sampling import slow_threshold
-
-    fig, ax = plt.subplots(figsize=(9, 3.2), dpi=100)
-    x = np.arange(len(speed))
-    ax.plot(x, speed, color="#345", lw=1.2, label=f"hand speed ({unit})")
-    thr = slow_threshold(speed, mu_vel)
-    if np.isfinite(thr):
-        ax.axhline(thr, color="#999", ls=":", lw=1, label=f"slowest {int(mu_vel * 100)} %")
-    kf, an, ans = set(), set(), set()
-    for t in trials:
-        for r in t.rounds:
-            kf.update(r.strategy.get("keyframes", []))
-            if r.strategy.get("anchor") is not None:
-                an.add(r.strategy["anchor"])
-            if r.answer_frame is not None:
-                ans.add(r.answer_frame)
-
-    def pts(fs):
-        fs = sorted(f for f in fs if 0 <= f < len(speed))
-        return fs, [speed[f] if np.isfinite(speed[f]) else np.nan for f in fs]
-
-    for fs, style in ((kf, dict(marker="o", color="#1b57b5", label="keyframes", s=22)),
-                      (an, dict(marker="^", color="#b26a00", label="anchors", s=40)),
-                      (ans, dict(marker="x", color="#b3261e", label="answers", s=40))):
-        if fs:
-            ax.scatter(*pts(fs), zorder=3, **style)
-    for ev, col in (("contact", "#1f7a3a"), ("separation", "#7a1f6e")):
-        if found.get(ev) is not None:
-            ax.axvline(found[ev], color=col, lw=1.6, label=f"found {ev}")
-        if truth.get(ev) is not None:
-            ax.axvline(truth[ev], color=col, lw=1, ls="--", label=f"true {ev}")
-    ax.set_xlabel("frame")
-    ax.set_ylabel(unit)
-    from ..motion.plot import printable
-
-    ax.set_title(printable(title), fontsize=10)
-    ax.legend(fontsize=7, ncol=3, loc="upper right")
-    fig.tight_layout()
-    import io
-
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png")
-    plt.close(fig)
-    atomic_write_bytes(path, buf.getvalue())
-
-
 def locate_clip(clip_or_path: Clip | str | os.PathLike, out_dir: Path | str | None, cfg: LocateConfig | None = None,
-                client=None, *, track=None, track_s: float | None = None) -> dict:
-    """Localize contact and separation in one clip; returns the result.json dict and, when
-    `out_dir` is given, writes it there atomically with grids/, frames/ and speed.png beside it.
+                client=None, *, track=None, track_s: float | None = None,
+                annotate: Callable[[LocateResult], None] | None = None) -> dict:
+    """`locate` with the result as the result.json dict."""
+    return locate(clip_or_path, out_dir, cfg, client, track=track, track_s=track_s, annotate=annotate).to_dict()
+
+
+def locate(clip_or_path: Clip | str | os.PathLike, out_dir: Path | str | None, cfg: LocateConfig | None = None,
+           client=None, *, track=None, track_s: float | None = None,
+           annotate: Callable[[LocateResult], None] | None = None) -> LocateResult:
+    """Localize contact and separation in one clip; returns the result and, when `out_dir` is
+    given, writes it there atomically as result.json with grids/, frames/ and speed.png beside it.
 
     `client` (an egoloc.vlm.VLMClient) may be shared across clips (batches): the calls, tokens
     and cost reported here are this clip's share. `track` skips the (cached) motion stage;
-    `track_s` is then the seconds the caller spent making it (timings, the report)."""
+    `track_s` is then the seconds the caller spent making it (timings, the report). `annotate`
+    is called on the finished result before anything is written: evaluation's way to record the
+    clip's truth beside it (egoloc.evaluate.truth.annotator); the method never sees it."""
     cfg = cfg or LocateConfig()
     cfg.validate()
     t0 = time.perf_counter()
@@ -243,11 +175,6 @@ def locate_clip(clip_or_path: Clip | str | os.PathLike, out_dir: Path | str | No
             if ev.note and ev.status != "ok":
                 warnings.append(f"trial {t.trial}: {ev.note}")
 
-    ann = load_annotation(clip)   # reporting only: everything above is already decided
-    truth = {k: v for k, v in (("contact", ann.contact_frame), ("separation", ann.separation_frame))
-             if v is not None} if ann else {}
-    grid_recall = _grid_truth(trials, truth) if truth else None
-
     found = {"contact": contact, "separation": separation}
     frame_images: dict[str, str] = {}
     speed = np.asarray(track.speed, dtype=np.float64)
@@ -269,8 +196,6 @@ def locate_clip(clip_or_path: Clip | str | os.PathLike, out_dir: Path | str | No
                 rel = f"frames/{key}_{f:06d}.png"
                 atomic_write_bytes(out / rel, G.encode_png(imgs[f]))
                 frame_images[key] = rel
-        _speed_plot(out / "speed.png", speed, track.speed_unit, trials, cfg.mu_vel, found, truth,
-                    f"{clip.name}: {cfg.method}, {spec}")
 
     stats = _diff(_stats(client), before)
     from ..vlm.accounting import images_cost
@@ -278,67 +203,57 @@ def locate_clip(clip_or_path: Clip | str | os.PathLike, out_dir: Path | str | No
 
     cost = images_cost(sizes for t in trials for r in t.rounds
                        for sizes in (r.image_size, r.state_image_size) if sizes)
-    fps = float(clip.fps)
-    res: dict[str, Any] = {
-        "clip": clip.name, "clip_path": str(clip.path) if getattr(clip, "path", None) else None,
-        "method": cfg.method, "vlm": spec,
-        "simulated": bool(getattr(client, "simulated", False)),
-        "status": status,
-        "contact_frame": contact, "separation_frame": separation,
+    res = LocateResult(
+        clip=clip.name, clip_path=str(clip.path) if getattr(clip, "path", None) else None,
+        method=cfg.method, vlm=spec, simulated=bool(getattr(client, "simulated", False)), status=status,
+        contact_frame=contact, separation_frame=separation,
         # the colour file of each reported frame (image folders; null for a video)
-        "contact_file": clip.frame_name(contact), "separation_file": clip.frame_name(separation),
-        "contact_time_s": clip.time_of(contact),        # presentation timestamps (docs/formats.md §3)
-        "separation_time_s": clip.time_of(separation),
-        "fps": fps, "num_frames": int(clip.num_frames),
-        "vlm_calls": ss.calls,
-        "prompt_tokens": stats.get("prompt_tokens"), "completion_tokens": stats.get("completion_tokens"),
-        "trials": found_all["trials"] if found_all is not None else
-                  [{**t.to_dict(), "contact_file": clip.frame_name(t.contact.frame),
-                    "separation_file": clip.frame_name(t.separation.frame)} for t in trials],
-        "provenance": {
-            "egoloc_version": __version__, "method": cfg.method, "vlm": describe, "mode": mode,
-            "params": {**cfg.to_dict(), "vlm": spec, "mode": mode},
-            "seed": cfg.seed, "trial_seeds": [t.seed for t in trials],
-            "consensus": "lower median of the trials' estimates",
-            "prompts": {"object": cfg.object, "hash": prompt_hash(cfg.object)},
-            "distinct_pictures": ss.num_frames,
-                        "track": {"mode": track.mode, "speed_unit": track.speed_unit, "params": getattr(track, "params", {}),
-                      "hand": (getattr(track, "diagnostics", None) or {}).get("hand")},
-        },
-        "mode": mode,
-        "calls": {"localizer": ss.tile_calls, "discriminator": ss.state_calls, "total": ss.calls},
-        "vlm_stats": stats, "cost_usd": stats.get("cost_usd"),
-        "cost": cost,
-        "latency_s": stats.get("latency_s"),
-        "grid_recall": grid_recall,
-        "timings": {"track_s": round(t_track, 4), "localize_s": round(t_loc, 4),
-                    "total_s": round(time.perf_counter() - t0, 4)},
-        "speed": [None if not np.isfinite(v) else float(v) for v in speed],
-        "speed_unit": track.speed_unit,
-        "frame_images": frame_images,
-        "speed_plot": "speed.png" if frame_images or (out is not None and cfg.save_artifacts) else None,
-        "warnings": warnings,
-    }
-    if truth:
-        res["ground_truth"] = {"contact_frame": truth["contact"], "separation_frame": truth["separation"],
-                               "note": "read after localization, for reporting only"}
+        contact_file=clip.frame_name(contact), separation_file=clip.frame_name(separation),
+        contact_time_s=clip.time_of(contact),        # presentation timestamps (docs/formats.md §3)
+        separation_time_s=clip.time_of(separation),
+        fps=float(clip.fps), num_frames=int(clip.num_frames), vlm_calls=ss.calls,
+        prompt_tokens=stats.get("prompt_tokens"), completion_tokens=stats.get("completion_tokens"),
+        trials=[Trial.from_dict(t, "trials") for t in found_all["trials"]] if found_all is not None else
+               [t.record(clip) for t in trials],
+        provenance=Provenance(
+            egoloc_version=__version__, method=cfg.method, vlm=describe, mode=mode,
+            params={**cfg.to_dict(), "vlm": spec, "mode": mode},
+            seed=cfg.seed, trial_seeds=[t.seed for t in trials],
+            consensus="lower median of the trials' estimates",
+            prompts={"object": cfg.object, "hash": prompt_hash(cfg.object)},
+            distinct_pictures=ss.num_frames,
+            track={"mode": track.mode, "speed_unit": track.speed_unit, "params": getattr(track, "params", {}),
+                   "hand": (getattr(track, "diagnostics", None) or {}).get("hand")}),
+        mode=mode, calls=Calls(ss.tile_calls, ss.state_calls, ss.calls),
+        vlm_stats=stats, cost_usd=stats.get("cost_usd"), cost=VLMCost.from_dict(cost, "cost"),
+        latency_s=stats.get("latency_s"),
+        timings=Timings(round(t_track, 4), round(t_loc, 4), round(time.perf_counter() - t0, 4)),
+        speed=[None if not np.isfinite(v) else float(v) for v in speed], speed_unit=track.speed_unit,
+        frame_images=frame_images,
+        speed_plot="speed.png" if frame_images or (out is not None and cfg.save_artifacts) else None,
+        warnings=warnings)
     if found_all is not None:
-        res["interactions"] = found_all["interactions"]
-        res["events"] = found_all["events"]
-        res["brackets"] = found_all["brackets"]
-        res["hands"] = found_all["hands"]
-        res["hand_speed"] = {h: [None if not np.isfinite(v) else float(v) for v in sp]
-                             for h, sp, _ in _hand_speeds(track)}
-        if ann is not None and ann.all_interactions():
-            res["ground_truth"] = {**res.get("ground_truth", {}), "interactions": [
-                {"hand": i.hand, "contact_frame": i.contact_frame, "separation_frame": i.separation_frame}
-                for i in ann.all_interactions()], "note": "read after localization, for reporting only"}
-        if out is not None:
+        res.interactions = [Interaction.from_dict(i, "interactions") for i in found_all["interactions"]]
+        res.events = [EventRecord.from_dict(e, "events") for e in found_all["events"]]
+        res.brackets = found_all["brackets"]
+        res.hands = found_all["hands"]
+        res.hand_speed = {h: [None if not np.isfinite(v) else float(v) for v in sp]
+                          for h, sp, _ in _hand_speeds(track)}
+    if annotate is not None:   # evaluation's truth, recorded once everything above is decided
+        annotate(res)
+    if out is not None:
+        if cfg.save_artifacts:
+            from ..report.plot import speed_curve, speed_plot_png
+
+            png = speed_plot_png(res, *speed_curve(res))
+            if png is not None:
+                atomic_write_bytes(out / "speed.png", png)
+        res.timings.total_s = round(time.perf_counter() - t0, 4)   # the plot included
+        if found_all is not None:
             from .outputs import write_interactions_csv
 
             write_interactions_csv(out / "interactions.csv", [res])
-    if out is not None:
-        atomic_write_json(out / "result.json", res)
+        atomic_write_json(out / "result.json", res.to_dict())
     return res
 
 

@@ -11,6 +11,7 @@ from pathlib import Path
 from typing import Iterable
 
 from ..cache import atomic_write_text
+from ..result import LocateResult
 
 FIELDS = ("clip", "interaction", "hand", "status", "contact_frame", "separation_frame", "contact_time_s",
           "separation_time_s", "confidence", "contact_confidence", "separation_confidence")
@@ -24,24 +25,22 @@ def _cell(v) -> str:
     return str(v)
 
 
-def interaction_rows(result: dict) -> list[dict]:
-    """The CSV rows of one result.json (none when it lists no interactions)."""
+def interaction_rows(result: LocateResult) -> list[dict]:
+    """The CSV rows of one result (none when it lists no interactions)."""
     rows = []
-    for k, it in enumerate(result.get("interactions") or []):
-        if not isinstance(it, dict):
-            continue
-        row = {f: _cell(it.get(f)) for f in FIELDS}
-        row["clip"], row["interaction"] = str(result.get("clip", "")), str(k)
-        row["hand"] = it.get("hand") or ""
+    for k, it in enumerate(result.interactions or []):
+        row = {"clip": str(result.clip if result.clip is not None else ""), "interaction": str(k),
+               "hand": it.hand or "", "status": _cell(it.status),
+               "contact_frame": _cell(it.contact_frame), "separation_frame": _cell(it.separation_frame)}
         for f in ("contact_time_s", "separation_time_s"):
-            row[f] = "" if it.get(f) is None else f"{float(it[f]):.3f}"
+            row[f] = "" if getattr(it, f) is None else f"{float(getattr(it, f)):.3f}"
         for f in ("confidence", "contact_confidence", "separation_confidence"):
-            row[f] = "" if it.get(f) is None else f"{float(it[f]):.4f}"
+            row[f] = "" if getattr(it, f) is None else f"{float(getattr(it, f)):.4f}"
         rows.append(row)
     return rows
 
 
-def write_interactions_csv(path: str | Path, results: Iterable[dict]) -> Path:
+def write_interactions_csv(path: str | Path, results: Iterable[LocateResult]) -> Path:
     buf = io.StringIO()
     w = csv.DictWriter(buf, fieldnames=list(FIELDS), lineterminator="\n")
     w.writeheader()

@@ -1,8 +1,9 @@
 """The small typed records passed between the localization stages, and the user's config."""
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field
-from typing import Any
+from dataclasses import asdict, dataclass
+
+from ..result import Round, Trial
 
 METHODS = ("egoloc", "egoloc-2d", "tpivot", "greedy", "egoloc-long-published")
 INTERACTION_MODES = ("one", "all")
@@ -132,41 +133,6 @@ class LocateConfig:
 
 
 @dataclass
-class Round:
-    """One localizer call and what followed it (one row of result.json trials[].rounds)."""
-
-    event: str
-    round: int
-    grid_frames: list[int]
-    strategy: dict[str, Any] = field(default_factory=dict)   # keyframes/anchor (egoloc), window (tpivot) ...
-    grid_image: str | None = None          # path relative to the output folder
-    answer_ok: bool = False
-    answer_tile: int | None = None         # 1-based; None when none/failed
-    answer_frame: int | None = None
-    answer_none: bool = False              # the model said no tile fits (-1)
-    raw: str | None = None
-    error: str | None = None
-    cached: bool = False
-    estimate: int | None = None            # the frame this round proposes
-    estimate_source: str = "answer"        # "answer" | "anchor: none" | "anchor: error" | ...
-    vlm_verdict: bool | None = None        # discriminator: True = the state after the event is visible
-    vlm_raw: str | None = None
-    speed: float | None = None
-    speed_verdict: bool | None = None      # within the slowest mu_vel of the clip
-    accepted: bool | None = None           # None: not checked (feedback off or last round)
-    outcome: str = ""
-    image_size: list[int] | None = None       # [w, h] of the grid image sent (cost accounting)
-    state_image_size: list[int] | None = None  # [w, h] of the discriminator's frame, when asked
-    grid_contains_truth: bool | None = None   # filled AFTER localization, for reporting only
-    grid_distance_to_truth: int | None = None
-
-    def to_dict(self) -> dict:
-        d = asdict(self)
-        strat = d.pop("strategy")
-        return {**{k: d[k] for k in ("event", "round")}, **strat, **{k: v for k, v in d.items() if k not in ("event", "round")}}
-
-
-@dataclass
 class EventResult:
     """One event (contact or separation) of one trial."""
 
@@ -189,12 +155,14 @@ class TrialResult:
     def rounds(self) -> list[Round]:
         return self.contact.rounds + self.separation.rounds
 
-    def to_dict(self) -> dict:
-        return {"trial": self.trial, "seed": self.seed,
-                "contact_frame": self.contact.frame, "separation_frame": self.separation.frame,
-                "contact_status": self.contact.status, "separation_status": self.separation.status,
-                "notes": [n for n in (self.contact.note, self.separation.note) if n],
-                "rounds": [r.to_dict() for r in self.rounds]}
+    def record(self, clip) -> Trial:
+        """The result.json `trials` entry (with the colour file of each frame: null for a video)."""
+        return Trial(trial=self.trial, seed=self.seed, contact_frame=self.contact.frame,
+                     separation_frame=self.separation.frame, contact_status=self.contact.status,
+                     separation_status=self.separation.status,
+                     notes=[n for n in (self.contact.note, self.separation.note) if n], rounds=list(self.rounds),
+                     contact_file=clip.frame_name(self.contact.frame),
+                     separation_file=clip.frame_name(self.separation.frame), layout=Trial.ONE)
 
 
 def all_calls_failed(event: str, rounds: list[Round]) -> EventResult | None:

@@ -9,14 +9,16 @@ from __future__ import annotations
 
 import base64
 import html
-import json
 import math
 from pathlib import Path
-from typing import Any, Iterable, Sequence
+from typing import Any, Iterable, Mapping
 from urllib.parse import quote
 
 from ..cache import atomic_write_text, to_json
-from . import fields as F
+from ..result import LocateResult, Round
+from .plot import speed_curve, speed_plot_png
+
+__all__ = ["batch_report_html", "clip_report_html", "speed_plot_png", "write_batch_report", "write_clip_report"]
 
 _CSS = """
 body{font-family:-apple-system,Segoe UI,Helvetica,Arial,sans-serif;margin:0;background:#f4f5f7;color:#1d2330}
@@ -150,168 +152,110 @@ def _card(k: str, v: str) -> str:
     return f'<div class="card"><div class="k">{_e(k)}</div><div class="v">{v}</div></div>'
 
 
-# ---- the speed plot --------------------------------------------------------------------------
-
-def speed_plot_png(result: dict, speed: Sequence[float | None] | None, unit: str | None) -> bytes | None:
-    """The speed curve with every round's keyframes, anchor, grid frames and answer, and the final
-    contact and separation frames: the one picture that explains why the method chose what it did."""
-    if not speed:
-        return None
-    from matplotlib.figure import Figure
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    import io
-
-    fps = float(result.get("fps") or 30.0)
-    n = len(speed)
-    ys = [float("nan") if v is None else float(v) for v in speed]
-    fig = Figure(figsize=(11, 3.9), dpi=100)
-    FigureCanvasAgg(fig)
-    ax = fig.add_subplot(111)
-    ax.plot(range(n), ys, color="#33415c", lw=1.4, label="hand speed")
-    finite = [v for v in ys if math.isfinite(v)]
-    top = max(finite) if finite else 1.0
-    top = top if top > 0 else 1.0
-    ax.set_ylim(bottom=-0.08 * top, top=top * 1.08)
-    rug = {"contact": -0.03 * top, "separation": -0.055 * top}
-
-    def y_at(f: int) -> float:
-        return ys[f] if 0 <= f < n and math.isfinite(ys[f]) else 0.0
-
-    colors = {"contact": "#1b7f3b", "separation": "#c2410c"}
-    labelled: set[str] = set()
-
-    def once(lbl: str) -> str | None:
-        if lbl in labelled:
-            return None
-        labelled.add(lbl)
-        return lbl
-
-    for t_i, trial in enumerate(F.trials(result)):
-        for r in F.rounds(trial):
-            ev = F.round_event(r)
-            c = colors.get(ev, "#555")
-            grid = [f for f in F.round_grid_frames(r) if 0 <= f < n]
-            keys = [f for f in F.round_keyframes(r) if 0 <= f < n]
-            if grid:  # a rug along the bottom: which frames the grid showed
-                ax.plot(grid, [rug[ev]] * len(grid), linestyle="none", marker="|", markersize=9, color=c,
-                        alpha=.7, label=once(f"grid frames ({ev})"))
-            if keys:
-                ax.scatter(keys, [y_at(f) for f in keys], s=34, facecolors="none", edgecolors=c,
-                           label=once(f"keyframes ({ev})"))
-            a = F.round_anchor(r)
-            if a is not None and 0 <= a < n:
-                ax.scatter([a], [y_at(a)], s=70, marker="D", color=c, edgecolors="white", zorder=4,
-                           label=once(f"anchor ({ev})"))
-            ans = F.round_answer_frame(r)
-            if ans is not None and 0 <= ans < n:
-                ax.scatter([ans], [y_at(ans)], s=130, marker="*", color="#f2b705", edgecolors=c, zorder=5,
-                           label=once("VLM answer"))
-    cf, sf = result.get("contact_frame"), result.get("separation_frame")
-    if cf is not None and sf is not None and sf > cf:
-        ax.axvspan(cf, sf, color="#1b7f3b", alpha=.07, label="in contact (found)")
-    for f, ev in ((cf, "contact"), (sf, "separation")):
-        if f is not None:
-            ax.axvline(f, color=colors[ev], lw=2, label=f"{ev} = frame {f}")
-    gt = F.ground_truth(result)
-    for ev in ("contact", "separation"):
-        g = gt.get(ev)
-        if g is not None:
-            ax.axvline(g, color=colors[ev], lw=1.2, ls="--", label=once(f"true {ev} = {g}"))
-    ax.set_xlim(0, max(n - 1, 1))
-    from matplotlib.ticker import MaxNLocator
-
-    ax.xaxis.set_major_locator(MaxNLocator(integer=True))
-    ax.set_xlabel(f"frame  ({fps:g} fps, {n / fps:.1f} s)")
-    ax.set_ylabel(f"speed ({unit})" if unit else "speed")
-    ax.grid(alpha=.25)
-    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.2), fontsize=8, ncol=5, frameon=False)
-    fig.subplots_adjust(left=0.07, right=0.985, top=0.97, bottom=0.33)  # fixed: tight_layout costs 0.15 s a plot
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png")
-    return buf.getvalue()
-
-
 # ---- clip report -----------------------------------------------------------------------------
 
-def _round_html(r: dict, base: Path, t_i: int) -> str:
-    ev = F.round_event(r)
-    frames = F.round_grid_frames(r)
-    ans_tile, ans_frame = F.round_answer_tile(r), F.round_answer_frame(r)
-    vlm_v, speed_v = F.round_verdicts(r)
+def _round_html(r: Round, base: Path, t_i: int) -> str:
+    ev = r.event
+    frames = [int(f) for f in r.grid_frames]
+    ans_tile, ans_frame = r.answered_tile, r.answered_frame
     rows = [
         ("event", _e(ev)),
-        ("round", _e(F.round_index(r))),
-        ("keyframes", _e(", ".join(map(str, F.round_keyframes(r)))) or "&ndash;"),
-        ("anchor", _fmt(F.round_anchor(r))),
+        ("round", _e(r.round)),
+        ("keyframes", _e(", ".join(map(str, r.keyframes))) or "&ndash;"),
+        ("anchor", _fmt(r.anchor)),
         ("grid frames", _e(", ".join(f"{i + 1}:{f}" for i, f in enumerate(frames))) or "&ndash;"),
         ("VLM answer", f"tile {_fmt(ans_tile)} &rarr; frame {_fmt(ans_frame)}" if ans_tile is not None or ans_frame is not None
-         else '<span class="no">none of the tiles (-1)</span>' if r.get("answer_none")
+         else '<span class="no">none of the tiles (-1)</span>' if r.answer_none
          else '<span class="no">no answer</span>'),
-        ("raw reply", f"<code>{_e(F.round_raw(r))}</code>" if F.round_raw(r) else "&ndash;"),
-        ("VLM discriminator", _verdict(vlm_v, F.round_vlm_raw(r))),
-        ("speed discriminator", _verdict(speed_v) + (f" <span class='sub'>(speed {_fmt(r.get('speed'), 3)})</span>"
-                                                     if isinstance(r.get("speed"), (int, float)) else "")),
-        ("outcome", _e(F.round_outcome(r))),
+        ("raw reply", f"<code>{_e(r.raw)}</code>" if r.raw else "&ndash;"),
+        ("VLM discriminator", _verdict(r.vlm_verdict, r.vlm_raw)),
+        ("speed discriminator", _verdict(r.speed_verdict) + (f" <span class='sub'>(speed {_fmt(r.speed, 3)})</span>"
+                                                             if isinstance(r.speed, (int, float)) else "")),
+        ("outcome", _e(r.outcome)),
     ]
-    if isinstance(r.get("window"), list) and len(r["window"]) == 2:   # T-PIVOT's search window
-        rows.insert(2, ("window", f"frames {_e(r['window'][0])}..{_e(r['window'][1])}"))
-    if r.get("estimate") is not None:
-        rows.insert(6, ("estimate", f"frame {_fmt(r.get('estimate'))} <span class='sub'>"
-                                    f"({_e(r.get('estimate_source') or 'answer')})</span>"))
-    if r.get("error"):
-        rows.append(("call error", _e(r.get("error"))))
-    if r.get("cached"):
+    if r.window is not None:   # T-PIVOT's search window
+        rows.insert(2, ("window", f"frames {_e(r.window[0])}..{_e(r.window[1])}"))
+    if r.estimate is not None:
+        rows.insert(6, ("estimate", f"frame {_fmt(r.estimate)} <span class='sub'>"
+                                    f"({_e(r.estimate_source or 'answer')})</span>"))
+    if r.error:
+        rows.append(("call error", _e(r.error)))
+    if r.cached:
         rows.append(("answer", "replayed from the response cache"))
-    if r.get("grid_contains_truth", r.get("contains_true_frame")) is not None:
-        rows.append(("grid contains true frame", _fmt(r.get("grid_contains_truth", r.get("contains_true_frame")))))
+    if r.grid_contains_truth is not None:
+        rows.append(("grid contains true frame", _fmt(r.grid_contains_truth)))
     table = "".join(f"<tr><th>{k}</th><td>{v}</td></tr>" for k, v in rows)
-    return (f'<div class="round"><div class="img">{_img(F.round_grid_image(r), base, f"{ev} grid")}</div>'
-            f'<div class="txt"><h3>Trial {t_i + 1} &middot; {_e(ev)} &middot; round {_e(F.round_index(r))}</h3>'
+    return (f'<div class="round"><div class="img">{_img(r.grid_image, base, f"{ev} grid")}</div>'
+            f'<div class="txt"><h3>Trial {t_i + 1} &middot; {_e(ev)} &middot; round {_e(r.round)}</h3>'
             f"<table>{table}</table></div></div>")
 
 
-def clip_report_html(result: dict, out_dir: Path) -> str:
-    """The clip report as one HTML string (images read from `out_dir`)."""
+def _typed(result: LocateResult | dict) -> LocateResult:
+    return result if isinstance(result, LocateResult) else LocateResult.from_dict(result)
+
+
+def _mode(result: LocateResult) -> str:
+    return str(result.mode if result.mode is not None else result.provenance.params.get("mode", "-"))
+
+
+def _event_frame_pairs(result: LocateResult) -> list[tuple[str, int | None, str | None, str | None]]:
+    """[(event, found frame, image of the frame before it, image of the found frame)]: the pair a
+    reader checks each event against (the frame before may be missing: frame 0, older results)."""
+    imgs = result.frame_images
+    out = []
+    for ev in ("contact", "separation"):
+        before, at = imgs.get(f"{ev}_before"), imgs.get(ev)
+        if before is None and at is None:
+            continue
+        out.append((ev, result.found[ev], before if isinstance(before, str) else None,
+                    at if isinstance(at, str) else None))
+    return out
+
+
+def clip_report_html(result: LocateResult | dict, out_dir: Path, segment_mp4: str | None = None) -> str:
+    """The clip report as one HTML string (images read from `out_dir`; `segment_mp4`: the
+    in-contact segment's file name, when one was written)."""
+    result = _typed(result)
     out_dir = Path(out_dir)
-    name = result.get("clip") or out_dir.name
-    status = result.get("status")
-    speed, unit = F.speed_curve(result, out_dir)
+    name = result.clip or out_dir.name
+    status = result.status
+    speed, unit = speed_curve(result, out_dir)
     parts: list[str] = []
-    if result.get("simulated"):
+    if result.simulated:
         parts.append('<div class="banner">SIMULATED &mdash; answers come from the simulated observer (it reads the '
                      'ground truth); these numbers are not a VLM\'s</div>')
     parts.append("<main>")
     parts.append(f"<h1>{_e(name)} {_badge(status)}</h1>")
-    parts.append(f'<div class="sub">method <b>{_e(result.get("method"))}</b> &middot; VLM <b>{_e(result.get("vlm"))}</b>'
-                 f' &middot; mode {_e(F.mode(result))} &middot; {_fmt(result.get("num_frames"))} frames at '
-                 f'{_fmt(result.get("fps"), 3)} fps</div>')
-    if result.get("error"):
-        parts.append(f'<p class="warnbox"><b>error:</b> {_e(result.get("error"))}</p>')
-    warns = F.warnings(result)
+    parts.append(f'<div class="sub">method <b>{_e(result.method)}</b> &middot; VLM <b>{_e(result.vlm)}</b>'
+                 f' &middot; mode {_e(_mode(result))} &middot; {_fmt(result.num_frames)} frames at '
+                 f'{_fmt(result.fps, 3)} fps</div>')
+    if result.error:
+        parts.append(f'<p class="warnbox"><b>error:</b> {_e(result.error)}</p>')
+    warns = [str(w) for w in result.warnings]
     if warns:
         parts.append('<div class="warnbox"><b>input warnings</b><ul>' +
                      "".join(f"<li>{_e(w)}</li>" for w in warns) + "</ul></div>")
-    cf, sf = result.get("contact_frame"), result.get("separation_frame")
-    gt = F.ground_truth(result)
+    cf, sf = result.contact_frame, result.separation_frame
+    gt = result.truth
     cards = [
-        _card("contact frame", _fmt(cf) + (f' <span class="sub">({_fmt(result.get("contact_time_s"))} s)</span>' if cf is not None else "")),
-        _card("separation frame", _fmt(sf) + (f' <span class="sub">({_fmt(result.get("separation_time_s"))} s)</span>' if sf is not None else "")),
+        _card("contact frame", _fmt(cf) + (f' <span class="sub">({_fmt(result.contact_time_s)} s)</span>' if cf is not None else "")),
+        _card("separation frame", _fmt(sf) + (f' <span class="sub">({_fmt(result.separation_time_s)} s)</span>' if sf is not None else "")),
     ]
     if gt:
         cards.append(_card("ground truth", f'{_fmt(gt.get("contact"))} / {_fmt(gt.get("separation"))}'))
-    cost = F.cost(result)
-    cards += [_card("VLM calls", _fmt(result.get("vlm_calls"))),
-              _card("tokens in / out", f'{_fmt(result.get("prompt_tokens"))} / {_fmt(result.get("completion_tokens"))}'),
+    cost = result.usd
+    cards += [_card("VLM calls", _fmt(result.vlm_calls)),
+              _card("tokens in / out", f'{_fmt(result.prompt_tokens)} / {_fmt(result.completion_tokens)}'),
               _card("cost (USD)", _fmt(cost, 4) if cost is not None else "&ndash;")]
-    secs = F.seconds(result)
+    secs = result.total_s
     if secs is not None:
-        t = result.get("timings") if isinstance(result.get("timings"), dict) else {}
-        split = (f' <span class="sub">(track {_fmt(t.get("track_s"), 1)}, localize {_fmt(t.get("localize_s"), 1)})</span>'
-                 if isinstance(t.get("track_s"), (int, float)) and isinstance(t.get("localize_s"), (int, float)) else "")
+        t = result.timings
+        split = (f' <span class="sub">(track {_fmt(t.track_s, 1)}, localize {_fmt(t.localize_s, 1)})</span>'
+                 if t.track_s is not None and t.localize_s is not None else "")
         cards.append(_card("seconds", _fmt(secs, 1) + split))
     parts.append('<div class="cards">' + "".join(cards) + "</div>")
 
-    if isinstance(result.get("interactions"), list):
+    if result.interactions is not None:
         parts.append(interactions_html(result, out_dir))
 
     png = speed_plot_png(result, speed, unit)
@@ -321,7 +265,7 @@ def clip_report_html(result: dict, out_dir: Path) -> str:
     else:
         parts.append('<p class="na">no speed curve recorded</p>')
 
-    pairs = F.event_frame_pairs(result)
+    pairs = _event_frame_pairs(result)
     parts.append("<h2>Found frames</h2>")
     if pairs:
         figs = []
@@ -338,20 +282,20 @@ def clip_report_html(result: dict, out_dir: Path) -> str:
             figs = []
     else:
         parts.append('<p class="na">no frame images recorded</p>')
-    seg = result.get("segment_mp4")
+    seg = segment_mp4
     if seg:
         parts.append(f'<p>in-contact segment: <a href="{_e(seg)}">{_e(seg)}</a></p>')
 
-    trials = F.trials(result)
+    trials = result.trials
     parts.append(f"<h2>Grids, answers and verdicts ({len(trials)} trial{'s' if len(trials) != 1 else ''})</h2>")
     if len(trials) > 1:
-        rows = "".join(f"<tr><td class=n>{i + 1}</td><td class=n>{_fmt(t.get('contact_frame'))}</td>"
-                       f"<td class=n>{_fmt(t.get('separation_frame'))}</td></tr>" for i, t in enumerate(trials))
+        rows = "".join(f"<tr><td class=n>{i + 1}</td><td class=n>{_fmt(t.contact_frame)}</td>"
+                       f"<td class=n>{_fmt(t.separation_frame)}</td></tr>" for i, t in enumerate(trials))
         parts.append("<table><tr><th>trial</th><th>contact</th><th>separation</th></tr>" + rows + "</table>"
-                     f'<p class="sub">reported frames: {_e(F.consensus_note(result))}</p>')
+                     f'<p class="sub">reported frames: {_e(result.provenance.consensus or "consensus of the trials")}</p>')
     any_round, shown = False, 0
     for t_i, t in enumerate(trials):
-        for r in F.rounds(t):
+        for r in t.rounds:
             any_round = True
             if shown < MAX_ROUNDS_SHOWN:
                 parts.append(_round_html(r, out_dir, t_i))
@@ -364,15 +308,14 @@ def clip_report_html(result: dict, out_dir: Path) -> str:
         parts.append('<p class="na">no VLM rounds recorded</p>')
 
     parts.append("<h2>Provenance</h2>")
-    prov = dict(result.get("provenance") or {})
-    stats = F.vlm_stats(result)
-    if stats:
-        prov["vlm_stats"] = stats
+    prov = result.provenance.to_dict()
+    if result.vlm_stats:
+        prov["vlm_stats"] = result.vlm_stats
     parts.append(f"<details><summary>provenance: version {_e(prov.get('egoloc_version'))}, method "
-                 f"{_e(result.get('method'))}, VLM {_e(result.get('vlm'))}, seed {_e(prov.get('seed'))} "
+                 f"{_e(result.method)}, VLM {_e(result.vlm)}, seed {_e(prov.get('seed'))} "
                  f"(click for every parameter)</summary><pre>{_e(to_json(prov))}</pre></details>")
-    if result.get("clip_path"):
-        parts.append(f'<p class="sub">clip path: {_e(result.get("clip_path"))}</p>')
+    if result.clip_path:
+        parts.append(f'<p class="sub">clip path: {_e(result.clip_path)}</p>')
     parts.append("</main>")
     title = f"EgoLoc: {name}"
     return _page(title, "".join(parts))
@@ -382,21 +325,22 @@ MAX_ROUNDS_SHOWN = 60   # grids drawn on one page (a recording with hundreds of 
 _STATUS_FILL = {"ok": "#2e7d32", "unpaired": "#e08a00", "error": "#b3261e"}
 
 
-def timeline_svg(result: dict, width: int = 900) -> str:
+def timeline_svg(result: LocateResult | dict, width: int = 900) -> str:
     """Per hand, one row: each interaction found as a bar from contact to separation (an unpaired
     event as a marker), coloured by status; true interactions (annotated clips) as thin grey bars."""
-    n = max(1, int(result.get("num_frames") or 1))
-    inter = [i for i in result.get("interactions") or [] if isinstance(i, dict)]
-    truth = [i for i in ((result.get("ground_truth") or {}).get("interactions") or []) if isinstance(i, dict)]
-    hands = [h for h in ("right", "left") if any(i.get("hand") == h for i in inter + truth)]
-    hands += [None] if any(i.get("hand") is None for i in inter + truth) else []
-    hands = hands or list(result.get("hands") or []) or ["right"]
+    result = _typed(result)
+    n = max(1, int(result.num_frames or 1))
+    inter = list(result.interactions or [])
+    truth = list((result.ground_truth.interactions if result.ground_truth else None) or [])
+    hands = [h for h in ("right", "left") if any(i.hand == h for i in inter + truth)]
+    hands += [None] if any(i.hand is None for i in inter + truth) else []
+    hands = hands or list(result.hands or []) or ["right"]
     left, row_h = 60, 34
     scale = (width - left - 10) / n
     h_total = 20 + row_h * len(hands) + 18
     out = [f'<svg class="timeline" width="{width}" height="{h_total}" viewBox="0 0 {width} {h_total}" '
            'xmlns="http://www.w3.org/2000/svg" role="img" aria-label="interactions per hand">']
-    fps = float(result.get("fps") or 0) or None
+    fps = float(result.fps or 0) or None
 
     def x(f):
         return left + scale * min(max(int(f), 0), n)
@@ -406,17 +350,17 @@ def timeline_svg(result: dict, width: int = 900) -> str:
         out.append(f'<text x="4" y="{y + 16}" font-size="12">{_e(h or "hand")}</text>')
         out.append(f'<rect x="{left}" y="{y}" width="{width - left - 10}" height="{row_h - 8}" fill="#f3f3f3"/>')
         for t in truth:
-            if t.get("hand") not in (h, None) or t.get("contact_frame") is None:
+            if t.hand not in (h, None) or t.contact_frame is None:
                 continue
-            x0, x1 = x(t["contact_frame"]), x(t.get("separation_frame") or n)
+            x0, x1 = x(t.contact_frame), x(t.separation_frame or n)
             out.append(f'<rect x="{x0:.1f}" y="{y + row_h - 12}" width="{max(1.0, x1 - x0):.1f}" height="3" '
-                       f'fill="#777"><title>true {t["contact_frame"]}-{t.get("separation_frame")}</title></rect>')
+                       f'fill="#777"><title>true {t.contact_frame}-{t.separation_frame}</title></rect>')
         for k, it in enumerate(inter):
-            if it.get("hand") != h:
+            if it.hand != h:
                 continue
-            c, sep, st = it.get("contact_frame"), it.get("separation_frame"), it.get("status") or "ok"
+            c, sep, st = it.contact_frame, it.separation_frame, it.status or "ok"
             fill = _STATUS_FILL.get(st, "#555")
-            tip = f"#{k} {st}: contact {c}, separation {sep}, confidence {it.get('confidence')}"
+            tip = f"#{k} {st}: contact {c}, separation {sep}, confidence {it.confidence}"
             if c is not None and sep is not None:
                 out.append(f'<rect x="{x(c):.1f}" y="{y + 2}" width="{max(2.0, x(sep) - x(c)):.1f}" height="{row_h - 16}" '
                            f'fill="{fill}" opacity="0.85"><title>{_e(tip)}</title></rect>')
@@ -436,10 +380,11 @@ def timeline_svg(result: dict, width: int = 900) -> str:
     return "".join(out)
 
 
-def interactions_html(result: dict, out_dir: Path) -> str:
+def interactions_html(result: LocateResult | dict, out_dir: Path) -> str:
     """The interactions section: the per-hand timeline, then one row per interaction with its
     frames, times, status, confidence and the frame at each event."""
-    inter = [i for i in result.get("interactions") or [] if isinstance(i, dict)]
+    result = _typed(result)
+    inter = list(result.interactions or [])
     parts = [f"<h2>Interactions ({len(inter)})</h2>", timeline_svg(result),
              '<p class="sub">bars: contact to separation (green ok, orange unpaired: an event without a partner, '
              'red error); grey: the annotation, where there is one</p>']
@@ -448,16 +393,16 @@ def interactions_html(result: dict, out_dir: Path) -> str:
         return "".join(parts)
     rows = []
     for k, it in enumerate(inter):
-        evs = it.get("events") or {}
         cells = []
         for name in ("contact", "separation"):
-            f, t = it.get(f"{name}_frame"), it.get(f"{name}_time_s")
-            img = (evs.get(name) or {}).get("image")
+            f, t = getattr(it, f"{name}_frame"), getattr(it, f"{name}_time_s")
+            ev = it.events.get(name)
+            img = ev.image if ev is not None else None
             pic = thumb_img(Path(out_dir) / img, 180, f"{name} {f}") if img else ""
             cells.append(f"<td>{_fmt(f)}" + (f' <span class="sub">({_fmt(t)} s)</span>' if f is not None else "")
                          + (f"<br>{pic}" if pic else "") + "</td>")
-        rows.append(f"<tr><td class=n>{k}</td><td>{_e(it.get('hand') or '-')}</td>"
-                    f"<td>{_badge(it.get('status'))}</td>{''.join(cells)}<td class=n>{_fmt(it.get('confidence'))}</td></tr>")
+        rows.append(f"<tr><td class=n>{k}</td><td>{_e(it.hand or '-')}</td>"
+                    f"<td>{_badge(it.status)}</td>{''.join(cells)}<td class=n>{_fmt(it.confidence)}</td></tr>")
     parts.append('<table class="inter"><tr><th>#</th><th>hand</th><th>status</th><th>contact</th><th>separation</th>'
                  "<th>confidence</th></tr>" + "".join(rows) + "</table>")
     return "".join(parts)
@@ -469,35 +414,38 @@ def _page(title: str, body: str) -> str:
             f"<body>{body}</body></html>\n")
 
 
-def write_clip_report(result: dict, out_dir: Path) -> Path:
+def write_clip_report(result: LocateResult | dict, out_dir: Path, segment_mp4: str | None = None) -> Path:
     """Write out_dir/report.html for one clip's result (atomically) and return its path."""
     out_dir = Path(out_dir)
     path = out_dir / "report.html"
-    atomic_write_text(path, clip_report_html(result, out_dir))
+    atomic_write_text(path, clip_report_html(result, out_dir, segment_mp4))
     return path
 
 
 # ---- batch report ----------------------------------------------------------------------------
 
-def batch_report_html(results: Iterable[dict], out_dir: Path) -> str:
-    """An index of a batch: one row per clip (linked to its own report) and the totals."""
-    results = list(results)
+def batch_report_html(results: Iterable[LocateResult | dict], out_dir: Path,
+                      links: Mapping[str, str | None] | None = None) -> str:
+    """An index of a batch: one row per clip (linked to its own report: `links` by clip name,
+    else OUT/<clip>/report.html where it exists) and the totals."""
+    results = [_typed(r) for r in results]
     out_dir = Path(out_dir)
+    links = links or {}
     n = len(results)
     by_status: dict[str, int] = {}
     for r in results:
-        by_status[r.get("status") or "unknown"] = by_status.get(r.get("status") or "unknown", 0) + 1
-    calls = sum(int(r.get("vlm_calls") or 0) for r in results)
-    costs = [F.cost(r) for r in results]
+        by_status[r.status or "unknown"] = by_status.get(r.status or "unknown", 0) + 1
+    calls = sum(int(r.vlm_calls or 0) for r in results)
+    costs = [r.usd for r in results]
     cost = sum(c for c in costs if c is not None) if any(c is not None for c in costs) else None
-    secs = [F.seconds(r) for r in results]
-    sim = any(r.get("simulated") for r in results)
+    secs = [r.total_s for r in results]
+    sim = any(r.simulated for r in results)
     parts = []
     if sim:
         parts.append('<div class="banner">SIMULATED &mdash; some results come from the simulated observer</div>')
     parts.append("<main><h1>EgoLoc batch</h1>")
-    vlms = sorted({str(r.get("vlm")) for r in results if r.get("vlm")})
-    methods = sorted({str(r.get("method")) for r in results if r.get("method")})
+    vlms = sorted({str(r.vlm) for r in results if r.vlm})
+    methods = sorted({str(r.method) for r in results if r.method})
     parts.append(f'<div class="sub">{n} clips &middot; method {_e(", ".join(methods) or "-")} &middot; '
                  f'VLM {_e(", ".join(vlms) or "-")}</div>')
     cards = [_card("clips", str(n))] + [_card(k, str(v)) for k, v in sorted(by_status.items())]
@@ -509,30 +457,30 @@ def batch_report_html(results: Iterable[dict], out_dir: Path) -> str:
             "<th>separation</th><th>in contact</th><th>calls</th><th>cost</th><th>seconds</th><th>note</th></tr>")
     rows = []
     for r in results:
-        name = r.get("clip") or "?"
-        link = r.get("report") or (f"{name}/report.html" if (out_dir / str(name) / "report.html").exists() else None)
+        name = r.clip or "?"
+        link = links.get(name) or (f"{name}/report.html" if (out_dir / str(name) / "report.html").exists() else None)
         cell = f'<a href="{_e(quote(str(link), safe="/"))}">{_e(name)}</a>' if link else _e(name)
-        note = r.get("error") or "; ".join(F.warnings(r))
-        c = F.cost(r)
-        rows.append(f"<tr><td>{cell}</td><td>{_thumb(r, out_dir)}</td><td>{_badge(r.get('status'))}</td>"
-                    f"<td class=n>{_fmt(r.get('num_frames'))}</td>"
-                    f"<td class=n>{_fmt(r.get('fps'), 2)}</td><td class=n>{_fmt(r.get('contact_frame'))}</td>"
-                    f"<td class=n>{_fmt(r.get('separation_frame'))}</td><td>{_segment_bar(r)}</td>"
-                    f"<td class=n>{_fmt(r.get('vlm_calls'))}</td>"
+        note = r.error or "; ".join(str(w) for w in r.warnings)
+        c = r.usd
+        rows.append(f"<tr><td>{cell}</td><td>{_thumb(r, out_dir)}</td><td>{_badge(r.status)}</td>"
+                    f"<td class=n>{_fmt(r.num_frames)}</td>"
+                    f"<td class=n>{_fmt(r.fps, 2)}</td><td class=n>{_fmt(r.contact_frame)}</td>"
+                    f"<td class=n>{_fmt(r.separation_frame)}</td><td>{_segment_bar(r)}</td>"
+                    f"<td class=n>{_fmt(r.vlm_calls)}</td>"
                     f"<td class=n>{_fmt(c, 4) if c is not None else '&ndash;'}</td>"
-                    f"<td class=n>{_fmt(F.seconds(r), 1)}</td><td>{_e(note)}</td></tr>")
+                    f"<td class=n>{_fmt(r.total_s, 1)}</td><td>{_e(note)}</td></tr>")
     parts.append("<table>" + head + "".join(rows) + "</table></main>")
     return _page("EgoLoc batch report", "".join(parts))
 
 
-def _thumb(r: dict, out_dir: Path, width: int = 120) -> str:
+def _thumb(r: LocateResult, out_dir: Path, width: int = 120) -> str:
     """A small inline JPEG of the contact frame (a few kB: a 1,000-clip index stays a few MB)."""
-    rel = dict(F.found_frame_images(r)).get("contact")
-    if not rel:
+    rel = r.frame_images.get("contact")
+    if not isinstance(rel, str) or not rel:
         return ""
     p = Path(rel)
     if not p.is_absolute():
-        p = out_dir / str(r.get("clip") or "") / p
+        p = out_dir / str(r.clip or "") / p
     return thumb_img(p, width, "contact frame")
 
 
@@ -553,9 +501,9 @@ def thumb_img(p: Path, width: int, alt: str) -> str:
     return f'<img class="thumb" src="{uri}" alt="{_e(alt)}">'
 
 
-def _segment_bar(r: dict) -> str:
+def _segment_bar(r: LocateResult) -> str:
     """Where the in-contact segment lies in the clip, as a CSS bar (no image, no script)."""
-    n, c, s = r.get("num_frames"), r.get("contact_frame"), r.get("separation_frame")
+    n, c, s = r.num_frames, r.contact_frame, r.separation_frame
     if not isinstance(n, int) or n <= 0 or c is None:
         return ""
     end = s if s is not None else n - 1
@@ -564,13 +512,10 @@ def _segment_bar(r: dict) -> str:
             f'width:{min(width, 100 - left):.1f}%"></span></div>')
 
 
-def write_batch_report(results: list[dict], out_dir: Path) -> Path:
+def write_batch_report(results: list[LocateResult | dict], out_dir: Path,
+                       links: Mapping[str, str | None] | None = None) -> Path:
     """Write out_dir/report.html, the batch index, atomically; return its path."""
     out_dir = Path(out_dir)
     path = out_dir / "report.html"
-    atomic_write_text(path, batch_report_html(results, out_dir))
+    atomic_write_text(path, batch_report_html(results, out_dir, links))
     return path
-
-
-def _debug_dump(result: dict) -> str:  # pragma: no cover - a developer aid
-    return json.dumps(result, indent=1, default=str)[:2000]

@@ -255,12 +255,19 @@ def apply_update(item: ReviewItem, body: Any, reviewer: str) -> dict:
         return review
 
 
+def _usd(result: dict) -> float | None:
+    from ..result import LocateResult, ResultError
+
+    try:
+        return LocateResult.from_dict(result).usd
+    except ResultError:   # a result this code cannot read: no cost shown
+        return None
+
+
 def summary(item: ReviewItem, index: int) -> dict:
     """One queue row for the page (JSON; every string is shown as text, never as markup)."""
     r = item.result
     calls = r.get("calls") if isinstance(r.get("calls"), dict) else {}
-    from ..report import fields as F
-
     cur = item.current()
     return {"id": index, "name": item.name, "status": r.get("status"), "method": r.get("method"),
             "vlm": r.get("vlm"), "simulated": bool(r.get("simulated")),
@@ -269,7 +276,7 @@ def summary(item: ReviewItem, index: int) -> dict:
             "contact_time_s": r.get("contact_time_s"), "separation_time_s": r.get("separation_time_s"),
             "confidence": item.confidence.confidence,
             "questions": as_int(r.get("vlm_calls")) if r.get("vlm_calls") is not None else as_int(calls.get("total")),
-            "cost_usd": F.cost(r), "interactions": len(item.original),
+            "cost_usd": _usd(r), "interactions": len(item.original),
             "reviewed": all(x.get("decision") for x in cur),
             "decisions": [x.get("decision") for x in cur], "has_frames": item.source is not None,
             "current": {k: cur[0].get(k) for k in ("contact_frame", "separation_frame")} if cur else {},

@@ -1,0 +1,43 @@
+"""The ground truth of a clip, read in one place: for scoring, for the simulated observer and for
+the truth a result records for its reader (`ground_truth`, `grid_recall`), always after the
+method has decided. Nothing under egoloc.localize reads it."""
+from __future__ import annotations
+
+from typing import Callable
+
+from ..clip import Annotation, load_annotation
+from ..result import GroundTruth, LocateResult, TrialInteraction
+from .grids import grid_recall
+
+NOTE = "read after localization, for reporting only"
+
+
+def read_truth(clip) -> Annotation | None:
+    """The clip's annotation.json (None when it has none); an invalid one is an InputError."""
+    return load_annotation(clip)
+
+
+def attach_truth(result: LocateResult, ann: Annotation | None) -> None:
+    """Record the annotation in a finished result, with the grid recall of its rounds."""
+    if ann is None:
+        return
+    truth = {k: v for k, v in (("contact", ann.contact_frame), ("separation", ann.separation_frame))
+             if v is not None}
+    if truth:
+        result.grid_recall = grid_recall(result.rounds, truth)
+        result.ground_truth = GroundTruth(contact_frame=truth["contact"], separation_frame=truth["separation"],
+                                          note=NOTE)
+    if result.interactions is not None and ann.all_interactions():
+        gt = result.ground_truth or GroundTruth(note=NOTE, layout=("interactions", "note"))
+        gt.interactions = [TrialInteraction(i.hand, i.contact_frame, i.separation_frame)
+                           for i in ann.all_interactions()]
+        result.ground_truth = gt
+
+
+def annotator(clip) -> Callable[[LocateResult], None] | None:
+    """`locate_clip(annotate=...)` for a clip: records its truth once the method has decided
+    (None when the clip has no annotation)."""
+    ann = read_truth(clip)
+    if ann is None:
+        return None
+    return lambda result: attach_truth(result, ann)
