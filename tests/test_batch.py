@@ -209,13 +209,14 @@ def test_killed_batch_resumes_without_recomputing(hundred, tmp_path, monkeypatch
 def test_batch_result_equals_locate_clip_alone(tmp_path, monkeypatch):
     """The batch runs the motion stage itself (to show its progress): the result must be what
     locate_clip finds on its own."""
+    from egoloc.evaluate.truth import annotator
     from egoloc.localize import locate_clip
 
     clip = tiny_clip(tmp_path / "c", 11)
     cfg = LocateConfig(vlm=SIM, trials=2)
     run_batch([str(clip)], tmp_path / "a", cfg, BatchOptions(quiet=True, report=False))
     monkeypatch.setenv("EGOLOC_CACHE", str(tmp_path / "other-cache"))
-    alone = locate_clip(clip, tmp_path / "b", cfg)
+    alone = locate_clip(clip, tmp_path / "b", cfg, annotate=annotator(clip))   # the batch records the truth
     assert comparable(read_json(tmp_path / "a" / RESULT)) == comparable(alone)
 
 

@@ -10,6 +10,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
+from egoloc.evaluate.truth import annotator
 from egoloc.localize import LocateConfig, locate_clip
 from egoloc.localize import candidates as C
 from egoloc.localize.api import long_clip_hint
@@ -125,8 +126,9 @@ def test_one_mode_is_unchanged(synth_factory, tmp_path, monkeypatch):
             "tpivot": LocateConfig(method="tpivot", vlm="sim:tau=0.1,lapse=0.05")}
     for name, cfg in cfgs.items():
         monkeypatch.setenv("EGOLOC_CACHE", str(tmp_path / f"cache-{name}"))
-        res = locate_clip(clip, tmp_path / name, cfg)
+        res = locate_clip(clip, tmp_path / name, cfg, annotate=annotator(clip))   # the truth, as locate records it
         got = json.loads(json.dumps(_strip(res), sort_keys=True))
+        assert got.pop("schema_version") == 1
         assert got == golden[name], name
         assert "interactions" not in res and not (tmp_path / name / "interactions.csv").exists()
         shutil.rmtree(tmp_path / f"cache-{name}", ignore_errors=True)

@@ -4,6 +4,7 @@ import json
 import numpy as np
 import pytest
 
+from egoloc.evaluate.truth import annotator
 from egoloc.localize import LocateConfig, locate_clip, lower_median
 from egoloc.localize.tpivot import windows_shrink
 from egoloc.vlm import VLMClient, make_backend
@@ -21,7 +22,7 @@ def clip(tmp_path):
 def run(clip, cfg, backend=None, speed=None, out=None):
     backend = backend or make_backend("sim:tau=0,lapse=0")
     tr = make_track(v_speed(N, (TC, TS)) if speed is None else speed)
-    return locate_clip(clip, out, cfg, VLMClient(backend), track=tr), backend
+    return locate_clip(clip, out, cfg, VLMClient(backend), track=tr, annotate=annotator(clip)), backend
 
 
 SCHEMA = {"clip": str, "method": str, "vlm": str, "simulated": bool, "status": str, "fps": float,

@@ -1,6 +1,7 @@
 """locate_clip on rendered synthetic clips with the real motion stage."""
 import json
 
+from egoloc.evaluate.truth import annotator
 from egoloc.localize import LocateConfig, locate_clip
 
 
@@ -8,7 +9,8 @@ def test_perfect_observer_on_a_rendered_clip(synth_factory, tmp_path):
     clip = synth_factory(seed=0)
     truth = json.loads((clip / "annotation.json").read_text())
     for method in ("egoloc", "tpivot", "greedy"):
-        res = locate_clip(clip, tmp_path / method, LocateConfig(method=method, vlm="sim:tau=0,lapse=0", trials=2))
+        res = locate_clip(clip, tmp_path / method, LocateConfig(method=method, vlm="sim:tau=0,lapse=0", trials=2),
+                          annotate=annotator(clip))
         assert res["simulated"] and res["status"] in ("ok", "no_separation")
         assert res["provenance"]["vlm"]["prompt_hash"] and res["mode"] == "3d"
         for t in res["trials"]:

@@ -24,7 +24,8 @@ def attach_truth(result: LocateResult, ann: Annotation | None) -> None:
     truth = {k: v for k, v in (("contact", ann.contact_frame), ("separation", ann.separation_frame))
              if v is not None}
     if truth:
-        result.grid_recall = grid_recall(result.rounds, truth)
+        # a result of every interaction has no one true frame per event: its grids are not scored
+        result.grid_recall = grid_recall(result.rounds if result.interactions is None else [], truth)
         result.ground_truth = GroundTruth(contact_frame=truth["contact"], separation_frame=truth["separation"],
                                           note=NOTE)
     if result.interactions is not None and ann.all_interactions():

@@ -20,6 +20,7 @@ from pathlib import Path
 from typing import Any
 
 from ..cache import atomic_write_json, read_json
+from ..result import LocateResult, ResultError
 from ..clip import VIDEO_EXTS
 from ..errors import InputError
 from ..localize.confidence import ClipConfidence, as_int, clip_confidence
@@ -167,6 +168,7 @@ def load_output(out: str | Path, data: str | Path | None = None) -> list[ReviewI
             raise InputError(f"{d / RESULT}: unreadable ({e})")
         if not isinstance(result, dict):
             raise InputError(f"{d / RESULT}: must be a JSON object")
+        LocateResult.from_dict(result, str(d / RESULT))   # malformed, or a newer schema: one line, exit 2
         item = ReviewItem(name=str(result.get("clip") or d.name), out_dir=d.resolve(), result=result,
                           source=_source_of(d, result, data_dir), confidence=clip_confidence(result),
                           original=original_interactions(result))
@@ -256,8 +258,6 @@ def apply_update(item: ReviewItem, body: Any, reviewer: str) -> dict:
 
 
 def _usd(result: dict) -> float | None:
-    from ..result import LocateResult, ResultError
-
     try:
         return LocateResult.from_dict(result).usd
     except ResultError:   # a result this code cannot read: no cost shown
