@@ -158,3 +158,20 @@ def test_the_report_reads_the_typed_result(tmp_path, clip):
         tmp_path / "o" / "result.json"), tmp_path / "o")
     assert "ground truth" in page and f"round {res.rounds[-1].round}" in page
     assert (tmp_path / "o" / "speed.png").read_bytes()[:4] == b"\x89PNG"
+
+
+def test_the_localizer_never_reads_the_annotation(clip, tmp_path, monkeypatch):
+    """locate without evaluation's annotator records no truth, and reads no annotation: the one
+    reader (egoloc.evaluate.truth) is not called."""
+    import egoloc.evaluate.truth as T
+
+    def refuse(*a, **k):
+        raise AssertionError("the annotation was read")
+
+    monkeypatch.setattr(T, "load_annotation", refuse)
+    res = _locate(clip, tmp_path / "o", LocateConfig(vlm="scripted"), Scripted(lambda r: "1", lambda r: "yes"),
+                  annotate=False)
+    saved = json.loads((tmp_path / "o" / "result.json").read_text())
+    assert res.status in ("ok", "no_separation") and "ground_truth" not in saved and saved["grid_recall"] is None
+    with pytest.raises(AssertionError, match="annotation was read"):   # the simulated observer reads it there
+        _locate(clip, None, LocateConfig(vlm=SIM), annotate=False)
