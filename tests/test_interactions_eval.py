@@ -348,7 +348,9 @@ def test_run_job_passes_a_result_with_an_interactions_list(tmp_path, monkeypatch
            "interactions": [{"hand": "right", "contact_frame": 2, "separation_frame": 10},
                             {"hand": None, "contact_frame": 15, "separation_frame": None}],
            "trials": [{"contact_frame": 2, "separation_frame": 10, "rounds": []}]}
-    monkeypatch.setattr(L, "locate_clip", lambda *a, **k: res)
+    from egoloc.result import LocateResult
+
+    monkeypatch.setattr(L, "locate", lambda *a, **k: LocateResult.from_dict(res))   # evaluate reads it typed
     out = run_job(EvalJob(str(clip), "egoloc", {"method": "egoloc", "vlm": "sim"}))
     assert out["error"] is None and out["hand"] == "right"
     assert E.segments_from_result(out["trials"][0]) == [S("right", 2, 10), S(None, 15, None)]
