@@ -20,6 +20,7 @@ from pathlib import Path
 from typing import Any
 
 from ..cache import atomic_write_json, read_json
+from ..result import LocateResult, ResultError
 from ..clip import VIDEO_EXTS
 from ..errors import InputError
 from ..localize.confidence import ClipConfidence, as_int, clip_confidence
@@ -167,6 +168,7 @@ def load_output(out: str | Path, data: str | Path | None = None) -> list[ReviewI
             raise InputError(f"{d / RESULT}: unreadable ({e})")
         if not isinstance(result, dict):
             raise InputError(f"{d / RESULT}: must be a JSON object")
+        LocateResult.from_dict(result, str(d / RESULT))   # malformed, or a newer schema: one line, exit 2
         item = ReviewItem(name=str(result.get("clip") or d.name), out_dir=d.resolve(), result=result,
                           source=_source_of(d, result, data_dir), confidence=clip_confidence(result),
                           original=original_interactions(result))
@@ -255,12 +257,17 @@ def apply_update(item: ReviewItem, body: Any, reviewer: str) -> dict:
         return review
 
 
+def _usd(result: dict) -> float | None:
+    try:
+        return LocateResult.from_dict(result).usd
+    except ResultError:   # a result this code cannot read: no cost shown
+        return None
+
+
 def summary(item: ReviewItem, index: int) -> dict:
     """One queue row for the page (JSON; every string is shown as text, never as markup)."""
     r = item.result
     calls = r.get("calls") if isinstance(r.get("calls"), dict) else {}
-    from ..report import fields as F
-
     cur = item.current()
     return {"id": index, "name": item.name, "status": r.get("status"), "method": r.get("method"),
             "vlm": r.get("vlm"), "simulated": bool(r.get("simulated")),
@@ -269,7 +276,7 @@ def summary(item: ReviewItem, index: int) -> dict:
             "contact_time_s": r.get("contact_time_s"), "separation_time_s": r.get("separation_time_s"),
             "confidence": item.confidence.confidence,
             "questions": as_int(r.get("vlm_calls")) if r.get("vlm_calls") is not None else as_int(calls.get("total")),
-            "cost_usd": F.cost(r), "interactions": len(item.original),
+            "cost_usd": _usd(r), "interactions": len(item.original),
             "reviewed": all(x.get("decision") for x in cur),
             "decisions": [x.get("decision") for x in cur], "has_frames": item.source is not None,
             "current": {k: cur[0].get(k) for k in ("contact_frame", "separation_frame")} if cur else {},
