@@ -23,6 +23,7 @@ from ..hands.base import HandObservation, observation_arrays
 from .lift import LiftConfig, lift_hand
 from .planar import PlanarConfig, PlanarMotion, apply_homography
 from .register import EgoMotion, RegistrationConfig
+from .attached import AttachedConfig, attached_region
 from .cuts import CutConfig, CutDetector, RestartingMotion, depth_picture
 from .repeats import RepeatConfig, RepeatDetector
 from .speed import MAX_GAP, scene_speed
@@ -62,7 +63,8 @@ def compute_track(clip, *, hands: str = "auto", mode: str = "3d", hand: str = "a
                   compensate: bool = True, max_gap: int = MAX_GAP,
                   registration: RegistrationConfig | None = None, lift: LiftConfig | None = None,
                   planar: PlanarConfig | None = None, depth_model: str | None = None,
-                  rgb3d=None, repeats: RepeatConfig | None = None, cuts: CutConfig | None = None) -> Track:
+                  rgb3d=None, repeats: RepeatConfig | None = None, cuts: CutConfig | None = None,
+                  attached: AttachedConfig | None = None) -> Track:
     """The hand track of `clip` (see module doc).
 
     hands: "auto" (masks/ if present, else mediapipe) | "mediapipe" | "masks" | a registered name.
@@ -75,6 +77,8 @@ def compute_track(clip, *, hands: str = "auto", mode: str = "3d", hand: str = "a
     view), "both" (each hand's curves in `Track.hands`; the top-level keys keep the "auto" hand).
     cuts: scene-cut detection (motion/cuts.py): the ego-motion chain restarts at a cut and no
     speed is taken across it; CutConfig(enabled=False) turns it off.
+    attached: what the 3D registration leaves out besides the hand mask (motion/attached.py: the
+    forearm and a held object); AttachedConfig(enabled=False) leaves out the hand mask only.
     depth_model: "hf:DIR" adds Depth Anything pseudo-depth to an RGB-only clip (motion/pseudodepth.py).
     mode "3d-rgb": weight-free metric depth from the hand's apparent size (motion/rgb3d.py).
     """
@@ -94,6 +98,7 @@ def compute_track(clip, *, hands: str = "auto", mode: str = "3d", hand: str = "a
     planar = planar or PlanarConfig()
     repeats = repeats or RepeatConfig()
     cuts = cuts or CutConfig()
+    attached = attached or AttachedConfig()
     if hand == "both" and mode == "3d-rgb":
         raise InputError("--hand both is not available with --mode 3d-rgb (use 3d or 2d)")
     detector = make_detector(hands, clip, hand=hand)
@@ -109,6 +114,7 @@ def compute_track(clip, *, hands: str = "auto", mode: str = "3d", hand: str = "a
     if mode == "3d":
         params["registration"] = registration.to_dict()
         params["lift"] = lift.__dict__.copy()
+        params["attached"] = attached.to_dict()
     else:
         params["planar"] = planar.to_dict()
     if mode == "3d-rgb":
@@ -127,7 +133,7 @@ def compute_track(clip, *, hands: str = "auto", mode: str = "3d", hand: str = "a
             tr = run_rgb3d(clip, detector, params, rgb3d, planar, compensate, max_gap, smoothing, progress)
         else:
             tr = _run(clip, detector, mode, params, lift, registration, planar, compensate, max_gap, smoothing,
-                      progress, repeats, cuts, both=hand == "both")
+                      progress, repeats, cuts, both=hand == "both", attach_cfg=attached)
     finally:
         detector.close()
     tr.params["cache_key"] = key
@@ -219,7 +225,7 @@ def _union(obs: HandObservation) -> np.ndarray | None:
 
 def _run(clip, detector, mode, params, lift_cfg, reg_cfg, planar_cfg, compensate, max_gap, smoothing,
          progress, repeat_cfg: RepeatConfig = RepeatConfig(), cut_cfg: CutConfig = CutConfig(),
-         both: bool = False) -> Track:
+         both: bool = False, attach_cfg: AttachedConfig = AttachedConfig()) -> Track:
     n = clip.num_frames
     times = StageTimes()
     t_all = time.perf_counter()
@@ -268,7 +274,7 @@ def _run(clip, detector, mode, params, lift_cfg, reg_cfg, planar_cfg, compensate
             t3 = time.perf_counter()
             times.lift += t3 - t2
             if ego is not None:
-                ego.add(depth, excl, rgb)
+                ego.add(depth, attached_region(depth, excl, clip.intrinsics, attach_cfg), rgb)   # forearm, held object: not camera motion
             times.register += time.perf_counter() - t3
         elif plane is not None:
             t2 = time.perf_counter()

@@ -1,0 +1,126 @@
+"""What moves with the hand: the hand mask grown, for the ego-motion only, over the surfaces
+that are attached to it in depth (the forearm, a held object).
+
+Why: a hand mask (a detector's, a dataset's) covers the hand and not the forearm. The forearm is
+large, near the camera and moves with the hand; a carried object does too. The registration
+then takes part of their motion for the camera's. When the wearer turns the head towards where
+the hand reaches, that part is biased, not noise: measured on rendered two-hand clips, the
+camera's yaw came out 3.5-7 % short and the chained pose drifted 2-6 cm over 19 s, and with
+two forearms in view a hand's median position error reached 1.6-2.1 cm (its lifting alone
+was 0.3 mm off).
+
+How: the depth map, taken at a coarse stride, is cut at depth edges (neighbours whose depth
+differs by more than `edge_rel` of the depth, or invalid depth). The connected parts that the
+hand mask touches are the surfaces joined to the hand without a depth step: forearm, wrist,
+an object held in the fingers. A part larger than `max_share` of the valid pixels is the
+background itself (a palm resting flat on the desk joins the desk) and is left out. The
+lifting never uses this region; only the registration's exclusion does.
+"""
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class AttachedConfig:
+    enabled: bool = True
+    edge_rel: float = 0.02      # a depth step above this share of the depth between neighbours separates surfaces
+    max_share: float = 0.25     # a joined part larger than this share of the valid pixels is the background
+    reach_frac: float = 0.02    # parts starting this close to the hand mask (share of the width) ...
+    near_m: float = 0.06        # ... at a depth this close to the hand's median depth are joined to it
+    crease_deg: float = 35.0    # ... and so does a fold where the surface normal turns more than this
+    width: int = 160            # the depth map is examined about this wide (coarse: cheap, gaps bridged)
+    min_depth_m: float = 0.1
+    max_depth_m: float = 10.0
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def _creases(z: np.ndarray, valid: np.ndarray, fx: float, fy: float, cx: float, cy: float,
+             max_deg: float) -> np.ndarray:
+    """(h,w) bool: where the surface normal turns by more than max_deg between neighbours (a
+    forearm entering the desk, an object's edge): the fold has no depth step."""
+    h, w = z.shape
+    vs, us = np.mgrid[0:h, 0:w].astype(np.float32)
+    P = np.stack([(us - cx) / fx * z, (vs - cy) / fy * z, z], axis=-1)
+    du = np.zeros_like(P)
+    dv = np.zeros_like(P)
+    du[:, 1:-1] = P[:, 2:] - P[:, :-2]
+    dv[1:-1] = P[2:] - P[:-2]
+    N = np.cross(du, dv)
+    N /= np.maximum(np.linalg.norm(N, axis=-1, keepdims=True), 1e-12)
+    cos = np.cos(np.radians(max_deg))
+    out = np.zeros((h, w), bool)
+    cx_ = np.einsum("ijk,ijk->ij", N[:, 1:], N[:, :-1]) < cos
+    cy_ = np.einsum("ijk,ijk->ij", N[1:], N[:-1]) < cos
+    out[:, 1:] |= cx_
+    out[:, :-1] |= cx_
+    out[1:] |= cy_
+    out[:-1] |= cy_
+    return out & valid
+
+
+def _joined(edge: np.ndarray, ring: np.ndarray, cap: float) -> tuple[np.ndarray, bool]:
+    """The connected parts (between edges) that reach into `ring` and have at most `cap` pixels,
+    and whether a part that reaches into it was larger."""
+    import cv2
+
+    n, lab = cv2.connectedComponents((~edge).astype(np.uint8), connectivity=4)
+    touched = np.unique(lab[ring & ~edge])
+    touched = touched[touched > 0]
+    small = np.bincount(lab.ravel(), minlength=n)[touched] <= cap
+    return np.isin(lab, touched[small]), not small.all()
+
+
+def attached_region(depth: np.ndarray | None, hand_mask: np.ndarray | None, K=None,
+                    cfg: AttachedConfig = AttachedConfig()) -> np.ndarray | None:
+    """hand_mask (HxW bool) grown over the depth-connected surfaces it touches (HxW bool), or the
+    mask itself where there is nothing to grow over (no depth, no mask, disabled). K: the
+    intrinsics (for the folds; None: depth steps only)."""
+    import cv2
+
+    if not cfg.enabled or depth is None or hand_mask is None or not hand_mask.any():
+        return hand_mask
+    h, w = hand_mask.shape
+    s = max(1, int(round(w / cfg.width)))
+    z = depth[::s, ::s].astype(np.float32)
+    hm = hand_mask[::s, ::s]
+    if s > 1:   # a hand pixel anywhere in the cell marks the cell (thin fingers survive the stride)
+        hm = cv2.dilate(hm.view(np.uint8) if hm.dtype == bool else hm.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
+    valid = np.isfinite(z) & (z >= cfg.min_depth_m) & (z <= cfg.max_depth_m)
+    zz = np.where(valid, z, 0.0)
+    edge = ~valid.copy()
+    thr = cfg.edge_rel * zz
+    dx = np.abs(np.diff(zz, axis=1)) > np.minimum(thr[:, 1:], thr[:, :-1])
+    dy = np.abs(np.diff(zz, axis=0)) > np.minimum(thr[1:, :], thr[:-1, :])
+    edge[:, 1:] |= dx
+    edge[:, :-1] |= dx
+    edge[1:, :] |= dy
+    edge[:-1, :] |= dy
+    hv = hm & valid
+    if not hv.any():
+        return hand_mask
+    # near a hand and at its depth there (the nearest and farthest hand depth around each pixel:
+    # two hands at different depths each keep their own)
+    r = max(1, int(round(cfg.reach_frac * z.shape[1])))
+    k = np.ones((2 * r + 1, 2 * r + 1), np.uint8)
+    far = cv2.dilate(np.where(hv, zz, 0.0).astype(np.float32), k)
+    near = -cv2.dilate(np.where(hv, -zz, -1e6).astype(np.float32), k)
+    ring = (far > 0) & (zz >= near - cfg.near_m) & (zz <= far + cfg.near_m)
+    cap = cfg.max_share * max(int(valid.sum()), 1)
+    grown, merged = _joined(edge, ring, cap)
+    if merged and K is not None and cfg.crease_deg > 0:
+        # a surface joined to the hand runs into the background without a depth step (a forearm
+        # reaching down to the desk): that part is split again at folds
+        more, _ = _joined(edge | _creases(zz, valid, K.fx / s, K.fy / s, K.cx / s, K.cy / s, cfg.crease_deg),
+                          ring, cap)
+        grown |= more
+    if not grown.any():
+        return hand_mask
+    grown = cv2.dilate(grown.astype(np.uint8), np.ones((3, 3), np.uint8))   # the edge pixels on its rim
+    if s > 1:
+        grown = cv2.resize(grown, (grown.shape[1] * s, grown.shape[0] * s), interpolation=cv2.INTER_NEAREST)
+    return hand_mask | (grown[:h, :w] > 0)
