@@ -30,7 +30,8 @@ class AttachedConfig:
     max_share: float = 0.25     # a joined part larger than this share of the valid pixels is the background
     reach_frac: float = 0.02    # parts starting this close to the hand mask (share of the width) ...
     near_m: float = 0.06        # ... at a depth this close to the hand's median depth are joined to it
-    crease_deg: float = 35.0    # ... and so does a fold where the surface normal turns more than this
+    crease_deg: float = 35.0    # where a joined part is the background, it is split again at folds (normals
+    crease_share: float = 0.12  # turning by more than this) into parts of at most this share
     width: int = 160            # the depth map is examined about this wide (coarse: cheap, gaps bridged)
     min_depth_m: float = 0.1
     max_depth_m: float = 10.0
@@ -63,16 +64,49 @@ def _creases(z: np.ndarray, valid: np.ndarray, fx: float, fy: float, cx: float, 
     return out & valid
 
 
-def _joined(edge: np.ndarray, ring: np.ndarray, cap: float) -> tuple[np.ndarray, bool]:
-    """The connected parts (between edges) that reach into `ring` and have at most `cap` pixels,
-    and whether a part that reaches into it was larger."""
+def _steps(zz: np.ndarray, valid: np.ndarray, rel: float) -> tuple[np.ndarray, np.ndarray]:
+    """(front, back): pixels with a neighbour farther (they are the near side of a depth step),
+    and pixels with a neighbour nearer."""
+    front = np.zeros(zz.shape, bool)
+    back = np.zeros(zz.shape, bool)
+    for ax in (0, 1):
+        a = [slice(None)] * 2
+        b = [slice(None)] * 2
+        a[ax], b[ax] = slice(None, -1), slice(1, None)
+        a, b = tuple(a), tuple(b)
+        d = zz[b] - zz[a]                         # the next pixel's depth minus this one's
+        both = valid[a] & valid[b]
+        thr = rel * np.minimum(zz[a], zz[b])
+        far_next, near_next = both & (d > thr), both & (d < -thr)
+        front[a] |= far_next
+        back[b] |= far_next
+        back[a] |= near_next
+        front[b] |= near_next
+    return front, back
+
+
+def _joined(edge: np.ndarray, ring: np.ndarray, cap: float, front: np.ndarray, back: np.ndarray
+            ) -> tuple[np.ndarray, bool]:
+    """The connected parts (between edges) that reach into `ring`, have at most `cap` pixels and
+    stand in front of what surrounds them (more of their depth steps have the far side outside:
+    a forearm over the desk, not the desk beside it); and whether a part reaching in was larger."""
     import cv2
 
     n, lab = cv2.connectedComponents((~edge).astype(np.uint8), connectivity=4)
     touched = np.unique(lab[ring & ~edge])
     touched = touched[touched > 0]
     small = np.bincount(lab.ravel(), minlength=n)[touched] <= cap
-    return np.isin(lab, touched[small]), not small.all()
+    # a step pixel counts for the parts next to it (the step pixels themselves are edges)
+    n_front = np.zeros(n, np.int64)
+    n_back = np.zeros(n, np.int64)
+    lp = np.pad(lab, 1)
+    h, w = lab.shape
+    for dy, dx in ((0, 1), (2, 1), (1, 0), (1, 2)):
+        nb = lp[dy:dy + h, dx:dx + w]
+        n_front += np.bincount(nb[front], minlength=n)
+        n_back += np.bincount(nb[back], minlength=n)
+    ahead = n_front[touched] > n_back[touched]
+    return np.isin(lab, touched[small & ahead]), not small.all()
 
 
 def attached_region(depth: np.ndarray | None, hand_mask: np.ndarray | None, K=None,
@@ -111,12 +145,13 @@ def attached_region(depth: np.ndarray | None, hand_mask: np.ndarray | None, K=No
     near = -cv2.dilate(np.where(hv, -zz, -1e6).astype(np.float32), k)
     ring = (far > 0) & (zz >= near - cfg.near_m) & (zz <= far + cfg.near_m)
     cap = cfg.max_share * max(int(valid.sum()), 1)
-    grown, merged = _joined(edge, ring, cap)
+    front, back = _steps(zz, valid, cfg.edge_rel)
+    grown, merged = _joined(edge, ring, cap, front, back)
     if merged and K is not None and cfg.crease_deg > 0:
         # a surface joined to the hand runs into the background without a depth step (a forearm
         # reaching down to the desk): that part is split again at folds
         more, _ = _joined(edge | _creases(zz, valid, K.fx / s, K.fy / s, K.cx / s, K.cy / s, cfg.crease_deg),
-                          ring, cap)
+                          ring, cfg.crease_share * max(int(valid.sum()), 1), front, back)
         grown |= more
     if not grown.any():
         return hand_mask
