@@ -3,7 +3,7 @@
     python -m egoloc.motion.check synth --out out/motion_check [--clips 3] [--size 320x240]
     python -m egoloc.motion.check real --png docs/tracks_real.png [DIR with video1..3.mp4]
 
-    python -m egoloc.motion.check hands CLIP... [--mode 3d|2d]
+    python -m egoloc.motion.check hands CLIP... [--hands masks|mediapipe] [--json FILE]
 
 `synth` renders strong-ego-motion clips (or reuses them) and compares each track, made with the
 clips' own masks, against gt/: median 3D hand position error, speed correlation, and the median
@@ -87,14 +87,15 @@ def run_synth(args) -> int:
 HAND_GT = {h: (f"hand_{h}_cam0.npy", f"speed_{h}.npy") for h in ("right", "left")}
 
 
-def hands_metrics(path: Path) -> dict:
-    """Per-hand 3D accuracy of a `--hand both` track with the clip's per-hand masks."""
+def hands_metrics(path: Path, hands: str = "masks") -> dict:
+    """Per-hand 3D accuracy of a `--hand both` track, with the clip's per-hand masks (`hands`
+    "masks") or a detector's hands ("mediapipe": scored where it found the hand)."""
     from ..clip import load_clip
     from . import compute_track
 
     clip = load_clip(path)
-    tr = compute_track(clip, hands="masks", hand="both", use_cache=False)
-    out: dict = {"clip": Path(path).name, "frames": clip.num_frames, "auto_hand": tr.diagnostics.get("hand"),
+    tr = compute_track(clip, hands=hands, hand="both", use_cache=False)
+    out: dict = {"clip": Path(path).name, "hands": hands, "frames": clip.num_frames, "auto_hand": tr.diagnostics.get("hand"),
                  "cuts": tr.cuts, "track_s": tr.diagnostics["times_s"]["total"]}
     for h, (pos_f, speed_f) in HAND_GT.items():
         gt_pos, gt_speed = np.load(path / "gt" / pos_f), np.load(path / "gt" / speed_f)
@@ -107,14 +108,22 @@ def hands_metrics(path: Path) -> dict:
     return out
 
 
+def _cm(x) -> str:
+    return "n/a" if x is None else f"{x * 100:.2f} cm"
+
+
+def _num(x) -> str:
+    return "n/a" if x is None else f"{x:.3f}"
+
+
 def run_hands(args) -> int:
     rows = []
     for p in args.clips:
-        r = hands_metrics(Path(p))
+        r = hands_metrics(Path(p), args.hands)
         rows.append(r)
         print(f"{r['clip']}: " + "; ".join(
             f"{h} hand in {r[h]['detected']:.0%} of frames, position error median "
-            f"{r[h]['pos_err_median_m'] * 100:.2f} cm, speed corr {r[h]['speed_corr']:.3f}" for h in HAND_GT))
+            f"{_cm(r[h]['pos_err_median_m'])}, speed corr {_num(r[h]['speed_corr'])}" for h in HAND_GT))
     if args.json:
         Path(args.json).write_text(json.dumps(rows, indent=2))
     return 0
@@ -160,6 +169,7 @@ def main(argv=None) -> int:
     h = sub.add_parser("hands")
     h.add_argument("clips", nargs="+", metavar="CLIP")
     h.add_argument("--json", default=None, metavar="FILE")
+    h.add_argument("--hands", default="masks", choices=["masks", "mediapipe"])
     h.set_defaults(func=run_hands)
     args = p.parse_args(argv)
     return args.func(args)
