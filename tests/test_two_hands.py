@@ -129,17 +129,25 @@ def test_track_cli_hand_both(two_hand_clip, tmp_path):
 
 
 def test_per_hand_tracks_on_a_rendered_two_hand_clip(tmp_path):
-    """The renderer's own two-hand clips (both hands act; per-hand masks and ground truth): each hand
-    is located as well as the one-track baseline (masks/, the union) on the same clip -- within 1 cm,
-    or the baseline's error where the clip's ego-motion drift is larger -- and its speed follows its
-    own ground truth."""
+    """The renderer's own two-hand clips (both hands act, both forearms in view; per-hand masks and
+    ground truth, 19 s). Each hand's speed follows its own ground truth and its position is within
+    1.5 cm (what remains is the registration's frame-to-frame drift, BENCHMARKS.md). The forearms
+    and held objects are left out of the registration (motion/attached.py): without that the
+    camera's turns come out short and its pose drifts twice as far."""
+    from egoloc.motion.attached import AttachedConfig
     from egoloc.synth import render_clip
 
     clip = render_clip(tmp_path / "c", size=(240, 180), seed=5, ego_motion="strong", interactions=2, hand="both")
     r = hands_metrics(clip)
-    one = compute_track(load_clip(clip), use_cache=False)
-    one_err = float(np.nanmedian(np.linalg.norm(one.hand_world - np.load(clip / "gt" / "hand_cam0.npy"), axis=1)))
     for h in ("right", "left"):
         assert r[h]["detected"] > 0.9
-        assert r[h]["pos_err_median_m"] <= max(0.01, 1.2 * one_err), (r, one_err)
+        assert r[h]["pos_err_median_m"] <= 0.015, r
         assert r[h]["speed_corr"] >= 0.95, r
+    poses = np.load(clip / "gt" / "cam0_from_cam.npy")
+
+    def camera_error(**kw):
+        tr = compute_track(load_clip(clip), use_cache=False, **kw)
+        return float(np.median(np.linalg.norm(tr.cam0_from_cam[:, :3, 3] - poses[:, :3, 3], axis=1)))
+
+    with_joined, hand_only = camera_error(), camera_error(attached=AttachedConfig(enabled=False))
+    assert with_joined < 0.7 * hand_only, (with_joined, hand_only)
