@@ -10,11 +10,16 @@ two forearms in view a hand's median position error reached 1.6-2.1 cm (its lift
 was 0.3 mm off).
 
 How: the depth map, taken at a coarse stride, is cut at depth edges (neighbours whose depth
-differs by more than `edge_rel` of the depth, or invalid depth). The connected parts that the
-hand mask touches are the surfaces joined to the hand without a depth step: forearm, wrist,
-an object held in the fingers. A part larger than `max_share` of the valid pixels is the
-background itself (a palm resting flat on the desk joins the desk) and is left out. The
-lifting never uses this region; only the registration's exclusion does.
+differs by more than `edge_rel` of the depth, or invalid depth). A connected part is joined to a
+hand when it starts within `reach_frac` of the hand mask at the hand's depth there (`near_m`;
+a forearm lying over the back of the hand starts beside it, with a step), and when it stands in
+front of what surrounds it (most of its depth steps have the far side outside: a forearm over
+the desk, not the desk beside it). A part larger than `max_share` of the valid pixels is the
+background itself (a palm resting flat on the desk joins the desk) and is left out; a part that
+runs into the desk without a step (a forearm reaching down to it) is split again at folds of
+the surface. With the forearms left out this way the camera error on those clips halves, and
+masking the true forearms does no better (BENCHMARKS.md). The lifting never uses this region;
+only the registration's exclusion does.
 """
 from __future__ import annotations
 
