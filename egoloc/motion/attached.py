@@ -17,7 +17,7 @@ front of what surrounds it (most of its depth steps have the far side outside: a
 the desk, not the desk beside it). A part larger than `max_share` of the valid pixels is the
 background itself (a palm resting flat on the desk joins the desk) and is left out; a part that
 runs into the desk without a step (a forearm reaching down to it) is split again at folds of
-the surface. With the forearms left out this way the camera error on those clips halves, and
+the surface. With the forearms left out this way the camera error on the clip examined halves, and
 masking the true forearms does no better (BENCHMARKS.md). The lifting never uses this region;
 only the registration's exclusion does.
 """
