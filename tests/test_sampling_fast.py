@@ -14,7 +14,7 @@ from egoloc.motion.repeats import distinct_pictures
 from egoloc.vlm import VLMClient, make_backend
 from egoloc.vlm.accounting import high_detail_size, image_tokens, images_cost
 from egoloc.vlm.prompts import PROMPT_HASH, build_prompt, prompt_hash
-from test_localize_helpers import Scripted, make_clip, make_track, v_speed
+from test_localize_helpers import Scripted, first_after, make_clip, make_track, v_speed
 
 N, TC, TS = 90, 31, 63
 
@@ -68,6 +68,46 @@ def test_agreeing_answers_stop_at_two_and_disagreeing_ones_get_a_third(tmp_path)
     assert res["trials"][0]["contact_frame"] == c[2]["grid_frames"][2]
     res = _run(d, LocateConfig(sampling="fast", fast_tiebreak=False), Scripted(lambda req: "-1"), speed)
     assert all(len([r for r in t["rounds"] if r["event"] == "contact"]) <= 2 for t in res["trials"])
+
+
+def _one_slip(truth, event, slip, at=0):
+    """A perfect observer except that question `at` about `event` is answered `slip`."""
+    tile, _ = first_after(truth)
+    asked = {"contact": 0, "separation": 0}
+
+    def answer(req):
+        k = asked[req.event]
+        asked[req.event] += 1
+        return slip(req) if req.event == event and k == at else tile(req)
+    return answer
+
+
+@pytest.mark.parametrize("slip", ["1", "-1"])
+def test_one_slip_at_the_searchs_edge_is_checked_not_accepted(tmp_path, slip):
+    # separation searched right from the frame after the contact: the first grid starts (ends) at
+    # the search's edge, so a careless tile 1 ("-1") leaves nothing outside it to look at
+    d = make_clip(tmp_path / "c5", 30, 8, 24, fps=5.0)
+    truth = {"contact": 8, "separation": 24}
+    cfg = LocateConfig(sampling="fast", skip_contact_valley=False)
+    res = _run(d, cfg, Scripted(_one_slip(truth, "separation", lambda req: slip)), v_speed(30, (8, 24)))
+    s = [r for r in res["trials"][0]["rounds"] if r["event"] == "separation"]
+    assert s[0]["grid_frames"][0] == 9 and s[0]["grid_frames"][-1] == 29
+    assert len(s) in (2, 3) and s[1]["grid_frames"] == list(range(s[1]["grid_frames"][0], s[1]["grid_frames"][0] + K))
+    assert res["separation_frame"] == 24
+
+
+def test_a_refinement_answer_outside_the_bracket_gets_a_third_look(tmp_path):
+    d = make_clip(tmp_path / "c5", 30, 8, 24, fps=5.0)
+    truth = {"contact": 8, "separation": 24}
+    res = _run(d, LocateConfig(sampling="fast"), Scripted(_one_slip(truth, "contact", lambda req: "1", at=1)),
+               v_speed(30, (8, 24)))
+    c = [r for r in res["trials"][0]["rounds"] if r["event"] == "contact"]
+    assert c[1]["answer_frame"] < c[0]["grid_frames"][c[0]["answer_tile"] - 2]    # before the bracket
+    assert len(c) == 3 and "outside the bracket" in c[2]["sampling"]
+    assert res["contact_frame"] == 8
+    # inside the bracket (or one frame before it) the refinement is the answer: two questions
+    res = _run(d, LocateConfig(sampling="fast"), Scripted(first_after(truth)[0]), v_speed(30, (8, 24)))
+    assert len([r for r in res["trials"][0]["rounds"] if r["event"] == "contact"]) == 2
 
 
 def test_perfect_observer_exact_in_two_questions_when_speed_is_off(clip):
@@ -183,6 +223,84 @@ def test_fast_grids_sent_are_the_small_tiles(tmp_path):
     assert res["cost"]["models"]["gpt-4o"]["image_tokens"] <= 765 * res["cost"]["questions"]
 
 
+def _textured_clip(tmp_path, size, pictures=16, rep=3, contact=5, separation=11):
+    """`pictures` distinct pictures, each stored `rep` times (a low-rate video at a higher frame
+    rate); every picture has its own colour and a vertical gradient, so no tile column is ever
+    the grid's separator colour and two tiles look alike only when they show the same picture."""
+    import cv2
+
+    w, h = size
+    d = tmp_path / f"tex{w}x{h}"
+    (d / "color").mkdir(parents=True)
+    ramp = np.linspace(60, 230, h, dtype=np.float64)[:, None]
+    for i in range(pictures * rep):
+        p = i // rep
+        img = np.empty((h, w, 3), np.uint8)
+        img[..., 0] = (50 + 11 * p) % 200 + 50
+        img[..., 1] = ramp.astype(np.uint8)
+        img[..., 2] = (np.arange(w)[None, :] * (p + 3) // max(1, w // 40)) % 180 + 60
+        cv2.imwrite(str(d / "color" / f"{i:06d}.png"), img)
+    (d / "clip.json").write_text(json.dumps({"fps": 30.0, "width": w, "height": h}))
+    (d / "annotation.json").write_text(json.dumps({"contact_frame": contact * rep, "separation_frame": separation * rep}))
+    n = pictures * rep
+    tr = make_track(v_speed(n, (contact * rep + 1, separation * rep + 2)))
+    tr.diagnostics = {"repeated_frames": [i for i in range(n) if i % rep]}
+    return d, tr
+
+
+def _tiles_seen(png: bytes) -> tuple[list[np.ndarray], float]:
+    """The tiles of a grid image as cut by its separators, and the factor the provider scales
+    the image by at high detail (so a tile's size as the model sees it is its size x factor)."""
+    import cv2
+
+    img = G.decode_png(png)
+    fg = np.any(img != np.array(G._GAP_COLOUR, np.uint8), axis=2).astype(np.uint8)
+    n, _, stats, _ = cv2.connectedComponentsWithStats(fg, connectivity=4)
+    tiles = [img[y:y + hh, x:x + ww] for x, y, ww, hh, area in stats[1:] if area >= 0.9 * ww * hh]
+    sw, _ = high_detail_size(img.shape[1], img.shape[0])
+    return tiles, sw / img.shape[1]
+
+
+METHODS = [("egoloc", "fast"), ("egoloc-2d", "fast"), ("egoloc", "adaptive"), ("egoloc", "paper"),
+           ("egoloc-2d", "adaptive"), ("tpivot", "adaptive"), ("greedy", "adaptive")]
+
+
+@pytest.mark.parametrize("size", [(960, 540), (450, 600), (200, 150)])
+@pytest.mark.parametrize("method,sampling", METHODS)
+def test_every_grid_sent_obeys_the_limits(tmp_path, method, sampling, size):
+    """Measured on the PNG each question sends: every tile is one distinct picture, the first
+    frame of its repeats; at most 9 tiles; each tile's long side as the model sees it at least
+    320 px (the frame's own when smaller). Greedy keeps its published whole-clip grid (up to
+    `greedy_max_tiles` tiles, however small): the one method exempt from the size limits."""
+    rep = 3
+    d, tr = _textured_clip(tmp_path, size, rep=rep)
+    backend = make_backend("sim:tau=0.1,lapse=0.3")
+    log = []
+    inner = backend.complete
+    backend.complete = lambda req: (log.append(req), inner(req))[1]
+    res = _run(d, LocateConfig(method=method, sampling=sampling, trials=2, save_artifacts=False), backend, None,
+               track=tr)
+    tiles_asked = [r for r in log if r.kind == "tile"]
+    assert tiles_asked
+    for req in log:
+        assert all(f % rep == 0 for f in req.frames), req.frames            # the first of its repeats
+        if req.kind != "tile":
+            continue
+        tiles, scale = _tiles_seen(req.image_png)
+        assert len(tiles) == len(req.frames)                                 # one visible tile per frame
+        for a in range(len(tiles)):                                          # no picture twice
+            for b in range(a + 1, len(tiles)):
+                assert tiles[a].shape != tiles[b].shape or not np.array_equal(tiles[a][30:], tiles[b][30:])
+        if method == "greedy":
+            assert len(tiles) <= LocateConfig().greedy_max_tiles
+            continue
+        assert len(tiles) <= 9
+        seen = min(max(t.shape[:2]) for t in tiles) * scale
+        assert seen >= min(320, max(size)) - 1, (method, sampling, size, seen)
+    for ev in ("contact_frame", "separation_frame"):
+        assert res[ev] is None or res[ev] % rep == 0
+
+
 # ---- image tokens and USD ----------------------------------------------------------------------
 
 def test_image_tokens_follow_the_published_rule():
@@ -200,6 +318,15 @@ def test_image_tokens_follow_the_published_rule():
     m = c["models"]["gpt-4o-mini"]
     assert m["usd"] == pytest.approx((m["prompt_tokens"] * 0.15 + m["completion_tokens"] * 0.6) / 1e6)
     assert m["usd"] > a["usd"]                     # the mini model's image tokens cost more here
+    # a small image is never enlarged (the API bills a 128x64 image one square on both models)
+    assert high_detail_size(128, 64) == (128, 64)
+    assert (image_tokens("gpt-4o", 128, 64), image_tokens("gpt-4o-mini", 128, 64)) == (255, 8500)
+    # short side capped after the 2048 fit; the squares are counted on the scaled size
+    assert high_detail_size(4096, 1024) == (2048, 512) and image_tokens("gpt-4o", 4096, 1024) == 85 + 170 * 4
+    assert high_detail_size(1600, 1200) == (1024, 768) and image_tokens("gpt-4o", 1600, 1200) == 765
+    # dated snapshots count like their family
+    assert image_tokens("gpt-4o-mini-2024-07-18", 512, 512) == 2833 + 5667
+    assert image_tokens("gpt-4o-2024-08-06", 512, 512) == 255
 
 
 # ---- --object ----------------------------------------------------------------------------------

@@ -102,6 +102,10 @@ def _doubt(rnd: Round, frames: list[int], first: dict) -> str | None:
         return f"{rnd.answer_frame} vs {e1}" if abs(rnd.answer_frame - e1) > 1 else None
     if rnd.answer_none:
         return "none: the event is after the refinement"
+    prev, cur = first.get("bracket") or (None, None)
+    f = rnd.answer_frame
+    if prev is not None and f is not None and (f < prev or f > cur + 1):
+        return f"{f} outside the bracket ({prev}, {cur}]"
     return None
 
 
@@ -112,6 +116,10 @@ def _tiebreak_grid(rnd: Round, frames: list[int], first: dict, bounds: tuple[int
         if rnd.answer_frame is not None:
             return S.strided_frames(rnd.answer_frame, K, 1, bounds[0], bounds[1], before=K // 2)
         return S.strided_frames(frames[-1] + 1, K, 1, bounds[0], bounds[1], before=0)
+    if rnd.answer_frame is not None and first.get("bracket"):   # between the two answers
+        prev, cur = first["bracket"]
+        mid = (rnd.answer_frame + (prev + 1 + cur) / 2) / 2
+        return S.strided_frames(int(round(mid)), K, 1, bounds[0], bounds[1], before=K // 2)
     step = max(2, first["gap"] // 2) * 3              # outside_grid spaces a third of this
     return outside_grid(frames[-1], step, "after", bounds)
 
@@ -181,12 +189,19 @@ def localize_event(ss: Session, event: str, seg: tuple[int, int], bounds: tuple[
             if i > 0:
                 nxt = bracket_grid(frames[i - 1], frames[i], bounds)
                 why = f"consecutive frames between tiles {i} and {i + 1}"
+                first["bracket"] = (frames[i - 1], frames[i])
             elif frames[0] > b0:
                 nxt = outside_grid(frames[0], gap, "before", bounds)
                 why = f"frames ending at {frames[0]} (tile 1)"
+            else:                                        # tile 1 on the search's first frame
+                nxt = bracket_grid(frames[0] - 1, frames[0], bounds)
+                why = f"consecutive frames from {frames[0]} (tile 1, nothing before it): confirm"
         elif frames[-1] + 1 < b1:                        # "-1": the event is after every tile
             nxt = outside_grid(frames[-1], gap, "after", bounds)
             why = f"frames after {frames[-1]} (none)"
+        elif len(frames) > 1:                            # "-1" with nothing after the last tile
+            nxt = bracket_grid(frames[-2], frames[-1], bounds)
+            why = f"consecutive frames up to {frames[-1]} (none, nothing after it): confirm"
         if nxt is None or (nxt == frames and rnd.answer_ok):
             rnd.accepted, rnd.outcome = True, "accepted"
             break

@@ -25,14 +25,17 @@ PRICES_PER_MTOK: dict[str, tuple[float, float]] = {
 }
 
 
-def price_for(model: str) -> tuple[float, float] | None:
-    """Longest table prefix of the model name ("gpt-4o-2024-08-06" -> gpt-4o), else None."""
+def _table_name(model: str, names) -> str | None:
+    """The longest of `names` that is the model name or a prefix of it followed by "-"
+    ("gpt-4o-mini-2024-07-18" -> gpt-4o-mini, "gpt-4o-2024-08-06" -> gpt-4o), else None."""
     m = (model or "").lower()
-    best = None
-    for name in PRICES_PER_MTOK:
-        if m == name or m.startswith(name + "-"):
-            if best is None or len(name) > len(best):
-                best = name
+    hits = [n for n in names if m == n or m.startswith(n + "-")]
+    return max(hits, key=len) if hits else None
+
+
+def price_for(model: str) -> tuple[float, float] | None:
+    """The model's (prompt, completion) USD per 1M tokens by its table name, else None."""
+    best = _table_name(model, PRICES_PER_MTOK)
     return PRICES_PER_MTOK[best] if best else None
 
 
@@ -81,9 +84,12 @@ class CallStats:
 #
 # OpenAI's published rule for a high-detail image (platform.openai.com/docs/guides/vision,
 # "Calculating costs"): the image is scaled to fit within 2048 x 2048, then so that its short side
-# is at most 768 px (only ever shrunk); the result is cut into 512-px squares and billed
+# is at most 768 px (only ever shrunk: a 128x64 image is billed one square on both models, as
+# measured against the API); the result is cut into 512-px squares and billed
 # base + per_tile x squares tokens. gpt-4o: 85 + 170; gpt-4o-mini: 2833 + 5667 (its image tokens
 # are multiplied so that an image costs about as much as on gpt-4o at its lower token price).
+# Newer families (gpt-4.1-mini/nano, o4-mini) bill 32-px patches instead; they are estimated with
+# gpt-4o's rule here.
 
 #: (base, per 512-px square) image tokens at high detail
 IMAGE_TOKENS_HIGH: dict[str, tuple[int, int]] = {"gpt-4o": (85, 170), "gpt-4o-mini": (2833, 5667)}
@@ -106,9 +112,9 @@ def high_detail_size(w: int, h: int) -> tuple[int, int]:
 
 
 def image_tokens(model: str, w: int, h: int) -> int:
-    """Prompt tokens one high-detail image of w x h px costs on `model` (gpt-4o's rule for models
-    without their own entry)."""
-    base, per = IMAGE_TOKENS_HIGH.get(model, IMAGE_TOKENS_HIGH["gpt-4o"])
+    """Prompt tokens one high-detail image of w x h px costs on `model` (by its table name, so a
+    dated snapshot counts like its family; gpt-4o's rule for models without their own entry)."""
+    base, per = IMAGE_TOKENS_HIGH[_table_name(model, IMAGE_TOKENS_HIGH) or "gpt-4o"]
     sw, sh = high_detail_size(w, h)
     return base + per * math.ceil(sw / 512) * math.ceil(sh / 512)
 
