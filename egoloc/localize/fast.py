@@ -22,14 +22,20 @@ hand's active span, separation after the contact's own low-speed valley; `egoloc
    - tile 1: the event is at or before the first tile; the second grid ends there;
    - "-1": the event is after the last tile; the second grid starts after it;
    (for these two, spaced a third of the first grid's gap apart, at least 1);
-   - a first grid that was already consecutive is final (a second look would show the same);
+   - tile 1 on the search's first frame, or "-1" with nothing after the last tile: nothing is
+     left outside the grid, so the second grid shows the consecutive frames at that edge (a
+     confirmation: one answer never decides an event while the budget allows a second);
+   - a first grid that was already consecutive gets a second look centred on its answer;
 3. the second answer is the estimate ("-1": the frame after its last tile); a failed question
    keeps the previous estimate, a failed first question is asked once more;
 4. only when the second answer contradicts the first (`_doubt`: after a consecutive first grid,
-   answers more than a frame apart; after a bracket, "-1") one more grid settles it (around the
-   second answer; after the refinement) and its answer is the estimate. Why: one careless answer
-   (a random tile) otherwise decides the event, and a contradiction is the one sign of it that
-   costs nothing to see.
+   answers more than a frame apart; after a bracket, "-1", or a tile more than
+   `fast_doubt_s` seconds outside the bracket) one more grid settles it (around the second
+   answer; after the refinement; between the two answers) and its answer is the estimate. Why:
+   one careless answer (a random tile) otherwise decides the event, and a contradiction is the
+   one sign of it that costs nothing to see. The slack is a time, not a frame count: an
+   observer's confusion near the event spans about the same time at any frame rate, so at
+   30 FPS an answer a few frames outside the bracket is a near miss, at 5 FPS a careless one.
 
 No state (discriminator) question is asked: a grid of consecutive frames already shows the
 before and after states side by side. Tiles are sent at the smallest legible size
@@ -87,10 +93,12 @@ def _prior(ss: Session, event: str, lo: int, hi: int, bounds: tuple[int, int],
 
 def _doubt(rnd: Round, frames: list[int], first: dict) -> str | None:
     """Why the second answer contradicts the first (None when it does not): after a consecutive
-    first grid, the two answers more than one frame apart; after a bracket, "-1" (every frame of
-    the refinement, the whole bracket included, is before the event). An answer on the
-    refinement's first frame is not taken as doubt: an observer unsure near the event answers
-    early more often than late, so looking earlier still would mostly move a good answer away."""
+    first grid, the two answers more than one frame apart; after a bracket (prev, cur], "-1"
+    (every frame of the refinement, the whole bracket included, is before the event) or a tile
+    more than `first["slack"]` frames outside it (`fast_doubt_s` at the picture rate, at least
+    one frame). An answer just before the
+    bracket is not taken as doubt: an observer unsure near the event answers early more often
+    than late, so looking earlier still would mostly move a good answer away."""
     if not rnd.answer_ok:
         return None
     e1 = first.get("estimate")
@@ -103,8 +111,8 @@ def _doubt(rnd: Round, frames: list[int], first: dict) -> str | None:
     if rnd.answer_none:
         return "none: the event is after the refinement"
     prev, cur = first.get("bracket") or (None, None)
-    f = rnd.answer_frame
-    if prev is not None and f is not None and (f < prev or f > cur + 1):
+    f, slack = rnd.answer_frame, first.get("slack", 1)
+    if prev is not None and f is not None and (f <= prev - slack or f > cur + slack):
         return f"{f} outside the bracket ({prev}, {cur}]"
     return None
 
@@ -166,7 +174,8 @@ def localize_event(ss: Session, event: str, seg: tuple[int, int], bounds: tuple[
         v = ss.speed[est]
         rnd.speed = float(v) if np.isfinite(v) else None
         if r == 0:
-            first = {"consecutive": gap <= 1, "estimate": rnd.answer_frame, "gap": gap}
+            first = {"consecutive": gap <= 1, "estimate": rnd.answer_frame, "gap": gap,
+                     "slack": max(1, int(round(float(ss.cfg.fast_doubt_s) * ss.fps)))}
         nxt, why = None, ""
         if r >= budget - 1:
             doubt = _doubt(rnd, frames, first) if tiebreak and r == budget - 1 else None

@@ -46,6 +46,7 @@ class LocateConfig:
     max_calls_per_event: int = 4           # adaptive: VLM questions per event (T-PIVOT: 4)
     fast_calls_per_event: int = 2          # fast: questions per event (egoloc.localize.fast)
     fast_tiebreak: bool = True             # fast: one more question only when the two answers disagree
+    fast_doubt_s: float = 0.2              # fast: a refinement answer this far (s) outside the bracket is doubt
     object: str | None = None              # names the target in the prompts (None: the universal prompt)
     trials: int = 1
     seed: int = 0
@@ -98,6 +99,8 @@ class LocateConfig:
             raise InputError(f"max_calls_per_event must be >= 1 (got {self.max_calls_per_event})")
         if int(self.fast_calls_per_event) < 1:
             raise InputError(f"fast_calls_per_event must be >= 1 (got {self.fast_calls_per_event})")
+        if not float(self.fast_doubt_s) >= 0:
+            raise InputError(f"fast_doubt_s must be >= 0 seconds (got {self.fast_doubt_s})")
         if self.object is not None:
             o = str(self.object)
             if not o.strip() or len(o) > MAX_OBJECT_CHARS or any(ch in o for ch in "\n\r\t"):
