@@ -199,6 +199,17 @@ def test_fast_on_repeats_uses_the_picture_rate(tmp_path):
     assert res["contact_frame"] == 30 and res["separation_frame"] == 78
 
 
+def test_fast_records_name_clip_frames_on_repeats(tmp_path):
+    import re
+
+    d, tr = _repeated_clip(tmp_path)
+    res = _run(d, LocateConfig(sampling="fast", trials=3), make_backend("sim:tau=0.1,lapse=0.3"), None, track=tr)
+    texts = [re.sub(r"tiles? \d+( and \d+)?", "", r["sampling"] or "") for t in res["trials"] for r in t["rounds"]]
+    named = [int(x) for x in re.findall(r"\d+", " ".join(texts))]
+    assert any("outside the bracket" in x for x in texts)
+    assert named and all(f % 6 == 0 for f in named), named
+
+
 # ---- tile size limits --------------------------------------------------------------------------
 
 @pytest.mark.parametrize("w,h", [(1920, 1080), (1440, 1080), (960, 540), (1080, 1920), (640, 480),

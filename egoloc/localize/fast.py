@@ -91,12 +91,12 @@ def _prior(ss: Session, event: str, lo: int, hi: int, bounds: tuple[int, int],
     return kf, key, _edge_anchor(ss, event, key, bounds)
 
 
-def _doubt(rnd: Round, frames: list[int], first: dict) -> str | None:
+def _doubt(rnd: Round, frames: list[int], first: dict, cf=int) -> str | None:
     """Why the second answer contradicts the first (None when it does not): after a consecutive
     first grid, the two answers more than one frame apart; after a bracket (prev, cur], "-1"
     (every frame of the refinement, the whole bracket included, is before the event) or a tile
     more than `first["slack"]` frames outside it (`fast_doubt_s` at the picture rate, at least
-    one frame). An answer just before the
+    one frame); `cf` names a picture by its clip frame in the reason. An answer just before the
     bracket is not taken as doubt: an observer unsure near the event answers early more often
     than late, so looking earlier still would mostly move a good answer away."""
     if not rnd.answer_ok:
@@ -107,13 +107,13 @@ def _doubt(rnd: Round, frames: list[int], first: dict) -> str | None:
     if first["consecutive"]:
         if rnd.answer_frame is None:
             return "none after a tile answer"
-        return f"{rnd.answer_frame} vs {e1}" if abs(rnd.answer_frame - e1) > 1 else None
+        return f"{cf(rnd.answer_frame)} vs {cf(e1)}" if abs(rnd.answer_frame - e1) > 1 else None
     if rnd.answer_none:
         return "none: the event is after the refinement"
     prev, cur = first.get("bracket") or (None, None)
     f, slack = rnd.answer_frame, first.get("slack", 1)
     if prev is not None and f is not None and (f <= prev - slack or f > cur + slack):
-        return f"{f} outside the bracket ({prev}, {cur}]"
+        return f"{cf(f)} outside the bracket ({cf(prev)}, {cf(cur)}]"
     return None
 
 
@@ -147,6 +147,7 @@ def localize_event(ss: Session, event: str, seg: tuple[int, int], bounds: tuple[
     """One event with at most `fast_calls_per_event` questions (module docstring)."""
     lo, hi = seg
     b0, b1 = bounds
+    cf = ss.clip_frame                                   # records name clip frames, not picture indices
     if hi <= lo or b1 <= b0:
         return EventResult(event, None, [], status="empty", note=f"{event}: nothing to search in frames [{lo}, {hi})")
     budget = max(1, int(ss.cfg.fast_calls_per_event)) if ss.cfg.feedback else 1
@@ -178,7 +179,7 @@ def localize_event(ss: Session, event: str, seg: tuple[int, int], bounds: tuple[
                      "slack": max(1, int(round(float(ss.cfg.fast_doubt_s) * ss.fps)))}
         nxt, why = None, ""
         if r >= budget - 1:
-            doubt = _doubt(rnd, frames, first) if tiebreak and r == budget - 1 else None
+            doubt = _doubt(rnd, frames, first, cf) if tiebreak and r == budget - 1 else None
             if doubt is None:
                 rnd.outcome = "final" if budget > 1 else "no feedback"
                 break
@@ -189,10 +190,10 @@ def localize_event(ss: Session, event: str, seg: tuple[int, int], bounds: tuple[
         elif gap <= 1:
             if rnd.answer_frame is not None:             # consecutive already: a second look centred on it
                 nxt = S.strided_frames(rnd.answer_frame, K, 1, b0, b1, before=K // 2)
-                why = f"consecutive frames centred on {rnd.answer_frame}"
+                why = f"consecutive frames centred on {cf(rnd.answer_frame)}"
             elif frames[-1] + 1 < b1:
                 nxt = S.strided_frames(frames[-1] + 1, K, 1, b0, b1, before=0)
-                why = f"frames after {frames[-1]} (none)"
+                why = f"frames after {cf(frames[-1])} (none)"
         elif rnd.answer_frame is not None:
             i = frames.index(rnd.answer_frame)
             if i > 0:
@@ -201,16 +202,16 @@ def localize_event(ss: Session, event: str, seg: tuple[int, int], bounds: tuple[
                 first["bracket"] = (frames[i - 1], frames[i])
             elif frames[0] > b0:
                 nxt = outside_grid(frames[0], gap, "before", bounds)
-                why = f"frames ending at {frames[0]} (tile 1)"
+                why = f"frames ending at {cf(frames[0])} (tile 1)"
             else:                                        # tile 1 on the search's first frame
                 nxt = bracket_grid(frames[0] - 1, frames[0], bounds)
-                why = f"consecutive frames from {frames[0]} (tile 1, nothing before it): confirm"
+                why = f"consecutive frames from {cf(frames[0])} (tile 1, nothing before it): confirm"
         elif frames[-1] + 1 < b1:                        # "-1": the event is after every tile
             nxt = outside_grid(frames[-1], gap, "after", bounds)
-            why = f"frames after {frames[-1]} (none)"
+            why = f"frames after {cf(frames[-1])} (none)"
         elif len(frames) > 1:                            # "-1" with nothing after the last tile
             nxt = bracket_grid(frames[-2], frames[-1], bounds)
-            why = f"consecutive frames up to {frames[-1]} (none, nothing after it): confirm"
+            why = f"consecutive frames up to {cf(frames[-1])} (none, nothing after it): confirm"
         if nxt is None or (nxt == frames and rnd.answer_ok):
             rnd.accepted, rnd.outcome = True, "accepted"
             break
