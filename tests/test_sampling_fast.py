@@ -110,6 +110,18 @@ def test_a_refinement_answer_outside_the_bracket_gets_a_third_look(tmp_path):
     assert len([r for r in res["trials"][0]["rounds"] if r["event"] == "contact"]) == 2
 
 
+@pytest.mark.parametrize("fps,before", [(30.0, False), (5.0, True)])
+def test_refinement_shows_frames_before_its_bracket_only_at_low_picture_rates(tmp_path, fps, before):
+    d = make_clip(tmp_path / "c", 60, 20, 45, fps=fps)
+    truth = {"contact": 20, "separation": 45}
+    res = _run(d, LocateConfig(sampling="fast"), Scripted(first_after(truth)[0]), v_speed(60, (20, 45)))
+    c = [r for r in res["trials"][0]["rounds"] if r["event"] == "contact"]
+    f0, i = c[0]["grid_frames"], c[0]["answer_tile"]
+    assert i > 1 and f0[i - 1] - f0[i - 2] < K                   # a bracket narrower than the grid
+    assert (c[1]["grid_frames"][0] <= f0[i - 2]) == before
+    assert res["contact_frame"] == 20
+
+
 def test_perfect_observer_exact_in_two_questions_when_speed_is_off(clip):
     # speed minima 10 frames away from the events: the first grid brackets, the second pins
     res = _run(clip, LocateConfig(method="egoloc-2d", sampling="fast", trials=2),
@@ -138,6 +150,8 @@ def test_grid_helpers():
     b = bracket_grid(20, 26, (0, 90))
     assert len(b) == K and set(range(21, 27)) <= set(b) and b == list(range(b[0], b[0] + K))
     assert bracket_grid(0, 3, (0, 5)) == [0, 1, 2, 3, 4]
+    assert bracket_grid(20, 26, (0, 90), pad_before=False) == list(range(21, 30))
+    assert bracket_grid(20, 26, (0, 28), pad_before=False) == list(range(19, 28))     # slid inside
     before = outside_grid(30, 6, "before", (0, 90))
     assert before[-1] == 30 and len(before) == K and set(np.diff(before)) == {2}
     after = outside_grid(30, 6, "after", (0, 90))

@@ -17,8 +17,13 @@ hand's active span, separation after the contact's own low-speed valley; `egoloc
    decelerates into the touch; separation: its last);
 2. the answer (the first tile showing the after-event state) brackets the event:
    - tile i > 1: the event is in (tile i-1, tile i]; the second grid shows those frames
-     consecutively, padded with their neighbours on both sides to 9 (a first answer one tile
-     off is still inside it);
+     consecutively, padded to 9 with the frames after them and, when pictures are at least
+     `fast_pad_interval_s` apart (low picture rates), with as many before them (a first answer
+     one tile late is still inside it). Why not before at high rates: the answer is the first
+     tile that looks like the after state, so one misread frame shortly before the event makes
+     it premature (a late answer needs every frame from the event on misread), and each frame
+     shown within the observer's confusion (a few frames at 30 FPS, about none at 5 FPS) is
+     one more chance of that;
    - tile 1: the event is at or before the first tile; the second grid ends there;
    - "-1": the event is after the last tile; the second grid starts after it;
    (for these two, spaced a third of the first grid's gap apart, at least 1);
@@ -63,12 +68,12 @@ def first_grid(lo: int, hi: int, prior: int, bounds: tuple[int, int], k: int = K
     return S.strided_frames(prior, k, MAX_GAP, bounds[0], bounds[1])
 
 
-def bracket_grid(prev: int, cur: int, bounds: tuple[int, int], k: int = K) -> list[int]:
+def bracket_grid(prev: int, cur: int, bounds: tuple[int, int], k: int = K, pad_before: bool = True) -> list[int]:
     """`k` consecutive pictures holding every frame of (prev, cur], the rest split between the
-    frames before and after them, slid inside `bounds`."""
+    frames before and after them (`pad_before=False`: all after), slid inside `bounds`."""
     cand = max(1, int(cur) - int(prev))
     extra = max(0, k - cand)
-    start = int(prev) + 1 - extra // 2
+    start = int(prev) + 1 - (extra // 2 if pad_before else 0)
     start = max(bounds[0], min(start, bounds[1] - k))
     return list(range(max(bounds[0], start), min(bounds[1], max(bounds[0], start) + k)))
 
@@ -148,6 +153,7 @@ def localize_event(ss: Session, event: str, seg: tuple[int, int], bounds: tuple[
     lo, hi = seg
     b0, b1 = bounds
     cf = ss.clip_frame                                   # records name clip frames, not picture indices
+    pad_before = ss.fps > 0 and 1.0 / ss.fps >= float(ss.cfg.fast_pad_interval_s)
     if hi <= lo or b1 <= b0:
         return EventResult(event, None, [], status="empty", note=f"{event}: nothing to search in frames [{lo}, {hi})")
     budget = max(1, int(ss.cfg.fast_calls_per_event)) if ss.cfg.feedback else 1
@@ -197,7 +203,7 @@ def localize_event(ss: Session, event: str, seg: tuple[int, int], bounds: tuple[
         elif rnd.answer_frame is not None:
             i = frames.index(rnd.answer_frame)
             if i > 0:
-                nxt = bracket_grid(frames[i - 1], frames[i], bounds)
+                nxt = bracket_grid(frames[i - 1], frames[i], bounds, pad_before=pad_before)
                 why = f"consecutive frames between tiles {i} and {i + 1}"
                 first["bracket"] = (frames[i - 1], frames[i])
             elif frames[0] > b0:

@@ -47,6 +47,7 @@ class LocateConfig:
     fast_calls_per_event: int = 2          # fast: questions per event (egoloc.localize.fast)
     fast_tiebreak: bool = True             # fast: one more question only when the two answers disagree
     fast_doubt_s: float = 0.2              # fast: a refinement answer this far (s) outside the bracket is doubt
+    fast_pad_interval_s: float = 0.1       # fast: frames before the bracket only when pictures are this far apart
     object: str | None = None              # names the target in the prompts (None: the universal prompt)
     trials: int = 1
     seed: int = 0
@@ -101,6 +102,8 @@ class LocateConfig:
             raise InputError(f"fast_calls_per_event must be >= 1 (got {self.fast_calls_per_event})")
         if not float(self.fast_doubt_s) >= 0:
             raise InputError(f"fast_doubt_s must be >= 0 seconds (got {self.fast_doubt_s})")
+        if not float(self.fast_pad_interval_s) >= 0:
+            raise InputError(f"fast_pad_interval_s must be >= 0 seconds (got {self.fast_pad_interval_s})")
         if self.object is not None:
             o = str(self.object)
             if not o.strip() or len(o) > MAX_OBJECT_CHARS or any(ch in o for ch in "\n\r\t"):
