@@ -17,19 +17,30 @@ hand's active span, separation after the contact's own low-speed valley; `egoloc
    decelerates into the touch; separation: its last);
 2. the answer (the first tile showing the after-event state) brackets the event:
    - tile i > 1: the event is in (tile i-1, tile i]; the second grid shows those frames
-     consecutively, padded with their neighbours on both sides to 9 (a first answer one tile
-     off is still inside it);
+     consecutively, padded to 9 with the frames after them and, when pictures are at least
+     `fast_pad_interval_s` apart (low picture rates), with as many before them (a first answer
+     one tile late is still inside it). Why not before at high rates: the answer is the first
+     tile that looks like the after state, so one misread frame shortly before the event makes
+     it premature (a late answer needs every frame from the event on misread), and each frame
+     shown within the observer's confusion (a few frames at 30 FPS, about none at 5 FPS) is
+     one more chance of that;
    - tile 1: the event is at or before the first tile; the second grid ends there;
    - "-1": the event is after the last tile; the second grid starts after it;
    (for these two, spaced a third of the first grid's gap apart, at least 1);
-   - a first grid that was already consecutive is final (a second look would show the same);
+   - tile 1 on the search's first frame, or "-1" with nothing after the last tile: nothing is
+     left outside the grid, so the second grid shows the consecutive frames at that edge (a
+     confirmation: one answer never decides an event while the budget allows a second);
+   - a first grid that was already consecutive gets a second look centred on its answer;
 3. the second answer is the estimate ("-1": the frame after its last tile); a failed question
    keeps the previous estimate, a failed first question is asked once more;
 4. only when the second answer contradicts the first (`_doubt`: after a consecutive first grid,
-   answers more than a frame apart; after a bracket, "-1") one more grid settles it (around the
-   second answer; after the refinement) and its answer is the estimate. Why: one careless answer
-   (a random tile) otherwise decides the event, and a contradiction is the one sign of it that
-   costs nothing to see.
+   answers more than a frame apart; after a bracket, "-1", or a tile more than
+   `fast_doubt_s` seconds outside the bracket) one more grid settles it (around the second
+   answer; after the refinement; between the two answers) and its answer is the estimate. Why:
+   one careless answer (a random tile) otherwise decides the event, and a contradiction is the
+   one sign of it that costs nothing to see. The slack is a time, not a frame count: an
+   observer's confusion near the event spans about the same time at any frame rate, so at
+   30 FPS an answer a few frames outside the bracket is a near miss, at 5 FPS a careless one.
 
 No state (discriminator) question is asked: a grid of consecutive frames already shows the
 before and after states side by side. Tiles are sent at the smallest legible size
@@ -57,12 +68,12 @@ def first_grid(lo: int, hi: int, prior: int, bounds: tuple[int, int], k: int = K
     return S.strided_frames(prior, k, MAX_GAP, bounds[0], bounds[1])
 
 
-def bracket_grid(prev: int, cur: int, bounds: tuple[int, int], k: int = K) -> list[int]:
+def bracket_grid(prev: int, cur: int, bounds: tuple[int, int], k: int = K, pad_before: bool = True) -> list[int]:
     """`k` consecutive pictures holding every frame of (prev, cur], the rest split between the
-    frames before and after them, slid inside `bounds`."""
+    frames before and after them (`pad_before=False`: all after), slid inside `bounds`."""
     cand = max(1, int(cur) - int(prev))
     extra = max(0, k - cand)
-    start = int(prev) + 1 - extra // 2
+    start = int(prev) + 1 - (extra // 2 if pad_before else 0)
     start = max(bounds[0], min(start, bounds[1] - k))
     return list(range(max(bounds[0], start), min(bounds[1], max(bounds[0], start) + k)))
 
@@ -85,12 +96,14 @@ def _prior(ss: Session, event: str, lo: int, hi: int, bounds: tuple[int, int],
     return kf, key, _edge_anchor(ss, event, key, bounds)
 
 
-def _doubt(rnd: Round, frames: list[int], first: dict) -> str | None:
+def _doubt(rnd: Round, frames: list[int], first: dict, cf=int) -> str | None:
     """Why the second answer contradicts the first (None when it does not): after a consecutive
-    first grid, the two answers more than one frame apart; after a bracket, "-1" (every frame of
-    the refinement, the whole bracket included, is before the event). An answer on the
-    refinement's first frame is not taken as doubt: an observer unsure near the event answers
-    early more often than late, so looking earlier still would mostly move a good answer away."""
+    first grid, the two answers more than one frame apart; after a bracket (prev, cur], "-1"
+    (every frame of the refinement, the whole bracket included, is before the event) or a tile
+    more than `first["slack"]` frames outside it (`fast_doubt_s` at the picture rate, at least
+    one frame); `cf` names a picture by its clip frame in the reason. An answer just before the
+    bracket is not taken as doubt: an observer unsure near the event answers early more often
+    than late, so looking earlier still would mostly move a good answer away."""
     if not rnd.answer_ok:
         return None
     e1 = first.get("estimate")
@@ -99,9 +112,13 @@ def _doubt(rnd: Round, frames: list[int], first: dict) -> str | None:
     if first["consecutive"]:
         if rnd.answer_frame is None:
             return "none after a tile answer"
-        return f"{rnd.answer_frame} vs {e1}" if abs(rnd.answer_frame - e1) > 1 else None
+        return f"{cf(rnd.answer_frame)} vs {cf(e1)}" if abs(rnd.answer_frame - e1) > 1 else None
     if rnd.answer_none:
         return "none: the event is after the refinement"
+    prev, cur = first.get("bracket") or (None, None)
+    f, slack = rnd.answer_frame, first.get("slack", 1)
+    if prev is not None and f is not None and (f <= prev - slack or f > cur + slack):
+        return f"{cf(f)} outside the bracket ({cf(prev)}, {cf(cur)}]"
     return None
 
 
@@ -112,6 +129,10 @@ def _tiebreak_grid(rnd: Round, frames: list[int], first: dict, bounds: tuple[int
         if rnd.answer_frame is not None:
             return S.strided_frames(rnd.answer_frame, K, 1, bounds[0], bounds[1], before=K // 2)
         return S.strided_frames(frames[-1] + 1, K, 1, bounds[0], bounds[1], before=0)
+    if rnd.answer_frame is not None and first.get("bracket"):   # between the two answers
+        prev, cur = first["bracket"]
+        mid = (rnd.answer_frame + (prev + 1 + cur) / 2) / 2
+        return S.strided_frames(int(round(mid)), K, 1, bounds[0], bounds[1], before=K // 2)
     step = max(2, first["gap"] // 2) * 3              # outside_grid spaces a third of this
     return outside_grid(frames[-1], step, "after", bounds)
 
@@ -131,6 +152,8 @@ def localize_event(ss: Session, event: str, seg: tuple[int, int], bounds: tuple[
     """One event with at most `fast_calls_per_event` questions (module docstring)."""
     lo, hi = seg
     b0, b1 = bounds
+    cf = ss.clip_frame                                   # records name clip frames, not picture indices
+    pad_before = ss.fps > 0 and 1.0 / ss.fps >= float(ss.cfg.fast_pad_interval_s)
     if hi <= lo or b1 <= b0:
         return EventResult(event, None, [], status="empty", note=f"{event}: nothing to search in frames [{lo}, {hi})")
     budget = max(1, int(ss.cfg.fast_calls_per_event)) if ss.cfg.feedback else 1
@@ -158,10 +181,11 @@ def localize_event(ss: Session, event: str, seg: tuple[int, int], bounds: tuple[
         v = ss.speed[est]
         rnd.speed = float(v) if np.isfinite(v) else None
         if r == 0:
-            first = {"consecutive": gap <= 1, "estimate": rnd.answer_frame, "gap": gap}
+            first = {"consecutive": gap <= 1, "estimate": rnd.answer_frame, "gap": gap,
+                     "slack": max(1, int(round(float(ss.cfg.fast_doubt_s) * ss.fps)))}
         nxt, why = None, ""
         if r >= budget - 1:
-            doubt = _doubt(rnd, frames, first) if tiebreak and r == budget - 1 else None
+            doubt = _doubt(rnd, frames, first, cf) if tiebreak and r == budget - 1 else None
             if doubt is None:
                 rnd.outcome = "final" if budget > 1 else "no feedback"
                 break
@@ -172,21 +196,28 @@ def localize_event(ss: Session, event: str, seg: tuple[int, int], bounds: tuple[
         elif gap <= 1:
             if rnd.answer_frame is not None:             # consecutive already: a second look centred on it
                 nxt = S.strided_frames(rnd.answer_frame, K, 1, b0, b1, before=K // 2)
-                why = f"consecutive frames centred on {rnd.answer_frame}"
+                why = f"consecutive frames centred on {cf(rnd.answer_frame)}"
             elif frames[-1] + 1 < b1:
                 nxt = S.strided_frames(frames[-1] + 1, K, 1, b0, b1, before=0)
-                why = f"frames after {frames[-1]} (none)"
+                why = f"frames after {cf(frames[-1])} (none)"
         elif rnd.answer_frame is not None:
             i = frames.index(rnd.answer_frame)
             if i > 0:
-                nxt = bracket_grid(frames[i - 1], frames[i], bounds)
+                nxt = bracket_grid(frames[i - 1], frames[i], bounds, pad_before=pad_before)
                 why = f"consecutive frames between tiles {i} and {i + 1}"
+                first["bracket"] = (frames[i - 1], frames[i])
             elif frames[0] > b0:
                 nxt = outside_grid(frames[0], gap, "before", bounds)
-                why = f"frames ending at {frames[0]} (tile 1)"
+                why = f"frames ending at {cf(frames[0])} (tile 1)"
+            else:                                        # tile 1 on the search's first frame
+                nxt = bracket_grid(frames[0] - 1, frames[0], bounds)
+                why = f"consecutive frames from {cf(frames[0])} (tile 1, nothing before it): confirm"
         elif frames[-1] + 1 < b1:                        # "-1": the event is after every tile
             nxt = outside_grid(frames[-1], gap, "after", bounds)
-            why = f"frames after {frames[-1]} (none)"
+            why = f"frames after {cf(frames[-1])} (none)"
+        elif len(frames) > 1:                            # "-1" with nothing after the last tile
+            nxt = bracket_grid(frames[-2], frames[-1], bounds)
+            why = f"consecutive frames up to {cf(frames[-1])} (none, nothing after it): confirm"
         if nxt is None or (nxt == frames and rnd.answer_ok):
             rnd.accepted, rnd.outcome = True, "accepted"
             break
