@@ -61,10 +61,10 @@ class PlanarMotion:
         b = max(2, int(0.02 * g.shape[1]))
         m[:b], m[-b:], m[:, :b], m[:, -b:] = 0, 0, 0, 0
         if hand_mask is not None and hand_mask.any():
-            hm = cv2.resize(hand_mask.astype(np.uint8), self.size, interpolation=cv2.INTER_NEAREST)
+            hm = cv2.resize(hand_mask.view(np.uint8) if hand_mask.dtype == bool else hand_mask.astype(np.uint8),
+                            self.size, interpolation=cv2.INTER_NEAREST)
             r = max(1, int(self.cfg.hand_dilate_frac * g.shape[1]))
-            hm = cv2.dilate(hm, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1)))
-            m[hm > 0] = 0
+            _dilate_into(m, hm, r)
         return g, m
 
     def _relative(self, prev, cur) -> tuple[np.ndarray | None, int]:
@@ -126,6 +126,23 @@ class PlanarMotion:
     def diagnostics(self) -> dict:
         return {"status": self.status, "inliers": self.inliers, "scale": self.s,
                 "failed_frames": [i for i, s in enumerate(self.status) if s == "failed"]}
+
+
+def _dilate_into(m: np.ndarray, hm: np.ndarray, r: int) -> None:
+    """Zero m where hm, dilated by a disc of radius r, is set. The dilation runs on the hand's
+    bounding box grown by r only (the same pixels as a whole-image dilation, at a fraction of its
+    cost: the disc is ~40 px wide at 640 px)."""
+    import cv2
+
+    ys, xs = np.nonzero(hm.any(axis=1))[0], np.nonzero(hm.any(axis=0))[0]
+    if not len(ys):
+        return
+    h, w = hm.shape
+    y0, y1 = max(0, ys[0] - r), min(h, ys[-1] + r + 1)
+    x0, x1 = max(0, xs[0] - r), min(w, xs[-1] + r + 1)
+    d = cv2.dilate(np.ascontiguousarray(hm[y0:y1, x0:x1]),
+                   cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1)))
+    m[y0:y1, x0:x1][d > 0] = 0
 
 
 def apply_homography(H: np.ndarray, uv: np.ndarray) -> np.ndarray:
