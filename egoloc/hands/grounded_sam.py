@@ -28,58 +28,15 @@ torch sees a GPU (fp32), else the CPU.
 """
 from __future__ import annotations
 
-from pathlib import Path
 
 import numpy as np
 
 from ..errors import InputError
+from ..hfmodels import dir_fingerprint, model_dir, require_hf, torch_device
 from .base import HandDetector, HandObservation, mask_centroid
 
 PROMPT = "hand."
 _LOADED: dict[tuple, tuple] = {}   # (dino dir, sam dir, device) -> loaded models and processors
-
-
-# ---- shared helpers for local Hugging Face model directories (also used by motion/pseudodepth) --
-def require_hf() -> None:
-    try:
-        import torch  # noqa: F401
-        import transformers  # noqa: F401
-    except ImportError as e:
-        raise InputError(f"this option needs the hf extra (pip install 'egoloc[hf]'): {e}")
-
-
-def model_dir(path: str | Path, what: str) -> Path:
-    """A local model directory that exists and has a config.json, or a one-line InputError."""
-    p = Path(str(path)).expanduser()
-    if not str(path).strip():
-        raise InputError(f"{what}: empty model directory")
-    if not p.exists():
-        raise InputError(f"{p}: {what} model directory does not exist (weights are never downloaded)")
-    if not p.is_dir():
-        raise InputError(f"{p}: {what} model path is not a directory")
-    if not (p / "config.json").exists():
-        raise InputError(f"{p}: {what} model directory has no config.json (save it with save_pretrained)")
-    return p
-
-
-def torch_device(device: str | None = None) -> str:
-    import torch
-
-    if device:
-        return device
-    return "cuda" if torch.cuda.is_available() else "cpu"
-
-
-def dir_fingerprint(p: Path) -> str:
-    """Names, sizes and mtimes of a model directory's files (cache keys change with the weights)."""
-    import hashlib
-
-    h = hashlib.sha256(str(p.resolve()).encode())
-    for f in sorted(p.rglob("*")):
-        if f.is_file():
-            st = f.stat()
-            h.update(f"{f.relative_to(p)}:{st.st_size}:{int(st.st_mtime)}".encode())
-    return h.hexdigest()[:16]
 
 
 SPEC_OPTIONS = {"box": "box_threshold", "text": "text_threshold", "batch": "batch_size",

@@ -25,6 +25,7 @@ from .. import __version__
 from ..cache import atomic_write_bytes, atomic_write_json
 from ..clip import Clip, load_annotation, load_clip
 from .session import Session
+from .trials import lower_median, trial_seed
 from .types import EVENTS, LocateConfig, TrialResult
 
 GAMMAS = (0, 1, 2, 3)
@@ -47,15 +48,6 @@ def resolve_mode(clip: Clip, cfg: LocateConfig) -> str:
     if getattr(cfg, "depth_model", None):   # pseudo-depth makes an RGB-only clip a 3d one
         return "3d"
     return "3d" if clip.has_depth else "2d"
-
-
-def trial_seed(seed: int, trial: int) -> int:
-    return int(np.random.SeedSequence([int(seed), int(trial)]).generate_state(1)[0])
-
-
-def lower_median(values: list[int]) -> int | None:
-    v = sorted(int(x) for x in values if x is not None)
-    return v[(len(v) - 1) // 2] if v else None
 
 
 def make_client(cfg: LocateConfig):

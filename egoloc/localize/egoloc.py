@@ -77,6 +77,7 @@ from __future__ import annotations
 import numpy as np
 
 from .. import sampling as S
+from .fast import edge_anchor
 from .session import Session
 from .types import EventResult, Round, TrialResult, all_calls_failed, final_result
 
@@ -150,28 +151,6 @@ def _localize_event(ss: Session, event: str, seg: tuple[int, int], grid_bounds: 
     return final_result(event, rounds, grid_bounds[1])
 
 
-def _edge_anchor(ss: Session, event: str, frame: int, bounds: tuple[int, int]) -> int:
-    """Adaptive sampling: the keyframe moved to the edge of the run of slow frames that holds
-    it -- the first frame of the run for contact (the hand decelerates into the touch and then
-    holds still), the last frame for separation (the hand is still until it lets go)."""
-    cfg, speed = ss.cfg, ss.speed
-    mode = str(cfg.anchor_edge)
-    if mode == "none":
-        return int(frame)
-    v = float(speed[frame])
-    if mode == "clip":
-        thr = S.slow_threshold(speed, cfg.mu_vel)
-    elif mode.startswith("rel:"):
-        thr = float(mode[4:]) * v
-    else:
-        raise ValueError(f"anchor_edge must be none, clip or rel:F (got {mode!r})")
-    if np.isfinite(v):
-        thr = max(thr, v) if np.isfinite(thr) else v
-    gap = int(round(float(cfg.edge_gap_s) * float(ss.fps)))
-    side = "start" if event == "contact" else "end"
-    return S.slow_run_edge(speed, frame, thr, side, bounds[0], bounds[1], gap)
-
-
 def _localize_event_adaptive(ss: Session, event: str, seg: tuple[int, int], grid_bounds: tuple[int, int],
                              trial: int, rng: np.random.Generator) -> EventResult:
     cfg, speed = ss.cfg, ss.speed
@@ -189,7 +168,7 @@ def _localize_event_adaptive(ss: Session, event: str, seg: tuple[int, int], grid
     if not kf.frames:
         return EventResult(event, None, [], status="empty", note=f"{event}: no keyframes in [{lo}, {hi})")
     key = S.draw_anchor(kf, rng)
-    anchor = _edge_anchor(ss, event, key, grid_bounds)
+    anchor = edge_anchor(ss, event, key, grid_bounds)
     frames = S.strided_frames(anchor, k, stride, gb0, gb1)
     strat = {"keyframes": list(kf.frames), "keyframe_segment": [kf.lo, kf.hi], "keyframe_fallback": kf.fallback,
              "sampling": "first round", "anchor": key, "edge_anchor": anchor}
@@ -256,7 +235,7 @@ def _localize_event_adaptive(ss: Session, event: str, seg: tuple[int, int], grid
                                                 exclude=(est,))
                         if kf.frames:
                             key = S.draw_anchor(kf, rng)
-                            anchor = _edge_anchor(ss, event, key, grid_bounds)
+                            anchor = edge_anchor(ss, event, key, grid_bounds)
                             nxt = S.strided_frames(anchor, k, stride, gb0, gb1)
                             strat = {**strat, "keyframes": list(kf.frames), "keyframe_segment": [kf.lo, kf.hi],
                                      "keyframe_fallback": kf.fallback, "anchor": key, "edge_anchor": anchor}

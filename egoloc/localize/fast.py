@@ -48,6 +48,28 @@ K = GRID * GRID
 MAX_GAP = K                   # a refinement grid of K consecutive frames resolves a gap of K
 
 
+def edge_anchor(ss: Session, event: str, frame: int, bounds: tuple[int, int]) -> int:
+    """Adaptive sampling: the keyframe moved to the edge of the run of slow frames that holds
+    it -- the first frame of the run for contact (the hand decelerates into the touch and then
+    holds still), the last frame for separation (the hand is still until it lets go)."""
+    cfg, speed = ss.cfg, ss.speed
+    mode = str(cfg.anchor_edge)
+    if mode == "none":
+        return int(frame)
+    v = float(speed[frame])
+    if mode == "clip":
+        thr = S.slow_threshold(speed, cfg.mu_vel)
+    elif mode.startswith("rel:"):
+        thr = float(mode[4:]) * v
+    else:
+        raise ValueError(f"anchor_edge must be none, clip or rel:F (got {mode!r})")
+    if np.isfinite(v):
+        thr = max(thr, v) if np.isfinite(thr) else v
+    gap = int(round(float(cfg.edge_gap_s) * float(ss.fps)))
+    side = "start" if event == "contact" else "end"
+    return S.slow_run_edge(speed, frame, thr, side, bounds[0], bounds[1], gap)
+
+
 def first_grid(lo: int, hi: int, prior: int, bounds: tuple[int, int], k: int = K) -> list[int]:
     """The first grid's pictures: `k` spread evenly over ``[lo, hi)`` when no two are more than
     `MAX_GAP` apart, else `k` frames `MAX_GAP` apart centred on `prior`, inside `bounds`."""
@@ -78,11 +100,10 @@ def outside_grid(edge: int, gap: int, side: str, bounds: tuple[int, int], k: int
 
 def _prior(ss: Session, event: str, lo: int, hi: int, bounds: tuple[int, int],
            rng: np.random.Generator) -> tuple[S.Keyframes, int, int]:
-    from .egoloc import _edge_anchor
 
     kf = S.keyframes(ss.speed, lo, hi, ss.cfg.n_key)
     key = S.draw_anchor(kf, rng)
-    return kf, key, _edge_anchor(ss, event, key, bounds)
+    return kf, key, edge_anchor(ss, event, key, bounds)
 
 
 def _doubt(rnd: Round, frames: list[int], first: dict) -> str | None:

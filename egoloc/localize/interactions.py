@@ -99,7 +99,7 @@ def hand_curves(track, only: str | None = None) -> list[tuple[str | None, np.nda
 
 def _localize(ss, event: str, lo: int, hi: int, trials: int, rngs, localizer) -> tuple[int | None, list, str]:
     """One event inside frames [lo, hi) for every trial: (lower-median frame, per-trial results, status)."""
-    from .api import lower_median
+    from .trials import lower_median
 
     res = [localizer(ss, event, lo, hi, t, rngs[t]) for t in range(trials)]
     frame = lower_median([r.frame for r in res])
@@ -110,7 +110,7 @@ def _localize(ss, event: str, lo: int, hi: int, trials: int, rngs, localizer) ->
 def find_events(ss, speed: np.ndarray, detected: np.ndarray, trials: int, seed: int,
                 cand: C.CandidateConfig = C.CandidateConfig(), cuts: tuple[int, ...] = ()) -> tuple[list[FoundEvent], list]:
     """Steps 1-3 of the module doc for the hand of `ss` -> (events in time order, brackets)."""
-    from .api import trial_seed
+    from .trials import trial_seed
     from .egoloc import localize_in_bracket as localizer
 
     fps = float(ss.clip.fps)
@@ -229,7 +229,7 @@ def interaction_records(clip, pairs, trials: int) -> list[dict]:
 def trial_records(clip, pairs, trials: int, seed: int) -> list[dict]:
     """result.json `trials`: per trial, the interactions with that trial's frames (the same
     classified events; the lower median over trials is the reported `interactions`)."""
-    from .api import trial_seed
+    from .trials import trial_seed
 
     out = []
     for t in range(trials):
@@ -307,7 +307,7 @@ def published_minima(speed: np.ndarray) -> list[int]:
 
 def run_published(ss, cfg) -> dict:
     """The published algorithm (module doc), right hand only."""
-    from .api import lower_median, trial_seed
+    from .trials import lower_median, trial_seed
     from .egoloc import _localize_event
 
     track = ss.track

@@ -1,7 +1,8 @@
 """`compute_track`: hand detection -> 3D lifting -> ego-motion -> speed, in one streaming pass.
 
-One sequential pass over the clip (frames are decoded only when the detector or the 2D mode needs
-them: masks + depth never touch the colour video), then the detector's whole-clip hand choice,
+One pass over the clip (motion/stream.py: read -> detect -> register, overlapped in threads;
+frames are decoded only when the detector or the 2D mode needs them: masks + depth never touch
+the colour video), then the detector's whole-clip hand choice,
 then positions in frame 0's coordinates, short gaps filled, speed. The finished Track is cached
 under cache_root()/track/<key>/track.json, keyed by the clip's content and every parameter
 (hloc-style), so locate and evaluate reuse it.
@@ -9,7 +10,6 @@ under cache_root()/track/<key>/track.json, keyed by the clip's content and every
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
@@ -23,30 +23,16 @@ from ..hands.base import HandObservation, observation_arrays
 from .lift import LiftConfig, lift_hand
 from .planar import PlanarConfig, PlanarMotion, apply_homography
 from .register import EgoMotion, RegistrationConfig
-from .cuts import CutConfig, CutDetector, RestartingMotion, depth_picture
-from .repeats import RepeatConfig, RepeatDetector
+from .cuts import CutConfig, RestartingMotion
+from .repeats import RepeatConfig
+from .rgb3d import Rgb3dConfig, adapt_detector, rgb3d_params, run_rgb3d
 from .speed import MAX_GAP, scene_speed
+from .stream import StageTimes, run_stream, track_threads
 from .track import HandTrack, Track
 
 CACHE_VERSION = 4   # 2: repeated frames interpolated; 3: 2d repeats skip detection and registration; 4: cuts, hands
 Progress = Callable[[str, int, int], None]
-
-
-@dataclass
-class StageTimes:
-    """Wall seconds per stage (bench.json): reading inputs is kept apart from computing."""
-
-    decode: float = 0.0      # waiting for inputs (colour frames, depth PNGs: read ahead by a thread)
-    depth_io: float = 0.0    # depth reading outside the read-ahead (unused by the 3d/2d modes)
-    hands: float = 0.0       # detection, including reading masks/ PNGs
-    lift: float = 0.0
-    register: float = 0.0    # 3D registration or 2D homographies
-    repeats: float = 0.0     # repeated-frame check (motion/repeats.py)
-    speed: float = 0.0
-    total: float = 0.0
-
-    def to_dict(self) -> dict:
-        return {k: round(v, 4) for k, v in self.__dict__.items()}
+__all__ = ["StageTimes", "compute_track", "default_mode", "track_cache_path"]
 
 
 def default_mode(clip) -> str:
@@ -62,7 +48,8 @@ def compute_track(clip, *, hands: str = "auto", mode: str = "3d", hand: str = "a
                   compensate: bool = True, max_gap: int = MAX_GAP,
                   registration: RegistrationConfig | None = None, lift: LiftConfig | None = None,
                   planar: PlanarConfig | None = None, depth_model: str | None = None,
-                  rgb3d=None, repeats: RepeatConfig | None = None, cuts: CutConfig | None = None) -> Track:
+                  rgb3d=None, repeats: RepeatConfig | None = None, cuts: CutConfig | None = None,
+                  threads: int | None = None) -> Track:
     """The hand track of `clip` (see module doc).
 
     hands: "auto" (masks/ if present, else mediapipe) | "mediapipe" | "masks" | a registered name.
@@ -77,6 +64,9 @@ def compute_track(clip, *, hands: str = "auto", mode: str = "3d", hand: str = "a
     speed is taken across it; CutConfig(enabled=False) turns it off.
     depth_model: "hf:DIR" adds Depth Anything pseudo-depth to an RGB-only clip (motion/pseudodepth.py).
     mode "3d-rgb": weight-free metric depth from the hand's apparent size (motion/rgb3d.py).
+    threads: 1 runs the per-frame pass in this thread; more: decoding, detection and registration
+    overlap in their own threads (motion/stream.py). Default $EGOLOC_TRACK_THREADS, else 2 on a
+    machine with two cores or more. The track is the same either way (threads is not in its key).
     """
     if depth_model:   # pseudo-depth: the clip gains cached depth PNGs + intrinsics, then tracks as RGB-D
         from .pseudodepth import with_pseudo_depth
@@ -96,16 +86,14 @@ def compute_track(clip, *, hands: str = "auto", mode: str = "3d", hand: str = "a
     cuts = cuts or CutConfig()
     if hand == "both" and mode == "3d-rgb":
         raise InputError("--hand both is not available with --mode 3d-rgb (use 3d or 2d)")
+    threads = track_threads(threads)
     detector = make_detector(hands, clip, hand=hand)
     if mode == "3d-rgb":
-        from .rgb3d import Rgb3dConfig, adapt_detector, rgb3d_params, run_rgb3d
-
         detector, rgb3d = adapt_detector(detector), rgb3d or Rgb3dConfig()
     params = {"hands": detector.name, "hand": hand, "mode": mode, "smoothing": smoothing,
               "compensate": compensate, "max_gap": max_gap, "detector": detector.params()}
-    if mode != "3d-rgb":
-        params["repeats"] = repeats.to_dict()
-        params["cuts"] = cuts.to_dict()
+    params["repeats"] = repeats.to_dict()
+    params["cuts"] = cuts.to_dict()
     if mode == "3d":
         params["registration"] = registration.to_dict()
         params["lift"] = lift.__dict__.copy()
@@ -124,10 +112,11 @@ def compute_track(clip, *, hands: str = "auto", mode: str = "3d", hand: str = "a
             pass
     try:
         if mode == "3d-rgb":
-            tr = run_rgb3d(clip, detector, params, rgb3d, planar, compensate, max_gap, smoothing, progress)
+            tr = run_rgb3d(clip, detector, params, rgb3d, planar, compensate, max_gap, smoothing, progress,
+                           repeats, cuts, threads=threads)
         else:
             tr = _run(clip, detector, mode, params, lift, registration, planar, compensate, max_gap, smoothing,
-                      progress, repeats, cuts, both=hand == "both")
+                      progress, repeats, cuts, both=hand == "both", threads=threads)
     finally:
         detector.close()
     tr.params["cache_key"] = key
@@ -138,153 +127,36 @@ def compute_track(clip, *, hands: str = "auto", mode: str = "3d", hand: str = "a
     return tr
 
 
-def _frames(clip, need_rgb: bool, times: StageTimes):
-    if not need_rgb:
-        for i in range(clip.num_frames):
-            yield i, None
-        return
-    it = clip.iter_frames()
-    while True:
-        t0 = time.perf_counter()
-        try:
-            i, rgb = next(it)
-        except StopIteration:
-            return
-        finally:
-            times.decode += time.perf_counter() - t0
-        yield i, rgb
-
-
-def _prefetched(clip, need_rgb: bool, need_depth: bool, times: StageTimes, ahead: int = 3, extra=None):
-    """(i, rgb|None, depth|None, extra(i)|None) in order, read by a background thread a few frames ahead: PNG and
-    video decoding release the GIL, so on two cores reading overlaps the registration. The time
-    the main loop still waits for inputs is booked as `decode`."""
-    import queue
-    import threading
-
-    q: queue.Queue = queue.Queue(maxsize=ahead)
-    stop = threading.Event()
-    done = object()
-
-    def work():
-        try:
-            frames = clip.iter_frames() if need_rgb else ((i, None) for i in range(clip.num_frames))
-            for i, rgb in frames:
-                item = (i, rgb, clip.depth(i) if need_depth else None, extra(i) if extra is not None else None)
-                while not stop.is_set():
-                    try:
-                        q.put(item, timeout=0.1)
-                        break
-                    except queue.Full:
-                        continue
-                if stop.is_set():
-                    return
-            q.put(done)
-        except BaseException as e:   # re-raised in the consumer (InputError stays an InputError)
-            q.put(e)
-
-    th = threading.Thread(target=work, name="egoloc-prefetch", daemon=True)
-    th.start()
-    try:
-        while True:
-            t0 = time.perf_counter()
-            item = q.get()
-            times.decode += time.perf_counter() - t0
-            if item is done:
-                return
-            if isinstance(item, BaseException):
-                raise item
-            yield item
-    finally:
-        stop.set()
-        th.join(timeout=5)
-
-
-def _copy_observation(obs: HandObservation) -> HandObservation:
-    """A maskless copy of a frame's observation (candidates copied too, `obs` itself kept in them)."""
-    import dataclasses
-
-    cands = [dataclasses.replace(c, mask=None, candidates=[]) for c in obs.candidates if c is not obs]
-    new = dataclasses.replace(obs, mask=None, candidates=[])
-    new.candidates = [new if c is obs else cands.pop(0) for c in obs.candidates]
-    return new
-
-
-def _union(obs: HandObservation) -> np.ndarray | None:
-    ms = [c.mask for c in (obs.candidates or [obs]) if c.mask is not None]
-    if not ms:
-        return None
-    return np.logical_or.reduce(ms) if len(ms) > 1 else ms[0]
-
-
 def _run(clip, detector, mode, params, lift_cfg, reg_cfg, planar_cfg, compensate, max_gap, smoothing,
          progress, repeat_cfg: RepeatConfig = RepeatConfig(), cut_cfg: CutConfig = CutConfig(),
-         both: bool = False) -> Track:
+         both: bool = False, threads: int = 1) -> Track:
     n = clip.num_frames
     times = StageTimes()
     t_all = time.perf_counter()
     shape = (clip.height, clip.width)
     ego = RestartingMotion(lambda: EgoMotion(clip.intrinsics, shape, reg_cfg)) if mode == "3d" and compensate else None
     plane = RestartingMotion(lambda: PlanarMotion(shape, planar_cfg)) if mode == "2d" and compensate else None
-    repeats = RepeatDetector(repeat_cfg)
-    cutter = CutDetector(cut_cfg)
-    observations: list[HandObservation] = []
-    lifted: list[dict[int, np.ndarray]] = []     # per frame: id(candidate) -> camera point
     lift_reasons: dict[str, int] = {}
-    seen = 0
+
+    def lift(f, c):
+        r = lift_hand(f.depth, c.mask, clip.intrinsics, lift_cfg)
+        lift_reasons[r.reason] = lift_reasons.get(r.reason, 0) + 1
+        return r.point
+
+    def register(f, excl):
+        if ego is not None:
+            ego.add(f.depth, excl, f.rgb)
+        else:
+            plane.repeat() if f.repeat else plane.add(f.rgb, excl)
+
     need_rgb = (detector.needs_rgb or mode == "2d"
                 or (ego is not None and reg_cfg.method in ("auto", "features")))
-    read_ahead = getattr(detector, "read_ahead", None)
-    for i, rgb, depth, pre in _prefetched(clip, need_rgb, mode == "3d", times, extra=read_ahead):
-        seen += 1
-        t0 = time.perf_counter()
-        # a new scene: the ego-motion chain restarts (pictures: colour if decoded, else depth)
-        if cutter.add(rgb if rgb is not None else depth_picture(depth)):
-            detector.new_scene()
-            for m in (ego, plane):
-                if m is not None:
-                    m.restart()
-        rep = repeats.add(rgb)    # colour only: without decoded frames nothing is flagged
-        t1 = time.perf_counter()
-        times.repeats += t1 - t0
-        t0 = t1
-        if rep and mode == "2d" and observations:
-            # the same picture again: its detection and its homography are the previous frame's
-            # (the position is interpolated later; saves the detector on 5 of 6 frames of video3)
-            obs, excl = _copy_observation(observations[-1]), None
-        else:
-            rep = False
-            obs = detector.detect(rgb, i) if pre is None else detector.detect(rgb, i, pre=pre)
-            excl = _union(obs)
-        t1 = time.perf_counter()
-        times.hands += t1 - t0
-        pts: dict[int, np.ndarray] = {}
-        if mode == "3d":
-            t2 = t1
-            for c in (obs.candidates or ([obs] if obs.detected else [])):
-                r = lift_hand(depth, c.mask, clip.intrinsics, lift_cfg)
-                pts[id(c)] = r.point
-                lift_reasons[r.reason] = lift_reasons.get(r.reason, 0) + 1
-            t3 = time.perf_counter()
-            times.lift += t3 - t2
-            if ego is not None:
-                ego.add(depth, excl, rgb)
-            times.register += time.perf_counter() - t3
-        elif plane is not None:
-            t2 = time.perf_counter()
-            plane.repeat() if rep else plane.add(rgb, excl)
-            times.register += time.perf_counter() - t2
-        for c in [obs, *obs.candidates]:   # masks are consumed: never hold a clip's masks in memory
-            c.mask = None
-        observations.append(obs)
-        lifted.append(pts)
-        if progress is not None:
-            progress("track", i + 1, n)
-    if seen != n:
-        raise InputError(f"{clip.path}: only {seen} of {n} frames decoded")
+    s = run_stream(clip, detector, need_rgb=need_rgb, need_depth=mode == "3d", lift=lift if mode == "3d" else None,
+                   motion=ego or plane, register=register, repeat_cfg=repeat_cfg, cut_cfg=cut_cfg,
+                   skip_repeats=mode == "2d", threads=threads, progress=progress, times=times)
+    observations, lifted, cuts, repeated = s.observations, s.lifted, s.cuts, s.repeated
 
     t0 = time.perf_counter()
-    cuts = list(cutter.cuts)
     if both:
         per_hand = detector.finish_hands(observations, cuts=cuts)
         chosen = per_hand[detector.chosen_hand or "right"]
@@ -306,7 +178,6 @@ def _run(clip, detector, mode, params, lift_cfg, reg_cfg, planar_cfg, compensate
         if plane is not None:
             diag["planar"] = plane.diagnostics()
         diag["frame0_from_frame"] = H.round(6).tolist()
-    repeated = repeats.repeated()
     times_s = clip.times_s
     curve = dict(mode=mode, lifted=lifted, cam0_from_cam=cam0_from_cam, H=H, repeated=repeated, cuts=cuts,
                  max_gap=max_gap, smoothing=smoothing, fps=clip.fps,
@@ -315,11 +186,12 @@ def _run(clip, detector, mode, params, lift_cfg, reg_cfg, planar_cfg, compensate
     hands = ({h: _hand_curves(obs, **curve)[0] for h, obs in per_hand.items()} if per_hand is not None else None)
     diag["detection_rate"] = float(top.hand_detected.mean()) if n else 0.0
     diag["repeated_frames"] = [int(i) for i in np.flatnonzero(repeated)]
-    diag["repeats"] = repeats.diagnostics()
-    diag["cuts"] = cutter.diagnostics()
+    diag["repeats"] = s.repeats.diagnostics()
+    diag["cuts"] = s.cutter.diagnostics()
     times.speed += time.perf_counter() - t0
     times.total = time.perf_counter() - t_all
     diag["times_s"] = times.to_dict()
+    diag["track_threads"] = threads
     diag["unknown_speed_frames"] = int((~np.isfinite(top.speed)).sum())
     return Track(fps=clip.fps, num_frames=n, mode=mode, speed_unit="m/s" if mode == "3d" else "px/s",
                  hand_detected=top.hand_detected, hand_px=top.hand_px, speed=top.speed, hand_cam=top.hand_cam,

@@ -51,7 +51,7 @@ import numpy as np
 
 from ..cache import cache_root, key_hash
 from ..errors import InputError
-from ..hands.grounded_sam import dir_fingerprint, model_dir, require_hf, torch_device
+from ..hfmodels import dir_fingerprint, model_dir, require_hf, torch_device
 from .rgb3d import DEFAULT_HFOV_DEG, clip_intrinsics
 
 CACHE_VERSION = 1

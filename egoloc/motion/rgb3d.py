@@ -51,8 +51,12 @@ import numpy as np
 from ..clip import Intrinsics
 from ..hands.base import HandObservation, observation_arrays
 from ..hands.mediapipe_hands import MediapipeDetector
+from .cuts import CutConfig, RestartingMotion, segments
 from .planar import PlanarMotion
-from .speed import fill_gaps, smooth_positions, speed_from_positions
+from .repeats import RepeatConfig
+from .speed import scene_speed
+from .stream import StageTimes, run_stream
+from .track import Track
 
 DEFAULT_HFOV_DEG = 65.0
 DEFAULT_HAND_AREA_M2 = 0.012
@@ -222,69 +226,30 @@ def candidate_depth(c: HandObservation, K: Intrinsics, cfg: Rgb3dConfig) -> tupl
     return float("nan"), "none"
 
 
-def _timed(frames, times):
-    """Frames from an iterator, the decoding time booked as `decode`."""
-    while True:
-        t0 = time.perf_counter()
-        try:
-            item = next(frames)
-        except StopIteration:
-            return
-        finally:
-            times.decode += time.perf_counter() - t0
-        yield item
-
-
-def _union(obs: HandObservation) -> np.ndarray | None:
-    """Every hand the detector saw in this frame (kept out of the camera-motion features)."""
-    ms = [c.mask for c in (obs.candidates or [obs]) if c.mask is not None]
-    if not ms:
-        return None
-    return np.logical_or.reduce(ms) if len(ms) > 1 else ms[0]
-
-
 def run_rgb3d(clip, detector, params: dict, cfg: Rgb3dConfig, planar_cfg, compensate: bool, max_gap: int,
-              smoothing: int | None, progress=None):
-    """One streaming pass (detection, per-candidate distance, homographies), then the detector's
-    hand choice, depth filtering, back-projection, rotation into frame 0, gaps and speed."""
-    from .pipeline import StageTimes
-    from .track import Track
-
+              smoothing: int | None, progress=None, repeat_cfg: RepeatConfig = RepeatConfig(),
+              cut_cfg: CutConfig = CutConfig(), threads: int = 1):
+    """The shared per-frame pass (motion/stream.py: cuts, repeats, detection, per-candidate
+    distance, homographies), then the detector's hand choice, depth filtering per scene,
+    back-projection, rotation into frame 0, repeats and gaps filled, speed."""
     cfg.validate()
     n = clip.num_frames
     times = StageTimes()
     t_all = time.perf_counter()
     K, k_source = clip_intrinsics(clip, cfg.hfov_deg)
-    plane = PlanarMotion((clip.height, clip.width), planar_cfg) if compensate else None
-    observations: list[HandObservation] = []
-    zs: list[dict[int, tuple[float, str]]] = []
-    seen = 0
-    for i, rgb in _timed(clip.iter_frames(), times):
-        seen += 1
-        t0 = time.perf_counter()
-        obs = detector.detect(rgb, i)
-        excl = _union(obs)
-        t1 = time.perf_counter()
-        times.hands += t1 - t0
-        per = {id(c): candidate_depth(c, K, cfg) for c in (obs.candidates or ([obs] if obs.detected else []))}
-        t2 = time.perf_counter()
-        times.lift += t2 - t1
-        if plane is not None:
-            plane.add(rgb, excl)
-        times.register += time.perf_counter() - t2
-        for c in [obs, *obs.candidates]:
-            c.mask = None
-        observations.append(obs)
-        zs.append(per)
-        if progress is not None:
-            progress("track", i + 1, n)
-    if seen != n:
-        from ..errors import InputError
+    shape = (clip.height, clip.width)
+    plane = RestartingMotion(lambda: PlanarMotion(shape, planar_cfg)) if compensate else None
 
-        raise InputError(f"{clip.path}: only {seen} of {n} frames decoded")
+    def register(f, excl):
+        plane.repeat() if f.repeat else plane.add(f.rgb, excl)
+
+    s = run_stream(clip, detector, need_rgb=True, need_depth=False, lift=lambda f, c: candidate_depth(c, K, cfg),
+                   motion=plane, register=register, repeat_cfg=repeat_cfg, cut_cfg=cut_cfg, skip_repeats=True,
+                   threads=threads, progress=progress, times=times)
+    cuts, repeated = s.cuts, s.repeated
 
     t0 = time.perf_counter()
-    chosen = detector.finish(observations)
+    chosen = detector.finish(s.observations, cuts=cuts)
     times.hands += time.perf_counter() - t0
 
     t0 = time.perf_counter()
@@ -292,21 +257,22 @@ def run_rgb3d(clip, detector, params: dict, cfg: Rgb3dConfig, planar_cfg, compen
     z_raw = np.full(n, np.nan)
     sources: dict[str, int] = {}
     for i, o in enumerate(chosen):
-        if not o.detected:
+        if not o.detected or repeated[i]:   # a repeated picture's position is interpolated later
             continue
-        z, src = zs[i].get(id(o), (float("nan"), "none"))
+        z, src = s.lifted[i].get(id(o), (float("nan"), "none"))
         z_raw[i] = z
         sources[src] = sources.get(src, 0) + 1
-    z = smooth_log_depth(z_raw, depth_window_frames(cfg, clip.fps))
+    z = np.full(n, np.nan)
+    for a, b in segments(n, cuts):      # the distance is never smoothed across a cut
+        z[a:b] = smooth_log_depth(z_raw[a:b], depth_window_frames(cfg, clip.fps))
     hand_cam = np.full((n, 3), np.nan)
     for i in np.flatnonzero(np.isfinite(z) & np.all(np.isfinite(hand_px), axis=1)):
         u, v = hand_px[i]
         hand_cam[i] = [(u - K.cx) / K.fx * z[i], (v - K.cy) / K.fy * z[i], z[i]]
     H = np.stack(plane.poses) if plane is not None else np.tile(np.eye(3), (n, 1, 1))
     world = np.array([transfer_to_frame0(H[i], hand_px[i], hand_cam[i], K) for i in range(n)]).reshape(n, 3)
-    world_filled, interpolated = fill_gaps(world, max_gap)
-    world_s = smooth_positions(world_filled, smoothing)
-    speed = speed_from_positions(world_s, clip.fps)
+    world_s, speed, interpolated = scene_speed(world, repeated, cuts, max_gap, smoothing, clip.fps,
+                                               clip.times_s if clip.variable_rate else None)
     times.speed += time.perf_counter() - t0
     times.total = time.perf_counter() - t_all
 
@@ -320,7 +286,9 @@ def run_rgb3d(clip, detector, params: dict, cfg: Rgb3dConfig, planar_cfg, compen
                   "intrinsics": {**K.to_dict(), "source": k_source},
                   "depth_source": sources,
                   "hand_distance_m": [None if not np.isfinite(x) else round(float(x), 4) for x in z],
-                  "times_s": times.to_dict(),
+                  "repeated_frames": [int(i) for i in np.flatnonzero(repeated)],
+                  "repeats": s.repeats.diagnostics(), "cuts": s.cutter.diagnostics(),
+                  "times_s": times.to_dict(), "track_threads": threads,
                   "unknown_speed_frames": int((~np.isfinite(speed)).sum())}
     if plane is not None:
         diag["planar"] = plane.diagnostics()
@@ -329,4 +297,4 @@ def run_rgb3d(clip, detector, params: dict, cfg: Rgb3dConfig, planar_cfg, compen
                  hand_detected=detected, hand_px=hand_px, speed=speed, hand_cam=hand_cam,
                  hand_world=world_s, cam0_from_cam=None, hand_plane=None,
                  interpolated=interpolated, hand_score=score, hand_landmarks=landmarks, status=status,
-                 times_s=clip.times_s, params=params, diagnostics=diag)
+                 times_s=clip.times_s, cuts=cuts, params=params, diagnostics=diag)

@@ -16,6 +16,7 @@ import threading
 from pathlib import Path
 
 from ..errors import InputError
+from ..hfmodels import dtype_kw, first_line, torch_device
 from .base import Backend, VLMReply, VLMRequest
 
 WEIGHT_PATTERNS = ("*.safetensors", "pytorch_model*.bin", "model*.safetensors.index.json", "pytorch_model.bin.index.json")
@@ -58,23 +59,6 @@ def image_only(processor_cls):
     if attrs == list(getattr(processor_cls, "attributes", [])):
         return processor_cls
     return type(processor_cls.__name__, (processor_cls,), {"attributes": attrs, "__module__": processor_cls.__module__})
-
-
-def _dtype_kw() -> str:
-    """from_pretrained's dtype argument: `dtype` since transformers 4.56, `torch_dtype` before."""
-    try:
-        import transformers
-
-        major, minor = (int(x) for x in transformers.__version__.split(".")[:2])
-        return "dtype" if (major, minor) >= (4, 56) else "torch_dtype"
-    except (ImportError, ValueError):
-        return "torch_dtype"
-
-
-
-def _first_line(e: BaseException) -> str:
-    s = " ".join(str(e).split())
-    return f"{type(e).__name__}: {s[:240]}"
 
 
 def load_processor(path: Path):
@@ -141,17 +125,17 @@ class HFBackend(Backend):
             raise InputError(f"--vlm hf: needs torch and transformers (pip install 'egoloc[hf]'): {e}") from None
         try:
             processor = load_processor(self.path)
-            device = self._device or ("cuda" if torch.cuda.is_available() else "cpu")
+            device = torch_device(self._device)
             dtype = torch.bfloat16 if device.startswith("cuda") and torch.cuda.is_bf16_supported() else torch.float32
             model = None
             errors = []
-            dtype_kw = {_dtype_kw(): dtype}
+            dtype_arg = {dtype_kw(): dtype}
             for auto in ("AutoModelForImageTextToText", "AutoModelForVision2Seq"):
                 cls = getattr(transformers, auto, None)
                 if cls is None:
                     continue
                 try:
-                    model = cls.from_pretrained(self.path, local_files_only=True, **dtype_kw)
+                    model = cls.from_pretrained(self.path, local_files_only=True, **dtype_arg)
                     break
                 except ValueError as e:          # not registered for this auto class
                     errors.append(e)
@@ -161,7 +145,7 @@ class HFBackend(Backend):
         except InputError:
             raise
         except Exception as e:
-            raise InputError(f"{self.path}: cannot load the model ({_first_line(e)})") from None
+            raise InputError(f"{self.path}: cannot load the model ({first_line(e)})") from None
         template = getattr(processor, "chat_template", None) or getattr(getattr(processor, "tokenizer", None), "chat_template", None)
         if not template:
             raise InputError(f"{self.path}: the model has no chat template (chat_template.json / .jinja)")

@@ -1,0 +1,300 @@
+"""The per-frame pass of the track stage, shared by every mode: read -> detect -> register.
+
+Three stages, in frame order:
+1. read: decode colour (when needed), read depth and the detector's read-ahead input (masks/
+   PNGs), and run the picture checks that need nothing else: scene cuts (motion/cuts.py) and
+   repeated frames (motion/repeats.py);
+2. detect: the hand detector, then each candidate's 3D point (`lift`: depth, apparent size);
+3. register: the camera-motion chain (`Motion`), which needs the frame's hand masks.
+
+With `threads` >= 2 each stage runs in its own thread, connected by short queues: decoding,
+MediaPipe, OpenCV, small_gicp and PNG reading release the GIL, so on two cores the detector of
+frame t runs while frame t-1 is registered and frame t+1 decoded. The stages keep their order
+and their state, so the result is the same as with `threads=1` (all in the calling thread).
+A batch that runs several clips at once sets one thread per clip (`EGOLOC_TRACK_THREADS=1` in
+its workers), so the clips, not the stages, share the cores.
+"""
+from __future__ import annotations
+
+import dataclasses
+import os
+import queue
+import threading
+import time
+from dataclasses import dataclass, field
+from typing import Callable, Iterator, Protocol
+
+import numpy as np
+
+from ..errors import InputError
+from ..hands.base import HandObservation
+from .cuts import CutConfig, CutDetector, depth_picture
+from .repeats import RepeatConfig, RepeatDetector
+
+THREADS_ENV = "EGOLOC_TRACK_THREADS"
+Progress = Callable[[str, int, int], None]
+
+
+@dataclass
+class StageTimes:
+    """Seconds per stage (bench.json). Each stage's time is the wall time its own thread spent
+    on it; with a threaded pass the stages overlap, so they can add up to more than `total`."""
+
+    decode: float = 0.0      # decoding colour frames, reading depth PNGs
+    depth_io: float = 0.0    # kept for bench.json's schema: depth reading is part of `decode`
+    hands: float = 0.0       # detection, including reading masks/ PNGs
+    lift: float = 0.0        # each candidate's 3D point
+    register: float = 0.0    # 3D registration or 2D homographies
+    repeats: float = 0.0     # scene-cut and repeated-frame checks
+    speed: float = 0.0
+    total: float = 0.0
+
+    def to_dict(self) -> dict:
+        return {k: round(v, 4) for k, v in self.__dict__.items()}
+
+
+class Motion(Protocol):
+    """A camera-motion chain (EgoMotion, PlanarMotion, behind RestartingMotion)."""
+
+    def restart(self) -> None: ...
+
+    poses: list
+
+
+Register = Callable[["Frame", "np.ndarray | None"], None]
+Lift = Callable[["Frame", HandObservation], object]
+
+
+@dataclass
+class Frame:
+    """One frame on its way through the pass."""
+
+    index: int
+    rgb: np.ndarray | None
+    depth: np.ndarray | None
+    pre: object = None           # the detector's read-ahead input
+    cut: bool = False            # the first frame of a new scene
+    repeat: bool = False         # the same picture as the frame before
+
+
+@dataclass
+class StreamResult:
+    observations: list[HandObservation]
+    lifted: list[dict[int, object]]     # per frame: id(candidate) -> what `lift` returned
+    cuts: list[int]
+    repeated: np.ndarray                # (N,) bool
+    repeats: RepeatDetector
+    cutter: CutDetector
+    times: StageTimes = field(default_factory=StageTimes)
+
+
+def track_threads(threads: int | None = None) -> int:
+    """Threads for one clip's pass: `threads`, else $EGOLOC_TRACK_THREADS, else 2 where the
+    machine has two cores or more."""
+    if threads is None:
+        env = os.environ.get(THREADS_ENV, "").strip()
+        if env:
+            try:
+                threads = int(env)
+            except ValueError:
+                raise InputError(f"{THREADS_ENV} must be a whole number (got {env!r})") from None
+        else:
+            threads = 2 if (os.cpu_count() or 1) >= 2 else 1
+    if threads < 1:
+        raise InputError(f"track threads must be at least 1 (got {threads})")
+    return int(threads)
+
+
+def copy_observation(obs: HandObservation) -> HandObservation:
+    """A maskless copy of a frame's observation (candidates copied too, `obs` itself kept in them)."""
+    cands = [dataclasses.replace(c, mask=None, candidates=[]) for c in obs.candidates if c is not obs]
+    new = dataclasses.replace(obs, mask=None, candidates=[])
+    new.candidates = [new if c is obs else cands.pop(0) for c in obs.candidates]
+    return new
+
+
+def hand_union(obs: HandObservation) -> np.ndarray | None:
+    """Every hand the detector saw in this frame (kept out of the camera-motion estimate)."""
+    ms = [c.mask for c in (obs.candidates or [obs]) if c.mask is not None]
+    if not ms:
+        return None
+    return np.logical_or.reduce(ms) if len(ms) > 1 else ms[0]
+
+
+def run_stream(clip, detector, *, need_rgb: bool, need_depth: bool, lift: Lift | None,
+               motion: Motion | None, register: Register | None, repeat_cfg: RepeatConfig,
+               cut_cfg: CutConfig, skip_repeats: bool, threads: int = 1,
+               progress: Progress | None = None, times: StageTimes | None = None) -> StreamResult:
+    """One pass over the clip (see module doc). `register(frame, hand_union)` adds a frame to
+    `motion` (which `restart()`s at each cut); `skip_repeats`: a repeated picture copies the
+    previous frame's detection (and `register` sees frame.repeat) instead of detecting again."""
+    times = times or StageTimes()
+    n = clip.num_frames
+    repeats, cutter = RepeatDetector(repeat_cfg), CutDetector(cut_cfg)
+    observations: list[HandObservation] = []
+    lifted: list[dict[int, object]] = []
+    read_ahead = getattr(detector, "read_ahead", None)
+    rt = StageTimes()   # the read stage's own (it may run in another thread)
+
+    def read() -> Iterator[Frame]:
+        frames = clip.iter_frames() if need_rgb else ((i, None) for i in range(n))
+        while True:
+            t0 = time.perf_counter()
+            try:
+                i, rgb = next(frames)
+            except StopIteration:
+                return
+            depth = clip.depth(i) if need_depth else None
+            t1 = time.perf_counter()
+            pre = read_ahead(i) if read_ahead is not None else None
+            t2 = time.perf_counter()
+            # a new scene (pictures: colour if decoded, else depth); repeats: colour only
+            cut = cutter.add(rgb if rgb is not None else depth_picture(depth))
+            rep = repeats.add(rgb)
+            t3 = time.perf_counter()
+            rt.decode += t1 - t0
+            rt.hands += t2 - t1
+            rt.repeats += t3 - t2
+            yield Frame(i, rgb, depth, pre, cut, rep)
+
+    def detect(f: Frame) -> tuple[Frame, np.ndarray | None]:
+        t0 = time.perf_counter()
+        if f.cut:
+            detector.new_scene()
+        if f.repeat and skip_repeats and observations:
+            # the same picture again: its detection (and its motion) are the previous frame's
+            prev = observations[-1]
+            obs = copy_observation(prev)
+            old = lifted[-1]
+            pts = {id(b): old[id(a)] for a, b in zip([prev, *prev.candidates], [obs, *obs.candidates])
+                   if id(a) in old}
+            excl, copied = None, True
+        else:
+            f.repeat = False
+            obs = detector.detect(f.rgb, f.index) if f.pre is None else detector.detect(f.rgb, f.index, pre=f.pre)
+            excl, copied, pts = hand_union(obs), False, {}
+        t1 = time.perf_counter()
+        times.hands += t1 - t0
+        if lift is not None and not copied:
+            for c in (obs.candidates or ([obs] if obs.detected else [])):
+                pts[id(c)] = lift(f, c)
+        times.lift += time.perf_counter() - t1
+        for c in [obs, *obs.candidates]:   # masks are consumed: never hold a clip's masks in memory
+            c.mask = None
+        observations.append(obs)
+        lifted.append(pts)
+        if progress is not None:
+            progress("track", f.index + 1, n)
+        return f, excl
+
+    def reg(f: Frame, excl) -> None:
+        if motion is None:
+            return
+        t0 = time.perf_counter()
+        if f.cut:
+            motion.restart()
+        register(f, excl)
+        times.register += time.perf_counter() - t0
+
+    seen = 0
+    if threads <= 1:
+        for f in read():
+            seen += 1
+            reg(*detect(f))
+    else:
+        with _Stage(read(), "egoloc-read") as frames, _Sink(reg, "egoloc-register") as sink:
+            for f in frames:
+                seen += 1
+                sink.put(detect(f))
+    if seen != n:
+        raise InputError(f"{clip.path}: only {seen} of {n} frames decoded")
+    times.decode += rt.decode
+    times.hands += rt.hands
+    times.repeats += rt.repeats
+    return StreamResult(observations=observations, lifted=lifted, cuts=list(cutter.cuts),
+                        repeated=repeats.repeated(), repeats=repeats, cutter=cutter, times=times)
+
+
+_DONE = object()
+
+
+class _Stage:
+    """Iterates `source` in a thread, a few items ahead; its exceptions re-raise in the consumer."""
+
+    def __init__(self, source: Iterator, name: str, ahead: int = 3):
+        self._q: queue.Queue = queue.Queue(maxsize=ahead)
+        self._stop = threading.Event()
+        self._src = source
+        self._th = threading.Thread(target=self._work, name=name, daemon=True)
+
+    def _put(self, item) -> bool:
+        while not self._stop.is_set():
+            try:
+                self._q.put(item, timeout=0.1)
+                return True
+            except queue.Full:
+                continue
+        return False
+
+    def _work(self) -> None:
+        try:
+            for item in self._src:
+                if not self._put(item):
+                    return
+            self._put(_DONE)
+        except BaseException as e:   # re-raised in the consumer (InputError stays an InputError)
+            self._put(e)
+
+    def __enter__(self):
+        self._th.start()
+        return self._iter()
+
+    def _iter(self):
+        while True:
+            item = self._q.get()
+            if item is _DONE:
+                return
+            if isinstance(item, BaseException):
+                raise item
+            yield item
+
+    def __exit__(self, *exc) -> None:
+        self._stop.set()
+        self._th.join(timeout=10)
+
+
+class _Sink:
+    """Calls `fn(*item)` for each `put` item in a thread, in order. Leaving the block waits for
+    the queued items; an exception of `fn` is raised by the next `put` or on leaving."""
+
+    def __init__(self, fn, name: str, ahead: int = 3):
+        self._q: queue.Queue = queue.Queue(maxsize=ahead)
+        self._fn = fn
+        self._err: BaseException | None = None
+        self._th = threading.Thread(target=self._work, name=name, daemon=True)
+
+    def _work(self) -> None:
+        while True:
+            item = self._q.get()
+            if item is _DONE:
+                return
+            if self._err is None:
+                try:
+                    self._fn(*item)
+                except BaseException as e:
+                    self._err = e
+
+    def put(self, item) -> None:
+        if self._err is not None:
+            raise self._err
+        self._q.put(item)
+
+    def __enter__(self):
+        self._th.start()
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        self._q.put(_DONE)
+        self._th.join()
+        if exc_type is None and self._err is not None:
+            raise self._err
