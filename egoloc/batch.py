@@ -913,6 +913,9 @@ class _WorkerStop(BaseException):
 
 
 def _worker_init() -> None:
+    # several clips at once share the cores: each clip's track pass runs in one thread
+    # (motion/stream.py), so the workers do not oversubscribe them
+    os.environ.setdefault("EGOLOC_TRACK_THREADS", "1")
     # Ctrl-C reaches the terminal's whole process group: the parent alone decides, and stops the
     # workers with SIGTERM (so a worker never records a half-done clip as failed)
     signal.signal(signal.SIGINT, signal.SIG_IGN)
