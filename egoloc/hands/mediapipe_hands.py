@@ -5,6 +5,13 @@ Why these choices:
   then landmarks are tracked from frame to frame, which is faster and steadier than detecting
   every frame. Up to two hands are followed so that `--hand right|left|auto` has a choice; a frame
   that tracking misses gets one static-mode "rescue" detection (model_complexity 0, low threshold).
+- The second hand is searched for on every `palm_every`-th frame only (default 3): with one hand
+  tracked, MediaPipe's own graph runs the palm detector on every frame to look for another one,
+  and that search is half of its CPU. A gate in the graph (`gated_graph`) lets the palm detector
+  run on the frames this detector allows: every frame while no hand is tracked, every
+  `palm_every`-th frame while one is, and again at once on a frame where tracking lost a hand.
+  A hand that tracking follows gets the same landmarks; a second hand entering the view is found
+  up to palm_every - 1 frames later (0.07 s at 30 FPS).
 - MediaPipe assumes a mirrored (selfie) image; an egocentric camera is not mirrored, so its
   "Left" is the wearer's right hand. `handedness` here is always the true hand.
 - The mask is the filled convex hull of the 21 landmarks, dilated by a fraction of the palm size
@@ -155,9 +162,13 @@ class MediapipeDetector(HandDetector):
 
     def __init__(self, clip=None, hand: str = "auto", *, max_num_hands: int = 2, model_complexity: int = 1,
                  min_detection_confidence: float = 0.5, min_tracking_confidence: float = 0.5,
-                 rescue_confidence: float | None = 0.3, dilate_frac: float = 0.25):
+                 rescue_confidence: float | None = 0.3, dilate_frac: float = 0.25, palm_every: int = 3):
         if hand not in ("auto", "right", "left", "both"):
             raise ValueError(f"hand must be auto, right, left or both (got {hand!r})")
+        if int(palm_every) != palm_every or palm_every < 1:
+            raise ValueError(f"palm_every must be a whole number >= 1 (got {palm_every!r})")
+        self.palm_every = int(palm_every)
+        self._tracked = 0      # hands the tracker followed in the last frame
         self.hand = hand
         self.cfg = dict(max_num_hands=max_num_hands, model_complexity=model_complexity,
                         min_detection_confidence=min_detection_confidence,
@@ -182,7 +193,22 @@ class MediapipeDetector(HandDetector):
             if static:
                 return mp_hands.Hands(static_image_mode=True, max_num_hands=self.cfg["max_num_hands"],
                                       model_complexity=0, min_detection_confidence=self.rescue_confidence)
+            if self.palm_every > 1:
+                return _GatedHands(self.cfg)
             return mp_hands.Hands(static_image_mode=False, **self.cfg)
+
+    def _track(self, rgb: np.ndarray, index: int):
+        """The tracker's result for one frame; the palm detector runs where `palm_every` allows."""
+        if self.palm_every <= 1:
+            return self._tracker.process(rgb)
+        search = self._tracked == 0 or index % self.palm_every == 0
+        res = self._tracker.process(rgb, search)
+        n = len(res.multi_hand_landmarks or [])
+        if not search and n < self._tracked:    # tracking lost a hand: look for it in this frame
+            res = self._tracker.process(rgb, True)
+            n = len(res.multi_hand_landmarks or [])
+        self._tracked = n
+        return res
 
     def _observations(self, result, shape) -> list[HandObservation]:
         h, w = shape
@@ -200,10 +226,10 @@ class MediapipeDetector(HandDetector):
 
     def detect(self, rgb: np.ndarray, index: int) -> HandObservation:
         if self._tracker is None:
-            self._tracker = self._make(static=False)
+            self._tracker, self._tracked = self._make(static=False), 0
         rgb = np.ascontiguousarray(rgb)
         with muted_stderr():   # TF-Lite/absl print from their threads during the first frames
-            res = self._tracker.process(rgb)
+            res = self._track(rgb, index)
         cands = self._observations(res, rgb.shape[:2])
         if not cands and self.rescue_confidence is not None:
             if self._rescuer is None:
@@ -239,7 +265,7 @@ class MediapipeDetector(HandDetector):
 
     def params(self) -> dict:
         return {"hands": self.name, "hand": self.hand, **self.cfg, "rescue_confidence": self.rescue_confidence,
-                "dilate_frac": self.dilate_frac}
+                "dilate_frac": self.dilate_frac, "palm_every": self.palm_every}
 
     def close(self) -> None:
         for m in (self._tracker, self._rescuer):
@@ -247,6 +273,56 @@ class MediapipeDetector(HandDetector):
                 with muted_stderr():
                     m.close()
         self._tracker = self._rescuer = None
+
+
+def gated_graph():
+    """MediaPipe's hand-tracking graph with one more gate before the palm detector, opened by a
+    boolean input stream `palm_gate`: the graph's own gate still skips the palm detector when
+    max_num_hands hands are tracked, this one lets the caller skip it on other frames too."""
+    import os
+
+    import mediapipe
+    from mediapipe.framework import calculator_pb2
+
+    path = os.path.join(os.path.dirname(mediapipe.__file__), "modules", "hand_landmark",
+                        "hand_landmark_tracking_cpu.binarypb")
+    g = calculator_pb2.CalculatorGraphConfig()
+    with open(path, "rb") as f:
+        g.ParseFromString(f.read())
+    gates = [n for n in g.node if n.calculator == "GateCalculator" and list(n.output_stream) == ["palm_detection_image"]]
+    if len(gates) != 1:
+        raise RuntimeError(f"mediapipe {mediapipe.__version__}: the hand-tracking graph has no single palm "
+                           "detection gate (pass palm_every=1)")
+    gates[0].output_stream[0] = "palm_detection_image_wanted"
+    gate = g.node.add()
+    gate.calculator = "GateCalculator"
+    gate.input_stream.extend(["palm_detection_image_wanted", "ALLOW:palm_gate"])
+    gate.output_stream.append("palm_detection_image")
+    g.input_stream.append("PALM_GATE:palm_gate")
+    return g
+
+
+class _GatedHands:
+    """mp.solutions.hands.Hands (tracking mode) on `gated_graph`: process(rgb, search)."""
+
+    def __init__(self, cfg: dict):
+        from mediapipe.python.solution_base import PacketDataType, SolutionBase
+
+        self._sb = SolutionBase(
+            graph_config=gated_graph(),
+            side_inputs={"model_complexity": cfg["model_complexity"], "num_hands": cfg["max_num_hands"],
+                         "use_prev_landmarks": True},
+            calculator_params={
+                "palmdetectioncpu__TensorsToDetectionsCalculator.min_score_thresh": cfg["min_detection_confidence"],
+                "handlandmarkcpu__ThresholdingCalculator.threshold": cfg["min_tracking_confidence"]},
+            outputs=["multi_hand_landmarks", "multi_hand_world_landmarks", "multi_handedness"],
+            stream_type_hints={"palm_gate": PacketDataType.BOOL})
+
+    def process(self, rgb: np.ndarray, search: bool = True):
+        return self._sb.process(input_data={"image": rgb, "palm_gate": bool(search)})
+
+    def close(self) -> None:
+        self._sb.close()
 
 
 def _suppress_duplicates(cands: list[HandObservation]) -> list[HandObservation]:
