@@ -50,5 +50,28 @@ def test_bench_writes_bench_json(tmp_path):
     assert d["frames"] == 45 and d["size"] == [160, 120] and d["video_duration_s"] == pytest.approx(1.5)
     assert set(d["stages_s"]) >= {"hands", "lift", "register", "speed"}
     assert d["track_s"] > 0 and d["decode_s"] > 0 and d["peak_rss_mb"] > 0
-    assert sum(d["stages_s"][k] for k in ("hands", "lift", "register", "speed")) <= d["track_s"] * 1.05
+    # each stage runs within the track's wall time (threaded stages overlap, so they are not summed)
+    assert all(d["stages_s"][k] <= d["track_s"] * 1.05 for k in ("hands", "lift", "register", "speed"))
+    assert len(d["runs"]) == 1 and d["track_cpu_s"] > 0 and "loadavg_1m" in d["runs"][0]
     assert main(["bench", "--out", str(out), "--frames", "1"]) == 2
+
+
+def test_bench_video_entry_times_a_real_video(tmp_path, demo_clips):
+    out = tmp_path / "b"
+    assert main(["bench", "--out", str(out), "--size", "160x120", "--frames", "45", "--repeat", "3",
+                 "--video", str(demo_clips[0])]) == 0
+    d = json.loads((out / "bench.json").read_text())
+    v = d["video"]
+    assert v["size"] == [960, 540] and v["frames"] == 32 and v["mode"] == "2d" and v["hands"] == "mediapipe"
+    assert v["decode_s"] > 0 and v["track_s"] > 0 and 0.5 < v["detection_rate"] <= 1.0
+    assert v["track_s"] == sorted(r["wall_s"] for r in v["runs"])[1]      # the median of 3, not the fastest
+    assert {"hands", "register", "decode_in_track"} <= set(v["stages_s"])
+    assert v["track_over_duration"] == pytest.approx(v["track_s"] / v["video_duration_s"], abs=1e-3)
+
+
+def test_bench_refuses_a_bad_video_before_rendering(tmp_path, capsys):
+    bad = tmp_path / "bad.mp4"
+    bad.write_bytes(b"not a video")
+    assert main(["bench", "--out", str(tmp_path / "b"), "--video", str(bad)]) == 2
+    assert "not a readable video" in capsys.readouterr().err
+    assert not (tmp_path / "b" / "bench_clip").exists()

@@ -1,7 +1,10 @@
-"""`egoloc bench --out DIR`: time the track stage on a 640x480, 30 FPS, 90-frame synthetic clip.
+"""`egoloc bench --out DIR [--video FILE]`: time the track stage on a 640x480, 30 FPS, 90-frame
+synthetic RGB-D clip (its masks, 3D), and on a real video with the default detector and mode.
 
-The clip is rendered first (not timed), decoded once on its own (decode_s), then tracked with an
-empty cache; the per-stage times come from the track's own accounting. Writes DIR/bench.json."""
+Each clip is decoded once on its own (decode_s), then tracked `--repeat` times with no cache; the
+figures are the median run's (wall and CPU seconds of all threads, with the load average at the
+time: on a shared machine the wall time grows with other processes' load, CPU time much less).
+The per-stage times come from the track's own accounting. Writes DIR/bench.json."""
 from __future__ import annotations
 
 from ._args import check_fps, size
@@ -18,9 +21,10 @@ def _cpu_model() -> str:
 
 
 def register(sub) -> None:
-    p = sub.add_parser("bench", help="time the hand-motion stage on a synthetic RGB-D clip",
+    p = sub.add_parser("bench", help="time the hand-motion stage on a synthetic RGB-D clip (and a video)",
                        description="Renders a synthetic clip (not timed), then times decoding and each track "
-                                   "stage (hands, lift, register, speed). Writes DIR/bench.json.")
+                                   "stage (hands, lift, register, speed); with --video also a real video, "
+                                   "with the default hand detector and mode. Writes DIR/bench.json.")
     p.add_argument("--out", required=True, metavar="DIR")
     p.add_argument("--size", type=size, default=(640, 480), metavar="WxH")
     p.add_argument("--fps", type=float, default=30.0)
@@ -29,8 +33,62 @@ def register(sub) -> None:
     p.add_argument("--ego-motion", choices=["none", "mild", "strong"], default="strong")
     p.add_argument("--registration", choices=["auto", "features", "small_gicp", "open3d"], default="auto",
                    help="ego-motion method to time (default auto: features, GICP fallback)")
-    p.add_argument("--repeat", type=int, default=1, metavar="K", help="track K times, report the fastest")
+    p.add_argument("--repeat", type=int, default=1, metavar="K", help="track K times, report the median run")
+    p.add_argument("--video", default=None, metavar="FILE",
+                   help="also time a real video (or clip directory): the \"video\" entry of bench.json")
+    p.add_argument("--threads", type=int, default=None, metavar="N",
+                   help="threads of the track pass (default: $EGOLOC_TRACK_THREADS, else 2 on 2+ cores)")
     p.set_defaults(func=run)
+
+
+def _timed_runs(clip, repeat: int, **kw) -> tuple[dict, object]:
+    """Track `repeat` times with no cache -> (the runs and their median, the median run's track)."""
+    import os
+    import time
+
+    from ..motion import compute_track
+
+    runs = []
+    for _ in range(max(1, repeat)):
+        t0, c0 = time.perf_counter(), time.process_time()
+        tr = compute_track(clip, use_cache=False, **kw)
+        runs.append({"wall_s": round(time.perf_counter() - t0, 4), "cpu_s": round(time.process_time() - c0, 4),
+                     "loadavg_1m": round(os.getloadavg()[0], 2), "track": tr})
+    mid = sorted(runs, key=lambda r: r["wall_s"])[(len(runs) - 1) // 2]
+    out = {"track_s": mid["wall_s"],                 # compute_track wall time, all included (median run)
+           "track_cpu_s": mid["cpu_s"],              # CPU seconds of all threads
+           "loadavg_1m": mid["loadavg_1m"],
+           "runs": [{k: v for k, v in r.items() if k != "track"} for r in runs]}
+    return out, mid["track"]
+
+
+def _stages(st: dict) -> dict:
+    return {"hands": st["hands"], "lift": st["lift"], "register": st["register"], "speed": st["speed"],
+            "repeats_cuts": st.get("repeats", 0.0), "decode_in_track": st["decode"],
+            "depth_io_in_track": st["depth_io"]}
+
+
+def bench_video(path, repeat: int = 1, threads: int | None = None) -> dict:
+    """The "video" entry: a real video tracked with the default detector and mode."""
+    import time
+    from pathlib import Path
+
+    from ..clip import load_clip
+    from ..motion import default_mode
+
+    clip = load_clip(Path(path))
+    t0 = time.perf_counter()
+    n = sum(1 for _ in clip.iter_frames())
+    decode_s = time.perf_counter() - t0
+    mode = default_mode(clip)
+    timing, tr = _timed_runs(clip, repeat, mode=mode, threads=threads)
+    return {"path": str(path), "frames": clip.num_frames, "size": [clip.width, clip.height], "fps": clip.fps,
+            "video_duration_s": round(clip.duration_s, 4), "decode_s": round(decode_s, 4), "decoded_frames": n,
+            **timing, "track_over_duration": round(timing["track_s"] / clip.duration_s, 3),
+            "goal_s": round(clip.duration_s / 2, 3), "stages_s": _stages(tr.diagnostics["times_s"]),
+            "hands": tr.params.get("hands"), "hand": tr.diagnostics.get("hand"), "mode": tr.mode,
+            "detection_rate": round(float(tr.diagnostics.get("detection_rate", 0.0)), 4),
+            "track_threads": tr.diagnostics.get("track_threads")}
 
 
 def run(args) -> int:
@@ -44,16 +102,23 @@ def run(args) -> int:
     from ..cache import atomic_write_json
     from ..clip import load_clip
     from ..errors import InputError
-    from ..motion import compute_track
     from ..motion.register import RegistrationConfig
+    from ..motion.stream import track_threads
     from ..synth import render_clip
 
     if args.frames < 2:
         raise InputError(f"--frames must be at least 2 (got {args.frames})")
+    if args.repeat < 1:
+        raise InputError(f"--repeat must be at least 1 (got {args.repeat})")
     check_fps(args.fps)
     duration = args.frames / args.fps
     if not 1.5 <= duration <= 600:
         raise InputError(f"--frames / --fps must be 1.5 to 600 seconds (got {duration:.2f} s)")
+    threads = track_threads(args.threads)
+    video = None
+    if args.video is not None:
+        video = Path(args.video)
+        load_clip(video)          # a bad video is refused before anything is rendered
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     w, h = args.size
@@ -72,14 +137,9 @@ def run(args) -> int:
         clip.depth(i)
     depth_read_s = time.perf_counter() - t0
 
-    best = None
-    for _ in range(max(1, args.repeat)):
-        t0, c0 = time.perf_counter(), time.process_time()
-        tr = compute_track(clip, use_cache=False, registration=RegistrationConfig(method=args.registration))
-        wall, cpu = time.perf_counter() - t0, time.process_time() - c0
-        if best is None or wall < best[0]:
-            best = (wall, cpu, tr)
-    wall, cpu, tr = best
+    timing, tr = _timed_runs(clip, args.repeat, registration=RegistrationConfig(method=args.registration),
+                             threads=threads)
+    wall, cpu = timing["track_s"], timing["track_cpu_s"]
     st = tr.diagnostics["times_s"]
     reg = tr.diagnostics.get("registration", {})
     res = {
@@ -87,24 +147,28 @@ def run(args) -> int:
         "video_duration_s": round(clip.duration_s, 4),
         "decode_s": round(decode_s, 4),            # one sequential pass over color/ PNGs, alone
         "depth_read_s": round(depth_read_s, 4),    # one pass over depth/ PNGs, alone
-        "stages_s": {"hands": st["hands"], "lift": st["lift"], "register": st["register"], "speed": st["speed"],
-                     "decode_in_track": st["decode"], "depth_io_in_track": st["depth_io"]},
-        "track_s": round(wall, 4),                 # compute_track wall time, all included
-        "track_cpu_s": round(cpu, 4),              # CPU seconds of all threads (a shared machine's wall
-                                                   # time is inflated by other processes; this is not)
+        "stages_s": _stages(st),
+        **timing,
         "track_over_duration": round(wall / clip.duration_s, 3),
         "goal_s": round(clip.duration_s / 2, 3),
-        "peak_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
         "registration": {"method": args.registration, "counts": reg.get("counts"), "ms_mean": reg.get("ms_mean")},
-        "hands": tr.params.get("hands"), "mode": tr.mode, "decoded_frames": n,
+        "hands": tr.params.get("hands"), "mode": tr.mode, "decoded_frames": n, "track_threads": threads,
         "render_s": round(render_s, 2),
-        "machine": {"cpus": os.cpu_count(), "loadavg_1m": round(os.getloadavg()[0], 2),
-                    "cpu_model": _cpu_model(),
-                    "python": platform.python_version(), "platform": platform.platform()},
     }
+    print(f"synthetic: track {wall:.2f} s wall ({cpu:.2f} s CPU) for {clip.duration_s:.2f} s of video "
+          f"({wall / clip.duration_s:.2f}x; goal 0.5x): hands {st['hands']:.2f}, lift {st['lift']:.2f}, "
+          f"register {st['register']:.2f}, speed {st['speed']:.3f}, decode {st['decode']:.2f} s", file=sys.stderr)
+    if video is not None:
+        v = res["video"] = bench_video(video, args.repeat, threads)
+        vs = v["stages_s"]
+        print(f"video: track {v['track_s']:.2f} s wall ({v['track_cpu_s']:.2f} s CPU) for {v['video_duration_s']:.2f} s "
+              f"of {v['size'][0]}x{v['size'][1]} video ({v['track_over_duration']:.2f}x; goal 0.5x), {v['hands']} "
+              f"{v['mode']}: hands {vs['hands']:.2f}, register {vs['register']:.2f}, decode {v['decode_s']:.2f} s "
+              f"alone; hand in {v['detection_rate']:.0%} of frames", file=sys.stderr)
+    res["peak_rss_mb"] = round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1)
+    res["machine"] = {"cpus": os.cpu_count(), "loadavg_1m": round(os.getloadavg()[0], 2),
+                      "cpu_model": _cpu_model(), "python": platform.python_version(),
+                      "platform": platform.platform()}
     atomic_write_json(out / "bench.json", res)
-    print(f"track {wall:.2f} s wall ({cpu:.2f} s CPU) for {clip.duration_s:.2f} s of video ({wall / clip.duration_s:.2f}x; goal 0.5x): "
-          f"hands {st['hands']:.2f}, lift {st['lift']:.2f}, register {st['register']:.2f}, speed {st['speed']:.3f}, "
-          f"decode {st['decode']:.2f}, depth read {st['depth_io']:.2f} s; peak RSS {res['peak_rss_mb']:.0f} MB")
-    print(f"wrote {out / 'bench.json'}")
+    print(f"peak RSS {res['peak_rss_mb']:.0f} MB; wrote {out / 'bench.json'}")
     return 0

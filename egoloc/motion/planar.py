@@ -25,6 +25,8 @@ class PlanarConfig:
     ransac_px: float = 2.0
     min_inliers: int = 12
     fb_max_px: float = 1.0
+    win: int = 21                    # Lucas-Kanade window (px) and pyramid levels above the image
+    levels: int = 3
     hand_dilate_frac: float = 0.03
     grid_x: int = 4                  # corners per cell of this grid (odometry.detect_corners); measured on
     grid_y: int = 3                  # 15 strong synthetic clips: hand position error in frame 0's image
@@ -78,8 +80,9 @@ class PlanarMotion:
         if p0 is None or len(p0) < c.min_inliers:
             return None, 0
         p0 = p0.reshape(-1, 1, 2)
-        p1, st, _ = cv2.calcOpticalFlowPyrLK(g0, g1, p0, None, winSize=(21, 21), maxLevel=3)
-        pb, st2, _ = cv2.calcOpticalFlowPyrLK(g1, g0, p1, None, winSize=(21, 21), maxLevel=3)
+        lk = dict(winSize=(c.win, c.win), maxLevel=c.levels)
+        p1, st, _ = cv2.calcOpticalFlowPyrLK(g0, g1, p0, None, **lk)
+        pb, st2, _ = cv2.calcOpticalFlowPyrLK(g1, g0, p1, None, **lk)
         fb = np.linalg.norm((pb - p0).reshape(-1, 2), axis=1)
         ok = (st.ravel() == 1) & (st2.ravel() == 1) & (fb < c.fb_max_px)
         q1 = p1.reshape(-1, 2)
