@@ -1,0 +1,155 @@
+"""The shared per-frame pass (motion/stream.py): threaded and one-thread passes give the same
+track in every mode, a failing stage surfaces as its own error without hanging, the thread
+policy (EGOLOC_TRACK_THREADS, one thread per batch worker), and the 3d-rgb mode's repeated frames."""
+from __future__ import annotations
+
+import json
+import shutil
+import threading
+
+import cv2
+import numpy as np
+import pytest
+
+from egoloc.clip import load_clip
+from egoloc.errors import InputError
+from egoloc.motion import compute_track
+from egoloc.motion.stream import THREADS_ENV, track_threads
+
+ARRAYS = ("hand_detected", "hand_px", "speed", "hand_cam", "hand_world", "hand_plane", "cam0_from_cam", "interpolated")
+
+
+def _same(a, b) -> None:
+    for k in ARRAYS:
+        x, y = getattr(a, k), getattr(b, k)
+        assert (x is None) == (y is None), k
+        if x is not None:
+            assert np.array_equal(x, y, equal_nan=True), k
+    assert a.cuts == b.cuts and a.diagnostics.get("repeated_frames") == b.diagnostics.get("repeated_frames")
+
+
+@pytest.mark.parametrize("mode", ["3d", "2d", "3d-rgb"])
+def test_threaded_pass_gives_the_same_track_as_one_thread(synth_factory, mode):
+    clip = load_clip(synth_factory(seed=2, ego_motion="strong", duration_s=1.5))
+    one = compute_track(clip, mode=mode, use_cache=False, threads=1)
+    three = compute_track(clip, mode=mode, use_cache=False, threads=3)
+    assert one.diagnostics["track_threads"] == 1 and three.diagnostics["track_threads"] == 3
+    assert np.isfinite(one.speed).sum() > 30
+    _same(one, three)
+
+
+def test_threaded_and_one_thread_runs_share_the_cache_entry(synth_factory, tmp_path, monkeypatch):
+    monkeypatch.setenv("EGOLOC_CACHE", str(tmp_path / "cache"))
+    clip = load_clip(synth_factory(seed=2, ego_motion="strong", duration_s=1.5))
+    a = compute_track(clip, mode="2d", threads=2)
+    b = compute_track(clip, mode="2d", threads=1)
+    assert a.diagnostics["cache"] == "miss" and b.diagnostics["cache"] == "hit"
+
+
+class _Boom(RuntimeError):
+    pass
+
+
+@pytest.mark.parametrize("threads", [1, 2])
+@pytest.mark.parametrize("where", ["detect", "register", "read"])
+def test_a_failing_stage_raises_its_own_error_and_stops_the_threads(synth_factory, monkeypatch, threads, where):
+    clip = load_clip(synth_factory(seed=2, ego_motion="strong", duration_s=1.5))
+    before = threading.active_count()
+    if where == "detect":
+        from egoloc.hands.masks import MasksDetector
+
+        orig = MasksDetector.detect
+
+        def detect(self, rgb, index, pre=None):
+            if index == 20:
+                raise _Boom("detector failed")
+            return orig(self, rgb, index, pre=pre)
+
+        monkeypatch.setattr(MasksDetector, "detect", detect)
+    elif where == "register":
+        from egoloc.motion.planar import PlanarMotion
+
+        orig_add = PlanarMotion.add
+
+        def add(self, rgb, mask):
+            if len(self.poses) == 20:
+                raise _Boom("registration failed")
+            return orig_add(self, rgb, mask)
+
+        monkeypatch.setattr(PlanarMotion, "add", add)
+    else:
+        orig_depth = type(clip).depth
+
+        def depth(self, i):
+            if i == 20:
+                raise InputError("depth/000020.png: unreadable")
+            return orig_depth(self, i)
+
+        monkeypatch.setattr(type(clip), "depth", depth)
+    err = InputError if where == "read" else _Boom
+    with pytest.raises(err):
+        compute_track(clip, mode="2d" if where != "read" else "3d", use_cache=False, threads=threads)
+    for th in threading.enumerate():
+        if th.name.startswith("egoloc-"):
+            th.join(timeout=10)
+    assert threading.active_count() <= before
+
+
+def test_thread_policy_from_the_environment(monkeypatch):
+    monkeypatch.setenv(THREADS_ENV, "1")
+    assert track_threads() == 1 and track_threads(3) == 3
+    monkeypatch.setenv(THREADS_ENV, "two")
+    with pytest.raises(InputError, match=THREADS_ENV):
+        track_threads()
+    monkeypatch.delenv(THREADS_ENV)
+    assert track_threads() in (1, 2)
+    with pytest.raises(InputError):
+        track_threads(0)
+
+
+def test_batch_workers_track_each_clip_in_one_thread(monkeypatch):
+    import signal
+
+    from egoloc import batch
+
+    monkeypatch.delenv(THREADS_ENV, raising=False)
+    old = signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)
+    try:
+        batch._worker_init()
+        import os
+
+        assert os.environ[THREADS_ENV] == "1" and track_threads() == 1
+    finally:
+        signal.signal(signal.SIGINT, old[0])
+        signal.signal(signal.SIGTERM, old[1])
+
+
+def _repeated_clip(src, dst, k=3, n=45):
+    """dst: src's first n frames shown as every k-th picture repeated k times (mp4 + masks/)."""
+    dst.mkdir()
+    meta = json.loads((src / "clip.json").read_text())
+    meta.pop("intrinsics", None)
+    (dst / "clip.json").write_text(json.dumps({k_: meta[k_] for k_ in ("fps", "width", "height")}))
+    (dst / "masks").mkdir()
+    colors = sorted((src / "color").glob("*.png"))
+    w = cv2.VideoWriter(str(dst / "color.mp4"), cv2.VideoWriter_fourcc(*"mp4v"), meta["fps"],
+                        (meta["width"], meta["height"]))
+    for i in range(n):
+        s = i // k * k
+        w.write(cv2.imread(str(colors[s])))
+        shutil.copy(src / "masks" / f"{s:06d}.png", dst / "masks" / f"{i:06d}.png")
+    w.release()
+    return dst
+
+
+def test_3d_rgb_finds_repeated_frames_and_interpolates_them(synth_factory, tmp_path):
+    src = synth_factory(seed=1, ego_motion="strong", duration_s=2.0)
+    clip = load_clip(_repeated_clip(src, tmp_path / "rep"))
+    tr = compute_track(clip, mode="3d-rgb", use_cache=False)
+    expect = [i for i in range(clip.num_frames) if i % 3]
+    assert tr.diagnostics["repeated_frames"] == expect
+    assert [i for i, s in enumerate(tr.diagnostics["planar"]["status"]) if s == "repeat"] == expect
+    assert tr.interpolated[expect[:-2]].all() and not tr.interpolated[::3].any()
+    v = tr.speed[np.isfinite(tr.speed)]
+    assert len(v) >= 40 and np.median(v) > 0.2 * np.max(v)      # no "still on 2 frames of 3" pattern
+    assert tr.params["repeats"]["enabled"] and "cuts" in tr.params
