@@ -1028,7 +1028,10 @@ def ray_results(fn, items: Sequence[Any], *, jobs: int = 1, ray_address: str | N
             ray.init(address="local", num_cpus=max(2, jobs), include_dashboard=False, **kw)
         started = True
     try:
-        remote = ray.remote(num_cpus=1, max_retries=2)(fn)
+        # a task holds one CPU: its clip's track pass runs in one thread (motion/stream.py)
+        threads = os.environ.get("EGOLOC_TRACK_THREADS", "1")
+        remote = ray.remote(num_cpus=1, max_retries=2,
+                            runtime_env={"env_vars": {"EGOLOC_TRACK_THREADS": threads}})(fn)
         limit = jobs if jobs > 1 else max(1, int(ray.cluster_resources().get("CPU", 1)))
         if adjust is not None:
             items = adjust(items, limit)
