@@ -68,6 +68,14 @@ def _stages(st: dict) -> dict:
             "depth_io_in_track": st["depth_io"]}
 
 
+def _thread_cpu(st: dict, cpu_s: float) -> dict:
+    """CPU seconds by thread: each stage's own thread, and the rest of the process (the video
+    decoder's and MediaPipe's worker threads, the hand choice, speed). On two idle cores the
+    pass cannot take less wall time than half the total, nor than its busiest thread."""
+    own = {k: round(st.get(f"{k}_cpu", 0.0), 4) for k in ("read", "detect", "register")}
+    return {**own, "helpers_and_rest": round(max(0.0, cpu_s - sum(own.values())), 4)}
+
+
 def bench_video(path, repeat: int = 1, threads: int | None = None) -> dict:
     """The "video" entry: a real video tracked with the default detector and mode."""
     import time
@@ -86,6 +94,7 @@ def bench_video(path, repeat: int = 1, threads: int | None = None) -> dict:
             "video_duration_s": round(clip.duration_s, 4), "decode_s": round(decode_s, 4), "decoded_frames": n,
             **timing, "track_over_duration": round(timing["track_s"] / clip.duration_s, 3),
             "goal_s": round(clip.duration_s / 2, 3), "stages_s": _stages(tr.diagnostics["times_s"]),
+            "cpu_by_thread_s": _thread_cpu(tr.diagnostics["times_s"], timing["track_cpu_s"]),
             "hands": tr.params.get("hands"), "hand": tr.diagnostics.get("hand"), "mode": tr.mode,
             "detection_rate": round(float(tr.diagnostics.get("detection_rate", 0.0)), 4),
             "track_threads": tr.diagnostics.get("track_threads")}
@@ -149,6 +158,7 @@ def run(args) -> int:
         "depth_read_s": round(depth_read_s, 4),    # one pass over depth/ PNGs, alone
         "stages_s": _stages(st),
         **timing,
+        "cpu_by_thread_s": _thread_cpu(st, timing["track_cpu_s"]),
         "track_over_duration": round(wall / clip.duration_s, 3),
         "goal_s": round(clip.duration_s / 2, 3),
         "registration": {"method": args.registration, "counts": reg.get("counts"), "ms_mean": reg.get("ms_mean")},

@@ -48,6 +48,9 @@ class StageTimes:
     repeats: float = 0.0     # scene-cut and repeated-frame checks
     speed: float = 0.0
     total: float = 0.0
+    read_cpu: float = 0.0      # CPU seconds of each stage's own thread (helper threads of the
+    detect_cpu: float = 0.0    # decoder and of MediaPipe are not in these: they are the rest of
+    register_cpu: float = 0.0  # the process's CPU time)
 
     def to_dict(self) -> dict:
         return {k: round(v, 4) for k, v in self.__dict__.items()}
@@ -139,7 +142,7 @@ def run_stream(clip, detector, *, need_rgb: bool, need_depth: bool, lift: Lift |
     def read() -> Iterator[Frame]:
         frames = clip.iter_frames() if need_rgb else ((i, None) for i in range(n))
         while True:
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.thread_time()
             try:
                 i, rgb = next(frames)
             except StopIteration:
@@ -155,10 +158,11 @@ def run_stream(clip, detector, *, need_rgb: bool, need_depth: bool, lift: Lift |
             rt.decode += t1 - t0
             rt.hands += t2 - t1
             rt.repeats += t3 - t2
+            rt.read_cpu += time.thread_time() - c0
             yield Frame(i, rgb, depth, pre, cut, rep)
 
     def detect(f: Frame) -> tuple[Frame, np.ndarray | None]:
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.thread_time()
         if f.cut:
             detector.new_scene()
         if f.repeat and skip_repeats and observations:
@@ -183,6 +187,7 @@ def run_stream(clip, detector, *, need_rgb: bool, need_depth: bool, lift: Lift |
             c.mask = None
         observations.append(obs)
         lifted.append(pts)
+        times.detect_cpu += time.thread_time() - c0
         if progress is not None:
             progress("track", f.index + 1, n)
         return f, excl
@@ -190,11 +195,12 @@ def run_stream(clip, detector, *, need_rgb: bool, need_depth: bool, lift: Lift |
     def reg(f: Frame, excl) -> None:
         if motion is None:
             return
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.thread_time()
         if f.cut:
             motion.restart()
         register(f, excl)
         times.register += time.perf_counter() - t0
+        times.register_cpu += time.thread_time() - c0
 
     seen = 0
     if threads <= 1:
@@ -211,6 +217,7 @@ def run_stream(clip, detector, *, need_rgb: bool, need_depth: bool, lift: Lift |
     times.decode += rt.decode
     times.hands += rt.hands
     times.repeats += rt.repeats
+    times.read_cpu += rt.read_cpu
     return StreamResult(observations=observations, lifted=lifted, cuts=list(cutter.cuts),
                         repeated=repeats.repeated(), repeats=repeats, cutter=cutter, times=times)
 
