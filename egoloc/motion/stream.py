@@ -40,9 +40,9 @@ class StageTimes:
     """Seconds per stage (bench.json). Each stage's time is the wall time its own thread spent
     on it; with a threaded pass the stages overlap, so they can add up to more than `total`."""
 
-    decode: float = 0.0      # decoding colour frames, reading depth PNGs
+    decode: float = 0.0      # reading inputs: colour frames, depth PNGs, the detector's masks/ PNGs
     depth_io: float = 0.0    # kept for bench.json's schema: depth reading is part of `decode`
-    hands: float = 0.0       # detection, including reading masks/ PNGs
+    hands: float = 0.0       # detection and the whole-clip hand choice
     lift: float = 0.0        # each candidate's 3D point
     register: float = 0.0    # 3D registration or 2D homographies
     repeats: float = 0.0     # scene-cut and repeated-frame checks
@@ -148,15 +148,13 @@ def run_stream(clip, detector, *, need_rgb: bool, need_depth: bool, lift: Lift |
             except StopIteration:
                 return
             depth = clip.depth(i) if need_depth else None
-            t1 = time.perf_counter()
             pre = read_ahead(i) if read_ahead is not None else None
             t2 = time.perf_counter()
             # a new scene (pictures: colour if decoded, else depth); repeats: colour only
             cut = cutter.add(rgb if rgb is not None else depth_picture(depth))
             rep = repeats.add(rgb)
             t3 = time.perf_counter()
-            rt.decode += t1 - t0
-            rt.hands += t2 - t1
+            rt.decode += t2 - t0
             rt.repeats += t3 - t2
             rt.read_cpu += time.thread_time() - c0
             yield Frame(i, rgb, depth, pre, cut, rep)
@@ -215,7 +213,6 @@ def run_stream(clip, detector, *, need_rgb: bool, need_depth: bool, lift: Lift |
     if seen != n:
         raise InputError(f"{clip.path}: only {seen} of {n} frames decoded")
     times.decode += rt.decode
-    times.hands += rt.hands
     times.repeats += rt.repeats
     times.read_cpu += rt.read_cpu
     return StreamResult(observations=observations, lifted=lifted, cuts=list(cutter.cuts),
