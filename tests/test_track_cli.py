@@ -58,15 +58,38 @@ def test_bench_writes_bench_json(tmp_path):
 
 def test_bench_video_entry_times_a_real_video(tmp_path, demo_clips):
     out = tmp_path / "b"
-    assert main(["bench", "--out", str(out), "--size", "160x120", "--frames", "45", "--repeat", "3",
+    assert main(["bench", "--out", str(out), "--size", "160x120", "--frames", "45",
                  "--video", str(demo_clips[0])]) == 0
     d = json.loads((out / "bench.json").read_text())
     v = d["video"]
     assert v["size"] == [960, 540] and v["frames"] == 32 and v["mode"] == "2d" and v["hands"] == "mediapipe"
     assert v["decode_s"] > 0 and v["track_s"] > 0 and 0.5 < v["detection_rate"] <= 1.0
-    assert v["track_s"] == sorted(r["wall_s"] for r in v["runs"])[1]      # the median of 3, not the fastest
     assert {"hands", "register", "decode_in_track"} <= set(v["stages_s"])
-    assert v["track_over_duration"] == pytest.approx(v["track_s"] / v["video_duration_s"], abs=1e-3)
+    assert v["track_over_duration"] == pytest.approx(v["track_s"] / v["video_duration_s"], rel=1e-3)
+    assert set(v["cpu_by_thread_s"]) == {"read", "detect", "register", "helpers_and_rest"}
+
+
+def test_bench_reports_the_median_run_not_the_fastest(monkeypatch):
+    import egoloc.motion as motion
+    from egoloc.commands import bench
+
+    walls = iter([0.30, 0.10, 0.20])
+
+    class _Track:
+        def __init__(self, s):
+            self.s = s
+
+    def fake(clip, **kw):
+        import time
+
+        s = next(walls)
+        time.sleep(s)
+        return _Track(s)
+
+    monkeypatch.setattr(motion, "compute_track", fake)
+    timing, tr = bench._timed_runs(None, 3)
+    assert len(timing["runs"]) == 3 and tr.s == 0.20
+    assert timing["track_s"] == sorted(r["wall_s"] for r in timing["runs"])[1]
 
 
 def test_bench_refuses_a_bad_video_before_rendering(tmp_path, capsys):
