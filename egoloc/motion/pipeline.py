@@ -30,7 +30,7 @@ from .speed import MAX_GAP, scene_speed
 from .stream import StageTimes, run_stream, track_threads
 from .track import HandTrack, Track
 
-CACHE_VERSION = 4   # 2: repeated frames interpolated; 3: 2d repeats skip detection and registration; 4: cuts, hands
+CACHE_VERSION = 4   # raised when the same parameters would give a different track
 Progress = Callable[[str, int, int], None]
 __all__ = ["StageTimes", "compute_track", "default_mode", "track_cache_path"]
 

@@ -30,6 +30,10 @@ the workspace (the hand is near the background plane that the homography fits); 
 hand speed. Positions are reported in frame-0 camera coordinates like `--mode 3d`; there is no
 metric camera pose (cam0_from_cam is null), the homographies are in diagnostics.
 
+Like the other modes it shares the per-frame pass of motion/stream.py: a scene cut restarts the
+homography chain (and the distance smoothing), and a repeated picture reuses the previous
+frame's detection and gets an interpolated position.
+
 Intrinsics: the clip's own (clip.json, or `--intrinsics FILE`), else guessed from a horizontal
 field of view of `hfov_deg` (default 65 degrees: typical of phone main cameras and of head-worn
 cameras in their linear mode; GoPro wide modes are ~120 degrees and need `--intrinsics FILE`, or
