@@ -2,7 +2,7 @@
 
     python benchmarks/long_recording.py make OUT --minutes 10 [--size 640x480] [--gop 60]
     python benchmarks/long_recording.py access CLIP [--tiles 4] [--span 0.4]
-    python benchmarks/long_recording.py track CLIP --out DIR [--no-compensation]   (seconds, peak RSS)
+    python benchmarks/long_recording.py track CLIP --out DIR [--no-compensation]   (seconds, CPU, peak RSS)
 
 `make` writes a clip directory: color.mp4 (H.264, a keyframe every `gop` frames) of a panning
 textured scene with a moving skin-coloured hand, its masks/, and clip.json. `access` reads one
@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import subprocess
 import sys
 import time
@@ -100,16 +101,19 @@ def track(clip_path: Path, out: Path, compensate: bool = True) -> dict:
     # a fresh intermediate process per run: RUSAGE_CHILDREN is the maximum over all children
     wrap = ("import resource, subprocess, sys; r = subprocess.run(sys.argv[1:], capture_output=True, text=True); "
             "sys.stdout.write(r.stdout); sys.stderr.write(r.stderr); "
-            "print('RSS_KB', resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss); sys.exit(r.returncode)")
+            "u = resource.getrusage(resource.RUSAGE_CHILDREN); "
+            "print('CPU_S', u.ru_utime + u.ru_stime); print('RSS_KB', u.ru_maxrss); sys.exit(r.returncode)")
     t0 = time.perf_counter()
     r = subprocess.run([sys.executable, "-c", wrap, *cmd], capture_output=True, text=True)
     wall = time.perf_counter() - t0
     if r.returncode:
         print(r.stderr, file=sys.stderr)
         raise SystemExit(r.returncode)
-    rss_mb = int(r.stdout.strip().splitlines()[-1].split()[1]) / 1024
-    res = {"clip": str(clip_path), "compensate": compensate, "seconds": round(wall, 1), "peak_rss_mb": round(rss_mb, 1),
-           "summary": r.stdout.strip().splitlines()[0]}
+    lines = r.stdout.strip().splitlines()
+    rss_mb = int(lines[-1].split()[1]) / 1024
+    cpu_s = float(lines[-2].split()[1])
+    res = {"clip": str(clip_path), "compensate": compensate, "seconds": round(wall, 1), "cpu_s": round(cpu_s, 1),
+           "peak_rss_mb": round(rss_mb, 1), "loadavg_1m": round(os.getloadavg()[0], 2), "summary": lines[0]}
     print(json.dumps(res))
     return res
 
