@@ -900,6 +900,9 @@ class _WorkerStop(BaseException):
 
 
 def _worker_init() -> None:
+    # several clips at once share the cores: each clip's track pass runs in one thread
+    # (motion/stream.py), so the workers do not oversubscribe them
+    os.environ.setdefault("EGOLOC_TRACK_THREADS", "1")
     # Ctrl-C reaches the terminal's whole process group: the parent alone decides, and stops the
     # workers with SIGTERM (so a worker never records a half-done clip as failed)
     signal.signal(signal.SIGINT, signal.SIG_IGN)
@@ -1012,7 +1015,10 @@ def ray_results(fn, items: Sequence[Any], *, jobs: int = 1, ray_address: str | N
             ray.init(address="local", num_cpus=max(2, jobs), include_dashboard=False, **kw)
         started = True
     try:
-        remote = ray.remote(num_cpus=1, max_retries=2)(fn)
+        # a task holds one CPU: its clip's track pass runs in one thread (motion/stream.py)
+        threads = os.environ.get("EGOLOC_TRACK_THREADS", "1")
+        remote = ray.remote(num_cpus=1, max_retries=2,
+                            runtime_env={"env_vars": {"EGOLOC_TRACK_THREADS": threads}})(fn)
         limit = jobs if jobs > 1 else max(1, int(ray.cluster_resources().get("CPU", 1)))
         if adjust is not None:
             items = adjust(items, limit)

@@ -26,6 +26,7 @@ from ..cache import atomic_write_bytes, atomic_write_json
 from ..clip import Clip, load_clip
 from ..result import Calls, EventRecord, Interaction, LocateResult, Provenance, Timings, Trial, VLMCost
 from .session import Session
+from .trials import lower_median, trial_seed
 from .types import LocateConfig, TrialResult
 
 _STATS_KEYS = ("questions", "calls", "cache_hits", "failures", "retries", "reasks", "prompt_tokens",
@@ -37,15 +38,6 @@ def resolve_mode(clip: Clip, cfg: LocateConfig) -> str:
     from ..stages import config_mode
 
     return config_mode(clip, cfg)
-
-
-def trial_seed(seed: int, trial: int) -> int:
-    return int(np.random.SeedSequence([int(seed), int(trial)]).generate_state(1)[0])
-
-
-def lower_median(values: list[int]) -> int | None:
-    v = sorted(int(x) for x in values if x is not None)
-    return v[(len(v) - 1) // 2] if v else None
 
 
 def make_client(cfg: LocateConfig):
