@@ -24,7 +24,7 @@ def _grounded_sam(clip, **kw):
 
 
 def _check_grounded_sam(arg: str) -> None:
-    from ..motion.pseudodepth import model_dir
+    from ..hfmodels import model_dir
     from .grounded_sam import parse_spec
 
     dino, sam, _ = parse_spec(arg)

@@ -17,7 +17,7 @@ from dataclasses import dataclass
 from typing import Any, Callable
 
 from ..errors import InputError
-from ..registry import Entry, Registry, opt
+from ..registry import Entry, Registry, lazy, opt
 
 METHODS: Registry["Method"] = Registry("method", "--method", package=__package__)
 SAMPLINGS: Registry["Sampling"] = Registry("sampling", "--sampling", package=__package__)
@@ -160,54 +160,16 @@ def _paper_budget(cfg) -> int:
     return rounds + (rounds - 1 if cfg.vlm_discriminator else 0)
 
 
-# ---- run functions (imported on use: the strategies import this module's registries) -------------
+# ---- run functions: named, imported on use (the strategies import this module's registries) ------
 
-def _egoloc_trial(ss, trial, seed):
-    from .egoloc import run_trial
-
-    return run_trial(ss, trial, seed)
-
-
-def _tpivot_trial(ss, trial, seed):
-    from .tpivot import run_trial
-
-    return run_trial(ss, trial, seed)
-
-
-def _greedy_trial(ss, trial, seed):
-    from .greedy import run_trial
-
-    return run_trial(ss, trial, seed)
-
-
-def _every_interaction(ss, cfg):
-    from .interactions import run_all
-
-    return run_all(ss, cfg)
-
-
-def _published(ss, cfg):
-    from .interactions import run_published
-
-    return run_published(ss, cfg)
-
-
-def _fast_event(ss, event, seg, bounds, trial, rng):
-    from .fast import localize_event
-
-    return localize_event(ss, event, seg, bounds, trial, rng)
-
-
-def _adaptive_event(ss, event, seg, bounds, trial, rng):
-    from .egoloc import _localize_event_adaptive
-
-    return _localize_event_adaptive(ss, event, seg, bounds, trial, rng)
-
-
-def _paper_event(ss, event, seg, bounds, trial, rng):
-    from .egoloc import _localize_event
-
-    return _localize_event(ss, event, seg, bounds, trial, rng)
+_egoloc_trial = lazy(".egoloc:run_trial", __package__)
+_tpivot_trial = lazy(".tpivot:run_trial", __package__)
+_greedy_trial = lazy(".greedy:run_trial", __package__)
+_every_interaction = lazy(".interactions:run_all", __package__)
+_published = lazy(".interactions:run_published", __package__)
+_fast_event = lazy(".fast:localize_event", __package__)
+_adaptive_event = lazy(".egoloc:_localize_event_adaptive", __package__)
+_paper_event = lazy(".egoloc:_localize_event", __package__)
 
 
 DEFAULT_METHOD = METHODS.register(Method(
