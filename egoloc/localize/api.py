@@ -196,8 +196,7 @@ def locate_clip(clip_or_path: Clip | str | os.PathLike, out_dir: Path | str | No
     spec = cfg.vlm or describe.get("spec") or describe.get("backend") or "?"
     warnings: list[str] = list(getattr(clip, "warnings", []))
 
-    # every interaction: brackets and pairs are in clip frames, so the pictures are the frames
-    ss = Session(clip, track, client, cfg, out, pictures=list(range(int(clip.num_frames))) if cfg.finds_all else [])
+    ss = Session(clip, track, client, cfg, out)
     trials: list[TrialResult] = []
     found_all: dict | None = None
     hand = bool(np.asarray(track.hand_detected).any()) and getattr(track, "status", "ok") != "no_hand"

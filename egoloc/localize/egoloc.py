@@ -78,7 +78,7 @@ import numpy as np
 
 from .. import sampling as S
 from .session import Session
-from .types import EventResult, Round, TrialResult, all_calls_failed, final_result
+from .types import EventResult, Round, TrialResult, final_result
 
 
 def _localize_event(ss: Session, event: str, seg: tuple[int, int], grid_bounds: tuple[int, int],
@@ -304,88 +304,3 @@ def run_trial(ss: Session, trial: int, seed: int) -> TrialResult:
         sep = loc(ss, "separation", kseg, seg, trial, rng)
     return TrialResult(trial, seed, contact, sep)
 
-
-def localize_in_bracket(ss: Session, event: str, lo: int, hi: int, trial: int,
-                        rng: np.random.Generator | None = None) -> EventResult:
-    """EgoLoc's localizer and feedback inside a bracket known to hold the event: frames
-    ``[lo, hi)`` with the event's first after-state frame among them (a state question on the
-    frames just before and at the bracket's end said so; used by `--interactions all`).
-
-    Each grid spreads its N_adj^2 tiles evenly over the frames still possible, so an answer
-    narrows them to the frames between two tiles (tile i: after tile i-1, at or before tile i;
-    "-1": after the last tile); once they fit in one grid it shows them consecutively and the
-    tile is the frame. Then one feedback round, as in the paper: the VLM discriminator on the
-    estimate; "no" (the after-state is not visible yet) searches the frames after it again. At
-    most ``max(max_calls_per_event, ceil(log_{k+1}(hi - lo)) + 2)`` questions."""
-    cfg = ss.cfg
-    k = cfg.n_adj * cfg.n_adj
-    if hi <= lo:
-        return EventResult(event, None, [], status="empty", note=f"{event}: nothing to search in frames [{lo}, {hi})")
-    L, R = int(lo), int(hi) - 1          # the first after-state frame is within [L, R]
-    need = int(np.ceil(np.log(max(2, hi - lo)) / np.log(k + 1))) + 2
-    budget = max(int(cfg.max_calls_per_event), need) if cfg.feedback else need - 1
-    rounds: list[Round] = []
-    calls, checked, est = 0, False, None
-    why = "bracket"
-    while calls < budget:
-        m = R - L + 1
-        if m <= k:
-            frames = list(range(L, R + 1))
-        else:
-            frames = sorted({L - 1 + int(round(j * m / (k + 1))) for j in range(1, k + 1)})
-            frames = [min(max(f, L), R) for f in frames]
-        rnd = Round(event=event, round=len(rounds), grid_frames=frames,
-                    strategy={"bracket": [int(lo), int(hi)], "sampling": why, "stride": _stride_of(frames)})
-        ss.ask_tile(event, frames, trial, f"t{trial}_{event}_{lo:06d}_r{len(rounds)}", rnd)
-        calls += 1
-        rounds.append(rnd)
-        consecutive = frames == list(range(L, R + 1))
-        if rnd.answer_frame is not None:
-            i = frames.index(rnd.answer_frame)
-            R = rnd.answer_frame
-            if i > 0:
-                L = max(L, frames[i - 1] + 1)
-            est = R if consecutive or L == R else None
-            rnd.estimate = rnd.answer_frame
-            if est is not None and not consecutive:
-                rnd.strategy["exact"] = True     # the answer left one frame possible
-        elif rnd.answer_none:
-            L = frames[-1] + 1
-            rnd.estimate_source = "after grid: none"
-            if L > R:                    # contradicts the bracket: the frame after the grid
-                est = min(frames[-1] + 1, hi - 1)
-                rnd.estimate = est
-            else:
-                rnd.estimate = L
-                est = L if L == R else None
-                if est is not None:
-                    rnd.strategy["exact"] = True
-        else:                            # a failed call: the middle of what is left stands
-            rnd.estimate_source = "middle: error"
-            rnd.estimate = (L + R) // 2
-            rnd.outcome = "error"
-            continue
-        v = ss.speed[rnd.estimate]
-        rnd.speed = float(v) if np.isfinite(v) else None
-        if est is None:
-            rnd.accepted, rnd.outcome = False, "narrowed"
-            why = f"frames {L}..{R}"
-            continue
-        if cfg.feedback and cfg.vlm_discriminator and not checked and calls < budget and est < hi - 1:
-            checked = True
-            rnd.vlm_verdict, rnd.vlm_raw = ss.ask_state(event, est, trial)
-            calls += 1
-            if rnd.vlm_verdict is False:
-                L, R = est + 1, int(hi) - 1
-                rnd.accepted, rnd.outcome = False, "visual no: look after the estimate"
-                why = f"after visual no at {est}"
-                continue
-        rnd.accepted, rnd.outcome = True, "accepted"
-        break
-    failed = all_calls_failed(event, rounds)
-    if failed is not None:
-        return failed
-    last = next((x for x in reversed(rounds) if x.estimate is not None), rounds[-1])
-    if rounds[-1].outcome in ("narrowed", "error"):
-        rounds[-1].outcome = "final (question budget spent)"
-    return EventResult(event, last.estimate, rounds)

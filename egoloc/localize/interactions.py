@@ -18,15 +18,18 @@ For each hand the track follows (`track --hand both`; a one-hand track is one ha
    and put-back holds two changes between the same states. A hand whose first event is a separation is asked whether it is already in
    contact at frame 0 (then the contact is frame 0: nothing before it can be shown).
 3. **Localization**: each contact or separation is localized inside its bracket with the
-   EgoLoc localizer (numbered grid, the paper's prompts, closed-loop feedback) on that hand's
-   speed, once per trial; the reported frame is the lower median of the trials.
+   per-event search of `--sampling`, the same as for one interaction (the default `fast`:
+   at most 9 tiles, two questions, a third only when they disagree; `egoloc.localize.fast`),
+   on that hand's speed, once per trial; the reported frame is the lower median of the trials.
+   Everything runs on distinct pictures (repeated frames collapsed, `Session.pictures`); a
+   frame is reported as the first of its repeats.
 4. **Pairing**, per hand, in time order: a contact followed by a separation is an interaction
    (status "ok"); a contact followed by another contact, or a separation with no contact before
    it, is reported on its own with status "unpaired" -- two interactions are never merged and
    no event is dropped.
 
-Questions: one per bracket (about two per fast movement of a hand) plus at most
-`max_calls_per_event` per event and trial: they grow with the number of movements and
+Questions: one per bracket (about two per fast movement of a hand) plus the per-event search's
+(fast: `fast_calls_per_event`, one more on disagreement) per event and trial: they grow with the number of movements and
 interactions, not with the recording's length.
 
 Confidence: `egoloc.localize.confidence` (one definition), per event and per interaction.
@@ -97,39 +100,78 @@ def hand_curves(track, only: str | None = None) -> list[tuple[str | None, np.nda
     return [(hand, np.asarray(track.speed, dtype=np.float64), det)] if det.any() else []
 
 
+def event_localizer(sampling: str):
+    """The per-event search of `--sampling` (the same as for one interaction): called as
+    ``f(ss, event, segment, bounds, trial, rng)`` on picture indices, with the bracket as both
+    the segment and the bounds (the pair question says the event is inside it)."""
+    if sampling == "fast":
+        from .fast import localize_event
+
+        return localize_event
+    from .egoloc import _localize_event, _localize_event_adaptive
+
+    return _localize_event_adaptive if sampling == "adaptive" else _localize_event
+
+
 def _localize(ss, event: str, lo: int, hi: int, trials: int, rngs, localizer) -> tuple[int | None, list, str]:
-    """One event inside frames [lo, hi) for every trial: (lower-median frame, per-trial results, status)."""
+    """One event inside pictures [lo, hi) for every trial: (lower-median picture, per-trial
+    results in picture indices, status)."""
     from .api import lower_median
 
-    res = [localizer(ss, event, lo, hi, t, rngs[t]) for t in range(trials)]
+    res = [localizer(ss, event, (lo, hi), (lo, hi), t, rngs[t]) for t in range(trials)]
     frame = lower_median([r.frame for r in res])
     status = "ok" if frame is not None else ("error" if any(r.status == "error" for r in res) else "empty")
     return frame, res, status
 
 
+def picture_view(ss, detected: np.ndarray, cuts: tuple[int, ...]) -> tuple[np.ndarray, tuple[int, ...]]:
+    """A hand's detections and the scene cuts in picture indices (repeated frames collapsed:
+    every grid shows distinct pictures, motion/repeats.py)."""
+    pics = np.asarray(ss.pictures, dtype=np.int64)
+    det = np.asarray(detected, dtype=bool)[pics]
+    pcuts = tuple(sorted({int(np.searchsorted(pics, int(c))) for c in cuts}))
+    return det, tuple(c for c in pcuts if 0 < c < len(pics))
+
+
+def to_clip_frames(ss, ev: FoundEvent) -> FoundEvent:
+    """A found event from picture indices to clip frame numbers (in place)."""
+    cf = ss.clip_frame
+    ev.frame = None if ev.frame is None else cf(ev.frame)
+    ev.bracket = (cf(ev.bracket[0]), cf(ev.bracket[1]))
+    if ev.pair.get("frames"):
+        ev.pair["frames"] = [cf(f) for f in ev.pair["frames"]]
+    for r in ev.trials:
+        ss.event_to_clip_frames(r)
+    return ev
+
+
 def find_events(ss, speed: np.ndarray, detected: np.ndarray, trials: int, seed: int,
                 cand: C.CandidateConfig = C.CandidateConfig(), cuts: tuple[int, ...] = ()) -> tuple[list[FoundEvent], list]:
-    """Steps 1-3 of the module doc for the hand of `ss` -> (events in time order, brackets)."""
+    """Steps 1-3 of the module doc for the hand of `ss` (`speed`, `detected` and `cuts` in clip
+    frames) -> (events in time order, brackets), in clip frames. The search runs on distinct
+    pictures (`ss.pictures`) with the per-event strategy of `--sampling`."""
     from .api import trial_seed
-    from .egoloc import localize_in_bracket as localizer
 
-    fps = float(ss.clip.fps)
+    localizer = event_localizer(str(ss.cfg.sampling))
     ss.speed_curve = speed
+    sp = ss.speed                                       # per picture
+    det, pcuts = picture_view(ss, detected, cuts)
+    fps = float(ss.fps)
     rngs = [np.random.default_rng(trial_seed(seed, t)) for t in range(trials)]
-    brackets = C.partition(speed, fps, cand, cuts)
+    brackets = C.partition(sp, fps, cand, pcuts)
     tag = ss.hand or "hand"
     events: list[FoundEvent] = []
     todo = [(br, 0) for br in brackets]
     while todo:
         br, depth = todo.pop(0)
-        if not detected[br.a:br.b + 1].any():
+        if not det[br.a:br.b + 1].any():
             continue
-        value, rec = ss.ask_pair(br.a, br.b, 0, f"pair_{tag}_{br.a:06d}_{br.b:06d}")
+        value, rec = ss.ask_pair(br.a, br.b, 0, f"pair_{tag}_{ss.clip_frame(br.a):06d}_{ss.clip_frame(br.b):06d}")
         rec["kind"], rec["depth"] = br.kind, depth
         if value == "neither" and depth < MAX_SPLIT_DEPTH and br.b - br.a >= SPLIT_MIN_S * fps:
             # the same state at both ends, but the hand may have touched and let go in between
             # (a slow pick and put-back): the bracket's own movements, by its own levels
-            sub = [C.Bracket(br.a + x.a, br.a + x.b, x.kind) for x in C.partition(speed[br.a:br.b + 1], fps, cand)]
+            sub = [C.Bracket(br.a + x.a, br.a + x.b, x.kind) for x in C.partition(sp[br.a:br.b + 1], fps, cand)]
             if len(sub) > 1:
                 todo = [(x, depth + 1) for x in sub] + todo
             continue
@@ -138,12 +180,13 @@ def find_events(ss, speed: np.ndarray, detected: np.ndarray, trials: int, seed: 
         frame, res, status = _localize(ss, value, br.a + 1, br.b + 1, trials, rngs, localizer)
         events.append(FoundEvent(ss.hand, value, frame, (br.a, br.b), "pair", rec, res, status))
     events.sort(key=lambda e: e.bracket)
-    if events and events[0].event == "separation" and detected[0]:
+    if events and events[0].event == "separation" and det[0]:
         verdict, raw = ss.ask_state("contact", 0, 0)
         if verdict:
             events.insert(0, FoundEvent(ss.hand, "contact", 0, (0, 0), "start state",
                                         {"frames": [0], "answer": "in contact", "raw": raw}, [], "ok"))
-    return events, brackets
+    out = [to_clip_frames(ss, e) for e in events]
+    return out, [C.Bracket(ss.clip_frame(b.a), ss.clip_frame(b.b), b.kind) for b in brackets]
 
 
 def _trial_records(c: FoundEvent | None, s: FoundEvent | None, trials: int) -> list[dict]:
@@ -317,7 +360,7 @@ def run_published(ss, cfg) -> dict:
                 "events": [], "brackets": {}, "hands": [], "gave_up": False}
     hand, speed, det = curves[0]
     ss.hand, ss.speed_curve = hand, speed
-    n = ss.num_frames
+    n = ss.num_frames                   # distinct pictures, like every method's grids
     failures = 0
     events: list[FoundEvent] = []
     gave_up = False
@@ -330,11 +373,11 @@ def run_published(ss, cfg) -> dict:
 
     rngs = [np.random.default_rng(trial_seed(cfg.seed, t)) for t in range(int(cfg.trials))]
     try:
-        for m in published_minima(speed):
+        for m in published_minima(ss.speed):
             a, b = max(0, m - PUBLISHED_PAIR_OFFSET), min(n - 1, m + PUBLISHED_PAIR_OFFSET)
             if not a < b:
                 continue
-            value, rec = ss.ask_pair(a, b, 0, f"pair_pub_{a:06d}_{b:06d}")
+            value, rec = ss.ask_pair(a, b, 0, f"pair_pub_{ss.clip_frame(a):06d}_{ss.clip_frame(b):06d}")
             count(value is not None)
             if value not in ("contact", "separation"):
                 continue
@@ -349,6 +392,7 @@ def run_published(ss, cfg) -> dict:
     except _GaveUp:
         gave_up = True
     ss.hand, ss.speed_curve = None, None
+    events = [to_clip_frames(ss, e) for e in events]
     pairs = pair_events([e for e in events if e.frame is not None], merge_missing=True)
     return {"interactions": interaction_records(ss.clip, pairs, int(cfg.trials)),
             "trials": trial_records(ss.clip, pairs, int(cfg.trials), int(cfg.seed)),

@@ -21,7 +21,7 @@ import numpy as np
 
 from .. import grid as G
 from ..cache import atomic_write_bytes
-from .types import LocateConfig, Round, TrialResult
+from .types import EventResult, LocateConfig, Round, TrialResult
 
 #: strategy-record keys holding one picture index / a list of them / a half-open range
 _FRAME_KEYS = ("anchor", "edge_anchor")
@@ -78,26 +78,31 @@ class Session:
 
     def to_clip_frames(self, t: TrialResult) -> TrialResult:
         """Rewrite a finished trial from picture indices to clip frame numbers (in place)."""
-        if len(self.pictures) == int(self.clip.num_frames):
-            return t
-        cf = self.clip_frame
         for ev in (t.contact, t.separation):
-            ev.frame = None if ev.frame is None else cf(ev.frame)
-            for r in ev.rounds:
-                r.grid_frames = [cf(f) for f in r.grid_frames]
-                r.answer_frame = None if r.answer_frame is None else cf(r.answer_frame)
-                r.estimate = None if r.estimate is None else cf(r.estimate)
-                st = r.strategy
-                for k in _FRAME_KEYS:
-                    if st.get(k) is not None:
-                        st[k] = cf(st[k])
-                for k in _LIST_KEYS:
-                    if st.get(k) is not None:
-                        st[k] = [cf(f) for f in st[k]]
-                for k in _RANGE_KEYS:
-                    if st.get(k) is not None:
-                        st[k] = [self.clip_bound(st[k][0]), self.clip_bound(st[k][1])]
+            self.event_to_clip_frames(ev)
         return t
+
+    def event_to_clip_frames(self, ev: EventResult) -> EventResult:
+        """Rewrite one localized event from picture indices to clip frame numbers (in place)."""
+        if len(self.pictures) == int(self.clip.num_frames):
+            return ev
+        cf = self.clip_frame
+        ev.frame = None if ev.frame is None else cf(ev.frame)
+        for r in ev.rounds:
+            r.grid_frames = [cf(f) for f in r.grid_frames]
+            r.answer_frame = None if r.answer_frame is None else cf(r.answer_frame)
+            r.estimate = None if r.estimate is None else cf(r.estimate)
+            st = r.strategy
+            for k in _FRAME_KEYS:
+                if st.get(k) is not None:
+                    st[k] = cf(st[k])
+            for k in _LIST_KEYS:
+                if st.get(k) is not None:
+                    st[k] = [cf(f) for f in st[k]]
+            for k in _RANGE_KEYS:
+                if st.get(k) is not None:
+                    st[k] = [self.clip_bound(st[k][0]), self.clip_bound(st[k][1])]
+        return ev
 
     @property
     def calls(self) -> int:
