@@ -307,3 +307,19 @@ def test_report_of_a_long_recording_stays_small(tmp_path):
     assert html.count("<th>grid frames</th>") == MAX_ROUNDS_SHOWN
     assert f"{2 * MAX_ROUNDS_SHOWN} more rounds" in html
     assert html.count("<rect") >= 100 and "Interactions (100)" in html
+
+
+def test_confidence_marks_an_answer_far_from_the_speed_prior():
+    """Certain, consecutive answers (the offline judge) still rank below when they land far from
+    where the hand's speed put the event; no anchor recorded: the signal is left out."""
+    from egoloc.localize.confidence import event_confidence
+
+    def rec(frame, anchor):
+        st = {} if anchor is None else {"edge_anchor": anchor}
+        r = {"event": "contact", "grid_frames": list(range(frame - 4, frame + 5)), "answer_ok": True, "strategy": st}
+        return {"contact_frame": frame, "trials": [{"contact_frame": frame, "contact_status": "ok", "rounds": [r]}]}
+
+    near, far, none = (event_confidence(rec(40, a), "contact") for a in (42, 52, None))
+    assert near.kinematics == 1.0 and near.confidence == 1.0
+    assert far.kinematics == 0.25 and far.confidence < near.confidence
+    assert none.kinematics is None and none.confidence == 1.0

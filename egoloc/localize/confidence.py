@@ -1,7 +1,7 @@
 """How sure a localization is, per event and per interaction, in [0, 1], from its own record only.
 
 One definition for every consumer (the review queue, reports, the localizer of every
-interaction). It reads what the localizer recorded -- never the truth -- and combines four signals:
+interaction). It reads what the localizer recorded -- never the truth -- and combines five signals:
 
 - **agreement** (weight 0.5): the fraction of trials whose estimate of the event lies within
   `tol` frames of the reported (consensus) frame; a trial without an estimate disagrees. Left out
@@ -12,6 +12,13 @@ interaction). It reads what the localizer recorded -- never the truth -- and com
 - **discriminators** (weight 0.25): the fraction of the feedback verdicts asked about the event
   (VLM discriminator, speed discriminator, over all rounds of all trials) that confirmed the
   localizer's answer. Left out when none was asked.
+- **kinematics** (weight 0.25): how well the estimate agrees with the hand's own speed, which
+  the search placed its first grid by -- the edge of the slow run the hand decelerates into
+  (contact) or holds still in before it moves off (separation), the first round's
+  `edge_anchor`: 1 within `tol` frames, else `tol` / distance, averaged over the trials. The
+  answers and the speed are independent evidence, so their disagreement marks an event to
+  review even when every answer is certain (the offline judge). Left out when no round
+  recorded an anchor (T-PIVOT, Greedy, the paper's sampling).
 - **failures** (a factor): the fraction of trials whose event search ended "ok" (not "error" or
   "empty"), times the fraction of the event's localizer rounds that got an answer without an error.
 
@@ -29,7 +36,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 EVENTS = ("contact", "separation")
-WEIGHTS = {"agreement": 0.5, "resolution": 0.25, "discriminators": 0.25}
+WEIGHTS = {"agreement": 0.5, "resolution": 0.25, "discriminators": 0.25, "kinematics": 0.25}
 DEFAULT_TOL = 3   # frames: the paper's loosest success tolerance (SR@3)
 
 
@@ -43,12 +50,13 @@ class EventConfidence:
     agreement: float | None = None
     resolution: float | None = None
     discriminators: float | None = None
+    kinematics: float | None = None
     failures: float = 1.0
     trials: int = 0
 
     def to_dict(self) -> dict:
         return {k: getattr(self, k) for k in ("event", "frame", "confidence", "agreement", "resolution",
-                                              "discriminators", "failures", "trials")}
+                                              "discriminators", "kinematics", "failures", "trials")}
 
 
 @dataclass(frozen=True)
@@ -96,9 +104,13 @@ def event_confidence(record: dict, event: str, tol: int = DEFAULT_TOL) -> EventC
         return EventConfidence(event, frame, max(0.0, min(1.0, c)))
     est = [as_int(t.get(f"{event}_frame")) for t in trials]
     agreement = (sum(e is not None and abs(e - frame) <= tol for e in est) / len(est)) if len(est) > 1 else None
-    finals, verdicts, asked, answered, ok_trials = [], [], 0, 0, 0
-    for t in trials:
+    finals, verdicts, asked, answered, ok_trials, kin = [], [], 0, 0, 0, []
+    for t, e in zip(trials, est):
         rounds = [r for r in (t.get("rounds") or []) if isinstance(r, dict) and r.get("event") == event]
+        anchor = as_int((rounds[0].get("strategy") or {}).get("edge_anchor")) if rounds else None
+        if anchor is not None:
+            dist = abs(e - anchor) if e is not None else None
+            kin.append(0.0 if dist is None else 1.0 if dist <= tol else tol / dist)
         if rounds and rounds[-1].get("grid_frames"):
             finals.append(_consecutive(rounds[-1]["grid_frames"]) or rounds[-1].get("exact") is True)
         for r in rounds:
@@ -112,7 +124,9 @@ def event_confidence(record: dict, event: str, tol: int = DEFAULT_TOL) -> EventC
     resolution = sum(finals) / len(finals) if finals else None
     discriminators = sum(verdicts) / len(verdicts) if verdicts else None
     failures = (ok_trials / len(trials)) * (answered / asked if asked else 1.0)
-    signals = {"agreement": agreement, "resolution": resolution, "discriminators": discriminators}
+    kinematics = sum(kin) / len(kin) if kin else None
+    signals = {"agreement": agreement, "resolution": resolution, "discriminators": discriminators,
+               "kinematics": kinematics}
     present = {k: v for k, v in signals.items() if v is not None}
     if present:
         wsum = sum(WEIGHTS[k] for k in present)
@@ -120,7 +134,8 @@ def event_confidence(record: dict, event: str, tol: int = DEFAULT_TOL) -> EventC
     else:
         base = 0.5
     return EventConfidence(event, frame, round(max(0.0, min(1.0, failures * base)), 4), agreement, resolution,
-                           discriminators, round(failures, 4), len(trials))
+                           discriminators, None if kinematics is None else round(kinematics, 4),
+                           round(failures, 4), len(trials))
 
 
 def interaction_confidence(record: dict, tol: int = DEFAULT_TOL) -> InteractionConfidence:

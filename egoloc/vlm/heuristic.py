@@ -103,6 +103,51 @@ def fit_plane(P: np.ndarray, rng: np.random.Generator, iters: int = 80, thr: flo
     return best
 
 
+def refine_plane(P: np.ndarray, plane, thr: float = 0.008, rounds: int = 2):
+    """A RANSAC plane refitted by least squares to its inliers (`rounds` times): three sampled
+    points tilt the plane by their depth noise, enough to lift a far image border above a
+    1 cm threshold."""
+    if plane is None:
+        return None
+    nv, d = plane
+    for _ in range(rounds):
+        inl = P[np.abs(P @ nv + d) < thr]
+        if len(inl) < 3:
+            break
+        c = inl.mean(axis=0)
+        _, _, vt = np.linalg.svd(inl - c, full_matrices=False)
+        n2 = vt[-1] / np.linalg.norm(vt[-1])
+        if n2 @ nv < 0:
+            n2 = -n2
+        nv, d = n2, -float(n2 @ c)
+    return nv, d
+
+
+def depth_components(mask: np.ndarray, depth: np.ndarray, step_m: float) -> tuple[int, np.ndarray]:
+    """Connected components (4-neighbours) of `mask` whose neighbours differ in depth by at most
+    `step_m`: a thing seen through or beside something in front of it (an object under the
+    forearm) is its own component. Labels 0..n-1, -1 outside the mask."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    h, w = mask.shape
+    idx = np.arange(h * w).reshape(h, w)
+    D = np.where(mask, depth, np.nan)
+    with np.errstate(invalid="ignore"):
+        right = mask[:, :-1] & mask[:, 1:] & (np.abs(D[:, :-1] - D[:, 1:]) <= step_m)
+        down = mask[:-1] & mask[1:] & (np.abs(D[:-1] - D[1:]) <= step_m)
+    r = np.r_[idx[:, :-1][right], idx[:-1][down]]
+    c = np.r_[idx[:, 1:][right], idx[1:][down]]
+    g = coo_matrix((np.ones(len(r), np.int8), (r, c)), shape=(h * w, h * w))
+    _, lab = connected_components(g, directed=False)
+    lab = lab.reshape(h, w)
+    keep = np.flatnonzero(mask.ravel())
+    uniq, inv = np.unique(lab.ravel()[keep], return_inverse=True)
+    out = np.full(h * w, -1, dtype=np.int64)
+    out[keep] = inv
+    return len(uniq), out.reshape(h, w)
+
+
 def object_candidates(depth: np.ndarray, hand: np.ndarray | None, K, rng: np.random.Generator,
                       min_px: int = 8, above_m: float = 0.012) -> list[np.ndarray]:
     """3D point sets (camera coordinates) of the things standing on the desk in one frame: off
@@ -264,6 +309,68 @@ def kinematic_events(speed: np.ndarray) -> tuple[int | None, int | None]:
     return dwells[0][0], min(len(s) - 1, dwells[-1][1])
 
 
+def frame_gap(depth: np.ndarray, K, hand: np.ndarray, hands: np.ndarray, rng: np.random.Generator,
+              max_points: int = 300, step_m: float = 0.02, touch_m: float = 0.008,
+              touch_px: float = 2.0) -> tuple[float, float]:
+    """One frame's gap from `hand` (its mask) to the nearest thing standing on the desk, less the
+    contact tolerance (`touch_m` plus `touch_px` pixels at the hand's depth); <= 0 = touching,
+    NaN when it cannot be measured.
+
+    Things: the points more than 12 mm off the desk plane (RANSAC, refitted to its inliers;
+    every hand in `hands` left out), split where neighbouring depths jump by more than `step_m`,
+    less the components that reach the image border (the forearm and sleeve enter from it; an
+    object under the forearm is cut from it by that depth jump).
+
+    Also returns how high the thing nearest to the hand is off the desk (the 5th percentile of
+    its points' heights; NaN when not measured): a thing standing on the desk starts just above
+    the plane, one held up in the air does not -- and things do not float, so a hand next to a
+    lifted thing holds it, even when it hides the thing's top from the camera."""
+    import cv2
+
+    nan = (float("nan"), float("nan"))
+    valid = np.isfinite(depth)
+    P = _points(depth, K)
+    k3 = np.ones((3, 3), np.uint8)
+    bg = valid & ~cv2.dilate(hands.astype(np.uint8), k3).astype(bool)
+    idx = np.flatnonzero(bg)
+    if idx.size < 50:
+        return nan
+    flat = P.reshape(-1, 3)
+    pl = refine_plane(flat[bg.ravel()], fit_plane(flat[rng.choice(idx, min(2000, idx.size), replace=False)], rng))
+    if pl is None:
+        return nan
+    nv, d = pl
+    height = P @ nv + d
+    off = bg & (np.abs(height) > 0.012)
+    if step_m > 0:
+        _, lab = depth_components(off, np.where(valid, depth, np.nan), step_m)
+    else:
+        _, lab = cv2.connectedComponents(off.astype(np.uint8), connectivity=4)
+        lab = np.where(off, lab, -1)
+    border = np.unique(np.r_[lab[0], lab[-1], lab[:, 0], lab[:, -1]])
+    keep = off & ~np.isin(lab, border[border >= 0])
+    sel = np.flatnonzero(keep.ravel())
+    if sel.size == 0:
+        return nan
+    if sel.size > 1500:
+        sel = rng.choice(sel, 1500, replace=False)
+    O = flat[sel]
+    mm = cv2.erode(hand.astype(np.uint8), k3).astype(bool) if hand.sum() > 40 else hand
+    H = P[mm & valid]
+    if len(H) > max_points:
+        H = H[rng.choice(len(H), max_points, replace=False)]
+    if len(H) == 0:
+        return nan
+    px = float(np.median(H[:, 2])) / float(K.fx)
+    near = np.full(len(O), np.inf)
+    for s0 in range(0, len(O), 512):
+        near[s0:s0 + 512] = ((O[s0:s0 + 512, None, :] - H[None, :, :]) ** 2).sum(-1).min(1)
+    comp = lab.ravel()[sel[int(np.argmin(near))]]
+    hs = np.abs(height.ravel()[(lab.ravel() == comp) & keep.ravel()])
+    lifted = float(np.percentile(hs, 5)) if hs.size else float("nan")
+    return gap(H, O) - (touch_m + touch_px * px), lifted
+
+
 # ---- the backend ------------------------------------------------------------------------------
 
 class HeuristicBackend(Backend):
@@ -274,7 +381,8 @@ class HeuristicBackend(Backend):
     def __init__(self, plateau_mm: float = 4.0, near_mm: float = 45.0, settle_s: float = 0.3, open_mm: float = 15.0,
                  arrive_s: float = 0.1, arrive_mm_s: float = 40.0, arrive_tol_mm: float = 20.0, stay_mm: float = 15.0,
                  max_points: int = 300, snapshot_mm: float = 60.0, match_mm: float = 50.0, snapshot_tries: int = 15,
-                 seed: int = 0, touch_mm: float = 8.0, touch_px: float = 2.0, min_touch_s: float = 0.2):
+                 seed: int = 0, touch_mm: float = 8.0, touch_px: float = 2.0, min_touch_s: float = 0.2,
+                 step_mm: float = 20.0):
         self.plateau_mm = float(plateau_mm)
         self.near_mm = float(near_mm)
         self.settle_s = float(settle_s)
@@ -291,6 +399,7 @@ class HeuristicBackend(Backend):
         self.touch_mm = float(touch_mm)
         self.touch_px = float(touch_px)
         self.min_touch_s = float(min_touch_s)
+        self.step_mm = float(step_mm)            # a depth jump that splits things (frame_gap)
         self.ctx: ClipContext | None = None
         self._est: HeuristicEstimate | None = None
         self._hand_iv: dict[str, list[tuple[int, int]]] = {}
@@ -512,57 +621,27 @@ class HeuristicBackend(Backend):
             return np.asarray(hands[hand].speed, dtype=np.float64)
         return np.asarray(tr.speed, dtype=np.float64)
 
-    def _geometric_gaps(self, hand: str) -> np.ndarray | None:
+    def _geometric_gaps(self, hand: str) -> tuple[np.ndarray, np.ndarray] | None:
         """Per frame, the gap from `hand` to the nearest thing standing on the desk, less the
         contact tolerance of that frame (`touch_mm` + `touch_px` pixels at the hand's depth: the
         visible gap of a touching hand is a few pixels, whatever the resolution); <= 0 = touching,
         NaN without hand points. None when the clip has no depth or no mask of this hand."""
-        import cv2
-
         clip, tr = self.ctx.clip, self.ctx.track
         if not clip.has_depth or (tr is not None and getattr(tr, "mode", "3d") != "3d"):
             return None
         if self._hand_mask(0, hand) is None and not (hand in getattr(clip, "hand_mask_files", {})):
             return None
         rng = np.random.default_rng(self.seed)
-        n = clip.num_frames
-        out = np.full(n, np.nan)
-        k3 = np.ones((3, 3), np.uint8)
-        for t in range(n):
+        out = np.full((clip.num_frames, 2), np.nan)
+        for t in range(clip.num_frames):
             m = self._hand_mask(t, hand)
             if m is None or not m.any():
                 continue
-            D = clip.depth(t)
             U = clip.mask(t) if clip.mask_files else m
-            U = m if U is None else (U | m)
-            valid = np.isfinite(D)
-            P = _points(D, clip.intrinsics)
-            bg = valid & ~cv2.dilate(U.astype(np.uint8), k3).astype(bool)
-            idx = np.flatnonzero(bg)
-            if idx.size < 50:
-                continue
-            pl = fit_plane(P.reshape(-1, 3)[rng.choice(idx, min(2000, idx.size), replace=False)], rng)
-            if pl is None:
-                continue
-            nv, d = pl
-            off = bg & (np.abs(P @ nv + d) > 0.012)
-            nl, lab = cv2.connectedComponents(off.astype(np.uint8), connectivity=4)
-            border = np.unique(np.r_[lab[0], lab[-1], lab[:, 0], lab[:, -1]])
-            keep = off & ~np.isin(lab, border[border > 0])
-            O = P[keep]
-            if len(O) == 0:
-                continue
-            if len(O) > 1500:
-                O = O[rng.choice(len(O), 1500, replace=False)]
-            mm = cv2.erode(m.astype(np.uint8), k3).astype(bool) if m.sum() > 40 else m
-            H = P[mm & valid]
-            if len(H) > self.max_points:
-                H = H[rng.choice(len(H), self.max_points, replace=False)]
-            if len(H) == 0:
-                continue
-            px = float(np.median(H[:, 2])) / float(clip.intrinsics.fx)
-            out[t] = gap(H, O) - (self.touch_mm / 1000.0 + self.touch_px * px)
-        return out
+            out[t] = frame_gap(clip.depth(t), clip.intrinsics, m, m if U is None else (U | m), rng,
+                               self.max_points, self.step_mm / 1000.0,
+                               self.touch_mm / 1000.0, self.touch_px)
+        return out[:, 0], out[:, 1]
 
     def hand_intervals(self, hand: str) -> list[tuple[int, int]]:
         """The [contact, separation) spans of `hand` this judge sees (module doc, 5.); a span still
