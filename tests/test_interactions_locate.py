@@ -177,6 +177,11 @@ def test_perfect_observer_finds_every_interaction(two_hands, tmp_path):
     assert len(res["trials"]) == 2 and all(len(t["interactions"]) == len(true) for t in res["trials"])
     # questions grow with interactions: a few per event, not one per frame
     assert res["vlm_calls"] < 25 * len(true) and res["vlm_calls"] < res["num_frames"]
+    assert res["cost"]["questions"] == res["vlm_calls"] and res["cost"]["models"]["gpt-4o"]["usd"] > 0
+    for it in res["interactions"]:      # the default per-event search: fast sampling, <= 9 distinct tiles
+        for t in it["trials"]:
+            for r in t["rounds"]:
+                assert len(r["grid_frames"]) <= 9 and len(set(r["grid_frames"])) == len(r["grid_frames"])
     rows = read_interactions_csv(out / "interactions.csv")
     assert list(rows[0]) == list(FIELDS) and len(rows) == len(true)
     assert [int(r["contact_frame"]) for r in rows] == [i["contact_frame"] for i in res["interactions"]]
@@ -315,11 +320,43 @@ def test_confidence_marks_an_answer_far_from_the_speed_prior():
     from egoloc.localize.confidence import event_confidence
 
     def rec(frame, anchor):
-        st = {} if anchor is None else {"edge_anchor": anchor}
-        r = {"event": "contact", "grid_frames": list(range(frame - 4, frame + 5)), "answer_ok": True, "strategy": st}
+        r = {"event": "contact", "grid_frames": list(range(frame - 4, frame + 5)), "answer_ok": True}
+        if anchor is not None:
+            r["edge_anchor"] = anchor           # Round.to_dict: the strategy's keys at the top
         return {"contact_frame": frame, "trials": [{"contact_frame": frame, "contact_status": "ok", "rounds": [r]}]}
 
     near, far, none = (event_confidence(rec(40, a), "contact") for a in (42, 52, None))
     assert near.kinematics == 1.0 and near.confidence == 1.0
     assert far.kinematics == 0.25 and far.confidence < near.confidence
     assert none.kinematics is None and none.confidence == 1.0
+
+
+def test_every_interaction_shows_distinct_pictures_only(two_hands):
+    """A recording stored at twice its picture rate (every odd frame a repeat): brackets, pair
+    images and grids use the first frame of each picture only, and so does every reported frame."""
+    import copy
+
+    from egoloc.clip import load_clip
+    from egoloc.motion import compute_track
+
+    clip = load_clip(two_hands)
+    track = copy.deepcopy(compute_track(clip, mode="3d", hand="both"))
+    track.diagnostics = {**(track.diagnostics or {}), "repeated_frames": list(range(1, clip.num_frames, 2))}
+    res = locate_clip(clip, None, LocateConfig(vlm="sim:tau=0,lapse=0", interactions="all"), track=track)
+    assert res["interactions"] and res["provenance"]["distinct_pictures"] == (clip.num_frames + 1) // 2
+    shown = [f for t in res["trials"] for r in t["rounds"] for f in r["grid_frames"]]
+    shown += [f for e in res["events"] for f in e["pair"].get("frames", [])]
+    assert shown and all(f % 2 == 0 for f in shown)
+    for it in res["interactions"]:
+        assert all(f is None or f % 2 == 0 for f in (it["contact_frame"], it["separation_frame"]))
+    assert all(a % 2 == 0 and b % 2 == 0 for brs in res["brackets"].values() for a, b, _ in brs)
+
+
+def test_confidence_counts_consecutive_pictures_as_resolved():
+    """Where frames repeat, a last grid of consecutive distinct pictures (stride 1 in pictures,
+    6 frames apart in the clip) was answered picture by picture."""
+    from egoloc.localize.confidence import event_confidence
+
+    r = {"event": "contact", "grid_frames": [39, 45, 51, 57, 63], "stride": 1, "answer_ok": True, "edge_anchor": 39}
+    c = event_confidence({"contact_frame": 45, "trials": [{"contact_frame": 45, "rounds": [r]}]}, "contact")
+    assert c.resolution == 1.0 and 0 < c.kinematics < 1 and c.confidence > 0.5

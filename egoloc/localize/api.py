@@ -275,8 +275,7 @@ def locate_clip(clip_or_path: Clip | str | os.PathLike, out_dir: Path | str | No
     from ..vlm.accounting import images_cost
     from ..vlm.prompts import prompt_hash
 
-    cost = images_cost(sizes for t in trials for r in t.rounds
-                       for sizes in (r.image_size, r.state_image_size) if sizes)
+    cost = images_cost(ss.image_sizes)        # every question's image, whichever method asked it
     fps = float(clip.fps)
     res: dict[str, Any] = {
         "clip": clip.name, "clip_path": str(clip.path) if getattr(clip, "path", None) else None,

@@ -7,8 +7,9 @@ interaction). It reads what the localizer recorded -- never the truth -- and com
   `tol` frames of the reported (consensus) frame; a trial without an estimate disagrees. Left out
   when there is only one trial (nothing to agree with).
 - **resolution** (weight 0.25): the fraction of trials whose last grid for the event showed
-  consecutive frames (stride 1), or whose last answer left a single frame possible (the round
-  says `"exact": true`), so the answer was chosen frame by frame, not between strided tiles.
+  consecutive frames -- or consecutive distinct pictures (the round's `stride` is 1) where
+  frames repeat -- or whose last answer left a single frame possible (the round says
+  `"exact": true`), so the answer was chosen picture by picture, not between strided tiles.
 - **discriminators** (weight 0.25): the fraction of the feedback verdicts asked about the event
   (VLM discriminator, speed discriminator, over all rounds of all trials) that confirmed the
   localizer's answer. Left out when none was asked.
@@ -18,7 +19,7 @@ interaction). It reads what the localizer recorded -- never the truth -- and com
   `edge_anchor`: 1 within `tol` frames, else `tol` / distance, averaged over the trials. The
   answers and the speed are independent evidence, so their disagreement marks an event to
   review even when every answer is certain (the offline judge). Left out when no round
-  recorded an anchor (T-PIVOT, Greedy, the paper's sampling).
+  recorded an `edge_anchor` (T-PIVOT, Greedy, the paper's sampling).
 - **failures** (a factor): the fraction of trials whose event search ended "ok" (not "error" or
   "empty"), times the fraction of the event's localizer rounds that got an answer without an error.
 
@@ -107,12 +108,13 @@ def event_confidence(record: dict, event: str, tol: int = DEFAULT_TOL) -> EventC
     finals, verdicts, asked, answered, ok_trials, kin = [], [], 0, 0, 0, []
     for t, e in zip(trials, est):
         rounds = [r for r in (t.get("rounds") or []) if isinstance(r, dict) and r.get("event") == event]
-        anchor = as_int((rounds[0].get("strategy") or {}).get("edge_anchor")) if rounds else None
+        anchor = as_int(rounds[0].get("edge_anchor")) if rounds else None
         if anchor is not None:
             dist = abs(e - anchor) if e is not None else None
             kin.append(0.0 if dist is None else 1.0 if dist <= tol else tol / dist)
         if rounds and rounds[-1].get("grid_frames"):
-            finals.append(_consecutive(rounds[-1]["grid_frames"]) or rounds[-1].get("exact") is True)
+            finals.append(_consecutive(rounds[-1]["grid_frames"]) or rounds[-1].get("exact") is True
+                          or rounds[-1].get("stride") == 1)
         for r in rounds:
             if r.get("grid_frames"):
                 asked += 1

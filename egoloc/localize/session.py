@@ -45,6 +45,7 @@ class Session:
     state_calls: int = 0
     _frames: dict[int, np.ndarray] = field(default_factory=dict)
     pictures: list[int] = field(default_factory=list)   # clip frame of each distinct picture
+    image_sizes: list[list[int]] = field(default_factory=list)   # [w, h] of every image sent (cost)
 
     def __post_init__(self) -> None:
         if not self.pictures:
@@ -133,6 +134,7 @@ class Session:
         png = G.encode_png(img)
         rnd.grid_image = self._save(name, png)
         rnd.image_size = [int(img.shape[1]), int(img.shape[0])]
+        self.image_sizes.append(rnd.image_size)
         self.tile_calls += 1
         kw = {"hand": self.hand} if self.hand is not None else {}
         ans = self.client.choose_tile(event, png, [self.clip_frame(p) for p in frames], trial,
@@ -162,6 +164,7 @@ class Session:
         png = G.encode_png(img)
         if rnd is not None:
             rnd.state_image_size = [int(img.shape[1]), int(img.shape[0])]
+        self.image_sizes.append([int(img.shape[1]), int(img.shape[0])])
         self.state_calls += 1
         kw = {"hand": self.hand} if self.hand is not None else {}
         ans = self.client.judge_state(event, png, self.clip_frame(frame), 0 if trial is None else trial,
@@ -172,11 +175,14 @@ class Session:
     def ask_pair(self, a: int, b: int, trial: int, name: str | None = None) -> tuple[str | None, dict]:
         """The state question on frames a < b side by side: "contact", "separation", "neither",
         or None (no usable answer); with the record of what was shown and answered."""
-        png = G.encode_png(G.build_grid(self.images([a, b]), tile_width=self.cfg.tile_width))
+        img = G.build_grid(self.images([a, b]), tile_width=self.cfg.tile_width)
+        png = G.encode_png(img)
         rel = self._save(name, png) if name else None
+        self.image_sizes.append([int(img.shape[1]), int(img.shape[0])])
         self.state_calls += 1
         kw = {"hand": self.hand} if self.hand is not None else {}
         ans = self.client.judge_pair(png, self.clip_frame(a), self.clip_frame(b), trial, **kw)
         value = ans.value if ans.ok else None
-        return value, {"frames": [int(a), int(b)], "image": rel, "answer": value, "raw": ans.raw,
+        return value, {"frames": [int(a), int(b)], "image": rel, "image_size": [int(img.shape[1]), int(img.shape[0])],
+                       "answer": value, "raw": ans.raw,
                        "error": ans.error, "cached": bool(getattr(ans, "cached", False))}

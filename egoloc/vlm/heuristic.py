@@ -311,7 +311,7 @@ def kinematic_events(speed: np.ndarray) -> tuple[int | None, int | None]:
 
 def frame_gap(depth: np.ndarray, K, hand: np.ndarray, hands: np.ndarray, rng: np.random.Generator,
               max_points: int = 300, step_m: float = 0.02, touch_m: float = 0.008,
-              touch_px: float = 2.0) -> tuple[float, float]:
+              touch_px: float = 2.0, min_px: int = 6, hand_px: int = 1) -> tuple[float, float]:
     """One frame's gap from `hand` (its mask) to the nearest thing standing on the desk, less the
     contact tolerance (`touch_m` plus `touch_px` pixels at the hand's depth); <= 0 = touching,
     NaN when it cannot be measured.
@@ -331,7 +331,8 @@ def frame_gap(depth: np.ndarray, K, hand: np.ndarray, hands: np.ndarray, rng: np
     valid = np.isfinite(depth)
     P = _points(depth, K)
     k3 = np.ones((3, 3), np.uint8)
-    bg = valid & ~cv2.dilate(hands.astype(np.uint8), k3).astype(bool)
+    kh = np.ones((2 * hand_px + 1, 2 * hand_px + 1), np.uint8)
+    bg = valid & ~cv2.dilate(hands.astype(np.uint8), kh).astype(bool)
     idx = np.flatnonzero(bg)
     if idx.size < 50:
         return nan
@@ -349,6 +350,9 @@ def frame_gap(depth: np.ndarray, K, hand: np.ndarray, hands: np.ndarray, rng: np
         lab = np.where(off, lab, -1)
     border = np.unique(np.r_[lab[0], lab[-1], lab[:, 0], lab[:, -1]])
     keep = off & ~np.isin(lab, border[border >= 0])
+    if min_px > 1 and keep.any():
+        sizes = np.bincount(lab[keep].ravel(), minlength=int(lab.max()) + 1)
+        keep &= np.where(lab >= 0, sizes[np.clip(lab, 0, None)] >= min_px, False)
     sel = np.flatnonzero(keep.ravel())
     if sel.size == 0:
         return nan
@@ -371,6 +375,43 @@ def frame_gap(depth: np.ndarray, K, hand: np.ndarray, hands: np.ndarray, rng: np
     return gap(H, O) - (touch_m + touch_px * px), lifted
 
 
+def touch_spans(g: np.ndarray, fps: float, min_s: float = 0.2, bridge: int = 2,
+                level: float = 0.0) -> list[tuple[int, int]]:
+    """[start, end) runs where the gap is at most `level`, breaks of up to `bridge` frames
+    bridged, runs shorter than `min_s` dropped."""
+    spans: list[tuple[int, int]] = []
+    for a, b in _runs(np.nan_to_num(g, nan=np.inf) <= level):
+        if spans and a - spans[-1][1] <= bridge:
+            spans[-1] = (spans[-1][0], b)
+        else:
+            spans.append((a, b))
+    min_len = max(1, int(round(min_s * fps)))
+    return [(a, b) for a, b in spans if b - a >= min_len]
+
+
+def hold_spans(g: np.ndarray, fps: float, touches: list[tuple[int, int]], near_m: float = 0.015,
+               hold_s: float = 1.5, rise_m: float = 0.02, min_s: float = 0.2) -> list[tuple[int, int]]:
+    """Holds the gap test misses: a hand that grasps a small thing from above hides it, and its
+    visible points stay a centimetre or two off the thing's visible sides. A hand that stays
+    within `near_m` (beyond the contact tolerance) of a thing for `hold_s` or longer holds it
+    (hovering over a thing or resting beside it stays several centimetres off); the hold begins
+    and ends where the gap leaves its plateau (its median over the run) by `rise_m`. Runs that
+    overlap a touch span are left to it."""
+    gi = np.nan_to_num(g, nan=np.inf)
+    out = []
+    for a, b in touch_spans(g, fps, hold_s, level=near_m):
+        if any(x < b and y > a for x, y in touches):
+            continue
+        thr = float(np.nanmedian(g[a:b])) + rise_m
+        while a > 0 and gi[a - 1] <= thr:
+            a -= 1
+        while b < len(g) and gi[b] <= thr:
+            b += 1
+        if b - a >= max(1, int(round(min_s * fps))):
+            out.append((a, b))
+    return out
+
+
 # ---- the backend ------------------------------------------------------------------------------
 
 class HeuristicBackend(Backend):
@@ -382,7 +423,8 @@ class HeuristicBackend(Backend):
                  arrive_s: float = 0.1, arrive_mm_s: float = 40.0, arrive_tol_mm: float = 20.0, stay_mm: float = 15.0,
                  max_points: int = 300, snapshot_mm: float = 60.0, match_mm: float = 50.0, snapshot_tries: int = 15,
                  seed: int = 0, touch_mm: float = 8.0, touch_px: float = 2.0, min_touch_s: float = 0.2,
-                 step_mm: float = 20.0):
+                 step_mm: float = 20.0, min_px: int = 6, hold_mm: float = 15.0, hold_s: float = 1.5,
+                 hold_rise_mm: float = 20.0):
         self.plateau_mm = float(plateau_mm)
         self.near_mm = float(near_mm)
         self.settle_s = float(settle_s)
@@ -400,6 +442,8 @@ class HeuristicBackend(Backend):
         self.touch_px = float(touch_px)
         self.min_touch_s = float(min_touch_s)
         self.step_mm = float(step_mm)            # a depth jump that splits things (frame_gap)
+        self.min_px = int(min_px)                # smaller things are depth speckle (frame_gap)
+        self.hold_mm, self.hold_s, self.hold_rise_mm = float(hold_mm), float(hold_s), float(hold_rise_mm)
         self.ctx: ClipContext | None = None
         self._est: HeuristicEstimate | None = None
         self._hand_iv: dict[str, list[tuple[int, int]]] = {}
@@ -421,7 +465,10 @@ class HeuristicBackend(Backend):
         clip, tr = self.ctx.clip, self.ctx.track
         key = clip.content_key() if hasattr(clip, "content_key") else str(getattr(clip, "path", ""))
         tkey = (getattr(tr, "params", {}) or {}).get("cache_key", "") if tr is not None else ""
-        return f"{key}:{tkey}:{getattr(tr, 'mode', '')}:touch{self.touch_mm:g}/{self.touch_px:g}/{self.min_touch_s:g}"
+        # the per-hand rule's settings and its version (v2: things split at depth jumps, speckle
+        # dropped, holds from above) keep cached answers of another rule from being replayed
+        return (f"{key}:{tkey}:{getattr(tr, 'mode', '')}:hand-v2:touch{self.touch_mm:g}/{self.touch_px:g}/"
+                f"{self.min_touch_s:g}/{self.step_mm:g}/{self.min_px}/hold{self.hold_mm:g}/{self.hold_s:g}/{self.hold_rise_mm:g}")
 
     # ---- the whole-clip estimate --------------------------------------------------------------
     def estimate(self) -> HeuristicEstimate:
@@ -640,7 +687,7 @@ class HeuristicBackend(Backend):
             U = clip.mask(t) if clip.mask_files else m
             out[t] = frame_gap(clip.depth(t), clip.intrinsics, m, m if U is None else (U | m), rng,
                                self.max_points, self.step_mm / 1000.0,
-                               self.touch_mm / 1000.0, self.touch_px)
+                               self.touch_mm / 1000.0, self.touch_px, self.min_px)
         return out[:, 0], out[:, 1]
 
     def hand_intervals(self, hand: str) -> list[tuple[int, int]]:
@@ -653,14 +700,10 @@ class HeuristicBackend(Backend):
         g = self._geometric_gaps(hand)
         spans: list[tuple[int, int]] = []
         if g is not None:
-            touch = np.nan_to_num(g, nan=np.inf) <= 0.0
-            for a, b in _runs(touch):          # bridge breaks of up to 2 frames
-                if spans and a - spans[-1][1] <= 2:
-                    spans[-1] = (spans[-1][0], b)
-                else:
-                    spans.append((a, b))
-            min_len = max(1, int(round(self.min_touch_s * clip.fps)))
-            spans = [(a, b) for a, b in spans if b - a >= min_len]
+            g = g[0]
+            spans = touch_spans(g, clip.fps, self.min_touch_s)
+            spans = sorted(set(spans + hold_spans(g, clip.fps, spans, self.hold_mm / 1000.0, self.hold_s,
+                                                  self.hold_rise_mm / 1000.0, self.min_touch_s)))
         else:                                   # one interaction per scene, from that hand's dwells
             speed = self._hand_speed(hand)
             cuts = [0] + [int(c) for c in (getattr(tr, "cuts", None) or []) if 0 < int(c) < n] + [n]
