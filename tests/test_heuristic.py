@@ -161,3 +161,55 @@ def test_rgb_only_falls_back_to_kinematics(tmp_path):
     b.bind(ClipContext(load_clip(clip_dir), make_track(s)))
     e = b.estimate()
     assert e.source == "kinematics" and (e.contact, e.separation) == (20, 48)
+
+
+def _scene():
+    """A desk 0.5 m away (fronto-parallel), a 4 cm box, a forearm from the image border lying
+    across the box's top 8 cm above the desk, and the hand at its end just above the box."""
+    from types import SimpleNamespace
+
+    K = SimpleNamespace(fx=100.0, fy=100.0, cx=40.0, cy=30.0)
+    D = np.full((60, 80), 0.5)
+    D[20:40, 30:50] = 0.46                   # the box
+    D[0:30, 36:44] = 0.42                    # the forearm, entering from the top border, over the box
+    hand = np.zeros((60, 80), bool)
+    hand[30:36, 34:46] = True                # the hand at the forearm's end, 5 mm above the box's top
+    D[hand] = 0.455
+    return D, K, hand
+
+
+def test_frame_gap_cuts_an_object_from_the_forearm_over_it():
+    D, K, hand = _scene()
+    rng = np.random.default_rng(0)
+    g, lifted = H.frame_gap(D, K, hand, hand, rng, step_m=0.02, touch_m=0.008, touch_px=2.0)
+    assert g <= 0.0                          # touching: the box is a thing of its own
+    merged, _ = H.frame_gap(D, K, hand, hand, np.random.default_rng(0), step_m=0.0)
+    assert not merged <= 0.0                 # without the depth split the box goes with the forearm
+
+
+def test_frame_gap_ignores_depth_specks_at_the_hand():
+    D, K, hand = _scene()
+    D[20:40, 30:50] = 0.5                    # no box: the hand hovers over the bare desk
+    D[0:30, 36:44] = 0.42
+    D[hand] = 0.455
+    D[37, 40:42] = 0.46                      # two flying pixels just below the hand
+    rng = np.random.default_rng(0)
+    assert np.isnan(H.frame_gap(D, K, hand, hand, rng, min_px=6)[0])
+    assert H.frame_gap(D, K, hand, hand, np.random.default_rng(0), min_px=0)[0] <= 0.0
+
+
+def test_touch_and_hold_spans():
+    fps = 10.0
+    g = np.full(100, 0.08)
+    g[10:20] = -0.002                        # a touch of 1 s, with a one-frame break
+    g[14] = 0.01
+    g[40:45] = 0.03                          # approach ...
+    g[45:70] = 0.01                          # ... a steady hold 1 cm beyond the tolerance for 2.5 s
+    g[70:73] = 0.03
+    g[85:88] = -0.001                        # 0.3 s: a touch; 0.1 s would be noise
+    touches = H.touch_spans(g, fps, 0.2)
+    assert touches == [(10, 20), (85, 88)]
+    assert H.hold_spans(g, fps, touches, 0.015, 1.5, 0.02) == [(40, 73)]
+    assert H.hold_spans(g, fps, touches, 0.015, 3.0, 0.02) == []        # too short to be a hold
+    hover = np.where(np.arange(100) % 2, 0.05, 0.06)                    # several cm off: no hold
+    assert H.hold_spans(hover, fps, [], 0.015, 1.5, 0.02) == []

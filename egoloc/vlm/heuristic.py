@@ -43,15 +43,18 @@ The whole-clip estimate is computed once per bound clip (a few ms per frame).
 Questions about one hand (`--interactions all`: several interactions, both hands) use a
 per-frame rule instead, computed once per hand (`hand_intervals`):
 
-5. In each frame, the desk plane is fitted (RANSAC, hands left out); the points standing off it
-   that are not a hand and not connected to the image border (the forearm) are "things"; the
-   hand's gap is the robust distance from its own mask's depth points (`masks_right/`,
-   `masks_left/`, or the tracked hand's mask) to them, in that frame alone (no ego-motion
-   needed, so several objects that move between interactions are followed). The hand is in
-   contact while the gap is at most `touch_mm` plus `touch_px` pixels at the hand's depth (runs shorter than `min_touch_s` are noise;
-   breaks of up to 2 frames are bridged). Contact = the first frame of a run, separation = the
-   first frame after it. Without depth or a mask of that hand: one interaction per scene (between
-   scene cuts) from the kinematic dwells of that hand's speed (rule 4).
+5. In each frame, the desk plane is fitted (RANSAC refitted to its inliers, hands left out);
+   the points standing off it that are not a hand, split at depth jumps and not connected to
+   the image border (the forearm), larger than a speck, are "things" (`frame_gap`); the hand's
+   gap is the robust distance from its own mask's depth points (`masks_right/`, `masks_left/`,
+   or the tracked hand's mask) to them, in that frame alone (no ego-motion needed, so several
+   objects that move between interactions are followed). The hand is in contact while the gap
+   is at most `touch_mm` plus `touch_px` pixels at the hand's depth (`touch_spans`: runs
+   shorter than `min_touch_s` are noise; breaks of up to 2 frames are bridged), or while it
+   holds a thing grasped from above, whose gap stays on a low plateau for `hold_s`
+   (`hold_spans`). Contact = the first frame of a span, separation = the first frame after it.
+   Without depth or a mask of that hand: one interaction per scene (between scene cuts) from
+   the kinematic dwells of that hand's speed (rule 4).
 6. A question about event E of hand h is answered against the estimated E event of h nearest to
    the middle of the frames shown (ties: the earlier), and a pair question by the estimated
    in-contact state of its two frames.
