@@ -379,12 +379,15 @@ def frame_gap(depth: np.ndarray, K, hand: np.ndarray, hands: np.ndarray, rng: np
 
 
 def touch_spans(g: np.ndarray, fps: float, min_s: float = 0.2, bridge: int = 2,
-                level: float = 0.0) -> list[tuple[int, int]]:
+                level: float = 0.0, keep: float = 0.005) -> list[tuple[int, int]]:
     """[start, end) runs where the gap is at most `level`, breaks of up to `bridge` frames
-    bridged, runs shorter than `min_s` dropped."""
+    bridged, and longer breaks too where the gap stays within `keep` of the level (a hand that
+    holds on does not let go by half a centimetre of depth noise); runs shorter than `min_s`
+    dropped."""
+    gi = np.nan_to_num(g, nan=np.inf)
     spans: list[tuple[int, int]] = []
-    for a, b in _runs(np.nan_to_num(g, nan=np.inf) <= level):
-        if spans and a - spans[-1][1] <= bridge:
+    for a, b in _runs(gi <= level):
+        if spans and (a - spans[-1][1] <= bridge or bool(np.all(gi[spans[-1][1]:a] <= level + keep))):
             spans[-1] = (spans[-1][0], b)
         else:
             spans.append((a, b))
@@ -468,9 +471,9 @@ class HeuristicBackend(Backend):
         clip, tr = self.ctx.clip, self.ctx.track
         key = clip.content_key() if hasattr(clip, "content_key") else str(getattr(clip, "path", ""))
         tkey = (getattr(tr, "params", {}) or {}).get("cache_key", "") if tr is not None else ""
-        # the per-hand rule's settings and its version (v2: things split at depth jumps, speckle
-        # dropped, holds from above) keep cached answers of another rule from being replayed
-        return (f"{key}:{tkey}:{getattr(tr, 'mode', '')}:hand-v2:touch{self.touch_mm:g}/{self.touch_px:g}/"
+        # the per-hand rule's settings and its version (v3: things split at depth jumps, speckle
+        # dropped, holds from above, touches bridged) keep cached answers of another rule from being replayed
+        return (f"{key}:{tkey}:{getattr(tr, 'mode', '')}:hand-v3:touch{self.touch_mm:g}/{self.touch_px:g}/"
                 f"{self.min_touch_s:g}/{self.step_mm:g}/{self.min_px}/hold{self.hold_mm:g}/{self.hold_s:g}/{self.hold_rise_mm:g}")
 
     # ---- the whole-clip estimate --------------------------------------------------------------
