@@ -175,7 +175,7 @@ class Session:
     def ask_pair(self, a: int, b: int, trial: int, name: str | None = None) -> tuple[str | None, dict]:
         """The state question on frames a < b side by side: "contact", "separation", "neither",
         or None (no usable answer); with the record of what was shown and answered."""
-        img = G.build_grid(self.images([a, b]), tile_width=self.cfg.tile_width)
+        img = G.build_grid(self.images([a, b]), tile_width=self._tile_width(2))   # the grids' size policy
         png = G.encode_png(img)
         rel = self._save(name, png) if name else None
         self.image_sizes.append([int(img.shape[1]), int(img.shape[0])])
