@@ -109,8 +109,7 @@ def locate(clip_or_path: Clip | str | os.PathLike, out_dir: Path | str | None, c
     spec = cfg.vlm or describe.get("spec") or describe.get("backend") or "?"
     warnings: list[str] = list(getattr(clip, "warnings", []))
 
-    # every interaction: brackets and pairs are in clip frames, so the pictures are the frames
-    ss = Session(clip, track, client, cfg, out, pictures=list(range(int(clip.num_frames))) if cfg.finds_all else [])
+    ss = Session(clip, track, client, cfg, out)
     trials: list[TrialResult] = []
     found_all: dict | None = None
     hand = bool(np.asarray(track.hand_detected).any()) and getattr(track, "status", "ok") != "no_hand"
@@ -180,8 +179,7 @@ def locate(clip_or_path: Clip | str | os.PathLike, out_dir: Path | str | None, c
     from ..vlm.accounting import images_cost
     from ..vlm.prompts import prompt_hash
 
-    cost = images_cost(sizes for t in trials for r in t.rounds
-                       for sizes in (r.image_size, r.state_image_size) if sizes)
+    cost = images_cost(ss.image_sizes)        # every question's image, whichever method asked it
     res = LocateResult(
         clip=clip.name, clip_path=str(clip.path) if getattr(clip, "path", None) else None,
         method=cfg.method, vlm=spec, simulated=bool(getattr(client, "simulated", False)), status=status,

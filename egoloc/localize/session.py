@@ -21,7 +21,7 @@ import numpy as np
 
 from .. import grid as G
 from ..cache import atomic_write_bytes
-from .types import LocateConfig, Round, TrialResult
+from .types import EventResult, LocateConfig, Round, TrialResult
 
 #: strategy-record keys holding one picture index / a list of them / a half-open range
 _FRAME_KEYS = ("anchor", "edge_anchor")
@@ -45,6 +45,7 @@ class Session:
     state_calls: int = 0
     _frames: dict[int, np.ndarray] = field(default_factory=dict)
     pictures: list[int] = field(default_factory=list)   # clip frame of each distinct picture
+    image_sizes: list[list[int]] = field(default_factory=list)   # [w, h] of every image sent (cost)
 
     def __post_init__(self) -> None:
         if not self.pictures:
@@ -78,26 +79,31 @@ class Session:
 
     def to_clip_frames(self, t: TrialResult) -> TrialResult:
         """Rewrite a finished trial from picture indices to clip frame numbers (in place)."""
-        if len(self.pictures) == int(self.clip.num_frames):
-            return t
-        cf = self.clip_frame
         for ev in (t.contact, t.separation):
-            ev.frame = None if ev.frame is None else cf(ev.frame)
-            for r in ev.rounds:
-                r.grid_frames = [cf(f) for f in r.grid_frames]
-                r.answer_frame = None if r.answer_frame is None else cf(r.answer_frame)
-                r.estimate = None if r.estimate is None else cf(r.estimate)
-                st = r.strategy
-                for k in _FRAME_KEYS:
-                    if st.get(k) is not None:
-                        st[k] = cf(st[k])
-                for k in _LIST_KEYS:
-                    if st.get(k) is not None:
-                        st[k] = [cf(f) for f in st[k]]
-                for k in _RANGE_KEYS:
-                    if st.get(k) is not None:
-                        st[k] = [self.clip_bound(st[k][0]), self.clip_bound(st[k][1])]
+            self.event_to_clip_frames(ev)
         return t
+
+    def event_to_clip_frames(self, ev: EventResult) -> EventResult:
+        """Rewrite one localized event from picture indices to clip frame numbers (in place)."""
+        if len(self.pictures) == int(self.clip.num_frames):
+            return ev
+        cf = self.clip_frame
+        ev.frame = None if ev.frame is None else cf(ev.frame)
+        for r in ev.rounds:
+            r.grid_frames = [cf(f) for f in r.grid_frames]
+            r.answer_frame = None if r.answer_frame is None else cf(r.answer_frame)
+            r.estimate = None if r.estimate is None else cf(r.estimate)
+            st = r.strategy
+            for k in _FRAME_KEYS:
+                if st.get(k) is not None:
+                    st[k] = cf(st[k])
+            for k in _LIST_KEYS:
+                if st.get(k) is not None:
+                    st[k] = [cf(f) for f in st[k]]
+            for k in _RANGE_KEYS:
+                if st.get(k) is not None:
+                    st[k] = [self.clip_bound(st[k][0]), self.clip_bound(st[k][1])]
+        return ev
 
     @property
     def calls(self) -> int:
@@ -128,6 +134,7 @@ class Session:
         png = G.encode_png(img)
         rnd.grid_image = self._save(name, png)
         rnd.image_size = [int(img.shape[1]), int(img.shape[0])]
+        self.image_sizes.append(rnd.image_size)
         self.tile_calls += 1
         kw = {"hand": self.hand} if self.hand is not None else {}
         ans = self.client.choose_tile(event, png, [self.clip_frame(p) for p in frames], trial,
@@ -160,6 +167,7 @@ class Session:
         png = G.encode_png(img)
         if rnd is not None:
             rnd.state_image_size = [int(img.shape[1]), int(img.shape[0])]
+        self.image_sizes.append([int(img.shape[1]), int(img.shape[0])])
         self.state_calls += 1
         kw = {"hand": self.hand} if self.hand is not None else {}
         ans = self.client.judge_state(event, png, self.clip_frame(frame), 0 if trial is None else trial,
@@ -170,11 +178,14 @@ class Session:
     def ask_pair(self, a: int, b: int, trial: int, name: str | None = None) -> tuple[str | None, dict]:
         """The state question on frames a < b side by side: "contact", "separation", "neither",
         or None (no usable answer); with the record of what was shown and answered."""
-        png = G.encode_png(G.build_grid(self.images([a, b]), tile_width=self.cfg.tile_width))
+        img = G.build_grid(self.images([a, b]), tile_width=self._tile_width(2))   # the grids' size policy
+        png = G.encode_png(img)
         rel = self._save(name, png) if name else None
+        self.image_sizes.append([int(img.shape[1]), int(img.shape[0])])
         self.state_calls += 1
         kw = {"hand": self.hand} if self.hand is not None else {}
         ans = self.client.judge_pair(png, self.clip_frame(a), self.clip_frame(b), trial, **kw)
         value = ans.value if ans.ok else None
-        return value, {"frames": [int(a), int(b)], "image": rel, "answer": value, "raw": ans.raw,
+        return value, {"frames": [int(a), int(b)], "image": rel, "image_size": [int(img.shape[1]), int(img.shape[0])],
+                       "answer": value, "raw": ans.raw,
                        "error": ans.error, "cached": bool(getattr(ans, "cached", False))}
