@@ -50,10 +50,10 @@ def apply(T: np.ndarray, p: np.ndarray) -> np.ndarray:
 @dataclass(frozen=True)
 class Shape:
     """A primitive in its canonical frame: 'box' (x,y centred, z in [0,h]), 'cylinder' (axis z,
-    base at 0) or 'ellipsoid' (centred at (0,0,c) with semi-axes a,b,c: a sphere when equal)."""
+    base at 0; an elliptic cross-section when rx != ry) or 'ellipsoid' (centred at (0,0,c) with semi-axes a,b,c: a sphere when equal)."""
 
     kind: str
-    size: tuple[float, float, float]  # box: (w, d, h); cylinder: (r, r, h); ellipsoid: (a, b, c)
+    size: tuple[float, float, float]  # box: (w, d, h); cylinder: (rx, ry, h); ellipsoid: (a, b, c)
 
     @property
     def height(self) -> float:
@@ -72,7 +72,11 @@ class Shape:
             a, b, c = self.size
             n = np.stack([q[:, 0] / a**2, q[:, 1] / b**2, (q[:, 2] - c) / c**2], axis=1)
         else:
-            n = np.stack([q[:, 0], q[:, 1], np.zeros(len(q))], axis=1)
+            rx, ry = self.size[0], self.size[1]
+            if rx == ry:
+                n = np.stack([q[:, 0], q[:, 1], np.zeros(len(q))], axis=1)
+            else:
+                n = np.stack([q[:, 0] / rx**2, q[:, 1] / ry**2, np.zeros(len(q))], axis=1)
             cap = np.abs(face_n[:, 2]) > 0.9
             n[cap] = face_n[cap]
         return n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
@@ -84,6 +88,8 @@ class Shape:
         if self.kind == "box":
             return (np.abs(q[:, 0]) < w / 2) & (np.abs(q[:, 1]) < d / 2) & (q[:, 2] > 0) & (q[:, 2] < h)
         if self.kind == "cylinder":
+            if w != d:
+                return ((q[:, 0] / w) ** 2 + (q[:, 1] / d) ** 2 < 1.0) & (q[:, 2] > 0) & (q[:, 2] < h)
             return (q[:, 0] ** 2 + q[:, 1] ** 2 < w**2) & (q[:, 2] > 0) & (q[:, 2] < h)
         return (q[:, 0] / w) ** 2 + (q[:, 1] / d) ** 2 + ((q[:, 2] - h) / h) ** 2 < 1.0
 
@@ -110,9 +116,12 @@ def _mesh(kind: str, size: tuple[float, float, float]) -> tuple[np.ndarray, np.n
         m = o3d.geometry.TriangleMesh.create_box(w, d, h)
         off = np.array([-w / 2, -d / 2, 0.0])
     elif kind == "cylinder":
-        r, _, h = size
+        r, ry, h = size
         m = o3d.geometry.TriangleMesh.create_cylinder(radius=r, height=h, resolution=40 if r > 0.02 else 16, split=1)
         off = np.array([0.0, 0.0, h / 2])
+        if ry != r:   # elliptic: squash the circular one along y
+            v = (np.asarray(m.vertices, dtype=np.float64) + off) * np.array([1.0, ry / r, 1.0])
+            return v, np.asarray(m.triangles, dtype=np.int32)
     elif kind == "ellipsoid":
         a, b, c = size
         res = 24 if max(size) > 0.02 else 10  # finger joints are tiny: fewer triangles, faster BVH builds

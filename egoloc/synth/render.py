@@ -185,12 +185,27 @@ def pixel_footprints(p: np.ndarray, gid: np.ndarray, ok: np.ndarray, h: int, w: 
     return out[0], out[1]
 
 
+@dataclass(frozen=True)
+class Look:
+    """How the image is formed beyond the geometry (one per synth version).
+
+    optics_px: Gaussian sigma (pixels) of a blur of the whole colour image before sensor noise:
+    a lens and pixel area spread every edge over a pixel or two; one ray per pixel leaves the
+    hand's outline and joints as sharp as a diagram. skin_wrap: wrap lighting on hand and arm
+    (light scattered under the skin brightens the side turned away from the light, softening
+    the shading across fingers and forearm). The defaults are the look of versions 2 and 3."""
+
+    optics_px: float = 0.0
+    skin_wrap: float = 0.0
+
+
 class Renderer:
     """Renders frames of one scene at one camera model. Deterministic given the rng passed in."""
 
-    def __init__(self, scene, cam: Camera):
+    def __init__(self, scene, cam: Camera, look: Look = Look()):
         self.scene = scene
         self.cam = cam
+        self.look = look
         self.rays_cam = cam.rays_cam().reshape(-1, 3).astype(np.float32)
         self.rays_unit = self.rays_cam / np.linalg.norm(self.rays_cam, axis=1, keepdims=True)
         yy, xx = np.mgrid[0:cam.height, 0:cam.width]
@@ -246,7 +261,18 @@ class Renderer:
         L = sc.lighting.direction.astype(np.float32)
         ndl = np.clip(normal @ L, 0, None)
         lit = np.zeros(n_pix, np.float32)
-        cand = np.nonzero(ok & (ndl > 0))[0]
+        if self.look.skin_wrap > 0:
+            wrap = np.float32(self.look.skin_wrap)
+            skin = np.zeros(n_pix, bool)
+            for g, b in zip(ids, bodies):
+                if present[g] and b.role in ("hand", "arm"):
+                    skin |= ok & (gid == g)
+            raw = normal @ L
+            # the turned-away side gets the scattered light (its shadow ray would only hit the
+            # limb itself); the lit side keeps its cast shadows
+            lit[skin & (raw <= 0)] = 1.0
+            ndl = np.where(skin, np.clip((raw + wrap) / (1 + wrap), 0, None), ndl)
+        cand = np.nonzero(ok & (ndl > 0) & (lit == 0))[0]
         if len(cand):
             sr = np.concatenate([p[cand] + normal[cand] * 1e-3, np.broadcast_to(L, (len(cand), 3))], axis=1)
             occ = rs.test_occlusions(o3d.core.Tensor(sr), tnear=1e-4).numpy()
@@ -260,6 +286,10 @@ class Renderer:
 
         h, w = cam.height, cam.width
         rgb = rgb.reshape(h, w, 3) * self.vignette * np.float32(255.0)
+        if self.look.optics_px > 0:
+            import cv2
+
+            rgb = cv2.GaussianBlur(rgb, (0, 0), self.look.optics_px)
         rgb += rng.standard_normal(rgb.shape, dtype=np.float32) * np.float32(2.0)
         color = np.clip(np.rint(rgb), 0, 255).astype(np.uint8)
 

@@ -87,6 +87,10 @@ class HandModel:
     scale: float = 1.0
     skin: tuple[float, float, float] = (0.85, 0.62, 0.5)
     sleeve: tuple[float, float, float] = (0.2, 0.3, 0.5)
+    # False: the forearm of versions 2-3, a round 4.6 cm tube resting on the back of the hand;
+    # True (version 4): a flattened wrist as thick as the hand, joined at the palm's heel, so the
+    # back of the hand and its knuckles stay in view (see hand_bodies)
+    lifelike: bool = False
 
     @property
     def palm(self) -> tuple[float, float, float]:  # width (x), length (y), thickness (z)
@@ -257,16 +261,21 @@ def hand_bodies(hm: HandModel, H: np.ndarray, closure: float, grip: Grip) -> lis
     per target so that the fingers lie on its far face and the thumb on its near face)."""
     pw, pl, pt = hm.palm
     skin = hm.skin
-    out = [Body("palm", Shape("box", (pw, pl, pt)), H, skin, "hand"),
-           Body("palm_back", Shape("ellipsoid", (pw / 2 * 0.98, pl / 2 * 0.98, 0.009 * hm.scale)),
-                H @ rigid(None, (0, 0, pt - 0.009 * hm.scale)), skin, "hand")]
     c = float(np.clip(closure, 0.0, 1.0))
     r = hm.finger_r
+    if hm.lifelike:
+        out = _lifelike_palm(hm, H)
+    else:
+        out = [Body("palm", Shape("box", (pw, pl, pt)), H, skin, "hand"),
+               Body("palm_back", Shape("ellipsoid", (pw / 2 * 0.98, pl / 2 * 0.98, 0.009 * hm.scale)),
+                    H @ rigid(None, (0, 0, pt - 0.009 * hm.scale)), skin, "hand")]
     th1 = (1 - c) * np.radians(-12) + c * grip.finger1
     th2 = (1 - c) * np.radians(12) + c * grip.finger2
     to_y = rot_x(-np.pi / 2)  # canonical cylinder axis z -> segment axis y
     for i, (x, (l1, l2)) in enumerate(zip(hm.finger_xs(), hm.finger_lengths())):
         k = H @ rigid(rot_x(-th1), (x, hm.knuckle_y, pt / 2))
+        if hm.lifelike:   # the knuckle: a rounded joint, as at the finger's middle
+            out.append(Body(f"finger{i}k", Shape("ellipsoid", (r, r, r)), k @ rigid(None, (0, 0, -r)), skin, "hand"))
         out.append(Body(f"finger{i}a", Shape("cylinder", (r, r, l1)), k @ rigid(to_y), skin, "hand"))
         j = k @ rigid(rot_x(-th2), (0, l1, 0))
         out.append(Body(f"finger{i}j", Shape("ellipsoid", (r, r, r)), j @ rigid(None, (0, 0, -r)), skin, "hand"))
@@ -284,6 +293,8 @@ def hand_bodies(hm: HandModel, H: np.ndarray, closure: float, grip: Grip) -> lis
     out.append(Body("thumb_j", Shape("ellipsoid", (rt, rt, rt)), j @ rigid(None, (0, 0, -rt)), skin, "hand"))
     out.append(Body("thumb_b", Shape("cylinder", (rt, rt, l2)), j @ rigid(to_y), skin, "hand"))
     out.append(Body("thumb_t", Shape("ellipsoid", (rt, rt, rt)), j @ rigid(None, (0, l2, -rt)), skin, "hand"))
+    if hm.lifelike:
+        return out + _lifelike_forearm(hm, H)
     # forearm: from the wrist (resting just above the palm's plane, so that it never reaches into
     # what the palm holds) toward a fixed point near the body (the elbow side)
     fr = 0.023 * hm.scale
@@ -296,6 +307,46 @@ def hand_bodies(hm: HandModel, H: np.ndarray, closure: float, grip: Grip) -> lis
                     hm.sleeve, "arm"))
     return out
 
+
+def _lifelike_palm(hm: HandModel, H: np.ndarray) -> list[Body]:
+    """The palm of `hand_bodies` with rounded long edges: a box narrower by its thickness between
+    two half-thickness rods, so the palm's surface (z = 0) and its outer extent are those of the
+    older box, and the back of the hand (a dome over its whole width) has no sharp rim."""
+    pw, pl, pt = hm.palm
+    e = pt / 2
+    out = [Body("palm", Shape("box", (pw - pt, pl, pt)), H, hm.skin, "hand")]
+    for side, x in (("r", pw / 2 - e), ("l", -pw / 2 + e)):
+        out.append(Body(f"palm_edge_{side}", Shape("cylinder", (e, e, pl)),
+                        H @ rigid(rot_x(np.pi / 2), (x, pl / 2, e)), hm.skin, "hand"))
+    out.append(Body("palm_back", Shape("ellipsoid", (pw / 2 - e * 0.4, pl / 2 * 0.98, 0.009 * hm.scale)),
+                    H @ rigid(None, (0, 0, pt - 0.009 * hm.scale)), hm.skin, "hand"))
+    return out
+
+
+ELBOW_SIDE = np.array([0.32, -0.40, -0.04])   # world point the forearm heads for (the elbow side)
+
+
+def _lifelike_forearm(hm: HandModel, H: np.ndarray) -> list[Body]:
+    """A wrist and forearm with an elliptic cross-section, wide across the palm and as thick as
+    the hand (its back flush with the back of the hand), joined at the heel of the palm.
+
+    A round tube thicker than the hand and resting on it (the older look) hides the back of the
+    hand from a head-mounted camera in most grasps; a hand detector then sees an arm ending in a
+    block. The wrist's underside stays just above the palm's plane, as before, so that it never
+    reaches into what the palm holds."""
+    pw, pl, pt = hm.palm
+    top = pt + 0.009 * hm.scale                     # the back-of-hand dome's crest
+    ry, rx = top / 2, 0.34 * pw                      # half thickness, half width (5.6 cm wide)
+    wrist = apply(H, np.array([0.0, -pl / 2 + 0.006 * hm.scale, ry + 0.001]))
+    d = ELBOW_SIDE - wrist
+    u = d / np.linalg.norm(d)
+    across = H[:3, 0] - (H[:3, 0] @ u) * u           # the palm's width direction, square to the arm
+    across /= np.linalg.norm(across)
+    R = np.stack([across, np.cross(u, across), u], axis=1)
+    arm = Body("forearm", Shape("cylinder", (rx, ry, 0.45)), rigid(R, wrist), hm.sleeve, "arm")
+    cap = Body("wrist", Shape("ellipsoid", (rx, ry, min(rx, ry))), rigid(R, wrist) @ rigid(None, (0, 0, -min(rx, ry))),
+               hm.sleeve, "arm")
+    return [arm, cap]
 
 
 def grasp_geometry(hm: HandModel, shape: Shape, pos: np.ndarray, psi: float, side: bool,
