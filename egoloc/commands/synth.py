@@ -21,12 +21,13 @@ def register(sub) -> None:
     p.add_argument("--duration", type=float, default=None, metavar="S", help="clip length in seconds")
     p.add_argument("--interactions", type=int, default=None, metavar="K",
                    help="interactions per clip, in sequence with idle stretches and non-contact motions "
-                        "(default 1; more than 1 renders synth version 3)")
+                        "(default 1; more than 1 uses the layout of synth version 3)")
     p.add_argument("--hand", choices=["right", "left", "both"], default=None,
-                   help="the hand(s) that act (default right; left or both render synth version 3)")
-    p.add_argument("--synth-version", type=int, choices=[2, 3], default=None, metavar="V",
-                   help="generator version: 2 = one right-hand interaction (the default without "
-                        "--interactions/--hand), 3 = several interactions, one hand or both")
+                   help="the hand(s) that act (default right; left or both use the layout of synth version 3)")
+    p.add_argument("--synth-version", type=int, choices=[2, 3, 4], default=None, metavar="V",
+                   help="generator version: 4 (default) = hands a hand detector sees, any interactions and "
+                        "hands; 2 = the older hand, one right-hand interaction; 3 = the older hand, several "
+                        "interactions, one hand or both (2 and 3 reproduce earlier clips byte for byte)")
     p.set_defaults(func=run)
 
 

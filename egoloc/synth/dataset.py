@@ -13,12 +13,16 @@ from ..cache import default_mode
 from ..errors import InputError
 from .contact import CONTACT_MM, TargetDistance, contact_events
 from .geometry import apply, inv_rigid
-from .render import Camera, Renderer
+from .render import LIFELIKE_LOOK, Camera, Look, Renderer
 from .scene import CLUTTER_OBJECTS, EGO_LEVELS, make_scene
 
 SYNTH_VERSION = 2   # 2: textures prefiltered (no moire) and a centimetre-scale figure on desks
 MULTI_VERSION = 3   # 3: recordings with several interactions, one hand or both (egoloc.synth.multi)
-VERSIONS = (SYNTH_VERSION, MULTI_VERSION)
+# 4 (the default): hands a hand detector sees (rounded palm, knuckles, a wrist as thick as the hand,
+# skin wrap lighting, lens blur); one right-hand interaction is laid out as in 2, others as in 3
+LIFELIKE_VERSION = 4
+DEFAULT_VERSION = LIFELIKE_VERSION
+VERSIONS = (SYNTH_VERSION, MULTI_VERSION, LIFELIKE_VERSION)
 MIN_FRAMES = 8  # reach, contact, hold, separation and withdrawal each need a frame or two
 
 
@@ -35,12 +39,17 @@ def _json(path: Path, obj) -> None:
     path.write_text(json.dumps(obj, indent=1) + "\n")
 
 
+def is_multi(interactions: int | None, hand: str | None) -> bool:
+    """More than one interaction or another hand than the right: the layout of version 3."""
+    return (interactions is not None and interactions != 1) or (hand is not None and hand != "right")
+
+
 def synth_version(interactions: int | None, hand: str | None, version: int | None) -> int:
-    """The generator a request needs: version 2 (one interaction, right hand) unless more
-    interactions or another hand are asked for, which exist from version 3 on."""
-    multi = (interactions is not None and interactions != 1) or (hand is not None and hand != "right")
+    """The generator a request needs: DEFAULT_VERSION unless one is asked for; version 2 has
+    one right-hand interaction only."""
+    multi = is_multi(interactions, hand)
     if version is None:
-        return MULTI_VERSION if multi else SYNTH_VERSION
+        return DEFAULT_VERSION
     if version not in VERSIONS:
         raise InputError(f"synth version must be one of {', '.join(map(str, VERSIONS))} (got {version})")
     if multi and version < MULTI_VERSION:
@@ -57,8 +66,8 @@ def render_clip(out_dir: str | os.PathLike, *, seed: int = 0, fps: float = 30.0,
 
     Contact/separation ground truth follows the rule in `contact.py` (hand geometry within
     CONTACT_MM = 3 mm of an object's surface). Deterministic for a given argument set. Without
-    `interactions`/`hand`/`version` the clip is a version-2 clip (one right-hand interaction),
-    byte for byte what earlier releases wrote; see `synth_version`."""
+    `version` the clip is a version-4 clip; `version=2` (one right-hand interaction) and
+    `version=3` write byte for byte what earlier releases wrote; see `synth_version`."""
     version = synth_version(interactions, hand, version)
     if clutter not in CLUTTER_OBJECTS:
         raise InputError(f"clutter must be one of {', '.join(CLUTTER_OBJECTS)} (got {clutter!r})")
@@ -74,11 +83,12 @@ def render_clip(out_dir: str | os.PathLike, *, seed: int = 0, fps: float = 30.0,
 
     final = Path(out_dir)
     _check_replaceable(final)
-    if version == MULTI_VERSION:
+    if version == MULTI_VERSION or (version == LIFELIKE_VERSION and is_multi(interactions, hand)):
         return _render_multi(final, seed=seed, fps=fps, size=(w, h), clutter=clutter, ego_motion=ego_motion,
                              duration_s=duration_s, interactions=1 if interactions is None else interactions,
-                             hand=hand or "right")
-    scene = make_scene(seed, fps=fps, clutter=clutter, ego_motion=ego_motion, duration_s=duration_s)
+                             hand=hand or "right", version=version)
+    scene = make_scene(seed, fps=fps, clutter=clutter, ego_motion=ego_motion, duration_s=duration_s,
+                       lifelike=version >= LIFELIKE_VERSION)
     cam = Camera.realsense_like(w, h)
     n = int(round(scene.duration * fps))
     if n < MIN_FRAMES:
@@ -86,7 +96,8 @@ def render_clip(out_dir: str | os.PathLike, *, seed: int = 0, fps: float = 30.0,
                          f"it needs at least {MIN_FRAMES} (raise the fps or the duration)")
     times = np.arange(n) / fps
 
-    return _write_atomically(final, lambda out: _render_into(out, scene, cam, n, times, seed, fps, clutter, ego_motion))
+    return _write_atomically(final, lambda out: _render_into(out, scene, cam, n, times, seed, fps, clutter, ego_motion,
+                                                             version))
 
 
 def _write_atomically(final: Path, fill) -> Path:
@@ -120,15 +131,21 @@ def _check_replaceable(p: Path) -> None:
             raise InputError(f"{p}: exists and is not a synthetic clip (refusing to overwrite it)")
 
 
+def look_of(version: int) -> Look:
+    """The image formation of a synth version (render.Look)."""
+    return LIFELIKE_LOOK if version >= LIFELIKE_VERSION else Look()
+
+
 def _render_into(out: Path, scene, cam: Camera, n: int, times: np.ndarray, seed: int, fps: float,
-                 clutter: str, ego_motion: str) -> None:
+                 clutter: str, ego_motion: str, version: int = SYNTH_VERSION) -> None:
     w, h = cam.width, cam.height
     for sub in ("color", "depth", "masks", "gt"):
         (out / sub).mkdir(parents=True, exist_ok=True)
 
-    renderer = Renderer(scene, cam)
+    renderer = Renderer(scene, cam, look_of(version))
     dist_fn = TargetDistance(scene.target.shape)
-    noise_rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0xD3, w, h]))
+    salt = [] if version == SYNTH_VERSION else [version]
+    noise_rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0xD3, w, h, *salt]))
     cam0_from_world = inv_rigid(scene.world_from_cam(0.0))
     hand_cam0 = np.full((n, 3), np.nan)
     poses = np.zeros((n, 4, 4))
@@ -155,7 +172,7 @@ def _render_into(out: Path, scene, cam: Camera, n: int, times: np.ndarray, seed:
         "fps": float(fps), "width": w, "height": h,
         "intrinsics": {"fx": cam.fx, "fy": cam.fy, "cx": cam.cx, "cy": cam.cy},
         "depth_scale": 0.001,
-        "synth": {"version": SYNTH_VERSION, "seed": int(seed), "clutter": clutter, "ego_motion": ego_motion,
+        "synth": {"version": version, "seed": int(seed), "clutter": clutter, "ego_motion": ego_motion,
                   "objects": 1 + len(scene.distractors), "target_shape": scene.target.shape.kind,
                   "grasp": scene.meta["grasp"]},
     })
@@ -212,7 +229,7 @@ class PlanMismatch(RuntimeError):
 
 
 def _render_multi(final: Path, *, seed: int, fps: float, size: tuple[int, int], clutter: str, ego_motion: str,
-                  duration_s: float | None, interactions: int, hand: str) -> Path:
+                  duration_s: float | None, interactions: int, hand: str, version: int = MULTI_VERSION) -> Path:
     from .multi import HAND_MODES, DurationTooShort, make_multi_scene
 
     if not 1 <= interactions <= MAX_INTERACTIONS:
@@ -224,7 +241,8 @@ def _render_multi(final: Path, *, seed: int, fps: float, size: tuple[int, int], 
     for _ in range(8):   # the plan is checked at 12 Hz; a touch it missed at this frame rate: redraw
         try:
             scene = make_multi_scene(seed, interactions=interactions, hand_mode=hand, clutter=clutter,
-                                     ego_motion=ego_motion, duration_s=duration_s, first_attempt=attempt)
+                                     ego_motion=ego_motion, duration_s=duration_s, first_attempt=attempt,
+                                     lifelike=version >= LIFELIKE_VERSION)
         except DurationTooShort as e:
             raise InputError(str(e))
         n = int(round(scene.duration * fps))
@@ -241,7 +259,7 @@ def _render_multi(final: Path, *, seed: int, fps: float, size: tuple[int, int], 
     else:
         raise RuntimeError(f"synthetic clip seed={seed}: no draw whose contacts match its plan")
     return _write_atomically(final, lambda out: _render_multi_into(out, scene, cam, times, seed, fps, clutter,
-                                                                   ego_motion, dist, events))
+                                                                   ego_motion, dist, events, version))
 
 
 def multi_distances(scene, times: np.ndarray) -> dict[str, np.ndarray]:
@@ -292,7 +310,8 @@ def multi_events(scene, dist: dict[str, np.ndarray], seed: int) -> list[dict]:
 
 
 def _render_multi_into(out: Path, scene, cam: Camera, times: np.ndarray, seed: int, fps: float, clutter: str,
-                       ego_motion: str, dist: dict[str, np.ndarray], events: list[dict]) -> None:
+                       ego_motion: str, dist: dict[str, np.ndarray], events: list[dict],
+                       version: int = MULTI_VERSION) -> None:
     from .multi import HANDS
     from .render import OWNERS
 
@@ -300,8 +319,8 @@ def _render_multi_into(out: Path, scene, cam: Camera, times: np.ndarray, seed: i
     w, h = cam.width, cam.height
     for sub in ("color", "depth", "masks", "masks_right", "masks_left", "gt"):
         (out / sub).mkdir(parents=True, exist_ok=True)
-    renderer = Renderer(scene, cam)
-    noise_rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0xD3, w, h, MULTI_VERSION]))
+    renderer = Renderer(scene, cam, look_of(version))
+    noise_rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0xD3, w, h, version]))
     cam0_from_world = inv_rigid(scene.world_from_cam(0.0))
     hand_cam0 = np.full((n, 3), np.nan)
     per_hand = {k: np.full((n, 3), np.nan) for k in HANDS}
@@ -332,7 +351,7 @@ def _render_multi_into(out: Path, scene, cam: Camera, times: np.ndarray, seed: i
         "fps": float(fps), "width": w, "height": h,
         "intrinsics": {"fx": cam.fx, "fy": cam.fy, "cx": cam.cx, "cy": cam.cy},
         "depth_scale": 0.001,
-        "synth": {"version": MULTI_VERSION, "seed": int(seed), "clutter": clutter, "ego_motion": ego_motion,
+        "synth": {"version": version, "seed": int(seed), "clutter": clutter, "ego_motion": ego_motion,
                   "objects": len(scene.objects), "interactions": len(events), "hand": scene.hand_mode},
     })
     _json(out / "annotation.json", {

@@ -626,10 +626,11 @@ def _layout(rng: np.random.Generator, n: int, hand_mode: str) -> list[ObjectTrac
 
 def make_multi_scene(seed: int, *, interactions: int, hand_mode: str = "right", fps: float = 30.0,
                      clutter: str = "low", ego_motion: str = "mild", duration_s: float | None = None,
-                     first_attempt: int = 0) -> MultiScene:
+                     first_attempt: int = 0, lifelike: bool = False) -> MultiScene:
     """A random recording with `interactions` contacts (a handover or a hold-while-the-other-acts
     counts two). Deterministic for its arguments; `first_attempt` skips the draws before it (the
-    caller found them wanting at its frame rate)."""
+    caller found them wanting at its frame rate). `lifelike`: the hands of version 4
+    (HandModel.lifelike)."""
     if hand_mode not in HAND_MODES:
         raise ValueError(f"hand must be one of {HAND_MODES}")
     if clutter not in CLUTTER_OBJECTS:
@@ -640,7 +641,7 @@ def make_multi_scene(seed: int, *, interactions: int, hand_mode: str = "right", 
     for attempt in range(first_attempt, first_attempt + 12):
         rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0x3A17, attempt]))
         try:
-            sc = _draw(rng, seed, attempt, interactions, hand_mode, clutter, ego_motion, duration_s)
+            sc = _draw(rng, seed, attempt, interactions, hand_mode, clutter, ego_motion, duration_s, lifelike)
         except PlanError as e:
             why = str(e)
             continue
@@ -649,7 +650,7 @@ def make_multi_scene(seed: int, *, interactions: int, hand_mode: str = "right", 
     raise RuntimeError(f"no plausible multi-interaction scene for seed {seed} ({why})")
 
 
-def _draw(rng, seed, attempt, K, hand_mode, clutter, ego_motion, duration_s) -> MultiScene:
+def _draw(rng, seed, attempt, K, hand_mode, clutter, ego_motion, duration_s, lifelike=False) -> MultiScene:
     u = rng.uniform
     desk_color = rng.choice([(0.62, 0.45, 0.30), (0.75, 0.6, 0.42), (0.55, 0.38, 0.25), (0.8, 0.8, 0.78),
                              (0.45, 0.46, 0.48)])
@@ -663,7 +664,7 @@ def _draw(rng, seed, attempt, K, hand_mode, clutter, ego_motion, duration_s) -> 
     sleeve = _color(rng, (0.2, 0.6), (0.45, 0.85))
     if rng.random() < 0.5:
         sleeve = tuple(0.93 * c for c in skin)
-    hm = HandModel(scale=float(u(0.94, 1.06)), skin=skin, sleeve=sleeve)
+    hm = HandModel(scale=float(u(0.94, 1.06)), skin=skin, sleeve=sleeve, lifelike=lifelike)
     n_obj = int(np.clip(2 + (hand_mode == "both") + K // 4, 2, 4)) + CLUTTER_OBJECTS[clutter] - 1
     objects = _layout(rng, n_obj, hand_mode)
     hands = list(HANDS) if hand_mode == "both" else [hand_mode]

@@ -189,14 +189,18 @@ def pixel_footprints(p: np.ndarray, gid: np.ndarray, ok: np.ndarray, h: int, w: 
 class Look:
     """How the image is formed beyond the geometry (one per synth version).
 
-    optics_px: Gaussian sigma (pixels) of a blur of the whole colour image before sensor noise:
-    a lens and pixel area spread every edge over a pixel or two; one ray per pixel leaves the
-    hand's outline and joints as sharp as a diagram. skin_wrap: wrap lighting on hand and arm
-    (light scattered under the skin brightens the side turned away from the light, softening
+    blur_per_width: Gaussian sigma of a blur of the whole colour image (before sensor noise), as
+    a fraction of the image width: a lens and the pixel area spread every edge, and one ray per
+    pixel would leave the hand's outline and joints as crisp as a diagram. The spot is a fixed
+    angle, so a smaller image (a downscaled one) is sharper per pixel. skin_wrap: wrap lighting on
+    hand and arm (light scattered under the skin reaches past the shading terminator, softening
     the shading across fingers and forearm). The defaults are the look of versions 2 and 3."""
 
-    optics_px: float = 0.0
+    blur_per_width: float = 0.0
     skin_wrap: float = 0.0
+
+
+LIFELIKE_LOOK = Look(blur_per_width=1 / 640, skin_wrap=0.4)   # version 4: one pixel of blur at 640x480
 
 
 class Renderer:
@@ -286,10 +290,10 @@ class Renderer:
 
         h, w = cam.height, cam.width
         rgb = rgb.reshape(h, w, 3) * self.vignette * np.float32(255.0)
-        if self.look.optics_px > 0:
+        if self.look.blur_per_width > 0:
             import cv2
 
-            rgb = cv2.GaussianBlur(rgb, (0, 0), self.look.optics_px)
+            rgb = cv2.GaussianBlur(rgb, (0, 0), self.look.blur_per_width * w)
         rgb += rng.standard_normal(rgb.shape, dtype=np.float32) * np.float32(2.0)
         color = np.clip(np.rint(rgb), 0, 255).astype(np.uint8)
 

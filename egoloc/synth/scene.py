@@ -424,16 +424,18 @@ def default_duration(fps: float, rng: np.random.Generator) -> float:
 
 
 def make_scene(seed: int, *, fps: float = 30.0, clutter: str = "low", ego_motion: str = "mild",
-               duration_s: float | None = None) -> Scene:
+               duration_s: float | None = None, lifelike: bool = False) -> Scene:
     """A random scene for this seed whose motion is physically plausible (see `implausibility`):
-    draws that are not are redrawn, deterministically."""
+    draws that are not are redrawn, deterministically. `lifelike`: the hand of version 4
+    (HandModel.lifelike); the random draws are the same."""
     if clutter not in CLUTTER_OBJECTS:
         raise ValueError(f"clutter must be one of {sorted(CLUTTER_OBJECTS)}")
     if ego_motion not in EGO_LEVELS:
         raise ValueError(f"ego_motion must be one of {EGO_LEVELS}")
     why = ""
     for attempt in range(40):
-        sc = _draw_scene(seed, attempt, fps=fps, clutter=clutter, ego_motion=ego_motion, duration_s=duration_s)
+        sc = _draw_scene(seed, attempt, fps=fps, clutter=clutter, ego_motion=ego_motion, duration_s=duration_s,
+                         lifelike=lifelike)
         why = implausibility(sc)
         if not why:
             sc.meta["attempt"] = attempt
@@ -473,7 +475,7 @@ def implausibility(sc: Scene, rate: float = 20.0) -> str:
 
 
 def _draw_scene(seed: int, attempt: int, *, fps: float, clutter: str, ego_motion: str,
-                duration_s: float | None) -> Scene:
+                duration_s: float | None, lifelike: bool = False) -> Scene:
     rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0x5E6D, attempt]))
     duration = float(duration_s) if duration_s is not None else default_duration(fps, rng)
 
@@ -493,7 +495,7 @@ def _draw_scene(seed: int, attempt: int, *, fps: float, clutter: str, ego_motion
     sleeve = _color(rng, (0.2, 0.6), (0.45, 0.85))
     if rng.random() < 0.5:  # a bare forearm: same skin, a touch darker (the mask still excludes it)
         sleeve = tuple(0.93 * c for c in skin)
-    hm = HandModel(scale=float(rng.uniform(0.94, 1.06)), skin=skin, sleeve=sleeve)
+    hm = HandModel(scale=float(rng.uniform(0.94, 1.06)), skin=skin, sleeve=sleeve, lifelike=lifelike)
     psi = float(rng.uniform(np.radians(-25), np.radians(15)))  # grasp yaw (fingers' heading)
     tshape = _random_shape(rng, target=True)
     tpos = np.array([rng.uniform(-0.06, 0.12), rng.uniform(0.27, 0.40), 0.0])
