@@ -163,7 +163,8 @@ def test_distance_is_independent_of_the_sampling(synth_factory):
     o3d = open3d()
     p = synth_factory(seed=1)
     meta = json.loads((p / "clip.json").read_text())["synth"]
-    scene = make_scene(meta["seed"], fps=30.0, clutter=meta["clutter"], ego_motion=meta["ego_motion"])
+    scene = make_scene(meta["seed"], fps=30.0, clutter=meta["clutter"], ego_motion=meta["ego_motion"],
+                       lifelike=meta["version"] >= 4)
     dist = np.load(p / "gt" / "hand_target_distance.npy")
     v, f = scene.target.shape.mesh()
     rs = o3d.t.geometry.RaycastingScene()
@@ -189,7 +190,8 @@ def test_object_moves_rigidly_with_the_hand_only_while_held(synth_factory):
     p = synth_factory(seed=1)
     ann = load_annotation(p)
     meta = json.loads((p / "clip.json").read_text())["synth"]
-    scene = make_scene(meta["seed"], fps=30.0, clutter=meta["clutter"], ego_motion=meta["ego_motion"])
+    scene = make_scene(meta["seed"], fps=30.0, clutter=meta["clutter"], ego_motion=meta["ego_motion"],
+                       lifelike=meta["version"] >= 4)
     n = load_clip(p).num_frames
     obj = np.array([scene.target_pose(i / 30) for i in range(n)])
     hand = np.array([scene.hand_pose(i / 30)[0] for i in range(n)])
@@ -332,7 +334,8 @@ def test_mask_is_the_hand_not_the_forearm(synth_factory):
     p = synth_factory(seed=1)
     clip = load_clip(p)
     meta = json.loads((p / "clip.json").read_text())["synth"]
-    scene = make_scene(meta["seed"], fps=30.0, clutter=meta["clutter"], ego_motion=meta["ego_motion"])
+    scene = make_scene(meta["seed"], fps=30.0, clutter=meta["clutter"], ego_motion=meta["ego_motion"],
+                       lifelike=meta["version"] >= 4)
     K = clip.intrinsics.matrix()
     c = load_annotation(clip).contact_frame
     bodies = {b.name: b for b in scene.hand_bodies(c / 30)}
@@ -369,11 +372,43 @@ VERSION2_DIGESTS = [
 ]
 
 
-@pytest.mark.skipif(sys.version_info[:2] != (3, 11),
-                    reason="digests recorded with Python 3.11; from 3.12 the built-in sum() of floats is "
-                           "compensated, so renders can differ in the last bits")
+# Digests of version-3 clips rendered before version 4 existed (one with several interactions by
+# both hands, one interaction asked for as version 3).
+VERSION3_DIGESTS = [
+    (dict(seed=2, interactions=3, hand="both", size=(64, 48), fps=5.0),
+     "2b87233fefb634bd6493c7387f1b97d58ea89cd1c4914147cefaa58a7a764d00"),
+    (dict(seed=5, size=(64, 48), fps=5.0, clutter="medium", ego_motion="strong"),
+     "98719e69b55663091bd4a95e0ecbfe0ae8af84b2c54bb41cacc9c1b9b7ef1d33"),
+]
+SAME_FLOATS = pytest.mark.skipif(sys.version_info[:2] != (3, 11),
+                                 reason="digests recorded with Python 3.11; from 3.12 the built-in sum() of floats "
+                                        "is compensated, so renders can differ in the last bits")
+
+
+@SAME_FLOATS
 @pytest.mark.parametrize("kw,digest", VERSION2_DIGESTS)
-def test_default_clips_are_byte_identical_to_version_2(tmp_path, kw, digest):
-    assert _digest(render_clip(tmp_path / "a", **kw)) == digest
-    # asking for one right-hand interaction, or for version 2, is the same request
+def test_version_2_clips_are_byte_identical(tmp_path, kw, digest):
+    assert _digest(render_clip(tmp_path / "a", version=2, **kw)) == digest
+    # asking for one right-hand interaction as well is the same request
     assert _digest(render_clip(tmp_path / "b", interactions=1, hand="right", version=2, **kw)) == digest
+
+
+@SAME_FLOATS
+@pytest.mark.parametrize("kw,digest", VERSION3_DIGESTS)
+def test_version_3_clips_are_byte_identical(tmp_path, kw, digest):
+    assert _digest(render_clip(tmp_path / "a", version=3, **kw)) == digest
+
+
+def test_default_is_version_4_and_differs_from_version_2_only_in_the_hand(tmp_path):
+    """Same seed, same scene draws: the target, its events and the camera agree closely; the
+    hand's pixels differ (another hand, another look), and the clip says version 4."""
+    kw = dict(seed=3, size=(96, 72), fps=5.0, duration_s=3.0)
+    v4, v2 = render_clip(tmp_path / "v4", **kw), render_clip(tmp_path / "v2", version=2, **kw)
+    assert json.loads((v4 / "clip.json").read_text())["synth"]["version"] == 4
+    assert json.loads((v2 / "clip.json").read_text())["synth"]["version"] == 2
+    s4, s2 = (json.loads((p / "gt" / "scene.json").read_text()) for p in (v4, v2))
+    assert s4["target"] == s2["target"]
+    a4, a2 = load_annotation(load_clip(v4)), load_annotation(load_clip(v2))
+    assert abs(a4.contact_frame - a2.contact_frame) <= 1 and abs(a4.separation_frame - a2.separation_frame) <= 1
+    c4, c2 = load_clip(v4), load_clip(v2)
+    assert not np.array_equal(c4.mask(a4.contact_frame), c2.mask(a4.contact_frame))

@@ -1,4 +1,5 @@
-"""Synthetic recordings with several interactions (synth version 3): the interactions are there, in
+"""Synthetic recordings with several interactions (the layout of synth version 3, drawn with the
+version-4 hands by default): the interactions are there, in
 order, agree with the geometry, and the per-hand files agree with the union."""
 from __future__ import annotations
 
@@ -46,7 +47,7 @@ def test_k_interactions_present_ordered_and_first_on_top(both, left):
             assert e["hand"] in ("right", "left") and isinstance(e["object"], str)
             assert 0 < e["contact_frame"] < e["separation_frame"] < n
         meta = json.loads((p / "clip.json").read_text())["synth"]
-        assert meta["version"] == 3 and meta["interactions"] == k
+        assert meta["version"] == 4 and meta["interactions"] == k
     assert {e["hand"] for e in _ann(left)["interactions"]} == {"left"}
 
 

@@ -29,6 +29,9 @@ def register(sub) -> None:
     p.add_argument("--no-speed-discriminator", action="store_true", help="feedback without the speed discriminator")
     p.add_argument("--discriminator-table", action="store_true",
                    help="EgoLoc rows with both, speed-only, VLM-only and no discriminators (paper Table III)")
+    p.add_argument("--hands", default=None, type=_hands, metavar="auto|mediapipe|masks",
+                   help="hand detector for every method (default auto: the clip's masks/ when present, else "
+                        "MediaPipe); mediapipe measures the detector users run on clips without masks")
     p.add_argument("--tpivot-iterations", type=int, default=None, help="T-PIVOT iterations (default 4)")
     p.add_argument("--interactions", choices=["one", "all"], default="one",
                    help="one: the first interaction per clip, the paper's metrics (default); all: every "
@@ -41,6 +44,12 @@ def register(sub) -> None:
     p.add_argument("--ray-address", default=None, metavar="ADDR",
                    help="an existing Ray cluster (default: $RAY_ADDRESS, else a private local instance)")
     p.set_defaults(func=run)
+
+
+def _hands(s: str) -> str:
+    from .locate import _hands_spec
+
+    return _hands_spec(s)
 
 
 def _grids(text: str) -> list[int]:
@@ -67,6 +76,8 @@ def run(args: argparse.Namespace) -> int:
     extra = {}
     if args.tpivot_iterations is not None:
         extra["tpivot_iterations"] = args.tpivot_iterations
+    if args.hands is not None:
+        extra["hands"] = args.hands
     if args.object is not None:
         from ..localize import LocateConfig
 

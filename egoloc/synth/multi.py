@@ -24,8 +24,8 @@ import numpy as np
 
 from .contact import TargetDistance, surface_points
 from .geometry import Body, Shape, apply, inv_rigid, rigid, rot_x, rot_z
-from .scene import (CLUTTER_OBJECTS, EGO_LEVELS, CameraPath, Grip, HandModel, HandState, Lighting, Segment,
-                    _color, _random_shape, _seg_dist, grasp_geometry, hand_bodies, min_jerk)
+from .scene import (CLUTTER_OBJECTS, EGO_LEVELS, LIFELIKE_SLEEVE_FROM_M, CameraPath, Grip, HandModel, HandState,
+                    Lighting, Segment, _color, _random_shape, _seg_dist, grasp_geometry, hand_bodies, min_jerk)
 
 HANDS = ("right", "left")
 HAND_MODES = ("right", "left", "both")
@@ -662,9 +662,11 @@ def _draw(rng, seed, attempt, K, hand_mode, clutter, ego_motion, duration_s, lif
             Body("wall", Shape("box", (6.0, 0.02, 3.0)), rigid(None, (0, 1.25, -0.75)), _color(rng, (0.0, 0.25), (0.65, 0.9)), "room")]
     skin = tuple(float(x) for x in colorsys.hsv_to_rgb(u(0.03, 0.08), u(0.3, 0.55), u(0.55, 0.92)))
     sleeve = _color(rng, (0.2, 0.6), (0.45, 0.85))
-    if rng.random() < 0.5:
+    bare = bool(rng.random() < 0.5)
+    if bare:
         sleeve = tuple(0.93 * c for c in skin)
-    hm = HandModel(scale=float(u(0.94, 1.06)), skin=skin, sleeve=sleeve, lifelike=lifelike)
+    hm = HandModel(scale=float(u(0.94, 1.06)), skin=skin, sleeve=sleeve, lifelike=lifelike,
+                   sleeve_from_m=None if bare or not lifelike else LIFELIKE_SLEEVE_FROM_M)
     n_obj = int(np.clip(2 + (hand_mode == "both") + K // 4, 2, 4)) + CLUTTER_OBJECTS[clutter] - 1
     objects = _layout(rng, n_obj, hand_mode)
     hands = list(HANDS) if hand_mode == "both" else [hand_mode]

@@ -91,6 +91,8 @@ class HandModel:
     # True (version 4): a flattened wrist as thick as the hand, joined at the palm's heel, so the
     # back of the hand and its knuckles stay in view (see hand_bodies)
     lifelike: bool = False
+    # version 4: the sleeve starts this far from the wrist (a pushed-up sleeve; None: a bare arm)
+    sleeve_from_m: float | None = None
 
     @property
     def palm(self) -> tuple[float, float, float]:  # width (x), length (y), thickness (z)
@@ -323,6 +325,7 @@ def _lifelike_palm(hm: HandModel, H: np.ndarray) -> list[Body]:
     return out
 
 
+LIFELIKE_SLEEVE_FROM_M = 0.10   # version 4: a sleeve begins 10 cm behind the wrist
 ELBOW_SIDE = np.array([0.32, -0.40, -0.04])   # world point the forearm heads for (the elbow side)
 
 
@@ -332,8 +335,9 @@ def _lifelike_forearm(hm: HandModel, H: np.ndarray) -> list[Body]:
 
     A round tube thicker than the hand and resting on it (the older look) hides the back of the
     hand from a head-mounted camera in most grasps; a hand detector then sees an arm ending in a
-    block. The wrist's underside stays just above the palm's plane, as before, so that it never
-    reaches into what the palm holds."""
+    block, and a hand detector keys on a bare wrist as much as on the hand: a sleeve (when there
+    is one) is pushed up to `sleeve_from_m` behind the wrist. The wrist's underside stays just
+    above the palm's plane, as before, so that it never reaches into what the palm holds."""
     pw, pl, pt = hm.palm
     top = pt + 0.009 * hm.scale                     # the back-of-hand dome's crest
     ry, rx = top / 2, 0.34 * pw                      # half thickness, half width (5.6 cm wide)
@@ -343,10 +347,14 @@ def _lifelike_forearm(hm: HandModel, H: np.ndarray) -> list[Body]:
     across = H[:3, 0] - (H[:3, 0] @ u) * u           # the palm's width direction, square to the arm
     across /= np.linalg.norm(across)
     R = np.stack([across, np.cross(u, across), u], axis=1)
-    arm = Body("forearm", Shape("cylinder", (rx, ry, 0.45)), rigid(R, wrist), hm.sleeve, "arm")
+    skin = tuple(0.93 * c for c in hm.skin)   # a touch darker than the hand (the mask still excludes it)
     cap = Body("wrist", Shape("ellipsoid", (rx, ry, min(rx, ry))), rigid(R, wrist) @ rigid(None, (0, 0, -min(rx, ry))),
-               hm.sleeve, "arm")
-    return [arm, cap]
+               skin, "arm")
+    if hm.sleeve_from_m is None:
+        return [Body("forearm", Shape("cylinder", (rx, ry, 0.45)), rigid(R, wrist), skin, "arm"), cap]
+    s = hm.sleeve_from_m
+    return [Body("forearm", Shape("cylinder", (rx, ry, s)), rigid(R, wrist), skin, "arm"), cap,
+            Body("sleeve", Shape("cylinder", (1.15 * rx, 1.3 * ry, 0.45 - s)), rigid(R, wrist + s * u), hm.sleeve, "arm")]
 
 
 def grasp_geometry(hm: HandModel, shape: Shape, pos: np.ndarray, psi: float, side: bool,
@@ -493,9 +501,11 @@ def _draw_scene(seed: int, attempt: int, *, fps: float, clutter: str, ego_motion
     skin = tuple(float(x) for x in colorsys.hsv_to_rgb(rng.uniform(0.03, 0.08), rng.uniform(0.3, 0.55),
                                                        rng.uniform(0.55, 0.92)))
     sleeve = _color(rng, (0.2, 0.6), (0.45, 0.85))
-    if rng.random() < 0.5:  # a bare forearm: same skin, a touch darker (the mask still excludes it)
+    bare = bool(rng.random() < 0.5)
+    if bare:  # a bare forearm: same skin, a touch darker (the mask still excludes it)
         sleeve = tuple(0.93 * c for c in skin)
-    hm = HandModel(scale=float(rng.uniform(0.94, 1.06)), skin=skin, sleeve=sleeve, lifelike=lifelike)
+    hm = HandModel(scale=float(rng.uniform(0.94, 1.06)), skin=skin, sleeve=sleeve, lifelike=lifelike,
+                   sleeve_from_m=None if bare or not lifelike else LIFELIKE_SLEEVE_FROM_M)
     psi = float(rng.uniform(np.radians(-25), np.radians(15)))  # grasp yaw (fingers' heading)
     tshape = _random_shape(rng, target=True)
     tpos = np.array([rng.uniform(-0.06, 0.12), rng.uniform(0.27, 0.40), 0.0])
