@@ -61,12 +61,13 @@ def synth_metrics(path: Path) -> dict:
 
 def run_synth(args) -> int:
     from ..synth import render_clip
+    from ..synth.dataset import DEFAULT_VERSION
 
     out = Path(args.out)
     w, h = (int(x) for x in args.size.split("x"))
     rows = []
-    for k in range(args.clips):
-        p = out / f"strong_{w}x{h}_seed{args.seed + k}"
+    for k in range(args.clips):   # the synth version in the name: a clip of another version is not reused
+        p = out / f"strong_{w}x{h}_seed{args.seed + k}_v{DEFAULT_VERSION}"
         if not (p / "gt" / "speed.npy").exists():
             print(f"rendering {p.name} ...", file=sys.stderr)
             render_clip(p, size=(w, h), seed=args.seed + k, ego_motion="strong")

@@ -325,7 +325,7 @@ def _lifelike_palm(hm: HandModel, H: np.ndarray) -> list[Body]:
     return out
 
 
-LIFELIKE_SLEEVE_FROM_M = 0.10   # version 4: a sleeve begins 10 cm behind the wrist
+LIFELIKE_SLEEVE_FROM_M = 0.25   # version 4: a short sleeve, near the elbow
 ELBOW_SIDE = np.array([0.32, -0.40, -0.04])   # world point the forearm heads for (the elbow side)
 
 
