@@ -137,6 +137,7 @@ def test_list_file_and_missing_annotation(tmp_path):
     (["{tmp}/ok", "--methods", "egoloc,bogus"], "unknown method 'bogus'"),
     (["{tmp}/ok", "--grid", "2,x"], "--grid"),
     (["{tmp}/ok", "--trials", "0"], "--trials"),
+    (["{tmp}/ok", "--hands", "bogus"], "--hands"),
 ])
 def test_cli_bad_input_one_line_exit_2(tmp_path, capsys, args, message):
     (tmp_path / "empty").mkdir()
@@ -187,6 +188,22 @@ def test_end_to_end_sim_all_methods(tmp_path, synth_factory, capsys):
                  "--methods", "egoloc,tpivot,greedy,egoloc-2d"]) == 0
     assert "0 jobs to run, 8 resumed" in capsys.readouterr().err
     assert json.loads((out / "metrics.json").read_text())["methods"]["egoloc"]["MAE"] == m["methods"]["egoloc"]["MAE"]
+
+
+def test_hands_flag_runs_mediapipe_on_a_clip_with_masks(tmp_path, synth_factory, capsys):
+    """`--hands mediapipe` asks for the detector even though the clip has masks/: each run
+    records its detector, so the two are separate jobs (and separate cached tracks)."""
+    pytest.importorskip("mediapipe")
+    data = tmp_path / "data"
+    data.mkdir()
+    (data / "c").symlink_to(synth_factory(seed=1, fps=5.0, duration_s=6.0), target_is_directory=True)
+    out = {h: tmp_path / h for h in ("masks", "mediapipe")}
+    for h, o in out.items():
+        assert main(["evaluate", str(data), "--out", str(o), "--vlm", "heuristic", "--trials", "1",
+                     "--methods", "egoloc", "--hands", h]) == 0
+    runs = {h: json.loads(next((o / "runs").glob("*/*.json")).read_text()) for h, o in out.items()}
+    assert runs["mediapipe"]["cfg"]["hands"] == "mediapipe" and runs["masks"]["cfg"]["hands"] == "masks"
+    assert runs["mediapipe"]["config_hash"] != runs["masks"]["config_hash"]
 
 
 def test_run_job_reports_errors_and_maps_in_processes(tmp_path):
