@@ -90,15 +90,16 @@ def test_look_changes_colours_only():
 
 
 def test_mediapipe_finds_the_version_4_hand_more_often(tmp_path):
-    """One 160x120 clip, both versions (same seed): the real detector, the detectability rule."""
+    """One 320x240 clip, both versions (same seed): the real detector, the detectability rule
+    (measured: 18/30 frames for version 2, 26/30 for version 4)."""
     pytest.importorskip("mediapipe")
     from egoloc.synth import render_clip
     from egoloc.synth.detectability import detectability
 
-    kw = dict(seed=1, fps=5.0, duration_s=6.0, size=(160, 120))
+    kw = dict(seed=2, fps=5.0, duration_s=6.0, size=(320, 240))
     r2 = detectability(render_clip(tmp_path / "v2", version=2, **kw))
     v4 = render_clip(tmp_path / "v4", **kw)
     assert json.loads((v4 / "clip.json").read_text())["synth"]["version"] == 4
     r4 = detectability(v4)
     assert r2.visible >= 25 and r4.visible >= 25
-    assert r4.rate >= r2.rate + 0.1, (r2, r4)
+    assert r4.rate >= r2.rate + 0.15, (r2, r4)
