@@ -137,7 +137,6 @@ def test_list_file_and_missing_annotation(tmp_path):
     (["{tmp}/ok", "--methods", "egoloc,bogus"], "unknown method 'bogus'"),
     (["{tmp}/ok", "--grid", "2,x"], "--grid"),
     (["{tmp}/ok", "--trials", "0"], "--trials"),
-    (["{tmp}/ok", "--hands", "bogus"], "--hands"),
 ])
 def test_cli_bad_input_one_line_exit_2(tmp_path, capsys, args, message):
     (tmp_path / "empty").mkdir()
@@ -188,6 +187,15 @@ def test_end_to_end_sim_all_methods(tmp_path, synth_factory, capsys):
                  "--methods", "egoloc,tpivot,greedy,egoloc-2d"]) == 0
     assert "0 jobs to run, 8 resumed" in capsys.readouterr().err
     assert json.loads((out / "metrics.json").read_text())["methods"]["egoloc"]["MAE"] == m["methods"]["egoloc"]["MAE"]
+
+
+def test_cli_unknown_hands_one_line_exit_2(tmp_path, capsys):
+    _fake_clip(tmp_path / "ok", "c", 10, 3, 7)
+    with pytest.raises(SystemExit) as e:
+        main(["evaluate", str(tmp_path / "ok"), "--out", str(tmp_path / "out"), "--vlm", "sim", "--hands", "bogus"])
+    assert e.value.code == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "--hands" in err
 
 
 def test_hands_flag_runs_mediapipe_on_a_clip_with_masks(tmp_path, synth_factory, capsys):
