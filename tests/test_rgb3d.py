@@ -199,7 +199,7 @@ def test_3d_rgb_guesses_intrinsics_for_a_plain_video_and_caches(synth_factory, t
         w.write(cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
     w.release()
     v = load_clip(vid)
-    tr = compute_track(v, hands="mediapipe", mode="3d-rgb")   # the synthetic hand is no MediaPipe hand
+    tr = compute_track(v, hands="mediapipe", mode="3d-rgb")   # found or not, the status says which
     assert tr.diagnostics["intrinsics"]["source"].startswith("guessed")
     assert tr.diagnostics["intrinsics"]["fx"] == pytest.approx(guess_intrinsics(v.width, v.height).fx)
     assert tr.status in ("ok", "no_hand", "no_position")   # a clear status, not a crash
