@@ -118,7 +118,7 @@ def test_one_mode_is_unchanged(synth_factory, tmp_path, monkeypatch):
     import shutil
 
     clip = tmp_path / "clip"             # the clip's name enters the observer's draws: the golden run's name
-    shutil.copytree(synth_factory(seed=0), clip)
+    shutil.copytree(synth_factory(seed=0, version=2), clip)   # the golden run's clip: synth version 2
     golden = json.loads(GOLDEN.read_text())
     cfgs = {"sim": LocateConfig(vlm="sim:tau=0.1,lapse=0.05", trials=2),
             "heuristic": LocateConfig(vlm="heuristic", interactions="one"),
