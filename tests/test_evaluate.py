@@ -189,6 +189,31 @@ def test_end_to_end_sim_all_methods(tmp_path, synth_factory, capsys):
     assert json.loads((out / "metrics.json").read_text())["methods"]["egoloc"]["MAE"] == m["methods"]["egoloc"]["MAE"]
 
 
+def test_cli_unknown_hands_one_line_exit_2(tmp_path, capsys):
+    _fake_clip(tmp_path / "ok", "c", 10, 3, 7)
+    with pytest.raises(SystemExit) as e:
+        main(["evaluate", str(tmp_path / "ok"), "--out", str(tmp_path / "out"), "--vlm", "sim", "--hands", "bogus"])
+    assert e.value.code == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "--hands" in err
+
+
+def test_hands_flag_runs_mediapipe_on_a_clip_with_masks(tmp_path, synth_factory, capsys):
+    """`--hands mediapipe` asks for the detector even though the clip has masks/: each run
+    records its detector, so the two are separate jobs (and separate cached tracks)."""
+    pytest.importorskip("mediapipe")
+    data = tmp_path / "data"
+    data.mkdir()
+    (data / "c").symlink_to(synth_factory(seed=1, fps=5.0, duration_s=6.0), target_is_directory=True)
+    out = {h: tmp_path / h for h in ("masks", "mediapipe")}
+    for h, o in out.items():
+        assert main(["evaluate", str(data), "--out", str(o), "--vlm", "heuristic", "--trials", "1",
+                     "--methods", "egoloc", "--hands", h]) == 0
+    runs = {h: json.loads(next((o / "runs").glob("*/*.json")).read_text()) for h, o in out.items()}
+    assert runs["mediapipe"]["cfg"]["hands"] == "mediapipe" and runs["masks"]["cfg"]["hands"] == "masks"
+    assert runs["mediapipe"]["config_hash"] != runs["masks"]["config_hash"]
+
+
 def test_run_job_reports_errors_and_maps_in_processes(tmp_path):
     """A job whose config is bad comes back as an error record (never raises), also from a
     spawned worker process."""

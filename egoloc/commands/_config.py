@@ -73,6 +73,9 @@ def add_method_args(p: argparse.ArgumentParser, *, evaluate: bool = False) -> No
     p.add_argument("--no-vlm-discriminator", action="store_true", help="feedback without the VLM discriminator")
     p.add_argument("--no-speed-discriminator", action="store_true", help="feedback without the speed discriminator")
     if evaluate:
+        p.add_argument("--hands", default=None, type=detector_spec, metavar="SPEC",
+                       help="hand detector for every method (default: as locate); mediapipe measures the detector "
+                            "users run on clips without masks")
         p.add_argument("--tpivot-iterations", type=int, default=None,
                        help=f"T-PIVOT iterations (default {_default('tpivot_iterations', _of('tpivot_iterations'))})")
     p.add_argument("--set", dest="settings", action="append", default=[], metavar="KEY=VALUE", help=set_help())
@@ -138,5 +141,7 @@ def evaluate_params(args: argparse.Namespace, methods: list[str]) -> dict[str, A
     params = _flag_options(args)
     if args.object is not None:
         params["object"] = args.object
+    if args.hands is not None:
+        params["hands"] = args.hands
     params.update(_settings(args, [m for m in methods if m in METHODS], args.sampling))
     return params
