@@ -92,7 +92,9 @@ def test_keyboard_review_of_a_20_clip_batch(batch20, browser, tmp_path):
                 page.keyboard.press("e")
                 page.keyboard.press("Shift+ArrowRight")
                 page.keyboard.press("h")
-                want = {"contact_frame": c - 2, "separation_frame": s + 9, "decision": "corrected"}
+                last = json.loads((by_name[name].out_dir / "result.json").read_text())["num_frames"] - 1
+                want = {"contact_frame": c - 2, "separation_frame": min(s + 10, last) - 1,   # +10 stops at the end
+                        "decision": "corrected"}
             expect[name] = want
             page.keyboard.press("Enter")
             if step + 1 < len(names):

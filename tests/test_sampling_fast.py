@@ -317,7 +317,7 @@ def test_every_grid_sent_obeys_the_limits(tmp_path, method, sampling, size):
             for b in range(a + 1, len(tiles)):
                 assert tiles[a].shape != tiles[b].shape or not np.array_equal(tiles[a][30:], tiles[b][30:])
         if method == "greedy":
-            assert len(tiles) <= LocateConfig().greedy_max_tiles
+            assert len(tiles) <= LocateConfig(method=method).greedy_max_tiles
             continue
         assert len(tiles) <= 9
         seen = min(max(t.shape[:2]) for t in tiles) * scale
