@@ -52,21 +52,25 @@ def test_fill_repeats_interpolates_between_pictures():
     assert flag.tolist() == [False, True, True] + [False] * 6
 
 
-def _repeated_clip(src, dst, k=3, n=60):
-    """dst: src's first n frames shown as every k-th picture repeated k times, colour as mp4."""
+def repeated_clip(src, dst, k=3, n=60, depth=True):
+    """dst: src's first n frames shown as every k-th picture repeated k times, colour as mp4, with
+    masks/ (and depth/ with `depth`; without it an RGB-only clip: no depth, no intrinsics)."""
     dst.mkdir()
     meta = json.loads((src / "clip.json").read_text())
+    if not depth:
+        meta = {key: meta[key] for key in ("fps", "width", "height")}
     (dst / "clip.json").write_text(json.dumps(meta))
-    (dst / "depth").mkdir()
-    (dst / "masks").mkdir()
+    folders = ("depth", "masks") if depth else ("masks",)
+    for d in folders:
+        (dst / d).mkdir()
     colors = sorted((src / "color").glob("*.png"))
     w = cv2.VideoWriter(str(dst / "color.mp4"), cv2.VideoWriter_fourcc(*"mp4v"), meta["fps"],
                         (meta["width"], meta["height"]))
     for i in range(n):
         s = i // k * k
         w.write(cv2.imread(str(colors[s])))
-        shutil.copy(src / "depth" / f"{s:06d}.png", dst / "depth" / f"{i:06d}.png")
-        shutil.copy(src / "masks" / f"{s:06d}.png", dst / "masks" / f"{i:06d}.png")
+        for d in folders:
+            shutil.copy(src / d / f"{s:06d}.png", dst / d / f"{i:06d}.png")
     w.release()
     return dst
 
@@ -74,7 +78,7 @@ def _repeated_clip(src, dst, k=3, n=60):
 @pytest.mark.parametrize("mode", ["2d", "3d"])
 def test_repeated_frames_are_interpolated_not_still(synth_factory, tmp_path, mode):
     src = synth_factory(seed=1, ego_motion="strong", duration_s=2.0)
-    clip = load_clip(_repeated_clip(src, tmp_path / "rep"))
+    clip = load_clip(repeated_clip(src, tmp_path / "rep"))
     tr = compute_track(clip, mode=mode, use_cache=False)
     off = compute_track(clip, mode=mode, use_cache=False, repeats=RepeatConfig(enabled=False))
     expect = [i for i in range(clip.num_frames) if i % 3]

@@ -3,11 +3,8 @@ track in every mode, a failing stage surfaces as its own error without hanging, 
 policy (EGOLOC_TRACK_THREADS, one thread per batch worker), and the 3d-rgb mode's repeated frames."""
 from __future__ import annotations
 
-import json
-import shutil
 import threading
 
-import cv2
 import numpy as np
 import pytest
 
@@ -15,6 +12,7 @@ from egoloc.clip import load_clip
 from egoloc.errors import InputError
 from egoloc.motion import compute_track
 from egoloc.motion.stream import THREADS_ENV, track_threads
+from test_motion_repeats import repeated_clip
 
 ARRAYS = ("hand_detected", "hand_px", "speed", "hand_cam", "hand_world", "hand_plane", "cam0_from_cam", "interpolated")
 
@@ -124,27 +122,9 @@ def test_batch_workers_track_each_clip_in_one_thread(monkeypatch):
         signal.signal(signal.SIGTERM, old[1])
 
 
-def _repeated_clip(src, dst, k=3, n=45):
-    """dst: src's first n frames shown as every k-th picture repeated k times (mp4 + masks/)."""
-    dst.mkdir()
-    meta = json.loads((src / "clip.json").read_text())
-    meta.pop("intrinsics", None)
-    (dst / "clip.json").write_text(json.dumps({k_: meta[k_] for k_ in ("fps", "width", "height")}))
-    (dst / "masks").mkdir()
-    colors = sorted((src / "color").glob("*.png"))
-    w = cv2.VideoWriter(str(dst / "color.mp4"), cv2.VideoWriter_fourcc(*"mp4v"), meta["fps"],
-                        (meta["width"], meta["height"]))
-    for i in range(n):
-        s = i // k * k
-        w.write(cv2.imread(str(colors[s])))
-        shutil.copy(src / "masks" / f"{s:06d}.png", dst / "masks" / f"{i:06d}.png")
-    w.release()
-    return dst
-
-
 def test_3d_rgb_finds_repeated_frames_and_interpolates_them(synth_factory, tmp_path):
     src = synth_factory(seed=1, ego_motion="strong", duration_s=2.0)
-    clip = load_clip(_repeated_clip(src, tmp_path / "rep"))
+    clip = load_clip(repeated_clip(src, tmp_path / "rep", n=45, depth=False))
     tr = compute_track(clip, mode="3d-rgb", use_cache=False)
     expect = [i for i in range(clip.num_frames) if i % 3]
     assert tr.diagnostics["repeated_frames"] == expect
