@@ -133,3 +133,80 @@ def test_3d_rgb_finds_repeated_frames_and_interpolates_them(synth_factory, tmp_p
     v = tr.speed[np.isfinite(tr.speed)]
     assert len(v) >= 40 and np.median(v) > 0.2 * np.max(v)      # no "still on 2 frames of 3" pattern
     assert tr.params["repeats"]["enabled"] and "cuts" in tr.params
+
+
+class _Chunked:
+    """A masks detector split into chunks of 7 frames, recording its instances' calls."""
+
+    made: list = []
+
+    @staticmethod
+    def patch(monkeypatch, fail_at: int | None = None):
+        from egoloc.hands.masks import MasksDetector
+
+        _Chunked.made = []
+        orig_init, orig_detect = MasksDetector.__init__, MasksDetector.detect
+
+        def init(self, *a, **kw):
+            orig_init(self, *a, **kw)
+            self.calls, self._a = [], (a, kw)
+            _Chunked.made.append(self)
+
+        def detect(self, rgb, index, pre=None):
+            self.calls.append(index)
+            if index == fail_at:
+                raise _Boom("detector failed")
+            return orig_detect(self, rgb, index, pre=pre)
+
+        monkeypatch.setattr(MasksDetector, "__init__", init)
+        monkeypatch.setattr(MasksDetector, "detect", detect)
+        monkeypatch.setattr(MasksDetector, "chunk_frames", 7, raising=False)
+        monkeypatch.setattr(MasksDetector, "fork", lambda self: MasksDetector(*self._a[0], **self._a[1]),
+                            raising=False)
+
+
+@pytest.mark.parametrize("mode", ["3d", "2d"])
+def test_chunked_detector_instances_take_alternate_chunks_and_the_track_is_the_same(synth_factory, monkeypatch, mode):
+    clip = load_clip(synth_factory(seed=2, ego_motion="strong", duration_s=1.5))
+    plain = compute_track(clip, mode=mode, use_cache=False, threads=1)
+    _Chunked.patch(monkeypatch)
+    one = compute_track(clip, mode=mode, use_cache=False, threads=1)
+    assert len(_Chunked.made) == 1
+    calls = _Chunked.made[0].calls   # each chunk after the first starts with the frame before it
+    assert calls[:8] == list(range(7)) + [6] and calls.count(13) == 2
+    three = compute_track(clip, mode=mode, use_cache=False, threads=3)
+    insts = _Chunked.made[1:]
+    assert len(insts) == 3
+    n = clip.num_frames
+    for w, det in enumerate(insts):   # instance w: chunks w, w+3, ... (each after its warm-up frame)
+        mine = [i for i in range(n) if (i // 7) % 3 == w]
+        assert sorted(set(det.calls)) == sorted(set(mine) | {c * 7 - 1 for c in range(1, n // 7 + 1)
+                                                            if c % 3 == w and c * 7 < n})
+    _same(one, three)
+    _same(plain, one)   # masks do not depend on the chunks
+
+
+@pytest.mark.parametrize("fail_at", [3, 12])
+def test_a_failing_chunked_detector_raises_and_stops_every_thread(synth_factory, monkeypatch, fail_at):
+    clip = load_clip(synth_factory(seed=2, ego_motion="strong", duration_s=1.5))
+    before = threading.active_count()
+    _Chunked.patch(monkeypatch, fail_at=fail_at)
+    with pytest.raises(_Boom):
+        compute_track(clip, mode="2d", use_cache=False, threads=2)
+    for th in threading.enumerate():
+        if th.name.startswith("egoloc-"):
+            th.join(timeout=10)
+    assert threading.active_count() <= before
+
+
+def test_mediapipe_tracks_in_chunks_with_the_same_result_on_one_or_two_threads(synth_factory):
+    pytest.importorskip("mediapipe")
+    from egoloc.hands.mediapipe_hands import MediapipeDetector
+
+    assert MediapipeDetector.chunk_frames and MediapipeDetector(palm_every=5).fork().palm_every == 5
+    clip = load_clip(synth_factory(seed=1, size=(320, 240), duration_s=2.0))
+    one = compute_track(clip, mode="2d", hands="mediapipe", use_cache=False, threads=1)
+    two = compute_track(clip, mode="2d", hands="mediapipe", use_cache=False, threads=2)
+    assert clip.num_frames > 2 * MediapipeDetector.chunk_frames and one.hand_detected.sum() > 10
+    _same(one, two)
+    assert np.array_equal(one.hand_landmarks, two.hand_landmarks, equal_nan=True)

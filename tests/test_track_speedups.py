@@ -107,3 +107,25 @@ def test_hf_model_directory_helpers_have_one_home():
 
     assert grounded_sam.model_dir is hfmodels.model_dir and pseudodepth.model_dir is hfmodels.model_dir
     assert hf.dtype_kw is hfmodels.dtype_kw and hf.torch_device is hfmodels.torch_device
+
+
+def test_planar_pair_that_fails_with_few_corners_is_retried_with_more(monkeypatch):
+    from egoloc.motion.planar import PlanarConfig, PlanarMotion
+
+    asked = []
+    pm = PlanarMotion((120, 160), PlanarConfig(max_corners=50, retry_corners=300))
+
+    def rel(prev, cur, max_corners):
+        asked.append(max_corners)
+        return (None, 3) if max_corners == 50 else (np.eye(3), 40)
+
+    monkeypatch.setattr(pm, "_relative_with", rel)
+    rng = np.random.default_rng(0)
+    for _ in range(3):
+        pm.add(rng.integers(0, 255, (120, 160, 3), dtype=np.uint8), None)
+    assert asked == [50, 300, 50, 300] and pm.status == ["ref", "ok", "ok"]
+    off = PlanarMotion((120, 160), PlanarConfig(max_corners=50, retry_corners=0))
+    monkeypatch.setattr(off, "_relative_with", rel)
+    off.add(np.zeros((120, 160, 3), np.uint8), None)
+    off.add(np.zeros((120, 160, 3), np.uint8), None)
+    assert off.status == ["ref", "failed"]

@@ -23,6 +23,12 @@ Why these choices:
   (landmarks lie on the joint centres, inside the skin outline).
 - `auto` picks the hand (right or left) that is present in most frames with the fewest jumps, so
   a hand that flashes into view for two frames never wins over the interacting hand.
+- The clip is tracked in chunks of `chunk_frames` (20) frames, each started afresh after one
+  warm-up frame (the frame before it), so that two instances on two cores can track alternate
+  chunks (motion/stream.py): MediaPipe's landmark model (~15 ms a frame here) is otherwise one
+  sequential chain, longer than half the video's duration. The track is the same with one
+  thread or several; against one unbroken chain the landmarks are those of a tracker that
+  found the hand one frame before (BENCHMARKS.md, the track stage).
 """
 from __future__ import annotations
 
@@ -164,6 +170,7 @@ def _extend(t: dict, i: int, c: HandObservation) -> None:
 class MediapipeDetector(HandDetector):
     name = "mediapipe"
     needs_rgb = True
+    chunk_frames = 20
 
     def __init__(self, clip=None, hand: str = "auto", *, max_num_hands: int = 2, model_complexity: int = 1,
                  min_detection_confidence: float = 0.5, min_tracking_confidence: float = 0.5,
@@ -187,6 +194,14 @@ class MediapipeDetector(HandDetector):
         self._tracker = None
         self._rescuer = None
         self.chosen_hand: str | None = None
+        self._args = dict(hand=hand, max_num_hands=max_num_hands, model_complexity=model_complexity,
+                          min_detection_confidence=min_detection_confidence,
+                          min_tracking_confidence=min_tracking_confidence, rescue_confidence=rescue_confidence,
+                          dilate_frac=dilate_frac, palm_every=palm_every, input_side=input_side)
+
+    def fork(self) -> "MediapipeDetector":
+        """Another instance with the same settings and its own MediaPipe graphs (for a chunk)."""
+        return MediapipeDetector(**self._args)
 
     # -- mediapipe objects are built lazily: importing mediapipe costs ~1 s
     def _make(self, static: bool):

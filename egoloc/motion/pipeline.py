@@ -144,9 +144,12 @@ def _run(clip, detector, mode, params, lift_cfg, reg_cfg, planar_cfg, compensate
         lift_reasons[r.reason] = lift_reasons.get(r.reason, 0) + 1
         return r.point
 
+    def exclude(f, excl):   # the forearm and a held object move with the hand, not with the camera
+        return attached_region(f.depth, excl, clip.intrinsics, attach_cfg)
+
     def register(f, excl):
-        if ego is not None:   # the forearm and a held object move with the hand, not with the camera
-            ego.add(f.depth, attached_region(f.depth, excl, clip.intrinsics, attach_cfg), f.rgb)
+        if ego is not None:
+            ego.add(f.depth, excl, f.rgb)
         else:
             plane.repeat() if f.repeat else plane.add(f.rgb, excl)
 
@@ -154,7 +157,8 @@ def _run(clip, detector, mode, params, lift_cfg, reg_cfg, planar_cfg, compensate
                 or (ego is not None and reg_cfg.method in ("auto", "features")))
     s = run_stream(clip, detector, need_rgb=need_rgb, need_depth=mode == "3d", lift=lift if mode == "3d" else None,
                    motion=ego or plane, register=register, repeat_cfg=repeat_cfg, cut_cfg=cut_cfg,
-                   skip_repeats=mode == "2d", threads=threads, progress=progress, times=times)
+                   skip_repeats=mode == "2d", threads=threads, progress=progress, times=times,
+                   exclude=exclude if ego is not None else None)
     observations, lifted, cuts, repeated = s.observations, s.lifted, s.cuts, s.repeated
 
     t0 = time.perf_counter()

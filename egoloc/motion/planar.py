@@ -18,8 +18,8 @@ from .odometry import detect_corners
 @dataclass(frozen=True)
 class PlanarConfig:
     model: str = "homography"       # "homography" | "affine"
-    max_side: int = 640
-    max_corners: int = 400
+    max_side: int = 480              # 640 / 400 corners before: 2x the CPU, the same accuracy on
+    max_corners: int = 200           # 640x480 strong-ego-motion clips (BENCHMARKS.md, the track stage)
     quality: float = 0.01
     min_distance_frac: float = 0.02  # of the (downscaled) width
     ransac_px: float = 2.0
@@ -32,6 +32,7 @@ class PlanarConfig:
     grid_y: int = 3                  # 15 strong synthetic clips: hand position error in frame 0's image
                                      # 15.6 -> 5.5 px median, worst speed correlation 0.23 -> 0.98 (1x1)
     min_isotropy: float = 0.0        # dropping edge points did not help here (6.4 px)
+    retry_corners: int = 600         # a frame pair that fails is tried once more with this many corners
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -70,12 +71,19 @@ class PlanarMotion:
         return g, m
 
     def _relative(self, prev, cur) -> tuple[np.ndarray | None, int]:
-        """cur -> prev transform in downscaled px, or None."""
+        """cur -> prev transform in downscaled px, or None. Few corners suffice on most frame
+        pairs; a pair they fail (fast motion, little texture) is tried again with more."""
+        H, n = self._relative_with(prev, cur, self.cfg.max_corners)
+        if H is None and self.cfg.retry_corners > self.cfg.max_corners:
+            H, n = self._relative_with(prev, cur, self.cfg.retry_corners)
+        return H, n
+
+    def _relative_with(self, prev, cur, max_corners: int) -> tuple[np.ndarray | None, int]:
         import cv2
 
         (g0, m0), (g1, m1) = prev, cur
         c = self.cfg
-        p0 = detect_corners(g0, m0, c.max_corners, c.quality, max(2.0, c.min_distance_frac * g0.shape[1]),
+        p0 = detect_corners(g0, m0, max_corners, c.quality, max(2.0, c.min_distance_frac * g0.shape[1]),
                             c.grid_x, c.grid_y, c.min_isotropy)
         if p0 is None or len(p0) < c.min_inliers:
             return None, 0

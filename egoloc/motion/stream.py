@@ -45,6 +45,7 @@ class StageTimes:
     hands: float = 0.0       # detection and the whole-clip hand choice
     lift: float = 0.0        # each candidate's 3D point
     register: float = 0.0    # 3D registration or 2D homographies
+    exclude: float = 0.0     # what the registration leaves out besides the hands (detect stage)
     repeats: float = 0.0     # scene-cut and repeated-frame checks
     speed: float = 0.0
     total: float = 0.0
@@ -66,6 +67,7 @@ class Motion(Protocol):
 
 Register = Callable[["Frame", "np.ndarray | None"], None]
 Lift = Callable[["Frame", HandObservation], object]
+Exclude = Callable[["Frame", "np.ndarray | None"], "np.ndarray | None"]
 
 
 @dataclass
@@ -127,10 +129,14 @@ def hand_union(obs: HandObservation) -> np.ndarray | None:
 def run_stream(clip, detector, *, need_rgb: bool, need_depth: bool, lift: Lift | None,
                motion: Motion | None, register: Register | None, repeat_cfg: RepeatConfig,
                cut_cfg: CutConfig, skip_repeats: bool, threads: int = 1,
-               progress: Progress | None = None, times: StageTimes | None = None) -> StreamResult:
-    """One pass over the clip (see module doc). `register(frame, hand_union)` adds a frame to
-    `motion` (which `restart()`s at each cut); `skip_repeats`: a repeated picture copies the
-    previous frame's detection (and `register` sees frame.repeat) instead of detecting again."""
+               progress: Progress | None = None, times: StageTimes | None = None,
+               exclude: Exclude | None = None) -> StreamResult:
+    """One pass over the clip (see module doc). `register(frame, excluded)` adds a frame to
+    `motion` (which `restart()`s at each cut); `excluded` is the union of the frame's hands, or
+    what `exclude(frame, union)` makes of it (the forearm joined to it): that runs in the detect
+    stage, beside the detector, so that the register stage, the pass's longest, does only the
+    registration. `skip_repeats`: a repeated picture copies the previous frame's detection (and
+    `register` sees frame.repeat) instead of detecting again."""
     times = times or StageTimes()
     n = clip.num_frames
     repeats, cutter = RepeatDetector(repeat_cfg), CutDetector(cut_cfg)
@@ -159,33 +165,54 @@ def run_stream(clip, detector, *, need_rgb: bool, need_depth: bool, lift: Lift |
             rt.read_cpu += time.thread_time() - c0
             yield Frame(i, rgb, depth, pre, cut, rep)
 
-    def detect(f: Frame) -> tuple[Frame, np.ndarray | None]:
+    chunk = chunk_frames(detector)
+
+    def analyse(det, f: Frame, warm: Frame | None, st: StageTimes):
+        """What one detector makes of frame f, alone: (observation, lifted points, excluded
+        region), or None for a repeated picture (settled from the frame before). With chunks,
+        `det` starts afresh at each chunk's first frame, after seeing the frame before it
+        (`warm`), so that any detector instance can take any chunk."""
         t0, c0 = time.perf_counter(), time.thread_time()
-        if f.cut:
-            detector.new_scene()
-        if f.repeat and skip_repeats and observations:
+        if f.cut or (chunk and f.index % chunk == 0 and f.index > 0):
+            det.new_scene()
+            if warm is not None and not f.cut:
+                _detect(det, warm)
+        if f.repeat and skip_repeats and f.index > 0:
+            st.hands += time.perf_counter() - t0
+            st.detect_cpu += time.thread_time() - c0
+            return None
+        obs = _detect(det, f)
+        excl, pts = hand_union(obs), {}
+        t1 = time.perf_counter()
+        st.hands += t1 - t0
+        if lift is not None:
+            for c in (obs.candidates or ([obs] if obs.detected else [])):
+                pts[id(c)] = lift(f, c)
+        t2 = time.perf_counter()
+        st.lift += t2 - t1
+        if exclude is not None and motion is not None:
+            excl = exclude(f, excl)
+            st.exclude += time.perf_counter() - t2
+        for c in [obs, *obs.candidates]:   # masks are consumed: never hold a clip's masks in memory
+            c.mask = None
+        st.detect_cpu += time.thread_time() - c0
+        return obs, pts, excl
+
+    def settle(f: Frame, res) -> tuple[Frame, np.ndarray | None]:
+        """Frame f's analysis joins the clip's, in frame order."""
+        if res is None:
             # the same picture again: its detection (and its motion) are the previous frame's
             prev = observations[-1]
             obs = copy_observation(prev)
             old = lifted[-1]
             pts = {id(b): old[id(a)] for a, b in zip([prev, *prev.candidates], [obs, *obs.candidates])
                    if id(a) in old}
-            excl, copied = None, True
+            excl = None
         else:
             f.repeat = False
-            obs = detector.detect(f.rgb, f.index) if f.pre is None else detector.detect(f.rgb, f.index, pre=f.pre)
-            excl, copied, pts = hand_union(obs), False, {}
-        t1 = time.perf_counter()
-        times.hands += t1 - t0
-        if lift is not None and not copied:
-            for c in (obs.candidates or ([obs] if obs.detected else [])):
-                pts[id(c)] = lift(f, c)
-        times.lift += time.perf_counter() - t1
-        for c in [obs, *obs.candidates]:   # masks are consumed: never hold a clip's masks in memory
-            c.mask = None
+            obs, pts, excl = res
         observations.append(obs)
         lifted.append(pts)
-        times.detect_cpu += time.thread_time() - c0
         if progress is not None:
             progress("track", f.index + 1, n)
         return f, excl
@@ -202,14 +229,31 @@ def run_stream(clip, detector, *, need_rgb: bool, need_depth: bool, lift: Lift |
 
     seen = 0
     if threads <= 1:
+        prev = None
         for f in read():
             seen += 1
-            reg(*detect(f))
-    else:
+            reg(*settle(f, analyse(detector, f, prev, times)))
+            prev = f
+    elif not chunk:
         with _Stage(read(), "egoloc-read") as frames, _Sink(reg, "egoloc-register") as sink:
+            prev = None
             for f in frames:
                 seen += 1
-                sink.put(detect(f))
+                sink.put(settle(f, analyse(detector, f, prev, times)))
+                prev = f
+    else:   # chunks of frames go to `threads` detector instances in turn, settled in frame order
+        with _Stage(read(), "egoloc-read") as frames, _Sink(reg, "egoloc-register") as sink, \
+                _Chunks(detector, threads, chunk, analyse) as pool:
+            for f in frames:
+                seen += 1
+                pool.submit(f)
+                for item in pool.ready():
+                    sink.put(settle(*item))
+            for item in pool.ready(wait=True):
+                sink.put(settle(*item))
+        for st in pool.times:
+            for k in ("hands", "lift", "exclude", "detect_cpu"):
+                setattr(times, k, getattr(times, k) + getattr(st, k))
     if seen != n:
         raise InputError(f"{clip.path}: only {seen} of {n} frames decoded")
     times.decode += rt.decode
@@ -220,6 +264,92 @@ def run_stream(clip, detector, *, need_rgb: bool, need_depth: bool, lift: Lift |
 
 
 _DONE = object()
+
+
+def chunk_frames(detector) -> int | None:
+    """Frames per chunk for a detector that can be split over threads (`chunk_frames` and
+    `fork()`), else None. Its result depends on the chunks, not on the threads."""
+    c = getattr(detector, "chunk_frames", None)
+    return int(c) if c and hasattr(detector, "fork") else None
+
+
+def _detect(det, f: Frame) -> HandObservation:
+    return det.detect(f.rgb, f.index) if f.pre is None else det.detect(f.rgb, f.index, pre=f.pre)
+
+
+class _Chunks:
+    """Frame i goes to detector instance (i // chunk) % k (the detector itself and k-1 forks),
+    each in its own thread, with the chunk's first frame preceded by the frame before it (the
+    warm-up of `analyse`). `ready()` yields (frame, analysis) in frame order as far as done.
+    At most about k chunks of frames are in flight: memory does not grow with the clip."""
+
+    def __init__(self, detector, k: int, chunk: int, analyse):
+        self.dets = [detector] + [detector.fork() for _ in range(k - 1)]
+        self.chunk, self.analyse = chunk, analyse
+        self.times = [StageTimes() for _ in self.dets]
+        self._in = [queue.Queue(maxsize=chunk + 2) for _ in self.dets]
+        self._done: dict[int, tuple] = {}
+        self._cv = threading.Condition()
+        self._next = 0          # the next frame to hand out in order
+        self._sent = 0
+        self._prev: Frame | None = None
+        self._stop = threading.Event()
+        self._ths = [threading.Thread(target=self._work, args=(w,), name=f"egoloc-detect-{w}", daemon=True)
+                     for w in range(len(self.dets))]
+
+    def _work(self, w: int) -> None:
+        q, det, st = self._in[w], self.dets[w], self.times[w]
+        while True:
+            item = q.get()
+            if item is _DONE:
+                return
+            f, warm = item
+            try:
+                res = (self.analyse(det, f, warm, st),) if not self._stop.is_set() else (None,)
+            except BaseException as e:   # re-raised in frame order by ready()
+                res = (e,)
+            with self._cv:
+                self._done[f.index] = (f, res[0])
+                self._cv.notify_all()
+
+    def submit(self, f: Frame) -> None:
+        w = (f.index // self.chunk) % len(self.dets)
+        warm = self._prev if f.index % self.chunk == 0 else None
+        while True:
+            try:
+                self._in[w].put((f, warm), timeout=0.1)
+                break
+            except queue.Full:
+                continue
+        self._prev = f
+        self._sent += 1
+
+    def ready(self, wait: bool = False):
+        while self._next < self._sent:
+            with self._cv:
+                while wait and self._next not in self._done:
+                    self._cv.wait(timeout=0.1)
+                item = self._done.pop(self._next, None)
+            if item is None:
+                return
+            self._next += 1
+            if isinstance(item[1], BaseException):
+                raise item[1]
+            yield item
+
+    def __enter__(self):
+        for th in self._ths:
+            th.start()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self._stop.set()
+        for q in self._in:
+            q.put(_DONE)
+        for th in self._ths:
+            th.join(timeout=30)
+        for det in self.dets[1:]:
+            det.close()
 
 
 class _Stage:
