@@ -21,7 +21,7 @@ from ..errors import InputError
 from ..hands import make_detector
 from ..hands.base import HandObservation, observation_arrays
 from .lift import LiftConfig, lift_hand
-from .planar import PlanarConfig, PlanarMotion, apply_homography
+from .planar import PlanarConfig, PlanarInput, PlanarMotion, apply_homography
 from .register import EgoMotion, RegistrationConfig
 from .attached import AttachedConfig, attached_region
 from .cuts import CutConfig, RestartingMotion
@@ -137,6 +137,7 @@ def _run(clip, detector, mode, params, lift_cfg, reg_cfg, planar_cfg, compensate
     shape = (clip.height, clip.width)
     ego = RestartingMotion(lambda: EgoMotion(clip.intrinsics, shape, reg_cfg)) if mode == "3d" and compensate else None
     plane = RestartingMotion(lambda: PlanarMotion(shape, planar_cfg)) if mode == "2d" and compensate else None
+    plane_input = PlanarMotion(shape, planar_cfg)   # its `prepare` only (the scale, the config)
     lift_reasons: dict[str, int] = {}
 
     def lift(f, c):
@@ -144,21 +145,27 @@ def _run(clip, detector, mode, params, lift_cfg, reg_cfg, planar_cfg, compensate
         lift_reasons[r.reason] = lift_reasons.get(r.reason, 0) + 1
         return r.point
 
-    def exclude(f, excl):   # the forearm and a held object move with the hand, not with the camera
-        return attached_region(f.depth, excl, clip.intrinsics, attach_cfg)
+    def prepare(f, excl):
+        """The per-frame part of the registration, in the detect stage: in 3D, the forearm and a
+        held object (they move with the hand, not with the camera); in 2D, the frame's features."""
+        if ego is not None:
+            return attached_region(f.depth, excl, clip.intrinsics, attach_cfg)
+        return plane_input.prepare(f.rgb, excl)
 
     def register(f, excl):
         if ego is not None:
             ego.add(f.depth, excl, f.rgb)
+        elif f.repeat:
+            plane.repeat()
         else:
-            plane.repeat() if f.repeat else plane.add(f.rgb, excl)
+            plane.add(f.rgb, prepared=excl) if isinstance(excl, PlanarInput) else plane.add(f.rgb, excl)
 
     need_rgb = (detector.needs_rgb or mode == "2d"
                 or (ego is not None and reg_cfg.method in ("auto", "features")))
     s = run_stream(clip, detector, need_rgb=need_rgb, need_depth=mode == "3d", lift=lift if mode == "3d" else None,
                    motion=ego or plane, register=register, repeat_cfg=repeat_cfg, cut_cfg=cut_cfg,
                    skip_repeats=mode == "2d", threads=threads, progress=progress, times=times,
-                   exclude=exclude if ego is not None else None)
+                   prepare=prepare if ego is not None or plane is not None else None)
     observations, lifted, cuts, repeated = s.observations, s.lifted, s.cuts, s.repeated
 
     t0 = time.perf_counter()

@@ -38,6 +38,13 @@ class PlanarConfig:
         return asdict(self)
 
 
+@dataclass(frozen=True)
+class PlanarInput:
+    grey: np.ndarray              # at the working scale
+    mask: np.ndarray              # uint8, 0 where no feature may lie
+    corners: np.ndarray | None    # (K,1,2) float32, cfg.max_corners at most
+
+
 class PlanarMotion:
     """Streaming: `add(rgb, hand_mask)` per frame -> frame0_from_frame (3x3, full-resolution px)."""
 
@@ -54,9 +61,13 @@ class PlanarMotion:
         self._prev = None     # (gray, feature mask)
         self._vel = np.eye(3)
 
-    def _prep(self, rgb: np.ndarray, hand_mask: np.ndarray | None):
+    def prepare(self, rgb: np.ndarray, hand_mask: np.ndarray | None) -> "PlanarInput":
+        """What `add` needs of one frame, from that frame alone (the detect stage computes it
+        beside the detector; the chain itself is sequential): the grey picture at the working
+        scale, where features may lie (not on the hand, not on the border), and its corners."""
         import cv2
 
+        c = self.cfg
         g = cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY)
         if self.s != 1.0:
             g = cv2.resize(g, self.size, interpolation=cv2.INTER_AREA)
@@ -66,9 +77,14 @@ class PlanarMotion:
         if hand_mask is not None and hand_mask.any():
             hm = cv2.resize(hand_mask.view(np.uint8) if hand_mask.dtype == bool else hand_mask.astype(np.uint8),
                             self.size, interpolation=cv2.INTER_NEAREST)
-            r = max(1, int(self.cfg.hand_dilate_frac * g.shape[1]))
+            r = max(1, int(c.hand_dilate_frac * g.shape[1]))
             _dilate_into(m, hm, r)
-        return g, m
+        return PlanarInput(g, m, self._corners(g, m, c.max_corners))
+
+    def _corners(self, g: np.ndarray, m: np.ndarray, max_corners: int):
+        c = self.cfg
+        return detect_corners(g, m, max_corners, c.quality, max(2.0, c.min_distance_frac * g.shape[1]),
+                              c.grid_x, c.grid_y, c.min_isotropy)
 
     def _relative(self, prev, cur) -> tuple[np.ndarray | None, int]:
         """cur -> prev transform in downscaled px, or None. Few corners suffice on most frame
@@ -78,13 +94,13 @@ class PlanarMotion:
             H, n = self._relative_with(prev, cur, self.cfg.retry_corners)
         return H, n
 
-    def _relative_with(self, prev, cur, max_corners: int) -> tuple[np.ndarray | None, int]:
+    def _relative_with(self, prev: "PlanarInput", cur: "PlanarInput", max_corners: int
+                       ) -> tuple[np.ndarray | None, int]:
         import cv2
 
-        (g0, m0), (g1, m1) = prev, cur
+        g0, g1, m1 = prev.grey, cur.grey, cur.mask
         c = self.cfg
-        p0 = detect_corners(g0, m0, max_corners, c.quality, max(2.0, c.min_distance_frac * g0.shape[1]),
-                            c.grid_x, c.grid_y, c.min_isotropy)
+        p0 = prev.corners if max_corners == c.max_corners else self._corners(g0, prev.mask, max_corners)
         if p0 is None or len(p0) < c.min_inliers:
             return None, 0
         p0 = p0.reshape(-1, 1, 2)
@@ -109,8 +125,10 @@ class PlanarMotion:
             return None, int(len(a))
         return np.vstack([A, [0, 0, 1]]), int(inl.sum())
 
-    def add(self, rgb: np.ndarray, hand_mask: np.ndarray | None) -> np.ndarray:
-        cur = self._prep(rgb, hand_mask)
+    def add(self, rgb: np.ndarray | None, hand_mask: np.ndarray | None = None,
+            prepared: "PlanarInput | None" = None) -> np.ndarray:
+        """The next frame: its picture and hand mask, or what `prepare` made of them."""
+        cur = prepared if prepared is not None else self.prepare(rgb, hand_mask)
         if self._prev is None:
             pose, st, n = np.eye(3), "ref", 0
         else:

@@ -45,7 +45,7 @@ class StageTimes:
     hands: float = 0.0       # detection and the whole-clip hand choice
     lift: float = 0.0        # each candidate's 3D point
     register: float = 0.0    # 3D registration or 2D homographies
-    exclude: float = 0.0     # what the registration leaves out besides the hands (detect stage)
+    prepare: float = 0.0     # the registration's per-frame part, in the detect stage
     repeats: float = 0.0     # scene-cut and repeated-frame checks
     speed: float = 0.0
     total: float = 0.0
@@ -67,7 +67,7 @@ class Motion(Protocol):
 
 Register = Callable[["Frame", "np.ndarray | None"], None]
 Lift = Callable[["Frame", HandObservation], object]
-Exclude = Callable[["Frame", "np.ndarray | None"], "np.ndarray | None"]
+Prepare = Callable[["Frame", "np.ndarray | None"], object]
 
 
 @dataclass
@@ -130,12 +130,12 @@ def run_stream(clip, detector, *, need_rgb: bool, need_depth: bool, lift: Lift |
                motion: Motion | None, register: Register | None, repeat_cfg: RepeatConfig,
                cut_cfg: CutConfig, skip_repeats: bool, threads: int = 1,
                progress: Progress | None = None, times: StageTimes | None = None,
-               exclude: Exclude | None = None) -> StreamResult:
+               prepare: Prepare | None = None) -> StreamResult:
     """One pass over the clip (see module doc). `register(frame, excluded)` adds a frame to
     `motion` (which `restart()`s at each cut); `excluded` is the union of the frame's hands, or
-    what `exclude(frame, union)` makes of it (the forearm joined to it): that runs in the detect
-    stage, beside the detector, so that the register stage, the pass's longest, does only the
-    registration. `skip_repeats`: a repeated picture copies the previous frame's detection (and
+    what `prepare(frame, union)` makes of it (the forearm joined to it, the frame's features):
+    the per-frame part of the registration runs in the detect stage, beside the detector, so
+    that the register stage, a sequential chain, does only what needs the frame before. `skip_repeats`: a repeated picture copies the previous frame's detection (and
     `register` sees frame.repeat) instead of detecting again."""
     times = times or StageTimes()
     n = clip.num_frames
@@ -190,9 +190,9 @@ def run_stream(clip, detector, *, need_rgb: bool, need_depth: bool, lift: Lift |
                 pts[id(c)] = lift(f, c)
         t2 = time.perf_counter()
         st.lift += t2 - t1
-        if exclude is not None and motion is not None:
-            excl = exclude(f, excl)
-            st.exclude += time.perf_counter() - t2
+        if prepare is not None and motion is not None:
+            excl = prepare(f, excl)
+            st.prepare += time.perf_counter() - t2
         for c in [obs, *obs.candidates]:   # masks are consumed: never hold a clip's masks in memory
             c.mask = None
         st.detect_cpu += time.thread_time() - c0
@@ -252,7 +252,7 @@ def run_stream(clip, detector, *, need_rgb: bool, need_depth: bool, lift: Lift |
             for item in pool.ready(wait=True):
                 sink.put(settle(*item))
         for st in pool.times:
-            for k in ("hands", "lift", "exclude", "detect_cpu"):
+            for k in ("hands", "lift", "prepare", "detect_cpu"):
                 setattr(times, k, getattr(times, k) + getattr(st, k))
     if seen != n:
         raise InputError(f"{clip.path}: only {seen} of {n} frames decoded")
