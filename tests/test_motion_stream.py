@@ -69,10 +69,10 @@ def test_a_failing_stage_raises_its_own_error_and_stops_the_threads(synth_factor
 
         orig_add = PlanarMotion.add
 
-        def add(self, rgb, mask):
+        def add(self, rgb, mask=None, **kw):
             if len(self.poses) == 20:
                 raise _Boom("registration failed")
-            return orig_add(self, rgb, mask)
+            return orig_add(self, rgb, mask, **kw)
 
         monkeypatch.setattr(PlanarMotion, "add", add)
     else:
