@@ -203,10 +203,21 @@ def test_mediapipe_tracks_in_chunks_with_the_same_result_on_one_or_two_threads(s
     pytest.importorskip("mediapipe")
     from egoloc.hands.mediapipe_hands import MediapipeDetector
 
-    assert MediapipeDetector.chunk_frames and MediapipeDetector(palm_every=5).fork().palm_every == 5
+    det = MediapipeDetector(palm_every=5)
+    assert det.chunk_frames == 20 and det.fork().palm_every == 5 and det.params()["chunk_frames"] == 20
     clip = load_clip(synth_factory(seed=1, size=(320, 240), duration_s=2.0))
     one = compute_track(clip, mode="2d", hands="mediapipe", use_cache=False, threads=1)
     two = compute_track(clip, mode="2d", hands="mediapipe", use_cache=False, threads=2)
-    assert clip.num_frames > 2 * MediapipeDetector.chunk_frames and one.hand_detected.sum() > 10
+    assert clip.num_frames > 2 * det.chunk_frames and one.hand_detected.sum() > 10
     _same(one, two)
     assert np.array_equal(one.hand_landmarks, two.hand_landmarks, equal_nan=True)
+
+
+def test_mediapipe_3d_rgb_variant_forks_into_its_own_class():
+    pytest.importorskip("mediapipe")
+    from egoloc.hands.mediapipe_hands import MediapipeDetector
+    from egoloc.motion.rgb3d import MediapipeWorldDetector, adapt_detector
+
+    world = adapt_detector(MediapipeDetector(palm_every=4))
+    twin = world.fork()
+    assert type(twin) is MediapipeWorldDetector and twin.params() == world.params()

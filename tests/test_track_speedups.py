@@ -33,7 +33,7 @@ def test_box_dilation_equals_a_whole_image_dilation():
 def test_mediapipe_options_are_checked():
     from egoloc.hands.mediapipe_hands import MediapipeDetector
 
-    for bad in ({"palm_every": 0}, {"palm_every": 1.5}, {"input_side": 10}):
+    for bad in ({"palm_every": 0}, {"palm_every": 1.5}, {"input_side": 10}, {"chunk_frames": 1}):
         with pytest.raises(ValueError):
             MediapipeDetector(None, **bad)
     p = MediapipeDetector(None).params()

@@ -47,10 +47,17 @@ def palm_size(landmarks: np.ndarray) -> float:
 
 
 def landmarks_mask(landmarks: np.ndarray, shape: tuple[int, int], dilate_frac: float = 0.25) -> np.ndarray:
-    """Filled convex hull of the landmarks, dilated by dilate_frac * palm size (bool HxW).
+    """Filled convex hull of the landmarks, dilated by dilate_frac * palm size (bool HxW)."""
+    return _hand_mask(landmarks, shape, dilate_frac)[0]
+
+
+def _hand_mask(landmarks: np.ndarray, shape: tuple[int, int], dilate_frac: float
+               ) -> tuple[np.ndarray, np.ndarray | None]:
+    """(the mask of `landmarks_mask`, the mean of its pixels or None when empty).
 
     Drawn inside the hand's bounding box only, and dilated by thresholding a distance transform:
-    cv2.dilate with a palm-sized disc costs ~200 ms on a 1440x1080 frame."""
+    cv2.dilate with a palm-sized disc costs ~200 ms on a 1440x1080 frame. The centroid comes from
+    the box too (moments of a whole 960x540 mask cost 1.5 ms a frame)."""
     import cv2
 
     h, w = shape
@@ -61,14 +68,16 @@ def landmarks_mask(landmarks: np.ndarray, shape: tuple[int, int], dilate_frac: f
     x0, y0 = max(lo[0], 0), max(lo[1], 0)
     x1, y1 = min(hi[0], w), min(hi[1], h)
     if x1 <= x0 or y1 <= y0:
-        return out
+        return out, None
     m = np.zeros((hi[1] - lo[1], hi[0] - lo[0]), np.uint8)
     pts = np.round(landmarks - lo).astype(np.int32)
     cv2.fillConvexPoly(m, cv2.convexHull(pts.reshape(-1, 1, 2)), 1)
     if r >= 1:   # a disc dilation as a distance threshold: O(area), not O(area * r^2)
         m = cv2.distanceTransform(1 - m, cv2.DIST_L2, 3) <= r
-    out[y0:y1, x0:x1] = m[y0 - lo[1]:y1 - lo[1], x0 - lo[0]:x1 - lo[0]].astype(bool)
-    return out
+    box = out[y0:y1, x0:x1]
+    box[...] = m[y0 - lo[1]:y1 - lo[1], x0 - lo[0]:x1 - lo[0]].astype(bool)
+    c = mask_centroid(box)
+    return out, (None if c is None else c + np.array([x0, y0], dtype=np.float64))
 
 
 def link_hands(candidates: list[list[HandObservation]], cuts=(), max_skip: int = 5,
@@ -170,12 +179,11 @@ def _extend(t: dict, i: int, c: HandObservation) -> None:
 class MediapipeDetector(HandDetector):
     name = "mediapipe"
     needs_rgb = True
-    chunk_frames = 20
 
     def __init__(self, clip=None, hand: str = "auto", *, max_num_hands: int = 2, model_complexity: int = 1,
                  min_detection_confidence: float = 0.5, min_tracking_confidence: float = 0.5,
                  rescue_confidence: float | None = 0.3, dilate_frac: float = 0.25, palm_every: int = 3,
-                 input_side: int | None = 480):
+                 input_side: int | None = 480, chunk_frames: int | None = 20):
         if hand not in ("auto", "right", "left", "both"):
             raise ValueError(f"hand must be auto, right, left or both (got {hand!r})")
         if int(palm_every) != palm_every or palm_every < 1:
@@ -184,6 +192,9 @@ class MediapipeDetector(HandDetector):
         if input_side is not None and (int(input_side) != input_side or input_side < 64):
             raise ValueError(f"input_side must be None or a whole number >= 64 (got {input_side!r})")
         self.input_side = None if input_side is None else int(input_side)
+        if chunk_frames is not None and (int(chunk_frames) != chunk_frames or chunk_frames < 2):
+            raise ValueError(f"chunk_frames must be None or a whole number >= 2 (got {chunk_frames!r})")
+        self.chunk_frames = None if chunk_frames is None else int(chunk_frames)   # None: one unbroken chain
         self._tracked = 0      # hands the tracker followed in the last frame
         self.hand = hand
         self.cfg = dict(max_num_hands=max_num_hands, model_complexity=model_complexity,
@@ -197,11 +208,12 @@ class MediapipeDetector(HandDetector):
         self._args = dict(hand=hand, max_num_hands=max_num_hands, model_complexity=model_complexity,
                           min_detection_confidence=min_detection_confidence,
                           min_tracking_confidence=min_tracking_confidence, rescue_confidence=rescue_confidence,
-                          dilate_frac=dilate_frac, palm_every=palm_every, input_side=input_side)
+                          dilate_frac=dilate_frac, palm_every=palm_every, input_side=input_side,
+                          chunk_frames=chunk_frames)
 
-    def fork(self) -> "MediapipeDetector":
+    def fork(self) -> "MediapipeDetector":   # of the same class (the 3d-rgb variant too)
         """Another instance with the same settings and its own MediaPipe graphs (for a chunk)."""
-        return MediapipeDetector(**self._args)
+        return type(self)(**self._args)
 
     # -- mediapipe objects are built lazily: importing mediapipe costs ~1 s
     def _make(self, static: bool):
@@ -250,8 +262,7 @@ class MediapipeDetector(HandDetector):
         for lms, hd in zip(result.multi_hand_landmarks or [], result.multi_handedness or []):
             pts = np.array([[p.x * w, p.y * h] for p in lms.landmark], dtype=np.float64)
             cls = hd.classification[0]
-            m = landmarks_mask(pts, (h, w), self.dilate_frac)
-            c = mask_centroid(m)
+            m, c = _hand_mask(pts, (h, w), self.dilate_frac)
             if c is None:
                 continue
             out.append(HandObservation(mask=m, centroid_px=c, score=float(cls.score), landmarks=pts,
@@ -300,7 +311,8 @@ class MediapipeDetector(HandDetector):
 
     def params(self) -> dict:
         return {"hands": self.name, "hand": self.hand, **self.cfg, "rescue_confidence": self.rescue_confidence,
-                "dilate_frac": self.dilate_frac, "palm_every": self.palm_every, "input_side": self.input_side}
+                "dilate_frac": self.dilate_frac, "palm_every": self.palm_every, "input_side": self.input_side,
+                "chunk_frames": self.chunk_frames}
 
     def close(self) -> None:
         for m in (self._tracker, self._rescuer):
