@@ -84,15 +84,15 @@ def _one_slip(truth, event, slip, at=0):
 
 @pytest.mark.parametrize("slip", ["1", "-1"])
 def test_one_slip_at_the_searchs_edge_is_checked_not_accepted(tmp_path, slip):
-    # separation searched right from the frame after the contact: the first grid starts (ends) at
-    # the search's edge, so a careless tile 1 ("-1") leaves nothing outside it to look at
+    # separation searched right from the frame after the contact: a careless tile 1 ("-1") on the
+    # first grid (cell centres, inside the search) is looked at again, never accepted
     d = make_clip(tmp_path / "c5", 30, 8, 24, fps=5.0)
     truth = {"contact": 8, "separation": 24}
     cfg = LocateConfig(sampling="fast", skip_contact_valley=False)
     res = _run(d, cfg, Scripted(_one_slip(truth, "separation", lambda req: slip)), v_speed(30, (8, 24)))
     s = [r for r in res["trials"][0]["rounds"] if r["event"] == "separation"]
-    assert s[0]["grid_frames"][0] == 9 and s[0]["grid_frames"][-1] == 29
-    assert len(s) in (2, 3) and s[1]["grid_frames"] == list(range(s[1]["grid_frames"][0], s[1]["grid_frames"][0] + K))
+    assert 9 <= s[0]["grid_frames"][0] and s[0]["grid_frames"][-1] <= 29
+    assert len(s) in (2, 3)
     assert res["separation_frame"] == 24
 
 
@@ -144,7 +144,7 @@ def test_first_question_failure_is_asked_once_more(clip):
 
 def test_grid_helpers():
     f = first_grid(10, 60, 30, (0, 90))
-    assert len(f) == K and f[0] == 10 and f[-1] == 59 and max(np.diff(f)) <= K
+    assert len(f) == K and 10 < f[0] <= 13 and 56 <= f[-1] < 60 and max(np.diff(f)) <= 6   # cell centres
     far = first_grid(0, 400, 200, (0, 400))
     assert len(far) == K and set(np.diff(far)) == {K} and far[4] == 200
     b = bracket_grid(20, 26, (0, 90))

@@ -10,8 +10,10 @@ frame in two questions -- the search T-PIVOT spreads over four halvings, done in
 Per event (the same stage segments as the other samplings: contact in the first half of the
 hand's active span, separation after the contact's own low-speed valley; `egoloc.run_trial`):
 
-1. the first grid (no VLM needed to place it): 9 tiles spread evenly over the keyframe
-   segment when it is at most `8 * 9 + 1` frames long (every gap <= 9 frames); a longer segment
+1. the first grid (no VLM needed to place it): 9 tiles at the centres of 9 equal cells of the
+   keyframe segment when it is at most `9 * 9` frames long (every gap <= 9 frames, and a
+   gap of a ninth of the segment, not an eighth: the refinement's bracket is what a noisy
+   observer answers early in, see below); a longer segment
    gets 9 tiles 9 frames apart centred on the speed prior -- an anchor drawn from the segment's
    slowest frames and moved to the edge of its slow run (contact: the run's first frame, the hand
    decelerates into the touch; separation: its last);
@@ -27,9 +29,9 @@ hand's active span, separation after the contact's own low-speed valley; `egoloc
    - tile 1: the event is at or before the first tile; the second grid ends there;
    - "-1": the event is after the last tile; the second grid starts after it;
    (for these two, spaced a third of the first grid's gap apart, at least 1);
-   - tile 1 on the search's first frame, or "-1" with nothing after the last tile: nothing is
-     left outside the grid, so the second grid shows the consecutive frames at that edge (a
-     confirmation: one answer never decides an event while the budget allows a second);
+   - tile 1 or "-1" with fewer than 9 frames left outside the grid: the second grid shows the
+     consecutive frames at that edge of the search, the tile included (a confirmation: one
+     answer never decides an event while the budget allows a second);
    - a first grid that was already consecutive gets a second look centred on its answer;
 3. the second answer is the estimate ("-1": the frame after its last tile); a failed question
    keeps the previous estimate, a failed first question is asked once more;
@@ -85,9 +87,21 @@ def first_grid(lo: int, hi: int, prior: int, bounds: tuple[int, int], k: int = K
     """The first grid's pictures: `k` spread evenly over ``[lo, hi)`` when no two are more than
     `MAX_GAP` apart, else `k` frames `MAX_GAP` apart centred on `prior`, inside `bounds`."""
     lo, hi = int(lo), int(hi)
-    if hi - lo <= (k - 1) * MAX_GAP + 1:
-        return S.uniform_frames(lo, hi, k)
+    if hi - lo <= k * MAX_GAP:
+        return cell_centres(lo, hi, k)
     return S.strided_frames(prior, k, MAX_GAP, bounds[0], bounds[1])
+
+
+def cell_centres(lo: int, hi: int, k: int = K) -> list[int]:
+    """`k` frames at the centres of `k` equal cells of ``[lo, hi)`` (all of it when shorter).
+    Why not both ends: a tile on the segment's edge brackets half a gap that an event is seldom
+    in (the segment is cut around the event), and the gaps between tiles are what the second
+    grid has to show; centres make them the segment's length over `k`, not over `k - 1`."""
+    lo, hi = int(lo), int(hi)
+    if hi - lo <= k:
+        return list(range(lo, hi))
+    step = (hi - lo) / k
+    return sorted({int(lo + np.floor((i + 0.5) * step)) for i in range(k)})
 
 
 def bracket_grid(prev: int, cur: int, bounds: tuple[int, int], k: int = K, pad_before: bool = True) -> list[int]:
@@ -182,7 +196,7 @@ def localize_event(ss: Session, event: str, seg: tuple[int, int], bounds: tuple[
     frames = first_grid(lo, hi, prior, bounds)
     strat = {"keyframes": list(kf.frames), "keyframe_segment": [kf.lo, kf.hi], "keyframe_fallback": kf.fallback,
              "anchor": key, "edge_anchor": prior, "sampling": "first grid: the segment"
-             if hi - lo <= (K - 1) * MAX_GAP + 1 else "first grid: around the speed prior"}
+             if hi - lo <= K * MAX_GAP else "first grid: around the speed prior"}
     rounds: list[Round] = []
     est: int | None = None
     tiebreak = bool(ss.cfg.fast_tiebreak) and budget >= 2
@@ -227,15 +241,18 @@ def localize_event(ss: Session, event: str, seg: tuple[int, int], bounds: tuple[
                 nxt = bracket_grid(frames[i - 1], frames[i], bounds, pad_before=pad_before)
                 why = f"consecutive frames between tiles {i} and {i + 1}"
                 first["bracket"] = (frames[i - 1], frames[i])
-            elif frames[0] > b0:
+            elif frames[0] - b0 >= K:
                 nxt = outside_grid(frames[0], gap, "before", bounds)
                 why = f"frames ending at {cf(frames[0])} (tile 1)"
-            else:                                        # tile 1 on the search's first frame
-                nxt = bracket_grid(frames[0] - 1, frames[0], bounds)
-                why = f"consecutive frames from {cf(frames[0])} (tile 1, nothing before it): confirm"
-        elif frames[-1] + 1 < b1:                        # "-1": the event is after every tile
+            else:                                        # fewer than K frames before tile 1
+                nxt = bracket_grid(b0 - 1, frames[0], bounds, pad_before=False)
+                why = f"consecutive frames from {cf(b0)} (tile 1, the search's start): confirm"
+        elif b1 - 1 - frames[-1] >= K:                   # "-1": the event is after every tile
             nxt = outside_grid(frames[-1], gap, "after", bounds)
             why = f"frames after {cf(frames[-1])} (none)"
+        elif frames[-1] + 1 < b1:                        # fewer than K frames after the last tile
+            nxt = bracket_grid(frames[-1], b1 - 1, bounds, pad_before=False)
+            why = f"consecutive frames up to {cf(b1 - 1)} (none, the search's end): confirm"
         elif len(frames) > 1:                            # "-1" with nothing after the last tile
             nxt = bracket_grid(frames[-2], frames[-1], bounds)
             why = f"consecutive frames up to {cf(frames[-1])} (none, nothing after it): confirm"
