@@ -101,11 +101,17 @@ def test_failed_job_counts_as_missing(tmp_path):
 
 
 def test_variants_grid_list_and_ablations():
-    vs = make_variants(["egoloc", "greedy", "tpivot"], [2, 3], {"feedback": False})
-    assert [v.key for v in vs] == ["egoloc (N_adj=2) (no feedback)", "egoloc (N_adj=3) (no feedback)", "greedy",
+    vs = make_variants(["egoloc", "greedy", "tpivot"], [2, 3], {"feedback": False, "sampling": "adaptive"})
+    assert [v.key for v in vs] == ["egoloc (N_adj=2) (no feedback, adaptive sampling)",
+                                   "egoloc (N_adj=3) (no feedback, adaptive sampling)", "greedy",
                                    "tpivot (N_adj=2)", "tpivot (N_adj=3)"]
-    assert vs[0].params == {"n_adj": 2, "feedback": False} and vs[3].params == {"n_adj": 2}
-    assert vs[0].label == "EgoLoc (N_adj=2, no feedback)"
+    assert vs[0].params == {"n_adj": 2, "feedback": False, "sampling": "adaptive"} and vs[3].params == {"n_adj": 2}
+    assert vs[0].label == "EgoLoc (N_adj=2, no feedback, adaptive sampling)"
+    # the default (fast) sampling shows its own 3x3 grids: one row, named so, whatever N_adj says
+    fast = make_variants(["egoloc", "tpivot"], [2, 3])
+    assert [v.key for v in fast] == ["egoloc", "tpivot (N_adj=2)", "tpivot (N_adj=3)"]
+    assert fast[0].label == "EgoLoc (3x3 grids)"
+    assert make_variants(["egoloc"], params={"sampling": "fast"})[0].label == "EgoLoc (3x3 grids, fast sampling)"
     assert [v.key for v in make_variants(["egoloc", "tpivot"])] == ["egoloc", "tpivot"]
     with pytest.raises(InputError):
         make_variants(["egoloc", "pivot"])

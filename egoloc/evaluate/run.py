@@ -118,7 +118,8 @@ def _applies(key: str, method, sampling: str | None) -> bool:
 
 def make_variants(methods: Sequence[str], grids: Sequence[int] = (2,), params: dict | None = None, *,
                   discriminator_table: bool = False) -> list[Variant]:
-    """The table's rows: each method at each N_adj (a method without N_adj has one row), with
+    """The table's rows: each method at each N_adj (a method without N_adj, or whose sampling has
+    its own grid, has one row, labelled with what that grid shows), with
     `params` (LocateConfig options by name) given to every method they are an option of: shared
     fields to all, EgoLoc's feedback switches to EgoLoc's variants only, and so on. Each option
     that differs from the defaults is named in the row's label.
@@ -159,8 +160,9 @@ def make_variants(methods: Sequence[str], grids: Sequence[int] = (2,), params: d
         s_name = sampling or LocateConfig.sampling
         has_grid = "n_adj" in config_fields(entry.config)
         table = discriminator_table and "vlm_discriminator" in config_fields(entry.config)
-        own_grid = entry.sampled and sampling is not None and SAMPLINGS.get(sampling).own_grid
-        for g in (grids if has_grid else grids[:1]):
+        samp = SAMPLINGS.get(s_name) if entry.sampled else None
+        own_grid = bool(samp and samp.own_grid)          # N_adj does not apply: one row, its own grid named
+        for g in (grids if has_grid and not own_grid else grids[:1]):
             for sw_notes, sw in (_TABLE_III if table else [([], {})]):
                 p: dict[str, Any] = {k: v for k, v in params.items()
                                      if k in shared and k != "sampling" and k not in sw}
@@ -171,8 +173,10 @@ def make_variants(methods: Sequence[str], grids: Sequence[int] = (2,), params: d
                 p.update(given)
                 p.update(sw)
                 notes = [n for k, v in given.items() if (n := _note(k, v))] + sw_notes
-                row_notes = ([f"N_adj={g}"] if has_grid and not own_grid else []) + notes
-                key = m if len(grids) == 1 or not has_grid else f"{m} (N_adj={g})"
+                grid_notes = ([samp.grid_note] if own_grid and samp.grid_note else [] if own_grid
+                              else [f"N_adj={g}"] if has_grid else [])
+                row_notes = grid_notes + notes
+                key = m if len(grids) == 1 or not has_grid or own_grid else f"{m} (N_adj={g})"
                 if notes:
                     key = f"{key} ({', '.join(notes)})"
                 label = entry.label + (f" ({', '.join(row_notes)})" if row_notes else "")

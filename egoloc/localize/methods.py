@@ -41,6 +41,7 @@ class Method(Entry):
 @dataclass(frozen=True)
 class Sampling(Entry):
     own_grid: bool = False         # its own grid size (N_adj does not apply) at the smallest legible tile
+    grid_note: str = ""            # what its grids show, for table labels when own_grid ("3x3 grids")
     plot_style: tuple[str, str, str, str] = ("#1b57b5", "o", "#7fa6e0", "h")   # colour, marker; 2D's
     questions_per_event: Callable[[Any], int] = lambda cfg: 1
 
@@ -197,6 +198,7 @@ METHODS.register(Method(
 
 DEFAULT_SAMPLING = SAMPLINGS.register(Sampling(
     name="fast", label="Fast (2-3 questions per event)", run=_fast_event, config=FastConfig, own_grid=True,
+    grid_note="3x3 grids",
     plot_style=("#b3261e", "*", "#e8837c", "P"),
     questions_per_event=lambda cfg: (int(cfg.fast_calls_per_event) + (1 if cfg.fast_tiebreak else 0))
     if cfg.feedback else 1,
