@@ -91,8 +91,12 @@ def test_one_slip_at_the_searchs_edge_is_checked_not_accepted(tmp_path, slip):
     cfg = LocateConfig(sampling="fast", skip_contact_valley=False)
     res = _run(d, cfg, Scripted(_one_slip(truth, "separation", lambda req: slip)), v_speed(30, (8, 24)))
     s = [r for r in res["trials"][0]["rounds"] if r["event"] == "separation"]
-    assert 9 <= s[0]["grid_frames"][0] and s[0]["grid_frames"][-1] <= 29
-    assert len(s) in (2, 3)
+    f0, f1 = s[0]["grid_frames"], s[1]["grid_frames"]
+    assert 9 <= f0[0] and f0[-1] <= 29
+    # fewer than K frames outside the grid on the slip's side: K consecutive frames at that edge,
+    # the answered tile among them
+    assert len(s) in (2, 3) and f1 == list(range(f1[0], f1[0] + K))
+    assert (f1[0] == 9 and f0[0] in f1) if slip == "1" else (f1[-1] == 29 and f0[-1] in f1)
     assert res["separation_frame"] == 24
 
 
