@@ -84,7 +84,7 @@ def edge_anchor(ss: Session, event: str, frame: int, bounds: tuple[int, int]) ->
 
 
 def first_grid(lo: int, hi: int, prior: int, bounds: tuple[int, int], k: int = K) -> list[int]:
-    """The first grid's pictures: `k` spread evenly over ``[lo, hi)`` when no two are more than
+    """The first grid's pictures: `k` cell centres of ``[lo, hi)`` when no two are more than
     `MAX_GAP` apart, else `k` frames `MAX_GAP` apart centred on `prior`, inside `bounds`."""
     lo, hi = int(lo), int(hi)
     if hi - lo <= k * MAX_GAP:
