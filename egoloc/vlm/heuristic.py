@@ -418,11 +418,131 @@ def hold_spans(g: np.ndarray, fps: float, touches: list[tuple[int, int]], near_m
     return out
 
 
+def merge_spans(spans: list[tuple[int, int]], bridge: int) -> list[tuple[int, int]]:
+    """[start, end) spans sorted and joined where they overlap or are at most `bridge` frames apart."""
+    out: list[tuple[int, int]] = []
+    for a, b in sorted(spans):
+        if out and a - out[-1][1] <= bridge:
+            out[-1] = (out[-1][0], max(out[-1][1], b))
+        else:
+            out.append((a, b))
+    return out
+
+
+def extend_spans(spans: list[tuple[int, int]], g: np.ndarray, level: float, bridge: int = 2) -> list[tuple[int, int]]:
+    """Each span grown outward over the frames where the gap stays at most `level` (runs of up
+    to `bridge` frames above it crossed): hysteresis. A touch is found where the gap reaches the
+    contact tolerance, but the hand that touches from the side or wraps around a thing shows
+    its visible points a few millimetres farther off while it closes in and before it lets go;
+    the contact begins and ends where the gap leaves that band, not where it crosses zero."""
+    gi = np.nan_to_num(g, nan=np.inf)
+    n = len(gi)
+    out = []
+    for a, b in spans:
+        f, miss = a - 1, 0
+        while f >= 0 and miss <= bridge:
+            a, miss = (f, 0) if gi[f] <= level else (a, miss + 1)
+            f -= 1
+        f, miss = b, 0
+        while f < n and miss <= bridge:
+            b, miss = (f + 1, 0) if gi[f] <= level else (b, miss + 1)
+            f += 1
+        out.append((a, b))
+    return out
+
+
+def lifted_spans(g: np.ndarray, lifted: np.ndarray, fps: float, lift_m: float = 0.06, near_m: float = 0.04,
+                 bridge_s: float = 0.5, min_s: float = 0.2) -> list[tuple[int, int]]:
+    """Frames where the thing nearest the hand hangs in the air (its lowest visible point more
+    than `lift_m` off the desk) and the hand is within `near_m` of it: things do not float, so
+    the hand carries it -- even when it hides most of the thing (a grasp from above, where the
+    gap to the visible sliver stays centimetres). Breaks up to `bridge_s` joined; runs shorter
+    than `min_s` dropped."""
+    li = (np.nan_to_num(lifted, nan=0.0) > lift_m) & (np.nan_to_num(g, nan=np.inf) <= near_m)
+    runs = merge_spans(_runs(li), max(1, int(round(bridge_s * fps))))
+    return [(a, b) for a, b in runs if b - a >= max(2, int(round(min_s * fps)))]
+
+
+def still_runs(pos: np.ndarray, fps: float, still_m_s: float = 0.15, dwell_s: float = 0.3) -> list[tuple[int, int]]:
+    """[start, end) runs of at least `dwell_s` where the hand (the median of its mask's depth
+    points, camera coordinates) moves slower than `still_m_s` (a 3-frame median of the frame to
+    frame speed; unknown frames are not still)."""
+    from scipy.ndimage import median_filter
+
+    p = np.asarray(pos, dtype=np.float64)
+    sp = np.full(len(p), np.inf)
+    if len(p) > 1:
+        d = np.linalg.norm(np.diff(p, axis=0), axis=1) * float(fps)
+        sp[1:] = np.nan_to_num(d, nan=np.inf)
+    sp = median_filter(sp, 3, mode="nearest") if len(sp) >= 3 else sp
+    k = max(2, int(round(dwell_s * fps)))
+    return [(a, b) for a, b in _runs(sp <= still_m_s) if b - a >= k]
+
+
+def dwell_edges(spans: list[tuple[int, int]], g: np.ndarray, pos: np.ndarray, fps: float, seen_m: float = 0.025,
+                still_m_s: float = 0.15, dwell_s: float = 0.3, reach_s: float = 1.0) -> list[tuple[int, int]]:
+    """Span edges the gap cannot place, placed by the hand's own stillness: where the gap at a
+    span's first (last) frame is above `seen_m` the thing is hidden under the hand there, so the
+    contact is the start of the hand's last still dwell ending at most `reach_s` before the span
+    (it came down onto the thing, then lifted it), and the separation the end of its first still
+    dwell starting at most `reach_s` after it (it set the thing down, then moved off)."""
+    gi = np.nan_to_num(g, nan=np.inf)
+    runs = still_runs(pos, fps, still_m_s, dwell_s)
+    reach = max(1, int(round(reach_s * fps)))
+    out = []
+    for a, b in spans:
+        if gi[a] > seen_m:
+            before = [r for r in runs if r[1] <= a + 1]
+            if before and a - before[-1][1] <= reach:
+                a = min(a, before[-1][0])
+        if gi[b - 1] > seen_m:
+            after = [r for r in runs if r[0] >= b - 1]
+            if after and after[0][0] - b <= reach:
+                b = max(b, after[0][1])
+        out.append((a, b))
+    return out
+
+
+@dataclass(frozen=True)
+class HandRule:
+    """The per-hand contact rule's settings (module doc, 5.); gaps beyond the contact tolerance."""
+
+    min_touch_s: float = 0.2
+    hold_mm: float = 15.0
+    hold_s: float = 1.5
+    hold_rise_mm: float = 20.0
+    band_mm: float = 12.0            # hysteresis: a touch lasts while the gap stays within this
+    lift_mm: float = 60.0            # a thing this far off the desk is in the air
+    lift_near_mm: float = 40.0       # ... and a hand this close to it carries it
+    seen_mm: float = 25.0            # a span edge farther than this from any thing: hidden, use the dwell
+    still_m_s: float = 0.15          # the hand is still below this speed ...
+    dwell_s: float = 0.3             # ... for at least this long
+
+
+def hand_spans(g: np.ndarray, lifted: np.ndarray, pos: np.ndarray | None, fps: float,
+               rule: HandRule = HandRule()) -> list[tuple[int, int]]:
+    """One hand's [contact, separation) spans from its per-frame gap (less the contact
+    tolerance), the height of the thing nearest to it and its own position (module doc, 5.):
+    touches, holds from above and carried things, joined, grown over the gap's contact band,
+    and edges the gap cannot see placed by the hand's dwell."""
+    touches = touch_spans(g, fps, rule.min_touch_s)
+    spans = touches + hold_spans(g, fps, touches, rule.hold_mm / 1000.0, rule.hold_s, rule.hold_rise_mm / 1000.0,
+                                 rule.min_touch_s)
+    spans += lifted_spans(g, lifted, fps, rule.lift_mm / 1000.0, rule.lift_near_mm / 1000.0)
+    spans = merge_spans(extend_spans(merge_spans(spans, 2), g, rule.band_mm / 1000.0), 2)
+    if pos is not None and len(spans):
+        spans = merge_spans(dwell_edges(spans, g, pos, fps, rule.seen_mm / 1000.0, rule.still_m_s, rule.dwell_s), 2)
+    min_len = max(1, int(round(rule.min_touch_s * fps)))
+    return [(int(a), int(b)) for a, b in spans if b - a >= min_len]
+
+
 # ---- the backend ------------------------------------------------------------------------------
 
 class HeuristicBackend(Backend):
     name = "heuristic"
-    model = "geometry-v4"   # v4: the object re-found near each event
+    # one version for both rules, in the provenance and in the cache key (answers of another
+    # version are never replayed); v5: the per-hand rule's contact band, carried things and dwells
+    model = "geometry-v5"
     simulated = False
 
     def __init__(self, plateau_mm: float = 4.0, near_mm: float = 45.0, settle_s: float = 0.3, open_mm: float = 15.0,
@@ -430,7 +550,8 @@ class HeuristicBackend(Backend):
                  max_points: int = 300, snapshot_mm: float = 60.0, match_mm: float = 50.0, snapshot_tries: int = 15,
                  seed: int = 0, touch_mm: float = 8.0, touch_px: float = 2.0, min_touch_s: float = 0.2,
                  step_mm: float = 20.0, min_px: int = 6, hold_mm: float = 15.0, hold_s: float = 1.5,
-                 hold_rise_mm: float = 20.0):
+                 hold_rise_mm: float = 20.0, band_mm: float = 12.0, lift_mm: float = 60.0, lift_near_mm: float = 40.0,
+                 seen_mm: float = 25.0, still_m_s: float = 0.15, dwell_s: float = 0.3):
         self.plateau_mm = float(plateau_mm)
         self.near_mm = float(near_mm)
         self.settle_s = float(settle_s)
@@ -446,10 +567,10 @@ class HeuristicBackend(Backend):
         self.seed = int(seed)
         self.touch_mm = float(touch_mm)
         self.touch_px = float(touch_px)
-        self.min_touch_s = float(min_touch_s)
         self.step_mm = float(step_mm)            # a depth jump that splits things (frame_gap)
         self.min_px = int(min_px)                # smaller things are depth speckle (frame_gap)
-        self.hold_mm, self.hold_s, self.hold_rise_mm = float(hold_mm), float(hold_s), float(hold_rise_mm)
+        self.rule = HandRule(float(min_touch_s), float(hold_mm), float(hold_s), float(hold_rise_mm), float(band_mm),
+                             float(lift_mm), float(lift_near_mm), float(seen_mm), float(still_m_s), float(dwell_s))
         self.ctx: ClipContext | None = None
         self._est: HeuristicEstimate | None = None
         self._hand_iv: dict[str, list[tuple[int, int]]] = {}
@@ -471,10 +592,10 @@ class HeuristicBackend(Backend):
         clip, tr = self.ctx.clip, self.ctx.track
         key = clip.content_key() if hasattr(clip, "content_key") else str(getattr(clip, "path", ""))
         tkey = (getattr(tr, "params", {}) or {}).get("cache_key", "") if tr is not None else ""
-        # the per-hand rule's settings and its version (v3: things split at depth jumps, speckle
-        # dropped, holds from above, touches bridged) keep cached answers of another rule from being replayed
-        return (f"{key}:{tkey}:{getattr(tr, 'mode', '')}:hand-v3:touch{self.touch_mm:g}/{self.touch_px:g}/"
-                f"{self.min_touch_s:g}/{self.step_mm:g}/{self.min_px}/hold{self.hold_mm:g}/{self.hold_s:g}/{self.hold_rise_mm:g}")
+        # the version and the per-hand rule's settings keep cached answers of another rule from being replayed
+        rule = ",".join(f"{v:g}" for v in vars(self.rule).values())
+        return (f"{key}:{tkey}:{getattr(tr, 'mode', '')}:{self.model}:touch{self.touch_mm:g}/{self.touch_px:g}/"
+                f"{self.step_mm:g}/{self.min_px}:{rule}")
 
     # ---- the whole-clip estimate --------------------------------------------------------------
     def estimate(self) -> HeuristicEstimate:
@@ -674,11 +795,13 @@ class HeuristicBackend(Backend):
             return np.asarray(hands[hand].speed, dtype=np.float64)
         return np.asarray(tr.speed, dtype=np.float64)
 
-    def _geometric_gaps(self, hand: str) -> tuple[np.ndarray, np.ndarray] | None:
-        """Per frame, the gap from `hand` to the nearest thing standing on the desk, less the
+    def _geometric_gaps(self, hand: str) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+        """Per frame: the gap from `hand` to the nearest thing standing on the desk, less the
         contact tolerance of that frame (`touch_mm` + `touch_px` pixels at the hand's depth: the
-        visible gap of a touching hand is a few pixels, whatever the resolution); <= 0 = touching,
-        NaN without hand points. None when the clip has no depth or no mask of this hand."""
+        visible gap of a touching hand is a few pixels, whatever the resolution; <= 0 =
+        touching), how high that thing is off the desk, and the hand's position (the median of
+        its mask's depth points, camera coordinates); NaN without hand points. None when the
+        clip has no depth or no mask of this hand."""
         clip, tr = self.ctx.clip, self.ctx.track
         if not clip.has_depth or (tr is not None and getattr(tr, "mode", "3d") != "3d"):
             return None
@@ -686,15 +809,20 @@ class HeuristicBackend(Backend):
             return None
         rng = np.random.default_rng(self.seed)
         out = np.full((clip.num_frames, 2), np.nan)
+        pos = np.full((clip.num_frames, 3), np.nan)
         for t in range(clip.num_frames):
             m = self._hand_mask(t, hand)
             if m is None or not m.any():
                 continue
             U = clip.mask(t) if clip.mask_files else m
-            out[t] = frame_gap(clip.depth(t), clip.intrinsics, m, m if U is None else (U | m), rng,
+            D = clip.depth(t)
+            out[t] = frame_gap(D, clip.intrinsics, m, m if U is None else (U | m), rng,
                                self.max_points, self.step_mm / 1000.0,
                                self.touch_mm / 1000.0, self.touch_px, self.min_px)
-        return out[:, 0], out[:, 1]
+            sel = m.astype(bool) & np.isfinite(D)
+            if sel.sum() >= 5:
+                pos[t] = np.median(_points(D, clip.intrinsics)[sel], axis=0)
+        return out[:, 0], out[:, 1], pos
 
     def hand_intervals(self, hand: str) -> list[tuple[int, int]]:
         """The [contact, separation) spans of `hand` this judge sees (module doc, 5.); a span still
@@ -706,10 +834,7 @@ class HeuristicBackend(Backend):
         g = self._geometric_gaps(hand)
         spans: list[tuple[int, int]] = []
         if g is not None:
-            g = g[0]
-            spans = touch_spans(g, clip.fps, self.min_touch_s)
-            spans = sorted(set(spans + hold_spans(g, clip.fps, spans, self.hold_mm / 1000.0, self.hold_s,
-                                                  self.hold_rise_mm / 1000.0, self.min_touch_s)))
+            spans = hand_spans(g[0], g[1], g[2], clip.fps, self.rule)
         else:                                   # one interaction per scene, from that hand's dwells
             speed = self._hand_speed(hand)
             cuts = [0] + [int(c) for c in (getattr(tr, "cuts", None) or []) if 0 < int(c) < n] + [n]
