@@ -213,3 +213,67 @@ def test_touch_and_hold_spans():
     assert H.hold_spans(g, fps, touches, 0.015, 3.0, 0.02) == []        # too short to be a hold
     hover = np.where(np.arange(100) % 2, 0.05, 0.06)                    # several cm off: no hold
     assert H.hold_spans(hover, fps, [], 0.015, 1.5, 0.02) == []
+
+
+def test_a_touch_lasts_while_the_gap_stays_in_its_band():
+    # the gap reaches the tolerance only in the middle of the grasp; before and after it the
+    # visible points are 5-10 mm off (a grasp from the side), with a 2-frame spike of depth noise
+    g = np.full(60, 0.05)
+    g[20:40] = 0.007
+    g[26:32] = -0.002
+    g[23:25] = 0.03
+    assert H.touch_spans(g, 15.0, 0.2) == [(26, 32)]
+    assert H.extend_spans([(26, 32)], g, 0.012) == [(20, 40)]
+    assert H.extend_spans([(26, 32)], g, 0.012, bridge=1) == [(25, 40)]     # the spike stops it
+    assert H.extend_spans([(26, 32)], g, 0.005) == [(26, 32)]               # outside the band
+
+
+def test_a_thing_in_the_air_next_to_the_hand_is_carried():
+    fps = 15.0
+    g = np.full(80, 0.06)
+    lifted = np.full(80, 0.02)               # the nearest thing stands on the desk ...
+    lifted[30:50] = 0.12                     # ... then hangs 12 cm up in the air
+    g[30:50] = 0.03                          # 3 cm from the sliver of it the hand leaves visible
+    g[40] = 0.05                             # one frame farther: still carried
+    assert H.lifted_spans(g, lifted, fps) == [(30, 50)]
+    far = g.copy()
+    far[30:50] = 0.08                        # the hand 8 cm from a thing in the air: not its hold
+    assert H.lifted_spans(far, lifted, fps) == []
+    assert H.lifted_spans(g, np.full(80, 0.02), fps) == []   # on the desk: nothing is carried
+
+
+def test_hidden_edges_are_placed_by_the_hands_dwell():
+    fps = 10.0
+    pos = np.zeros((60, 3))
+    pos[:10, 2] = np.linspace(0.2, 0.0, 10)  # the hand comes down (2 cm a frame) ...
+    # ... rests 10-19 on the thing it hides, lifts it 20-39 (carried), sets it down and rests
+    # 40-49, then moves off
+    pos[20:40, 1] = np.linspace(0.0, 0.6, 20)                    # 0.3 m/s
+    pos[40:50, 1] = 0.6
+    pos[50:, 1] = 0.6 + np.linspace(0.03, 0.3, 10)
+    runs = H.still_runs(pos, fps, 0.15, 0.3)
+    assert runs[0][0] in (9, 10, 11) and runs[-1][1] in (49, 50, 51)
+    g = np.full(60, 0.06)                    # the gap never sees the hidden thing ...
+    g[22:38] = 0.03                          # ... only the sliver in the air
+    c, s = H.dwell_edges([(22, 38)], g, pos, fps)[0]
+    assert abs(c - 10) <= 1 and abs(s - 50) <= 1
+    seen = g.copy()
+    seen[22] = seen[37] = 0.005              # edges the gap does see are kept
+    assert H.dwell_edges([(22, 38)], seen, pos, fps) == [(22, 38)]
+
+
+def test_hand_spans_puts_the_rules_together():
+    fps = 15.0
+    n = 120
+    g, lifted, pos = np.full(n, 0.06), np.full(n, 0.01), np.zeros((n, 3))
+    g[10:30] = 0.008                         # a side grasp: the band ...
+    g[15:25] = -0.003                        # ... around a touch
+    g[60:80] = 0.03                          # a carried thing, its edges hidden under a still hand
+    lifted[60:80] = 0.1
+    pos[:50, 0] = np.linspace(0.0, 1.0, 50)  # moving fast (0.3 m/s) except while resting 50-59
+    pos[50:60, 0] = 1.0
+    pos[60:, 0] = 1.0 + np.linspace(0.0, 1.2, 60)
+    spans = H.hand_spans(g, lifted, pos, fps)
+    assert spans[0] == (10, 30)
+    assert len(spans) == 2 and abs(spans[1][0] - 50) <= 1 and spans[1][1] == 80
+    assert H.hand_spans(g, lifted, None, fps)[1] == (60, 80)
