@@ -48,11 +48,16 @@ per-frame rule instead, computed once per hand (`hand_intervals`):
    the image border (the forearm), larger than a speck, are "things" (`frame_gap`); the hand's
    gap is the robust distance from its own mask's depth points (`masks_right/`, `masks_left/`,
    or the tracked hand's mask) to them, in that frame alone (no ego-motion needed, so several
-   objects that move between interactions are followed). The hand is in contact while the gap
-   is at most `touch_mm` plus `touch_px` pixels at the hand's depth (`touch_spans`: runs
-   shorter than `min_touch_s` are noise; breaks of up to 2 frames are bridged), or while it
-   holds a thing grasped from above, whose gap stays on a low plateau for `hold_s`
-   (`hold_spans`). Contact = the first frame of a span, separation = the first frame after it.
+   objects that move between interactions are followed). The hand touches where the gap is at
+   most `touch_mm` plus `touch_px` pixels at the hand's depth (`touch_spans`: runs shorter than
+   `min_touch_s` are noise; breaks of up to 2 frames are bridged), holds a thing grasped from
+   above where the gap stays on a low plateau for `hold_s` (`hold_spans`), and carries a thing
+   that hangs in the air next to it (`lifted_spans`: things do not float). Each such span grows
+   over the frames where the gap stays within `band_mm` (`extend_spans`: a grasp from the side
+   shows its visible points a few millimetres off while the fingers close and open), and an edge
+   where no thing is seen near the hand at all (it hides the thing) is placed by the hand's
+   dwell: the still stretch it came down onto the thing in, or set it down in (`dwell_edges`).
+   Contact = the first frame of a span, separation = the first frame after it (`hand_spans`).
    Without depth or a mask of that hand: one interaction per scene (between scene cuts) from
    the kinematic dwells of that hand's speed (rule 4).
 6. A question about event E of hand h is answered against the estimated E event of h nearest to
