@@ -266,7 +266,7 @@ def test_hand_spans_puts_the_rules_together():
     fps = 15.0
     n = 120
     g, lifted, pos = np.full(n, 0.06), np.full(n, 0.01), np.zeros((n, 3))
-    g[10:30] = 0.008                         # a side grasp: the band ...
+    g[10:30] = 0.006                         # a side grasp: the band ...
     g[15:25] = -0.003                        # ... around a touch
     g[60:80] = 0.03                          # a carried thing, its edges hidden under a still hand
     lifted[60:80] = 0.1

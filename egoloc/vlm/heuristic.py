@@ -516,7 +516,7 @@ class HandRule:
     hold_mm: float = 15.0
     hold_s: float = 1.5
     hold_rise_mm: float = 20.0
-    band_mm: float = 12.0            # hysteresis: a touch lasts while the gap stays within this
+    band_mm: float = 8.0             # hysteresis: a touch lasts while the gap stays within this
     lift_mm: float = 60.0            # a thing this far off the desk is in the air
     lift_near_mm: float = 40.0       # ... and a hand this close to it carries it
     seen_mm: float = 25.0            # a span edge farther than this from any thing: hidden, use the dwell
@@ -555,7 +555,7 @@ class HeuristicBackend(Backend):
                  max_points: int = 300, snapshot_mm: float = 60.0, match_mm: float = 50.0, snapshot_tries: int = 15,
                  seed: int = 0, touch_mm: float = 8.0, touch_px: float = 2.0, min_touch_s: float = 0.2,
                  step_mm: float = 20.0, min_px: int = 6, hold_mm: float = 15.0, hold_s: float = 1.5,
-                 hold_rise_mm: float = 20.0, band_mm: float = 12.0, lift_mm: float = 60.0, lift_near_mm: float = 40.0,
+                 hold_rise_mm: float = 20.0, band_mm: float = 8.0, lift_mm: float = 60.0, lift_near_mm: float = 40.0,
                  seen_mm: float = 25.0, still_m_s: float = 0.15, dwell_s: float = 0.3):
         self.plateau_mm = float(plateau_mm)
         self.near_mm = float(near_mm)
