@@ -66,6 +66,7 @@ per-frame rule instead, computed once per hand (`hand_intervals`):
 """
 from __future__ import annotations
 
+from collections import OrderedDict
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -543,6 +544,9 @@ def hand_spans(g: np.ndarray, lifted: np.ndarray, pos: np.ndarray | None, fps: f
 
 # ---- the backend ------------------------------------------------------------------------------
 
+_CURVES: "OrderedDict[str, tuple]" = OrderedDict()   # the per-hand curves of recent clips (a few KB each)
+_CURVES_MAX = 64
+
 class HeuristicBackend(Backend):
     name = "heuristic"
     # one version for both rules, in the provenance and in the cache key (answers of another
@@ -812,6 +816,12 @@ class HeuristicBackend(Backend):
             return None
         if self._hand_mask(0, hand) is None and not (hand in getattr(clip, "hand_mask_files", {})):
             return None
+        # every method run on a clip binds the judge anew (evaluate: egoloc, then the published
+        # method): the curves, its costly part, are measured once per clip, hand and setting
+        memo = f"{self.cache_scope()}:{hand}:{self.max_points}:{self.seed}"
+        if memo in _CURVES:
+            _CURVES.move_to_end(memo)
+            return _CURVES[memo]
         rng = np.random.default_rng(self.seed)
         out = np.full((clip.num_frames, 2), np.nan)
         pos = np.full((clip.num_frames, 3), np.nan)
@@ -827,7 +837,10 @@ class HeuristicBackend(Backend):
             sel = m.astype(bool) & np.isfinite(D)
             if sel.sum() >= 5:
                 pos[t] = np.median(_points(D, clip.intrinsics)[sel], axis=0)
-        return out[:, 0], out[:, 1], pos
+        _CURVES[memo] = (out[:, 0], out[:, 1], pos)
+        while len(_CURVES) > _CURVES_MAX:
+            _CURVES.popitem(last=False)
+        return _CURVES[memo]
 
     def hand_intervals(self, hand: str) -> list[tuple[int, int]]:
         """The [contact, separation) spans of `hand` this judge sees (module doc, 5.); a span still
