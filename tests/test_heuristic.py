@@ -277,3 +277,11 @@ def test_hand_spans_puts_the_rules_together():
     assert spans[0] == (10, 30)
     assert len(spans) == 2 and abs(spans[1][0] - 50) <= 1 and spans[1][1] == 80
     assert H.hand_spans(g, lifted, None, fps)[1] == (60, 80)
+    # a thing in the air that the hand also touches: the touch places the edges, not the
+    # approach to it (another hand may carry the thing towards this one)
+    lifted[5:30] = 0.2
+    g[5:10] = 0.03
+    assert H.hand_spans(g, lifted, pos, fps)[0] == (10, 30)
+    # a dwell ending more than 0.3 s before the span is not the one it came down in
+    assert H.dwell_edges([(62, 80)], g, pos, fps)[0][0] == 50
+    assert H.dwell_edges([(66, 80)], g, pos, fps) == [(66, 80)]

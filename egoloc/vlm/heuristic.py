@@ -486,7 +486,7 @@ def still_runs(pos: np.ndarray, fps: float, still_m_s: float = 0.15, dwell_s: fl
 
 
 def dwell_edges(spans: list[tuple[int, int]], g: np.ndarray, pos: np.ndarray, fps: float, seen_m: float = 0.025,
-                still_m_s: float = 0.15, dwell_s: float = 0.3, reach_s: float = 1.0) -> list[tuple[int, int]]:
+                still_m_s: float = 0.15, dwell_s: float = 0.3, reach_s: float = 0.3) -> list[tuple[int, int]]:
     """Span edges the gap cannot place, placed by the hand's own stillness: where the gap at a
     span's first (last) frame is above `seen_m` the thing is hidden under the hand there, so the
     contact is the start of the hand's last still dwell ending at most `reach_s` before the span
@@ -534,7 +534,8 @@ def hand_spans(g: np.ndarray, lifted: np.ndarray, pos: np.ndarray | None, fps: f
     touches = touch_spans(g, fps, rule.min_touch_s)
     spans = touches + hold_spans(g, fps, touches, rule.hold_mm / 1000.0, rule.hold_s, rule.hold_rise_mm / 1000.0,
                                  rule.min_touch_s)
-    spans += lifted_spans(g, lifted, fps, rule.lift_mm / 1000.0, rule.lift_near_mm / 1000.0)
+    spans += [(a, b) for a, b in lifted_spans(g, lifted, fps, rule.lift_mm / 1000.0, rule.lift_near_mm / 1000.0)
+              if not any(x < b and y > a for x, y in touches)]     # a touch places its own edges
     spans = merge_spans(extend_spans(merge_spans(spans, 2), g, rule.band_mm / 1000.0), 2)
     if pos is not None and len(spans):
         spans = merge_spans(dwell_edges(spans, g, pos, fps, rule.seen_mm / 1000.0, rule.still_m_s, rule.dwell_s), 2)
