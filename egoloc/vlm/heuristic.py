@@ -551,7 +551,7 @@ _CURVES_MAX = 64
 class HeuristicBackend(Backend):
     name = "heuristic"
     # one version for both rules, in the provenance and in the cache key (answers of another
-    # version are never replayed); v5: the per-hand rule's contact band, carried things and dwells
+    # version are never replayed): change it whenever either rule changes
     model = "geometry-v5"
     simulated = False
 
