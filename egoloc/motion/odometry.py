@@ -181,8 +181,11 @@ class FeatureOdometry:
         self.size = (max(8, int(round(w * self.s))), max(8, int(round(h * self.s))))
         self.rng = np.random.default_rng(cfg.seed)
 
-    def prepare(self, rgb: np.ndarray, excl: np.ndarray | None, depth: np.ndarray) -> dict:
-        """-> frame features at tracking scale: grey, mask (no hand, valid depth), corners (lazy)."""
+    def prepare(self, rgb: np.ndarray, excl: np.ndarray | None, depth: np.ndarray,
+                gain: np.ndarray | None = None, keep_raw: bool = False) -> dict:
+        """-> frame features at tracking scale: grey, mask (no hand, valid depth), corners (lazy).
+        gain: (h,w) brightness factor at tracking scale applied to the grey picture (the camera's
+        falloff undone, vignette.py); keep_raw: also keep the uncorrected grey ("raw")."""
         import cv2
 
         g = cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY)
@@ -201,8 +204,24 @@ class FeatureOdometry:
         k = np.ones((5, 5), np.uint8)
         edge = (cv2.dilate(z, k) - cv2.erode(z, k)) > self.cfg.edge_frac * np.maximum(z, 0.2)
         m[edge] = 0
-        gs = cv2.GaussianBlur(g.astype(np.float32), (5, 5), 1.0)   # for the direct term and motion masks
-        return {"grey": g, "mask": m, "corners": None, "z": z, "gs": gs}
+        out = {"grey": g, "mask": m, "corners": None, "z": z}
+        if keep_raw:
+            out["raw"] = g
+        self.correct(out, gain)
+        return out
+
+    @staticmethod
+    def correct(f: dict, gain: np.ndarray | None) -> None:
+        """(Re)derive a prepared frame's tracked grey and smoothed grey from its uncorrected grey
+        ("raw" when kept, else "grey" as prepared) with brightness factor `gain` (None: as is)."""
+        import cv2
+
+        g = f.get("raw", f["grey"])
+        if gain is not None:
+            g = np.clip(np.rint(g * gain), 0, 255).astype(np.uint8)
+        f["grey"] = g
+        f["gs"] = cv2.GaussianBlur(g.astype(np.float32), (5, 5), 1.0)   # for the direct term and motion masks
+        f.pop("photo", None)
 
     def _corners(self, f: dict) -> np.ndarray | None:
 

@@ -29,6 +29,7 @@ from ..clip import Intrinsics
 from .dynamic import DynamicConfig, moving_mask
 from .joint import JointConfig, PhotoFrame, RefMaps, photo_frame, reference_maps, refine
 from .odometry import FeatureOdometry, OdometryConfig, inv_rigid
+from .vignette import FalloffEstimate, VignetteConfig, falloff_gain, pair_equations
 
 
 @dataclass(frozen=True)
@@ -63,6 +64,7 @@ class RegistrationConfig:
     odometry: OdometryConfig = field(default_factory=OdometryConfig)
     joint: JointConfig = field(default_factory=JointConfig)
     dynamic: DynamicConfig = field(default_factory=DynamicConfig)
+    vignette: VignetteConfig = field(default_factory=VignetteConfig)
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -157,6 +159,9 @@ class EgoMotion:
         self._moving: np.ndarray | None = None   # last frame's moving-region mask (tracking scale)
         self.moving_share: list[float] = []
         self._since_key = 0
+        # the camera's brightness falloff (vignette.py): learnt from the first registered pairs
+        self.falloff = FalloffEstimate(cfg.vignette) if (self.odo is not None and cfg.vignette.enabled) else None
+        self._gain: np.ndarray | None = None
 
     # ---- clouds -------------------------------------------------------------------------
     def _exclusion(self, hand_mask: np.ndarray | None) -> np.ndarray | None:
@@ -245,7 +250,8 @@ class EgoMotion:
         t = len(self.poses)
         depth = plausible_depth(depth, self.cfg.min_depth_m, self.cfg.max_depth_m)
         excl = self._exclusion(hand_mask)
-        feat = self.odo.prepare(rgb, excl, depth) if (self.odo is not None and rgb is not None) else None
+        feat = (self.odo.prepare(rgb, excl, depth, self._gain, keep_raw=self.falloff is not None and not self.falloff.fixed)
+                if (self.odo is not None and rgb is not None) else None)
         cur = _Frame(t, depth, excl, feat)
         rec = FrameReg(status="no_points")
         if self._good is None:                         # the first usable frame is the reference
@@ -318,6 +324,26 @@ class EgoMotion:
         return moving_mask(ref.feat["gs"], cur.feat["gs"], cur.feat["z"], ref_from_cur, K.fx * s, K.fy * s,
                            (K.cx + 0.5) * s - 0.5, (K.cy + 0.5) * s - 0.5, self.cfg.dynamic)
 
+    def _learn_falloff(self, cur: _Frame, ref: _Frame, ref_from_cur: np.ndarray) -> None:
+        """One registered pair towards the falloff estimate; once it is fixed, the frames kept as
+        references are corrected with it, as every later frame is."""
+        est = self.falloff
+        if est is None or est.fixed or "raw" not in cur.feat or "raw" not in ref.feat:
+            return
+        import cv2
+
+        K, s = self.K, self.odo.s
+        sm = [cv2.GaussianBlur(f.feat["raw"].astype(np.float32), (5, 5), 1.0) for f in (ref, cur)]
+        eq = pair_equations(sm[0], sm[1], cur.feat["z"], cur.feat["mask"] > 0, ref.feat["mask"] > 0, ref_from_cur,
+                            K.fx * s, K.fy * s, (K.cx + 0.5) * s - 0.5, (K.cy + 0.5) * s - 0.5, self.cfg.vignette)
+        if eq is None or not est.add(*eq):
+            return
+        h, w = cur.feat["grey"].shape
+        self._gain = falloff_gain(est.theta, w, h) if np.any(est.theta) else None
+        for f in {id(f): f for f in (cur, self._good, self._key, self._prev) if f is not None and f.feat}.values():
+            if "raw" in f.feat:
+                FeatureOdometry.correct(f.feat, self._gain)
+
     def _exclude(self, cur: _Frame, m: np.ndarray) -> None:
         """Take mask m (tracking scale) out of the current frame's features, direct term and geometry."""
         import cv2
@@ -389,7 +415,9 @@ class EgoMotion:
                     st = status if not self.use_joint else ("joint" if status == "features" else status)
                     self._moving = moving
                     self.moving_share.append(float(moving.mean()) if moving is not None else 0.0)
-                    return self._accept(cur, ref, T, rec, st, update_velocity=strong and gap == 1), rec
+                    pose = self._accept(cur, ref, T, rec, st, update_velocity=strong and gap == 1)
+                    self._learn_falloff(cur, ref, T)
+                    return pose, rec
         self._moving = None
         self.moving_share.append(0.0)
         if self.use_gicp:
@@ -429,4 +457,6 @@ class EgoMotion:
                                                                        else ("keyframe",))],
             "ms_mean": float(np.mean([f.ms for f in self.frames])) if self.frames else 0.0,
             "moving_share": [round(x, 4) for x in self.moving_share],   # picture share masked as moving (dynamic.py)
+            "falloff": (None if self.falloff is None or not self.falloff.fixed   # log falloff terms (vignette.py)
+                        else [round(float(x), 5) for x in self.falloff.theta]),
         }
