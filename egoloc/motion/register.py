@@ -325,8 +325,8 @@ class EgoMotion:
                            (K.cx + 0.5) * s - 0.5, (K.cy + 0.5) * s - 0.5, self.cfg.dynamic)
 
     def _learn_falloff(self, cur: _Frame, ref: _Frame, ref_from_cur: np.ndarray) -> None:
-        """One registered pair towards the falloff estimate; once it is fixed, the frames kept as
-        references are corrected with it, as every later frame is."""
+        """One registered pair towards the falloff estimate; once it is used, the frames kept as
+        references are corrected with it (again, while it changes), as every later frame is."""
         est = self.falloff
         if est is None or est.fixed or "raw" not in cur.feat or "raw" not in ref.feat:
             return
@@ -336,10 +336,14 @@ class EgoMotion:
         sm = [cv2.GaussianBlur(f.feat["raw"].astype(np.float32), (5, 5), 1.0) for f in (ref, cur)]
         eq = pair_equations(sm[0], sm[1], cur.feat["z"], cur.feat["mask"] > 0, ref.feat["mask"] > 0, ref_from_cur,
                             K.fx * s, K.fy * s, (K.cx + 0.5) * s - 0.5, (K.cy + 0.5) * s - 0.5, self.cfg.vignette)
-        if eq is None or not est.add(*eq):
+        if eq is None:
             return
+        est.add(*eq)
+        if est.pairs < self.cfg.vignette.apply_after:
+            return
+        th = est.theta if est.fixed else est.current()
         h, w = cur.feat["grey"].shape
-        self._gain = falloff_gain(est.theta, w, h) if np.any(est.theta) else None
+        self._gain = falloff_gain(th, w, h) if np.any(th) else None
         for f in {id(f): f for f in (cur, self._good, self._key, self._prev) if f is not None and f.feat}.values():
             if "raw" in f.feat:
                 FeatureOdometry.correct(f.feat, self._gain)

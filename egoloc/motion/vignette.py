@@ -17,8 +17,9 @@ exposure difference. f is a low-order polynomial in the centred, size-normalised
 coordinates (even terms, and a linear tilt); c is removed by centring each frame pair. Pixels are
 taken where the picture is smooth (a misregistration of a pixel changes them little), off the hand,
 depth edges and what moved; residuals are trimmed. After `frames` registered pairs the estimate is
-fixed, and from then on every frame is corrected with it (the stored reference frames too), so two
-frames are always compared under the same correction. With the camera at rest the pairs carry no
+fixed; from `apply_after` pairs on, the estimate so far already corrects every frame, and the
+stored reference frames are corrected again whenever it changes, so two frames are always
+compared under the same correction. With the camera at rest the pairs carry no
 information and the estimate stays at "no falloff" (a ridge towards zero).
 """
 from __future__ import annotations
@@ -31,7 +32,8 @@ import numpy as np
 @dataclass(frozen=True)
 class VignetteConfig:
     enabled: bool = True
-    frames: int = 30            # registered pairs accumulated before the estimate is fixed
+    frames: int = 30            # registered pairs accumulated before the estimate is fixed ...
+    apply_after: int = 5        # ... and used (updated each frame) from this many pairs on
     sample_step: int = 3        # every this many tracking pixels, along both axes
     max_grad: float = 2.0       # grey levels per pixel: smoother pixels only
     min_grey: float = 12.0      # darker or brighter pixels (noise-dominated, clipped) are left out
