@@ -28,7 +28,10 @@ class JointConfig:
     sigma_plane_m: float = 0.0015  # point-to-plane noise at 1 m (scales with depth^2), floor 0.5 mm
     sigma_feat_m: float = 0.004    # feature 3D noise at 1 m (scales with depth^2), floor 1.5 mm
     feature_weight: float = 1.0
-    photo_weight: float = 1.0      # direct photometric term (0 turns it off)
+    photo_weight: float = 0.15     # direct photometric term (0 turns it off). Its 1500 pixels are neighbours on a
+                                   # smoothed picture, not independent: at 1.0 it outweighed the geometry and the
+                                   # features (4 rendered two-hand clips, falloff corrected: worst hand 1.66 cm at
+                                   # 1.0, 0.92 at 0.15; mean 0.84 / 0.57 cm; BENCHMARKS.md)
     sigma_photo: float = 4.0       # grey levels (sensor noise, interpolation, shading changes)
     photo_points: int = 1500       # high-gradient source pixels per frame
 
