@@ -150,7 +150,23 @@ def test_per_hand_tracks_on_a_rendered_two_hand_clip(tmp_path):
 
     def camera_error(**kw):
         tr = compute_track(load_clip(clip), use_cache=False, **kw)
-        return float(np.median(np.linalg.norm(tr.cam0_from_cam[:, :3, 3] - poses[:, :3, 3], axis=1)))
+        turn = [np.degrees(np.arccos(np.clip((np.trace(g[:3, :3].T @ e[:3, :3]) - 1) / 2, -1, 1)))
+                for g, e in zip(poses, tr.cam0_from_cam)]
+        return float(np.median(np.linalg.norm(tr.cam0_from_cam[:, :3, 3] - poses[:, :3, 3], axis=1))), \
+            float(np.median(turn)), tr
 
-    with_joined, hand_only = camera_error(), camera_error(attached=AttachedConfig(enabled=False))
+    (with_joined, turn, tr), (hand_only, _, _) = camera_error(), camera_error(attached=AttachedConfig(enabled=False))
     assert with_joined < 0.7 * hand_only, (with_joined, hand_only)
+    # the renderer's vignette is learnt from the registered frames (motion/vignette.py) ...
+    from egoloc.motion.register import RegistrationConfig
+    from egoloc.motion.vignette import VignetteConfig, basis
+    from egoloc.synth.render import Camera, Renderer
+
+    h, w = load_clip(clip).height, load_clip(clip).width
+    true = Renderer(None, Camera.realsense_like(w, h)).vignette[..., 0]
+    vs, us = np.mgrid[0:h:10, 0:w:10].astype(np.float64)
+    got = np.exp(basis(us, vs, w, h) @ np.array(tr.diagnostics["registration"]["falloff"]))
+    assert np.max(np.abs(got / true[::10, ::10] - 1)) < 0.03
+    # ... and without it the camera's turns come out short and its orientation drifts further
+    _, turn_raw, _ = camera_error(registration=RegistrationConfig(vignette=VignetteConfig(enabled=False)))
+    assert turn < 0.7 * turn_raw, (turn, turn_raw)
