@@ -31,7 +31,7 @@ class JointConfig:
     photo_weight: float = 0.15     # direct photometric term (0 turns it off). Its 1500 pixels are neighbours on a
                                    # smoothed picture, not independent: at 1.0 it outweighed the geometry and the
                                    # features (4 rendered two-hand clips, falloff corrected: worst hand 1.66 cm at
-                                   # 1.0, 0.92 at 0.15; mean 0.84 / 0.57 cm; BENCHMARKS.md)
+                                   # 1.0, 0.92 at 0.15; mean 0.85 / 0.57 cm; BENCHMARKS.md)
     sigma_photo: float = 4.0       # grey levels (sensor noise, interpolation, shading changes)
     photo_points: int = 1500       # high-gradient source pixels per frame
 

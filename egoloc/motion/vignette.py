@@ -5,7 +5,7 @@ Why: the falloff is a pattern fixed to the image, so a scene point that moves ac
 darkens or brightens with the move. Lucas-Kanade and the direct photometric term match raw
 brightness and read part of that change as the point not having moved: the estimated turns come
 out short, a bias that the chained pose accumulates. Measured on rendered clips with the
-renderer's vignette (30 % darker in the corners): yaw 2.5-4 % short, 1.3-1.4 cm of hand error
+renderer's vignette (25 % darker in the corners): yaw 2.5-4 % short, up to 1.4 cm of hand error
 over 16-19 s; dividing the true vignette out gave 0.3-0.8 cm (BENCHMARKS.md). Dividing each
 picture by its own local mean removes the falloff too, but also mixes the moving hand's cast
 shadow into the desk around it, and was measured worse.
