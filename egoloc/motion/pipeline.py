@@ -28,7 +28,7 @@ from .cuts import CutConfig, RestartingMotion
 from .repeats import RepeatConfig
 from .rgb3d import Rgb3dConfig, adapt_detector, rgb3d_params, run_rgb3d
 from .speed import MAX_GAP, scene_speed
-from .stream import StageTimes, run_stream, track_threads
+from .stream import StageTimes, one_blas_thread, run_stream, track_threads
 from .track import HandTrack, Track
 
 CACHE_VERSION = 4   # raised when the same parameters would give a different track
@@ -112,12 +112,13 @@ def compute_track(clip, *, hands: str = "auto", mode: str = "3d", hand: str = "a
         except Exception:   # a corrupt or outdated entry is recomputed and overwritten
             pass
     try:
-        if mode == "3d-rgb":
-            tr = run_rgb3d(clip, detector, params, rgb3d, planar, compensate, max_gap, smoothing, progress,
-                           repeats, cuts, threads=threads)
-        else:
-            tr = _run(clip, detector, mode, params, lift, registration, planar, compensate, max_gap, smoothing,
-                      progress, repeats, cuts, both=hand == "both", attach_cfg=attached, threads=threads)
+        with one_blas_thread():
+            if mode == "3d-rgb":
+                tr = run_rgb3d(clip, detector, params, rgb3d, planar, compensate, max_gap, smoothing, progress,
+                               repeats, cuts, threads=threads)
+            else:
+                tr = _run(clip, detector, mode, params, lift, registration, planar, compensate, max_gap, smoothing,
+                          progress, repeats, cuts, both=hand == "both", attach_cfg=attached, threads=threads)
     finally:
         detector.close()
     tr.params["cache_key"] = key

@@ -16,6 +16,7 @@ its workers), so the clips, not the stages, share the cores.
 """
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import os
 import queue
@@ -108,6 +109,20 @@ def track_threads(threads: int | None = None) -> int:
     if threads < 1:
         raise InputError(f"track threads must be at least 1 (got {threads})")
     return int(threads)
+
+
+@contextlib.contextmanager
+def one_blas_thread():
+    """BLAS (numpy's matrix products) on one thread while a clip is tracked: the pass's stages
+    are its threads, and OpenBLAS's own pool, spinning between the registration's small
+    products, cost a fifth of the 3D pass's CPU on two cores (BENCHMARKS.md, the track stage)."""
+    try:
+        from threadpoolctl import threadpool_limits
+    except ImportError:   # an install without it runs as before
+        yield
+        return
+    with threadpool_limits(limits=1, user_api="blas"):
+        yield
 
 
 def copy_observation(obs: HandObservation) -> HandObservation:
