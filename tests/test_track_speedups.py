@@ -37,7 +37,7 @@ def test_mediapipe_options_are_checked():
         with pytest.raises(ValueError):
             MediapipeDetector(None, **bad)
     p = MediapipeDetector(None).params()
-    assert p["palm_every"] == 3 and p["input_side"] == 480     # part of the track's cache key
+    assert p["palm_every"] == 5 and p["input_side"] == 480     # part of the track's cache key
 
 
 def test_gated_graph_has_one_more_gate_before_the_palm_detector():

@@ -5,13 +5,14 @@ Why these choices:
   then landmarks are tracked from frame to frame, which is faster and steadier than detecting
   every frame. Up to two hands are followed so that `--hand right|left|auto` has a choice; a frame
   that tracking misses gets one static-mode "rescue" detection (model_complexity 0, low threshold).
-- The second hand is searched for on every `palm_every`-th frame only (default 3): with one hand
+- The second hand is searched for on every `palm_every`-th frame only (default 5): with one hand
   tracked, MediaPipe's own graph runs the palm detector on every frame to look for another one,
   and that search is half of its CPU. A gate in the graph (`gated_graph`) lets the palm detector
   run on the frames this detector allows: every frame while no hand is tracked, every
   `palm_every`-th frame while one is, and again at once on a frame where tracking lost a hand.
   A hand that tracking follows gets the same landmarks; a second hand entering the view is found
-  up to palm_every - 1 frames later (0.07 s at 30 FPS).
+  up to palm_every - 1 frames later (0.13 s at 30 FPS). Every 5th frame instead of every 3rd
+  saved a tenth of the pass's CPU on the 18 s real test video, at the same detection rates.
 - MediaPipe sees the frame downscaled to at most `input_side` pixels (default 480): its palm
   detector works at 192x192 and its landmark model on a 224x224 crop whatever the input, and the
   landmarks come back in normalised coordinates, so they are mapped onto the full frame. On the
@@ -182,7 +183,7 @@ class MediapipeDetector(HandDetector):
 
     def __init__(self, clip=None, hand: str = "auto", *, max_num_hands: int = 2, model_complexity: int = 1,
                  min_detection_confidence: float = 0.5, min_tracking_confidence: float = 0.5,
-                 rescue_confidence: float | None = 0.3, dilate_frac: float = 0.25, palm_every: int = 3,
+                 rescue_confidence: float | None = 0.3, dilate_frac: float = 0.25, palm_every: int = 5,
                  input_side: int | None = 480, chunk_frames: int | None = 20):
         if hand not in ("auto", "right", "left", "both"):
             raise ValueError(f"hand must be auto, right, left or both (got {hand!r})")
