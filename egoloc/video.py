@@ -54,7 +54,11 @@ class VideoIndex:
         return ((self.pts - self.pts[0]).astype(np.float64) * float(self.time_base))
 
 
-def _open(path: Path):
+def _open(path: Path, frame_threads: bool = True):
+    """The container and its video stream. frame_threads: decode several frames at once (the
+    one-off index pass and grid reads); the frame-by-frame pass of the track stage decodes in one
+    thread instead, beside the detector's and the registration's: on two cores extra decoder
+    threads cost a third more decoding CPU there and gained nothing (BENCHMARKS.md)."""
     import av
 
     try:
@@ -65,7 +69,8 @@ def _open(path: Path):
         container.close()
         raise InputError(f"{path}: not a readable video (no video stream)")
     stream = container.streams.video[0]
-    stream.codec_context.thread_type = "AUTO"   # frame threads: decoding a GOP in parallel
+    if frame_threads:
+        stream.codec_context.thread_type = "AUTO"   # frame threads: decoding a GOP in parallel
     return container, stream
 
 
@@ -142,7 +147,7 @@ class VideoReader:
         stop = n if stop is None else min(stop, n)
         if start >= stop:
             return
-        container, stream = _open(self.path)
+        container, stream = _open(self.path, frame_threads=False)
         try:
             for i, frame in self._frames_from(container, stream, self._keyframe_before(start), [False]):
                 if i >= stop:
