@@ -11,8 +11,8 @@ Why these choices:
   run on the frames this detector allows: every frame while no hand is tracked, every
   `palm_every`-th frame while one is, and again at once on a frame where tracking lost a hand.
   A hand that tracking follows gets the same landmarks; a second hand entering the view is found
-  up to palm_every - 1 frames later (0.13 s at 30 FPS). Every 5th frame instead of every 3rd
-  saved a tenth of the pass's CPU on the 18 s real test video, at the same detection rates.
+  up to palm_every - 1 frames later (0.13 s at 30 FPS). Every 5th frame rather than every 3rd
+  saves a tenth of the pass's CPU on an 18 s 960x540 video, at the same detection rates.
 - MediaPipe sees the frame downscaled to at most `input_side` pixels (default 480): its palm
   detector works at 192x192 and its landmark model on a 224x224 crop whatever the input, and the
   landmarks come back in normalised coordinates, so they are mapped onto the full frame. On the

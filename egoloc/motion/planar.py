@@ -18,7 +18,7 @@ from .odometry import detect_corners
 @dataclass(frozen=True)
 class PlanarConfig:
     model: str = "homography"       # "homography" | "affine"
-    max_side: int = 480              # 640 / 400 corners before: 2x the CPU, the same accuracy on
+    max_side: int = 480              # 640 px with 400 corners: 2x the CPU for the same accuracy on
     max_corners: int = 200           # 640x480 strong-ego-motion clips (BENCHMARKS.md, the track stage)
     quality: float = 0.01
     min_distance_frac: float = 0.02  # of the (downscaled) width
