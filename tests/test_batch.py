@@ -288,9 +288,11 @@ def test_a_signal_stops_a_parallel_batch_and_skip_existing_resumes(how, tmp_path
     arrivals: list[float] = []
 
     def slow(body):
+        # slow enough that the 4 clips left after the first 2 take seconds, whatever the load:
+        # a clip of these asks as few as 2 questions
         arrivals.append(time.monotonic())
         r = completion("1")
-        r.delay_s = 0.2
+        r.delay_s = 0.5
         return r
 
     out = tmp_path / "out"
