@@ -288,11 +288,9 @@ def test_a_signal_stops_a_parallel_batch_and_skip_existing_resumes(how, tmp_path
     arrivals: list[float] = []
 
     def slow(body):
-        # slow enough that the 4 clips left after the first 2 take seconds, whatever the load:
-        # a clip of these asks as few as 2 questions
         arrivals.append(time.monotonic())
         r = completion("1")
-        r.delay_s = 0.5
+        r.delay_s = 0.2
         return r
 
     out = tmp_path / "out"
@@ -301,7 +299,10 @@ def test_a_signal_stops_a_parallel_batch_and_skip_existing_resumes(how, tmp_path
                    PYTHONPATH=str(ROOT))
         cmd = [sys.executable, "-m", "egoloc", "locate", str(data), "--out", str(out), "--vlm", "openai:gpt-4o",
                "--base-url", server.url, "--jobs", "2", "--quiet", "--skip-existing", "--no-report"]
-        proc = subprocess.Popen(cmd, env=env, start_new_session=True, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+        # Ctrl-C as a terminal delivers it: a shell's background job starts with SIGINT ignored,
+        # and Python then installs no KeyboardInterrupt handler, so the child gets the default
+        proc = subprocess.Popen(cmd, env=env, start_new_session=True, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
         deadline = time.time() + 120
         while time.time() < deadline and proc.poll() is None and len(list(out.glob(f"*/{RESULT}"))) < 2:
             time.sleep(0.05)
