@@ -21,7 +21,7 @@ from ..errors import InputError
 from ..hands import make_detector
 from ..hands.base import HandObservation, observation_arrays
 from .lift import LiftConfig, lift_hand
-from .planar import PlanarConfig, PlanarInput, PlanarMotion, apply_homography
+from .planar import PlanarConfig, PlanarMotion, apply_homography
 from .register import EgoMotion, RegistrationConfig
 from .attached import AttachedConfig, attached_region
 from .cuts import CutConfig, RestartingMotion
@@ -158,8 +158,8 @@ def _run(clip, detector, mode, params, lift_cfg, reg_cfg, planar_cfg, compensate
             ego.add(f.depth, excl, f.rgb)
         elif f.repeat:
             plane.repeat()
-        else:
-            plane.add(f.rgb, prepared=excl) if isinstance(excl, PlanarInput) else plane.add(f.rgb, excl)
+        else:   # `prepare` made the frame's PlanarInput in the detect stage
+            plane.add(None, prepared=excl)
 
     need_rgb = (detector.needs_rgb or mode == "2d"
                 or (ego is not None and reg_cfg.method in ("auto", "features")))

@@ -150,8 +150,9 @@ def run_stream(clip, detector, *, need_rgb: bool, need_depth: bool, lift: Lift |
     `motion` (which `restart()`s at each cut); `excluded` is the union of the frame's hands, or
     what `prepare(frame, union)` makes of it (the forearm joined to it, the frame's features):
     the per-frame part of the registration runs in the detect stage, beside the detector, so
-    that the register stage, a sequential chain, does only what needs the frame before. `skip_repeats`: a repeated picture copies the previous frame's detection (and
-    `register` sees frame.repeat) instead of detecting again."""
+    that the register stage, a sequential chain, does only what needs the frame before.
+    `skip_repeats`: a repeated picture copies the previous frame's detection (and `register`
+    sees frame.repeat) instead of detecting again."""
     times = times or StageTimes()
     n = clip.num_frames
     repeats, cutter = RepeatDetector(repeat_cfg), CutDetector(cut_cfg)
@@ -319,23 +320,20 @@ class _Chunks:
             if item is _DONE:
                 return
             f, warm = item
-            try:
-                res = (self.analyse(det, f, warm, st),) if not self._stop.is_set() else (None,)
-            except BaseException as e:   # re-raised in frame order by ready()
-                res = (e,)
+            res = None   # once stopping, the queued frames are only drained
+            if not self._stop.is_set():
+                try:
+                    res = self.analyse(det, f, warm, st)
+                except BaseException as e:   # re-raised in frame order by ready()
+                    res = e
             with self._cv:
-                self._done[f.index] = (f, res[0])
+                self._done[f.index] = (f, res)
                 self._cv.notify_all()
 
     def submit(self, f: Frame) -> None:
         w = (f.index // self.chunk) % len(self.dets)
         warm = self._prev if f.index % self.chunk == 0 else None
-        while True:
-            try:
-                self._in[w].put((f, warm), timeout=0.1)
-                break
-            except queue.Full:
-                continue
+        self._in[w].put((f, warm))   # blocks while that instance is a chunk behind: memory stays bounded
         self._prev = f
         self._sent += 1
 
