@@ -54,11 +54,7 @@ class VideoIndex:
         return ((self.pts - self.pts[0]).astype(np.float64) * float(self.time_base))
 
 
-def _open(path: Path, frame_threads: bool = True):
-    """The container and its video stream. frame_threads: decode several frames at once (the
-    one-off index pass and grid reads); the frame-by-frame pass of the track stage decodes in one
-    thread instead, beside the detector's and the registration's: on two cores extra decoder
-    threads cost a third more decoding CPU there and gained nothing (BENCHMARKS.md)."""
+def _open(path: Path):
     import av
 
     try:
@@ -69,8 +65,7 @@ def _open(path: Path, frame_threads: bool = True):
         container.close()
         raise InputError(f"{path}: not a readable video (no video stream)")
     stream = container.streams.video[0]
-    if frame_threads:
-        stream.codec_context.thread_type = "AUTO"   # frame threads: decoding a GOP in parallel
+    stream.codec_context.thread_type = "AUTO"   # frame threads: decoding a GOP in parallel
     return container, stream
 
 
@@ -147,7 +142,7 @@ class VideoReader:
         stop = n if stop is None else min(stop, n)
         if start >= stop:
             return
-        container, stream = _open(self.path, frame_threads=False)
+        container, stream = _open(self.path)
         try:
             for i, frame in self._frames_from(container, stream, self._keyframe_before(start), [False]):
                 if i >= stop:
