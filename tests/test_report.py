@@ -228,7 +228,7 @@ def test_cli_run_times_its_tracking_and_records_the_clip_path(tmp_path):
     t = res["timings"]
     assert t["track_s"] > 0 and t["total_s"] >= t["track_s"] + t["localize_s"] - 1e-3
     run = json.loads((out / "run.json").read_text())
-    assert t["total_s"] <= run["seconds"] + 1e-3 and t["total_s"] > 0.5 * run["seconds"]
+    assert 0 < t["total_s"] <= run["seconds"] + 1e-3   # the run also loads the clip and writes the report
     assert res["clip_path"] == str(clip.resolve())
     page = (out / "report.html").read_text()
     assert f"clip path: {clip.resolve()}" in page and f"track {t['track_s']:.1f}" in page
