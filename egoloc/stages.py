@@ -42,14 +42,18 @@ _BACKENDS: dict = {}
 def backend_for(spec: str | None, *, base_url: str | None = None, shared: bool = False, **http):
     """The backend `spec` names (None: egoloc.vlm.default_vlm_spec()); `http`: timeout,
     temperature, detail of the HTTP backends (None = their default). `shared`: one backend per
-    process and spec, so a local model (hf) is loaded once per batch, not once per clip."""
+    process and spec for a backend that loads a model (hf), so it is loaded once per batch, not
+    once per clip. The others are cheap to build and read their key from the environment: built
+    anew, a changed key (or a new server at a reused address) is never answered with an old one."""
     from .vlm import default_vlm_spec, make_backend
+    from .vlm.registry import backend_entry
 
     spec = spec or default_vlm_spec()
     http = {k: v for k, v in http.items() if v is not None}
     if base_url is not None:
         http["base_url"] = base_url
-    if not shared:
+    entry = backend_entry(spec)
+    if not shared or entry is None or not entry.loads_model:
         return make_backend(spec, **http)
     key = (spec, tuple(sorted(http.items())))
     if key not in _BACKENDS:

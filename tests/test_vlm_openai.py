@@ -258,8 +258,24 @@ def test_egoloc_locate_through_a_compatible_server_leaks_no_key(key, tmp_path, c
     assert res["status"] == "ok" and res["vlm"] == "openai:gpt-4o" and res["contact_frame"] is not None
     assert res["vlm_calls"] == len(s.requests) > 0 and res["prompt_tokens"] == 300 * len(s.requests)
     assert res["provenance"]["vlm"]["endpoint"] == s.url
-    assert all(r["headers"]["authorization"] == f"Bearer {SECRET}" for r in s.requests)
+    wrong = [(i, r["headers"].get("authorization")) for i, r in enumerate(s.requests)
+             if r["headers"].get("authorization") != f"Bearer {SECRET}"]
+    assert not wrong, (wrong, len(s.requests))
     for p in [*tmp_path.rglob("*")]:
         if p.is_file():
             assert SECRET.encode() not in p.read_bytes(), p
     assert SECRET not in out + err
+
+
+def test_a_batch_never_reuses_a_backend_built_with_another_key(tmp_path, monkeypatch):
+    """A batch keeps one backend per process only when it loads a model: an HTTP backend built
+    for an earlier run at the same address (a reused port, a long-lived process) must not answer
+    with the key of that time."""
+    from egoloc.stages import client_for
+
+    with FakeOpenAI(responder=lambda body: completion("2")) as s:
+        for k in ("sk-first-1111aaaa2222", "sk-second-3333bbbb4444"):
+            monkeypatch.setenv("OPENAI_API_KEY", k)
+            c = client_for("openai:gpt-4o", base_url=s.url, use_cache=False, shared=True)
+            assert c.choose_tile("contact", PNG, FRAMES).ok
+            assert s.requests[-1]["headers"]["authorization"] == f"Bearer {k}"

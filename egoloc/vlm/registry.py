@@ -21,7 +21,8 @@ class BackendEntry(Entry):
     omitted; `http`: it talks HTTP and takes the base URL, timeout, temperature and detail
     options; `interactive`: it asks the person at the terminal (one worker, no progress bar);
     `preferred(env)`: the default backend when this says yes (the first registered that does),
-    `fallback`: the default otherwise."""
+    `fallback`: the default otherwise; `loads_model`: building it loads a model, so a batch keeps
+    one per process and spec (the others are built per clip, from the environment of the time)."""
 
     arg: str = ""
     default_arg: str = ""
@@ -29,6 +30,7 @@ class BackendEntry(Entry):
     interactive: bool = False
     preferred: Callable[[dict], bool] | None = None
     fallback: bool = False
+    loads_model: bool = False
     endpoint: Callable[[dict, str | None], str] | None = None   # (env, base_url) -> URL shown in messages
 
 
@@ -247,7 +249,7 @@ BACKENDS.register(BackendEntry(
 BACKENDS.register(BackendEntry(
     name="azure", label="Azure OpenAI", run=_azure, arg="DEPLOYMENT", http=True, endpoint=_azure_url))
 BACKENDS.register(BackendEntry(name="hf", label="a local Hugging Face model directory (hf extra)", run=_hf,
-                               arg="PATH"))
+                               arg="PATH", loads_model=True))
 BACKENDS.register(BackendEntry(name="heuristic", label="the offline judge (hand speed and depth, no model)",
                                run=_heuristic, fallback=True))
 BACKENDS.register(BackendEntry(name="human", label="you answer each question in this terminal", run=_human,
