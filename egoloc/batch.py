@@ -899,7 +899,7 @@ class _WorkerStop(BaseException):
     """Raised in a worker's task by SIGTERM: unwinds it (atomic writes remove their temporaries)."""
 
 
-def _worker_init() -> None:
+def _worker_init(parent_pid: int | None = None) -> None:
     # several clips at once share the cores: each clip's track pass runs in one thread
     # (motion/stream.py), so the workers do not oversubscribe them
     os.environ.setdefault("EGOLOC_TRACK_THREADS", "1")
@@ -907,6 +907,24 @@ def _worker_init() -> None:
     # workers with SIGTERM (so a worker never records a half-done clip as failed)
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, _worker_sigterm)
+    if parent_pid is not None:
+        _stop_with_parent(parent_pid)
+
+
+def _stop_with_parent(parent_pid: int) -> None:
+    """Linux: the kernel sends this worker SIGTERM when the batch process dies, even by SIGKILL
+    or the OOM killer, which cannot stop its workers themselves. Without it an orphaned worker
+    would finish its clip (paying for questions) and then wait for a next task forever."""
+    if not sys.platform.startswith("linux"):
+        return
+    try:
+        import ctypes
+
+        ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGTERM)   # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        return
+    if os.getppid() != parent_pid:      # the parent died before the request took effect
+        os._exit(128 + signal.SIGTERM)
 
 
 def _worker_sigterm(signum, frame) -> None:
@@ -937,13 +955,14 @@ def pool_results(fn: Callable[[Any], Any], items: Sequence[Any], workers: int,
     queued items are cancelled and the workers are stopped at once: SIGTERM (each unwinds its
     task; what it wrote atomically is whole, what it had not finished is absent), then SIGKILL
     after STOP_GRACE_S. No worker outlives the call, so an interrupted batch pays for no more
-    VLM calls. Spawned, not forked: MediaPipe, Open3D and BLAS threads do not survive fork."""
+    VLM calls; if the caller's process itself dies, the kernel stops them (Linux). Spawned, not
+    forked: MediaPipe, Open3D and BLAS threads do not survive fork."""
     import multiprocessing as mp
     from concurrent.futures import ProcessPoolExecutor, as_completed
 
     items = list(items)
     ex = ProcessPoolExecutor(max_workers=max(1, workers), mp_context=mp.get_context("spawn"),
-                             initializer=_worker_init)
+                             initializer=_worker_init, initargs=(os.getpid(),))
     whole = False
     try:
         futs = {ex.submit(_worker_call, fn, it): i for i, it in enumerate(items)}

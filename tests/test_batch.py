@@ -135,6 +135,36 @@ def test_a_clip_redone_after_a_kill_replays_its_paid_answers(tmp_path):
     assert comparable(again, strict=False) == comparable(first, strict=False)
 
 
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="the parent-death signal is Linux's")
+def test_workers_stop_when_the_batch_process_is_killed_alone(hundred, tmp_path):
+    """SIGKILL (or the OOM killer) on the batch process alone cannot stop its workers: the kernel
+    must, or they finish their clips and then wait for a next task forever."""
+    psutil = pytest.importorskip("psutil")
+    out = tmp_path / "out"
+    env = dict(os.environ, EGOLOC_CACHE=str(tmp_path / "cache"), PYTHONPATH=str(ROOT))
+    cmd = [sys.executable, "-m", "egoloc", "locate", str(hundred), "--out", str(out), "--vlm", SIM,
+           "--no-report", "--no-artifacts", "--jobs", "2", "--quiet"]
+    proc = subprocess.Popen(cmd, env=env, start_new_session=True, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.time() + 90
+        while time.time() < deadline and proc.poll() is None and len(list(out.glob(f"*/{RESULT}"))) < 3:
+            time.sleep(0.02)
+        assert proc.poll() is None, "the batch finished before it could be killed"
+        workers = [c for c in psutil.Process(proc.pid).children(recursive=True)
+                   if "multiprocessing" in " ".join(c.cmdline())]
+        assert len(workers) >= 2
+        proc.kill()                                   # the parent alone, not its process group
+        proc.wait()
+        gone, alive = psutil.wait_procs(workers, timeout=20)
+        assert not alive, [w.pid for w in alive]
+    finally:
+        try:
+            os.killpg(proc.pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+
+
 def _log_actions(out: Path) -> dict[str, dict[str, str]]:
     """{run id: {clip: action}} from batch.log."""
     runs: dict[str, dict[str, str]] = {}
