@@ -41,20 +41,28 @@ class DynamicConfig:
         return asdict(self)
 
 
-def moving_mask(ref_grey: np.ndarray, cur_grey: np.ndarray, cur_z: np.ndarray, ref_from_cur: np.ndarray,
-                fx: float, fy: float, cx: float, cy: float, cfg: DynamicConfig = DynamicConfig()) -> np.ndarray:
-    """(h,w) bool at tracking scale: pixels of the current frame whose brightness the estimated
-    camera motion does not explain. ref_grey / cur_grey: float32, smoothed alike; cur_z: metres, 0
-    or NaN where invalid; ref_from_cur: the camera motion; fx..cy: intrinsics at this scale."""
-    import cv2
-
-    h, w = cur_grey.shape
+def camera_points(cur_z: np.ndarray, fx: float, fy: float, cx: float, cy: float
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(X, Y, Z) float32 camera coordinates of every pixel (Z 0 where the depth is invalid): the
+    part of `moving_mask` that needs the current frame only, made beside the detector."""
+    h, w = cur_z.shape
     z = np.where(np.isfinite(cur_z) & (cur_z > 0), cur_z, 0.0).astype(np.float32)
-    valid = z > 0
     us = np.arange(w, dtype=np.float32)[None, :]
     vs = np.arange(h, dtype=np.float32)[:, None]
-    X = (us - cx) / fx * z
-    Y = (vs - cy) / fy * z
+    return (us - cx) / fx * z, (vs - cy) / fy * z, z
+
+
+def moving_mask(ref_grey: np.ndarray, cur_grey: np.ndarray, cur_z: np.ndarray, ref_from_cur: np.ndarray,
+                fx: float, fy: float, cx: float, cy: float, cfg: DynamicConfig = DynamicConfig(),
+                points: tuple | None = None) -> np.ndarray:
+    """(h,w) bool at tracking scale: pixels of the current frame whose brightness the estimated
+    camera motion does not explain. ref_grey / cur_grey: float32, smoothed alike; cur_z: metres, 0
+    or NaN where invalid; ref_from_cur: the camera motion; fx..cy: intrinsics at this scale;
+    points: `camera_points` of cur_z, when already made."""
+    import cv2
+
+    X, Y, z = points if points is not None else camera_points(cur_z, fx, fy, cx, cy)
+    valid = z > 0
     R, t = ref_from_cur[:3, :3].astype(np.float32), ref_from_cur[:3, 3].astype(np.float32)
     Xr = R[0, 0] * X + R[0, 1] * Y + R[0, 2] * z + t[0]
     Yr = R[1, 0] * X + R[1, 1] * Y + R[1, 2] * z + t[1]

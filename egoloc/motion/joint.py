@@ -125,7 +125,7 @@ def photometric_terms(T: np.ndarray, cur: PhotoFrame, ref: PhotoFrame, ref_ok: n
 @dataclass
 class RefMaps:
     V: np.ndarray       # (h,w,3) vertex map (strided)
-    N: np.ndarray       # (h,w,3) unit normals
+    N: np.ndarray       # (h,w,3) unit normals (only where ok)
     ok: np.ndarray      # (h,w) bool
     stride: int
 
@@ -149,15 +149,14 @@ def exp_se3(xi: np.ndarray) -> np.ndarray:
     return T
 
 
-def reference_maps(depth: np.ndarray, excl: np.ndarray | None, K: Intrinsics, stride: int) -> RefMaps:
-    """Strided vertex and normal maps of a reference frame (hand and invalid depth removed).
-    Normals: cross product of the central differences along rows and columns (interior pixels
-    whose four neighbours are valid), computed per component (no (h,w,3) temporaries)."""
+def depth_maps(depth: np.ndarray, K: Intrinsics, stride: int) -> RefMaps:
+    """Strided vertex and normal maps of a frame's depth alone (invalid depth removed, no hand
+    exclusion yet: `with_exclusion` adds it). Needs no other frame, so it is made beside the
+    detector. Normals: cross product of the central differences along rows and columns (interior
+    pixels whose four neighbours are valid), computed per component (no (h,w,3) temporaries)."""
     h, w = depth.shape
     z = depth[::stride, ::stride].astype(np.float64)
     ok = np.isfinite(z)
-    if excl is not None:
-        ok &= ~excl[::stride, ::stride]
     X = ((np.arange(0, w, stride) - K.cx) / K.fx)[None, :] * z
     Y = ((np.arange(0, h, stride) - K.cy) / K.fy)[:, None] * z
     V = np.stack([X, Y, z], -1)
@@ -180,6 +179,25 @@ def reference_maps(depth: np.ndarray, excl: np.ndarray | None, K: Intrinsics, st
         N[c] = np.stack([np.where(o, nx, 0.0) * inv, np.where(o, ny, 0.0) * inv, np.where(o, nz, 0.0) * inv], -1)
         okn[c] = o
     return RefMaps(V=V, N=N, ok=okn, stride=stride)
+
+
+def with_exclusion(maps: RefMaps, excl: np.ndarray | None) -> RefMaps:
+    """`maps` (of `depth_maps`) without the excluded pixels (full resolution), exactly as if they
+    had been invalid depth: a normal needs its four neighbours, so they are left out too."""
+    if excl is None:
+        return maps
+    s = maps.stride
+    e = ~excl[::s, ::s]
+    ok = np.zeros_like(maps.ok)
+    if ok.shape[0] >= 3 and ok.shape[1] >= 3:
+        ok[1:-1, 1:-1] = (maps.ok[1:-1, 1:-1] & e[1:-1, 1:-1] & e[1:-1, 2:] & e[1:-1, :-2]
+                          & e[2:, 1:-1] & e[:-2, 1:-1])
+    return RefMaps(V=maps.V, N=maps.N, ok=ok, stride=s)
+
+
+def reference_maps(depth: np.ndarray, excl: np.ndarray | None, K: Intrinsics, stride: int) -> RefMaps:
+    """Strided vertex and normal maps of a reference frame (hand and invalid depth removed)."""
+    return with_exclusion(depth_maps(depth, K, stride), excl)
 
 
 def refine(T0: np.ndarray, src: np.ndarray, ref: RefMaps, K: Intrinsics, feats: tuple | None,

@@ -186,6 +186,11 @@ class FeatureOdometry:
         """-> frame features at tracking scale: grey, mask (no hand, valid depth), corners (lazy).
         gain: (h,w) brightness factor at tracking scale applied to the grey picture (the camera's
         falloff undone, vignette.py); keep_raw: also keep the uncorrected grey ("raw")."""
+        return self.finish(self.prepare_base(rgb, excl, depth), gain, keep_raw)
+
+    def prepare_base(self, rgb: np.ndarray, excl: np.ndarray | None, depth: np.ndarray) -> dict:
+        """The part of `prepare` that needs no other frame (no falloff correction yet): grey
+        ("raw"), mask and depth at tracking scale. `finish` completes it."""
         import cv2
 
         g = cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY)
@@ -204,11 +209,14 @@ class FeatureOdometry:
         k = np.ones((5, 5), np.uint8)
         edge = (cv2.dilate(z, k) - cv2.erode(z, k)) > self.cfg.edge_frac * np.maximum(z, 0.2)
         m[edge] = 0
-        out = {"grey": g, "mask": m, "corners": None, "z": z}
-        if keep_raw:
-            out["raw"] = g
-        self.correct(out, gain)
-        return out
+        return {"grey": g, "raw": g, "mask": m, "corners": None, "z": z}
+
+    def finish(self, f: dict, gain: np.ndarray | None = None, keep_raw: bool = False) -> dict:
+        """`prepare_base`'s features with brightness factor `gain` applied (see `prepare`)."""
+        if not keep_raw:
+            f.pop("raw", None)
+        self.correct(f, gain)
+        return f
 
     @staticmethod
     def correct(f: dict, gain: np.ndarray | None) -> None:

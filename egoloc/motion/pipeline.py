@@ -139,6 +139,7 @@ def _run(clip, detector, mode, params, lift_cfg, reg_cfg, planar_cfg, compensate
     ego = RestartingMotion(lambda: EgoMotion(clip.intrinsics, shape, reg_cfg)) if mode == "3d" and compensate else None
     plane = RestartingMotion(lambda: PlanarMotion(shape, planar_cfg)) if mode == "2d" and compensate else None
     plane_input = PlanarMotion(shape, planar_cfg)   # its `prepare` only (the scale, the config)
+    ego_input = EgoMotion(clip.intrinsics, shape, reg_cfg) if ego is not None else None   # likewise
     lift_reasons: dict[str, int] = {}
 
     def lift(f, c):
@@ -148,14 +149,15 @@ def _run(clip, detector, mode, params, lift_cfg, reg_cfg, planar_cfg, compensate
 
     def prepare(f, excl):
         """The per-frame part of the registration, in the detect stage: in 3D, the forearm and a
-        held object (they move with the hand, not with the camera); in 2D, the frame's features."""
+        held object (they move with the hand, not with the camera) joined to the hands, and the
+        frame's RegInput; in 2D, the frame's features."""
         if ego is not None:
-            return attached_region(f.depth, excl, clip.intrinsics, attach_cfg)
+            return ego_input.prepare(f.depth, attached_region(f.depth, excl, clip.intrinsics, attach_cfg), f.rgb)
         return plane_input.prepare(f.rgb, excl)
 
     def register(f, excl):
-        if ego is not None:
-            ego.add(f.depth, excl, f.rgb)
+        if ego is not None:   # `prepare` made the frame's RegInput in the detect stage
+            ego.add(None, None, prepared=excl)
         elif f.repeat:
             plane.repeat()
         else:   # `prepare` made the frame's PlanarInput in the detect stage

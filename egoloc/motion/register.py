@@ -26,8 +26,8 @@ from dataclasses import asdict, dataclass, field, replace
 import numpy as np
 
 from ..clip import Intrinsics
-from .dynamic import DynamicConfig, moving_mask
-from .joint import JointConfig, PhotoFrame, RefMaps, photo_frame, reference_maps, refine
+from .dynamic import DynamicConfig, camera_points, moving_mask
+from .joint import JointConfig, PhotoFrame, RefMaps, depth_maps, photo_frame, refine, with_exclusion
 from .odometry import FeatureOdometry, OdometryConfig, inv_rigid
 from .vignette import FalloffEstimate, VignetteConfig, falloff_gain, pair_equations
 
@@ -113,6 +113,17 @@ def _rot_deg(T: np.ndarray) -> float:
 
 
 @dataclass
+class RegInput:
+    """What the registration makes of one frame without any other (`EgoMotion.prepare`): made
+    beside the detector, so that `add`, a sequential chain, does only what needs the frame before."""
+
+    depth: np.ndarray              # plausible depth (metres, NaN invalid)
+    excl: np.ndarray | None        # the dilated exclusion (hand and what moves with it)
+    feat: dict | None              # tracking-scale features before the falloff correction
+    maps: RefMaps | None           # vertex and normal maps of the depth, before the exclusion
+
+
+@dataclass
 class _Frame:
     """What a reference frame keeps: its depth, hand exclusion, features and (lazily) its cloud."""
 
@@ -122,6 +133,7 @@ class _Frame:
     feat: dict | None
     cloud: object = None
     maps: RefMaps | None = None
+    depth_maps: RefMaps | None = None
 
 
 @dataclass
@@ -244,15 +256,29 @@ class EgoMotion:
                 and _rot_deg(T) <= self.cfg.max_step_deg * gap)
 
     # ---- streaming ----------------------------------------------------------------------
-    def add(self, depth: np.ndarray, hand_mask: np.ndarray | None, rgb: np.ndarray | None = None) -> np.ndarray:
-        """Register the next frame; returns its pose cam0_from_cam (4x4)."""
-        t0 = time.perf_counter()
-        t = len(self.poses)
+    def prepare(self, depth: np.ndarray, hand_mask: np.ndarray | None, rgb: np.ndarray | None = None) -> RegInput:
+        """The per-frame part of `add` (a pure function of the frame and the configuration): any
+        thread, any instance with the same configuration, in any order."""
         depth = plausible_depth(depth, self.cfg.min_depth_m, self.cfg.max_depth_m)
         excl = self._exclusion(hand_mask)
-        feat = (self.odo.prepare(rgb, excl, depth, self._gain, keep_raw=self.falloff is not None and not self.falloff.fixed)
-                if (self.odo is not None and rgb is not None) else None)
-        cur = _Frame(t, depth, excl, feat)
+        feat = self.odo.prepare_base(rgb, excl, depth) if (self.odo is not None and rgb is not None) else None
+        if feat is not None and self.use_joint and self.cfg.dynamic.enabled:
+            K, s = self.K, self.odo.s
+            feat["points"] = camera_points(feat["z"], K.fx * s, K.fy * s, (K.cx + 0.5) * s - 0.5, (K.cy + 0.5) * s - 0.5)
+        maps = depth_maps(depth, self.K, self.map_stride) if (self.use_joint and feat is not None) else None
+        return RegInput(depth, excl, feat, maps)
+
+    def add(self, depth: np.ndarray | None, hand_mask: np.ndarray | None, rgb: np.ndarray | None = None,
+            prepared: RegInput | None = None) -> np.ndarray:
+        """Register the next frame; returns its pose cam0_from_cam (4x4). prepared: the frame's
+        `prepare(depth, hand_mask, rgb)`, made beforehand (then depth, hand_mask, rgb are unused)."""
+        t0 = time.perf_counter()
+        t = len(self.poses)
+        inp = prepared if prepared is not None else self.prepare(depth, hand_mask, rgb)
+        feat = inp.feat
+        if feat is not None:
+            self.odo.finish(feat, self._gain, keep_raw=self.falloff is not None and not self.falloff.fixed)
+        cur = _Frame(t, inp.depth, inp.excl, feat, depth_maps=inp.maps)
         rec = FrameReg(status="no_points")
         if self._good is None:                         # the first usable frame is the reference
             pose = self._predict(t)
@@ -295,7 +321,8 @@ class EgoMotion:
 
     def _maps(self, f: _Frame) -> RefMaps:
         if f.maps is None:
-            f.maps = reference_maps(f.depth, f.excl, self.K, self.map_stride)
+            base = f.depth_maps if f.depth_maps is not None else depth_maps(f.depth, self.K, self.map_stride)
+            f.maps, f.depth_maps = with_exclusion(base, f.excl), None
         return f.maps
 
     def _photo(self, f: _Frame) -> PhotoFrame | None:
@@ -322,7 +349,7 @@ class EgoMotion:
         o, K = self.odo, self.K
         s = o.s
         return moving_mask(ref.feat["gs"], cur.feat["gs"], cur.feat["z"], ref_from_cur, K.fx * s, K.fy * s,
-                           (K.cx + 0.5) * s - 0.5, (K.cy + 0.5) * s - 0.5, self.cfg.dynamic)
+                           (K.cx + 0.5) * s - 0.5, (K.cy + 0.5) * s - 0.5, self.cfg.dynamic, cur.feat.get("points"))
 
     def _learn_falloff(self, cur: _Frame, ref: _Frame, ref_from_cur: np.ndarray) -> None:
         """One registered pair towards the falloff estimate; once it is used, the frames kept as
