@@ -360,7 +360,11 @@ class EgoMotion:
         import cv2
 
         K, s = self.K, self.odo.s
-        sm = [cv2.GaussianBlur(f.feat["raw"].astype(np.float32), (5, 5), 1.0) for f in (ref, cur)]
+        sm = []
+        for f in (ref, cur):   # each frame's smoothed raw grey once (a frame is current, then reference)
+            if "raw_s" not in f.feat:
+                f.feat["raw_s"] = cv2.GaussianBlur(f.feat["raw"].astype(np.float32), (5, 5), 1.0)
+            sm.append(f.feat["raw_s"])
         eq = pair_equations(sm[0], sm[1], cur.feat["z"], cur.feat["mask"] > 0, ref.feat["mask"] > 0, ref_from_cur,
                             K.fx * s, K.fy * s, (K.cx + 0.5) * s - 0.5, (K.cy + 0.5) * s - 0.5, self.cfg.vignette)
         if eq is None:

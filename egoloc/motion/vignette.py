@@ -55,9 +55,17 @@ def basis(u: np.ndarray, v: np.ndarray, w: int, h: int) -> np.ndarray:
 
 
 def falloff_gain(theta: np.ndarray, w: int, h: int) -> np.ndarray:
-    """(h, w) float32 factor that undoes the falloff exp(basis . theta)."""
-    vs, us = np.mgrid[0:h, 0:w].astype(np.float64)
-    return np.exp(-(basis(us, vs, w, h) @ theta)).astype(np.float32)
+    """(h, w) float32 factor that undoes the falloff exp(basis . theta). The terms are separable
+    (one row and one column polynomial and one product), so this costs a few whole-picture
+    operations instead of a (h, w, 7) basis."""
+    t = np.asarray(theta, dtype=np.float64)
+    x = (np.arange(w, dtype=np.float64) - (w - 1) / 2) / w
+    y = (np.arange(h, dtype=np.float64) - (h - 1) / 2) / h
+    x2, y2 = x * x, y * y
+    fx = t[0] * x + t[2] * x2 + t[4] * x2 * x2
+    fy = t[1] * y + t[3] * y2 + t[6] * y2 * y2
+    f = fy[:, None] + fx[None, :] + (t[5] * y2)[:, None] * x2[None, :]
+    return np.exp(-f).astype(np.float32)
 
 
 def _bilinear(img: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
