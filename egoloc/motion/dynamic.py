@@ -52,33 +52,61 @@ def camera_points(cur_z: np.ndarray, fx: float, fy: float, cx: float, cy: float
     return (us - cx) / fx * z, (vs - cy) / fy * z, z
 
 
+def gradient_floor(cur_grey: np.ndarray, cfg: DynamicConfig = DynamicConfig()) -> np.ndarray:
+    """|gradient| of the current picture, floored at cfg.min_grad: what `moving_mask` needs of
+    that picture alone."""
+    import cv2
+
+    gx = cv2.Sobel(cur_grey, cv2.CV_32F, 1, 0, ksize=3, scale=1 / 8)
+    gy = cv2.Sobel(cur_grey, cv2.CV_32F, 0, 1, ksize=3, scale=1 / 8)
+    np.multiply(gx, gx, out=gx)
+    np.multiply(gy, gy, out=gy)
+    np.add(gx, gy, out=gx)
+    np.sqrt(gx, out=gx)
+    return np.maximum(gx, cfg.min_grad, out=gx)
+
+
 def moving_mask(ref_grey: np.ndarray, cur_grey: np.ndarray, cur_z: np.ndarray, ref_from_cur: np.ndarray,
                 fx: float, fy: float, cx: float, cy: float, cfg: DynamicConfig = DynamicConfig(),
-                points: tuple | None = None) -> np.ndarray:
+                points: tuple | None = None, grad: np.ndarray | None = None) -> np.ndarray:
     """(h,w) bool at tracking scale: pixels of the current frame whose brightness the estimated
     camera motion does not explain. ref_grey / cur_grey: float32, smoothed alike; cur_z: metres, 0
     or NaN where invalid; ref_from_cur: the camera motion; fx..cy: intrinsics at this scale;
-    points: `camera_points` of cur_z, when already made."""
+    points, grad: `camera_points` of cur_z and `gradient_floor` of cur_grey, when already made.
+    (The whole-picture steps write into their own temporaries: a tenth of the registration's time
+    went to allocating them.)"""
     import cv2
 
     X, Y, z = points if points is not None else camera_points(cur_z, fx, fy, cx, cy)
-    valid = z > 0
     R, t = ref_from_cur[:3, :3].astype(np.float32), ref_from_cur[:3, 3].astype(np.float32)
-    Xr = R[0, 0] * X + R[0, 1] * Y + R[0, 2] * z + t[0]
-    Yr = R[1, 0] * X + R[1, 1] * Y + R[1, 2] * z + t[1]
-    Zr = R[2, 0] * X + R[2, 1] * Y + R[2, 2] * z + t[2]
-    ok = valid & (Zr > 0.05)
-    Zs = np.where(ok, Zr, 1.0)
-    mu = np.where(ok, fx * Xr / Zs + cx, -10.0).astype(np.float32)
-    mv = np.where(ok, fy * Yr / Zs + cy, -10.0).astype(np.float32)
+    tmp = np.empty_like(X)
+
+    def row(i: int) -> np.ndarray:   # R[i] . (X, Y, z) + t[i], summed in that order
+        out = np.multiply(X, R[i, 0])
+        out += np.multiply(Y, R[i, 1], out=tmp)
+        out += np.multiply(z, R[i, 2], out=tmp)
+        out += t[i]
+        return out
+
+    Xr, Yr, Zr = row(0), row(1), row(2)
+    ok = z > 0
+    ok &= Zr > 0.05
+    bad = ~ok
+    Zr[bad] = 1.0
+    mu, mv = Xr, Yr
+    for m, f, c in ((mu, fx, cx), (mv, fy, cy)):
+        m *= f
+        m /= Zr
+        m += c
+        m[bad] = -10.0
     warped = cv2.remap(ref_grey, mu, mv, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=-1.0)
     ok &= warped >= 0
-    diff = np.abs(warped - cur_grey)
-    gx = cv2.Sobel(cur_grey, cv2.CV_32F, 1, 0, ksize=3, scale=1 / 8)
-    gy = cv2.Sobel(cur_grey, cv2.CV_32F, 0, 1, ksize=3, scale=1 / 8)
-    grad = np.maximum(np.sqrt(gx * gx + gy * gy), cfg.min_grad)
-    moved = ok & (diff > cfg.min_change) & (diff > cfg.max_flow_px * grad)
-    m = moved.astype(np.uint8)
+    diff = np.subtract(warped, cur_grey, out=warped)
+    np.abs(diff, out=diff)
+    g = (grad if grad is not None else gradient_floor(cur_grey, cfg)) * np.float32(cfg.max_flow_px)
+    ok &= diff > cfg.min_change
+    ok &= diff > g
+    m = ok.view(np.uint8)
     if cfg.open_px > 0:
         k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * cfg.open_px + 1,) * 2)
         m = cv2.morphologyEx(m, cv2.MORPH_OPEN, k)

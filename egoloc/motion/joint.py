@@ -54,19 +54,27 @@ class PhotoFrame:
     I: np.ndarray             # (M,) their grey values
 
 
-def photo_frame(g: np.ndarray, depth: np.ndarray, ok: np.ndarray, K: Intrinsics, scale: float,
-                n_points: int) -> PhotoFrame:
-    """g (h,w) float32 smoothed grey and depth (h,w) metres at tracking scale `scale`; ok: usable pixels (valid
-    depth, not the hand, not on a depth edge). Selects the strongest gradient pixel in each cell
-    of a grid sized for about n_points pixels (spread over the image, not all on one edge)."""
+def photo_gradients(g: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(gx, gy, squared magnitude) of a smoothed grey picture: what `photo_frame` needs of the
+    picture alone (a frame's pixel selection changes with its exclusions, these do not)."""
     import cv2
 
     gx = cv2.Scharr(g, cv2.CV_32F, 1, 0, scale=1 / 32)
     gy = cv2.Scharr(g, cv2.CV_32F, 0, 1, scale=1 / 32)
+    return gx, gy, gx * gx + gy * gy
+
+
+def photo_frame(g: np.ndarray, depth: np.ndarray, ok: np.ndarray, K: Intrinsics, scale: float,
+                n_points: int, grads: tuple | None = None) -> PhotoFrame:
+    """g (h,w) float32 smoothed grey and depth (h,w) metres at tracking scale `scale`; ok: usable pixels (valid
+    depth, not the hand, not on a depth edge). Selects the strongest gradient pixel in each cell
+    of a grid sized for about n_points pixels (spread over the image, not all on one edge).
+    grads: `photo_gradients(g)`, when already made."""
+    gx, gy, mag2 = grads if grads is not None else photo_gradients(g)
     fx, fy = K.fx * scale, K.fy * scale
     cx, cy = (K.cx + 0.5) * scale - 0.5, (K.cy + 0.5) * scale - 0.5
     h, w = g.shape
-    mag = np.where(ok, gx * gx + gy * gy, 0.0)
+    mag = np.where(ok, mag2, 0.0)
     c = max(2, int(np.sqrt(h * w / max(n_points, 1))))
     hh, ww = h // c, w // c
     blocks = mag[:hh * c, :ww * c].reshape(hh, c, ww, c).transpose(0, 2, 1, 3).reshape(hh, ww, c * c)

@@ -166,6 +166,10 @@ def detect_corners(grey: np.ndarray, mask: np.ndarray, n: int, quality: float, m
     return p[:n]
 
 
+_NONE = object()
+DERIVED = ("photo", "photo_grads", "move_grad")   # what the registration derives from a frame's "gs"
+
+
 class FeatureOdometry:
     """Prepares frames (downscaled grey + feature mask) and estimates ref_from_cur.
 
@@ -212,10 +216,13 @@ class FeatureOdometry:
         return {"grey": g, "raw": g, "mask": m, "corners": None, "z": z}
 
     def finish(self, f: dict, gain: np.ndarray | None = None, keep_raw: bool = False) -> dict:
-        """`prepare_base`'s features with brightness factor `gain` applied (see `prepare`)."""
+        """`prepare_base`'s features with brightness factor `gain` applied (see `prepare`); as
+        they are where that factor was applied already."""
+        done = "gs" in f and f.get("gain", _NONE) is gain
         if not keep_raw:
             f.pop("raw", None)
-        self.correct(f, gain)
+        if not done:
+            self.correct(f, gain)
         return f
 
     @staticmethod
@@ -229,7 +236,9 @@ class FeatureOdometry:
             g = np.clip(np.rint(g * gain), 0, 255).astype(np.uint8)
         f["grey"] = g
         f["gs"] = cv2.GaussianBlur(g.astype(np.float32), (5, 5), 1.0)   # for the direct term and motion masks
-        f.pop("photo", None)
+        f["gain"] = gain
+        for k in DERIVED:   # made from the corrected grey: made again when next needed
+            f.pop(k, None)
 
     def _corners(self, f: dict) -> np.ndarray | None:
 

@@ -152,7 +152,8 @@ def _run(clip, detector, mode, params, lift_cfg, reg_cfg, planar_cfg, compensate
         held object (they move with the hand, not with the camera) joined to the hands, and the
         frame's RegInput; in 2D, the frame's features."""
         if ego is not None:
-            return ego_input.prepare(f.depth, attached_region(f.depth, excl, clip.intrinsics, attach_cfg), f.rgb)
+            return ego_input.prepare(f.depth, attached_region(f.depth, excl, clip.intrinsics, attach_cfg), f.rgb,
+                                     gain=ego.current.settled_gain())
         return plane_input.prepare(f.rgb, excl)
 
     def register(f, excl):

@@ -26,8 +26,9 @@ from dataclasses import asdict, dataclass, field, replace
 import numpy as np
 
 from ..clip import Intrinsics
-from .dynamic import DynamicConfig, camera_points, moving_mask
-from .joint import JointConfig, PhotoFrame, RefMaps, depth_maps, photo_frame, refine, with_exclusion
+from .dynamic import DynamicConfig, camera_points, gradient_floor, moving_mask
+from .joint import (JointConfig, PhotoFrame, RefMaps, depth_maps, photo_frame, photo_gradients, refine,
+                    with_exclusion)
 from .odometry import FeatureOdometry, OdometryConfig, inv_rigid
 from .vignette import FalloffEstimate, VignetteConfig, falloff_gain, pair_equations
 
@@ -110,6 +111,9 @@ def _o3d_threads(o3d, n: int):
 def _rot_deg(T: np.ndarray) -> float:
     c = (np.trace(T[:3, :3]) - 1) / 2
     return float(np.degrees(np.arccos(np.clip(c, -1.0, 1.0))))
+
+
+UNSETTLED = object()   # `settled_gain()` before the falloff estimate is fixed
 
 
 @dataclass
@@ -256,17 +260,33 @@ class EgoMotion:
                 and _rot_deg(T) <= self.cfg.max_step_deg * gap)
 
     # ---- streaming ----------------------------------------------------------------------
-    def prepare(self, depth: np.ndarray, hand_mask: np.ndarray | None, rgb: np.ndarray | None = None) -> RegInput:
+    def prepare(self, depth: np.ndarray, hand_mask: np.ndarray | None, rgb: np.ndarray | None = None,
+                gain=UNSETTLED) -> RegInput:
         """The per-frame part of `add` (a pure function of the frame and the configuration): any
-        thread, any instance with the same configuration, in any order."""
+        thread, any instance with the same configuration, in any order. gain: the chain's
+        `settled_gain()`; when settled, the falloff correction and what derives from it are made
+        here too (`add` makes them again if the chain's gain turns out to differ)."""
         depth = plausible_depth(depth, self.cfg.min_depth_m, self.cfg.max_depth_m)
         excl = self._exclusion(hand_mask)
         feat = self.odo.prepare_base(rgb, excl, depth) if (self.odo is not None and rgb is not None) else None
         if feat is not None and self.use_joint and self.cfg.dynamic.enabled:
             K, s = self.K, self.odo.s
             feat["points"] = camera_points(feat["z"], K.fx * s, K.fy * s, (K.cx + 0.5) * s - 0.5, (K.cy + 0.5) * s - 0.5)
+        if feat is not None and gain is not UNSETTLED:
+            FeatureOdometry.correct(feat, gain)
+            if self.use_joint and self.cfg.joint.photo_weight > 0:
+                feat["photo_grads"] = photo_gradients(feat["gs"])
+            if self.use_joint and self.cfg.dynamic.enabled:
+                feat["move_grad"] = gradient_floor(feat["gs"], self.cfg.dynamic)
         maps = depth_maps(depth, self.K, self.map_stride) if (self.use_joint and feat is not None) else None
         return RegInput(depth, excl, feat, maps)
+
+    def settled_gain(self):
+        """The falloff correction every later frame of this chain gets (None: none), once it no
+        longer changes; else UNSETTLED. Read from the detect stage's thread: an attribute read."""
+        if self.falloff is None:
+            return None
+        return self._gain if self.falloff.fixed else UNSETTLED
 
     def add(self, depth: np.ndarray | None, hand_mask: np.ndarray | None, rgb: np.ndarray | None = None,
             prepared: RegInput | None = None) -> np.ndarray:
@@ -331,8 +351,10 @@ class EgoMotion:
             return None
         if "photo" not in f.feat:
             ft = f.feat
+            if "photo_grads" not in ft:   # kept while the frame's exclusions change its selection
+                ft["photo_grads"] = photo_gradients(ft["gs"])
             f.feat["photo"] = photo_frame(ft["gs"], ft["z"], ft["mask"] > 0, self.K, self.odo.s,
-                                          self.cfg.joint.photo_points)
+                                          self.cfg.joint.photo_points, ft["photo_grads"])
         return f.feat["photo"]
 
     def _source(self, f: _Frame) -> np.ndarray:
@@ -349,7 +371,8 @@ class EgoMotion:
         o, K = self.odo, self.K
         s = o.s
         return moving_mask(ref.feat["gs"], cur.feat["gs"], cur.feat["z"], ref_from_cur, K.fx * s, K.fy * s,
-                           (K.cx + 0.5) * s - 0.5, (K.cy + 0.5) * s - 0.5, self.cfg.dynamic, cur.feat.get("points"))
+                           (K.cx + 0.5) * s - 0.5, (K.cy + 0.5) * s - 0.5, self.cfg.dynamic, cur.feat.get("points"),
+                           cur.feat.get("move_grad"))
 
     def _learn_falloff(self, cur: _Frame, ref: _Frame, ref_from_cur: np.ndarray) -> None:
         """One registered pair towards the falloff estimate; once it is used, the frames kept as
