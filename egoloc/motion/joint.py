@@ -89,11 +89,30 @@ def photo_frame(g: np.ndarray, depth: np.ndarray, ok: np.ndarray, K: Intrinsics,
     return PhotoFrame(g, gx, gy, fx, fy, cx, cy, P, g[v, u].astype(np.float64))
 
 
-def _bilinear(img: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
+def _bilinear_all(imgs, u: np.ndarray, v: np.ndarray) -> list[np.ndarray]:
+    """Bilinear samples of several same-sized pictures at the same points (u, v inside the
+    picture's interior), the weights and indices computed once."""
     u0, v0 = np.floor(u).astype(int), np.floor(v).astype(int)
     a, b = u - u0, v - v0
-    return ((1 - a) * (1 - b) * img[v0, u0] + a * (1 - b) * img[v0, u0 + 1]
-            + (1 - a) * b * img[v0 + 1, u0] + a * b * img[v0 + 1, u0 + 1])
+    w00, w01, w10, w11 = (1 - a) * (1 - b), a * (1 - b), (1 - a) * b, a * b
+    w = imgs[0].shape[1]
+    i00 = v0 * w + u0
+    i10 = i00 + w
+    out = []
+    for img in imgs:
+        f = img.reshape(-1)
+        out.append(w00 * f[i00] + w01 * f[i00 + 1] + w10 * f[i10] + w11 * f[i10 + 1])
+    return out
+
+
+def _cross_into(out: np.ndarray, a: np.ndarray, b: np.ndarray) -> None:
+    """out[:] = np.cross(a, b) for (n,3) rows, computed as numpy does (the same values) without
+    its per-call overhead."""
+    a0, a1, a2 = a[:, 0], a[:, 1], a[:, 2]
+    b0, b1, b2 = b[:, 0], b[:, 1], b[:, 2]
+    out[:, 0] = a1 * b2 - a2 * b1
+    out[:, 1] = a2 * b0 - a0 * b2
+    out[:, 2] = a0 * b1 - a1 * b0
 
 
 def photometric_terms(T: np.ndarray, cur: PhotoFrame, ref: PhotoFrame, ref_ok: np.ndarray,
@@ -119,11 +138,15 @@ def photometric_terms(T: np.ndarray, cur: PhotoFrame, ref: PhotoFrame, ref_ok: n
     if len(u) < 30:
         return None
     I0 = cur.I[good][keep]
-    r = _bilinear(ref.grey, u, v) - I0
-    gu, gv = _bilinear(ref.gx, u, v), _bilinear(ref.gy, u, v)
+    grey, gu, gv = _bilinear_all((ref.grey, ref.gx, ref.gy), u, v)
+    r = grey - I0
     # d r / d X = [gu fx / z, gv fy / z, -(gu fx x + gv fy y) / z^2]
-    dX = np.stack([gu * ref.fx / z, gv * ref.fy / z, -(gu * ref.fx * Xg[:, 0] + gv * ref.fy * Xg[:, 1]) / z ** 2], 1)
-    J = np.concatenate([np.cross(Xg, dX), dX], axis=1)     # d r / d (omega, tau): omega . (X x dX)
+    J = np.empty((len(r), 6))                               # d r / d (omega, tau): omega . (X x dX)
+    dX = J[:, 3:]
+    dX[:, 0] = gu * ref.fx / z
+    dX[:, 1] = gv * ref.fy / z
+    dX[:, 2] = -(gu * ref.fx * Xg[:, 0] + gv * ref.fy * Xg[:, 1]) / z ** 2
+    _cross_into(J[:, :3], Xg, dX)
     rn = np.abs(r) / cfg.sigma_photo
     wgt = cfg.photo_weight * np.where(rn <= cfg.huber, 1.0, cfg.huber / np.maximum(rn, 1e-12)) / cfg.sigma_photo ** 2
     Jw = J * wgt[:, None]
@@ -136,12 +159,6 @@ class RefMaps:
     N: np.ndarray       # (h,w,3) unit normals (only where ok)
     ok: np.ndarray      # (h,w) bool
     stride: int
-
-
-def skew(p: np.ndarray) -> np.ndarray:
-    z = np.zeros(len(p))
-    return np.stack([np.stack([z, -p[:, 2], p[:, 1]], 1), np.stack([p[:, 2], z, -p[:, 0]], 1),
-                     np.stack([-p[:, 1], p[:, 0], z], 1)], 1)
 
 
 def exp_se3(xi: np.ndarray) -> np.ndarray:
@@ -223,40 +240,52 @@ def refine(T0: np.ndarray, src: np.ndarray, ref: RefMaps, K: Intrinsics, feats: 
         sf = np.maximum(cfg.sigma_feat_m * zf ** 2, 0.0015)
     else:
         A = None
+    Vf, Nf, okf = ref.V.reshape(-1, 3), ref.N.reshape(-1, 3), ref.ok.reshape(-1)
     for it in range(cfg.iterations):
         R, t = T[:3, :3], T[:3, 3]
         P = src @ R.T + t
         z = P[:, 2]
         good = z > 0.05
-        u = np.where(good, K.fx * P[:, 0] / np.where(good, z, 1) + K.cx, -1)
-        v = np.where(good, K.fy * P[:, 1] / np.where(good, z, 1) + K.cy, -1)
+        zs = np.where(good, z, 1)
+        u = np.where(good, K.fx * P[:, 0] / zs + K.cx, -1)
+        v = np.where(good, K.fy * P[:, 1] / zs + K.cy, -1)
         iu = np.round(u / s).astype(int)
         iv = np.round(v / s).astype(int)
         good &= (iu >= 0) & (iv >= 0) & (iu < ww) & (iv < hh)
-        iu, iv = np.where(good, iu, 0), np.where(good, iv, 0)
-        good &= ref.ok[iv, iu]
-        Vt, Nt = ref.V[iv, iu], ref.N[iv, iu]
-        d = P - Vt
-        dist = np.linalg.norm(d, axis=1)
-        good &= dist < cfg.max_dist_m * np.maximum(z, 0.3)
-        Pg, Ng, dg, zg = P[good], Nt[good], d[good], z[good]
+        idx = np.where(good, iv * ww + iu, 0)
+        good &= okf[idx]
+        gi = np.flatnonzero(good)          # the associated points only from here on
+        j = idx[gi]
+        d = P[gi] - Vf[j]
+        dist = np.sqrt(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1] + d[:, 2] * d[:, 2])
+        close = dist < cfg.max_dist_m * np.maximum(z[gi], 0.3)
+        sel = gi[close]
+        Pg, Ng, dg, zg = P[sel], Nf[j[close]], d[close], z[sel]
         r = np.einsum("nk,nk->n", Ng, dg)
         sig = np.maximum(cfg.sigma_plane_m * zg ** 2, 0.0005)
-        info = {"fitness": float(good.mean()) if len(good) else 0.0,
-                "rmse": float(np.sqrt(np.mean(r ** 2))) if len(r) else np.inf, "n_assoc": int(good.sum())}
+        info = {"fitness": float(len(sel) / len(good)) if len(good) else 0.0,
+                "rmse": float(np.sqrt(np.mean(r ** 2))) if len(r) else np.inf, "n_assoc": int(len(sel))}
         if len(r) < 30:
             break
         rn = np.abs(r) / sig
         w = np.where(rn <= cfg.huber, 1.0, cfg.huber / np.maximum(rn, 1e-12)) / sig ** 2
-        Jp = np.concatenate([np.cross(Pg, Ng), Ng], axis=1)          # (n,6): d r / d (omega, tau)
-        H = (Jp * w[:, None]).T @ Jp
-        g = (Jp * w[:, None]).T @ r
+        Jp = np.empty((len(r), 6))                                   # (n,6): d r / d (omega, tau)
+        _cross_into(Jp[:, :3], Pg, Ng)
+        Jp[:, 3:] = Ng
+        Jw = Jp * w[:, None]
+        H = Jw.T @ Jp
+        g = Jw.T @ r
         if A is not None:
             Q = A @ R.T + t
             e = Q - B                                                # (m,3)
-            en = np.linalg.norm(e, axis=1) / sf
+            en = np.sqrt(e[:, 0] * e[:, 0] + e[:, 1] * e[:, 1] + e[:, 2] * e[:, 2]) / sf
             wf = cfg.feature_weight * np.where(en <= cfg.huber, 1.0, cfg.huber / np.maximum(en, 1e-12)) / sf ** 2
-            Jf = np.concatenate([-skew(Q), np.broadcast_to(np.eye(3), (len(Q), 3, 3))], axis=2).reshape(-1, 6)
+            Jf = np.zeros((len(Q), 3, 6))                            # [-[Q]x, I] per point
+            Jf[:, 0, 1], Jf[:, 0, 2] = Q[:, 2], -Q[:, 1]
+            Jf[:, 1, 0], Jf[:, 1, 2] = -Q[:, 2], Q[:, 0]
+            Jf[:, 2, 0], Jf[:, 2, 1] = Q[:, 1], -Q[:, 0]
+            Jf[:, 0, 3] = Jf[:, 1, 4] = Jf[:, 2, 5] = 1.0
+            Jf = Jf.reshape(-1, 6)
             Jw = Jf * np.repeat(wf, 3)[:, None]                      # (3m,6): BLAS, not einsum
             H = H + Jw.T @ Jf
             g = g + Jw.T @ e.reshape(-1)
