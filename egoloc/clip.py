@@ -396,8 +396,12 @@ class Clip:
         if d is None:
             raise InputError(f"{p}: unreadable depth PNG")
         check_depth_image(d, p, (self.height, self.width))
-        m = d.astype(np.float32) * np.float32(self.depth_scale)
-        m[(d == 0) | ~np.isfinite(m)] = np.nan
+        scale = np.float32(self.depth_scale)
+        m = np.multiply(d, scale, dtype=np.float32)   # one pass: the same values as astype, then multiply
+        if d.dtype == np.uint16 and np.isfinite(scale * np.float32(65535)):
+            np.copyto(m, np.float32(np.nan), where=d == 0)   # every product is finite: only 0 is "no data"
+        else:
+            m[(d == 0) | ~np.isfinite(m)] = np.nan
         return m
 
     def mask(self, i: int, hand: str | None = None) -> np.ndarray | None:
