@@ -218,11 +218,10 @@ class FeatureOdometry:
     def finish(self, f: dict, gain: np.ndarray | None = None, keep_raw: bool = False) -> dict:
         """`prepare_base`'s features with brightness factor `gain` applied (see `prepare`); as
         they are where that factor was applied already."""
-        done = "gs" in f and f.get("gain", _NONE) is gain
+        if not ("gs" in f and f.get("gain", _NONE) is gain):
+            self.correct(f, gain)        # from the raw grey: before it is let go
         if not keep_raw:
             f.pop("raw", None)
-        if not done:
-            self.correct(f, gain)
         return f
 
     @staticmethod
