@@ -259,7 +259,9 @@ class FeatureOdometry:
         p0 = self._corners(ref)
         if p0 is None or len(p0) < c.min_inliers:
             return OdometryResult(None, 0, 0, np.inf)
-        P0 = lift_points(p0 / self.s, ref_depth, self.K, c.depth_agree)
+        P0 = ref.get("corner_points")
+        if P0 is None or ref.get("lifted") is not p0:   # handed-on tracks come with their 3D points
+            P0 = lift_points(p0 / self.s, ref_depth, self.K, c.depth_agree)
         keep = np.all(np.isfinite(P0), axis=1)
         p0, P0 = p0[keep], P0[keep]
         if len(p0) < c.min_inliers:
@@ -307,5 +309,6 @@ class FeatureOdometry:
         rmse = float(np.sqrt(np.mean(r ** 2)))
         if ni < c.min_inliers or ni < c.min_inlier_ratio * n:
             return OdometryResult(None, n, ni, rmse, A[best], B[best])
-        cur["corners"] = q1[best].astype(np.float32)   # hand the good tracks on
+        cur["corners"] = q1[best].astype(np.float32)   # hand the good tracks on, with their 3D points
+        cur["lifted"], cur["corner_points"] = cur["corners"], A[best]
         return OdometryResult(T, n, ni, rmse, A[best], B[best])
