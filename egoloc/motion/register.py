@@ -308,6 +308,9 @@ class EgoMotion:
                 rec.status, rec.reference = ("ref" if t == 0 else "features"), t
         else:
             pose, rec = self._register(cur, rec)
+        if feat is not None:   # needed while this frame is the current one only: kept references stay small
+            feat.pop("points", None)
+            feat.pop("move_grad", None)
         rec.ms = (time.perf_counter() - t0) * 1e3
         self._prev = cur
         self.poses.append(pose)
