@@ -54,19 +54,27 @@ class PhotoFrame:
     I: np.ndarray             # (M,) their grey values
 
 
-def photo_frame(g: np.ndarray, depth: np.ndarray, ok: np.ndarray, K: Intrinsics, scale: float,
-                n_points: int) -> PhotoFrame:
-    """g (h,w) float32 smoothed grey and depth (h,w) metres at tracking scale `scale`; ok: usable pixels (valid
-    depth, not the hand, not on a depth edge). Selects the strongest gradient pixel in each cell
-    of a grid sized for about n_points pixels (spread over the image, not all on one edge)."""
+def photo_gradients(g: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(gx, gy, squared magnitude) of a smoothed grey picture: what `photo_frame` needs of the
+    picture alone (a frame's pixel selection changes with its exclusions, these do not)."""
     import cv2
 
     gx = cv2.Scharr(g, cv2.CV_32F, 1, 0, scale=1 / 32)
     gy = cv2.Scharr(g, cv2.CV_32F, 0, 1, scale=1 / 32)
+    return gx, gy, gx * gx + gy * gy
+
+
+def photo_frame(g: np.ndarray, depth: np.ndarray, ok: np.ndarray, K: Intrinsics, scale: float,
+                n_points: int, grads: tuple | None = None) -> PhotoFrame:
+    """g (h,w) float32 smoothed grey and depth (h,w) metres at tracking scale `scale`; ok: usable pixels (valid
+    depth, not the hand, not on a depth edge). Selects the strongest gradient pixel in each cell
+    of a grid sized for about n_points pixels (spread over the image, not all on one edge).
+    grads: `photo_gradients(g)`, when already made."""
+    gx, gy, mag2 = grads if grads is not None else photo_gradients(g)
     fx, fy = K.fx * scale, K.fy * scale
     cx, cy = (K.cx + 0.5) * scale - 0.5, (K.cy + 0.5) * scale - 0.5
     h, w = g.shape
-    mag = np.where(ok, gx * gx + gy * gy, 0.0)
+    mag = np.where(ok, mag2, 0.0)
     c = max(2, int(np.sqrt(h * w / max(n_points, 1))))
     hh, ww = h // c, w // c
     blocks = mag[:hh * c, :ww * c].reshape(hh, c, ww, c).transpose(0, 2, 1, 3).reshape(hh, ww, c * c)
@@ -81,11 +89,30 @@ def photo_frame(g: np.ndarray, depth: np.ndarray, ok: np.ndarray, K: Intrinsics,
     return PhotoFrame(g, gx, gy, fx, fy, cx, cy, P, g[v, u].astype(np.float64))
 
 
-def _bilinear(img: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
+def _bilinear_all(imgs, u: np.ndarray, v: np.ndarray) -> list[np.ndarray]:
+    """Bilinear samples of several same-sized pictures at the same points (u, v inside the
+    picture's interior), the weights and indices computed once."""
     u0, v0 = np.floor(u).astype(int), np.floor(v).astype(int)
     a, b = u - u0, v - v0
-    return ((1 - a) * (1 - b) * img[v0, u0] + a * (1 - b) * img[v0, u0 + 1]
-            + (1 - a) * b * img[v0 + 1, u0] + a * b * img[v0 + 1, u0 + 1])
+    w00, w01, w10, w11 = (1 - a) * (1 - b), a * (1 - b), (1 - a) * b, a * b
+    w = imgs[0].shape[1]
+    i00 = v0 * w + u0
+    i10 = i00 + w
+    out = []
+    for img in imgs:
+        f = img.reshape(-1)
+        out.append(w00 * f[i00] + w01 * f[i00 + 1] + w10 * f[i10] + w11 * f[i10 + 1])
+    return out
+
+
+def _cross_into(out: np.ndarray, a: np.ndarray, b: np.ndarray) -> None:
+    """out[:] = np.cross(a, b) for (n,3) rows, computed as numpy does (the same values) without
+    its per-call overhead."""
+    a0, a1, a2 = a[:, 0], a[:, 1], a[:, 2]
+    b0, b1, b2 = b[:, 0], b[:, 1], b[:, 2]
+    out[:, 0] = a1 * b2 - a2 * b1
+    out[:, 1] = a2 * b0 - a0 * b2
+    out[:, 2] = a0 * b1 - a1 * b0
 
 
 def photometric_terms(T: np.ndarray, cur: PhotoFrame, ref: PhotoFrame, ref_ok: np.ndarray,
@@ -111,11 +138,15 @@ def photometric_terms(T: np.ndarray, cur: PhotoFrame, ref: PhotoFrame, ref_ok: n
     if len(u) < 30:
         return None
     I0 = cur.I[good][keep]
-    r = _bilinear(ref.grey, u, v) - I0
-    gu, gv = _bilinear(ref.gx, u, v), _bilinear(ref.gy, u, v)
+    grey, gu, gv = _bilinear_all((ref.grey, ref.gx, ref.gy), u, v)
+    r = grey - I0
     # d r / d X = [gu fx / z, gv fy / z, -(gu fx x + gv fy y) / z^2]
-    dX = np.stack([gu * ref.fx / z, gv * ref.fy / z, -(gu * ref.fx * Xg[:, 0] + gv * ref.fy * Xg[:, 1]) / z ** 2], 1)
-    J = np.concatenate([np.cross(Xg, dX), dX], axis=1)     # d r / d (omega, tau): omega . (X x dX)
+    J = np.empty((len(r), 6))                               # d r / d (omega, tau): omega . (X x dX)
+    dX = J[:, 3:]
+    dX[:, 0] = gu * ref.fx / z
+    dX[:, 1] = gv * ref.fy / z
+    dX[:, 2] = -(gu * ref.fx * Xg[:, 0] + gv * ref.fy * Xg[:, 1]) / z ** 2
+    _cross_into(J[:, :3], Xg, dX)
     rn = np.abs(r) / cfg.sigma_photo
     wgt = cfg.photo_weight * np.where(rn <= cfg.huber, 1.0, cfg.huber / np.maximum(rn, 1e-12)) / cfg.sigma_photo ** 2
     Jw = J * wgt[:, None]
@@ -125,15 +156,9 @@ def photometric_terms(T: np.ndarray, cur: PhotoFrame, ref: PhotoFrame, ref_ok: n
 @dataclass
 class RefMaps:
     V: np.ndarray       # (h,w,3) vertex map (strided)
-    N: np.ndarray       # (h,w,3) unit normals
+    N: np.ndarray       # (h,w,3) unit normals (only where ok)
     ok: np.ndarray      # (h,w) bool
     stride: int
-
-
-def skew(p: np.ndarray) -> np.ndarray:
-    z = np.zeros(len(p))
-    return np.stack([np.stack([z, -p[:, 2], p[:, 1]], 1), np.stack([p[:, 2], z, -p[:, 0]], 1),
-                     np.stack([-p[:, 1], p[:, 0], z], 1)], 1)
 
 
 def exp_se3(xi: np.ndarray) -> np.ndarray:
@@ -149,15 +174,14 @@ def exp_se3(xi: np.ndarray) -> np.ndarray:
     return T
 
 
-def reference_maps(depth: np.ndarray, excl: np.ndarray | None, K: Intrinsics, stride: int) -> RefMaps:
-    """Strided vertex and normal maps of a reference frame (hand and invalid depth removed).
-    Normals: cross product of the central differences along rows and columns (interior pixels
-    whose four neighbours are valid), computed per component (no (h,w,3) temporaries)."""
+def depth_maps(depth: np.ndarray, K: Intrinsics, stride: int) -> RefMaps:
+    """Strided vertex and normal maps of a frame's depth alone (invalid depth removed, no hand
+    exclusion yet: `with_exclusion` adds it). Needs no other frame, so it is made beside the
+    detector. Normals: cross product of the central differences along rows and columns (interior
+    pixels whose four neighbours are valid), computed per component (no (h,w,3) temporaries)."""
     h, w = depth.shape
     z = depth[::stride, ::stride].astype(np.float64)
     ok = np.isfinite(z)
-    if excl is not None:
-        ok &= ~excl[::stride, ::stride]
     X = ((np.arange(0, w, stride) - K.cx) / K.fx)[None, :] * z
     Y = ((np.arange(0, h, stride) - K.cy) / K.fy)[:, None] * z
     V = np.stack([X, Y, z], -1)
@@ -182,6 +206,25 @@ def reference_maps(depth: np.ndarray, excl: np.ndarray | None, K: Intrinsics, st
     return RefMaps(V=V, N=N, ok=okn, stride=stride)
 
 
+def with_exclusion(maps: RefMaps, excl: np.ndarray | None) -> RefMaps:
+    """`maps` (of `depth_maps`) without the excluded pixels (full resolution), exactly as if they
+    had been invalid depth: a normal needs its four neighbours, so they are left out too."""
+    if excl is None:
+        return maps
+    s = maps.stride
+    e = ~excl[::s, ::s]
+    ok = np.zeros_like(maps.ok)
+    if ok.shape[0] >= 3 and ok.shape[1] >= 3:
+        ok[1:-1, 1:-1] = (maps.ok[1:-1, 1:-1] & e[1:-1, 1:-1] & e[1:-1, 2:] & e[1:-1, :-2]
+                          & e[2:, 1:-1] & e[:-2, 1:-1])
+    return RefMaps(V=maps.V, N=maps.N, ok=ok, stride=s)
+
+
+def reference_maps(depth: np.ndarray, excl: np.ndarray | None, K: Intrinsics, stride: int) -> RefMaps:
+    """Strided vertex and normal maps of a reference frame (hand and invalid depth removed)."""
+    return with_exclusion(depth_maps(depth, K, stride), excl)
+
+
 def refine(T0: np.ndarray, src: np.ndarray, ref: RefMaps, K: Intrinsics, feats: tuple | None,
            cfg: JointConfig = JointConfig(), photo: tuple | None = None) -> tuple[np.ndarray, dict]:
     """ref_from_cur starting at T0. src: (M,3) current background points; feats: (A (cur), B (ref))
@@ -197,40 +240,52 @@ def refine(T0: np.ndarray, src: np.ndarray, ref: RefMaps, K: Intrinsics, feats: 
         sf = np.maximum(cfg.sigma_feat_m * zf ** 2, 0.0015)
     else:
         A = None
+    Vf, Nf, okf = ref.V.reshape(-1, 3), ref.N.reshape(-1, 3), ref.ok.reshape(-1)
     for it in range(cfg.iterations):
         R, t = T[:3, :3], T[:3, 3]
         P = src @ R.T + t
         z = P[:, 2]
         good = z > 0.05
-        u = np.where(good, K.fx * P[:, 0] / np.where(good, z, 1) + K.cx, -1)
-        v = np.where(good, K.fy * P[:, 1] / np.where(good, z, 1) + K.cy, -1)
+        zs = np.where(good, z, 1)
+        u = np.where(good, K.fx * P[:, 0] / zs + K.cx, -1)
+        v = np.where(good, K.fy * P[:, 1] / zs + K.cy, -1)
         iu = np.round(u / s).astype(int)
         iv = np.round(v / s).astype(int)
         good &= (iu >= 0) & (iv >= 0) & (iu < ww) & (iv < hh)
-        iu, iv = np.where(good, iu, 0), np.where(good, iv, 0)
-        good &= ref.ok[iv, iu]
-        Vt, Nt = ref.V[iv, iu], ref.N[iv, iu]
-        d = P - Vt
-        dist = np.linalg.norm(d, axis=1)
-        good &= dist < cfg.max_dist_m * np.maximum(z, 0.3)
-        Pg, Ng, dg, zg = P[good], Nt[good], d[good], z[good]
+        idx = np.where(good, iv * ww + iu, 0)
+        good &= okf[idx]
+        gi = np.flatnonzero(good)          # the associated points only from here on
+        j = idx[gi]
+        d = P[gi] - Vf[j]
+        dist = np.sqrt(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1] + d[:, 2] * d[:, 2])
+        close = dist < cfg.max_dist_m * np.maximum(z[gi], 0.3)
+        sel = gi[close]
+        Pg, Ng, dg, zg = P[sel], Nf[j[close]], d[close], z[sel]
         r = np.einsum("nk,nk->n", Ng, dg)
         sig = np.maximum(cfg.sigma_plane_m * zg ** 2, 0.0005)
-        info = {"fitness": float(good.mean()) if len(good) else 0.0,
-                "rmse": float(np.sqrt(np.mean(r ** 2))) if len(r) else np.inf, "n_assoc": int(good.sum())}
+        info = {"fitness": float(len(sel) / len(good)) if len(good) else 0.0,
+                "rmse": float(np.sqrt(np.mean(r ** 2))) if len(r) else np.inf, "n_assoc": int(len(sel))}
         if len(r) < 30:
             break
         rn = np.abs(r) / sig
         w = np.where(rn <= cfg.huber, 1.0, cfg.huber / np.maximum(rn, 1e-12)) / sig ** 2
-        Jp = np.concatenate([np.cross(Pg, Ng), Ng], axis=1)          # (n,6): d r / d (omega, tau)
-        H = (Jp * w[:, None]).T @ Jp
-        g = (Jp * w[:, None]).T @ r
+        Jp = np.empty((len(r), 6))                                   # (n,6): d r / d (omega, tau)
+        _cross_into(Jp[:, :3], Pg, Ng)
+        Jp[:, 3:] = Ng
+        Jw = Jp * w[:, None]
+        H = Jw.T @ Jp
+        g = Jw.T @ r
         if A is not None:
             Q = A @ R.T + t
             e = Q - B                                                # (m,3)
-            en = np.linalg.norm(e, axis=1) / sf
+            en = np.sqrt(e[:, 0] * e[:, 0] + e[:, 1] * e[:, 1] + e[:, 2] * e[:, 2]) / sf
             wf = cfg.feature_weight * np.where(en <= cfg.huber, 1.0, cfg.huber / np.maximum(en, 1e-12)) / sf ** 2
-            Jf = np.concatenate([-skew(Q), np.broadcast_to(np.eye(3), (len(Q), 3, 3))], axis=2).reshape(-1, 6)
+            Jf = np.zeros((len(Q), 3, 6))                            # [-[Q]x, I] per point
+            Jf[:, 0, 1], Jf[:, 0, 2] = Q[:, 2], -Q[:, 1]
+            Jf[:, 1, 0], Jf[:, 1, 2] = -Q[:, 2], Q[:, 0]
+            Jf[:, 2, 0], Jf[:, 2, 1] = Q[:, 1], -Q[:, 0]
+            Jf[:, 0, 3] = Jf[:, 1, 4] = Jf[:, 2, 5] = 1.0
+            Jf = Jf.reshape(-1, 6)
             Jw = Jf * np.repeat(wf, 3)[:, None]                      # (3m,6): BLAS, not einsum
             H = H + Jw.T @ Jf
             g = g + Jw.T @ e.reshape(-1)

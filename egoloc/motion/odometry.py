@@ -166,6 +166,10 @@ def detect_corners(grey: np.ndarray, mask: np.ndarray, n: int, quality: float, m
     return p[:n]
 
 
+_NONE = object()
+DERIVED = ("photo", "photo_grads", "move_grad")   # what the registration derives from a frame's "gs"
+
+
 class FeatureOdometry:
     """Prepares frames (downscaled grey + feature mask) and estimates ref_from_cur.
 
@@ -186,6 +190,11 @@ class FeatureOdometry:
         """-> frame features at tracking scale: grey, mask (no hand, valid depth), corners (lazy).
         gain: (h,w) brightness factor at tracking scale applied to the grey picture (the camera's
         falloff undone, vignette.py); keep_raw: also keep the uncorrected grey ("raw")."""
+        return self.finish(self.prepare_base(rgb, excl, depth), gain, keep_raw)
+
+    def prepare_base(self, rgb: np.ndarray, excl: np.ndarray | None, depth: np.ndarray) -> dict:
+        """The part of `prepare` that needs no other frame (no falloff correction yet): grey
+        ("raw"), mask and depth at tracking scale. `finish` completes it."""
         import cv2
 
         g = cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY)
@@ -204,11 +213,16 @@ class FeatureOdometry:
         k = np.ones((5, 5), np.uint8)
         edge = (cv2.dilate(z, k) - cv2.erode(z, k)) > self.cfg.edge_frac * np.maximum(z, 0.2)
         m[edge] = 0
-        out = {"grey": g, "mask": m, "corners": None, "z": z}
-        if keep_raw:
-            out["raw"] = g
-        self.correct(out, gain)
-        return out
+        return {"grey": g, "raw": g, "mask": m, "corners": None, "z": z}
+
+    def finish(self, f: dict, gain: np.ndarray | None = None, keep_raw: bool = False) -> dict:
+        """`prepare_base`'s features with brightness factor `gain` applied (see `prepare`); as
+        they are where that factor was applied already."""
+        if not ("gs" in f and f.get("gain", _NONE) is gain):
+            self.correct(f, gain)        # from the raw grey: before it is let go
+        if not keep_raw:
+            f.pop("raw", None)
+        return f
 
     @staticmethod
     def correct(f: dict, gain: np.ndarray | None) -> None:
@@ -221,7 +235,9 @@ class FeatureOdometry:
             g = np.clip(np.rint(g * gain), 0, 255).astype(np.uint8)
         f["grey"] = g
         f["gs"] = cv2.GaussianBlur(g.astype(np.float32), (5, 5), 1.0)   # for the direct term and motion masks
-        f.pop("photo", None)
+        f["gain"] = gain
+        for k in DERIVED:   # made from the corrected grey: made again when next needed
+            f.pop(k, None)
 
     def _corners(self, f: dict) -> np.ndarray | None:
 
@@ -243,7 +259,9 @@ class FeatureOdometry:
         p0 = self._corners(ref)
         if p0 is None or len(p0) < c.min_inliers:
             return OdometryResult(None, 0, 0, np.inf)
-        P0 = lift_points(p0 / self.s, ref_depth, self.K, c.depth_agree)
+        P0 = ref.get("corner_points")
+        if P0 is None or ref.get("lifted") is not p0:   # handed-on tracks come with their 3D points
+            P0 = lift_points(p0 / self.s, ref_depth, self.K, c.depth_agree)
         keep = np.all(np.isfinite(P0), axis=1)
         p0, P0 = p0[keep], P0[keep]
         if len(p0) < c.min_inliers:
@@ -291,5 +309,6 @@ class FeatureOdometry:
         rmse = float(np.sqrt(np.mean(r ** 2)))
         if ni < c.min_inliers or ni < c.min_inlier_ratio * n:
             return OdometryResult(None, n, ni, rmse, A[best], B[best])
-        cur["corners"] = q1[best].astype(np.float32)   # hand the good tracks on
+        cur["corners"] = q1[best].astype(np.float32)   # hand the good tracks on, with their 3D points
+        cur["lifted"], cur["corner_points"] = cur["corners"], A[best]
         return OdometryResult(T, n, ni, rmse, A[best], B[best])
