@@ -68,3 +68,25 @@ def test_nothing_to_grow_over():
     np.testing.assert_array_equal(attached_region(z, hand, K, AttachedConfig(enabled=False)), hand)
     nan = np.full((H, W), np.nan, np.float32)
     np.testing.assert_array_equal(attached_region(nan, hand, K), hand)
+
+
+def test_a_surface_receding_behind_the_hand_is_not_joined():
+    """A surface that starts at the hand and recedes from it (the desk cut off between the
+    forearm and the picture's border, here a board in front of a far wall) is the background the
+    hand rests on, not the arm: the forearm comes towards the wearer, the board goes away."""
+    z = np.full((H, W), 2.0, np.float32)                 # a far wall
+    hand = np.zeros((H, W), bool)
+    hand[50:65, 70:90] = True
+    z[hand] = 0.55
+    arm = np.zeros((H, W), bool)
+    for k in range(65, H):                               # the forearm, nearer towards the bottom edge
+        arm[k, 74:86] = True
+    z[arm] = 0.55 - 0.1 * (np.nonzero(arm)[0] - 65) / (H - 65)
+    board = np.zeros((H, W), bool)
+    board[0:50, 72:88] = True                            # beyond the fingertips (a step) up and away, 0.6 -> 1 m
+    z[board] = (0.6 + 0.4 * (49 - np.nonzero(board)[0]) / 49).astype(np.float32)
+    out = attached_region(z, hand, K)
+    assert out[arm].mean() > 0.9
+    assert out[board].mean() < 0.2
+    # the rule is what keeps it out: with no limit behind the hand the board joins
+    assert attached_region(z, hand, K, AttachedConfig(behind_m=10.0))[board].mean() > 0.8

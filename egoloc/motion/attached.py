@@ -37,6 +37,8 @@ class AttachedConfig:
     near_m: float = 0.06        # ... at a depth this close to the hand's median depth are joined to it
     crease_deg: float = 35.0    # where a joined part is the background, it is split again at folds (normals
     crease_share: float = 0.12  # turning by more than this) into parts of at most this share
+    behind_m: float = 0.1       # a joined part whose mean depth lies more than this behind the (farther)
+                                # hand is the surface beyond it (the desk), not the arm or a held thing
     width: int = 160            # the depth map is examined about this wide (coarse: cheap, gaps bridged)
     min_depth_m: float = 0.1
     max_depth_m: float = 10.0
@@ -90,17 +92,23 @@ def _steps(zz: np.ndarray, valid: np.ndarray, rel: float) -> tuple[np.ndarray, n
     return front, back
 
 
-def _joined(edge: np.ndarray, ring: np.ndarray, cap: float, front: np.ndarray, back: np.ndarray
-            ) -> tuple[np.ndarray, bool]:
-    """The connected parts (between edges) that reach into `ring`, have at most `cap` pixels and
+def _joined(edge: np.ndarray, ring: np.ndarray, cap: float, front: np.ndarray, back: np.ndarray,
+            zz: np.ndarray, deepest: float) -> tuple[np.ndarray, bool]:
+    """The connected parts (between edges) that reach into `ring`, have at most `cap` pixels,
     stand in front of what surrounds them (more of their depth steps have the far side outside:
-    a forearm over the desk, not the desk beside it); and whether a part reaching in was larger."""
+    a forearm over the desk, not the desk beside it) and do not lie behind the hands (mean depth
+    at most `deepest`: the forearm runs from the hand towards the wearer and a held thing stays
+    at the hand, while a piece of desk cut off between the forearm and the picture's border
+    recedes behind it); and whether a part reaching in was larger."""
     import cv2
 
     n, lab = cv2.connectedComponents((~edge).astype(np.uint8), connectivity=4)
-    touched = np.unique(lab[ring & ~edge])
+    inside = ring & ~edge
+    touched = np.unique(lab[inside])
     touched = touched[touched > 0]
-    small = np.bincount(lab.ravel(), minlength=n)[touched] <= cap
+    size = np.bincount(lab.ravel(), minlength=n)
+    small = size[touched] <= cap
+    mean_z = np.bincount(lab.ravel(), weights=zz.ravel(), minlength=n)[touched] / np.maximum(size[touched], 1)
     # a step pixel counts for the parts next to it (the step pixels themselves are edges)
     n_front = np.zeros(n, np.int64)
     n_back = np.zeros(n, np.int64)
@@ -111,7 +119,21 @@ def _joined(edge: np.ndarray, ring: np.ndarray, cap: float, front: np.ndarray, b
         n_front += np.bincount(nb[front], minlength=n)
         n_back += np.bincount(nb[back], minlength=n)
     ahead = n_front[touched] > n_back[touched]
-    return np.isin(lab, touched[small & ahead]), not small.all()
+    return np.isin(lab, touched[small & ahead & (mean_z <= deepest)]), not small.all()
+
+
+def _hand_depth(core: np.ndarray, zz: np.ndarray) -> float:
+    """The median depth of the farther hand: each hand's pixels (a connected part of the mask
+    as given, not grown: grown cells beside the fingers see the desk behind them) give theirs."""
+    import cv2
+
+    n, lab = cv2.connectedComponents(core.astype(np.uint8), connectivity=8)
+    if n <= 1:
+        return 0.0
+    order = np.argsort(lab.ravel(), kind="stable")
+    parts = np.split(zz.ravel()[order], np.cumsum(np.bincount(lab.ravel(), minlength=n))[:-1])[1:]
+    big = [p for p in parts if len(p) >= 4] or parts
+    return max(float(np.median(p)) for p in big)
 
 
 def attached_region(depth: np.ndarray | None, hand_mask: np.ndarray | None, K=None,
@@ -150,13 +172,14 @@ def attached_region(depth: np.ndarray | None, hand_mask: np.ndarray | None, K=No
     near = -cv2.dilate(np.where(hv, -zz, -1e6).astype(np.float32), k)
     ring = (far > 0) & (zz >= near - cfg.near_m) & (zz <= far + cfg.near_m)
     cap = cfg.max_share * max(int(valid.sum()), 1)
+    deepest = _hand_depth(hand_mask[::s, ::s] & valid, zz) + cfg.behind_m
     front, back = _steps(zz, valid, cfg.edge_rel)
-    grown, merged = _joined(edge, ring, cap, front, back)
+    grown, merged = _joined(edge, ring, cap, front, back, zz, deepest)
     if merged and K is not None and cfg.crease_deg > 0:
         # a surface joined to the hand runs into the background without a depth step (a forearm
         # reaching down to the desk): that part is split again at folds
         more, _ = _joined(edge | _creases(zz, valid, K.fx / s, K.fy / s, K.cx / s, K.cy / s, cfg.crease_deg),
-                          ring, cfg.crease_share * max(int(valid.sum()), 1), front, back)
+                          ring, cfg.crease_share * max(int(valid.sum()), 1), front, back, zz, deepest)
         grown |= more
     if not grown.any():
         return hand_mask
