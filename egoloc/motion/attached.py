@@ -17,7 +17,11 @@ front of what surrounds it (most of its depth steps have the far side outside: a
 the desk, not the desk beside it). A part larger than `max_share` of the valid pixels is the
 background itself (a palm resting flat on the desk joins the desk) and is left out; a part that
 runs into the desk without a step (a forearm reaching down to it) is split again at folds of
-the surface. With the forearms left out this way the camera error on the clip examined halves, and
+the surface. A part that lies behind the hands (mean depth more than `behind_m` beyond the
+farther hand's median) is left out as well: the forearm comes from the hand towards the wearer
+and a held thing stays at the hand, while the desk that a forearm cuts off against the picture's
+border (a part of its own once split at the forearm's fold, in front of nothing) recedes behind
+it; joined, it took its texture out of the registration in the frames that needed it most. With the forearms left out this way the camera error on the clip examined halves, and
 masking the true forearms does no better (BENCHMARKS.md). The lifting never uses this region;
 only the registration's exclusion does.
 """
