@@ -43,6 +43,9 @@ class AttachedConfig:
     crease_share: float = 0.12  # turning by more than this) into parts of at most this share
     behind_m: float = 0.1       # a joined part whose mean depth lies more than this behind the (farther)
                                 # hand is the surface beyond it (the desk), not the arm or a held thing
+    min_height_m: float = 0.02  # ... and so is one whose mean height above the dominant plane is below this
+    plane_tol_m: float = 0.01   # the plane's inliers (at 1 m; grows with the depth squared, as depth noise)
+    plane_share: float = 0.3    # a plane holding fewer of the background pixels is no dominant plane
     width: int = 160            # the depth map is examined about this wide (coarse: cheap, gaps bridged)
     min_depth_m: float = 0.1
     max_depth_m: float = 10.0
@@ -97,13 +100,16 @@ def _steps(zz: np.ndarray, valid: np.ndarray, rel: float) -> tuple[np.ndarray, n
 
 
 def _joined(edge: np.ndarray, ring: np.ndarray, cap: float, front: np.ndarray, back: np.ndarray,
-            zz: np.ndarray, deepest: float) -> tuple[np.ndarray, bool]:
+            zz: np.ndarray, deepest: float, height: np.ndarray | None, min_height: float
+            ) -> tuple[np.ndarray, bool]:
     """The connected parts (between edges) that reach into `ring`, have at most `cap` pixels,
     stand in front of what surrounds them (more of their depth steps have the far side outside:
     a forearm over the desk, not the desk beside it) and do not lie behind the hands (mean depth
     at most `deepest`: the forearm runs from the hand towards the wearer and a held thing stays
     at the hand, while a piece of desk cut off between the forearm and the picture's border
-    recedes behind it); and whether a part reaching in was larger."""
+    recedes behind it) and, where the scene has a dominant plane, stand off it (mean `height`
+    above it at least `min_height`: a forearm lying on the desk is still its thickness above it,
+    a piece of the desk is not); and whether a part reaching in was larger."""
     import cv2
 
     n, lab = cv2.connectedComponents((~edge).astype(np.uint8), connectivity=4)
@@ -123,7 +129,11 @@ def _joined(edge: np.ndarray, ring: np.ndarray, cap: float, front: np.ndarray, b
         n_front += np.bincount(nb[front], minlength=n)
         n_back += np.bincount(nb[back], minlength=n)
     ahead = n_front[touched] > n_back[touched]
-    return np.isin(lab, touched[small & ahead & (mean_z <= deepest)]), not small.all()
+    keep = small & ahead & (mean_z <= deepest)
+    if height is not None:
+        keep &= np.bincount(lab.ravel(), weights=height.ravel(), minlength=n)[touched] / np.maximum(size[touched], 1) \
+            >= min_height
+    return np.isin(lab, touched[keep]), not small.all()
 
 
 def _hand_depth(core: np.ndarray, zz: np.ndarray) -> float:
@@ -138,6 +148,42 @@ def _hand_depth(core: np.ndarray, zz: np.ndarray) -> float:
     parts = np.split(zz.ravel()[order], np.cumsum(np.bincount(lab.ravel(), minlength=n))[:-1])[1:]
     big = [p for p in parts if len(p) >= 4] or parts
     return max(float(np.median(p)) for p in big)
+
+
+def _plane_height(zz: np.ndarray, use: np.ndarray, fx: float, fy: float, cx: float, cy: float,
+                  cfg: AttachedConfig) -> np.ndarray | None:
+    """(h,w) height of every pixel's point above the dominant plane of the pixels `use` (the
+    background: the desk, a floor, a wall), on the camera's side positive; None where no plane
+    holds `plane_share` of them. RANSAC on a fixed sample (the same frame, the same answer), then
+    least squares on the inliers."""
+    h, w = zz.shape
+    vs, us = np.mgrid[0:h, 0:w].astype(np.float32)
+    P = np.stack([(us - cx) / fx * zz, (vs - cy) / fy * zz, zz], axis=-1)
+    pts = P[use]
+    if len(pts) < 50:
+        return None
+    rng = np.random.default_rng(0)
+    sample = pts[rng.choice(len(pts), min(len(pts), 600), replace=False)]
+    tol = np.maximum(cfg.plane_tol_m * sample[:, 2] ** 2, 0.004)
+    tri = rng.integers(0, len(sample), (64, 3))
+    a, b, c = sample[tri[:, 0]], sample[tri[:, 1]], sample[tri[:, 2]]
+    nrm = np.cross(b - a, c - a)
+    ln = np.linalg.norm(nrm, axis=1)
+    ok = ln > 1e-9
+    if not ok.any():
+        return None
+    nrm, a = nrm[ok] / ln[ok, None], a[ok]
+    d = np.abs(nrm @ sample.T - np.einsum("hk,hk->h", nrm, a)[:, None])     # (hypotheses, points)
+    best = int(np.argmax((d < tol).sum(axis=1)))
+    inl = d[best] < tol
+    if inl.mean() < cfg.plane_share:
+        return None
+    Q = sample[inl]
+    c0 = Q.mean(axis=0)
+    n = np.linalg.svd(Q - c0, full_matrices=False)[2][-1]
+    if n @ c0 > 0:          # towards the camera (the origin)
+        n = -n
+    return (P - c0) @ n
 
 
 def attached_region(depth: np.ndarray | None, hand_mask: np.ndarray | None, K=None,
@@ -177,13 +223,17 @@ def attached_region(depth: np.ndarray | None, hand_mask: np.ndarray | None, K=No
     ring = (far > 0) & (zz >= near - cfg.near_m) & (zz <= far + cfg.near_m)
     cap = cfg.max_share * max(int(valid.sum()), 1)
     deepest = _hand_depth(hand_mask[::s, ::s] & valid, zz) + cfg.behind_m
+    height = None
+    if K is not None and cfg.min_height_m > 0:
+        height = _plane_height(zz, valid & ~cv2.dilate(hv.astype(np.uint8), k).astype(bool),
+                               K.fx / s, K.fy / s, K.cx / s, K.cy / s, cfg)
     front, back = _steps(zz, valid, cfg.edge_rel)
-    grown, merged = _joined(edge, ring, cap, front, back, zz, deepest)
+    grown, merged = _joined(edge, ring, cap, front, back, zz, deepest, height, cfg.min_height_m)
     if merged and K is not None and cfg.crease_deg > 0:
         # a surface joined to the hand runs into the background without a depth step (a forearm
         # reaching down to the desk): that part is split again at folds
         more, _ = _joined(edge | _creases(zz, valid, K.fx / s, K.fy / s, K.cx / s, K.cy / s, cfg.crease_deg),
-                          ring, cfg.crease_share * max(int(valid.sum()), 1), front, back, zz, deepest)
+                          ring, cfg.crease_share * max(int(valid.sum()), 1), front, back, zz, deepest, height, cfg.min_height_m)
         grown |= more
     if not grown.any():
         return hand_mask
