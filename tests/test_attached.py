@@ -90,3 +90,29 @@ def test_a_surface_receding_behind_the_hand_is_not_joined():
     assert out[board].mean() < 0.2
     # the rule is what keeps it out: with no limit behind the hand the board joins
     assert attached_region(z, hand, K, AttachedConfig(behind_m=10.0))[board].mean() > 0.8
+
+
+def test_a_piece_of_the_desk_at_the_hands_depth_is_not_joined():
+    """A piece of the desk beside a hand resting on it, cut off by depth steps (here a slot with
+    the floor seen through it) and standing in front of what surrounds it, passes every other
+    test; it lies on the dominant plane, and a forearm does not."""
+    z = _desk()
+    hand = np.zeros((H, W), bool)
+    hand[40:55, 70:90] = True
+    z[hand] -= 0.03                                      # resting on the desk, 3 cm thick
+    arm = np.zeros((H, W), bool)
+    for k in range(55, H):
+        c = 80 + (k - 55) // 2
+        arm[k, c - 6:c + 6] = True
+    z[arm] -= 0.05                                       # lying over the desk
+    piece = np.zeros((H, W), bool)
+    piece[32:62, 91:128] = True
+    slot = np.zeros((H, W), bool)
+    slot[30:64, 89:130] = True
+    slot[32:62, 91:128] = False
+    slot[40:55, 89:91] = False                           # the piece meets the hand's side
+    z[slot] += 0.4                                       # the floor, through the slot
+    out = attached_region(z, hand, K)
+    assert out[arm].mean() > 0.9
+    assert out[piece].mean() < 0.2
+    assert attached_region(z, hand, K, AttachedConfig(min_height_m=0.0))[piece].mean() > 0.8

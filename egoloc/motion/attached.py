@@ -21,7 +21,10 @@ the surface. A part that lies behind the hands (mean depth more than `behind_m` 
 farther hand's median) is left out as well: the forearm comes from the hand towards the wearer
 and a held thing stays at the hand, while the desk that a forearm cuts off against the picture's
 border (a part of its own once split at the forearm's fold, in front of nothing) recedes behind
-it; joined, it took its texture out of the registration in the frames that needed it most. With the forearms left out this way the camera error on the clip examined halves, and
+it. And where the background has a dominant plane, a joined part must stand off it (mean height
+`min_height_m`): seen at a grazing angle, the desk's slope and its depth noise cut it into
+small parts at the hand's depth that passed every other test and took most of the desk out of
+the registration (rendered two-hand clips, BENCHMARKS.md). With the forearms left out this way the camera error on the clip examined halves, and
 masking the true forearms does no better (BENCHMARKS.md). The lifting never uses this region;
 only the registration's exclusion does.
 """
