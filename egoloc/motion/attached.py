@@ -153,40 +153,45 @@ def _hand_depth(core: np.ndarray, zz: np.ndarray) -> float:
     return max(float(np.median(p)) for p in big)
 
 
+_SAMPLE = 600
+_TRIPLES = np.random.default_rng(0).integers(0, _SAMPLE, (64, 3))   # fixed hypotheses: the same frame, the same plane
+
+
 def _plane_height(zz: np.ndarray, use: np.ndarray, fx: float, fy: float, cx: float, cy: float,
                   cfg: AttachedConfig) -> np.ndarray | None:
     """(h,w) height of every pixel's point above the dominant plane of the pixels `use` (the
     background: the desk, a floor, a wall), on the camera's side positive; None where no plane
-    holds `plane_share` of them. RANSAC on a fixed sample (the same frame, the same answer), then
-    least squares on the inliers."""
+    holds `plane_share` of them. RANSAC on an evenly spread sample, then least squares on the
+    inliers."""
     h, w = zz.shape
-    vs, us = np.mgrid[0:h, 0:w].astype(np.float32)
-    P = np.stack([(us - cx) / fx * zz, (vs - cy) / fy * zz, zz], axis=-1)
-    pts = P[use]
-    if len(pts) < 50:
+    idx = np.flatnonzero(use.ravel())
+    if len(idx) < 50:
         return None
-    rng = np.random.default_rng(0)
-    sample = pts[rng.choice(len(pts), min(len(pts), 600), replace=False)]
-    tol = np.maximum(cfg.plane_tol_m * sample[:, 2] ** 2, 0.004)
-    tri = rng.integers(0, len(sample), (64, 3))
-    a, b, c = sample[tri[:, 0]], sample[tri[:, 1]], sample[tri[:, 2]]
+    idx = idx[np.linspace(0, len(idx) - 1, min(len(idx), _SAMPLE)).astype(int)]
+    v, u = np.divmod(idx, w)
+    z = zz.ravel()[idx]
+    pts = np.stack([(u - cx) / fx * z, (v - cy) / fy * z, z], axis=1)
+    tri = _TRIPLES % len(pts)
+    a, b, c = pts[tri[:, 0]], pts[tri[:, 1]], pts[tri[:, 2]]
     nrm = np.cross(b - a, c - a)
     ln = np.linalg.norm(nrm, axis=1)
     ok = ln > 1e-9
     if not ok.any():
         return None
     nrm, a = nrm[ok] / ln[ok, None], a[ok]
-    d = np.abs(nrm @ sample.T - np.einsum("hk,hk->h", nrm, a)[:, None])     # (hypotheses, points)
-    best = int(np.argmax((d < tol).sum(axis=1)))
-    inl = d[best] < tol
+    tol = np.maximum(cfg.plane_tol_m * z ** 2, 0.004)
+    d = np.abs(nrm @ pts.T - np.einsum("hk,hk->h", nrm, a)[:, None])     # (hypotheses, points)
+    inl = d[int(np.argmax((d < tol).sum(axis=1)))] < tol
     if inl.mean() < cfg.plane_share:
         return None
-    Q = sample[inl]
+    Q = pts[inl]
     c0 = Q.mean(axis=0)
     n = np.linalg.svd(Q - c0, full_matrices=False)[2][-1]
     if n @ c0 > 0:          # towards the camera (the origin)
         n = -n
-    return (P - c0) @ n
+    # n . (X - c0) with X = z * ((u - cx) / fx, (v - cy) / fy, 1)
+    ray = (n[0] * (np.arange(w, dtype=np.float32) - cx) / fx)[None, :] + (n[1] * (np.arange(h, dtype=np.float32) - cy) / fy)[:, None] + n[2]
+    return zz * ray - float(n @ c0)
 
 
 def attached_region(depth: np.ndarray | None, hand_mask: np.ndarray | None, K=None,
