@@ -24,8 +24,9 @@ border (a part of its own once split at the forearm's fold, in front of nothing)
 it. And where the background has a dominant plane, a joined part must stand off it (mean height
 `min_height_m`): seen at a grazing angle, the desk's slope and its depth noise cut it into
 small parts at the hand's depth that passed every other test and took most of the desk out of
-the registration (rendered two-hand clips, BENCHMARKS.md). With the forearms left out this way the camera error on the clip examined halves, and
-masking the true forearms does no better (BENCHMARKS.md). The lifting never uses this region;
+the registration (rendered two-hand clips, BENCHMARKS.md). With the forearms left out this
+way the camera error on the clip examined halves, and masking the true forearms does no better
+(BENCHMARKS.md). The lifting never uses this region;
 only the registration's exclusion does.
 """
 from __future__ import annotations
@@ -145,11 +146,12 @@ def _hand_depth(core: np.ndarray, zz: np.ndarray) -> float:
     import cv2
 
     n, lab = cv2.connectedComponents(core.astype(np.uint8), connectivity=8)
-    if n <= 1:
-        return 0.0
-    order = np.argsort(lab.ravel(), kind="stable")
-    parts = np.split(zz.ravel()[order], np.cumsum(np.bincount(lab.ravel(), minlength=n))[:-1])[1:]
-    big = [p for p in parts if len(p) >= 4] or parts
+    if n <= 1:          # no hand pixel with depth at this stride: no limit
+        return float("inf")
+    lab, z = lab[core], zz[core]
+    order = np.argsort(lab, kind="stable")
+    parts = np.split(z[order], np.cumsum(np.bincount(lab, minlength=n))[:-1])[1:]
+    big = [p for p in parts if len(p) >= 4] or [p for p in parts if len(p)]
     return max(float(np.median(p)) for p in big)
 
 
