@@ -116,13 +116,15 @@ def test_a_refinement_answer_outside_the_bracket_gets_a_third_look(tmp_path):
 
 @pytest.mark.parametrize("fps,before", [(30.0, False), (5.0, True)])
 def test_refinement_shows_frames_before_its_bracket_only_at_low_picture_rates(tmp_path, fps, before):
+    # at high rates the one frame before the bracket is the first grid's own tile (re-shown)
     d = make_clip(tmp_path / "c", 60, 20, 45, fps=fps)
     truth = {"contact": 20, "separation": 45}
     res = _run(d, LocateConfig(sampling="fast"), Scripted(first_after(truth)[0]), v_speed(60, (20, 45)))
     c = [r for r in res["trials"][0]["rounds"] if r["event"] == "contact"]
     f0, i = c[0]["grid_frames"], c[0]["answer_tile"]
     assert i > 1 and f0[i - 1] - f0[i - 2] < K                   # a bracket narrower than the grid
-    assert (c[1]["grid_frames"][0] <= f0[i - 2]) == before
+    assert (c[1]["grid_frames"][0] < f0[i - 2]) == before
+    assert before or c[1]["grid_frames"][0] == f0[i - 2]
     assert res["contact_frame"] == 20
 
 
@@ -447,3 +449,38 @@ def test_bad_object_stops_evaluate_before_any_clip(tmp_path):
     r = subprocess.run([sys.executable, "-m", "egoloc", "evaluate", str(tmp_path), "--out", str(tmp_path / "e"),
                         "--object", "a\nb"], capture_output=True, text=True)
     assert r.returncode == 2 and "--object" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_the_re_shown_tile_read_as_after_gets_a_third_look(tmp_path):
+    # 30 FPS, a bracket of 0.2 s or more: the refinement starts with the first grid's tile before
+    # the bracket; that tile now read as after contradicts the first answer
+    d = make_clip(tmp_path / "c", 130, 45, 100, fps=30.0)
+    truth = {"contact": 45, "separation": 100}
+    speed = v_speed(130, (45, 100))
+    res = _run(d, LocateConfig(sampling="fast"), Scripted(_one_slip(truth, "contact", lambda req: "1", at=1)), speed)
+    c = [r for r in res["trials"][0]["rounds"] if r["event"] == "contact"]
+    f0, i = c[0]["grid_frames"], c[0]["answer_tile"]
+    prev, cur = f0[i - 2], f0[i - 1]
+    assert 6 <= cur - prev < K and c[1]["grid_frames"][0] == prev and c[1]["answer_frame"] == prev
+    assert len(c) == 3 and "now as after" in c[2]["sampling"]
+    assert c[2]["grid_frames"] == list(range(prev - 2, prev + 7))
+    assert res["contact_frame"] == 45                               # the third answer decides
+    # agreeing answers: two questions; the check switched off: nothing before the bracket, no third
+    res = _run(d, LocateConfig(sampling="fast"), Scripted(first_after(truth)[0]), speed)
+    assert len([r for r in res["trials"][0]["rounds"] if r["event"] == "contact"]) == 2
+    res = _run(d, LocateConfig(sampling="fast", fast_recheck_s=0),
+               Scripted(_one_slip(truth, "contact", lambda req: "1", at=1)), speed)
+    c = [r for r in res["trials"][0]["rounds"] if r["event"] == "contact"]
+    assert len(c) == 2 and c[1]["grid_frames"][0] == prev + 1
+
+
+def test_a_short_bracket_keeps_its_re_shown_tile_answer(tmp_path):
+    # a bracket shorter than fast_recheck_s: an answer at the re-shown tile is within a few
+    # frames of the event whichever way it was misread, so it is accepted
+    d = make_clip(tmp_path / "c", 130, 45, 100, fps=30.0)
+    truth = {"contact": 45, "separation": 100}
+    res = _run(d, LocateConfig(sampling="fast", fast_recheck_s=1.0),
+               Scripted(_one_slip(truth, "contact", lambda req: "1", at=1)), v_speed(130, (45, 100)))
+    c = [r for r in res["trials"][0]["rounds"] if r["event"] == "contact"]
+    assert len(c) == 2 and c[1]["grid_frames"][0] == c[0]["grid_frames"][c[0]["answer_tile"] - 2]
+    assert res["contact_frame"] == c[1]["grid_frames"][0]

@@ -59,6 +59,7 @@ from .types import EventResult, Round, final_result
 GRID = 3                      # the fast sampling's grid is GRID x GRID
 K = GRID * GRID
 MAX_GAP = K                   # a refinement grid of K consecutive frames resolves a gap of K
+RECHECK_BEFORE = 2            # frames before the re-shown tile in the re-check grid (the rest after it)
 
 
 def edge_anchor(ss: Session, event: str, frame: int, bounds: tuple[int, int]) -> int:
@@ -104,12 +105,15 @@ def cell_centres(lo: int, hi: int, k: int = K) -> list[int]:
     return sorted({int(lo + np.floor((i + 0.5) * step)) for i in range(k)})
 
 
-def bracket_grid(prev: int, cur: int, bounds: tuple[int, int], k: int = K, pad_before: bool = True) -> list[int]:
+def bracket_grid(prev: int, cur: int, bounds: tuple[int, int], k: int = K, pad_before: bool = True,
+                 before: int | None = None) -> list[int]:
     """`k` consecutive pictures holding every frame of (prev, cur], the rest split between the
-    frames before and after them (`pad_before=False`: all after), slid inside `bounds`."""
+    frames before and after them (`pad_before=False`: all after; `before`: at most that many
+    before, the rest after), slid inside `bounds`."""
     cand = max(1, int(cur) - int(prev))
     extra = max(0, k - cand)
-    start = int(prev) + 1 - (extra // 2 if pad_before else 0)
+    lead = min(extra, max(0, int(before))) if before is not None else (extra // 2 if pad_before else 0)
+    start = int(prev) + 1 - lead
     start = max(bounds[0], min(start, bounds[1] - k))
     return list(range(max(bounds[0], start), min(bounds[1], max(bounds[0], start) + k)))
 
@@ -154,12 +158,18 @@ def _doubt(rnd: Round, frames: list[int], first: dict, cf=int) -> str | None:
     f, slack = rnd.answer_frame, first.get("slack", 1)
     if prev is not None and f is not None and (f <= prev - slack or f > cur + slack):
         return f"{cf(f)} outside the bracket ({cf(prev)}, {cf(cur)}]"
+    if prev is not None and f == prev and first.get("recheck") and cur - prev >= first["recheck"]:
+        return f"{cf(f)}, read as before the event in the first grid, now as after it"
     return None
 
 
 def _tiebreak_grid(rnd: Round, frames: list[int], first: dict, bounds: tuple[int, int]) -> list[int]:
     """The third grid: around the second answer (consecutive case), or after the refinement,
     spaced half the first grid's gap."""
+    prev = (first.get("bracket") or (None,))[0]
+    if prev is not None and rnd.answer_frame == prev and not first["consecutive"]:
+        # the re-shown tile read both ways: consecutive frames from just before it, mostly after
+        return S.strided_frames(prev, K, 1, bounds[0], bounds[1], before=RECHECK_BEFORE)
     if first["consecutive"]:
         if rnd.answer_frame is not None:
             return S.strided_frames(rnd.answer_frame, K, 1, bounds[0], bounds[1], before=K // 2)
@@ -189,6 +199,10 @@ def localize_event(ss: Session, event: str, seg: tuple[int, int], bounds: tuple[
     b0, b1 = bounds
     cf = ss.clip_frame                                   # records name clip frames, not picture indices
     pad_before = ss.fps > 0 and 1.0 / ss.fps >= float(ss.cfg.fast_pad_interval_s)
+    # at high rates the refinement re-shows the first grid's tile before the bracket (and no other
+    # frame before it): a tile read as before and then as after is a contradiction worth a look
+    recheck_s = float(ss.cfg.fast_recheck_s)
+    recheck = 0 if pad_before or recheck_s <= 0 else max(1, int(round(recheck_s * ss.fps)))
     if hi <= lo or b1 <= b0:
         return EventResult(event, None, [], status="empty", note=f"{event}: nothing to search in frames [{lo}, {hi})")
     budget = max(1, int(ss.cfg.fast_calls_per_event)) if ss.cfg.feedback else 1
@@ -216,7 +230,7 @@ def localize_event(ss: Session, event: str, seg: tuple[int, int], bounds: tuple[
         v = ss.speed[est]
         rnd.speed = float(v) if np.isfinite(v) else None
         if r == 0:
-            first = {"consecutive": gap <= 1, "estimate": rnd.answer_frame, "gap": gap,
+            first = {"consecutive": gap <= 1, "estimate": rnd.answer_frame, "gap": gap, "recheck": recheck,
                      "slack": max(1, int(round(float(ss.cfg.fast_doubt_s) * ss.fps)))}
         nxt, why = None, ""
         if r >= budget - 1:
@@ -238,7 +252,8 @@ def localize_event(ss: Session, event: str, seg: tuple[int, int], bounds: tuple[
         elif rnd.answer_frame is not None:
             i = frames.index(rnd.answer_frame)
             if i > 0:
-                nxt = bracket_grid(frames[i - 1], frames[i], bounds, pad_before=pad_before)
+                nxt = bracket_grid(frames[i - 1], frames[i], bounds, pad_before=pad_before,
+                                   before=None if pad_before else int(recheck > 0))
                 why = f"consecutive frames between tiles {i} and {i + 1}"
                 first["bracket"] = (frames[i - 1], frames[i])
             elif frames[0] - b0 >= K:

@@ -121,11 +121,14 @@ class FastConfig:
     fast_tiebreak: bool = opt(True, "one more question only when the two answers disagree")
     fast_doubt_s: float = opt(0.2, "a refinement answer this far (s) outside the bracket is doubt")
     fast_pad_interval_s: float = opt(0.1, "frames before the bracket only when pictures are this far apart (s)")
+    fast_recheck_s: float = opt(0.2, "closer pictures: the tile before a bracket this long (s) is re-shown; "
+                                     "read as after -> one more look (0: off)")
 
     def validate(self) -> None:
         _check(int(self.fast_calls_per_event) >= 1,
                f"fast_calls_per_event must be >= 1 (got {self.fast_calls_per_event})")
         _check(float(self.fast_doubt_s) >= 0, f"fast_doubt_s must be >= 0 seconds (got {self.fast_doubt_s})")
+        _check(float(self.fast_recheck_s) >= 0, f"fast_recheck_s must be >= 0 seconds (got {self.fast_recheck_s})")
         _check(float(self.fast_pad_interval_s) >= 0,
                f"fast_pad_interval_s must be >= 0 seconds (got {self.fast_pad_interval_s})")
 
