@@ -21,7 +21,8 @@ hand's active span, separation after the contact's own low-speed valley; `egoloc
    - tile i > 1: the event is in (tile i-1, tile i]; the second grid shows those frames
      consecutively, padded to 9 with the frames after them and, when pictures are at least
      `fast_pad_interval_s` apart (low picture rates), with as many before them (a first answer
-     one tile late is still inside it). Why not before at high rates: the answer is the first
+     one tile late is still inside it). At high rates the one frame before them is tile i-1
+     itself, re-shown (see 4). Why no more before at high rates: the answer is the first
      tile that looks like the after state, so one misread frame shortly before the event makes
      it premature (a late answer needs every frame from the event on misread), and each frame
      shown within the observer's confusion (a few frames at 30 FPS, about none at 5 FPS) is
@@ -37,8 +38,14 @@ hand's active span, separation after the contact's own low-speed valley; `egoloc
    keeps the previous estimate, a failed first question is asked once more;
 4. only when the second answer contradicts the first (`_doubt`: after a consecutive first grid,
    answers more than a frame apart; after a bracket, "-1", or a tile more than
-   `fast_doubt_s` seconds outside the bracket) one more grid settles it (around the second
-   answer; after the refinement; between the two answers) and its answer is the estimate. Why:
+   `fast_doubt_s` seconds outside the bracket, or -- at high rates, on a bracket at least
+   `fast_recheck_s` long -- the re-shown tile i-1, read as before in the first grid, now read
+   as after) one more grid settles it (around the second answer; after the refinement; between
+   the two answers; 9 consecutive frames from 2 before the re-shown tile) and its answer is the
+   estimate. The re-shown tile read both ways is the refinement's tile-1 answer made visible as
+   a contradiction: either the first grid misread it (the event is before the bracket, every
+   refinement answer late) or the refinement misread it (a premature answer); a short bracket
+   keeps either within a few frames of the event, so only long ones are looked at again. Why:
    one careless answer (a random tile) otherwise decides the event, and a contradiction is the
    one sign of it that costs nothing to see. The slack is a time, not a frame count: an
    observer's confusion near the event spans about the same time at any frame rate, so at
