@@ -173,6 +173,7 @@ def test_call_with_retry_bounds_attempts_and_stops_on_permanent():
 
 # ---- human ------------------------------------------------------------------------------------
 def test_human_answers_from_stdin(tmp_path, monkeypatch, capsys):
+    monkeypatch.setattr("tempfile.tempdir", str(tmp_path))   # the images of a backend with no output folder
     monkeypatch.setattr("sys.stdin", io.StringIO("3\ny\n"))
     c = VLMClient(make_backend("human"), cache_dir=tmp_path / "vc")
     a = c.choose_tile("contact", PNG, [5, 6, 7, 8])
@@ -188,6 +189,7 @@ def test_human_answers_from_stdin(tmp_path, monkeypatch, capsys):
 
 
 def test_human_eof_and_nonsense_are_failures_not_crashes(tmp_path, monkeypatch):
+    monkeypatch.setattr("tempfile.tempdir", str(tmp_path))   # the images of a backend with no output folder
     monkeypatch.setattr("sys.stdin", io.StringIO(""))
     c = VLMClient(make_backend("human"), cache_dir=tmp_path / "vc")
     a = c.choose_tile("contact", PNG, [5, 6])
