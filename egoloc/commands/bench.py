@@ -63,8 +63,8 @@ def _timed_runs(clip, repeat: int, **kw) -> tuple[dict, object]:
 
 
 def _stages(st: dict) -> dict:
-    return {"hands": st["hands"], "lift": st["lift"], "register": st["register"], "prepare": st.get("prepare", 0.0),
-            "speed": st["speed"],
+    return {"hands": st["hands"], "lift": st["lift"], "register": st["register"],
+            "prepare": st.get("prepare", 0.0), "speed": st["speed"],
             "repeats_cuts": st.get("repeats", 0.0), "decode_in_track": st["decode"],
             "depth_io_in_track": st["depth_io"]}
 

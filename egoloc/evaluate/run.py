@@ -173,8 +173,10 @@ def make_variants(methods: Sequence[str], grids: Sequence[int] = (2,), params: d
                 p.update(given)
                 p.update(sw)
                 notes = [n for k, v in given.items() if (n := _note(k, v))] + sw_notes
-                grid_notes = ([samp.grid_note] if own_grid and samp.grid_note else [] if own_grid
-                              else [f"N_adj={g}"] if has_grid else [])
+                if own_grid:
+                    grid_notes = [samp.grid_note] if samp.grid_note else []
+                else:
+                    grid_notes = [f"N_adj={g}"] if has_grid else []
                 row_notes = grid_notes + notes
                 key = m if len(grids) == 1 or not has_grid or own_grid else f"{m} (N_adj={g})"
                 if notes:

@@ -120,9 +120,13 @@ def _joined(edge: np.ndarray, ring: np.ndarray, cap: float, front: np.ndarray, b
     inside = ring & ~edge
     touched = np.unique(lab[inside])
     touched = touched[touched > 0]
-    size = np.bincount(lab.ravel(), minlength=n)
-    small = size[touched] <= cap
-    mean_z = np.bincount(lab.ravel(), weights=zz.ravel(), minlength=n)[touched] / np.maximum(size[touched], 1)
+    flat = lab.ravel()
+    size = np.bincount(flat, minlength=n)[touched]
+    small = size <= cap
+
+    def mean(v: np.ndarray) -> np.ndarray:   # of each touched part
+        return np.bincount(flat, weights=v.ravel(), minlength=n)[touched] / np.maximum(size, 1)
+
     # a step pixel counts for the parts next to it (the step pixels themselves are edges)
     n_front = np.zeros(n, np.int64)
     n_back = np.zeros(n, np.int64)
@@ -133,10 +137,9 @@ def _joined(edge: np.ndarray, ring: np.ndarray, cap: float, front: np.ndarray, b
         n_front += np.bincount(nb[front], minlength=n)
         n_back += np.bincount(nb[back], minlength=n)
     ahead = n_front[touched] > n_back[touched]
-    keep = small & ahead & (mean_z <= deepest)
+    keep = small & ahead & (mean(zz) <= deepest)
     if height is not None:
-        keep &= np.bincount(lab.ravel(), weights=height.ravel(), minlength=n)[touched] / np.maximum(size[touched], 1) \
-            >= min_height
+        keep &= mean(height) >= min_height
     return np.isin(lab, touched[keep]), not small.all()
 
 

@@ -138,7 +138,7 @@ def _run(clip, detector, mode, params, lift_cfg, reg_cfg, planar_cfg, compensate
     shape = (clip.height, clip.width)
     ego = RestartingMotion(lambda: EgoMotion(clip.intrinsics, shape, reg_cfg)) if mode == "3d" and compensate else None
     plane = RestartingMotion(lambda: PlanarMotion(shape, planar_cfg)) if mode == "2d" and compensate else None
-    plane_input = PlanarMotion(shape, planar_cfg)   # its `prepare` only (the scale, the config)
+    plane_input = PlanarMotion(shape, planar_cfg) if plane is not None else None   # its `prepare` only
     ego_input = EgoMotion(clip.intrinsics, shape, reg_cfg) if ego is not None else None   # likewise
     lift_reasons: dict[str, int] = {}
 

@@ -92,6 +92,13 @@ def _points(depth: np.ndarray, K) -> np.ndarray:
     return np.dstack([(us - K.cx) / K.fx * depth, (vs - K.cy) / K.fy * depth, depth])
 
 
+def _points_at(depth: np.ndarray, K, sel: np.ndarray) -> np.ndarray:
+    """`_points(depth, K)[sel]` (the same values, in the same order) without the whole frame's points."""
+    vs, us = np.nonzero(sel)
+    z = depth[vs, us]
+    return np.stack([(us - K.cx) / K.fx * z, (vs - K.cy) / K.fy * z, z], axis=1)
+
+
 def fit_plane(P: np.ndarray, rng: np.random.Generator, iters: int = 80, thr: float = 0.008):
     """RANSAC plane (unit normal n, offset d with n.x + d = 0) through the most points."""
     best, best_n = None, -1
@@ -632,7 +639,7 @@ class HeuristicBackend(Backend):
         m = cv2.erode(m.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool) if m.sum() > 40 else m
         D = clip.depth(i)
         sel = m & np.isfinite(D)
-        P = _points(D, clip.intrinsics)[sel]
+        P = _points_at(D, clip.intrinsics, sel)
         if len(P) > self.max_points:
             P = P[rng.choice(len(P), self.max_points, replace=False)]
         return P
@@ -837,7 +844,7 @@ class HeuristicBackend(Backend):
                                self.touch_mm / 1000.0, self.touch_px, self.min_px)
             sel = m.astype(bool) & np.isfinite(D)
             if sel.sum() >= 5:
-                pos[t] = np.median(_points(D, clip.intrinsics)[sel], axis=0)
+                pos[t] = np.median(_points_at(D, clip.intrinsics, sel), axis=0)
         _CURVES[memo] = (out[:, 0], out[:, 1], pos)
         while len(_CURVES) > _CURVES_MAX:
             _CURVES.popitem(last=False)
