@@ -48,9 +48,11 @@ def test_question_budget_per_event_and_no_state_question(clip, minima, lapse, ti
             assert 1 <= len(rounds) <= (3 if tiebreak else 2)
             if len(rounds) == 3:                      # a third question only when the answers disagree
                 assert rounds[2]["sampling"].startswith("answers disagree")
-            assert all(r["vlm_verdict"] is None and r["state_image_size"] is None for r in rounds)
+            # a state question only as that third question, when no grid could show a new frame
+            stated = [r for r in rounds if r["state_image_size"] is not None]
+            assert len(rounds) + len(stated) <= (3 if tiebreak else 2)
+            assert all(r is rounds[-1] and len(rounds) == 2 and "no new frame" in r["outcome"] for r in stated)
             assert all(len(r["grid_frames"]) <= 9 for r in rounds)
-    assert res["calls"]["discriminator"] == 0
     assert res["cost"]["questions"] == res["vlm_calls"] <= (6 if tiebreak else 4) * 3
 
 
@@ -484,3 +486,21 @@ def test_a_short_bracket_keeps_its_re_shown_tile_answer(tmp_path):
     c = [r for r in res["trials"][0]["rounds"] if r["event"] == "contact"]
     assert len(c) == 2 and c[1]["grid_frames"][0] == c[0]["grid_frames"][c[0]["answer_tile"] - 2]
     assert res["contact_frame"] == c[1]["grid_frames"][0]
+
+
+@pytest.mark.parametrize("state,expect", [("yes", 24), ("no", 28)])
+def test_a_contradiction_with_no_new_frame_to_show_asks_the_contested_frames_state(tmp_path, state, expect):
+    # 5 FPS, separation at 23 near the clip's end: the first grid answers 24, the refinement (the
+    # clip's last 9 frames) its last tile, 28; a tie-break grid between the two answers would
+    # repeat those 9 frames (and their answer), so the state of frame 24 is asked instead
+    d = make_clip(tmp_path / "c5", 29, 8, 23, fps=5.0)
+    truth = {"contact": 8, "separation": 23}
+    backend = Scripted(_one_slip(truth, "separation", lambda req: str(len(req.frames)), at=1),
+                       state=lambda req: state)
+    res = _run(d, LocateConfig(sampling="fast"), backend, v_speed(29, (8, 23)))
+    s = [r for r in res["trials"][0]["rounds"] if r["event"] == "separation"]
+    assert len(s) == 2 and s[0]["answer_frame"] == 24 and s[1]["grid_frames"] == list(range(20, 29))
+    assert s[1]["answer_frame"] == 28 and s[1]["vlm_verdict"] is (state == "yes")
+    assert [list(r.frames) for r in backend.log if r.kind == "state"] == [[24]]
+    assert res["separation_frame"] == expect
+    assert sum(1 for r in s if r["grid_frames"]) + sum(r["vlm_verdict"] is not None for r in s) == 3

@@ -50,8 +50,11 @@ hand's active span, separation after the contact's own low-speed valley; `egoloc
    one sign of it that costs nothing to see. The slack is a time, not a frame count: an
    observer's confusion near the event spans about the same time at any frame rate, so at
    30 FPS an answer a few frames outside the bracket is a near miss, at 5 FPS a careless one.
+   A third grid that could only repeat the second's pictures (a contradiction at the clip's end:
+   slid inside the clip onto the same frames, it would get the same reading) is replaced by one
+   state question on the contested frame, the earlier answer's (`_state_tiebreak`).
 
-No state (discriminator) question is asked: a grid of consecutive frames already shows the
+No other state (discriminator) question is asked: a grid of consecutive frames already shows the
 before and after states side by side. Tiles are sent at the smallest legible size
 (grid.min_tile_width), and the tile count stays 9 (the limits a real model can read).
 """
@@ -189,6 +192,27 @@ def _tiebreak_grid(rnd: Round, frames: list[int], first: dict, bounds: tuple[int
     return outside_grid(frames[-1], step, "after", bounds)
 
 
+def _state_tiebreak(ss: Session, event: str, rnd: Round, first_answer: int, trial: int, cf, doubt: str) -> int:
+    """Two answers that disagree, and no grid left that shows a frame not yet read: one state
+    question on the earlier answer's frame, the earliest frame one answer reads as after the
+    event and the other as before it. After -> the earlier answer, before -> the later one, no
+    usable answer -> the second answer, as without a tie-break."""
+    a2 = int(rnd.answer_frame)
+    early, late = sorted((int(first_answer), a2))
+    rnd.vlm_verdict, rnd.vlm_raw = ss.ask_state(event, early, trial, rnd)
+    if rnd.vlm_verdict is None:
+        est, said = a2, "no usable answer: the second answer kept"
+    else:
+        est = early if rnd.vlm_verdict else late
+        said = "after" if rnd.vlm_verdict else "before"
+    rnd.accepted = True
+    rnd.outcome = f"answers disagree: {doubt}; no new frame to show: the state at {cf(early)} read as {said}"
+    if rnd.vlm_verdict is not None:
+        rnd.outcome += f" -> {cf(est)}"
+    rnd.estimate_source = "state question on the contested frame"
+    return est
+
+
 def _estimate(rnd: Round, frames: list[int], bounds: tuple[int, int], fallback: int) -> int:
     if rnd.answer_frame is not None:
         return rnd.answer_frame
@@ -246,6 +270,14 @@ def localize_event(ss: Session, event: str, seg: tuple[int, int], bounds: tuple[
                 rnd.outcome = "final" if budget > 1 else "no feedback"
                 break
             nxt, why = _tiebreak_grid(rnd, frames, first, bounds), f"answers disagree: {doubt}"
+            if not set(nxt) - set(frames) and rnd.answer_frame is not None and first.get("estimate") is not None:
+                # the grid could only repeat pictures already read: the frame the two answers read
+                # differently is looked at on its own instead
+                est = _state_tiebreak(ss, event, rnd, first["estimate"], trial, cf, doubt)
+                rnd.estimate = est
+                v = ss.speed[est]
+                rnd.speed = float(v) if np.isfinite(v) else None
+                break
         elif not rnd.answer_ok:
             if r == 0:
                 nxt, why = list(frames), "the first question failed: asked once more"
