@@ -50,6 +50,9 @@ hand's active span, separation after the contact's own low-speed valley; `egoloc
    one sign of it that costs nothing to see. The slack is a time, not a frame count: an
    observer's confusion near the event spans about the same time at any frame rate, so at
    30 FPS an answer a few frames outside the bracket is a near miss, at 5 FPS a careless one.
+   A "-1" first answer followed by a frame within `fast_doubt_s` after the first grid's last tile
+   is doubt too (that tile misread, or the event right after it): 9 consecutive frames centred
+   on the last tile decide.
    A third grid that could only repeat the second's pictures (a contradiction at the clip's end:
    slid inside the clip onto the same frames, it would get the same reading) is replaced by one
    state question on the contested frame, the earlier answer's (`_state_tiebreak`).
@@ -150,11 +153,15 @@ def _doubt(rnd: Round, frames: list[int], first: dict, cf=int) -> str | None:
     first grid, the two answers more than one frame apart; after a bracket (prev, cur], "-1"
     (every frame of the refinement, the whole bracket included, is before the event) or a tile
     more than `first["slack"]` frames outside it (`fast_doubt_s` at the picture rate, at least
-    one frame); `cf` names a picture by its clip frame in the reason. An answer just before the
+    one frame); after a first grid read as before throughout ("-1"), a tile at most that slack
+    after its last tile; `cf` names a picture by its clip frame in the reason. An answer just before the
     bracket is not taken as doubt: an observer unsure near the event answers early more often
     than late, so looking earlier still would mostly move a good answer away."""
     if not rnd.answer_ok:
         return None
+    last = first.get("after")
+    if last is not None and rnd.answer_frame is not None and rnd.answer_frame - last <= first.get("slack", 1):
+        return f"{cf(rnd.answer_frame)}, just after a grid read as before the event throughout"
     e1 = first.get("estimate")
     if e1 is None:
         return None
@@ -180,6 +187,13 @@ def _tiebreak_grid(rnd: Round, frames: list[int], first: dict, bounds: tuple[int
     if prev is not None and rnd.answer_frame == prev and not first["consecutive"]:
         # the re-shown tile read both ways: consecutive frames from just before it, mostly after
         return S.strided_frames(prev, K, 1, bounds[0], bounds[1], before=RECHECK_BEFORE)
+    after = first.get("after")
+    if after is not None and rnd.answer_frame is not None and not first["consecutive"] \
+            and rnd.answer_frame - after <= first.get("slack", 1):
+        # "-1", then a frame just after: the first grid's last tiles were misread (a "-1" needs
+        # every tile after the event read as before, so the event is a few frames before the last
+        # one), or the event is right after them: the consecutive frames centred on that tile
+        return S.strided_frames(after, K, 1, bounds[0], bounds[1], before=K // 2)
     if first["consecutive"]:
         if rnd.answer_frame is not None:
             return S.strided_frames(rnd.answer_frame, K, 1, bounds[0], bounds[1], before=K // 2)
@@ -304,9 +318,11 @@ def localize_event(ss: Session, event: str, seg: tuple[int, int], bounds: tuple[
         elif b1 - 1 - frames[-1] >= K:                   # "-1": the event is after every tile
             nxt = outside_grid(frames[-1], gap, "after", bounds)
             why = f"frames after {cf(frames[-1])} (none)"
+            first["after"] = frames[-1]
         elif frames[-1] + 1 < b1:                        # fewer than K frames after the last tile
             nxt = bracket_grid(frames[-1], b1 - 1, bounds, pad_before=False)
             why = f"consecutive frames up to {cf(b1 - 1)} (none, the search's end): confirm"
+            first["after"] = frames[-1]
         elif len(frames) > 1:                            # "-1" with nothing after the last tile
             nxt = bracket_grid(frames[-2], frames[-1], bounds)
             why = f"consecutive frames up to {cf(frames[-1])} (none, nothing after it): confirm"
