@@ -7,8 +7,8 @@ resampled clips) keeps that dependence inside the interval.
 
     python benchmarks/paired_bootstrap.py OUT_FAST:egoloc OUT_ADAPTIVE:egoloc [--metric SR@3]
 
-Each side is an evaluate output folder (its per_video.csv) and the method column to read
-(default egoloc). Clips missing from either side, or with a failed row, are reported and left
+Each side is an evaluate output folder (its per_video.csv) and the method to read (default
+egoloc; the row key "egoloc (fast sampling)" counts as egoloc when it is the only such variant). Clips missing from either side, or with a failed row, are reported and left
 out. Exit status 2 on unreadable input.
 """
 from __future__ import annotations
@@ -30,14 +30,21 @@ def read_side(spec: str) -> tuple[str, dict[str, list[dict]]]:
     path = Path(folder) / "per_video.csv"
     if not path.is_file():
         raise SystemExit(f"paired_bootstrap: {path} not found")
-    rows: dict[str, list[dict]] = defaultdict(list)
     with open(path, newline="") as fh:
-        for r in csv.DictReader(fh):
-            if r["method"] == method:
-                rows[r["clip"]].append(r)
-    if not rows:
-        raise SystemExit(f"paired_bootstrap: no rows of method {method!r} in {path}")
-    return f"{folder}:{method}", rows
+        every = list(csv.DictReader(fh))
+    # the method column holds the variant's key: the method's name, with its options after it
+    # when evaluate was given some ("egoloc (fast sampling)"); an exact key wins
+    keys = {r["method"] for r in every}
+    match = [method] if method in keys else sorted(k for k in keys if k.split(" (")[0] == method)
+    if len(match) != 1:
+        found = ", ".join(sorted(keys)) or "none"
+        raise SystemExit(f"paired_bootstrap: {'no' if not match else 'more than one'} variant of method "
+                         f"{method!r} in {path} (there: {found})")
+    rows: dict[str, list[dict]] = defaultdict(list)
+    for r in every:
+        if r["method"] == match[0]:
+            rows[r["clip"]].append(r)
+    return f"{folder}:{match[0]}", rows
 
 
 def _num(r: dict, key: str) -> float:

@@ -37,11 +37,14 @@ def test_interval_is_paired_and_contains_the_mean():
 def test_the_script_reads_two_outputs_and_reports(tmp_path):
     a = _write(tmp_path / "a", [(f"c{c}", "egoloc", t, 1.0, 1.0 if c else 0.5, 4, "ok") for c in range(3) for t in range(2)])
     b = _write(tmp_path / "b", [(f"c{c}", m, t, 0.5, 0.5, 7, "ok") for c in range(4) for t in range(2)
-                                for m in ("egoloc", "egoloc-2d")])
+                                for m in ("egoloc (adaptive sampling)", "egoloc-2d (adaptive sampling)")])
     out = subprocess.run([sys.executable, str(SCRIPT), f"{a}:egoloc", f"{b}:egoloc-2d"], capture_output=True,
                          text=True, check=True).stdout
     assert "SR@3 0.833" in out and "median 4, mean 4.00" in out and "median 7" in out
     # per clip: c0 0.5 - 0.5 = 0, c1 and c2 1.0 - 0.5 = 0.5 -> mean +0.333; c3 only in B
     assert "A - B SR@3: +0.333" in out and "over 3 clips" in out and "left out: c3" in out
+    assert "b:egoloc-2d (adaptive sampling)" in out
     r = subprocess.run([sys.executable, str(SCRIPT), str(tmp_path / "none"), str(b)], capture_output=True, text=True)
     assert r.returncode == 2 and "not found" in r.stderr and "Traceback" not in r.stderr
+    r = subprocess.run([sys.executable, str(SCRIPT), str(a), f"{b}:tpivot"], capture_output=True, text=True)
+    assert r.returncode == 2 and "no variant of method 'tpivot'" in r.stderr
