@@ -506,10 +506,10 @@ def test_a_contradiction_with_no_new_frame_to_show_asks_the_contested_frames_sta
     assert sum(1 for r in s if r["grid_frames"]) + sum(r["vlm_verdict"] is not None for r in s) == 3
 
 
-def test_none_then_a_frame_just_after_gets_a_third_look(tmp_path):
-    # "-1" on the first grid, then a frame within fast_doubt_s after its last tile (here the very
-    # next one): either the first grid's last tiles were misread or the event is right after
-    # them; the 9 consecutive frames centred on that last tile settle it
+def test_none_then_the_very_next_frame_gets_a_third_look(tmp_path):
+    # "-1" on the first grid, then the frame right after its last tile (the second grid's tile
+    # 1): either the first grid's last tiles were misread or the event is exactly there; the 9
+    # consecutive frames centred on that last tile settle it
     d = make_clip(tmp_path / "c", 130, 58, 100, fps=30.0)
     truth = {"contact": 58, "separation": 100}
     tile, _ = first_after(truth)
@@ -526,13 +526,13 @@ def test_none_then_a_frame_just_after_gets_a_third_look(tmp_path):
     last = c[0]["grid_frames"][-1]
     assert c[0]["answer_none"] and c[0]["grid_frames"][0] <= 58 <= last
     assert c[1]["grid_frames"][0] == last + 1 and c[1]["answer_frame"] == last + 1
-    assert len(c) == 3 and "just after a grid read as before" in c[2]["sampling"]
+    assert len(c) == 3 and "the frame after a grid read as before" in c[2]["sampling"]
     assert c[2]["grid_frames"] == list(range(last - 4, last + 5))
     assert res["contact_frame"] == 58
-    # the frames after it read as after only from a later tile on, more than fast_doubt_s after
-    # the grid's last tile: no contradiction, two questions
-    answers = iter(["-1", "5"])
+    # the frames after it read as after only from their second tile on: that agrees with "-1",
+    # two questions
+    answers = iter(["-1", "2"])
     res = _run(d, LocateConfig(sampling="fast"), Scripted(lambda req: next(answers) if req.event == "contact"
                                                           else tile(req)), v_speed(130, (58, 100)))
     c = [r for r in res["trials"][0]["rounds"] if r["event"] == "contact"]
-    assert len(c) == 2 and c[1]["grid_frames"][4] - last > 6 and res["contact_frame"] == c[1]["grid_frames"][4]
+    assert len(c) == 2 and res["contact_frame"] == c[1]["grid_frames"][1]

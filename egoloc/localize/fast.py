@@ -50,9 +50,9 @@ hand's active span, separation after the contact's own low-speed valley; `egoloc
    one sign of it that costs nothing to see. The slack is a time, not a frame count: an
    observer's confusion near the event spans about the same time at any frame rate, so at
    30 FPS an answer a few frames outside the bracket is a near miss, at 5 FPS a careless one.
-   A "-1" first answer followed by a frame within `fast_doubt_s` after the first grid's last tile
-   is doubt too (that tile misread, or the event right after it): 9 consecutive frames centred
-   on the last tile decide.
+   A "-1" first answer followed by the frame right after the first grid's last tile (the second
+   grid's tile 1) is doubt too (that tile misread, or the event exactly there): 9 consecutive
+   frames centred on the last tile decide.
    A third grid that could only repeat the second's pictures (a contradiction at the clip's end:
    slid inside the clip onto the same frames, it would get the same reading) is replaced by one
    state question on the contested frame, the earlier answer's (`_state_tiebreak`).
@@ -153,15 +153,16 @@ def _doubt(rnd: Round, frames: list[int], first: dict, cf=int) -> str | None:
     first grid, the two answers more than one frame apart; after a bracket (prev, cur], "-1"
     (every frame of the refinement, the whole bracket included, is before the event) or a tile
     more than `first["slack"]` frames outside it (`fast_doubt_s` at the picture rate, at least
-    one frame); after a first grid read as before throughout ("-1"), a tile at most that slack
-    after its last tile; `cf` names a picture by its clip frame in the reason. An answer just before the
+    one frame); after a first grid read as before throughout ("-1"), the frame right after its
+    last tile (the second grid's first: the two answers agree only if the event is exactly there;
+    a later tile of the second grid agrees with "-1"); `cf` names a picture by its clip frame in the reason. An answer just before the
     bracket is not taken as doubt: an observer unsure near the event answers early more often
     than late, so looking earlier still would mostly move a good answer away."""
     if not rnd.answer_ok:
         return None
     last = first.get("after")
-    if last is not None and rnd.answer_frame is not None and rnd.answer_frame - last <= first.get("slack", 1):
-        return f"{cf(rnd.answer_frame)}, just after a grid read as before the event throughout"
+    if last is not None and rnd.answer_frame == last + 1:
+        return f"{cf(rnd.answer_frame)}, the frame after a grid read as before the event throughout"
     e1 = first.get("estimate")
     if e1 is None:
         return None
@@ -188,9 +189,8 @@ def _tiebreak_grid(rnd: Round, frames: list[int], first: dict, bounds: tuple[int
         # the re-shown tile read both ways: consecutive frames from just before it, mostly after
         return S.strided_frames(prev, K, 1, bounds[0], bounds[1], before=RECHECK_BEFORE)
     after = first.get("after")
-    if after is not None and rnd.answer_frame is not None and not first["consecutive"] \
-            and rnd.answer_frame - after <= first.get("slack", 1):
-        # "-1", then a frame just after: the first grid's last tiles were misread (a "-1" needs
+    if after is not None and rnd.answer_frame == after + 1 and not first["consecutive"]:
+        # "-1", then the very next frame: the first grid's last tiles were misread (a "-1" needs
         # every tile after the event read as before, so the event is a few frames before the last
         # one), or the event is right after them: the consecutive frames centred on that tile
         return S.strided_frames(after, K, 1, bounds[0], bounds[1], before=K // 2)
