@@ -8,8 +8,9 @@ resampled clips) keeps that dependence inside the interval.
     python benchmarks/paired_bootstrap.py OUT_FAST:egoloc OUT_ADAPTIVE:egoloc [--metric SR@3]
 
 Each side is an evaluate output folder (its per_video.csv) and the method to read (default
-egoloc; the row key "egoloc (fast sampling)" counts as egoloc when it is the only such variant). Clips missing from either side, or with a failed row, are reported and left
-out. Exit status 2 on unreadable input.
+egoloc; the row key "egoloc (fast sampling)" counts as egoloc when it is the only such variant).
+Clips missing from either side, or with a failed row, are reported and left out. Exit status 2
+on unreadable input.
 """
 from __future__ import annotations
 

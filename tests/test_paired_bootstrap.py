@@ -35,7 +35,8 @@ def test_interval_is_paired_and_contains_the_mean():
 
 
 def test_the_script_reads_two_outputs_and_reports(tmp_path):
-    a = _write(tmp_path / "a", [(f"c{c}", "egoloc", t, 1.0, 1.0 if c else 0.5, 4, "ok") for c in range(3) for t in range(2)])
+    a = _write(tmp_path / "a", [(f"c{c}", "egoloc", t, 1.0, 1.0 if c else 0.5, 4, "ok")
+                                for c in range(3) for t in range(2)])
     b = _write(tmp_path / "b", [(f"c{c}", m, t, 0.5, 0.5, 7, "ok") for c in range(4) for t in range(2)
                                 for m in ("egoloc (adaptive sampling)", "egoloc-2d (adaptive sampling)")])
     out = subprocess.run([sys.executable, str(SCRIPT), f"{a}:egoloc", f"{b}:egoloc-2d"], capture_output=True,

@@ -154,10 +154,11 @@ def _doubt(rnd: Round, frames: list[int], first: dict, cf=int) -> str | None:
     (every frame of the refinement, the whole bracket included, is before the event) or a tile
     more than `first["slack"]` frames outside it (`fast_doubt_s` at the picture rate, at least
     one frame); after a first grid read as before throughout ("-1"), the frame right after its
-    last tile (the second grid's first: the two answers agree only if the event is exactly there;
-    a later tile of the second grid agrees with "-1"); `cf` names a picture by its clip frame in the reason. An answer just before the
-    bracket is not taken as doubt: an observer unsure near the event answers early more often
-    than late, so looking earlier still would mostly move a good answer away."""
+    last tile (the second grid's first: the two answers agree only if the event is exactly
+    there; a later tile of the second grid agrees with "-1"); `cf` names a picture by its clip
+    frame in the reason. An answer just before the bracket is not taken as doubt: an observer
+    unsure near the event answers early more often than late, so looking earlier still would
+    mostly move a good answer away."""
     if not rnd.answer_ok:
         return None
     last = first.get("after")
