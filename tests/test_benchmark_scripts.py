@@ -1,5 +1,7 @@
-"""benchmarks/paired_bootstrap.py: the paired interval over clips of two evaluate outputs."""
+"""benchmarks/paired_bootstrap.py (the paired interval over clips of two evaluate outputs) and
+benchmarks/event_records.py (per-event records of many trials)."""
 import csv
+import json
 import subprocess
 import sys
 from pathlib import Path
@@ -49,3 +51,22 @@ def test_the_script_reads_two_outputs_and_reports(tmp_path):
     assert r.returncode == 2 and "not found" in r.stderr and "Traceback" not in r.stderr
     r = subprocess.run([sys.executable, str(SCRIPT), str(a), f"{b}:tpivot"], capture_output=True, text=True)
     assert r.returncode == 2 and "no variant of method 'tpivot'" in r.stderr
+
+
+def test_event_records_keep_every_grid_and_match_evaluates_trials(tmp_path):
+    from egoloc.synth import render_clip
+    from event_records import main
+
+    render_clip(tmp_path / "d" / "synth_0000", seed=7, fps=5.0, size=(160, 120))
+    assert main([str(tmp_path / "d"), str(tmp_path / "r3.jsonl"), "--trials", "3"]) == 0
+    assert main([str(tmp_path / "d"), str(tmp_path / "r1.jsonl"), "--trials", "1"]) == 0
+    rows = [json.loads(line) for line in open(tmp_path / "r3.jsonl")]
+    assert [(r["trial"], r["event"]) for r in rows] == [(t, e) for t in range(3) for e in ("contact", "separation")]
+    for r in rows:
+        assert r["error"] == r["estimate"] - r["truth"]
+        assert 2 <= r["questions"] <= 3 and r["questions"] == len(r["rounds"]) + sum(
+            x["state"] is not None for x in r["rounds"])
+        assert all(1 <= len(x["frames"]) <= 9 for x in r["rounds"])
+    # trial k has evaluate's seed for trial k: the first trial does not depend on how many follow
+    assert [json.loads(line) for line in open(tmp_path / "r1.jsonl")] == rows[:2]
+    assert main([str(tmp_path / "none"), str(tmp_path / "x.jsonl")]) == 2
