@@ -27,7 +27,7 @@ import numpy as np
 
 from ..clip import Intrinsics
 from .dynamic import DynamicConfig, camera_points, gradient_floor, moving_mask
-from .joint import (JointConfig, PhotoFrame, RefMaps, depth_maps, photo_frame, photo_gradients, refine,
+from .joint import (JointConfig, PhotoFrame, RefMaps, depth_maps, exp_se3, photo_frame, photo_gradients, refine,
                     with_exclusion)
 from .odometry import FeatureOdometry, OdometryConfig, inv_rigid
 from .vignette import FalloffEstimate, VignetteConfig, falloff_gain, pair_equations
@@ -57,6 +57,10 @@ class RegistrationConfig:
     max_step_m: float = 0.15        # per frame; a head-mounted camera at 30 fps moves far less
     max_step_deg: float = 15.0
     keyframe_every: int = 10
+    key_refine: bool = True         # a frame that becomes the keyframe is registered again to the last one
+                                    # (hand error 0.64 -> 0.36 cm mean on 11 two-hand clips, BENCHMARKS.md)
+    key_agree_m: float = 0.01       # ... and that pose is kept when it stays this close to the chained one
+    key_agree_deg: float = 1.0
     agree_m: float = 0.006          # a weak estimate may differ this much per frame from the prediction
     agree_deg: float = 0.8
     joint_points: int = 1200        # source points of the joint refinement (2000 -> 1200 with 2 instead of 3
@@ -106,6 +110,22 @@ def _o3d_threads(o3d, n: int):
         yield
     finally:
         u.set_max_threads(old)
+
+
+def _rigid(T: np.ndarray) -> np.ndarray:
+    """T with its rotation block projected back onto a rotation (SVD): a pose that is composed
+    from an earlier pose and its inverse again and again must not pick up scale."""
+    U, _, Vt = np.linalg.svd(T[:3, :3])
+    out = T.copy()
+    out[:3, :3] = U @ Vt
+    return out
+
+
+def _rotvec(R: np.ndarray) -> np.ndarray:
+    """Axis times angle of rotation matrix R (angles well under 180 degrees)."""
+    th = np.arccos(np.clip((np.trace(R) - 1) / 2, -1.0, 1.0))
+    w = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+    return w * (0.5 if th < 1e-9 else th / (2 * np.sin(th)))
 
 
 def _rot_deg(T: np.ndarray) -> float:
@@ -174,6 +194,7 @@ class EgoMotion:
         self._vel = np.eye(4)          # last per-frame relative motion (prev_from_cur)
         self._moving: np.ndarray | None = None   # last frame's moving-region mask (tracking scale)
         self.moving_share: list[float] = []
+        self.key_corrections: list[tuple] = []   # (frame, mm, degrees) of each keyframe re-registration kept
         self._since_key = 0
         # the camera's brightness falloff (vignette.py): learnt from the first registered pairs
         self.falloff = FalloffEstimate(cfg.vignette) if (self.odo is not None and cfg.vignette.enabled) else None
@@ -436,6 +457,46 @@ class EgoMotion:
         keep = ~m[v, u]
         return (A[keep], B[keep]) if keep.sum() >= self.cfg.odometry.min_inliers else None
 
+    def _without_moving(self, cur: _Frame, ref: _Frame, T, info, feats):
+        """(T, info, mask or None): what the estimate T does not explain moved on its own
+        (dynamic.py): it is taken out of the current frame and the frame solved again."""
+        dyn = self.cfg.dynamic
+        if T is None or not dyn.enabled or "gs" not in ref.feat:
+            return T, info, None
+        m = self._moving_mask(cur, ref, T)
+        if not dyn.min_share <= float(m.mean()) <= dyn.max_share:
+            return T, info, None
+        self._exclude(cur, m)
+        T2, info2 = self._joint(cur, ref, T, self._feats_outside(feats, m), dyn.resolve_iterations)
+        return (T2, info2, m) if T2 is not None else (T, info, m)
+
+    def _key_pose(self, cur: _Frame, key: _Frame, pose: np.ndarray) -> np.ndarray:
+        """cur's pose registered directly to the previous keyframe, starting from the chained
+        pose: the chain's per-frame errors add up as a random walk, so one link per keyframe
+        interval instead of `keyframe_every` holds the drift down. Kept only when it stays near
+        the chained pose (a wrong solve over the longer baseline must not replace a good one)."""
+        if key.feat is None:
+            return pose
+        init = inv_rigid(self.poses[key.index]) @ pose
+        r = self.odo.estimate(key.feat, cur.feat, key.depth, cur.depth, init=init)
+        feats = (r.A, r.B) if r.A is not None else None
+        Tk, info = self._joint(cur, key, init, feats)
+        Tk, info, _ = self._without_moving(cur, key, Tk, info, feats)   # what moved since the keyframe
+        if Tk is None or info["fitness"] < self.cfg.min_joint_fitness:
+            return pose
+        d = inv_rigid(init) @ Tk
+        if np.linalg.norm(d[:3, 3]) > self.cfg.key_agree_m or _rot_deg(d) > self.cfg.key_agree_deg:
+            return pose
+        new = _rigid(self.poses[key.index] @ Tk)
+        self.key_corrections.append((cur.index, round(float(np.linalg.norm(d[:3, 3])) * 1e3, 2), round(_rot_deg(d), 3)))
+        # the correction spread over the interval (a step in one frame would be a speed spike)
+        C = new @ inv_rigid(pose)
+        xi = np.concatenate([_rotvec(C[:3, :3]), C[:3, 3]])
+        n = cur.index - key.index
+        for i in range(key.index + 1, cur.index):
+            self.poses[i] = _rigid(exp_se3(xi * ((i - key.index) / n)) @ self.poses[i])
+        return new
+
     def _register(self, cur: _Frame, rec: FrameReg) -> tuple[np.ndarray, FrameReg]:
         g, prev = self._good, self._prev
         t = cur.index
@@ -459,16 +520,8 @@ class EgoMotion:
                 if self.use_joint:
                     feats = (r.A, r.B) if r.A is not None else None
                     Tj, info = self._joint(cur, ref, T if T is not None else init, feats)
-                    if Tj is not None and dyn.enabled and "gs" in ref.feat:
-                        # what the estimate does not explain moved on its own: mask it, solve again
-                        m = self._moving_mask(cur, ref, Tj)
-                        share = float(m.mean())
-                        if dyn.min_share <= share <= dyn.max_share:
-                            moving = m
-                            self._exclude(cur, m)
-                            Tj2, info2 = self._joint(cur, ref, Tj, self._feats_outside(feats, m), dyn.resolve_iterations)
-                            if Tj2 is not None:
-                                Tj, info = Tj2, info2
+                    Tj, info, m = self._without_moving(cur, ref, Tj, info, feats)
+                    moving = m if m is not None else moving
                     if Tj is not None:
                         rec.fitness, rec.rmse = info["fitness"], info["rmse"]
                         T = Tj if (info["fitness"] >= self.cfg.min_joint_fitness and self._plausible(Tj, gap)) else None
@@ -476,8 +529,11 @@ class EgoMotion:
                     st = status if not self.use_joint else ("joint" if status == "features" else status)
                     self._moving = moving
                     self.moving_share.append(float(moving.mean()) if moving is not None else 0.0)
+                    key = self._key
                     pose = self._accept(cur, ref, T, rec, st, update_velocity=strong and gap == 1)
                     self._learn_falloff(cur, ref, T)
+                    if self.use_joint and self.cfg.key_refine and self._key is cur and key is not None and key is not ref:
+                        pose = self._key_pose(cur, key, pose)
                     return pose, rec
         self._moving = None
         self.moving_share.append(0.0)
@@ -501,6 +557,12 @@ class EgoMotion:
         return self._predict(t), rec
 
     # ---- results ------------------------------------------------------------------------
+    def _key_mm(self) -> list[float]:
+        out = [0.0] * len(self.poses)
+        for f, mm, _ in self.key_corrections:
+            out[f] = mm
+        return out
+
     def diagnostics(self) -> dict:
         st = [f.status for f in self.frames]
         counts: dict[str, int] = {}
@@ -518,6 +580,8 @@ class EgoMotion:
                                                                        else ("keyframe",))],
             "ms_mean": float(np.mean([f.ms for f in self.frames])) if self.frames else 0.0,
             "moving_share": [round(x, 4) for x in self.moving_share],   # picture share masked as moving (dynamic.py)
+            # per frame: the keyframe re-registration's correction kept there, mm (0: none; `key_refine`)
+            "key_correction_mm": self._key_mm(),
             "falloff": (None if self.falloff is None or not self.falloff.fixed   # log falloff terms (vignette.py)
                         else [round(float(x), 5) for x in self.falloff.theta]),
         }
