@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -167,6 +168,11 @@ def test_per_hand_tracks_on_a_rendered_two_hand_clip(tmp_path):
     vs, us = np.mgrid[0:h:10, 0:w:10].astype(np.float64)
     got = np.exp(basis(us, vs, w, h) @ np.array(tr.diagnostics["registration"]["falloff"]))
     assert np.max(np.abs(got / true[::10, ::10] - 1)) < 0.03
-    # ... and without it the camera's turns come out short and its orientation drifts further
-    _, turn_raw, _ = camera_error(registration=RegistrationConfig(vignette=VignetteConfig(enabled=False)))
-    assert turn < 0.7 * turn_raw, (turn, turn_raw)
+    # ... and without it the camera's turns come out short and its orientation drifts further (on
+    # the frame-to-frame chain, where the bias adds up frame by frame; the keyframe re-registration
+    # takes part of that drift away by itself)
+    chain = RegistrationConfig(key_refine=False)
+    _, turn_chain, _ = camera_error(registration=chain)
+    _, turn_raw, _ = camera_error(registration=replace(chain, vignette=VignetteConfig(enabled=False)))
+    assert turn_chain < 0.7 * turn_raw, (turn_chain, turn_raw)
+    assert turn < turn_raw, (turn, turn_raw)
