@@ -15,7 +15,10 @@ point-to-point ICP):
      distance), inlier RMSE and plausible step;
   3. the same against the last keyframe (an older good frame, every `keyframe_every` frames);
   and when all fail the pose is predicted from the last motion, flagged, and the frame is never
-  used as a reference, so one bad frame does not corrupt the rest.
+  used as a reference, so one bad frame does not corrupt the rest;
+- every `keyframe_every` frames the new keyframe is registered again to the previous one, and the
+  correction is spread over the frames between (`key_refine`): one link per interval instead of
+  one per frame, so the per-frame errors add up far less.
 """
 from __future__ import annotations
 
