@@ -198,6 +198,7 @@ class EgoMotion:
         self._moving: np.ndarray | None = None   # last frame's moving-region mask (tracking scale)
         self.moving_share: list[float] = []
         self.key_corrections: list[tuple] = []   # (frame, mm, degrees) of each keyframe re-registration kept
+        self._key_rng = np.random.default_rng(cfg.odometry.seed + 1)   # that re-registration's RANSAC draws
         self._since_key = 0
         # the camera's brightness falloff (vignette.py): learnt from the first registered pairs
         self.falloff = FalloffEstimate(cfg.vignette) if (self.odo is not None and cfg.vignette.enabled) else None
@@ -476,15 +477,25 @@ class EgoMotion:
     def _key_pose(self, cur: _Frame, key: _Frame, pose: np.ndarray) -> np.ndarray:
         """cur's pose registered directly to the previous keyframe, starting from the chained
         pose: the chain's per-frame errors add up as a random walk, so one link per keyframe
-        interval instead of `keyframe_every` holds the drift down. Kept only when it stays near
-        the chained pose (a wrong solve over the longer baseline must not replace a good one)."""
+        interval instead of `keyframe_every` holds the drift down. Made only when features are
+        tracked across the interval, and kept only when it stays near the chained pose (a wrong
+        solve over the longer baseline must not replace a good one)."""
         if key.feat is None:
             return pose
         init = inv_rigid(self.poses[key.index]) @ pose
-        r = self.odo.estimate(key.feat, cur.feat, key.depth, cur.depth, init=init)
-        feats = (r.A, r.B) if r.A is not None else None
-        Tk, info = self._joint(cur, key, init, feats)
-        Tk, info, _ = self._without_moving(cur, key, Tk, info, feats)   # what moved since the keyframe
+        # on copies, with its own random draws: the frame's tracks, exclusions and the chain's
+        # RANSAC draws stay as they were for the frames after it
+        probe = replace(cur, feat={**cur.feat, "mask": cur.feat["mask"].copy()}, cloud=None)
+        rng, self.odo.rng = self.odo.rng, self._key_rng
+        try:
+            r = self.odo.estimate(dict(key.feat), probe.feat, key.depth, cur.depth, init=init)
+        finally:
+            self.odo.rng = rng
+        if r.T is None or r.A is None or r.n_inliers < self.cfg.odometry.min_inliers:
+            return pose   # no texture tracked across the interval: geometry alone slides on a desk plane
+        feats = (r.A, r.B)
+        Tk, info = self._joint(probe, key, init, feats)
+        Tk, info, _ = self._without_moving(probe, key, Tk, info, feats)   # what moved since the keyframe
         if Tk is None or info["fitness"] < self.cfg.min_joint_fitness:
             return pose
         d = inv_rigid(init) @ Tk
