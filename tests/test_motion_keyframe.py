@@ -64,3 +64,11 @@ def test_key_refine_keeps_the_track_accurate(key_tracks, synth_factory):
            (("off", off), ("on", on))}
     assert err["on"] < 0.01, err
     assert err["on"] <= err["off"] + 0.002, err          # a shorter chain: not worse than frame to frame
+
+
+def test_a_keyframe_solve_that_is_not_kept_leaves_the_chain_as_it_was(key_tracks):
+    clip, off, _ = key_tracks
+    never = replace(RegistrationConfig(), keyframe_every=10, key_refine=True, key_agree_m=0.0)
+    tr = compute_track(clip, use_cache=False, registration=never)
+    assert not any(tr.diagnostics["registration"]["key_correction_mm"])
+    np.testing.assert_array_equal(tr.cam0_from_cam, off.cam0_from_cam)   # tracks, masks, RANSAC draws untouched

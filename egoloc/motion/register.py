@@ -483,8 +483,8 @@ class EgoMotion:
         if key.feat is None:
             return pose
         init = inv_rigid(self.poses[key.index]) @ pose
-        # on copies, with its own random draws: the frame's tracks, exclusions and the chain's
-        # RANSAC draws stay as they were for the frames after it
+        # on copies, with its own random draws: unless the result is kept, the frame's tracks and
+        # exclusions and the chain's RANSAC draws stay as they were for the frames after it
         probe = replace(cur, feat={**cur.feat, "mask": cur.feat["mask"].copy()}, cloud=None)
         rng, self.odo.rng = self.odo.rng, self._key_rng
         try:
@@ -502,6 +502,14 @@ class EgoMotion:
         if np.linalg.norm(d[:3, 3]) > self.cfg.key_agree_m or _rot_deg(d) > self.cfg.key_agree_deg:
             return pose
         new = _rigid(self.poses[key.index] @ Tk)
+        # kept: the frame, the next frames' reference, goes on without what moved since the
+        # keyframe (a shadow creeping under the per-frame test's 1.5 px moved further over the
+        # interval) and hands on the tracks that held across it
+        for k in ("mask", "corners", "lifted", "corner_points"):
+            if k in probe.feat:
+                cur.feat[k] = probe.feat[k]
+        cur.feat.pop("photo", None)
+        cur.excl, cur.cloud = probe.excl, None
         self.key_corrections.append((cur.index, round(float(np.linalg.norm(d[:3, 3])) * 1e3, 2), round(_rot_deg(d), 3)))
         # the correction spread over the interval (a step in one frame would be a speed spike)
         C = new @ inv_rigid(pose)
