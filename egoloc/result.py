@@ -11,6 +11,7 @@ knows, or a file that is not a result, is a `ResultError` (one line, exit status
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any, Callable, ClassVar
@@ -177,6 +178,12 @@ class Round(_Record):
     @property
     def extra(self) -> dict[str, Any]:
         return self.strategy
+
+    def place(self, frame: int, speed) -> None:
+        """This round's estimate, with the hand's speed there (None where it is unknown)."""
+        v = float(speed[frame])
+        self.estimate = frame
+        self.speed = v if math.isfinite(v) else None
 
     @classmethod
     def _keys(cls) -> tuple[str, ...]:

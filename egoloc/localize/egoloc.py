@@ -112,9 +112,7 @@ def _localize_event(ss: Session, event: str, seg: tuple[int, int], grid_bounds: 
             est, rnd.estimate_source = min(frames[-1] + 1, gb[1] - 1), "after grid: none"
         else:
             est, rnd.estimate_source = anchor, "anchor: error"
-        rnd.estimate = est
-        v = speed[est]
-        rnd.speed = float(v) if np.isfinite(v) else None
+        rnd.place(est, speed)
         if r == max_rounds - 1:
             rnd.outcome = "final" if r > 0 else "no feedback"
             break
@@ -142,7 +140,7 @@ def _localize_event(ss: Session, event: str, seg: tuple[int, int], grid_bounds: 
             rnd.speed_verdict = S.is_slow(speed, est, cfg.mu_vel)
         if rnd.speed_verdict is False:
             rnd.accepted, rnd.outcome = False, "speed no: re-sample slower frames"
-            kf = S.keyframes(speed, lo, hi, cfg.n_key, slower_than=float(v), exclude=(est,))
+            kf = S.keyframes(speed, lo, hi, cfg.n_key, slower_than=float(speed[est]), exclude=(est,))
             gb = grid_bounds
             reason = f"slower than {est}"
             continue
@@ -188,9 +186,7 @@ def _localize_event_adaptive(ss: Session, event: str, seg: tuple[int, int], grid
             est, rnd.estimate_source = rounds[-2].estimate, "previous estimate: error"
         else:
             est, rnd.estimate_source = min(max(anchor, gb0), gb1 - 1), "anchor: error"
-        rnd.estimate = est
-        v = speed[est]
-        rnd.speed = float(v) if np.isfinite(v) else None
+        rnd.place(est, speed)
         left = budget - calls
         if left <= 0 or not rnd.answer_ok:
             rnd.outcome = "final" if r > 0 else ("no feedback" if budget == 1 else "final")
@@ -231,7 +227,7 @@ def _localize_event_adaptive(ss: Session, event: str, seg: tuple[int, int], grid
                     speed_checked = True
                     rnd.speed_verdict = S.is_slow(speed, est, cfg.mu_vel)
                     if rnd.speed_verdict is False:
-                        kf = S.valley_keyframes(speed, lo, hi, cfg.n_key, min_gap=gap, slower_than=float(v),
+                        kf = S.valley_keyframes(speed, lo, hi, cfg.n_key, min_gap=gap, slower_than=float(speed[est]),
                                                 exclude=(est,))
                         if kf.frames:
                             key = S.draw_anchor(kf, rng)

@@ -272,9 +272,7 @@ def localize_event(ss: Session, event: str, seg: tuple[int, int], bounds: tuple[
         if est is None and not rnd.answer_ok:
             rnd.estimate_source = "anchor: error"
         est = _estimate(rnd, frames, bounds, fallback)
-        rnd.estimate = est
-        v = ss.speed[est]
-        rnd.speed = float(v) if np.isfinite(v) else None
+        rnd.place(est, ss.speed)
         if r == 0:
             first = {"consecutive": gap <= 1, "estimate": rnd.answer_frame, "gap": gap, "recheck": recheck,
                      "slack": max(1, int(round(float(ss.cfg.fast_doubt_s) * ss.fps)))}
@@ -289,9 +287,7 @@ def localize_event(ss: Session, event: str, seg: tuple[int, int], bounds: tuple[
                 # the grid could only repeat pictures already read: the frame the two answers read
                 # differently is looked at on its own instead
                 est = _state_tiebreak(ss, event, rnd, first["estimate"], trial, cf, doubt)
-                rnd.estimate = est
-                v = ss.speed[est]
-                rnd.speed = float(v) if np.isfinite(v) else None
+                rnd.place(est, ss.speed)
                 break
         elif not rnd.answer_ok:
             if r == 0:
