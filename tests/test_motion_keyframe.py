@@ -31,7 +31,7 @@ def test_rigid_removes_scale_and_rotvec_inverts_exp():
 @pytest.fixture(scope="module")
 def key_tracks(synth_factory):
     clip = load_clip(synth_factory(seed=1, ego_motion="strong", duration_s=2.0, size=(240, 180)))
-    base = replace(RegistrationConfig(), keyframe_every=10)
+    base = replace(RegistrationConfig(), keyframe_every=10, smooth_s=0.0)   # the chain as registered
     off = compute_track(clip, use_cache=False, registration=replace(base, key_refine=False))
     on = compute_track(clip, use_cache=False, registration=replace(base, key_refine=True))
     return clip, off, on
@@ -68,7 +68,7 @@ def test_key_refine_keeps_the_track_accurate(key_tracks, synth_factory):
 
 def test_a_keyframe_solve_that_is_not_kept_leaves_the_chain_as_it_was(key_tracks):
     clip, off, _ = key_tracks
-    never = replace(RegistrationConfig(), keyframe_every=10, key_refine=True, key_agree_m=0.0)
+    never = replace(RegistrationConfig(), keyframe_every=10, key_refine=True, key_agree_m=0.0, smooth_s=0.0)
     tr = compute_track(clip, use_cache=False, registration=never)
     assert not any(tr.diagnostics["registration"]["key_correction_mm"])
     np.testing.assert_array_equal(tr.cam0_from_cam, off.cam0_from_cam)   # tracks, masks, RANSAC draws untouched

@@ -11,6 +11,7 @@ import pytest
 
 from egoloc.clip import load_clip
 from egoloc.motion import compute_track
+from egoloc.motion.register import RegistrationConfig
 from egoloc.motion.repeats import RepeatConfig, RepeatDetector
 from egoloc.motion.speed import fill_repeats
 
@@ -80,7 +81,10 @@ def test_repeated_frames_are_interpolated_not_still(synth_factory, tmp_path, mod
     src = synth_factory(seed=1, ego_motion="strong", duration_s=2.0)
     clip = load_clip(repeated_clip(src, tmp_path / "rep"))
     tr = compute_track(clip, mode=mode, use_cache=False)
-    off = compute_track(clip, mode=mode, use_cache=False, repeats=RepeatConfig(enabled=False))
+    # without repeat detection (and without pose smoothing, which would average the still poses
+    # of a repeated picture as if they were measurements: with the detection a repeat ends a run)
+    off = compute_track(clip, mode=mode, use_cache=False, repeats=RepeatConfig(enabled=False),
+                        registration=RegistrationConfig(smooth_s=0.0))
     expect = [i for i in range(clip.num_frames) if i % 3]
     assert tr.diagnostics["repeated_frames"] == expect
     assert off.diagnostics["repeated_frames"] == []

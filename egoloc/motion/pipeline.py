@@ -22,7 +22,7 @@ from ..hands import make_detector
 from ..hands.base import HandObservation, observation_arrays
 from .lift import LiftConfig, lift_hand
 from .planar import PlanarConfig, PlanarMotion, apply_homography
-from .register import EgoMotion, RegistrationConfig
+from .register import EgoMotion, RegistrationConfig, smooth_poses
 from .attached import AttachedConfig, attached_region
 from .cuts import CutConfig, RestartingMotion
 from .repeats import RepeatConfig
@@ -185,7 +185,8 @@ def _run(clip, detector, mode, params, lift_cfg, reg_cfg, planar_cfg, compensate
     diag: dict = {"hand": getattr(detector, "chosen_hand", None) or params["hand"]}
     cam0_from_cam = H = None
     if mode == "3d":
-        cam0_from_cam = np.stack(ego.poses) if ego is not None else np.tile(np.eye(4), (n, 1, 1))
+        cam0_from_cam = (smooth_poses(np.stack(ego.poses), clip.fps, cuts, reg_cfg.smooth_s, repeated) if ego is not None
+                         else np.tile(np.eye(4), (n, 1, 1)))
         diag["lift"] = lift_reasons
         if ego is not None:
             diag["registration"] = ego.diagnostics()

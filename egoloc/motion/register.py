@@ -64,6 +64,8 @@ class RegistrationConfig:
                                     # (hand error 0.64 -> 0.36 cm mean on 11 two-hand clips, BENCHMARKS.md)
     key_agree_m: float = 0.01       # ... and that pose is kept when it stays this close to the chained one
     key_agree_deg: float = 1.0
+    smooth_s: float = 0.2           # the chained poses are smoothed over this long a window (`smooth_poses`;
+                                    # off below 5 frames, i.e. under 25 FPS)
     agree_m: float = 0.006          # a weak estimate may differ this much per frame from the prediction
     agree_deg: float = 0.8
     joint_points: int = 1200        # source points of the joint refinement (2000 -> 1200 with 2 instead of 3
@@ -129,6 +131,46 @@ def _rotvec(R: np.ndarray) -> np.ndarray:
     th = np.arccos(np.clip((np.trace(R) - 1) / 2, -1.0, 1.0))
     w = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
     return w * (0.5 if th < 1e-9 else th / (2 * np.sin(th)))
+
+
+def savgol_weights(window: int) -> np.ndarray:
+    """The centre weights of a quadratic Savitzky-Golay filter over `window` (odd) frames."""
+    m = window // 2
+    k = np.arange(-m, m + 1, dtype=np.float64)
+    return (3 * (3 * m * m + 3 * m - 1) - 15 * k * k) / ((2 * m - 1) * (2 * m + 1) * (2 * m + 3))
+
+
+def smooth_poses(poses: np.ndarray, fps: float, cuts=(), window_s: float = 0.2, repeated=None) -> np.ndarray:
+    """(N,4,4) chained camera poses -> the same smoothed by a quadratic Savitzky-Golay filter
+    over about `window_s` seconds (an odd number of frames, at least 5; else unchanged), within
+    each run of new pictures: a cut or a repeated frame (motion/repeats.py: the same picture
+    again, not a second measurement of the motion) ends a run; the first and last window // 2
+    frames of a run are kept.
+
+    Why: each frame's registration error is independent of the next one's (about 0.3 mm and a
+    few hundredths of a degree a frame on the rendered clips), while a head moves smoothly over
+    a fifth of a second. Each step's error goes straight into the hand's speed, which matters for
+    a hand that barely moves. A quadratic fit leaves steady and accelerating motion as it is
+    (it does not round off a turn of the head the way a moving average does). Rotations are
+    averaged as rotation vectors relative to the centre frame's."""
+    from .cuts import segments
+
+    P = np.asarray(poses, dtype=np.float64)
+    n = len(P)
+    w = int(window_s * fps + 1e-9)   # 0.2 s at 25 FPS is 5 frames, not 4.999...
+    w -= 1 - w % 2
+    if w < 5 or n < w:
+        return P.copy()
+    wts, m = savgol_weights(w), w // 2
+    out = P.copy()
+    rep = np.flatnonzero(np.asarray(repeated, dtype=bool)) if repeated is not None else np.zeros(0, int)
+    for a, b in segments(n, [*cuts, *rep, *(rep + 1)]):
+        for t in range(a + m, b - m):
+            R0 = P[t, :3, :3]
+            rv = sum(c * _rotvec(R0.T @ P[t + k, :3, :3]) for c, k in zip(wts, range(-m, m + 1)))
+            out[t, :3, :3] = R0 @ exp_se3(np.concatenate([rv, np.zeros(3)]))[:3, :3]
+            out[t, :3, 3] = wts @ P[t - m:t + m + 1, :3, 3]
+    return out
 
 
 def _rot_deg(T: np.ndarray) -> float:
