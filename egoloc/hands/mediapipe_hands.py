@@ -291,10 +291,12 @@ class MediapipeDetector(HandDetector):
                                landmarks=best.landmarks, handedness=best.handedness, candidates=cands)
 
     def new_scene(self) -> None:
-        """Landmark tracking would look for the hand where it was in the other scene."""
+        """Landmark tracking would look for the hand where it was in the other scene. The graph
+        starts a new run (the same results as a new graph, for about half its first-frame cost:
+        the graph is not built again)."""
         if self._tracker is not None:
-            self._tracker.close()
-            self._tracker = None
+            self._tracker.reset()
+            self._tracked = 0
 
     def finish(self, observations: list[HandObservation], cuts=()) -> list[HandObservation]:
         chosen, self.chosen_hand = choose_hand([o.candidates for o in observations], self.hand, cuts)
@@ -368,6 +370,9 @@ class _GatedHands:
 
     def process(self, rgb: np.ndarray, search: bool = True):
         return self._sb.process(input_data={"image": rgb, "palm_gate": bool(search)})
+
+    def reset(self) -> None:
+        self._sb.reset()
 
     def close(self) -> None:
         self._sb.close()
