@@ -53,6 +53,8 @@ def test_bench_writes_bench_json(tmp_path):
     # each stage runs within the track's wall time (threaded stages overlap, so they are not summed)
     assert all(d["stages_s"][k] <= d["track_s"] * 1.05 for k in ("hands", "lift", "register", "speed"))
     assert len(d["runs"]) == 1 and d["track_cpu_s"] > 0 and "loadavg_1m" in d["runs"][0]
+    ref = d["machine"]["reference_s"]
+    assert ref["before"] > 0 and ref["after"] > 0
     assert main(["bench", "--out", str(out), "--frames", "1"]) == 2
 
 

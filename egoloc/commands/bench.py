@@ -20,6 +20,26 @@ def _cpu_model() -> str:
     return "unknown"
 
 
+def reference_s(repeat: int = 3) -> float:
+    """CPU seconds of a fixed single-threaded workload (a Python loop and a numpy sort, about 0.1 s),
+    median of `repeat`: the machine's speed at the time. On a shared machine the same track runs
+    tens of per cent slower in some hours than in others; this says which kind of hour it was."""
+    import time
+
+    import numpy as np
+
+    vals = np.random.default_rng(0).random(1_000_000)
+    runs = []
+    for _ in range(max(1, repeat)):
+        t0 = time.process_time()
+        x = 0
+        for i in range(1_500_000):
+            x += i * i % 7
+        np.sort(vals)
+        runs.append(time.process_time() - t0)
+    return round(float(np.median(runs)), 4)
+
+
 def register(sub) -> None:
     p = sub.add_parser("bench", help="time the hand-motion stage on a synthetic RGB-D clip (and a video)",
                        description="Renders a synthetic clip (not timed), then times decoding and each track "
@@ -147,6 +167,7 @@ def run(args) -> int:
         clip.depth(i)
     depth_read_s = time.perf_counter() - t0
 
+    ref_before = reference_s()
     timing, tr = _timed_runs(clip, args.repeat, registration=RegistrationConfig(method=args.registration),
                              threads=threads)
     wall, cpu = timing["track_s"], timing["track_cpu_s"]
@@ -179,7 +200,11 @@ def run(args) -> int:
     res["peak_rss_mb"] = round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1)
     res["machine"] = {"cpus": os.cpu_count(), "loadavg_1m": round(os.getloadavg()[0], 2),
                       "cpu_model": _cpu_model(), "python": platform.python_version(),
-                      "platform": platform.platform()}
+                      "platform": platform.platform(),
+                      # the same fixed workload before the timed runs and after them (CPU s)
+                      "reference_s": {"before": ref_before, "after": reference_s()}}
     atomic_write_json(out / "bench.json", res)
-    print(f"peak RSS {res['peak_rss_mb']:.0f} MB; wrote {out / 'bench.json'}")
+    ref = res["machine"]["reference_s"]
+    print(f"peak RSS {res['peak_rss_mb']:.0f} MB; machine reference {ref['before']:.3f} s before, "
+          f"{ref['after']:.3f} s after (a fixed workload: less is a faster hour); wrote {out / 'bench.json'}")
     return 0
