@@ -84,6 +84,8 @@ def test_per_hand_tracks_match_per_hand_ground_truth(two_hand_clip):
         assert r[h]["detected"] > 0.95
         assert r[h]["pos_err_median_m"] <= 0.01, r
         assert r[h]["speed_corr"] >= 0.95, r
+        assert r[h]["true_speed_std_m_s"] > 0.02, r     # both hands move here: the correlation means something
+        assert 0 <= r[h]["speed_err_median_m_s"] <= 0.02, r
 
 
 def test_both_keeps_the_auto_hand_at_the_top_and_right_left_keep_one(two_hand_clip):

@@ -103,14 +103,23 @@ def hands_metrics(path: Path, hands: str = "masks") -> dict:
         ht = tr.hands[h]
         err = np.linalg.norm(ht.hand_world - gt_pos, axis=1)
         ok = np.isfinite(ht.speed) & np.isfinite(gt_speed)
+        # the true speed's spread beside the correlation: for a hand that stays still (a few mm
+        # of sway over the clip) the correlation compares noise with noise, and the median
+        # speed error is the figure that says how close the track is
         out[h] = {"detected": float(ht.hand_detected.mean()), "status": ht.status,
                   "pos_err_median_m": float(np.nanmedian(err)) if np.isfinite(err).any() else None,
-                  "speed_corr": float(np.corrcoef(ht.speed[ok], gt_speed[ok])[0, 1]) if ok.sum() > 2 else None}
+                  "speed_corr": float(np.corrcoef(ht.speed[ok], gt_speed[ok])[0, 1]) if ok.sum() > 2 else None,
+                  "true_speed_std_m_s": float(np.std(gt_speed[ok])) if ok.any() else None,
+                  "speed_err_median_m_s": float(np.median(np.abs(ht.speed[ok] - gt_speed[ok]))) if ok.any() else None}
     return out
 
 
 def _cm(x) -> str:
     return "n/a" if x is None else f"{x * 100:.2f} cm"
+
+
+def _cms(x) -> str:
+    return "n/a" if x is None else f"{x * 100:.1f} cm/s"
 
 
 def _num(x) -> str:
@@ -124,7 +133,9 @@ def run_hands(args) -> int:
         rows.append(r)
         print(f"{r['clip']}: " + "; ".join(
             f"{h} hand in {r[h]['detected']:.0%} of frames, position error median "
-            f"{_cm(r[h]['pos_err_median_m'])}, speed corr {_num(r[h]['speed_corr'])}" for h in HAND_GT))
+            f"{_cm(r[h]['pos_err_median_m'])}, speed corr {_num(r[h]['speed_corr'])} (true speed std "
+            f"{_cms(r[h]['true_speed_std_m_s'])}, median speed error {_cms(r[h]['speed_err_median_m_s'])})"
+            for h in HAND_GT))
     if args.json:
         Path(args.json).write_text(json.dumps(rows, indent=2))
     return 0
