@@ -3,6 +3,7 @@ real demo clips (skipped where ../shared is absent)."""
 from __future__ import annotations
 
 import json
+import os
 
 import cv2
 import numpy as np
@@ -140,3 +141,34 @@ def test_mediapipe_finds_the_hand_on_real_clips(demo_clips, name):
         assert frame_mask(clip, tr, int(j[0])) is None
     # the right hand never leaves the lower part of these clips' frames
     assert np.nanmedian(tr.hand_px[:, 1]) > 0.3 * clip.height
+
+
+def test_a_new_scene_restarts_the_mediapipe_graph_where_its_log_lines_are_muted():
+    """MediaPipe logs from its own threads when a graph run starts: the restart a new scene asks
+    for happens at the next frame, inside the detector's muted-stderr block, not in new_scene()."""
+    from types import SimpleNamespace
+
+    from egoloc import _native
+    from egoloc.hands.mediapipe_hands import MediapipeDetector
+
+    calls = []
+
+    class Graph:   # stands in for MediaPipe's graph: records where each call happens
+        def reset(self):
+            calls.append(("reset", _native._DEPTH))
+
+        def process(self, rgb, search=True):
+            calls.append(("process", _native._DEPTH))
+            return SimpleNamespace(multi_hand_landmarks=None, multi_handedness=None)
+
+    det = MediapipeDetector(rescue_confidence=None)
+    det._tracker, det._tracked = Graph(), 1
+    frame = np.zeros((48, 64, 3), np.uint8)
+    det.detect(frame, 0)
+    det.new_scene()
+    assert [c for c, _ in calls] == ["process"]            # nothing started yet
+    det.detect(frame, 1)
+    det.detect(frame, 2)
+    assert [c for c, _ in calls] == ["process", "reset", "process", "process"]   # once, before the frame
+    muted = not os.environ.get("EGOLOC_NATIVE_LOGS")
+    assert all((depth > 0) == muted for _, depth in calls)

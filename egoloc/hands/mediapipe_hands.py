@@ -205,6 +205,7 @@ class MediapipeDetector(HandDetector):
         self.dilate_frac = dilate_frac
         self._tracker = None
         self._rescuer = None
+        self._restart = False     # new_scene(): the tracker's graph starts a new run at the next frame
         self.chosen_hand: str | None = None
         self._args = dict(hand=hand, max_num_hands=max_num_hands, model_complexity=model_complexity,
                           min_detection_confidence=min_detection_confidence,
@@ -272,10 +273,13 @@ class MediapipeDetector(HandDetector):
 
     def detect(self, rgb: np.ndarray, index: int) -> HandObservation:
         if self._tracker is None:
-            self._tracker, self._tracked = self._make(static=False), 0
+            self._tracker, self._tracked, self._restart = self._make(static=False), 0, False
         shape = rgb.shape[:2]
         small = self._input(rgb)
         with muted_stderr():   # TF-Lite/absl print from their threads during the first frames
+            if self._restart:    # the graph's new run starts here, where its log lines are muted
+                self._tracker.reset()
+                self._restart, self._tracked = False, 0
             res = self._track(small, index)
         cands = self._observations(res, shape)
         if not cands and self.rescue_confidence is not None:
@@ -294,9 +298,7 @@ class MediapipeDetector(HandDetector):
         """Landmark tracking would look for the hand where it was in the other scene. The graph
         starts a new run (the same results as a new graph, for about half its first-frame cost:
         the graph is not built again)."""
-        if self._tracker is not None:
-            self._tracker.reset()
-            self._tracked = 0
+        self._restart = self._tracker is not None
 
     def finish(self, observations: list[HandObservation], cuts=()) -> list[HandObservation]:
         chosen, self.chosen_hand = choose_hand([o.candidates for o in observations], self.hand, cuts)
