@@ -112,6 +112,11 @@ def test_real_joined_recording_cuts_found_and_no_speed_spike(demo_clips, tmp_pat
     v = tr.speed
     p99 = np.nanpercentile(v, 99)
     for c in joins:
+        # no speed is taken across the cut: the scene's last frame repeats its previous speed
+        assert v[c - 1] == v[c - 2] or not np.isfinite(v[c - 2])
+        # and nothing near it jumps: a difference across two scenes is a jump of hundreds of
+        # pixels in one frame (thousands of px/s), far above twice the clip's 99th percentile
+        # (the hand itself moves fast near the cut at 36: 0.2 % above that percentile)
         near = v[c - 3: c + 3]
-        assert not np.any(near > p99), (c, near, p99)
+        assert not np.any(near > 2 * p99), (c, near, p99)
     assert len(tr.diagnostics["planar"]["scene_starts"]) == 3

@@ -10,14 +10,13 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from egoloc.evaluate.truth import annotator
+import golden_one as G
 from egoloc.localize import LocateConfig, locate_clip
 from egoloc.localize import candidates as C
 from egoloc.localize.api import long_clip_hint
 from egoloc.localize.interactions import FoundEvent, pair_events, published_minima
 from egoloc.localize.outputs import FIELDS, read_interactions_csv
 
-GOLDEN = Path(__file__).parent / "data" / "locate_one_golden.json"
 
 
 # ---- speed curves with known movements ------------------------------------------------------
@@ -105,33 +104,18 @@ def test_published_minima_miss_short_clips_and_endpoints():
 
 # ---- the one-interaction mode ---------------------------------------------------------------
 
-def _strip(d):
-    if isinstance(d, dict):
-        return {k: _strip(v) for k, v in d.items() if k not in ("timings", "latency_s", "clip_path")}
-    if isinstance(d, list):
-        return [_strip(v) for v in d]
-    return d
-
-
-def test_one_mode_is_unchanged(synth_factory, tmp_path, monkeypatch):
-    """result.json of `--interactions one` equals what the code wrote before several interactions
-    existed (tests/data/locate_one_golden.json, same clip and settings), timings aside."""
-    import shutil
-
-    clip = tmp_path / "clip"             # the clip's name enters the observer's draws: the golden run's name
-    shutil.copytree(synth_factory(seed=0, version=2), clip)   # the golden run's clip: synth version 2
-    golden = json.loads(GOLDEN.read_text())
-    cfgs = {"sim": LocateConfig(vlm="sim:tau=0.1,lapse=0.05", trials=2),
-            "heuristic": LocateConfig(vlm="heuristic", interactions="one"),
-            "tpivot": LocateConfig(method="tpivot", vlm="sim:tau=0.1,lapse=0.05")}
-    for name, cfg in cfgs.items():
-        monkeypatch.setenv("EGOLOC_CACHE", str(tmp_path / f"cache-{name}"))
-        res = locate_clip(clip, tmp_path / name, cfg, annotate=annotator(clip))   # the truth, as locate records it
-        got = json.loads(json.dumps(_strip(res), sort_keys=True))
-        assert got.pop("schema_version") == 1
-        assert got == golden[name], name
+def test_one_mode_is_unchanged(tmp_path):
+    """`--interactions one` takes the decisions it took before several interactions existed
+    (tests/data/locate_one_golden.json, same clip and settings): status exactly, frames and
+    question counts within the tolerances of tests/golden_one.py, which says why and regenerates
+    the file (`python -m tests.golden_one`)."""
+    golden = json.loads(G.GOLDEN.read_text())
+    clip = G.render(tmp_path)
+    for name, cfg in G.configs().items():
+        res = G.run(clip, tmp_path, name, cfg)
+        assert res["schema_version"] == 1
+        assert G.differences(name, res, dict(golden[name], schema_version=1)) == [], name
         assert "interactions" not in res and not (tmp_path / name / "interactions.csv").exists()
-        shutil.rmtree(tmp_path / f"cache-{name}", ignore_errors=True)
 
 
 def test_one_mode_warns_on_a_long_recording():

@@ -2,7 +2,6 @@
 the scene geometry they were rendered from."""
 from __future__ import annotations
 
-import sys
 
 import hashlib
 import json
@@ -11,6 +10,7 @@ import numpy as np
 import pytest
 
 from egoloc.clip import load_annotation, load_clip
+import synth_refs as R
 from egoloc.synth import CONTACT_MM, render_clip
 
 
@@ -362,41 +362,36 @@ def test_too_few_frames_is_bad_input(tmp_path, capsys):
     assert "at least 8" in err and len(err.strip().splitlines()) == 1
 
 
-# Digests of clips rendered by the version-2 generator before the multi-interaction generator
-# existed: without the new options a clip stays byte for byte the same.
-VERSION2_DIGESTS = [
-    (dict(seed=11, size=(64, 48), fps=10.0, clutter="medium", ego_motion="strong"),
-     "b35c009a2c66789634464ee761dbfce0fcc11ddf0a47804f15055ddc35c56078"),
-    (dict(seed=3, size=(96, 72), fps=5.0, duration_s=3.0),
-     "009bd0e71e6eef0d4219ae3132892cf20d700651fb6ecd1e1130727d5523d9b2"),
-]
+# Old generator versions stay the same clips: reference renders in tests/data/synth_refs,
+# compared with the tolerances any CPU meets (tests/synth_refs.py says which, and regenerates).
+@pytest.mark.slow
+@pytest.mark.parametrize("name", sorted(R.CASES))
+def test_old_versions_render_their_reference_clips(tmp_path, name):
+    kw = R.CASES[name]
+    got = R.pack(render_clip(tmp_path / "a", **kw))
+    assert R.differences(got, R.load(name)) == []
+    if kw["version"] == 2:   # asking for one right-hand interaction as well is the same request
+        again = R.pack(render_clip(tmp_path / "b", interactions=1, hand="right", **kw))
+        assert set(again) == set(got) and all(np.array_equal(again[k], got[k]) for k in got)
 
 
-# Digests of version-3 clips rendered before version 4 existed (one with several interactions by
-# both hands, one interaction asked for as version 3).
-VERSION3_DIGESTS = [
-    (dict(seed=2, interactions=3, hand="both", size=(64, 48), fps=5.0),
-     "2b87233fefb634bd6493c7387f1b97d58ea89cd1c4914147cefaa58a7a764d00"),
-    (dict(seed=5, size=(64, 48), fps=5.0, clutter="medium", ego_motion="strong"),
-     "98719e69b55663091bd4a95e0ecbfe0ae8af84b2c54bb41cacc9c1b9b7ef1d33"),
-]
-SAME_FLOATS = pytest.mark.skipif(sys.version_info[:2] != (3, 11),
-                                 reason="digests recorded with Python 3.11; from 3.12 the built-in sum() of floats "
-                                        "is compensated, so renders can differ in the last bits")
-
-
-@SAME_FLOATS
-@pytest.mark.parametrize("kw,digest", VERSION2_DIGESTS)
-def test_version_2_clips_are_byte_identical(tmp_path, kw, digest):
-    assert _digest(render_clip(tmp_path / "a", version=2, **kw)) == digest
-    # asking for one right-hand interaction as well is the same request
-    assert _digest(render_clip(tmp_path / "b", interactions=1, hand="right", version=2, **kw)) == digest
-
-
-@SAME_FLOATS
-@pytest.mark.parametrize("kw,digest", VERSION3_DIGESTS)
-def test_version_3_clips_are_byte_identical(tmp_path, kw, digest):
-    assert _digest(render_clip(tmp_path / "a", version=3, **kw)) == digest
+def test_reference_comparison_sees_a_changed_clip():
+    """The tolerant comparison still fails on a real change: a moved event, 1 % of pixels, a
+    2 mm depth step, a pose off by 1e-5."""
+    ref = R.load("v2_strong")
+    assert R.differences(dict(ref), ref) == []
+    ann = json.loads(str(ref["json/annotation.json"]))
+    ann["contact_frame"] += 1
+    assert R.differences(dict(ref, **{"json/annotation.json": np.array(json.dumps(ann))}), ref)
+    col = ref["png/color"].copy()
+    flat = col.reshape(-1, col.shape[-1])
+    flat[:: 90] = 255 - flat[:: 90]
+    assert R.differences(dict(ref, **{"png/color": col}), ref)
+    dep = ref["png/depth"].copy()
+    dep[dep > 0] += 2
+    assert R.differences(dict(ref, **{"png/depth": dep}), ref)
+    pose = ref["npy/gt/cam0_from_cam.npy"] + 1e-5
+    assert R.differences(dict(ref, **{"npy/gt/cam0_from_cam.npy": pose}), ref)
 
 
 def test_default_is_version_4_and_differs_from_version_2_only_in_the_hand(tmp_path):

@@ -33,6 +33,26 @@ def _vec(v):
     return None if v is None else np.array([np.nan if x is None else x for x in v], dtype=np.float64)
 
 
+#: the step every speed is rounded to, per unit (1 um/s, 0.001 px/s): far below anything a hand
+#: does, far above the last-bit differences that other CPUs' SIMD paths (Open3D, numpy) or
+#: another summation order leave in a speed.
+SPEED_QUANTUM = {"m/s": 1e-6, "px/s": 1e-3}
+
+
+def quantize_speed(speed, unit: str) -> np.ndarray:
+    """`speed` rounded to the unit's SPEED_QUANTUM (NaN stays NaN); idempotent.
+
+    Why: the localizers decide on speeds (the slowest frames, a quantile threshold, a valley's
+    edge). Two frames whose speeds differ only in the last bits would be ordered by float noise;
+    rounded, they tie and the tie goes to the earlier frame, on every CPU. The rounded value is an
+    integer number of quanta, so it is the same float wherever that integer is the same."""
+    v = np.asarray(speed, dtype=np.float64)
+    q = SPEED_QUANTUM.get(unit)
+    if q is None or v.size == 0:
+        return v
+    return np.round(v / q) * q
+
+
 @dataclass
 class HandTrack:
     """One hand's curves (`--hand both`): the same per-frame meaning as Track's top-level keys."""
@@ -87,6 +107,11 @@ class Track:
     hands: dict[str, HandTrack] | None = None       # per hand ("right", "left"), with --hand both
     params: dict = field(default_factory=dict)   # detector, registration, smoothing ... (provenance)
     diagnostics: dict = field(default_factory=dict)  # registration fitness, fallbacks, timings
+
+    def __post_init__(self) -> None:
+        self.speed = quantize_speed(self.speed, self.speed_unit)
+        for ht in (self.hands or {}).values():
+            ht.speed = quantize_speed(ht.speed, self.speed_unit)
 
     @property
     def valid_speed(self) -> np.ndarray:
