@@ -5,7 +5,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 OUT    ?= out/demo
 
-.PHONY: demo test lint install install-test system-deps clean
+.PHONY: demo test test-fast lint install install-test system-deps clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -48,6 +48,12 @@ demo: install
 test: install-test
 	$(BIN)/ruff check egoloc tests
 	$(BIN)/python -m pytest -q
+
+# The quick loop while developing: lint and every test not marked slow (renders, CLI subprocesses,
+# servers). `make test` is what CI and the README run.
+test-fast: install-test
+	$(BIN)/ruff check egoloc tests
+	$(BIN)/python -m pytest -q -m "not slow"
 
 lint: install-test
 	$(BIN)/ruff check egoloc tests

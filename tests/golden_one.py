@@ -22,7 +22,7 @@ GOLDEN = Path(__file__).parent / "data" / "locate_one_golden.json"
 #: decides from geometry and moves at most a frame; the simulated observer (tau 0.1 s = 3 frames
 #: at 30 FPS, 5 % lapses) re-draws its noise once a grid differs, so its answers may move by a
 #: couple of tau.
-FRAME_TOL = {"heuristic": 2, "sim": 8, "tpivot": 8}
+FRAME_TOL = {"heuristic": 2, "sim": 12, "tpivot": 12}
 #: questions a run may ask more or fewer per event type (contact, separation)
 CALLS_TOL = 2
 

@@ -24,6 +24,7 @@ from egoloc.cli import main
 from egoloc.errors import InputError
 from egoloc.vlm import VLMClient, VLMRequest, make_backend
 from egoloc.vlm.cache import request_key
+from egoloc.vlm.endpoint import PROBE_TIMEOUT_S
 from egoloc.vlm.prompts import build_prompt
 from egoloc.vlm.redact import Scrubber
 from vlm_server import FakeOpenAI, Reply, completion
@@ -297,7 +298,7 @@ def test_an_unreachable_endpoint_fails_in_seconds_naming_it_without_credentials(
         rc = main([*command, "--vlm", "openai:gpt-4o"])
         wall = time.perf_counter() - t0
         line = one_line_error(capsys.readouterr().err)
-        assert rc == 2 and wall < 10, (rc, wall)
+        assert rc == 2 and wall < 5 * PROBE_TIMEOUT_S, (rc, wall)
         assert f"http://127.0.0.1:{port}/v1" in line and "hunter22" not in line and "user" not in line
         assert not (tmp_path / "out").exists() and not (tmp_path / "out1").exists()
 
@@ -306,7 +307,7 @@ def test_an_unreachable_endpoint_stops_evaluate_before_any_job(clips, env, tmp_p
     monkeypatch.setenv("OPENAI_BASE_URL", f"http://127.0.0.1:{closed_port()}/v1")
     t0 = time.perf_counter()
     rc = main(["evaluate", str(clips / "t0"), "--out", str(tmp_path / "ev"), "--vlm", "openai:gpt-4o", "--trials", "1"])
-    assert rc == 2 and time.perf_counter() - t0 < 10
+    assert rc == 2 and time.perf_counter() - t0 < 5 * PROBE_TIMEOUT_S
     assert "cannot reach the VLM endpoint" in one_line_error(capsys.readouterr().err)
     assert not (tmp_path / "ev" / "runs").exists()
 
@@ -316,7 +317,7 @@ def test_a_name_that_does_not_resolve_fails_in_seconds(clips, env, tmp_path, cap
     rc = main(["locate", str(clips / "t0"), "--out", str(tmp_path / "out"), "--vlm", "openai:gpt-4o",
                "--base-url", "http://no-such-host.invalid/v1"])
     line = one_line_error(capsys.readouterr().err)
-    assert rc == 2 and time.perf_counter() - t0 < 15
+    assert rc == 2 and time.perf_counter() - t0 < 5 * PROBE_TIMEOUT_S + 10   # + name resolution
     assert "http://no-such-host.invalid/v1" in line
 
 

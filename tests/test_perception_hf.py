@@ -12,16 +12,15 @@ import numpy as np
 import pytest
 
 from egoloc.errors import InputError
+from optional import requires
 
-torch = pytest.importorskip("torch")
-pytest.importorskip("transformers")
-
-pytestmark = pytest.mark.hf
+pytestmark = [pytest.mark.hf, requires("torch", "transformers", hint="the hf extra")]
 
 VOCAB = ["[PAD]", "[UNK]", "[CLS]", "[SEP]", "[MASK]", "hand", ".", "a", "the", "object"]
 
 
 def build_dino(d):
+    import torch
     from transformers import (BertConfig, BertTokenizer, GroundingDinoConfig, GroundingDinoForObjectDetection,
                               GroundingDinoImageProcessor, GroundingDinoProcessor, SwinConfig)
 
@@ -45,6 +44,7 @@ def build_dino(d):
 
 
 def build_sam(d):
+    import torch
     from transformers import (SamConfig, SamImageProcessor, SamMaskDecoderConfig, SamModel, SamProcessor,
                               SamPromptEncoderConfig, SamVisionConfig)
 
@@ -66,6 +66,7 @@ def build_sam(d):
 def build_depth(d, alive: bool):
     """alive=False: the head's final ReLU gives all zeros (a dead network: no valid depth);
     alive=True: a positive bias on the last conv gives positive, varying relative depth."""
+    import torch
     from transformers import DepthAnythingConfig, DepthAnythingForDepthEstimation, Dinov2Config, DPTImageProcessor
 
     bb = Dinov2Config(hidden_size=32, num_hidden_layers=2, num_attention_heads=2, intermediate_size=64, image_size=56,

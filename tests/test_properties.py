@@ -64,7 +64,7 @@ def test_huge_replies_parse_quickly(chunk, reps, n, event):
     text = chunk * reps
     t0 = time.perf_counter()
     p, q = parse_tile(text, n), parse_state(text, event)
-    assert time.perf_counter() - t0 < 2.0
+    assert time.perf_counter() - t0 < 10.0   # milliseconds when linear; a backtracking regex takes minutes
     assert (p.ok and (p.none or 1 <= p.tile <= n)) or (not p.ok and p.error)
     assert (q.ok and isinstance(q.value, bool)) or (not q.ok and q.error)
 

@@ -11,13 +11,16 @@ from egoloc.batch import RESULT, SUMMARY, comparable, read_summary
 from egoloc.cache import read_json
 from egoloc.cli import main
 
-ray = pytest.importorskip("ray")
-pytestmark = [pytest.mark.ray]
+from optional import requires
+
+pytestmark = [pytest.mark.ray, requires("ray", hint="the ray extra")]
 
 SIM = "sim:tau=0.1,lapse=0.05,seed=3"
 
 
 def test_ray_run_equals_local_run(tmp_path, monkeypatch):
+    import ray
+
     clips = tmp_path / "clips"
     tiny_dataset(clips, 6, seed=2)
     (clips / "broken.mp4").write_bytes(b"not a video")
@@ -52,6 +55,8 @@ def test_ray_run_equals_local_run(tmp_path, monkeypatch):
 
 
 def test_an_evaluation_runs_on_ray_with_the_same_metrics(tmp_path, monkeypatch):
+    import ray
+
     from egoloc.batch import ray_mapper
     from egoloc.evaluate import evaluate
 

@@ -8,14 +8,13 @@ import shutil
 import numpy as np
 import pytest
 
-pytest.importorskip("torch")
-pytest.importorskip("transformers")
-pytestmark = pytest.mark.hf
+from egoloc.errors import InputError
+from egoloc.grid import build_grid, encode_png
+from egoloc.vlm import VLMClient, make_backend
+from egoloc.vlm.hf import image_only
+from optional import requires
 
-from egoloc.errors import InputError  # noqa: E402
-from egoloc.grid import build_grid, encode_png  # noqa: E402
-from egoloc.vlm import VLMClient, make_backend  # noqa: E402
-from egoloc.vlm.hf import image_only  # noqa: E402
+pytestmark = [pytest.mark.hf, requires("torch", "transformers", hint="the hf extra")]
 
 CORPUS = [
     "Choose the number that is closest to the moment when 'Grasping the object' started ended",

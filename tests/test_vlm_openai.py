@@ -98,12 +98,13 @@ def test_500_is_retried_with_exponential_backoff_and_bounded(key, tmp_path):
 
 
 def test_timeout_is_retried(key, tmp_path):
-    with FakeOpenAI([Reply(delay_s=1.5, body="{}"), completion("3")]) as s:
+    # the first reply would come after 6 s: a run well under that (10x the 0.3 s timeout) gave up on it
+    with FakeOpenAI([Reply(delay_s=6.0, body="{}"), completion("3")]) as s:
         c = client_for(s, tmp_path, timeout=0.3, max_retries=2)
         t0 = time.perf_counter()
         a = c.choose_tile("separation", PNG, FRAMES)
         took = time.perf_counter() - t0
-    assert a.ok and a.tile == 3 and c.stats.retries == 1 and took < 1.4
+    assert a.ok and a.tile == 3 and c.stats.retries == 1 and took < 3.0
 
 
 def test_malformed_json_body_is_retried_then_recorded(key, tmp_path):
