@@ -21,7 +21,7 @@ GOLDEN = Path(__file__).parent / "data" / "locate_one_golden.json"
 #: frames a found contact / separation may move between CPUs, per golden run. The offline judge
 #: decides from geometry and moves at most a frame; the simulated observer (tau 0.1 s = 3 frames
 #: at 30 FPS, 5 % lapses) re-draws its noise once a grid differs, so its answers may move by a
-#: couple of tau.
+#: few tau: measured 7 (sim) and 8 (tpivot) frames apart between an AMD EPYC and an Intel Xeon.
 FRAME_TOL = {"heuristic": 2, "sim": 12, "tpivot": 12}
 #: questions a run may ask more or fewer per event type (contact, separation)
 CALLS_TOL = 2
