@@ -165,6 +165,7 @@ class Round(_Record):
     outcome: str = ""
     image_size: list[int] | None = None       # [w, h] of the grid image sent (cost accounting)
     state_image_size: list[int] | None = None  # [w, h] of the discriminator's frame, when asked
+    state_image: str | None = None             # that frame as shown, relative to the output folder (saved runs)
     grid_contains_truth: bool | None = None   # filled AFTER localization, for reporting only
     grid_distance_to_truth: int | None = None
     layout: tuple[str, ...] | None = field(**_LAYOUT)
@@ -173,7 +174,8 @@ class Round(_Record):
         "event": "str", "round": "int", "grid_frames": "list", "grid_image": "str?", "answer_tile": "int?",
         "answer_frame": "int?", "estimate": "int?", "vlm_verdict": "bool?", "speed_verdict": "bool?",
         "accepted": "bool?", "speed": "num?", "image_size": "list?", "state_image_size": "list?",
-        "raw": "str?", "vlm_raw": "str?", "error": "str?"}
+        "state_image": "str?", "raw": "str?", "vlm_raw": "str?", "error": "str?"}
+    OPTIONAL: ClassVar[frozenset[str]] = frozenset({"state_image"})   # written only when saved
 
     @property
     def extra(self) -> dict[str, Any]:
@@ -204,7 +206,8 @@ class Round(_Record):
                    layout=tuple(d))
 
     def _canonical(self) -> list[str]:
-        rest = [k for k in self._keys() if k not in ("event", "round")]
+        rest = [k for k in self._keys() if k not in ("event", "round")
+                and not (k in self.OPTIONAL and getattr(self, k) is None)]
         return ["event", "round", *self.strategy, *rest]
 
     # what the readers need, named once
@@ -517,6 +520,7 @@ class LocateResult(_Record):
     brackets: dict | None = None
     hands: list | None = None
     hand_speed: dict | None = None
+    cuts: list[dict] | None = None          # scene cuts the track found: [{"frame", "time_s"}] (none: left out)
     extra: dict[str, Any] = field(**_EXTRA)
     layout: tuple[str, ...] | None = field(**_LAYOUT)
 
@@ -529,13 +533,13 @@ class LocateResult(_Record):
         "vlm_stats": "dict?", "cost_usd": "num?", "cost": "dict?", "latency_s": "num?", "grid_recall": "dict?",
         "timings": "dict?", "speed": "list?", "speed_unit": "str?", "frame_images": "dict?", "speed_plot": "str?",
         "warnings": "list?", "ground_truth": "dict?", "interactions": "list?", "events": "list?",
-        "brackets": "dict?", "hands": "list?", "hand_speed": "dict?"}
+        "brackets": "dict?", "hands": "list?", "hand_speed": "dict?", "cuts": "list?"}
     NESTED: ClassVar[dict] = {
         "trials": _list_of(Trial), "provenance": _one(Provenance), "calls": _one(Calls), "cost": _one(VLMCost),
         "grid_recall": _one(GridRecall), "timings": _one(Timings), "ground_truth": _one(GroundTruth),
         "interactions": _list_of(Interaction), "events": _list_of(EventRecord)}
     OPTIONAL: ClassVar[frozenset[str]] = frozenset({"error", "ground_truth", "interactions", "events", "brackets",
-                                                    "hands", "hand_speed"})
+                                                    "hands", "hand_speed", "cuts"})
     #: the key order of a clip that failed before it was localized (egoloc.batch)
     FAILED: ClassVar[tuple[str, ...]] = (
         "schema_version", "clip", "method", "vlm", "simulated", "status", "error", "contact_frame",
@@ -582,6 +586,12 @@ class LocateResult(_Record):
     @property
     def rounds(self) -> list[Round]:
         return [r for t in self.trials for r in t.rounds]
+
+    @property
+    def cut_frames(self) -> list[int]:
+        """The first frame of every new scene the track found (`cuts`), in order."""
+        return sorted(int(c["frame"]) for c in self.cuts or []
+                      if isinstance(c, dict) and isinstance(c.get("frame"), int) and not isinstance(c["frame"], bool))
 
     @property
     def usd(self) -> float | None:

@@ -209,6 +209,9 @@ def locate(clip_or_path: Clip | str | os.PathLike, out_dir: Path | str | None, c
         frame_images=frame_images,
         speed_plot="speed.png" if frame_images or (out is not None and cfg.save_artifacts) else None,
         warnings=warnings)
+    cuts = sorted({int(c) for c in getattr(track, "cuts", None) or [] if 0 < int(c) < int(clip.num_frames)})
+    if cuts:   # where a new scene starts (egoloc.motion.cuts): the report's timeline and plots mark them
+        res.cuts = [{"frame": c, "time_s": clip.time_of(c)} for c in cuts]
     if found_all is not None:
         res.interactions = [Interaction.from_dict(i, "interactions") for i in found_all["interactions"]]
         res.events = [EventRecord.from_dict(e, "events") for e in found_all["events"]]

@@ -104,7 +104,7 @@ def _localize_event(ss: Session, event: str, seg: tuple[int, int], grid_bounds: 
         rnd = Round(event=event, round=r, grid_frames=frames,
                     strategy={"keyframes": list(kf.frames), "keyframe_segment": [kf.lo, kf.hi],
                               "keyframe_fallback": kf.fallback, "sampling": reason, "anchor": anchor})
-        ss.ask_tile(event, frames, trial, f"t{trial}_{event}_r{r}", rnd)
+        ss.ask_tile(event, frames, trial, rnd)
         rounds.append(rnd)
         if rnd.answer_frame is not None:
             est = rnd.answer_frame
@@ -175,7 +175,7 @@ def _localize_event_adaptive(ss: Session, event: str, seg: tuple[int, int], grid
     for r in range(4 * budget):          # bounded: every round costs at least one call
         rnd = Round(event=event, round=r, grid_frames=frames,
                     strategy={**strat, "stride": _stride_of(frames)})
-        ss.ask_tile(event, frames, trial, f"t{trial}_{event}_r{r}", rnd)
+        ss.ask_tile(event, frames, trial, rnd)
         calls += 1
         rounds.append(rnd)
         if rnd.answer_frame is not None:

@@ -266,7 +266,7 @@ def localize_event(ss: Session, event: str, seg: tuple[int, int], bounds: tuple[
         gap = int(gaps.max()) if gaps.size else 1        # a one-tile grid has no gap
         rnd = Round(event=event, round=r, grid_frames=list(frames),
                     strategy={**strat, "stride": gap})
-        ss.ask_tile(event, frames, trial, f"t{trial}_{event}_r{r}", rnd)
+        ss.ask_tile(event, frames, trial, rnd)
         rounds.append(rnd)
         fallback = est if est is not None else min(max(prior, b0), b1 - 1)
         if est is None and not rnd.answer_ok:

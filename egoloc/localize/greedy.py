@@ -23,7 +23,7 @@ def greedy_frames(num_frames: int, max_tiles: int) -> list[int]:
 def _ask(ss: Session, event: str, frames: list[int], trial: int) -> EventResult:
     rnd = Round(event=event, round=0, grid_frames=frames,
                 strategy={"subsampled": len(frames) < ss.num_frames})
-    ss.ask_tile(event, frames, trial, f"t{trial}_{event}_whole", rnd)
+    ss.ask_tile(event, frames, trial, rnd)
     rnd.estimate, rnd.outcome = rnd.answer_frame, "final"
     if rnd.answer_frame is not None:
         return EventResult(event, rnd.answer_frame, [rnd])

@@ -50,6 +50,7 @@ import numpy as np
 
 from . import candidates as C
 from .confidence import event_confidence, interaction_confidence
+from .session import bracket_slot, image_name
 from .types import EventResult
 
 HANDS = ("right", "left")
@@ -155,14 +156,14 @@ def find_events(ss, speed: np.ndarray, detected: np.ndarray, trials: int, seed: 
     fps = float(ss.fps)
     rngs = [np.random.default_rng(trial_seed(seed, t)) for t in range(trials)]
     brackets = C.partition(sp, fps, cand, pcuts)
-    tag = ss.hand or "hand"
     events: list[FoundEvent] = []
     todo = [(br, 0) for br in brackets]
     while todo:
         br, depth = todo.pop(0)
         if not det[br.a:br.b + 1].any():
             continue
-        value, rec = ss.ask_pair(br.a, br.b, 0, f"pair_{tag}_{ss.clip_frame(br.a):06d}_{ss.clip_frame(br.b):06d}")
+        ss.slot = bracket_slot(ss.clip_frame(br.a), ss.clip_frame(br.b))   # named again once paired
+        value, rec = ss.ask_pair(br.a, br.b, 0, ss.image(kind="pair"))
         rec["kind"], rec["depth"] = br.kind, depth
         if value == "neither" and depth < MAX_SPLIT_DEPTH and br.b - br.a >= SPLIT_MIN_S * fps:
             # the same state at both ends, but the hand may have touched and let go in between
@@ -173,14 +174,17 @@ def find_events(ss, speed: np.ndarray, detected: np.ndarray, trials: int, seed: 
             continue
         if value not in ("contact", "separation"):
             continue
-        frame, res, status = _localize(ss, value, br.a + 1, br.b + 1, trials, rngs, localizer)
+        frame, res, status = _localize(ss, value, br.a + 1, br.b + 1, trials, rngs, localizer)   # same slot
         events.append(FoundEvent(ss.hand, value, frame, (br.a, br.b), "pair", rec, res, status))
     events.sort(key=lambda e: e.bracket)
     if events and events[0].event == "separation" and det[0]:
-        verdict, raw = ss.ask_state("contact", 0, 0)
+        ss.slot, ss.last_state_image = bracket_slot(0, 0), None
+        verdict, raw = ss.ask_state("contact", 0, 0, name=ss.image("contact", kind="state"))
         if verdict:
             events.insert(0, FoundEvent(ss.hand, "contact", 0, (0, 0), "start state",
-                                        {"frames": [0], "answer": "in contact", "raw": raw}, [], "ok"))
+                                        {"frames": [0], "answer": "in contact", "raw": raw,
+                                         "image": ss.last_state_image}, [], "ok"))
+    ss.slot = "i0"
     out = [to_clip_frames(ss, e) for e in events]
     return out, [C.Bracket(ss.clip_frame(b.a), ss.clip_frame(b.b), b.kind) for b in brackets]
 
@@ -232,6 +236,49 @@ def pair_events(events: list[FoundEvent], merge_missing: bool = False) -> list[t
     if open_c is not None:
         out.append((open_c, None))
     return out
+
+
+def _order_key(pair) -> tuple:
+    c, s = pair
+    f = c.frame if c is not None and c.frame is not None else s.frame if s is not None and s.frame is not None else 1 << 60
+    return f, (c or s).hand or ""
+
+
+def order_pairs(pairs):
+    """The interactions in their reported order (`interactions`): by contact frame (else the
+    separation's), then hand."""
+    return sorted(pairs, key=_order_key)
+
+
+def rename_event_images(out_dir, pairs) -> None:
+    """Give every image of each interaction's questions its final name (session.image_name):
+    interaction k's grids become grids/i<k>_<hand>_<event>_t<trial>_r<round>.png, its state
+    frames ..._state.png and the pair that found the event i<k>_<hand>_<event>_pair.png; the
+    records are updated to match. `pairs` in reported order (order_pairs)."""
+    from pathlib import Path
+
+    def move(rel: str | None, name: str) -> str | None:
+        if not rel or out_dir is None:
+            return rel
+        new = f"{Path(rel).parent.as_posix()}/{name}.png"
+        if new != rel:
+            src = Path(out_dir) / rel
+            if src.exists():
+                src.replace(Path(out_dir) / new)
+        return new
+
+    for k, (c, s) in enumerate(pairs):
+        for ev in (c, s):
+            if ev is None:
+                continue
+            slot = f"i{k}"
+            for t, er in enumerate(ev.trials):
+                for r in er.rounds:
+                    r.grid_image = move(r.grid_image, image_name(slot, ev.hand, ev.event, t, r.round))
+                    r.state_image = move(r.state_image, image_name(slot, ev.hand, ev.event, t, r.round, "state"))
+            if ev.pair.get("image"):
+                kind = "state" if ev.source == "start state" else "pair"
+                ev.pair["image"] = move(ev.pair["image"], image_name(slot, ev.hand, ev.event, kind=kind))
 
 
 def interaction_records(clip, pairs, trials: int) -> list[dict]:
@@ -305,6 +352,9 @@ def run_all(ss, cfg, cand: C.CandidateConfig = C.CandidateConfig()) -> dict:
         events += evs
         all_pairs += pair_events(evs)
     ss.hand, ss.speed_curve = None, None
+    all_pairs = order_pairs(all_pairs)
+    if ss.cfg.save_artifacts:
+        rename_event_images(ss.out_dir, all_pairs)
     return {"interactions": interaction_records(ss.clip, all_pairs, int(cfg.trials)),
             "trials": trial_records(ss.clip, all_pairs, int(cfg.trials), int(cfg.seed)),
             "events": [_event_entry(ss.clip, e) for e in events], "brackets": brackets, "hands": hands}
@@ -373,7 +423,8 @@ def run_published(ss, cfg) -> dict:
             a, b = max(0, m - PUBLISHED_PAIR_OFFSET), min(n - 1, m + PUBLISHED_PAIR_OFFSET)
             if not a < b:
                 continue
-            value, rec = ss.ask_pair(a, b, 0, f"pair_pub_{ss.clip_frame(a):06d}_{ss.clip_frame(b):06d}")
+            ss.slot = bracket_slot(ss.clip_frame(a), ss.clip_frame(b))
+            value, rec = ss.ask_pair(a, b, 0, ss.image(kind="pair"))
             count(value is not None)
             if value not in ("contact", "separation"):
                 continue
@@ -389,7 +440,10 @@ def run_published(ss, cfg) -> dict:
         gave_up = True
     ss.hand, ss.speed_curve = None, None
     events = [to_clip_frames(ss, e) for e in events]
-    pairs = pair_events([e for e in events if e.frame is not None], merge_missing=True)
+    ss.slot = "i0"
+    pairs = order_pairs(pair_events([e for e in events if e.frame is not None], merge_missing=True))
+    if ss.cfg.save_artifacts:
+        rename_event_images(ss.out_dir, pairs)
     return {"interactions": interaction_records(ss.clip, pairs, int(cfg.trials)),
             "trials": trial_records(ss.clip, pairs, int(cfg.trials), int(cfg.seed)),
             "events": [_event_entry(ss.clip, e) for e in events], "brackets": {}, "hands": [hand],

@@ -30,6 +30,35 @@ _RANGE_KEYS = ("keyframe_segment", "window", "segment")
 
 
 FRAME_CACHE = 256   # decoded frames kept for re-use (a grid's neighbours are often shown again)
+HANDS = ("right", "left")
+
+
+def image_name(slot: str, hand: str | None, event: str | None = None, trial: int | None = None,
+               round: int | None = None, kind: str = "grid") -> str:
+    """The one name of every image a question shows (docs/formats.md, "Evidence images"):
+    ``<slot>_<hand>[_<event>][_t<trial>][_r<round>][_<kind>]``, under grids/.
+
+    `slot` is the interaction, ``i<k>`` (``i0`` for a one-interaction result); while the
+    interactions of a recording are still being found it is the bracket the question is about,
+    ``b<first>-<last>`` (clip frames), and `rename_event_images` gives the final name once the
+    interaction's place is known. `hand` is "right", "left" or "hand" (a track of one hand that
+    does not say which). `kind`: "grid" (a numbered grid; a one-row grid is a strip), "state"
+    (the frame a state question shows) or "pair" (the two end frames of a bracket)."""
+    parts = [slot, hand if hand in HANDS else "hand"]
+    if event:
+        parts.append(event)
+    if trial is not None:
+        parts.append(f"t{int(trial)}")
+    if round is not None:
+        parts.append(f"r{int(round)}")
+    if kind != "grid":
+        parts.append(kind)
+    return "_".join(parts)
+
+
+def bracket_slot(a: int, b: int) -> str:
+    """The provisional slot of a question about the bracket of clip frames [a, b]."""
+    return f"b{int(a):06d}-{int(b):06d}"
 
 
 @dataclass
@@ -46,6 +75,8 @@ class Session:
     _frames: dict[int, np.ndarray] = field(default_factory=dict)
     pictures: list[int] = field(default_factory=list)   # clip frame of each distinct picture
     image_sizes: list[list[int]] = field(default_factory=list)   # [w, h] of every image sent (cost)
+    slot: str = "i0"                # the interaction (or bracket) the images saved now belong to
+    last_state_image: str | None = None     # the image of the last state question asked by name
 
     def __post_init__(self) -> None:
         if not self.pictures:
@@ -121,6 +152,19 @@ class Session:
             self._frames.pop(next(iter(self._frames)))
         return out
 
+    @property
+    def image_hand(self) -> str | None:
+        """The hand named in image names: the one asked about, else the one the track follows."""
+        if self.hand in HANDS:
+            return self.hand
+        h = (getattr(self.track, "diagnostics", None) or {}).get("hand")
+        return h if h in HANDS else None
+
+    def image(self, event: str | None = None, trial: int | None = None, round: int | None = None,
+              kind: str = "grid") -> str:
+        """The name (image_name) of an image shown now, in this session's slot and hand."""
+        return image_name(self.slot, self.image_hand, event, trial, round, kind)
+
     def _save(self, name: str, png: bytes) -> str | None:
         if self.out_dir is None or not self.cfg.save_artifacts:
             return None
@@ -128,11 +172,15 @@ class Session:
         atomic_write_bytes(Path(self.out_dir) / rel, png)
         return rel
 
-    def ask_tile(self, event: str, frames: list[int], trial: int, name: str, rnd: Round) -> None:
-        """Show `frames` as one numbered grid and record the localizer's answer in `rnd`."""
+    def ask_tile(self, event: str, frames: list[int], trial: int, rnd: Round, *older: Round) -> None:
+        """Show `frames` as one numbered grid and record the localizer's answer in `rnd` (the
+        grid saved as grids/<image_name>.png, named by the round). The older call form
+        ``ask_tile(event, frames, trial, name, rnd)`` still works; its name is not used."""
+        if isinstance(rnd, str) and older:
+            rnd = older[0]
         img = G.build_grid(self.images(frames), tile_width=self._tile_width(len(frames)))
         png = G.encode_png(img)
-        rnd.grid_image = self._save(name, png)
+        rnd.grid_image = self._save(self.image(event, trial, rnd.round), png)
         rnd.image_size = [int(img.shape[1]), int(img.shape[0])]
         self.image_sizes.append(rnd.image_size)
         self.tile_calls += 1
@@ -160,13 +208,18 @@ class Session:
                 return G.min_tile_width(int(self.clip.width), int(self.clip.height))
         return None
 
-    def ask_state(self, event: str, frame: int, trial: int, rnd: Round | None = None) -> tuple[bool | None, str | None]:
+    def ask_state(self, event: str, frame: int, trial: int, rnd: Round | None = None,
+                  name: str | None = None) -> tuple[bool | None, str | None]:
         """The VLM discriminator on one frame: True = the state after `event` is visible, None =
-        no usable answer."""
+        no usable answer. The frame shown is saved as the round's state image (`name` for a
+        question outside any round)."""
         img = G.frame_image(self.images([frame])[0], self.cfg.tile_width)
         png = G.encode_png(img)
         if rnd is not None:
             rnd.state_image_size = [int(img.shape[1]), int(img.shape[0])]
+            rnd.state_image = self._save(self.image(event, trial, rnd.round, "state"), png)
+        elif name:
+            self.last_state_image = self._save(name, png)
         self.image_sizes.append([int(img.shape[1]), int(img.shape[0])])
         self.state_calls += 1
         kw = {"hand": self.hand} if self.hand is not None else {}

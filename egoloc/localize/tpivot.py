@@ -39,7 +39,7 @@ def _localize_event(ss: Session, event: str, bounds: tuple[int, int], trial: int
     for it in range(int(cfg.tpivot_iterations)):
         frames = S.uniform_frames(lo, hi, k)
         rnd = Round(event=event, round=it, grid_frames=frames, strategy={"window": [lo, hi]})
-        ss.ask_tile(event, frames, trial, f"t{trial}_{event}_i{it}", rnd)
+        ss.ask_tile(event, frames, trial, rnd)
         rounds.append(rnd)
         if rnd.answer_frame is not None:
             centre = picked = rnd.answer_frame
