@@ -154,7 +154,10 @@ def _card(k: str, v: str) -> str:
 
 # ---- clip report -----------------------------------------------------------------------------
 
-def _round_html(r: Round, base: Path, t_i: int) -> str:
+def _round_html(r: Round, base: Path, t_i: int, interaction: int | None = None, hand: str | None = None) -> str:
+    """One round: its grid beside what was asked and answered. The header names the
+    interaction and hand (a result of every interaction), the event, the trial and the round;
+    the element carries the same as data-* attributes, with the frames its grid lists."""
     ev = r.event
     frames = [int(f) for f in r.grid_frames]
     ans_tile, ans_frame = r.answered_tile, r.answered_frame
@@ -185,8 +188,20 @@ def _round_html(r: Round, base: Path, t_i: int) -> str:
     if r.grid_contains_truth is not None:
         rows.append(("grid contains true frame", _fmt(r.grid_contains_truth)))
     table = "".join(f"<tr><th>{k}</th><td>{v}</td></tr>" for k, v in rows)
-    return (f'<div class="round"><div class="img">{_img(r.grid_image, base, f"{ev} grid")}</div>'
-            f'<div class="txt"><h3>Trial {t_i + 1} &middot; {_e(ev)} &middot; round {_e(r.round)}</h3>'
+    who = ""
+    attrs = {"event": ev, "trial": t_i, "round": r.round, "frames": ",".join(map(str, frames))}
+    if interaction is not None:
+        who = f"Interaction {interaction} &middot; {_e(hand or 'hand')} hand &middot; "
+        attrs.update(interaction=interaction, hand=hand or "hand")
+    data = "".join(f' data-{k}="{_e(v)}"' for k, v in attrs.items())
+    head = (f"{who}{_e(ev)} &middot; trial {t_i + 1} &middot; round {_e(r.round)}" if who else
+            f"Trial {t_i + 1} &middot; {_e(ev)} &middot; round {_e(r.round)}")
+    state = ""
+    if r.state_image:
+        state = (f'<figure>{_img(r.state_image, base, f"{ev} state question frame")}<figcaption>the frame the '
+                 "state question showed</figcaption></figure>")
+    return (f'<div class="round"{data}><div class="img">{_img(r.grid_image, base, f"{ev} grid")}{state}</div>'
+            f'<div class="txt"><h3>{head}</h3>'
             f"<table>{table}</table></div></div>")
 
 
@@ -235,14 +250,32 @@ def clip_report_html(result: LocateResult | dict, out_dir: Path, segment_mp4: st
     if warns:
         parts.append('<div class="warnbox"><b>input warnings</b><ul>' +
                      "".join(f"<li>{_e(w)}</li>" for w in warns) + "</ul></div>")
+    if result.cuts:
+        parts.append(f'<div class="sub">scene cuts at {_e(cuts_text(result))}</div>')
     cf, sf = result.contact_frame, result.separation_frame
     gt = result.truth
-    cards = [
-        _card("contact frame", _fmt(cf) + (f' <span class="sub">({_fmt(result.contact_time_s)} s)</span>' if cf is not None else "")),
-        _card("separation frame", _fmt(sf) + (f' <span class="sub">({_fmt(result.separation_time_s)} s)</span>' if sf is not None else "")),
-    ]
-    if gt:
-        cards.append(_card("ground truth", f'{_fmt(gt.get("contact"))} / {_fmt(gt.get("separation"))}'))
+    every = result.interactions is not None
+    if every:   # every interaction: how many, by status and hand (the first one is no headline)
+        inter = list(result.interactions or [])
+        by = {}
+        for it in inter:
+            by[it.status or "unknown"] = by.get(it.status or "unknown", 0) + 1
+        cards = [_card("interactions", str(len(inter)) + (f' <span class="sub">({_e(", ".join(f"{v} {k}" for k, v in sorted(by.items())))})</span>'
+                                                          if by else ""))]
+        for h in [h for h in ("right", "left") if any(it.hand == h for it in inter)] + \
+                 (["hand"] if any(it.hand not in ("right", "left") for it in inter) else []):
+            cards.append(_card(f"{h} hand", str(sum((it.hand if it.hand in ("right", "left") else "hand") == h
+                                                    for it in inter))))
+        truth_n = len((result.ground_truth.interactions if result.ground_truth else None) or [])
+        if truth_n:
+            cards.append(_card("annotated", str(truth_n)))
+    else:
+        cards = [
+            _card("contact frame", _fmt(cf) + (f' <span class="sub">({_fmt(result.contact_time_s)} s)</span>' if cf is not None else "")),
+            _card("separation frame", _fmt(sf) + (f' <span class="sub">({_fmt(result.separation_time_s)} s)</span>' if sf is not None else "")),
+        ]
+        if gt:
+            cards.append(_card("ground truth", f'{_fmt(gt.get("contact"))} / {_fmt(gt.get("separation"))}'))
     cost = result.usd
     cards += [_card("VLM calls", _fmt(result.vlm_calls)),
               _card("tokens in / out", f'{_fmt(result.prompt_tokens)} / {_fmt(result.completion_tokens)}'),
@@ -259,12 +292,15 @@ def clip_report_html(result: LocateResult | dict, out_dir: Path, segment_mp4: st
         parts.append(interactions_html(result, out_dir))
 
     png = speed_plot_png(result, speed, unit)
-    parts.append("<h2>Hand speed, samples and answers</h2>")
+    parts.append("<h2>Hand speed, samples and answers" + (" (one plot per hand)" if every else "") + "</h2>")
     if png:
         parts.append(f'<img class="plot" src="{_png_uri(png)}" alt="speed curve">')
     else:
         parts.append('<p class="na">no speed curve recorded</p>')
 
+    if every:
+        parts.append(_interaction_sections(result, out_dir))
+        return _finish(result, parts, name, segment_mp4)
     pairs = _event_frame_pairs(result)
     parts.append("<h2>Found frames</h2>")
     if pairs:
@@ -282,9 +318,6 @@ def clip_report_html(result: LocateResult | dict, out_dir: Path, segment_mp4: st
             figs = []
     else:
         parts.append('<p class="na">no frame images recorded</p>')
-    seg = segment_mp4
-    if seg:
-        parts.append(f'<p>in-contact segment: <a href="{_e(seg)}">{_e(seg)}</a></p>')
 
     trials = result.trials
     parts.append(f"<h2>Grids, answers and verdicts ({len(trials)} trial{'s' if len(trials) != 1 else ''})</h2>")
@@ -306,7 +339,68 @@ def clip_report_html(result: LocateResult | dict, out_dir: Path, segment_mp4: st
                      f'{MAX_ROUNDS_SHOWN})</p>')
     if not any_round:
         parts.append('<p class="na">no VLM rounds recorded</p>')
+    return _finish(result, parts, name, segment_mp4)
 
+
+def cuts_text(result: LocateResult) -> str:
+    """The scene cuts as a reader sees them: "frames 36 (2.40 s), 128 (8.53 s)"."""
+    items = [f"{c['frame']}" + (f" ({float(c['time_s']):.2f} s)" if isinstance(c.get("time_s"), (int, float)) else "")
+             for c in result.cuts or [] if isinstance(c, dict) and c.get("frame") is not None]
+    return ("frame " if len(items) == 1 else "frames ") + ", ".join(items) if items else ""
+
+
+def _interaction_sections(result: LocateResult, out_dir: Path) -> str:
+    """One section per interaction: its frames, the pair question that found each event, and
+    every round of its grids, each headed by the interaction, hand and event it belongs to."""
+    parts: list[str] = []
+    shown = 0
+    order = {"contact": 0, "separation": 1}
+    inter = list(result.interactions or [])
+    for k, it in enumerate(inter):
+        hand = it.hand or "hand"
+        parts.append(f'<h2 id="interaction-{k}">Interaction {k} &middot; {_e(hand)} hand {_badge(it.status)}</h2>')
+        bits = []
+        for name in ("contact", "separation"):
+            f, t = getattr(it, f"{name}_frame"), getattr(it, f"{name}_time_s")
+            bits.append(f"{name} {_fmt(f)}" + (f" ({_fmt(t)} s)" if f is not None else ""))
+        parts.append(f'<div class="sub">{" &middot; ".join(bits)} &middot; confidence {_fmt(it.confidence)}</div>')
+        figs = []
+        for name in ("contact", "separation"):
+            ev = it.events.get(name)
+            if ev is None:
+                continue
+            if ev.image:
+                figs.append(f"<figure>{_img(ev.image, out_dir, f'{name} frame')}<figcaption><b>frame {_fmt(ev.frame)} "
+                            f"&middot; {_e(name)}</b></figcaption></figure>")
+            pair = ev.pair or {}
+            if pair.get("image"):
+                fr = " and ".join(str(x) for x in pair.get("frames") or [])
+                what = ("the state at frame 0" if ev.source == "start state" else f"frames {_e(fr)} side by side")
+                figs.append(f"<figure>{_img(pair['image'], out_dir, f'{name} pair question')}<figcaption>"
+                            f"the question that found the {_e(name)}: {what} &rarr; "
+                            f"{_e(pair.get('answer') or 'no answer')}</figcaption></figure>")
+        if figs:
+            parts.append('<div class="frames">' + "".join(figs) + "</div>")
+        rounds = sorted(((t_i, r) for t_i, t in enumerate(it.trials) for r in t.rounds),
+                        key=lambda x: (order.get(x[1].event, 2), x[0], x[1].round))
+        if not rounds:
+            parts.append('<p class="na">no grid was shown for this interaction</p>')
+        for t_i, r in rounds:
+            if shown < MAX_ROUNDS_SHOWN:
+                parts.append(_round_html(r, out_dir, t_i, k, it.hand))
+            shown += 1
+    if shown > MAX_ROUNDS_SHOWN:
+        parts.append(f'<p class="sub">{shown - MAX_ROUNDS_SHOWN} more rounds are in result.json and their '
+                     'images in grids/ (a long recording\'s page shows the first '
+                     f'{MAX_ROUNDS_SHOWN})</p>')
+    return "".join(parts)
+
+
+def _finish(result: LocateResult, parts: list[str], name: str, segment_mp4: str | None) -> str:
+    """The page's end: the in-contact segment's link, provenance and the clip path."""
+    seg = segment_mp4
+    if seg:
+        parts.append(f'<p>in-contact segment: <a href="{_e(seg)}">{_e(seg)}</a></p>')
     parts.append("<h2>Provenance</h2>")
     prov = result.provenance.to_dict()
     if result.vlm_stats:
@@ -327,7 +421,8 @@ _STATUS_FILL = {"ok": "#2e7d32", "unpaired": "#e08a00", "error": "#b3261e"}
 
 def timeline_svg(result: LocateResult | dict, width: int = 900) -> str:
     """Per hand, one row: each interaction found as a bar from contact to separation (an unpaired
-    event as a marker), coloured by status; true interactions (annotated clips) as thin grey bars."""
+    event as a marker), coloured by status; true interactions (annotated clips) as thin grey bars;
+    the scene cuts as dashed lines across every row."""
     result = _typed(result)
     n = max(1, int(result.num_frames or 1))
     inter = list(result.interactions or [])
@@ -370,6 +465,11 @@ def timeline_svg(result: LocateResult | dict, width: int = 900) -> str:
                                f'stroke-width="2"><title>{_e(tip)}</title></line>')
                     if c is None or sep is None:
                         out.append(f'<text x="{x(f) + 2:.1f}" y="{y + 12}" font-size="10" fill="{fill}">{mark}?</text>')
+    for c in result.cut_frames:      # a new scene starts: no state change is looked for across it
+        out.append(f'<line x1="{x(c):.1f}" x2="{x(c):.1f}" y1="8" y2="{14 + row_h * len(hands) - 6}" stroke="#5b6475" '
+                   f'stroke-width="1.5" stroke-dasharray="4 3" class="cut" data-frame="{c}"><title>scene cut at frame '
+                   f'{c}</title></line>')
+        out.append(f'<text x="{x(c) + 2:.1f}" y="8" font-size="9" fill="#5b6475">cut {c}</text>')
     yb = 14 + row_h * len(hands) + 10
     for j in range(6):
         f = round(j * (n - 1) / 5)
@@ -387,7 +487,7 @@ def interactions_html(result: LocateResult | dict, out_dir: Path) -> str:
     inter = list(result.interactions or [])
     parts = [f"<h2>Interactions ({len(inter)})</h2>", timeline_svg(result),
              '<p class="sub">bars: contact to separation (green ok, orange unpaired: an event without a partner, '
-             'red error); grey: the annotation, where there is one</p>']
+             'red error); grey: the annotation, where there is one; dashed: a scene cut</p>']
     if not inter:
         parts.append('<p class="na">no interaction found</p>')
         return "".join(parts)
@@ -401,7 +501,7 @@ def interactions_html(result: LocateResult | dict, out_dir: Path) -> str:
             pic = thumb_img(Path(out_dir) / img, 180, f"{name} {f}") if img else ""
             cells.append(f"<td>{_fmt(f)}" + (f' <span class="sub">({_fmt(t)} s)</span>' if f is not None else "")
                          + (f"<br>{pic}" if pic else "") + "</td>")
-        rows.append(f"<tr><td class=n>{k}</td><td>{_e(it.hand or '-')}</td>"
+        rows.append(f"<tr><td class=n><a href=\"#interaction-{k}\">{k}</a></td><td>{_e(it.hand or '-')}</td>"
                     f"<td>{_badge(it.status)}</td>{''.join(cells)}<td class=n>{_fmt(it.confidence)}</td></tr>")
     parts.append('<table class="inter"><tr><th>#</th><th>hand</th><th>status</th><th>contact</th><th>separation</th>'
                  "<th>confidence</th></tr>" + "".join(rows) + "</table>")
