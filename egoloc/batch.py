@@ -825,7 +825,8 @@ def run_batch(inputs: Sequence[str], out: str | Path, cfg: Any, opts: BatchOptio
                 e = o.report_entry()
                 try:  # the contact frame's image, for the index's thumbnail
                     fi = read_result(Path(t.out_dir) / RESULT).frame_images
-                    e.frame_images = {k: str(Path(t.out_dir) / v) for k, v in fi.items() if isinstance(v, str)}
+                    # absolute: the report joins a relative path to OUT/<clip> again (any --out, relative too)
+                    e.frame_images = {k: str((Path(t.out_dir) / v).resolve()) for k, v in fi.items() if isinstance(v, str)}
                 except InputError:   # no result (not run) or not one: no thumbnail
                     pass
                 links[o.clip] = f"{t.name}/{REPORT}" if (Path(t.out_dir) / REPORT).exists() else None

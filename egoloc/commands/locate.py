@@ -111,6 +111,12 @@ def run(args: argparse.Namespace) -> int:
                         intrinsics=args.intrinsics, rate_limit=args.rate_limit, quiet=args.quiet)
     res = run_batch(args.clips, args.out, cfg, opts)
     many = len(res.outcomes) > 20          # a short summary: per clip only for small batches
+    rows: list[dict] = []
+    if cfg.finds_all:
+        from ..localize.outputs import read_interactions_csv
+
+        path = res.out / "interactions.csv"
+        rows = read_interactions_csv(path) if path.exists() else []
     for o in res.outcomes:
         if many and o.status != "error":
             continue
@@ -118,14 +124,13 @@ def run(args: argparse.Namespace) -> int:
         s = "-" if o.separation_frame is None else o.separation_frame
         extra = f" ({o.message})" if o.message else ""
         print(f"{shown_name(o.clip)}: {o.status} contact={c} separation={s} calls={o.calls if o.calls is not None else '-'}{extra}")
+        for line in interaction_lines([r for r in rows if r.get("clip") == str(o.clip)]):
+            print(line)
         if "--interactions all" in (o.message or "") and not args.quiet:
             print(f"egoloc: warning: {o.clip}: {o.message}", file=sys.stderr)
     if cfg.finds_all:
-        from ..localize.outputs import read_interactions_csv
-
         path = res.out / "interactions.csv"
         if path.exists():
-            rows = read_interactions_csv(path)
             unpaired = sum(r["status"] == "unpaired" for r in rows)
             print(f"{len(rows)} interactions ({unpaired} unpaired): {path}")
     if not res.single:
@@ -138,3 +143,21 @@ def run(args: argparse.Namespace) -> int:
               f"summary: {res.out / 'summary.csv'}")
     sys.stdout.flush()
     return res.exit_status
+
+
+MAX_INTERACTION_LINES = 12   # per clip on the terminal; interactions.csv lists every one
+
+
+def interaction_lines(rows: list[dict], limit: int = MAX_INTERACTION_LINES) -> list[str]:
+    """One indented line per interaction of a clip (its interactions.csv rows), under the
+    clip's line: number, hand, status, frames with times, confidence."""
+    def at(r: dict, ev: str) -> str:
+        f, t = r.get(f"{ev}_frame") or "-", r.get(f"{ev}_time_s")
+        return f"{ev}={f}" + (f" ({t} s)" if t else "")
+
+    out = [f"  #{r.get('interaction')} {r.get('hand') or 'hand'} {r.get('status') or '?'} {at(r, 'contact')} "
+           f"{at(r, 'separation')}" + (f" confidence={r['confidence']}" if r.get("confidence") else "")
+           for r in rows[:limit]]
+    if len(rows) > limit:
+        out.append(f"  ... {len(rows) - limit} more interactions in interactions.csv")
+    return out

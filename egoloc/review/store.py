@@ -14,6 +14,7 @@ from __future__ import annotations
 import datetime as _dt
 import getpass
 import hashlib
+import math
 import threading
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -283,6 +284,40 @@ def summary(item: ReviewItem, index: int) -> dict:
             "error": r.get("error")}
 
 
+PLOT_POINTS = 1200   # samples per curve sent to the page (a long recording's curve is max-pooled to this)
+
+
+def _curve(values: Any, step: int) -> list[float | None] | None:
+    if not isinstance(values, list) or not values:
+        return None
+    out: list[float | None] = []
+    for i in range(0, len(values), step):
+        chunk = [float(v) for v in values[i:i + step]
+                 if isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)]
+        out.append(max(chunk) if chunk else None)   # the peak of each stretch: no movement is hidden
+    return out
+
+
+def plot_data(result: dict) -> dict:
+    """What the page's speed plot draws (it follows the selected interaction and its
+    corrections): each hand's speed (`hand_speed` of a result of every interaction, else the
+    track's curve as "any"), sampled every `step` frames, its unit, the scene cuts."""
+    n = max((len(v) for v in [result.get("speed"), *(result.get("hand_speed") or {}).values()]
+             if isinstance(v, list)), default=0)
+    step = max(1, -(-n // PLOT_POINTS))
+    curves = {}
+    for h, v in (result.get("hand_speed") or {}).items() if isinstance(result.get("hand_speed"), dict) else ():
+        c = _curve(v, step)
+        if c is not None:
+            curves[str(h)] = c
+    any_ = _curve(result.get("speed"), step)
+    if any_ is not None:
+        curves["any"] = any_
+    cuts = [as_int(c.get("frame")) for c in result.get("cuts") or [] if isinstance(c, dict)]
+    return {"step": step, "unit": result.get("speed_unit") if isinstance(result.get("speed_unit"), str) else None,
+            "curves": curves, "cuts": [c for c in cuts if c is not None]}
+
+
 def detail(item: ReviewItem, index: int) -> dict:
     out = summary(item, index)
     conf = item.confidence.interactions
@@ -290,5 +325,5 @@ def detail(item: ReviewItem, index: int) -> dict:
                history=((item.review or {}).get("history") or [])[-20:],
                confidence_detail=[c.to_dict() for c in conf],
                warnings=[str(w) for w in (item.result.get("warnings") or [])][:20],
-               speed_plot=bool((item.out_dir / "speed.png").is_file()))
+               speed_plot=bool((item.out_dir / "speed.png").is_file()), plot=plot_data(item.result))
     return out

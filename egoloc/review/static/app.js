@@ -148,9 +148,78 @@ function renderDetail() {
   if (document.activeElement !== note) note.value = S.note;
   const extra = $("extra");
   extra.textContent = "";
-  if (d.speed_plot) extra.appendChild(el("img", { cls: "speed", src: `api/clip/${d.id}/file/speed.png`, alt: "hand speed" }));
+  const plot = speedPlot();
+  if (plot) extra.appendChild(plot);
   for (const w of d.warnings || []) extra.appendChild(el("p", { cls: "warn", text: w }));
   if (d.error) extra.appendChild(el("p", { cls: "bad", text: d.error }));
+}
+
+// ---- the speed plot -----------------------------------------------------------------------
+// The selected interaction's hand (the track's curve when the result has one curve), its frames
+// as they stand now, corrections included (the result's frames dashed where they differ), and
+// the scene cuts. Redrawn with every change.
+const SVGNS = "http://www.w3.org/2000/svg";
+const EVCOLOUR = { contact: "#1b7f3b", separation: "#c2410c" };
+function svg(tag, attrs, text) {
+  const e = document.createElementNS(SVGNS, tag);
+  for (const [k, v] of Object.entries(attrs || {})) e.setAttribute(k, String(v));
+  if (text !== undefined) e.textContent = text;
+  return e;
+}
+function speedPlot() {
+  const d = S.d;
+  const p = d.plot || {};
+  const curves = p.curves || {};
+  const r = S.cur[S.inter];
+  const o = d.original[S.inter];
+  const name = r.hand && curves[r.hand] ? r.hand : (curves.any ? "any" : Object.keys(curves)[0]);
+  const ys = name ? curves[name] : null;
+  if (!ys || !ys.length) return null;
+  const step = p.step || 1;
+  const n = Math.max(2, d.num_frames || ys.length * step);
+  const W = 640, H = 150, L = 8, R = 8, T = 14, B = 18;
+  const top = Math.max(1e-9, ...ys.filter((v) => v !== null));
+  const X = (f) => L + (W - L - R) * Math.min(Math.max(f, 0), n - 1) / (n - 1);
+  const Y = (v) => T + (H - T - B) * (1 - v / top);
+  const c = r.contact_frame, s = r.separation_frame;
+  const has = (f) => f !== null && f !== undefined;
+  const g = svg("svg", { id: "speedplot", class: "speed", viewBox: `0 0 ${W} ${H}`, width: W, height: H, role: "img",
+    "aria-label": `${r.hand || "hand"} speed, interaction ${S.inter + 1}`, "data-interaction": S.inter,
+    "data-hand": r.hand || "", "data-curve": name, "data-contact": has(c) ? c : "", "data-separation": has(s) ? s : "" });
+  g.appendChild(svg("rect", { x: 0, y: 0, width: W, height: H, fill: "#fff", stroke: "#ccc" }));
+  if (has(c) && has(s) && s > c) {
+    g.appendChild(svg("rect", { id: "plotspan", x: X(c).toFixed(1), y: T, width: Math.max(1, X(s) - X(c)).toFixed(1),
+      height: H - T - B, fill: "#1b7f3b", "fill-opacity": 0.13, "data-contact": c, "data-separation": s }));
+  }
+  for (const f of p.cuts || []) {
+    g.appendChild(svg("line", { class: "cut", "data-frame": f, x1: X(f), x2: X(f), y1: T, y2: H - B, stroke: "#5b6475",
+      "stroke-dasharray": "4 3" }));
+  }
+  let pts = [];
+  const flush = () => {
+    if (pts.length > 1) g.appendChild(svg("polyline", { points: pts.join(" "), fill: "none", stroke: "#33415c", "stroke-width": 1.3 }));
+    pts = [];
+  };
+  ys.forEach((v, i) => { if (v === null) flush(); else pts.push(`${X(i * step).toFixed(1)},${Y(v).toFixed(1)}`); });
+  flush();
+  for (const ev of EVENTS) {
+    const f = r[fieldOf(ev)], of = o[fieldOf(ev)];
+    if (has(of) && of !== f) {
+      g.appendChild(svg("line", { class: "orig", "data-event": ev, "data-frame": of, x1: X(of), x2: X(of), y1: T, y2: H - B,
+        stroke: EVCOLOUR[ev], "stroke-dasharray": "2 2" }));
+    }
+    if (has(f)) {
+      g.appendChild(svg("line", { class: "cur", "data-event": ev, "data-frame": f, x1: X(f), x2: X(f), y1: T, y2: H - B,
+        stroke: EVCOLOUR[ev], "stroke-width": 2 }));
+    }
+  }
+  const unit = p.unit ? ` (${p.unit})` : "";
+  g.appendChild(svg("text", { x: L + 2, y: 11, "font-size": 11, fill: "#333" },
+    `${name === "any" ? "hand" : name} speed${unit} \u00b7 interaction #${S.inter + 1}` +
+    (has(c) || has(s) ? ` \u00b7 ${has(c) ? c : "?"}\u2013${has(s) ? s : "?"}` : "")));
+  g.appendChild(svg("text", { x: L, y: H - 4, "font-size": 10, fill: "#555" }, "0"));
+  g.appendChild(svg("text", { x: W - R - 40, y: H - 4, "font-size": 10, fill: "#555" }, String(n - 1)));
+  return g;
 }
 
 // ---- changes ------------------------------------------------------------------------------
