@@ -152,16 +152,39 @@ def test_each_interaction_of_a_recording_is_reviewed_in_turn(batch20, browser, t
     res["interactions"] = [{"hand": "right", "contact_frame": c, "separation_frame": s, "status": "ok", "confidence": 0.4},
                            {"hand": "left", "contact_frame": s + 2, "separation_frame": s + 6, "status": "ok",
                             "confidence": 0.1}]
+    n = res["num_frames"]
+    res["hand_speed"] = {"right": [0.1] * n, "left": [0.2 if k % 2 else 0.0 for k in range(n)]}   # tell them apart
+    res["cuts"] = [{"frame": n // 2, "time_s": 1.0}]
     rp.write_text(json.dumps(res))
+
+    def plot_shows(hand, contact, separation):
+        """The speed plot draws this hand's curve and this interaction's frames as they stand now."""
+        plot = page.locator("#speedplot")
+        sync_api.expect(plot).to_have_attribute("data-curve", hand)
+        sync_api.expect(plot).to_have_attribute("data-contact", str(contact))
+        sync_api.expect(plot).to_have_attribute("data-separation", str(separation))
+        span = page.locator("#speedplot #plotspan")
+        assert (span.get_attribute("data-contact"), span.get_attribute("data-separation")) == (str(contact), str(separation))
+        assert page.locator(f"#speedplot line.cur[data-event='contact'][data-frame='{contact}']").count() == 1
+        assert page.locator(f"#speedplot line.cut[data-frame='{n // 2}']").count() == 1
+
     with Running(out, reviewer="kb") as srv:
         page = browser.new_page(viewport={"width": 1280, "height": 860})
         page.goto(srv.url)
         page.wait_for_selector("body[data-ready='1']", timeout=20000)
         sync_api.expect(page.locator("#clipname")).to_have_text(src[0].name)   # the least certain first
         assert page.locator("#inters button").count() == 2
+        plot_shows("right", c, s)
         page.keyboard.press("ArrowLeft")                 # interaction 1: contact one frame earlier
+        plot_shows("right", c - 1, s)                    # the plot follows the correction
+        assert page.locator(f"#speedplot line.orig[data-event='contact'][data-frame='{c}']").count() == 1
         page.keyboard.press("Enter")                     # -> interaction 2 of the same clip
         sync_api.expect(page.locator("#inters button.sel")).to_contain_text("#2")
+        plot_shows("left", s + 2, s + 6)                 # ... and the second interaction, its own hand
+        page.keyboard.press("ArrowRight")                # its contact one frame later: the plot follows
+        plot_shows("left", s + 3, s + 6)
+        page.keyboard.press("u")                         # back to the result's frame
+        plot_shows("left", s + 2, s + 6)
         page.keyboard.press("x")                         # interaction 2 is not one
         page.keyboard.press("Enter")                     # -> the next clip
         sync_api.expect(page.locator("#clipname")).to_have_text(src[1].name)
