@@ -200,3 +200,31 @@ def test_review_plot_data_follows_each_hand():
     assert p["cuts"] == [40]
     one = plot_data({"num_frames": 3, "speed": [0.1, None, 0.3]})
     assert one == {"step": 1, "unit": None, "curves": {"any": [0.1, None, 0.3]}, "cuts": []}
+
+
+def test_one_interaction_grids_and_state_frames_are_named_and_saved(tmp_path):
+    from batch_helpers import tiny_clip
+
+    clip = tiny_clip(tmp_path / "c", seed=3)
+    out = tmp_path / "o"
+    res = locate_clip(clip, out, LocateConfig(vlm="sim:tau=0.3,lapse=0.1", sampling="paper", trials=2, seed=4))
+    rounds = [(t["trial"], r) for t in res["trials"] for r in t["rounds"]]
+    assert rounds
+    paths = []
+    for t, r in rounds:
+        assert r["grid_image"] == f"grids/i0_hand_{r['event']}_t{t}_r{r['round']}.png"
+        paths.append(r["grid_image"])
+        if r["state_image_size"] is not None:          # the frame the state question showed, saved beside
+            assert r["state_image"] == f"grids/i0_hand_{r['event']}_t{t}_r{r['round']}_state.png"
+            paths.append(r["state_image"])
+            from PIL import Image
+
+            assert list(Image.open(out / r["state_image"]).size) == r["state_image_size"]
+        else:
+            assert "state_image" not in r
+    assert len(paths) == len(set(paths)) and all((out / p).is_file() for p in paths)
+    assert any("state_image" in r for _, r in rounds)
+    from egoloc.report.html import clip_report_html
+
+    html = clip_report_html(res, out)
+    assert html.count("the state question showed") == sum("state_image" in r for _, r in rounds)
