@@ -40,7 +40,7 @@ from typing import Any, Callable, Iterable, Iterator, Sequence
 from . import __version__
 from .cache import atomic_write_json, atomic_write_text, cache_root, key_hash, read_json
 from ._native import muted_stderr
-from .errors import InputError, MissingDependency, is_missing_package, missing_dependency
+from .errors import InputError, MissingDependency, displayable, is_missing_package, missing_dependency
 from .result import LocateResult, Provenance, Timings, read_result
 
 RESULT = "result.json"
@@ -52,11 +52,12 @@ NOT_RUN = "not_run"
 RAY_CONNECT_TIMEOUT_S = 5.0    # --ray-address must accept a TCP connection within this
 REPORT = "report.html"
 INTERACTIONS = "interactions.csv"
+LOCK = "batch.lock"            # held by the batch writing to DIR (BatchLock)
 # What a batch writes (or may write) at the top of DIR beside the clip folders. A clip folder
 # never takes one of these names, nor any name ending like a batch file (so a batch file added
 # later is covered too): `clip_folder_name` gives such a clip another, stable folder.
-BATCH_FILES = frozenset({SUMMARY, LOG, REPORT, INTERACTIONS})
-BATCH_SUFFIXES = frozenset({".csv", ".html", ".htm", ".log", ".json", ".jsonl", ".txt", ".md"})
+BATCH_FILES = frozenset({SUMMARY, LOG, REPORT, INTERACTIONS, LOCK})
+BATCH_SUFFIXES = frozenset({".csv", ".html", ".htm", ".log", ".json", ".jsonl", ".txt", ".md", ".lock"})
 RESERVED_SUFFIX = ".clip"
 SUMMARY_FIELDS = ("clip", "status", "frames", "seconds", "calls", "cost", "contact_frame", "separation_frame",
                   "contact_time_s", "separation_time_s", "action", "message", "image_tokens_gpt4o", "usd_gpt4o_est",
@@ -394,6 +395,7 @@ def _complete_extras(task: ClipTask, out: Path, result: LocateResult) -> None:
 
 def _fail(task: ClipTask, chash: str, message: str, secs: float) -> ClipOutcome:
     out = Path(task.out_dir)
+    message = displayable(message)     # an exception's text may hold a file name that is not UTF-8
     result = _error_result(task, message)
     atomic_write_json(out / RESULT, result.to_dict())
     atomic_write_json(out / RUN, {"config_hash": chash, "run_id": task.run_id, "state": "error",
@@ -479,6 +481,7 @@ class BatchOptions:
     intrinsics: str | None = None
     rate_limit: float | None = None        # VLM calls per second for the whole batch
     quiet: bool = False
+    clip_timeout: float | None = None      # seconds a clip may run (worker processes; never --vlm human)
 
 
 @dataclass
@@ -653,11 +656,12 @@ def clip_names(paths: Sequence[Path]) -> list[str]:
     """Output folder names: the clip name (docs/formats.md, made safe by `clip_folder_name`); a name
     two inputs share is prefixed with its parent folder (GoPro and phone files repeat names across
     folders)."""
-    base = [clip_folder_name(p.name if p.is_dir() else p.stem) for p in paths]
+    base = [clip_folder_name(displayable(p.name if p.is_dir() else p.stem)) for p in paths]
     counts: dict[str, int] = {}
     for b in base:
         counts[b] = counts.get(b, 0) + 1
-    names = [clip_folder_name(f"{p.resolve().parent.name}_{b}") if counts[b] > 1 else b for p, b in zip(paths, base)]
+    names = [clip_folder_name(displayable(f"{p.resolve().parent.name}_{b}")) if counts[b] > 1 else b
+             for p, b in zip(paths, base)]
     seen: dict[str, Path] = {}
     for p, n in zip(paths, names):
         if n in seen:
@@ -682,7 +686,7 @@ def write_summary(out: Path, outcomes: Iterable[ClipOutcome]) -> Path:
     for o in outcomes:
         w.writerow(o.row())
     path = out / SUMMARY
-    atomic_write_text(path, buf.getvalue())
+    atomic_write_text(path, displayable(buf.getvalue()))
     return path
 
 
@@ -696,7 +700,7 @@ def _log(out: Path, run_id: str, o: ClipOutcome) -> None:
     line = (f"{time.strftime('%Y-%m-%dT%H:%M:%S')} run={run_id} clip={shown_name(o.clip)} action={o.action} "
             f"status={o.status}\n")
     with open(out / LOG, "a", encoding="utf-8") as f:
-        f.write(line)
+        f.write(displayable(line))
         f.flush()
 
 
@@ -739,21 +743,36 @@ def plan(inputs: Sequence[str], out: Path, cfg: Any, opts: BatchOptions, run_id:
 
 def run_batch(inputs: Sequence[str], out: str | Path, cfg: Any, opts: BatchOptions = BatchOptions(),
               progress: Progress | None = None) -> BatchResult:
-    """Run every clip of `inputs` into `out`; return the outcomes (in input order)."""
+    """Run every clip of `inputs` into `out`; return the outcomes (in input order). One batch at
+    a time writes to `out` (`BatchLock`). However the batch ends -- finished, Ctrl-C, SIGTERM, an
+    error -- summary.csv ends listing every clip whose outcome is on disk (`_rebuild_summary`)."""
     out = Path(out)
     run_id = time.strftime("%Y%m%dT%H%M%S") + "-" + uuid.uuid4().hex[:8]
     tasks, single = plan(inputs, out, cfg, opts, run_id)
     out.mkdir(parents=True, exist_ok=True)
+    lock = BatchLock(out, run_id)
+    lock.acquire()
+    try:
+        return _run_locked(tasks, single, out, cfg, opts, run_id, progress)
+    finally:
+        lock.release()
+
+
+def _run_locked(tasks: list[ClipTask], single: bool, out: Path, cfg: Any, opts: BatchOptions, run_id: str,
+                progress: Progress | None) -> BatchResult:
     # the human backend asks its questions on this terminal: plain lines, no bar to redraw over them
+    interactive = _interactive(cfg)
     progress = progress or Progress(len(tasks), quiet=opts.quiet,
-                                    bar=False if _interactive(cfg) else None)
+                                    bar=False if interactive else None)
     progress.say(f"egoloc: {len(tasks)} clip{'s' if len(tasks) != 1 else ''} -> {out} "
                  f"(method {getattr(cfg, 'method', '?')}, vlm {vlm_spec_of(cfg)}, executor {opts.executor}, "
                  f"jobs {opts.jobs}, run {run_id})")
     outcomes: list[ClipOutcome | None] = [None] * len(tasks)
+    logged: set[int] = set()
     streak, stopped = [0], [None]
     found_all = bool(getattr(cfg, "finds_all", False))
     inter_rows: dict[int, dict] = {}       # clip index -> its result's interactions (interactions.csv)
+    timeout_s = None if interactive else opts.clip_timeout    # a person answers at their own pace
 
     def on_done(i: int, o: ClipOutcome) -> None:
         outcomes[i] = o
@@ -762,8 +781,9 @@ def run_batch(inputs: Sequence[str], out: str | Path, cfg: Any, opts: BatchOptio
             stopped[0] = (f"stopped: {streak[0]} clips in a row could not reach the VLM endpoint "
                           f"({_endpoint_of(cfg, opts)}); rerun with --skip-existing to resume")
         progress.clip_done(o)
+        _log(out, run_id, o)
+        logged.add(i)
         if not single:
-            _log(out, run_id, o)
             write_summary(out, [x for x in outcomes if x is not None])
             if found_all:
                 from .localize.outputs import write_interactions_csv
@@ -774,19 +794,36 @@ def run_batch(inputs: Sequence[str], out: str | Path, cfg: Any, opts: BatchOptio
                     inter = []
                 inter_rows[i] = LocateResult(clip=o.clip, interactions=inter)
                 write_interactions_csv(out / "interactions.csv", [inter_rows[k] for k in sorted(inter_rows)])
-        else:
-            _log(out, run_id, o)
 
     def on_error(i: int, e: BaseException) -> ClipOutcome:
-        return ClipOutcome(clip=tasks[i].name, status="error", action="error",
-                           message=" ".join(f"worker failed: {type(e).__name__}: {e}".split()))
+        # the worker could not report: the parent records the failure in the clip's folder
+        t = tasks[i]
+        if isinstance(e, ItemTimeout):
+            why = f"timed out: {e}"
+        elif isinstance(e, WorkerLost):
+            why = f"worker failed: {e}"
+        else:
+            why = f"worker failed: {type(e).__name__}: {e}"
+        why = displayable(" ".join(why.split()))
+        try:
+            chash = config_hash(t)
+        except OSError:
+            chash = "unreadable"
+        try:
+            return _fail(t, chash, why, time.monotonic() - t0)
+        except OSError:   # the output folder went away: the summary still says what happened
+            return ClipOutcome(clip=t.name, status="error", action="error", message=why, run_id=run_id)
+
+    def on_lost(i: int, how: str) -> None:
+        progress.say(f"egoloc: warning: {shown_name(tasks[i].name)}: its worker process was lost ({how}); "
+                     "running the clip again")
 
     def share(items: list[ClipTask], concurrency: int) -> list[ClipTask]:
         # each concurrently running worker gets its share of the batch's VLM rate
         rate = opts.rate_limit / concurrency if opts.rate_limit else None
         return [replace(t, rate_per_s=rate) for t in items]
 
-    inline = opts.executor == "local" and (opts.jobs <= 1 or len(tasks) <= 1)
+    inline = opts.executor == "local" and (opts.jobs <= 1 or len(tasks) <= 1) and timeout_s is None
     if not inline:   # workers never write to the terminal (their native libraries' lines included)
         tasks = [replace(t, quiet=True) for t in tasks]
 
@@ -794,12 +831,19 @@ def run_batch(inputs: Sequence[str], out: str | Path, cfg: Any, opts: BatchOptio
         progress.stage(t.name, "starting", line=False)
         return run_clip(t, progress.for_clip(t.name))
 
+    t0 = time.monotonic()
+    whole = False
     try:
         execute(fn_inline if inline else run_clip, tasks, on_done, executor=opts.executor, jobs=opts.jobs,
                 ray_address=opts.ray_address, quiet=opts.quiet, on_error=on_error, adjust=share,
-                stop=lambda: stopped[0] is not None)
+                stop=lambda: stopped[0] is not None, timeout_s=timeout_s, on_lost=on_lost)
+        whole = True
     finally:
         progress.close()
+        if not single and not whole:
+            # stopped early (Ctrl-C, SIGTERM, an error): what is on disk is the truth
+            with _signals_held():
+                _rebuild_summary(out, tasks, outcomes, logged, run_id)
     if stopped[0] is not None:
         print(f"egoloc: {stopped[0]}", file=sys.stderr, flush=True)
         for i, t in enumerate(tasks):
@@ -834,6 +878,175 @@ def run_batch(inputs: Sequence[str], out: str | Path, cfg: Any, opts: BatchOptio
     return BatchResult(out=out, outcomes=final, run_id=run_id, single=single, stopped=stopped[0])
 
 
+def outcome_on_disk(task: ClipTask, run_id: str) -> ClipOutcome | None:
+    """A clip's outcome as its folder records it: a result this run wrote (any status), or a
+    finished result computed under the same config by an earlier run ("skipped": kept as done).
+    None when the folder holds neither (never started, stopped half-way, or stale)."""
+    out = Path(task.out_dir)
+    try:
+        stamp = read_json(out / RUN)
+        result = read_result(out / RESULT)
+    except (OSError, ValueError, InputError):
+        return None
+    if not isinstance(stamp, dict):
+        return None
+    if stamp.get("run_id") == run_id:
+        return _outcome_from_result(task.name, result, "error" if result.status == "error" else "computed", stamp)
+    try:
+        chash = config_hash(task)
+    except OSError:
+        return None
+    if stamp.get("config_hash") == chash and result.status != "error":
+        return _outcome_from_result(task.name, result, "skipped", stamp)
+    return None
+
+
+def _rebuild_summary(out: Path, tasks: list[ClipTask], outcomes: list, logged: set[int], run_id: str) -> None:
+    """summary.csv (and batch.log) after a stop: every clip's outcome, known here or found on disk,
+    so a clip that finished in the moment of a Ctrl-C -- its result.json whole, its report never
+    received -- is listed too. Written even when no clip finished (the header alone)."""
+    try:
+        for i, t in enumerate(tasks):
+            if outcomes[i] is None:
+                outcomes[i] = outcome_on_disk(t, run_id)
+            if outcomes[i] is not None and i not in logged and outcomes[i].action != "skipped":
+                _log(out, run_id, outcomes[i])
+                logged.add(i)
+        write_summary(out, [o for o in outcomes if o is not None])
+    except OSError:    # the output folder itself is gone: nothing to write into
+        pass
+
+
+class _signals_held:
+    """SIGINT and SIGTERM wait (main thread, POSIX) while the summary is rewritten after a stop:
+    a second Ctrl-C then cannot cut the rewrite short; it takes effect right after."""
+
+    def __enter__(self):
+        self.held = (threading.current_thread() is threading.main_thread() and hasattr(signal, "pthread_sigmask"))
+        if self.held:
+            self.old = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT, signal.SIGTERM})
+        return self
+
+    def __exit__(self, *exc):
+        if self.held:
+            signal.pthread_sigmask(signal.SIG_SETMASK, self.old)
+        return False
+
+
+class BatchLock:
+    """DIR/batch.lock: one batch at a time writes to an output folder. The file (created whole, by
+    a hard link of a written file, so it is never seen half-written) holds the pid and the host
+    of the batch that owns it. A second batch is refused (InputError: exit status 2); a lock
+    whose process is gone (same host, pid not running: a batch killed with SIGKILL) is taken
+    over with a warning. A lock from another host is never guessed about: the message says how
+    to remove it."""
+
+    def __init__(self, out: Path, run_id: str):
+        self.path, self.run_id = Path(out) / LOCK, run_id
+        self.held = False
+
+    def _mine(self) -> dict:
+        return {"pid": os.getpid(), "host": socket.gethostname(), "run_id": self.run_id,
+                "started": time.strftime("%Y-%m-%dT%H:%M:%S"), "egoloc_version": __version__}
+
+    def acquire(self) -> None:
+        tmp = self.path.with_name(f".{LOCK}.{uuid.uuid4().hex[:12]}.tmp")
+        tmp.write_text(json.dumps(self._mine()) + "\n", encoding="utf-8")
+        try:
+            for _ in range(20):
+                try:
+                    os.link(tmp, self.path)
+                    self.held = True
+                    return
+                except FileExistsError:
+                    pass
+                except OSError:          # a file system without hard links: exclusive create
+                    try:
+                        fd = os.open(self.path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
+                    except FileExistsError:
+                        pass
+                    else:
+                        with os.fdopen(fd, "w", encoding="utf-8") as f:
+                            f.write(tmp.read_text(encoding="utf-8"))
+                        self.held = True
+                        return
+                self._take_over_if_stale()
+            raise InputError(f"{self.path}: cannot take the batch lock (it keeps changing)")
+        finally:
+            tmp.unlink(missing_ok=True)
+
+    def _holder(self) -> dict | None:
+        try:
+            d = read_json(self.path)
+        except FileNotFoundError:
+            return None
+        except (OSError, ValueError):
+            return {}
+        return d if isinstance(d, dict) else {}
+
+    def _take_over_if_stale(self) -> None:
+        holder = self._holder()
+        if holder is None:               # released meanwhile: try again
+            return
+        pid, host = holder.get("pid"), holder.get("host")
+        if not isinstance(pid, int) or isinstance(pid, bool):
+            why = "it names no process"
+        elif host != socket.gethostname():
+            raise InputError(f"{self.path.parent}: another batch (pid {pid} on host {host}) is writing to this "
+                             f"folder; wait for it, use another --out, or delete {self.path} if no batch runs there")
+        elif _alive(pid):
+            raise InputError(f"{self.path.parent}: another batch (pid {pid}, started {holder.get('started', '?')}) "
+                             "is writing to this folder; wait for it to end or use another --out")
+        else:
+            why = f"pid {pid} on host {host} is no longer running"
+        aside = self.path.with_name(f".{LOCK}.{uuid.uuid4().hex[:12]}.stale")
+        try:
+            os.rename(self.path, aside)
+        except FileNotFoundError:
+            return
+        try:
+            moved = read_json(aside)
+        except (OSError, ValueError):
+            moved = {}
+        if moved != holder and moved:    # a live batch's lock, taken in between: put it back
+            try:
+                os.link(aside, self.path)
+            except OSError:
+                pass
+            aside.unlink(missing_ok=True)
+            return
+        aside.unlink(missing_ok=True)
+        print(f"egoloc: warning: {self.path}: taking over a stale batch lock ({why})", file=sys.stderr, flush=True)
+
+    def release(self) -> None:
+        if not self.held:
+            return
+        self.held = False
+        holder = self._holder()
+        if holder and holder.get("run_id") == self.run_id and holder.get("pid") == os.getpid():
+            self.path.unlink(missing_ok=True)
+
+
+def _alive(pid: int) -> bool:
+    if pid == os.getpid():
+        return True
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:          # another user's process: running
+        return True
+    except OSError:
+        return True
+    if sys.platform.startswith("linux"):   # a zombie (dead, not yet reaped) is not running
+        try:
+            with open(f"/proc/{pid}/stat", "rb") as f:
+                return f.read().rsplit(b")", 1)[-1].split()[0] != b"Z"
+        except (OSError, IndexError):
+            pass
+    return True
+
+
 def _interactive(cfg: Any) -> bool:
     """Whether the batch's backend asks the person at this terminal."""
     from .vlm.registry import backend_entry
@@ -857,11 +1070,14 @@ def _endpoint_of(cfg: Any, opts: BatchOptions) -> str:
 def execute(fn: Callable[[Any], Any], items: Sequence[Any], on_done: Callable[[int, Any], None], *,
             executor: str = "local", jobs: int = 1, ray_address: str | None = None, quiet: bool = False,
             on_error: Callable[[int, BaseException], Any] | None = None,
-            adjust: Callable[[list, int], list] | None = None, stop: Callable[[], bool] | None = None) -> None:
+            adjust: Callable[[list, int], list] | None = None, stop: Callable[[], bool] | None = None,
+            timeout_s: float | None = None, on_lost: Callable[[int, str], None] | None = None) -> None:
     """Run `fn(item)` for every item -- in this process, in `jobs` spawned worker processes, or as
     Ray tasks -- and call `on_done(i, value)` in the caller's thread as each one finishes (so the
     caller can rewrite its summary files without locks). `fn` and the items must be picklable
-    (a top-level function of dataclasses). A worker that dies becomes `on_error(i, exc)`.
+    (a top-level function of dataclasses). A worker that dies is rebuilt and its item run once
+    more (`on_lost(i, how)`); an item that still fails, or runs past `timeout_s` (worker processes
+    only: with a time limit even one job runs in a worker), becomes `on_error(i, exc)`.
     `adjust(items, concurrency)` may rewrite the items once the concurrency is known (rate-limit
     shares). Once `stop()` is true no further item starts (items already running finish and are
     reported). Evaluation and batches share this one executor."""
@@ -869,6 +1085,8 @@ def execute(fn: Callable[[Any], Any], items: Sequence[Any], on_done: Callable[[i
     items = list(items)
     fail = on_error or (lambda i, e: (_ for _ in ()).throw(e))
     if executor == "ray":
+        if timeout_s is not None:
+            raise InputError("--clip-timeout applies to the local executor, not --executor ray")
         _execute_ray(fn, items, on_done, jobs=jobs, ray_address=ray_address, quiet=quiet, on_error=fail,
                      adjust=adjust, stop=stop)
         return
@@ -876,30 +1094,49 @@ def execute(fn: Callable[[Any], Any], items: Sequence[Any], on_done: Callable[[i
         raise InputError(f"--executor must be local or ray (got {executor!r})")
     if adjust is not None:
         items = adjust(items, max(1, min(jobs, len(items))))
-    if jobs <= 1 or len(items) <= 1:
+    if (jobs <= 1 or len(items) <= 1) and timeout_s is None:
         for i, it in enumerate(items):
             if stop():
                 return
             on_done(i, fn(it))
         return
-    for i, v, err in pool_results(fn, items, min(jobs, len(items)), stop=stop):
-        # err: a worker died (out of memory, a segfault in a native library) or fn raised
-        if isinstance(err, MissingDependency):   # every other clip would fail alike: stop the batch now
-            raise err
-        on_done(i, fail(i, err) if err is not None else v)
+    results = pool_results(fn, items, min(jobs, len(items)), stop=stop, timeout_s=timeout_s, on_lost=on_lost)
+    try:
+        for i, v, err in results:
+            # err: a worker died twice (out of memory, a segfault in a native library), ran past
+            # its time limit, or fn raised
+            if isinstance(err, MissingDependency):   # every other clip would fail alike: stop the batch now
+                raise err
+            on_done(i, fail(i, err) if err is not None else v)
+    finally:
+        results.close()        # now, not when the traceback lets go of it: the workers stop at once
 
 
 # ---- worker processes that stop when asked -----------------------------------------------------
 
 _IN_TASK = False
+_SLOTS: tuple | None = None    # (pids, start times) shared with the parent: who runs which item since when
 STOP_GRACE_S = 5.0             # a stopped worker unwinds within this, else it is killed
+LOST_RETRIES = 1               # an item whose worker process died is run again this many times
+POLL_S = 0.5                   # how often the parent looks for items past their time limit
 
 
 class _WorkerStop(BaseException):
     """Raised in a worker's task by SIGTERM: unwinds it (atomic writes remove their temporaries)."""
 
 
-def _worker_init(parent_pid: int | None = None) -> None:
+class WorkerLost(RuntimeError):
+    """The worker process running an item died (killed, out of memory, a crash in a native library)
+    on every try: only that item fails."""
+
+
+class ItemTimeout(RuntimeError):
+    """An item ran past its time limit (`--clip-timeout`): its worker was stopped."""
+
+
+def _worker_init(parent_pid: int | None = None, slots: tuple | None = None) -> None:
+    global _SLOTS
+    _SLOTS = slots
     # several clips at once share the cores: each clip's track pass runs in one thread
     # (motion/stream.py), so the workers do not oversubscribe them
     os.environ.setdefault("EGOLOC_TRACK_THREADS", "1")
@@ -936,8 +1173,11 @@ def _worker_sigterm(signum, frame) -> None:
     os._exit(128 + signum)      # idle: nothing to unwind
 
 
-def _worker_call(fn: Callable[[Any], Any], item: Any) -> Any:
+def _worker_call(fn: Callable[[Any], Any], item: Any, index: int | None = None) -> Any:
     global _IN_TASK
+    if _SLOTS is not None and index is not None:   # the parent knows which process runs this item
+        _SLOTS[1][index] = time.monotonic()
+        _SLOTS[0][index] = os.getpid()
     _IN_TASK = True
     try:
         return fn(item)
@@ -948,38 +1188,137 @@ def _worker_call(fn: Callable[[Any], Any], item: Any) -> Any:
     os._exit(128 + signal.SIGTERM)   # stopped: never take the next task
 
 
+def _stopped_by_pool(code: int | None) -> bool:
+    """A worker's exit code when the pool (or the parent) stopped it with SIGTERM."""
+    return code in (-signal.SIGTERM, 128 + signal.SIGTERM)
+
+
+def _how_it_died(code: int | None) -> str:
+    if code is None:
+        return "it vanished"
+    if code < 0:
+        try:
+            return f"killed by {signal.Signals(-code).name}"
+        except ValueError:
+            return f"killed by signal {-code}"
+    return f"exit status {code}"
+
+
 def pool_results(fn: Callable[[Any], Any], items: Sequence[Any], workers: int,
-                 stop: Callable[[], bool] | None = None) -> Iterator[tuple[int, Any, BaseException | None]]:
+                 stop: Callable[[], bool] | None = None, timeout_s: float | None = None,
+                 on_lost: Callable[[int, str], None] | None = None,
+                 ) -> Iterator[tuple[int, Any, BaseException | None]]:
     """Yield (index, fn(item), None) -- or (index, None, exception) -- as `workers` spawned
     processes finish the items. If the caller stops early (Ctrl-C, SIGTERM, any exception), the
     queued items are cancelled and the workers are stopped at once: SIGTERM (each unwinds its
     task; what it wrote atomically is whole, what it had not finished is absent), then SIGKILL
     after STOP_GRACE_S. No worker outlives the call, so an interrupted batch pays for no more
     VLM calls; if the caller's process itself dies, the kernel stops them (Linux). Spawned, not
-    forked: MediaPipe, Open3D and BLAS threads do not survive fork."""
+    forked: MediaPipe, Open3D and BLAS threads do not survive fork.
+
+    A worker that dies (SIGKILL, the OOM killer, a segfault) breaks the pool; the pool is
+    rebuilt and only the item that worker was running counts the loss: it runs again (at most
+    LOST_RETRIES times, reported through `on_lost(index, how)`), then becomes a `WorkerLost`
+    error; the items the broken pool took down with it simply run again. With `timeout_s`, an
+    item running longer has its worker stopped and becomes an `ItemTimeout` error."""
     import multiprocessing as mp
-    from concurrent.futures import ProcessPoolExecutor, as_completed
+    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+    from concurrent.futures.process import BrokenProcessPool
 
     items = list(items)
-    ex = ProcessPoolExecutor(max_workers=max(1, workers), mp_context=mp.get_context("spawn"),
-                             initializer=_worker_init, initargs=(os.getpid(),))
-    whole = False
-    try:
-        futs = {ex.submit(_worker_call, fn, it): i for i, it in enumerate(items)}
-        for f in as_completed(futs):
-            if f.cancelled():      # not started when stop() asked for no more
+    ctx = mp.get_context("spawn")
+    pids = ctx.RawArray("q", max(1, len(items)))
+    since = ctx.RawArray("d", max(1, len(items)))
+    losses = [0] * len(items)
+    todo = list(range(len(items)))
+    while todo:
+        ex = ProcessPoolExecutor(max_workers=max(1, min(workers, len(todo))), mp_context=ctx,
+                                 initializer=_worker_init, initargs=(os.getpid(), (pids, since)))
+        procs: dict = {}
+        for i in todo:
+            pids[i] = 0
+        whole = False
+        broken: list[int] = []
+        late: dict[int, float] = {}        # item -> when its worker was told to stop (past its limit)
+        cancelled = False
+        try:
+            futs = {ex.submit(_worker_call, fn, items[i], i): i for i in todo}
+            procs.update(getattr(ex, "_processes", None) or {})
+            todo = []
+            pending = set(futs)
+            while pending:
+                done, pending = wait(pending, timeout=POLL_S if timeout_s else None, return_when=FIRST_COMPLETED)
+                procs.update(getattr(ex, "_processes", None) or {})
+                for f in done:
+                    i = futs[f]
+                    if f.cancelled():      # not started when stop() asked for no more
+                        continue
+                    err = f.exception()
+                    if i in late:
+                        err = ItemTimeout(f"ran longer than {timeout_s:g} s (--clip-timeout); stopped")
+                    elif isinstance(err, BrokenProcessPool):
+                        broken.append(i)   # decided once the pool is down: whose worker died
+                        continue
+                    yield i, None if err is not None else f.result(), err
+                    if stop is not None and stop() and not cancelled:
+                        cancelled = True
+                        for other in futs:
+                            other.cancel()     # those not started yet; running ones finish and are reported
+                if timeout_s:
+                    _stop_late(futs, pending, pids, since, timeout_s, late)
+            whole = True
+        finally:
+            if whole:
+                ex.shutdown(wait=True)
+            else:
+                _stop_pool(ex)
+        if not broken:
+            continue
+        for p in procs.values():
+            p.join(STOP_GRACE_S)
+        dead = {pid: p.exitcode for pid, p in procs.items() if not _stopped_by_pool(p.exitcode)}
+        started = [i for i in broken if pids[i]]
+        guilty = [i for i in started if pids[i] in dead]
+        if not guilty and not late:        # the dead worker held none of them: each started one pays
+            guilty = started
+        for i in broken:
+            if i not in guilty:
+                todo.append(i)             # taken down with the pool: runs again, nothing counted
                 continue
-            err = f.exception()
-            yield futs[f], None if err is not None else f.result(), err
-            if stop is not None and stop():
-                for other in futs:
-                    other.cancel()     # those not started yet; running ones finish and are reported
-        whole = True
-    finally:
-        if whole:
-            ex.shutdown(wait=True)
-        else:
-            _stop_pool(ex)
+            losses[i] += 1
+            how = _how_it_died(dead.get(pids[i]))
+            if losses[i] > LOST_RETRIES:
+                yield i, None, WorkerLost(f"its worker process was lost {losses[i]} times ({how})")
+                continue
+            if on_lost is not None:
+                on_lost(i, how)
+            todo.append(i)
+        if stop is not None and stop():
+            todo = []                      # asked to start nothing more: those are not run
+        todo.sort()
+
+
+def _stop_late(futs: dict, pending: set, pids, since, timeout_s: float, late: dict[int, float]) -> None:
+    """Stop the worker of each running item past `timeout_s`: SIGTERM (it unwinds), then SIGKILL
+    after STOP_GRACE_S. The pool breaks when it goes; pool_results reports the item."""
+    now = time.monotonic()
+    for f in pending:
+        i = futs[f]
+        pid = pids[i]
+        if not pid:
+            continue
+        if i not in late and now - since[i] > timeout_s:
+            late[i] = now
+            _signal(pid, signal.SIGTERM)
+        elif i in late and now - late[i] > STOP_GRACE_S:
+            _signal(pid, signal.SIGKILL)
+
+
+def _signal(pid: int, sig: int) -> None:
+    try:
+        os.kill(pid, sig)
+    except (ProcessLookupError, PermissionError):
+        pass
 
 
 def _stop_pool(ex) -> None:

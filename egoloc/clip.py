@@ -22,7 +22,7 @@ from typing import Iterable, Iterator, Sequence
 
 import numpy as np
 
-from .errors import InputError
+from .errors import InputError, displayable
 from .inputs import read_json_input
 from .video import VideoIndex, VideoReader, index_video
 
@@ -220,12 +220,20 @@ def _to_rgb8(img: np.ndarray, path: object) -> np.ndarray:
 
 
 def _imread(path: Path) -> np.ndarray | None:
-    """cv2.imread, except that OpenCV's own refusals (an image header claiming more pixels than
-    CV_IO_MAX_IMAGE_PIXELS, a decoder assertion) are an InputError naming the file, not a crash."""
+    """An image file decoded as cv2.imread would (IMREAD_UNCHANGED), but read as bytes and given
+    to cv2.imdecode: only a regular file is read (a FIFO is refused, never waited on) and any
+    file name the OS allows works (OpenCV's own file opening takes only names it can encode).
+    OpenCV's refusals (an image header claiming more pixels than CV_IO_MAX_IMAGE_PIXELS, a
+    decoder assertion) are an InputError naming the file, not a crash."""
     import cv2
 
+    from .inputs import read_input_bytes
+
+    data = read_input_bytes(path)
+    if not data:
+        return None
     try:
-        return cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+        return cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
     except cv2.error as e:
         why = " ".join(str(e).split())
         why = why.split("error: ")[-1][:160]
@@ -245,6 +253,9 @@ _IMAGE_MAGIC = ((b"\x89PNG\r\n\x1a\n", "PNG"), (b"\xff\xd8\xff", "JPEG"), (b"GIF
 
 def _image_kind(path: Path) -> str | None:
     """The still-image format `path` holds by its first bytes (whatever its name says), or None."""
+    from .inputs import check_regular_file
+
+    check_regular_file(path)
     try:
         with open(path, "rb") as f:
             head = f.read(16)
@@ -259,9 +270,9 @@ def probe_video(path: Path) -> VideoIndex:
     """Open a video and index the frames that actually decode (egoloc/video.py): frame rate,
     size, each frame's presentation timestamp and keyframe flag. A still image under a video's
     name is refused by its content first (FFmpeg would open it as a one-frame "video")."""
-    if not path.exists():
-        raise InputError(f"{path}: no such file")
-    if path.stat().st_size == 0:
+    from .inputs import check_regular_file
+
+    if check_regular_file(path).st_size == 0:
         raise InputError(f"{path}: empty file")
     kind = _image_kind(path)
     if kind:
@@ -454,8 +465,12 @@ def check_depth_image(d: np.ndarray, p: Path, shape: tuple[int, int] | None) -> 
 
 
 def _file_digest(p: Path, limit: int | None) -> bytes:
+    import stat
+
     h = hashlib.sha256()
     try:
+        if not stat.S_ISREG(os.stat(p).st_mode):    # a FIFO would block: only regular files are read
+            return h.digest()
         with open(p, "rb") as f:
             if limit is None:
                 for chunk in iter(lambda: f.read(1 << 20), b""):
@@ -468,7 +483,8 @@ def _file_digest(p: Path, limit: int | None) -> bytes:
 
 
 def _clip_name(path: Path) -> str:
-    return path.name if path.is_dir() else path.stem
+    """The clip's name, shown in every output: a name that is not UTF-8 is escaped (displayable)."""
+    return displayable(path.name if path.is_dir() else path.stem)
 
 
 def load_clip(path: str | os.PathLike, *, depth_dir: str | os.PathLike | None = None,

@@ -10,10 +10,24 @@ class EgoLocError(Exception):
 class InputError(EgoLocError):
     """Bad input: a missing, unreadable or inconsistent file, or a nonsense option.
 
-    The message is one line and names the file (or option) and the problem."""
+    The message is one line and names the file (or option) and the problem; a file name that is
+    not valid UTF-8 is escaped (`displayable`), so the message can always be printed and saved."""
 
     def __init__(self, message: str):
-        super().__init__(" ".join(str(message).split()))
+        super().__init__(displayable(" ".join(str(message).split())))
+
+
+def displayable(text: str) -> str:
+    """`text` as valid Unicode (docs/inputs.md, "File names that are not UTF-8"): a byte of a file
+    name that is not UTF-8 (Python holds it as a lone surrogate, U+DC80..U+DCFF) becomes `\\xNN`,
+    any other lone surrogate `\\uNNNN`. Text that is already valid comes back unchanged."""
+    try:
+        text.encode("utf-8")
+        return text
+    except UnicodeEncodeError:
+        pass
+    return "".join(f"\\x{ord(ch) - 0xDC00:02x}" if 0xDC80 <= ord(ch) <= 0xDCFF else
+                   f"\\u{ord(ch):04x}" if 0xD800 <= ord(ch) <= 0xDFFF else ch for ch in text)
 
 
 class VLMError(EgoLocError):

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import os
+import stat
 from pathlib import Path
 from typing import Any
 
@@ -17,16 +18,46 @@ MAX_TEXT_BYTES = 64 << 20      # a list of 100,000 clip paths is a few MB; clip.
 MAX_JSON_DEPTH = 64            # the project's own files nest 5 levels at most
 
 
-def read_text_input(path: str | os.PathLike, *, max_bytes: int = MAX_TEXT_BYTES) -> str:
-    """The UTF-8 text of a user's file (a leading byte-order mark is dropped)."""
+_NOT_REGULAR = ((stat.S_ISFIFO, "a FIFO (named pipe)"), (stat.S_ISCHR, "a character device"),
+                (stat.S_ISBLK, "a block device"), (stat.S_ISSOCK, "a socket"))
+
+
+def check_regular_file(path: str | os.PathLike) -> os.stat_result:
+    """InputError unless `path` is a regular file (symbolic links followed). A FIFO, a device or a
+    socket is refused before it is opened: reading one can block forever or never end."""
     p = Path(path)
     try:
+        st = os.stat(p)
+    except FileNotFoundError:
+        raise InputError(f"{p}: no such file")
+    except OSError as e:
+        raise InputError(f"{p}: cannot read ({e.strerror or e})")
+    if stat.S_ISDIR(st.st_mode):
+        raise InputError(f"{p}: is a folder, not a file")
+    if not stat.S_ISREG(st.st_mode):
+        kind = next((k for test, k in _NOT_REGULAR if test(st.st_mode)), "not a file")
+        raise InputError(f"{p}: is {kind}, not a regular file (EgoLoc reads only regular files)")
+    return st
+
+
+def read_input_bytes(path: str | os.PathLike, max_bytes: int | None = None) -> bytes:
+    """The bytes of a user's regular file (`check_regular_file`), at most `max_bytes` + 1 of
+    them. Opened by its name as the OS holds it, so any name the OS allows can be read."""
+    p = Path(path)
+    check_regular_file(p)
+    try:
         with open(p, "rb") as f:
-            data = f.read(max_bytes + 1)
+            return f.read() if max_bytes is None else f.read(max_bytes + 1)
     except IsADirectoryError:
         raise InputError(f"{p}: is a folder, not a file")
     except OSError as e:
         raise InputError(f"{p}: cannot read ({e.strerror or e})")
+
+
+def read_text_input(path: str | os.PathLike, *, max_bytes: int = MAX_TEXT_BYTES) -> str:
+    """The UTF-8 text of a user's file (a leading byte-order mark is dropped)."""
+    p = Path(path)
+    data = read_input_bytes(p, max_bytes)
     if len(data) > max_bytes:
         raise InputError(f"{p}: larger than {max_bytes >> 20} MB, too big for this kind of file")
     try:

@@ -84,9 +84,9 @@ def index_video(path: Path) -> VideoIndex:
     """Decode every frame once (no colour conversion) and record timestamps and keyframes."""
     import av
 
-    if not path.exists():
-        raise InputError(f"{path}: no such file")
-    if path.stat().st_size == 0:
+    from .inputs import check_regular_file
+
+    if check_regular_file(path).st_size == 0:
         raise InputError(f"{path}: empty file")
     container, stream = _open(path)
     pts: list[int | None] = []

@@ -42,6 +42,9 @@ def register(sub) -> None:
     p.add_argument("--ray-address", metavar="ADDR", default=None, help="an existing Ray cluster (default: local)")
     p.add_argument("--rate-limit", type=float, default=None, metavar="CALLS_PER_S",
                    help="VLM calls per second for the whole batch (split between the workers)")
+    p.add_argument("--clip-timeout", type=float, default=None, metavar="SECONDS",
+                   help="stop a clip that runs longer and record it as an error; the batch goes on (default: no "
+                        "limit; never applied to --vlm human; not with --executor ray)")
     p.add_argument("--quiet", action="store_true", help="no progress on stderr")
     p.add_argument("--no-cache", action="store_true", help="do not read or write the VLM response cache")
     p.add_argument("--report", dest="report", action="store_true", default=True, help="write report.html (default)")
@@ -94,6 +97,16 @@ def run(args: argparse.Namespace) -> int:
         raise InputError(f"--vlm {args.vlm} reads answers from this terminal: use --jobs 1 and the local executor")
     if args.rate_limit is not None and not args.rate_limit > 0:
         raise InputError(f"--rate-limit must be positive (got {args.rate_limit})")
+    if args.clip_timeout is not None:
+        import math
+
+        if not (args.clip_timeout > 0 and math.isfinite(args.clip_timeout)):
+            raise InputError(f"--clip-timeout must be a positive number of seconds (got {args.clip_timeout:g})")
+        if args.executor == "ray":
+            raise InputError("--clip-timeout applies to the local executor, not --executor ray")
+        if interactive is not None and interactive.interactive and not args.quiet:
+            print(f"egoloc: warning: --clip-timeout does not apply to --vlm {args.vlm}: a person answers "
+                  "at their own pace", file=sys.stderr)
     if args.executor == "ray":   # an address that cannot be reached fails in seconds, not minutes
         from ..batch import check_ray_address, ray_address_of
 
@@ -108,7 +121,8 @@ def run(args: argparse.Namespace) -> int:
                         skip_existing=args.skip_existing, report=args.report, segment_mp4=args.segment_mp4,
                         use_cache=not args.no_cache, base_url=args.base_url, vlm_timeout=args.timeout,
                         vlm_temperature=args.temperature, vlm_detail=args.detail, depth_dir=args.depth,
-                        intrinsics=args.intrinsics, rate_limit=args.rate_limit, quiet=args.quiet)
+                        intrinsics=args.intrinsics, rate_limit=args.rate_limit, quiet=args.quiet,
+                        clip_timeout=args.clip_timeout)
     res = run_batch(args.clips, args.out, cfg, opts)
     many = len(res.outcomes) > 20          # a short summary: per clip only for small batches
     for o in res.outcomes:

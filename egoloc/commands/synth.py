@@ -28,6 +28,9 @@ def register(sub) -> None:
                    help="generator version: 4 (default) = hands a hand detector sees, any interactions and "
                         "hands; 2 = the older hand, one right-hand interaction; 3 = the older hand, several "
                         "interactions, one hand or both (2 and 3 reproduce earlier clips byte for byte)")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace existing clip folders even when they hold files synth did not write "
+                        "(default: refuse, exit status 2)")
     p.set_defaults(func=run)
 
 
@@ -53,7 +56,8 @@ def run(args) -> int:
 
     paths = make_dataset(out, args.clips, seed=args.seed, fps=args.fps, clutter=args.clutter,
                          ego_motion=args.ego_motion, size=args.size, duration_s=args.duration,
-                         interactions=args.interactions, hand=args.hand, version=args.synth_version, progress=progress)
+                         interactions=args.interactions, hand=args.hand, version=args.synth_version, progress=progress,
+                         overwrite=args.overwrite)
     import json
 
     for p in paths:

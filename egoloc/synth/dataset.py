@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import shutil
 import tempfile
 from pathlib import Path
@@ -60,9 +61,11 @@ def synth_version(interactions: int | None, hand: str | None, version: int | Non
 
 def render_clip(out_dir: str | os.PathLike, *, seed: int = 0, fps: float = 30.0, size: tuple[int, int] = (640, 480),
                 clutter: str = "low", ego_motion: str = "mild", duration_s: float | None = None,
-                interactions: int | None = None, hand: str | None = None, version: int | None = None) -> Path:
+                interactions: int | None = None, hand: str | None = None, version: int | None = None,
+                overwrite: bool = False) -> Path:
     """Render one synthetic RGB-D egocentric clip into `out_dir` and return it. An existing
-    `out_dir` is replaced only if it is empty or an earlier synthetic clip (else InputError).
+    `out_dir` is replaced only if it is empty or an earlier synthetic clip holding only what
+    synth writes (else InputError), or with `overwrite`.
 
     Contact/separation ground truth follows the rule in `contact.py` (hand geometry within
     CONTACT_MM = 3 mm of an object's surface). Deterministic for a given argument set. Without
@@ -82,11 +85,11 @@ def render_clip(out_dir: str | os.PathLike, *, seed: int = 0, fps: float = 30.0,
         raise InputError(f"duration_s must be in [1.5, 600] seconds (got {duration_s})")
 
     final = Path(out_dir)
-    _check_replaceable(final)
+    _check_replaceable(final, overwrite)
     if version == MULTI_VERSION or (version == LIFELIKE_VERSION and is_multi(interactions, hand)):
         return _render_multi(final, seed=seed, fps=fps, size=(w, h), clutter=clutter, ego_motion=ego_motion,
                              duration_s=duration_s, interactions=1 if interactions is None else interactions,
-                             hand=hand or "right", version=version)
+                             hand=hand or "right", version=version, overwrite=overwrite)
     scene = make_scene(seed, fps=fps, clutter=clutter, ego_motion=ego_motion, duration_s=duration_s,
                        lifelike=version >= LIFELIKE_VERSION)
     cam = Camera.realsense_like(w, h)
@@ -97,11 +100,12 @@ def render_clip(out_dir: str | os.PathLike, *, seed: int = 0, fps: float = 30.0,
     times = np.arange(n) / fps
 
     return _write_atomically(final, lambda out: _render_into(out, scene, cam, n, times, seed, fps, clutter, ego_motion,
-                                                             version))
+                                                             version), overwrite)
 
 
-def _write_atomically(final: Path, fill) -> Path:
-    """Render into a hidden sibling and rename at the end: a killed run never leaves half a clip."""
+def _write_atomically(final: Path, fill, overwrite: bool = False) -> Path:
+    """Render into a hidden sibling and rename at the end: a killed run never leaves half a clip.
+    The folder it replaces is checked again first (a file the user put there meanwhile is kept)."""
     final.parent.mkdir(parents=True, exist_ok=True)
     out = Path(tempfile.mkdtemp(prefix=f".{final.name}.", suffix=".tmp", dir=final.parent))
     try:
@@ -110,25 +114,56 @@ def _write_atomically(final: Path, fill) -> Path:
         shutil.rmtree(out, ignore_errors=True)
         raise
     os.chmod(out, default_mode(directory=True))  # mkdtemp made it private
+    try:
+        _check_replaceable(final, overwrite)
+    except InputError:
+        shutil.rmtree(out, ignore_errors=True)
+        raise
     if final.exists():
         shutil.rmtree(final)
     os.replace(out, final)
     return final
 
 
-def _check_replaceable(p: Path) -> None:
-    """Only an empty folder or an earlier synthetic clip may be overwritten."""
+# what a synthetic clip folder holds (every version): anything else there is the user's
+SYNTH_FILES = re.compile(r"(clip\.json|annotation\.json|(color|depth|masks|masks_right|masks_left)/\d+\.png"
+                         r"|gt/\w+\.(npy|json))")
+
+
+def _check_replaceable(p: Path, overwrite: bool = False) -> None:
+    """Only an empty folder or an earlier synthetic clip holding nothing but what synth writes may
+    be replaced; `overwrite` (--overwrite) replaces any folder."""
     if not p.exists():
         return
     if not p.is_dir():
         raise InputError(f"{p}: exists and is not a folder")
-    if any(p.iterdir()):
-        try:
-            synth = "synth" in json.loads((p / "clip.json").read_text())
-        except (OSError, ValueError):
-            synth = False
-        if not synth:
-            raise InputError(f"{p}: exists and is not a synthetic clip (refusing to overwrite it)")
+    if overwrite or not any(p.iterdir()):
+        return
+    try:
+        synth = "synth" in json.loads((p / "clip.json").read_text())
+    except (OSError, ValueError):
+        synth = False
+    if not synth:
+        raise InputError(f"{p}: exists and is not a synthetic clip (refusing to overwrite it; "
+                         "--overwrite replaces it)")
+    foreign = _foreign_files(p)
+    if foreign:
+        more = f" and {len(foreign) - 1} more" if len(foreign) > 1 else ""
+        raise InputError(f"{p}: holds files that synth did not write ({foreign[0]}{more}); move them out "
+                         "or pass --overwrite to replace the folder")
+
+
+def _foreign_files(p: Path) -> list[str]:
+    """Files under `p` (relative, sorted) that no synth version writes."""
+    out = []
+    for root, dirs, files in os.walk(p):
+        dirs.sort()
+        rel = Path(root).relative_to(p)
+        for f in sorted(files):
+            name = (rel / f).as_posix()
+            if not SYNTH_FILES.fullmatch(name):
+                out.append(name)
+    return out
 
 
 def look_of(version: int) -> Look:
@@ -199,18 +234,22 @@ def _render_into(out: Path, scene, cam: Camera, n: int, times: np.ndarray, seed:
 def make_dataset(out: str | os.PathLike, clips: int, *, seed: int = 0, fps: float = 30.0, clutter: str = "low",
                  ego_motion: str = "mild", size: tuple[int, int] = (640, 480),
                  duration_s: float | None = None, interactions: int | None = None, hand: str | None = None,
-                 version: int | None = None, progress=None) -> list[Path]:
-    """`clips` clips in out/synth_0000, out/synth_0001, ...; clip k uses seed `seed * 1000 + k`."""
+                 version: int | None = None, progress=None, overwrite: bool = False) -> list[Path]:
+    """`clips` clips in out/synth_0000, out/synth_0001, ...; clip k uses seed `seed * 1000 + k`.
+    A clip folder that holds files synth did not write stops it before anything is rendered,
+    unless `overwrite`."""
     if clips < 1:
         raise InputError(f"clips must be at least 1 (got {clips})")
     synth_version(interactions, hand, version)   # refuse a bad combination before rendering anything
     root = Path(out)
+    for k in range(clips):
+        _check_replaceable(root / f"synth_{k:04d}", overwrite)
     root.mkdir(parents=True, exist_ok=True)
     paths = []
     for k in range(clips):
         p = render_clip(root / f"synth_{k:04d}", seed=int(seed) * 1000 + k, fps=fps, size=size, clutter=clutter,
                         ego_motion=ego_motion, duration_s=duration_s, interactions=interactions, hand=hand,
-                        version=version)
+                        version=version, overwrite=overwrite)
         paths.append(p)
         if progress:
             progress(k + 1, clips, p)
@@ -229,7 +268,8 @@ class PlanMismatch(RuntimeError):
 
 
 def _render_multi(final: Path, *, seed: int, fps: float, size: tuple[int, int], clutter: str, ego_motion: str,
-                  duration_s: float | None, interactions: int, hand: str, version: int = MULTI_VERSION) -> Path:
+                  duration_s: float | None, interactions: int, hand: str, version: int = MULTI_VERSION,
+                  overwrite: bool = False) -> Path:
     from .multi import HAND_MODES, DurationTooShort, make_multi_scene
 
     if not 1 <= interactions <= MAX_INTERACTIONS:
@@ -259,7 +299,7 @@ def _render_multi(final: Path, *, seed: int, fps: float, size: tuple[int, int], 
     else:
         raise RuntimeError(f"synthetic clip seed={seed}: no draw whose contacts match its plan")
     return _write_atomically(final, lambda out: _render_multi_into(out, scene, cam, times, seed, fps, clutter,
-                                                                   ego_motion, dist, events, version))
+                                                                   ego_motion, dist, events, version), overwrite)
 
 
 def multi_distances(scene, times: np.ndarray) -> dict[str, np.ndarray]:
