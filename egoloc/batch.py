@@ -815,8 +815,12 @@ def _run_locked(tasks: list[ClipTask], single: bool, out: Path, cfg: Any, opts: 
             return ClipOutcome(clip=t.name, status="error", action="error", message=why, run_id=run_id)
 
     def on_lost(i: int, how: str) -> None:
-        progress.say(f"egoloc: warning: {shown_name(tasks[i].name)}: its worker process was lost ({how}); "
-                     "running the clip again")
+        msg = (f"egoloc: warning: {shown_name(tasks[i].name)}: its worker process was lost ({how}); "
+               "running the clip again")
+        if opts.quiet:       # a warning, not progress: --quiet keeps it
+            print(msg, file=sys.stderr, flush=True)
+        else:
+            progress.say(msg)
 
     def share(items: list[ClipTask], concurrency: int) -> list[ClipTask]:
         # each concurrently running worker gets its share of the batch's VLM rate

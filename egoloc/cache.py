@@ -109,7 +109,10 @@ def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
 
 
 def atomic_write_text(path: str | os.PathLike, text: str) -> None:
-    atomic_write_bytes(path, text.encode("utf-8"))
+    """UTF-8 text; a file name in it that is not UTF-8 is escaped (errors.displayable)."""
+    from .errors import displayable
+
+    atomic_write_bytes(path, displayable(text).encode("utf-8"))
 
 
 def _json_default(o: Any):

@@ -353,7 +353,7 @@ class Clip:
         file numbering never get confused."""
         if frame is None or self.color_files is None or not 0 <= int(frame) < len(self.color_files):
             return None
-        return self.color_files[int(frame)].name
+        return displayable(self.color_files[int(frame)].name)
 
     # ---- colour -----------------------------------------------------------------------------
     def iter_frames(self, start: int = 0, stop: int | None = None) -> Iterator[tuple[int, np.ndarray]]:
@@ -441,10 +441,11 @@ class Clip:
         for group in (self.color_files, self.depth_files, self.mask_files, *self.hand_mask_files.values()):
             if group:
                 for p in group:
+                    name = os.fsencode(p.name)     # the name's bytes: any name the OS allows
                     try:
-                        h.update(f"{p.name}:{p.stat().st_size}".encode())
+                        h.update(name + f":{p.stat().st_size}".encode())
                     except OSError:
-                        h.update(p.name.encode())
+                        h.update(name)
                 for p in (group[0], group[len(group) // 2], group[-1]):
                     h.update(_file_digest(p, 1 << 16))
         if self.video_path is not None:

@@ -44,3 +44,22 @@ def tiny_clip(out: Path, seed: int, size=(64, 48), frames: int = 20, fps: float 
 
 def tiny_dataset(root: Path, n: int, seed: int = 0) -> list[Path]:
     return [tiny_clip(root / f"clip{i:03d}", seed * 100003 + i) for i in range(n)]
+
+
+# ---- picklable task functions for worker-pool tests (spawned workers import this module) ------
+
+def die_on_three(x: int) -> int:
+    """x * 10, except that item 3 kills its own worker process (as the OOM killer would)."""
+    import os
+    import signal
+
+    if x == 3:
+        os.kill(os.getpid(), signal.SIGKILL)
+    return x * 10
+
+
+def sleep_then_echo(x: float) -> float:
+    import time
+
+    time.sleep(x)
+    return x

@@ -263,6 +263,30 @@ def test_render_clip_overwrites_only_a_synthetic_clip(tmp_path):
     assert (mine / "thesis.tex").read_text() == "precious"
 
 
+def test_cli_synth_keeps_a_file_the_user_put_in_a_clip_folder(tmp_path, capsys):
+    from egoloc.cli import main
+
+    out = tmp_path / "data"
+    args = ["synth", str(out), "--clips", "2", "--fps", "5", "--size", "32x24", "--duration", "2"]
+    assert main(args) == 0
+    note = out / "synth_0001" / "gt" / "my_notes.txt"
+    note.write_text("precious")
+    before = (out / "synth_0000" / "clip.json").stat().st_mtime_ns
+    capsys.readouterr()
+    assert main(args) == 2                               # refused before anything is rendered
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("egoloc: error:") and "\n" not in err
+    assert "synth_0001" in err and "gt/my_notes.txt" in err and "--overwrite" in err
+    assert note.read_text() == "precious"
+    assert (out / "synth_0000" / "clip.json").stat().st_mtime_ns == before   # nothing replaced
+    assert main(args + ["--seed", "3"]) == 2             # again: still refused, still kept
+    assert note.read_text() == "precious"
+    assert main(args + ["--seed", "3", "--overwrite"]) == 0
+    assert not note.exists()
+    assert json.loads((out / "synth_0001" / "clip.json").read_text())["synth"]["seed"] == 3001
+    assert sorted(q.name for q in out.iterdir()) == ["synth_0000", "synth_0001"]   # no temporaries
+
+
 def test_cli_synth_writes_loadable_clips(tmp_path, capsys):
     from egoloc.cli import main
 

@@ -75,7 +75,7 @@ def run(args) -> int:
     doc = tr.to_dict()
     doc["warnings"] = list(clip.warnings)
     if clip.color_files is not None:   # position i of every per-frame list is this colour file
-        doc["frame_files"] = [p.name for p in clip.color_files]
+        doc["frame_files"] = [clip.frame_name(i) for i in range(len(clip.color_files))]
     atomic_write_json(out / "track.json", doc)
     speed_png(tr, out / "speed.png", title=f"{clip.name}: hand speed ({tr.mode}, {tr.params.get('hands')})")
     v = tr.speed[np.isfinite(tr.speed)]
