@@ -1,4 +1,5 @@
-"""Argument checks shared by the commands that render synthetic clips (`synth`, `bench`)."""
+"""Argument checks shared by the commands: image sizes and frame rates of synthetic clips, and
+bounded integers (seeds, trial counts)."""
 from __future__ import annotations
 
 import argparse
@@ -20,3 +21,18 @@ def size(s: str) -> tuple[int, int]:
 def check_fps(fps: float) -> None:
     if not (0 < fps <= 240):
         raise InputError(f"--fps must be in (0, 240] (got {fps})")
+
+
+
+def bounded_int(lo: int, hi: int):
+    """argparse type for an integer in lo..hi: anything else is a one-line usage error (exit 2)
+    before any work starts."""
+    def parse(s: str) -> int:
+        try:
+            v = int(s.strip())
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"must be a whole number in {lo}..{hi} (got {s!r})")
+        if not lo <= v <= hi:
+            raise argparse.ArgumentTypeError(f"must be in {lo}..{hi} (got {v})")
+        return v
+    return parse

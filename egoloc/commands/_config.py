@@ -7,8 +7,9 @@ import argparse
 from typing import Any
 
 from ..localize.methods import METHODS, SAMPLINGS
-from ..localize.types import INTERACTION_MODES, MODES, LocateConfig
+from ..localize.types import INTERACTION_MODES, MAX_SEED, MAX_TRIALS, MODES, LocateConfig
 from ..registry import config_fields, field_default, options_help, parse_settings
+from ._args import bounded_int
 
 #: LocateConfig fields that are not options (--set cannot change them)
 _NOT_SETTABLE = ("method", "sampling", "method_config", "sampling_config", "vlm", "trials", "seed", "hands",
@@ -50,8 +51,10 @@ def add_method_args(p: argparse.ArgumentParser, *, evaluate: bool = False) -> No
                             "hands, interactions.csv beside result.json")
         p.add_argument("--grid", type=int, default=None, metavar="N",
                        help=f"grid of N x N frames (N_adj, 2..4; default {_default('n_adj', _of('n_adj'))})")
-        p.add_argument("--trials", type=int, default=_default("trials"), metavar="K")
-        p.add_argument("--seed", type=int, default=_default("seed"), metavar="S")
+        p.add_argument("--trials", type=bounded_int(1, MAX_TRIALS), default=_default("trials"), metavar="K",
+                       help=f"repeated trials, their estimates' lower median reported (1..{MAX_TRIALS})")
+        p.add_argument("--seed", type=bounded_int(0, MAX_SEED), default=_default("seed"), metavar="S",
+                       help="trial k uses a seed derived from (S, k)")
         p.add_argument("--hands", default=_default("hands"), type=detector_spec, metavar="SPEC", help=hands_help())
         p.add_argument("--mode", default=_default("mode"), choices=MODES,
                        help="default: 3d with depth and intrinsics, else 2d (a plain video); "
@@ -122,10 +125,13 @@ def locate_config(args: argparse.Namespace) -> LocateConfig:
 
     options = _flag_options(args)
     options.pop("sampling", None)
-    options.update(_settings(args, [args.method], args.sampling))
-    cfg = LocateConfig(method=args.method, vlm=args.vlm, sampling=args.sampling, trials=args.trials, seed=args.seed,
-                       hands=args.hands, mode=args.mode, object=args.object, depth_model=args.depth_model,
-                       interactions=args.interactions, save_artifacts=not args.no_artifacts, **options)
+    # the shared fields' flags, then --set (which may name a shared field too: `--set object=mug`)
+    fields = dict(method=args.method, vlm=args.vlm, sampling=args.sampling, trials=args.trials, seed=args.seed,
+                  hands=args.hands, mode=args.mode, object=args.object, depth_model=args.depth_model,
+                  interactions=args.interactions, save_artifacts=not args.no_artifacts)
+    fields.update(options)
+    fields.update(_settings(args, [args.method], args.sampling))
+    cfg = LocateConfig(**fields)
     if cfg.unknown_options():
         flags = {"n_adj": "--grid", "feedback": "--no-feedback", "vlm_discriminator": "--no-vlm-discriminator",
                  "speed_discriminator": "--no-speed-discriminator"}
@@ -139,6 +145,7 @@ def locate_config(args: argparse.Namespace) -> LocateConfig:
 def evaluate_params(args: argparse.Namespace, methods: list[str]) -> dict[str, Any]:
     """`egoloc evaluate`'s options for make_variants: the flags, then `--set`."""
     params = _flag_options(args)
+    params.pop("n_adj", None)         # evaluate's --grid is a list: one variant per value (make_variants)
     if args.object is not None:
         params["object"] = args.object
     if args.hands is not None:

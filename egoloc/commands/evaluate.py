@@ -19,9 +19,12 @@ def register(sub) -> None:
     p.add_argument("--methods", default=default_methods,
                    help=f"comma list of {', '.join(METHODS.names())} (default {default_methods})")
     p.add_argument("--vlm", default=None, metavar="SPEC", help="backend for every method (default: as locate)")
-    p.add_argument("--trials", type=int, default=EvalOptions.trials, metavar="K",
-                   help=f"trials per clip (default {EvalOptions.trials})")
-    p.add_argument("--seed", type=int, default=EvalOptions.seed,
+    from ..localize.types import MAX_SEED, MAX_TRIALS
+    from ._args import bounded_int
+
+    p.add_argument("--trials", type=bounded_int(1, MAX_TRIALS), default=EvalOptions.trials, metavar="K",
+                   help=f"trials per clip (1..{MAX_TRIALS}, default {EvalOptions.trials})")
+    p.add_argument("--seed", type=bounded_int(0, MAX_SEED), default=EvalOptions.seed,
                    help=f"trial k uses seed S+k (default {EvalOptions.seed})")
     p.add_argument("--grid", default=None, metavar="N[,N..]", help="N_adj (2..4); a list gives one row per value")
     add_method_args(p, evaluate=True)
@@ -48,13 +51,10 @@ def _grids(text: str | None) -> list[int]:
 
     if text is None:
         return list(EvalOptions.grids)
-    try:
-        vals = [int(t) for t in text.split(",") if t.strip()]
-    except ValueError:
+    parts = [t.strip() for t in text.split(",")]
+    if not all(t.lstrip("-").isdigit() for t in parts):
         raise InputError(f"--grid must be N or a comma list like 2,3,4 (got {text!r})")
-    if not vals:
-        raise InputError("--grid is empty")
-    return vals
+    return [int(t) for t in parts]
 
 
 def run(args: argparse.Namespace) -> int:
@@ -65,13 +65,11 @@ def run(args: argparse.Namespace) -> int:
     methods = [m.strip() for m in args.methods.split(",") if m.strip()]
     if args.jobs < 1:
         raise InputError(f"--jobs must be at least 1 (got {args.jobs})")
-    if args.trials < 1:
-        raise InputError(f"--trials must be at least 1 (got {args.trials})")
     params = evaluate_params(args, methods)
-    if args.object is not None:
+    if params.get("object") is not None:                # --object or --set object=...
         from ..localize import LocateConfig
 
-        LocateConfig(object=args.object).validate()     # a bad phrase stops before any clip
+        LocateConfig(object=params["object"]).validate()     # a bad phrase stops before any clip
     opt = EvalOptions(methods=methods, vlm=args.vlm, trials=args.trials, seed=args.seed, grids=_grids(args.grid),
                       params=params, discriminator_table=args.discriminator_table, recall_gamma=args.recall_gamma,
                       resume=not args.no_resume, jobs=args.jobs, interactions=args.interactions)

@@ -13,6 +13,8 @@ A new method or sampling is one module in this package calling `METHODS.register
 """
 from __future__ import annotations
 
+import math
+
 from dataclasses import dataclass
 from typing import Any, Callable
 
@@ -62,11 +64,11 @@ def _check_anchor_edge(value: str) -> None:
     ok = a in ("none", "clip")
     if a.startswith("rel:"):
         try:
-            float(a[4:])
-            ok = True
+            f = float(a[4:])
+            ok = math.isfinite(f) and f >= 0
         except ValueError:
             ok = False
-    _check(ok, f"anchor_edge must be none, clip or rel:F (got {a!r})")
+    _check(ok, f"anchor_edge must be none, clip or rel:F with F a finite number >= 0 (got {a!r})")
 
 
 @dataclass

@@ -12,6 +12,8 @@ INTERACTION_MODES = ("one", "all")
 EVENTS = ("contact", "separation")
 MAX_OBJECT_CHARS = 100
 MODES = ("3d", "2d", "3d-rgb")
+MAX_TRIALS = 1000           # repeated trials of one clip (the paper evaluates 3)
+MAX_SEED = 2**32 - 1        # NumPy seeds are non-negative; trial k's seed derives from (seed, k)
 
 
 @dataclass(init=False)
@@ -139,8 +141,10 @@ class LocateConfig:
             raise InputError(f"{', '.join(sorted(self._unknown))}: not an option of method {self.method}"
                              + (f" with sampling {self.sampling}" if m.sampled else "")
                              + f" (options: {', '.join(allowed) or 'none'})")
-        if int(self.trials) < 1:
-            raise InputError(f"--trials must be at least 1 (got {self.trials})")
+        if not 1 <= int(self.trials) <= MAX_TRIALS:
+            raise InputError(f"--trials must be in 1..{MAX_TRIALS} (got {self.trials})")
+        if not 0 <= int(self.seed) <= MAX_SEED:
+            raise InputError(f"--seed must be in 0..{MAX_SEED} (got {self.seed})")
         if self.mode is not None and self.mode not in MODES:
             raise InputError(f"--mode must be 3d, 2d or 3d-rgb (got {self.mode!r})")
         if self.object is not None:
