@@ -438,3 +438,95 @@ def test_moved_clips_are_found_with_data_and_skipped_without(out, batch, tmp_pat
     r = subprocess.run(EGOLOC + ["review", str(out), "--data", str(batch[0]), "--export", str(tmp_path / "e2")],
                        capture_output=True, text=True)
     assert r.returncode == 0 and "exported 3 clip(s)" in r.stdout
+
+
+# ---- hostile bodies, clients that go away, signals, hand-edited review.json --------------------
+
+def test_a_deeply_nested_body_is_a_400_and_the_terminal_stays_quiet(out, capfd):
+    deep = b"[" * 30000 + b"]" * 30000          # 60 KB: under the body limit, far past Python's stack
+    with Running(out) as srv:
+        st, data, _ = srv.request("POST", "api/clip/0/review", deep,
+                                  {"Origin": srv.origin, "Content-Type": "application/json"})
+        assert st == 400 and json.loads(data) == {"error": "body is not JSON"}
+        st, _ = srv.post_review(0, {"interactions": "x"})       # the server still answers
+        assert st == 422
+    err = capfd.readouterr().err
+    assert "Traceback" not in err and "RecursionError" not in err, err
+
+
+def test_a_client_that_disconnects_leaves_no_traceback(out, capfd):
+    import socket
+    import struct
+
+    with Running(out) as srv:
+        for _ in range(5):   # ask for a frame, then reset the connection before the answer is read
+            s = socket.create_connection(("127.0.0.1", srv.port), timeout=20)
+            s.sendall(f"GET /{srv.app.token}/api/clip/0/frame/0.jpg?w=800 HTTP/1.1\r\n"
+                      f"Host: 127.0.0.1:{srv.port}\r\n\r\n".encode())
+            s.setsockopt(socket.SOL_SOCKET, socket.SO_LINGER, struct.pack("ii", 1, 0))
+            s.close()
+        st, _, _ = srv.request("GET", "api/clips")
+        assert st == 200
+    err = capfd.readouterr().err
+    assert "Traceback" not in err and err.count("\n") <= 1, err
+
+
+def test_a_failing_request_is_one_log_line(out, capfd, monkeypatch):
+    from egoloc.review import server
+
+    def boom(self, i, name):
+        raise BrokenPipeError(32, "Broken pipe")
+
+    monkeypatch.setattr(server._Handler, "_frame", boom)
+    with Running(out) as srv:
+        with pytest.raises(Exception):      # the connection is closed without an answer
+            srv.request("GET", "api/clip/0/frame/0.jpg")
+        monkeypatch.setattr(server._Handler, "_frame", lambda self, i, name: 1 / 0)
+        with pytest.raises(Exception):
+            srv.request("GET", "api/clip/0/frame/0.jpg")
+        assert srv.request("GET", "api/clips")[0] == 200
+    err = capfd.readouterr().err
+    assert "Traceback" not in err, err
+    assert err.count("\n") == 1 and "ZeroDivisionError" in err and "BrokenPipe" not in err, err
+
+
+@pytest.mark.parametrize("sig, rc", [("SIGTERM", 143), ("SIGINT", 130)])
+def test_a_signal_stops_the_review_server_with_its_exit_status(out, sig, rc):
+    import signal
+
+    p = subprocess.Popen(EGOLOC + ["review", str(out), "--no-browser"], stdout=subprocess.PIPE,
+                         stderr=subprocess.PIPE, text=True)
+    try:
+        assert p.stdout.readline().startswith("http://127.0.0.1:")
+        p.send_signal(getattr(signal, sig))
+        _, err = p.communicate(timeout=30)
+    finally:
+        p.kill()
+    assert p.returncode == rc, err
+    assert "Traceback" not in err and err.count("egoloc: ") == 1, err
+
+
+@pytest.mark.parametrize("edit, msg", [
+    (lambda r: r["interactions"][0].update(contact_frame=500, separation_frame=9000),
+     "interaction 0: contact frame 500 is outside the clip's frames 0.."),
+    (lambda r: r["interactions"][0].update(separation_frame=r["interactions"][0]["contact_frame"]),
+     "interaction 0: separation ("),
+    (lambda r: r["interactions"][0].update(contact_frame="7"), "interaction 0: contact frame must be a whole"),
+    (lambda r: r.update(interactions={"0": 1}), "interactions must be a list"),
+    (lambda r: r["interactions"].__setitem__(0, 3), "interaction 0 must be an object"),
+])
+def test_a_hand_edited_review_json_is_checked_on_load(out, tmp_path, edit, msg):
+    items = load_output(out)
+    it = items[0]
+    rows = it.current()
+    rows[0].update(accepted=True)
+    apply_update(it, {"interactions": rows}, "me")
+    rp = it.out_dir / "review.json"
+    rv = json.loads(rp.read_text())
+    edit(rv)
+    rp.write_text(json.dumps(rv))
+    for args in (["review", str(out), "--export", str(tmp_path / "e")], ["review", str(out), "--no-browser"]):
+        r = subprocess.run(EGOLOC + args, capture_output=True, text=True, timeout=60)
+        assert r.returncode == 2 and r.stderr.count("\n") == 1 and "Traceback" not in r.stderr, r.stderr
+        assert r.stderr.startswith(f"egoloc: error: {rp}: {msg}"), r.stderr
+    assert not (tmp_path / "e").exists()

@@ -17,6 +17,7 @@ Security, because the server writes files and a browser runs other pages beside 
 """
 from __future__ import annotations
 
+import errno
 import hmac
 import json
 import secrets
@@ -28,6 +29,8 @@ from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from pathlib import Path
 from urllib.parse import parse_qs, unquote, urlsplit
 
+from ..errors import InputError
+from ..inputs import parse_json_input
 from .frames import FrameSource
 from .store import ReviewError, ReviewItem, apply_update, detail, inside, load_output, summary
 
@@ -196,8 +199,8 @@ class _Handler(BaseHTTPRequestHandler):
         if i is None:
             return
         try:
-            body = json.loads(self.rfile.read(n).decode("utf-8"))
-        except (UnicodeDecodeError, ValueError):
+            body = parse_json_input(self.rfile.read(n).decode("utf-8"), "body")
+        except (UnicodeDecodeError, InputError):      # not UTF-8, not JSON, nested absurdly deep
             return self._error(HTTPStatus.BAD_REQUEST, "body is not JSON")
         item = self.app.items[i]
         try:
@@ -243,6 +246,18 @@ class _Server(ThreadingHTTPServer):
     daemon_threads = True
     allow_reuse_address = False
 
+    def handle_error(self, request, client_address):
+        """A request that failed: a client that went away is no news; anything else is one line on
+        stderr (never a traceback over the URL the terminal shows)."""
+        e = sys.exc_info()[1]
+        if isinstance(e, (ConnectionError, TimeoutError)) or (isinstance(e, OSError) and e.errno in _GONE):
+            return
+        msg = " ".join(f"{type(e).__name__}: {e}".split())[:300]
+        print(f"review: a request from {client_address[0]} failed ({msg})", file=sys.stderr, flush=True)
+
+
+_GONE = {errno.EPIPE, errno.ECONNRESET, errno.ECONNABORTED, errno.ESHUTDOWN}
+
 
 class _Server6(_Server):
     address_family = socket.AF_INET6
@@ -273,9 +288,7 @@ def serve(app: ReviewApp, host: str, port: int, open_browser: bool, stream=None)
         import webbrowser
 
         threading.Thread(target=webbrowser.open, args=(url,), daemon=True).start()
-    try:
+    try:   # Ctrl-C or SIGTERM ends it through the command line's handler: exit status 130 or 143
         srv.serve_forever(poll_interval=0.25)
-    except KeyboardInterrupt:
-        pass
     finally:
         srv.server_close()

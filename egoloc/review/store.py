@@ -176,9 +176,13 @@ def load_output(out: str | Path, data: str | Path | None = None) -> list[ReviewI
         if rp.exists() and inside(root, rp):
             try:
                 rv = read_json(rp)
-                item.review = rv if isinstance(rv, dict) else None
             except (OSError, ValueError) as e:
                 raise InputError(f"{rp}: unreadable ({e}); move it away to start this clip's review afresh")
+            item.review = rv if isinstance(rv, dict) else None
+            try:
+                check_review(item)
+            except ReviewError as e:
+                raise InputError(f"{rp}: {e}; correct it or move it away to start this clip's review afresh")
         items.append(item)
     items.sort(key=lambda it: (it.confidence.confidence, it.name))
     return items
@@ -196,6 +200,25 @@ def _frame(v: Any, n: int | None, what: str) -> int | None:
     if v < 0 or (n is not None and v >= n):
         raise ReviewError(f"{what} {v} is outside the clip's frames 0..{(n or 1) - 1}")
     return v
+
+
+def check_review(item: ReviewItem) -> None:
+    """A review.json read back (it may have been edited by hand) holds what `apply_update` would
+    have saved: each interaction's frames inside the clip, separation after contact. ReviewError
+    naming the first entry that does not."""
+    rows = (item.review or {}).get("interactions")
+    if item.review is None or rows is None:
+        return
+    if not isinstance(rows, list):
+        raise ReviewError("interactions must be a list")
+    n = item.num_frames
+    for i, row in enumerate(rows):
+        if not isinstance(row, dict):
+            raise ReviewError(f"interaction {i} must be an object")
+        c = _frame(row.get("contact_frame"), n, f"interaction {i}: contact frame")
+        s = _frame(row.get("separation_frame"), n, f"interaction {i}: separation frame")
+        if c is not None and s is not None and s <= c:
+            raise ReviewError(f"interaction {i}: separation ({s}) must come after contact ({c})")
 
 
 def apply_update(item: ReviewItem, body: Any, reviewer: str) -> dict:
