@@ -748,7 +748,8 @@ def run_batch(inputs: Sequence[str], out: str | Path, cfg: Any, opts: BatchOptio
     progress = progress or Progress(len(tasks), quiet=opts.quiet,
                                     bar=False if _interactive(cfg) else None)
     progress.say(f"egoloc: {len(tasks)} clip{'s' if len(tasks) != 1 else ''} -> {out} "
-                 f"(method {getattr(cfg, 'method', '?')}, vlm {vlm_spec_of(cfg)}, executor {opts.executor}, "
+                 f"(method {getattr(cfg, 'method', '?')}, vlm {vlm_spec_of(cfg)}"
+                 f"{' at ' + _endpoint_of(cfg, opts) if opts.base_url else ''}, executor {opts.executor}, "
                  f"jobs {opts.jobs}, run {run_id})")
     outcomes: list[ClipOutcome | None] = [None] * len(tasks)
     streak, stopped = [0], [None]

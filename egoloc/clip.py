@@ -488,6 +488,7 @@ def load_clip(path: str | os.PathLike, *, depth_dir: str | os.PathLike | None = 
         clip = Clip(path=path, name=_clip_name(path), fps=info.fps, width=info.width, height=info.height,
                     num_frames=info.num_frames, video_path=path, meta={"rotation": info.rotation},
                     video_index=info)
+        clip.warnings.extend(info.warnings)
         if info.container_frames and abs(info.container_frames - info.num_frames) > 1:
             clip.warnings.append(f"container claims {info.container_frames} frames, {info.num_frames} decode")
     else:
@@ -527,6 +528,7 @@ def _load_clip_dir(path: Path) -> Clip:
         video = vids[0] if vids else video
     color_files = None
     frames: FrameFiles | None = None
+    warn_both = None
     if color_dir.is_dir():
         frames = list_frames(color_dir, "color")
         color_files = list(frames.files)
@@ -536,6 +538,9 @@ def _load_clip_dir(path: Path) -> Clip:
         h, w = first.shape[:2]
         n = len(color_files)
         fps_container = None
+        if video.exists():
+            warn_both = (f"has both {video.name} and {color_dir.name}/: the frames are read from "
+                         f"{color_dir.name}/ ({video.name} is not used)")
         video = None
         info = None
     elif video.exists():
@@ -565,6 +570,10 @@ def _load_clip_dir(path: Path) -> Clip:
     clip = Clip(path=path, name=_clip_name(path), fps=fps, width=w, height=h, num_frames=n, intrinsics=intr,
                 depth_scale=scale, video_path=video, color_files=color_files, is_dir=True, meta=meta,
                 video_index=info)
+    if warn_both:
+        clip.warnings.append(warn_both)
+    if info is not None and "fps" not in meta:     # the rate came from the container
+        clip.warnings.extend(info.warnings)
     if frames is not None and frames.gaps():
         clip.warnings.append(f"{color_dir.name}/ frame numbers skip {_ranges(frames.gaps())} ({len(frames)} frames "
                              f"numbered {frames.numbers[0]}-{frames.numbers[-1]}); frame indices are positions "
@@ -651,6 +660,15 @@ def parse_annotation(d: object, where: str, num_frames: int | None = None) -> An
             if b.contact_frame < a.separation_frame:
                 raise InputError(f"{where}: two interactions of the {h} hand overlap "
                                  f"(contact {b.contact_frame} before separation {a.separation_frame})")
+    # an interaction of a hand not named may be either hand's, so it may overlap another; but the
+    # same frames twice (both hands touching and letting go on the same frames) is one listed twice
+    seen: dict[tuple[int, int], str | None] = {}
+    for x in out:
+        k = (x.contact_frame, x.separation_frame)
+        if k in seen and None in (seen[k], x.hand):
+            raise InputError(f"{where}: the interaction of contact {k[0]} and separation {k[1]} is listed twice "
+                             "(no hand named)")
+        seen.setdefault(k, x.hand)
     first = out[0] if out else None
     for k in ("contact_frame", "separation_frame"):
         if k in d:

@@ -15,7 +15,7 @@ frames do not depend on the access path or on which library decoded them.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from fractions import Fraction
 from pathlib import Path
 from typing import Iterable, Iterator
@@ -37,6 +37,7 @@ class VideoIndex:
     time_base: Fraction
     container_frames: int         # what the container claims (may differ from what decodes)
     rotation: int                 # clockwise degrees (0/90/180/270) that make the picture upright
+    warnings: list[str] = field(default_factory=list)   # what the clip's warnings should say about the stream
 
     @property
     def turns(self) -> int:
@@ -115,14 +116,37 @@ def index_video(path: Path) -> VideoIndex:
     if not math.isfinite(fps) or fps <= 0 or fps > 1000:
         raise InputError(f"{path}: video reports an invalid frame rate ({fps})")
     p = None
+    warnings: list[str] = []
     if all(t is not None for t in pts):
         arr = np.array(pts, dtype=np.int64)
         if len(arr) == 1 or np.all(np.diff(arr) > 0):   # unique and increasing: usable as frame identities
             p = arr
+        else:
+            fps = _rate_despite_repeats(arr, fps, Fraction(time_base), warnings)
     k = np.array(key, dtype=bool)
     k[0] = True
     return VideoIndex(fps=fps, width=w, height=h, pts=p, keyframe=k, time_base=Fraction(time_base),
-                      container_frames=claimed, rotation=rotation)
+                      container_frames=claimed, rotation=rotation, warnings=warnings)
+
+
+def _rate_despite_repeats(pts: np.ndarray, fps: float, time_base: Fraction, warnings: list[str]) -> float:
+    """Timestamps that repeat cannot time the frames (times are frame / fps). When the
+    container's rate is then just its time base's tick rate (Matroska's 1000), the average rate
+    over the timestamps' span is the frame rate (with a warning)."""
+    if not (time_base and abs(fps * float(time_base) - 1.0) < 1e-6):
+        return fps
+    distinct = len(np.unique(pts))
+    repeats = int(len(pts) - distinct)
+    # the frames over the time they cover: the span plus one step between distinct timestamps
+    span = float(pts.max() - pts.min()) * float(time_base)
+    avg = len(pts) * (distinct - 1) / (span * distinct) if span > 0 else 0.0
+    what = (f"{repeats} of {len(pts)} frame timestamps repeat and the container's rate, {fps:g} fps, is its "
+            "time base")
+    if 0 < avg <= 1000:
+        warnings.append(f"{what}: using the average rate over the timestamps, {avg:.4g} fps (times are frame / fps)")
+        return avg
+    warnings.append(f"{what}; no other rate is known, so times are frame / {fps:g}")
+    return fps
 
 
 class VideoReader:

@@ -61,3 +61,18 @@ def test_bad_options_are_one_line_errors(tmp_path, capsys, argv, needle):
         rc = e.code
     err = capsys.readouterr().err.strip().splitlines()
     assert rc == 2 and len(err) == 1 and needle in err[0], err
+
+
+def test_base_url_without_vlm_means_that_server_without_a_key(tmp_path, monkeypatch, capsys):
+    for k in ("OPENAI_API_KEY", "AZURE_OPENAI_API_KEY", "AZURE_OPENAI_ENDPOINT", "OPENAI_BASE_URL"):
+        monkeypatch.delenv(k, raising=False)
+    clip = tiny_clip(tmp_path / "k", 3)
+    with FakeOpenAI(responder=_respond) as s:
+        rc = main(["locate", str(clip), "--out", str(tmp_path / "o"), "--base-url", s.url, "--no-report"])
+    err = capsys.readouterr().err
+    assert rc == 0, err
+    assert s.requests                  # the questions went to the server, not to the offline judge
+    header = next(line for line in err.splitlines() if line.startswith("egoloc: 1 clip -> "))
+    assert "vlm openai:gpt-4o at http://127.0.0.1:" in header, header
+    res = json.loads((tmp_path / "o" / "result.json").read_text())
+    assert res["vlm"] == "openai:gpt-4o" and res["vlm_calls"] == len(s.requests)

@@ -27,7 +27,9 @@ def register(sub) -> None:
     add_method_args(p)
     p.add_argument("--depth", metavar="DIR", default=None, help="aligned uint16 depth PNGs for a plain video")
     p.add_argument("--intrinsics", metavar="FILE", default=None, help="JSON {fx, fy, cx, cy} for --depth")
-    p.add_argument("--base-url", metavar="URL", default=None, help="OpenAI-compatible server")
+    p.add_argument("--base-url", metavar="URL", default=None,
+                   help="an OpenAI-compatible server (vLLM, Ollama, llama.cpp, LM Studio; without --vlm: "
+                        "openai:gpt-4o there, no key needed)")
     p.add_argument("--detail", default=None, choices=["high", "low", "auto", "none"],
                    help="image detail sent to openai:/azure: (default high; none leaves the field out, "
                         "for servers that reject it)")
@@ -59,6 +61,10 @@ def run(args: argparse.Namespace) -> int:
 
     if args.ray_address and args.executor != "ray":
         raise InputError("--ray-address needs --executor ray")
+    if args.vlm is None and args.base_url:   # a server's URL, no spec: that server (OpenAI-compatible)
+        from ..vlm import default_vlm_spec
+
+        args.vlm = default_vlm_spec(base_url=args.base_url)
     cfg = locate_config(args)
     from ..hands import check_spec
 

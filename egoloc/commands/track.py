@@ -73,7 +73,7 @@ def run(args) -> int:
         raise
     out.mkdir(parents=True, exist_ok=True)
     doc = tr.to_dict()
-    doc["warnings"] = list(clip.warnings)
+    doc["warnings"] = list(clip.warnings) + ([tr.error] if tr.error else [])
     if clip.color_files is not None:   # position i of every per-frame list is this colour file
         doc["frame_files"] = [p.name for p in clip.color_files]
     atomic_write_json(out / "track.json", doc)
@@ -87,7 +87,7 @@ def run(args) -> int:
     if tr.cuts:
         summary += f", scene cuts at frames {', '.join(map(str, tr.cuts))}"
     print(summary)
-    for w in clip.warnings:
+    for w in doc["warnings"]:
         print(f"egoloc: warning: {clip.name}: {w}", file=sys.stderr)
     for h, ht in (tr.hands or {}).items():
         hv = ht.speed[np.isfinite(ht.speed)]

@@ -113,7 +113,11 @@ def locate(clip_or_path: Clip | str | os.PathLike, out_dir: Path | str | None, c
     trials: list[TrialResult] = []
     found_all: dict | None = None
     hand = bool(np.asarray(track.hand_detected).any()) and getattr(track, "status", "ok") != "no_hand"
-    if not hand:
+    track_error = getattr(track, "error", None)
+    if track_error:          # e.g. depth in the wrong units: nothing found from this track could be trusted
+        status = "error"
+        warnings.append(track_error)
+    elif not hand:
         status = "no_hand"
         warnings.append("no hand was detected in any frame: nothing was asked")
     elif cfg.finds_all:
@@ -208,7 +212,7 @@ def locate(clip_or_path: Clip | str | os.PathLike, out_dir: Path | str | None, c
         speed=[None if not np.isfinite(v) else float(v) for v in speed], speed_unit=track.speed_unit,
         frame_images=frame_images,
         speed_plot="speed.png" if frame_images or (out is not None and cfg.save_artifacts) else None,
-        warnings=warnings)
+        warnings=warnings, error=track_error)
     if found_all is not None:
         res.interactions = [Interaction.from_dict(i, "interactions") for i in found_all["interactions"]]
         res.events = [EventRecord.from_dict(e, "events") for e in found_all["events"]]

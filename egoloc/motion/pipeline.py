@@ -31,7 +31,7 @@ from .speed import MAX_GAP, scene_speed
 from .stream import StageTimes, one_blas_thread, run_stream, track_threads
 from .track import HandTrack, Track
 
-CACHE_VERSION = 4   # raised when the same parameters would give a different track
+CACHE_VERSION = 5   # raised when the same parameters would give a different track
 Progress = Callable[[str, int, int], None]
 __all__ = ["StageTimes", "compute_track", "track_cache_path"]
 
@@ -141,10 +141,12 @@ def _run(clip, detector, mode, params, lift_cfg, reg_cfg, planar_cfg, compensate
     plane_input = PlanarMotion(shape, planar_cfg) if plane is not None else None   # its `prepare` only
     ego_input = EgoMotion(clip.intrinsics, shape, reg_cfg) if ego is not None else None   # likewise
     lift_reasons: dict[str, int] = {}
+    depth_seen: list[tuple[int, int, float]] = []   # per lifted frame: valid, in range, median (a sample)
 
     def lift(f, c):
         r = lift_hand(f.depth, c.mask, clip.intrinsics, lift_cfg)
         lift_reasons[r.reason] = lift_reasons.get(r.reason, 0) + 1
+        depth_seen.append(depth_sample(f.depth, clip.depth_scale, lift_cfg))
         return r.point
 
     def prepare(f, excl):
@@ -195,6 +197,9 @@ def _run(clip, detector, mode, params, lift_cfg, reg_cfg, planar_cfg, compensate
         if plane is not None:
             diag["planar"] = plane.diagnostics()
         diag["frame0_from_frame"] = H.round(6).tolist()
+    units = depth_units_problem(depth_seen, clip.depth_scale, lift_cfg) if mode == "3d" else None
+    if units:
+        diag["error"] = units
     times_s = clip.times_s
     curve = dict(mode=mode, lifted=lifted, cam0_from_cam=cam0_from_cam, H=H, repeated=repeated, cuts=cuts,
                  max_gap=max_gap, smoothing=smoothing, fps=clip.fps,
@@ -214,7 +219,37 @@ def _run(clip, detector, mode, params, lift_cfg, reg_cfg, planar_cfg, compensate
                  hand_detected=top.hand_detected, hand_px=top.hand_px, speed=top.speed, hand_cam=top.hand_cam,
                  hand_world=top.hand_world, cam0_from_cam=cam0_from_cam, hand_plane=top.hand_plane,
                  interpolated=top.interpolated, hand_score=top.hand_score, hand_landmarks=landmarks,
-                 status=top.status, times_s=times_s, cuts=cuts, hands=hands, params=params, diagnostics=diag)
+                 status="error" if units else top.status, times_s=times_s, cuts=cuts, hands=hands, params=params, diagnostics=diag)
+
+
+def depth_sample(depth: np.ndarray, scale: float, cfg: LiftConfig) -> tuple[int, int, float]:
+    """A frame's depth, every 8th pixel: how many are valid (measured, and not the 16-bit
+    maximum, a sensor's "no data"), how many of those lie in the plausible range, their median."""
+    z = depth[::8, ::8]
+    z = z[np.isfinite(z) & (z > 0) & (z != np.float32(65535 * np.float32(scale)))]
+    if not z.size:
+        return 0, 0, float("nan")
+    inside = int(((z >= cfg.min_depth_m) & (z <= cfg.max_depth_m)).sum())
+    return int(z.size), inside, float(np.median(z))
+
+
+def depth_units_problem(samples: list[tuple[int, int, float]], scale: float, cfg: LiftConfig,
+                        share: float = 0.95) -> str | None:
+    """Why the depth looks like the wrong units, or None: when nearly all (`share`) of the valid
+    depth lies outside the plausible range (LiftConfig, 0.1-10 m, the registration's too), no
+    hand is located and nothing found from the track could be trusted."""
+    valid = sum(v for v, _, _ in samples)
+    inside = sum(i for _, i, _ in samples)
+    if not valid or (valid - inside) < share * valid:
+        return None
+    med = float(np.nanmedian([m for v, _, m in samples if v])) if valid else float("nan")
+    lo, hi = cfg.min_depth_m, cfg.max_depth_m
+    where = (f"depth looks like the wrong units: {1 - inside / valid:.0%} of the valid depth lies outside "
+             f"{lo:g}-{hi:g} m (median {med:.3g} m with depth_scale {scale:g})")
+    if med > hi:
+        return f"{where}; millimetre depth needs depth_scale 0.001 in clip.json"
+    return (f"{where}; metres stored as whole numbers? Depth PNGs hold millimetres (uint16) with "
+            "depth_scale 0.001")
 
 
 def _hand_curves(chosen: list[HandObservation], *, mode, lifted, cam0_from_cam, H, repeated, cuts, max_gap,

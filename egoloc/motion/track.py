@@ -81,12 +81,18 @@ class Track:
     hand_score: np.ndarray | None = None     # (N,) detector confidence, NaN where none
     hand_landmarks: np.ndarray | None = None  # (N,21,2) px, NaN where none (mediapipe; redraws masks)
     status: str = "ok"                       # "ok" | "no_hand" | "no_position" (hand seen, but no speed:
-                                             # never located in 3D, or only in isolated frames)
+                                             # never located in 3D, or only in isolated frames) | "error"
+                                             # (the input cannot give a track: `error` says why)
     times_s: np.ndarray | None = None        # (N,) seconds: presentation timestamps, else frame / fps
     cuts: list[int] = field(default_factory=list)   # frames that start a new scene (no speed across)
     hands: dict[str, HandTrack] | None = None       # per hand ("right", "left"), with --hand both
     params: dict = field(default_factory=dict)   # detector, registration, smoothing ... (provenance)
     diagnostics: dict = field(default_factory=dict)  # registration fitness, fallbacks, timings
+
+    @property
+    def error(self) -> str | None:
+        """Why the status is "error" (depth in the wrong units), else None."""
+        return str(self.diagnostics.get("error") or "the track failed") if self.status == "error" else None
 
     @property
     def valid_speed(self) -> np.ndarray:

@@ -109,9 +109,13 @@ def environment(env_file: str | os.PathLike | None = None) -> dict[str, str]:
     return env
 
 
-def default_vlm_spec(env_file: str | os.PathLike | None = None) -> str:
+def default_vlm_spec(env_file: str | os.PathLike | None = None, *, base_url: str | None = None) -> str:
     """The first backend that says it is preferred in this environment (an API key is set), else
-    the offline fallback."""
+    the offline fallback. Given a base URL (`--base-url` without `--vlm`), the first backend that
+    talks HTTP: the URL names an OpenAI-compatible server (a local one often needs no key)."""
+    if base_url:
+        e = next(e for e in BACKENDS if e.http)
+        return f"{e.name}:{e.default_arg}" if e.default_arg else e.name
     env = environment(env_file)
     for e in BACKENDS:
         if e.preferred is not None and e.preferred(env):
