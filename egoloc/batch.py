@@ -765,7 +765,8 @@ def _run_locked(tasks: list[ClipTask], single: bool, out: Path, cfg: Any, opts: 
     progress = progress or Progress(len(tasks), quiet=opts.quiet,
                                     bar=False if interactive else None)
     progress.say(f"egoloc: {len(tasks)} clip{'s' if len(tasks) != 1 else ''} -> {out} "
-                 f"(method {getattr(cfg, 'method', '?')}, vlm {vlm_spec_of(cfg)}, executor {opts.executor}, "
+                 f"(method {getattr(cfg, 'method', '?')}, vlm {vlm_spec_of(cfg)}"
+                 f"{' at ' + _endpoint_of(cfg, opts) if opts.base_url else ''}, executor {opts.executor}, "
                  f"jobs {opts.jobs}, run {run_id})")
     outcomes: list[ClipOutcome | None] = [None] * len(tasks)
     logged: set[int] = set()
