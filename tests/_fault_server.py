@@ -28,6 +28,15 @@ Echo modes (key hygiene: the caller's key quoted back in every shape a careless 
   200_echo       200, a valid answer that quotes the bearer token ("authorised with Bearer sk-...")
   200_b64        200, a valid answer that quotes the key base64-encoded
   200_fields     200, a valid answer with the key in finish_reason, model and system_fingerprint
+  200_percent    200, a valid answer quoting the key fully percent-encoded (%73%6B%2D...)
+  200_chunks     200, a valid answer quoting the key in 3-character chunks separated by spaces
+  200_fullwidth  200, a valid answer quoting the key in fullwidth letters (NFKC gives it back)
+  200_zero_width 200, a valid answer quoting the key with zero-width spaces between its characters
+Stream modes (written on the raw socket; the size and time limits of a request):
+  endless        200, a chunked body that never ends (until the client hangs up)
+  big            200, a valid completion of `big_bytes` bytes (Content-Length): the answer, then padding
+  drip_body      200, valid headers, then the body one byte every `drip_s` seconds
+  drip_headers   the status line, then header bytes one every `drip_s` seconds, without end
 
 `by_question(fn)` makes a policy from the order in which questions first arrive: fn(question
 index, attempt) -> mode, the same whatever the prompts and images are (no hash luck).
@@ -50,8 +59,23 @@ from vlm_server import LocalServer
 
 FAULTS = ("slow", "429", "500", "drop", "truncated", "empty_choices", "refusal", "refusal_field", "huge",
           "garbage", "wrong_json")
-ECHO = ("401_echo", "500_echo", "400_masked", "403_tail", "502_html", "200_echo", "200_b64", "200_fields")
-MODES = ("ok",) + FAULTS + ECHO
+ECHO = ("401_echo", "500_echo", "400_masked", "403_tail", "502_html", "200_echo", "200_b64", "200_fields",
+        "200_percent", "200_chunks", "200_fullwidth", "200_zero_width")
+STREAMS = ("endless", "big", "drip_body", "drip_headers")
+MODES = ("ok",) + FAULTS + ECHO + STREAMS
+
+
+def disguise(key: str, how: str) -> str:
+    """The key as a careless server might quote it: percent-encoded, chunked, fullwidth, zero-width."""
+    if how == "percent":
+        return "".join(f"%{b:02X}" for b in key.encode())
+    if how == "chunks":
+        return " ".join(key[i:i + 3] for i in range(0, len(key), 3))
+    if how == "fullwidth":
+        return "".join(chr(ord(c) + 0xFEE0) if "!" <= c <= "~" else c for c in key)
+    if how == "zero_width":
+        return "\u200b".join(key)
+    raise ValueError(how)
 
 Policy = Callable[[int, str, int], str]
 
@@ -136,7 +160,7 @@ class _Server(ThreadingHTTPServer):
 
 class FaultServer(LocalServer):
     def __init__(self, policy: Policy | str = "ok", *, hang_s: float = 2.0, retry_after: str = "0.05",
-                 port: int = 0, latency_s: float = 0.0):
+                 port: int = 0, latency_s: float = 0.0, drip_s: float = 0.5, big_bytes: int = 64 << 20):
         self.policy: Policy = constant(policy) if isinstance(policy, str) else policy
         self.hang_s = hang_s
         self.latency_s = latency_s            # every answer takes this long (a real API's latency)
@@ -144,6 +168,9 @@ class FaultServer(LocalServer):
         self.requests: list[dict] = []
         self.attempts: dict[str, int] = {}
         self.answered: set[str] = set()       # question keys that got a valid answer
+        self.drip_s, self.big_bytes = drip_s, big_bytes
+        self.served_s: list[float] = []       # how long each stream-mode request held its connection
+        self._stop = threading.Event()        # ends the endless modes when the server closes
         self._lock = threading.Lock()
         outer = self
 
@@ -197,7 +224,8 @@ class FaultServer(LocalServer):
                 if status == 200:
                     d = completion({"200_echo": f"Request authorised with {auth}. Answer: {answer}",
                                     "200_b64": f"token={base64.b64encode(key.encode()).decode()} Answer: {answer}",
-                                    "200_fields": answer}[mode])
+                                    "200_fields": answer}.get(mode) or
+                                   f"Request authorised with {disguise(key, mode[4:])}. Answer: {answer}")
                     if mode == "200_fields":
                         d["choices"][0]["finish_reason"] = f"stop ({key})"
                         d["model"] = key
@@ -218,6 +246,48 @@ class FaultServer(LocalServer):
                        }.get(mode, f"Incorrect API key provided: {auth} (echoed by a careless server)")
                 self._send(status, json.dumps({"error": {"message": msg, "type": "invalid_request_error"}}).encode(),
                            {"x-echo": auth})
+
+            def _raw(self, data: bytes) -> None:
+                self.wfile.write(data)
+                self.wfile.flush()
+
+            def _stream(self, mode, answer):
+                """The stream modes, on the raw socket, until done, the client hangs up or the server stops."""
+                t0 = time.perf_counter()
+                self.close_connection = True
+                try:
+                    if mode == "drip_headers":
+                        self._raw(b"HTTP/1.1 200 OK\r\ncontent-type: application/json\r\nx-drip: ")
+                        while not outer._stop.wait(outer.drip_s):
+                            self._raw(b"a")
+                    elif mode == "endless":
+                        self._raw(b"HTTP/1.1 200 OK\r\ncontent-type: application/json\r\n"
+                                  b"transfer-encoding: chunked\r\n\r\n")
+                        chunk = b"x" * 65536
+                        frame = b"%x\r\n%s\r\n" % (len(chunk), chunk)
+                        self._raw(b'5\r\n{"a":\r\n')
+                        while not outer._stop.is_set():
+                            self._raw(frame)
+                    else:
+                        body = json.dumps(completion(answer)).encode()
+                        if mode == "big":
+                            pad = outer.big_bytes - len(body)
+                            head, tail = body.split(b'", "refusal"', 1)
+                            body = head + b" " + b"x" * max(0, pad) + b'", "refusal"' + tail
+                        self._raw(b"HTTP/1.1 200 OK\r\ncontent-type: application/json\r\ncontent-length: %d\r\n\r\n"
+                                  % len(body))
+                        if mode == "big":
+                            for i in range(0, len(body), 1 << 20):
+                                self._raw(body[i:i + (1 << 20)])
+                        else:
+                            for i in range(len(body)):
+                                if outer._stop.wait(outer.drip_s):
+                                    break
+                                self._raw(body[i:i + 1])
+                finally:
+                    with outer._lock:
+                        outer.served_s.append(time.perf_counter() - t0)
+                    self._hangup()
 
             def _hangup(self):
                 self.close_connection = True
@@ -262,8 +332,14 @@ class FaultServer(LocalServer):
                     self._echo(mode, good_answer(base, kind, tiles))
                 elif mode == "wrong_json":
                     self._send(200, b'{"foo": [1, 2]}')
+                elif mode in STREAMS:
+                    self._stream(mode, good_answer(base, kind, tiles))
 
         self._serve(Handler, port, _Server)   # port: restart at the same address
+
+    def __exit__(self, *exc):
+        self._stop.set()
+        return super().__exit__(*exc)
 
     def _record(self, h, body, mode, key=None, kind=None, base=None):
         with self._lock:

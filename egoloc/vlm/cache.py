@@ -4,8 +4,12 @@ atomically: a rerun replays every answer and a killed batch resumes without payi
 The key covers everything that can change an answer: backend name, model, the prompt text, the
 sha256 of the image bytes, the frames shown, sampling parameters, trial index and the backend's
 cache scope (clip identity for sim/heuristic, weights fingerprint for hf). The file stores the
-raw reply text and token counts, never the key material, and never an API key.
-Only answers that parsed are stored; failures are retried on the next run.
+parsed answer (`answer`, in the parser's own words: "3", "-1", "Yes", "No", "contact"...), a short
+scrubbed excerpt of the reply (`text`, at most redact.KEPT_CHARS characters) and token counts, never
+the key material, and never an API key.
+Only answers that parsed are stored; failures are retried on the next run. Entries of format 1
+(the whole reply text, no parsed answer) are read once more: the client parses and scrubs their
+text and writes them again in the current format.
 """
 from __future__ import annotations
 
@@ -18,12 +22,14 @@ from pathlib import Path
 from ..cache import atomic_write_json, cache_root
 from .base import Backend, VLMRequest
 
-FORMAT = 1
+FORMAT = 2                 # of an entry file
+KEY_FORMAT = 1             # of the key material (unchanged: entries of format 1 are still found)
 
 
 @dataclass
 class CacheEntry:
-    text: str
+    text: str                  # format 2: a scrubbed excerpt of the reply; format 1: the whole reply
+    answer: str | None = None  # the parsed answer as the parser reads it back (format 2)
     prompt_tokens: int | None = None
     completion_tokens: int | None = None
     latency_s: float | None = None
@@ -33,7 +39,7 @@ class CacheEntry:
 
 def request_key(backend: Backend, req: VLMRequest) -> str:
     material = {
-        "format": FORMAT,
+        "format": KEY_FORMAT,
         "backend": backend.name,
         "model": backend.model,
         "params": backend.params(),
@@ -61,7 +67,7 @@ class ResponseCache:
     def get(self, key: str) -> CacheEntry | None:
         """The entry stored under `key`, or None: absent, unreadable, or JSON of another shape
         (a list, a string, a dict without the fields or with fields of the wrong type) is a miss,
-        rewritten by the next answer."""
+        rewritten by the next answer. An entry of format 1 comes back with `answer` None."""
         try:
             with open(self.path(key), "r", encoding="utf-8") as f:
                 d = json.load(f)
@@ -76,8 +82,12 @@ class ResponseCache:
 
 
 def _entry(d) -> CacheEntry | None:
-    if not isinstance(d, dict) or d.get("format") != FORMAT or not isinstance(d.get("text"), str):
+    if not isinstance(d, dict) or d.get("format") not in (1, FORMAT) or not isinstance(d.get("text"), str):
         return None
+    if d["format"] == FORMAT and not isinstance(d.get("answer"), str):
+        return None
+    if d["format"] == 1:
+        d = {k: v for k, v in d.items() if k != "answer"}
     num = (int, float)
     for k, types in (("prompt_tokens", (int,)), ("completion_tokens", (int,)), ("latency_s", num),
                      ("created", num)):

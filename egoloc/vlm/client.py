@@ -15,9 +15,10 @@ from .accounting import CallStats, cost_usd
 from .base import Backend, ClipContext, VLMReply, VLMRequest
 from .cache import CacheEntry, ResponseCache, request_key
 from .errors import PermanentError, TransientError
-from .parse import ParsedPair, ParsedState, ParsedTile, parse_pair, parse_state, parse_tile
+from .parse import (MAX_REPLY_CHARS, ParsedPair, ParsedState, ParsedTile, answer_text, parse_pair, parse_state,
+                    parse_tile)
 from .prompts import PROMPT_HASH, build_prompt, reask_prompt
-from .redact import scrub_value
+from .redact import kept_text, scrub_value
 from .retry import RateLimiter, call_with_retry, policy_from_env
 
 EVENTS = ("contact", "separation")
@@ -142,15 +143,20 @@ class VLMClient:
 
     # ---- machinery ----------------------------------------------------------------------------
     def _ask(self, req: VLMRequest, parse: Callable[[str], ParsedTile | ParsedState | ParsedPair]):
-        """-> (parsed or None, raw text, error, cached). Cache, then call; re-ask once if unreadable."""
+        """-> (parsed or None, kept raw text, error, cached). Cache, then call; re-ask once if
+        unreadable. The raw text handed on (to result.json, reports) and cached is `_kept`: scrubbed
+        and short; the cache keeps the parsed answer besides."""
         self._count(questions=1)
         key = request_key(self.backend, req) if self.use_cache else ""
         if self.use_cache:
             hit = self.cache.get(key)
             if hit is not None:
-                text = self._redact_text(hit.text)
-                p = parse(text)
+                # format 1 entries hold the whole reply: parsed, then written again, scrubbed and short
+                p = parse(hit.answer if hit.answer is not None else self._redact_text(hit.text))
                 if p.ok:                   # an entry the current parser cannot read is a miss
+                    text = self._kept(hit.text)
+                    if hit.answer is None:
+                        self.cache.put(key, replace(hit, text=text, answer=answer_text(p)))
                     self._count(cache_hits=1)
                     return p, text, None, True
         reply, err = self._call(req)
@@ -165,16 +171,17 @@ class VLMClient:
             reply2, err2 = self._call(replace(req, prompt=reask_prompt(req.prompt)))
             if reply2 is None:
                 self._count(failures=1)
-                return None, reply.text, f"unreadable reply ({first_error}); re-ask failed: {err2}", False
+                return None, self._kept(reply.text), f"unreadable reply ({first_error}); re-ask failed: {err2}", False
             reply, p, reasked = reply2, parse(reply2.text), True
             if not p.ok:
                 self._count(failures=1)
-                return None, reply.text, f"unreadable reply after one re-ask ({p.error})", False
+                return None, self._kept(reply.text), f"unreadable reply after one re-ask ({p.error})", False
+        text = self._kept(reply.text)
         if self.use_cache:
-            self.cache.put(key, CacheEntry(text=reply.text, prompt_tokens=reply.prompt_tokens,
+            self.cache.put(key, CacheEntry(text=text, answer=answer_text(p), prompt_tokens=reply.prompt_tokens,
                                            completion_tokens=reply.completion_tokens,
                                            latency_s=reply.extra.get("latency_s"), reasked=reasked))
-        return p, reply.text, None, False
+        return p, text, None, False
 
     def _call(self, req: VLMRequest) -> tuple[VLMReply | None, str | None]:
         """One backend question under the retry policy; accounts every attempt."""
@@ -187,10 +194,11 @@ class VLMClient:
             if not isinstance(reply, VLMReply):
                 reply = VLMReply(text="" if reply is None else str(reply))
             # the one place a server's words enter EgoLoc: scrubbed before anything parses,
-            # caches, records or shows them
-            reply = VLMReply(text=self._redact_text(reply.text), prompt_tokens=reply.prompt_tokens,
-                             completion_tokens=reply.completion_tokens,
-                             extra=scrub_value(dict(reply.extra), self._redact_text))
+            # caches, records or shows them (what the parser reads of a long reply, no more); the
+            # reply's other fields are kept short
+            reply = VLMReply(text=self._redact_text(str(reply.text)[:MAX_REPLY_CHARS]),
+                             prompt_tokens=reply.prompt_tokens, completion_tokens=reply.completion_tokens,
+                             extra=scrub_value(dict(reply.extra), self._kept))
             reply.extra.setdefault("latency_s", time.perf_counter() - t0)
             self._count(prompt_tokens=reply.prompt_tokens or 0, completion_tokens=reply.completion_tokens or 0,
                         cost_usd=cost_usd(self.backend.price_per_mtok, reply.prompt_tokens, reply.completion_tokens))
@@ -220,6 +228,10 @@ class VLMClient:
     def _redact(self, text: str) -> str:
         """An error message for the record: one line, scrubbed, at most 500 characters."""
         return self._redact_text(" ".join(self._redact_text(str(text)).split()))[:500]
+
+    def _kept(self, text: str) -> str:
+        """Server text as it is kept (redact.kept_text): scrubbed, at most KEPT_CHARS characters."""
+        return kept_text(text, self._redact_text)
 
     def _redact_text(self, text: str) -> str:
         red = getattr(self.backend, "redact", None)

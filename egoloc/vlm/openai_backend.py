@@ -6,6 +6,9 @@ are classified here (TransientError: timeout, connection, 429, 408/409, 5xx, gar
 PermanentError: other 4xx). The key is read from the environment (or a .env the user named)
 only. Every reply and error text is scrubbed of it (and of URL credentials) by the client
 (`Backend.redact`). Requests stay on the configured origin: a redirect elsewhere is a failed call.
+Each request has a deadline for the whole exchange (EGOLOC_VLM_DEADLINE, by default twice the
+timeout, which bounds each read) and a cap on the bytes received (EGOLOC_VLM_MAX_BYTES); a breach
+is a TransientError. The key must be printable ASCII, all an HTTP header can carry.
 """
 from __future__ import annotations
 
@@ -16,8 +19,8 @@ import time
 from ..errors import InputError
 from .accounting import price_for
 from .base import Backend, VLMReply, VLMRequest
-from .endpoint import (PROBE_TIMEOUT_S, RedirectRefused, check_base_url, refuse_cross_origin_redirects, safe_url,
-                       url_credentials)
+from .endpoint import (PROBE_TIMEOUT_S, ReplyRefused, bounded, check_base_url, limit_transports,
+                       refuse_cross_origin_redirects, refuse_encoded_replies, safe_url, url_credentials)
 from .errors import PermanentError, TransientError
 from .retry import env_setting
 
@@ -68,6 +71,8 @@ class OpenAIBackend(Backend):
             raise InputError(f"--detail {detail!r}: use one of {', '.join(DETAILS)}")
         if not self.timeout > 0:
             raise InputError(f"--timeout {timeout!r}: must be positive seconds")
+        self.deadline = env_setting("EGOLOC_VLM_DEADLINE", env) or 2.0 * self.timeout
+        self.max_bytes = int(env_setting("EGOLOC_VLM_MAX_BYTES", env))
         self.max_tokens = max_tokens
         self.reasoning = model.lower().startswith(_REASONING_PREFIXES) and not self.base_url
         self.price_per_mtok = price_for(model)
@@ -84,16 +89,22 @@ class OpenAIBackend(Backend):
                 raise InputError("--vlm openai: OPENAI_API_KEY is not set (export it, "
                                  "or give --base-url of a local OpenAI-compatible server)")
             key = LOCAL_KEY
+        check_key(key, "OPENAI_API_KEY")
         self._remember(key)
         return openai.OpenAI(api_key=key, base_url=self.base_url, timeout=self.timeout, max_retries=0,
                              http_client=self._http_client())
 
     def _http_client(self):
-        """The openai client's defaults, plus the hook that refuses redirects to another origin."""
+        """The openai client's defaults, plus the hooks that refuse redirects to another origin and
+        compressed replies, and connections that keep each request's deadline and size cap."""
         import openai
 
-        return openai.DefaultHttpxClient(timeout=self.timeout,
-                                         event_hooks={"request": [], "response": [refuse_cross_origin_redirects]})
+        client = openai.DefaultHttpxClient(
+            timeout=self.timeout, headers={"Accept-Encoding": "identity"},
+            event_hooks={"request": [], "response": [refuse_cross_origin_redirects, refuse_encoded_replies]})
+        if not limit_transports(client):
+            raise RuntimeError("this httpx has no connection pool to bound (EGOLOC_VLM_DEADLINE cannot be kept)")
+        return client
 
     def _remember(self, secret: str) -> None:
         if secret and secret != LOCAL_KEY:
@@ -123,7 +134,8 @@ class OpenAIBackend(Backend):
         import openai
 
         try:
-            self._client.with_options(timeout=timeout_s, max_retries=0).models.list()
+            with bounded(timeout_s, self.max_bytes):
+                self._client.with_options(timeout=timeout_s, max_retries=0).models.list()
         except openai.APITimeoutError:
             raise InputError(f"VLM endpoint {self.endpoint()} did not answer within {timeout_s:g} s") from None
         except openai.APIConnectionError as e:
@@ -150,28 +162,44 @@ class OpenAIBackend(Backend):
                 body["max_tokens"] = self.max_tokens
         return body
 
-    def complete(self, req: VLMRequest) -> VLMReply:
+    def _failure(self, e: Exception) -> Exception:
+        """The TransientError / PermanentError for an openai client error."""
         import openai
 
-        try:
-            resp = self._client.chat.completions.create(**self.request_body(req))
-        except RedirectRefused as e:
-            raise PermanentError(str(e)) from e
-        except openai.APITimeoutError as e:
-            raise TransientError(f"timeout after {self.timeout:g} s") from e
-        except openai.APIConnectionError as e:
+        if isinstance(e, openai.APITimeoutError):
+            return TransientError(f"timeout after {self.timeout:g} s")
+        if isinstance(e, openai.APIConnectionError):
             if _too_many_redirects(e):
-                raise PermanentError(f"too many redirects within {self.endpoint()}") from e
-            raise TransientError(f"connection error: {_cause(e, self.redact)} (endpoint {self.endpoint()})",
-                                 connection=True) from e
-        except openai.APIStatusError as e:
+                return PermanentError(f"too many redirects within {self.endpoint()}")
+            return TransientError(f"connection error: {_cause(e, self.redact)} (endpoint {self.endpoint()})",
+                                  connection=True)
+        if isinstance(e, openai.APIStatusError):
             status = e.status_code
             msg = self.redact(" ".join(str(getattr(e, "message", e)).split())[:300])
             if status == 429 or status in (408, 409) or status >= 500:
-                raise TransientError(f"HTTP {status}: {msg}", retry_after=_retry_after(e.response.headers)) from e
-            raise PermanentError(f"HTTP {status}: {msg}") from e
-        except (openai.APIResponseValidationError, ValueError) as e:   # 200 with a garbled body
-            raise TransientError(self.redact(f"unreadable response body: {type(e).__name__}")) from e
+                return TransientError(f"HTTP {status}: {msg}", retry_after=_retry_after(e.response.headers))
+            return PermanentError(f"HTTP {status}: {msg}")
+        if isinstance(e, openai.APIResponseValidationError):     # a 200 with a garbled body
+            return TransientError(self.redact(f"unreadable response body: {type(e).__name__}"))
+        return PermanentError(self.redact(" ".join(f"{type(e).__name__}: {e}".split())[:300]))
+
+    def complete(self, req: VLMRequest) -> VLMReply:
+        import openai
+
+        budget = None
+        try:
+            with bounded(self.deadline, self.max_bytes) as budget:
+                resp = self._client.chat.completions.create(**self.request_body(req))
+        except ReplyRefused as e:
+            raise PermanentError(str(e)) from e
+        except Exception as e:
+            if budget is not None and budget.breach:    # whatever the client made of the cut-off exchange
+                raise TransientError(budget.message()) from e
+            if isinstance(e, openai.APIError):
+                raise self._failure(e) from e
+            if isinstance(e, ValueError):               # 200 with a garbled body
+                raise TransientError(self.redact(f"unreadable response body: {type(e).__name__}")) from e
+            raise
         try:
             choice = resp.choices[0]
             msg = choice.message
@@ -183,6 +211,21 @@ class OpenAIBackend(Backend):
                         prompt_tokens=getattr(usage, "prompt_tokens", None) if usage else None,
                         completion_tokens=getattr(usage, "completion_tokens", None) if usage else None,
                         extra={"finish_reason": getattr(choice, "finish_reason", None)})
+
+
+def check_key(key: str, name: str) -> str:
+    """`key` if an HTTP header can carry it (printable ASCII, no spaces at its ends), else an
+    InputError naming the variable (never the key)."""
+    bad = next((i for i, c in enumerate(key) if not " " <= c <= "~"), None)
+    if bad is not None:
+        c = key[bad]
+        what = "a line break" if c in "\r\n" else ("a control character" if ord(c) < 32 or ord(c) == 127
+                                                    else "a non-ASCII character")
+        raise InputError(f"{name} holds {what} at position {bad + 1}: an HTTP header cannot carry it "
+                         f"(check how the key was copied)")
+    if key != key.strip():
+        raise InputError(f"{name} begins or ends with a space (check how the key was copied)")
+    return key
 
 
 def _cause(e: BaseException, redact) -> str:
@@ -218,6 +261,7 @@ class AzureBackend(OpenAIBackend):
             raise InputError(f"--vlm azure: {' and '.join(missing)} not set")
         check_base_url(endpoint or "", "AZURE_OPENAI_ENDPOINT")
         self.base_url = endpoint
+        check_key(key or "", "AZURE_OPENAI_API_KEY")
         self._remember(key or "")
         self.api_version = env.get("OPENAI_API_VERSION") or self.DEFAULT_API_VERSION
         return openai.AzureOpenAI(azure_endpoint=endpoint, api_key=key, api_version=self.api_version,

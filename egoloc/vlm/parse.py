@@ -25,7 +25,7 @@ class ParsedState:
     error: str | None = None
 
 
-_MAX_LEN = 20_000   # longer replies are cut: a rambling model must not make parsing slow
+MAX_REPLY_CHARS = 20_000   # longer replies are cut: a rambling model must not make parsing slow
 
 _REFUSAL = re.compile(
     r"\b(?:i\s*(?:can(?:no|')?t|am\s+(?:not\s+able|unable)\s+to|'m\s+(?:not\s+able|unable)\s+to|won't|will\s+not)"
@@ -44,7 +44,7 @@ _JSON_KEYS = ("answer", "final_answer", "number", "tile", "choice", "frame", "in
 
 def _clean(text: object) -> str:
     s = text if isinstance(text, str) else ("" if text is None else str(text))
-    s = s[:_MAX_LEN]
+    s = s[:MAX_REPLY_CHARS]
     s = re.sub(r"```[a-zA-Z]*", " ", s)
     s = re.sub(r"<think>.*?</think>", " ", s, flags=re.S | re.I)   # reasoning models' scratchpad
     return s.strip()
@@ -257,3 +257,13 @@ def parse_pair(text: object) -> ParsedPair:
         return ParsedPair(ok=False, error="no single answer of contact, separation or neither in the reply")
     except Exception as e:  # pragma: no cover
         return ParsedPair(ok=False, error=f"parser error: {type(e).__name__}")
+
+
+def answer_text(parsed: ParsedTile | ParsedState | ParsedPair) -> str:
+    """A parsed answer in the words its parser reads back to the same answer ("3", "-1", "Yes",
+    "No", "contact"): what the response cache stores."""
+    if isinstance(parsed, ParsedTile):
+        return "-1" if parsed.none else str(parsed.tile)
+    if isinstance(parsed, ParsedState):
+        return "Yes" if parsed.value else "No"
+    return str(parsed.value)

@@ -37,6 +37,8 @@ ENV_SETTINGS: dict[str, tuple[float, bool, bool, float]] = {
     "EGOLOC_VLM_BACKOFF": (1.0, False, False, 600.0),
     "EGOLOC_VLM_MAX_BACKOFF": (30.0, False, False, 3600.0),
     "EGOLOC_VLM_TIMEOUT": (60.0, False, True, 3600.0),
+    "EGOLOC_VLM_DEADLINE": (0.0, False, False, 7200.0),        # 0: twice the timeout
+    "EGOLOC_VLM_MAX_BYTES": (1_048_576, True, True, 1 << 30),
 }
 
 
