@@ -209,9 +209,12 @@ def test_the_missing_key_message_names_no_option_that_does_not_exist(monkeypatch
 
 
 BAD_NUMBERS = ["-1", "abc", "nan", "inf", "-inf", "1e999", "0x10", "--3", "1,5", "many"]
-SETTINGS = ["EGOLOC_VLM_RETRIES", "EGOLOC_VLM_BACKOFF", "EGOLOC_VLM_MAX_BACKOFF", "EGOLOC_VLM_TIMEOUT"]
+SETTINGS = ["EGOLOC_VLM_RETRIES", "EGOLOC_VLM_BACKOFF", "EGOLOC_VLM_MAX_BACKOFF", "EGOLOC_VLM_TIMEOUT",
+            "EGOLOC_VLM_DEADLINE", "EGOLOC_VLM_MAX_BYTES"]
 EXTRA_BAD = [("EGOLOC_VLM_RETRIES", "1.5"), ("EGOLOC_VLM_RETRIES", "1000"), ("EGOLOC_VLM_TIMEOUT", "0"),
-             ("EGOLOC_VLM_TIMEOUT", "-0.5"), ("EGOLOC_VLM_TIMEOUT", "1e-400"), ("EGOLOC_VLM_BACKOFF", "1e9")]
+             ("EGOLOC_VLM_TIMEOUT", "-0.5"), ("EGOLOC_VLM_TIMEOUT", "1e-400"), ("EGOLOC_VLM_BACKOFF", "1e9"),
+             ("EGOLOC_VLM_DEADLINE", "1e9"), ("EGOLOC_VLM_MAX_BYTES", "0"), ("EGOLOC_VLM_MAX_BYTES", "1.5"),
+             ("EGOLOC_VLM_MAX_BYTES", str(2 << 30))]
 
 
 @pytest.mark.parametrize("name,value", [(n, v) for n in SETTINGS for v in BAD_NUMBERS] + EXTRA_BAD)
@@ -231,7 +234,8 @@ def test_a_bad_vlm_setting_stops_evaluate_too(clips, tmp_path, monkeypatch, caps
 
 def test_good_vlm_settings_pass(clips, tmp_path, monkeypatch, capsys):
     for name, value in (("EGOLOC_VLM_RETRIES", "0"), ("EGOLOC_VLM_BACKOFF", "0"), ("EGOLOC_VLM_MAX_BACKOFF", "2.5"),
-                        ("EGOLOC_VLM_TIMEOUT", " 30 ")):
+                        ("EGOLOC_VLM_TIMEOUT", " 30 "), ("EGOLOC_VLM_DEADLINE", "0"),
+                        ("EGOLOC_VLM_MAX_BYTES", "65536")):
         monkeypatch.setenv(name, value)
     rc = main(["locate", str(clips / "t0"), "--out", str(tmp_path / "out"), "--vlm", "sim", "--quiet", "--no-report"])
     assert rc == 0, capsys.readouterr().err
