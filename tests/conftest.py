@@ -1,9 +1,19 @@
 """Shared test fixtures. Every test gets its own EGOLOC_CACHE so caches never leak between tests."""
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import pytest
+
+
+def pytest_configure(config):
+    """OMP_NUM_THREADS=N also limits OpenCV's pool, so the suite can be checked at 1 and 2 threads
+    (decisions must not depend on the thread count)."""
+    n = os.environ.get("OMP_NUM_THREADS", "")
+    if n.isdigit() and int(n) > 0:
+        import cv2
+        cv2.setNumThreads(int(n))
 
 SHARED = Path(__file__).resolve().parents[2] / "shared"
 DEMO_CLIPS = SHARED / "data" / "egoloc-demo"
