@@ -28,6 +28,7 @@ Echo modes (key hygiene: the caller's key quoted back in every shape a careless 
   200_echo       200, a valid answer that quotes the bearer token ("authorised with Bearer sk-...")
   200_b64        200, a valid answer that quotes the key base64-encoded
   200_fields     200, a valid answer with the key in finish_reason, model and system_fingerprint
+Disguised echoes (a valid answer that quotes the key in a form a plain search misses):
   200_percent    200, a valid answer quoting the key fully percent-encoded (%73%6B%2D...)
   200_chunks     200, a valid answer quoting the key in 3-character chunks separated by spaces
   200_fullwidth  200, a valid answer quoting the key in fullwidth letters (NFKC gives it back)
@@ -59,10 +60,10 @@ from vlm_server import LocalServer
 
 FAULTS = ("slow", "429", "500", "drop", "truncated", "empty_choices", "refusal", "refusal_field", "huge",
           "garbage", "wrong_json")
-ECHO = ("401_echo", "500_echo", "400_masked", "403_tail", "502_html", "200_echo", "200_b64", "200_fields",
-        "200_percent", "200_chunks", "200_fullwidth", "200_zero_width")
+ECHO = ("401_echo", "500_echo", "400_masked", "403_tail", "502_html", "200_echo", "200_b64", "200_fields")
+DISGUISED = ("200_percent", "200_chunks", "200_fullwidth", "200_zero_width")
 STREAMS = ("endless", "big", "drip_body", "drip_headers")
-MODES = ("ok",) + FAULTS + ECHO + STREAMS
+MODES = ("ok",) + FAULTS + ECHO + DISGUISED + STREAMS
 
 
 def disguise(key: str, how: str) -> str:
@@ -160,7 +161,8 @@ class _Server(ThreadingHTTPServer):
 
 class FaultServer(LocalServer):
     def __init__(self, policy: Policy | str = "ok", *, hang_s: float = 2.0, retry_after: str = "0.05",
-                 port: int = 0, latency_s: float = 0.0, drip_s: float = 0.5, big_bytes: int = 64 << 20):
+                 port: int = 0, latency_s: float = 0.0, drip_s: float = 0.5, big_bytes: int = 64 << 20,
+                 get_mode: str | None = None):
         self.policy: Policy = constant(policy) if isinstance(policy, str) else policy
         self.hang_s = hang_s
         self.latency_s = latency_s            # every answer takes this long (a real API's latency)
@@ -169,6 +171,7 @@ class FaultServer(LocalServer):
         self.attempts: dict[str, int] = {}
         self.answered: set[str] = set()       # question keys that got a valid answer
         self.drip_s, self.big_bytes = drip_s, big_bytes
+        self.get_mode = get_mode              # a stream mode for GET (the pre-flight) too; None: 404
         self.served_s: list[float] = []       # how long each stream-mode request held its connection
         self._stop = threading.Event()        # ends the endless modes when the server closes
         self._lock = threading.Lock()
@@ -182,6 +185,9 @@ class FaultServer(LocalServer):
 
             def do_GET(self):
                 outer._record(self, None, "get")
+                if outer.get_mode in STREAMS:
+                    self._stream(outer.get_mode, "1")
+                    return
                 self._send(404, b'{"error": {"message": "not here"}}')
 
             def do_POST(self):
@@ -328,7 +334,7 @@ class FaultServer(LocalServer):
                     self._send(200, json.dumps(d).encode())
                 elif mode == "garbage":
                     self._send(200, bytes(random.Random(key).getrandbits(8) for _ in range(300)))
-                elif mode in ECHO:
+                elif mode in ECHO or mode in DISGUISED:
                     self._echo(mode, good_answer(base, kind, tiles))
                 elif mode == "wrong_json":
                     self._send(200, b'{"foo": [1, 2]}')

@@ -267,13 +267,19 @@ def _every_echo(question: int, attempt: int) -> str:
 
 def scan_pieces(paths: list[Path], key: str, extra: bytes = b"") -> list[str]:
     """Files (and `extra` output) holding any piece of the key: the 4-character tail is looked
-    for in text files only (by chance it turns up in a few MB of image bytes)."""
+    for in text files only (by chance it turns up in a few MB of image bytes). Text files are also
+    read decoded (JSON and percent escapes, NFKC, without spaces or zero-width characters), so a
+    disguised key is found too."""
+    from egoloc.vlm.redact import normal_form
+
     hits = []
     text_suffixes = {".json", ".html", ".csv", ".log", ".txt", ".md", ".svg"}
     for root in paths:
         for p in [p for p in root.rglob("*") if p.is_file()]:
             data = p.read_bytes()
             ps = pieces(key) if p.suffix in text_suffixes else [x for x in pieces(key) if len(x) >= 8]
+            if p.suffix in text_suffixes:
+                data += normal_form(data.decode("utf-8", "replace"))[0].encode()
             if any(x.encode() in data for x in ps):
                 hits.append(str(p))
     if any(x.encode() in extra for x in pieces(key)):

@@ -20,7 +20,7 @@ from pathlib import Path
 import pytest
 
 from egoloc_command import EGOLOC
-from _fault_server import FaultServer, disguise
+from _fault_server import DISGUISED, FaultServer, by_question, disguise
 from egoloc.cli import main
 from egoloc.vlm import VLMClient, make_backend
 from egoloc.vlm.cache import FORMAT, ResponseCache, request_key
@@ -174,6 +174,21 @@ def test_the_limits_are_settings(knobs, tmp_path, monkeypatch):
     assert all(len(json.loads(p.read_text())["text"]) <= KEPT_CHARS for p in (tmp_path / "vc").rglob("*.json"))
 
 
+def test_the_endpoint_check_keeps_its_deadline(knobs):
+    """The pre-flight request: a drip is no answer (one line, within the probe's seconds); a
+    reply past the size cap is an answer (the server is there)."""
+    from egoloc.errors import InputError
+
+    with FaultServer("ok", get_mode="drip_headers", drip_s=0.1) as s:
+        b = make_backend("openai:gpt-4o", base_url=s.url)
+        t0 = time.perf_counter()
+        with pytest.raises(InputError, match="did not answer within 1 s"):
+            b.check_endpoint(timeout_s=1.0)
+        assert time.perf_counter() - t0 < 3.0
+    with FaultServer("ok", get_mode="endless") as s:
+        make_backend("openai:gpt-4o", base_url=s.url).check_endpoint(timeout_s=5.0)
+
+
 def test_a_compressed_reply_is_refused(knobs, tmp_path):
     from vlm_server import FakeOpenAI, Reply, completion
 
@@ -243,6 +258,28 @@ def test_a_64_mb_reply_is_not_stored(clip, tmp_path):
     assert res.stat().st_size < 200_000, res.stat().st_size
     sizes = [p.stat().st_size for p in (tmp_path / "cache" / "vlm").rglob("*.json")]
     assert sizes and max(sizes) < 2000, sizes
+
+
+def test_no_disguised_echo_reaches_any_output_of_a_whole_run(synth_factory, tmp_path):
+    """Every question answered with the key quoted in one of the disguises (by question order):
+    result.json, report.html, summary.csv and the cache hold no piece of it, read decoded too."""
+    from test_secrets import scan_pieces
+
+    clips = tmp_path / "clips"
+    for seed in (0, 1):
+        shutil.copytree(synth_factory(seed=seed, fps=10.0, duration_s=2.0), clips / f"c{seed}")
+    out, cache = tmp_path / "out", tmp_path / "cache"
+    env = dict(os.environ, OPENAI_API_KEY=KEY, EGOLOC_CACHE=str(cache), OPENAI_LOG="debug", **KNOBS)
+    with FaultServer(by_question(lambda q, a: DISGUISED[q % len(DISGUISED)])) as s:
+        p = subprocess.run([*EGOLOC, "locate", str(clips), "--out", str(out), "--vlm", "openai:gpt-4o",
+                            "--base-url", s.url], env=env, capture_output=True, timeout=240)
+        modes = s.modes()
+    assert p.returncode == 0 and b"Traceback" not in p.stderr, p.stderr[-3000:]
+    assert set(modes) == set(DISGUISED), modes                     # every disguise was served
+    results = "".join(r.read_text() for r in out.glob("*/result.json"))
+    assert results.count("Request authorised with ***. Answer: ") >= len(DISGUISED)     # kept, scrubbed
+    assert (out / "report.html").exists() and list((cache / "vlm").rglob("*.json"))
+    assert scan_pieces([out, cache], KEY, p.stdout + p.stderr) == []
 
 
 # ---- the key itself ---------------------------------------------------------------------------------

@@ -34,7 +34,8 @@ def register(sub) -> None:
                    help="image detail sent to openai:/azure: (default high; none leaves the field out, "
                         "for servers that reject it)")
     p.add_argument("--timeout", type=float, default=None, metavar="SECONDS",
-                   help="seconds per VLM request for openai:/azure: (default 60, or $EGOLOC_VLM_TIMEOUT)")
+                   help="seconds to wait for each read of a VLM reply for openai:/azure: (default 60, or "
+                        "$EGOLOC_VLM_TIMEOUT); a whole request gets twice that, or $EGOLOC_VLM_DEADLINE")
     p.add_argument("--temperature", type=float, default=None, metavar="T",
                    help="sampling temperature for openai:/azure: (default 0)")
     p.add_argument("--skip-existing", action="store_true",

@@ -152,7 +152,7 @@ class VLMClient:
             hit = self.cache.get(key)
             if hit is not None:
                 # format 1 entries hold the whole reply: parsed, then written again, scrubbed and short
-                p = parse(hit.answer if hit.answer is not None else self._redact_text(hit.text))
+                p = parse(hit.answer if hit.answer is not None else self._redact_text(hit.text[:MAX_REPLY_CHARS]))
                 if p.ok:                   # an entry the current parser cannot read is a miss
                     text = self._kept(hit.text)
                     if hit.answer is None:

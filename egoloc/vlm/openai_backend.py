@@ -129,17 +129,19 @@ class OpenAIBackend(Backend):
         return safe_url(self.base_url) or "https://api.openai.com/v1"
 
     def check_endpoint(self, timeout_s: float = PROBE_TIMEOUT_S) -> None:
-        """One cheap request (GET models, no retries, `timeout_s`): any HTTP answer, an error
-        status or a redirect included, means the server is there; no answer is an InputError."""
+        """One cheap request (GET models, no retries, `timeout_s` for the whole exchange): any HTTP
+        answer, an error status, a redirect or a reply past the size cap included, means the server
+        is there; no answer is an InputError."""
         import openai
 
+        budget = None
         try:
-            with bounded(timeout_s, self.max_bytes):
+            with bounded(timeout_s, self.max_bytes) as budget:     # a drip is no answer; a flood is one
                 self._client.with_options(timeout=timeout_s, max_retries=0).models.list()
         except openai.APITimeoutError:
             raise InputError(f"VLM endpoint {self.endpoint()} did not answer within {timeout_s:g} s") from None
         except openai.APIConnectionError as e:
-            if not _too_many_redirects(e):
+            if not _too_many_redirects(e) and not (budget is not None and budget.breach == "size"):
                 raise InputError(f"cannot reach the VLM endpoint {self.endpoint()} ({_cause(e, self.redact)})") \
                     from None
         except Exception:   # an HTTP answer of any kind (404, 401, a redirect, an odd body): reachable
