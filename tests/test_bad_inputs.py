@@ -439,6 +439,78 @@ def _focal(fx: float) -> Callable[[Path], list[str]]:
     return lambda t: [str(clip_dir(t, depth=flat_depth(800), intrinsics={"fx": fx, "fy": fx, "cx": 32, "cy": 24}))]
 
 
+def _repeated_timestamps_mkv(t: Path) -> list[str]:
+    """20 frames at 20 fps whose timestamps come in pairs (0, 0, 100, 100 ... ms), in a Matroska
+    file whose stream rate is its time base (1000): the container's rate is no frame rate."""
+    import av
+
+    path = t / "pairs.mkv"
+    with av.open(str(path), "w") as out:
+        s = out.add_stream("mpeg4", rate=1000)
+        s.width, s.height, s.pix_fmt = W, H, "yuv420p"
+        s.codec_context.max_b_frames = 0
+        n = 0
+
+        def mux(packets):
+            nonlocal n
+            for pk in packets:
+                pk.pts = pk.dts = (n // 2) * 100
+                n += 1
+                out.mux(pk)
+        for i in range(20):
+            f = av.VideoFrame.from_ndarray(np.full((H, W, 3), 10 * i, np.uint8), format="rgb24")
+            f.pts = i
+            mux(s.encode(f))
+        mux(s.encode())
+    return [str(path)]
+
+
+def _repeated_timestamps_check(tr: dict) -> None:
+    assert abs(tr["fps"] - 20.0) < 0.5, tr["fps"]
+    assert any("timestamps repeat" in w and "average rate" in w for w in tr["warnings"]), tr["warnings"]
+    times = tr.get("time_s") or [i / tr["fps"] for i in range(tr["num_frames"])]
+    assert abs(times[-1] - 19 / 20.0) < 0.05, times[-1]
+
+
+def _both_color(t: Path) -> list[str]:
+    d = clip_dir(t)
+    mp4(d / "color.mp4", 12)
+    return [str(d)]
+
+
+def _units_check(hint: str):
+    def check(doc: dict) -> None:
+        assert doc["status"] == "error"
+        w = [x for x in doc["warnings"] if "wrong units" in x]
+        assert len(w) == 1 and hint in w[0] and "0.1-10 m" in w[0], doc["warnings"]
+        if "vlm_calls" in doc:               # locate: nothing asked, nothing reported
+            assert doc["vlm_calls"] == 0 and doc["contact_frame"] is None and doc["separation_frame"] is None
+            assert "wrong units" in doc["error"]
+    return check
+
+
+def _metres_as_uint16(t: Path) -> list[str]:   # 1 m and 2 m stored as the integers 1 and 2
+    return [str(clip_dir(t, depth=lambda i, m: np.where(m > 0, 1, 2).astype(np.uint16)))]
+
+
+def _mm_with_scale_1(t: Path) -> list[str]:
+    return [str(clip_dir(t, depth=flat_depth(800), meta={"depth_scale": 1.0}))]
+
+
+_NULL_TWICE = {"contact_frame": 3, "separation_frame": 8,
+               "interactions": [{"hand": None, "contact_frame": 3, "separation_frame": 8}] * 2}
+_RIGHT_TWICE = {"contact_frame": 3, "separation_frame": 8,
+                "interactions": [{"hand": "right", "contact_frame": 3, "separation_frame": 8}] * 2}
+
+
+def _heur(b: Callable[[Path], list[str]], *extra: str) -> Callable[[Path], list[str]]:
+    return lambda t: b(t) + ["--vlm", "heuristic", *extra]
+
+
+def _prompt_object(want):
+    return lambda r: r["status"] != "error" and r["provenance"]["prompts"]["object"] == want
+
+
 CASES: list[Case] = [
     # ---- containers and videos
     Case("empty-file", _empty, err="empty file"),
@@ -620,6 +692,39 @@ CASES: list[Case] = [
          err="clips.txt: larger than 64 MB"),
     Case("sim-annotation-nested", lambda t: [str(_file_as(clip_dir(t), "annotation.json", DEEP.encode())), "--vlm", "sim"],
          cmd="locate", err="annotation.json: not valid JSON (nested"),
+    # ---- reliability round 3: units, timestamps, ambiguous inputs, option values
+    # depth in the wrong units: nearly all of it outside 0.1-10 m is named, and nothing is reported
+    Case("depth-metres-as-uint16", _metres_as_uint16, rc=0, status="error", check=_units_check("metres stored")),
+    Case("depth-mm-with-scale-1", _mm_with_scale_1, rc=0, status="error", check=_units_check("depth_scale 0.001")),
+    Case("locate-depth-metres-as-uint16", _heur(_metres_as_uint16), cmd="locate", rc=1, status="error",
+         err="wrong units", check=_units_check("metres stored")),
+    Case("locate-depth-mm-with-scale-1", _heur(_mm_with_scale_1), cmd="locate", rc=1, status="error",
+         err="wrong units", check=_units_check("millimetre depth needs depth_scale 0.001")),
+    Case("video-repeated-timestamps", _repeated_timestamps_mkv, rc=0, check=_repeated_timestamps_check),
+    Case("color-mp4-and-color-folder", _both_color, rc=0, status="ok",
+         check=lambda tr: any("both color.mp4 and color/" in w and "read from color/" in w for w in tr["warnings"])),
+    Case("evaluate-unnamed-hand-listed-twice", _eval_data(_NULL_TWICE), cmd="evaluate",
+         err="the interaction of contact 3 and separation 8 is listed twice (no hand named)"),
+    Case("evaluate-right-hand-listed-twice", _eval_data(_RIGHT_TWICE), cmd="evaluate",
+         err="two interactions of the right hand overlap"),
+    Case("locate-anchor-edge-rel-nan", _heur(lambda t: [str(clip_dir(t))], "--set", "anchor_edge=rel:nan"),
+         cmd="locate", err="anchor_edge must be none, clip or rel:F with F a finite number"),
+    Case("locate-trials-1e9", _heur(lambda t: [str(clip_dir(t))], "--trials", "1000000000"), cmd="locate",
+         err="argument --trials: must be in 1..1000"),
+    Case("evaluate-trials-1e9", lambda t: _eval_data({"contact_frame": 3, "separation_frame": 8})(t)[:-4] + [
+        "--vlm", "heuristic", "--trials", "1000000000"], cmd="evaluate", err="argument --trials: must be in 1..1000"),
+    Case("locate-seed-negative", _heur(lambda t: [str(clip_dir(t))], "--seed", "-1"), cmd="locate",
+         err="argument --seed: must be in 0..4294967295 (got -1)"),
+    Case("evaluate-seed-negative", lambda t: _eval_data({"contact_frame": 3, "separation_frame": 8})(t) + [
+        "--seed", "-1"], cmd="evaluate", err="argument --seed: must be in 0.."),
+    Case("evaluate-grid-empty-item", lambda t: _eval_data({"contact_frame": 3, "separation_frame": 8})(t) + [
+        "--grid", "2,,3"], cmd="evaluate", err="--grid must be N or a comma list like 2,3,4 (got '2,,3')"),
+    Case("locate-set-object", _heur(lambda t: [str(clip_dir(t))], "--set", "object=mug"), cmd="locate", rc=0,
+         check=_prompt_object("mug")),
+    Case("locate-set-object-empty", _heur(lambda t: [str(clip_dir(t))], "--set", "object="), cmd="locate", rc=0,
+         check=_prompt_object(None)),
+    Case("locate-object-empty", _heur(lambda t: [str(clip_dir(t))], "--object", ""), cmd="locate",
+         err="--object must be a short one-line phrase"),
 ]
 
 
