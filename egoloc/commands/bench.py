@@ -7,7 +7,10 @@ time: on a shared machine the wall time grows with other processes' load, CPU ti
 The per-stage times come from the track's own accounting. Writes DIR/bench.json."""
 from __future__ import annotations
 
-from ._args import check_fps, size
+from ..localize.types import MAX_SEED
+from ._args import bounded_int, check_fps, size
+
+MAX_REPEAT = 100        # track runs per clip (the median is reported)
 
 
 def _cpu_model() -> str:
@@ -49,11 +52,13 @@ def register(sub) -> None:
     p.add_argument("--size", type=size, default=(640, 480), metavar="WxH")
     p.add_argument("--fps", type=float, default=30.0)
     p.add_argument("--frames", type=int, default=90)
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=bounded_int(0, MAX_SEED), default=0, metavar="S",
+                   help=f"seed of the synthetic clip (0..{MAX_SEED})")
     p.add_argument("--ego-motion", choices=["none", "mild", "strong"], default="strong")
     p.add_argument("--registration", choices=["auto", "features", "small_gicp", "open3d"], default="auto",
                    help="ego-motion method to time (default auto: features, GICP fallback)")
-    p.add_argument("--repeat", type=int, default=1, metavar="K", help="track K times, report the median run")
+    p.add_argument("--repeat", type=bounded_int(1, MAX_REPEAT), default=1, metavar="K",
+                   help=f"track K times, report the median run (1..{MAX_REPEAT})")
     p.add_argument("--video", default=None, metavar="FILE",
                    help="also time a real video (or clip directory): the \"video\" entry of bench.json")
     p.add_argument("--threads", type=int, default=None, metavar="N",
@@ -138,8 +143,6 @@ def run(args) -> int:
 
     if args.frames < 2:
         raise InputError(f"--frames must be at least 2 (got {args.frames})")
-    if args.repeat < 1:
-        raise InputError(f"--repeat must be at least 1 (got {args.repeat})")
     check_fps(args.fps)
     duration = args.frames / args.fps
     if not 1.5 <= duration <= 600:

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 
 
@@ -28,8 +29,8 @@ def run(args: argparse.Namespace) -> int:
 
     if args.fps is not None and not 0 < args.fps <= 1000:
         raise InputError(f"--fps must be in (0, 1000] (got {args.fps})")
-    if args.depth_scale is not None and not args.depth_scale > 0:
-        raise InputError(f"--depth-scale must be positive (got {args.depth_scale})")
+    if args.depth_scale is not None and not (args.depth_scale > 0 and math.isfinite(args.depth_scale)):
+        raise InputError(f"--depth-scale must be a positive finite number (got {args.depth_scale})")
     clips = convert(args.fmt, args.src, args.out, fps=args.fps, intrinsics=args.intrinsics,
                     depth_scale=args.depth_scale, annotations=args.annotations, link=args.link)
     for c in clips:

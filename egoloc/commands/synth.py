@@ -4,15 +4,20 @@ from __future__ import annotations
 import sys
 
 from ..errors import InputError
-from ._args import check_fps, size
+from ..localize.types import MAX_SEED
+from ._args import bounded_int, check_fps, size
+
+MAX_CLIPS = 10_000      # clip folders are numbered synth_0000 .. synth_9999
 
 
 def register(sub) -> None:
     p = sub.add_parser("synth", help="render synthetic RGB-D egocentric clips with exact ground truth",
                        description="Render N synthetic clips (format v1) into OUT/synth_0000, OUT/synth_0001, ...")
     p.add_argument("out", metavar="OUT", help="output folder")
-    p.add_argument("--clips", type=int, required=True, metavar="N", help="number of clips")
-    p.add_argument("--seed", type=int, default=0, help="dataset seed (clip k uses seed*1000+k)")
+    p.add_argument("--clips", type=bounded_int(1, MAX_CLIPS), required=True, metavar="N",
+                   help=f"number of clips (1..{MAX_CLIPS})")
+    p.add_argument("--seed", type=bounded_int(0, MAX_SEED), default=0, metavar="S",
+                   help=f"dataset seed, 0..{MAX_SEED} (clip k uses seed*1000+k)")
     p.add_argument("--fps", type=float, default=30.0, help="frame rate (30: ~3.5 s clips; below 15: ~6 s clips)")
     p.add_argument("--clutter", choices=["low", "medium", "high"], default="low",
                    help="objects on the desk: low 1, medium 3, high 6 (target included)")
@@ -35,8 +40,6 @@ def register(sub) -> None:
 
 
 def run(args) -> int:
-    if args.clips < 1:
-        raise InputError(f"--clips must be at least 1 (got {args.clips})")
     check_fps(args.fps)
     if args.duration is not None and not (1.5 <= args.duration <= 600):
         raise InputError(f"--duration must be in [1.5, 600] seconds (got {args.duration})")
