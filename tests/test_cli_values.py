@@ -3,7 +3,7 @@ inf, 1e12 and the empty string; 1e12 written out too for whole-number options, w
 "1e12" as it is), either runs (exit 0) or stops with one `egoloc: error: ...` line (exit 2):
 never an internal error, a traceback or a hang. The options are read from the parser itself, so
 an option added later is swept too; `locate --set KEY=` is swept for every key of every method
-and sampling. Each command starts from a small valid command line, and one option at a time is
+and sampling, and the openai: backend's options once more with that backend (a local server). Each command starts from a small valid command line, and one option at a time is
 replaced."""
 from __future__ import annotations
 
@@ -62,11 +62,15 @@ def _base(cmd: str, i: dict) -> tuple[list[str], dict[str, str]]:
         "convert": ([i["rec"], "c"], {"--from": "realsense"}),
         "review": ([i["located"]], {"--export": "e"}),
         "review-serve": ([i["located"]], {}),
+        "locate-openai": ([i["clip"]], {"--out": "o", "--vlm": "openai:gpt-4o", "--base-url": i.get("url", "")}),
     }[cmd]
 
 
 #: flags every run of the command gets (quiet, no HTML report, no browser)
-_FLAGS = {"locate": ["--quiet", "--no-report"], "review": ["--no-browser"], "review-serve": ["--no-browser"]}
+_FLAGS = {"locate": ["--quiet", "--no-report"], "locate-openai": ["--quiet", "--no-report"],
+          "review": ["--no-browser"], "review-serve": ["--no-browser"]}
+#: the options of the openai: backend, swept again with it (against a local server)
+_OPENAI = ("--base-url", "--detail", "--timeout", "--temperature", "--rate-limit", "--jobs")
 
 
 def _value_actions(cmd: str) -> list[argparse.Action]:
@@ -136,7 +140,8 @@ def _offline(monkeypatch, tmp_path):
     monkeypatch.setenv("EGOLOC_CACHE", str(tmp_path / "cache"))
 
 
-COMMANDS = ["demo", "synth", "track", "locate", "evaluate", "bench", "convert", "review", "review-serve"]
+COMMANDS = ["demo", "synth", "track", "locate", "locate-openai", "evaluate", "bench", "convert", "review",
+            "review-serve"]
 
 
 def _label(a: argparse.Action) -> str:
@@ -145,7 +150,7 @@ def _label(a: argparse.Action) -> str:
 
 @pytest.mark.timeout(900)
 @pytest.mark.parametrize("base", COMMANDS)
-def test_every_option_with_odd_values_runs_or_is_one_line(base, inputs, tmp_path, monkeypatch, capsys):
+def test_every_option_with_odd_values_runs_or_is_one_line(base, inputs, tmp_path, monkeypatch, capsys, request):
     cmd = base.split("-")[0]
     if cmd == "review":     # serving: bind, print the URL, then stop at once instead of serving forever
         from egoloc.review import server
@@ -155,10 +160,23 @@ def test_every_option_with_odd_values_runs_or_is_one_line(base, inputs, tmp_path
     assert actions, cmd
     if base == "review-serve":
         actions = [a for a in actions if "--export" not in a.option_strings]
+    if base == "locate-openai":
+        from vlm_server import FakeOpenAI, completion
+
+        def respond(body):
+            return completion("yes" if "yes or no" in body["messages"][0]["content"][0]["text"] else "2")
+
+        server = FakeOpenAI(responder=respond).__enter__()
+        request.addfinalizer(lambda: server.__exit__(None, None, None))
+        inputs = {**inputs, "url": server.url}
+        monkeypatch.setenv("OPENAI_API_KEY", "sk-test-sweep-0123456789")
+        actions = [a for a in actions if set(a.option_strings) & set(_OPENAI)]
     cases = [("(as it is)", None, "", ())]                                 # the base command line runs
     cases += [(_label(a), a, v, ()) for a in actions for v in VALUES + [BIG_INT] * _takes_int(a)]
     bad = _sweep(base, inputs, tmp_path, monkeypatch, capsys, cases)
     assert not bad, "\n".join(bad)
+    if base == "locate-openai":
+        assert server.requests          # the runs that went ahead asked the server
 
 
 def _set_keys() -> list[tuple[str, str, str | None]]:

@@ -49,6 +49,9 @@ def test_timeout_applies_per_request(tmp_path, monkeypatch):
     (["--detail", "ultra"], "invalid choice"),
     (["--temperature", "3"], "--temperature must be between 0 and 2"),
     (["--timeout", "0"], "--timeout"),
+    (["--timeout", "inf"], "at most 3600 seconds"),          # no wait without end: the deadline is twice it
+    (["--timeout", "1e12"], "at most 3600 seconds"),
+    (["--timeout", "nan"], "must be more than 0"),
     (["--vlm", "heuristic", "--detail", "low"], "--detail applies to the openai: and azure: backends only"),
     (["--vlm", "sim", "--temperature", "0.2", "--timeout", "5"], "--timeout/--temperature apply to"),
 ])

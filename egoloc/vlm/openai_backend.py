@@ -22,7 +22,7 @@ from .base import Backend, VLMReply, VLMRequest
 from .endpoint import (PROBE_TIMEOUT_S, ReplyRefused, bounded, check_base_url, limit_transports,
                        refuse_cross_origin_redirects, refuse_encoded_replies, safe_url, url_credentials)
 from .errors import PermanentError, TransientError
-from .retry import env_setting
+from .retry import ENV_SETTINGS, env_setting
 
 DETAILS = ("high", "low", "auto", "none")
 _REASONING_PREFIXES = ("o1", "o3", "o4", "gpt-5")   # reject temperature/top_p/max_tokens
@@ -69,8 +69,9 @@ class OpenAIBackend(Backend):
         self.detail = (detail or "high").lower()
         if self.detail not in DETAILS:
             raise InputError(f"--detail {detail!r}: use one of {', '.join(DETAILS)}")
-        if not self.timeout > 0:
-            raise InputError(f"--timeout {timeout!r}: must be positive seconds")
+        most = ENV_SETTINGS["EGOLOC_VLM_TIMEOUT"][3]     # the variable's bound: an endless wait has no deadline
+        if not 0 < self.timeout <= most:
+            raise InputError(f"--timeout {timeout!r}: must be more than 0 and at most {most:g} seconds")
         self.deadline = env_setting("EGOLOC_VLM_DEADLINE", env) or 2.0 * self.timeout
         self.max_bytes = int(env_setting("EGOLOC_VLM_MAX_BYTES", env))
         self.max_tokens = max_tokens
