@@ -751,15 +751,26 @@ def run_batch(inputs: Sequence[str], out: str | Path, cfg: Any, opts: BatchOptio
     tasks, single = plan(inputs, out, cfg, opts, run_id)
     out.mkdir(parents=True, exist_ok=True)
     lock = BatchLock(out, run_id)
-    lock.acquire()
+    outcomes: list[ClipOutcome | None] = [None] * len(tasks)
+    logged: set[int] = set()           # clips whose batch.log line is written
+    whole = False
     try:
-        return _run_locked(tasks, single, out, cfg, opts, run_id, progress)
+        with _signals_held():          # a Ctrl-C now cannot leave a lock that no one releases
+            lock.acquire()
+        res = _run_locked(tasks, single, out, cfg, opts, run_id, progress, outcomes, logged)
+        whole = True
+        return res
     finally:
-        lock.release()
+        # however it stopped (Ctrl-C, SIGTERM, an error; even before a clip started or while the
+        # progress line was being cleared), what is on disk is the truth; a second Ctrl-C waits
+        with _signals_held():
+            if lock.held and not single and not whole:
+                _rebuild_summary(out, tasks, outcomes, logged, run_id)
+            lock.release()
 
 
 def _run_locked(tasks: list[ClipTask], single: bool, out: Path, cfg: Any, opts: BatchOptions, run_id: str,
-                progress: Progress | None) -> BatchResult:
+                progress: Progress | None, outcomes: list, logged: set[int]) -> BatchResult:
     # the human backend asks its questions on this terminal: plain lines, no bar to redraw over them
     interactive = _interactive(cfg)
     progress = progress or Progress(len(tasks), quiet=opts.quiet,
@@ -767,8 +778,6 @@ def _run_locked(tasks: list[ClipTask], single: bool, out: Path, cfg: Any, opts: 
     progress.say(f"egoloc: {len(tasks)} clip{'s' if len(tasks) != 1 else ''} -> {out} "
                  f"(method {getattr(cfg, 'method', '?')}, vlm {vlm_spec_of(cfg)}, executor {opts.executor}, "
                  f"jobs {opts.jobs}, run {run_id})")
-    outcomes: list[ClipOutcome | None] = [None] * len(tasks)
-    logged: set[int] = set()
     streak, stopped = [0], [None]
     found_all = bool(getattr(cfg, "finds_all", False))
     inter_rows: dict[int, dict] = {}       # clip index -> its result's interactions (interactions.csv)
@@ -836,18 +845,12 @@ def _run_locked(tasks: list[ClipTask], single: bool, out: Path, cfg: Any, opts: 
         return run_clip(t, progress.for_clip(t.name))
 
     t0 = time.monotonic()
-    whole = False
-    try:
+    try:   # a stop part-way: run_batch rebuilds the summary from disk
         execute(fn_inline if inline else run_clip, tasks, on_done, executor=opts.executor, jobs=opts.jobs,
                 ray_address=opts.ray_address, quiet=opts.quiet, on_error=on_error, adjust=share,
                 stop=lambda: stopped[0] is not None, timeout_s=timeout_s, on_lost=on_lost)
-        whole = True
     finally:
         progress.close()
-        if not single and not whole:
-            # stopped early (Ctrl-C, SIGTERM, an error): what is on disk is the truth
-            with _signals_held():
-                _rebuild_summary(out, tasks, outcomes, logged, run_id)
     if stopped[0] is not None:
         print(f"egoloc: {stopped[0]}", file=sys.stderr, flush=True)
         for i, t in enumerate(tasks):
@@ -922,18 +925,38 @@ def _rebuild_summary(out: Path, tasks: list[ClipTask], outcomes: list, logged: s
 
 
 class _signals_held:
-    """SIGINT and SIGTERM wait (main thread, POSIX) while the summary is rewritten after a stop:
-    a second Ctrl-C then cannot cut the rewrite short; it takes effect right after."""
+    """The signals (default SIGINT and SIGTERM) wait until the block ends, then take effect (main
+    thread only). Used while the summary is rewritten after a stop (a second Ctrl-C cannot cut it
+    short) and while worker processes are started (they inherit the blocked mask, so a Ctrl-C in
+    their first moments, before they ignore it, prints no traceback). The Python handlers are
+    deferred as well as the mask blocked: a signal that another thread (a native library's)
+    takes is recorded, not raised half-way through the block."""
+
+    def __init__(self, signals: Iterable[int] = (signal.SIGINT, signal.SIGTERM)):
+        self.signals = set(signals)
 
     def __enter__(self):
-        self.held = (threading.current_thread() is threading.main_thread() and hasattr(signal, "pthread_sigmask"))
-        if self.held:
-            self.old = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT, signal.SIGTERM})
+        self.held = threading.current_thread() is threading.main_thread()
+        self.got: list[int] = []
+        self.handlers: dict = {}
+        self.mask = None
+        if not self.held:
+            return self
+        for s in self.signals:
+            self.handlers[s] = signal.signal(s, lambda n, f: self.got.append(n))
+        if hasattr(signal, "pthread_sigmask"):
+            self.mask = signal.pthread_sigmask(signal.SIG_BLOCK, self.signals)
         return self
 
     def __exit__(self, *exc):
-        if self.held:
-            signal.pthread_sigmask(signal.SIG_SETMASK, self.old)
+        if not self.held:
+            return False
+        if self.mask is not None:
+            signal.pthread_sigmask(signal.SIG_SETMASK, self.mask)   # a pending one arrives: recorded
+        for s, h in self.handlers.items():
+            signal.signal(s, h if h is not None else signal.SIG_DFL)
+        for s in dict.fromkeys(self.got):         # each one that came, once, to its own handler
+            signal.raise_signal(s)
         return False
 
 
@@ -1148,6 +1171,8 @@ def _worker_init(parent_pid: int | None = None, slots: tuple | None = None) -> N
     # workers with SIGTERM (so a worker never records a half-done clip as failed)
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, _worker_sigterm)
+    if hasattr(signal, "pthread_sigmask"):     # started with SIGINT held (pool_results): ignored now
+        signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
     if parent_pid is not None:
         _stop_with_parent(parent_pid)
 
@@ -1236,8 +1261,9 @@ def pool_results(fn: Callable[[Any], Any], items: Sequence[Any], workers: int,
     losses = [0] * len(items)
     todo = list(range(len(items)))
     while todo:
-        ex = ProcessPoolExecutor(max_workers=max(1, min(workers, len(todo))), mp_context=ctx,
-                                 initializer=_worker_init, initargs=(os.getpid(), (pids, since)))
+        with _signals_held({signal.SIGINT}):   # the workers start with Ctrl-C held, until they ignore it
+            ex = ProcessPoolExecutor(max_workers=max(1, min(workers, len(todo))), mp_context=ctx,
+                                     initializer=_worker_init, initargs=(os.getpid(), (pids, since)))
         procs: dict = {}
         for i in todo:
             pids[i] = 0
@@ -1246,7 +1272,8 @@ def pool_results(fn: Callable[[Any], Any], items: Sequence[Any], workers: int,
         late: dict[int, float] = {}        # item -> when its worker was told to stop (past its limit)
         cancelled = False
         try:
-            futs = {ex.submit(_worker_call, fn, items[i], i): i for i in todo}
+            with _signals_held({signal.SIGINT}):   # submit starts the worker processes
+                futs = {ex.submit(_worker_call, fn, items[i], i): i for i in todo}
             procs.update(getattr(ex, "_processes", None) or {})
             todo = []
             pending = set(futs)

@@ -130,7 +130,7 @@ def _check_summary_lists_every_finished_clip(out: Path) -> int:
     assert not missing, f"finished clips missing from summary.csv: {missing}"
     for name, status in finished.items():
         assert rows[name]["status"] == status
-    log = (out / LOG).read_text()
+    log = (out / LOG).read_text() if finished else ""
     for name in finished:
         assert f"clip={name} " in log, (name, log)
     assert not (out / LOCK).exists()
