@@ -219,7 +219,7 @@ def _to_rgb8(img: np.ndarray, path: object) -> np.ndarray:
     return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
 
 
-def _imread(path: Path) -> np.ndarray | None:
+def read_image(path: Path) -> np.ndarray | None:
     """An image file decoded as cv2.imread would (IMREAD_UNCHANGED), but read as bytes and given
     to cv2.imdecode: only a regular file is read (a FIFO is refused, never waited on) and any
     file name the OS allows works (OpenCV's own file opening takes only names it can encode).
@@ -241,7 +241,7 @@ def _imread(path: Path) -> np.ndarray | None:
 
 
 def read_image_rgb(path: Path) -> np.ndarray:
-    img = _imread(path)
+    img = read_image(path)
     if img is None:
         raise InputError(f"{path}: unreadable image file")
     return _to_rgb8(img, path)
@@ -403,7 +403,7 @@ class Clip:
         if not self.depth_files:
             raise InputError(f"{self.path}: clip has no depth")
         p = self.depth_files[i]
-        d = _imread(p)
+        d = read_image(p)
         if d is None:
             raise InputError(f"{p}: unreadable depth PNG")
         check_depth_image(d, p, (self.height, self.width))
@@ -422,7 +422,7 @@ class Clip:
         if not files:
             return None
         p = files[i]
-        m = _imread(p)
+        m = read_image(p)
         if m is None:
             raise InputError(f"{p}: unreadable mask PNG")
         if m.ndim == 3:
@@ -603,7 +603,7 @@ def _load_clip_dir(path: Path) -> Clip:
 def _aux_files(clip: Clip, color: FrameFiles | None, folder: Path, what: str) -> list[Path]:
     """A depth or mask folder's files in colour-frame order, its first frame checked (type, size)."""
     files = pair_frames(color if color is not None else clip.num_frames, list_frames(folder, what), what)
-    img = _imread(files[0]) if files else None
+    img = read_image(files[0]) if files else None
     if img is None:
         raise InputError(f"{files[0] if files else folder}: unreadable {what} PNG")
     if what == "depth":

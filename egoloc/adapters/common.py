@@ -21,7 +21,7 @@ import numpy as np
 from ..cache import atomic_write_json
 from ..registry import Entry, Registry
 from ..clip import (IMAGE_EXTS, VIDEO_EXTS, Clip, Interaction, Intrinsics, load_annotation, load_clip,
-                    parse_annotation, probe_video)
+                    parse_annotation, probe_video, read_image)
 from ..errors import InputError
 from ..inputs import parse_json_input, read_text_input
 
@@ -307,9 +307,7 @@ def _place(src: Path, dst: Path, link: bool) -> None:
 
 def check_depth_png(path: Path) -> tuple[int, int]:
     """Aligned depth must be single-channel uint16; returns (width, height)."""
-    import cv2
-
-    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    img = read_image(path)
     if img is None:
         raise InputError(f"{path}: unreadable depth image")
     if img.dtype != np.uint16 or img.ndim != 2:
@@ -320,10 +318,8 @@ def check_depth_png(path: Path) -> tuple[int, int]:
 
 def color_size(color_files: list[Path] | None, video: Path | None) -> tuple[int, int, int, float | None]:
     """(width, height, frames, container fps) of the colour source."""
-    import cv2
-
     if color_files:
-        img = cv2.imread(str(color_files[0]), cv2.IMREAD_UNCHANGED)
+        img = read_image(color_files[0])
         if img is None:
             raise InputError(f"{color_files[0]}: unreadable colour image")
         return img.shape[1], img.shape[0], len(color_files), None

@@ -71,8 +71,8 @@ def convert_recording(rec: Path, out: Path, *, fps: float | None = None, intrins
         from ..clip import probe_video
         rate = probe_video(video).fps
     if cam.width and cam.height and color_files:
-        import cv2
-        img = cv2.imread(str(color_files[0]), cv2.IMREAD_UNCHANGED)
+        from ..clip import read_image
+        img = read_image(color_files[0])
         if img is not None and (img.shape[1], img.shape[0]) != (cam.width, cam.height):
             raise InputError(f"{rec}: camera info is for {cam.width}x{cam.height} but colour frames are "
                              f"{img.shape[1]}x{img.shape[0]}")
