@@ -41,6 +41,7 @@ from . import __version__
 from .cache import atomic_write_json, atomic_write_text, cache_root, key_hash, read_json
 from ._native import muted_stderr
 from .errors import InputError, MissingDependency, displayable, is_missing_package, missing_dependency
+from .interrupts import again_later, in_import, signals_held
 from .result import LocateResult, Provenance, Timings, read_result
 
 RESULT = "result.json"
@@ -755,7 +756,7 @@ def run_batch(inputs: Sequence[str], out: str | Path, cfg: Any, opts: BatchOptio
     logged: set[int] = set()           # clips whose batch.log line is written
     whole = False
     try:
-        with _signals_held():          # a Ctrl-C now cannot leave a lock that no one releases
+        with signals_held():          # a Ctrl-C now cannot leave a lock that no one releases
             lock.acquire()
         res = _run_locked(tasks, single, out, cfg, opts, run_id, progress, outcomes, logged)
         whole = True
@@ -763,7 +764,7 @@ def run_batch(inputs: Sequence[str], out: str | Path, cfg: Any, opts: BatchOptio
     finally:
         # however it stopped (Ctrl-C, SIGTERM, an error; even before a clip started or while the
         # progress line was being cleared), what is on disk is the truth; a second Ctrl-C waits
-        with _signals_held():
+        with signals_held():
             if lock.held and not single and not whole:
                 _rebuild_summary(out, tasks, outcomes, logged, run_id)
             lock.release()
@@ -922,42 +923,6 @@ def _rebuild_summary(out: Path, tasks: list[ClipTask], outcomes: list, logged: s
         write_summary(out, [o for o in outcomes if o is not None])
     except OSError:    # the output folder itself is gone: nothing to write into
         pass
-
-
-class _signals_held:
-    """The signals (default SIGINT and SIGTERM) wait until the block ends, then take effect (main
-    thread only). Used while the summary is rewritten after a stop (a second Ctrl-C cannot cut it
-    short) and while worker processes are started (they inherit the blocked mask, so a Ctrl-C in
-    their first moments, before they ignore it, prints no traceback). The Python handlers are
-    deferred as well as the mask blocked: a signal that another thread (a native library's)
-    takes is recorded, not raised half-way through the block."""
-
-    def __init__(self, signals: Iterable[int] = (signal.SIGINT, signal.SIGTERM)):
-        self.signals = set(signals)
-
-    def __enter__(self):
-        self.held = threading.current_thread() is threading.main_thread()
-        self.got: list[int] = []
-        self.handlers: dict = {}
-        self.mask = None
-        if not self.held:
-            return self
-        for s in self.signals:
-            self.handlers[s] = signal.signal(s, lambda n, f: self.got.append(n))
-        if hasattr(signal, "pthread_sigmask"):
-            self.mask = signal.pthread_sigmask(signal.SIG_BLOCK, self.signals)
-        return self
-
-    def __exit__(self, *exc):
-        if not self.held:
-            return False
-        if self.mask is not None:
-            signal.pthread_sigmask(signal.SIG_SETMASK, self.mask)   # a pending one arrives: recorded
-        for s, h in self.handlers.items():
-            signal.signal(s, h if h is not None else signal.SIG_DFL)
-        for s in dict.fromkeys(self.got):         # each one that came, once, to its own handler
-            signal.raise_signal(s)
-        return False
 
 
 class BatchLock:
@@ -1194,6 +1159,9 @@ def _stop_with_parent(parent_pid: int) -> None:
 
 
 def _worker_sigterm(signum, frame) -> None:
+    if _IN_TASK and in_import(frame):    # unwound there, the stop could become the clip's ImportError
+        again_later(signum)
+        return
     if _IN_TASK:
         # once: a second SIGTERM (the pool sends its own when it sees a worker go) must not
         # interrupt the unwinding, or an atomic write could leave its temporary behind
@@ -1261,7 +1229,7 @@ def pool_results(fn: Callable[[Any], Any], items: Sequence[Any], workers: int,
     losses = [0] * len(items)
     todo = list(range(len(items)))
     while todo:
-        with _signals_held({signal.SIGINT}):   # the workers start with Ctrl-C held, until they ignore it
+        with signals_held({signal.SIGINT}):   # the workers start with Ctrl-C held, until they ignore it
             ex = ProcessPoolExecutor(max_workers=max(1, min(workers, len(todo))), mp_context=ctx,
                                      initializer=_worker_init, initargs=(os.getpid(), (pids, since)))
         procs: dict = {}
@@ -1272,7 +1240,7 @@ def pool_results(fn: Callable[[Any], Any], items: Sequence[Any], workers: int,
         late: dict[int, float] = {}        # item -> when its worker was told to stop (past its limit)
         cancelled = False
         try:
-            with _signals_held({signal.SIGINT}):   # submit starts the worker processes
+            with signals_held({signal.SIGINT}):   # submit starts the worker processes
                 futs = {ex.submit(_worker_call, fn, items[i], i): i for i in todo}
             procs.update(getattr(ex, "_processes", None) or {})
             todo = []

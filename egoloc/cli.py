@@ -15,7 +15,8 @@ import threading
 import warnings
 
 from . import __version__
-from .errors import InputError, Interrupted, is_missing_package, missing_dependency
+from .errors import InputError, is_missing_package, missing_dependency
+from .interrupts import raise_interrupted
 
 DEBUG_HELP = "show tracebacks of unexpected errors (anywhere on the command line)"
 COMMANDS = ["demo", "synth", "track", "locate", "evaluate", "bench", "convert", "review"]
@@ -54,9 +55,11 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     debug = args.debug or bool(os.environ.get("EGOLOC_DEBUG"))
     # SIGTERM (timeout, systemd, Kubernetes) stops a run like Ctrl-C does: unwinding, so atomic
-    # writes clean up, worker processes are stopped, and the exit status says which signal
+    # writes clean up, worker processes are stopped, and the exit status says which signal; either
+    # waits for an import in progress to end (interrupts.py)
     main_thread = threading.current_thread() is threading.main_thread()
-    old_term = signal.signal(signal.SIGTERM, _raise_interrupted) if main_thread else None
+    old_term = signal.signal(signal.SIGTERM, raise_interrupted) if main_thread else None
+    old_int = signal.signal(signal.SIGINT, raise_interrupted) if main_thread else None
     old_pw = os.environ.get("PYTHONWARNINGS")
     quiet_numpy = warnings.catch_warnings()
     quiet_numpy.__enter__()
@@ -109,16 +112,13 @@ def main(argv: list[str] | None = None) -> int:
             os.environ["PYTHONWARNINGS"] = old_pw
         if main_thread:
             signal.signal(signal.SIGTERM, old_term)
+            signal.signal(signal.SIGINT, old_int)
 
 
 def _internal(e: BaseException) -> int:
     msg = " ".join(f"{type(e).__name__}: {e}".split())
     print(f"egoloc: internal error: {msg} (rerun with --debug for a traceback)", file=sys.stderr)
     return 1
-
-
-def _raise_interrupted(signum, frame):
-    raise Interrupted(signum)
 
 
 if __name__ == "__main__":  # pragma: no cover

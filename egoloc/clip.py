@@ -700,8 +700,11 @@ def find_clips(inputs: Sequence[str | os.PathLike]) -> list[Path]:
             if not p.exists():
                 raise InputError(f"{p}: no such file or directory")
             if p.is_dir() and not is_clip_dir(p):
+                # a video name that is not a regular file (a FIFO) is listed, so that its clip
+                # fails with a line naming it instead of vanishing from the batch
                 kids = sorted(k for k in p.iterdir() if not k.name.startswith(".") and
-                              (is_clip_dir(k) or (k.is_file() and k.suffix.lower() in VIDEO_EXTS)))
+                              (is_clip_dir(k) or (k.exists() and not k.is_dir() and
+                                                  k.suffix.lower() in VIDEO_EXTS)))
                 if not kids:
                     raise InputError(f"{p}: folder holds no clips or videos")
                 out.extend(kids)

@@ -300,11 +300,13 @@ def _fifo_clips(root: Path) -> None:
     tiny_clip(root / "fifo_frame", 3)
     (root / "fifo_frame" / "color" / "000004.png").unlink()
     os.mkfifo(root / "fifo_frame" / "color" / "000004.png")
+    os.mkfifo(root / "fifo_video.mp4")                   # a video that is a FIFO
 
 
 def test_a_fifo_is_refused_with_one_line_naming_it(tmp_path, capsys):
     _fifo_clips(tmp_path)
-    for name, path in (("fifo_json", "fifo_json/clip.json"), ("fifo_frame", "fifo_frame/color/000004.png")):
+    for name, path in (("fifo_json", "fifo_json/clip.json"), ("fifo_frame", "fifo_frame/color/000004.png"),
+                       ("fifo_video.mp4", "fifo_video.mp4")):
         rc = main(["locate", str(tmp_path / name), "--out", str(tmp_path / f"o_{name}"), "--vlm", SIM, "--quiet"])
         err = _one_line_error(capsys.readouterr().err)
         assert rc == 2 and path in err and "FIFO" in err
@@ -319,8 +321,10 @@ def test_a_parallel_batch_with_fifos_ends(tmp_path):
     assert done.returncode == 1, done.stderr[-2000:]
     rows = {r["clip"]: r for r in read_summary(out / SUMMARY)}
     assert rows["good"]["status"] == "ok"
-    for name in ("fifo_json", "fifo_frame"):
-        assert rows[name]["status"] == "error" and "FIFO" in rows[name]["message"]
+    for name, path in (("fifo_json", "fifo_json/clip.json"), ("fifo_frame", "fifo_frame/color/000004.png"),
+                       ("fifo_video", "fifo_video.mp4")):
+        assert rows[name]["status"] == "error" and "FIFO" in rows[name]["message"], rows[name]
+        assert path in rows[name]["message"]
 
 
 # ---- any file name the OS allows ---------------------------------------------------------------
@@ -334,6 +338,8 @@ def test_latin1_named_clip_video_and_frames_run_like_the_others(tmp_path, jobs):
     tiny_clip(data / "a_good", 1)
     tiny_clip(tmp_path / "tmp", 2)
     os.rename(tmp_path / "tmp", os.path.join(data, LATIN1))       # a clip folder named caf\xe9
+    tiny_clip(tmp_path / "tmp", 5)
+    os.rename(tmp_path / "tmp", os.path.join(data, os.fsdecode(b"clip\xff\xfe")))   # not UTF-8, not Latin-1 text
     tiny_clip(data / "z_good", 3)
     frames = data / "frames"                                      # frame files named fr\xe9_000000.png
     tiny_clip(frames, 4)
@@ -355,8 +361,8 @@ def test_latin1_named_clip_video_and_frames_run_like_the_others(tmp_path, jobs):
     assert "Traceback" not in done.stderr and "internal error" not in done.stdout + done.stderr, done.stderr
     rows = {r["clip"]: r for r in read_summary(out / SUMMARY)}
     shown = "caf\\xe9"                                            # docs/inputs.md: the byte escaped
-    assert set(rows) == {"a_good", shown, "z_good", "frames", "vid\\xe9"}, rows
-    for name in ("a_good", shown, "z_good", "frames"):
+    assert set(rows) == {"a_good", shown, "clip\\xff\\xfe", "z_good", "frames", "vid\\xe9"}, rows
+    for name in ("a_good", shown, "clip\\xff\\xfe", "z_good", "frames"):
         assert rows[name]["status"] == "ok", rows[name]
     assert rows["vid\\xe9"]["status"] == "no_hand"                # a plain grey video: it ran, no hand in it
     folder = read_json(out / shown / RESULT)
@@ -366,3 +372,32 @@ def test_latin1_named_clip_video_and_frames_run_like_the_others(tmp_path, jobs):
     log = (out / LOG).read_text(encoding="utf-8")                 # valid UTF-8 throughout
     assert "caf\\\\xe9" in log                                    # JSON-quoted, as names with a backslash are
     assert done.returncode == 0, done.stderr[-2000:]
+
+
+def test_clip_timeout_is_never_applied_to_a_person_answering(tmp_path, monkeypatch):
+    """--vlm human with a time limit far shorter than the person takes: a warning says it does not
+    apply, and both clips finish with the person's answers (none is stopped as timed out)."""
+    import io
+
+    from test_human import Person
+
+    data = tmp_path / "data"
+    tiny_dataset(data, 2, seed=10)
+    err = io.StringIO()
+
+    class SlowPerson(Person):
+        def readline(self, *a):
+            time.sleep(0.4)                              # thinks longer than --clip-timeout allows a clip
+            return super().readline(*a)
+
+    monkeypatch.setattr("sys.stdin", SlowPerson(err, lambda n: "1"))
+    monkeypatch.setattr("sys.stderr", err)
+    t0 = time.monotonic()
+    rc = main(["locate", str(data), "--out", str(tmp_path / "o"), "--vlm", "human", "--no-cache", "--no-report",
+               "--clip-timeout", "0.2"])
+    assert rc == 0, err.getvalue()[-2000:]
+    assert time.monotonic() - t0 > 0.4                  # the person was waited for
+    assert "--clip-timeout does not apply to --vlm human" in err.getvalue()
+    rows = read_summary(tmp_path / "o" / SUMMARY)
+    assert [r["status"] for r in rows] == ["ok", "ok"], rows
+    assert not any("timed out" in r["message"] for r in rows)
