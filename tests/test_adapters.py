@@ -178,6 +178,30 @@ def test_camera_info_forms():
         parse_camera_info({"K": [1, 2, 3]}, "x")
 
 
+def test_convert_reads_frames_whose_names_are_not_utf8(tmp_path, capsys):
+    """A recording whose folder and frame files are named with Latin-1 bytes converts (OpenCV's own
+    file opening cannot take such names); a colour frame that is a FIFO is refused naming it."""
+    import os
+
+    rec = _realsense(tmp_path / "rec", n=4)
+    for sub in ("color", "depth"):
+        for f in sorted((rec / sub).iterdir()):
+            os.rename(f, os.path.join(f.parent, os.fsdecode(b"\xe9t\xe9") + f.name))
+    latin = Path(os.path.join(tmp_path, os.fsdecode(b"r\xe9c")))
+    os.rename(rec, latin)
+    assert main(["convert", "--from", "realsense", str(latin), str(tmp_path / "clip")]) == 0, capsys.readouterr()
+    capsys.readouterr()
+    clip = load_clip(tmp_path / "clip")
+    assert clip.num_frames == 4 and clip.has_depth and (clip.width, clip.height) == (W, H)
+
+    fifo = sorted((latin / "color").iterdir())[-1]           # not the first: that one is read for its size
+    fifo.unlink()
+    os.mkfifo(fifo)
+    assert main(["convert", "--from", "realsense", str(latin), str(tmp_path / "clip2")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "\n" not in err and "FIFO" in err and "Traceback" not in err, err
+
+
 def test_convert_cli(tmp_path, capsys):
     rec = _realsense(tmp_path / "rec", n=4)
     assert main(["convert", "--from", "realsense", str(rec), str(tmp_path / "clip")]) == 0

@@ -23,7 +23,7 @@ from ..registry import Entry, Registry
 from ..clip import (IMAGE_EXTS, VIDEO_EXTS, Clip, Interaction, Intrinsics, load_annotation, load_clip,
                     parse_annotation, probe_video, read_image)
 from ..errors import InputError
-from ..inputs import parse_json_input, read_text_input
+from ..inputs import check_regular_file, parse_json_input, read_text_input
 
 
 @dataclass(frozen=True)
@@ -48,7 +48,8 @@ def natural_key(p: Path) -> tuple:
 
 
 def list_frames(folder: Path) -> list[Path]:
-    files = [p for p in folder.iterdir() if p.is_file() and p.suffix.lower() in IMAGE_EXTS
+    # not only regular files: a FIFO named like a frame is listed, and refused by name when read
+    files = [p for p in folder.iterdir() if not p.is_dir() and p.suffix.lower() in IMAGE_EXTS
              and not p.name.startswith(".")]
     return sorted(files, key=natural_key)
 
@@ -292,7 +293,9 @@ def _seq_of(r: Any, src: str) -> str:
 
 
 def _place(src: Path, dst: Path, link: bool) -> None:
-    """Hard-link when asked and possible (no copy of large frame sets), else copy."""
+    """Hard-link when asked and possible (no copy of large frame sets), else copy. Only a regular
+    file is placed: a FIFO is refused by name, never copied (a copy would wait on it)."""
+    check_regular_file(src)
     dst.parent.mkdir(parents=True, exist_ok=True)
     if dst.exists():
         dst.unlink()
