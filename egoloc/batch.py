@@ -777,7 +777,8 @@ def _run_locked(tasks: list[ClipTask], single: bool, out: Path, cfg: Any, opts: 
     progress = progress or Progress(len(tasks), quiet=opts.quiet,
                                     bar=False if interactive else None)
     progress.say(f"egoloc: {len(tasks)} clip{'s' if len(tasks) != 1 else ''} -> {out} "
-                 f"(method {getattr(cfg, 'method', '?')}, vlm {vlm_spec_of(cfg)}, executor {opts.executor}, "
+                 f"(method {getattr(cfg, 'method', '?')}, vlm {vlm_spec_of(cfg)}"
+                 f"{' at ' + _endpoint_of(cfg, opts) if opts.base_url else ''}, executor {opts.executor}, "
                  f"jobs {opts.jobs}, run {run_id})")
     streak, stopped = [0], [None]
     found_all = bool(getattr(cfg, "finds_all", False))
@@ -877,7 +878,8 @@ def _run_locked(tasks: list[ClipTask], single: bool, out: Path, cfg: Any, opts: 
                 e = o.report_entry()
                 try:  # the contact frame's image, for the index's thumbnail
                     fi = read_result(Path(t.out_dir) / RESULT).frame_images
-                    e.frame_images = {k: str(Path(t.out_dir) / v) for k, v in fi.items() if isinstance(v, str)}
+                    # absolute: the report joins a relative path to OUT/<clip> again (any --out, relative too)
+                    e.frame_images = {k: str((Path(t.out_dir) / v).resolve()) for k, v in fi.items() if isinstance(v, str)}
                 except InputError:   # no result (not run) or not one: no thumbnail
                     pass
                 links[o.clip] = f"{t.name}/{REPORT}" if (Path(t.out_dir) / REPORT).exists() else None

@@ -27,7 +27,9 @@ def register(sub) -> None:
     add_method_args(p)
     p.add_argument("--depth", metavar="DIR", default=None, help="aligned uint16 depth PNGs for a plain video")
     p.add_argument("--intrinsics", metavar="FILE", default=None, help="JSON {fx, fy, cx, cy} for --depth")
-    p.add_argument("--base-url", metavar="URL", default=None, help="OpenAI-compatible server")
+    p.add_argument("--base-url", metavar="URL", default=None,
+                   help="an OpenAI-compatible server (vLLM, Ollama, llama.cpp, LM Studio; without --vlm: "
+                        "openai:gpt-4o there, no key needed)")
     p.add_argument("--detail", default=None, choices=["high", "low", "auto", "none"],
                    help="image detail sent to openai:/azure: (default high; none leaves the field out, "
                         "for servers that reject it)")
@@ -62,6 +64,10 @@ def run(args: argparse.Namespace) -> int:
 
     if args.ray_address and args.executor != "ray":
         raise InputError("--ray-address needs --executor ray")
+    if args.vlm is None and args.base_url:   # a server's URL, no spec: that server (OpenAI-compatible)
+        from ..vlm import default_vlm_spec
+
+        args.vlm = default_vlm_spec(base_url=args.base_url)
     cfg = locate_config(args)
     from ..hands import check_spec
 
@@ -125,6 +131,12 @@ def run(args: argparse.Namespace) -> int:
                         clip_timeout=args.clip_timeout)
     res = run_batch(args.clips, args.out, cfg, opts)
     many = len(res.outcomes) > 20          # a short summary: per clip only for small batches
+    rows: list[dict] = []
+    if cfg.finds_all:
+        from ..localize.outputs import read_interactions_csv
+
+        path = res.out / "interactions.csv"
+        rows = read_interactions_csv(path) if path.exists() else []
     for o in res.outcomes:
         if many and o.status != "error":
             continue
@@ -132,14 +144,13 @@ def run(args: argparse.Namespace) -> int:
         s = "-" if o.separation_frame is None else o.separation_frame
         extra = f" ({o.message})" if o.message else ""
         print(f"{shown_name(o.clip)}: {o.status} contact={c} separation={s} calls={o.calls if o.calls is not None else '-'}{extra}")
+        for line in interaction_lines([r for r in rows if r.get("clip") == str(o.clip)]):
+            print(line)
         if "--interactions all" in (o.message or "") and not args.quiet:
             print(f"egoloc: warning: {o.clip}: {o.message}", file=sys.stderr)
     if cfg.finds_all:
-        from ..localize.outputs import read_interactions_csv
-
         path = res.out / "interactions.csv"
         if path.exists():
-            rows = read_interactions_csv(path)
             unpaired = sum(r["status"] == "unpaired" for r in rows)
             print(f"{len(rows)} interactions ({unpaired} unpaired): {path}")
     if not res.single:
@@ -152,3 +163,21 @@ def run(args: argparse.Namespace) -> int:
               f"summary: {res.out / 'summary.csv'}")
     sys.stdout.flush()
     return res.exit_status
+
+
+MAX_INTERACTION_LINES = 12   # per clip on the terminal; interactions.csv lists every one
+
+
+def interaction_lines(rows: list[dict], limit: int = MAX_INTERACTION_LINES) -> list[str]:
+    """One indented line per interaction of a clip (its interactions.csv rows), under the
+    clip's line: number, hand, status, frames with times, confidence."""
+    def at(r: dict, ev: str) -> str:
+        f, t = r.get(f"{ev}_frame") or "-", r.get(f"{ev}_time_s")
+        return f"{ev}={f}" + (f" ({t} s)" if t else "")
+
+    out = [f"  #{r.get('interaction')} {r.get('hand') or 'hand'} {r.get('status') or '?'} {at(r, 'contact')} "
+           f"{at(r, 'separation')}" + (f" confidence={r['confidence']}" if r.get("confidence") else "")
+           for r in rows[:limit]]
+    if len(rows) > limit:
+        out.append(f"  ... {len(rows) - limit} more interactions in interactions.csv")
+    return out
