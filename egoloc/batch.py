@@ -594,7 +594,10 @@ class Progress:
             if self.quiet:
                 return
             found = f"contact={_s(o.contact_frame) or '-'} separation={_s(o.separation_frame) or '-'}"
-            tail = f" {o.message}" if o.message else ""
+            from .localize.confidence import without_caution   # said once, after the batch
+
+            message = without_caution(o.message)
+            tail = f" {message}" if message else ""
             line = f"{shown_name(o.clip)}: {o.action} {o.status} {found} ({(o.seconds or 0):.1f}s){tail}"
             if self._tq is not None:
                 if o.status == "error":

@@ -111,15 +111,21 @@ def run(args: argparse.Namespace) -> int:
                         intrinsics=args.intrinsics, rate_limit=args.rate_limit, quiet=args.quiet)
     res = run_batch(args.clips, args.out, cfg, opts)
     many = len(res.outcomes) > 20          # a short summary: per clip only for small batches
+    from ..localize.confidence import JUDGE_RGB_CAUTION, without_caution
+
+    judged = sum(JUDGE_RGB_CAUTION in (o.message or "") for o in res.outcomes)
+    if judged:   # once per run, not on every clip's line
+        print(f"egoloc: warning: {JUDGE_RGB_CAUTION} ({judged} of {len(res.outcomes)} clips)", file=sys.stderr)
     for o in res.outcomes:
         if many and o.status != "error":
             continue
         c = "-" if o.contact_frame is None else o.contact_frame
         s = "-" if o.separation_frame is None else o.separation_frame
-        extra = f" ({o.message})" if o.message else ""
+        message = without_caution(o.message)
+        extra = f" ({message})" if message else ""
         print(f"{shown_name(o.clip)}: {o.status} contact={c} separation={s} calls={o.calls if o.calls is not None else '-'}{extra}")
-        if "--interactions all" in (o.message or "") and not args.quiet:
-            print(f"egoloc: warning: {o.clip}: {o.message}", file=sys.stderr)
+        if "--interactions all" in message and not args.quiet:
+            print(f"egoloc: warning: {o.clip}: {message}", file=sys.stderr)
     if cfg.finds_all:
         from ..localize.outputs import read_interactions_csv
 

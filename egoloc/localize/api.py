@@ -25,6 +25,7 @@ from .. import __version__
 from ..cache import atomic_write_bytes, atomic_write_json
 from ..clip import Clip, load_clip
 from ..result import Calls, EventRecord, Interaction, LocateResult, Provenance, Timings, Trial, VLMCost
+from .confidence import capped, judge_caution
 from .session import Session
 from .trials import lower_median, trial_seed
 from .types import LocateConfig, TrialResult
@@ -108,6 +109,10 @@ def locate(clip_or_path: Clip | str | os.PathLike, out_dir: Path | str | None, c
     describe = client.describe() if hasattr(client, "describe") else {}
     spec = cfg.vlm or describe.get("spec") or describe.get("backend") or "?"
     warnings: list[str] = list(getattr(clip, "warnings", []))
+    # the offline judge on a clip without depth: said first, and every confidence capped
+    caution = judge_caution(describe.get("backend"), bool(getattr(clip, "has_depth", False)))
+    if caution is not None:
+        warnings.insert(0, caution["reason"])
 
     ss = Session(clip, track, client, cfg, out)
     trials: list[TrialResult] = []
@@ -209,7 +214,16 @@ def locate(clip_or_path: Clip | str | os.PathLike, out_dir: Path | str | None, c
         frame_images=frame_images,
         speed_plot="speed.png" if frame_images or (out is not None and cfg.save_artifacts) else None,
         warnings=warnings)
+    if caution is not None:
+        res.extra["confidence_cap"] = caution
     if found_all is not None:
+        if caution is not None:
+            nested = [ev for it in found_all["interactions"] for ev in (it.get("events") or {}).values()
+                      if isinstance(ev, dict)]
+            for rec in (*found_all["interactions"], *found_all["events"], *nested):
+                for k in ("confidence", "contact_confidence", "separation_confidence"):
+                    if k in rec:
+                        rec[k] = capped(rec[k], caution)
         res.interactions = [Interaction.from_dict(i, "interactions") for i in found_all["interactions"]]
         res.events = [EventRecord.from_dict(e, "events") for e in found_all["events"]]
         res.brackets = found_all["brackets"]

@@ -30,15 +30,48 @@ when the clip failed (status "error" / "no_hand") and 0.5 for an "ok" clip witho
 (nothing to judge). The record may be a whole result.json (one interaction: its top-level frames
 and `trials`) or one entry of its `interactions` list (the same keys, its own `trials`); an entry
 that carries only a recorded `confidence` (no trials) keeps that number.
+
+**The offline judge without depth.** The judge (`--vlm heuristic`) is not a VLM; on a clip
+without depth its geometry cannot see contact and its answers are close to chance (README,
+"Backends"). Such a result says so in its first warning (`JUDGE_RGB_CAUTION`) and records
+`"confidence_cap": {"value": JUDGE_RGB_CAP, "reason": ...}`; every confidence of it, recorded or
+computed here, is at most that value.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 EVENTS = ("contact", "separation")
 WEIGHTS = {"agreement": 0.5, "resolution": 0.25, "discriminators": 0.25, "kinematics": 0.25}
 DEFAULT_TOL = 3   # frames: the paper's loosest success tolerance (SR@3)
+
+#: the highest confidence of the offline judge's answers on a clip without depth
+JUDGE_RGB_CAP = 0.1
+JUDGE_RGB_CAUTION = (
+    "the offline judge is not a VLM: on video without depth its answers are close to chance, and its "
+    f"confidence is capped at {JUDGE_RGB_CAP}. For a real answer use --vlm openai:MODEL with OPENAI_API_KEY, "
+    "--base-url URL for a local OpenAI-compatible server (Ollama, vLLM), or --vlm hf:DIR (docs/local_vlms.md)")
+
+
+def without_caution(message: str | None) -> str:
+    """A clip's joined warnings ("; ") without JUDGE_RGB_CAUTION, which the terminal says once per run."""
+    return "; ".join(m for m in (message or "").split("; ") if m and m != JUDGE_RGB_CAUTION)
+
+
+def judge_caution(backend: str | None, has_depth: bool) -> dict | None:
+    """The result's `confidence_cap` when the offline judge answers on a clip without depth, else None."""
+    if backend != "heuristic" or has_depth:
+        return None
+    return {"value": JUDGE_RGB_CAP, "reason": JUDGE_RGB_CAUTION}
+
+
+def capped(value: Any, cap: dict | None) -> Any:
+    """A confidence under a result's `confidence_cap` (None and non-numbers unchanged)."""
+    if cap is None or not isinstance(value, (int, float)) or isinstance(value, bool):
+        return value
+    limit = cap.get("value") if isinstance(cap, dict) else None
+    return min(float(value), float(limit)) if isinstance(limit, (int, float)) else value
 
 
 @dataclass(frozen=True)
@@ -150,9 +183,15 @@ def clip_confidence(result: dict, tol: int = DEFAULT_TOL) -> ClipConfidence:
     status = result.get("status") or "ok"
     inters = result.get("interactions")
     records = [r for r in inters if isinstance(r, dict)] if isinstance(inters, list) else [result]
+    cap = result.get("confidence_cap")
+    cap = cap if isinstance(cap, dict) else None
     if isinstance(inters, list) and not records:
-        return ClipConfidence(0.5 if status == "ok" else 0.0, [])
+        return ClipConfidence(capped(0.5, cap) if status == "ok" else 0.0, [])
     per = [interaction_confidence(r, tol) for r in records]
+    if cap is not None:
+        per = [InteractionConfidence(capped(p.confidence, cap),
+                                     {k: replace(ev, confidence=capped(ev.confidence, cap)) for k, ev in p.events.items()})
+               for p in per]
     c = min(p.confidence for p in per)
     if status in ("error", "no_hand"):
         c = 0.0

@@ -15,6 +15,7 @@ from typing import Any, Iterable, Mapping
 from urllib.parse import quote
 
 from ..cache import atomic_write_text, to_json
+from ..localize.confidence import JUDGE_RGB_CAUTION, without_caution
 from ..result import LocateResult, Round
 from .plot import speed_curve, speed_plot_png
 
@@ -27,6 +28,7 @@ h1{font-size:24px;margin:6px 0 4px}h2{font-size:18px;margin:26px 0 8px;border-bo
 h3{font-size:15px;margin:14px 0 6px}
 .sub{color:#5b6475;font-size:13px}
 .banner{background:#b3261e;color:#fff;font-weight:700;letter-spacing:.06em;text-align:center;padding:8px;font-size:15px}
+.banner.caution{background:#8a5a00;letter-spacing:0;font-weight:600}
 .badge{display:inline-block;border-radius:4px;padding:1px 8px;font-size:12px;font-weight:700;color:#fff;vertical-align:middle}
 .ok{background:#1f7a3a}.warn{background:#b26a00}.err{background:#b3261e}.muted{background:#6b7280}
 .cards{display:flex;flex-wrap:wrap;gap:10px;margin:12px 0}
@@ -224,6 +226,9 @@ def clip_report_html(result: LocateResult | dict, out_dir: Path, segment_mp4: st
     if result.simulated:
         parts.append('<div class="banner">SIMULATED &mdash; answers come from the simulated observer (it reads the '
                      'ground truth); these numbers are not a VLM\'s</div>')
+    cap = result.extra.get("confidence_cap")
+    if isinstance(cap, dict) and cap.get("reason"):   # the offline judge on video without depth
+        parts.append(f'<div class="banner caution">{_e(cap["reason"])}</div>')
     parts.append("<main>")
     parts.append(f"<h1>{_e(name)} {_badge(status)}</h1>")
     parts.append(f'<div class="sub">method <b>{_e(result.method)}</b> &middot; VLM <b>{_e(result.vlm)}</b>'
@@ -231,7 +236,7 @@ def clip_report_html(result: LocateResult | dict, out_dir: Path, segment_mp4: st
                  f'{_fmt(result.fps, 3)} fps</div>')
     if result.error:
         parts.append(f'<p class="warnbox"><b>error:</b> {_e(result.error)}</p>')
-    warns = [str(w) for w in result.warnings]
+    warns = [str(w) for w in result.warnings if not (isinstance(cap, dict) and w == cap.get("reason"))]
     if warns:
         parts.append('<div class="warnbox"><b>input warnings</b><ul>' +
                      "".join(f"<li>{_e(w)}</li>" for w in warns) + "</ul></div>")
@@ -443,6 +448,9 @@ def batch_report_html(results: Iterable[LocateResult | dict], out_dir: Path,
     parts = []
     if sim:
         parts.append('<div class="banner">SIMULATED &mdash; some results come from the simulated observer</div>')
+    judged = sum(_judged_without_depth(r) for r in results)
+    if judged:
+        parts.append(f'<div class="banner caution">{judged} of {n} clips: {_e(JUDGE_RGB_CAUTION)}</div>')
     parts.append("<main><h1>EgoLoc batch</h1>")
     vlms = sorted({str(r.vlm) for r in results if r.vlm})
     methods = sorted({str(r.method) for r in results if r.method})
@@ -460,7 +468,7 @@ def batch_report_html(results: Iterable[LocateResult | dict], out_dir: Path,
         name = r.clip or "?"
         link = links.get(name) or (f"{name}/report.html" if (out_dir / str(name) / "report.html").exists() else None)
         cell = f'<a href="{_e(quote(str(link), safe="/"))}">{_e(name)}</a>' if link else _e(name)
-        note = r.error or "; ".join(str(w) for w in r.warnings)
+        note = r.error or without_caution("; ".join(str(w) for w in r.warnings))
         c = r.usd
         rows.append(f"<tr><td>{cell}</td><td>{_thumb(r, out_dir)}</td><td>{_badge(r.status)}</td>"
                     f"<td class=n>{_fmt(r.num_frames)}</td>"
@@ -499,6 +507,11 @@ def thumb_img(p: Path, width: int, alt: str) -> str:
         return ""
     uri = "data:image/jpeg;base64," + base64.b64encode(buf.getvalue()).decode("ascii")
     return f'<img class="thumb" src="{uri}" alt="{_e(alt)}">'
+
+
+def _judged_without_depth(r: LocateResult) -> bool:
+    """The offline judge answered this clip without depth (its result's cap, or the batch entry's warning)."""
+    return isinstance(r.extra.get("confidence_cap"), dict) or any(JUDGE_RGB_CAUTION in str(w) for w in r.warnings)
 
 
 def _segment_bar(r: LocateResult) -> str:
