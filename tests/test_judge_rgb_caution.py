@@ -44,7 +44,7 @@ def test_the_judge_on_rgb_only_video_warns_and_caps_confidence(tmp_path, capsys)
     assert main(["locate", str(clip), "--out", str(out), "--vlm", "heuristic", "--interactions", "all"]) == 0
     cap = capsys.readouterr()
     lines = [ln for ln in cap.err.splitlines() if "offline judge is not a VLM" in ln]
-    assert lines == [f"egoloc: warning: {JUDGE_RGB_CAUTION} (1 of 1 clips)"]
+    assert lines == [f"egoloc: warning: {JUDGE_RGB_CAUTION}"]
     for way in ("--vlm openai:MODEL", "OPENAI_API_KEY", "--base-url", "Ollama", "vLLM", "--vlm hf:DIR"):
         assert way in lines[0]
     assert "offline judge" not in cap.out                   # the clip's own line stays short
@@ -91,10 +91,20 @@ def test_no_caution_with_depth_or_another_backend(synth_factory, tmp_path, capsy
     assert "offline judge" not in capsys.readouterr().err
 
 
+def test_depth_tracked_in_2d_is_no_depth_to_the_judge(synth_factory, tmp_path):
+    """--mode 2d on an RGB-D clip: the judge reads only kinematics there, so the caution holds."""
+    out = tmp_path / "d2"
+    assert main(["locate", str(synth_factory(seed=11)), "--out", str(out), "--vlm", "heuristic",
+                 "--mode", "2d", "--quiet"]) == 0
+    res = read_json(out / RESULT)
+    assert res["mode"] == "2d" and res["confidence_cap"]["value"] == JUDGE_RGB_CAP
+    assert res["warnings"][0] == JUDGE_RGB_CAUTION
+
+
 def test_the_cap_rule():
-    assert judge_caution("heuristic", has_depth=True) is None
-    assert judge_caution("sim", has_depth=False) is None
-    cap = judge_caution("heuristic", has_depth=False)
+    assert judge_caution("heuristic", depth_seen=True) is None
+    assert judge_caution("sim", depth_seen=False) is None
+    cap = judge_caution("heuristic", depth_seen=False)
     assert cap == {"value": JUDGE_RGB_CAP, "reason": JUDGE_RGB_CAUTION}
     assert capped(0.9, cap) == JUDGE_RGB_CAP and capped(0.05, cap) == 0.05
     assert capped(None, cap) is None and capped(0.9, None) == 0.9

@@ -115,7 +115,8 @@ def run(args: argparse.Namespace) -> int:
 
     judged = sum(JUDGE_RGB_CAUTION in (o.message or "") for o in res.outcomes)
     if judged:   # once per run, not on every clip's line
-        print(f"egoloc: warning: {JUDGE_RGB_CAUTION} ({judged} of {len(res.outcomes)} clips)", file=sys.stderr)
+        of = f" ({judged} of {len(res.outcomes)} clips)" if len(res.outcomes) > 1 else ""
+        print(f"egoloc: warning: {JUDGE_RGB_CAUTION}{of}", file=sys.stderr)
     for o in res.outcomes:
         if many and o.status != "error":
             continue

@@ -109,8 +109,9 @@ def locate(clip_or_path: Clip | str | os.PathLike, out_dir: Path | str | None, c
     describe = client.describe() if hasattr(client, "describe") else {}
     spec = cfg.vlm or describe.get("spec") or describe.get("backend") or "?"
     warnings: list[str] = list(getattr(clip, "warnings", []))
-    # the offline judge on a clip without depth: said first, and every confidence capped
-    caution = judge_caution(describe.get("backend"), bool(getattr(clip, "has_depth", False)))
+    # the offline judge without depth to see (none, or tracked in 2d): said first, every confidence capped
+    depth_seen = bool(getattr(clip, "has_depth", False)) and getattr(track, "mode", mode) == "3d"
+    caution = judge_caution(describe.get("backend"), depth_seen)
     if caution is not None:
         warnings.insert(0, caution["reason"])
 

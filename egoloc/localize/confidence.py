@@ -33,7 +33,8 @@ that carries only a recorded `confidence` (no trials) keeps that number.
 
 **The offline judge without depth.** The judge (`--vlm heuristic`) is not a VLM; on a clip
 without depth its geometry cannot see contact and its answers are close to chance (README,
-"Backends"). Such a result says so in its first warning (`JUDGE_RGB_CAUTION`) and records
+"Backends"); the same holds on a clip with depth tracked in 2d (`--mode 2d`, EgoLoc-2D), where
+the judge reads only the hand's kinematics. Such a result says so in its first warning (`JUDGE_RGB_CAUTION`) and records
 `"confidence_cap": {"value": JUDGE_RGB_CAP, "reason": ...}`; every confidence of it, recorded or
 computed here, is at most that value.
 """
@@ -59,9 +60,11 @@ def without_caution(message: str | None) -> str:
     return "; ".join(m for m in (message or "").split("; ") if m and m != JUDGE_RGB_CAUTION)
 
 
-def judge_caution(backend: str | None, has_depth: bool) -> dict | None:
-    """The result's `confidence_cap` when the offline judge answers on a clip without depth, else None."""
-    if backend != "heuristic" or has_depth:
+def judge_caution(backend: str | None, depth_seen: bool) -> dict | None:
+    """The result's `confidence_cap` when the offline judge answers without depth to see, else None.
+    `depth_seen`: the clip has depth (recorded or pseudo) and was tracked in 3d; in any other mode
+    the judge reads only the hand's kinematics (egoloc.vlm.heuristic)."""
+    if backend != "heuristic" or depth_seen:
         return None
     return {"value": JUDGE_RGB_CAP, "reason": JUDGE_RGB_CAUTION}
 
