@@ -22,7 +22,7 @@ from typing import Iterable, Iterator, Sequence
 
 import numpy as np
 
-from .errors import InputError
+from .errors import InputError, displayable
 from .inputs import read_json_input
 from .video import VideoIndex, VideoReader, index_video
 
@@ -220,12 +220,20 @@ def _to_rgb8(img: np.ndarray, path: object) -> np.ndarray:
 
 
 def _imread(path: Path) -> np.ndarray | None:
-    """cv2.imread, except that OpenCV's own refusals (an image header claiming more pixels than
-    CV_IO_MAX_IMAGE_PIXELS, a decoder assertion) are an InputError naming the file, not a crash."""
+    """An image file decoded as cv2.imread would (IMREAD_UNCHANGED), but read as bytes and given
+    to cv2.imdecode: only a regular file is read (a FIFO is refused, never waited on) and any
+    file name the OS allows works (OpenCV's own file opening takes only names it can encode).
+    OpenCV's refusals (an image header claiming more pixels than CV_IO_MAX_IMAGE_PIXELS, a
+    decoder assertion) are an InputError naming the file, not a crash."""
     import cv2
 
+    from .inputs import read_input_bytes
+
+    data = read_input_bytes(path)
+    if not data:
+        return None
     try:
-        return cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+        return cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
     except cv2.error as e:
         why = " ".join(str(e).split())
         why = why.split("error: ")[-1][:160]
@@ -245,6 +253,9 @@ _IMAGE_MAGIC = ((b"\x89PNG\r\n\x1a\n", "PNG"), (b"\xff\xd8\xff", "JPEG"), (b"GIF
 
 def _image_kind(path: Path) -> str | None:
     """The still-image format `path` holds by its first bytes (whatever its name says), or None."""
+    from .inputs import check_regular_file
+
+    check_regular_file(path)
     try:
         with open(path, "rb") as f:
             head = f.read(16)
@@ -259,9 +270,9 @@ def probe_video(path: Path) -> VideoIndex:
     """Open a video and index the frames that actually decode (egoloc/video.py): frame rate,
     size, each frame's presentation timestamp and keyframe flag. A still image under a video's
     name is refused by its content first (FFmpeg would open it as a one-frame "video")."""
-    if not path.exists():
-        raise InputError(f"{path}: no such file")
-    if path.stat().st_size == 0:
+    from .inputs import check_regular_file
+
+    if check_regular_file(path).st_size == 0:
         raise InputError(f"{path}: empty file")
     kind = _image_kind(path)
     if kind:
@@ -342,7 +353,7 @@ class Clip:
         file numbering never get confused."""
         if frame is None or self.color_files is None or not 0 <= int(frame) < len(self.color_files):
             return None
-        return self.color_files[int(frame)].name
+        return displayable(self.color_files[int(frame)].name)
 
     # ---- colour -----------------------------------------------------------------------------
     def iter_frames(self, start: int = 0, stop: int | None = None) -> Iterator[tuple[int, np.ndarray]]:
@@ -430,10 +441,11 @@ class Clip:
         for group in (self.color_files, self.depth_files, self.mask_files, *self.hand_mask_files.values()):
             if group:
                 for p in group:
+                    name = os.fsencode(p.name)     # the name's bytes: any name the OS allows
                     try:
-                        h.update(f"{p.name}:{p.stat().st_size}".encode())
+                        h.update(name + f":{p.stat().st_size}".encode())
                     except OSError:
-                        h.update(p.name.encode())
+                        h.update(name)
                 for p in (group[0], group[len(group) // 2], group[-1]):
                     h.update(_file_digest(p, 1 << 16))
         if self.video_path is not None:
@@ -454,8 +466,12 @@ def check_depth_image(d: np.ndarray, p: Path, shape: tuple[int, int] | None) -> 
 
 
 def _file_digest(p: Path, limit: int | None) -> bytes:
+    import stat
+
     h = hashlib.sha256()
     try:
+        if not stat.S_ISREG(os.stat(p).st_mode):    # a FIFO would block: only regular files are read
+            return h.digest()
         with open(p, "rb") as f:
             if limit is None:
                 for chunk in iter(lambda: f.read(1 << 20), b""):
@@ -468,7 +484,8 @@ def _file_digest(p: Path, limit: int | None) -> bytes:
 
 
 def _clip_name(path: Path) -> str:
-    return path.name if path.is_dir() else path.stem
+    """The clip's name, shown in every output: a name that is not UTF-8 is escaped (displayable)."""
+    return displayable(path.name if path.is_dir() else path.stem)
 
 
 def load_clip(path: str | os.PathLike, *, depth_dir: str | os.PathLike | None = None,
@@ -488,6 +505,7 @@ def load_clip(path: str | os.PathLike, *, depth_dir: str | os.PathLike | None = 
         clip = Clip(path=path, name=_clip_name(path), fps=info.fps, width=info.width, height=info.height,
                     num_frames=info.num_frames, video_path=path, meta={"rotation": info.rotation},
                     video_index=info)
+        clip.warnings.extend(info.warnings)
         if info.container_frames and abs(info.container_frames - info.num_frames) > 1:
             clip.warnings.append(f"container claims {info.container_frames} frames, {info.num_frames} decode")
     else:
@@ -527,6 +545,7 @@ def _load_clip_dir(path: Path) -> Clip:
         video = vids[0] if vids else video
     color_files = None
     frames: FrameFiles | None = None
+    warn_both = None
     if color_dir.is_dir():
         frames = list_frames(color_dir, "color")
         color_files = list(frames.files)
@@ -536,6 +555,9 @@ def _load_clip_dir(path: Path) -> Clip:
         h, w = first.shape[:2]
         n = len(color_files)
         fps_container = None
+        if video.exists():
+            warn_both = (f"has both {video.name} and {color_dir.name}/: the frames are read from "
+                         f"{color_dir.name}/ ({video.name} is not used)")
         video = None
         info = None
     elif video.exists():
@@ -565,6 +587,10 @@ def _load_clip_dir(path: Path) -> Clip:
     clip = Clip(path=path, name=_clip_name(path), fps=fps, width=w, height=h, num_frames=n, intrinsics=intr,
                 depth_scale=scale, video_path=video, color_files=color_files, is_dir=True, meta=meta,
                 video_index=info)
+    if warn_both:
+        clip.warnings.append(warn_both)
+    if info is not None and "fps" not in meta:     # the rate came from the container
+        clip.warnings.extend(info.warnings)
     if frames is not None and frames.gaps():
         clip.warnings.append(f"{color_dir.name}/ frame numbers skip {_ranges(frames.gaps())} ({len(frames)} frames "
                              f"numbered {frames.numbers[0]}-{frames.numbers[-1]}); frame indices are positions "
@@ -651,6 +677,15 @@ def parse_annotation(d: object, where: str, num_frames: int | None = None) -> An
             if b.contact_frame < a.separation_frame:
                 raise InputError(f"{where}: two interactions of the {h} hand overlap "
                                  f"(contact {b.contact_frame} before separation {a.separation_frame})")
+    # an interaction of a hand not named may be either hand's, so it may overlap another; but the
+    # same frames twice (both hands touching and letting go on the same frames) is one listed twice
+    seen: dict[tuple[int, int], str | None] = {}
+    for x in out:
+        k = (x.contact_frame, x.separation_frame)
+        if k in seen and None in (seen[k], x.hand):
+            raise InputError(f"{where}: the interaction of contact {k[0]} and separation {k[1]} is listed twice "
+                             "(no hand named)")
+        seen.setdefault(k, x.hand)
     first = out[0] if out else None
     for k in ("contact_frame", "separation_frame"):
         if k in d:

@@ -24,6 +24,7 @@ from egoloc.cli import main
 from egoloc.errors import InputError
 from egoloc.vlm import VLMClient, VLMRequest, make_backend
 from egoloc.vlm.cache import request_key
+from egoloc.vlm.endpoint import PROBE_TIMEOUT_S
 from egoloc.vlm.prompts import build_prompt
 from egoloc.vlm.redact import Scrubber
 from vlm_server import FakeOpenAI, Reply, completion
@@ -209,9 +210,12 @@ def test_the_missing_key_message_names_no_option_that_does_not_exist(monkeypatch
 
 
 BAD_NUMBERS = ["-1", "abc", "nan", "inf", "-inf", "1e999", "0x10", "--3", "1,5", "many"]
-SETTINGS = ["EGOLOC_VLM_RETRIES", "EGOLOC_VLM_BACKOFF", "EGOLOC_VLM_MAX_BACKOFF", "EGOLOC_VLM_TIMEOUT"]
+SETTINGS = ["EGOLOC_VLM_RETRIES", "EGOLOC_VLM_BACKOFF", "EGOLOC_VLM_MAX_BACKOFF", "EGOLOC_VLM_TIMEOUT",
+            "EGOLOC_VLM_DEADLINE", "EGOLOC_VLM_MAX_BYTES"]
 EXTRA_BAD = [("EGOLOC_VLM_RETRIES", "1.5"), ("EGOLOC_VLM_RETRIES", "1000"), ("EGOLOC_VLM_TIMEOUT", "0"),
-             ("EGOLOC_VLM_TIMEOUT", "-0.5"), ("EGOLOC_VLM_TIMEOUT", "1e-400"), ("EGOLOC_VLM_BACKOFF", "1e9")]
+             ("EGOLOC_VLM_TIMEOUT", "-0.5"), ("EGOLOC_VLM_TIMEOUT", "1e-400"), ("EGOLOC_VLM_BACKOFF", "1e9"),
+             ("EGOLOC_VLM_DEADLINE", "1e9"), ("EGOLOC_VLM_MAX_BYTES", "0"), ("EGOLOC_VLM_MAX_BYTES", "1.5"),
+             ("EGOLOC_VLM_MAX_BYTES", str(2 << 30))]
 
 
 @pytest.mark.parametrize("name,value", [(n, v) for n in SETTINGS for v in BAD_NUMBERS] + EXTRA_BAD)
@@ -231,7 +235,8 @@ def test_a_bad_vlm_setting_stops_evaluate_too(clips, tmp_path, monkeypatch, caps
 
 def test_good_vlm_settings_pass(clips, tmp_path, monkeypatch, capsys):
     for name, value in (("EGOLOC_VLM_RETRIES", "0"), ("EGOLOC_VLM_BACKOFF", "0"), ("EGOLOC_VLM_MAX_BACKOFF", "2.5"),
-                        ("EGOLOC_VLM_TIMEOUT", " 30 ")):
+                        ("EGOLOC_VLM_TIMEOUT", " 30 "), ("EGOLOC_VLM_DEADLINE", "0"),
+                        ("EGOLOC_VLM_MAX_BYTES", "65536")):
         monkeypatch.setenv(name, value)
     rc = main(["locate", str(clips / "t0"), "--out", str(tmp_path / "out"), "--vlm", "sim", "--quiet", "--no-report"])
     assert rc == 0, capsys.readouterr().err
@@ -297,7 +302,7 @@ def test_an_unreachable_endpoint_fails_in_seconds_naming_it_without_credentials(
         rc = main([*command, "--vlm", "openai:gpt-4o"])
         wall = time.perf_counter() - t0
         line = one_line_error(capsys.readouterr().err)
-        assert rc == 2 and wall < 10, (rc, wall)
+        assert rc == 2 and wall < 5 * PROBE_TIMEOUT_S, (rc, wall)
         assert f"http://127.0.0.1:{port}/v1" in line and "hunter22" not in line and "user" not in line
         assert not (tmp_path / "out").exists() and not (tmp_path / "out1").exists()
 
@@ -306,7 +311,7 @@ def test_an_unreachable_endpoint_stops_evaluate_before_any_job(clips, env, tmp_p
     monkeypatch.setenv("OPENAI_BASE_URL", f"http://127.0.0.1:{closed_port()}/v1")
     t0 = time.perf_counter()
     rc = main(["evaluate", str(clips / "t0"), "--out", str(tmp_path / "ev"), "--vlm", "openai:gpt-4o", "--trials", "1"])
-    assert rc == 2 and time.perf_counter() - t0 < 10
+    assert rc == 2 and time.perf_counter() - t0 < 5 * PROBE_TIMEOUT_S
     assert "cannot reach the VLM endpoint" in one_line_error(capsys.readouterr().err)
     assert not (tmp_path / "ev" / "runs").exists()
 
@@ -316,7 +321,7 @@ def test_a_name_that_does_not_resolve_fails_in_seconds(clips, env, tmp_path, cap
     rc = main(["locate", str(clips / "t0"), "--out", str(tmp_path / "out"), "--vlm", "openai:gpt-4o",
                "--base-url", "http://no-such-host.invalid/v1"])
     line = one_line_error(capsys.readouterr().err)
-    assert rc == 2 and time.perf_counter() - t0 < 15
+    assert rc == 2 and time.perf_counter() - t0 < 5 * PROBE_TIMEOUT_S + 10   # + name resolution
     assert "http://no-such-host.invalid/v1" in line
 
 

@@ -27,7 +27,9 @@ def register(sub) -> None:
     add_method_args(p)
     p.add_argument("--depth", metavar="DIR", default=None, help="aligned uint16 depth PNGs for a plain video")
     p.add_argument("--intrinsics", metavar="FILE", default=None, help="JSON {fx, fy, cx, cy} for --depth")
-    p.add_argument("--base-url", metavar="URL", default=None, help="OpenAI-compatible server")
+    p.add_argument("--base-url", metavar="URL", default=None,
+                   help="an OpenAI-compatible server (vLLM, Ollama, llama.cpp, LM Studio; without --vlm: "
+                        "openai:gpt-4o there, no key needed)")
     p.add_argument("--detail", default=None, choices=["high", "low", "auto", "none"],
                    help="image detail sent to openai:/azure: (default high; none leaves the field out, "
                         "for servers that reject it)")
@@ -42,6 +44,9 @@ def register(sub) -> None:
     p.add_argument("--ray-address", metavar="ADDR", default=None, help="an existing Ray cluster (default: local)")
     p.add_argument("--rate-limit", type=float, default=None, metavar="CALLS_PER_S",
                    help="VLM calls per second for the whole batch (split between the workers)")
+    p.add_argument("--clip-timeout", type=float, default=None, metavar="SECONDS",
+                   help="stop a clip that runs longer and record it as an error; the batch goes on (default: no "
+                        "limit; never applied to --vlm human; not with --executor ray)")
     p.add_argument("--quiet", action="store_true", help="no progress on stderr")
     p.add_argument("--no-cache", action="store_true", help="do not read or write the VLM response cache")
     p.add_argument("--report", dest="report", action="store_true", default=True, help="write report.html (default)")
@@ -59,6 +64,10 @@ def run(args: argparse.Namespace) -> int:
 
     if args.ray_address and args.executor != "ray":
         raise InputError("--ray-address needs --executor ray")
+    if args.vlm is None and args.base_url:   # a server's URL, no spec: that server (OpenAI-compatible)
+        from ..vlm import default_vlm_spec
+
+        args.vlm = default_vlm_spec(base_url=args.base_url)
     cfg = locate_config(args)
     from ..hands import check_spec
 
@@ -94,6 +103,16 @@ def run(args: argparse.Namespace) -> int:
         raise InputError(f"--vlm {args.vlm} reads answers from this terminal: use --jobs 1 and the local executor")
     if args.rate_limit is not None and not args.rate_limit > 0:
         raise InputError(f"--rate-limit must be positive (got {args.rate_limit})")
+    if args.clip_timeout is not None:
+        import math
+
+        if not (args.clip_timeout > 0 and math.isfinite(args.clip_timeout)):
+            raise InputError(f"--clip-timeout must be a positive number of seconds (got {args.clip_timeout:g})")
+        if args.executor == "ray":
+            raise InputError("--clip-timeout applies to the local executor, not --executor ray")
+        if interactive is not None and interactive.interactive and not args.quiet:
+            print(f"egoloc: warning: --clip-timeout does not apply to --vlm {args.vlm}: a person answers "
+                  "at their own pace", file=sys.stderr)
     if args.executor == "ray":   # an address that cannot be reached fails in seconds, not minutes
         from ..batch import check_ray_address, ray_address_of
 
@@ -108,7 +127,8 @@ def run(args: argparse.Namespace) -> int:
                         skip_existing=args.skip_existing, report=args.report, segment_mp4=args.segment_mp4,
                         use_cache=not args.no_cache, base_url=args.base_url, vlm_timeout=args.timeout,
                         vlm_temperature=args.temperature, vlm_detail=args.detail, depth_dir=args.depth,
-                        intrinsics=args.intrinsics, rate_limit=args.rate_limit, quiet=args.quiet)
+                        intrinsics=args.intrinsics, rate_limit=args.rate_limit, quiet=args.quiet,
+                        clip_timeout=args.clip_timeout)
     res = run_batch(args.clips, args.out, cfg, opts)
     many = len(res.outcomes) > 20          # a short summary: per clip only for small batches
     from ..localize.confidence import JUDGE_RGB_CAUTION, without_caution
@@ -117,6 +137,12 @@ def run(args: argparse.Namespace) -> int:
     if judged:   # once per run, not on every clip's line
         of = f" ({judged} of {len(res.outcomes)} clips)" if len(res.outcomes) > 1 else ""
         print(f"egoloc: warning: {JUDGE_RGB_CAUTION}{of}", file=sys.stderr)
+    rows: list[dict] = []
+    if cfg.finds_all:
+        from ..localize.outputs import read_interactions_csv
+
+        path = res.out / "interactions.csv"
+        rows = read_interactions_csv(path) if path.exists() else []
     for o in res.outcomes:
         if many and o.status != "error":
             continue
@@ -125,14 +151,13 @@ def run(args: argparse.Namespace) -> int:
         message = without_caution(o.message)
         extra = f" ({message})" if message else ""
         print(f"{shown_name(o.clip)}: {o.status} contact={c} separation={s} calls={o.calls if o.calls is not None else '-'}{extra}")
+        for line in interaction_lines([r for r in rows if r.get("clip") == str(o.clip)]):
+            print(line)
         if "--interactions all" in message and not args.quiet:
             print(f"egoloc: warning: {o.clip}: {message}", file=sys.stderr)
     if cfg.finds_all:
-        from ..localize.outputs import read_interactions_csv
-
         path = res.out / "interactions.csv"
         if path.exists():
-            rows = read_interactions_csv(path)
             unpaired = sum(r["status"] == "unpaired" for r in rows)
             print(f"{len(rows)} interactions ({unpaired} unpaired): {path}")
     if not res.single:
@@ -145,3 +170,21 @@ def run(args: argparse.Namespace) -> int:
               f"summary: {res.out / 'summary.csv'}")
     sys.stdout.flush()
     return res.exit_status
+
+
+MAX_INTERACTION_LINES = 12   # per clip on the terminal; interactions.csv lists every one
+
+
+def interaction_lines(rows: list[dict], limit: int = MAX_INTERACTION_LINES) -> list[str]:
+    """One indented line per interaction of a clip (its interactions.csv rows), under the
+    clip's line: number, hand, status, frames with times, confidence."""
+    def at(r: dict, ev: str) -> str:
+        f, t = r.get(f"{ev}_frame") or "-", r.get(f"{ev}_time_s")
+        return f"{ev}={f}" + (f" ({t} s)" if t else "")
+
+    out = [f"  #{r.get('interaction')} {r.get('hand') or 'hand'} {r.get('status') or '?'} {at(r, 'contact')} "
+           f"{at(r, 'separation')}" + (f" confidence={r['confidence']}" if r.get("confidence") else "")
+           for r in rows[:limit]]
+    if len(rows) > limit:
+        out.append(f"  ... {len(rows) - limit} more interactions in interactions.csv")
+    return out
