@@ -132,6 +132,12 @@ def run(args: argparse.Namespace) -> int:
                         clip_timeout=args.clip_timeout)
     res = run_batch(args.clips, args.out, cfg, opts)
     many = len(res.outcomes) > 20          # a short summary: per clip only for small batches
+    from ..localize.confidence import JUDGE_RGB_CAUTION, without_caution
+
+    judged = sum(JUDGE_RGB_CAUTION in (o.message or "") for o in res.outcomes)
+    if judged:   # once per run, not on every clip's line
+        of = f" ({judged} of {len(res.outcomes)} clips)" if len(res.outcomes) > 1 else ""
+        print(f"egoloc: warning: {JUDGE_RGB_CAUTION}{of}", file=sys.stderr)
     rows: list[dict] = []
     if cfg.finds_all:
         from ..localize.outputs import read_interactions_csv
@@ -143,12 +149,13 @@ def run(args: argparse.Namespace) -> int:
             continue
         c = "-" if o.contact_frame is None else o.contact_frame
         s = "-" if o.separation_frame is None else o.separation_frame
-        extra = f" ({o.message})" if o.message else ""
+        message = without_caution(o.message)
+        extra = f" ({message})" if message else ""
         print(f"{shown_name(o.clip)}: {o.status} contact={c} separation={s} calls={o.calls if o.calls is not None else '-'}{extra}")
         for line in interaction_lines([r for r in rows if r.get("clip") == str(o.clip)]):
             print(line)
-        if "--interactions all" in (o.message or "") and not args.quiet:
-            print(f"egoloc: warning: {o.clip}: {o.message}", file=sys.stderr)
+        if "--interactions all" in message and not args.quiet:
+            print(f"egoloc: warning: {o.clip}: {message}", file=sys.stderr)
     if cfg.finds_all:
         path = res.out / "interactions.csv"
         if path.exists():
