@@ -263,18 +263,19 @@ def test_clip_timeout_records_the_slow_clip_as_an_error_and_goes_on(tmp_path):
     def first_hangs(body):
         arrivals.append(time.monotonic())
         r = completion("1")
-        r.delay_s = 90.0 if len(arrivals) == 1 else 0.0
+        r.delay_s = 400.0 if len(arrivals) == 1 else 0.0
         return r
 
     with FakeOpenAI(responder=first_hangs) as server:
         t0 = time.monotonic()
         done = subprocess.run(_cmd(data, out, "--vlm", "openai:gpt-4o", "--base-url", server.url, "--quiet",
-                                   "--no-report", "--clip-timeout", "10", "--timeout", "120"),
+                                   "--no-report", "--clip-timeout", "40", "--timeout", "500"),
                               env=_env(tmp_path, OPENAI_API_KEY="sk-test-timeout"), capture_output=True, text=True,
-                              timeout=120)
+                              timeout=500)
         took = time.monotonic() - t0
+    # 40 s: >10x what the good clip needs on an idle 2-core machine, so a loaded one still finishes it
     assert done.returncode == 1, done.stderr[-2000:]
-    assert took < 80                                     # not waiting for the hung answer
+    assert took < 300                                    # not waiting for the hung answer (400 s)
     rows = {r["clip"]: r for r in read_summary(out / SUMMARY)}
     assert rows["clip000"]["status"] == "error" and "timed out" in rows["clip000"]["message"]
     assert "--clip-timeout" in rows["clip000"]["message"]

@@ -290,10 +290,13 @@ def test_report_of_a_long_recording_stays_small(tmp_path):
 
     rounds = [{"event": "contact", "round": k, "grid_frames": [k, k + 1, k + 2, k + 3], "answer_tile": 1}
               for k in range(3 * MAX_ROUNDS_SHOWN)]
+    # each interaction carries its own rounds (its grids are drawn in its section): 180 in all
     inter = [{"hand": "right" if k % 2 else "left", "contact_frame": 10 * k, "separation_frame": 10 * k + 5,
-              "status": "ok" if k % 3 else "unpaired", "confidence": 0.5} for k in range(100)]
+              "status": "ok" if k % 3 else "unpaired", "confidence": 0.5,
+              "trials": [{"trial": 0, "rounds": rounds[2 * k:2 * k + 2]}] if 2 * k < len(rounds) else []}
+             for k in range(100)]
     res = {"clip": "long", "status": "ok", "num_frames": 1000, "fps": 15.0, "interactions": inter,
-           "trials": [{"trial": 0, "rounds": rounds, "interactions": inter}]}
+           "trials": [{"trial": 0, "rounds": [], "interactions": inter}]}
     html = clip_report_html(res, tmp_path)
     assert html.count("<th>grid frames</th>") == MAX_ROUNDS_SHOWN
     assert f"{2 * MAX_ROUNDS_SHOWN} more rounds" in html

@@ -162,7 +162,7 @@ class Session:
 
     def image(self, event: str | None = None, trial: int | None = None, round: int | None = None,
               kind: str = "grid") -> str:
-        """The name (image_name) of an image shown now, in this session's slot and hand."""
+        """The name (image_name) of an image shown now, in this search's slot and hand."""
         return image_name(self.slot, self.image_hand, event, trial, round, kind)
 
     def _save(self, name: str, png: bytes) -> str | None:
