@@ -44,16 +44,18 @@ system-deps:
 demo: install
 	$(BIN)/egoloc demo --out $(OUT)
 
-# Lint first (pyproject.toml [tool.ruff]: real bugs only), then the test suite.
+# Lint first (pyproject.toml [tool.ruff]: real bugs only), then the test suite, one worker per CPU
+# (pytest-xdist; a file's tests stay on one worker, so module fixtures are made once).
+PYTEST = $(BIN)/python -m pytest -q -n auto --dist loadfile
 test: install-test
 	$(BIN)/ruff check egoloc tests
-	$(BIN)/python -m pytest -q
+	$(PYTEST)
 
-# The quick loop while developing: lint and every test not marked slow (renders, CLI subprocesses,
-# servers). `make test` is what CI and the README run.
+# The quick loop while developing: lint and every test not marked slow (tests/slow.txt: renders,
+# CLI subprocesses, servers). `make test` is what CI and the README run.
 test-fast: install-test
 	$(BIN)/ruff check egoloc tests
-	$(BIN)/python -m pytest -q -m "not slow"
+	$(PYTEST) -m "not slow"
 
 lint: install-test
 	$(BIN)/ruff check egoloc tests

@@ -15,6 +15,37 @@ def pytest_configure(config):
         import cv2
         cv2.setNumThreads(int(n))
 
+
+SLOW_LIST = Path(__file__).with_name("slow.txt")
+
+
+def _slow_entries() -> set[str]:
+    return {ln.strip() for ln in SLOW_LIST.read_text().splitlines() if ln.strip() and not ln.startswith("#")}
+
+
+def pytest_collection_modifyitems(config, items):
+    """Mark the tests tests/slow.txt lists `slow` (`make test-fast` leaves them out). One list
+    rather than decorators spread over 50 files: it is re-made from a `--durations=0` run. An entry
+    whose file was collected but that matches no test fails the run, so a rename cannot leave a
+    heavy test in the quick loop unnoticed."""
+    entries = _slow_entries()
+    used: set[str] = set()
+    files = set()
+    for item in items:
+        fname = Path(str(item.fspath)).name
+        files.add(fname)
+        func = getattr(item, "originalname", None) or item.name.split("[")[0]
+        for key in (fname, f"{fname}::{func}"):
+            if key in entries:
+                item.add_marker(pytest.mark.slow)
+                used.add(key)
+    if any("::" in str(a) for a in config.args):   # single tests picked by node id: no check
+        return
+    stale = sorted(e for e in entries - used if e.split("::")[0] in files)
+    if stale:
+        raise pytest.UsageError(f"tests/slow.txt names tests that do not exist: {', '.join(stale)}")
+
+
 SHARED = Path(__file__).resolve().parents[2] / "shared"
 DEMO_CLIPS = SHARED / "data" / "egoloc-demo"
 
