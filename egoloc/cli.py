@@ -18,13 +18,36 @@ from . import __version__
 from .errors import InputError, Interrupted, is_missing_package, missing_dependency
 
 DEBUG_HELP = "show tracebacks of unexpected errors (anywhere on the command line)"
-COMMANDS = ["demo", "synth", "track", "locate", "evaluate", "bench", "convert", "review"]
+QUIET_HELP = "no progress on stderr (warnings, errors and the summary on stdout stay)"
+COMMANDS = ["demo", "synth", "track", "locate", "evaluate", "bench", "convert", "review", "methods"]
 USE_CACHE = {"demo", "track", "locate", "evaluate", "bench"}     # commands that write under EGOLOC_CACHE
+#: commands that write progress to stderr: each takes --quiet (review and methods write none)
+QUIET = {"demo", "synth", "track", "locate", "evaluate", "bench", "convert"}
 
 
 class _Parser(argparse.ArgumentParser):
+    """exit 2 with one line for usage errors, and no abbreviated flags: `--hand` is never taken
+    for `--hands`, nor `--job` for `--jobs` (a flag the user did not type)."""
+
+    def __init__(self, *args, **kwargs):
+        kwargs.setdefault("allow_abbrev", False)
+        super().__init__(*args, **kwargs)
+
     def error(self, message):  # argparse's usage errors are bad input too: exit 2, one line
         self.exit(2, f"egoloc: error: {message}\n")
+
+
+def short_usage(p: argparse.ArgumentParser) -> str:
+    """`PROG POSITIONALS --required X [options]`: the usage line of a command, whose full list of
+    flags is its help (argparse's own usage lists every flag: 12 lines for locate)."""
+    parts = []
+    for a in p._actions:
+        if a.option_strings and a.required:
+            parts.append(f"{a.option_strings[0]} {a.metavar or a.dest.upper()}")
+        elif not a.option_strings and a.nargs != argparse.SUPPRESS:
+            m = a.metavar or a.dest
+            parts.append({"+": f"{m} [{m} ...]", "?": f"[{m}]", "*": f"[{m} ...]"}.get(a.nargs, m))
+    return " ".join(["%(prog)s", *parts, "[options]"])
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -41,8 +64,13 @@ def build_parser() -> argparse.ArgumentParser:
                 continue
             raise
         mod.register(sub)
-    for sp in sub.choices.values():   # `egoloc locate ... --debug` works as well as `egoloc --debug locate`
-        sp.add_argument("--debug", action="store_true", default=argparse.SUPPRESS, help=DEBUG_HELP)
+    for name, sp in sub.choices.items():
+        common = sp.add_argument_group("common options")
+        if name in QUIET:
+            common.add_argument("--quiet", action="store_true", help=QUIET_HELP)
+        # `egoloc locate ... --debug` works as well as `egoloc --debug locate`
+        common.add_argument("--debug", action="store_true", default=argparse.SUPPRESS, help=DEBUG_HELP)
+        sp.usage = short_usage(sp)
     return p
 
 

@@ -17,6 +17,16 @@ class InputError(EgoLocError):
         super().__init__(displayable(" ".join(str(message).split())))
 
 
+class ConfigError(InputError):
+    """A config field with a bad value. The message names the field (`trials must be ...`), as
+    the Python API knows it; the command line names the flag that sets it instead (`field`,
+    `problem`: egoloc.commands._config)."""
+
+    def __init__(self, field: str, problem: str):
+        self.field, self.problem = field, problem
+        super().__init__(f"{field} {problem}")
+
+
 def displayable(text: str) -> str:
     """`text` as valid Unicode (docs/inputs.md, "File names that are not UTF-8"): a byte of a file
     name that is not UTF-8 (Python holds it as a lone surrogate, U+DC80..U+DCFF) becomes `\\xNN`,

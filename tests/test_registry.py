@@ -253,11 +253,15 @@ def test_cli_defaults_and_help_come_from_the_configs(toys):
     assert ev["trials"].default == EvalOptions.trials and ev["seed"].default == EvalOptions.seed
     assert set(loc["method"].choices) == set(METHODS.names()) and "toy-uniform" in loc["method"].choices
     assert set(loc["sampling"].choices) == set(SAMPLINGS.names())
-    helptext = loc["settings"].help
+    from egoloc.commands.methods import listing
+
+    helptext = listing()                                             # `egoloc methods`, --set's reference
     for e in [*METHODS.entries(), *SAMPLINGS.entries()]:
         for f in fields(e.config) if e.config else ():
             assert f"{f.name}={f.default}" in helptext, f.name      # every option, with its default
-    assert "toy-slowest" in sub["locate"].format_help()              # a registered backend is listed
+        assert e.name in helptext
+    assert "toy-slowest" in helptext                                 # a registered backend is listed
+    assert "egoloc methods" in loc["settings"].help                  # --set points there
 
 
 def test_evaluate_set_checks_every_listed_method(tmp_path, capsys):

@@ -29,59 +29,68 @@ def _of(name: str) -> type:
 
 
 def set_help() -> str:
-    parts = []
-    for e in METHODS:
-        parts.append(f"method {e.name}: {options_help(e.config) or 'no options'}")
-    for e in SAMPLINGS:
-        parts.append(f"sampling {e.name}: {options_help(e.config) or 'no options of its own'}")
-    shared = options_help(LocateConfig, skip=_NOT_SETTABLE)
-    return ("an option of the method or its sampling, typed (true/false, numbers, none), repeatable; "
-            f"all methods: {shared}; " + "; ".join(parts))
+    return "an option of the method or its sampling (typed; repeatable; egoloc methods lists them)"
 
 
-def add_method_args(p: argparse.ArgumentParser, *, evaluate: bool = False) -> None:
-    """The flags that map to LocateConfig fields and options. Option flags default to None
-    (not given: the config's own default applies, shown in the help)."""
+def grid_help() -> str:
+    own = [e for e in SAMPLINGS if e.own_grid]
+    d = _default("n_adj", _of("n_adj"))
+    skip = "; ".join(f"sampling {e.name}{' (the default)' if e.name == _default('sampling') else ''} "
+                     f"asks its own {e.grid_note or 'grids'}" for e in own)
+    return f"grid of N x N frames (N_adj, 2..4; default {d})" + (f"; {skip}" if skip else "")
+
+
+def add_method_args(p: argparse.ArgumentParser, *, evaluate: bool = False) -> Any:
+    """The flags that map to LocateConfig fields and options, in two help groups (the method;
+    the hand motion it reads). Option flags default to None (not given: the config's own default
+    applies, shown in the help)."""
     from ..hands import detector_spec, hands_help
 
+    m = p.add_argument_group("method (egoloc methods: every method, sampling and option)")
     if not evaluate:
-        p.add_argument("--method", default=_default("method"), choices=METHODS.names(), help=METHODS.help())
-        p.add_argument("--interactions", default=_default("interactions"), choices=INTERACTION_MODES,
-                       help="one: a contact and a separation (the paper's task); all: every interaction of both "
-                            "hands, interactions.csv beside result.json")
-        p.add_argument("--grid", type=int, default=None, metavar="N",
-                       help=f"grid of N x N frames (N_adj, 2..4; default {_default('n_adj', _of('n_adj'))})")
-        p.add_argument("--trials", type=bounded_int(1, MAX_TRIALS), default=_default("trials"), metavar="K",
-                       help=f"repeated trials, their estimates' lower median reported (1..{MAX_TRIALS})")
-        p.add_argument("--seed", type=bounded_int(0, MAX_SEED), default=_default("seed"), metavar="S",
-                       help="trial k uses a seed derived from (S, k)")
-        p.add_argument("--hands", default=_default("hands"), type=detector_spec, metavar="SPEC", help=hands_help())
-        p.add_argument("--mode", default=_default("mode"), choices=MODES,
-                       help="default: 3d with depth and intrinsics, else 2d (a plain video); "
-                            "3d-rgb: approximate m/s from the hand's apparent size (RGB only, no weights)")
-        p.add_argument("--depth-model", metavar="hf:DIR", default=_default("depth_model"),
+        m.add_argument("--method", default=_default("method"), choices=METHODS.names(),
+                       help=f"localization method (default {_default('method')})")
+        m.add_argument("--interactions", default=_default("interactions"), choices=INTERACTION_MODES,
+                       help="one: a contact and a separation (the paper's task; default); all: every "
+                            "interaction of both hands, interactions.csv beside result.json")
+        m.add_argument("--grid", type=int, default=None, metavar="N", help=grid_help())
+        m.add_argument("--trials", type=bounded_int(1, MAX_TRIALS), default=_default("trials"), metavar="K",
+                       help=f"repeated trials, their estimates' lower median reported (1..{MAX_TRIALS}, "
+                            f"default {_default('trials')})")
+        m.add_argument("--seed", type=bounded_int(0, MAX_SEED), default=_default("seed"), metavar="S",
+                       help=f"trial k uses a seed derived from (S, k) (default {_default('seed')})")
+        m.add_argument("--feedback-rounds", type=int, default=None, metavar="R",
+                       help=f"re-localizations per event (default {_default('feedback_rounds', _of('feedback_rounds'))})")
+    m.add_argument("--sampling", default=None if evaluate else _default("sampling"), choices=SAMPLINGS.names(),
+                   help=f"EgoLoc's sampling and feedback (default {_default('sampling')})")
+    m.add_argument("--object", default=_default("object"), metavar="TEXT",
+                   help='name the target in the prompts, e.g. "the red mug" (default: the universal prompt)')
+    m.add_argument("--n-key", type=int, default=None, metavar="N",
+                   help=f"EgoLoc keyframes per sampling round N_key (default {_default('n_key', _of('n_key'))})")
+    m.add_argument("--mu-vel", type=float, default=None, metavar="F",
+                   help=f"speed discriminator: slowest fraction (default {_default('mu_vel', _of('mu_vel'))})")
+    m.add_argument("--no-feedback", action="store_true", help="EgoLoc without closed-loop feedback (ablation)")
+    m.add_argument("--no-vlm-discriminator", action="store_true", help="feedback without the VLM discriminator")
+    m.add_argument("--no-speed-discriminator", action="store_true", help="feedback without the speed discriminator")
+    if evaluate:
+        m.add_argument("--tpivot-iterations", type=int, default=None, metavar="N",
+                       help=f"T-PIVOT iterations (default {_default('tpivot_iterations', _of('tpivot_iterations'))})")
+    m.add_argument("--set", dest="settings", action="append", default=[], metavar="KEY=VALUE", help=set_help())
+    h = p.add_argument_group("hand motion")
+    if not evaluate:
+        h.add_argument("--hands", default=_default("hands"), type=detector_spec, metavar="SPEC",
+                       help=hands_help(short=True))
+        h.add_argument("--mode", default=_default("mode"), choices=MODES,
+                       help="default: 3d with depth and intrinsics, else 2d; 3d-rgb: approximate m/s from "
+                            "the hand's apparent size")
+        h.add_argument("--depth-model", metavar="hf:DIR", default=_default("depth_model"),
                        help="Depth Anything pseudo-depth for RGB-only clips from a local directory (hf extra; "
                             "implies 3d)")
-        p.add_argument("--feedback-rounds", type=int, default=None, metavar="R",
-                       help=f"re-localizations per event (default {_default('feedback_rounds', _of('feedback_rounds'))})")
-    p.add_argument("--sampling", default=None if evaluate else _default("sampling"), choices=SAMPLINGS.names(),
-                   help=f"EgoLoc's sampling/feedback (default {_default('sampling')}): {SAMPLINGS.help()}")
-    p.add_argument("--object", default=_default("object"), metavar="TEXT",
-                   help='name the target in the prompts, e.g. "the red mug" (default: the universal prompt)')
-    p.add_argument("--n-key", type=int, default=None, metavar="N",
-                   help=f"EgoLoc keyframes per sampling round N_key (default {_default('n_key', _of('n_key'))})")
-    p.add_argument("--mu-vel", type=float, default=None, metavar="F",
-                   help=f"speed discriminator: slowest fraction (default {_default('mu_vel', _of('mu_vel'))})")
-    p.add_argument("--no-feedback", action="store_true", help="EgoLoc without closed-loop feedback (ablation)")
-    p.add_argument("--no-vlm-discriminator", action="store_true", help="feedback without the VLM discriminator")
-    p.add_argument("--no-speed-discriminator", action="store_true", help="feedback without the speed discriminator")
-    if evaluate:
-        p.add_argument("--hands", default=None, type=detector_spec, metavar="SPEC",
+    else:
+        h.add_argument("--hands", default=None, type=detector_spec, metavar="SPEC",
                        help="hand detector for every method (default: as locate); mediapipe measures the detector "
                             "users run on clips without masks")
-        p.add_argument("--tpivot-iterations", type=int, default=None,
-                       help=f"T-PIVOT iterations (default {_default('tpivot_iterations', _of('tpivot_iterations'))})")
-    p.add_argument("--set", dest="settings", action="append", default=[], metavar="KEY=VALUE", help=set_help())
+    return h
 
 
 def _flag_options(args: argparse.Namespace) -> dict[str, Any]:
@@ -133,13 +142,39 @@ def locate_config(args: argparse.Namespace) -> LocateConfig:
     fields.update(_settings(args, [args.method], args.sampling))
     cfg = LocateConfig(**fields)
     if cfg.unknown_options():
-        flags = {"n_adj": "--grid", "feedback": "--no-feedback", "vlm_discriminator": "--no-vlm-discriminator",
-                 "speed_discriminator": "--no-speed-discriminator"}
         k = cfg.unknown_options()[0]
-        raise InputError(f"{flags.get(k, '--' + k.replace('_', '-'))}: not an option of method {args.method} "
+        raise InputError(f"{flag_of(k)}: not an option of method {args.method} "
                          f"(its options: {', '.join(sorted(cfg.options())) or 'none'})")
-    cfg.validate()
+    validate(cfg, args.settings)
     return cfg
+
+
+#: config fields whose flag is not --<field-name> (the others: --n-key for n_key, ... or --set)
+_FLAGS = {"n_adj": "--grid", "feedback": "--no-feedback", "vlm_discriminator": "--no-vlm-discriminator",
+          "speed_discriminator": "--no-speed-discriminator", "save_artifacts": "--no-artifacts"}
+_OWN_FLAG = {"n_key", "mu_vel", "feedback_rounds", "tpivot_iterations", "object", "trials", "seed", "mode",
+             "interactions", "method", "sampling", "hands", "depth_model", "vlm"}
+
+
+def flag_of(field: str, settings: list[str] = ()) -> str:
+    """The command-line flag that sets config field `field` (`--set field` for those without
+    one, or when the user gave it with --set)."""
+    if any(s.partition("=")[0].strip().replace("-", "_") == field for s in settings):
+        return f"--set {field}"
+    if field in _FLAGS:
+        return _FLAGS[field]
+    return f"--{field.replace('_', '-')}" if field in _OWN_FLAG else f"--set {field}"
+
+
+def validate(cfg: LocateConfig, settings: list[str] = ()) -> None:
+    """cfg.validate(), its errors naming the flag the user typed rather than the field (the
+    Python API's wording)."""
+    from ..errors import ConfigError, InputError
+
+    try:
+        cfg.validate()
+    except ConfigError as e:
+        raise InputError(f"{flag_of(e.field, settings)} {e.problem}") from None
 
 
 def evaluate_params(args: argparse.Namespace, methods: list[str]) -> dict[str, Any]:

@@ -68,8 +68,9 @@ def run(args: argparse.Namespace) -> int:
     params = evaluate_params(args, methods)
     if params.get("object") is not None:                # --object or --set object=...
         from ..localize import LocateConfig
+        from ._config import validate
 
-        LocateConfig(object=params["object"]).validate()     # a bad phrase stops before any clip
+        validate(LocateConfig(object=params["object"]), args.settings)   # a bad phrase stops before any clip
     opt = EvalOptions(methods=methods, vlm=args.vlm, trials=args.trials, seed=args.seed, grids=_grids(args.grid),
                       params=params, discriminator_table=args.discriminator_table, recall_gamma=args.recall_gamma,
                       resume=not args.no_resume, jobs=args.jobs, interactions=args.interactions)

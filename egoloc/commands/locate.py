@@ -13,48 +13,59 @@ def register(sub) -> None:
                     "write DIR/<clip name>/result.json, DIR/summary.csv and DIR/report.html. "
                     "Exit status: 0 all clips ran, 1 some clip failed (see summary.csv), 2 bad arguments.")
     p.add_argument("clips", nargs="+", metavar="CLIP", help="clip directories, video files, folders of them, globs")
-    p.add_argument("--out", required=True, metavar="DIR")
+    p.add_argument("--out", required=True, metavar="DIR", help="output folder (created if missing)")
+    # not an option of locate: a clear line instead of argparse's "unrecognized arguments"
+    p.add_argument("--hand", action=_NoHand, nargs="?", help=argparse.SUPPRESS)
     from ..vlm.registry import BACKENDS, spec_help
 
-    p.add_argument("--vlm", metavar="SPEC", default=None,
+    v = p.add_argument_group("VLM")
+    v.add_argument("--vlm", metavar="SPEC", default=None,
                    help=f"{spec_help()} (default: the first of "
                         f"{', '.join(b.name for b in BACKENDS if b.preferred)} whose key is set, else "
-                        f"{', '.join(b.name for b in BACKENDS if b.fallback)}); " + BACKENDS.help()
-                        + ". An interactive backend saves each image it asks about under the clip's output "
-                          "folder in human/ (also with --no-cache)")
-    from ._config import add_method_args
-
-    add_method_args(p)
-    p.add_argument("--depth", metavar="DIR", default=None, help="aligned uint16 depth PNGs for a plain video")
-    p.add_argument("--intrinsics", metavar="FILE", default=None, help="JSON {fx, fy, cx, cy} for --depth")
-    p.add_argument("--base-url", metavar="URL", default=None,
+                        f"{', '.join(b.name for b in BACKENDS if b.fallback)}; egoloc methods describes each)")
+    v.add_argument("--base-url", metavar="URL", default=None,
                    help="an OpenAI-compatible server (vLLM, Ollama, llama.cpp, LM Studio; without --vlm: "
                         "openai:gpt-4o there, no key needed)")
-    p.add_argument("--detail", default=None, choices=["high", "low", "auto", "none"],
-                   help="image detail sent to openai:/azure: (default high; none leaves the field out, "
-                        "for servers that reject it)")
-    p.add_argument("--timeout", type=float, default=None, metavar="SECONDS",
+    v.add_argument("--detail", default=None, choices=["high", "low", "auto", "none"],
+                   help="image detail sent to openai:/azure: (default high; none leaves the field out)")
+    v.add_argument("--timeout", type=float, default=None, metavar="SECONDS",
                    help="seconds per VLM request for openai:/azure: (default 60, or $EGOLOC_VLM_TIMEOUT)")
-    p.add_argument("--temperature", type=float, default=None, metavar="T",
+    v.add_argument("--temperature", type=float, default=None, metavar="T",
                    help="sampling temperature for openai:/azure: (default 0)")
-    p.add_argument("--skip-existing", action="store_true",
-                   help="keep clips whose result.json was computed under the same config (resume a batch)")
-    p.add_argument("--jobs", type=int, default=1, metavar="N", help="clips in parallel (worker processes)")
-    p.add_argument("--executor", default="local", choices=["local", "ray"])
-    p.add_argument("--ray-address", metavar="ADDR", default=None, help="an existing Ray cluster (default: local)")
-    p.add_argument("--rate-limit", type=float, default=None, metavar="CALLS_PER_S",
+    v.add_argument("--rate-limit", type=float, default=None, metavar="CALLS_PER_S",
                    help="VLM calls per second for the whole batch (split between the workers)")
-    p.add_argument("--clip-timeout", type=float, default=None, metavar="SECONDS",
+    v.add_argument("--no-cache", action="store_true", help="do not read or write the VLM response cache")
+    from ._config import add_method_args
+
+    motion = add_method_args(p)
+    motion.add_argument("--depth", metavar="DIR", default=None, help="aligned uint16 depth PNGs for a plain video")
+    motion.add_argument("--intrinsics", metavar="FILE", default=None, help="JSON {fx, fy, cx, cy} for --depth")
+    b = p.add_argument_group("batch")
+    b.add_argument("--jobs", type=int, default=1, metavar="N", help="clips in parallel, worker processes (default 1)")
+    b.add_argument("--skip-existing", action="store_true",
+                   help="keep clips whose result.json was computed under the same config (resume a batch)")
+    b.add_argument("--executor", default="local", choices=["local", "ray"],
+                   help="where clips run: local processes (default) or Ray tasks (ray extra; docs/cluster.md)")
+    b.add_argument("--ray-address", metavar="ADDR", default=None, help="an existing Ray cluster (default: local)")
+    b.add_argument("--clip-timeout", type=float, default=None, metavar="SECONDS",
                    help="stop a clip that runs longer and record it as an error; the batch goes on (default: no "
-                        "limit; never applied to --vlm human; not with --executor ray)")
-    p.add_argument("--quiet", action="store_true", help="no progress on stderr")
-    p.add_argument("--no-cache", action="store_true", help="do not read or write the VLM response cache")
-    p.add_argument("--report", dest="report", action="store_true", default=True, help="write report.html (default)")
-    p.add_argument("--no-report", dest="report", action="store_false")
-    p.add_argument("--no-artifacts", action="store_true",
-                   help="save only result.json (no grids, frame images, speed.png): smaller outputs for big batches")
-    p.add_argument("--segment-mp4", action="store_true", help="also write the in-contact segment as segment.mp4")
+                        "limit; not for --vlm human or --executor ray)")
+    o = p.add_argument_group("outputs")
+    o.add_argument("--report", dest="report", action="store_true", default=True, help="write report.html (default)")
+    o.add_argument("--no-report", dest="report", action="store_false", help="no report.html")
+    o.add_argument("--no-artifacts", action="store_true",
+                   help="no grids, frame images or speed.png: result.json (and run.json, batch.log, summary.csv "
+                        "for a batch), for big batches")
+    o.add_argument("--segment-mp4", action="store_true", help="also write the in-contact segment as segment.mp4")
     p.set_defaults(func=run)
+
+
+class _NoHand(argparse.Action):
+    def __call__(self, parser, namespace, values, option_string=None):
+        from ..errors import InputError
+
+        parser.error("--hand is an option of track and synth; locate follows the hand that moves most "
+                     "consistently, or with --interactions all both hands (the hand column of interactions.csv)")
 
 
 def run(args: argparse.Namespace) -> int:

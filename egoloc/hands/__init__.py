@@ -76,10 +76,12 @@ def hands_choices() -> str:
     return ", ".join([AUTO] + [e.name + (f":{e.arg}" if e.arg else "") for e in DETECTORS])
 
 
-def hands_help() -> str:
+def hands_help(short: bool = False) -> str:
+    """--hands help: the specs and auto's order; `short`: without each detector's description
+    (`egoloc methods` lists them)."""
     names = [e for e in DETECTORS if e.auto is not None]
     auto = ", else ".join(e.name for e in names)
-    return f"hand detector: {hands_choices()} (auto: {auto}); " + DETECTORS.help()
+    return f"hand detector: {hands_choices()} (auto: {auto})" + ("" if short else "; " + DETECTORS.help())
 
 
 def check_spec(spec: str) -> None:

@@ -18,7 +18,7 @@ import math
 from dataclasses import dataclass
 from typing import Any, Callable
 
-from ..errors import InputError
+from ..errors import ConfigError
 from ..registry import Entry, Registry, lazy, opt
 
 METHODS: Registry["Method"] = Registry("method", "--method", package=__package__)
@@ -50,13 +50,13 @@ class Sampling(Entry):
 
 # ---- configs ---------------------------------------------------------------------------------
 
-def _check(ok: bool, msg: str) -> None:
+def _check(ok: bool, field: str, problem: str) -> None:
     if not ok:
-        raise InputError(msg)
+        raise ConfigError(field, problem)
 
 
 def _check_grid(n_adj: int) -> None:
-    _check(2 <= int(n_adj) <= 4, f"--grid (N_adj) must be 2, 3 or 4 (got {n_adj})")
+    _check(2 <= int(n_adj) <= 4, "n_adj", f"must be 2, 3 or 4 (N_adj, the grid's side; got {n_adj})")
 
 
 def _check_anchor_edge(value: str) -> None:
@@ -68,7 +68,7 @@ def _check_anchor_edge(value: str) -> None:
             ok = math.isfinite(f) and f >= 0
         except ValueError:
             ok = False
-    _check(ok, f"anchor_edge must be none, clip or rel:F with F a finite number >= 0 (got {a!r})")
+    _check(ok, "anchor_edge", f"must be none, clip or rel:F with F a finite number >= 0 (got {a!r})")
 
 
 @dataclass
@@ -92,11 +92,11 @@ class EgoLocConfig:
     def validate(self) -> None:
         _check_anchor_edge(self.anchor_edge)
         _check_grid(self.n_adj)
-        _check(int(self.n_key) >= 1, f"N_key must be at least 1 (got {self.n_key})")
-        _check(0 < float(self.mu_vel) <= 1, f"mu_vel must be in (0, 1] (got {self.mu_vel})")
-        _check(int(self.feedback_rounds) >= 0, f"feedback_rounds must be >= 0 (got {self.feedback_rounds})")
-        _check(int(self.max_calls_per_event) >= 1,
-               f"max_calls_per_event must be >= 1 (got {self.max_calls_per_event})")
+        _check(int(self.n_key) >= 1, "n_key", f"must be at least 1 (N_key; got {self.n_key})")
+        _check(0 < float(self.mu_vel) <= 1, "mu_vel", f"must be in (0, 1] (got {self.mu_vel})")
+        _check(int(self.feedback_rounds) >= 0, "feedback_rounds", f"must be >= 0 (got {self.feedback_rounds})")
+        _check(int(self.max_calls_per_event) >= 1, "max_calls_per_event",
+               f"must be >= 1 (got {self.max_calls_per_event})")
 
 
 @dataclass
@@ -106,7 +106,7 @@ class TPivotConfig:
 
     def validate(self) -> None:
         _check_grid(self.n_adj)
-        _check(int(self.tpivot_iterations) >= 1, f"tpivot_iterations must be >= 1 (got {self.tpivot_iterations})")
+        _check(int(self.tpivot_iterations) >= 1, "tpivot_iterations", f"must be >= 1 (got {self.tpivot_iterations})")
 
 
 @dataclass
@@ -114,7 +114,7 @@ class GreedyConfig:
     greedy_max_tiles: int = opt(36, "the whole clip, subsampled to at most this many tiles")
 
     def validate(self) -> None:
-        _check(int(self.greedy_max_tiles) >= 2, f"greedy_max_tiles must be >= 2 (got {self.greedy_max_tiles})")
+        _check(int(self.greedy_max_tiles) >= 2, "greedy_max_tiles", f"must be >= 2 (got {self.greedy_max_tiles})")
 
 
 @dataclass
@@ -127,12 +127,12 @@ class FastConfig:
                                      "read as after -> one more look (0: off)")
 
     def validate(self) -> None:
-        _check(int(self.fast_calls_per_event) >= 1,
-               f"fast_calls_per_event must be >= 1 (got {self.fast_calls_per_event})")
-        _check(float(self.fast_doubt_s) >= 0, f"fast_doubt_s must be >= 0 seconds (got {self.fast_doubt_s})")
-        _check(float(self.fast_recheck_s) >= 0, f"fast_recheck_s must be >= 0 seconds (got {self.fast_recheck_s})")
-        _check(float(self.fast_pad_interval_s) >= 0,
-               f"fast_pad_interval_s must be >= 0 seconds (got {self.fast_pad_interval_s})")
+        _check(int(self.fast_calls_per_event) >= 1, "fast_calls_per_event",
+               f"must be >= 1 (got {self.fast_calls_per_event})")
+        _check(float(self.fast_doubt_s) >= 0, "fast_doubt_s", f"must be >= 0 seconds (got {self.fast_doubt_s})")
+        _check(float(self.fast_recheck_s) >= 0, "fast_recheck_s", f"must be >= 0 seconds (got {self.fast_recheck_s})")
+        _check(float(self.fast_pad_interval_s) >= 0, "fast_pad_interval_s",
+               f"must be >= 0 seconds (got {self.fast_pad_interval_s})")
 
 
 @dataclass

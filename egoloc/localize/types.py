@@ -4,6 +4,7 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, fields
 from typing import Any
 
+from ..registry import opt
 from ..result import Round, Trial
 
 from .methods import DEFAULT_METHOD, DEFAULT_SAMPLING
@@ -31,27 +32,37 @@ class LocateConfig:
     except `sampling="fast"` (two 3x3 grids per event, a third only when their answers disagree;
     docs/sampling.md)."""
 
-    method: str = DEFAULT_METHOD
-    vlm: str | None = None                 # backend spec; None = egoloc.vlm.default_vlm_spec()
-    sampling: str = DEFAULT_SAMPLING       # EgoLoc's event localizer (methods whose entry is `sampled`)
-    object: str | None = None              # names the target in the prompts (None: the universal prompt)
-    trials: int = 1
-    seed: int = 0
-    tile_width: int | None = None          # px per tile (None: the frame's width, within API bounds)
-    hands: str = "auto"                    # hand detector spec (egoloc.hands.DETECTORS)
-    mode: str | None = None                # None: the rule of egoloc.stages.speed_mode
-    depth_model: str | None = None         # "hf:DIR": Depth Anything pseudo-depth for RGB-only clips (-> 3d)
-    save_artifacts: bool = True
-    interactions: str = "one"              # "one": the paper's task; "all": every interaction of both hands
-    method_config: Any = None              # the method's options (its entry's config dataclass)
-    sampling_config: Any = None            # the sampling's options (None for methods that do not sample)
+    method: str = opt(DEFAULT_METHOD, "the localization method (egoloc.localize.methods.METHODS)")
+    vlm: str | None = opt(None, "backend spec; none: egoloc.vlm.default_vlm_spec()")
+    sampling: str = opt(DEFAULT_SAMPLING, "EgoLoc's event localizer (methods whose entry is `sampled`)")
+    object: str | None = opt(None, "names the target in the prompts (none: the universal prompt)")
+    trials: int = opt(1, f"repeated trials, their estimates' lower median reported (1..{MAX_TRIALS})")
+    seed: int = opt(0, f"trial k uses a seed derived from (seed, k) (0..{MAX_SEED})")
+    tile_width: int | None = opt(None, "px per tile (none: the frame's width, within API bounds)")
+    hands: str = opt("auto", "hand detector spec (egoloc.hands.DETECTORS)")
+    mode: str | None = opt(None, "speed mode 3d, 2d or 3d-rgb (none: 3d with depth and intrinsics, else 2d)")
+    depth_model: str | None = opt(None, "hf:DIR: Depth Anything pseudo-depth for RGB-only clips (implies 3d)")
+    save_artifacts: bool = opt(True, "grids, frame images and speed.png beside result.json")
+    interactions: str = opt("one", "one: the paper's task; all: every interaction of both hands")
+    method_config: Any = opt(None, "the method's options (its entry's config dataclass)")
+    sampling_config: Any = opt(None, "the sampling's options (none for methods that do not sample)")
 
-    def __init__(self, **kw: Any) -> None:
-        own = {f.name: f for f in fields(LocateConfig)}
-        for name, f in own.items():
-            object.__setattr__(self, name, kw.pop(name) if name in kw else f.default)
+    # Typed keywords for IDEs and type checkers; the defaults are the fields' own (read here from
+    # each field). `**options`: the selected method's and sampling's options by name (n_adj=3).
+    def __init__(self, *, method: str = method.default, vlm: str | None = vlm.default,
+                 sampling: str = sampling.default, object: str | None = object.default,
+                 trials: int = trials.default, seed: int = seed.default, tile_width: int | None = tile_width.default,
+                 hands: str = hands.default, mode: str | None = mode.default,
+                 depth_model: str | None = depth_model.default, save_artifacts: bool = save_artifacts.default,
+                 interactions: str = interactions.default, method_config: Any = None, sampling_config: Any = None,
+                 **options: Any) -> None:
+        given = dict(method=method, vlm=vlm, sampling=sampling, object=object, trials=trials, seed=seed,
+                     tile_width=tile_width, hands=hands, mode=mode, depth_model=depth_model,
+                     save_artifacts=save_artifacts, interactions=interactions, method_config=method_config,
+                     sampling_config=sampling_config)
+        self.__dict__.update(given)           # not through __setattr__: no rebuild per field
         self.__dict__["_unknown"] = {}
-        self._build(kw)
+        self._build(options)
 
     def _build(self, options: dict) -> None:
         """Make method_config and sampling_config of the selected entries: the given instance
@@ -131,31 +142,34 @@ class LocateConfig:
         return "both" if self.finds_all else "auto"   # the published method reads the right hand's curve
 
     def validate(self) -> None:
-        from ..errors import InputError
+        from ..errors import ConfigError, InputError
         from .methods import METHODS, SAMPLINGS
 
-        m = METHODS.get(self.method)
-        SAMPLINGS.get(self.sampling)
+        m = METHODS.find(self.method)
+        if m is None:
+            raise ConfigError("method", f"must be one of {', '.join(METHODS.names())} (got {self.method!r})")
+        if SAMPLINGS.find(self.sampling) is None:
+            raise ConfigError("sampling", f"must be one of {', '.join(SAMPLINGS.names())} (got {self.sampling!r})")
         if self._unknown:
             allowed = sorted(self.options())
             raise InputError(f"{', '.join(sorted(self._unknown))}: not an option of method {self.method}"
                              + (f" with sampling {self.sampling}" if m.sampled else "")
                              + f" (options: {', '.join(allowed) or 'none'})")
         if not 1 <= int(self.trials) <= MAX_TRIALS:
-            raise InputError(f"--trials must be in 1..{MAX_TRIALS} (got {self.trials})")
+            raise ConfigError("trials", f"must be in 1..{MAX_TRIALS} (got {self.trials})")
         if not 0 <= int(self.seed) <= MAX_SEED:
-            raise InputError(f"--seed must be in 0..{MAX_SEED} (got {self.seed})")
+            raise ConfigError("seed", f"must be in 0..{MAX_SEED} (got {self.seed})")
         if self.mode is not None and self.mode not in MODES:
-            raise InputError(f"--mode must be 3d, 2d or 3d-rgb (got {self.mode!r})")
+            raise ConfigError("mode", f"must be 3d, 2d or 3d-rgb (got {self.mode!r})")
         if self.object is not None:
             o = str(self.object)
             if not o.strip() or len(o) > MAX_OBJECT_CHARS or any(ch in o for ch in "\n\r\t"):
-                raise InputError(f"--object must be a short one-line phrase of 1..{MAX_OBJECT_CHARS} characters "
+                raise ConfigError("object", f"must be a short one-line phrase of 1..{MAX_OBJECT_CHARS} characters "
                                  f"(got {o[:40]!r})")
         if self.interactions not in INTERACTION_MODES:
-            raise InputError(f"--interactions must be one or all (got {self.interactions!r})")
+            raise ConfigError("interactions", f"must be one or all (got {self.interactions!r})")
         if self.tile_width is not None and int(self.tile_width) < 16:
-            raise InputError(f"tile width must be at least 16 px (got {self.tile_width})")
+            raise ConfigError("tile_width", f"must be at least 16 px (got {self.tile_width})")
         for c in self._configs():
             c.validate()
 
