@@ -413,8 +413,7 @@ def _fail(task: ClipTask, chash: str, message: str, secs: float) -> ClipOutcome:
 
 
 class _NoStages:
-    """Stage progress of a clip run in a worker process: nothing (only the parent writes to the
-    terminal, so lines of parallel workers never interleave)."""
+    """Stage progress nobody shows (a worker process without a channel to the parent: Ray)."""
 
     def stage(self, msg: str) -> None:
         pass
@@ -423,13 +422,44 @@ class _NoStages:
         pass
 
 
+STAGE_EVERY_S = 0.5    # a worker sends per-frame counts at most this often
+
+
+class _SentStages:
+    """Stage progress of a clip run in a worker process: sent to the parent (pool_results'
+    `on_stage`), which alone writes to the terminal, so lines of parallel workers never
+    interleave; per-frame counts at most every STAGE_EVERY_S."""
+
+    def __init__(self, queue, index: int):
+        self.queue, self.index, self._last = queue, index, 0.0
+
+    def _send(self, msg: str) -> None:
+        try:
+            self.queue.put_nowait((self.index, msg))
+        except Exception:   # progress is a courtesy: a closed channel never fails the clip
+            pass
+
+    def stage(self, msg: str) -> None:
+        self._send(msg)
+
+    def __call__(self, stage: str, i: int, n: int) -> None:
+        now = time.monotonic()
+        if i >= n or now - self._last >= STAGE_EVERY_S:
+            self._last = now
+            self._send(f"{stage} {i}/{n}")
+
+
+def _worker_stages():
+    return _SentStages(_STAGES, _ITEM) if _STAGES is not None and _ITEM is not None else _NoStages()
+
+
 def _locate(task: ClipTask, out: Path, prog=None) -> tuple[LocateResult, dict]:
     from .clip import load_clip
     from .evaluate.truth import annotator
     from .localize import locate, resolve_mode
     from .stages import client_for, track_for
 
-    prog = prog or _NoStages()
+    prog = prog or _worker_stages()
     clip = load_clip(task.clip_path, depth_dir=task.depth_dir, intrinsics=task.intrinsics)
     spec = vlm_spec_of(task.cfg)
     cfg = task.cfg if getattr(task.cfg, "vlm", None) else replace(task.cfg, vlm=spec)
@@ -519,10 +549,11 @@ def _hms(secs: float) -> str:
 
 class Progress:
     """A batch's progress on stderr. On a terminal: one tqdm bar for the whole batch (clips done,
-    rate, ETA; the running clip's stage and the status counts beside it; failed clips printed
-    above it). Elsewhere (a log file, a pipe): one plain line per finished clip with its status,
-    elapsed time and ETA, plus, for a single clip, a line when each stage starts. Only the
-    parent process writes, so parallel workers never interleave. Quiet: nothing. Thread-safe."""
+    rate, ETA; the status counts and each running clip's stage beside it, worker processes'
+    included; failed clips printed above it). Elsewhere (a log file, a pipe): one plain line per
+    finished clip with its status, elapsed time and ETA, plus, for a single clip, a line when each
+    stage starts; never a carriage return. Only the parent process writes, so parallel workers
+    never interleave. Quiet: nothing. Thread-safe."""
 
     def __init__(self, total: int, quiet: bool = False, stream=None, bar: bool | None = None,
                  every_s: float = 30.0):
@@ -535,7 +566,8 @@ class Progress:
         self._lock = threading.RLock()
         self._t0 = time.perf_counter()
         self._last = 0.0
-        self._stage = ""
+        self._stages: dict[str, str] = {}     # running clip -> its stage, in start order
+        self._finished: set[str] = set()       # a worker's last stage may arrive after its outcome
         self._tq = None
         if self.bar:
             try:
@@ -564,7 +596,8 @@ class Progress:
         if self._tq is None:
             return
         counts = " ".join(f"{k} {v}" for k, v in sorted(self.counts.items()))
-        self._tq.set_postfix_str(" | ".join(x for x in (counts, self._stage) if x), refresh=True)
+        running = [f"{n}: {m}" for n, m in self._stages.items()]
+        self._tq.set_postfix_str(" | ".join(x for x in (counts, *running) if x), refresh=True)
 
     def for_clip(self, name: str) -> "ClipStages":
         return ClipStages(self, name)
@@ -575,7 +608,9 @@ class Progress:
         if self.quiet:
             return
         with self._lock:
-            self._stage = f"{name}: {msg}"
+            if name in self._finished:
+                return
+            self._stages[name] = msg
             if self._tq is not None:
                 self._postfix()
                 return
@@ -593,12 +628,11 @@ class Progress:
         with self._lock:
             self.done += 1
             self.counts[o.status] = self.counts.get(o.status, 0) + 1
-            self._stage = ""
+            self._stages.pop(o.clip, None)
+            self._finished.add(o.clip)
             if self.quiet:
                 return
-            found = f"contact={_s(o.contact_frame) or '-'} separation={_s(o.separation_frame) or '-'}"
-            tail = f" {o.message}" if o.message else ""
-            line = f"{shown_name(o.clip)}: {o.action} {o.status} {found} ({(o.seconds or 0):.1f}s){tail}"
+            line = done_line(o)
             if self._tq is not None:
                 if o.status == "error":
                     self._tq.write(f"egoloc: {line}", file=self.stream)
@@ -615,6 +649,16 @@ class Progress:
             if self._tq is not None:
                 self._tq.close()
                 self._tq = None
+
+
+def done_line(o: ClipOutcome) -> str:
+    """`clip: computed ok contact=3 separation=9 (0.5s)`; a failed clip: `clip: error (0.5s):
+    why` (no frames to show, and its action is its status)."""
+    secs = f"({(o.seconds or 0):.1f}s)"
+    if o.status in ("error", NOT_RUN):
+        return f"{shown_name(o.clip)}: {o.status} {secs}" + (f": {o.message}" if o.message else "")
+    found = f"contact={_s(o.contact_frame) or '-'} separation={_s(o.separation_frame) or '-'}"
+    return f"{shown_name(o.clip)}: {o.action} {o.status} {found} {secs}" + (f" {o.message}" if o.message else "")
 
 
 class ClipStages:
@@ -841,7 +885,8 @@ def _run_locked(tasks: list[ClipTask], single: bool, out: Path, cfg: Any, opts: 
     try:
         execute(fn_inline if inline else run_clip, tasks, on_done, executor=opts.executor, jobs=opts.jobs,
                 ray_address=opts.ray_address, quiet=opts.quiet, on_error=on_error, adjust=share,
-                stop=lambda: stopped[0] is not None, timeout_s=timeout_s, on_lost=on_lost)
+                stop=lambda: stopped[0] is not None, timeout_s=timeout_s, on_lost=on_lost,
+                on_stage=lambda i, msg: progress.stage(tasks[i].name, msg, line=False))
         whole = True
     finally:
         progress.close()
@@ -1077,7 +1122,8 @@ def execute(fn: Callable[[Any], Any], items: Sequence[Any], on_done: Callable[[i
             executor: str = "local", jobs: int = 1, ray_address: str | None = None, quiet: bool = False,
             on_error: Callable[[int, BaseException], Any] | None = None,
             adjust: Callable[[list, int], list] | None = None, stop: Callable[[], bool] | None = None,
-            timeout_s: float | None = None, on_lost: Callable[[int, str], None] | None = None) -> None:
+            timeout_s: float | None = None, on_lost: Callable[[int, str], None] | None = None,
+            on_stage: Callable[[int, str], None] | None = None) -> None:
     """Run `fn(item)` for every item -- in this process, in `jobs` spawned worker processes, or as
     Ray tasks -- and call `on_done(i, value)` in the caller's thread as each one finishes (so the
     caller can rewrite its summary files without locks). `fn` and the items must be picklable
@@ -1086,7 +1132,8 @@ def execute(fn: Callable[[Any], Any], items: Sequence[Any], on_done: Callable[[i
     only: with a time limit even one job runs in a worker), becomes `on_error(i, exc)`.
     `adjust(items, concurrency)` may rewrite the items once the concurrency is known (rate-limit
     shares). Once `stop()` is true no further item starts (items already running finish and are
-    reported). Evaluation and batches share this one executor."""
+    reported). `on_stage(i, msg)`: what a worker process's item reports as it goes (`fn` reads
+    its reporter with `_worker_stages()`). Evaluation and batches share this one executor."""
     stop = stop or (lambda: False)
     items = list(items)
     fail = on_error or (lambda i, e: (_ for _ in ()).throw(e))
@@ -1106,7 +1153,8 @@ def execute(fn: Callable[[Any], Any], items: Sequence[Any], on_done: Callable[[i
                 return
             on_done(i, fn(it))
         return
-    results = pool_results(fn, items, min(jobs, len(items)), stop=stop, timeout_s=timeout_s, on_lost=on_lost)
+    results = pool_results(fn, items, min(jobs, len(items)), stop=stop, timeout_s=timeout_s, on_lost=on_lost,
+                           on_stage=on_stage)
     try:
         for i, v, err in results:
             # err: a worker died twice (out of memory, a segfault in a native library), ran past
@@ -1122,6 +1170,8 @@ def execute(fn: Callable[[Any], Any], items: Sequence[Any], on_done: Callable[[i
 
 _IN_TASK = False
 _SLOTS: tuple | None = None    # (pids, start times) shared with the parent: who runs which item since when
+_STAGES = None                 # a worker's queue of (item, stage) to the parent (pool_results' on_stage)
+_ITEM: int | None = None       # the item this worker runs now
 STOP_GRACE_S = 5.0             # a stopped worker unwinds within this, else it is killed
 LOST_RETRIES = 1               # an item whose worker process died is run again this many times
 POLL_S = 0.5                   # how often the parent looks for items past their time limit
@@ -1140,9 +1190,12 @@ class ItemTimeout(RuntimeError):
     """An item ran past its time limit (`--clip-timeout`): its worker was stopped."""
 
 
-def _worker_init(parent_pid: int | None = None, slots: tuple | None = None) -> None:
-    global _SLOTS
+def _worker_init(parent_pid: int | None = None, slots: tuple | None = None, stages=None) -> None:
+    global _SLOTS, _STAGES
     _SLOTS = slots
+    _STAGES = stages
+    if stages is not None:
+        stages.cancel_join_thread()   # exiting never waits on stage lines the parent has not read
     # several clips at once share the cores: each clip's track pass runs in one thread
     # (motion/stream.py), so the workers do not oversubscribe them
     os.environ.setdefault("EGOLOC_TRACK_THREADS", "1")
@@ -1180,7 +1233,10 @@ def _worker_sigterm(signum, frame) -> None:
 
 
 def _worker_call(fn: Callable[[Any], Any], item: Any, index: int | None = None) -> Any:
-    global _IN_TASK
+    global _IN_TASK, _ITEM
+    _ITEM = index
+    if index is not None:
+        _worker_stages().stage("starting")
     if _SLOTS is not None and index is not None:   # the parent knows which process runs this item
         _SLOTS[1][index] = time.monotonic()
         _SLOTS[0][index] = os.getpid()
@@ -1213,6 +1269,7 @@ def _how_it_died(code: int | None) -> str:
 def pool_results(fn: Callable[[Any], Any], items: Sequence[Any], workers: int,
                  stop: Callable[[], bool] | None = None, timeout_s: float | None = None,
                  on_lost: Callable[[int, str], None] | None = None,
+                 on_stage: Callable[[int, str], None] | None = None,
                  ) -> Iterator[tuple[int, Any, BaseException | None]]:
     """Yield (index, fn(item), None) -- or (index, None, exception) -- as `workers` spawned
     processes finish the items. If the caller stops early (Ctrl-C, SIGTERM, any exception), the
@@ -1226,7 +1283,9 @@ def pool_results(fn: Callable[[Any], Any], items: Sequence[Any], workers: int,
     rebuilt and only the item that worker was running counts the loss: it runs again (at most
     LOST_RETRIES times, reported through `on_lost(index, how)`), then becomes a `WorkerLost`
     error; the items the broken pool took down with it simply run again. With `timeout_s`, an
-    item running longer has its worker stopped and becomes an `ItemTimeout` error."""
+    item running longer has its worker stopped and becomes an `ItemTimeout` error. With
+    `on_stage`, what an item's worker reports as it goes (batch stages) reaches
+    `on_stage(index, msg)` in the caller's thread."""
     import multiprocessing as mp
     from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
     from concurrent.futures.process import BrokenProcessPool
@@ -1237,9 +1296,11 @@ def pool_results(fn: Callable[[Any], Any], items: Sequence[Any], workers: int,
     since = ctx.RawArray("d", max(1, len(items)))
     losses = [0] * len(items)
     todo = list(range(len(items)))
+    stages = ctx.Queue() if on_stage is not None else None
+    poll = POLL_S if (timeout_s or stages is not None) else None
     while todo:
         ex = ProcessPoolExecutor(max_workers=max(1, min(workers, len(todo))), mp_context=ctx,
-                                 initializer=_worker_init, initargs=(os.getpid(), (pids, since)))
+                                 initializer=_worker_init, initargs=(os.getpid(), (pids, since), stages))
         procs: dict = {}
         for i in todo:
             pids[i] = 0
@@ -1253,8 +1314,10 @@ def pool_results(fn: Callable[[Any], Any], items: Sequence[Any], workers: int,
             todo = []
             pending = set(futs)
             while pending:
-                done, pending = wait(pending, timeout=POLL_S if timeout_s else None, return_when=FIRST_COMPLETED)
+                done, pending = wait(pending, timeout=poll, return_when=FIRST_COMPLETED)
                 procs.update(getattr(ex, "_processes", None) or {})
+                if stages is not None:
+                    _drain(stages, on_stage)
                 for f in done:
                     i = futs[f]
                     if f.cancelled():      # not started when stop() asked for no more
@@ -1302,6 +1365,17 @@ def pool_results(fn: Callable[[Any], Any], items: Sequence[Any], workers: int,
         if stop is not None and stop():
             todo = []                      # asked to start nothing more: those are not run
         todo.sort()
+
+
+def _drain(stages, on_stage: Callable[[int, str], None]) -> None:
+    import queue
+
+    while True:
+        try:
+            i, msg = stages.get_nowait()
+        except (queue.Empty, OSError, EOFError, ValueError):
+            return
+        on_stage(i, msg)
 
 
 def _stop_late(futs: dict, pending: set, pids, since, timeout_s: float, late: dict[int, float]) -> None:

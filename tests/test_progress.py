@@ -38,7 +38,7 @@ def test_plain_lines_when_not_a_terminal():
     lines = s.getvalue().splitlines()
     assert len(lines) == 3
     assert re.match(r"\[1/3\] c0: computed ok contact=3 separation=9 \(0\.5s\) \[elapsed 0:00, ETA 0:00\]$", lines[0])
-    assert "c1: error error" in lines[1] and "boom" in lines[1]
+    assert re.match(r"\[2/3\] c1: error \(0\.5s\): boom \[elapsed", lines[1])     # no "error error contact=-"
     assert lines[2].startswith("[3/3] c2: computed no_contact") and "ETA" not in lines[2]
 
 
@@ -70,8 +70,44 @@ def test_one_bar_on_a_terminal_with_rate_eta_and_status():
     assert "2/4" in text and ("clip/s" in text or "s/clip" in text)
     assert re.search(r"<\d+:\d+", text)                               # tqdm's ETA
     assert "ok 1" in text and "error 1" in text
-    assert "egoloc: c1: error error" in text                        # failures are printed above the bar
+    assert "egoloc: c1: error (0.5s): boom" in text                 # failures are printed above the bar
     assert "[1/4]" not in text                                       # no plain lines on a terminal
+
+
+def test_two_running_clips_show_their_stages_beside_the_bar():
+    t = Terminal()
+    p = Progress(3, stream=t)
+    p.stage("c0", "track 5/20", line=False)
+    p.stage("c1", "localize (egoloc, sim)", line=False)
+    assert "c0: track 5/20 | c1: localize" in t.getvalue()
+    p.clip_done(_outcome(0))
+    p.stage("c0", "localize (egoloc, sim)", line=False)      # a worker's late line: the clip is done
+    p.close()
+    last = t.getvalue().split("\r")[-1]
+    assert "c1: localize" in last and "c0:" not in last
+
+
+def test_worker_processes_report_their_stages(tmp_path):
+    from egoloc.batch import BatchOptions, run_batch
+    from egoloc.localize import LocateConfig
+
+    for i in range(2):
+        tiny_clip(tmp_path / "clips" / f"c{i}", i)
+    seen = []
+
+    class Recorder(Progress):
+        def stage(self, name, msg, line=True):
+            seen.append((name, msg))
+            super().stage(name, msg, line)
+
+    t = Terminal()
+    res = run_batch([str(tmp_path / "clips")], tmp_path / "o", LocateConfig(vlm=SIM),
+                    BatchOptions(jobs=2, report=False), progress=Recorder(2, stream=t))
+    assert res.exit_status == 0
+    for c in ("c0", "c1"):                                    # each clip's stages, from its worker process
+        mine = [m for n, m in seen if n == c]
+        assert any(m.startswith("track (") for m in mine) and any(m.startswith("localize (") for m in mine), seen
+    assert "c0: " in t.getvalue() and "c1: " in t.getvalue()
 
 
 def test_parallel_workers_never_interleave(tmp_path, capfd):
