@@ -25,6 +25,7 @@ from __future__ import annotations
 import csv
 import io
 import json
+import math
 import os
 import signal
 import socket
@@ -59,9 +60,10 @@ LOCK = "batch.lock"            # held by the batch writing to DIR (BatchLock)
 BATCH_FILES = frozenset({SUMMARY, LOG, REPORT, INTERACTIONS, LOCK})
 BATCH_SUFFIXES = frozenset({".csv", ".html", ".htm", ".log", ".json", ".jsonl", ".txt", ".md", ".lock"})
 RESERVED_SUFFIX = ".clip"
+#: summary.csv's columns, each described in docs/formats.md ("Batch files")
 SUMMARY_FIELDS = ("clip", "status", "frames", "seconds", "calls", "cost", "contact_frame", "separation_frame",
-                  "contact_time_s", "separation_time_s", "action", "message", "image_tokens_gpt4o", "usd_gpt4o_est",
-                  "usd_gpt4o_mini_est")
+                  "contact_time_s", "separation_time_s", "contact_timecode", "separation_timecode", "action",
+                  "message", "image_tokens_gpt4o", "usd_gpt4o_est", "usd_gpt4o_mini_est")
 
 
 # ---- rate limit ------------------------------------------------------------------------------
@@ -164,6 +166,8 @@ class ClipOutcome:
                 "calls": _s(self.calls), "cost": "" if self.cost is None else f"{self.cost:.6f}",
                 "contact_frame": _s(self.contact_frame), "separation_frame": _s(self.separation_frame),
                 "contact_time_s": _t(self.contact_time_s), "separation_time_s": _t(self.separation_time_s),
+                "contact_timecode": timecode(self.contact_time_s),
+                "separation_timecode": timecode(self.separation_time_s),
                 "action": self.action, "message": self.message,
                 "image_tokens_gpt4o": _s(a.get("image_tokens")),
                 "usd_gpt4o_est": "" if a.get("usd") is None else f"{a['usd']:.6f}",
@@ -187,6 +191,17 @@ def _s(v: Any) -> str:
 def _t(v: float | None) -> str:
     """Seconds with millisecond precision (what a frame time needs); empty when unknown."""
     return "" if v is None else f"{v:.3f}"
+
+
+def timecode(v: float | None) -> str:
+    """A presentation time as `HH:MM:SS.mmm` (PySceneDetect's and video editors' form), rounded
+    to the millisecond like the `_time_s` columns; empty when unknown."""
+    if v is None or not math.isfinite(v) or v < 0:
+        return ""
+    ms = int(round(v * 1000))
+    h, rem = divmod(ms, 3_600_000)
+    m, rem = divmod(rem, 60_000)
+    return f"{h:02d}:{m:02d}:{rem // 1000:02d}.{rem % 1000:03d}"
 
 
 def _num(v: Any) -> float | None:
@@ -522,6 +537,12 @@ class BatchResult:
     single: bool = False
 
     stopped: str | None = None             # why the batch stopped early (its remaining clips: not_run)
+    wall_s: float | None = None            # the batch's duration (its clips' seconds overlap with --jobs N)
+
+    @property
+    def clip_s(self) -> float:
+        """The clips' own seconds, summed (summary.csv's `seconds`)."""
+        return sum(o.seconds or 0.0 for o in self.outcomes)
 
     @property
     def failed(self) -> list[ClipOutcome]:
@@ -804,6 +825,7 @@ def run_batch(inputs: Sequence[str], out: str | Path, cfg: Any, opts: BatchOptio
 
 def _run_locked(tasks: list[ClipTask], single: bool, out: Path, cfg: Any, opts: BatchOptions, run_id: str,
                 progress: Progress | None) -> BatchResult:
+    started = time.monotonic()
     # the human backend asks its questions on this terminal: plain lines, no bar to redraw over them
     interactive = _interactive(cfg)
     progress = progress or Progress(len(tasks), quiet=opts.quiet,
@@ -925,8 +947,9 @@ def _run_locked(tasks: list[ClipTask], single: bool, out: Path, cfg: Any, opts: 
                     pass
                 links[o.clip] = f"{t.name}/{REPORT}" if (Path(t.out_dir) / REPORT).exists() else None
                 entries.append(e)
-            write_batch_report(entries, out, links)
-    return BatchResult(out=out, outcomes=final, run_id=run_id, single=single, stopped=stopped[0])
+            write_batch_report(entries, out, links, wall_s=time.monotonic() - started)
+    return BatchResult(out=out, outcomes=final, run_id=run_id, single=single, stopped=stopped[0],
+                       wall_s=time.monotonic() - started)
 
 
 def outcome_on_disk(task: ClipTask, run_id: str) -> ClipOutcome | None:

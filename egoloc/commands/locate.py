@@ -170,8 +170,8 @@ def run(args: argparse.Namespace) -> int:
             counts[o.status] = counts.get(o.status, 0) + 1
         skipped = sum(o.action == "skipped" for o in res.outcomes)
         by = ", ".join(f"{k} {v}" for k, v in sorted(counts.items()))
-        print(f"{len(res.outcomes)} clips, {len(res.failed)} failed ({by}; {skipped} skipped as done); "
-              f"summary: {res.out / 'summary.csv'}")
+        print(f"{len(res.outcomes)} clips, {len(res.failed)} failed ({by}; {skipped} skipped as done) in "
+              f"{res.wall_s or 0:.1f} s ({res.clip_s:.1f} s of clip time); summary: {res.out / 'summary.csv'}")
     sys.stdout.flush()
     return res.exit_status
 

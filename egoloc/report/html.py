@@ -525,9 +525,10 @@ def write_clip_report(result: LocateResult | dict, out_dir: Path, segment_mp4: s
 # ---- batch report ----------------------------------------------------------------------------
 
 def batch_report_html(results: Iterable[LocateResult | dict], out_dir: Path,
-                      links: Mapping[str, str | None] | None = None) -> str:
+                      links: Mapping[str, str | None] | None = None, wall_s: float | None = None) -> str:
     """An index of a batch: one row per clip (linked to its own report: `links` by clip name,
-    else OUT/<clip>/report.html where it exists) and the totals."""
+    else OUT/<clip>/report.html where it exists) and the totals. `wall_s`, the batch's own
+    duration, stands apart from the clips' summed time: with --jobs N they overlap."""
     results = [_typed(r) for r in results]
     out_dir = Path(out_dir)
     links = links or {}
@@ -550,8 +551,10 @@ def batch_report_html(results: Iterable[LocateResult | dict], out_dir: Path,
                  f'VLM {_e(", ".join(vlms) or "-")}</div>')
     cards = [_card("clips", str(n))] + [_card(k, str(v)) for k, v in sorted(by_status.items())]
     cards += [_card("VLM calls", str(calls)), _card("cost (USD)", _fmt(cost, 4) if cost is not None else "&ndash;")]
+    if wall_s is not None:
+        cards.append(_card("wall time (s)", _fmt(wall_s, 1)))
     if any(s is not None for s in secs):
-        cards.append(_card("seconds", _fmt(sum(s for s in secs if s is not None), 1)))
+        cards.append(_card("clip time (s)", _fmt(sum(s for s in secs if s is not None), 1)))
     parts.append('<div class="cards">' + "".join(cards) + "</div>")
     head = ("<tr><th>clip</th><th>contact frame</th><th>status</th><th>frames</th><th>fps</th><th>contact</th>"
             "<th>separation</th><th>in contact</th><th>calls</th><th>cost</th><th>seconds</th><th>note</th></tr>")
@@ -613,9 +616,9 @@ def _segment_bar(r: LocateResult) -> str:
 
 
 def write_batch_report(results: list[LocateResult | dict], out_dir: Path,
-                       links: Mapping[str, str | None] | None = None) -> Path:
+                       links: Mapping[str, str | None] | None = None, wall_s: float | None = None) -> Path:
     """Write out_dir/report.html, the batch index, atomically; return its path."""
     out_dir = Path(out_dir)
     path = out_dir / "report.html"
-    atomic_write_text(path, batch_report_html(results, out_dir, links))
+    atomic_write_text(path, batch_report_html(results, out_dir, links, wall_s))
     return path
