@@ -665,9 +665,12 @@ class Progress:
             when = f"elapsed {_hms(elapsed)}" + (f", ETA {_hms(eta)}" if eta is not None and self.done < self.total else "")
             print(f"[{self.done}/{self.total}] {line} [{when}]", file=self.stream, flush=True)
 
-    def close(self) -> None:
+    def close(self, done: bool = False) -> None:
+        """End the display; `done`: the work finished without clip outcomes (`egoloc track`)."""
         with self._lock:
             if self._tq is not None:
+                if done:
+                    self._tq.update(self.total - self._tq.n)
                 self._tq.close()
                 self._tq = None
 

@@ -45,12 +45,13 @@ def register(sub) -> None:
                        description="Renders a synthetic clip (not timed), then times decoding and each track "
                                    "stage (hands, lift, register, speed); with --video also a real video, "
                                    "with the default hand detector and mode. Writes DIR/bench.json.")
-    p.add_argument("--out", required=True, metavar="DIR")
-    p.add_argument("--size", type=size, default=(640, 480), metavar="WxH")
-    p.add_argument("--fps", type=float, default=30.0)
-    p.add_argument("--frames", type=int, default=90)
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--ego-motion", choices=["none", "mild", "strong"], default="strong")
+    p.add_argument("--out", required=True, metavar="DIR", help="output folder: bench.json and the rendered clip")
+    p.add_argument("--size", type=size, default=(640, 480), metavar="WxH", help="rendered image size (default 640x480)")
+    p.add_argument("--fps", type=float, default=30.0, help="rendered frame rate (default 30)")
+    p.add_argument("--frames", type=int, default=90, metavar="N", help="rendered clip length in frames (default 90)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the rendered clip (default 0)")
+    p.add_argument("--ego-motion", choices=["none", "mild", "strong"], default="strong",
+                   help="head motion of the rendered clip (default strong: the registration's worst case)")
     p.add_argument("--registration", choices=["auto", "features", "small_gicp", "open3d"], default="auto",
                    help="ego-motion method to time (default auto: features, GICP fallback)")
     p.add_argument("--repeat", type=int, default=1, metavar="K", help="track K times, report the median run")
@@ -152,7 +153,8 @@ def run(args) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     w, h = args.size
-    print(f"rendering a {w}x{h} {args.fps:g} fps {args.frames}-frame clip ...", file=sys.stderr)
+    if not args.quiet:
+        print(f"rendering a {w}x{h} {args.fps:g} fps {args.frames}-frame clip ...", file=sys.stderr)
     t0 = time.perf_counter()
     path = render_clip(out / "bench_clip", size=(w, h), fps=args.fps, seed=args.seed,
                        ego_motion=args.ego_motion, duration_s=duration)

@@ -35,5 +35,6 @@ def run(args: argparse.Namespace) -> int:
     for c in clips:
         depth = "depth" if c.has_depth else "no depth"
         print(f"{c.path}: {c.num_frames} frames {c.width}x{c.height} @ {c.fps:g} FPS, {depth}")
-    print(f"converted {len(clips)} clip(s) into {args.out}", file=sys.stderr)
+    if not args.quiet:
+        print(f"converted {len(clips)} clip(s) into {args.out}", file=sys.stderr)
     return 0

@@ -69,10 +69,11 @@ def run(args) -> int:
     from ..vlm.registry import offline_vlm_spec
 
     out = Path(args.out)
-    print("demo: preparing the embedded synthetic clip (rendered once, then cached) ...", file=sys.stderr)
+    say = (lambda msg: None) if args.quiet else (lambda msg: print(msg, file=sys.stderr, flush=True))
+    say("demo: preparing the embedded synthetic clip (rendered once, then cached) ...")
     clip = load_clip(demo_clip())
-    print(f"demo: {clip.num_frames} frames {clip.width}x{clip.height} @ {clip.fps:g} FPS; tracking the hand "
-          "and localizing with the offline heuristic judge ...", file=sys.stderr)
+    say(f"demo: {clip.num_frames} frames {clip.width}x{clip.height} @ {clip.fps:g} FPS; tracking the hand "
+        "and localizing with the offline heuristic judge ...")
     res = locate(clip, out, LocateConfig(vlm=offline_vlm_spec()), annotate=annotator(clip))
     report = write_report(res, out)
     ann = read_truth(clip)

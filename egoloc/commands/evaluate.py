@@ -10,37 +10,39 @@ def register(sub) -> None:
                        description="Run several methods over annotated clips for K trials and write "
                                    "DIR/per_video.csv, DIR/metrics.json and DIR/metrics.md.")
     p.add_argument("data", metavar="DATA", nargs="+", help="folder of clips, clip(s), or a list file (.txt)")
-    p.add_argument("--out", required=True, metavar="DIR")
+    p.add_argument("--out", required=True, metavar="DIR",
+                   help="output folder: per_video.csv, metrics.json, metrics.md, runs/ (resumed)")
     from ..evaluate.run import EvalOptions
     from ..localize.methods import METHODS, compared_methods
+    from ..localize.types import MAX_SEED, MAX_TRIALS
+    from ._args import bounded_int
     from ._config import add_method_args
 
     default_methods = ",".join(compared_methods())
-    p.add_argument("--methods", default=default_methods,
+    e = p.add_argument_group("evaluation")
+    e.add_argument("--methods", default=default_methods,
                    help=f"comma list of {', '.join(METHODS.names())} (default {default_methods})")
-    p.add_argument("--vlm", default=None, metavar="SPEC", help="backend for every method (default: as locate)")
-    from ..localize.types import MAX_SEED, MAX_TRIALS
-    from ._args import bounded_int
-
-    p.add_argument("--trials", type=bounded_int(1, MAX_TRIALS), default=EvalOptions.trials, metavar="K",
+    e.add_argument("--vlm", default=None, metavar="SPEC", help="backend for every method (default: as locate)")
+    e.add_argument("--trials", type=bounded_int(1, MAX_TRIALS), default=EvalOptions.trials, metavar="K",
                    help=f"trials per clip (1..{MAX_TRIALS}, default {EvalOptions.trials})")
-    p.add_argument("--seed", type=bounded_int(0, MAX_SEED), default=EvalOptions.seed,
+    e.add_argument("--seed", type=bounded_int(0, MAX_SEED), default=EvalOptions.seed, metavar="S",
                    help=f"trial k uses seed S+k (default {EvalOptions.seed})")
-    p.add_argument("--grid", default=None, metavar="N[,N..]", help="N_adj (2..4); a list gives one row per value")
-    add_method_args(p, evaluate=True)
-    p.add_argument("--discriminator-table", action="store_true",
+    e.add_argument("--grid", default=None, metavar="N[,N..]", help="N_adj (2..4); a list gives one row per value")
+    e.add_argument("--discriminator-table", action="store_true",
                    help="EgoLoc rows with both, speed-only, VLM-only and no discriminators (paper Table III)")
-    p.add_argument("--interactions", choices=["one", "all"], default="one",
+    e.add_argument("--interactions", choices=["one", "all"], default="one",
                    help="one: the first interaction per clip, the paper's metrics (default); all: every "
                         "interaction of both hands, event P/R/F1 and interaction F1 (docs/metrics.md)")
-    p.add_argument("--recall-gamma", type=int, default=EvalOptions.recall_gamma,
+    e.add_argument("--recall-gamma", type=int, default=EvalOptions.recall_gamma, metavar="G",
                    help=f"tolerance for grid recall (default {EvalOptions.recall_gamma} frames)")
-    p.add_argument("--jobs", type=int, default=EvalOptions.jobs, metavar="N",
+    add_method_args(p, evaluate=True)
+    b = p.add_argument_group("batch")
+    b.add_argument("--jobs", type=int, default=EvalOptions.jobs, metavar="N",
                    help="worker processes (default 1: in order)")
-    p.add_argument("--no-resume", action="store_true", help="recompute jobs already saved under DIR/runs")
-    p.add_argument("--executor", choices=["local", "ray"], default="local",
+    b.add_argument("--no-resume", action="store_true", help="recompute jobs already saved under DIR/runs")
+    b.add_argument("--executor", choices=["local", "ray"], default="local",
                    help="run the (clip, method) jobs locally or as Ray tasks (same outputs)")
-    p.add_argument("--ray-address", default=None, metavar="ADDR",
+    b.add_argument("--ray-address", default=None, metavar="ADDR",
                    help="an existing Ray cluster (default: $RAY_ADDRESS, else a private local instance)")
     p.set_defaults(func=run)
 
@@ -83,8 +85,10 @@ def run(args: argparse.Namespace) -> int:
         if ray_address_of(args.ray_address):
             check_ray_address(ray_address_of(args.ray_address))
 
-        mapper = ray_mapper(jobs=args.jobs, ray_address=args.ray_address)
-    metrics = evaluate(args.data if len(args.data) > 1 else args.data[0], args.out, options=opt, mapper=mapper)
+        mapper = ray_mapper(jobs=args.jobs, ray_address=args.ray_address, quiet=args.quiet)
+    metrics = evaluate(args.data if len(args.data) > 1 else args.data[0], args.out, options=opt, mapper=mapper,
+                       progress=(lambda msg: None) if args.quiet else None)
     sys.stdout.write(render_markdown(metrics))
-    print(f"wrote {args.out}/metrics.json, metrics.md, per_video.csv", file=sys.stderr)
+    if not args.quiet:
+        print(f"wrote {args.out}/metrics.json, metrics.md, per_video.csv", file=sys.stderr)
     return 1 if metrics.get("failures") else 0

@@ -52,7 +52,8 @@ def run(args) -> int:
     from ..synth import make_dataset
 
     def progress(k, n, p):
-        print(f"synth: {k}/{n} {p}", file=sys.stderr)
+        if not args.quiet:
+            print(f"synth: {k}/{n} {p}", file=sys.stderr, flush=True)
 
     paths = make_dataset(out, args.clips, seed=args.seed, fps=args.fps, clutter=args.clutter,
                          ego_motion=args.ego_motion, size=args.size, duration_s=args.duration,

@@ -9,7 +9,7 @@ def register(sub) -> None:
                        description="Writes DIR/track.json (hand positions, ego-motion, speed; unknown values "
                                    "are null) and DIR/speed.png.")
     p.add_argument("clip", metavar="CLIP", help="clip directory or video file")
-    p.add_argument("--out", required=True, metavar="DIR")
+    p.add_argument("--out", required=True, metavar="DIR", help="output folder: track.json and speed.png")
     from ..hands import HAND_CHOICES, detector_spec, hands_help
     from ..localize.types import MODES
 
@@ -35,6 +35,7 @@ def run(args) -> int:
 
     import numpy as np
 
+    from ..batch import Progress
     from ..cache import atomic_write_json
     from ..clip import load_clip
     from ..errors import InputError
@@ -53,24 +54,18 @@ def run(args) -> int:
 
         check_options(None, args.depth_model)
     out = Path(args.out)
-    last = [-1]
-    open_line = [False]                  # a progress line without its newline is on stderr
-
-    def progress(stage: str, done: int, total: int) -> None:
-        pct = int(100 * done / max(total, 1))
-        if pct // 10 != last[0] // 10 or done == total:
-            last[0] = pct
-            print(f"\r{clip.name}: {stage} {done}/{total}", end="\n" if done == total else "", file=sys.stderr)
-            open_line[0] = done != total
-
+    # locate's display: a bar on a terminal, plain lines (never a carriage return) elsewhere
+    shown = Progress(1, quiet=args.quiet)
+    stages = shown.for_clip(clip.name)
+    stages.stage(f"track ({mode}, {clip.num_frames} frames, {clip.width}x{clip.height})")
     try:
         tr = compute_track(clip, hands=args.hands, mode=mode, hand=args.hand, smoothing=args.smoothing,
-                           use_cache=not args.no_cache, progress=progress, compensate=not args.no_compensation,
+                           use_cache=not args.no_cache, progress=stages, compensate=not args.no_compensation,
                            depth_model=args.depth_model)
     except BaseException:
-        if open_line[0]:                 # end it: the error message gets a line of its own
-            print(file=sys.stderr)
+        shown.close()                    # the error message gets a line of its own
         raise
+    shown.close(done=True)
     out.mkdir(parents=True, exist_ok=True)
     doc = tr.to_dict()
     doc["warnings"] = list(clip.warnings) + ([tr.error] if tr.error else [])
