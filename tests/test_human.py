@@ -57,9 +57,9 @@ def test_questions_are_counted_and_show_no_frame_numbers(tmp_path):
     cfg = LocateConfig(sampling="adaptive")     # asks state questions too
     res, err = _run(tmp_path, lambda n: "2", cfg=cfg)
     asked = res["vlm_calls"]
-    heads = re.findall(r"\[egoloc human\] question (\d+) of about (\d+): (\w+), (.*)", err)
+    heads = re.findall(r"\[egoloc human\] question (\d+) of at most (\d+): (\w+), (.*)", err)
     assert [int(k) for k, _, _, _ in heads] == list(range(1, asked + 1))
-    assert all(int(n) == max(cfg.question_budget(), int(k)) for k, n, _, _ in heads)
+    assert all(int(n) == cfg.question_budget() for k, n, _, _ in heads)      # a bound: never grows with k
     n_tiles = cfg.n_adj ** 2 if cfg.sampling != "fast" else 9
     assert {w for _, _, _, w in heads} <= {f"a grid of {n} frames" for n in range(1, n_tiles + 1)} | {"one frame"}
     # the frame numbers of the clip are not shown (the VLM is not told them either)
@@ -112,12 +112,32 @@ def test_cli_human_writes_images_under_out_with_no_cache(tmp_path, monkeypatch, 
     rc = main(["locate", str(clip), "--out", str(tmp_path / "o"), "--vlm", "human", "--no-cache", "--no-report"])
     assert rc == 0, err.getvalue()
     pngs = list((tmp_path / "o" / IMAGE_FOLDER).glob("*.png"))
-    assert pngs and "question 1 of about" in err.getvalue()
+    assert pngs and re.search(r"question 1 of at most \d+:", err.getvalue())
     assert not list((tmp_path / "egoloc-cache").rglob("*.png"))
 
 
-def test_locate_help_says_where_the_human_images_go(capsys):
-    with pytest.raises(SystemExit):
-        main(["locate", "--help"])
+def test_methods_says_where_the_human_images_go(capsys):
+    assert main(["methods"]) == 0                 # locate --help points there for each backend
     out = " ".join(capsys.readouterr().out.split())
-    assert f"{IMAGE_FOLDER}/" in out and "human" in out
+    assert f"in {IMAGE_FOLDER}/" in out and "human" in out
+
+
+@pytest.mark.parametrize("answers", ["2", "-1", "9", "1", "5"])
+def test_the_question_count_never_passes_its_bound(tmp_path, answers):
+    cfg = LocateConfig()                          # fast sampling: a third question only on disagreement
+    res, err = _run(tmp_path, lambda n: answers if int(answers) <= n else str(n), cfg=cfg)
+    heads = re.findall(r"\[egoloc human\] question (\d+)( of at most (\d+))?:", err)
+    assert len(heads) == res["vlm_calls"] <= cfg.question_budget()
+    assert all(n == str(cfg.question_budget()) for _, _, n in heads)
+
+
+def test_every_interaction_shows_the_count_without_a_bound(tmp_path):
+    from egoloc.vlm.base import ClipContext, VLMRequest
+
+    assert LocateConfig(interactions="all").question_budget() is None     # the events are what it finds
+    err = io.StringIO()
+    b = HumanBackend(image_dir=tmp_path, stdin=io.StringIO("yes\n"), stderr=err)
+    b.bind(ClipContext(None, None, out_dir=tmp_path, questions=None))
+    b.complete(VLMRequest(kind="state", event="contact", prompt="Is the hand touching?", image_png=b"png",
+                          frames=(3,)))
+    assert "question 1: contact, one frame" in err.getvalue()

@@ -4,7 +4,7 @@ A method's `run(ss, trial, seed) -> TrialResult` finds one contact and separatio
 `run_all(ss, cfg) -> dict` (optional) finds every interaction (`interactions="all"`, or always
 when `scope == "all"`). A sampling's `run(ss, event, seg, bounds, trial, rng) -> EventResult`
 localizes one event for the methods whose entry says `sampled`. `questions_per_event(cfg)` is
-about how many VLM questions one event costs (the human backend's "question k of about N").
+at most how many VLM questions one event asks (the human backend's "question k of at most N").
 
 Options of one method or sampling live in its config dataclass; `LocateConfig` holds only what
 every method shares and reads the selected entries' options by name (`cfg.n_key`).

@@ -173,9 +173,12 @@ class LocateConfig:
         for c in self._configs():
             c.validate()
 
-    def question_budget(self) -> int:
-        """About how many VLM questions one clip costs at most (both events, every trial): the
-        human backend's "question k of about N"."""
+    def question_budget(self) -> int | None:
+        """At most how many VLM questions one clip asks (both events, every trial): the human
+        backend's "question k of at most N". None for every interaction: how many events a clip
+        holds is what the questions find out."""
+        if self.finds_all:
+            return None
         return 2 * int(self.entry.questions_per_event(self)) * int(self.trials)
 
     def to_dict(self) -> dict:

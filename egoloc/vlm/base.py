@@ -45,7 +45,7 @@ class ClipContext:
     clip: Any                  # egoloc.clip.Clip
     track: Any = None          # egoloc.motion.track.Track
     out_dir: Any = None        # the clip's output folder, when there is one (the human backend's images)
-    questions: int | None = None   # about how many questions the method asks for this clip
+    questions: int | None = None   # at most how many questions the method asks for this clip (None: unknown)
 
 
 class Backend(ABC):

@@ -50,8 +50,10 @@ class HumanBackend(Backend):
         if not path.exists():
             atomic_write_bytes(path, req.image_png)
         self._asked += 1
-        n = max(self._expected or 0, self._asked)
-        count = f"question {self._asked} of about {n}" if self._expected else f"question {self._asked}"
+        # a bound, never a guess: without one (every interaction: the events are what the
+        # questions find) or past it (a re-asked question) only the count
+        n = self._expected
+        count = f"question {self._asked}" + (f" of at most {n}" if n and self._asked <= n else "")
         what = {"tile": f"{req.event}, a grid of {len(req.frames)} frames",
                 "pair": f"{req.event}, a pair of frames (before, after)"}.get(req.kind, f"{req.event}, one frame")
         hint = {"tile": f"a number 1..{len(req.frames)}, or -1",

@@ -257,7 +257,9 @@ BACKENDS.register(BackendEntry(name="hf", label="a local Hugging Face model dire
 BACKENDS.register(BackendEntry(name="heuristic", label="the offline judge (hand speed and depth, no model)",
                                run=_heuristic, fallback=True))
 BACKENDS.register(BackendEntry(name="human", label="you answer each question in this terminal", run=_human,
-                               interactive=True))
+                               interactive=True,
+                               help="you answer each question in this terminal; each image it asks about is "
+                                    "saved under the clip's output folder in human/ (also with --no-cache)"))
 BACKENDS.register(BackendEntry(name="sim", label="the simulated observer (reads the truth: evaluation only)",
                                run=_sim, config=SimConfig))
 
