@@ -35,7 +35,9 @@ from .frames import FrameSource
 from .store import ReviewError, ReviewItem, apply_update, detail, inside, load_output, summary
 
 STATIC = Path(__file__).with_name("static")
-STATIC_FILES = {"app.js": "text/javascript; charset=utf-8", "app.css": "text/css; charset=utf-8"}
+STATIC_FILES = {"app.js": "text/javascript; charset=utf-8", "app.css": "text/css; charset=utf-8",
+                "favicon.svg": "image/svg+xml"}
+FAVICON = "/favicon.ico"   # what a browser asks for without a token: the icon, never a 404 in the log
 MAX_BODY = 64 * 1024
 CSP = ("default-src 'none'; script-src 'self'; style-src 'self'; img-src 'self'; connect-src 'self'; "
        "base-uri 'none'; form-action 'none'; frame-ancestors 'none'")
@@ -128,6 +130,9 @@ class _Handler(BaseHTTPRequestHandler):
             self._error(HTTPStatus.FORBIDDEN, "cross-site request refused")
             return None
         path = urlsplit(self.path).path
+        if path == FAVICON and self.command in ("GET", "HEAD"):
+            self._send(200, (STATIC / "favicon.svg").read_bytes(), STATIC_FILES["favicon.svg"], cache=True)
+            return None
         parts = path.split("/")
         if len(parts) == 2 and hmac.compare_digest(parts[1].encode(), self.app.token.encode()):
             self.send_response(HTTPStatus.MOVED_PERMANENTLY)
@@ -158,7 +163,8 @@ class _Handler(BaseHTTPRequestHandler):
         if parts == [""]:
             return self._send(200, (STATIC / "index.html").read_bytes(), "text/html; charset=utf-8")
         if len(parts) == 2 and parts[0] == "static" and parts[1] in STATIC_FILES:
-            return self._send(200, (STATIC / parts[1]).read_bytes(), STATIC_FILES[parts[1]])
+            return self._send(200, (STATIC / parts[1]).read_bytes(), STATIC_FILES[parts[1]],
+                              cache=parts[1] == "favicon.svg")
         if parts[:1] != ["api"]:
             return self._error(HTTPStatus.NOT_FOUND, "not found")
         api = parts[1:]

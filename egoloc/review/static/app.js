@@ -117,6 +117,7 @@ function renderDetail() {
   const box = $("events");
   box.textContent = "";
   box.className = r.rejected ? "rejected" : "";
+  box.style.setProperty("--shape", S.shape || "4 / 3");
   if (r.rejected) box.appendChild(el("p", { cls: "none", text: "marked: no interaction (x to undo)" }));
   if (!d.has_frames) box.appendChild(el("p", { cls: "bad", text: "the clip's frames were not found (pass --data DIR)" }));
   for (const ev of EVENTS) {
@@ -131,7 +132,7 @@ function renderDetail() {
     const n = d.num_frames || 0;
     for (let k = centre - HALF; k <= centre + HALF; k++) {
       if (k < 0 || k >= n) { strip.appendChild(el("div", { cls: "thumb empty" })); continue; }
-      const img = el("img", { src: frameUrl(k, 160), alt: `frame ${k}`, loading: "lazy" });
+      const img = keepShape(el("img", { src: frameUrl(k, 160), alt: `frame ${k}`, loading: "lazy" }));
       const cls = "thumb" + (k === f ? " cur" : "") + (k === of ? " res" : "");
       strip.appendChild(el("div", { cls, title: `frame ${k}`, "data-frame": String(k),
         onclick: () => { S.ev = ev; setFrame(k); } }, img, el("span", { text: String(k) })));
@@ -152,6 +153,17 @@ function renderDetail() {
   if (plot) extra.appendChild(plot);
   for (const w of d.warnings || []) extra.appendChild(el("p", { cls: "warn", text: w }));
   if (d.error) extra.appendChild(el("p", { cls: "bad", text: d.error }));
+}
+
+// Frames arrive after the page is laid out: their boxes take the clip's shape from the first
+// frame that loads (CSS --shape), and keep it for the next renders.
+function keepShape(img) {
+  img.addEventListener("load", () => {
+    if (!img.naturalWidth || !img.naturalHeight) return;
+    const shape = `${img.naturalWidth} / ${img.naturalHeight}`;
+    if (S.shape !== shape) { S.shape = shape; $("events").style.setProperty("--shape", shape); }
+  });
+  return img;
 }
 
 // ---- the speed plot -----------------------------------------------------------------------
