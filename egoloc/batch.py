@@ -60,10 +60,11 @@ LOCK = "batch.lock"            # held by the batch writing to DIR (BatchLock)
 BATCH_FILES = frozenset({SUMMARY, LOG, REPORT, INTERACTIONS, LOCK})
 BATCH_SUFFIXES = frozenset({".csv", ".html", ".htm", ".log", ".json", ".jsonl", ".txt", ".md", ".lock"})
 RESERVED_SUFFIX = ".clip"
-#: summary.csv's columns, each described in docs/formats.md ("Batch files")
+#: summary.csv's columns, each described in docs/formats.md ("Batch files"); new ones go last,
+#: so a script that reads them by position keeps working
 SUMMARY_FIELDS = ("clip", "status", "frames", "seconds", "calls", "cost", "contact_frame", "separation_frame",
-                  "contact_time_s", "separation_time_s", "contact_timecode", "separation_timecode", "action",
-                  "message", "image_tokens_gpt4o", "usd_gpt4o_est", "usd_gpt4o_mini_est")
+                  "contact_time_s", "separation_time_s", "action", "message", "image_tokens_gpt4o", "usd_gpt4o_est",
+                  "usd_gpt4o_mini_est", "contact_timecode", "separation_timecode")
 
 
 # ---- rate limit ------------------------------------------------------------------------------

@@ -70,7 +70,8 @@ def test_several_clips_and_globs_use_the_batch_layout(tmp_path, capsys):
     assert [r["clip"] for r in rows] == ["c0", "c1", "c2"]
     assert list(rows[0]) == ["clip", "status", "frames", "seconds", "calls", "cost", "contact_frame",
                              "separation_frame", "contact_time_s", "separation_time_s", "action", "message",
-                             "image_tokens_gpt4o", "usd_gpt4o_est", "usd_gpt4o_mini_est"]
+                             "image_tokens_gpt4o", "usd_gpt4o_est", "usd_gpt4o_mini_est", "contact_timecode",
+                             "separation_timecode"]                     # new columns go last
     for r in rows:
         res = read_json(out / r["clip"] / RESULT)
         assert int(r["frames"]) == res["num_frames"] == 20 and r["status"] == res["status"]
