@@ -590,6 +590,7 @@ class Progress:
         self._last = 0.0
         self._stages: dict[str, str] = {}     # running clip -> its stage, in start order
         self._finished: set[str] = set()       # a worker's last stage may arrive after its outcome
+        self._note = ""                        # beside the bar until a clip reports a stage
         self._tq = None
         if self.bar:
             try:
@@ -618,8 +619,15 @@ class Progress:
         if self._tq is None:
             return
         counts = " ".join(f"{k} {v}" for k, v in sorted(self.counts.items()))
-        running = [f"{n}: {m}" for n, m in self._stages.items()]
+        running = [f"{n}: {m}" for n, m in self._stages.items()] or ([self._note] if self._note else [])
         self._tq.set_postfix_str(" | ".join(x for x in (counts, *running) if x), refresh=True)
+
+    def note(self, msg: str) -> None:
+        """What the batch does before any clip reports (worker processes starting): beside the
+        bar only."""
+        with self._lock:
+            self._note = msg
+            self._postfix()
 
     def for_clip(self, name: str) -> "ClipStages":
         return ClipStages(self, name)
@@ -901,6 +909,9 @@ def _run_locked(tasks: list[ClipTask], single: bool, out: Path, cfg: Any, opts: 
     inline = opts.executor == "local" and (opts.jobs <= 1 or len(tasks) <= 1) and timeout_s is None
     if not inline:   # workers never write to the terminal (their native libraries' lines included)
         tasks = [replace(t, quiet=True) for t in tasks]
+        if opts.executor == "local":
+            n = min(opts.jobs, len(tasks))
+            progress.note(f"starting {n} worker process{'es' if n != 1 else ''}")
 
     def fn_inline(t: ClipTask) -> ClipOutcome:
         progress.stage(t.name, "starting", line=False)

@@ -148,6 +148,16 @@ def test_synth_quiet(tmp_path, capsys):
     assert cap.err == "" and "synth_0000: " in cap.out
 
 
+def test_no_artifacts_keeps_what_the_readme_says(tmp_path, capsys):
+    clip = tiny_clip(tmp_path / "c", 3)
+    assert main(["locate", str(clip), "--out", str(tmp_path / "o"), "--vlm", SIM, "--quiet", "--no-artifacts",
+                 "--no-report"]) == 0
+    capsys.readouterr()
+    assert sorted(p.name for p in (tmp_path / "o").iterdir()) == ["batch.log", "result.json", "run.json"]
+    readme = " ".join((ROOT / "README.md").read_text().split())
+    assert "(`result.json`, `run.json` and `batch.log` stay; a batch's `summary.csv` too)" in readme
+
+
 # ---- the Python API ------------------------------------------------------------------------------
 
 def test_api_errors_name_the_field_and_the_cli_the_flag(tmp_path, capsys):

@@ -77,6 +77,8 @@ def test_one_bar_on_a_terminal_with_rate_eta_and_status():
 def test_two_running_clips_show_their_stages_beside_the_bar():
     t = Terminal()
     p = Progress(3, stream=t)
+    p.note("starting 2 worker processes")                    # before any worker reports
+    assert "starting 2 worker processes" in t.getvalue()
     p.stage("c0", "track 5/20", line=False)
     p.stage("c1", "localize (egoloc, sim)", line=False)
     assert "c0: track 5/20 | c1: localize" in t.getvalue()

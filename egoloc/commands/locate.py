@@ -14,7 +14,6 @@ def register(sub) -> None:
                     "Exit status: 0 all clips ran, 1 some clip failed (see summary.csv), 2 bad arguments.")
     p.add_argument("clips", nargs="+", metavar="CLIP", help="clip directories, video files, folders of them, globs")
     p.add_argument("--out", required=True, metavar="DIR", help="output folder (created if missing)")
-    # not an option of locate: a clear line instead of argparse's "unrecognized arguments"
     p.add_argument("--hand", action=_NoHand, nargs="?", help=argparse.SUPPRESS)
     from ..vlm.registry import BACKENDS, spec_help
 
@@ -61,9 +60,10 @@ def register(sub) -> None:
 
 
 class _NoHand(argparse.Action):
-    def __call__(self, parser, namespace, values, option_string=None):
-        from ..errors import InputError
+    """`locate --hand`: not an option of locate (it follows the auto hand, or both hands with
+    --interactions all); one line that says where --hand is, instead of "unrecognized"."""
 
+    def __call__(self, parser, namespace, values, option_string=None):
         parser.error("--hand is an option of track and synth; locate follows the hand that moves most "
                      "consistently, or with --interactions all both hands (the hand column of interactions.csv)")
 
