@@ -148,6 +148,18 @@ def test_synth_quiet(tmp_path, capsys):
     assert cap.err == "" and "synth_0000: " in cap.out
 
 
+def test_a_failed_clip_reads_as_its_reason_not_error_error(tmp_path, capfd):
+    clips = tmp_path / "clips"
+    tiny_clip(clips / "a", 2)
+    (clips / "broken.mp4").write_bytes(b"")                 # an empty video file
+    assert main(["locate", str(clips), "--out", str(tmp_path / "o"), "--vlm", SIM, "--no-report"]) == 1
+    cap = capfd.readouterr()
+    line = next(ln for ln in cap.out.splitlines() if ln.startswith("broken:"))
+    assert line.startswith("broken: error: ") and "empty file" in line and "contact=" not in line
+    err = next(ln for ln in cap.err.splitlines() if "broken" in ln and "error" in ln)
+    assert "error error" not in err and "contact=" not in err and "empty file" in err
+
+
 def test_no_artifacts_keeps_what_the_readme_says(tmp_path, capsys):
     clip = tiny_clip(tmp_path / "c", 3)
     assert main(["locate", str(clip), "--out", str(tmp_path / "o"), "--vlm", SIM, "--quiet", "--no-artifacts",

@@ -69,7 +69,7 @@ class _NoHand(argparse.Action):
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..batch import BatchOptions, run_batch, shown_name
+    from ..batch import NOT_RUN, BatchOptions, run_batch, shown_name
     from ..errors import InputError
     from ._config import locate_config
 
@@ -150,6 +150,9 @@ def run(args: argparse.Namespace) -> int:
         rows = read_interactions_csv(path) if path.exists() else []
     for o in res.outcomes:
         if many and o.status != "error":
+            continue
+        if o.status in ("error", NOT_RUN):        # nothing found to show: the reason
+            print(f"{shown_name(o.clip)}: {o.status}" + (f": {o.message}" if o.message else ""))
             continue
         c = "-" if o.contact_frame is None else o.contact_frame
         s = "-" if o.separation_frame is None else o.separation_frame
