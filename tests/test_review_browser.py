@@ -192,3 +192,33 @@ def test_each_interaction_of_a_recording_is_reviewed_in_turn(batch20, browser, t
     rv = json.loads((out / src[0].name / "review.json").read_text())
     got = [(r["hand"], r["contact_frame"], r["decision"]) for r in rv["interactions"]]
     assert got == [("right", c - 1, "corrected"), ("left", s + 2, "rejected")] and rv["reviewed"] is True
+
+
+def test_frames_that_have_not_arrived_keep_their_boxes_and_nothing_is_404(tmp_path, browser):
+    """While the frames load (here: held back), each thumbnail is a grey box of a frame's shape
+    with its number inside it, below the event's heading; the page's own requests (the favicon
+    included) are never answered 404."""
+    _, out = make_batch(tmp_path)
+    statuses: list[tuple[int, str]] = []
+    held: list = []
+    with Running(out, reviewer="ph") as srv:
+        page = browser.new_page(viewport={"width": 1280, "height": 860})
+        page.on("response", lambda r: statuses.append((r.status, r.url)))
+        page.route("**/frame/**", lambda route: held.append(route))        # never answered until the end
+        page.goto(srv.url)
+        page.wait_for_selector("body[data-ready='1']", timeout=20000)
+        page.wait_for_selector(".event[data-event='contact'] .thumb[data-frame]", timeout=20000)
+        head = page.locator(".event[data-event='contact'] .evhead").bounding_box()
+        thumbs = page.locator(".event[data-event='contact'] .thumb[data-frame]")
+        assert thumbs.count() >= 3
+        for k in range(thumbs.count()):
+            box = thumbs.nth(k).bounding_box()
+            label = thumbs.nth(k).locator("span").bounding_box()
+            assert box["height"] >= 0.6 * box["width"] > 10, box                    # 4:3 until a frame arrives
+            assert box["y"] >= head["y"] + head["height"] - 1                        # below the heading
+            assert box["y"] <= label["y"] and label["y"] + label["height"] <= box["y"] + box["height"] + 1
+        assert held, "the page asked for no frames"
+        for route in held:
+            route.continue_()
+        page.wait_for_timeout(500)
+    assert statuses and not [s for s in statuses if s[0] == 404], statuses
