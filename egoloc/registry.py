@@ -193,20 +193,8 @@ def parse_settings(pairs: list[str] | None, configs: list[type], *, flag: str = 
     return out
 
 
-def options_help(cls: type | None, skip: tuple[str, ...] = ()) -> str:
-    """ "name=default (type): help" for each field of a config dataclass (argparse help, docs)."""
-    parts = []
-    for name, f in config_fields(cls).items():
-        if name in skip:
-            continue
-        d = field_default(cls, name)
-        h = f.metadata.get("help")
-        parts.append(f"{name}={'none' if d is None else d}" + (f" ({h})" if h else ""))
-    return ", ".join(parts)
-
-
 def opt(default: Any, help: str = "") -> Any:
-    """A config field with its help text (read by `options_help` and the docs)."""
+    """A config field with its help text (`egoloc methods` lists it)."""
     return dataclasses.field(default=default, metadata={"help": help})
 
 

@@ -9,7 +9,6 @@ import argparse
 import csv
 import inspect
 import subprocess
-import sys
 from pathlib import Path
 
 import pytest

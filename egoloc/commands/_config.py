@@ -8,7 +8,7 @@ from typing import Any
 
 from ..localize.methods import METHODS, SAMPLINGS
 from ..localize.types import INTERACTION_MODES, MAX_SEED, MAX_TRIALS, MODES, LocateConfig
-from ..registry import config_fields, field_default, options_help, parse_settings
+from ..registry import config_fields, field_default, parse_settings
 from ._args import bounded_int
 
 #: LocateConfig fields that are not options (--set cannot change them)
