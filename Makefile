@@ -46,16 +46,15 @@ demo: install
 
 # Lint first (pyproject.toml [tool.ruff]: real bugs only), then the test suite, one worker per CPU
 # (pytest-xdist; a file's tests stay on one worker, so module fixtures are made once).
-PYTEST = $(BIN)/python -m pytest -q -n auto --dist loadfile
 test: install-test
 	$(BIN)/ruff check egoloc tests
-	$(PYTEST)
+	$(BIN)/python -m pytest -q -n auto --dist loadfile
 
 # The quick loop while developing: lint and every test not marked slow (tests/slow.txt: renders,
 # CLI subprocesses, servers). `make test` is what CI and the README run.
 test-fast: install-test
 	$(BIN)/ruff check egoloc tests
-	$(PYTEST) -m "not slow"
+	$(BIN)/python -m pytest -q -n auto --dist loadfile -m "not slow"
 
 lint: install-test
 	$(BIN)/ruff check egoloc tests

@@ -80,10 +80,7 @@ def main(argv: list[str] | None = None) -> int:
     os.environ.setdefault("OPENCV_FFMPEG_LOGLEVEL", "-8")
     os.environ.setdefault("OPENCV_LOG_LEVEL", "ERROR")
     parser = build_parser()
-    try:
-        args = parser.parse_args(argv)
-    except SystemExit as e:   # a usage error (its one line printed) or --help: main() returns, as a function should
-        return e.code if isinstance(e.code, int) else 0 if e.code is None else 2
+    args = parser.parse_args(argv)
     debug = args.debug or bool(os.environ.get("EGOLOC_DEBUG"))
     # SIGTERM (timeout, systemd, Kubernetes) stops a run like Ctrl-C does: unwinding, so atomic
     # writes clean up, worker processes are stopped, and the exit status says which signal; either

@@ -149,7 +149,11 @@ def test_cli_bad_input_one_line_exit_2(tmp_path, capsys, args, message):
     _fake_clip(tmp_path / "noann", "c", 10, None, None)
     _fake_clip(tmp_path / "ok", "c", 10, 3, 7)
     argv = ["evaluate", *[a.format(tmp=tmp_path) for a in args], "--out", str(tmp_path / "out"), "--vlm", "sim"]
-    assert main(argv) == 2
+    try:
+        code = main(argv)
+    except SystemExit as e:     # refused by the parser itself (a bounded option)
+        code = e.code
+    assert code == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and message in err
 
