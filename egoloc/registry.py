@@ -196,20 +196,3 @@ def parse_settings(pairs: list[str] | None, configs: list[type], *, flag: str = 
 def opt(default: Any, help: str = "") -> Any:
     """A config field with its help text (`egoloc methods` lists it)."""
     return dataclasses.field(default=default, metadata={"help": help})
-
-
-def lazy(target: str, package: str | None = None) -> Callable[..., Any]:
-    """A function named by "module:attribute", imported on its first call. Entries name their
-    implementation this way so that a registry module never imports the modules that import it
-    (no import cycle, and nothing heavy is loaded to list the choices)."""
-    module, _, attr = target.partition(":")
-    found: list[Callable[..., Any]] = []
-
-    def call(*args, **kwargs):
-        if not found:
-            found.append(getattr(importlib.import_module(module, package), attr))
-        return found[0](*args, **kwargs)
-
-    call.__name__ = call.__qualname__ = attr
-    call.__doc__ = f"{target} (imported on use)"
-    return call

@@ -32,6 +32,17 @@ def _is_num(v: Any) -> bool:
     return isinstance(v, (int, float)) and not isinstance(v, bool)
 
 
+def as_int(v: Any) -> int | None:
+    """An integer field of a record (None for null, booleans and non-numbers): a strategy's
+    own keys may hold NumPy integers until written."""
+    if v is None or isinstance(v, bool):
+        return None
+    try:
+        return int(v)
+    except (TypeError, ValueError):
+        return None
+
+
 _KINDS: dict[str, tuple[Callable[[Any], bool], str]] = {
     "int": (lambda v: isinstance(v, int) and not isinstance(v, bool), "an integer"),
     "num": (_is_num, "a number"),
@@ -106,6 +117,8 @@ class _Record:
 def _dump(v: Any) -> Any:
     if isinstance(v, _Record):
         return v.to_dict()
+    if isinstance(v, BracketRecord):
+        return v.to_json()
     if isinstance(v, list):
         return [_dump(x) for x in v]
     if isinstance(v, dict):
@@ -226,6 +239,21 @@ class Round(_Record):
         return w if isinstance(w, list) and len(w) == 2 else None
 
     @property
+    def edge_anchor(self) -> int | None:
+        """The speed prior's frame the search placed its first grid by (fast, adaptive)."""
+        return as_int(self.strategy.get("edge_anchor"))
+
+    @property
+    def exact(self) -> bool:
+        """The answer left a single frame possible (a bracket search pinned it)."""
+        return self.strategy.get("exact") is True
+
+    @property
+    def stride(self) -> int | None:
+        """The largest gap between the grid's pictures, where the strategy records it."""
+        return as_int(self.strategy.get("stride"))
+
+    @property
     def answered_tile(self) -> int | None:
         """The tile the answer names (None: none of the tiles, or no usable answer)."""
         return None if self.answer_none else self.answer_tile
@@ -290,6 +318,9 @@ class Trial(_Record):
     #: the key order of a one-interaction trial (its file names may be null: a video)
     ONE: ClassVar[tuple[str, ...]] = ("trial", "seed", "contact_frame", "separation_frame", "contact_status",
                                       "separation_status", "notes", "rounds", "contact_file", "separation_file")
+    #: the key order of a trial of one interaction of many (an `interactions` entry's `trials`)
+    OF_INTERACTION: ClassVar[tuple[str, ...]] = ("trial", "rounds", "contact_frame", "contact_status",
+                                                 "separation_frame", "separation_status")
 
     @property
     def questions(self) -> int:
@@ -342,6 +373,35 @@ class Interaction(_Record):
         "separation_time_s": "num?", "status": "str?", "confidence": "num?", "contact_confidence": "num?",
         "separation_confidence": "num?"}
     NESTED: ClassVar[dict] = {"trials": _list_of(Trial), "events": _dict_of(EventRecord)}
+
+
+@dataclass(frozen=True)
+class BracketRecord:
+    """One bracket a hand's recording was cut into (`brackets`: {hand: [[start, end, kind]]}):
+    frames [start, end] holding at most one state change; `kind` says how its ends were cut."""
+
+    start: int
+    end: int
+    kind: str
+
+    def to_json(self) -> list:
+        return [self.start, self.end, self.kind]
+
+    @classmethod
+    def from_json(cls, v: Any, where: str) -> "BracketRecord":
+        if not (isinstance(v, list) and len(v) == 3 and _KINDS["int"][0](v[0]) and _KINDS["int"][0](v[1])
+                and isinstance(v[2], str)):
+            raise ResultError(f"{where}: must be [start, end, kind] (got {json.dumps(v)[:40]})")
+        return cls(v[0], v[1], v[2])
+
+
+def _brackets(v: Any, where: str) -> dict[str, list[BracketRecord]]:
+    _check(v, "dict", where)
+    out = {}
+    for h, brs in v.items():
+        _check(brs, "list", f"{where}.{h}")
+        out[h] = [BracketRecord.from_json(b, f"{where}.{h}[{i}]") for i, b in enumerate(brs)]
+    return out
 
 
 # ---- truth, cost, provenance -----------------------------------------------------------------
@@ -517,8 +577,8 @@ class LocateResult(_Record):
     ground_truth: GroundTruth | None = None
     interactions: list[Interaction] | None = None
     events: list[EventRecord] | None = None
-    brackets: dict | None = None
-    hands: list | None = None
+    brackets: dict[str, list[BracketRecord]] | None = None   # per hand ("hand": a track of one unnamed hand)
+    hands: list[str | None] | None = None  # the hands searched, in order (None: a track of one unnamed hand)
     hand_speed: dict | None = None
     cuts: list[dict] | None = None          # scene cuts the track found: [{"frame", "time_s"}] (none: left out)
     extra: dict[str, Any] = field(**_EXTRA)
@@ -537,7 +597,7 @@ class LocateResult(_Record):
     NESTED: ClassVar[dict] = {
         "trials": _list_of(Trial), "provenance": _one(Provenance), "calls": _one(Calls), "cost": _one(VLMCost),
         "grid_recall": _one(GridRecall), "timings": _one(Timings), "ground_truth": _one(GroundTruth),
-        "interactions": _list_of(Interaction), "events": _list_of(EventRecord)}
+        "interactions": _list_of(Interaction), "events": _list_of(EventRecord), "brackets": _brackets}
     OPTIONAL: ClassVar[frozenset[str]] = frozenset({"error", "ground_truth", "interactions", "events", "brackets",
                                                     "hands", "hand_speed", "cuts"})
     #: the key order of a clip that failed before it was localized (egoloc.batch)
@@ -602,6 +662,13 @@ class LocateResult(_Record):
     @property
     def total_s(self) -> float | None:
         return self.timings.total_s if self.timings else None
+
+    @property
+    def confidence_cap(self) -> dict | None:
+        """{"value", "reason"}: the most any confidence of this result may be (the offline judge
+        without depth), when it records one."""
+        cap = self.extra.get("confidence_cap")
+        return cap if isinstance(cap, dict) else None
 
     @property
     def hand(self) -> str | None:

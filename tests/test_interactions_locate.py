@@ -246,13 +246,13 @@ def test_cli_rejects_a_bad_interactions_mode(tmp_path, capsys):
 
 def test_confidence_of_a_bracket_search_counts_a_pinned_frame_as_resolved():
     from egoloc.localize.confidence import event_confidence, interaction_confidence
+    from egoloc.result import Interaction, Round, Trial
 
     def rec(exact):
-        r = {"event": "contact", "grid_frames": [10, 14, 18, 22], "answer_ok": True, "vlm_verdict": True}
-        if exact:
-            r["exact"] = True
-        return {"contact_frame": 14, "separation_frame": None,
-                "trials": [{"contact_frame": 14, "contact_status": "ok", "rounds": [r]}]}
+        r = Round(event="contact", round=0, grid_frames=[10, 14, 18, 22], answer_ok=True, vlm_verdict=True,
+                  strategy={"exact": True} if exact else {})
+        return Interaction(contact_frame=14, separation_frame=None,
+                           trials=[Trial(contact_frame=14, contact_status="ok", rounds=[r])])
 
     assert event_confidence(rec(True), "contact").confidence == 1.0
     assert event_confidence(rec(False), "contact").confidence == 0.5
@@ -307,12 +307,12 @@ def test_confidence_marks_an_answer_far_from_the_speed_prior():
     """Certain, consecutive answers (the offline judge) still rank below when they land far from
     where the hand's speed put the event; no anchor recorded: the signal is left out."""
     from egoloc.localize.confidence import event_confidence
+    from egoloc.result import Interaction, Round, Trial
 
     def rec(frame, anchor):
-        r = {"event": "contact", "grid_frames": list(range(frame - 4, frame + 5)), "answer_ok": True}
-        if anchor is not None:
-            r["edge_anchor"] = anchor           # Round.to_dict: the strategy's keys at the top
-        return {"contact_frame": frame, "trials": [{"contact_frame": frame, "contact_status": "ok", "rounds": [r]}]}
+        r = Round(event="contact", round=0, grid_frames=list(range(frame - 4, frame + 5)), answer_ok=True,
+                  strategy={} if anchor is None else {"edge_anchor": anchor})
+        return Interaction(contact_frame=frame, trials=[Trial(contact_frame=frame, contact_status="ok", rounds=[r])])
 
     near, far, none = (event_confidence(rec(40, a), "contact") for a in (42, 52, None))
     assert near.kinematics == 1.0 and near.confidence == 1.0
@@ -345,7 +345,9 @@ def test_confidence_counts_consecutive_pictures_as_resolved():
     """Where frames repeat, a last grid of consecutive distinct pictures (stride 1 in pictures,
     6 frames apart in the clip) was answered picture by picture."""
     from egoloc.localize.confidence import event_confidence
+    from egoloc.result import Interaction, Round, Trial
 
-    r = {"event": "contact", "grid_frames": [39, 45, 51, 57, 63], "stride": 1, "answer_ok": True, "edge_anchor": 39}
-    c = event_confidence({"contact_frame": 45, "trials": [{"contact_frame": 45, "rounds": [r]}]}, "contact")
+    r = Round(event="contact", round=0, grid_frames=[39, 45, 51, 57, 63], answer_ok=True,
+              strategy={"stride": 1, "edge_anchor": 39})
+    c = event_confidence(Interaction(contact_frame=45, trials=[Trial(contact_frame=45, rounds=[r])]), "contact")
     assert c.resolution == 1.0 and 0 < c.kinematics < 1 and c.confidence > 0.5

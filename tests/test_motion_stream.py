@@ -108,12 +108,12 @@ def test_thread_policy_from_the_environment(monkeypatch):
 def test_batch_workers_track_each_clip_in_one_thread(monkeypatch):
     import signal
 
-    from egoloc import batch
+    from egoloc import pool
 
     monkeypatch.delenv(THREADS_ENV, raising=False)
     old = signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)
     try:
-        batch._worker_init()
+        pool._worker_init()
         import os
 
         assert os.environ[THREADS_ENV] == "1" and track_threads() == 1

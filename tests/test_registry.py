@@ -16,7 +16,7 @@ from egoloc.adapters import ADAPTERS
 from egoloc.cli import main
 from egoloc.hands import DETECTORS, HandDetector, HandObservation, mask_centroid, register_detector
 from egoloc.localize import METHODS, SAMPLINGS, LocateConfig, Method
-from egoloc.localize.types import EventResult, Round, TrialResult
+from egoloc.localize.records import EventResult, Round, TrialResult
 from egoloc.registry import opt
 from egoloc.vlm import BACKENDS, Backend, BackendEntry, VLMReply
 

@@ -7,8 +7,9 @@ import pytest
 
 from egoloc.batch import BatchOptions, run_batch
 from egoloc.cli import main
+from egoloc.clip import load_annotation
 from egoloc.evaluate.run import job_record, trial_record
-from egoloc.evaluate.truth import annotator, attach_truth, read_truth
+from egoloc.evaluate.truth import annotator, attach_truth
 from egoloc.localize import LocateConfig, locate
 from egoloc.report.html import clip_report_html
 from egoloc.result import SCHEMA_VERSION, LocateResult, ResultError, Round, read_result
@@ -145,7 +146,7 @@ def test_evaluate_reads_trials_through_the_typed_result(tmp_path, clip):
         assert r["calls"] == len(t.rounds) + sum(x.vlm_verdict is not None or x.vlm_raw is not None for x in t.rounds)
         assert r["grids"] == [{"event": x.event, "frames": x.grid_frames} for x in t.rounds]
     assert trial_record(res.trials[0]) == rec["trials"][0]
-    attach_truth(res, read_truth(clip))
+    attach_truth(res, load_annotation(clip))
     assert res.truth == {"contact": TC, "separation": TS}
     assert res.grid_recall.exact == pytest.approx(sum(TC in r.grid_frames if r.event == "contact" else
                                                       TS in r.grid_frames for r in res.rounds) / len(res.rounds))

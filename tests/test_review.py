@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 
 from egoloc.localize.confidence import clip_confidence, event_confidence
+from egoloc.result import Interaction, LocateResult, Round, Trial
 from egoloc.review.store import ReviewError, apply_update, load_output
 
 from review_helpers import ODD_NAMES, Running, make_batch
@@ -38,19 +39,23 @@ def out(batch, tmp_path):
 # ---- confidence ------------------------------------------------------------------------------
 
 def _round(event, frames, **kw):
-    return {"event": event, "grid_frames": frames, "answer_ok": True, **kw}
+    return Round(event=event, round=0, grid_frames=frames, **{"answer_ok": True, **kw})
 
 
 def _trial(c, s, rounds=(), **kw):
-    return {"contact_frame": c, "separation_frame": s, "rounds": list(rounds), **kw}
+    return Trial(contact_frame=c, separation_frame=s, rounds=list(rounds), **kw)
+
+
+def _result(**kw):
+    return LocateResult(**{"status": "ok", **kw})
 
 
 def test_confidence_rewards_agreement_and_consecutive_grids():
     fine = [_round("contact", [9, 10, 11, 12], vlm_verdict=True), _round("separation", [29, 30, 31, 32])]
-    agree = {"contact_frame": 10, "separation_frame": 30, "trials": [_trial(10, 30, fine), _trial(11, 31, fine)]}
-    spread = {"contact_frame": 10, "separation_frame": 30, "trials": [_trial(10, 30, fine), _trial(25, 31, fine)]}
+    agree = _result(contact_frame=10, separation_frame=30, trials=[_trial(10, 30, fine), _trial(11, 31, fine)])
+    spread = _result(contact_frame=10, separation_frame=30, trials=[_trial(10, 30, fine), _trial(25, 31, fine)])
     strided = [_round("contact", [0, 8, 16, 24]), _round("separation", [20, 28, 36, 44])]
-    coarse = {"contact_frame": 10, "separation_frame": 30, "trials": [_trial(10, 30, strided), _trial(10, 30, strided)]}
+    coarse = _result(contact_frame=10, separation_frame=30, trials=[_trial(10, 30, strided), _trial(10, 30, strided)])
     a, b, c = (event_confidence(r, "contact") for r in (agree, spread, coarse))
     assert a.confidence == 1.0 and a.agreement == 1.0 and a.resolution == 1.0 and a.discriminators == 1.0
     assert b.agreement == 0.5 and b.confidence < a.confidence
@@ -61,24 +66,38 @@ def test_confidence_rewards_agreement_and_consecutive_grids():
 def test_confidence_penalises_rejections_failures_and_missing_frames():
     rounds = [_round("contact", [9, 10, 11, 12], vlm_verdict=False, speed_verdict=True),
               _round("contact", [5, 6, 7, 8], error="timeout", answer_ok=False)]
-    r = {"contact_frame": 6, "separation_frame": None, "status": "no_separation",
-         "trials": [_trial(6, None, rounds, contact_status="ok", separation_status="empty")]}
+    r = _result(contact_frame=6, separation_frame=None, status="no_separation",
+                trials=[_trial(6, None, rounds, contact_status="ok", separation_status="empty")])
     c = event_confidence(r, "contact")
     assert c.discriminators == 0.5 and c.failures == 0.5 and 0 < c.confidence < 0.5
     assert event_confidence(r, "separation").confidence == 0.0
     assert clip_confidence(r).confidence == 0.0
-    assert clip_confidence({"status": "error", "contact_frame": 3, "separation_frame": 9}).confidence == 0.0
+    assert clip_confidence(_result(status="error", contact_frame=3, separation_frame=9)).confidence == 0.0
 
 
 def test_confidence_per_interaction_of_a_long_recording():
     t = [_trial(10, 20, [_round("contact", [9, 10, 11, 12]), _round("separation", [19, 20, 21, 22])])]
-    res = {"status": "ok", "contact_frame": 10, "separation_frame": 20,
-           "interactions": [{"hand": "right", "contact_frame": 10, "separation_frame": 20, "trials": t},
-                            {"hand": "left", "contact_frame": 50, "separation_frame": 70, "confidence": 0.3}]}
+    res = _result(contact_frame=10, separation_frame=20,
+                  interactions=[Interaction(hand="right", contact_frame=10, separation_frame=20, trials=t),
+                                Interaction(hand="left", contact_frame=50, separation_frame=70, confidence=0.3)])
     cc = clip_confidence(res)
     assert [round(i.confidence, 3) for i in cc.interactions] == [1.0, 0.3]
     assert cc.confidence == 0.3
-    assert clip_confidence({"status": "ok", "interactions": []}).confidence == 0.5
+    assert clip_confidence(_result(interactions=[])).confidence == 0.5
+    assert clip_confidence(_result(status="error", interactions=[])).confidence == 0.0
+
+
+def test_confidence_reads_the_records_a_result_json_reads_back_as(tmp_path):
+    """The same numbers from records made in code and from the file they are written to."""
+    fine = [_round("contact", [9, 10, 11, 12], vlm_verdict=True, speed_verdict=False),
+            _round("separation", [20, 28, 36, 44], strategy={"edge_anchor": 34, "stride": 8})]
+    res = _result(contact_frame=10, separation_frame=30, trials=[_trial(10, 30, fine), _trial(12, 40, fine)])
+    back = LocateResult.from_dict(json.loads(json.dumps(res.to_dict())))
+    a, b = clip_confidence(res), clip_confidence(back)
+    assert a.to_dict() == b.to_dict()
+    sep = a.interactions[0].events["separation"]
+    assert sep.resolution == 0.0 and sep.kinematics == pytest.approx(0.625) and sep.agreement == 0.5
+    assert a.interactions[0].events["contact"].discriminators == 0.5
 
 
 # ---- review.json -----------------------------------------------------------------------------

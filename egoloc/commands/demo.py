@@ -64,7 +64,7 @@ def _renderer_hash() -> str:
 
 def run(args) -> int:
     from ..clip import load_clip
-    from ..evaluate.truth import annotator, read_truth
+    from ..evaluate.truth import annotator
     from ..localize import LocateConfig, locate
     from ..vlm.registry import offline_vlm_spec
 
@@ -76,8 +76,8 @@ def run(args) -> int:
         "and localizing with the offline heuristic judge ...")
     res = locate(clip, out, LocateConfig(vlm=offline_vlm_spec()), annotate=annotator(clip))
     report = write_report(res, out)
-    ann = read_truth(clip)
-    truth = (f" (true {ann.contact_frame})", f" (true {ann.separation_frame})") if ann else ("", "")
+    gt = res.ground_truth          # what the annotator recorded, once the method had decided
+    truth = (f" (true {gt.contact_frame})", f" (true {gt.separation_frame})") if gt else ("", "")
     print(f"demo: contact frame {res.contact_frame}{truth[0]}, separation frame {res.separation_frame}"
           f"{truth[1]}, status {res.status}, {res.vlm_calls} judge calls -> {report}")
     return 0

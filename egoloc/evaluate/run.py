@@ -40,7 +40,7 @@ from typing import Any, Callable, Iterable, Sequence
 
 from .. import __version__
 from ..cache import atomic_write_json, atomic_write_text, key_hash, read_json
-from ..clip import find_clips, load_clip
+from ..clip import find_clips, load_annotation, load_clip
 from ..errors import InputError
 from ..inputs import read_text_input
 from ..result import LocateResult, Trial
@@ -48,7 +48,6 @@ from . import events as E
 from . import metrics as M
 from ..localize.types import INTERACTION_MODES
 from .grids import grid_hits
-from .truth import read_truth
 
 CSV_FIELDS = ("clip", "method", "trial", "num_frames", "fps", "contact_est", "contact_gt", "contact_err",
               "separation_est", "separation_gt", "separation_err", "SR@1", "SR@2", "SR@3", "MAE", "MoF", "IoU",
@@ -301,7 +300,7 @@ def load_truths(data: str | Path | Sequence[str | Path], interactions: str = "on
             continue
         seen.add(p.resolve())
         clip = load_clip(p)
-        ann = read_truth(clip)
+        ann = load_annotation(clip)
         if ann is None:
             where = p / "annotation.json" if p.is_dir() else p.with_name(p.stem + ".annotation.json")
             raise InputError(f"{p}: no ground truth ({where} is missing); evaluation needs annotated clips")
@@ -435,7 +434,7 @@ def pool_mapper(workers: int) -> Callable[[Callable[[EvalJob], dict], list[EvalJ
     def mapper(fn, jobs):
         if not jobs:
             return
-        from ..batch import pool_results   # the batch's pool: stops its workers on Ctrl-C / SIGTERM
+        from ..pool import pool_results   # the batch's pool: stops its workers on Ctrl-C / SIGTERM
 
         for _, v, err in pool_results(fn, jobs, workers):
             if err is not None:

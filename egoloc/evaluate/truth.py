@@ -1,6 +1,6 @@
-"""The ground truth of a clip, read in one place: for scoring, for the simulated observer and for
-the truth a result records for its reader (`ground_truth`, `grid_recall`), always after the
-method has decided. Nothing under egoloc.localize reads it."""
+"""The ground truth a result records for its reader (`ground_truth`, `grid_recall`), attached
+always after the method has decided. The annotation itself is read by `clip.load_annotation`,
+called only by evaluation and the simulated observer (tests/test_imports.py keeps it so)."""
 from __future__ import annotations
 
 from typing import Callable
@@ -10,11 +10,6 @@ from ..result import GroundTruth, LocateResult, TrialInteraction
 from .grids import grid_recall
 
 NOTE = "read after localization, for reporting only"
-
-
-def read_truth(clip) -> Annotation | None:
-    """The clip's annotation.json (None when it has none); an invalid one is an InputError."""
-    return load_annotation(clip)
 
 
 def attach_truth(result: LocateResult, ann: Annotation | None) -> None:
@@ -38,7 +33,7 @@ def attach_truth(result: LocateResult, ann: Annotation | None) -> None:
 def annotator(clip) -> Callable[[LocateResult], None] | None:
     """`locate_clip(annotate=...)` for a clip: records its truth once the method has decided
     (None when the clip has no annotation)."""
-    ann = read_truth(clip)
+    ann = load_annotation(clip)   # None when it has none; an invalid one is an InputError
     if ann is None:
         return None
     return lambda result: attach_truth(result, ann)

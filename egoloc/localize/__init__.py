@@ -5,8 +5,9 @@ Public API: `LocateConfig`, `locate(clip_or_path, out_dir, cfg, client=None) -> 
 """
 from .api import locate, locate_clip, lower_median, resolve_mode, trial_seed
 from .methods import METHODS, SAMPLINGS, Method, Sampling
-from .types import EVENTS, EventResult, LocateConfig, Round, TrialResult
+from .records import EVENTS, AllInteractions, EventResult, Round, TrialResult
+from .types import LocateConfig
 
 __all__ = ["LocateConfig", "locate", "locate_clip", "METHODS", "SAMPLINGS", "Method", "Sampling", "EVENTS", "Round",
-           "EventResult", "TrialResult",
+           "EventResult", "TrialResult", "AllInteractions",
            "lower_median", "resolve_mode", "trial_seed"]

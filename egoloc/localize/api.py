@@ -24,11 +24,12 @@ import numpy as np
 from .. import __version__
 from ..cache import atomic_write_bytes, atomic_write_json
 from ..clip import Clip, load_clip
-from ..result import Calls, EventRecord, Interaction, LocateResult, Provenance, Timings, Trial, VLMCost
+from ..result import Calls, LocateResult, Provenance, Timings, VLMCost
 from .confidence import capped, judge_caution
 from .session import Session
 from .trials import lower_median, trial_seed
-from .types import LocateConfig, TrialResult
+from .records import AllInteractions, TrialResult
+from .types import LocateConfig
 
 _STATS_KEYS = ("questions", "calls", "cache_hits", "failures", "retries", "reasks", "prompt_tokens",
                "completion_tokens", "latency_s", "cost_usd", "connection_failures")
@@ -117,7 +118,7 @@ def locate(clip_or_path: Clip | str | os.PathLike, out_dir: Path | str | None, c
 
     ss = Session(clip, track, client, cfg, out)
     trials: list[TrialResult] = []
-    found_all: dict | None = None
+    found_all: AllInteractions | None = None
     hand = bool(np.asarray(track.hand_detected).any()) and getattr(track, "status", "ok") != "no_hand"
     track_error = getattr(track, "error", None)
     if track_error:          # e.g. depth in the wrong units: nothing found from this track could be trusted
@@ -145,13 +146,13 @@ def locate(clip_or_path: Clip | str | os.PathLike, out_dir: Path | str | None, c
     contact = lower_median([t.contact.frame for t in trials])
     separation = lower_median([t.separation.frame for t in trials])
     if found_all is not None:
-        inter = found_all["interactions"]
-        contact = inter[0]["contact_frame"] if inter else None
-        separation = inter[0]["separation_frame"] if inter else None
+        inter = found_all.interactions
+        contact = inter[0].contact_frame if inter else None
+        separation = inter[0].separation_frame if inter else None
         if not inter:
-            failed = [e for e in found_all["events"] if e["status"] == "error"]
-            status = "error" if failed or found_all.get("gave_up") else "no_contact"
-        if found_all.get("gave_up"):
+            failed = [e for e in found_all.events if e.status == "error"]
+            status = "error" if failed or found_all.gave_up else "no_contact"
+        if found_all.gave_up:
             warnings.append(f"gave up after {ss.calls} questions: too many failed VLM calls")
     elif status == "ok":
         if contact is None:
@@ -200,8 +201,7 @@ def locate(clip_or_path: Clip | str | os.PathLike, out_dir: Path | str | None, c
         separation_time_s=clip.time_of(separation),
         fps=float(clip.fps), num_frames=int(clip.num_frames), vlm_calls=ss.calls,
         prompt_tokens=stats.get("prompt_tokens"), completion_tokens=stats.get("completion_tokens"),
-        trials=[Trial.from_dict(t, "trials") for t in found_all["trials"]] if found_all is not None else
-               [t.record(clip) for t in trials],
+        trials=found_all.trials if found_all is not None else [t.record(clip) for t in trials],
         provenance=Provenance(
             egoloc_version=__version__, method=cfg.method, vlm=describe, mode=mode,
             params={**cfg.to_dict(), "vlm": spec, "mode": mode},
@@ -225,17 +225,16 @@ def locate(clip_or_path: Clip | str | os.PathLike, out_dir: Path | str | None, c
     if cuts:   # where a new scene starts (egoloc.motion.cuts): the report's timeline and plots mark them
         res.cuts = [{"frame": c, "time_s": clip.time_of(c)} for c in cuts]
     if found_all is not None:
-        if caution is not None:
-            nested = [ev for it in found_all["interactions"] for ev in (it.get("events") or {}).values()
-                      if isinstance(ev, dict)]
-            for rec in (*found_all["interactions"], *found_all["events"], *nested):
-                for k in ("confidence", "contact_confidence", "separation_confidence"):
-                    if k in rec:
-                        rec[k] = capped(rec[k], caution)
-        res.interactions = [Interaction.from_dict(i, "interactions") for i in found_all["interactions"]]
-        res.events = [EventRecord.from_dict(e, "events") for e in found_all["events"]]
-        res.brackets = found_all["brackets"]
-        res.hands = found_all["hands"]
+        if caution is not None:     # every confidence recorded of it, under the result's cap
+            for it in found_all.interactions:
+                it.confidence, it.contact_confidence, it.separation_confidence = (
+                    capped(v, caution) for v in (it.confidence, it.contact_confidence, it.separation_confidence))
+            for ev in (*found_all.events, *(e for it in found_all.interactions for e in it.events.values())):
+                ev.confidence = capped(ev.confidence, caution)
+        res.interactions = found_all.interactions
+        res.events = found_all.events
+        res.brackets = found_all.brackets
+        res.hands = found_all.hands
         res.hand_speed = {h: [None if not np.isfinite(v) else float(v) for v in sp]
                           for h, sp, _ in _hand_speeds(track)}
     if annotate is not None:   # evaluation's truth, recorded once everything above is decided
@@ -262,25 +261,24 @@ def _hand_speeds(track):
     return hand_curves(track)
 
 
-def _event_images(clip: Clip, out: Path, found: dict) -> None:
+def _event_images(clip: Clip, out: Path, found: AllInteractions) -> None:
     """frames/<hand>_<event>_<frame>.png for every event found (the report shows them)."""
     from .. import grid as G
 
-    frames = sorted({e["frame"] for e in found["events"] if e.get("frame") is not None})
+    frames = sorted({e.frame for e in found.events if e.frame is not None})
     for chunk in range(0, len(frames), 64):       # bounded memory on long recordings
         imgs = clip.read_frames(frames[chunk:chunk + 64])
-        for e in found["events"]:
-            f = e.get("frame")
-            if f in imgs:
-                rel = f"frames/{e['hand'] or 'hand'}_{e['event']}_{f:06d}.png"
-                atomic_write_bytes(out / rel, G.encode_png(imgs[f]))
-                e["image"] = rel
-    for it in found["interactions"]:
-        for name, ev in (it.get("events") or {}).items():
-            match = next((e for e in found["events"] if e["hand"] == ev["hand"] and e["event"] == ev["event"]
-                          and e["frame"] == ev["frame"]), None)
-            if match and match.get("image"):
-                ev["image"] = match["image"]
+        for e in found.events:
+            if e.frame in imgs:
+                rel = f"frames/{e.hand or 'hand'}_{e.event}_{e.frame:06d}.png"
+                atomic_write_bytes(out / rel, G.encode_png(imgs[e.frame]))
+                e.image = rel
+    for it in found.interactions:
+        for ev in it.events.values():
+            match = next((e for e in found.events if e.hand == ev.hand and e.event == ev.event
+                          and e.frame == ev.frame), None)
+            if match and match.image:
+                ev.image = match.image
 
 
 #: `--interactions one` on a recording longer than this suggests `--interactions all`

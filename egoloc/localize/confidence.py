@@ -27,9 +27,9 @@ confidence = failures x (weighted mean of the signals present). A missing frame 
 An interaction's confidence is the lower of its contact and separation; a clip's is the lowest
 of its interactions (the least certain event decides where the clip goes in a review queue), 0
 when the clip failed (status "error" / "no_hand") and 0.5 for an "ok" clip without any interaction
-(nothing to judge). The record may be a whole result.json (one interaction: its top-level frames
-and `trials`) or one entry of its `interactions` list (the same keys, its own `trials`); an entry
-that carries only a recorded `confidence` (no trials) keeps that number.
+(nothing to judge). The record is a typed result (`LocateResult`: one interaction, its top-level
+frames and `trials`) or one of its `interactions` (`Interaction`: the same fields, its own
+`trials`); an interaction that carries only a recorded `confidence` (no trials) keeps that number.
 
 **The offline judge without depth.** The judge (`--vlm heuristic`) is not a VLM; on a clip
 without depth its geometry cannot see contact and its answers are close to chance (README,
@@ -42,6 +42,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
 from typing import Any
+
+from ..result import Interaction, LocateResult, as_int
 
 EVENTS = ("contact", "separation")
 WEIGHTS = {"agreement": 0.5, "resolution": 0.25, "discriminators": 0.25, "kinematics": 0.25}
@@ -114,51 +116,39 @@ class ClipConfidence:
         return {"confidence": self.confidence, "interactions": [i.to_dict() for i in self.interactions]}
 
 
-def as_int(v: Any) -> int | None:
-    """An integer field of a result read back (None for null, booleans and non-numbers)."""
-    if v is None or isinstance(v, bool):
-        return None
-    try:
-        return int(v)
-    except (TypeError, ValueError):
-        return None
-
-
 def _consecutive(frames: list) -> bool:
     fs = [f for f in (as_int(x) for x in frames) if f is not None]
     return len(fs) >= 1 and all(b - a == 1 for a, b in zip(fs, fs[1:]))
 
 
-def event_confidence(record: dict, event: str, tol: int = DEFAULT_TOL) -> EventConfidence:
-    """Confidence of one event ("contact" or "separation") of a result or interaction record."""
-    frame = as_int(record.get(f"{event}_frame"))
-    trials = [t for t in (record.get("trials") or []) if isinstance(t, dict)]
+def event_confidence(record: Interaction | LocateResult, event: str, tol: int = DEFAULT_TOL) -> EventConfidence:
+    """Confidence of one event ("contact" or "separation") of a result or one of its interactions."""
+    frame = as_int(getattr(record, f"{event}_frame"))
+    trials = record.trials
     if frame is None:
         return EventConfidence(event, None, 0.0, failures=0.0, trials=len(trials))
     if not trials:
-        rec = record.get("confidence")
+        rec = record.confidence if isinstance(record, Interaction) else record.extra.get("confidence")
         c = float(rec) if isinstance(rec, (int, float)) and not isinstance(rec, bool) else 0.5
         return EventConfidence(event, frame, max(0.0, min(1.0, c)))
-    est = [as_int(t.get(f"{event}_frame")) for t in trials]
+    est = [as_int(getattr(t, f"{event}_frame")) for t in trials]
     agreement = (sum(e is not None and abs(e - frame) <= tol for e in est) / len(est)) if len(est) > 1 else None
     finals, verdicts, asked, answered, ok_trials, kin = [], [], 0, 0, 0, []
     for t, e in zip(trials, est):
-        rounds = [r for r in (t.get("rounds") or []) if isinstance(r, dict) and r.get("event") == event]
-        anchor = as_int(rounds[0].get("edge_anchor")) if rounds else None
+        rounds = [r for r in t.rounds if r.event == event]
+        anchor = rounds[0].edge_anchor if rounds else None
         if anchor is not None:
             dist = abs(e - anchor) if e is not None else None
             kin.append(0.0 if dist is None else 1.0 if dist <= tol else tol / dist)
-        if rounds and rounds[-1].get("grid_frames"):
-            finals.append(_consecutive(rounds[-1]["grid_frames"]) or rounds[-1].get("exact") is True
-                          or rounds[-1].get("stride") == 1)
+        if rounds and rounds[-1].grid_frames:
+            last = rounds[-1]
+            finals.append(_consecutive(last.grid_frames) or last.exact or last.stride == 1)
         for r in rounds:
-            if r.get("grid_frames"):
+            if r.grid_frames:
                 asked += 1
-                answered += bool(r.get("answer_ok", True)) and not r.get("error")
-            for key in ("vlm_verdict", "speed_verdict"):
-                if isinstance(r.get(key), bool):
-                    verdicts.append(r[key])
-        ok_trials += (t.get(f"{event}_status") or "ok") == "ok"
+                answered += bool(r.answer_ok) and not r.error
+            verdicts += [v for v in (r.vlm_verdict, r.speed_verdict) if isinstance(v, bool)]
+        ok_trials += (getattr(t, f"{event}_status") or "ok") == "ok"
     resolution = sum(finals) / len(finals) if finals else None
     discriminators = sum(verdicts) / len(verdicts) if verdicts else None
     failures = (ok_trials / len(trials)) * (answered / asked if asked else 1.0)
@@ -176,20 +166,18 @@ def event_confidence(record: dict, event: str, tol: int = DEFAULT_TOL) -> EventC
                            round(failures, 4), len(trials))
 
 
-def interaction_confidence(record: dict, tol: int = DEFAULT_TOL) -> InteractionConfidence:
+def interaction_confidence(record: Interaction | LocateResult, tol: int = DEFAULT_TOL) -> InteractionConfidence:
     events = {e: event_confidence(record, e, tol) for e in EVENTS}
     return InteractionConfidence(min(ev.confidence for ev in events.values()), events)
 
 
-def clip_confidence(result: dict, tol: int = DEFAULT_TOL) -> ClipConfidence:
+def clip_confidence(result: LocateResult, tol: int = DEFAULT_TOL) -> ClipConfidence:
     """Per interaction and per clip; a result with an `interactions` list is judged by its entries."""
-    status = result.get("status") or "ok"
-    inters = result.get("interactions")
-    records = [r for r in inters if isinstance(r, dict)] if isinstance(inters, list) else [result]
-    cap = result.get("confidence_cap")
-    cap = cap if isinstance(cap, dict) else None
-    if isinstance(inters, list) and not records:
+    status = result.status or "ok"
+    cap = result.confidence_cap
+    if result.interactions is not None and not result.interactions:
         return ClipConfidence(capped(0.5, cap) if status == "ok" else 0.0, [])
+    records = result.interactions if result.interactions is not None else [result]
     per = [interaction_confidence(r, tol) for r in records]
     if cap is not None:
         per = [InteractionConfidence(capped(p.confidence, cap),

@@ -79,7 +79,7 @@ import numpy as np
 from .. import sampling as S
 from .fast import edge_anchor
 from .session import Session
-from .types import EventResult, Round, TrialResult, final_result
+from .records import EventResult, Round, TrialResult, final_result
 
 
 def _localize_event(ss: Session, event: str, seg: tuple[int, int], grid_bounds: tuple[int, int],

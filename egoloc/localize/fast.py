@@ -67,7 +67,7 @@ import numpy as np
 
 from .. import sampling as S
 from .session import Session
-from .types import EventResult, Round, final_result
+from .records import EventResult, Round, final_result
 
 GRID = 3                      # the fast sampling's grid is GRID x GRID
 K = GRID * GRID

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 from .. import sampling as S
 from .session import Session
-from .types import EventResult, Round, TrialResult
+from .records import EventResult, Round, TrialResult
 
 
 def greedy_frames(num_frames: int, max_tiles: int) -> list[int]:

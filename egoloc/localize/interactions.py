@@ -44,14 +44,15 @@ frame 0 cannot be a minimum, and it gives up on a recording after 5 failed VLM c
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any
-
 import numpy as np
 
+from ..result import BracketRecord, EventRecord, Interaction, Trial, TrialInteraction
 from . import candidates as C
 from .confidence import event_confidence, interaction_confidence
+from .egoloc import _localize_event
 from .session import bracket_slot, image_name
-from .types import EventResult
+from .trials import lower_median, trial_seed
+from .records import AllInteractions, EventResult
 
 HANDS = ("right", "left")
 MAX_SPLIT_DEPTH = 1                 # a "neither" bracket is split once by its own movements
@@ -75,9 +76,16 @@ class FoundEvent:
     trials: list[EventResult] = field(default_factory=list)
     status: str = "ok"               # "ok" | "error" (every localizer call failed) | "empty"
 
-    def to_dict(self, clip) -> dict:
-        return {"hand": self.hand, "event": self.event, "frame": self.frame, "time_s": clip.time_of(self.frame),
-                "bracket": list(self.bracket), "source": self.source, "status": self.status, "pair": self.pair}
+    def record(self, clip) -> EventRecord:
+        """Its result.json entry (`events`, and an interaction's `events`)."""
+        return EventRecord(hand=self.hand, event=self.event, frame=self.frame, time_s=clip.time_of(self.frame),
+                           bracket=list(self.bracket), source=self.source, status=self.status, pair=self.pair)
+
+    def trial_records(self) -> list[Trial]:
+        """Its per-trial estimates and rounds, as `trials` entries of this one event (confidence)."""
+        e = self.event
+        return [Trial(trial=t, **{f"{e}_frame": r.frame, f"{e}_status": r.status}, rounds=list(r.rounds))
+                for t, r in enumerate(self.trials)]
 
 
 def hand_curves(track, only: str | None = None) -> list[tuple[str | None, np.ndarray, np.ndarray]]:
@@ -113,8 +121,6 @@ def event_localizer(sampling: str):
 def _localize(ss, event: str, lo: int, hi: int, trials: int, rngs, localizer) -> tuple[int | None, list, str]:
     """One event inside pictures [lo, hi) for every trial: (lower-median picture, per-trial
     results in picture indices, status)."""
-    from .trials import lower_median
-
     res = [localizer(ss, event, (lo, hi), (lo, hi), t, rngs[t]) for t in range(trials)]
     frame = lower_median([r.frame for r in res])
     status = "ok" if frame is not None else ("error" if any(r.status == "error" for r in res) else "empty")
@@ -147,8 +153,6 @@ def find_events(ss, speed: np.ndarray, detected: np.ndarray, trials: int, seed: 
     """Steps 1-3 of the module doc for the hand of `ss` (`speed`, `detected` and `cuts` in clip
     frames) -> (events in time order, brackets), in clip frames. The search runs on distinct
     pictures (`ss.pictures`) with the per-event strategy of `--sampling`."""
-    from .trials import trial_seed
-
     localizer = event_localizer(str(ss.cfg.sampling))
     ss.speed_curve = speed
     sp = ss.speed                                       # per picture
@@ -189,20 +193,22 @@ def find_events(ss, speed: np.ndarray, detected: np.ndarray, trials: int, seed: 
     return out, [C.Bracket(ss.clip_frame(b.a), ss.clip_frame(b.b), b.kind) for b in brackets]
 
 
-def _trial_records(c: FoundEvent | None, s: FoundEvent | None, trials: int) -> list[dict]:
+def _trial_records(c: FoundEvent | None, s: FoundEvent | None, trials: int) -> list[Trial]:
     """Per-trial records of one interaction in result.json's `trials` form (for confidence and review)."""
     out = []
     for t in range(trials):
-        rec: dict[str, Any] = {"trial": t, "rounds": []}
+        rec = Trial(trial=t, layout=Trial.OF_INTERACTION)
         for ev, name in ((c, "contact"), (s, "separation")):
             if ev is None:
-                rec[f"{name}_frame"], rec[f"{name}_status"] = None, "empty"
+                frame, status = None, "empty"
             elif ev.trials:
                 er = ev.trials[t]
-                rec[f"{name}_frame"], rec[f"{name}_status"] = er.frame, er.status
-                rec["rounds"] += [r.to_dict() for r in er.rounds]
+                frame, status = er.frame, er.status
+                rec.rounds += er.rounds
             else:                        # found without localizing (the state at frame 0)
-                rec[f"{name}_frame"], rec[f"{name}_status"] = ev.frame, ev.status
+                frame, status = ev.frame, ev.status
+            setattr(rec, f"{name}_frame", frame)
+            setattr(rec, f"{name}_status", status)
         out.append(rec)
     return out
 
@@ -281,66 +287,60 @@ def rename_event_images(out_dir, pairs) -> None:
                 ev.pair["image"] = move(ev.pair["image"], image_name(slot, ev.hand, ev.event, kind=kind))
 
 
-def interaction_records(clip, pairs, trials: int) -> list[dict]:
+def interaction_records(clip, pairs, trials: int) -> list[Interaction]:
     """result.json `interactions` entries (docs/formats.md), with per-event and per-interaction confidence."""
     rows = []
     for c, s in pairs:
-        hand = (c or s).hand
-        rec: dict[str, Any] = {
-            "hand": hand,
-            "contact_frame": c.frame if c else None, "separation_frame": s.frame if s else None,
-            "contact_time_s": clip.time_of(c.frame) if c else None,
-            "separation_time_s": clip.time_of(s.frame) if s else None,
-        }
         if c is None or s is None:
             status = "unpaired"
         elif c.frame is None or s.frame is None:
             status = "error"
         else:
             status = "ok"
-        rec["status"] = status
-        rec["trials"] = _trial_records(c, s, trials)
-        conf = interaction_confidence(rec)
-        rec["confidence"] = conf.confidence
-        rec["contact_confidence"] = conf.events["contact"].confidence if c else None
-        rec["separation_confidence"] = conf.events["separation"].confidence if s else None
-        rec["events"] = {name: ev.to_dict(clip) for name, ev in (("contact", c), ("separation", s)) if ev}
-        rows.append(rec)
-    rows.sort(key=lambda r: (r["contact_frame"] if r["contact_frame"] is not None else
-                             r["separation_frame"] if r["separation_frame"] is not None else 1 << 60,
-                             r["hand"] or ""))
+        it = Interaction(hand=(c or s).hand, contact_frame=c.frame if c else None,
+                         separation_frame=s.frame if s else None,
+                         contact_time_s=clip.time_of(c.frame) if c else None,
+                         separation_time_s=clip.time_of(s.frame) if s else None,
+                         status=status, trials=_trial_records(c, s, trials))
+        conf = interaction_confidence(it)
+        it.confidence = conf.confidence
+        it.contact_confidence = conf.events["contact"].confidence if c else None
+        it.separation_confidence = conf.events["separation"].confidence if s else None
+        it.events = {name: ev.record(clip) for name, ev in (("contact", c), ("separation", s)) if ev}
+        rows.append(it)
+    rows.sort(key=lambda r: (r.contact_frame if r.contact_frame is not None else
+                             r.separation_frame if r.separation_frame is not None else 1 << 60, r.hand or ""))
     return rows
 
 
-def trial_records(clip, pairs, trials: int, seed: int) -> list[dict]:
+def trial_records(clip, pairs, trials: int, seed: int) -> list[Trial]:
     """result.json `trials`: per trial, the interactions with that trial's frames (the same
     classified events; the lower median over trials is the reported `interactions`)."""
-    from .trials import trial_seed
-
     out = []
     for t in range(trials):
         inter, rounds = [], []
         for c, s in pairs:
-            rec = {"hand": (c or s).hand}
+            rec = TrialInteraction(hand=(c or s).hand)
             for ev, name in ((c, "contact"), (s, "separation")):
                 if ev is None:
-                    rec[f"{name}_frame"] = None
+                    frame = None
                 elif ev.trials:
-                    rec[f"{name}_frame"] = ev.trials[t].frame
-                    rounds += [r.to_dict() for r in ev.trials[t].rounds]
+                    frame = ev.trials[t].frame
+                    rounds += ev.trials[t].rounds
                 else:
-                    rec[f"{name}_frame"] = ev.frame
+                    frame = ev.frame
+                setattr(rec, f"{name}_frame", frame)
             inter.append(rec)
-        inter.sort(key=lambda r: (r["contact_frame"] if r["contact_frame"] is not None else
-                                  r["separation_frame"] if r["separation_frame"] is not None else 1 << 60))
-        first = inter[0] if inter else {}
-        out.append({"trial": t, "seed": trial_seed(seed, t), "contact_frame": first.get("contact_frame"),
-                    "separation_frame": first.get("separation_frame"), "interactions": inter, "rounds": rounds})
+        inter.sort(key=lambda r: (r.contact_frame if r.contact_frame is not None else
+                                  r.separation_frame if r.separation_frame is not None else 1 << 60))
+        first = inter[0] if inter else TrialInteraction()
+        out.append(Trial(trial=t, seed=trial_seed(seed, t), contact_frame=first.contact_frame,
+                         separation_frame=first.separation_frame, interactions=inter, rounds=rounds))
     return out
 
 
-def run_all(ss, cfg, cand: C.CandidateConfig = C.CandidateConfig()) -> dict:
-    """Every interaction of both hands -> {"interactions", "events", "brackets", "hands"}."""
+def run_all(ss, cfg, cand: C.CandidateConfig = C.CandidateConfig()) -> AllInteractions:
+    """Every interaction of both hands."""
     track = ss.track
     cuts = tuple(int(c) for c in (getattr(track, "cuts", None) or ()))
     all_pairs, events, brackets, hands = [], [], {}, []
@@ -348,25 +348,26 @@ def run_all(ss, cfg, cand: C.CandidateConfig = C.CandidateConfig()) -> dict:
         ss.hand = hand
         evs, brs = find_events(ss, speed, det, int(cfg.trials), int(cfg.seed), cand, cuts)
         hands.append(hand)
-        brackets[hand or "hand"] = [[b.a, b.b, b.kind] for b in brs]
+        brackets[hand or "hand"] = [BracketRecord(b.a, b.b, b.kind) for b in brs]
         events += evs
         all_pairs += pair_events(evs)
     ss.hand, ss.speed_curve = None, None
     all_pairs = order_pairs(all_pairs)
     if ss.cfg.save_artifacts:
         rename_event_images(ss.out_dir, all_pairs)
-    return {"interactions": interaction_records(ss.clip, all_pairs, int(cfg.trials)),
-            "trials": trial_records(ss.clip, all_pairs, int(cfg.trials), int(cfg.seed)),
-            "events": [_event_entry(ss.clip, e) for e in events], "brackets": brackets, "hands": hands}
+    return AllInteractions(interaction_records(ss.clip, all_pairs, int(cfg.trials)),
+                           trial_records(ss.clip, all_pairs, int(cfg.trials), int(cfg.seed)),
+                           [_event_entry(ss.clip, e) for e in events], brackets, hands)
 
 
-def _event_entry(clip, e: FoundEvent) -> dict:
-    d = e.to_dict(clip)
-    rec = {f"{e.event}_frame": e.frame, "trials": [{"trial": t, f"{e.event}_frame": r.frame, f"{e.event}_status": r.status,
-                                                   "rounds": [x.to_dict() for x in r.rounds]}
-                                                  for t, r in enumerate(e.trials)]}
-    d["confidence"] = event_confidence(rec, e.event).confidence if e.trials else (0.5 if e.frame is not None else 0.0)
-    return d
+def _event_entry(clip, e: FoundEvent) -> EventRecord:
+    rec = e.record(clip)
+    if e.trials:
+        one = Interaction(**{f"{e.event}_frame": e.frame}, trials=e.trial_records())
+        rec.confidence = event_confidence(one, e.event).confidence
+    else:
+        rec.confidence = 0.5 if e.frame is not None else 0.0
+    return rec
 
 
 # ---- the published long-video algorithm -------------------------------------------------------
@@ -394,16 +395,12 @@ def published_minima(speed: np.ndarray) -> list[int]:
     return [int(p) for p in peaks]
 
 
-def run_published(ss, cfg) -> dict:
+def run_published(ss, cfg) -> AllInteractions:
     """The published algorithm (module doc), right hand only."""
-    from .trials import lower_median, trial_seed
-    from .egoloc import _localize_event
-
     track = ss.track
     curves = hand_curves(track, only="right")
     if not curves:
-        return {"interactions": [], "trials": trial_records(ss.clip, [], int(cfg.trials), int(cfg.seed)),
-                "events": [], "brackets": {}, "hands": [], "gave_up": False}
+        return AllInteractions([], trial_records(ss.clip, [], int(cfg.trials), int(cfg.seed)), [], {}, [])
     hand, speed, det = curves[0]
     ss.hand, ss.speed_curve = hand, speed
     n = ss.num_frames                   # distinct pictures, like every method's grids
@@ -444,7 +441,6 @@ def run_published(ss, cfg) -> dict:
     pairs = order_pairs(pair_events([e for e in events if e.frame is not None], merge_missing=True))
     if ss.cfg.save_artifacts:
         rename_event_images(ss.out_dir, pairs)
-    return {"interactions": interaction_records(ss.clip, pairs, int(cfg.trials)),
-            "trials": trial_records(ss.clip, pairs, int(cfg.trials), int(cfg.seed)),
-            "events": [_event_entry(ss.clip, e) for e in events], "brackets": {}, "hands": [hand],
-            "gave_up": gave_up}
+    return AllInteractions(interaction_records(ss.clip, pairs, int(cfg.trials)),
+                           trial_records(ss.clip, pairs, int(cfg.trials), int(cfg.seed)),
+                           [_event_entry(ss.clip, e) for e in events], {}, [hand], gave_up)

@@ -1,15 +1,17 @@
-"""The localization methods and EgoLoc's samplings, each a registry entry with its own config.
+"""The localization methods and EgoLoc's samplings: their registries, entries and configs.
 
 A method's `run(ss, trial, seed) -> TrialResult` finds one contact and separation per trial;
-`run_all(ss, cfg) -> dict` (optional) finds every interaction (`interactions="all"`, or always
-when `scope == "all"`). A sampling's `run(ss, event, seg, bounds, trial, rng) -> EventResult`
-localizes one event for the methods whose entry says `sampled`. `questions_per_event(cfg)` is
-at most how many VLM questions one event asks (the human backend's "question k of at most N").
+`run_all(ss, cfg) -> AllInteractions` (optional) finds every interaction (`interactions="all"`,
+or always when `scope == "all"`). A sampling's `run(ss, event, seg, bounds, trial, rng) ->
+EventResult` localizes one event for the methods whose entry says `sampled` (the records:
+egoloc.localize.records). `questions_per_event(cfg)` is at most how many VLM questions one event
+asks (the human backend's "question k of at most N").
 
 Options of one method or sampling live in its config dataclass; `LocateConfig` holds only what
 every method shares and reads the selected entries' options by name (`cfg.n_key`).
 A new method or sampling is one module in this package calling `METHODS.register` or
-`SAMPLINGS.register` (docs/extending.md).
+`SAMPLINGS.register` (docs/extending.md); the built-in ones are registered in
+egoloc.localize.builtin, which imports their functions (this module imports none of them).
 """
 from __future__ import annotations
 
@@ -19,7 +21,7 @@ from dataclasses import dataclass
 from typing import Any, Callable
 
 from ..errors import ConfigError
-from ..registry import Entry, Registry, lazy, opt
+from ..registry import Entry, Registry, opt
 
 METHODS: Registry["Method"] = Registry("method", "--method", package=__package__)
 SAMPLINGS: Registry["Sampling"] = Registry("sampling", "--sampling", package=__package__)
@@ -27,7 +29,7 @@ SAMPLINGS: Registry["Sampling"] = Registry("sampling", "--sampling", package=__p
 
 @dataclass(frozen=True)
 class Method(Entry):
-    run_all: Callable[..., dict] | None = None    # every interaction (None: one per clip only)
+    run_all: Callable[..., Any] | None = None     # every interaction -> AllInteractions (None: one per clip only)
     scope: str = "one"             # "one": one interaction even with interactions="all"; "either"; "all"
     mode: str | None = None        # a speed mode this method always uses ("2d"), else the clip's
     sampled: bool = False          # its event localizer is the selected sampling's
@@ -153,69 +155,6 @@ class PaperConfig:
 
     def validate(self) -> None:
         pass
-
-
-# ---- question budgets --------------------------------------------------------------------------
-
-def _sampled_budget(cfg) -> int:
-    return SAMPLINGS.get(cfg.sampling).questions_per_event(cfg)
-
-
-def _paper_budget(cfg) -> int:
-    rounds = 1 + (int(cfg.feedback_rounds) if cfg.feedback else 0)
-    return rounds + (rounds - 1 if cfg.vlm_discriminator else 0)
-
-
-# ---- run functions: named, imported on use (the strategies import this module's registries) ------
-
-_egoloc_trial = lazy(".egoloc:run_trial", __package__)
-_tpivot_trial = lazy(".tpivot:run_trial", __package__)
-_greedy_trial = lazy(".greedy:run_trial", __package__)
-_every_interaction = lazy(".interactions:run_all", __package__)
-_published = lazy(".interactions:run_published", __package__)
-_fast_event = lazy(".fast:localize_event", __package__)
-_adaptive_event = lazy(".egoloc:_localize_event_adaptive", __package__)
-_paper_event = lazy(".egoloc:_localize_event", __package__)
-
-
-DEFAULT_METHOD = METHODS.register(Method(
-    name="egoloc", label="EgoLoc", run=_egoloc_trial, config=EgoLocConfig, run_all=_every_interaction,
-    scope="either", sampled=True, questions_per_event=_sampled_budget, compare=0,
-    help="keyframes from the hand speed, grids of neighbouring frames, closed-loop feedback")).name
-METHODS.register(Method(
-    name="egoloc-2d", label="EgoLoc-2D", run=_egoloc_trial, config=EgoLocConfig, run_all=_every_interaction,
-    scope="either", mode="2d", sampled=True, questions_per_event=_sampled_budget, compare=3,
-    help="EgoLoc on the 2D image-plane speed, depth unused"))
-METHODS.register(Method(
-    name="tpivot", label="T-PIVOT", run=_tpivot_trial, config=TPivotConfig,
-    questions_per_event=lambda cfg: int(cfg.tpivot_iterations), compare=1, plot_style=("#1f7a3a", "^"),
-    plot_label=lambda label, p: f"{label} ({p.get('tpivot_iterations') or TPivotConfig.tpivot_iterations} it.)",
-    help="baseline: uniform grids over a window re-centred and halved each iteration"))
-METHODS.register(Method(
-    name="greedy", label="Greedy VLM", run=_greedy_trial, config=GreedyConfig, compare=2,
-    plot_style=("#7a1f6e", "D"), plot_label=lambda label, p: f"{label} (whole clip, up to "
-                                                             f"{p.get('greedy_max_tiles', GreedyConfig.greedy_max_tiles)} tiles)",
-    help="baseline: one grid of the whole clip per event"))
-METHODS.register(Method(
-    name="egoloc-long-published", label="EgoLoc long (published)", run=None, config=EgoLocConfig,
-    run_all=_published, scope="all", questions_per_event=_paper_budget,
-    help="the published long-video algorithm (every interaction, right hand)"))
-
-DEFAULT_SAMPLING = SAMPLINGS.register(Sampling(
-    name="fast", label="Fast (2-3 questions per event)", run=_fast_event, config=FastConfig, own_grid=True,
-    grid_note="3x3 grids",
-    plot_style=("#b3261e", "*", "#e8837c", "P"),
-    questions_per_event=lambda cfg: (int(cfg.fast_calls_per_event) + (1 if cfg.fast_tiebreak else 0))
-    if cfg.feedback else 1,
-    help="2 questions per event on 3x3 grids, a third only when they disagree (docs/sampling.md)")).name
-SAMPLINGS.register(Sampling(
-    name="adaptive", label="Adaptive (fps-scaled grids)", run=_adaptive_event, config=AdaptiveConfig,
-    questions_per_event=lambda cfg: int(cfg.max_calls_per_event) if cfg.feedback else 1,
-    help="fps-scaled 2x2 grids, refinement, boundary feedback"))
-SAMPLINGS.register(Sampling(
-    name="paper", label="Paper (Sec. III-D/E)", run=_paper_event, config=PaperConfig, questions_per_event=_paper_budget,
-    plot_style=("#555555", "s", "#aaaaaa", "s"),
-    help="the paper's Sec. III-D/E as written"))
 
 
 def compared_methods() -> list[str]:

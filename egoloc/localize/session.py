@@ -21,7 +21,7 @@ import numpy as np
 
 from .. import grid as G
 from ..cache import atomic_write_bytes
-from .types import EventResult, LocateConfig, Round, TrialResult
+from .records import EventResult, Round, TrialResult
 
 #: strategy-record keys holding one picture index / a list of them / a half-open range
 _FRAME_KEYS = ("anchor", "edge_anchor")
@@ -66,7 +66,7 @@ class Session:
     clip: Any                       # egoloc.clip.Clip
     track: Any                      # egoloc.motion.track.Track
     client: Any                     # egoloc.vlm.VLMClient (bound to this clip)
-    cfg: LocateConfig
+    cfg: Any                        # egoloc.localize.types.LocateConfig
     out_dir: Path | None = None
     hand: str | None = None         # ask about one of the wearer's hands (None: whichever acts)
     speed_curve: np.ndarray | None = None   # that hand's speed (None: the track's)

@@ -17,7 +17,7 @@ from __future__ import annotations
 
 from .. import sampling as S
 from .session import Session
-from .types import EventResult, Round, TrialResult
+from .records import EventResult, Round, TrialResult
 
 
 def windows_shrink(lo: int, hi: int, centre: int, bounds: tuple[int, int]) -> tuple[int, int]:

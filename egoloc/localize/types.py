@@ -1,16 +1,13 @@
-"""The small typed records passed between the localization stages, and the user's config."""
+"""The user's config of a localization: `LocateConfig` (what the stages return: egoloc.localize.records)."""
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass, fields
 from typing import Any
 
 from ..registry import opt
-from ..result import Round, Trial
-
-from .methods import DEFAULT_METHOD, DEFAULT_SAMPLING
+from .builtin import DEFAULT_METHOD, DEFAULT_SAMPLING
 
 INTERACTION_MODES = ("one", "all")
-EVENTS = ("contact", "separation")
 MAX_OBJECT_CHARS = 100
 MODES = ("3d", "2d", "3d-rgb")
 MAX_TRIALS = 1000           # repeated trials of one clip (the paper evaluates 3)
@@ -197,62 +194,3 @@ class LocateConfig:
         if d["interactions"] == "one":   # the one-interaction task records (and hashes) exactly as before
             del d["interactions"]
         return d
-
-
-@dataclass
-class EventResult:
-    """One event (contact or separation) of one trial."""
-
-    event: str
-    frame: int | None
-    rounds: list[Round]
-    status: str = "ok"                     # "ok" | "empty" (nothing to search) | "error" (every call failed)
-                                           # | "none" (the last answer: no tile, up to the clip's end)
-    note: str | None = None
-
-
-@dataclass
-class TrialResult:
-    trial: int
-    seed: int
-    contact: EventResult
-    separation: EventResult
-
-    @property
-    def rounds(self) -> list[Round]:
-        return self.contact.rounds + self.separation.rounds
-
-    def record(self, clip) -> Trial:
-        """The result.json `trials` entry (with the colour file of each frame: null for a video)."""
-        return Trial(trial=self.trial, seed=self.seed, contact_frame=self.contact.frame,
-                     separation_frame=self.separation.frame, contact_status=self.contact.status,
-                     separation_status=self.separation.status,
-                     notes=[n for n in (self.contact.note, self.separation.note) if n], rounds=list(self.rounds),
-                     contact_file=clip.frame_name(self.contact.frame),
-                     separation_file=clip.frame_name(self.separation.frame), layout=Trial.ONE)
-
-
-def all_calls_failed(event: str, rounds: list[Round]) -> EventResult | None:
-    """An event none of whose localizer calls gave a usable answer has no result (status
-    "error"); None when some call answered."""
-    if any(x.answer_ok for x in rounds):
-        return None
-    return EventResult(event, None, rounds, status="error",
-                       note=f"{event}: every localizer call failed ({rounds[-1].error if rounds else ''})")
-
-
-def final_result(event: str, rounds: list[Round], end: int) -> EventResult:
-    """The event's result from its last round: an error when every call failed. A last answer of
-    "-1" (no tile shows the event) on a grid that already ends at the last frame the event can be
-    at says the event is not in the clip: no frame (status "none", a warning), not that last frame
-    as if it had been seen."""
-    failed = all_calls_failed(event, rounds)
-    if failed is not None:
-        return failed
-    last = rounds[-1]
-    if last.answer_none and last.grid_frames and last.grid_frames[-1] >= end - 1:
-        last.outcome = (last.outcome + "; " if last.outcome else "") + "none of the tiles, up to the clip's end: not found"
-        return EventResult(event, None, rounds, status="none",
-                           note=f"{event}: not found (the answer was -1, none of the tiles, on a grid ending at "
-                                f"frame {last.grid_frames[-1]}, the last frame it can be at)")
-    return EventResult(event, last.estimate, rounds)

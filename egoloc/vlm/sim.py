@@ -51,9 +51,9 @@ class SimBackend(Backend):
         self._clip_id = ""
 
     def bind(self, ctx: ClipContext) -> None:
-        from ..evaluate.truth import read_truth   # evaluation machinery: the truth is read there
+        from ..clip import load_annotation   # the observer is evaluation machinery: it reads the truth
 
-        ann = read_truth(ctx.clip)
+        ann = load_annotation(ctx.clip)
         if ann is None:
             raise InputError(f"{getattr(ctx.clip, 'path', ctx.clip)}: --vlm sim needs the clip's annotation.json "
                              "(the simulated observer is for evaluation on annotated clips only)")
