@@ -61,8 +61,7 @@ def annotation(item: ReviewItem) -> dict | None:
            "separation_frame": first["separation_frame"] if first else None,
            "interactions": inters, "source": "review" if reviewed_any else "result",
            "generator": "egoloc review --export",
-           "result": {"method": item.result.get("method"), "vlm": item.result.get("vlm"),
-                      "simulated": bool(item.result.get("simulated"))}}
+           "result": {"method": item.result.method, "vlm": item.result.vlm, "simulated": bool(item.result.simulated)}}
     if reviewed_any:
         ann["review"] = {"reviewer": rv.get("reviewer"), "time": rv.get("time"), "note": rv.get("note", ""),
                          "reviewed": bool(rv.get("reviewed"))}

@@ -21,10 +21,10 @@ from pathlib import Path
 from typing import Any
 
 from ..cache import atomic_write_json, read_json
-from ..result import LocateResult, ResultError
 from ..clip import VIDEO_EXTS
 from ..errors import InputError
-from ..localize.confidence import ClipConfidence, as_int, clip_confidence
+from ..localize.confidence import ClipConfidence, clip_confidence
+from ..result import LocateResult, as_int
 
 REVIEW = "review.json"
 RESULT = "result.json"
@@ -54,21 +54,21 @@ def inside(root: Path, p: Path) -> bool:
         return False
 
 
-def original_interactions(result: dict) -> list[dict]:
+def original_interactions(result: LocateResult) -> list[dict]:
     """The result's interactions as review rows: its `interactions` list, else the one
     interaction of the top-level frames. A result that found none gives one row marked
-    `rejected` (the reviewer may confirm that, or type the frames)."""
-    inters = result.get("interactions")
-    if isinstance(inters, list):
-        rows = [{"hand": r.get("hand"), "object": r.get("object"),
-                 "contact_frame": as_int(r.get("contact_frame")), "separation_frame": as_int(r.get("separation_frame")),
-                 "rejected": False, "confidence": r.get("confidence")} for r in inters if isinstance(r, dict)]
+    `rejected` (the reviewer may confirm that, or type the frames). `hand` and `object` are the
+    record's own keys where it has them (an interaction names no object; a one-interaction result
+    names neither)."""
+    if result.interactions is not None:
+        rows = [{"hand": r.hand, "object": r.extra.get("object"), "contact_frame": r.contact_frame,
+                 "separation_frame": r.separation_frame, "rejected": False, "confidence": r.confidence}
+                for r in result.interactions]
         if rows:
             return rows
         return [{"hand": None, "object": None, "contact_frame": None, "separation_frame": None, "rejected": True}]
-    return [{"hand": result.get("hand"), "object": result.get("object"),
-             "contact_frame": as_int(result.get("contact_frame")),
-             "separation_frame": as_int(result.get("separation_frame")), "rejected": False}]
+    return [{"hand": result.extra.get("hand"), "object": result.extra.get("object"),
+             "contact_frame": result.contact_frame, "separation_frame": result.separation_frame, "rejected": False}]
 
 
 def decision(orig: dict, cur: dict) -> str | None:
@@ -88,7 +88,7 @@ class ReviewItem:
 
     name: str
     out_dir: Path                       # resolved, inside OUT
-    result: dict
+    result: LocateResult
     source: Path | None                 # the clip the result was computed from (directory or video)
     confidence: ClipConfidence
     original: list[dict]
@@ -97,12 +97,12 @@ class ReviewItem:
 
     @property
     def num_frames(self) -> int | None:
-        return as_int(self.result.get("num_frames"))
+        return self.result.num_frames
 
     @property
     def fps(self) -> float | None:
-        v = self.result.get("fps")
-        return float(v) if isinstance(v, (int, float)) and not isinstance(v, bool) and v > 0 else None
+        v = self.result.fps
+        return float(v) if v is not None and v > 0 else None
 
     def current(self) -> list[dict]:
         """The interactions as they stand now (review where there is one, else the result)."""
@@ -122,17 +122,19 @@ def _result_digest(p: Path) -> str:
         return ""
 
 
-def _source_of(clip_dir: Path, result: dict, data: Path | None) -> Path | None:
+def _source_of(clip_dir: Path, result: LocateResult, data: Path | None) -> Path | None:
+    """The clip a result was computed from: under --data by its name, else where the batch's
+    run.json or the result itself recorded it."""
     recorded = []
-    for f in (clip_dir / "run.json", clip_dir / RESULT):
-        try:
-            d = read_json(f) if f.exists() else {}
-        except (OSError, ValueError):
-            d = {}
-        if isinstance(d, dict) and isinstance(d.get("clip_path"), str):
-            recorded.append(Path(d["clip_path"]))
+    try:
+        run = read_json(clip_dir / "run.json") if (clip_dir / "run.json").exists() else {}
+    except (OSError, ValueError):
+        run = {}
+    for v in (run.get("clip_path") if isinstance(run, dict) else None, result.clip_path):
+        if isinstance(v, str):
+            recorded.append(Path(v))
     if data is not None:
-        name = str(result.get("clip") or clip_dir.name)
+        name = str(result.clip or clip_dir.name)
         recorded.insert(0, data / name)
         recorded[1:1] = [data / f"{name}{ext}" for ext in VIDEO_EXTS]
     for p in recorded:
@@ -164,13 +166,13 @@ def load_output(out: str | Path, data: str | Path | None = None) -> list[ReviewI
         if not inside(root, d):
             continue
         try:
-            result = read_json(d / RESULT)
+            raw = read_json(d / RESULT)
         except (OSError, ValueError) as e:
             raise InputError(f"{d / RESULT}: unreadable ({e})")
-        if not isinstance(result, dict):
+        if not isinstance(raw, dict):
             raise InputError(f"{d / RESULT}: must be a JSON object")
-        LocateResult.from_dict(result, str(d / RESULT))   # malformed, or a newer schema: one line, exit 2
-        item = ReviewItem(name=str(result.get("clip") or d.name), out_dir=d.resolve(), result=result,
+        result = LocateResult.from_dict(raw, str(d / RESULT))   # malformed, or a newer schema: one line, exit 2
+        item = ReviewItem(name=str(result.clip or d.name), out_dir=d.resolve(), result=result,
                           source=_source_of(d, result, data_dir), confidence=clip_confidence(result),
                           original=original_interactions(result))
         rp = d / REVIEW
@@ -281,30 +283,22 @@ def apply_update(item: ReviewItem, body: Any, reviewer: str) -> dict:
         return review
 
 
-def _usd(result: dict) -> float | None:
-    try:
-        return LocateResult.from_dict(result).usd
-    except ResultError:   # a result this code cannot read: no cost shown
-        return None
-
-
 def summary(item: ReviewItem, index: int) -> dict:
     """One queue row for the page (JSON; every string is shown as text, never as markup)."""
     r = item.result
-    calls = r.get("calls") if isinstance(r.get("calls"), dict) else {}
     cur = item.current()
-    return {"id": index, "name": item.name, "status": r.get("status"), "method": r.get("method"),
-            "vlm": r.get("vlm"), "simulated": bool(r.get("simulated")),
+    return {"id": index, "name": item.name, "status": r.status, "method": r.method,
+            "vlm": r.vlm, "simulated": bool(r.simulated),
             "num_frames": item.num_frames, "fps": item.fps,
-            "contact_frame": as_int(r.get("contact_frame")), "separation_frame": as_int(r.get("separation_frame")),
-            "contact_time_s": r.get("contact_time_s"), "separation_time_s": r.get("separation_time_s"),
+            "contact_frame": r.contact_frame, "separation_frame": r.separation_frame,
+            "contact_time_s": r.contact_time_s, "separation_time_s": r.separation_time_s,
             "confidence": item.confidence.confidence,
-            "questions": as_int(r.get("vlm_calls")) if r.get("vlm_calls") is not None else as_int(calls.get("total")),
-            "cost_usd": _usd(r), "interactions": len(item.original),
+            "questions": r.vlm_calls if r.vlm_calls is not None else r.calls.total if r.calls else None,
+            "cost_usd": r.usd, "interactions": len(item.original),
             "reviewed": all(x.get("decision") for x in cur),
             "decisions": [x.get("decision") for x in cur], "has_frames": item.source is not None,
             "current": {k: cur[0].get(k) for k in ("contact_frame", "separation_frame")} if cur else {},
-            "error": r.get("error")}
+            "error": r.error}
 
 
 PLOT_POINTS = 1200   # samples per curve sent to the page (a long recording's curve is max-pooled to this)
@@ -321,24 +315,23 @@ def _curve(values: Any, step: int) -> list[float | None] | None:
     return out
 
 
-def plot_data(result: dict) -> dict:
+def plot_data(result: LocateResult) -> dict:
     """What the page's speed plot draws (it follows the selected interaction and its
     corrections): each hand's speed (`hand_speed` of a result of every interaction, else the
     track's curve as "any"), sampled every `step` frames, its unit, the scene cuts."""
-    n = max((len(v) for v in [result.get("speed"), *(result.get("hand_speed") or {}).values()]
-             if isinstance(v, list)), default=0)
+    hand_speed = result.hand_speed or {}
+    n = max((len(v) for v in [result.speed, *hand_speed.values()] if isinstance(v, list)), default=0)
     step = max(1, -(-n // PLOT_POINTS))
     curves = {}
-    for h, v in (result.get("hand_speed") or {}).items() if isinstance(result.get("hand_speed"), dict) else ():
+    for h, v in hand_speed.items():
         c = _curve(v, step)
         if c is not None:
             curves[str(h)] = c
-    any_ = _curve(result.get("speed"), step)
+    any_ = _curve(result.speed, step)
     if any_ is not None:
         curves["any"] = any_
-    cuts = [as_int(c.get("frame")) for c in result.get("cuts") or [] if isinstance(c, dict)]
-    return {"step": step, "unit": result.get("speed_unit") if isinstance(result.get("speed_unit"), str) else None,
-            "curves": curves, "cuts": [c for c in cuts if c is not None]}
+    cuts = [as_int(c.get("frame")) for c in result.cuts or [] if isinstance(c, dict)]
+    return {"step": step, "unit": result.speed_unit, "curves": curves, "cuts": [c for c in cuts if c is not None]}
 
 
 def detail(item: ReviewItem, index: int) -> dict:
@@ -347,6 +340,6 @@ def detail(item: ReviewItem, index: int) -> dict:
     out.update(original=item.original, current=item.current(), note=(item.review or {}).get("note", ""),
                history=((item.review or {}).get("history") or [])[-20:],
                confidence_detail=[c.to_dict() for c in conf],
-               warnings=[str(w) for w in (item.result.get("warnings") or [])][:20],
+               warnings=[str(w) for w in item.result.warnings][:20],
                speed_plot=bool((item.out_dir / "speed.png").is_file()), plot=plot_data(item.result))
     return out
