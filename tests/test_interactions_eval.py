@@ -340,7 +340,7 @@ def test_the_tracked_hand_is_the_prediction_hand(tmp_path):
 def test_run_job_passes_a_result_with_an_interactions_list(tmp_path, monkeypatch):
     """A locate result with a top-level `interactions` list (docs/formats.md §8) becomes trial 0's."""
     import egoloc.localize as L
-    from egoloc.evaluate.run import EvalJob, run_job
+    from egoloc.evaluate.run import EvalJob, JobOutcome, run_job
 
     clip = _clip(tmp_path, "a", 30, _ann(("right", 2, 10)))
     res = {"status": "ok", "vlm_calls": 3, "num_frames": 30, "fps": 10.0, "contact_frame": 2, "separation_frame": 10,
@@ -353,7 +353,7 @@ def test_run_job_passes_a_result_with_an_interactions_list(tmp_path, monkeypatch
     monkeypatch.setattr(L, "locate", lambda *a, **k: LocateResult.from_dict(res))   # evaluate reads it typed
     out = run_job(EvalJob(str(clip), "egoloc", {"method": "egoloc", "vlm": "sim"}))
     assert out["error"] is None and out["hand"] == "right"
-    assert E.segments_from_result(out["trials"][0]) == [S("right", 2, 10), S(None, 15, None)]
+    assert JobOutcome.from_dict(out).trials[0].segments() == [S("right", 2, 10), S(None, 15, None)]
 
 
 def test_interactions_all_end_to_end_with_a_real_method(tmp_path, synth_factory, capsys):

@@ -53,6 +53,13 @@ class Segment:
     contact_frame: int | None
     separation_frame: int | None
 
+    @classmethod
+    def of(cls, d: Mapping) -> "Segment":
+        """A predicted interaction from its record (a hand other than right/left: hand-less)."""
+        h = d.get("hand")
+        return cls(h if h in ("right", "left") else None, int_or_none(d.get("contact_frame")),
+                   int_or_none(d.get("separation_frame")))
+
 
 @dataclass
 class Tally:
@@ -266,21 +273,5 @@ def summarize(scores: Iterable[ClipInteractionScore], *, calls: float, minutes: 
     return out
 
 
-def segments_from_result(result: Mapping | None, hand: str | None = None) -> list[Segment]:
-    """The predicted interactions of a locate result (or one trial of it): its `interactions`
-    list when it has one (docs/formats.md §8), else its one contact/separation pair as one interaction
-    of `hand` (None: hand-less) -- nothing when both frames are missing."""
-    if not result:
-        return []
-    items = result.get("interactions")
-    if isinstance(items, list):
-        out = [Segment(it.get("hand") if it.get("hand") in ("right", "left") else None,
-                       _int_or_none(it.get("contact_frame")), _int_or_none(it.get("separation_frame")))
-               for it in items if isinstance(it, Mapping)]
-        return [s for s in out if s.contact_frame is not None or s.separation_frame is not None]
-    c, s = _int_or_none(result.get("contact_frame")), _int_or_none(result.get("separation_frame"))
-    return [] if c is None and s is None else [Segment(hand if hand in ("right", "left") else None, c, s)]
-
-
-def _int_or_none(v) -> int | None:
+def int_or_none(v) -> int | None:
     return None if v is None else int(v)

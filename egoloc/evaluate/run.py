@@ -34,7 +34,7 @@ import statistics
 import sys
 import time
 import traceback
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any, Callable, Iterable, Sequence
 
@@ -237,6 +237,70 @@ def job_record(res: LocateResult, client) -> dict:
     return out
 
 
+@dataclass
+class JobTrial:
+    """One trial of a job's outcome as scoring reads it (`trial_record` writes it)."""
+
+    contact_frame: int | None = None
+    separation_frame: int | None = None
+    calls: float | None = None                 # None: not recorded (a result without per-trial records)
+    grids: list[tuple[str | None, list[int]]] = field(default_factory=list)   # (event, frames) per grid shown
+    cost: dict[str, float] = field(default_factory=dict)          # USD per priced model
+    image_tokens: dict[str, int] = field(default_factory=dict)
+    interactions: list[E.Segment] | None = None                  # every interaction (a search of them all)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "JobTrial":
+        v = {f.name: d.get(f.name) for f in fields(cls)}
+        inters = v["interactions"]
+        return cls(v["contact_frame"], v["separation_frame"], v["calls"],
+                   [(g.get("event"), g["frames"]) for g in v["grids"] or []], v["cost"] or {}, v["image_tokens"] or {},
+                   [E.Segment.of(it) for it in inters if isinstance(it, dict)] if isinstance(inters, list) else None)
+
+    def segments(self, hand: str | None = None) -> list[E.Segment]:
+        """The predicted interactions: its `interactions` when it has them, else its one
+        contact/separation pair as one interaction of `hand` (None: hand-less) -- none when both
+        frames are missing."""
+        if self.interactions is not None:
+            return [s for s in self.interactions if s.contact_frame is not None or s.separation_frame is not None]
+        c, s = E.int_or_none(self.contact_frame), E.int_or_none(self.separation_frame)
+        return [] if c is None and s is None else [E.Segment(hand if hand in ("right", "left") else None, c, s)]
+
+
+@dataclass
+class JobOutcome:
+    """A job's outcome as scoring reads it: `run_job`'s dict (and its run file), typed once."""
+
+    status: str = "ok"
+    error: str | None = None
+    traceback: str | None = None
+    simulated: bool = False
+    hand: str | None = None
+    vlm_calls: float = 0
+    seconds: float = 0.0
+    timings: dict[str, float] = field(default_factory=dict)
+    trials: list[JobTrial] = field(default_factory=list)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "JobOutcome":
+        v = {f.name: d.get(f.name) for f in fields(cls)}
+        return cls(v["status"] or "ok", v["error"], v["traceback"], bool(v["simulated"]), v["hand"],
+                   v["vlm_calls"] or 0, float(v["seconds"] or 0.0), v["timings"] or {},
+                   [JobTrial.from_dict(t) for t in v["trials"] or []])
+
+    def trial(self, k: int) -> JobTrial | None:
+        return self.trials[k] if k < len(self.trials) else None
+
+    def trial_calls(self, tr: JobTrial | None) -> float | int | None:
+        """The questions of one of its trials: recorded, else the job's spread over its trials."""
+        if tr is None:
+            return 0
+        return tr.calls if tr.calls is not None else self.vlm_calls / max(1, len(self.trials))
+
+    def trial_status(self, tr: JobTrial | None) -> str:
+        return self.status if tr is not None else ("error" if self.error else "missing")
+
+
 def trial_record(t: Trial) -> dict:
     """What scoring needs of one trial: the estimates, each grid shown (event + frames) and the
     questions asked (a localizer question per round, a discriminator question where asked)."""
@@ -315,13 +379,13 @@ def load_truths(data: str | Path | Sequence[str | Path], interactions: str = "on
     return out
 
 
-def score_trial(truth: ClipTruth, trial: dict | None, gammas: Sequence[int] = M.GAMMAS,
+def score_trial(truth: ClipTruth, trial: JobTrial | None, gammas: Sequence[int] = M.GAMMAS,
                 recall_gamma: int = 3) -> dict:
     """One CSV row's numbers: the paper's metrics plus grid recall for one (clip, trial)."""
-    c = trial.get("contact_frame") if trial else None
-    s = trial.get("separation_frame") if trial else None
+    c = trial.contact_frame if trial else None
+    s = trial.separation_frame if trial else None
     sc = M.score_video(c, s, truth.contact, truth.separation, truth.num_frames, truth.fps, gammas)
-    grids = [(gr.get("event"), gr["frames"]) for gr in (trial or {}).get("grids") or []]
+    grids = trial.grids if trial else []
     n, hits = grid_hits(grids, {"contact": truth.contact, "separation": truth.separation}, gammas)
     row = sc.flat()
     row.update(contact_est=c, separation_est=s, contact_err=sc.err_contact, separation_err=sc.err_separation,
@@ -401,7 +465,7 @@ def evaluate(data: str | Path | Sequence[str | Path], out: str | Path, methods: 
                 try:
                     prev = read_json(run_file)
                     if prev.get("config_hash") == key_hash(cfg) and prev.get("clip_path") == t.path:
-                        cached[(t.name, v.key)] = prev
+                        cached[(t.name, v.key)] = JobOutcome.from_dict(prev)
                         continue
                 except (OSError, ValueError):
                     pass
@@ -409,19 +473,18 @@ def evaluate(data: str | Path | Sequence[str | Path], out: str | Path, methods: 
     say(f"evaluate: {len(truths)} clips x {len(variants)} methods x {opt.trials} trials, vlm {spec}"
         f"{' (SIMULATED observer)' if backend.simulated else ''}; {len(jobs)} jobs to run, {len(cached)} resumed")
     by_path = {t.path: t for t in truths}
-    outcomes: dict[tuple[str, str], dict] = dict(cached)
+    outcomes: dict[tuple[str, str], JobOutcome] = dict(cached)
     if mapper is None:
         mapper = pool_mapper(int(opt.jobs)) if int(opt.jobs) > 1 else (lambda fn, js: (fn(j) for j in js))
-    for i, res in enumerate(mapper(run_job, jobs), start=1):
-        t = by_path[res["clip_path"]]
-        outcomes[(t.name, res["variant"])] = res
-        tr0 = (res.get("trials") or [{}])[0]
-        msg = res["error"] if res.get("error") else (
-            f"c={tr0.get('contact_frame')} (gt {t.contact}) s={tr0.get('separation_frame')} (gt {t.separation}), "
-            f"{res.get('vlm_calls')} calls" if opt.interactions == "one" else
-            f"{len(E.segments_from_result(tr0))} interactions found ({len(t.interactions)} true), "
-            f"{res.get('vlm_calls')} calls")
-        say(f"[{i}/{len(jobs)}] {t.name} {res['variant']}: {msg} ({res.get('seconds', 0):.1f}s)")
+    for i, raw in enumerate(mapper(run_job, jobs), start=1):
+        t = by_path[raw["clip_path"]]
+        res = outcomes[(t.name, raw["variant"])] = JobOutcome.from_dict(raw)
+        tr0 = res.trial(0) or JobTrial()
+        msg = res.error if res.error else (
+            f"c={tr0.contact_frame} (gt {t.contact}) s={tr0.separation_frame} (gt {t.separation}), "
+            f"{res.vlm_calls} calls" if opt.interactions == "one" else
+            f"{len(tr0.segments())} interactions found ({len(t.interactions)} true), {res.vlm_calls} calls")
+        say(f"[{i}/{len(jobs)}] {t.name} {raw['variant']}: {msg} ({res.seconds:.1f}s)")
     report = (_aggregate if opt.interactions == "one" else _aggregate_all)(truths, variants, outcomes, opt, spec,
                                                                            backend)
     _write(out, report, truths, variants, outcomes, opt)
@@ -456,13 +519,13 @@ def _slug(s: str) -> str:
 
 
 
-def _job_result(outcomes: dict, clip: str, key: str, failures: list[dict]) -> dict:
+def _job_result(outcomes: dict, clip: str, key: str, failures: list[dict]) -> JobOutcome:
     """One (clip, method) job's result for scoring; a failed or missing job is recorded in
     `failures` and scores as an error result with no trials."""
-    res = outcomes.get((clip, key)) or {"status": "error", "error": "not run", "trials": []}
-    if res.get("error"):
-        failures.append({"clip": clip, "method": key, "error": res["error"],
-                         **({"traceback": res["traceback"]} if res.get("traceback") else {})})
+    res = outcomes.get((clip, key)) or JobOutcome(status="error", error="not run")
+    if res.error:
+        failures.append({"clip": clip, "method": key, "error": res.error,
+                         **({"traceback": res.traceback} if res.traceback else {})})
     return res
 
 def _aggregate(truths, variants, outcomes, opt: EvalOptions, spec: str, backend) -> dict:
@@ -477,26 +540,19 @@ def _aggregate(truths, variants, outcomes, opt: EvalOptions, spec: str, backend)
         costs: list[dict] = []           # per (video, trial): questions, image tokens, USD per model
         for t in truths:
             res = _job_result(outcomes, t.name, v.key, failures)
-            simulated = simulated or bool(res.get("simulated"))
-            trs = res.get("trials") or []
-            n_calls = res.get("vlm_calls") or 0
-            secs.append(float(res.get("seconds") or 0.0) / K)
+            simulated = simulated or res.simulated
+            secs.append(res.seconds / K)
             for k in range(K):
-                tr = trs[k] if k < len(trs) else None
+                tr = res.trial(k)
                 row = score_trial(t, tr, recall_gamma=opt.recall_gamma)
-                c = tr.get("calls") if tr else 0
-                if tr is not None and c is None:
-                    c = n_calls / max(1, len(trs))
+                c = res.trial_calls(tr)
                 row.update(clip=t.name, method=v.key, trial=k, num_frames=t.num_frames, fps=t.fps,
                            contact_gt=t.contact, separation_gt=t.separation, vlm_calls=c,
-                           seconds=float(res.get("seconds") or 0.0) / K,
-                           status=(res.get("status") or "ok") if tr is not None else
-                           ("error" if res.get("error") else "missing"), error=res.get("error"))
+                           seconds=res.seconds / K, status=res.trial_status(tr), error=res.error)
                 per_trial_rows[k].append(row)
                 calls[k].append(float(c or 0))
                 if tr is not None:
-                    costs.append({"questions": float(c or 0), "usd": tr.get("cost") or {},
-                                  "image_tokens": tr.get("image_tokens") or {}})
+                    costs.append({"questions": float(c or 0), "usd": tr.cost, "image_tokens": tr.image_tokens})
                 rows.append(row)
         trial_means = []
         for k in range(K):
@@ -512,8 +568,8 @@ def _aggregate(truths, variants, outcomes, opt: EvalOptions, spec: str, backend)
         spv = sum(secs) / len(secs)
         agg["seconds_per_video"] = {"mean": spv, "std": None}   # one timing per job (all K trials)
         for key, tkey in (("localize_seconds_per_video", "localize_s"), ("track_seconds_per_video", "track_s")):
-            vals = [float(((outcomes.get((t.name, v.key)) or {}).get("timings") or {}).get(tkey) or 0.0)
-                    for t in truths]
+            vals = [float((outcomes[(t.name, v.key)].timings if (t.name, v.key) in outcomes else {}).get(tkey)
+                          or 0.0) for t in truths]
             agg[key] = {"mean": sum(vals) / len(vals) / (K if tkey == "localize_s" else 1), "std": None}
         agg["cost_per_video"] = _cost_summary(costs)
         agg.update(label=v.label, method=v.method, params=v.params,
@@ -553,27 +609,22 @@ def _aggregate_all(truths, variants, outcomes, opt: EvalOptions, spec: str, back
         secs = []
         for t in truths:
             res = _job_result(outcomes, t.name, v.key, failures)
-            simulated = simulated or bool(res.get("simulated"))
-            trs = res.get("trials") or []
-            n_calls = res.get("vlm_calls") or 0
-            secs.append(float(res.get("seconds") or 0.0) / K)
+            simulated = simulated or res.simulated
+            secs.append(res.seconds / K)
             true = [E.Segment(i.hand, i.contact_frame, i.separation_frame) for i in t.interactions]
             for k in range(K):
-                tr = trs[k] if k < len(trs) else None
-                sc = E.score_clip(E.segments_from_result(tr, res.get("hand")), true, t.num_frames)
+                tr = res.trial(k)
+                sc = E.score_clip(tr.segments(res.hand) if tr is not None else [], true, t.num_frames)
                 scores[k].append(sc)
-                c = tr.get("calls") if tr else 0
-                if tr is not None and c is None:
-                    c = n_calls / max(1, len(trs))
+                c = res.trial_calls(tr)
                 calls[k] += float(c or 0)
                 base = {"clip": t.name, "method": v.key, "trial": k, "num_frames": t.num_frames, "fps": t.fps}
                 clip_m = E.summarize([sc], calls=float(c or 0), minutes=t.num_frames / t.fps / 60.0, buckets=())
                 rows.append({**base, "kind": "clip", "true_interactions": sc.n_true,
                              "predicted_interactions": sc.n_pred,
                              **{f"event_F1@{g}": clip_m[f"event_F1@{g}"] for g in E.GAMMAS},
-                             "vlm_calls": c, "seconds": float(res.get("seconds") or 0.0) / K,
-                             "status": (res.get("status") or "ok") if tr is not None else
-                             ("error" if res.get("error") else "missing"), "error": res.get("error")})
+                             "vlm_calls": c, "seconds": res.seconds / K, "status": res.trial_status(tr),
+                             "error": res.error})
                 rows.extend({**base, **r} for r in sc.rows)
         buckets = set().union(*(s.buckets() for sk in scores for s in sk))
         trial_means = [E.summarize(scores[k], calls=calls[k], minutes=minutes, buckets=buckets) for k in range(K)]
