@@ -191,13 +191,15 @@ def test_review_plot_data_follows_each_hand():
     n = 3 * PLOT_POINTS + 1
     left = [0.0] * n
     left[7] = 2.0
-    res = {"num_frames": n, "speed": [0.5] * n, "speed_unit": "m/s", "hand_speed": {"right": [0.1] * n, "left": left},
-           "cuts": [{"frame": 40, "time_s": 1.0}]}
-    p = plot_data(res)
+    from egoloc.result import LocateResult
+
+    res = {"status": "ok", "num_frames": n, "speed": [0.5] * n, "speed_unit": "m/s",
+           "hand_speed": {"right": [0.1] * n, "left": left}, "cuts": [{"frame": 40, "time_s": 1.0}]}
+    p = plot_data(LocateResult.from_dict(res))
     assert p["step"] == 4 and set(p["curves"]) == {"right", "left", "any"} and p["unit"] == "m/s"
     assert len(p["curves"]["left"]) == -(-n // 4) and p["curves"]["left"][1] == 2.0    # a peak survives sampling
     assert p["cuts"] == [40]
-    one = plot_data({"num_frames": 3, "speed": [0.1, None, 0.3]})
+    one = plot_data(LocateResult.from_dict({"status": "ok", "num_frames": 3, "speed": [0.1, None, 0.3]}))
     assert one == {"step": 1, "unit": None, "curves": {"any": [0.1, None, 0.3]}, "cuts": []}
 
 

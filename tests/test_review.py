@@ -117,8 +117,8 @@ def test_update_saves_atomically_with_history_and_keeps_the_result(out):
     o = it.original[0]
     old = os.umask(0o027)
     try:
-        rv = apply_update(it, {"interactions": [{"contact_frame": o["contact_frame"] + 1,
-                                                 "separation_frame": o["separation_frame"], "accepted": True}],
+        rv = apply_update(it, {"interactions": [{"contact_frame": o.contact_frame + 1,
+                                                 "separation_frame": o.separation_frame, "accepted": True}],
                                "note": "hand hidden <b>"}, "ana")
     finally:
         os.umask(old)
@@ -129,20 +129,20 @@ def test_update_saves_atomically_with_history_and_keeps_the_result(out):
     assert dt.datetime.fromisoformat(saved["time"]).tzinfo is not None
     assert saved["interactions"][0]["decision"] == "corrected"
     ch = saved["history"][-1]["changes"]
-    assert {"interaction": 0, "field": "contact_frame", "from": o["contact_frame"], "to": o["contact_frame"] + 1} in ch
+    assert {"interaction": 0, "field": "contact_frame", "from": o.contact_frame, "to": o.contact_frame + 1} in ch
     assert any(c["field"] == "note" and c["to"] == "hand hidden <b>" for c in ch)
     assert (it.out_dir / "result.json").read_bytes() == before
     assert not [q for q in it.out_dir.iterdir() if q.name.endswith(".tmp")]
     # back to the result's frames, then "no interaction": each change is one more history entry
-    apply_update(it, {"interactions": [{**{k: o[k] for k in ("contact_frame", "separation_frame")}, "accepted": True}],
+    apply_update(it, {"interactions": [{**o.to_dict(("contact_frame", "separation_frame")), "accepted": True}],
                       "note": "hand hidden <b>"}, "ana")
-    rv = apply_update(it, {"interactions": [{**{k: o[k] for k in ("contact_frame", "separation_frame")},
+    rv = apply_update(it, {"interactions": [{**o.to_dict(("contact_frame", "separation_frame")),
                                              "accepted": True, "rejected": True}], "note": ""}, "bo")
     assert [h["reviewer"] for h in rv["history"]] == ["ana", "ana", "bo"]
     assert rv["interactions"][0]["decision"] == "rejected"
     # a reloaded queue sees the saved state
     again = {x.name: x for x in load_output(out)}[it.name]
-    assert again.current()[0]["rejected"] is True and again.reviewed()
+    assert again.current()[0].rejected is True and again.reviewed()
 
 
 @pytest.mark.parametrize("row, msg", [
@@ -242,7 +242,7 @@ def test_review_json_that_is_a_link_is_not_written_through(out, tmp_path):
     it.review = None
     o = it.original[0]
     with pytest.raises(ReviewError, match="symbolic link"):
-        apply_update(it, {"interactions": [{**{k: o[k] for k in ("contact_frame", "separation_frame")},
+        apply_update(it, {"interactions": [{**o.to_dict(("contact_frame", "separation_frame")),
                                             "accepted": True}]}, "x")
     assert target.read_text() == "{}"
 
@@ -259,9 +259,9 @@ def test_export_is_what_evaluate_reads_as_truth(out, batch, tmp_path):
     a, b, c = (items[n] for n in ODD_NAMES)
     oa, ob = a.original[0], b.original[0]
     n = a.num_frames
-    new_a = {"contact_frame": max(0, oa["contact_frame"] - 3), "separation_frame": min(n - 1, oa["separation_frame"] + 2)}
+    new_a = {"contact_frame": max(0, oa.contact_frame - 3), "separation_frame": min(n - 1, oa.separation_frame + 2)}
     apply_update(a, {"interactions": [{**new_a, "accepted": True}], "note": "moved"}, "ana")
-    apply_update(b, {"interactions": [{"contact_frame": ob["contact_frame"], "separation_frame": ob["separation_frame"],
+    apply_update(b, {"interactions": [{"contact_frame": ob.contact_frame, "separation_frame": ob.separation_frame,
                                        "accepted": True}]}, "ana")
     dest = tmp_path / "export"
     r = subprocess.run(EGOLOC + ["review", str(out), "--export", str(dest)], capture_output=True, text=True)
@@ -288,14 +288,14 @@ def test_export_is_what_evaluate_reads_as_truth(out, batch, tmp_path):
         (new_a["contact_frame"], new_a["separation_frame"])
     assert truth[b.name] == (saved[b.name]["contact_frame"], saved[b.name]["separation_frame"])
     oc = c.original[0]
-    assert truth[c.name] == (oc["contact_frame"], oc["separation_frame"])
+    assert truth[c.name] == (oc.contact_frame, oc.separation_frame)
 
 
 def test_export_of_no_interaction_and_of_many_interactions(out, tmp_path):
     items = {it.name: it for it in load_output(out)}
     a = items[ODD_NAMES[0]]
     o = a.original[0]
-    apply_update(a, {"interactions": [{**{k: o[k] for k in ("contact_frame", "separation_frame")},
+    apply_update(a, {"interactions": [{**o.to_dict(("contact_frame", "separation_frame")),
                                        "accepted": True, "rejected": True}]}, "ana")
     # a recording with two interactions: the second is rejected, the first moved
     b = items[ODD_NAMES[1]]
@@ -400,14 +400,14 @@ def test_a_single_result_folder_is_reviewed_and_exported(out, tmp_path):
     items = load_output(one)
     assert len(items) == 1 and items[0].out_dir == one.resolve() and items[0].source is not None
     o = items[0].original[0]
-    apply_update(items[0], {"interactions": [{"contact_frame": o["contact_frame"],
-                                              "separation_frame": o["separation_frame"] - 1}]}, "x")
+    apply_update(items[0], {"interactions": [{"contact_frame": o.contact_frame,
+                                              "separation_frame": o.separation_frame - 1}]}, "x")
     assert (one / "review.json").is_file()
     dest = tmp_path / "e"
     r = subprocess.run(EGOLOC + ["review", str(one), "--export", str(dest)], capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
     ann = json.loads((dest / items[0].name / "annotation.json").read_text())
-    assert ann["separation_frame"] == o["separation_frame"] - 1 and ann["source"] == "review"
+    assert ann["separation_frame"] == o.separation_frame - 1 and ann["source"] == "review"
 
 
 def test_a_video_clip_is_served_by_timestamp_and_exported_as_a_link(tmp_path):
@@ -537,7 +537,7 @@ def test_a_signal_stops_the_review_server_with_its_exit_status(out, sig, rc):
 def test_a_hand_edited_review_json_is_checked_on_load(out, tmp_path, edit, msg):
     items = load_output(out)
     it = items[0]
-    rows = it.current()
+    rows = [r.to_dict() for r in it.current()]
     rows[0].update(accepted=True)
     apply_update(it, {"interactions": rows}, "me")
     rp = it.out_dir / "review.json"

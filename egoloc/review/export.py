@@ -40,20 +40,20 @@ def annotation(item: ReviewItem) -> dict | None:
     """The clip-format annotation of one clip (None: nothing to annotate)."""
     rv = item.review or {}
     rows = item.current()
-    reviewed_any = any(r.get("decision") for r in rows)
+    reviewed_any = any(r.decision for r in rows)
     inters = []
-    for k, (r, o) in enumerate(zip(rows, item.original)):
-        src = "review" if r.get("decision") else "result"
-        if r.get("rejected"):
+    for k, r in enumerate(rows):
+        src = "review" if r.decision else "result"
+        if r.rejected:
             continue
-        c, s = r.get("contact_frame"), r.get("separation_frame")
+        c, s = r.contact_frame, r.separation_frame
         if c is None or s is None:
             if src == "result":
                 continue            # the result found no complete interaction here, nobody said otherwise
             return None
-        inters.append({"hand": r.get("hand"), "object": r.get("object"), "contact_frame": int(c),
-                       "separation_frame": int(s), "source": src, "decision": r.get("decision"), "index": k})
-    if not inters and not reviewed_any and not all(o.get("rejected") for o in item.original):
+        inters.append({"hand": r.hand, "object": r.object, "contact_frame": int(c),
+                       "separation_frame": int(s), "source": src, "decision": r.decision, "index": k})
+    if not inters and not reviewed_any and not all(o.rejected for o in item.original):
         return None
     inters.sort(key=lambda x: x["contact_frame"])
     first = inters[0] if inters else None
@@ -63,7 +63,7 @@ def annotation(item: ReviewItem) -> dict | None:
            "generator": "egoloc review --export",
            "result": {"method": item.result.method, "vlm": item.result.vlm, "simulated": bool(item.result.simulated)}}
     if reviewed_any:
-        ann["review"] = {"reviewer": rv.get("reviewer"), "time": rv.get("time"), "note": rv.get("note", ""),
+        ann["review"] = {"reviewer": rv.get("reviewer"), "time": rv.get("time"), "note": item.note,
                          "reviewed": bool(rv.get("reviewed"))}
     return ann
 
@@ -124,14 +124,14 @@ def export(items: list[ReviewItem], out_root: Path, dest: str | Path) -> ExportR
         fps = it.fps
         rv = it.review or {}
         for k, x in enumerate(ann["interactions"]):
-            rows.append({"clip": it.name, "interaction": k, "hand": x.get("hand") or "", "object": x.get("object") or "",
+            rows.append({"clip": it.name, "interaction": k, "hand": x["hand"] or "", "object": x["object"] or "",
                          "contact_frame": x["contact_frame"], "separation_frame": x["separation_frame"],
                          "contact_time_s": f"{x['contact_frame'] / fps:.4f}" if fps else "",
                          "separation_time_s": f"{x['separation_frame'] / fps:.4f}" if fps else "",
-                         "source": x["source"], "decision": x.get("decision") or "",
+                         "source": x["source"], "decision": x["decision"] or "",
                          "reviewer": rv.get("reviewer", "") if x["source"] == "review" else "",
                          "reviewed_at": rv.get("time", "") if x["source"] == "review" else "",
-                         "note": rv.get("note", "") if x["source"] == "review" else ""})
+                         "note": it.note if x["source"] == "review" else ""})
         rep.interactions += len(ann["interactions"])
     buf = io.StringIO()
     w = csv.DictWriter(buf, fieldnames=list(CSV_FIELDS), lineterminator="\n")

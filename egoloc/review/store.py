@@ -54,31 +54,60 @@ def inside(root: Path, p: Path) -> bool:
         return False
 
 
-def original_interactions(result: LocateResult) -> list[dict]:
+#: a review row's keys, in review.json's order; the result's rows show the first five (and its confidence)
+ROW_KEYS = ("hand", "object", "contact_frame", "separation_frame", "rejected", "accepted", "decision")
+
+
+@dataclass
+class Row:
+    """One interaction of a clip under review: its frames, the two flags (`rejected` = "no
+    interaction here") and the decision they make against the result's row (`decision`). The
+    result's own rows (`ReviewItem.original`) carry its confidence; review.json holds `to_dict()`."""
+
+    hand: str | None = None
+    object: str | None = None
+    contact_frame: int | None = None
+    separation_frame: int | None = None
+    rejected: bool = False
+    accepted: bool = False
+    decision: str | None = None
+    confidence: float | None = None     # the result's rows of an `interactions` list only
+
+    @classmethod
+    def of(cls, d: dict) -> "Row":
+        """A row of review.json as saved (a hand-edited one: a missing key is its default, a
+        flag is its truth value; `check_review` has checked the frames)."""
+        v = {k: d.get(k) for k in ROW_KEYS}
+        return cls(v["hand"], v["object"], v["contact_frame"], v["separation_frame"], bool(v["rejected"]),
+                   bool(v["accepted"]), v["decision"])
+
+    def frame(self, event: str) -> int | None:
+        return self.contact_frame if event == "contact" else self.separation_frame
+
+    def to_dict(self, keys: tuple[str, ...] = ROW_KEYS) -> dict:
+        return {k: getattr(self, k) for k in keys}
+
+
+def original_interactions(result: LocateResult) -> list[Row]:
     """The result's interactions as review rows: its `interactions` list, else the one
     interaction of the top-level frames. A result that found none gives one row marked
     `rejected` (the reviewer may confirm that, or type the frames). `hand` and `object` are the
     record's own keys where it has them (an interaction names no object; a one-interaction result
     names neither)."""
     if result.interactions is not None:
-        rows = [{"hand": r.hand, "object": r.extra.get("object"), "contact_frame": r.contact_frame,
-                 "separation_frame": r.separation_frame, "rejected": False, "confidence": r.confidence}
+        rows = [Row(r.hand, r.extra.get("object"), r.contact_frame, r.separation_frame, confidence=r.confidence)
                 for r in result.interactions]
-        if rows:
-            return rows
-        return [{"hand": None, "object": None, "contact_frame": None, "separation_frame": None, "rejected": True}]
-    return [{"hand": result.extra.get("hand"), "object": result.extra.get("object"),
-             "contact_frame": result.contact_frame, "separation_frame": result.separation_frame, "rejected": False}]
+        return rows or [Row(rejected=True)]
+    return [Row(result.extra.get("hand"), result.extra.get("object"), result.contact_frame, result.separation_frame)]
 
 
-def decision(orig: dict, cur: dict) -> str | None:
-    if cur.get("rejected") and not orig.get("rejected"):
+def decision(orig: Row, cur: Row) -> str | None:
+    if cur.rejected and not orig.rejected:
         return "rejected"
-    if any(cur.get(f"{e}_frame") != orig.get(f"{e}_frame") for e in EVENTS) or \
-            bool(cur.get("rejected")) != bool(orig.get("rejected")):
+    if any(cur.frame(e) != orig.frame(e) for e in EVENTS) or cur.rejected != orig.rejected:
         return "corrected"
-    if cur.get("accepted"):
-        return "rejected" if cur.get("rejected") else "accepted"
+    if cur.accepted:
+        return "rejected" if cur.rejected else "accepted"
     return None
 
 
@@ -91,8 +120,8 @@ class ReviewItem:
     result: LocateResult
     source: Path | None                 # the clip the result was computed from (directory or video)
     confidence: ClipConfidence
-    original: list[dict]
-    review: dict | None = None
+    original: list[Row]
+    review: dict | None = None          # review.json as read or saved
     lock: threading.Lock = field(default_factory=threading.Lock, repr=False)
 
     @property
@@ -104,15 +133,27 @@ class ReviewItem:
         v = self.result.fps
         return float(v) if v is not None and v > 0 else None
 
-    def current(self) -> list[dict]:
+    def current(self) -> list[Row]:
         """The interactions as they stand now (review where there is one, else the result)."""
         if self.review and len(self.review.get("interactions") or []) == len(self.original):
-            return [dict(r) for r in self.review["interactions"]]
-        return [{**{k: o.get(k) for k in ("hand", "object", "contact_frame", "separation_frame")},
-                 "rejected": bool(o.get("rejected")), "accepted": False, "decision": None} for o in self.original]
+            return [Row.of(r) for r in self.review["interactions"]]
+        return [Row(o.hand, o.object, o.contact_frame, o.separation_frame, o.rejected) for o in self.original]
 
     def reviewed(self) -> bool:
-        return all(r.get("decision") for r in self.current())
+        return all(r.decision for r in self.current())
+
+    def original_rows(self) -> list[dict]:
+        """The result's rows as the page shows them (with the confidence of each interaction found)."""
+        keys = ROW_KEYS[:5] + (("confidence",) if self.result.interactions else ())
+        return [o.to_dict(keys) for o in self.original]
+
+    @property
+    def note(self) -> str:
+        return (self.review or {}).get("note", "")
+
+    @property
+    def history(self) -> list:
+        return list((self.review or {}).get("history") or [])
 
 
 def _result_digest(p: Path) -> str:
@@ -239,28 +280,25 @@ def apply_update(item: ReviewItem, body: Any, reviewer: str) -> dict:
     n = item.num_frames
     with item.lock:
         before = item.current()
-        prev_note = (item.review or {}).get("note", "")
+        prev_note = item.note
         new = []
         for i, (row, orig) in enumerate(zip(rows, item.original)):
             if not isinstance(row, dict):
                 raise ReviewError(f"interaction {i} must be an object")
-            cur = {"hand": orig.get("hand"), "object": orig.get("object"),
-                   "contact_frame": _frame(row.get("contact_frame"), n, "contact frame"),
-                   "separation_frame": _frame(row.get("separation_frame"), n, "separation frame"),
-                   "rejected": bool(row.get("rejected")), "accepted": bool(row.get("accepted"))}
-            c, s = cur["contact_frame"], cur["separation_frame"]
+            given = Row.of(row)
+            cur = Row(orig.hand, orig.object, _frame(given.contact_frame, n, "contact frame"),
+                      _frame(given.separation_frame, n, "separation frame"), given.rejected, given.accepted)
+            c, s = cur.contact_frame, cur.separation_frame
             if c is not None and s is not None and s <= c:
                 raise ReviewError(f"separation ({s}) must come after contact ({c})")
-            cur["decision"] = decision(orig, cur)
-            if cur["decision"] in ("accepted", "corrected") and not cur["rejected"] and (c is None or s is None):
+            cur.decision = decision(orig, cur)
+            if cur.decision in ("accepted", "corrected") and not cur.rejected and (c is None or s is None):
                 raise ReviewError("set both frames, or mark the interaction as no interaction")
             new.append(cur)
         changes = []
         for i, (a, b) in enumerate(zip(before, new)):
             for k in ("contact_frame", "separation_frame", "rejected", "accepted"):
-                av, bv = a.get(k), b.get(k)
-                if k in ("rejected", "accepted"):
-                    av, bv = bool(av), bool(bv)
+                av, bv = getattr(a, k), getattr(b, k)
                 if av != bv:
                     changes.append({"interaction": i, "field": k, "from": av, "to": bv})
         if note != prev_note:
@@ -268,13 +306,14 @@ def apply_update(item: ReviewItem, body: Any, reviewer: str) -> dict:
         if not changes and item.review is not None:
             return item.review
         stamp = now_iso()
-        history = list((item.review or {}).get("history") or [])
+        history = item.history
         if changes:
             history.append({"time": stamp, "reviewer": reviewer, "changes": changes})
         review = {"format": FORMAT, "clip": item.name, "result": RESULT,
                   "result_sha256": _result_digest(item.out_dir / RESULT),
                   "reviewer": reviewer, "time": stamp, "note": note,
-                  "reviewed": all(r["decision"] for r in new), "interactions": new, "history": history}
+                  "reviewed": all(r.decision for r in new), "interactions": [r.to_dict() for r in new],
+                  "history": history}
         target = item.out_dir / REVIEW
         if target.is_symlink():
             raise ReviewError(f"{target} is a symbolic link; refusing to write through it")
@@ -295,9 +334,9 @@ def summary(item: ReviewItem, index: int) -> dict:
             "confidence": item.confidence.confidence,
             "questions": r.vlm_calls if r.vlm_calls is not None else r.calls.total if r.calls else None,
             "cost_usd": r.usd, "interactions": len(item.original),
-            "reviewed": all(x.get("decision") for x in cur),
-            "decisions": [x.get("decision") for x in cur], "has_frames": item.source is not None,
-            "current": {k: cur[0].get(k) for k in ("contact_frame", "separation_frame")} if cur else {},
+            "reviewed": all(x.decision for x in cur),
+            "decisions": [x.decision for x in cur], "has_frames": item.source is not None,
+            "current": cur[0].to_dict(("contact_frame", "separation_frame")) if cur else {},
             "error": r.error}
 
 
@@ -337,8 +376,8 @@ def plot_data(result: LocateResult) -> dict:
 def detail(item: ReviewItem, index: int) -> dict:
     out = summary(item, index)
     conf = item.confidence.interactions
-    out.update(original=item.original, current=item.current(), note=(item.review or {}).get("note", ""),
-               history=((item.review or {}).get("history") or [])[-20:],
+    out.update(original=item.original_rows(), current=[r.to_dict() for r in item.current()], note=item.note,
+               history=item.history[-20:],
                confidence_detail=[c.to_dict() for c in conf],
                warnings=[str(w) for w in item.result.warnings][:20],
                speed_plot=bool((item.out_dir / "speed.png").is_file()), plot=plot_data(item.result))
