@@ -1,14 +1,52 @@
-"""The package's modules import each other without cycles, function-level imports included.
+"""The package's modules import each other without cycles and only downwards, function-level
+imports included; only evaluation and the simulated observer read a clip's truth.
 
 A cycle (a imports b, b imports a, even inside a function) makes the import order matter and the
 layering unreadable: every egoloc module's imports are parsed (not executed) into a graph and its
-strongly connected components must all be single modules."""
+strongly connected components must all be single modules. The layers (`LAYERS`) go from the
+records and readers at the bottom to the command line at the top; a module imports its own
+package and the packages of lower layers, never a higher one nor a sibling on its own layer, so
+a stage is readable (and testable) without what is built on it."""
 from __future__ import annotations
 
 import ast
 from pathlib import Path
 
 PKG = Path(__file__).resolve().parents[1] / "egoloc"
+
+#: egoloc's top-level modules and packages, lowest layer first ("egoloc": the package itself, its
+#: version). One layer's members are independent of each other.
+LAYERS: tuple[tuple[str, ...], ...] = (
+    ("egoloc", "errors", "_native", "grid", "sampling", "pool"),
+    ("inputs", "cache", "registry", "hfmodels", "result", "_o3d"),
+    ("video",),
+    ("clip",),
+    ("hands", "report"),                  # report: renders result records
+    ("synth",),
+    ("motion", "vlm", "adapters"),
+    ("stages",),                          # the track and the VLM client of a clip
+    ("localize",),
+    ("evaluate", "review"),
+    ("batch",),
+    ("commands",),
+    ("cli",),
+    ("__main__",),
+)
+
+#: the modules that may read a clip's truth (annotation.json, gt/), and why; DESIGN.md section 3:
+#: nothing that localizes or tracks reads it
+MAY_READ_TRUTH = {
+    "egoloc.clip": "defines load_annotation",
+    "egoloc.evaluate": "scoring, and the truth a result records after the method has decided",
+    "egoloc.vlm.sim": "the simulated observer",
+    "egoloc.motion.check": "the tracker's check against synthetic gt/ (python -m; the tracker never imports it)",
+    "egoloc.adapters": "convert writes a clip's annotation, then reads it back to validate it",
+    "egoloc.synth": "makes the synthetic clips and their truth (and their contact sheets)",
+    "egoloc.commands.synth": "the synth command reports the clips it made",
+    "egoloc.commands.demo": "makes the demo clips (reused when they exist)",
+    "egoloc.review.export": "writes the reviewed frames as annotation.json",
+}
+TRUTH_NAMES = ("load_annotation", "parse_annotation")
 
 
 def module_files(pkg: Path = PKG) -> dict[str, tuple[Path, bool]]:
@@ -105,3 +143,85 @@ def test_no_import_cycles_between_egoloc_modules():
     assert "egoloc.motion.pipeline" in mods and "egoloc.motion.rgb3d" in mods
     found = cycles(import_graph(mods))
     assert not found, "import cycles: " + "; ".join(" <-> ".join(c) for c in found)
+
+
+def unit(module: str, root: str = "egoloc") -> str:
+    """The top-level module or package a module belongs to ("egoloc.localize.api" -> "localize")."""
+    parts = module.split(".")
+    return parts[1] if len(parts) > 1 else root
+
+
+def upward_imports(graph: dict[str, set[str]], layers=LAYERS, root: str = "egoloc") -> list[str]:
+    """Every import of a module from a package on its own layer or a higher one ("a -> b")."""
+    level = {u: i for i, layer in enumerate(layers) for u in layer}
+    out = []
+    for a in sorted(graph):
+        for b in sorted(graph[a]):
+            ua, ub = unit(a, root), unit(b, root)
+            if ua != ub and level[ub] >= level[ua]:
+                out.append(f"{a} -> {b}")
+    return out
+
+
+def test_the_layer_check_finds_imports_upwards_and_between_siblings(tmp_path):
+    pkg = tmp_path / "toy"
+    (pkg / "high").mkdir(parents=True)
+    (pkg / "__init__.py").write_text("")
+    (pkg / "low.py").write_text("def f():\n    from .high.x import g\n")     # function-level, upwards
+    (pkg / "side.py").write_text("from . import low\n")
+    (pkg / "peer.py").write_text("import toy.side\n")                      # a sibling on its own layer
+    (pkg / "high" / "__init__.py").write_text("")
+    (pkg / "high" / "x.py").write_text("from ..low import f\nfrom . import y\n")
+    (pkg / "high" / "y.py").write_text("")
+    layers = (("toy", "low"), ("side", "peer"), ("high",))
+    g = import_graph(module_files(pkg), root="toy")
+    assert upward_imports(g, layers, root="toy") == ["toy.low -> toy.high.x", "toy.peer -> toy.side"]
+    (pkg / "low.py").write_text("")
+    (pkg / "peer.py").write_text("import toy.low\n")
+    assert upward_imports(import_graph(module_files(pkg), root="toy"), layers, root="toy") == []
+
+
+def test_every_module_imports_only_lower_layers():
+    mods = module_files()
+    placed = [u for layer in LAYERS for u in layer]
+    assert len(placed) == len(set(placed))
+    assert {unit(m) for m in mods} == set(placed), "place each new top-level module or package in LAYERS"
+    g = import_graph(mods)
+    found = upward_imports(g)
+    assert not found, "imports from a higher layer (or a sibling): " + "; ".join(found)
+    # what the layers rule out: the observer scoring through evaluation, evaluation through the batch
+    for a, b in (("egoloc.vlm.sim", "egoloc.evaluate.truth"), ("egoloc.evaluate.run", "egoloc.batch")):
+        assert upward_imports({**g, a: g[a] | {b}}) == [f"{a} -> {b}"]
+
+
+def _reads_truth(path: Path) -> list[str]:
+    """What in a module's code reads a clip's truth: the annotation readers by name, and the
+    gt/ folder or annotation.json named as a path's part (docstrings aside)."""
+    tree = ast.parse(path.read_text(encoding="utf-8"))
+    docs = {id(n.body[0].value) for n in ast.walk(tree)
+            if isinstance(n, (ast.Module, ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef))
+            and n.body and isinstance(n.body[0], ast.Expr) and isinstance(n.body[0].value, ast.Constant)}
+    out = []
+    for n in ast.walk(tree):
+        name = (n.id if isinstance(n, ast.Name) else n.attr if isinstance(n, ast.Attribute)
+                else n.name if isinstance(n, ast.alias) else None)
+        if name in TRUTH_NAMES:
+            out.append(name)
+        elif isinstance(n, ast.Constant) and isinstance(n.value, str) and id(n) not in docs:
+            if n.value in ("gt", "annotation.json") or n.value.startswith("gt/"):   # a path's part, not a message
+                out.append(repr(n.value[:40]))
+    return out
+
+
+def test_only_evaluation_and_the_simulated_observer_read_the_truth(tmp_path):
+    def allowed(module: str) -> bool:
+        return any(module == m or module.startswith(m + ".") for m in MAY_READ_TRUTH)
+
+    found = {m: hits for m, (p, _) in module_files().items() if not allowed(m) and (hits := _reads_truth(p))}
+    assert not found, f"modules that localize or track read the truth (DESIGN.md section 3): {found}"
+    assert _reads_truth(PKG / "vlm" / "sim.py") and _reads_truth(PKG / "evaluate" / "truth.py")
+    probe = tmp_path / "probe.py"
+    probe.write_text('"""Never reads annotation.json."""\n'
+                     "def f(clip):\n    from ..clip import load_annotation\n    return load_annotation(clip)\n"
+                     "def g(p):\n    return p / 'gt' / 'speed.npy', (p / 'annotation.json').read_text()\n")
+    assert sorted(_reads_truth(probe)) == ["'annotation.json'", "'gt'", "load_annotation", "load_annotation"]

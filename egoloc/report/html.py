@@ -123,22 +123,13 @@ def _fmt(v: Any, nd: int = 2) -> str:
     return _e(v)
 
 
-def _verdict(v: Any, raw: str | None = None) -> str:
+def _verdict(v: bool | None, raw: str | None = None) -> str:
+    """A discriminator's verdict (`Round.vlm_verdict` / `speed_verdict`): yes, no, or not asked
+    (None; with the answer shown when one came back unusable)."""
     if v is None:
         if raw:
             return f'<span class="na">no usable answer</span> <code>{_e(raw)}</code>'
         return '<span class="na">not asked</span>'
-    if isinstance(v, dict):
-        ok = v.get("ok", v.get("accepted", v.get("verdict")))
-        note = v.get("detail") or v.get("reason") or v.get("answer") or ""
-        return _verdict(ok) + (f" <span class='sub'>({_e(note)})</span>" if note not in ("", None) else "")
-    if isinstance(v, str):
-        low = v.strip().lower()
-        if low in ("yes", "y", "true", "accept", "accepted", "pass", "ok"):
-            return '<span class="yes">yes</span>'
-        if low in ("no", "n", "false", "reject", "rejected", "fail"):
-            return '<span class="no">no</span>'
-        return _e(v)
     return '<span class="yes">yes</span>' if v else '<span class="no">no</span>'
 
 
