@@ -163,12 +163,14 @@ def test_the_report_reads_the_typed_result(tmp_path, clip):
 
 def test_the_localizer_never_reads_the_annotation(clip, tmp_path, monkeypatch):
     """locate without evaluation's annotator records no truth, and reads no annotation: the one
-    reader (egoloc.evaluate.truth) is not called."""
+    reader (egoloc.clip.load_annotation, as evaluation and the observer call it) is not called."""
+    import egoloc.clip as C
     import egoloc.evaluate.truth as T
 
     def refuse(*a, **k):
         raise AssertionError("the annotation was read")
 
+    monkeypatch.setattr(C, "load_annotation", refuse)
     monkeypatch.setattr(T, "load_annotation", refuse)
     res = _locate(clip, tmp_path / "o", LocateConfig(vlm="scripted"), Scripted(lambda r: "1", lambda r: "yes"),
                   annotate=False)
