@@ -181,7 +181,19 @@ def test_perfect_observer_finds_every_interaction(two_hands, tmp_path):
 
 
 def test_offline_judge_follows_both_hands(two_hands, tmp_path):
-    res = locate_clip(two_hands, None, LocateConfig(vlm="heuristic", interactions="all"))
+    from egoloc.localize import locate
+    from egoloc.result import BracketRecord, EventRecord, Interaction, Round, Trial, TrialInteraction, read_result
+
+    typed = locate(two_hands, tmp_path / "o", LocateConfig(vlm="heuristic", interactions="all"))
+    # one family of records, from the search to result.json and back
+    assert all(isinstance(i, Interaction) and all(isinstance(t, Trial) for t in i.trials)
+               and all(isinstance(e, EventRecord) for e in i.events.values()) for i in typed.interactions)
+    assert all(isinstance(t, Trial) and all(isinstance(x, TrialInteraction) for x in t.interactions)
+               and all(isinstance(r, Round) for r in t.rounds) for t in typed.trials)
+    assert all(isinstance(e, EventRecord) for e in typed.events) and typed.hands
+    assert all(isinstance(b, BracketRecord) for brs in typed.brackets.values() for b in brs)
+    res = typed.to_dict()
+    assert read_result(tmp_path / "o" / "result.json").to_dict() == json.loads(json.dumps(res))
     assert res["status"] in ("ok", "no_contact") and not res["simulated"]
     hands = {i["hand"] for i in res["interactions"]}
     assert hands <= {"right", "left"}
