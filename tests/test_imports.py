@@ -15,18 +15,19 @@ from pathlib import Path
 PKG = Path(__file__).resolve().parents[1] / "egoloc"
 
 #: egoloc's top-level modules and packages, lowest layer first ("egoloc": the package itself, its
-#: version). One layer's members are independent of each other.
+#: version); a module of a package named on its own ("report.html") has its own layer. One
+#: layer's members are independent of each other.
 LAYERS: tuple[tuple[str, ...], ...] = (
-    ("egoloc", "errors", "_native", "grid", "sampling", "pool"),
-    ("inputs", "cache", "registry", "hfmodels", "result", "_o3d"),
-    ("video",),
+    ("egoloc", "errors", "_native", "grid", "sampling"),
+    ("inputs", "cache", "registry", "hfmodels", "result", "_o3d", "interrupts"),
+    ("video", "pool"),
     ("clip",),
-    ("hands", "report"),                  # report: renders result records
+    ("hands", "report"),                  # report: plots and segments of result records
     ("synth",),
     ("motion", "vlm", "adapters"),
     ("stages",),                          # the track and the VLM client of a clip
     ("localize",),
-    ("evaluate", "review"),
+    ("evaluate", "review", "report.html"),   # the HTML report reads localize's confidence caution
     ("batch",),
     ("commands",),
     ("cli",),
@@ -145,10 +146,13 @@ def test_no_import_cycles_between_egoloc_modules():
     assert not found, "import cycles: " + "; ".join(" <-> ".join(c) for c in found)
 
 
-def unit(module: str, root: str = "egoloc") -> str:
-    """The top-level module or package a module belongs to ("egoloc.localize.api" -> "localize")."""
-    parts = module.split(".")
-    return parts[1] if len(parts) > 1 else root
+def unit(module: str, root: str = "egoloc", layers=LAYERS) -> str:
+    """The entry of `layers` a module belongs to: the longest one naming it or a package above it
+    ("egoloc.localize.api" -> "localize", "egoloc.report.html" -> "report.html"); else its
+    top-level name."""
+    parts = module.split(".")[1:] or [root]
+    names = {u for layer in layers for u in layer}
+    return next((".".join(parts[:k]) for k in range(len(parts), 0, -1) if ".".join(parts[:k]) in names), parts[0])
 
 
 def upward_imports(graph: dict[str, set[str]], layers=LAYERS, root: str = "egoloc") -> list[str]:
@@ -157,7 +161,7 @@ def upward_imports(graph: dict[str, set[str]], layers=LAYERS, root: str = "egolo
     out = []
     for a in sorted(graph):
         for b in sorted(graph[a]):
-            ua, ub = unit(a, root), unit(b, root)
+            ua, ub = unit(a, root, layers), unit(b, root, layers)
             if ua != ub and level[ub] >= level[ua]:
                 out.append(f"{a} -> {b}")
     return out
@@ -186,6 +190,7 @@ def test_every_module_imports_only_lower_layers():
     placed = [u for layer in LAYERS for u in layer]
     assert len(placed) == len(set(placed))
     assert {unit(m) for m in mods} == set(placed), "place each new top-level module or package in LAYERS"
+    assert unit("egoloc.report.html") == "report.html" and unit("egoloc.report.plot") == "report"
     g = import_graph(mods)
     found = upward_imports(g)
     assert not found, "imports from a higher layer (or a sibling): " + "; ".join(found)
