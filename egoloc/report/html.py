@@ -232,8 +232,8 @@ def clip_report_html(result: LocateResult | dict, out_dir: Path, segment_mp4: st
     if result.simulated:
         parts.append('<div class="banner">SIMULATED &mdash; answers come from the simulated observer (it reads the '
                      'ground truth); these numbers are not a VLM\'s</div>')
-    cap = result.extra.get("confidence_cap")
-    if isinstance(cap, dict) and cap.get("reason"):   # the offline judge on video without depth
+    cap = result.confidence_cap
+    if cap is not None and cap.get("reason"):   # the offline judge on video without depth
         parts.append(f'<div class="banner caution">{_e(cap["reason"])}</div>')
     parts.append("<main>")
     parts.append(f"<h1>{_e(name)} {_badge(status)}</h1>")
@@ -605,7 +605,7 @@ def thumb_img(p: Path, width: int, alt: str) -> str:
 
 def _judged_without_depth(r: LocateResult) -> bool:
     """The offline judge answered this clip without depth (its result's cap, or the batch entry's warning)."""
-    return isinstance(r.extra.get("confidence_cap"), dict) or any(JUDGE_RGB_CAUTION in str(w) for w in r.warnings)
+    return r.confidence_cap is not None or any(JUDGE_RGB_CAUTION in str(w) for w in r.warnings)
 
 
 def _segment_bar(r: LocateResult) -> str:
