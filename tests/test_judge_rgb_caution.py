@@ -14,10 +14,17 @@ from batch_helpers import tiny_clip
 from egoloc.batch import RESULT
 from egoloc.cache import read_json
 from egoloc.cli import main
-from egoloc.localize.confidence import JUDGE_RGB_CAP, JUDGE_RGB_CAUTION, capped, clip_confidence, judge_caution
+from egoloc.localize.confidence import JUDGE_RGB_CAP, JUDGE_RGB_CAUTION, capped, judge_caution
+from egoloc.localize.confidence import clip_confidence as _typed_clip_confidence
+from egoloc.result import LocateResult
 from egoloc.review.store import detail, load_output
 
 SIM = "sim:tau=0,lapse=0"
+
+
+def clip_confidence(res):
+    """The confidence of a result read as result.json is read (a dict here for brevity)."""
+    return _typed_clip_confidence(res if isinstance(res, LocateResult) else LocateResult.from_dict(res))
 
 
 def _two_hand_masks(clip: Path) -> Path:

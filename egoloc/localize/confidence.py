@@ -66,7 +66,9 @@ def judge_caution(backend: str | None, depth_seen: bool) -> dict | None:
     """The result's `confidence_cap` when the offline judge answers without depth to see, else None.
     `depth_seen`: the clip has depth (recorded or pseudo) and was tracked in 3d; in any other mode
     the judge reads only the hand's kinematics (egoloc.vlm.heuristic)."""
-    if backend != "heuristic" or depth_seen:
+    from ..vlm.registry import offline_vlm_spec   # the offline judge: the backend that needs no key or model
+
+    if depth_seen or backend != offline_vlm_spec():
         return None
     return {"value": JUDGE_RGB_CAP, "reason": JUDGE_RGB_CAUTION}
 
