@@ -16,7 +16,7 @@ import warnings
 
 from . import __version__
 from .errors import InputError, is_missing_package, missing_dependency
-from .interrupts import raise_interrupted
+from .interrupts import hold_until_exit, raise_interrupted
 
 DEBUG_HELP = "show tracebacks of unexpected errors (anywhere on the command line)"
 QUIET_HELP = "no progress on stderr (warnings, errors and the summary on stdout stay)"
@@ -75,7 +75,21 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def main(argv: list[str] | None = None) -> int:
+def run() -> None:
+    """The `egoloc` program: `main`, then exit with its status. From the moment main's work ends,
+    SIGINT and SIGTERM are held (interrupts.hold_until_exit), so a Ctrl-C as the program ends
+    leaves its exit status as it was, not a kill by the signal in Python's teardown."""
+    try:
+        rc = main(program=True)
+    except KeyboardInterrupt as e:    # a signal in the instant before main could hold it
+        hold_until_exit()
+        rc = 128 + getattr(e, "signum", signal.SIGINT)
+    sys.exit(rc)
+
+
+def main(argv: list[str] | None = None, *, program: bool = False) -> int:
+    """Run one command line; returns the exit status. `program`: called by `run` (the process
+    ends next), so the signals are held from the end of the work on."""
     # FFmpeg (inside OpenCV) prints its own lines for corrupt files; the one-line error is ours.
     os.environ.setdefault("OPENCV_FFMPEG_LOGLEVEL", "-8")
     os.environ.setdefault("OPENCV_LOG_LEVEL", "ERROR")
@@ -133,6 +147,8 @@ def main(argv: list[str] | None = None) -> int:
             raise
         return _internal(e)
     finally:
+        if program:
+            hold_until_exit()
         quiet_numpy.__exit__(None, None, None)
         if old_pw is None:
             os.environ.pop("PYTHONWARNINGS", None)
@@ -150,4 +166,4 @@ def _internal(e: BaseException) -> int:
 
 
 if __name__ == "__main__":  # pragma: no cover
-    sys.exit(main())
+    run()

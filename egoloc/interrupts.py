@@ -76,3 +76,10 @@ class signals_held:
         for s in dict.fromkeys(self.got):         # each one that came, once, to its own handler
             signal.raise_signal(s)
         return False
+
+
+def hold_until_exit(signals: Iterable[int] = (signal.SIGINT, signal.SIGTERM)) -> None:
+    """Block `signals` for the rest of the process (main thread only): the run is over, so a Ctrl-C
+    now has nothing to stop; one that arrives stays pending and is dropped at exit."""
+    if threading.current_thread() is threading.main_thread() and hasattr(signal, "pthread_sigmask"):
+        signal.pthread_sigmask(signal.SIG_BLOCK, set(signals))

@@ -196,6 +196,24 @@ def test_ctrl_c_at_random_moments_never_hides_a_finished_clip(tmp_path):
     assert listed > 0
 
 
+def test_ctrl_c_as_the_program_ends_keeps_its_exit_status(tmp_path):
+    """A Ctrl-C once the work is done (here: sent from an atexit handler, with SIGINT's handler at
+    the default, as Python's teardown leaves it) neither kills the process nor prints a traceback:
+    the exit status is the run's own."""
+    code = ("import atexit, os, signal, sys\n"
+            "def late():\n"
+            "    signal.signal(signal.SIGINT, signal.SIG_DFL)\n"
+            "    os.kill(os.getpid(), signal.SIGINT)\n"
+            "atexit.register(late)\n"
+            "sys.argv = ['egoloc', 'methods']\n"
+            "from egoloc.cli import run\n"
+            "run()\n")
+    done = subprocess.run([sys.executable, "-c", code], env=_env(tmp_path), capture_output=True, text=True,
+                          timeout=120)
+    assert done.returncode == 0, (done.returncode, done.stderr[-2000:])
+    assert "Traceback" not in done.stderr and "KeyboardInterrupt" not in done.stderr, done.stderr
+
+
 # ---- a lost worker loses only its clip ---------------------------------------------------------
 
 def test_a_worker_that_dies_costs_only_its_item():
