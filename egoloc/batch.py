@@ -25,6 +25,7 @@ from __future__ import annotations
 import csv
 import io
 import json
+import math
 import os
 import signal
 import socket
@@ -41,6 +42,7 @@ from . import __version__
 from .cache import atomic_write_json, atomic_write_text, cache_root, key_hash, read_json
 from ._native import muted_stderr
 from .errors import InputError, MissingDependency, displayable, is_missing_package, missing_dependency
+from .interrupts import again_later, in_import, signals_held
 from .result import LocateResult, Provenance, Timings, read_result
 
 RESULT = "result.json"
@@ -59,9 +61,11 @@ LOCK = "batch.lock"            # held by the batch writing to DIR (BatchLock)
 BATCH_FILES = frozenset({SUMMARY, LOG, REPORT, INTERACTIONS, LOCK})
 BATCH_SUFFIXES = frozenset({".csv", ".html", ".htm", ".log", ".json", ".jsonl", ".txt", ".md", ".lock"})
 RESERVED_SUFFIX = ".clip"
+#: summary.csv's columns, each described in docs/formats.md ("Batch files"); new ones go last,
+#: so a script that reads them by position keeps working
 SUMMARY_FIELDS = ("clip", "status", "frames", "seconds", "calls", "cost", "contact_frame", "separation_frame",
                   "contact_time_s", "separation_time_s", "action", "message", "image_tokens_gpt4o", "usd_gpt4o_est",
-                  "usd_gpt4o_mini_est")
+                  "usd_gpt4o_mini_est", "contact_timecode", "separation_timecode")
 
 
 # ---- rate limit ------------------------------------------------------------------------------
@@ -164,6 +168,8 @@ class ClipOutcome:
                 "calls": _s(self.calls), "cost": "" if self.cost is None else f"{self.cost:.6f}",
                 "contact_frame": _s(self.contact_frame), "separation_frame": _s(self.separation_frame),
                 "contact_time_s": _t(self.contact_time_s), "separation_time_s": _t(self.separation_time_s),
+                "contact_timecode": timecode(self.contact_time_s),
+                "separation_timecode": timecode(self.separation_time_s),
                 "action": self.action, "message": self.message,
                 "image_tokens_gpt4o": _s(a.get("image_tokens")),
                 "usd_gpt4o_est": "" if a.get("usd") is None else f"{a['usd']:.6f}",
@@ -187,6 +193,17 @@ def _s(v: Any) -> str:
 def _t(v: float | None) -> str:
     """Seconds with millisecond precision (what a frame time needs); empty when unknown."""
     return "" if v is None else f"{v:.3f}"
+
+
+def timecode(v: float | None) -> str:
+    """A presentation time as `HH:MM:SS.mmm` (PySceneDetect's and video editors' form), rounded
+    to the millisecond like the `_time_s` columns; empty when unknown."""
+    if v is None or not math.isfinite(v) or v < 0:
+        return ""
+    ms = int(round(v * 1000))
+    h, rem = divmod(ms, 3_600_000)
+    m, rem = divmod(rem, 60_000)
+    return f"{h:02d}:{m:02d}:{rem // 1000:02d}.{rem % 1000:03d}"
 
 
 def _num(v: Any) -> float | None:
@@ -413,8 +430,7 @@ def _fail(task: ClipTask, chash: str, message: str, secs: float) -> ClipOutcome:
 
 
 class _NoStages:
-    """Stage progress of a clip run in a worker process: nothing (only the parent writes to the
-    terminal, so lines of parallel workers never interleave)."""
+    """Stage progress nobody shows (a worker process without a channel to the parent: Ray)."""
 
     def stage(self, msg: str) -> None:
         pass
@@ -423,13 +439,44 @@ class _NoStages:
         pass
 
 
+STAGE_EVERY_S = 0.5    # a worker sends per-frame counts at most this often
+
+
+class _SentStages:
+    """Stage progress of a clip run in a worker process: sent to the parent (pool_results'
+    `on_stage`), which alone writes to the terminal, so lines of parallel workers never
+    interleave; per-frame counts at most every STAGE_EVERY_S."""
+
+    def __init__(self, queue, index: int):
+        self.queue, self.index, self._last = queue, index, 0.0
+
+    def _send(self, msg: str) -> None:
+        try:
+            self.queue.put_nowait((self.index, msg))
+        except Exception:   # progress is a courtesy: a closed channel never fails the clip
+            pass
+
+    def stage(self, msg: str) -> None:
+        self._send(msg)
+
+    def __call__(self, stage: str, i: int, n: int) -> None:
+        now = time.monotonic()
+        if i >= n or now - self._last >= STAGE_EVERY_S:
+            self._last = now
+            self._send(f"{stage} {i}/{n}")
+
+
+def _worker_stages():
+    return _SentStages(_STAGES, _ITEM) if _STAGES is not None and _ITEM is not None else _NoStages()
+
+
 def _locate(task: ClipTask, out: Path, prog=None) -> tuple[LocateResult, dict]:
     from .clip import load_clip
     from .evaluate.truth import annotator
     from .localize import locate, resolve_mode
     from .stages import client_for, track_for
 
-    prog = prog or _NoStages()
+    prog = prog or _worker_stages()
     clip = load_clip(task.clip_path, depth_dir=task.depth_dir, intrinsics=task.intrinsics)
     spec = vlm_spec_of(task.cfg)
     cfg = task.cfg if getattr(task.cfg, "vlm", None) else replace(task.cfg, vlm=spec)
@@ -492,6 +539,12 @@ class BatchResult:
     single: bool = False
 
     stopped: str | None = None             # why the batch stopped early (its remaining clips: not_run)
+    wall_s: float | None = None            # the batch's duration (its clips' seconds overlap with --jobs N)
+
+    @property
+    def clip_s(self) -> float:
+        """The clips' own seconds, summed (summary.csv's `seconds`)."""
+        return sum(o.seconds or 0.0 for o in self.outcomes)
 
     @property
     def failed(self) -> list[ClipOutcome]:
@@ -519,10 +572,11 @@ def _hms(secs: float) -> str:
 
 class Progress:
     """A batch's progress on stderr. On a terminal: one tqdm bar for the whole batch (clips done,
-    rate, ETA; the running clip's stage and the status counts beside it; failed clips printed
-    above it). Elsewhere (a log file, a pipe): one plain line per finished clip with its status,
-    elapsed time and ETA, plus, for a single clip, a line when each stage starts. Only the
-    parent process writes, so parallel workers never interleave. Quiet: nothing. Thread-safe."""
+    rate, ETA; the status counts and each running clip's stage beside it, worker processes'
+    included; failed clips printed above it). Elsewhere (a log file, a pipe): one plain line per
+    finished clip with its status, elapsed time and ETA, plus, for a single clip, a line when each
+    stage starts; never a carriage return. Only the parent process writes, so parallel workers
+    never interleave. Quiet: nothing. Thread-safe."""
 
     def __init__(self, total: int, quiet: bool = False, stream=None, bar: bool | None = None,
                  every_s: float = 30.0):
@@ -535,7 +589,9 @@ class Progress:
         self._lock = threading.RLock()
         self._t0 = time.perf_counter()
         self._last = 0.0
-        self._stage = ""
+        self._stages: dict[str, str] = {}     # running clip -> its stage, in start order
+        self._finished: set[str] = set()       # a worker's last stage may arrive after its outcome
+        self._note = ""                        # beside the bar until a clip reports a stage
         self._tq = None
         if self.bar:
             try:
@@ -564,7 +620,15 @@ class Progress:
         if self._tq is None:
             return
         counts = " ".join(f"{k} {v}" for k, v in sorted(self.counts.items()))
-        self._tq.set_postfix_str(" | ".join(x for x in (counts, self._stage) if x), refresh=True)
+        running = [f"{n}: {m}" for n, m in self._stages.items()] or ([self._note] if self._note else [])
+        self._tq.set_postfix_str(" | ".join(x for x in (counts, *running) if x), refresh=True)
+
+    def note(self, msg: str) -> None:
+        """What the batch does before any clip reports (worker processes starting): beside the
+        bar only."""
+        with self._lock:
+            self._note = msg
+            self._postfix()
 
     def for_clip(self, name: str) -> "ClipStages":
         return ClipStages(self, name)
@@ -575,7 +639,9 @@ class Progress:
         if self.quiet:
             return
         with self._lock:
-            self._stage = f"{name}: {msg}"
+            if name in self._finished:
+                return
+            self._stages[name] = msg
             if self._tq is not None:
                 self._postfix()
                 return
@@ -593,15 +659,13 @@ class Progress:
         with self._lock:
             self.done += 1
             self.counts[o.status] = self.counts.get(o.status, 0) + 1
-            self._stage = ""
+            self._stages.pop(o.clip, None)
+            self._finished.add(o.clip)
             if self.quiet:
                 return
-            found = f"contact={_s(o.contact_frame) or '-'} separation={_s(o.separation_frame) or '-'}"
             from .localize.confidence import without_caution   # said once, after the batch
 
-            message = without_caution(o.message)
-            tail = f" {message}" if message else ""
-            line = f"{shown_name(o.clip)}: {o.action} {o.status} {found} ({(o.seconds or 0):.1f}s){tail}"
+            line = done_line(o, without_caution(o.message))
             if self._tq is not None:
                 if o.status == "error":
                     self._tq.write(f"egoloc: {line}", file=self.stream)
@@ -613,11 +677,25 @@ class Progress:
             when = f"elapsed {_hms(elapsed)}" + (f", ETA {_hms(eta)}" if eta is not None and self.done < self.total else "")
             print(f"[{self.done}/{self.total}] {line} [{when}]", file=self.stream, flush=True)
 
-    def close(self) -> None:
+    def close(self, done: bool = False) -> None:
+        """End the display; `done`: the work finished without clip outcomes (`egoloc track`)."""
         with self._lock:
             if self._tq is not None:
+                if done:
+                    self._tq.update(self.total - self._tq.n)
                 self._tq.close()
                 self._tq = None
+
+
+def done_line(o: ClipOutcome, message: str | None = None) -> str:
+    """`clip: computed ok contact=3 separation=9 (0.5s)`; a failed clip: `clip: error (0.5s):
+    why` (no frames to show, and its action is its status). `message` replaces the outcome's."""
+    secs = f"({(o.seconds or 0):.1f}s)"
+    message = o.message if message is None else message
+    if o.status in ("error", NOT_RUN):
+        return f"{shown_name(o.clip)}: {o.status} {secs}" + (f": {message}" if message else "")
+    found = f"contact={_s(o.contact_frame) or '-'} separation={_s(o.separation_frame) or '-'}"
+    return f"{shown_name(o.clip)}: {o.action} {o.status} {found} {secs}" + (f" {message}" if message else "")
 
 
 class ClipStages:
@@ -754,15 +832,27 @@ def run_batch(inputs: Sequence[str], out: str | Path, cfg: Any, opts: BatchOptio
     tasks, single = plan(inputs, out, cfg, opts, run_id)
     out.mkdir(parents=True, exist_ok=True)
     lock = BatchLock(out, run_id)
-    lock.acquire()
+    outcomes: list[ClipOutcome | None] = [None] * len(tasks)
+    logged: set[int] = set()           # clips whose batch.log line is written
+    whole = False
     try:
-        return _run_locked(tasks, single, out, cfg, opts, run_id, progress)
+        with signals_held():          # a Ctrl-C now cannot leave a lock that no one releases
+            lock.acquire()
+        res = _run_locked(tasks, single, out, cfg, opts, run_id, progress, outcomes, logged)
+        whole = True
+        return res
     finally:
-        lock.release()
+        # however it stopped (Ctrl-C, SIGTERM, an error; even before a clip started or while the
+        # progress line was being cleared), what is on disk is the truth; a second Ctrl-C waits
+        with signals_held():
+            if lock.held and not single and not whole:
+                _rebuild_summary(out, tasks, outcomes, logged, run_id)
+            lock.release()
 
 
 def _run_locked(tasks: list[ClipTask], single: bool, out: Path, cfg: Any, opts: BatchOptions, run_id: str,
-                progress: Progress | None) -> BatchResult:
+                progress: Progress | None, outcomes: list, logged: set[int]) -> BatchResult:
+    started = time.monotonic()
     # the human backend asks its questions on this terminal: plain lines, no bar to redraw over them
     interactive = _interactive(cfg)
     progress = progress or Progress(len(tasks), quiet=opts.quiet,
@@ -771,8 +861,6 @@ def _run_locked(tasks: list[ClipTask], single: bool, out: Path, cfg: Any, opts: 
                  f"(method {getattr(cfg, 'method', '?')}, vlm {vlm_spec_of(cfg)}"
                  f"{' at ' + _endpoint_of(cfg, opts) if opts.base_url else ''}, executor {opts.executor}, "
                  f"jobs {opts.jobs}, run {run_id})")
-    outcomes: list[ClipOutcome | None] = [None] * len(tasks)
-    logged: set[int] = set()
     streak, stopped = [0], [None]
     found_all = bool(getattr(cfg, "finds_all", False))
     inter_rows: dict[int, dict] = {}       # clip index -> its result's interactions (interactions.csv)
@@ -834,24 +922,22 @@ def _run_locked(tasks: list[ClipTask], single: bool, out: Path, cfg: Any, opts: 
     inline = opts.executor == "local" and (opts.jobs <= 1 or len(tasks) <= 1) and timeout_s is None
     if not inline:   # workers never write to the terminal (their native libraries' lines included)
         tasks = [replace(t, quiet=True) for t in tasks]
+        if opts.executor == "local":
+            n = min(opts.jobs, len(tasks))
+            progress.note(f"starting {n} worker process{'es' if n != 1 else ''}")
 
     def fn_inline(t: ClipTask) -> ClipOutcome:
         progress.stage(t.name, "starting", line=False)
         return run_clip(t, progress.for_clip(t.name))
 
     t0 = time.monotonic()
-    whole = False
-    try:
+    try:   # a stop part-way: run_batch rebuilds the summary from disk
         execute(fn_inline if inline else run_clip, tasks, on_done, executor=opts.executor, jobs=opts.jobs,
                 ray_address=opts.ray_address, quiet=opts.quiet, on_error=on_error, adjust=share,
-                stop=lambda: stopped[0] is not None, timeout_s=timeout_s, on_lost=on_lost)
-        whole = True
+                stop=lambda: stopped[0] is not None, timeout_s=timeout_s, on_lost=on_lost,
+                on_stage=lambda i, msg: progress.stage(tasks[i].name, msg, line=False))
     finally:
         progress.close()
-        if not single and not whole:
-            # stopped early (Ctrl-C, SIGTERM, an error): what is on disk is the truth
-            with _signals_held():
-                _rebuild_summary(out, tasks, outcomes, logged, run_id)
     if stopped[0] is not None:
         print(f"egoloc: {stopped[0]}", file=sys.stderr, flush=True)
         for i, t in enumerate(tasks):
@@ -883,8 +969,9 @@ def _run_locked(tasks: list[ClipTask], single: bool, out: Path, cfg: Any, opts: 
                     pass
                 links[o.clip] = f"{t.name}/{REPORT}" if (Path(t.out_dir) / REPORT).exists() else None
                 entries.append(e)
-            write_batch_report(entries, out, links)
-    return BatchResult(out=out, outcomes=final, run_id=run_id, single=single, stopped=stopped[0])
+            write_batch_report(entries, out, links, wall_s=time.monotonic() - started)
+    return BatchResult(out=out, outcomes=final, run_id=run_id, single=single, stopped=stopped[0],
+                       wall_s=time.monotonic() - started)
 
 
 def outcome_on_disk(task: ClipTask, run_id: str) -> ClipOutcome | None:
@@ -924,22 +1011,6 @@ def _rebuild_summary(out: Path, tasks: list[ClipTask], outcomes: list, logged: s
         write_summary(out, [o for o in outcomes if o is not None])
     except OSError:    # the output folder itself is gone: nothing to write into
         pass
-
-
-class _signals_held:
-    """SIGINT and SIGTERM wait (main thread, POSIX) while the summary is rewritten after a stop:
-    a second Ctrl-C then cannot cut the rewrite short; it takes effect right after."""
-
-    def __enter__(self):
-        self.held = (threading.current_thread() is threading.main_thread() and hasattr(signal, "pthread_sigmask"))
-        if self.held:
-            self.old = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT, signal.SIGTERM})
-        return self
-
-    def __exit__(self, *exc):
-        if self.held:
-            signal.pthread_sigmask(signal.SIG_SETMASK, self.old)
-        return False
 
 
 class BatchLock:
@@ -1080,7 +1151,8 @@ def execute(fn: Callable[[Any], Any], items: Sequence[Any], on_done: Callable[[i
             executor: str = "local", jobs: int = 1, ray_address: str | None = None, quiet: bool = False,
             on_error: Callable[[int, BaseException], Any] | None = None,
             adjust: Callable[[list, int], list] | None = None, stop: Callable[[], bool] | None = None,
-            timeout_s: float | None = None, on_lost: Callable[[int, str], None] | None = None) -> None:
+            timeout_s: float | None = None, on_lost: Callable[[int, str], None] | None = None,
+            on_stage: Callable[[int, str], None] | None = None) -> None:
     """Run `fn(item)` for every item -- in this process, in `jobs` spawned worker processes, or as
     Ray tasks -- and call `on_done(i, value)` in the caller's thread as each one finishes (so the
     caller can rewrite its summary files without locks). `fn` and the items must be picklable
@@ -1089,7 +1161,8 @@ def execute(fn: Callable[[Any], Any], items: Sequence[Any], on_done: Callable[[i
     only: with a time limit even one job runs in a worker), becomes `on_error(i, exc)`.
     `adjust(items, concurrency)` may rewrite the items once the concurrency is known (rate-limit
     shares). Once `stop()` is true no further item starts (items already running finish and are
-    reported). Evaluation and batches share this one executor."""
+    reported). `on_stage(i, msg)`: what a worker process's item reports as it goes (`fn` reads
+    its reporter with `_worker_stages()`). Evaluation and batches share this one executor."""
     stop = stop or (lambda: False)
     items = list(items)
     fail = on_error or (lambda i, e: (_ for _ in ()).throw(e))
@@ -1109,7 +1182,8 @@ def execute(fn: Callable[[Any], Any], items: Sequence[Any], on_done: Callable[[i
                 return
             on_done(i, fn(it))
         return
-    results = pool_results(fn, items, min(jobs, len(items)), stop=stop, timeout_s=timeout_s, on_lost=on_lost)
+    results = pool_results(fn, items, min(jobs, len(items)), stop=stop, timeout_s=timeout_s, on_lost=on_lost,
+                           on_stage=on_stage)
     try:
         for i, v, err in results:
             # err: a worker died twice (out of memory, a segfault in a native library), ran past
@@ -1125,6 +1199,8 @@ def execute(fn: Callable[[Any], Any], items: Sequence[Any], on_done: Callable[[i
 
 _IN_TASK = False
 _SLOTS: tuple | None = None    # (pids, start times) shared with the parent: who runs which item since when
+_STAGES = None                 # a worker's queue of (item, stage) to the parent (pool_results' on_stage)
+_ITEM: int | None = None       # the item this worker runs now
 STOP_GRACE_S = 5.0             # a stopped worker unwinds within this, else it is killed
 LOST_RETRIES = 1               # an item whose worker process died is run again this many times
 POLL_S = 0.5                   # how often the parent looks for items past their time limit
@@ -1143,9 +1219,12 @@ class ItemTimeout(RuntimeError):
     """An item ran past its time limit (`--clip-timeout`): its worker was stopped."""
 
 
-def _worker_init(parent_pid: int | None = None, slots: tuple | None = None) -> None:
-    global _SLOTS
+def _worker_init(parent_pid: int | None = None, slots: tuple | None = None, stages=None) -> None:
+    global _SLOTS, _STAGES
     _SLOTS = slots
+    _STAGES = stages
+    if stages is not None:
+        stages.cancel_join_thread()   # exiting never waits on stage lines the parent has not read
     # several clips at once share the cores: each clip's track pass runs in one thread
     # (motion/stream.py), so the workers do not oversubscribe them
     os.environ.setdefault("EGOLOC_TRACK_THREADS", "1")
@@ -1153,6 +1232,8 @@ def _worker_init(parent_pid: int | None = None, slots: tuple | None = None) -> N
     # workers with SIGTERM (so a worker never records a half-done clip as failed)
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, _worker_sigterm)
+    if hasattr(signal, "pthread_sigmask"):     # started with SIGINT held (pool_results): ignored now
+        signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
     if parent_pid is not None:
         _stop_with_parent(parent_pid)
 
@@ -1174,6 +1255,9 @@ def _stop_with_parent(parent_pid: int) -> None:
 
 
 def _worker_sigterm(signum, frame) -> None:
+    if _IN_TASK and in_import(frame):    # unwound there, the stop could become the clip's ImportError
+        again_later(signum)
+        return
     if _IN_TASK:
         # once: a second SIGTERM (the pool sends its own when it sees a worker go) must not
         # interrupt the unwinding, or an atomic write could leave its temporary behind
@@ -1183,7 +1267,10 @@ def _worker_sigterm(signum, frame) -> None:
 
 
 def _worker_call(fn: Callable[[Any], Any], item: Any, index: int | None = None) -> Any:
-    global _IN_TASK
+    global _IN_TASK, _ITEM
+    _ITEM = index
+    if index is not None:
+        _worker_stages().stage("starting")
     if _SLOTS is not None and index is not None:   # the parent knows which process runs this item
         _SLOTS[1][index] = time.monotonic()
         _SLOTS[0][index] = os.getpid()
@@ -1216,6 +1303,7 @@ def _how_it_died(code: int | None) -> str:
 def pool_results(fn: Callable[[Any], Any], items: Sequence[Any], workers: int,
                  stop: Callable[[], bool] | None = None, timeout_s: float | None = None,
                  on_lost: Callable[[int, str], None] | None = None,
+                 on_stage: Callable[[int, str], None] | None = None,
                  ) -> Iterator[tuple[int, Any, BaseException | None]]:
     """Yield (index, fn(item), None) -- or (index, None, exception) -- as `workers` spawned
     processes finish the items. If the caller stops early (Ctrl-C, SIGTERM, any exception), the
@@ -1229,7 +1317,9 @@ def pool_results(fn: Callable[[Any], Any], items: Sequence[Any], workers: int,
     rebuilt and only the item that worker was running counts the loss: it runs again (at most
     LOST_RETRIES times, reported through `on_lost(index, how)`), then becomes a `WorkerLost`
     error; the items the broken pool took down with it simply run again. With `timeout_s`, an
-    item running longer has its worker stopped and becomes an `ItemTimeout` error."""
+    item running longer has its worker stopped and becomes an `ItemTimeout` error. With
+    `on_stage`, what an item's worker reports as it goes (batch stages) reaches
+    `on_stage(index, msg)` in the caller's thread."""
     import multiprocessing as mp
     from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
     from concurrent.futures.process import BrokenProcessPool
@@ -1240,9 +1330,12 @@ def pool_results(fn: Callable[[Any], Any], items: Sequence[Any], workers: int,
     since = ctx.RawArray("d", max(1, len(items)))
     losses = [0] * len(items)
     todo = list(range(len(items)))
+    stages = ctx.Queue() if on_stage is not None else None
+    poll = POLL_S if (timeout_s or stages is not None) else None
     while todo:
-        ex = ProcessPoolExecutor(max_workers=max(1, min(workers, len(todo))), mp_context=ctx,
-                                 initializer=_worker_init, initargs=(os.getpid(), (pids, since)))
+        with signals_held({signal.SIGINT}):   # the workers start with Ctrl-C held, until they ignore it
+            ex = ProcessPoolExecutor(max_workers=max(1, min(workers, len(todo))), mp_context=ctx,
+                                     initializer=_worker_init, initargs=(os.getpid(), (pids, since), stages))
         procs: dict = {}
         for i in todo:
             pids[i] = 0
@@ -1251,13 +1344,16 @@ def pool_results(fn: Callable[[Any], Any], items: Sequence[Any], workers: int,
         late: dict[int, float] = {}        # item -> when its worker was told to stop (past its limit)
         cancelled = False
         try:
-            futs = {ex.submit(_worker_call, fn, items[i], i): i for i in todo}
+            with signals_held({signal.SIGINT}):   # submit starts the worker processes
+                futs = {ex.submit(_worker_call, fn, items[i], i): i for i in todo}
             procs.update(getattr(ex, "_processes", None) or {})
             todo = []
             pending = set(futs)
             while pending:
-                done, pending = wait(pending, timeout=POLL_S if timeout_s else None, return_when=FIRST_COMPLETED)
+                done, pending = wait(pending, timeout=poll, return_when=FIRST_COMPLETED)
                 procs.update(getattr(ex, "_processes", None) or {})
+                if stages is not None:
+                    _drain(stages, on_stage)
                 for f in done:
                     i = futs[f]
                     if f.cancelled():      # not started when stop() asked for no more
@@ -1305,6 +1401,17 @@ def pool_results(fn: Callable[[Any], Any], items: Sequence[Any], workers: int,
         if stop is not None and stop():
             todo = []                      # asked to start nothing more: those are not run
         todo.sort()
+
+
+def _drain(stages, on_stage: Callable[[int, str], None]) -> None:
+    import queue
+
+    while True:
+        try:
+            i, msg = stages.get_nowait()
+        except (queue.Empty, OSError, EOFError, ValueError):
+            return
+        on_stage(i, msg)
 
 
 def _stop_late(futs: dict, pending: set, pids, since, timeout_s: float, late: dict[int, float]) -> None:

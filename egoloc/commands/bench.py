@@ -7,7 +7,10 @@ time: on a shared machine the wall time grows with other processes' load, CPU ti
 The per-stage times come from the track's own accounting. Writes DIR/bench.json."""
 from __future__ import annotations
 
-from ._args import check_fps, size
+from ..localize.types import MAX_SEED
+from ._args import bounded_int, check_fps, size
+
+MAX_REPEAT = 100        # track runs per clip (the median is reported)
 
 
 def _cpu_model() -> str:
@@ -45,15 +48,18 @@ def register(sub) -> None:
                        description="Renders a synthetic clip (not timed), then times decoding and each track "
                                    "stage (hands, lift, register, speed); with --video also a real video, "
                                    "with the default hand detector and mode. Writes DIR/bench.json.")
-    p.add_argument("--out", required=True, metavar="DIR")
-    p.add_argument("--size", type=size, default=(640, 480), metavar="WxH")
-    p.add_argument("--fps", type=float, default=30.0)
-    p.add_argument("--frames", type=int, default=90)
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--ego-motion", choices=["none", "mild", "strong"], default="strong")
+    p.add_argument("--out", required=True, metavar="DIR", help="output folder: bench.json and the rendered clip")
+    p.add_argument("--size", type=size, default=(640, 480), metavar="WxH", help="rendered image size (default 640x480)")
+    p.add_argument("--fps", type=float, default=30.0, help="rendered frame rate (default 30)")
+    p.add_argument("--frames", type=int, default=90, metavar="N", help="rendered clip length in frames (default 90)")
+    p.add_argument("--seed", type=bounded_int(0, MAX_SEED), default=0, metavar="S",
+                   help=f"seed of the rendered clip (0..{MAX_SEED}, default 0)")
+    p.add_argument("--ego-motion", choices=["none", "mild", "strong"], default="strong",
+                   help="head motion of the rendered clip (default strong: the registration's worst case)")
     p.add_argument("--registration", choices=["auto", "features", "small_gicp", "open3d"], default="auto",
                    help="ego-motion method to time (default auto: features, GICP fallback)")
-    p.add_argument("--repeat", type=int, default=1, metavar="K", help="track K times, report the median run")
+    p.add_argument("--repeat", type=bounded_int(1, MAX_REPEAT), default=1, metavar="K",
+                   help=f"track K times, report the median run (1..{MAX_REPEAT})")
     p.add_argument("--video", default=None, metavar="FILE",
                    help="also time a real video (or clip directory): the \"video\" entry of bench.json")
     p.add_argument("--threads", type=int, default=None, metavar="N",
@@ -138,8 +144,6 @@ def run(args) -> int:
 
     if args.frames < 2:
         raise InputError(f"--frames must be at least 2 (got {args.frames})")
-    if args.repeat < 1:
-        raise InputError(f"--repeat must be at least 1 (got {args.repeat})")
     check_fps(args.fps)
     duration = args.frames / args.fps
     if not 1.5 <= duration <= 600:
@@ -152,7 +156,8 @@ def run(args) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     w, h = args.size
-    print(f"rendering a {w}x{h} {args.fps:g} fps {args.frames}-frame clip ...", file=sys.stderr)
+    if not args.quiet:
+        print(f"rendering a {w}x{h} {args.fps:g} fps {args.frames}-frame clip ...", file=sys.stderr)
     t0 = time.perf_counter()
     path = render_clip(out / "bench_clip", size=(w, h), fps=args.fps, seed=args.seed,
                        ego_motion=args.ego_motion, duration_s=duration)

@@ -22,7 +22,7 @@ from .base import Backend, VLMReply, VLMRequest
 from .endpoint import (PROBE_TIMEOUT_S, ReplyRefused, bounded, check_base_url, limit_transports,
                        refuse_cross_origin_redirects, refuse_encoded_replies, safe_url, url_credentials)
 from .errors import PermanentError, TransientError
-from .retry import env_setting
+from .retry import ENV_SETTINGS, env_setting
 
 DETAILS = ("high", "low", "auto", "none")
 _REASONING_PREFIXES = ("o1", "o3", "o4", "gpt-5")   # reject temperature/top_p/max_tokens
@@ -69,8 +69,9 @@ class OpenAIBackend(Backend):
         self.detail = (detail or "high").lower()
         if self.detail not in DETAILS:
             raise InputError(f"--detail {detail!r}: use one of {', '.join(DETAILS)}")
-        if not self.timeout > 0:
-            raise InputError(f"--timeout {timeout!r}: must be positive seconds")
+        most = ENV_SETTINGS["EGOLOC_VLM_TIMEOUT"][3]     # the variable's bound: an endless wait has no deadline
+        if not 0 < self.timeout <= most:
+            raise InputError(f"--timeout {timeout!r}: must be more than 0 and at most {most:g} seconds")
         self.deadline = env_setting("EGOLOC_VLM_DEADLINE", env) or 2.0 * self.timeout
         self.max_bytes = int(env_setting("EGOLOC_VLM_MAX_BYTES", env))
         self.max_tokens = max_tokens
@@ -129,17 +130,19 @@ class OpenAIBackend(Backend):
         return safe_url(self.base_url) or "https://api.openai.com/v1"
 
     def check_endpoint(self, timeout_s: float = PROBE_TIMEOUT_S) -> None:
-        """One cheap request (GET models, no retries, `timeout_s`): any HTTP answer, an error
-        status or a redirect included, means the server is there; no answer is an InputError."""
+        """One cheap request (GET models, no retries, `timeout_s` for the whole exchange): any HTTP
+        answer, an error status, a redirect or a reply past the size cap included, means the server
+        is there; no answer is an InputError."""
         import openai
 
+        budget = None
         try:
-            with bounded(timeout_s, self.max_bytes):
+            with bounded(timeout_s, self.max_bytes) as budget:     # a drip is no answer; a flood is one
                 self._client.with_options(timeout=timeout_s, max_retries=0).models.list()
         except openai.APITimeoutError:
             raise InputError(f"VLM endpoint {self.endpoint()} did not answer within {timeout_s:g} s") from None
         except openai.APIConnectionError as e:
-            if not _too_many_redirects(e):
+            if not _too_many_redirects(e) and not (budget is not None and budget.breach == "size"):
                 raise InputError(f"cannot reach the VLM endpoint {self.endpoint()} ({_cause(e, self.redact)})") \
                     from None
         except Exception:   # an HTTP answer of any kind (404, 401, a redirect, an odd body): reachable
