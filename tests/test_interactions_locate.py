@@ -181,7 +181,19 @@ def test_perfect_observer_finds_every_interaction(two_hands, tmp_path):
 
 
 def test_offline_judge_follows_both_hands(two_hands, tmp_path):
-    res = locate_clip(two_hands, None, LocateConfig(vlm="heuristic", interactions="all"))
+    from egoloc.localize import locate
+    from egoloc.result import BracketRecord, EventRecord, Interaction, Round, Trial, TrialInteraction, read_result
+
+    typed = locate(two_hands, tmp_path / "o", LocateConfig(vlm="heuristic", interactions="all"))
+    # one family of records, from the search to result.json and back
+    assert all(isinstance(i, Interaction) and all(isinstance(t, Trial) for t in i.trials)
+               and all(isinstance(e, EventRecord) for e in i.events.values()) for i in typed.interactions)
+    assert all(isinstance(t, Trial) and all(isinstance(x, TrialInteraction) for x in t.interactions)
+               and all(isinstance(r, Round) for r in t.rounds) for t in typed.trials)
+    assert all(isinstance(e, EventRecord) for e in typed.events) and typed.hands
+    assert all(isinstance(b, BracketRecord) for brs in typed.brackets.values() for b in brs)
+    res = typed.to_dict()
+    assert read_result(tmp_path / "o" / "result.json").to_dict() == json.loads(json.dumps(res))
     assert res["status"] in ("ok", "no_contact") and not res["simulated"]
     hands = {i["hand"] for i in res["interactions"]}
     assert hands <= {"right", "left"}
@@ -246,13 +258,13 @@ def test_cli_rejects_a_bad_interactions_mode(tmp_path, capsys):
 
 def test_confidence_of_a_bracket_search_counts_a_pinned_frame_as_resolved():
     from egoloc.localize.confidence import event_confidence, interaction_confidence
+    from egoloc.result import Interaction, Round, Trial
 
     def rec(exact):
-        r = {"event": "contact", "grid_frames": [10, 14, 18, 22], "answer_ok": True, "vlm_verdict": True}
-        if exact:
-            r["exact"] = True
-        return {"contact_frame": 14, "separation_frame": None,
-                "trials": [{"contact_frame": 14, "contact_status": "ok", "rounds": [r]}]}
+        r = Round(event="contact", round=0, grid_frames=[10, 14, 18, 22], answer_ok=True, vlm_verdict=True,
+                  strategy={"exact": True} if exact else {})
+        return Interaction(contact_frame=14, separation_frame=None,
+                           trials=[Trial(contact_frame=14, contact_status="ok", rounds=[r])])
 
     assert event_confidence(rec(True), "contact").confidence == 1.0
     assert event_confidence(rec(False), "contact").confidence == 0.5
@@ -307,12 +319,12 @@ def test_confidence_marks_an_answer_far_from_the_speed_prior():
     """Certain, consecutive answers (the offline judge) still rank below when they land far from
     where the hand's speed put the event; no anchor recorded: the signal is left out."""
     from egoloc.localize.confidence import event_confidence
+    from egoloc.result import Interaction, Round, Trial
 
     def rec(frame, anchor):
-        r = {"event": "contact", "grid_frames": list(range(frame - 4, frame + 5)), "answer_ok": True}
-        if anchor is not None:
-            r["edge_anchor"] = anchor           # Round.to_dict: the strategy's keys at the top
-        return {"contact_frame": frame, "trials": [{"contact_frame": frame, "contact_status": "ok", "rounds": [r]}]}
+        r = Round(event="contact", round=0, grid_frames=list(range(frame - 4, frame + 5)), answer_ok=True,
+                  strategy={} if anchor is None else {"edge_anchor": anchor})
+        return Interaction(contact_frame=frame, trials=[Trial(contact_frame=frame, contact_status="ok", rounds=[r])])
 
     near, far, none = (event_confidence(rec(40, a), "contact") for a in (42, 52, None))
     assert near.kinematics == 1.0 and near.confidence == 1.0
@@ -345,7 +357,9 @@ def test_confidence_counts_consecutive_pictures_as_resolved():
     """Where frames repeat, a last grid of consecutive distinct pictures (stride 1 in pictures,
     6 frames apart in the clip) was answered picture by picture."""
     from egoloc.localize.confidence import event_confidence
+    from egoloc.result import Interaction, Round, Trial
 
-    r = {"event": "contact", "grid_frames": [39, 45, 51, 57, 63], "stride": 1, "answer_ok": True, "edge_anchor": 39}
-    c = event_confidence({"contact_frame": 45, "trials": [{"contact_frame": 45, "rounds": [r]}]}, "contact")
+    r = Round(event="contact", round=0, grid_frames=[39, 45, 51, 57, 63], answer_ok=True,
+              strategy={"stride": 1, "edge_anchor": 39})
+    c = event_confidence(Interaction(contact_frame=45, trials=[Trial(contact_frame=45, rounds=[r])]), "contact")
     assert c.resolution == 1.0 and 0 < c.kinematics < 1 and c.confidence > 0.5

@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 
 from egoloc.localize.confidence import clip_confidence, event_confidence
+from egoloc.result import Interaction, LocateResult, Round, Trial
 from egoloc.review.store import ReviewError, apply_update, load_output
 
 from review_helpers import ODD_NAMES, Running, make_batch
@@ -38,19 +39,23 @@ def out(batch, tmp_path):
 # ---- confidence ------------------------------------------------------------------------------
 
 def _round(event, frames, **kw):
-    return {"event": event, "grid_frames": frames, "answer_ok": True, **kw}
+    return Round(event=event, round=0, grid_frames=frames, **{"answer_ok": True, **kw})
 
 
 def _trial(c, s, rounds=(), **kw):
-    return {"contact_frame": c, "separation_frame": s, "rounds": list(rounds), **kw}
+    return Trial(contact_frame=c, separation_frame=s, rounds=list(rounds), **kw)
+
+
+def _result(**kw):
+    return LocateResult(**{"status": "ok", **kw})
 
 
 def test_confidence_rewards_agreement_and_consecutive_grids():
     fine = [_round("contact", [9, 10, 11, 12], vlm_verdict=True), _round("separation", [29, 30, 31, 32])]
-    agree = {"contact_frame": 10, "separation_frame": 30, "trials": [_trial(10, 30, fine), _trial(11, 31, fine)]}
-    spread = {"contact_frame": 10, "separation_frame": 30, "trials": [_trial(10, 30, fine), _trial(25, 31, fine)]}
+    agree = _result(contact_frame=10, separation_frame=30, trials=[_trial(10, 30, fine), _trial(11, 31, fine)])
+    spread = _result(contact_frame=10, separation_frame=30, trials=[_trial(10, 30, fine), _trial(25, 31, fine)])
     strided = [_round("contact", [0, 8, 16, 24]), _round("separation", [20, 28, 36, 44])]
-    coarse = {"contact_frame": 10, "separation_frame": 30, "trials": [_trial(10, 30, strided), _trial(10, 30, strided)]}
+    coarse = _result(contact_frame=10, separation_frame=30, trials=[_trial(10, 30, strided), _trial(10, 30, strided)])
     a, b, c = (event_confidence(r, "contact") for r in (agree, spread, coarse))
     assert a.confidence == 1.0 and a.agreement == 1.0 and a.resolution == 1.0 and a.discriminators == 1.0
     assert b.agreement == 0.5 and b.confidence < a.confidence
@@ -61,24 +66,38 @@ def test_confidence_rewards_agreement_and_consecutive_grids():
 def test_confidence_penalises_rejections_failures_and_missing_frames():
     rounds = [_round("contact", [9, 10, 11, 12], vlm_verdict=False, speed_verdict=True),
               _round("contact", [5, 6, 7, 8], error="timeout", answer_ok=False)]
-    r = {"contact_frame": 6, "separation_frame": None, "status": "no_separation",
-         "trials": [_trial(6, None, rounds, contact_status="ok", separation_status="empty")]}
+    r = _result(contact_frame=6, separation_frame=None, status="no_separation",
+                trials=[_trial(6, None, rounds, contact_status="ok", separation_status="empty")])
     c = event_confidence(r, "contact")
     assert c.discriminators == 0.5 and c.failures == 0.5 and 0 < c.confidence < 0.5
     assert event_confidence(r, "separation").confidence == 0.0
     assert clip_confidence(r).confidence == 0.0
-    assert clip_confidence({"status": "error", "contact_frame": 3, "separation_frame": 9}).confidence == 0.0
+    assert clip_confidence(_result(status="error", contact_frame=3, separation_frame=9)).confidence == 0.0
 
 
 def test_confidence_per_interaction_of_a_long_recording():
     t = [_trial(10, 20, [_round("contact", [9, 10, 11, 12]), _round("separation", [19, 20, 21, 22])])]
-    res = {"status": "ok", "contact_frame": 10, "separation_frame": 20,
-           "interactions": [{"hand": "right", "contact_frame": 10, "separation_frame": 20, "trials": t},
-                            {"hand": "left", "contact_frame": 50, "separation_frame": 70, "confidence": 0.3}]}
+    res = _result(contact_frame=10, separation_frame=20,
+                  interactions=[Interaction(hand="right", contact_frame=10, separation_frame=20, trials=t),
+                                Interaction(hand="left", contact_frame=50, separation_frame=70, confidence=0.3)])
     cc = clip_confidence(res)
     assert [round(i.confidence, 3) for i in cc.interactions] == [1.0, 0.3]
     assert cc.confidence == 0.3
-    assert clip_confidence({"status": "ok", "interactions": []}).confidence == 0.5
+    assert clip_confidence(_result(interactions=[])).confidence == 0.5
+    assert clip_confidence(_result(status="error", interactions=[])).confidence == 0.0
+
+
+def test_confidence_reads_the_records_a_result_json_reads_back_as(tmp_path):
+    """The same numbers from records made in code and from the file they are written to."""
+    fine = [_round("contact", [9, 10, 11, 12], vlm_verdict=True, speed_verdict=False),
+            _round("separation", [20, 28, 36, 44], strategy={"edge_anchor": 34, "stride": 8})]
+    res = _result(contact_frame=10, separation_frame=30, trials=[_trial(10, 30, fine), _trial(12, 40, fine)])
+    back = LocateResult.from_dict(json.loads(json.dumps(res.to_dict())))
+    a, b = clip_confidence(res), clip_confidence(back)
+    assert a.to_dict() == b.to_dict()
+    sep = a.interactions[0].events["separation"]
+    assert sep.resolution == 0.0 and sep.kinematics == pytest.approx(0.625) and sep.agreement == 0.5
+    assert a.interactions[0].events["contact"].discriminators == 0.5
 
 
 # ---- review.json -----------------------------------------------------------------------------
@@ -98,8 +117,8 @@ def test_update_saves_atomically_with_history_and_keeps_the_result(out):
     o = it.original[0]
     old = os.umask(0o027)
     try:
-        rv = apply_update(it, {"interactions": [{"contact_frame": o["contact_frame"] + 1,
-                                                 "separation_frame": o["separation_frame"], "accepted": True}],
+        rv = apply_update(it, {"interactions": [{"contact_frame": o.contact_frame + 1,
+                                                 "separation_frame": o.separation_frame, "accepted": True}],
                                "note": "hand hidden <b>"}, "ana")
     finally:
         os.umask(old)
@@ -110,20 +129,20 @@ def test_update_saves_atomically_with_history_and_keeps_the_result(out):
     assert dt.datetime.fromisoformat(saved["time"]).tzinfo is not None
     assert saved["interactions"][0]["decision"] == "corrected"
     ch = saved["history"][-1]["changes"]
-    assert {"interaction": 0, "field": "contact_frame", "from": o["contact_frame"], "to": o["contact_frame"] + 1} in ch
+    assert {"interaction": 0, "field": "contact_frame", "from": o.contact_frame, "to": o.contact_frame + 1} in ch
     assert any(c["field"] == "note" and c["to"] == "hand hidden <b>" for c in ch)
     assert (it.out_dir / "result.json").read_bytes() == before
     assert not [q for q in it.out_dir.iterdir() if q.name.endswith(".tmp")]
     # back to the result's frames, then "no interaction": each change is one more history entry
-    apply_update(it, {"interactions": [{**{k: o[k] for k in ("contact_frame", "separation_frame")}, "accepted": True}],
+    apply_update(it, {"interactions": [{**o.to_dict(("contact_frame", "separation_frame")), "accepted": True}],
                       "note": "hand hidden <b>"}, "ana")
-    rv = apply_update(it, {"interactions": [{**{k: o[k] for k in ("contact_frame", "separation_frame")},
+    rv = apply_update(it, {"interactions": [{**o.to_dict(("contact_frame", "separation_frame")),
                                              "accepted": True, "rejected": True}], "note": ""}, "bo")
     assert [h["reviewer"] for h in rv["history"]] == ["ana", "ana", "bo"]
     assert rv["interactions"][0]["decision"] == "rejected"
     # a reloaded queue sees the saved state
     again = {x.name: x for x in load_output(out)}[it.name]
-    assert again.current()[0]["rejected"] is True and again.reviewed()
+    assert again.current()[0].rejected is True and again.reviewed()
 
 
 @pytest.mark.parametrize("row, msg", [
@@ -223,7 +242,7 @@ def test_review_json_that_is_a_link_is_not_written_through(out, tmp_path):
     it.review = None
     o = it.original[0]
     with pytest.raises(ReviewError, match="symbolic link"):
-        apply_update(it, {"interactions": [{**{k: o[k] for k in ("contact_frame", "separation_frame")},
+        apply_update(it, {"interactions": [{**o.to_dict(("contact_frame", "separation_frame")),
                                             "accepted": True}]}, "x")
     assert target.read_text() == "{}"
 
@@ -240,9 +259,9 @@ def test_export_is_what_evaluate_reads_as_truth(out, batch, tmp_path):
     a, b, c = (items[n] for n in ODD_NAMES)
     oa, ob = a.original[0], b.original[0]
     n = a.num_frames
-    new_a = {"contact_frame": max(0, oa["contact_frame"] - 3), "separation_frame": min(n - 1, oa["separation_frame"] + 2)}
+    new_a = {"contact_frame": max(0, oa.contact_frame - 3), "separation_frame": min(n - 1, oa.separation_frame + 2)}
     apply_update(a, {"interactions": [{**new_a, "accepted": True}], "note": "moved"}, "ana")
-    apply_update(b, {"interactions": [{"contact_frame": ob["contact_frame"], "separation_frame": ob["separation_frame"],
+    apply_update(b, {"interactions": [{"contact_frame": ob.contact_frame, "separation_frame": ob.separation_frame,
                                        "accepted": True}]}, "ana")
     dest = tmp_path / "export"
     r = subprocess.run(EGOLOC + ["review", str(out), "--export", str(dest)], capture_output=True, text=True)
@@ -269,14 +288,14 @@ def test_export_is_what_evaluate_reads_as_truth(out, batch, tmp_path):
         (new_a["contact_frame"], new_a["separation_frame"])
     assert truth[b.name] == (saved[b.name]["contact_frame"], saved[b.name]["separation_frame"])
     oc = c.original[0]
-    assert truth[c.name] == (oc["contact_frame"], oc["separation_frame"])
+    assert truth[c.name] == (oc.contact_frame, oc.separation_frame)
 
 
 def test_export_of_no_interaction_and_of_many_interactions(out, tmp_path):
     items = {it.name: it for it in load_output(out)}
     a = items[ODD_NAMES[0]]
     o = a.original[0]
-    apply_update(a, {"interactions": [{**{k: o[k] for k in ("contact_frame", "separation_frame")},
+    apply_update(a, {"interactions": [{**o.to_dict(("contact_frame", "separation_frame")),
                                        "accepted": True, "rejected": True}]}, "ana")
     # a recording with two interactions: the second is rejected, the first moved
     b = items[ODD_NAMES[1]]
@@ -381,14 +400,14 @@ def test_a_single_result_folder_is_reviewed_and_exported(out, tmp_path):
     items = load_output(one)
     assert len(items) == 1 and items[0].out_dir == one.resolve() and items[0].source is not None
     o = items[0].original[0]
-    apply_update(items[0], {"interactions": [{"contact_frame": o["contact_frame"],
-                                              "separation_frame": o["separation_frame"] - 1}]}, "x")
+    apply_update(items[0], {"interactions": [{"contact_frame": o.contact_frame,
+                                              "separation_frame": o.separation_frame - 1}]}, "x")
     assert (one / "review.json").is_file()
     dest = tmp_path / "e"
     r = subprocess.run(EGOLOC + ["review", str(one), "--export", str(dest)], capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
     ann = json.loads((dest / items[0].name / "annotation.json").read_text())
-    assert ann["separation_frame"] == o["separation_frame"] - 1 and ann["source"] == "review"
+    assert ann["separation_frame"] == o.separation_frame - 1 and ann["source"] == "review"
 
 
 def test_a_video_clip_is_served_by_timestamp_and_exported_as_a_link(tmp_path):
@@ -518,7 +537,7 @@ def test_a_signal_stops_the_review_server_with_its_exit_status(out, sig, rc):
 def test_a_hand_edited_review_json_is_checked_on_load(out, tmp_path, edit, msg):
     items = load_output(out)
     it = items[0]
-    rows = it.current()
+    rows = [r.to_dict() for r in it.current()]
     rows[0].update(accepted=True)
     apply_update(it, {"interactions": rows}, "me")
     rp = it.out_dir / "review.json"

@@ -123,22 +123,13 @@ def _fmt(v: Any, nd: int = 2) -> str:
     return _e(v)
 
 
-def _verdict(v: Any, raw: str | None = None) -> str:
+def _verdict(v: bool | None, raw: str | None = None) -> str:
+    """A discriminator's verdict (`Round.vlm_verdict` / `speed_verdict`): yes, no, or not asked
+    (None; with the answer shown when one came back unusable)."""
     if v is None:
         if raw:
             return f'<span class="na">no usable answer</span> <code>{_e(raw)}</code>'
         return '<span class="na">not asked</span>'
-    if isinstance(v, dict):
-        ok = v.get("ok", v.get("accepted", v.get("verdict")))
-        note = v.get("detail") or v.get("reason") or v.get("answer") or ""
-        return _verdict(ok) + (f" <span class='sub'>({_e(note)})</span>" if note not in ("", None) else "")
-    if isinstance(v, str):
-        low = v.strip().lower()
-        if low in ("yes", "y", "true", "accept", "accepted", "pass", "ok"):
-            return '<span class="yes">yes</span>'
-        if low in ("no", "n", "false", "reject", "rejected", "fail"):
-            return '<span class="no">no</span>'
-        return _e(v)
     return '<span class="yes">yes</span>' if v else '<span class="no">no</span>'
 
 
@@ -241,8 +232,8 @@ def clip_report_html(result: LocateResult | dict, out_dir: Path, segment_mp4: st
     if result.simulated:
         parts.append('<div class="banner">SIMULATED &mdash; answers come from the simulated observer (it reads the '
                      'ground truth); these numbers are not a VLM\'s</div>')
-    cap = result.extra.get("confidence_cap")
-    if isinstance(cap, dict) and cap.get("reason"):   # the offline judge on video without depth
+    cap = result.confidence_cap
+    if cap is not None and cap.get("reason"):   # the offline judge on video without depth
         parts.append(f'<div class="banner caution">{_e(cap["reason"])}</div>')
     parts.append("<main>")
     parts.append(f"<h1>{_e(name)} {_badge(status)}</h1>")
@@ -614,7 +605,7 @@ def thumb_img(p: Path, width: int, alt: str) -> str:
 
 def _judged_without_depth(r: LocateResult) -> bool:
     """The offline judge answered this clip without depth (its result's cap, or the batch entry's warning)."""
-    return isinstance(r.extra.get("confidence_cap"), dict) or any(JUDGE_RGB_CAUTION in str(w) for w in r.warnings)
+    return r.confidence_cap is not None or any(JUDGE_RGB_CAUTION in str(w) for w in r.warnings)
 
 
 def _segment_bar(r: LocateResult) -> str:
