@@ -6,6 +6,11 @@ Size bounds: OpenAI's high-detail mode first shrinks an image to fit 2048x2048 a
 it so that its short side is at most 768 px. Every image made here already satisfies both
 (long side <= 2048, short side <= 768), so the model sees exactly the pixels we send and the
 numbers keep the size we drew them at.
+
+Crops (`crop_box`, `send_width`): a tile may show a crop around the tracked hand instead of the
+whole frame, because a fingertip touch is a few pixels in a whole frame shrunk to a grid tile.
+The crop keeps the frame's aspect ratio (a grid's tiles share one size), is at most
+CROP_MAX_FRAC of the frame's width, and is sent at >= MIN_TILE_LONG_SIDE px on its long side.
 """
 from __future__ import annotations
 
@@ -146,6 +151,13 @@ def build_grid(images: Sequence[np.ndarray], labels: Sequence[str] | None = None
     return out
 
 
+def tile_size(images: Sequence[np.ndarray], tile_width: int | None = None) -> list[int]:
+    """[w, h] of each tile of `build_grid(images, tile_width=tile_width)` as sent."""
+    h0, w0 = images[0].shape[:2]
+    lay = grid_layout(len(images), w0, h0, tile_width)
+    return [int(lay.tile_w), int(lay.tile_h)]
+
+
 def frame_image(rgb: np.ndarray, width: int | None = None) -> np.ndarray:
     """One frame for the discriminator: unlabelled, resized to `width` (default native) and
     shrunk to the same bounds as a grid."""
@@ -187,3 +199,89 @@ def min_tile_width(frame_w: int, frame_h: int, min_long: int = MIN_TILE_LONG_SID
     if w >= h:
         return int(min_long)
     return int(math.ceil(min_long * w / h))
+
+
+# ---- crops around the hand ------------------------------------------------------------------
+
+CROP_MAX_FRAC = 1 / 3       # the widest crop, of the frame's width (wider gains little over the frame)
+CROP_MIN_FRAC = 1 / 6       # the narrowest: a small hand still shows what lies around it
+CROP_MARGIN = 0.5           # the hand box grows by this share of its longer side on every side:
+                            # the fingertips and the object they touch sit at the box's edge
+NOMINAL_HAND_FRAC = 0.12    # the hand box's side, of the frame's width, when only its centre is known
+
+Box = tuple[int, int, int, int]     # x0, y0, x1, y1 in frame px, half-open
+
+
+def box_union(a: Box | None, b: Box | None) -> Box | None:
+    if a is None or b is None:
+        return a if b is None else b
+    return (min(a[0], b[0]), min(a[1], b[1]), max(a[2], b[2]), max(a[3], b[3]))
+
+
+def centre_box(cx: float, cy: float, frame_w: int, frac: float = NOMINAL_HAND_FRAC) -> Box:
+    """The hand box assumed around a hand centre (a track that keeps no mask or landmarks)."""
+    half = frac * frame_w / 2
+    return (int(math.floor(cx - half)), int(math.floor(cy - half)), int(math.ceil(cx + half)), int(math.ceil(cy + half)))
+
+
+def crop_box(frame_w: int, frame_h: int, hand: Box, near: Box | None = None) -> Box | None:
+    """The crop a tile shows around `hand` (its box in frame px) and `near` (the region of the
+    object it touches, where known): the hand box grown by CROP_MARGIN, joined with `near`, in
+    the frame's aspect ratio, CROP_MIN_FRAC..CROP_MAX_FRAC of the frame's width, inside the frame.
+    It always contains the hand box; as much of the rest as fits, centred on it. None (show the
+    whole frame) when the hand box itself is larger than the largest crop or lies outside the frame."""
+    W, H = int(frame_w), int(frame_h)
+    x0, y0 = max(0, int(hand[0])), max(0, int(hand[1]))
+    x1, y1 = min(W, int(hand[2])), min(H, int(hand[3]))
+    if x1 <= x0 or y1 <= y0:
+        return None
+    cw_max = int(W * CROP_MAX_FRAC)
+    ch_max = int(cw_max * H / W)
+    if x1 - x0 > cw_max or y1 - y0 > ch_max:
+        return None
+    m = CROP_MARGIN * max(x1 - x0, y1 - y0)
+    want = box_union((int(x0 - m), int(y0 - m), int(math.ceil(x1 + m)), int(math.ceil(y1 + m))), near)
+    need_w = max(want[2] - want[0], (want[3] - want[1]) * W / H)
+    cw = int(min(cw_max, max(math.ceil(W * CROP_MIN_FRAC), math.ceil(need_w))))
+    ch = min(H, max(1, int(round(cw * H / W))))
+    if ch < y1 - y0:            # rounding: the crop is never shorter than the hand
+        ch = y1 - y0
+
+    def place(lo: int, hi: int, w_lo: int, w_hi: int, size: int, limit: int) -> int:
+        start = (w_lo + w_hi - size) // 2                # centred on what it should show
+        start = min(max(start, hi - size), lo)           # ... but holding the whole hand
+        return min(max(start, 0), limit - size)          # ... inside the frame
+
+    cx0 = place(x0, x1, want[0], want[2], cw, W)
+    cy0 = place(y0, y1, want[1], want[3], ch, H)
+    return (cx0, cy0, cx0 + cw, cy0 + ch)
+
+
+def send_width(img_w: int, img_h: int, width: int | None = None, min_long: int = MIN_TILE_LONG_SIDE) -> int:
+    """The width a crop of `img_w` x `img_h` px is sent at: `width` (the size policy; None: its
+    own), raised until its long side is at least `min_long` px. Why: a crop is small in pixels,
+    and a model judges a fingertip on the pixels it gets (a 3x3 grid of 320 x 240 tiles is
+    968 x 728, within the bounds)."""
+    w = int(width) if width is not None else int(img_w)
+    if img_w >= img_h:
+        need = int(min_long)
+    else:
+        need = int(math.ceil(min_long * img_w / img_h))
+    return max(w, need)
+
+
+@dataclass(frozen=True)
+class Tile:
+    """What one tile shows: the image (a crop, or the whole frame) and its crop box in frame px
+    (None: the whole frame)."""
+
+    image: np.ndarray
+    crop: Box | None = None
+
+
+def crop_tile(rgb: np.ndarray, box: Box | None) -> Tile:
+    """The tile of frame `rgb` for crop `box` (None: the whole frame)."""
+    if box is None:
+        return Tile(rgb, None)
+    x0, y0, x1, y1 = (int(v) for v in box)
+    return Tile(rgb[y0:y1, x0:x1], (x0, y0, x1, y1))

@@ -179,6 +179,10 @@ class Round(_Record):
     image_size: list[int] | None = None       # [w, h] of the grid image sent (cost accounting)
     state_image_size: list[int] | None = None  # [w, h] of the discriminator's frame, when asked
     state_image: str | None = None             # that frame as shown, relative to the output folder (saved runs)
+    tile_size: list[int] | None = None         # [w, h] of each grid tile as sent (crops on)
+    tile_crops: list[list[int] | None] | None = None   # per tile: its crop [x0, y0, x1, y1) in frame px,
+                                                       # null = the whole frame (crops on)
+    state_crop: list[int] | None = None        # the discriminator frame's crop (crops on, hand tracked)
     grid_contains_truth: bool | None = None   # filled AFTER localization, for reporting only
     grid_distance_to_truth: int | None = None
     layout: tuple[str, ...] | None = field(**_LAYOUT)
@@ -187,8 +191,10 @@ class Round(_Record):
         "event": "str", "round": "int", "grid_frames": "list", "grid_image": "str?", "answer_tile": "int?",
         "answer_frame": "int?", "estimate": "int?", "vlm_verdict": "bool?", "speed_verdict": "bool?",
         "accepted": "bool?", "speed": "num?", "image_size": "list?", "state_image_size": "list?",
-        "state_image": "str?", "raw": "str?", "vlm_raw": "str?", "error": "str?"}
-    OPTIONAL: ClassVar[frozenset[str]] = frozenset({"state_image"})   # written only when saved
+        "state_image": "str?", "raw": "str?", "vlm_raw": "str?", "error": "str?", "tile_size": "list?",
+        "tile_crops": "list?", "state_crop": "list?"}
+    # written only when saved (state_image) or when tiles may be crops (the rest)
+    OPTIONAL: ClassVar[frozenset[str]] = frozenset({"state_image", "tile_size", "tile_crops", "state_crop"})
 
     @property
     def extra(self) -> dict[str, Any]:

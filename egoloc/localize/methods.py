@@ -52,6 +52,9 @@ class Sampling(Entry):
 
 # ---- configs ---------------------------------------------------------------------------------
 
+CROP_MODES = ("auto", "on", "off")
+
+
 def _check(ok: bool, field: str, problem: str) -> None:
     if not ok:
         raise ConfigError(field, problem)
@@ -90,9 +93,11 @@ class EgoLocConfig:
     max_calls_per_event: int = opt(4, "VLM questions per event (adaptive sampling, every-interaction search)")
     anchor_edge: str = opt("clip", "fast, adaptive: anchor -> edge of its slow run: none, clip or rel:F")
     edge_gap_s: float = opt(0.0, "fast, adaptive: non-slow seconds a slow run may skip over")
+    crop: str = opt("auto", "tiles cropped around the tracked hand: auto (every-interaction search only), on, off")
 
     def validate(self) -> None:
         _check_anchor_edge(self.anchor_edge)
+        _check(str(self.crop) in CROP_MODES, "crop", f"must be {', '.join(CROP_MODES)} (got {self.crop!r})")
         _check_grid(self.n_adj)
         _check(int(self.n_key) >= 1, "n_key", f"must be at least 1 (N_key; got {self.n_key})")
         _check(0 < float(self.mu_vel) <= 1, "mu_vel", f"must be in (0, 1] (got {self.mu_vel})")

@@ -10,6 +10,12 @@ answer among them would be arbitrary. So strategies work on PICTURE indices 0..P
 first frame of its run of repeats (`pictures`); `speed`, `num_frames` and `fps` are those of
 the pictures, and `to_clip_frames` turns a finished trial back into clip frame numbers. Without
 repeats the two numberings are the same.
+
+Crops (`tiles`, the one entry point for what a tile shows): in the every-interaction search a
+tile is a crop around the hand asked about where it is tracked (grid.crop_box), else the whole
+frame; the method option `crop` (auto: every-interaction search only; on; off) decides. The
+hand box comes from the clip's hand masks, else the track's landmarks, else a box of
+grid.NOMINAL_HAND_FRAC around the track's hand centre.
 """
 from __future__ import annotations
 
@@ -77,6 +83,7 @@ class Session:
     image_sizes: list[list[int]] = field(default_factory=list)   # [w, h] of every image sent (cost)
     slot: str = "i0"                # the interaction (or bracket) the images saved now belong to
     last_state_image: str | None = None     # the image of the last state question asked by name
+    last_state_crop: list[int] | None = None   # its crop box in frame px (None: the whole frame)
 
     def __post_init__(self) -> None:
         if not self.pictures:
@@ -165,6 +172,94 @@ class Session:
         """The name (image_name) of an image shown now, in this search's slot and hand."""
         return image_name(self.slot, self.image_hand, event, trial, round, kind)
 
+    @property
+    def crops(self) -> bool:
+        """Whether tiles are crops around the hand: the `crop` option (methods without it: off)."""
+        mode = str(getattr(self.cfg, "crop", "off"))
+        if mode == "auto":
+            from .methods import METHODS
+
+            m = METHODS.find(self.cfg.method)
+            return bool(m is not None and m.finds_all(self.cfg.interactions))
+        return mode == "on"
+
+    def _hand_track(self):
+        """The per-hand curves of the hand asked about, else None (the track's own curves)."""
+        return (self.track.hands or {}).get(self.hand) if self.hand in HANDS else None
+
+    def hand_box(self, p: int) -> G.Box | None:
+        """The box (frame px) of the hand asked about in picture `p`, None where it is not tracked:
+        the bounding box of its mask, else of its landmarks, else a nominal box around its centre."""
+        f = self.clip_frame(p)
+        ht = self._hand_track()
+        src = ht if ht is not None else self.track
+        det = getattr(src, "hand_detected", None)
+        if det is None or f >= len(det) or not bool(det[f]):
+            return None
+        m = self._hand_mask(f)
+        if m is not None:
+            import cv2
+
+            x, y, w, h = cv2.boundingRect(np.ascontiguousarray(m).astype(np.uint8))
+            if w > 0 and h > 0:
+                return (int(x), int(y), int(x + w), int(y + h))
+        lm = getattr(self.track, "hand_landmarks", None) if ht is None else None
+        if lm is not None and np.isfinite(lm[f]).all():
+            return (int(np.floor(lm[f][:, 0].min())), int(np.floor(lm[f][:, 1].min())),
+                    int(np.ceil(lm[f][:, 0].max())) + 1, int(np.ceil(lm[f][:, 1].max())) + 1)
+        px = getattr(src, "hand_px", None)
+        if px is not None and np.isfinite(px[f]).all():
+            return G.centre_box(float(px[f][0]), float(px[f][1]), int(self.clip.width))
+        return None
+
+    def _hand_mask(self, f: int) -> np.ndarray | None:
+        """The clip's mask of the hand asked about in frame f (masks_<hand>/, else masks/ when it
+        is the tracked hand's), or None."""
+        clip = self.clip
+        files = getattr(clip, "hand_mask_files", None) or {}
+        if self.hand in files:
+            return clip.mask(f, self.hand)
+        tracked = (getattr(self.track, "diagnostics", None) or {}).get("hand")
+        if getattr(clip, "mask_files", None) and (self.hand is None or self.hand == tracked or tracked not in HANDS):
+            return clip.mask(f)
+        return None
+
+    def tiles(self, frames: list[int]) -> list[G.Tile]:
+        """What each of `frames` (pictures) is shown as: a crop around the hand where `crops` is
+        on and the hand is tracked there, else the whole frame. Every question's images (grids,
+        state frames, pairs) are made from these."""
+        imgs = self.images(frames)
+        if not self.crops:
+            return [G.Tile(im) for im in imgs]
+        W, H = int(self.clip.width), int(self.clip.height)
+        out = []
+        for p, im in zip(frames, imgs):
+            hb = self.hand_box(p)
+            out.append(G.crop_tile(im, None if hb is None else G.crop_box(W, H, hb)))
+        return out
+
+    @staticmethod
+    def _send_width(tiles: list[G.Tile], width: int | None) -> int | None:
+        """The tile width for `tiles` under the size policy `width`: a crop among them is sent at
+        >= grid.MIN_TILE_LONG_SIDE px on its long side (grid.send_width)."""
+        crop = next((t for t in tiles if t.crop is not None), None)
+        if crop is None:
+            return width
+        h, w = crop.image.shape[:2]
+        return G.send_width(w, h, width)
+
+    def _grid(self, frames: list[int], n_tiles: int) -> tuple[np.ndarray, list[G.Tile], list[int]]:
+        """The numbered grid of `frames`, its tiles and the size [w, h] each tile is sent at."""
+        tiles = self.tiles(frames)
+        tw = self._send_width(tiles, self._tile_width(n_tiles))
+        images = [t.image for t in tiles]
+        img = G.build_grid(images, tile_width=tw)
+        return img, tiles, G.tile_size(images, tw)
+
+    def _crop_record(self, tiles: list[G.Tile]) -> list | None:
+        """Each tile's crop box (null: the whole frame), or None where crops are off."""
+        return [None if t.crop is None else list(t.crop) for t in tiles] if self.crops else None
+
     def _save(self, name: str, png: bytes) -> str | None:
         if self.out_dir is None or not self.cfg.save_artifacts:
             return None
@@ -178,10 +273,12 @@ class Session:
         ``ask_tile(event, frames, trial, name, rnd)`` still works; its name is not used."""
         if isinstance(rnd, str) and older:
             rnd = older[0]
-        img = G.build_grid(self.images(frames), tile_width=self._tile_width(len(frames)))
+        img, tiles, tile_size = self._grid(frames, len(frames))
         png = G.encode_png(img)
         rnd.grid_image = self._save(self.image(event, trial, rnd.round), png)
         rnd.image_size = [int(img.shape[1]), int(img.shape[0])]
+        rnd.tile_crops = self._crop_record(tiles)
+        rnd.tile_size = tile_size if rnd.tile_crops is not None else None
         self.image_sizes.append(rnd.image_size)
         self.tile_calls += 1
         kw = {"hand": self.hand} if self.hand is not None else {}
@@ -213,10 +310,13 @@ class Session:
         """The VLM discriminator on one frame: True = the state after `event` is visible, None =
         no usable answer. The frame shown is saved as the round's state image (`name` for a
         question outside any round)."""
-        img = G.frame_image(self.images([frame])[0], self.cfg.tile_width)
+        tile = self.tiles([frame])[0]
+        img = G.frame_image(tile.image, self._send_width([tile], self.cfg.tile_width))
         png = G.encode_png(img)
+        self.last_state_crop = None if tile.crop is None else list(tile.crop)
         if rnd is not None:
             rnd.state_image_size = [int(img.shape[1]), int(img.shape[0])]
+            rnd.state_crop = self.last_state_crop
             rnd.state_image = self._save(self.image(event, trial, rnd.round, "state"), png)
         elif name:
             self.last_state_image = self._save(name, png)
@@ -231,7 +331,7 @@ class Session:
     def ask_pair(self, a: int, b: int, trial: int, name: str | None = None) -> tuple[str | None, dict]:
         """The state question on frames a < b side by side: "contact", "separation", "neither",
         or None (no usable answer); with the record of what was shown and answered."""
-        img = G.build_grid(self.images([a, b]), tile_width=self._tile_width(2))   # the grids' size policy
+        img, tiles, tile_size = self._grid([a, b], 2)   # the grids' size policy
         png = G.encode_png(img)
         rel = self._save(name, png) if name else None
         self.image_sizes.append([int(img.shape[1]), int(img.shape[0])])
@@ -240,5 +340,9 @@ class Session:
         ans = self.client.judge_pair(png, self.clip_frame(a), self.clip_frame(b), trial, **kw)
         value = ans.value if ans.ok else None
         return value, {"frames": [int(a), int(b)], "image": rel, "image_size": [int(img.shape[1]), int(img.shape[0])],
-                       "answer": value, "raw": ans.raw,
+                       **self._pair_crops(tiles, tile_size), "answer": value, "raw": ans.raw,
                        "error": ans.error, "cached": bool(getattr(ans, "cached", False))}
+
+    def _pair_crops(self, tiles: list[G.Tile], tile_size: list[int]) -> dict:
+        crops = self._crop_record(tiles)
+        return {} if crops is None else {"tile_size": tile_size, "crops": crops}
