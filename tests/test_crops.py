@@ -1,0 +1,151 @@
+"""Tiles a model can judge: a crop around the tracked hand (at most 1/3 of the frame's width,
+sent at >= 320 px on its long side), the whole frame where the hand is not tracked, and the
+rounds' record of each image's size and crop box (DESIGN §9, "Image scale")."""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from egoloc import grid as G
+from egoloc.localize import LocateConfig, locate_clip
+from egoloc.localize.session import Session
+
+
+def _contains(outer, inner) -> bool:
+    return outer[0] <= inner[0] and outer[1] <= inner[1] and outer[2] >= inner[2] and outer[3] >= inner[3]
+
+
+@pytest.mark.parametrize("W,H", [(640, 480), (1920, 1080), (480, 640), (96, 72)])
+def test_crop_box_is_at_most_a_third_and_holds_the_hand(W, H):
+    rng = np.random.default_rng(W + H)
+    for _ in range(300):
+        bw, bh = rng.integers(1, max(2, W // 3)), rng.integers(1, max(2, int(W / 3 * H / W)))
+        x0, y0 = rng.integers(0, W - bw + 1), rng.integers(0, H - bh + 1)
+        hand = (int(x0), int(y0), int(x0 + bw), int(y0 + bh))
+        near = None
+        if rng.random() < 0.5:                      # an object region beside the hand
+            ox, oy = rng.integers(0, W - 10), rng.integers(0, H - 10)
+            near = (int(ox), int(oy), int(ox + 10), int(oy + 10))
+        box = G.crop_box(W, H, hand, near)
+        if box is None:                             # only a hand taller than the largest crop
+            assert bh > int(int(W * G.CROP_MAX_FRAC) * H / W)
+            continue
+        cw, ch = box[2] - box[0], box[3] - box[1]
+        assert cw <= W / 3 and _contains(box, hand)
+        assert 0 <= box[0] and 0 <= box[1] and box[2] <= W and box[3] <= H
+        assert cw >= int(W * G.CROP_MIN_FRAC)
+        assert ch == pytest.approx(cw * H / W, abs=1.0) or ch == bh   # the frame's aspect ratio
+
+
+def test_crop_box_takes_in_the_touched_object_and_refuses_a_huge_hand():
+    W, H = 640, 480
+    hand = (300, 200, 340, 240)
+    obj = (345, 215, 380, 245)
+    box = G.crop_box(W, H, hand, obj)
+    assert _contains(box, hand) and _contains(box, obj)
+    assert G.crop_box(W, H, (0, 0, 300, 100)) is None           # wider than a third: the whole frame
+    assert G.crop_box(W, H, (700, 10, 720, 30)) is None         # outside the frame
+    # a far object cannot stretch the crop past a third; the hand stays in it
+    box = G.crop_box(W, H, hand, (0, 0, 10, 10))
+    assert box[2] - box[0] <= W / 3 and _contains(box, hand)
+
+
+@pytest.mark.parametrize("cw,ch,width", [(32, 24, None), (213, 160, None), (213, 160, 160), (640, 360, 320),
+                                         (60, 80, None), (24, 32, 100)])
+def test_a_crop_is_sent_at_320_px_or_more(cw, ch, width):
+    w = G.send_width(cw, ch, width)
+    long_side = max(w, w * ch / cw)
+    assert long_side >= G.MIN_TILE_LONG_SIDE - 1e-9
+    for n in (1, 2, 4, 8, 9):                  # up to a 3x3 grid the bounds leave 320 px
+        size = G.tile_size([np.zeros((ch, cw, 3), np.uint8)] * n, w)
+        assert max(size) >= G.MIN_TILE_LONG_SIDE - 1
+
+
+# ---- the session's tiles on a hand that is tracked in some frames only ---------------------
+
+def _session(detected, crop="auto", interactions="all", landmarks=False):
+    n, W, H = len(detected), 640, 480
+    frames = {i: np.full((H, W, 3), i, np.uint8) for i in range(n)}
+    px = np.array([[320.0 + 5 * i, 240.0] if d else [np.nan, np.nan] for i, d in enumerate(detected)])
+    lm = None
+    if landmarks:
+        lm = np.full((n, 21, 2), np.nan)
+        for i, d in enumerate(detected):
+            if d:
+                lm[i] = [[300 + j, 220 + j] for j in range(21)]     # a 21 x 21 px hand
+    clip = SimpleNamespace(num_frames=n, fps=10.0, width=W, height=H, mask_files=None, hand_mask_files={},
+                           read_frames=lambda idx: {i: frames[i] for i in idx})
+    track = SimpleNamespace(hand_detected=np.array(detected), hand_px=px, hand_landmarks=lm, hands=None,
+                            speed=np.zeros(n), diagnostics={"hand": "right"})
+    cfg = LocateConfig(vlm="sim", interactions=interactions, crop=crop)
+    return Session(clip, track, None, cfg)
+
+
+def test_untracked_frames_are_whole_frames_and_tracked_ones_crops():
+    ss = _session([True, False, True, False])
+    assert ss.crops
+    tiles = ss.tiles([0, 1, 2, 3])
+    assert [t.crop is None for t in tiles] == [False, True, False, True]
+    assert tiles[1].image.shape == (480, 640, 3)                     # the whole frame
+    for t, cx in ((tiles[0], 320.0), (tiles[2], 330.0)):
+        hand = G.centre_box(cx, 240.0, 640)
+        assert _contains(t.crop, hand) and t.crop[2] - t.crop[0] <= 640 / 3
+        assert t.image.shape[:2] == (t.crop[3] - t.crop[1], t.crop[2] - t.crop[0])
+    # a grid of them: every tile sent at the crop's size policy, >= 320 px long
+    img, tiles, size = ss._grid([0, 1, 2, 3], 4)
+    assert max(size) >= 320 and img.shape[1] >= 2 * size[0]
+
+
+def test_landmarks_give_the_hand_box():
+    ss = _session([True, True], landmarks=True)
+    assert ss.hand_box(0) == (300, 220, 321, 241)
+    assert _contains(ss.tiles([0])[0].crop, (300, 220, 321, 241))
+
+
+def test_crops_default_to_the_every_interaction_search():
+    assert not _session([True], interactions="one").crops
+    assert _session([True], interactions="one", crop="on").crops
+    assert not _session([True], crop="off").crops
+    assert _session([True, True], crop="off").tiles([0])[0].crop is None
+    from egoloc.errors import InputError
+
+    with pytest.raises((InputError, ValueError)):
+        LocateConfig(interactions="all", crop="maybe").validate()
+
+
+# ---- end to end: --interactions all records each image's size and crop box ------------------
+
+@pytest.fixture(scope="module")
+def small_clip(tmp_path_factory):
+    from egoloc.synth import render_clip
+
+    return render_clip(tmp_path_factory.mktemp("crops") / "clip", seed=7, interactions=2, hand="both",
+                       size=(96, 72), fps=8.0)
+
+
+def test_every_interaction_rounds_record_sizes_and_crops(small_clip, tmp_path):
+    from egoloc.result import read_result
+
+    res = locate_clip(small_clip, tmp_path / "o", LocateConfig(vlm="sim:tau=0,lapse=0", interactions="all"))
+    W = json.loads((Path(small_clip) / "clip.json").read_text())["width"]
+    rounds = [r for i in res["interactions"] for t in i["trials"] for r in t["rounds"]]
+    assert rounds
+    crops = []
+    for r in rounds:
+        assert len(r["tile_crops"]) == len(r["grid_frames"]) and len(r["image_size"]) == 2
+        assert max(r["tile_size"]) >= 320
+        crops += [c for c in r["tile_crops"] if c is not None]
+    assert crops and all(c[2] - c[0] <= W / 3 for c in crops)
+    pairs = [e["pair"] for e in res["events"] if e["source"] == "pair"]
+    assert pairs and all(len(p["crops"]) == 2 and max(p["tile_size"]) >= 320 for p in pairs)
+    # the typed record reads them back
+    typed = read_result(tmp_path / "o" / "result.json")
+    assert any(r.tile_crops for r in typed.rounds)
+    # crops off: whole frames, nothing recorded
+    off = locate_clip(small_clip, tmp_path / "off", LocateConfig(vlm="sim:tau=0,lapse=0", interactions="all",
+                                                                  crop="off"))
+    assert all("tile_crops" not in r for i in off["interactions"] for t in i["trials"] for r in t["rounds"])
