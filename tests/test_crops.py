@@ -100,6 +100,14 @@ def test_untracked_frames_are_whole_frames_and_tracked_ones_crops():
     assert max(size) >= 320 and img.shape[1] >= 2 * size[0]
 
 
+def test_the_other_hands_track_gives_no_box():
+    ss = _session([True, True])
+    ss.hand = "left"                     # the track follows the right hand only
+    assert ss.hand_box(0) is None and ss.tiles([0])[0].crop is None
+    ss.hand = "right"
+    assert ss.hand_box(0) is not None
+
+
 def test_landmarks_give_the_hand_box():
     ss = _session([True, True], landmarks=True)
     assert ss.hand_box(0) == (300, 220, 321, 241)

@@ -192,6 +192,9 @@ class Session:
         the bounding box of its mask, else of its landmarks, else a nominal box around its centre."""
         f = self.clip_frame(p)
         ht = self._hand_track()
+        tracked = (getattr(self.track, "diagnostics", None) or {}).get("hand")
+        if ht is None and self.hand in HANDS and tracked in HANDS and tracked != self.hand:
+            return None                 # the track follows the other hand: nothing known of this one
         src = ht if ht is not None else self.track
         det = getattr(src, "hand_detected", None)
         if det is None or f >= len(det) or not bool(det[f]):
