@@ -157,3 +157,19 @@ def test_every_interaction_rounds_record_sizes_and_crops(small_clip, tmp_path):
     off = locate_clip(small_clip, tmp_path / "off", LocateConfig(vlm="sim:tau=0,lapse=0", interactions="all",
                                                                   crop="off"))
     assert all("tile_crops" not in r for i in off["interactions"] for t in i["trials"] for r in t["rounds"])
+
+
+def test_each_hands_landmarks_are_kept_and_give_its_box():
+    from egoloc.motion.track import HandTrack
+
+    n = 3
+    lm = np.full((n, 21, 2), np.nan)
+    lm[1] = [[400 + j, 100 + 2 * j] for j in range(21)]
+    ht = HandTrack(hand_detected=np.array([False, True, False]), hand_px=np.array([[np.nan] * 2, [410, 120], [np.nan] * 2]),
+                   speed=np.zeros(n), hand_landmarks=lm)
+    back = HandTrack.from_dict(json.loads(json.dumps(ht.to_dict())), n)
+    assert np.allclose(back.hand_landmarks[1], lm[1]) and np.isnan(back.hand_landmarks[0]).all()
+    ss = _session([False, False, False])
+    ss.track.hands = {"left": back}
+    ss.hand = "left"
+    assert ss.hand_box(1) == (400, 100, 421, 141) and ss.hand_box(0) is None

@@ -206,7 +206,7 @@ class Session:
             x, y, w, h = cv2.boundingRect(np.ascontiguousarray(m).astype(np.uint8))
             if w > 0 and h > 0:
                 return (int(x), int(y), int(x + w), int(y + h))
-        lm = getattr(self.track, "hand_landmarks", None) if ht is None else None
+        lm = getattr(src, "hand_landmarks", None)
         if lm is not None and np.isfinite(lm[f]).all():
             return (int(np.floor(lm[f][:, 0].min())), int(np.floor(lm[f][:, 1].min())),
                     int(np.ceil(lm[f][:, 0].max())) + 1, int(np.ceil(lm[f][:, 1].max())) + 1)

@@ -273,4 +273,4 @@ def _hand_curves(chosen: list[HandObservation], *, mode, lifted, cam0_from_cam, 
         status = "no_position"
     return HandTrack(hand_detected=detected, hand_px=hand_px, speed=speed, hand_cam=hand_cam,
                      hand_world=world_s if mode == "3d" else None, hand_plane=world_s if mode == "2d" else None,
-                     interpolated=interpolated, hand_score=score, status=status), landmarks
+                     interpolated=interpolated, hand_score=score, status=status, hand_landmarks=landmarks), landmarks

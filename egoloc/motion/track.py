@@ -33,6 +33,16 @@ def _vec(v):
     return None if v is None else np.array([np.nan if x is None else x for x in v], dtype=np.float64)
 
 
+def _landmark_rows(a: np.ndarray) -> list:
+    return [None if not np.all(np.isfinite(r)) else r.round(2).tolist() for r in a]
+
+
+def _landmarks(rows, n: int) -> np.ndarray | None:
+    if not rows:
+        return None
+    return np.array([np.full((21, 2), np.nan) if r is None else r for r in rows], dtype=np.float64).reshape(n, 21, 2)
+
+
 #: the step every speed is rounded to, per unit (1 um/s, 0.001 px/s): far below anything a hand
 #: does, far above the last-bit differences that other CPUs' SIMD paths (Open3D, numpy) or
 #: another summation order leave in a speed.
@@ -66,8 +76,15 @@ class HandTrack:
     interpolated: np.ndarray | None = None
     hand_score: np.ndarray | None = None
     status: str = "ok"
+    hand_landmarks: np.ndarray | None = None   # (N,21,2) px, NaN where none (mediapipe: the hand's box)
 
     def to_dict(self) -> dict:
+        d = self._curves()
+        if self.hand_landmarks is not None:
+            d["hand_landmarks"] = _landmark_rows(self.hand_landmarks)
+        return d
+
+    def _curves(self) -> dict:
         return {"status": self.status, "hand_detected": [bool(b) for b in self.hand_detected],
                 "hand_px": _rows(self.hand_px), "hand_cam": _rows(self.hand_cam), "hand_world": _rows(self.hand_world),
                 "hand_plane": _rows(self.hand_plane), "speed": _vals(self.speed),
@@ -81,7 +98,8 @@ class HandTrack:
                          hand_world=_arr(d.get("hand_world"), n, 3), hand_plane=_arr(d.get("hand_plane"), n, 2),
                          interpolated=(np.array(d["interpolated"], dtype=bool) if d.get("interpolated") is not None
                                        else None),
-                         hand_score=_vec(d.get("hand_score")), status=d.get("status", "ok"))
+                         hand_score=_vec(d.get("hand_score")), status=d.get("status", "ok"),
+                         hand_landmarks=_landmarks(d.get("hand_landmarks"), n))
 
 
 @dataclass
@@ -142,8 +160,7 @@ class Track:
             "interpolated": [bool(b) for b in self.interpolated] if self.interpolated is not None else None,
             "hand_score": ([None if not np.isfinite(v) else float(v) for v in self.hand_score]
                            if self.hand_score is not None else None),
-            "hand_landmarks": ([None if not np.all(np.isfinite(r)) else r.round(2).tolist() for r in self.hand_landmarks]
-                               if self.hand_landmarks is not None else None),
+            "hand_landmarks": _landmark_rows(self.hand_landmarks) if self.hand_landmarks is not None else None,
             "params": self.params, "diagnostics": self.diagnostics,
         }
         if self.times_s is not None:
@@ -176,8 +193,7 @@ class Track:
             cam0_from_cam=np.array(d["cam0_from_cam"], dtype=np.float64) if d.get("cam0_from_cam") else None,
             interpolated=np.array(d["interpolated"], dtype=bool) if d.get("interpolated") is not None else None,
             hand_score=vec(d.get("hand_score")), status=d.get("status", "ok"),
-            hand_landmarks=(np.array([np.full((21, 2), np.nan) if r is None else r for r in d["hand_landmarks"]],
-                                     dtype=np.float64).reshape(n, 21, 2) if d.get("hand_landmarks") else None),
+            hand_landmarks=_landmarks(d.get("hand_landmarks"), n),
             times_s=vec(d.get("time_s")), cuts=[int(c) for c in d.get("cuts") or []],
             hands=({h: HandTrack.from_dict(v, n) for h, v in d["hands"].items()} if d.get("hands") else None),
             params=d.get("params") or {}, diagnostics=d.get("diagnostics") or {},
