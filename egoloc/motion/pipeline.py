@@ -31,7 +31,7 @@ from .speed import MAX_GAP, scene_speed
 from .stream import StageTimes, one_blas_thread, run_stream, track_threads
 from .track import HandTrack, Track
 
-CACHE_VERSION = 5   # raised when the same parameters would give a different track
+CACHE_VERSION = 6   # raised when the same parameters would give a different track (6: each hand's landmarks)
 Progress = Callable[[str, int, int], None]
 __all__ = ["StageTimes", "compute_track", "track_cache_path"]
 
