@@ -96,7 +96,7 @@ def test_untracked_frames_are_whole_frames_and_tracked_ones_crops():
         assert _contains(t.crop, hand) and t.crop[2] - t.crop[0] <= 640 / 3
         assert t.image.shape[:2] == (t.crop[3] - t.crop[1], t.crop[2] - t.crop[0])
     # a grid of them: every tile sent at the crop's size policy, >= 320 px long
-    img, tiles, size = ss._grid([0, 1, 2, 3], 4)
+    img, tiles, size = ss.tile_grid([0, 1, 2, 3])
     assert max(size) >= 320 and img.shape[1] >= 2 * size[0]
 
 

@@ -251,10 +251,12 @@ class Session:
         h, w = crop.image.shape[:2]
         return G.send_width(w, h, width)
 
-    def _grid(self, frames: list[int], n_tiles: int) -> tuple[np.ndarray, list[G.Tile], list[int]]:
-        """The numbered grid of `frames`, its tiles and the size [w, h] each tile is sent at."""
+    def tile_grid(self, frames: list[int]) -> tuple[np.ndarray, list[G.Tile], list[int]]:
+        """The numbered grid of `frames` (pictures) that every grid-shaped question shows (grids,
+        pairs, per-frame states): the image, its tiles (crops or whole frames) and the size
+        [w, h] each tile is sent at. Record them with `crop_fields`."""
         tiles = self.tiles(frames)
-        tw = self._send_width(tiles, self._tile_width(n_tiles))
+        tw = self._send_width(tiles, self._tile_width(len(frames)))
         images = [t.image for t in tiles]
         img = G.build_grid(images, tile_width=tw)
         return img, tiles, G.tile_size(images, tw)
@@ -276,7 +278,7 @@ class Session:
         ``ask_tile(event, frames, trial, name, rnd)`` still works; its name is not used."""
         if isinstance(rnd, str) and older:
             rnd = older[0]
-        img, tiles, tile_size = self._grid(frames, len(frames))
+        img, tiles, tile_size = self.tile_grid(frames)
         png = G.encode_png(img)
         rnd.grid_image = self._save(self.image(event, trial, rnd.round), png)
         rnd.image_size = [int(img.shape[1]), int(img.shape[0])]
@@ -334,7 +336,7 @@ class Session:
     def ask_pair(self, a: int, b: int, trial: int, name: str | None = None) -> tuple[str | None, dict]:
         """The state question on frames a < b side by side: "contact", "separation", "neither",
         or None (no usable answer); with the record of what was shown and answered."""
-        img, tiles, tile_size = self._grid([a, b], 2)   # the grids' size policy
+        img, tiles, tile_size = self.tile_grid([a, b])   # the grids' size policy
         png = G.encode_png(img)
         rel = self._save(name, png) if name else None
         self.image_sizes.append([int(img.shape[1]), int(img.shape[0])])
@@ -343,9 +345,11 @@ class Session:
         ans = self.client.judge_pair(png, self.clip_frame(a), self.clip_frame(b), trial, **kw)
         value = ans.value if ans.ok else None
         return value, {"frames": [int(a), int(b)], "image": rel, "image_size": [int(img.shape[1]), int(img.shape[0])],
-                       **self._pair_crops(tiles, tile_size), "answer": value, "raw": ans.raw,
+                       **self.crop_fields(tiles, tile_size), "answer": value, "raw": ans.raw,
                        "error": ans.error, "cached": bool(getattr(ans, "cached", False))}
 
-    def _pair_crops(self, tiles: list[G.Tile], tile_size: list[int]) -> dict:
+    def crop_fields(self, tiles: list[G.Tile], tile_size: list[int]) -> dict:
+        """A question record's `tile_size` and `crops` (each tile's crop box, null: the whole
+        frame); nothing where crops are off."""
         crops = self._crop_record(tiles)
         return {} if crops is None else {"tile_size": tile_size, "crops": crops}
