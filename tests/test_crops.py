@@ -157,6 +157,9 @@ def test_every_interaction_rounds_record_sizes_and_crops(small_clip, tmp_path):
     off = locate_clip(small_clip, tmp_path / "off", LocateConfig(vlm="sim:tau=0,lapse=0", interactions="all",
                                                                   crop="off"))
     assert all("tile_crops" not in r for i in off["interactions"] for t in i["trials"] for r in t["rounds"])
+    # the simulated observer reads no pixels: the same interactions either way
+    key = lambda r: [(i["hand"], i["contact_frame"], i["separation_frame"]) for i in r["interactions"]]   # noqa: E731
+    assert key(off) == key(res)
 
 
 def test_each_hands_landmarks_are_kept_and_give_its_box():
