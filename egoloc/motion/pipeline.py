@@ -31,7 +31,7 @@ from .speed import MAX_GAP, scene_speed
 from .stream import StageTimes, one_blas_thread, run_stream, track_threads
 from .track import HandTrack, Track
 
-CACHE_VERSION = 5   # raised when the same parameters would give a different track
+CACHE_VERSION = 6   # raised when the same parameters would give a different track (6: each hand's landmarks)
 Progress = Callable[[str, int, int], None]
 __all__ = ["StageTimes", "compute_track", "track_cache_path"]
 
@@ -273,4 +273,4 @@ def _hand_curves(chosen: list[HandObservation], *, mode, lifted, cam0_from_cam, 
         status = "no_position"
     return HandTrack(hand_detected=detected, hand_px=hand_px, speed=speed, hand_cam=hand_cam,
                      hand_world=world_s if mode == "3d" else None, hand_plane=world_s if mode == "2d" else None,
-                     interpolated=interpolated, hand_score=score, status=status), landmarks
+                     interpolated=interpolated, hand_score=score, status=status, hand_landmarks=landmarks), landmarks
