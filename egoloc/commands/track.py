@@ -41,6 +41,7 @@ def run(args) -> int:
     from ..errors import InputError
     from ..hands import check_spec
     from ..motion import compute_track
+    from ..motion.pipeline import check_hand_mode
     from ..stages import speed_mode
     from ..motion.plot import speed_png
 
@@ -49,6 +50,7 @@ def run(args) -> int:
     clip = load_clip(args.clip, depth_dir=args.depth, intrinsics=args.intrinsics)
     mode = speed_mode(clip, args.mode, args.depth_model)
     check_spec(args.hands)                 # local weights: fail fast, one line
+    check_hand_mode(args.hand, mode)
     if args.depth_model:
         from ..motion.pseudodepth import check_options
 

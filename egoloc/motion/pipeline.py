@@ -40,6 +40,12 @@ def track_cache_path(key: str) -> Path:
     return cache_root() / "track" / key / "track.json"
 
 
+def check_hand_mode(hand: str | None, mode: str) -> None:
+    """Refuse a hand and speed mode that do not go together, before any work (or progress line)."""
+    if hand == "both" and mode == "3d-rgb":
+        raise InputError("--hand both is not available with --mode 3d-rgb (use 3d or 2d)")
+
+
 def compute_track(clip, *, hands: str = "auto", mode: str = "3d", hand: str = "auto",
                   smoothing: int | None = None, use_cache: bool = True, progress: Progress | None = None,
                   compensate: bool = True, max_gap: int = MAX_GAP,
@@ -84,8 +90,7 @@ def compute_track(clip, *, hands: str = "auto", mode: str = "3d", hand: str = "a
     repeats = repeats or RepeatConfig()
     cuts = cuts or CutConfig()
     attached = attached or AttachedConfig()
-    if hand == "both" and mode == "3d-rgb":
-        raise InputError("--hand both is not available with --mode 3d-rgb (use 3d or 2d)")
+    check_hand_mode(hand, mode)
     threads = track_threads(threads)
     detector = make_detector(hands, clip, hand=hand)
     if mode == "3d-rgb":
