@@ -103,7 +103,7 @@ def locate(clip_or_path: Clip | str | os.PathLike, out_dir: Path | str | None, c
         client = make_client(cfg)
     from ..vlm.base import ClipContext
 
-    client.bind(ClipContext(clip, track, out_dir=out, questions=cfg.question_budget()))
+    client.bind(ClipContext(clip, track, out_dir=out, questions=cfg.question_budget(), view=cfg.view))
     before = _stats(client)
     describe = client.describe() if hasattr(client, "describe") else {}
     spec = cfg.vlm or describe.get("spec") or describe.get("backend") or "?"
@@ -201,7 +201,8 @@ def locate(clip_or_path: Clip | str | os.PathLike, out_dir: Path | str | None, c
             params={**cfg.to_dict(), "vlm": spec, "mode": mode},
             seed=cfg.seed, trial_seeds=[t.seed for t in trials],
             consensus="lower median of the trials' estimates",
-            prompts={"object": cfg.object, "hash": prompt_hash(cfg.object)},
+            prompts={"object": cfg.object, "hash": prompt_hash(cfg.object, cfg.view),
+                     **({"view": cfg.view} if cfg.view != "ego" else {})},   # absent: ego
             distinct_pictures=ss.num_frames,
             track={"mode": track.mode, "speed_unit": track.speed_unit, "params": getattr(track, "params", {}),
                    "hand": (getattr(track, "diagnostics", None) or {}).get("hand")}),

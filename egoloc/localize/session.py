@@ -242,3 +242,20 @@ class Session:
         return value, {"frames": [int(a), int(b)], "image": rel, "image_size": [int(img.shape[1]), int(img.shape[0])],
                        "answer": value, "raw": ans.raw,
                        "error": ans.error, "cached": bool(getattr(ans, "cached", False))}
+
+    def ask_frame_states(self, frames: list[int], trial: int, name: str | None = None):
+        """The per-frame state question on `frames` (picture indices, shown as one numbered
+        grid): for each, is the hand asked about free, holding which object, or not visible
+        (VLMClient.frame_states, docs/state-question.md). Returns the answer (its frames are
+        clip frames) and the record of what was shown and answered: each tile's frame and
+        answer, the image and its size."""
+        img = G.build_grid(self.images(frames), tile_width=self._tile_width(len(frames)))
+        png = G.encode_png(img)
+        rel = self._save(name, png) if name else None
+        size = [int(img.shape[1]), int(img.shape[0])]
+        self.image_sizes.append(size)
+        self.state_calls += 1
+        ans = self.client.frame_states(png, [self.clip_frame(p) for p in frames], trial, hand=self.hand)
+        return ans, {"frames": [int(p) for p in frames], "image": rel, "image_size": size,
+                     "answers": [{"frame": s.frame, "state": s.state, "object": s.object} for s in ans.states],
+                     "raw": ans.raw, "error": ans.error, "cached": bool(ans.cached)}

@@ -6,6 +6,7 @@ from typing import Any
 
 from ..result import Round, Trial
 
+from ..vlm.prompts import VIEWS     # the camera: worn ("ego") or watching the person ("third")
 from .methods import DEFAULT_METHOD, DEFAULT_SAMPLING
 
 INTERACTION_MODES = ("one", "all")
@@ -43,6 +44,7 @@ class LocateConfig:
     depth_model: str | None = None         # "hf:DIR": Depth Anything pseudo-depth for RGB-only clips (-> 3d)
     save_artifacts: bool = True
     interactions: str = "one"              # "one": the paper's task; "all": every interaction of both hands
+    view: str = "ego"                      # "ego": a worn camera; "third": a camera watching the person (prompts only)
     method_config: Any = None              # the method's options (its entry's config dataclass)
     sampling_config: Any = None            # the sampling's options (None for methods that do not sample)
 
@@ -154,6 +156,8 @@ class LocateConfig:
                                  f"(got {o[:40]!r})")
         if self.interactions not in INTERACTION_MODES:
             raise InputError(f"--interactions must be one or all (got {self.interactions!r})")
+        if self.view not in VIEWS:
+            raise InputError(f"--view must be {' or '.join(VIEWS)} (got {self.view!r})")
         if self.tile_width is not None and int(self.tile_width) < 16:
             raise InputError(f"tile width must be at least 16 px (got {self.tile_width})")
         for c in self._configs():
@@ -179,6 +183,8 @@ class LocateConfig:
         d.update(self.options())
         if d["interactions"] == "one":   # the one-interaction task records (and hashes) exactly as before
             del d["interactions"]
+        if d["view"] == "ego":           # likewise the worn camera
+            del d["view"]
         return d
 
 

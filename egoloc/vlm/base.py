@@ -11,8 +11,8 @@ from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
-Event = Literal["contact", "separation", "change"]
-Kind = Literal["tile", "state", "pair"]
+Event = Literal["contact", "separation", "change", "state"]
+Kind = Literal["tile", "state", "pair", "frames"]
 Hand = Literal["right", "left"]
 
 
@@ -20,10 +20,11 @@ Hand = Literal["right", "left"]
 class VLMRequest:
     kind: Kind                 # "tile": which numbered tile; "state": is the hand in contact (separated)?
                                # "pair": between two frames, did a contact, a separation or neither happen?
-    event: Event               # "change" for a pair question (it asks about both event types)
+                               # "frames": per tile, is the hand free, holding which object, or not visible?
+    event: Event               # "change" for a pair question (it asks about both event types), "state" for frames
     prompt: str                # the full text sent to the model (from the prompt table)
     image_png: bytes           # the grid (tile), the single frame (state) or the two frames (pair), PNG
-    frames: tuple[int, ...]    # clip frame index of each tile, in tile order (state: one; pair: (a, b))
+    frames: tuple[int, ...]    # clip frame index of each tile, in tile order (state: one; pair: (a, b); frames: each tile)
     trial: int = 0
     hand: Hand | None = None   # the wearer's hand asked about; None: whichever hand acts (one-hand methods)
 
@@ -46,6 +47,7 @@ class ClipContext:
     track: Any = None          # egoloc.motion.track.Track
     out_dir: Any = None        # the clip's output folder, when there is one (the human backend's images)
     questions: int | None = None   # about how many questions the method asks for this clip
+    view: str = "ego"          # "ego" (a worn camera) or "third" (a camera watching the person): the prompts' words
 
 
 class Backend(ABC):

@@ -1,4 +1,4 @@
-"""VLMClient: the two questions EgoLoc asks, over any backend, with the one prompt table, parser,
+"""VLMClient: the questions EgoLoc asks, over any backend, with the one prompt table, parser,
 retry policy and response cache. Callers never see a backend exception for a failed call: they
 get an answer with ok=False and a reason (only InputError, the user's problem, propagates)."""
 from __future__ import annotations
@@ -15,9 +15,10 @@ from .accounting import CallStats, cost_usd
 from .base import Backend, ClipContext, VLMReply, VLMRequest
 from .cache import CacheEntry, ResponseCache, request_key
 from .errors import PermanentError, TransientError
-from .parse import (MAX_REPLY_CHARS, ParsedPair, ParsedState, ParsedTile, answer_text, parse_pair, parse_state,
-                    parse_tile)
-from .prompts import PROMPT_HASH, build_prompt, reask_prompt
+from .objects import ObjectNames
+from .parse import (MAX_REPLY_CHARS, ParsedPair, ParsedState, ParsedStates, ParsedTile, answer_text,
+                    parse_frame_states, parse_pair, parse_state, parse_tile)
+from .prompts import PROMPT_HASH, build_prompt, check_view, reask_prompt
 from .redact import kept_text, scrub_value
 from .retry import RateLimiter, call_with_retry, policy_from_env
 
@@ -54,6 +55,24 @@ class PairAnswer:
     cached: bool = False
 
 
+@dataclass(frozen=True)
+class FrameState:
+    """One tile of a per-frame state answer."""
+
+    frame: int                  # the clip frame the tile shows
+    state: str                  # "free" | "holding" (touching or holding `object`) | "not_visible"
+    object: str | None = None   # the object's name as first named in this clip (egoloc.vlm.objects)
+
+
+@dataclass(frozen=True)
+class FrameStatesAnswer:
+    ok: bool
+    states: tuple[FrameState, ...] = ()   # one per tile, in tile order (empty when not ok)
+    raw: str = ""
+    error: str | None = None
+    cached: bool = False
+
+
 class VLMClient:
     def __init__(self, backend: Backend, cache_dir: str | Path | None = None, use_cache: bool = True,
                  max_retries: int | None = None, backoff_s: float | None = None,
@@ -71,6 +90,8 @@ class VLMClient:
         self._rng = random.Random(seed)
         self._lock = threading.Lock()
         self.stats = CallStats()
+        self.view = "ego"                 # set per clip by bind() (ClipContext.view)
+        self.objects = ObjectNames()      # objects named in the bound clip's state answers
 
     # ---- provenance ---------------------------------------------------------------------------
     @property
@@ -91,6 +112,11 @@ class VLMClient:
         return old
 
     def bind(self, ctx: ClipContext) -> None:
+        """Bind the backend to a clip: its view words the prompts, and object names start afresh."""
+        view = getattr(ctx, "view", "ego") or "ego"
+        check_view(view)
+        self.view = view
+        self.objects = ObjectNames()
         self.backend.bind(ctx)
 
     # ---- the two questions --------------------------------------------------------------------
@@ -105,7 +131,7 @@ class VLMClient:
         if not frames:
             raise ValueError("choose_tile needs at least one frame")
         n = len(frames)
-        req = VLMRequest(kind="tile", event=event, prompt=build_prompt("tile", event, n, target, hand=hand),  # type: ignore[arg-type]
+        req = VLMRequest(kind="tile", event=event, prompt=build_prompt("tile", event, n, target, hand=hand, view=self.view),  # type: ignore[arg-type]
                          image_png=bytes(grid_png), frames=frames, trial=int(trial), hand=hand)  # type: ignore[arg-type]
         parsed, raw, err, cached = self._ask(req, lambda t: parse_tile(t, n))
         if parsed is None or not parsed.ok:
@@ -119,7 +145,7 @@ class VLMClient:
         """Is the hand in obvious contact (event contact) / separation (event separation) in this frame?"""
         _check_event(event)
         _check_hand(hand)
-        req = VLMRequest(kind="state", event=event, prompt=build_prompt("state", event, 1, target, hand=hand),  # type: ignore[arg-type]
+        req = VLMRequest(kind="state", event=event, prompt=build_prompt("state", event, 1, target, hand=hand, view=self.view),  # type: ignore[arg-type]
                          image_png=bytes(frame_png), frames=(int(frame),), trial=int(trial), hand=hand)  # type: ignore[arg-type]
         parsed, raw, err, cached = self._ask(req, lambda t: parse_state(t, event))
         if parsed is None or not parsed.ok:
@@ -133,7 +159,7 @@ class VLMClient:
         _check_hand(hand)
         if not int(a) < int(b):
             raise ValueError(f"judge_pair needs a < b (got {a}, {b})")
-        req = VLMRequest(kind="pair", event="change", prompt=build_prompt("pair", "change", hand=hand),
+        req = VLMRequest(kind="pair", event="change", prompt=build_prompt("pair", "change", hand=hand, view=self.view),
                          image_png=bytes(pair_png), frames=(int(a), int(b)), trial=int(trial), hand=hand)  # type: ignore[arg-type]
         parsed, raw, err, cached = self._ask(req, parse_pair)
         if parsed is None or not parsed.ok:
@@ -141,8 +167,32 @@ class VLMClient:
         assert isinstance(parsed, ParsedPair)
         return PairAnswer(ok=True, value=parsed.value, raw=raw, cached=cached)
 
+    def frame_states(self, grid_png: bytes, frames: Sequence[int], trial: int = 0,
+                     hand: str | None = None) -> FrameStatesAnswer:
+        """The per-frame state question (docs/state-question.md): for each numbered tile of the
+        grid, is `hand` free, holding (or touching) an object and which one, or not visible?
+        The objects named so far in this clip are offered back in the prompt, and every name in
+        the answer is resolved to the first name of its object (egoloc.vlm.objects), so that a
+        change of name is a change of object only when it names another one. An answer that
+        does not give every tile a state is re-asked once, then a failure."""
+        _check_hand(hand)
+        frames = tuple(int(f) for f in frames)
+        if not frames:
+            raise ValueError("frame_states needs at least one frame")
+        n = len(frames)
+        prompt = build_prompt("frames", "state", n, hand=hand, view=self.view, names=self.objects.offered())
+        req = VLMRequest(kind="frames", event="state", prompt=prompt, image_png=bytes(grid_png),  # type: ignore[arg-type]
+                         frames=frames, trial=int(trial), hand=hand)  # type: ignore[arg-type]
+        parsed, raw, err, cached = self._ask(req, lambda t: parse_frame_states(t, n))
+        if parsed is None or not parsed.ok:
+            return FrameStatesAnswer(ok=False, raw=raw, error=err, cached=cached)
+        assert isinstance(parsed, ParsedStates)
+        states = tuple(FrameState(f, st.state, self.objects.resolve(st.object) if st.state == "holding" else None)
+                       for f, st in zip(frames, parsed.states))
+        return FrameStatesAnswer(ok=True, states=states, raw=raw, cached=cached)
+
     # ---- machinery ----------------------------------------------------------------------------
-    def _ask(self, req: VLMRequest, parse: Callable[[str], ParsedTile | ParsedState | ParsedPair]):
+    def _ask(self, req: VLMRequest, parse: Callable[[str], ParsedTile | ParsedState | ParsedPair | ParsedStates]):
         """-> (parsed or None, kept raw text, error, cached). Cache, then call; re-ask once if
         unreadable. The raw text handed on (to result.json, reports) and cached is `_kept`: scrubbed
         and short; the cache keeps the parsed answer besides."""

@@ -63,6 +63,13 @@ per-frame rule instead, computed once per hand (`hand_intervals`):
 6. A question about event E of hand h is answered against the estimated E event of h nearest to
    the middle of the frames shown (ties: the earlier), and a pair question by the estimated
    in-contact state of its two frames.
+7. The per-frame state question (kind "frames") is answered per tile from the same spans: "not
+   visible" where the hand has no mask (the detector lost it), "holding <colour> object" inside
+   a span of rule 5 (rule 1's contact to separation for a question with no hand), else "free".
+   The colour is the colour word (egoloc.colors) of the mean colour of the thing nearest the
+   hand in that frame (`frame_gap` with its pixels), so a hand that moves from one object to
+   another of another colour within one span is seen to change objects; "object" when no thing
+   is measured there.
 """
 from __future__ import annotations
 
@@ -327,7 +334,7 @@ def kinematic_events(speed: np.ndarray) -> tuple[int | None, int | None]:
 
 def frame_gap(depth: np.ndarray, K, hand: np.ndarray, hands: np.ndarray, rng: np.random.Generator,
               max_points: int = 300, step_m: float = 0.02, touch_m: float = 0.008,
-              touch_px: float = 2.0, min_px: int = 6, hand_px: int = 1) -> tuple[float, float]:
+              touch_px: float = 2.0, min_px: int = 6, hand_px: int = 1, component: bool = False):
     """One frame's gap from `hand` (its mask) to the nearest thing standing on the desk, less the
     contact tolerance (`touch_m` plus `touch_px` pixels at the hand's depth); <= 0 = touching,
     NaN when it cannot be measured.
@@ -340,10 +347,11 @@ def frame_gap(depth: np.ndarray, K, hand: np.ndarray, hands: np.ndarray, rng: np
     Also returns how high the thing nearest to the hand is off the desk (the 5th percentile of
     its points' heights; NaN when not measured): a thing standing on the desk starts just above
     the plane, one held up in the air does not -- and things do not float, so a hand next to a
-    lifted thing holds it, even when it hides the thing's top from the camera."""
+    lifted thing holds it, even when it hides the thing's top from the camera. `component`: also
+    return that thing's pixels (a mask; None when nothing was measured)."""
     import cv2
 
-    nan = (float("nan"), float("nan"))
+    nan = (float("nan"), float("nan"), None) if component else (float("nan"), float("nan"))
     valid = np.isfinite(depth)
     P = _points(depth, K)
     k3 = np.ones((3, 3), np.uint8)
@@ -388,6 +396,8 @@ def frame_gap(depth: np.ndarray, K, hand: np.ndarray, hands: np.ndarray, rng: np
     comp = lab.ravel()[sel[int(np.argmin(near))]]
     hs = np.abs(height.ravel()[(lab.ravel() == comp) & keep.ravel()])
     lifted = float(np.percentile(hs, 5)) if hs.size else float("nan")
+    if component:
+        return gap(H, O) - (touch_m + touch_px * px), lifted, (lab == comp) & keep
     return gap(H, O) - (touch_m + touch_px * px), lifted
 
 
@@ -895,7 +905,55 @@ class HeuristicBackend(Backend):
             text = "yes" if self._hand_after(req.event, req.frames[:1], hand)[0] else "no"
         return VLMReply(text=text, prompt_tokens=0, completion_tokens=0)
 
+    def _visible(self, frame: int, hand: str | None) -> bool:
+        """Whether the hand was found in this frame (its mask, else the track's detection)."""
+        if hand is not None:
+            m = self._hand_mask(frame, hand)
+            if m is not None:
+                return bool(m.any())
+            hands = getattr(self.ctx.track, "hands", None) or {}
+            if hand in hands:
+                return bool(np.asarray(hands[hand].hand_detected)[frame])
+        tr = self.ctx.track
+        return tr is None or bool(np.asarray(tr.hand_detected)[frame])
+
+    def held_name(self, frame: int, hand: str | None) -> str:
+        """"<colour> object": the colour word of the thing nearest the hand in this frame (rule 7)."""
+        from ..colors import color_name
+        from ..hands import frame_mask
+
+        clip = self.ctx.clip
+        m = self._hand_mask(frame, hand) if hand is not None else None
+        if m is None:
+            m = frame_mask(clip, self.ctx.track, frame)
+        if m is None or not m.any() or not clip.has_depth or clip.intrinsics is None:
+            return "object"
+        U = clip.mask(frame) if clip.mask_files else m
+        rng = np.random.default_rng([self.seed, int(frame)])
+        out = frame_gap(clip.depth(frame), clip.intrinsics, m, m if U is None else (U | m), rng, self.max_points,
+                        self.step_mm / 1000.0, self.touch_mm / 1000.0, self.touch_px, self.min_px, component=True)
+        thing = out[2]
+        if thing is None or not thing.any():
+            return "object"
+        rgb = clip.read_frames([frame])[frame]
+        return f"{color_name(rgb[thing].reshape(-1, 3).mean(axis=0))} object"
+
+    def _complete_frames(self, req: VLMRequest) -> VLMReply:
+        hand = getattr(req, "hand", None)
+        lines = []
+        for k, f in enumerate(req.frames, 1):
+            f = int(f)
+            if not self._visible(f, hand):
+                lines.append(f"{k}: not visible")
+                continue
+            held = self._in_contact(f, hand) if hand is not None else \
+                (self.after("contact", f) and not self.after("separation", f))
+            lines.append(f"{k}: holding {self.held_name(f, hand)}" if held else f"{k}: free")
+        return VLMReply(text="\n".join(lines), prompt_tokens=0, completion_tokens=0)
+
     def complete(self, req: VLMRequest) -> VLMReply:
+        if req.kind == "frames":
+            return self._complete_frames(req)
         if getattr(req, "hand", None) is not None:
             return self._complete_hand(req)
         if req.kind == "pair":   # in contact = after the contact and not yet after the separation

@@ -3,7 +3,12 @@ written to a file under the clip's output folder (`OUT/human/`, or a temporary f
 caller without one; never the response cache, so --no-cache changes nothing here) and its path
 is shown with the question, the same text a VLM gets. What a VLM is not told (frame numbers) is
 not shown either: the person answers from the image alone. End of input is a recorded failure,
-not a crash. Answers are cached like any backend's."""
+not a crash. Answers are cached like any backend's.
+
+A per-frame state question (kind "frames") is answered one tile at a time: after the image and
+the question, each tile's line is read ("free", "holding <object>", "not visible"; "=" repeats
+the tile before), and the lines go to the parser as "1: ...", "2: ...", like a VLM's answer.
+The objects named before are in the question."""
 from __future__ import annotations
 
 import hashlib
@@ -52,6 +57,8 @@ class HumanBackend(Backend):
         self._asked += 1
         n = max(self._expected or 0, self._asked)
         count = f"question {self._asked} of about {n}" if self._expected else f"question {self._asked}"
+        if req.kind == "frames":
+            return self._frames(req, path, count, stdin, err)
         what = {"tile": f"{req.event}, a grid of {len(req.frames)} frames",
                 "pair": f"{req.event}, a pair of frames (before, after)"}.get(req.kind, f"{req.event}, one frame")
         hint = {"tile": f"a number 1..{len(req.frames)}, or -1",
@@ -62,3 +69,20 @@ class HumanBackend(Backend):
         if not line:
             raise PermanentError("no answer: standard input is closed")
         return VLMReply(text=line.strip())
+
+    def _frames(self, req: VLMRequest, path: Path, count: str, stdin, err) -> VLMReply:
+        n = len(req.frames)
+        print(f"\n[egoloc human] {count}: the state of each of {n} frames\n  image: {path}\n  {req.prompt}\n"
+              "  answer each frame: free, holding <object> or not visible ('=' repeats the frame before)",
+              file=err, flush=True)
+        lines: list[str] = []
+        for k in range(1, n + 1):
+            print(f"  frame {k} of {n}> ", end="", file=err, flush=True)
+            line = stdin.readline()
+            if not line:
+                raise PermanentError("no answer: standard input is closed")
+            ans = line.strip()
+            if ans == "=" and lines:
+                ans = lines[-1]
+            lines.append(ans)
+        return VLMReply(text="\n".join(f"{k}: {a}" for k, a in enumerate(lines, 1)))

@@ -259,11 +259,168 @@ def parse_pair(text: object) -> ParsedPair:
         return ParsedPair(ok=False, error=f"parser error: {type(e).__name__}")
 
 
-def answer_text(parsed: ParsedTile | ParsedState | ParsedPair) -> str:
+# ---- the per-frame state question (docs/state-question.md) ---------------------------------
+
+FRAME_STATES = ("free", "holding", "not_visible")
+
+
+@dataclass(frozen=True)
+class TileState:
+    """One tile's answer: "free", "holding" (touching or holding `object`) or "not_visible"."""
+
+    state: str
+    object: str | None = None    # the short name (objects.short_name) of what it holds
+
+
+@dataclass(frozen=True)
+class ParsedStates:
+    ok: bool
+    states: tuple[TileState, ...] = ()   # one per tile, in tile order (all of them, or none)
+    error: str | None = None
+
+
+_NOT_VISIBLE = re.compile(r"^(?:not\s+visible|invisible|hidden|occluded|out\s+of\s+(?:view|frame|the\s+frame|sight)|"
+                          r"not\s+(?:in\s+view|shown|seen|in\s+(?:the\s+)?(?:frame|picture|image))|"
+                          r"(?:hand\s+)?not\s+visible|no\s+hand(?:\s+visible)?|cannot\s+(?:be\s+)?see(?:n)?|"
+                          r"can'?t\s+(?:be\s+)?see(?:n)?)$")
+_FREE = re.compile(r"^(?:free|empty|nothing|none|no\s+object|no\s+contact|not\s+(?:touching|holding)(?:\s+anything)?|"
+                   r"touching\s+nothing|holding\s+nothing|idle|released|open)$")
+_HOLD = re.compile(r"^(?:holding|touching|grasping|gripping|grabbing|carrying|pushing|pressing|in\s+contact\s+with|"
+                   r"on|contact\s+with|contact)\s*[:\-]?\s+(.+)$")
+# a tile marker at the start of a line or after a separator: "1:", "2.", "3)", "frame 4 -", "#5:", "**6**:"
+_MARK = re.compile(r"(?:^|(?<=[\n;,\s]))[\s*_`\-\u2022]*(?:(?:frame|tile|image|picture|no\.?)\s*)?#?\s*(\d{1,4})"
+                   r"\s*[*_`]*\s*(?:[:=)\]]|\.(?!\d)|\s[-\u2013\u2014]|-(?=\s))", re.I)
+
+
+def _tile_state(text: str) -> TileState | str:
+    """One tile's words -> its state, or the reason they are not one."""
+    from .objects import short_name
+
+    w = re.sub(r"[*_`\"']+", " ", text).strip().strip(".!;,").strip()
+    w = " ".join(w.lower().split())
+    w = re.sub(r"^(?:(?:the\s+)?hand\s+)?is\s+", "", w)
+    if _NOT_VISIBLE.match(w):
+        return TileState("not_visible")
+    if _FREE.match(w):
+        return TileState("free")
+    m = _HOLD.match(w)
+    if m:
+        name = short_name(re.split(r"[(,;\[]|\s[-\u2013\u2014]\s", m.group(1))[0])
+        if name in (None, "nothing", "no object", "none"):
+            return TileState("free") if name else f"{text.strip()[:40]!r} names no object"
+        return TileState("holding", name)
+    return f"{text.strip()[:40]!r} is not free, holding <object> or not visible"
+
+
+def _json_states(s: str, n: int) -> list[tuple[int, str]] | None:
+    """(tile, words) pairs from a JSON answer: {"1": "free", ...}, a list of n answers, a list of
+    {"frame": k, "state": .., "object": ..}, or any of these under an answer key; None if not JSON."""
+    m = re.search(r"[\[{].*[\]}]", s, re.S)
+    if not m:
+        return None
+    try:
+        obj = json.loads(m.group(0))
+    except (ValueError, RecursionError):
+        return None
+    if isinstance(obj, dict):
+        low = {str(k).lower(): v for k, v in obj.items()}
+        for k in ("answer", "answers", "frames", "tiles", "states", "result"):
+            if k in low and isinstance(low[k], (dict, list)):
+                obj = low[k]
+                break
+
+    def words(v: object) -> str:
+        if isinstance(v, dict):
+            d = {str(k).lower(): x for k, x in v.items()}
+            st = str(d.get("state", d.get("answer", "")))
+            obj_name = d.get("object", d.get("name"))
+            return f"{st} {obj_name}" if obj_name and st.strip().lower() in ("holding", "touching") else st
+        return str(v)
+
+    out: list[tuple[int, str]] = []
+    if isinstance(obj, dict):
+        for k, v in obj.items():
+            t = _as_int(k)
+            if t is None:
+                return []
+            out.append((t, words(v)))
+    elif isinstance(obj, list):
+        for i, v in enumerate(obj):
+            t = _as_int(v.get("frame", v.get("tile", i + 1))) if isinstance(v, dict) else i + 1
+            if t is None:
+                return []
+            out.append((t, words(v)))
+    else:
+        return None
+    return out
+
+
+def parse_frame_states(text: object, n_tiles: int) -> ParsedStates:
+    """The answer to the per-frame state question: one state for each of tiles 1..n_tiles.
+
+    Strict: every tile exactly once ("N: free", "N: holding <object>", "N: not visible", one per
+    line or separated by ';'; or the JSON forms of `_json_states`; or, without numbers, exactly
+    n lines that are each a state). A missing tile, a tile twice, a number out of range, or
+    words that are no state make the whole answer a failure, with the reason: a partial answer
+    is not guessed at (the client re-asks once)."""
+    try:
+        return _parse_frame_states(text, int(n_tiles))
+    except Exception as e:  # pragma: no cover - parsing must never take a run down
+        return ParsedStates(ok=False, error=f"parser error: {type(e).__name__}")
+
+
+def _parse_frame_states(text: object, n: int) -> ParsedStates:
+    s = _clean(text)
+    if not s:
+        return ParsedStates(ok=False, error="empty reply")
+    pairs = _json_states(s, n)
+    if pairs is None or not pairs:
+        marks = list(_MARK.finditer(s))
+        if marks:
+            pairs = []
+            for k, m in enumerate(marks):
+                end = marks[k + 1].start() if k + 1 < len(marks) else len(s)
+                body = s[m.end():end]
+                body = body.split("\n", 1)[0].strip().rstrip(";,")
+                pairs.append((int(m.group(1)), body))
+        else:
+            lines = [x.strip() for x in s.splitlines() if x.strip()]
+            got = [_tile_state(x) for x in lines]
+            if len(lines) == n and all(isinstance(g, TileState) for g in got):
+                return ParsedStates(ok=True, states=tuple(got))  # type: ignore[arg-type]
+            if _REFUSAL.search(s):
+                return ParsedStates(ok=False, error="the model declined to answer")
+            return ParsedStates(ok=False, error=f"no numbered answers for the {n} frames in the reply")
+    by: dict[int, TileState] = {}
+    for t, body in pairs:
+        if not 1 <= t <= n:
+            return ParsedStates(ok=False, error=f"frame number {t} is out of range 1..{n}")
+        st = _tile_state(body)
+        if isinstance(st, str):
+            return ParsedStates(ok=False, error=f"frame {t}: {st}")
+        if t in by and by[t] != st:
+            return ParsedStates(ok=False, error=f"two different answers for frame {t}")
+        by[t] = st
+    missing = [t for t in range(1, n + 1) if t not in by]
+    if missing:
+        shown = ", ".join(map(str, missing[:8])) + (" ..." if len(missing) > 8 else "")
+        return ParsedStates(ok=False, error=f"no answer for frame{'s' if len(missing) > 1 else ''} {shown}")
+    return ParsedStates(ok=True, states=tuple(by[t] for t in range(1, n + 1)))
+
+
+def states_text(states: tuple[TileState, ...]) -> str:
+    """Tile states in the answer format ("1: free", "2: holding red mug", "3: not visible")."""
+    word = {"free": "free", "not_visible": "not visible"}
+    return "\n".join(f"{k}: {word.get(t.state) or 'holding ' + str(t.object)}" for k, t in enumerate(states, 1))
+
+
+def answer_text(parsed: ParsedTile | ParsedState | ParsedPair | ParsedStates) -> str:
     """A parsed answer in the words its parser reads back to the same answer ("3", "-1", "Yes",
-    "No", "contact"): what the response cache stores."""
+    "No", "contact", "1: free\n2: holding mug"): what the response cache stores."""
     if isinstance(parsed, ParsedTile):
         return "-1" if parsed.none else str(parsed.tile)
     if isinstance(parsed, ParsedState):
         return "Yes" if parsed.value else "No"
+    if isinstance(parsed, ParsedStates):
+        return states_text(parsed.states)
     return str(parsed.value)

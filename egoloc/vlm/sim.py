@@ -19,6 +19,16 @@ interaction of hand h holds, [contact, separation) -- wrongly with probability
 hand given: the hand of the true event nearest to the pair's middle), and answers "contact" for
 out -> in, "separation" for in -> out, "neither" otherwise. The random draws do not depend on the
 hand asked about.
+
+Per-frame state (section 9, kind "frames"): for frame f and hand h the truth is "holding o" when
+an interaction of h with object o has contact <= f < separation, else "free" (no hand given: any
+hand's interaction). It is perceived wrongly with probability 0.5 * exp(-d / (tau * fps)), d =
+the distance from f to the nearest true event of h: "holding o" is then seen as "free" or, when
+h handles another object, as holding the object of h's nearest interaction with another one
+(one of the two, evenly); "free" as holding the object of h's nearest interaction. With
+probability `lapse` one uniformly drawn tile gets a uniformly drawn state instead (free or
+holding one of h's objects). "Not visible" is never answered. Objects are named as the
+annotation names them ("object" when it does not).
 """
 from __future__ import annotations
 
@@ -46,6 +56,7 @@ class SimBackend(Backend):
         self.ctx = None
         self._truth: dict[str, int | None] = {}
         self._interactions: list[tuple[str | None, int, int]] = []
+        self._objects: list[str] = []
         self._bound = False
         self._fps = 0.0
         self._clip_id = ""
@@ -61,6 +72,7 @@ class SimBackend(Backend):
         inter = ann.all_interactions()
         self._truth = {"contact": ann.contact_frame, "separation": ann.separation_frame}
         self._interactions = [(i.hand, int(i.contact_frame), int(i.separation_frame)) for i in inter]
+        self._objects = [getattr(i, "object", None) or "object" for i in inter]   # per interaction
         self._fps = float(ctx.clip.fps)
         key = ctx.clip.content_key() if hasattr(ctx.clip, "content_key") else str(getattr(ctx.clip, "path", ""))
         self._clip_id = f"{getattr(ctx.clip, 'name', '')}:{key}:{self._truth['contact']}:{self._truth['separation']}"
@@ -133,7 +145,44 @@ class SimBackend(Backend):
             out.append(truth != bool(u[x] < p))
         return out[0], out[1]
 
+    def perceive_states(self, req: VLMRequest) -> list[str | None]:
+        """Per tile, the object the hand is perceived holding (None: free), by the rule of the
+        module doc (fixed draw order: error draws, choice draws, lapse draw, lapse tile, lapse state)."""
+        if not getattr(self, "_bound", False):
+            raise InputError("--vlm sim: bind() the clip before asking (the observer needs its annotation)")
+        hand = getattr(req, "hand", None)
+        mine = [(c, s, o) for (h, c, s), o in zip(self._interactions, self._objects)
+                if hand is None or h is None or h == hand]
+        events = [f for c, s, _ in mine for f in (c, s)]
+        rng = self._rng(req)
+        n = len(req.frames)
+        u, pick = rng.random(n), rng.random(n)
+        lapse_u, lapse_tile, lapse_pick = float(rng.random()), int(rng.integers(n)), float(rng.random())
+        out: list[str | None] = []
+        for k, f in enumerate(req.frames):
+            truth = next((o for c, s, o in mine if c <= f < s), None)
+            d = min((abs(f - e) for e in events), default=None)
+            p = 0.0 if d is None else self.error_prob(0, d)
+            if u[k] < p:
+                others = sorted(((min(abs(f - c), abs(f - s)), o) for c, s, o in mine if o != truth),
+                                key=lambda x: x[0])
+                if truth is None:
+                    truth = others[0][1] if others else None
+                else:
+                    alt: list[str | None] = [None] + ([others[0][1]] if others else [])
+                    truth = alt[min(int(pick[k] * len(alt)), len(alt) - 1)]
+            out.append(truth)
+        if lapse_u < self.lapse:
+            choices: list[str | None] = [None] + sorted(set(self._objects[i] for i, (h, _, _) in enumerate(self._interactions)
+                                                           if hand is None or h is None or h == hand))
+            out[lapse_tile] = choices[min(int(lapse_pick * len(choices)), len(choices) - 1)]
+        return out
+
     def complete(self, req: VLMRequest) -> VLMReply:
+        if req.kind == "frames":
+            seen = self.perceive_states(req)
+            return VLMReply(text="\n".join(f"{k}: free" if o is None else f"{k}: holding {o}"
+                                           for k, o in enumerate(seen, 1)))
         if req.kind == "pair":
             in_a, in_b = self.perceive_pair(req)
             return VLMReply(text="contact" if (not in_a and in_b) else "separation" if (in_a and not in_b)
