@@ -59,10 +59,10 @@ def synth_version(interactions: int | None, hand: str | None, version: int | Non
     return version
 
 
-def render_clip(out_dir: str | os.PathLike, *, seed: int = 0, fps: float = 30.0, size: tuple[int, int] = (640, 480),
+def render_clip(out_dir: str | os.PathLike, *, seed: int = 0, fps: float | None = None, size: tuple[int, int] = (640, 480),
                 clutter: str = "low", ego_motion: str = "mild", duration_s: float | None = None,
                 interactions: int | None = None, hand: str | None = None, version: int | None = None,
-                overwrite: bool = False) -> Path:
+                overwrite: bool = False, scene: str | None = None, view: str = "ego") -> Path:
     """Render one synthetic RGB-D egocentric clip into `out_dir` and return it. An existing
     `out_dir` is replaced only if it is empty or an earlier synthetic clip holding only what
     synth writes (else InputError), or with `overwrite`.
@@ -70,7 +70,30 @@ def render_clip(out_dir: str | os.PathLike, *, seed: int = 0, fps: float = 30.0,
     Contact/separation ground truth follows the rule in `contact.py` (hand geometry within
     CONTACT_MM = 3 mm of an object's surface). Deterministic for a given argument set. Without
     `version` the clip is a version-4 clip; `version=2` (one right-hand interaction) and
-    `version=3` write byte for byte what earlier releases wrote; see `synth_version`."""
+    `version=3` write byte for byte what earlier releases wrote; see `synth_version`. `scene` (a
+    name of egoloc.synth.scenes.SCENES) and `view="third"` use the layout of version 3 (the
+    hand, interactions and frame rate of a named scene apply unless given)."""
+    from .scenes import VIEWS, named
+
+    if view not in VIEWS:
+        raise InputError(f"view must be one of {', '.join(VIEWS)} (got {view!r})")
+    try:
+        ns = named(scene)
+    except ValueError as e:
+        raise InputError(str(e)) from None
+    if ns is not None:
+        if hand is not None and hand != ns.hand:
+            raise InputError(f"scene {ns.name} is played by {'both hands' if ns.hand == 'both' else 'the ' + ns.hand + ' hand'} "
+                             f"(got --hand {hand})")
+        if ns.plan is not None and interactions is not None and interactions != ns.interactions:
+            raise InputError(f"scene {ns.name} holds {ns.interactions} interactions (got --interactions {interactions})")
+        hand = ns.hand
+        interactions = ns.interactions if interactions is None else interactions
+        fps = ns.fps if fps is None else fps
+    fps = 30.0 if fps is None else float(fps)
+    special = ns is not None or view != "ego"
+    if special and version is not None and version < MULTI_VERSION:
+        raise InputError(f"--scene and --view third need synth version {MULTI_VERSION} or {LIFELIKE_VERSION} (got {version})")
     version = synth_version(interactions, hand, version)
     if clutter not in CLUTTER_OBJECTS:
         raise InputError(f"clutter must be one of {', '.join(CLUTTER_OBJECTS)} (got {clutter!r})")
@@ -86,10 +109,10 @@ def render_clip(out_dir: str | os.PathLike, *, seed: int = 0, fps: float = 30.0,
 
     final = Path(out_dir)
     _check_replaceable(final, overwrite)
-    if version == MULTI_VERSION or (version == LIFELIKE_VERSION and is_multi(interactions, hand)):
+    if version == MULTI_VERSION or (version == LIFELIKE_VERSION and (is_multi(interactions, hand) or special)):
         return _render_multi(final, seed=seed, fps=fps, size=(w, h), clutter=clutter, ego_motion=ego_motion,
                              duration_s=duration_s, interactions=1 if interactions is None else interactions,
-                             hand=hand or "right", version=version, overwrite=overwrite)
+                             hand=hand or "right", version=version, overwrite=overwrite, scene_name=scene, view=view)
     scene = make_scene(seed, fps=fps, clutter=clutter, ego_motion=ego_motion, duration_s=duration_s,
                        lifelike=version >= LIFELIKE_VERSION)
     cam = Camera.realsense_like(w, h)
@@ -231,16 +254,19 @@ def _render_into(out: Path, scene, cam: Camera, n: int, times: np.ndarray, seed:
     })
 
 
-def make_dataset(out: str | os.PathLike, clips: int, *, seed: int = 0, fps: float = 30.0, clutter: str = "low",
+def make_dataset(out: str | os.PathLike, clips: int, *, seed: int = 0, fps: float | None = None, clutter: str = "low",
                  ego_motion: str = "mild", size: tuple[int, int] = (640, 480),
                  duration_s: float | None = None, interactions: int | None = None, hand: str | None = None,
-                 version: int | None = None, progress=None, overwrite: bool = False) -> list[Path]:
+                 version: int | None = None, progress=None, overwrite: bool = False, scene: str | None = None,
+                 view: str = "ego") -> list[Path]:
     """`clips` clips in out/synth_0000, out/synth_0001, ...; clip k uses seed `seed * 1000 + k`.
     A clip folder that holds files synth did not write stops it before anything is rendered,
     unless `overwrite`."""
     if clips < 1:
         raise InputError(f"clips must be at least 1 (got {clips})")
     synth_version(interactions, hand, version)   # refuse a bad combination before rendering anything
+    if (scene is not None or view != "ego") and version is not None and version < MULTI_VERSION:
+        raise InputError(f"--scene and --view third need synth version {MULTI_VERSION} or {LIFELIKE_VERSION} (got {version})")
     root = Path(out)
     for k in range(clips):
         _check_replaceable(root / f"synth_{k:04d}", overwrite)
@@ -249,7 +275,7 @@ def make_dataset(out: str | os.PathLike, clips: int, *, seed: int = 0, fps: floa
     for k in range(clips):
         p = render_clip(root / f"synth_{k:04d}", seed=int(seed) * 1000 + k, fps=fps, size=size, clutter=clutter,
                         ego_motion=ego_motion, duration_s=duration_s, interactions=interactions, hand=hand,
-                        version=version, overwrite=overwrite)
+                        version=version, overwrite=overwrite, scene=scene, view=view)
         paths.append(p)
         if progress:
             progress(k + 1, clips, p)
@@ -269,8 +295,9 @@ class PlanMismatch(RuntimeError):
 
 def _render_multi(final: Path, *, seed: int, fps: float, size: tuple[int, int], clutter: str, ego_motion: str,
                   duration_s: float | None, interactions: int, hand: str, version: int = MULTI_VERSION,
-                  overwrite: bool = False) -> Path:
+                  overwrite: bool = False, scene_name: str | None = None, view: str = "ego") -> Path:
     from .multi import HAND_MODES, DurationTooShort, make_multi_scene
+    from .scenes import lost_frames, named, repeated_times
 
     if not 1 <= interactions <= MAX_INTERACTIONS:
         raise InputError(f"interactions must be in 1..{MAX_INTERACTIONS} (got {interactions})")
@@ -282,14 +309,15 @@ def _render_multi(final: Path, *, seed: int, fps: float, size: tuple[int, int], 
         try:
             scene = make_multi_scene(seed, interactions=interactions, hand_mode=hand, clutter=clutter,
                                      ego_motion=ego_motion, duration_s=duration_s, first_attempt=attempt,
-                                     lifelike=version >= LIFELIKE_VERSION)
+                                     lifelike=version >= LIFELIKE_VERSION, fps=fps, scene=scene_name, view=view)
         except DurationTooShort as e:
             raise InputError(str(e))
         n = int(round(scene.duration * fps))
         if n < MIN_FRAMES:
             raise InputError(f"{n} frames ({scene.duration:.1f} s at {fps:g} fps) is too short for a synthetic clip: "
                              f"it needs at least {MIN_FRAMES} (raise the fps or the duration)")
-        times = np.arange(n) / fps
+        ns = named(scene_name)
+        times = np.arange(n) / fps if ns is None or ns.repeat == 1 else repeated_times(n, fps, ns.repeat)
         dist = multi_distances(scene, times)
         try:
             events = multi_events(scene, dist, seed)
@@ -298,8 +326,9 @@ def _render_multi(final: Path, *, seed: int, fps: float, size: tuple[int, int], 
             attempt = scene.meta["attempt"] + 1
     else:
         raise RuntimeError(f"synthetic clip seed={seed}: no draw whose contacts match its plan")
+    lost = lost_frames(events, n, fps, seed) if ns is not None and ns.lost else None
     return _write_atomically(final, lambda out: _render_multi_into(out, scene, cam, times, seed, fps, clutter,
-                                                                   ego_motion, dist, events, version), overwrite)
+                                                                   ego_motion, dist, events, version, lost), overwrite)
 
 
 def multi_distances(scene, times: np.ndarray) -> dict[str, np.ndarray]:
@@ -351,7 +380,10 @@ def multi_events(scene, dist: dict[str, np.ndarray], seed: int) -> list[dict]:
 
 def _render_multi_into(out: Path, scene, cam: Camera, times: np.ndarray, seed: int, fps: float, clutter: str,
                        ego_motion: str, dist: dict[str, np.ndarray], events: list[dict],
-                       version: int = MULTI_VERSION) -> None:
+                       version: int = MULTI_VERSION, lost: np.ndarray | None = None) -> None:
+    """Write a multi-interaction clip. A time equal to the frame before's shows the same picture
+    (a named scene's repeated frames); `lost` frames get empty masks (the detector lost the hands
+    there; gt/ keeps the truth and gt/masks_lost.npy says which)."""
     from .multi import HANDS
     from .render import OWNERS
 
@@ -366,15 +398,18 @@ def _render_multi_into(out: Path, scene, cam: Camera, times: np.ndarray, seed: i
     per_hand = {k: np.full((n, 3), np.nan) for k in HANDS}
     poses = np.zeros((n, 4, 4))
     empty = np.zeros((h, w), np.uint8)
+    fr = None
     for i, t in enumerate(times):
-        fr = renderer.render(float(t), noise_rng)
+        if fr is None or i == 0 or times[i] != times[i - 1]:
+            fr = renderer.render(float(t), noise_rng)
+        dropped = lost is not None and bool(lost[i])
         name = f"{i:06d}.png"
         _write_png(out / "color" / name, fr.color)
         _write_png(out / "depth" / name, fr.depth_mm)
-        _write_png(out / "masks" / name, fr.mask)
+        _write_png(out / "masks" / name, empty if dropped else fr.mask)
         for k in HANDS:
             code = OWNERS.index(k) + 1
-            m = empty if fr.owner is None else ((fr.owner == code) * 255).astype(np.uint8)
+            m = empty if fr.owner is None or dropped else ((fr.owner == code) * 255).astype(np.uint8)
             _write_png(out / f"masks_{k}" / name, m)
             if fr.owner_world is not None and (fr.owner_world == code).any():
                 per_hand[k][i] = apply(cam0_from_world, fr.hand_world[fr.owner_world == code]).mean(axis=0)
@@ -387,12 +422,17 @@ def _render_multi_into(out: Path, scene, cam: Camera, times: np.ndarray, seed: i
         return np.append(v, v[-1]) if len(v) else np.zeros(1)
 
     first = events[0] if events else None
+    extra = {}
+    if scene.meta.get("scene"):
+        extra["scene"] = scene.meta["scene"]
+    if scene.meta.get("view", "ego") != "ego":
+        extra["view"] = scene.meta["view"]
     _json(out / "clip.json", {
         "fps": float(fps), "width": w, "height": h,
         "intrinsics": {"fx": cam.fx, "fy": cam.fy, "cx": cam.cx, "cy": cam.cy},
         "depth_scale": 0.001,
         "synth": {"version": version, "seed": int(seed), "clutter": clutter, "ego_motion": ego_motion,
-                  "objects": len(scene.objects), "interactions": len(events), "hand": scene.hand_mode},
+                  "objects": len(scene.objects), "interactions": len(events), "hand": scene.hand_mode, **extra},
     })
     _json(out / "annotation.json", {
         "contact_frame": first["contact_frame"] if first else None,
@@ -403,6 +443,8 @@ def _render_multi_into(out: Path, scene, cam: Camera, times: np.ndarray, seed: i
     np.save(g / "hand_cam0.npy", hand_cam0)
     np.save(g / "cam0_from_cam.npy", poses)
     np.save(g / "speed.npy", speed(hand_cam0))
+    if lost is not None:
+        np.save(g / "masks_lost.npy", np.asarray(lost, bool))
     thr = CONTACT_MM / 1000.0
     for k in HANDS:
         np.save(g / f"hand_{k}_cam0.npy", per_hand[k])

@@ -424,6 +424,17 @@ class Planner:
         the time its lift ends (where a hold begins)."""
         tr = self.tracks[hand]
         o, _, R, p, G, t_touch = self.reach_and_take(hand, t0)
+        self.move_held(hand, o, R, p, G, kind, t0)
+        t_leave = self.let_go(hand)
+        self.planned.append(Planned(hand, o.name, t_touch, t_leave, kind))
+        return o, tr.t
+
+    def move_held(self, hand: str, o: ObjectTrack, R: np.ndarray, p: np.ndarray, G: np.ndarray, kind: str,
+                  t0: float) -> None:
+        """What a hand that has just closed on o does with it (pick_place: carry it elsewhere;
+        pick_back, lift_hold: lift, hold, put it back), until it has settled; `t0` is when the
+        episode began."""
+        tr = self.tracks[hand]
         tr.go("hold", self.u(0.05, 0.45))
         t_lift = tr.t
         if kind == "pick_place":
@@ -437,9 +448,6 @@ class Planner:
             self.lower_back(hand, p, R)
         o.holds.append(Hold(hand, t_lift, tr.t, G))
         tr.go("settle", self.u(0.05, 0.35))
-        t_leave = self.let_go(hand)
-        self.planned.append(Planned(hand, o.name, t_touch, t_leave, kind))
-        return o, tr.t
 
     def lower_back(self, hand: str, p: np.ndarray, R: np.ndarray) -> None:
         tr = self.tracks[hand]
@@ -626,11 +634,13 @@ def _layout(rng: np.random.Generator, n: int, hand_mode: str) -> list[ObjectTrac
 
 def make_multi_scene(seed: int, *, interactions: int, hand_mode: str = "right", fps: float = 30.0,
                      clutter: str = "low", ego_motion: str = "mild", duration_s: float | None = None,
-                     first_attempt: int = 0, lifelike: bool = False) -> MultiScene:
+                     first_attempt: int = 0, lifelike: bool = False, scene: str | None = None,
+                     view: str = "ego") -> MultiScene:
     """A random recording with `interactions` contacts (a handover or a hold-while-the-other-acts
     counts two). Deterministic for its arguments; `first_attempt` skips the draws before it (the
     caller found them wanting at its frame rate). `lifelike`: the hands of version 4
-    (HandModel.lifelike)."""
+    (HandModel.lifelike). `scene`, `view`: a named scene and the camera (egoloc.synth.scenes);
+    `fps` matters only to a scene whose hand changes objects between two frames."""
     if hand_mode not in HAND_MODES:
         raise ValueError(f"hand must be one of {HAND_MODES}")
     if clutter not in CLUTTER_OBJECTS:
@@ -641,7 +651,8 @@ def make_multi_scene(seed: int, *, interactions: int, hand_mode: str = "right", 
     for attempt in range(first_attempt, first_attempt + 12):
         rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0x3A17, attempt]))
         try:
-            sc = _draw(rng, seed, attempt, interactions, hand_mode, clutter, ego_motion, duration_s, lifelike)
+            sc = _draw(rng, seed, attempt, interactions, hand_mode, clutter, ego_motion, duration_s, lifelike,
+                       scene, view, fps)
         except PlanError as e:
             why = str(e)
             continue
@@ -650,7 +661,10 @@ def make_multi_scene(seed: int, *, interactions: int, hand_mode: str = "right", 
     raise RuntimeError(f"no plausible multi-interaction scene for seed {seed} ({why})")
 
 
-def _draw(rng, seed, attempt, K, hand_mode, clutter, ego_motion, duration_s, lifelike=False) -> MultiScene:
+def _draw(rng, seed, attempt, K, hand_mode, clutter, ego_motion, duration_s, lifelike=False,
+          scene: str | None = None, view: str = "ego", fps: float = 30.0) -> MultiScene:
+    from .scenes import name_objects, scene_plan, squeeze_warp, third_person
+
     u = rng.uniform
     desk_color = rng.choice([(0.62, 0.45, 0.30), (0.75, 0.6, 0.42), (0.55, 0.38, 0.25), (0.8, 0.8, 0.78),
                              (0.45, 0.46, 0.48)])
@@ -669,6 +683,8 @@ def _draw(rng, seed, attempt, K, hand_mode, clutter, ego_motion, duration_s, lif
                    sleeve_from_m=None if bare or not lifelike else LIFELIKE_SLEEVE_FROM_M)
     n_obj = int(np.clip(2 + (hand_mode == "both") + K // 4, 2, 4)) + CLUTTER_OBJECTS[clutter] - 1
     objects = _layout(rng, n_obj, hand_mode)
+    if scene is not None or view != "ego":   # named scenes name their objects by colour and shape
+        name_objects(objects, seed, attempt)
     hands = list(HANDS) if hand_mode == "both" else [hand_mode]
     pl = Planner(rng, hm, objects, hands)
 
@@ -699,43 +715,47 @@ def _draw(rng, seed, attempt, K, hand_mode, clutter, ego_motion, duration_s, lif
     def single(h: str, kind: str):
         return lambda t0: (kind, pl.pick(h, t0, kind)[1], 1)
 
-    while done < K:
-        k_ep += 1
-        cr = np.random.default_rng(np.random.SeedSequence([int(seed), 0xC401, attempt, k_ep]))
-        if cr.random() < 0.45:   # a slow motion near an object first (skipped if none fits)
-            gh, gk = hands[int(cr.integers(len(hands)))], str(cr.choice(GESTURES))
-            for tries in range(10):
-                got = tryout((k_ep, 0, tries), lambda t0, gh=gh, gk=gk: (gk, pl.gesture(gh, t0, gk), 0))
+    squeezes: list = []
+    if scene is not None and scene_plan(scene) is not None:   # a named scene's own episodes (egoloc.synth.scenes)
+        t, squeezes = scene_plan(scene)(pl, tryout, t, hands, episodes, seed, attempt)
+    else:
+        while done < K:
+            k_ep += 1
+            cr = np.random.default_rng(np.random.SeedSequence([int(seed), 0xC401, attempt, k_ep]))
+            if cr.random() < 0.45:   # a slow motion near an object first (skipped if none fits)
+                gh, gk = hands[int(cr.integers(len(hands)))], str(cr.choice(GESTURES))
+                for tries in range(10):
+                    got = tryout((k_ep, 0, tries), lambda t0, gh=gh, gk=gk: (gk, pl.gesture(gh, t0, gk), 0))
+                    if got:
+                        episodes.append((got[0], t, got[1], (gh,)))
+                        t = got[1] + float(cr.uniform(0.2, 0.8))
+                        for tr in pl.tracks.values():   # one thing at a time: the other hand waits too
+                            tr.until(t)
+                        break
+            h = hands[int(cr.integers(len(hands)))]
+            other = "left" if h == "right" else "right"
+            kind = str(cr.choice(list(EPISODE_KINDS), p=list(EPISODE_KINDS.values())))
+            plans = []
+            if hand_mode == "both" and K - done >= 2 and cr.random() < 0.5:
+                if cr.random() < 0.5:
+                    plans.append((lambda t0, a=h, b=other: ("handover", pl.handover(a, b, t0), 2), (h, other)))
+                else:
+                    plans.append((lambda t0, a=h, b=other: ("hold_while_other_acts", pl.hold_while_other_acts(a, b, t0), 2),
+                                  (h, other)))
+            plans += [(single(h, kind), (h,)), (single(h, "pick_place"), (h,))]
+            got = None
+            for k_plan, (plan, who) in enumerate(plans):
+                for tries in range(25):
+                    got = tryout((k_ep, 1 + k_plan, tries), plan)
+                    if got:
+                        break
                 if got:
-                    episodes.append((got[0], t, got[1], (gh,)))
-                    t = got[1] + float(cr.uniform(0.2, 0.8))
-                    for tr in pl.tracks.values():   # one thing at a time: the other hand waits too
-                        tr.until(t)
                     break
-        h = hands[int(cr.integers(len(hands)))]
-        other = "left" if h == "right" else "right"
-        kind = str(cr.choice(list(EPISODE_KINDS), p=list(EPISODE_KINDS.values())))
-        plans = []
-        if hand_mode == "both" and K - done >= 2 and cr.random() < 0.5:
-            if cr.random() < 0.5:
-                plans.append((lambda t0, a=h, b=other: ("handover", pl.handover(a, b, t0), 2), (h, other)))
-            else:
-                plans.append((lambda t0, a=h, b=other: ("hold_while_other_acts", pl.hold_while_other_acts(a, b, t0), 2),
-                              (h, other)))
-        plans += [(single(h, kind), (h,)), (single(h, "pick_place"), (h,))]
-        got = None
-        for k_plan, (plan, who) in enumerate(plans):
-            for tries in range(25):
-                got = tryout((k_ep, 1 + k_plan, tries), plan)
-                if got:
-                    break
-            if got:
-                break
-        if not got:
-            raise PlanError(f"episode {k_ep} could not be drawn")
-        episodes.append((got[0], t, got[1], who))
-        done += got[2]
-        t = got[1] + float(cr.uniform(0.4, 1.5))
+            if not got:
+                raise PlanError(f"episode {k_ep} could not be drawn")
+            episodes.append((got[0], t, got[1], who))
+            done += got[2]
+            t = got[1] + float(cr.uniform(0.4, 1.5))
     pl.rng = rng
     for tr in pl.tracks.values():
         tr.until(t)
@@ -760,6 +780,9 @@ def _draw(rng, seed, attempt, K, hand_mode, clutter, ego_motion, duration_s, lif
         clip_knots.append(tc)
         plan_knots.append(cut[i])
     warp = TimeWarp(tuple(clip_knots), tuple(plan_knots))
+    if squeezes:
+        warp = squeeze_warp(warp, squeezes, pl, fps)
+        duration = warp.clip_knots[-1]
 
     amp = {"none": (0.0, 0.0, 0.0, (0.1, 0.5)), "mild": (0.012, np.radians(1.5), 0.35, (0.15, 0.7)),
            "strong": (0.035, np.radians(4.5), 0.8, (0.3, 1.4))}[ego_motion]
@@ -779,6 +802,10 @@ def _draw(rng, seed, attempt, K, hand_mode, clutter, ego_motion, duration_s, lif
     warm = u(-0.08, 0.08)
     lighting = Lighting(d, u(0.6, 0.9) * np.array([1 + warm, 1.0, 1 - warm]),
                         u(0.3, 0.45) * np.array([1 - warm / 2, 1.0, 1 + warm / 2]))
+    if view == "third":   # a camera on a stand across the desk (its own draws: the rest of the scene is the same)
+        cam, person = third_person(seed, attempt)
+        room = room + person
     return MultiScene(seed=int(seed), hand_mode=hand_mode, ego_motion=ego_motion, duration=duration, room=room,
                       objects=objects, hand=hm, tracks=pl.tracks, planned=pl.planned, episodes=episodes,
-                      focus=smooth, warp=warp, camera=cam, lighting=lighting)
+                      focus=smooth, warp=warp, camera=cam, lighting=lighting,
+                      meta={"view": view, "scene": scene, "squeezes": squeezes})
