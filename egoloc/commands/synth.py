@@ -13,7 +13,8 @@ def register(sub) -> None:
     p.add_argument("out", metavar="OUT", help="output folder")
     p.add_argument("--clips", type=int, required=True, metavar="N", help="number of clips")
     p.add_argument("--seed", type=int, default=0, help="dataset seed (clip k uses seed*1000+k)")
-    p.add_argument("--fps", type=float, default=30.0, help="frame rate (30: ~3.5 s clips; below 15: ~6 s clips)")
+    p.add_argument("--fps", type=float, default=None,
+                   help="frame rate (default 30, a named scene's own; 30: ~3.5 s clips; below 15: ~6 s clips)")
     p.add_argument("--clutter", choices=["low", "medium", "high"], default="low",
                    help="objects on the desk: low 1, medium 3, high 6 (target included)")
     p.add_argument("--ego-motion", choices=["none", "mild", "strong"], default="mild", help="head motion")
@@ -24,6 +25,14 @@ def register(sub) -> None:
                         "(default 1; more than 1 uses the layout of synth version 3)")
     p.add_argument("--hand", choices=["right", "left", "both"], default=None,
                    help="the hand(s) that act (default right; left or both use the layout of synth version 3)")
+    from ..synth.scenes import SCENES, VIEWS
+
+    p.add_argument("--scene", choices=list(SCENES), default=None, metavar="NAME",
+                   help="a named scene that reproduces a case of real footage (docs/formats-synth.md): "
+                        + "; ".join(f"{s.name}: {s.about}" for s in SCENES.values()))
+    p.add_argument("--view", choices=list(VIEWS), default="ego",
+                   help="ego: a head-mounted camera (default); third: a still camera across the desk, "
+                        "the hands small and far")
     p.add_argument("--synth-version", type=int, choices=[2, 3, 4], default=None, metavar="V",
                    help="generator version: 4 (default) = hands a hand detector sees, any interactions and "
                         "hands; 2 = the older hand, one right-hand interaction; 3 = the older hand, several "
@@ -37,7 +46,8 @@ def register(sub) -> None:
 def run(args) -> int:
     if args.clips < 1:
         raise InputError(f"--clips must be at least 1 (got {args.clips})")
-    check_fps(args.fps)
+    if args.fps is not None:
+        check_fps(args.fps)
     if args.duration is not None and not (1.5 <= args.duration <= 600):
         raise InputError(f"--duration must be in [1.5, 600] seconds (got {args.duration})")
     from ..synth.dataset import MAX_INTERACTIONS
@@ -57,7 +67,7 @@ def run(args) -> int:
     paths = make_dataset(out, args.clips, seed=args.seed, fps=args.fps, clutter=args.clutter,
                          ego_motion=args.ego_motion, size=args.size, duration_s=args.duration,
                          interactions=args.interactions, hand=args.hand, version=args.synth_version, progress=progress,
-                         overwrite=args.overwrite)
+                         overwrite=args.overwrite, scene=args.scene, view=args.view)
     import json
 
     for p in paths:
