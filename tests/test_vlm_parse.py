@@ -119,3 +119,70 @@ def test_prompts_are_the_papers_verbatim():
     assert len(PROMPT_HASH) == 16
     with pytest.raises(ValueError):
         build_prompt("tile", "grasp")
+
+
+# ---- the per-frame state question ------------------------------------------------------------
+
+from egoloc.vlm.parse import TileState, parse_frame_states, states_text  # noqa: E402
+
+
+def _states(text, n):
+    p = parse_frame_states(text, n)
+    return [(s.state, s.object) for s in p.states] if p.ok else p.error
+
+
+@pytest.mark.parametrize("text", [
+    "1: free\n2: holding red mug\n3: not visible",
+    "1. Free\n2. Holding the red mug.\n3. Not visible",
+    "**1**: free; **2**: holding: The Red Mug; **3**: hand not visible",
+    "Frame 1 - free\nFrame 2 - touching red mug (left side)\nFrame 3 - out of view",
+    '{"1": "free", "2": "holding red mug", "3": "not visible"}',
+    '```json\n[{"frame": 1, "state": "free"}, {"frame": 2, "state": "holding", "object": "red mug"},'
+    ' {"frame": 3, "state": "not visible"}]\n```',
+    '{"answers": ["free", "holding red mug", "not visible"]}',
+    "free\nholding red mug\nnot visible",
+])
+def test_frame_states_read_every_form(text):
+    assert _states(text, 3) == [("free", None), ("holding", "red mug"), ("not_visible", None)]
+
+
+@pytest.mark.parametrize("text, why", [
+    ("1: free\n2: holding red mug", "no answer for frame 3"),                     # partial
+    ("1: free\n3: free", "no answer for frame 2"),
+    ("1: free\n2: free\n2: holding mug\n3: free", "two different answers for frame 2"),
+    ("1: free\n2: free\n3: free\n4: free", "out of range"),
+    ("1: free\n2: maybe\n3: free", "frame 2"),                                    # no state
+    ("1: free\n2: holding\n3: free", "frame 2"),                                  # holding what?
+    ("free\nfree", "no numbered answers"),                                        # two lines for three tiles
+    ("", "empty reply"),
+    ("I'm sorry, I cannot help with that.", "declined"),
+    ('{"1": "free", "two": "free", "3": "free"}', "no numbered answers"),
+])
+def test_frame_states_partial_or_malformed_is_a_failure_with_its_reason(text, why):
+    p = parse_frame_states(text, 3)
+    assert not p.ok and not p.states and why in p.error, p.error
+
+
+def test_frame_states_repeated_same_answer_and_holding_nothing():
+    assert _states("1: free\n1: free\n2: holding nothing", 2) == [("free", None), ("free", None)]
+
+
+def test_frame_states_object_names_are_bounded_and_scrubbed():
+    long = "holding " + "very " * 30 + "big red mug"
+    (st, name), = _states(f"1: {long}", 1)
+    assert st == "holding" and len(name) <= 40 and len(name.split()) <= 4
+    (st, name), = _states("1: holding The `RED` mug!!", 1)
+    assert name == "red mug"
+    assert not parse_frame_states(None, 2).ok and not parse_frame_states(12345, 1).ok
+
+
+def test_states_text_reads_back_to_the_same_answer():
+    states = (TileState("free"), TileState("holding", "red mug"), TileState("not_visible"))
+    assert parse_frame_states(states_text(states), 3).states == states
+
+
+@settings(max_examples=150, deadline=None)
+@given(st.text(max_size=300), st.integers(1, 12))
+def test_frame_states_never_raises_and_is_all_or_nothing(text, n):
+    p = parse_frame_states(text, n)
+    assert (p.ok and len(p.states) == n and p.error is None) or (not p.ok and not p.states and p.error)

@@ -9,6 +9,7 @@ from typing import Any
 from ..localize.methods import METHODS, SAMPLINGS
 from ..localize.types import INTERACTION_MODES, MAX_SEED, MAX_TRIALS, MODES, LocateConfig
 from ..registry import config_fields, field_default, options_help, parse_settings
+from ..vlm.prompts import VIEWS
 from ._args import bounded_int
 
 #: LocateConfig fields that are not options (--set cannot change them)
@@ -66,6 +67,9 @@ def add_method_args(p: argparse.ArgumentParser, *, evaluate: bool = False) -> No
                        help=f"re-localizations per event (default {_default('feedback_rounds', _of('feedback_rounds'))})")
     p.add_argument("--sampling", default=None if evaluate else _default("sampling"), choices=SAMPLINGS.names(),
                    help=f"EgoLoc's sampling/feedback (default {_default('sampling')}): {SAMPLINGS.help()}")
+    p.add_argument("--view", default=None if evaluate else _default("view"), choices=VIEWS,
+                   help="ego: the camera is worn (default); third: a camera watching the person -- the prompts "
+                        "say \"the person's right hand\" (hands are still named from the person's side)")
     p.add_argument("--object", default=_default("object"), metavar="TEXT",
                    help='name the target in the prompts, e.g. "the red mug" (default: the universal prompt)')
     p.add_argument("--n-key", type=int, default=None, metavar="N",
@@ -128,7 +132,7 @@ def locate_config(args: argparse.Namespace) -> LocateConfig:
     # the shared fields' flags, then --set (which may name a shared field too: `--set object=mug`)
     fields = dict(method=args.method, vlm=args.vlm, sampling=args.sampling, trials=args.trials, seed=args.seed,
                   hands=args.hands, mode=args.mode, object=args.object, depth_model=args.depth_model,
-                  interactions=args.interactions, save_artifacts=not args.no_artifacts)
+                  interactions=args.interactions, view=args.view, save_artifacts=not args.no_artifacts)
     fields.update(options)
     fields.update(_settings(args, [args.method], args.sampling))
     cfg = LocateConfig(**fields)
@@ -150,5 +154,7 @@ def evaluate_params(args: argparse.Namespace, methods: list[str]) -> dict[str, A
         params["object"] = args.object
     if args.hands is not None:
         params["hands"] = args.hands
+    if args.view not in (None, "ego"):     # ego: nothing recorded, as before
+        params["view"] = args.view
     params.update(_settings(args, [m for m in methods if m in METHODS], args.sampling))
     return params

@@ -67,8 +67,19 @@ NAMES_OFFERED = "Objects named before: {names}. Use the same name for the same o
 #: appended once when a reply could not be parsed (the re-ask)
 REASK = "Your previous reply could not be read. Answer again with nothing but the answer."
 
-PROMPT_HASH: str = key_hash({"questions": QUESTIONS, "format": ANSWER_FORMAT, "reask": REASK, "hand": HAND_PREFIX,
-                             "names": NAMES_OFFERED})
+#: the questions of the paper's task; their hash is the one provenance has always recorded
+PAPER_KINDS = ("tile", "state", "pair")
+
+
+def _paper(table: dict) -> dict:
+    return {k: table[k] for k in PAPER_KINDS}
+
+
+PROMPT_HASH: str = key_hash({"questions": _paper(QUESTIONS), "format": _paper(ANSWER_FORMAT), "reask": REASK,
+                             "hand": HAND_PREFIX})
+#: the per-frame state question's own hash (recorded by what asks it)
+FRAMES_PROMPT_HASH: str = key_hash({"question": QUESTIONS["frames"], "format": ANSWER_FORMAT["frames"],
+                                    "names": NAMES_OFFERED, "hands": HAND_PREFIXES, "reask": REASK})
 
 #: the words of the universal prompts that a named target replaces
 UNIVERSAL_TARGET = "the object"
@@ -79,7 +90,7 @@ def prompt_hash(target: str | None = None, view: str = "ego") -> str:
     check_view(view)
     if not target and view == "ego":
         return PROMPT_HASH
-    material = {"questions": QUESTIONS, "format": ANSWER_FORMAT, "reask": REASK, "object": str(target)}
+    material = {"questions": _paper(QUESTIONS), "format": _paper(ANSWER_FORMAT), "reask": REASK, "object": str(target)}
     if view != "ego":
         material.update(view=view, hand=HAND_PREFIXES[view])
     return key_hash(material)
