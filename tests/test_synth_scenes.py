@@ -117,12 +117,13 @@ def test_lost_masks_are_empty_over_stretches_that_cover_events(clips):
 
 def test_fingertip_touches_and_pushes_without_a_grasp(clips):
     from egoloc.synth.multi import make_multi_scene
+    from egoloc.synth.scenes import staging
 
     p = clips["fingertip"]
     a = _ann(p)["interactions"]
     kinds = [e["kind"] for e in json.loads((p / "gt" / "scene.json").read_text())["episodes_s"]]
     assert kinds == ["touch", "push"] and len(a) == 2
-    sc = make_multi_scene(1, interactions=2, scene="fingertip", fps=FPS)
+    sc = make_multi_scene(1, interactions=2, staging=staging("fingertip"), fps=FPS)
     for e in a:
         for f in range(e["contact_frame"], e["separation_frame"]):
             state, _ = sc.tracks["right"].at(sc.plan_time(f / FPS))
@@ -192,3 +193,63 @@ def test_cli_writes_a_named_scene(tmp_path, capsys):
     c = json.loads((tmp_path / "o" / "synth_0000" / "clip.json").read_text())
     assert c["synth"]["scene"] == "switch" and c["synth"]["view"] == "third"
     assert "2 interactions" in capsys.readouterr().out
+
+
+def test_offline_judge_names_what_the_hand_holds_by_its_colour(clips, tmp_path):
+    """The heuristic judge's per-frame answer: where it sees the hand holding something, the
+    colour word it gives is that of the annotated object (a handover: one object, both hands)."""
+    from egoloc.motion import compute_track
+    from egoloc.vlm.base import ClipContext
+    from egoloc.vlm.client import VLMClient
+    from egoloc.vlm.heuristic import HeuristicBackend
+
+    p = clips["handover"]
+    clip = load_clip(p)
+    colour = _ann(p)["interactions"][0]["object"].split()[0]
+    c = VLMClient(HeuristicBackend(), use_cache=False)
+    c.bind(ClipContext(clip, compute_track(clip, mode="3d")))
+    named = []
+    for hand in ("right", "left"):
+        for a in range(0, clip.num_frames, 9):
+            ans = c.frame_states(b"\x89PNG", list(range(a, min(a + 9, clip.num_frames))), hand=hand)
+            assert ans.ok, ans.error
+            named += [s.object for s in ans.states if s.state == "holding"]
+    assert len(named) >= 6
+    assert sum(n == f"{colour} object" for n in named) >= 0.8 * len(named), named
+
+
+def test_session_records_each_tile_and_a_failed_answer(clips, tmp_path):
+    """Session.ask_frame_states on the repeated scene: tiles are distinct pictures, each tile's
+    answer is recorded with its clip frame; an unreadable answer is recorded with its error."""
+    from egoloc.localize.session import Session
+    from egoloc.localize.types import LocateConfig
+    from egoloc.motion import compute_track
+    from egoloc.vlm.base import Backend, ClipContext, VLMReply
+    from egoloc.vlm.client import VLMClient
+    from egoloc.vlm.sim import SimBackend
+
+    class Garbled(Backend):
+        name = model = "garbled"
+
+        def complete(self, req):
+            return VLMReply(text="1: free\n2: perhaps")
+
+    clip = load_clip(clips["repeated"])
+    track = compute_track(clip, mode="3d")
+    inter = _ann(clips["repeated"])["interactions"]
+    for backend in (SimBackend(tau=0.0, lapse=0.0), Garbled()):
+        client = VLMClient(backend, use_cache=False, max_retries=0)
+        client.bind(ClipContext(clip, track))
+        ss = Session(clip, track, client, LocateConfig(), tmp_path / backend.name, hand="right")
+        assert ss.num_frames < clip.num_frames                       # the repeats are one picture each
+        pics = list(range(8, 14))
+        ans, rec = ss.ask_frame_states(pics, 0, name="states")
+        assert rec["frames"] == pics and rec["image"] and len(rec["image_size"]) == 2
+        if backend.name == "sim":
+            assert ans.ok and rec["error"] is None
+            for a, p in zip(rec["answers"], pics):
+                f = ss.clip_frame(p)
+                truth = next((e["object"] for e in inter if e["contact_frame"] <= f < e["separation_frame"]), None)
+                assert a == {"frame": f, "state": "holding" if truth else "free", "object": truth}
+        else:
+            assert not ans.ok and rec["answers"] == [] and "after one re-ask" in rec["error"]

@@ -297,7 +297,7 @@ def _render_multi(final: Path, *, seed: int, fps: float, size: tuple[int, int], 
                   duration_s: float | None, interactions: int, hand: str, version: int = MULTI_VERSION,
                   overwrite: bool = False, scene_name: str | None = None, view: str = "ego") -> Path:
     from .multi import HAND_MODES, DurationTooShort, make_multi_scene
-    from .scenes import lost_frames, named, repeated_times
+    from .scenes import lost_frames, named, repeated_times, staging
 
     if not 1 <= interactions <= MAX_INTERACTIONS:
         raise InputError(f"interactions must be in 1..{MAX_INTERACTIONS} (got {interactions})")
@@ -309,7 +309,8 @@ def _render_multi(final: Path, *, seed: int, fps: float, size: tuple[int, int], 
         try:
             scene = make_multi_scene(seed, interactions=interactions, hand_mode=hand, clutter=clutter,
                                      ego_motion=ego_motion, duration_s=duration_s, first_attempt=attempt,
-                                     lifelike=version >= LIFELIKE_VERSION, fps=fps, scene=scene_name, view=view)
+                                     lifelike=version >= LIFELIKE_VERSION, fps=fps,
+                                     staging=staging(scene_name, view))
         except DurationTooShort as e:
             raise InputError(str(e))
         n = int(round(scene.duration * fps))

@@ -634,13 +634,13 @@ def _layout(rng: np.random.Generator, n: int, hand_mode: str) -> list[ObjectTrac
 
 def make_multi_scene(seed: int, *, interactions: int, hand_mode: str = "right", fps: float = 30.0,
                      clutter: str = "low", ego_motion: str = "mild", duration_s: float | None = None,
-                     first_attempt: int = 0, lifelike: bool = False, scene: str | None = None,
-                     view: str = "ego") -> MultiScene:
+                     first_attempt: int = 0, lifelike: bool = False, staging=None) -> MultiScene:
     """A random recording with `interactions` contacts (a handover or a hold-while-the-other-acts
     counts two). Deterministic for its arguments; `first_attempt` skips the draws before it (the
     caller found them wanting at its frame rate). `lifelike`: the hands of version 4
-    (HandModel.lifelike). `scene`, `view`: a named scene and the camera (egoloc.synth.scenes);
-    `fps` matters only to a scene whose hand changes objects between two frames."""
+    (HandModel.lifelike). `staging`: a named scene and the camera (egoloc.synth.scenes.Staging;
+    None: the random plan, a head-mounted camera); `fps` matters only to a scene whose hand
+    changes objects between two frames."""
     if hand_mode not in HAND_MODES:
         raise ValueError(f"hand must be one of {HAND_MODES}")
     if clutter not in CLUTTER_OBJECTS:
@@ -652,7 +652,7 @@ def make_multi_scene(seed: int, *, interactions: int, hand_mode: str = "right", 
         rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0x3A17, attempt]))
         try:
             sc = _draw(rng, seed, attempt, interactions, hand_mode, clutter, ego_motion, duration_s, lifelike,
-                       scene, view, fps)
+                       staging, fps)
         except PlanError as e:
             why = str(e)
             continue
@@ -662,8 +662,7 @@ def make_multi_scene(seed: int, *, interactions: int, hand_mode: str = "right", 
 
 
 def _draw(rng, seed, attempt, K, hand_mode, clutter, ego_motion, duration_s, lifelike=False,
-          scene: str | None = None, view: str = "ego", fps: float = 30.0) -> MultiScene:
-    from .scenes import name_objects, scene_plan, squeeze_warp, third_person
+          staging=None, fps: float = 30.0) -> MultiScene:
 
     u = rng.uniform
     desk_color = rng.choice([(0.62, 0.45, 0.30), (0.75, 0.6, 0.42), (0.55, 0.38, 0.25), (0.8, 0.8, 0.78),
@@ -683,8 +682,8 @@ def _draw(rng, seed, attempt, K, hand_mode, clutter, ego_motion, duration_s, lif
                    sleeve_from_m=None if bare or not lifelike else LIFELIKE_SLEEVE_FROM_M)
     n_obj = int(np.clip(2 + (hand_mode == "both") + K // 4, 2, 4)) + CLUTTER_OBJECTS[clutter] - 1
     objects = _layout(rng, n_obj, hand_mode)
-    if scene is not None or view != "ego":   # named scenes name their objects by colour and shape
-        name_objects(objects, seed, attempt)
+    if staging is not None:   # named scenes name their objects by colour and shape
+        staging.name_objects(objects, seed, attempt)
     hands = list(HANDS) if hand_mode == "both" else [hand_mode]
     pl = Planner(rng, hm, objects, hands)
 
@@ -716,8 +715,8 @@ def _draw(rng, seed, attempt, K, hand_mode, clutter, ego_motion, duration_s, lif
         return lambda t0: (kind, pl.pick(h, t0, kind)[1], 1)
 
     squeezes: list = []
-    if scene is not None and scene_plan(scene) is not None:   # a named scene's own episodes (egoloc.synth.scenes)
-        t, squeezes = scene_plan(scene)(pl, tryout, t, hands, episodes, seed, attempt)
+    if staging is not None and staging.plan is not None:   # a named scene's own episodes
+        t, squeezes = staging.plan(pl, tryout, t, hands, episodes, seed, attempt)
     else:
         while done < K:
             k_ep += 1
@@ -781,7 +780,7 @@ def _draw(rng, seed, attempt, K, hand_mode, clutter, ego_motion, duration_s, lif
         plan_knots.append(cut[i])
     warp = TimeWarp(tuple(clip_knots), tuple(plan_knots))
     if squeezes:
-        warp = squeeze_warp(warp, squeezes, pl, fps)
+        warp = staging.squeeze_warp(warp, squeezes, fps)
         duration = warp.clip_knots[-1]
 
     amp = {"none": (0.0, 0.0, 0.0, (0.1, 0.5)), "mild": (0.012, np.radians(1.5), 0.35, (0.15, 0.7)),
@@ -802,10 +801,11 @@ def _draw(rng, seed, attempt, K, hand_mode, clutter, ego_motion, duration_s, lif
     warm = u(-0.08, 0.08)
     lighting = Lighting(d, u(0.6, 0.9) * np.array([1 + warm, 1.0, 1 - warm]),
                         u(0.3, 0.45) * np.array([1 - warm / 2, 1.0, 1 + warm / 2]))
-    if view == "third":   # a camera on a stand across the desk (its own draws: the rest of the scene is the same)
-        cam, person = third_person(seed, attempt)
+    if staging is not None and staging.view == "third":   # a camera on a stand (its own draws: the rest is the same)
+        cam, person = staging.third_person(seed, attempt)
         room = room + person
     return MultiScene(seed=int(seed), hand_mode=hand_mode, ego_motion=ego_motion, duration=duration, room=room,
                       objects=objects, hand=hm, tracks=pl.tracks, planned=pl.planned, episodes=episodes,
                       focus=smooth, warp=warp, camera=cam, lighting=lighting,
-                      meta={"view": view, "scene": scene, "squeezes": squeezes})
+                      meta={"view": "ego" if staging is None else staging.view,
+                            "scene": None if staging is None else staging.scene, "squeezes": squeezes})

@@ -240,6 +240,39 @@ SCENES: dict[str, NamedScene] = {s.name: s for s in (
 )}
 
 
+@dataclass(frozen=True)
+class Staging:
+    """What the recording generator (multi.make_multi_scene) takes from a named scene and a view:
+    the hooks it calls, so that it does not depend on this module."""
+
+    scene: str | None = None
+    view: str = "ego"
+
+    @property
+    def plan(self):
+        return scene_plan(self.scene)
+
+    @staticmethod
+    def name_objects(objects, seed: int, attempt: int) -> None:
+        name_objects(objects, seed, attempt)
+
+    @staticmethod
+    def squeeze_warp(warp, squeezes, fps: float):
+        return squeeze_warp(warp, squeezes, fps)
+
+    @staticmethod
+    def third_person(seed: int, attempt: int):
+        return third_person(seed, attempt)
+
+
+def staging(scene: str | None = None, view: str = "ego") -> Staging | None:
+    """The Staging of a scene name and a view; None for the random plan seen from the head."""
+    if view not in VIEWS:
+        raise ValueError(f"view must be one of {', '.join(VIEWS)} (got {view!r})")
+    named(scene)
+    return None if scene is None and view == "ego" else Staging(scene, view)
+
+
 def named(scene: str | None) -> NamedScene | None:
     if scene is None:
         return None
@@ -259,7 +292,7 @@ def scene_plan(scene: str | None):
 # the clip clock: a stretch of the plan between two frames
 # ---------------------------------------------------------------------------------------------
 
-def squeeze_warp(warp, squeezes, pl, fps: float):
+def squeeze_warp(warp, squeezes, fps: float):
     """`warp` with each plan stretch (a, b) in `squeezes` shown in half a frame interval that
     starts a quarter interval after a frame: no frame falls inside it, so the frame before it
     shows the plan at a and the frame after it the plan at b or later. Later clip times move
