@@ -158,3 +158,16 @@ def test_offline_judge_says_not_visible_where_the_detector_lost_the_hand(tmp_pat
         assert (s.state == "not_visible") == bool(lost[s.frame]), s
         if s.state == "holding":
             assert s.object.endswith(" object")                 # "<colour> object"
+
+
+def test_evaluate_passes_the_view_to_every_method(tmp_path):
+    from egoloc.cache import read_json
+    from egoloc.cli import main
+
+    tiny_clip(tmp_path / "data" / "a", 3)
+    for view in ("ego", "third"):
+        argv = ["evaluate", str(tmp_path / "data"), "--out", str(tmp_path / view), "--methods", "greedy",
+                "--vlm", "sim:tau=0,lapse=0", "--trials", "1"]
+        assert main(argv + ["--view", view]) == 0
+        params = read_json(tmp_path / view / "metrics.json")["methods"]["greedy"]["params"]
+        assert params.get("view") == (None if view == "ego" else "third")
