@@ -13,6 +13,10 @@ before the next is drawn, and redrawn from its own random stream if it fails.
 
 Everything is planned on a "plan clock"; a clip of a requested duration stretches or shrinks only
 the idle stretches (`TimeWarp`), so the motions keep their natural speed.
+
+Named scenes and the third-person camera (egoloc.synth.scenes) come in as a `Staging`: its own
+plan on the same Planner and checks, its object names, a stretch of the plan shown between two
+frames, and a still camera.
 """
 from __future__ import annotations
 
