@@ -171,3 +171,16 @@ def test_evaluate_passes_the_view_to_every_method(tmp_path):
         assert main(argv + ["--view", view]) == 0
         params = read_json(tmp_path / view / "metrics.json")["methods"]["greedy"]["params"]
         assert params.get("view") == (None if view == "ego" else "third")
+
+
+def test_a_per_frame_answer_gets_room_for_every_tile():
+    from egoloc.vlm.base import VLMRequest, reply_tokens
+    from egoloc.vlm.openai_backend import OpenAIBackend
+
+    frames = VLMRequest(kind="frames", event="state", prompt="p", image_png=PNG, frames=tuple(range(16)))
+    tile = VLMRequest(kind="tile", event="contact", prompt="p", image_png=PNG, frames=tuple(range(16)))
+    assert reply_tokens(tile, 64) == 64 and reply_tokens(frames, None) is None
+    assert reply_tokens(frames, 16) >= 16 * 8 and reply_tokens(frames, 10_000) == 10_000
+    b = OpenAIBackend("gpt-4o", base_url="http://127.0.0.1:9/v1", env={"OPENAI_API_KEY": "x"})
+    assert b.request_body(tile)["max_tokens"] == 64
+    assert b.request_body(frames)["max_tokens"] == reply_tokens(frames, 64) > 64

@@ -29,6 +29,18 @@ class VLMRequest:
     hand: Hand | None = None   # the wearer's hand asked about; None: whichever hand acts (one-hand methods)
 
 
+#: completion tokens a per-frame state answer may need per tile ("12: holding red coffee mug")
+FRAMES_TOKENS_PER_TILE = 12
+
+
+def reply_tokens(req: VLMRequest, cap: int | None) -> int | None:
+    """The completion-token cap for `req`: a backend's own (sized for "3" or "yes"), raised for a
+    per-frame state question so that every tile's line fits (a cut answer is a partial one)."""
+    if cap is None or req.kind != "frames":
+        return cap
+    return max(int(cap), FRAMES_TOKENS_PER_TILE * len(req.frames) + 16)
+
+
 @dataclass
 class VLMReply:
     text: str

@@ -17,7 +17,7 @@ from pathlib import Path
 
 from ..errors import InputError
 from ..hfmodels import dtype_kw, first_line, torch_device
-from .base import Backend, VLMReply, VLMRequest
+from .base import Backend, VLMReply, VLMRequest, reply_tokens
 
 WEIGHT_PATTERNS = ("*.safetensors", "pytorch_model*.bin", "model*.safetensors.index.json", "pytorch_model.bin.index.json")
 PROCESSOR_FILES = ("preprocessor_config.json", "processor_config.json")
@@ -168,7 +168,8 @@ class HFBackend(Backend):
             inputs = inputs.to(device)
             tok = getattr(processor, "tokenizer", processor)
             pad = tok.pad_token_id if tok.pad_token_id is not None else tok.eos_token_id
-            out = model.generate(**inputs, do_sample=False, max_new_tokens=self.max_new_tokens, pad_token_id=pad)
+            out = model.generate(**inputs, do_sample=False, max_new_tokens=reply_tokens(req, self.max_new_tokens),
+                                 pad_token_id=pad)
             n_in = int(inputs["input_ids"].shape[1])
             new = out[:, n_in:]
             reply = processor.batch_decode(new, skip_special_tokens=True)[0]

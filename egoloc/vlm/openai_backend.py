@@ -18,7 +18,7 @@ import time
 
 from ..errors import InputError
 from .accounting import price_for
-from .base import Backend, VLMReply, VLMRequest
+from .base import Backend, VLMReply, VLMRequest, reply_tokens
 from .endpoint import (PROBE_TIMEOUT_S, ReplyRefused, bounded, check_base_url, limit_transports,
                        refuse_cross_origin_redirects, refuse_encoded_replies, safe_url, url_credentials)
 from .errors import PermanentError, TransientError
@@ -159,7 +159,7 @@ class OpenAIBackend(Backend):
             if self.top_p is not None:
                 body["top_p"] = self.top_p
             if self.max_tokens:
-                body["max_tokens"] = self.max_tokens
+                body["max_tokens"] = reply_tokens(req, self.max_tokens)
         return body
 
     def _failure(self, e: Exception) -> Exception:
