@@ -184,3 +184,19 @@ def test_a_per_frame_answer_gets_room_for_every_tile():
     b = OpenAIBackend("gpt-4o", base_url="http://127.0.0.1:9/v1", env={"OPENAI_API_KEY": "x"})
     assert b.request_body(tile)["max_tokens"] == 64
     assert b.request_body(frames)["max_tokens"] == reply_tokens(frames, 64) > 64
+
+
+def test_object_names_are_scrubbed_like_any_reply_text():
+    key = "sk-proj-Abc123Def456Ghi789Jkl012Mno345"
+
+    class Leaky(Scripted):
+        def secrets(self):
+            return (key,)
+
+    b = Leaky(f"1: holding {key} mug\n2: holding the red mug, which the wearer lifts very slowly now")
+    c = VLMClient(b, use_cache=False, max_retries=0)
+    ans = c.frame_states(PNG, [0, 1])
+    assert ans.ok and all(key not in (s.object or "") and "Abc123" not in (s.object or "") for s in ans.states)
+    assert key not in ans.raw and ans.states[0].object == "mug"
+    assert ans.states[1].object == "mug"          # "red mug" ends with the words of the first name: that object
+    assert all(len(n) <= 40 and len(n.split()) <= 4 for n in c.objects.names)
