@@ -580,6 +580,7 @@ class LocateResult(_Record):
     brackets: dict[str, list[BracketRecord]] | None = None   # per hand ("hand": a track of one unnamed hand)
     hands: list[str | None] | None = None  # the hands searched, in order (None: a track of one unnamed hand)
     hand_speed: dict | None = None
+    coverage: dict | None = None            # every interaction: where each hand's state was observed
     cuts: list[dict] | None = None          # scene cuts the track found: [{"frame", "time_s"}] (none: left out)
     extra: dict[str, Any] = field(**_EXTRA)
     layout: tuple[str, ...] | None = field(**_LAYOUT)
@@ -593,13 +594,13 @@ class LocateResult(_Record):
         "vlm_stats": "dict?", "cost_usd": "num?", "cost": "dict?", "latency_s": "num?", "grid_recall": "dict?",
         "timings": "dict?", "speed": "list?", "speed_unit": "str?", "frame_images": "dict?", "speed_plot": "str?",
         "warnings": "list?", "ground_truth": "dict?", "interactions": "list?", "events": "list?",
-        "brackets": "dict?", "hands": "list?", "hand_speed": "dict?", "cuts": "list?"}
+        "brackets": "dict?", "hands": "list?", "hand_speed": "dict?", "coverage": "dict?", "cuts": "list?"}
     NESTED: ClassVar[dict] = {
         "trials": _list_of(Trial), "provenance": _one(Provenance), "calls": _one(Calls), "cost": _one(VLMCost),
         "grid_recall": _one(GridRecall), "timings": _one(Timings), "ground_truth": _one(GroundTruth),
         "interactions": _list_of(Interaction), "events": _list_of(EventRecord), "brackets": _brackets}
     OPTIONAL: ClassVar[frozenset[str]] = frozenset({"error", "ground_truth", "interactions", "events", "brackets",
-                                                    "hands", "hand_speed", "cuts"})
+                                                    "hands", "hand_speed", "coverage", "cuts"})
     #: the key order of a clip that failed before it was localized (egoloc.batch)
     FAILED: ClassVar[tuple[str, ...]] = (
         "schema_version", "clip", "method", "vlm", "simulated", "status", "error", "contact_frame",

@@ -236,6 +236,7 @@ def locate(clip_or_path: Clip | str | os.PathLike, out_dir: Path | str | None, c
         res.events = found_all.events
         res.brackets = found_all.brackets
         res.hands = found_all.hands
+        res.coverage = found_all.coverage
         res.hand_speed = {h: [None if not np.isfinite(v) else float(v) for v in sp]
                           for h, sp, _ in _hand_speeds(track)}
     if annotate is not None:   # evaluation's truth, recorded once everything above is decided

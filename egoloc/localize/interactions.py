@@ -53,6 +53,9 @@ from .egoloc import _localize_event
 from .session import bracket_slot, image_name
 from .trials import lower_median, trial_seed
 from .records import AllInteractions, EventResult
+from ..result import Round
+from . import coverage as V
+import math
 
 HANDS = ("right", "left")
 MAX_SPLIT_DEPTH = 1                 # a "neither" bracket is split once by its own movements
@@ -88,8 +91,9 @@ class FoundEvent:
                 for t, r in enumerate(self.trials)]
 
 
-def hand_curves(track, only: str | None = None) -> list[tuple[str | None, np.ndarray, np.ndarray]]:
-    """(hand, speed, detected) for every hand the track follows that is seen at least once."""
+def hand_curves(track, only: str | None = None, every: bool = False) -> list[tuple[str | None, np.ndarray, np.ndarray]]:
+    """(hand, speed, detected) for every hand the track follows that is seen at least once
+    (`every`: seen or not -- the every-interaction search asks its state regardless)."""
     out = []
     if getattr(track, "hands", None):
         for h in HANDS:
@@ -97,7 +101,7 @@ def hand_curves(track, only: str | None = None) -> list[tuple[str | None, np.nda
             if ht is None or (only and h != only):
                 continue
             det = np.asarray(ht.hand_detected, dtype=bool)
-            if det.any():
+            if det.any() or every:
                 out.append((h, np.asarray(ht.speed, dtype=np.float64), det))
         return out
     hand = (getattr(track, "diagnostics", None) or {}).get("hand")
@@ -105,7 +109,7 @@ def hand_curves(track, only: str | None = None) -> list[tuple[str | None, np.nda
     if only and hand not in (None, only):
         return []
     det = np.asarray(track.hand_detected, dtype=bool)
-    return [(hand, np.asarray(track.speed, dtype=np.float64), det)] if det.any() else []
+    return [(hand, np.asarray(track.speed, dtype=np.float64), det)] if det.any() or every else []
 
 
 def event_localizer(sampling: str):
@@ -148,49 +152,101 @@ def to_clip_frames(ss, ev: FoundEvent) -> FoundEvent:
     return ev
 
 
+STATE_TILES = 16                    # frames per state question (a 4x4 grid)
+GRID_TILES = 16                     # tiles per event grid (a 4x4 grid: the paper's N_adj = 4)
+MARGIN_S = 0.2                      # a grid reaches this far (or one stride) past its bracket
+MAX_STRIDE = 2                      # a bracket wider than one grid at this stride is asked again
+MAX_REFINE = 3                      # ... at most this many times
+
+
+def _observe(ss, frames: list[int], obs: dict, records: list) -> None:
+    """Ask the per-frame state question on `frames` (pictures), STATE_TILES at a time; record
+    each answer. A failed question leaves its frames unobserved."""
+    for k in range(0, len(frames), STATE_TILES):
+        part = frames[k:k + STATE_TILES]
+        ss.slot = bracket_slot(ss.clip_frame(part[0]), ss.clip_frame(part[-1]))
+        ans, rec = ss.ask_frame_states(part, 0, ss.image(kind="frames"))
+        records.append(rec)
+        if ans.ok:
+            for p, st in zip(part, ans.states):
+                obs[p] = V.Observation(p, st.state, st.object)
+
+
+def _grid_event(ss, event: str, frames: list[int], trial: int, fallback: int) -> EventResult:
+    """One grid of the paper's prompt over `frames` (pictures): the answer, else the first
+    frame seen in the new state (`fallback`)."""
+    rnd = Round(event=event, round=0, grid_frames=list(frames), strategy={"window": [frames[0], frames[-1]]})
+    ss.ask_tile(event, list(frames), trial, rnd)
+    if rnd.answer_frame is not None:
+        rnd.estimate = rnd.answer_frame
+    else:
+        rnd.estimate, rnd.estimate_source = fallback, "state" if rnd.answer_ok else "state: error"
+        rnd.outcome = "no tile chosen: the first frame seen in the new state"
+    return EventResult(event, rnd.estimate, [rnd])
+
+
 def find_events(ss, speed: np.ndarray, detected: np.ndarray, trials: int, seed: int,
-                cand: C.CandidateConfig = C.CandidateConfig(), cuts: tuple[int, ...] = ()) -> tuple[list[FoundEvent], list]:
+                cand: C.CandidateConfig = C.CandidateConfig(), cuts: tuple[int, ...] = (),
+                max_gap_s: float = 1.0) -> tuple[list[FoundEvent], list, dict]:
     """Steps 1-3 of the module doc for the hand of `ss` (`speed`, `detected` and `cuts` in clip
-    frames) -> (events in time order, brackets), in clip frames. The search runs on distinct
-    pictures (`ss.pictures`) with the per-event strategy of `--sampling`."""
-    localizer = event_localizer(str(ss.cfg.sampling))
+    frames) -> (events in time order, the speed's brackets, the coverage record), in clip
+    frames. Everything runs on distinct pictures (`ss.pictures`)."""
     ss.speed_curve = speed
     sp = ss.speed                                       # per picture
-    det, pcuts = picture_view(ss, detected, cuts)
-    fps = float(ss.fps)
-    rngs = [np.random.default_rng(trial_seed(seed, t)) for t in range(trials)]
+    _, pcuts = picture_view(ss, detected, cuts)
+    fps, n = float(ss.fps), int(ss.num_frames)
     brackets = C.partition(sp, fps, cand, pcuts)
+    points = tuple(sorted({x for br in brackets for x in (br.a, br.b)}))
+    obs: dict[int, V.Observation] = {}
+    records: list = []
+    _observe(ss, V.coverage_frames(n, fps, max_gap_s, STATE_TILES, pcuts, points), obs, records)
+    width = max(1, GRID_TILES * MAX_STRIDE - 1 - 2 * max(MAX_STRIDE, math.ceil(MARGIN_S * fps - 1e-9)))
+    for _ in range(MAX_REFINE):                          # densely where a bracket is too wide for one grid
+        more = V.refine_frames(V.changes(list(obs.values())), width, set(obs))
+        if not more:
+            break
+        _observe(ss, more, obs, records)
+    seen = sorted(obs.values(), key=lambda o: o.frame)
     events: list[FoundEvent] = []
-    todo = [(br, 0) for br in brackets]
-    while todo:
-        br, depth = todo.pop(0)
-        if not det[br.a:br.b + 1].any():
-            continue
-        ss.slot = bracket_slot(ss.clip_frame(br.a), ss.clip_frame(br.b))   # named again once paired
-        value, rec = ss.ask_pair(br.a, br.b, 0, ss.image(kind="pair"))
-        rec["kind"], rec["depth"] = br.kind, depth
-        if value == "neither" and depth < MAX_SPLIT_DEPTH and br.b - br.a >= SPLIT_MIN_S * fps:
-            # the same state at both ends, but the hand may have touched and let go in between
-            # (a slow pick and put-back): the bracket's own movements, by its own levels
-            sub = [C.Bracket(br.a + x.a, br.a + x.b, x.kind) for x in C.partition(sp[br.a:br.b + 1], fps, cand)]
-            if len(sub) > 1:
-                todo = [(x, depth + 1) for x in sub] + todo
-            continue
-        if value not in ("contact", "separation"):
-            continue
-        frame, res, status = _localize(ss, value, br.a + 1, br.b + 1, trials, rngs, localizer)   # same slot
-        events.append(FoundEvent(ss.hand, value, frame, (br.a, br.b), "pair", rec, res, status))
-    events.sort(key=lambda e: e.bracket)
-    if events and events[0].event == "separation" and det[0]:
-        ss.slot, ss.last_state_image = bracket_slot(0, 0), None
-        verdict, raw = ss.ask_state("contact", 0, 0, name=ss.image("contact", kind="state"))
-        if verdict:
-            events.insert(0, FoundEvent(ss.hand, "contact", 0, (0, 0), "start state",
-                                        {"frames": [0], "answer": "in contact", "raw": raw,
-                                         "image": ss.last_state_image}, [], "ok"))
+    first = next((o for o in seen if o.key is not None), None)
+    if first is not None and first.state == V.HOLDING:
+        if first.frame == 0:                            # in contact from the start: nothing before it to show
+            events.append(FoundEvent(ss.hand, "contact", 0, (0, 0), "start state",
+                                     {"frames": [0], "answer": f"holding {first.object or ''}".strip()}, [], "ok"))
+        else:                                           # not seen before: the contact is in [0, first]
+            seen = [V.Observation(0, V.FREE)] + seen
+    for ch in V.changes(seen):
+        frames, stride = V.grid_window(ch.a, ch.b, n, fps, GRID_TILES, MARGIN_S, pcuts)
+        ss.slot = bracket_slot(ss.clip_frame(ch.a), ss.clip_frame(ch.b))   # named again once paired
+        pair = {"frames": [ch.a, ch.b], "answer": "+".join(ch.events),
+                "states": [obs[f].state if f in obs else V.FREE for f in (ch.a, ch.b)]}
+        found = []
+        for event in ch.events:
+            res = [_grid_event(ss, event, frames, t, ch.b) for t in range(trials)]
+            frame = lower_median([r.frame for r in res])
+            found.append(FoundEvent(ss.hand, event, frame, (ch.a, ch.b), "state", dict(pair), res,
+                                    "ok" if frame is not None else "error"))
+        if len(found) == 2 and found[1].frame is not None and found[0].frame is not None \
+                and found[1].frame < found[0].frame:    # a switch: the new object is taken after the old is let go
+            found[1].frame = found[0].frame
+        events += found
+    events.sort(key=lambda e: (e.frame if e.frame is not None else e.bracket[1], e.bracket))
     ss.slot = "i0"
+    observed = sorted(obs)
+    cov = {"observed_frames": [ss.clip_frame(p) for p in observed],
+           "longest_unobserved_s": round(_longest_s(ss, observed), 6),
+           "states": [{"frame": ss.clip_frame(o.frame), "state": o.state, "object": o.object}
+                      for o in sorted(obs.values(), key=lambda o: o.frame)],
+           "questions": [dict(r, frames=[ss.clip_frame(p) for p in r["frames"]]) for r in records]}
     out = [to_clip_frames(ss, e) for e in events]
-    return out, [C.Bracket(ss.clip_frame(b.a), ss.clip_frame(b.b), b.kind) for b in brackets]
+    return out, [C.Bracket(ss.clip_frame(b.a), ss.clip_frame(b.b), b.kind) for b in brackets], cov
+
+
+def _longest_s(ss, observed: list[int]) -> float:
+    """The longest stretch of the recording with no observed frame, in seconds of the clip."""
+    n = int(ss.clip.num_frames)
+    fs = [ss.clip_frame(p) for p in observed]
+    return V.longest_gap(fs, n) / float(ss.clip.fps)
 
 
 def _trial_records(c: FoundEvent | None, s: FoundEvent | None, trials: int) -> list[Trial]:
@@ -218,8 +274,11 @@ def pair_events(events: list[FoundEvent], merge_missing: bool = False) -> list[t
 
     `merge_missing=True` is the published pairing (each contact with the NEXT separation, extra
     contacts before it dropped, a separation without a contact dropped): kept for the baseline only."""
+    # at one frame: a published contact before its separation; else a separation first (a hand
+    # lets go of one object as it takes the next)
     evs = sorted((e for e in events if e.frame is not None or e.status != "ok"),
-                 key=lambda e: (e.frame if e.frame is not None else e.bracket[1], e.event != "contact"))
+                 key=lambda e: (e.frame if e.frame is not None else e.bracket[1],
+                                (e.event != "contact") if merge_missing else (e.event == "contact")))
     out: list[tuple[FoundEvent | None, FoundEvent | None]] = []
     if merge_missing:
         open_c = None
@@ -343,11 +402,13 @@ def run_all(ss, cfg, cand: C.CandidateConfig = C.CandidateConfig()) -> AllIntera
     """Every interaction of both hands."""
     track = ss.track
     cuts = tuple(int(c) for c in (getattr(track, "cuts", None) or ()))
-    all_pairs, events, brackets, hands = [], [], {}, []
-    for hand, speed, det in hand_curves(track):
+    all_pairs, events, brackets, hands, cover = [], [], {}, [], {}
+    max_gap_s = float(getattr(cfg.method_config, "max_gap_s", 1.0))
+    for hand, speed, det in hand_curves(track, every=True):
         ss.hand = hand
-        evs, brs = find_events(ss, speed, det, int(cfg.trials), int(cfg.seed), cand, cuts)
+        evs, brs, cov = find_events(ss, speed, det, int(cfg.trials), int(cfg.seed), cand, cuts, max_gap_s)
         hands.append(hand)
+        cover[hand or "hand"] = cov
         brackets[hand or "hand"] = [BracketRecord(b.a, b.b, b.kind) for b in brs]
         events += evs
         all_pairs += pair_events(evs)
@@ -357,7 +418,9 @@ def run_all(ss, cfg, cand: C.CandidateConfig = C.CandidateConfig()) -> AllIntera
         rename_event_images(ss.out_dir, all_pairs)
     return AllInteractions(interaction_records(ss.clip, all_pairs, int(cfg.trials)),
                            trial_records(ss.clip, all_pairs, int(cfg.trials), int(cfg.seed)),
-                           [_event_entry(ss.clip, e) for e in events], brackets, hands)
+                           [_event_entry(ss.clip, e) for e in events], brackets, hands,
+                           coverage={"longest_unobserved_s": max((c["longest_unobserved_s"] for c in cover.values()),
+                                                                 default=None), "hands": cover})
 
 
 def _event_entry(clip, e: FoundEvent) -> EventRecord:

@@ -90,6 +90,7 @@ class EgoLocConfig:
     max_calls_per_event: int = opt(4, "VLM questions per event (adaptive sampling, every-interaction search)")
     anchor_edge: str = opt("clip", "fast, adaptive: anchor -> edge of its slow run: none, clip or rel:F")
     edge_gap_s: float = opt(0.0, "fast, adaptive: non-slow seconds a slow run may skip over")
+    max_gap_s: float = opt(1.0, "every interaction: each hand's state is asked at least this often (s)")
 
     def validate(self) -> None:
         _check_anchor_edge(self.anchor_edge)
@@ -99,6 +100,8 @@ class EgoLocConfig:
         _check(int(self.feedback_rounds) >= 0, "feedback_rounds", f"must be >= 0 (got {self.feedback_rounds})")
         _check(int(self.max_calls_per_event) >= 1, "max_calls_per_event",
                f"must be >= 1 (got {self.max_calls_per_event})")
+        _check(math.isfinite(float(self.max_gap_s)) and 0 < float(self.max_gap_s) <= 60, "max_gap_s",
+               f"must be in (0, 60] seconds (got {self.max_gap_s})")
 
 
 @dataclass

@@ -56,6 +56,7 @@ class AllInteractions:
     brackets: dict[str, list[BracketRecord]]
     hands: list[str | None]
     gave_up: bool = False
+    coverage: dict | None = None           # where each hand's state was observed (DESIGN section 9)
 
 
 def all_calls_failed(event: str, rounds: list[Round]) -> EventResult | None:

@@ -1,0 +1,143 @@
+"""Where the every-interaction search asks a hand's state, and what the answers bracket.
+
+Pure functions on picture indices (repeated frames collapsed) and the picture rate, so they can
+be tested without a clip or a model:
+
+- `coverage_frames`: frames no more than `max_gap_s` apart and at each end (and on both sides of
+  every scene cut), whether or not the hand was tracked, however flat its speed. As many as the
+  state questions hold (`tiles` each) are spread evenly -- a question's unused tiles make the
+  spacing finer, not cheaper -- and each is moved onto a nearby cut point of the speed curve
+  (a movement's peak, a valley's middle) when that keeps every gap within `max_gap_s`: the speed
+  says where to look, the spacing guarantees nothing is skipped.
+- `changes`: the brackets between consecutive observed frames whose states differ ("not
+  visible" frames are observed but bracket nothing). A change of the named object is a
+  separation then a contact. Two equal states never mean "no event" beyond their distance:
+  that distance is at most `max_gap_s`.
+- `refine_frames`: frames inside brackets too wide for one grid, where to ask again (densely).
+- `grid_window`: a bracket's grid, reaching past both ends by max(`margin_s`, one stride) and
+  clipped at scene cuts and the clip's ends (a state seen near the event may be misperceived:
+  the event can sit just outside its bracket).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+FREE, HOLDING, NOT_VISIBLE = "free", "holding", "not_visible"
+
+
+@dataclass(frozen=True)
+class Observation:
+    """A hand's state at one picture: "free", "holding" (`object` named) or "not_visible"."""
+
+    frame: int
+    state: str
+    object: str | None = None
+
+    @property
+    def key(self) -> tuple[str, str | None] | None:
+        """What a change compares (None: not visible, brackets nothing)."""
+        if self.state == NOT_VISIBLE:
+            return None
+        return (HOLDING, self.object) if self.state == HOLDING else (FREE, None)
+
+
+@dataclass(frozen=True)
+class Change:
+    """Frames a < b observed in different states: the events between them, in order."""
+
+    a: int
+    b: int
+    events: tuple[str, ...]          # ("contact",), ("separation",) or ("separation", "contact")
+
+
+def _segments(n: int, cuts: tuple[int, ...]) -> list[tuple[int, int]]:
+    bounds = [0] + sorted({int(c) for c in cuts if 0 < int(c) < n}) + [n]
+    return [(lo, hi - 1) for lo, hi in zip(bounds, bounds[1:]) if hi > lo]
+
+
+def coverage_frames(n: int, fps: float, max_gap_s: float, tiles: int, cuts: tuple[int, ...] = (),
+                    points: tuple[int, ...] = ()) -> list[int]:
+    """The frames a hand's state is first asked at (module doc), sorted."""
+    if n <= 0:
+        return []
+    gap = max(1, int(math.floor(float(max_gap_s) * float(fps))))
+    segs = _segments(n, cuts)
+    need = sum(1 + math.ceil((hi - lo) / gap) for lo, hi in segs)
+    total = max(need, int(tiles) * math.ceil(need / max(1, int(tiles))))
+    out: list[int] = []
+    length = sum(hi - lo for lo, hi in segs) or 1
+    for lo, hi in segs:
+        k = max(1 + math.ceil((hi - lo) / gap), round(total * (hi - lo) / length))
+        k = min(k, hi - lo + 1)
+        fs = sorted({lo + round(i * (hi - lo) / (k - 1)) for i in range(k)}) if k > 1 else [lo]
+        pts = sorted(p for p in points if lo < p < hi)
+        for i in range(1, len(fs) - 1):
+            near = [p for p in pts if fs[i - 1] < p < fs[i + 1] and abs(p - fs[i]) * 2 <= (fs[i + 1] - fs[i - 1]) / 2
+                    and p - fs[i - 1] <= gap and fs[i + 1] - p <= gap and p not in fs]
+            if near:
+                fs[i] = min(near, key=lambda p: (abs(p - fs[i]), p))
+        out += fs
+    return sorted(set(out))
+
+
+def changes(obs: list[Observation]) -> list[Change]:
+    """The state changes between consecutive visible observations (module doc)."""
+    seen = sorted((o for o in obs if o.key is not None), key=lambda o: o.frame)
+    out = []
+    for x, y in zip(seen, seen[1:]):
+        if x.key == y.key:
+            continue
+        if x.key[0] == FREE:
+            ev: tuple[str, ...] = ("contact",)
+        elif y.key[0] == FREE:
+            ev = ("separation",)
+        else:
+            ev = ("separation", "contact")        # one object let go, another taken
+        out.append(Change(x.frame, y.frame, ev))
+    return out
+
+
+def grid_window(a: int, b: int, n: int, fps: float, tiles: int, margin_s: float,
+                cuts: tuple[int, ...] = ()) -> tuple[list[int], int]:
+    """(the grid's frames, its stride) for a bracket [a, b] (module doc)."""
+    lo_clip, hi_clip = 0, n - 1
+    for lo, hi in _segments(n, cuts):
+        if lo <= b <= hi:
+            lo_clip, hi_clip = max(lo, 0), hi
+    if a < lo_clip:                         # a bracket across a cut: the event's side is b's scene
+        a = lo_clip
+    m0 = max(1, int(math.ceil(float(margin_s) * float(fps) - 1e-9)))
+    stride, m = 1, m0
+    for _ in range(4):                      # the margin holds one stride; the stride fits the window
+        lo, hi = max(lo_clip, a - m), min(hi_clip, b + m)
+        stride = max(1, math.ceil((hi - lo + 1) / int(tiles)))
+        m = max(m0, stride)
+    lo, hi = max(lo_clip, a - m), min(hi_clip, b + m)
+    stride = max(1, math.ceil((hi - lo + 1) / int(tiles)))
+    frames = list(range(lo, hi + 1, stride))
+    if frames[-1] != hi and len(frames) < tiles:
+        frames.append(hi)
+    return frames, stride
+
+
+def refine_frames(ch: list[Change], width: int, seen: set[int]) -> list[int]:
+    """Frames inside every bracket wider than `width`, evenly, so its parts are at most that
+    wide; frames already asked are left out."""
+    out = []
+    for c in ch:
+        w = c.b - c.a
+        if w <= width:
+            continue
+        k = math.ceil(w / max(1, width)) - 1
+        out += [f for f in (c.a + round(i * w / (k + 1)) for i in range(1, k + 1)) if f not in seen and c.a < f < c.b]
+    return sorted(set(out))
+
+
+def longest_gap(frames: list[int], n: int) -> int:
+    """The longest run of frames between two observed ones (or an end and the nearest observed
+    one), in frames: n when nothing was observed."""
+    if not frames:
+        return n
+    fs = sorted(frames)
+    return max([fs[0], n - 1 - fs[-1]] + [y - x for x, y in zip(fs, fs[1:])])

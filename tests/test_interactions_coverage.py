@@ -1,0 +1,157 @@
+"""The every-interaction search asks each hand's state at least every `max_gap_s`, brackets
+changes of the per-frame state (a change of object included) and places each event with a grid
+that reaches past its bracket (egoloc.localize.coverage, interactions.find_events)."""
+from __future__ import annotations
+
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from egoloc.localize import coverage as V
+from egoloc.localize import interactions as I
+from egoloc.localize.methods import EgoLocConfig
+from egoloc.errors import InputError as ConfigError
+
+
+class PerfectSession:
+    """The few Session members find_events uses, answered by the perfect observer's rules
+    (DESIGN section 9 and 6): a frame's state is the object held, a grid's answer the first tile
+    at or after the true event (the nearest of its kind to the grid's middle)."""
+
+    def __init__(self, n: int, fps: float, truth: list[tuple[int, int, str]]):
+        self.truth, self.n = truth, n
+        self.clip = SimpleNamespace(num_frames=n, fps=fps)
+        self.pictures = np.arange(n)
+        self.fps, self.num_frames = fps, n
+        self.hand, self.slot, self.speed_curve = "right", "i0", None
+        self.asked_states: list[list[int]] = []
+        self.grids: list[list[int]] = []
+
+    @property
+    def speed(self):
+        return np.asarray(self.speed_curve, dtype=np.float64)
+
+    def clip_frame(self, p):
+        return int(p)
+
+    def event_to_clip_frames(self, r):
+        return r
+
+    def image(self, *a, **k):
+        return None
+
+    def held(self, f):
+        return next((o for c, s, o in self.truth if c <= f < s), None)
+
+    def ask_frame_states(self, frames, trial, name=None):
+        self.asked_states.append(list(frames))
+        states = tuple(SimpleNamespace(frame=f, state="free" if self.held(f) is None else "holding",
+                                       object=self.held(f)) for f in frames)
+        return SimpleNamespace(ok=True, states=states), {"frames": list(frames), "answers": []}
+
+    def ask_tile(self, event, frames, trial, rnd):
+        self.grids.append(list(frames))
+        evs = [c if event == "contact" else s for c, s, _ in self.truth]
+        mid = (frames[0] + frames[-1]) / 2
+        t = min(evs, key=lambda e: (abs(e - mid), e))
+        tile = next((i for i, f in enumerate(frames) if f >= t), None)
+        rnd.answer_ok = True
+        if tile is None:
+            rnd.answer_none = True
+        else:
+            rnd.answer_tile, rnd.answer_frame = tile + 1, frames[tile]
+
+
+def run(ss, speed, max_gap_s=1.0):
+    det = np.isfinite(speed)
+    return I.find_events(ss, speed, det, 1, 0, max_gap_s=max_gap_s)
+
+
+def test_untracked_hand_is_observed_across_the_recording():
+    """No detection at all (speed unknown everywhere): the state is still asked at both ends and
+    never more than max_gap_s apart, and the interaction is found."""
+    fps, n = 15.0, 300
+    ss = PerfectSession(n, fps, [(100, 190, "mug")])
+    events, _, cov = run(ss, np.full(n, np.nan))
+    obs = cov["observed_frames"]
+    assert obs[0] == 0 and obs[-1] == n - 1
+    assert max(np.diff(obs)) <= 1.0 * fps
+    assert cov["longest_unobserved_s"] <= 1.0 + 1e-9
+    found = sorted((e.event, e.frame) for e in events)
+    assert [e for e, _ in found] == ["contact", "separation"]
+    assert all(0 <= f - t < I.MAX_STRIDE for (_, f), t in zip(found, (100, 190)))   # a grid at stride <= 2
+
+
+@pytest.mark.parametrize("gap", [0.3, 0.7, 1.0])
+def test_coverage_frames_hold_the_gap_with_a_flat_speed_and_cuts(gap):
+    fps, n = 20.0, 517
+    fs = V.coverage_frames(n, fps, gap, 16, cuts=(200,), points=(13, 150, 151, 400))
+    assert fs[0] == 0 and fs[-1] == n - 1 and 199 in fs and 200 in fs
+    assert max(np.diff(fs)) <= gap * fps
+    assert len(fs) % 16 == 0 or len(fs) >= 16      # the questions' tiles are used, not left empty
+
+
+def test_a_long_neither_is_not_no_event():
+    """Free at both ends of a long stretch with an interaction inside it: the coverage sees it."""
+    fps, n = 15.0, 600
+    ss = PerfectSession(n, fps, [(240, 262, "cube")])       # 1.5 s held, inside a 40 s rest
+    events, _, _ = run(ss, np.zeros(n))
+    assert sorted((e.event, e.frame) for e in events) == [("contact", 240), ("separation", 262)]
+
+
+def test_an_object_switch_gives_a_separation_and_a_contact():
+    """Holding A, then B, with no free frame between: A's separation and B's contact, paired as
+    two interactions."""
+    fps, n = 15.0, 300
+    ss = PerfectSession(n, fps, [(40, 150, "red cube"), (150, 250, "blue mug")])
+    events, _, _ = run(ss, np.zeros(n))
+    assert [(e.event, e.frame) for e in events] == [("contact", 40), ("separation", 150), ("contact", 150),
+                                                     ("separation", 250)]
+    pairs = I.pair_events(events)
+    assert [(c.frame, s.frame) for c, s in pairs] == [(40, 150), (150, 250)]
+
+
+def test_a_start_in_contact_is_a_contact_at_frame_0():
+    fps, n = 15.0, 120
+    ss = PerfectSession(n, fps, [(0, 60, "cup")])
+    events, _, _ = run(ss, np.zeros(n))
+    assert [(e.event, e.frame, e.source) for e in events] == [("contact", 0, "start state"), ("separation", 60, "state")]
+
+
+@pytest.mark.parametrize("k", [1, 3])
+def test_the_grid_reaches_past_its_bracket(k):
+    """The bracket [a, b] says the change is inside it, but the event is k frames past b (a
+    misperceived state near it): the grid's window reaches it, and the perfect observer picks it."""
+    fps, n, a, b = 15.0, 400, 100, 110
+    frames, stride = V.grid_window(a, b, n, fps, 16, 0.2)
+    margin = max(0.2 * fps, stride)
+    assert frames[0] <= a - margin and frames[-1] >= b + margin
+    ss = PerfectSession(n, fps, [(b + k, 300, "cup")])
+    r = I._grid_event(ss, "contact", frames, 0, b)
+    assert r.frame is not None and 0 <= r.frame - (b + k) < stride
+
+
+def test_the_grid_window_is_clipped_at_cuts_and_ends():
+    fps, n = 15.0, 200
+    frames, _ = V.grid_window(2, 8, n, fps, 16, 0.2)
+    assert frames[0] == 0
+    frames, _ = V.grid_window(190, 198, n, fps, 16, 0.2)
+    assert frames[-1] == n - 1
+    frames, _ = V.grid_window(101, 106, n, fps, 16, 0.2, cuts=(100,))
+    assert frames[0] == 100
+    frames, _ = V.grid_window(93, 99, n, fps, 16, 0.2, cuts=(100,))
+    assert frames[-1] == 99
+
+
+def test_changes_skip_not_visible_frames():
+    obs = [V.Observation(0, "free"), V.Observation(10, "not_visible"), V.Observation(20, "holding", "a"),
+           V.Observation(30, "holding", "b"), V.Observation(40, "not_visible"), V.Observation(50, "holding", "b")]
+    assert [(c.a, c.b, c.events) for c in V.changes(obs)] == [(0, 20, ("contact",)),
+                                                               (20, 30, ("separation", "contact"))]
+
+
+def test_max_gap_s_is_a_checked_option():
+    assert EgoLocConfig().max_gap_s <= 1.0
+    with pytest.raises(ConfigError):
+        EgoLocConfig(max_gap_s=0).validate()
