@@ -91,8 +91,10 @@ def test_every_report_grid_shows_the_frames_its_round_lists(recording, tmp_path,
                 rounds[key] = r
                 assert r["grid_image"] == f"grids/{image_name(f'i{k}', it['hand'], r['event'], t['trial'], r['round'])}.png"
                 assert (out / r["grid_image"]).is_file()
-        for name, ev in it["events"].items():
-            assert ev["pair"]["image"] == f"grids/i{k}_{it['hand']}_{name}_pair.png" and (out / ev["pair"]["image"]).is_file()
+        for name, ev in it["events"].items():   # found between two frames seen in different states
+            assert ev["source"] in ("state", "start state") and ev["pair"]["frames"]
+    for cov in res["coverage"]["hands"].values():   # every state question's picture is there
+        assert cov["questions"] and all((out / q["image"]).is_file() for q in cov["questions"])
     paths = [r["grid_image"] for r in rounds.values()]
     assert len(paths) == len(set(paths)) and len(rounds) >= 2 * len(inter)
 

@@ -164,10 +164,10 @@ def test_perfect_observer_finds_every_interaction(two_hands, tmp_path):
     # questions grow with interactions: a few per event, not one per frame
     assert res["vlm_calls"] < 25 * len(true) and res["vlm_calls"] < res["num_frames"]
     assert res["cost"]["questions"] == res["vlm_calls"] and res["cost"]["models"]["gpt-4o"]["usd"] > 0
-    for it in res["interactions"]:      # the default per-event search: fast sampling, <= 9 distinct tiles
+    for it in res["interactions"]:      # one grid per event: at most 4x4 (the paper's largest N_adj), distinct tiles
         for t in it["trials"]:
             for r in t["rounds"]:
-                assert len(r["grid_frames"]) <= 9 and len(set(r["grid_frames"])) == len(r["grid_frames"])
+                assert len(r["grid_frames"]) <= 16 and len(set(r["grid_frames"])) == len(r["grid_frames"])
     rows = read_interactions_csv(out / "interactions.csv")
     assert list(rows[0]) == list(FIELDS) and len(rows) == len(true)
     assert [int(r["contact_frame"]) for r in rows] == [i["contact_frame"] for i in res["interactions"]]
@@ -272,8 +272,9 @@ def test_confidence_of_a_bracket_search_counts_a_pinned_frame_as_resolved():
 
 
 def test_openai_backend_over_http_and_contacts_without_separations(two_hands, monkeypatch, tmp_path):
-    """The real OpenAI client against a local server that calls every change a contact: each
-    contact is its own `unpaired` interaction (never merged), over real HTTP with the hand named."""
+    """The real OpenAI client against a local server that never sees a hand let go (each hand
+    free in the first tile it is shown, holding ever after): each contact is its own `unpaired`
+    interaction, over real HTTP with the hand named."""
     import sys
 
     sys.path.insert(0, str(Path(__file__).parent))
@@ -281,9 +282,18 @@ def test_openai_backend_over_http_and_contacts_without_separations(two_hands, mo
 
     from egoloc.vlm import VLMClient, make_backend
 
+    shown: set[str] = set()
+
     def answer(body):
         text = body["messages"][0]["content"][0]["text"]
-        return completion("Contact." if "(contact), stopped touching" in text else "yes" if "yes or no" in text else "2")
+        if "'N: free'" in text:
+            n = int(text.split("numbered 1 to ")[1].split(".")[0])
+            hand = "left" if "left hand" in text else "right"
+            first = hand not in shown
+            shown.add(hand)
+            return completion("\n".join(f"{k}: free" if first and k == 1 else f"{k}: holding cube"
+                                         for k in range(1, n + 1)))
+        return completion("yes" if "yes or no" in text else "2")
 
     monkeypatch.setenv("OPENAI_API_KEY", "sk-test-local")
     with FakeOpenAI(responder=answer) as s:
