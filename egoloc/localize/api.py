@@ -105,7 +105,7 @@ def locate(clip_or_path: Clip | str | os.PathLike, out_dir: Path | str | None, c
         client = make_client(cfg)
     from ..vlm.base import ClipContext
 
-    client.bind(ClipContext(clip, track, out_dir=out, questions=cfg.question_budget()))
+    client.bind(ClipContext(clip, track, out_dir=out, questions=cfg.question_budget(), view=cfg.view))
     before = _stats(client)
     describe = client.describe() if hasattr(client, "describe") else {}
     spec = cfg.vlm or describe.get("spec") or describe.get("backend") or "?"
@@ -207,7 +207,8 @@ def locate(clip_or_path: Clip | str | os.PathLike, out_dir: Path | str | None, c
             params={**cfg.to_dict(), "vlm": spec, "mode": mode},
             seed=cfg.seed, trial_seeds=[t.seed for t in trials],
             consensus="lower median of the trials' estimates",
-            prompts={"object": cfg.object, "hash": prompt_hash(cfg.object)},
+            prompts={"object": cfg.object, "hash": prompt_hash(cfg.object, cfg.view),
+                     **({"view": cfg.view} if cfg.view != "ego" else {})},   # absent: ego
             distinct_pictures=ss.num_frames,
             track={"mode": track.mode, "speed_unit": track.speed_unit, "params": getattr(track, "params", {}),
                    "hand": (getattr(track, "diagnostics", None) or {}).get("hand")}),
@@ -235,6 +236,7 @@ def locate(clip_or_path: Clip | str | os.PathLike, out_dir: Path | str | None, c
         res.events = found_all.events
         res.brackets = found_all.brackets
         res.hands = found_all.hands
+        res.coverage = found_all.coverage
         res.hand_speed = {h: [None if not np.isfinite(v) else float(v) for v in sp]
                           for h, sp, _ in _hand_speeds(track)}
     if annotate is not None:   # evaluation's truth, recorded once everything above is decided

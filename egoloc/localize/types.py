@@ -6,6 +6,7 @@ from typing import Any
 
 from ..registry import opt
 from .builtin import DEFAULT_METHOD, DEFAULT_SAMPLING
+from ..vlm.prompts import VIEWS     # the camera: worn ("ego") or watching the person ("third")
 
 INTERACTION_MODES = ("one", "all")
 MAX_OBJECT_CHARS = 100
@@ -41,6 +42,7 @@ class LocateConfig:
     depth_model: str | None = opt(None, "hf:DIR: Depth Anything pseudo-depth for RGB-only clips (implies 3d)")
     save_artifacts: bool = opt(True, "grids, frame images and speed.png beside result.json")
     interactions: str = opt("one", "one: the paper's task; all: every interaction of both hands")
+    view: str = opt("ego", "ego: a worn camera; third: a camera watching the person (prompts only)")
     method_config: Any = opt(None, "the method's options (its entry's config dataclass)")
     sampling_config: Any = opt(None, "the sampling's options (none for methods that do not sample)")
 
@@ -51,11 +53,12 @@ class LocateConfig:
                  trials: int = trials.default, seed: int = seed.default, tile_width: int | None = tile_width.default,
                  hands: str = hands.default, mode: str | None = mode.default,
                  depth_model: str | None = depth_model.default, save_artifacts: bool = save_artifacts.default,
-                 interactions: str = interactions.default, method_config: Any = None, sampling_config: Any = None,
+                 interactions: str = interactions.default, view: str = view.default,
+                 method_config: Any = None, sampling_config: Any = None,
                  **options: Any) -> None:
         given = dict(method=method, vlm=vlm, sampling=sampling, object=object, trials=trials, seed=seed,
                      tile_width=tile_width, hands=hands, mode=mode, depth_model=depth_model,
-                     save_artifacts=save_artifacts, interactions=interactions, method_config=method_config,
+                     save_artifacts=save_artifacts, interactions=interactions, view=view, method_config=method_config,
                      sampling_config=sampling_config)
         self.__dict__.update(given)           # not through __setattr__: no rebuild per field
         self.__dict__["_unknown"] = {}
@@ -165,6 +168,8 @@ class LocateConfig:
                                  f"(got {o[:40]!r})")
         if self.interactions not in INTERACTION_MODES:
             raise ConfigError("interactions", f"must be one or all (got {self.interactions!r})")
+        if self.view not in VIEWS:
+            raise ConfigError("view", f"must be {' or '.join(VIEWS)} (got {self.view!r})")
         if self.tile_width is not None and int(self.tile_width) < 16:
             raise ConfigError("tile_width", f"must be at least 16 px (got {self.tile_width})")
         for c in self._configs():
@@ -193,4 +198,6 @@ class LocateConfig:
         d.update(self.options())
         if d["interactions"] == "one":   # the one-interaction task records (and hashes) exactly as before
             del d["interactions"]
+        if d["view"] == "ego":           # likewise the worn camera
+            del d["view"]
         return d
