@@ -148,8 +148,12 @@ def test_every_interaction_rounds_record_sizes_and_crops(small_clip, tmp_path):
         assert max(r["tile_size"]) >= 320
         crops += [c for c in r["tile_crops"] if c is not None]
     assert crops and all(c[2] - c[0] <= W / 3 for c in crops)
-    pairs = [e["pair"] for e in res["events"] if e["source"] == "pair"]
-    assert pairs and all(len(p["crops"]) == 2 and max(p["tile_size"]) >= 320 for p in pairs)
+    # the per-frame state questions (the search's coverage) record theirs the same way
+    states = [q for h in res["coverage"]["hands"].values() for q in h["questions"]]
+    assert states and any("crops" in q for q in states)
+    # (a 16-tile state question of 4:3 tiles is shrunk to the API's image bounds: its tiles may be
+    # under 320 px, docs/interactions.md; what was sent is recorded)
+    assert all(len(q["crops"]) == len(q["frames"]) and len(q["tile_size"]) == 2 for q in states if "crops" in q)
     # the typed record reads them back
     typed = read_result(tmp_path / "o" / "result.json")
     assert any(r.tile_crops for r in typed.rounds)
