@@ -18,7 +18,7 @@ PKG = Path(__file__).resolve().parents[1] / "egoloc"
 #: version); a module of a package named on its own ("report.html") has its own layer. One
 #: layer's members are independent of each other.
 LAYERS: tuple[tuple[str, ...], ...] = (
-    ("egoloc", "errors", "_native", "grid", "sampling"),
+    ("egoloc", "errors", "_native", "grid", "sampling", "colors"),
     ("inputs", "cache", "registry", "hfmodels", "result", "_o3d", "interrupts"),
     ("video", "pool"),
     ("clip",),
