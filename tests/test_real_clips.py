@@ -62,7 +62,7 @@ def test_real_clips_with_a_person_answering_on_stdin(demo_clips, tmp_path, share
         assert first["answer_frame"] == first["grid_frames"][1]
         assert res["contact_frame"] is not None
         assert list((out / res["clip"] / "human").glob("*.png"))   # the images a person looked at
-    assert "question 1 of about" in p.stderr and "W0000" not in p.stderr and "XNNPACK" not in p.stderr
+    assert "question 1 of at most" in p.stderr and "W0000" not in p.stderr and "XNNPACK" not in p.stderr
 
 
 def test_real_clips_with_the_offline_judge(demo_clips, tmp_path, shared_cache):

@@ -64,7 +64,7 @@ def test_keyboard_review_of_a_20_clip_batch(batch20, browser, tmp_path):
             name = page.locator("#clipname").inner_text()
             assert name not in expect, f"{name} shown twice"
             o = by_name[name].original[0]
-            c, s = o["contact_frame"], o["separation_frame"]
+            c, s = o.contact_frame, o.separation_frame
             case = step % 6
             if case == 0:                                  # contact two frames later
                 page.keyboard.press("ArrowRight")
@@ -118,7 +118,7 @@ def test_keyboard_review_of_a_20_clip_batch(batch20, browser, tmp_path):
         assert rv["history"] and all(h["reviewer"] == "kb" for h in rv["history"])
     # the originals are untouched
     for it in srv.app.items:
-        assert json.loads((it.out_dir / "result.json").read_text())["contact_frame"] == it.original[0]["contact_frame"]
+        assert json.loads((it.out_dir / "result.json").read_text())["contact_frame"] == it.original[0].contact_frame
 
 
 def test_a_refused_correction_is_shown_and_not_saved(batch20, browser, tmp_path):
@@ -132,7 +132,7 @@ def test_a_refused_correction_is_shown_and_not_saved(batch20, browser, tmp_path)
         it = next(x for x in srv.app.items if x.name == name)
         o = it.original[0]
         page.keyboard.press("g")
-        page.keyboard.type(str(o["separation_frame"] + 1))     # a contact after the separation
+        page.keyboard.type(str(o.separation_frame + 1))     # a contact after the separation
         page.keyboard.press("Enter")
         assert "before separation" in page.locator("#message").inner_text()
         assert not (it.out_dir / "review.json").exists()
