@@ -36,7 +36,7 @@ def render(out: Path, seeds: list[int]) -> Path:
     data = out / "data"
     for s in seeds:
         for k, name in enumerate(SETS):
-            d = data / f"s{s}_{name}"
+            d = data / f"{name}_s{s}"                  # clip names are unique within a set
             if d.exists():
                 continue
             ns = NAMED.get(name)
@@ -44,13 +44,16 @@ def render(out: Path, seeds: list[int]) -> Path:
             args += ["--hand", "both"] if ns is None else []
             args += ["--view", "third"] if name == "third" else ["--scene", name] if ns else []
             args += [] if name == "repeated" else ["--fps", "15"]
-            egoloc("synth", str(d), "--clips", "1", "--seed", str(s * 10 + k), "--size", "160x120", *args)
+            tmp = data / f".{name}_s{s}"
+            egoloc("synth", str(tmp), "--clips", "1", "--seed", str(s * 10 + k), "--size", "160x120", *args)
+            (tmp / "synth_0000").rename(d)
+            tmp.rmdir()
     return data
 
 
 def measure(out: Path, data: Path, vlm: str) -> list[dict]:
     ev = out / vlm.replace(":", "_").replace(",", "_").replace("=", "")
-    clips = sorted(str(p) for p in data.glob("*/synth_0000"))
+    clips = sorted(str(p) for p in data.glob("*_s*") if not p.name.startswith("."))
     egoloc("evaluate", *clips, "--out", str(ev), "--interactions", "all", "--methods", "egoloc",
            "--vlm", vlm, "--trials", "1", "--jobs", "2")
     m = json.loads((ev / "metrics.json").read_text())

@@ -128,7 +128,7 @@ def test_the_grid_reaches_past_its_bracket(k):
     margin = max(0.2 * fps, stride)
     assert frames[0] <= a - margin and frames[-1] >= b + margin
     ss = PerfectSession(n, fps, [(b + k, 300, "cup")])
-    r = I._grid_event(ss, "contact", frames, 0, b)
+    r = I._grid_event(ss, "contact", frames, 0, (a, b))
     assert r.frame is not None and 0 <= r.frame - (b + k) < stride
 
 

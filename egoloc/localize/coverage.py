@@ -100,25 +100,32 @@ def changes(obs: list[Observation]) -> list[Change]:
 
 def grid_window(a: int, b: int, n: int, fps: float, tiles: int, margin_s: float,
                 cuts: tuple[int, ...] = ()) -> tuple[list[int], int]:
-    """(the grid's frames, its stride) for a bracket [a, b] (module doc)."""
+    """(the grid's frames, its stride: the largest gap between two tiles) for a bracket [a, b]
+    (module doc). The bracket itself is shown as densely as the tiles allow (every frame when
+    they do: the states say the event is there); each side reaches m = max(`margin_s`, that
+    stride) further with at least one tile at its far end, so the window extends past the
+    bracket by at least max(`margin_s`, the grid's stride)."""
     lo_clip, hi_clip = 0, n - 1
     for lo, hi in _segments(n, cuts):
         if lo <= b <= hi:
-            lo_clip, hi_clip = max(lo, 0), hi
-    if a < lo_clip:                         # a bracket across a cut: the event's side is b's scene
-        a = lo_clip
+            lo_clip, hi_clip = lo, hi
+    a = max(a, lo_clip)                     # a bracket across a cut: the event's side is b's scene
     m0 = max(1, int(math.ceil(float(margin_s) * float(fps) - 1e-9)))
-    stride, m = 1, m0
-    for _ in range(4):                      # the margin holds one stride; the stride fits the window
-        lo, hi = max(lo_clip, a - m), min(hi_clip, b + m)
-        stride = max(1, math.ceil((hi - lo + 1) / int(tiles)))
-        m = max(m0, stride)
-    lo, hi = max(lo_clip, a - m), min(hi_clip, b + m)
-    stride = max(1, math.ceil((hi - lo + 1) / int(tiles)))
-    frames = list(range(lo, hi + 1, stride))
-    if frames[-1] != hi and len(frames) < tiles:
-        frames.append(hi)
-    return frames, stride
+    length = b - a + 1
+    for s_core in range(1, max(2, length + 1)):
+        core = list(range(a, b + 1, s_core))
+        if core[-1] != b:
+            core.append(b)
+        m = max(m0, s_core)
+        k = min(m, (int(tiles) - len(core)) // 2)
+        if k >= 1:
+            break
+    k = max(1, k)
+    left = sorted({a - round(j * m / k) for j in range(1, k + 1)} - {a})
+    right = sorted({b + round(j * m / k) for j in range(1, k + 1)} - {b})
+    frames = sorted({f for f in left + core + right if lo_clip <= f <= hi_clip})
+    stride = max((y - x for x, y in zip(frames, frames[1:])), default=1)
+    return frames, int(stride)
 
 
 def refine_frames(ch: list[Change], width: int, seen: set[int]) -> list[int]:

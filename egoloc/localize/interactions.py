@@ -172,15 +172,21 @@ def _observe(ss, frames: list[int], obs: dict, records: list) -> None:
                 obs[p] = V.Observation(p, st.state, st.object)
 
 
-def _grid_event(ss, event: str, frames: list[int], trial: int, fallback: int) -> EventResult:
-    """One grid of the paper's prompt over `frames` (pictures): the answer, else the first
-    frame seen in the new state (`fallback`)."""
-    rnd = Round(event=event, round=0, grid_frames=list(frames), strategy={"window": [frames[0], frames[-1]]})
+def _grid_event(ss, event: str, frames: list[int], trial: int, bracket: tuple[int, int]) -> EventResult:
+    """One grid of the paper's prompt over `frames` (pictures) for the event the per-frame
+    states bracket in [a, b]: the answer, else b (the first frame seen in the new state). The
+    round records the grid's stride (confidence: resolution) and, as its verdict, whether the
+    states agree with the answer (a < answer <= b: before-state at a, after-state at b)."""
+    a, b = bracket
+    stride = max((y - x for x, y in zip(frames, frames[1:])), default=1)
+    rnd = Round(event=event, round=0, grid_frames=list(frames),
+                strategy={"window": [frames[0], frames[-1] + 1], "stride": int(stride)})
     ss.ask_tile(event, list(frames), trial, rnd)
     if rnd.answer_frame is not None:
         rnd.estimate = rnd.answer_frame
+        rnd.vlm_verdict = bool(a < rnd.estimate <= b)
     else:
-        rnd.estimate, rnd.estimate_source = fallback, "state" if rnd.answer_ok else "state: error"
+        rnd.estimate, rnd.estimate_source = b, "state" if rnd.answer_ok else "state: error"
         rnd.outcome = "no tile chosen: the first frame seen in the new state"
     return EventResult(event, rnd.estimate, [rnd])
 
@@ -200,7 +206,7 @@ def find_events(ss, speed: np.ndarray, detected: np.ndarray, trials: int, seed: 
     obs: dict[int, V.Observation] = {}
     records: list = []
     _observe(ss, V.coverage_frames(n, fps, max_gap_s, STATE_TILES, pcuts, points), obs, records)
-    width = max(1, GRID_TILES * MAX_STRIDE - 1 - 2 * max(MAX_STRIDE, math.ceil(MARGIN_S * fps - 1e-9)))
+    width = max(1, (GRID_TILES - 4) * MAX_STRIDE - 1)   # a bracket a grid shows at stride <= 2, two margin tiles a side
     for _ in range(MAX_REFINE):                          # densely where a bracket is too wide for one grid
         more = V.refine_frames(V.changes(list(obs.values())), width, set(obs))
         if not more:
@@ -222,7 +228,7 @@ def find_events(ss, speed: np.ndarray, detected: np.ndarray, trials: int, seed: 
                 "states": [obs[f].state if f in obs else V.FREE for f in (ch.a, ch.b)]}
         found = []
         for event in ch.events:
-            res = [_grid_event(ss, event, frames, t, ch.b) for t in range(trials)]
+            res = [_grid_event(ss, event, frames, t, (ch.a, ch.b)) for t in range(trials)]
             frame = lower_median([r.frame for r in res])
             found.append(FoundEvent(ss.hand, event, frame, (ch.a, ch.b), "state", dict(pair), res,
                                     "ok" if frame is not None else "error"))
