@@ -69,8 +69,11 @@ def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--seeds", type=int, nargs="+", required=True)
     ap.add_argument("--out", type=Path, required=True)
+    ap.add_argument("--render-only", action="store_true", help="render the sets and stop")
     a = ap.parse_args()
     data = render(a.out, a.seeds)
+    if a.render_only:
+        return 0
     print("| answerer | event F1@3 right | event F1@3 left | questions / interaction (median; min-max) |")
     print("|---|---|---|---|")
     for name, specs in ANSWERERS.items():
@@ -88,7 +91,8 @@ def main() -> int:
 
 def _metrics(m: dict) -> dict:
     """The pooled metrics (trial means) of the one method evaluated (metrics.json)."""
-    return {k: v["mean"] if isinstance(v, dict) else v for k, v in m["methods"]["egoloc"].items()}
+    e = m["methods"]["egoloc"]
+    return {f"{h}/{k}": v["mean"] for h, per in e["per_hand"].items() for k, v in per.items()}
 
 
 if __name__ == "__main__":

@@ -61,6 +61,14 @@ def test_every_interaction_result_round_trips(clip, tmp_path):
     assert back.interactions and back.interactions[0].contact_frame == TC
     assert back.trials[0].interactions[0].separation_frame == TS and back.events
     assert back.ground_truth.interactions[0].contact_frame == TC
+    # DESIGN section 9's coverage block: each hand's observed frames, both ends, the longest gap
+    cov = back.coverage
+    assert set(cov) >= {"longest_unobserved_s", "hands"} and cov["hands"]
+    for h in cov["hands"].values():
+        obs = h["observed_frames"]
+        assert obs[0] == 0 and obs[-1] == back.num_frames - 1 and obs == sorted(obs)
+        assert 0 <= h["longest_unobserved_s"] <= cov["longest_unobserved_s"] <= 1.0 + 1e-9
+        assert [q["frames"] for q in h["questions"]] and len(h["states"]) == len(obs)
     # a result of every interaction has no single truth per event: its grids are not scored
     assert back.grid_recall.grids == 0 and all(r.grid_contains_truth is None for r in back.rounds)
 
