@@ -1,26 +1,23 @@
 """Every interaction in a recording, by either hand (`--interactions all`), and the published
 long-video algorithm it is compared against (`--method egoloc-long-published`).
 
-EgoLoc's per-event machinery (grids, the paper's prompts, the localizer and its feedback in
-`egoloc.localize.egoloc`) is reused unchanged; what is new is where it looks and what it pairs.
+The paper's grid prompt is reused unchanged; what is new is where it looks (every hand's
+per-frame state, `egoloc.localize.coverage`) and what it pairs.
 
-For each hand the track follows (`track --hand both`; a one-hand track is one hand):
+For each hand the track follows (`track --hand both`; a one-hand track is one hand), seen by
+the tracker or not:
 
-1. **Brackets** (`candidates.partition`): the recording is cut at frame 0, the peak of every
-   fast movement, the middle of every slow valley between two movements and the last frame
-   (and at scene cuts). A contact or separation happens at a slow moment after a fast one, so
-   each bracket holds at most one state change. Brackets where the hand is never seen are
-   skipped (no question).
-2. **Classification**: one state question per bracket on its two end frames shown side by side
-   (`VLMClient.judge_pair`, the hand named in the prompt): "contact", "separation" or
-   "neither". A "neither" bracket of at least `SPLIT_MIN_S` is split once more at its own
-   movements (levels relative to its own fastest motion) and each part asked again: a slow pick
-   and put-back holds two changes between the same states. A hand whose first event is a separation is asked whether it is already in
-   contact at frame 0 (then the contact is frame 0: nothing before it can be shown).
-3. **Localization**: each contact or separation is localized inside its bracket with the
-   per-event search of `--sampling`, the same as for one interaction (the default `fast`:
-   at most 9 tiles, two questions, a third only when they disagree; `egoloc.localize.fast`),
-   on that hand's speed, once per trial; the reported frame is the lower median of the trials.
+1. **Coverage** (`coverage.coverage_frames`): the per-frame state question
+   (`Session.ask_frame_states`, 16 frames each) at frames no more than `max_gap_s` apart (an
+   option of the method), at both ends and around scene cuts, placed on the speed curve's cut
+   points (`candidates.partition`) where the gaps allow. "Not visible" counts as observed.
+2. **Brackets from the states** (`coverage.changes`): consecutive visible observations in
+   different states bracket a contact, a separation, or (another object held) a separation
+   then a contact. A bracket too wide for one grid is asked again inside (`refine_frames`).
+   A hand holding something in its first observed frame, frame 0, has its contact there.
+3. **Localization**: one grid of the paper's prompt per event and trial (`coverage.grid_window`:
+   the bracket frame by frame where the tiles allow, reaching past it by max(0.2 s, one
+   stride), clipped at cuts and ends); no answer: the first frame seen in the new state.
    Everything runs on distinct pictures (repeated frames collapsed, `Session.pictures`); a
    frame is reported as the first of its repeats.
 4. **Pairing**, per hand, in time order: a contact followed by a separation is an interaction
@@ -28,9 +25,8 @@ For each hand the track follows (`track --hand both`; a one-hand track is one ha
    it, is reported on its own with status "unpaired" -- two interactions are never merged and
    no event is dropped.
 
-Questions: one per bracket (about two per fast movement of a hand) plus the per-event search's
-(fast: `fast_calls_per_event`, one more on disagreement) per event and trial: they grow with the number of movements and
-interactions, not with the recording's length.
+Questions: per hand, one state question per 16 frames of coverage (a few more where brackets
+are wide) plus one grid per event and trial.
 
 Confidence: `egoloc.localize.confidence` (one definition), per event and per interaction.
 
@@ -58,8 +54,6 @@ from . import coverage as V
 import math
 
 HANDS = ("right", "left")
-MAX_SPLIT_DEPTH = 1                 # a "neither" bracket is split once by its own movements
-SPLIT_MIN_S = 1.0                   # ... when it lasts at least this long
 PUBLISHED_MAX_FAILURES = 5
 PUBLISHED_SMOOTH_FRAMES = 51        # a fixed Savitzky-Golay-like window, in frames (not seconds)
 PUBLISHED_MIN_DISTANCE = 150        # frames between two minima
@@ -110,25 +104,6 @@ def hand_curves(track, only: str | None = None, every: bool = False) -> list[tup
         return []
     det = np.asarray(track.hand_detected, dtype=bool)
     return [(hand, np.asarray(track.speed, dtype=np.float64), det)] if det.any() or every else []
-
-
-def event_localizer(sampling: str):
-    """The per-event search of `--sampling` (the same as for one interaction, its registry
-    entry's `run`): called as ``f(ss, event, segment, bounds, trial, rng)`` on picture indices,
-    with the bracket as both the segment and the bounds (the pair question says the event is
-    inside it)."""
-    from .methods import SAMPLINGS
-
-    return SAMPLINGS.get(sampling).run
-
-
-def _localize(ss, event: str, lo: int, hi: int, trials: int, rngs, localizer) -> tuple[int | None, list, str]:
-    """One event inside pictures [lo, hi) for every trial: (lower-median picture, per-trial
-    results in picture indices, status)."""
-    res = [localizer(ss, event, (lo, hi), (lo, hi), t, rngs[t]) for t in range(trials)]
-    frame = lower_median([r.frame for r in res])
-    status = "ok" if frame is not None else ("error" if any(r.status == "error" for r in res) else "empty")
-    return frame, res, status
 
 
 def picture_view(ss, detected: np.ndarray, cuts: tuple[int, ...]) -> tuple[np.ndarray, tuple[int, ...]]:
