@@ -51,7 +51,6 @@ from .trials import lower_median, trial_seed
 from .records import AllInteractions, EventResult
 from ..result import Round
 from . import coverage as V
-import math
 
 HANDS = ("right", "left")
 PUBLISHED_MAX_FAILURES = 5
