@@ -154,7 +154,7 @@ def main(argv: list[str] | None = None, *, program: bool = False) -> int:
             os.environ.pop("PYTHONWARNINGS", None)
         else:
             os.environ["PYTHONWARNINGS"] = old_pw
-        if main_thread:
+        if main_thread and not program:   # a program's signals stay ignored until it exits
             signal.signal(signal.SIGTERM, old_term)
             signal.signal(signal.SIGINT, old_int)
 

@@ -79,7 +79,12 @@ class signals_held:
 
 
 def hold_until_exit(signals: Iterable[int] = (signal.SIGINT, signal.SIGTERM)) -> None:
-    """Block `signals` for the rest of the process (main thread only): the run is over, so a Ctrl-C
-    now has nothing to stop; one that arrives stays pending and is dropped at exit."""
-    if threading.current_thread() is threading.main_thread() and hasattr(signal, "pthread_sigmask"):
-        signal.pthread_sigmask(signal.SIG_BLOCK, set(signals))
+    """Ignore `signals` for the rest of the process (main thread only): the run is over, so a
+    Ctrl-C now has nothing to stop. Ignored, not only blocked: a process-directed signal goes to
+    any thread that does not block it (OpenCV's, MediaPipe's), and Python's teardown resets the
+    handlers it installed to the default (a kill) but leaves an ignored signal ignored."""
+    if threading.current_thread() is threading.main_thread():
+        for s in signals:
+            signal.signal(s, signal.SIG_IGN)
+        if hasattr(signal, "pthread_sigmask"):
+            signal.pthread_sigmask(signal.SIG_BLOCK, set(signals))

@@ -197,12 +197,11 @@ def test_ctrl_c_at_random_moments_never_hides_a_finished_clip(tmp_path):
 
 
 def test_ctrl_c_as_the_program_ends_keeps_its_exit_status(tmp_path):
-    """A Ctrl-C once the work is done (here: sent from an atexit handler, with SIGINT's handler at
-    the default, as Python's teardown leaves it) neither kills the process nor prints a traceback:
-    the exit status is the run's own."""
+    """A Ctrl-C once the work is done (here: sent from an atexit handler, in Python's teardown,
+    with worker threads of OpenCV and MediaPipe alive) neither kills the process nor prints a
+    traceback: the exit status is the run's own."""
     code = ("import atexit, os, signal, sys\n"
             "def late():\n"
-            "    signal.signal(signal.SIGINT, signal.SIG_DFL)\n"
             "    os.kill(os.getpid(), signal.SIGINT)\n"
             "atexit.register(late)\n"
             "sys.argv = ['egoloc', 'methods']\n"

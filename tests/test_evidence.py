@@ -74,8 +74,9 @@ ROUND = re.compile(r'<div class="round"([^>]*)><div class="img"><img src="data:i
 @pytest.mark.slow
 def test_every_report_grid_shows_the_frames_its_round_lists(recording, tmp_path, monkeypatch, capsys):
     monkeypatch.chdir(tmp_path)           # the README's form: a relative --out
+    # whole-frame tiles, so each is compared with its frame (crop tiles: tests/test_crops.py)
     assert main(["locate", str(recording), "--out", "out/rec", "--vlm", SIM, "--interactions", "all",
-                 "--trials", "2"]) == 0
+                 "--trials", "2", "--set", "crop=off"]) == 0
     out = tmp_path / "out" / "rec"
     res = json.loads((out / "result.json").read_text())
     inter = res["interactions"]

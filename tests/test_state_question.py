@@ -181,7 +181,7 @@ def test_a_per_frame_answer_gets_room_for_every_tile():
     tile = VLMRequest(kind="tile", event="contact", prompt="p", image_png=PNG, frames=tuple(range(16)))
     assert reply_tokens(tile, 64) == 64 and reply_tokens(frames, None) is None
     assert reply_tokens(frames, 16) >= 16 * 8 and reply_tokens(frames, 10_000) == 10_000
-    b = OpenAIBackend("gpt-4o", base_url="http://127.0.0.1:9/v1", env={"OPENAI_API_KEY": "x"})
+    b = OpenAIBackend("gpt-4o", base_url="http://vlm.invalid/v1", env={"OPENAI_API_KEY": "x"})
     assert b.request_body(tile)["max_tokens"] == 64
     assert b.request_body(frames)["max_tokens"] == reply_tokens(frames, 64) > 64
 

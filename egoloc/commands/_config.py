@@ -65,8 +65,7 @@ def add_method_args(p: argparse.ArgumentParser, *, evaluate: bool = False) -> An
     m.add_argument("--sampling", default=None if evaluate else _default("sampling"), choices=SAMPLINGS.names(),
                    help=f"EgoLoc's sampling and feedback (default {_default('sampling')})")
     m.add_argument("--view", default=None if evaluate else _default("view"), choices=VIEWS,
-                   help="ego: the camera is worn (default); third: a camera watching the person -- the prompts "
-                        "say \"the person's right hand\" (hands are still named from the person's side)")
+                   help="ego: a worn camera (default); third: a camera watching the person (the prompts' words)")
     m.add_argument("--object", default=_default("object"), metavar="TEXT",
                    help='name the target in the prompts, e.g. "the red mug" (default: the universal prompt)')
     m.add_argument("--n-key", type=int, default=None, metavar="N",
