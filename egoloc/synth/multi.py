@@ -309,6 +309,14 @@ class Planner:
                 out.append(o)
         return out
 
+    def pick_free(self, hand: str, t: float, why: str) -> ObjectTrack:
+        """A random free object for this hand at t (any of them, unlike `choose`); `why` names the
+        motion in the planning error when none is free."""
+        cand = self.free(hand, t)
+        if not cand:
+            raise PlanError(why)
+        return cand[int(self.rng.integers(len(cand)))]
+
     def choose(self, hand: str, t: float) -> ObjectTrack:
         """A random free object for this hand, another one than it last handled where it can."""
         cand = self.free(hand, t)
@@ -522,10 +530,7 @@ class Planner:
         """A slow motion near an object that is no contact: hover | rest_beside | point."""
         tr = self.tracks[hand]
         tr.until(t0)
-        cand = self.free(hand, t0)
-        if not cand:
-            raise PlanError("nothing to gesture at")
-        o = cand[int(self.rng.integers(len(cand)))]
+        o = self.pick_free(hand, t0, "nothing to gesture at")
         P = flip(hand, self.obj_pose(o, t0))
         c = P[:3, 3]
         top = o.shape.height

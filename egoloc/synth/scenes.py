@@ -177,10 +177,7 @@ def fingertip(pl, hand: str, t0: float, push: bool) -> float:
 
     tr = pl.tracks[hand]
     tr.until(t0)
-    cand = pl.free(hand, t0)
-    if not cand:
-        raise PlanError("nothing to touch")
-    o = cand[int(pl.rng.integers(len(cand)))]
+    o = pl.pick_free(hand, t0, "nothing to touch")
     Pw = pl.obj_pose(o, t0)
     P = flip(hand, Pw)
     c = P[:3, 3]
