@@ -10,7 +10,7 @@ import pytest
 from egoloc.cli import build_parser
 
 ROOT = Path(__file__).resolve().parents[1]
-DOCS = [ROOT / "README.md", ROOT / "BENCHMARKS.md", *sorted((ROOT / "docs").glob("*.md"))]
+DOCS = [ROOT / "README.md", ROOT / "BENCHMARKS.md", *sorted((ROOT / "docs").rglob("*.md"))]
 FENCE = re.compile(r"```.*?```", re.S)
 
 
@@ -27,7 +27,32 @@ def test_readme_is_a_short_users_document():
     assert (ROOT / "README.md").stat().st_size <= 20_000
 
 
-@pytest.mark.parametrize("md", DOCS, ids=lambda p: p.name)
+def test_docs_index_lists_every_page():
+    index = (ROOT / "docs" / "README.md").read_text()
+    linked = {(ROOT / "docs" / t.partition("#")[0]).resolve() for t in re.findall(r"\]\(([^)\s#]+)", index)}
+    pages = {p.resolve() for p in (ROOT / "docs").rglob("*.md") if p.name != "README.md"}
+    assert not pages - linked, f"pages missing from docs/README.md: {sorted(p.name for p in pages - linked)}"
+
+
+def test_benchmarks_page_holds_current_figures_only():
+    """BENCHMARKS.md: short, and every section dates its figures and names the CPU; the dated
+    entries live in the archive, newest first."""
+    page = ROOT / "BENCHMARKS.md"
+    assert page.stat().st_size <= 30_000
+    sections = re.split(r"^## ", FENCE.sub("", page.read_text()), flags=re.M)[1:]
+    assert sections
+    for sec in sections:
+        title = sec.splitlines()[0]
+        assert re.search(r"\b20\d\d-\d\d-\d\d\b", sec), f"BENCHMARKS.md: no date in '{title}'"
+        assert re.search(r"AMD EPYC|Intel Xeon|Apple M|ARM|Graviton", sec), f"BENCHMARKS.md: no CPU in '{title}'"
+    assert not re.search(r"^### 20\d\d-", page.read_text(), re.M), "dated entries belong in docs/benchmarks-archive.md"
+    archive = FENCE.sub("", (ROOT / "docs" / "benchmarks-archive.md").read_text())
+    dates = re.findall(r"^### (20\d\d-\d\d-\d\d) \([^)]*\): ", archive, re.M)
+    assert len(dates) == len(re.findall(r"^### ", archive, re.M)), "every archive entry: '### DATE (CPU): title'"
+    assert dates == sorted(dates, reverse=True), "archive entries go newest first"
+
+
+@pytest.mark.parametrize("md", DOCS, ids=lambda p: str(p.relative_to(ROOT)))
 def test_relative_links_resolve(md):
     bad = []
     for target in re.findall(r"\]\(([^)\s]+)\)", FENCE.sub("", md.read_text())):
