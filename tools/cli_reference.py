@@ -49,8 +49,13 @@ def _rows(fmt: argparse.HelpFormatter, actions) -> list[str]:
 
 
 def _usage(p: argparse.ArgumentParser) -> str:
-    text = p.usage.replace("%(prog)s", p.prog) if p.usage else p.format_usage().removeprefix("usage: ")
-    return " ".join(text.split())
+    """A command's own short usage line; for `egoloc` itself one made here, not argparse's, whose
+    layout differs between Python versions."""
+    if p.usage:
+        return " ".join(p.usage.replace("%(prog)s", p.prog).split())
+    flags = [f"[{a.option_strings[-1]}]" for a in p._actions
+             if a.option_strings and not isinstance(a, argparse._HelpAction)]
+    return " ".join([p.prog, *flags, "COMMAND [options]"])
 
 
 def _command(name: str, p: argparse.ArgumentParser) -> list[str]:
