@@ -1,4 +1,4 @@
-"""Parts of the track stage measured on their own (BENCHMARKS.md, the track stage on two cores).
+"""Parts of the track stage measured on their own (docs/benchmarks-archive.md, the track stage on two cores).
 
     python benchmarks/track_parts.py mediapipe VIDEO [--frames 240]   one instance vs two in threads
     python benchmarks/track_parts.py decode VIDEO                     PyAV decoding by thread type
