@@ -1,5 +1,5 @@
-"""CPU seconds of the track stage by thread, on a clip already rendered or recorded (docs/benchmarks-archive.md,
-the 3D registration's per-frame part beside the detector).
+"""CPU seconds of the track stage by thread, on a clip already rendered or recorded
+(docs/benchmarks-archive.md, the 3D registration's per-frame part beside the detector).
 
     python benchmarks/track_cpu.py CLIP [--threads 1] [--runs 3] [--mode 3d]
 
