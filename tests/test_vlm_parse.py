@@ -186,3 +186,10 @@ def test_states_text_reads_back_to_the_same_answer():
 def test_frame_states_never_raises_and_is_all_or_nothing(text, n):
     p = parse_frame_states(text, n)
     assert (p.ok and len(p.states) == n and p.error is None) or (not p.ok and not p.states and p.error)
+
+
+@pytest.mark.parametrize("word", ["frame", "tile", "image", "picture", "no"])
+def test_an_object_named_like_a_tile_marker_keeps_its_name(word):
+    # "holding black frame" then "2: free": the marker never reaches across the line end
+    assert _states(f"1: holding black {word}\n2: free\n3: holding screw", 3) == [
+        ("holding", f"black {word}"), ("free", None), ("holding", "screw")]

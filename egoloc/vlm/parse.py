@@ -287,8 +287,9 @@ _FREE = re.compile(r"^(?:free|empty|nothing|none|no\s+object|no\s+contact|not\s+
                    r"touching\s+nothing|holding\s+nothing|idle|released|open)$")
 _HOLD = re.compile(r"^(?:holding|touching|grasping|gripping|grabbing|carrying|pushing|pressing|in\s+contact\s+with|"
                    r"on|contact\s+with|contact)\s*[:\-]?\s+(.+)$")
-# a tile marker at the start of a line or after a separator: "1:", "2.", "3)", "frame 4 -", "#5:", "**6**:"
-_MARK = re.compile(r"(?:^|(?<=[\n;,\s]))[\s*_`\-\u2022]*(?:(?:frame|tile|image|picture|no\.?)\s*)?#?\s*(\d{1,4})"
+# a tile marker at the start of a line or after a separator: "1:", "2.", "3)", "frame 4 -", "#5:", "**6**:";
+# never across a line end ("holding black frame" then "2: free" is the object "black frame")
+_MARK = re.compile(r"(?:^|(?<=[\n;,\s]))[\s*_`\-\u2022]*(?:(?:frame|tile|image|picture|no\.?)[ \t]*)?#?[ \t]*(\d{1,4})"
                    r"\s*[*_`]*\s*(?:[:=)\]]|\.(?!\d)|\s[-\u2013\u2014]|-(?=\s))", re.I)
 
 
