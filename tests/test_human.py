@@ -141,3 +141,23 @@ def test_every_interaction_shows_the_count_without_a_bound(tmp_path):
     b.complete(VLMRequest(kind="state", event="contact", prompt="Is the hand touching?", image_png=b"png",
                           frames=(3,)))
     assert "question 1: contact, one frame" in err.getvalue()
+
+
+def test_evaluate_shows_a_person_no_truth_and_keeps_the_images_under_out(tmp_path, monkeypatch, capsys):
+    # the progress line after a clip must not tell the person answering the next one the truth,
+    # and the images lie under the evaluation's output folder, not in a temporary one
+    data = tmp_path / "d"
+    for k in range(2):
+        tiny_clip(data / f"c{k}", k)
+    err = io.StringIO()
+    monkeypatch.setattr("sys.stdin", Person(err, lambda n: "1"))
+    monkeypatch.setattr("sys.stderr", err)
+    monkeypatch.setenv("EGOLOC_CACHE", str(tmp_path / "cache"))
+    out = tmp_path / "o"
+    rc = main(["evaluate", str(data), "--out", str(out), "--vlm", "human", "--jobs", "1", "--trials", "1",
+               "--methods", "egoloc"])
+    assert rc == 0, err.getvalue()
+    said = err.getvalue() + capsys.readouterr().out
+    progress = re.findall(r"\[\d+/\d+\] c\d[^\n]*", said)
+    assert len(progress) == 2 and not any("gt" in ln or "true" in ln for ln in progress), progress
+    assert list(out.rglob(f"{IMAGE_FOLDER}/*/*.png"))

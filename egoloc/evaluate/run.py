@@ -205,6 +205,8 @@ def run_job(job: EvalJob) -> dict:
 
         cfg = _locate_config(job.cfg)
         client = client_for(cfg.vlm)
+        if job.run_file and hasattr(client.backend, "use_folder"):   # a person: the images beside the job's record
+            client.backend.use_folder(Path(job.run_file).with_suffix("").parent / "human" / Path(job.run_file).stem)
         res = locate(job.clip_path, None, cfg, client=client)
         out.update(job_record(res, client))
     except InputError as e:
@@ -303,12 +305,16 @@ class JobOutcome:
 
 def trial_record(t: Trial) -> dict:
     """What scoring needs of one trial: the estimates, each grid shown (event + frames) and the
-    questions asked (a localizer question per round, a discriminator question where asked)."""
+    questions asked (a localizer question per round, a discriminator question where asked; with
+    every interaction none: the job's recorded VLM calls count)."""
     from ..vlm.accounting import images_cost
 
     sizes = [sz for r in t.rounds for sz in (r.image_size, r.state_image_size) if sz]
     cost = images_cost(sizes)["models"]
-    rec = {"contact_frame": t.contact_frame, "separation_frame": t.separation_frame, "calls": t.questions,
+    # every interaction: the rounds do not hold the state questions (and a grid's verdict there is
+    # the states' agreement, not a question), so the client's count of the job stands for it
+    calls = t.questions if t.interactions is None else None
+    rec = {"contact_frame": t.contact_frame, "separation_frame": t.separation_frame, "calls": calls,
            "grids": [{"event": r.event, "frames": [int(f) for f in r.grid_frames]} for r in t.rounds if r.grid_frames],
            "cost": {m: v["usd"] for m, v in cost.items()},
            "image_tokens": {m: v["image_tokens"] for m, v in cost.items()}}
@@ -480,10 +486,14 @@ def evaluate(data: str | Path | Sequence[str | Path], out: str | Path, methods: 
         t = by_path[raw["clip_path"]]
         res = outcomes[(t.name, raw["variant"])] = JobOutcome.from_dict(raw)
         tr0 = res.trial(0) or JobTrial()
-        msg = res.error if res.error else (
-            f"c={tr0.contact_frame} (gt {t.contact}) s={tr0.separation_frame} (gt {t.separation}), "
-            f"{res.vlm_calls} calls" if opt.interactions == "one" else
-            f"{len(tr0.segments())} interactions found ({len(t.interactions)} true), {res.vlm_calls} calls")
+        if getattr(backend, "name", "") == "human":   # a person answers the next clip: no truth shown
+            msg = res.error or (f"c={tr0.contact_frame} s={tr0.separation_frame}" if opt.interactions == "one" else
+                                f"{len(tr0.segments())} interactions found") + f", {res.vlm_calls} calls"
+        else:
+            msg = res.error if res.error else (
+                f"c={tr0.contact_frame} (gt {t.contact}) s={tr0.separation_frame} (gt {t.separation}), "
+                f"{res.vlm_calls} calls" if opt.interactions == "one" else
+                f"{len(tr0.segments())} interactions found ({len(t.interactions)} true), {res.vlm_calls} calls")
         say(f"[{i}/{len(jobs)}] {t.name} {raw['variant']}: {msg} ({res.seconds:.1f}s)")
     report = (_aggregate if opt.interactions == "one" else _aggregate_all)(truths, variants, outcomes, opt, spec,
                                                                            backend)
@@ -606,6 +616,7 @@ def _aggregate_all(truths, variants, outcomes, opt: EvalOptions, spec: str, back
     for v in variants:
         scores: list[list[E.ClipInteractionScore]] = [[] for _ in range(K)]
         calls = [0.0] * K
+        per_rec: list[list[float]] = [[] for _ in range(K)]   # calls / true interactions, per recording
         secs = []
         for t in truths:
             res = _job_result(outcomes, t.name, v.key, failures)
@@ -618,6 +629,8 @@ def _aggregate_all(truths, variants, outcomes, opt: EvalOptions, spec: str, back
                 scores[k].append(sc)
                 c = res.trial_calls(tr)
                 calls[k] += float(c or 0)
+                if sc.n_true:
+                    per_rec[k].append(float(c or 0) / sc.n_true)
                 base = {"clip": t.name, "method": v.key, "trial": k, "num_frames": t.num_frames, "fps": t.fps}
                 clip_m = E.summarize([sc], calls=float(c or 0), minutes=t.num_frames / t.fps / 60.0, buckets=())
                 rows.append({**base, "kind": "clip", "true_interactions": sc.n_true,
@@ -630,6 +643,8 @@ def _aggregate_all(truths, variants, outcomes, opt: EvalOptions, spec: str, back
         trial_means = [E.summarize(scores[k], calls=calls[k], minutes=minutes, buckets=buckets) for k in range(K)]
         for k in range(K):
             trial_means[k]["vlm_calls_per_video"] = calls[k] / len(truths)
+            trial_means[k]["vlm_calls_per_interaction_median"] = (float(statistics.median(per_rec[k])) if per_rec[k]
+                                                                   else math.nan)
         flat = {k: ms.to_dict() for k, ms in M.mean_std_over_trials(trial_means).items()}
         agg: dict[str, Any] = {k: val for k, val in flat.items() if "/" not in k}
         agg["per_hand"] = {h: {k.split("/", 1)[1]: val for k, val in flat.items() if k.startswith(h + "/")}
@@ -656,6 +671,8 @@ def _aggregate_all(truths, variants, outcomes, opt: EvalOptions, spec: str, back
                             "event for its hand, an unmatched hand-less prediction for the nearest true event's",
                    "empty": "P = R = F1 = 1 with no true and no predicted events; else a zero denominator gives 0",
                    "vlm_calls_per_interaction": "VLM calls of a trial / true interactions",
+                   "vlm_calls_per_interaction_median": "the median over recordings (with a true interaction) "
+                                                       "of a recording's VLM calls / its true interactions",
                    "vlm_calls_per_minute": "VLM calls of a trial / minutes of video",
                    "aggregation": "counts pooled over clips per trial -> mean and population std over trials"},
                "provenance": {"egoloc_version": __version__, "backend": getattr(backend, "name", spec),
@@ -676,14 +693,14 @@ def metrics_markdown_all(metrics: dict, title: str | None = None) -> str:
     cols = ["event_P@1", "event_R@1", "event_F1@1", "event_F1@2", "event_F1@3", "MAE",
             "F1@tIoU0.3", "F1@tIoU0.5", "F1@tIoU0.7"]
     lines.append("| Approach | Hand | P@1 ↑ | R@1 ↑ | F1@1 ↑ | F1@2 ↑ | F1@3 ↑ | MAE ↓ | F1@tIoU.3 ↑ | F1@tIoU.5 ↑ | "
-                 "F1@tIoU.7 ↑ | calls/interaction | calls/min |")
-    lines.append("|---|---|" + "---|" * (len(cols) + 2))
+                 "F1@tIoU.7 ↑ | calls/interaction | median per recording | calls/min |")
+    lines.append("|---|---|" + "---|" * (len(cols) + 3))
     for key, m in metrics["methods"].items():
         blocks = [("all", m)] + list((m.get("per_hand") or {}).items())
         for hand, b in blocks:
             cells = [_fmt(b.get(c), 2 if c == "MAE" else 3) for c in cols]
-            extra = ([_fmt(m.get("vlm_calls_per_interaction"), 1), _fmt(m.get("vlm_calls_per_minute"), 1)]
-                     if hand == "all" else ["", ""])
+            extra = ([_fmt(m.get("vlm_calls_per_interaction"), 1), _fmt(m.get("vlm_calls_per_interaction_median"), 1),
+                      _fmt(m.get("vlm_calls_per_minute"), 1)] if hand == "all" else ["", "", ""])
             lines.append("| " + " | ".join([m.get("label", key) if hand == "all" else "", hand, *cells, *extra]) + " |")
     if metrics.get("failures"):
         lines += ["", f"{len(metrics['failures'])} failed job(s): "

@@ -34,6 +34,10 @@ class HumanBackend(Backend):
         self._asked = 0
         self._expected: int | None = None
 
+    def use_folder(self, folder: str | Path) -> None:
+        """Where images go for a caller with no output folder of its own (an evaluation's job)."""
+        self._fixed_dir = self.image_dir = Path(folder)
+
     def bind(self, ctx: ClipContext) -> None:
         super().bind(ctx)
         self._asked = 0
