@@ -6,7 +6,9 @@ For each clip of benchmarks/real_dev/annotations.json: BUILD_DIR/<clip>/color.mp
 link to the video under ../shared, never a copy), clip.json (fps and size from the container) and
 annotation.json (docs/formats.md, several interactions). An interaction already in contact at
 frame 0 gets contact_frame 0 and one still in contact at the last frame gets the last frame as its
-separation (annotation.json needs both frames); one held throughout has no event and is left out.
+separation (annotation.json needs both frames); one held throughout gets both, frame 0 and the last
+frame (evaluation scores a prediction the same way: an interaction still open at the clip's end
+separates at its last frame, docs/metrics.md).
 Clips whose video is absent are skipped with a line on stderr; with no ../shared at all the script
 says so and exits 0. Then:
 
@@ -40,14 +42,12 @@ def video_path(entry: dict, shared: Path = SHARED) -> Path:
 
 
 def to_annotation(entry: dict) -> dict:
-    """annotation.json for one clip: clip-boundary frames filled in, held-throughout ones dropped,
-    sorted by contact frame (the top-level frames are the first interaction's)."""
+    """annotation.json for one clip: clip-boundary frames filled in (a hold throughout the clip is
+    0..last), sorted by contact frame (the top-level frames are the first interaction's)."""
     last = int(entry["num_frames"]) - 1
     out = []
     for it in entry["interactions"]:
         c, s = it["contact_frame"], it["separation_frame"]
-        if c is None and s is None:
-            continue
         out.append({"hand": it["hand"], "object": it["object"],
                     "contact_frame": 0 if c is None else int(c),
                     "separation_frame": last if s is None else int(s)})
@@ -62,8 +62,6 @@ def events(entry: dict) -> tuple[int, int]:
     seen = filled = 0
     for it in entry["interactions"]:
         c, s = it["contact_frame"], it["separation_frame"]
-        if c is None and s is None:
-            continue
         for f in (c, s):
             seen += f is not None
             filled += f is None

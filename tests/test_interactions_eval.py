@@ -131,6 +131,19 @@ def test_misses_and_duplicates():
     assert (seg.tp, seg.fp, seg.fn) == (1, 1, 0)
 
 
+def test_an_interaction_open_at_the_end_is_held_to_the_last_frame():
+    # an annotation writes "still in contact at the last frame" as a separation there (as a
+    # contact at frame 0 stands for "already in contact"); an open prediction scores the same
+    true = [S("right", 10, 20), S("right", 50, 99), S("left", 0, 99)]
+    sc = E.score_clip([S("right", 10, 20), S("right", 51, None), S("left", 0, None)], true, 100)
+    assert _event_tally(sc, 1) == (6, 0, 0)
+    assert sc.segments[("right", 0.7)].tp == 2 and sc.segments[("left", 0.7)].tp == 1
+    # only a hand's last interaction: an open contact followed by another stays open (no
+    # separation is invented inside the clip), and a closed last one is left as it is
+    held = E.held_to_end([S("right", 10, None), S("right", 30, 40), S("left", 5, None), S("left", 60, None)], 100)
+    assert held == [S("right", 10, None), S("right", 30, 40), S("left", 5, None), S("left", 60, 99)]
+
+
 def test_swapped_hands_never_match():
     true = [S("left", 10, 20)]
     sc = E.score_clip([S("right", 10, 20)], true, 50)
@@ -141,11 +154,11 @@ def test_swapped_hands_never_match():
 
 def test_empty_clips():
     sc = E.score_clip([S(None, 5, 9), S("left", 20, None)], [], 40)
-    assert _event_tally(sc, 1) == (0, 3, 0)      # 3 predicted events (one separation missing)
+    assert _event_tally(sc, 1) == (0, 4, 0)      # 4 predicted events (the open one held to the last frame)
     m = E.summarize([sc], calls=4, minutes=1.0)
     assert (m["event_P@1"], m["event_R@1"], m["event_F1@1"], m["F1@tIoU0.5"]) == (0, 0, 0, 0)
     assert math.isnan(m["MAE"]) and math.isnan(m["vlm_calls_per_interaction"]) and m["vlm_calls_per_minute"] == 4
-    assert _event_tally(sc, 1, ["unknown"]) == (0, 2, 0) and _event_tally(sc, 1, ["left"]) == (0, 1, 0)
+    assert _event_tally(sc, 1, ["unknown"]) == (0, 2, 0) and _event_tally(sc, 1, ["left"]) == (0, 2, 0)
     m = E.summarize([E.score_clip([], [], 40)], calls=0, minutes=1.0)
     assert (m["event_P@3"], m["event_R@3"], m["event_F1@3"], m["F1@tIoU0.7"]) == (1, 1, 1, 1)
 
@@ -301,25 +314,25 @@ def test_every_interaction_method_two_trials_by_hand(tmp_path):
     m = evaluate(data, tmp_path / "out", options=opt, mapper=_mapper({("z", "egoloc"): (None, [t0, t1])}),
                  progress=lambda s: None)
     g = m["methods"]["egoloc"]
-    # trial 0, gamma 1: contacts 3 TP; separations 58 vs 60 FP, 100 TP, 160 FN
-    #   -> TP 4 FP 1 FN 2: F1 = 8/11; gamma 2: TP 5 FP 0 FN 1: F1 = 10/11
+    # trial 0, gamma 1: contacts 3 TP; separations 58 vs 60 FP, 100 TP, 160 FN, and the open
+    #   [121, -) held to the last frame, 199 FP -> TP 4 FP 2 FN 2: F1 = 8/12; gamma 2: TP 5 FP 1 FN 1: 10/12
     # trial 1: only 20 and 60 match (42/99 are right-hand guesses of the left interaction, 125/150
     #   left-hand guesses of a right one): TP 2 FP 4 FN 4 -> F1 = 1/3 at every gamma
-    assert g["event_F1@1"]["mean"] == pytest.approx((8 / 11 + 1 / 3) / 2)
-    assert g["event_F1@1"]["std"] == pytest.approx((8 / 11 - 1 / 3) / 2)
-    assert g["event_F1@2"]["mean"] == pytest.approx((10 / 11 + 1 / 3) / 2)
-    assert g["event_P@1"]["mean"] == pytest.approx((4 / 5 + 1 / 3) / 2)
-    # MAE, assignment with no tolerance: trial 0 errors 1, 0, 1 (contacts), 2, 0 -> 0.8;
+    assert g["event_F1@1"]["mean"] == pytest.approx((8 / 12 + 1 / 3) / 2)
+    assert g["event_F1@1"]["std"] == pytest.approx((8 / 12 - 1 / 3) / 2)
+    assert g["event_F1@2"]["mean"] == pytest.approx((10 / 12 + 1 / 3) / 2)
+    assert g["event_P@1"]["mean"] == pytest.approx((4 / 6 + 1 / 3) / 2)
+    # MAE, assignment with no tolerance: trial 0 errors 1, 0, 1 (contacts), 2, 0, 39 -> 43/6;
     # trial 1 contacts 20-20, 42-120, 125-40 (0, 78, 85), separations 60-60, 99-160, 150-100
     # (0, 61, 50) -> 274/6
-    assert g["MAE"]["mean"] == pytest.approx((0.8 + 274 / 6) / 2)
-    # segments, trial 0: IoU 37/40, 1, [121,200) vs [120,160) = 39/80 -> 3 TP at 0.3 (F1 1),
+    assert g["MAE"]["mean"] == pytest.approx((43 / 6 + 274 / 6) / 2)
+    # segments, trial 0: IoU 37/40, 1, [121,199) vs [120,160) = 39/79 -> 3 TP at 0.3 (F1 1),
     #   2 TP + 1 FP + 1 FN at 0.5 and 0.7 (F1 2/3); trial 1: only [20,60) (F1 1/3 everywhere)
     assert g["F1@tIoU0.3"]["mean"] == pytest.approx((1 + 1 / 3) / 2)
     assert g["F1@tIoU0.5"]["mean"] == pytest.approx(0.5) and g["F1@tIoU0.5"]["std"] == pytest.approx(1 / 6)
-    # per hand, gamma 1: trial 0 right TP 2 (contacts) FP 1 (58) FN 2 (60, 160): 4/7, left 1;
+    # per hand, gamma 1: trial 0 right TP 2 (contacts) FP 2 (58, 199) FN 2 (60, 160): 1/2, left 1;
     #   trial 1 right TP 2 FP 2 FN 2 (1/2), left TP 0 FP 2 FN 2 (0)
-    assert g["per_hand"]["right"]["event_F1@1"]["mean"] == pytest.approx((4 / 7 + 1 / 2) / 2)
+    assert g["per_hand"]["right"]["event_F1@1"]["mean"] == pytest.approx((1 / 2 + 1 / 2) / 2)
     assert g["per_hand"]["left"]["event_F1@1"]["mean"] == pytest.approx(0.5)
     assert set(g["per_hand"]) == {"right", "left"}
     # calls: 9 and 15 over 3 interactions and 10 s of video

@@ -32,16 +32,16 @@ def test_each_annotation_validates(name):
     assert real_dev.video_path(entry, SHARED).name == Path(entry["video"]).name
 
 
-def test_boundary_frames_are_filled_in_and_held_ones_dropped():
+def test_boundary_frames_are_filled_in_and_a_hold_throughout_is_the_whole_clip():
     entry = {"num_frames": 50, "interactions": [
         {"hand": "left", "object": "a", "contact_frame": 30, "separation_frame": None},
         {"hand": "left", "object": "b", "contact_frame": None, "separation_frame": 20},
         {"hand": "right", "object": "c", "contact_frame": None, "separation_frame": None}]}
     ann = real_dev.to_annotation(entry)
     assert [(i["object"], i["contact_frame"], i["separation_frame"]) for i in ann["interactions"]] == \
-        [("b", 0, 20), ("a", 30, 49)]
+        [("b", 0, 20), ("c", 0, 49), ("a", 30, 49)]
     assert (ann["contact_frame"], ann["separation_frame"]) == (0, 20)
-    assert real_dev.events(entry) == (2, 2)
+    assert real_dev.events(entry) == (2, 4)
     parse_annotation(ann, "made up", 50)
     bad = {"num_frames": 50, "interactions": [{"hand": "left", "object": "a", "contact_frame": 10,
                                                "separation_frame": 60}]}

@@ -32,7 +32,7 @@ method, trial) and pools the counts.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Iterable, Mapping, Sequence
 
 import numpy as np
@@ -176,9 +176,32 @@ class ClipInteractionScore:
                 {h for (h, _), t in self.segments.items() if t.tp + t.fp + t.fn})
 
 
+def held_to_end(pred: Sequence[Segment], num_frames: int) -> list[Segment]:
+    """A hand's last predicted interaction that is still open (a contact, no separation after
+    it) is held at the clip's last frame: scored as separating there, the way an annotation
+    writes an interaction still in contact at the last frame -- as a contact at frame 0 stands
+    for one already in contact at the first."""
+    out = list(pred)
+    last: dict[str | None, int] = {}
+    for i, p in enumerate(out):
+        if p.hand not in last or _latest(p) >= _latest(out[last[p.hand]]):
+            last[p.hand] = i
+    for i in last.values():
+        p = out[i]
+        if p.contact_frame is not None and p.separation_frame is None and p.contact_frame < num_frames - 1:
+            out[i] = replace(p, separation_frame=int(num_frames) - 1)
+    return out
+
+
+def _latest(p: Segment) -> int:
+    return max(f for f in (p.contact_frame, p.separation_frame, -1) if f is not None)
+
+
 def score_clip(pred: Sequence[Segment], true: Sequence[Segment], num_frames: int,
                gammas: Sequence[int] = GAMMAS, thresholds: Sequence[float] = TIOUS) -> ClipInteractionScore:
-    """All counts of one clip's predicted interactions against its true ones."""
+    """All counts of one clip's predicted interactions against its true ones (a hand's
+    interaction open at the clip's end: `held_to_end`)."""
+    pred = held_to_end(pred, num_frames)
     ev: dict[tuple[str, int], Tally] = {(h, g): Tally() for h in HAND_BUCKETS for g in gammas}
     errors: dict[str, list[int]] = {h: [] for h in HAND_BUCKETS}
     pairs_uncapped: dict[str, dict[int, int]] = {}
