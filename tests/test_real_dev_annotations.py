@@ -24,8 +24,7 @@ CLIPS = real_dev.load()
 def test_each_annotation_validates(name):
     entry = CLIPS[name]
     ann = parse_annotation(real_dev.to_annotation(entry), name, entry["num_frames"])
-    kept = [it for it in entry["interactions"] if (it["contact_frame"], it["separation_frame"]) != (None, None)]
-    assert len(ann.interactions) == len(kept) >= 1
+    assert len(ann.interactions) == len(entry["interactions"]) >= 1    # a hold throughout: 0..last
     assert entry["view"] in ("ego", "third")
     for it in entry["interactions"]:
         assert it["hand"] in ("right", "left", None) and it["object"] and it["note"]
