@@ -155,3 +155,72 @@ def test_max_gap_s_is_a_checked_option():
     assert EgoLocConfig().max_gap_s <= 1.0
     with pytest.raises(ConfigError):
         EgoLocConfig(max_gap_s=0).validate()
+
+
+class MisreadOnce(PerfectSession):
+    """The perfect observer, except that the first question showing frame `at` answers it as
+    holding `seen` (None: free) -- one misread tile, as a lapse gives."""
+
+    def __init__(self, n, fps, truth, at, seen):
+        super().__init__(n, fps, truth)
+        self.at, self.seen, self.done = at, seen, False
+
+    def ask_frame_states(self, frames, trial, name=None):
+        ans, rec = super().ask_frame_states(frames, trial, name)
+        if self.at in frames and not self.done:
+            self.done = True
+            states = tuple(SimpleNamespace(frame=s.frame, state="free" if self.seen is None else "holding",
+                                           object=self.seen) if s.frame == self.at else s for s in ans.states)
+            ans = SimpleNamespace(ok=True, states=states)
+        return ans, rec
+
+
+def _coverage_frame(n, fps, away_from=()):
+    """A first-pass coverage frame (flat speed) at least 2 s from every frame in `away_from`."""
+    fs = V.coverage_frames(n, fps, 1.0, I.STATE_TILES)
+    return next(f for f in fs[1:-1] if all(abs(f - t) > 2 * fps for t in away_from))
+
+
+@pytest.mark.parametrize("truth, seen", [([], "mug"),                        # free, holding, free
+                                         ([(30, 250, "mug")], None),         # holding, free, holding
+                                         ([(30, 250, "mug")], "cup")])       # mug, cup, mug
+def test_a_blip_of_one_misread_tile_is_rejected(truth, seen):
+    """One tile misread between two that agree would open a change and a change back: its
+    nearest frames are asked too, contradict it, and it brackets nothing."""
+    fps, n = 15.0, 300
+    at = _coverage_frame(n, fps, [t for c, s, _ in truth for t in (c, s)])
+    ss = MisreadOnce(n, fps, truth, at, seen)
+    events, _, cov = run(ss, np.zeros(n))
+    assert sorted((e.event, e.frame) for e in events) == sorted(
+        (ev, f) for c, s, _ in truth for ev, f in (("contact", c), ("separation", s)))
+    [check] = cov["confirmations"]
+    assert check["frame"] == at and not check["kept"] and at - 2 <= min(check["frames"]) < at < max(check["frames"]) <= at + 2
+    assert next(s for s in cov["states"] if s["frame"] == at)["rejected"]
+    assert at in cov["observed_frames"]                     # still observed: coverage holds
+    first = -(-len(V.coverage_frames(n, fps, 1.0, I.STATE_TILES)) // I.STATE_TILES)
+    assert len(ss.asked_states) == first + 1                # the confirmation is one extra question
+
+
+@pytest.mark.parametrize("length", [2, 4, 9])
+def test_a_real_short_interaction_seen_once_is_kept(length):
+    """A short interaction that one coverage frame falls in looks like a blip; its nearest frames
+    agree with it, so it stands and both its events are found."""
+    fps, n = 15.0, 300
+    at = _coverage_frame(n, fps)
+    for c in (at - length + 1, at):                         # the coverage frame at its end, at its start
+        ss = PerfectSession(n, fps, [(c, c + length, "cube")])
+        events, _, cov = run(ss, np.zeros(n))
+        assert sorted((e.event, e.frame) for e in events) == [("contact", c), ("separation", c + length)]
+        assert [ch["kept"] for ch in cov["confirmations"]] == [True]
+        assert not any(s["rejected"] for s in cov["states"])
+
+
+def test_lone_leaves_the_ends_and_agreeing_neighbours_alone():
+    o = V.Observation
+    obs = [o(0, "holding", "a"), o(10, "free"), o(20, "holding", "b"), o(30, "holding", "b"), o(40, "not_visible"),
+           o(50, "free"), o(60, "free"), o(70, "holding", "c")]
+    assert [x.frame for x in V.lone(obs)] == [10]
+    assert V.confirm_frames(10, obs, {0, 10, 20, 11}) == [8, 9, 12]
+    assert V.confirmed(o(10, "free"), [o(9, "holding", "a"), o(11, "free")]) is True
+    assert V.confirmed(o(10, "free"), [o(9, "holding", "a"), o(11, "not_visible")]) is False
+    assert V.confirmed(o(10, "free"), [o(9, "not_visible")]) is None

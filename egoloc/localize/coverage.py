@@ -14,6 +14,11 @@ be tested without a clip or a model:
   separation then a contact. Two equal states never mean "no event" beyond their distance:
   that distance is at most `max_gap_s`.
 - `refine_frames`: frames inside brackets too wide for one grid, where to ask again (densely).
+- `lone`, `confirm_frames`, `confirmed`: a state seen at one observation only, between two
+  neighbours that both disagree with it (free, holding, free; or holding one object between two
+  others), is what one misread tile looks like, and it would open two brackets. Its nearest
+  frames are asked too before it brackets anything; it stands when one of them agrees with it
+  (a short interaction seen once) and is set aside when every one disagrees.
 - `grid_window`: a bracket's grid, reaching past both ends by max(`margin_s`, one stride) and
   clipped at scene cuts and the clip's ends (a state seen near the event may be misperceived:
   the event can sit just outside its bracket).
@@ -96,6 +101,37 @@ def changes(obs: list[Observation]) -> list[Change]:
             ev = ("separation", "contact")        # one object let go, another taken
         out.append(Change(x.frame, y.frame, ev))
     return out
+
+
+CONFIRM_OFFSETS = (1, 2)            # pictures either side of a lone observation asked to confirm it
+
+
+def lone(obs: list[Observation]) -> list[Observation]:
+    """The visible observations whose state neither visible neighbour shares, between two
+    neighbours (module doc). The ends are left out: one observation there opens at most one
+    bracket, and the states beside it are the recording's own start or end."""
+    seen = sorted((o for o in obs if o.key is not None), key=lambda o: o.frame)
+    return [y for x, y, z in zip(seen, seen[1:], seen[2:]) if y.key != x.key and y.key != z.key]
+
+
+def confirm_frames(frame: int, obs: list[Observation], asked: set[int]) -> list[int]:
+    """The pictures `CONFIRM_OFFSETS` either side of a lone observation at `frame`, strictly
+    between its visible neighbours in `obs`, not yet asked: a short interaction seen once
+    holds at least one of them whenever it spans two pictures or more."""
+    vis = sorted(o.frame for o in obs if o.key is not None)
+    lo = max((f for f in vis if f < frame), default=frame - max(CONFIRM_OFFSETS) - 1)
+    hi = min((f for f in vis if f > frame), default=frame + max(CONFIRM_OFFSETS) + 1)
+    return sorted(f for d in CONFIRM_OFFSETS for f in (frame - d, frame + d) if lo < f < hi and f not in asked)
+
+
+def confirmed(o: Observation, near: list[Observation]) -> bool | None:
+    """Whether the observations `near` a lone one confirm it: True when one of them is in its
+    state, False when every visible one is in another, None when none is visible (undecided:
+    it stands)."""
+    keys = [x.key for x in near if x.key is not None]
+    if not keys:
+        return None
+    return o.key in keys
 
 
 def grid_window(a: int, b: int, n: int, fps: float, tiles: int, margin_s: float,

@@ -165,6 +165,34 @@ def _grid_event(ss, event: str, frames: list[int], trial: int, bracket: tuple[in
     return EventResult(event, rnd.estimate, [rnd])
 
 
+def _refine_and_confirm(ss, obs: dict, records: list) -> tuple[list[dict], set[int]]:
+    """Step 2's second look, up to MAX_REFINE rounds, each one batch of state questions for the
+    hand: frames inside brackets too wide for one grid (densely), and the nearest frames of
+    every lone observation (`coverage.lone`: one misread tile would open a change and a change
+    back). A lone observation that every one of its answered neighbours contradicts is set
+    aside (it brackets nothing; it still counts as observed); one that a neighbour agrees with
+    stands. -> (each check: frame, frames asked, kept), the set-aside frames."""
+    width = max(1, (GRID_TILES - 4) * MAX_STRIDE - 1)   # a bracket a grid shows at stride <= 2, two margin tiles a side
+    checks: list[dict] = []
+    checked: set[int] = set()
+    rejected: set[int] = set()
+    for _ in range(MAX_REFINE):
+        kept = [o for o in obs.values() if o.frame not in rejected]
+        todo = {o.frame: V.confirm_frames(o.frame, kept, set(obs)) for o in V.lone(kept) if o.frame not in checked}
+        checked |= set(todo)
+        todo = {p: fs for p, fs in todo.items() if fs}
+        ask = set(V.refine_frames(V.changes(kept), width, set(obs))) | {f for fs in todo.values() for f in fs}
+        if not ask:
+            break
+        _observe(ss, sorted(ask), obs, records)
+        for p, fs in sorted(todo.items()):
+            verdict = V.confirmed(obs[p], [obs[f] for f in fs if f in obs])
+            checks.append({"frame": p, "frames": fs, "kept": verdict is not False})
+            if verdict is False:
+                rejected.add(p)
+    return checks, rejected
+
+
 def find_events(ss, speed: np.ndarray, detected: np.ndarray, trials: int, seed: int,
                 cand: C.CandidateConfig = C.CandidateConfig(), cuts: tuple[int, ...] = (),
                 max_gap_s: float = 1.0) -> tuple[list[FoundEvent], list, dict]:
@@ -180,13 +208,8 @@ def find_events(ss, speed: np.ndarray, detected: np.ndarray, trials: int, seed: 
     obs: dict[int, V.Observation] = {}
     records: list = []
     _observe(ss, V.coverage_frames(n, fps, max_gap_s, STATE_TILES, pcuts, points), obs, records)
-    width = max(1, (GRID_TILES - 4) * MAX_STRIDE - 1)   # a bracket a grid shows at stride <= 2, two margin tiles a side
-    for _ in range(MAX_REFINE):                          # densely where a bracket is too wide for one grid
-        more = V.refine_frames(V.changes(list(obs.values())), width, set(obs))
-        if not more:
-            break
-        _observe(ss, more, obs, records)
-    seen = sorted(obs.values(), key=lambda o: o.frame)
+    checks, rejected = _refine_and_confirm(ss, obs, records)
+    seen = sorted((o for o in obs.values() if o.frame not in rejected), key=lambda o: o.frame)
     events: list[FoundEvent] = []
     first = next((o for o in seen if o.key is not None), None)
     if first is not None and first.state == V.HOLDING:
@@ -215,8 +238,10 @@ def find_events(ss, speed: np.ndarray, detected: np.ndarray, trials: int, seed: 
     observed = sorted(obs)
     cov = {"observed_frames": [ss.clip_frame(p) for p in observed],
            "longest_unobserved_s": round(_longest_s(ss, observed), 6),
-           "states": [{"frame": ss.clip_frame(o.frame), "state": o.state, "object": o.object}
-                      for o in sorted(obs.values(), key=lambda o: o.frame)],
+           "states": [{"frame": ss.clip_frame(o.frame), "state": o.state, "object": o.object,
+                       "rejected": o.frame in rejected} for o in sorted(obs.values(), key=lambda o: o.frame)],
+           "confirmations": [dict(c, frame=ss.clip_frame(c["frame"]), frames=[ss.clip_frame(p) for p in c["frames"]])
+                             for c in checks],
            "questions": [dict(r, frames=[ss.clip_frame(p) for p in r["frames"]]) for r in records]}
     out = [to_clip_frames(ss, e) for e in events]
     return out, [C.Bracket(ss.clip_frame(b.a), ss.clip_frame(b.b), b.kind) for b in brackets], cov
