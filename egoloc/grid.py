@@ -66,13 +66,37 @@ def _fit(cols: int, rows: int, n: int, aspect: float, tw: int) -> GridLayout:
     return lay
 
 
-def grid_layout(n_tiles: int, frame_w: int, frame_h: int, tile_width: int | None = None) -> GridLayout:
+def grid_layout(n_tiles: int, frame_w: int, frame_h: int, tile_width: int | None = None,
+                min_long: int | None = None) -> GridLayout:
     """The arrangement of `n_tiles` frames whose tiles are largest within the size bounds: a
     square for N_adj^2 tiles; for other counts (a grid cut short by the clip's end) rows that the
     tiles fill exactly when that keeps the tiles at least 60 % as large as the best arrangement
     (3 tiles: one row, no empty grey cell), else the best arrangement with its shorter last row
     centred. Ties go to the squarer arrangement. Tile width = `tile_width` (default: the frame's
-    own width) shrunk until the whole image is within bounds; the frame's aspect ratio is kept."""
+    own width) shrunk until the whole image is within bounds; the frame's aspect ratio is kept.
+    `min_long` (crops, sent at >= 320 px): where that arrangement would shrink the tiles below
+    `min_long` px on their long side, the one with the largest tiles, empty cells allowed (16
+    tiles of 4:3 crops: 6x3 at 320 x 240 rather than 4x4 at 252 x 189)."""
+    lay = _layout(n_tiles, frame_w, frame_h, tile_width)
+    if min_long is None or max(lay.tile_w, lay.tile_h) >= min_long:
+        return lay
+    aspect = frame_w / max(1, frame_h)
+    tw = int(tile_width or frame_w)
+    def key(g: GridLayout) -> tuple:
+        return g.tile_w * g.tile_h, -g.cols * g.rows, -abs(g.cols - g.rows)
+
+    for cols in range(math.ceil(math.sqrt(n_tiles)), n_tiles + 1):      # landscape: cols >= rows
+        rows = math.ceil(n_tiles / cols)
+        if (rows - 1) * cols >= n_tiles:
+            continue
+        cand = _fit(cols, rows, n_tiles, aspect, tw)
+        if key(cand) > key(lay):
+            lay = cand
+    return lay
+
+
+def _layout(n_tiles: int, frame_w: int, frame_h: int, tile_width: int | None = None) -> GridLayout:
+    """`grid_layout` without `min_long`."""
     if n_tiles < 1:
         raise ValueError("a grid needs at least one tile")
     aspect = frame_w / max(1, frame_h)
@@ -130,13 +154,14 @@ def _resize(rgb: np.ndarray, w: int, h: int) -> np.ndarray:
 
 
 def build_grid(images: Sequence[np.ndarray], labels: Sequence[str] | None = None,
-               tile_width: int | None = None) -> np.ndarray:
+               tile_width: int | None = None, min_long: int | None = None) -> np.ndarray:
     """Tile `images` (HxWx3 uint8 RGB, chronological) row by row, labelled "1".."k" unless
-    `labels` are given. Returns the RGB grid image (tiles on a dark background, GAP apart)."""
+    `labels` are given (arranged by `grid_layout`, `min_long` passed on). Returns the RGB grid
+    image (tiles on a dark background, GAP apart)."""
     if not images:
         raise ValueError("a grid needs at least one image")
     h0, w0 = images[0].shape[:2]
-    lay = grid_layout(len(images), w0, h0, tile_width)
+    lay = grid_layout(len(images), w0, h0, tile_width, min_long)
     labels = list(labels) if labels is not None else [str(i + 1) for i in range(len(images))]
     if len(labels) != len(images):
         raise ValueError("one label per image")
@@ -151,10 +176,11 @@ def build_grid(images: Sequence[np.ndarray], labels: Sequence[str] | None = None
     return out
 
 
-def tile_size(images: Sequence[np.ndarray], tile_width: int | None = None) -> list[int]:
-    """[w, h] of each tile of `build_grid(images, tile_width=tile_width)` as sent."""
+def tile_size(images: Sequence[np.ndarray], tile_width: int | None = None,
+              min_long: int | None = None) -> list[int]:
+    """[w, h] of each tile of `build_grid(images, tile_width=tile_width, min_long=min_long)` as sent."""
     h0, w0 = images[0].shape[:2]
-    lay = grid_layout(len(images), w0, h0, tile_width)
+    lay = grid_layout(len(images), w0, h0, tile_width, min_long)
     return [int(lay.tile_w), int(lay.tile_h)]
 
 
@@ -268,6 +294,27 @@ def send_width(img_w: int, img_h: int, width: int | None = None, min_long: int =
     else:
         need = int(math.ceil(min_long * img_w / img_h))
     return max(w, need)
+
+
+STATE_MOST_TILES = 18      # 6x3: the most 4:3 or 16:9 tiles of 320 px that the size bounds hold
+
+
+def state_tiles(frame_w: int, frame_h: int, most: int = STATE_MOST_TILES,
+                min_long: int = MIN_TILE_LONG_SIDE) -> int:
+    """How many frames one per-frame state question shows: the most, up to `most`, whose grid
+    keeps a crop of this frame's shape at >= `min_long` px on its long side within the size
+    bounds (18 in 6x3 for 4:3 and 16:9 frames, 12 in 6x2 for square ones, 16 in 8x2 for 3:4).
+    Why: a fingertip is judged on the pixels sent, and a question's frames are as cheap as its
+    tiles allow."""
+    w, h = max(1, int(frame_w)), max(1, int(frame_h))
+    cw = max(1, int(w * CROP_MAX_FRAC))
+    ch = max(1, round(cw * h / w))
+    tw = send_width(cw, ch)
+    for n in range(int(most), 1, -1):
+        lay = grid_layout(n, cw, ch, tw, min_long)
+        if max(lay.tile_w, lay.tile_h) >= min_long:
+            return n
+    return 1
 
 
 @dataclass(frozen=True)

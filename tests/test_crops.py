@@ -65,6 +65,29 @@ def test_a_crop_is_sent_at_320_px_or_more(cw, ch, width):
         assert max(size) >= G.MIN_TILE_LONG_SIDE - 1
 
 
+@pytest.mark.parametrize("W,H,n", [(640, 480, 18), (160, 120, 18), (1920, 1080, 18), (500, 500, 12),
+                                   (480, 640, 16)])
+def test_a_state_question_keeps_its_crops_at_320_px(W, H, n):
+    """The per-frame state question shows as many frames as keep a crop at >= 320 px on its long
+    side within the size bounds: 6x3 for 4:3 and 16:9, fewer for other shapes; and any grid of
+    crops is arranged to keep them there (16 tiles of 4:3: 6x3, where 4x4 would shrink them to
+    252 px)."""
+    k = G.state_tiles(W, H)
+    assert k == n
+    least = G.MIN_TILE_LONG_SIDE
+    cw = int(W * G.CROP_MAX_FRAC)
+    crop = np.zeros((round(cw * H / W), cw, 3), np.uint8)
+    w = G.send_width(crop.shape[1], crop.shape[0])
+    for m in range(1, k + 1):
+        img = G.build_grid([crop] * m, tile_width=w, min_long=least)
+        assert max(G.tile_size([crop] * m, w, least)) >= least
+        assert max(img.shape[:2]) <= G.MAX_LONG_SIDE and min(img.shape[:2]) <= G.MAX_SHORT_SIDE
+    if k < G.STATE_MOST_TILES:                   # one more frame would shrink the tiles
+        assert max(G.tile_size([crop] * (k + 1), w, least)) < least
+    if W * 3 == H * 4:                           # the plain square layout would
+        assert max(G.tile_size([crop] * 16, w)) < least
+
+
 # ---- the session's tiles on a hand that is tracked in some frames only ---------------------
 
 def _session(detected, crop="auto", interactions="all", landmarks=False):
@@ -151,9 +174,10 @@ def test_every_interaction_rounds_record_sizes_and_crops(small_clip, tmp_path):
     # the per-frame state questions (the search's coverage) record theirs the same way
     states = [q for h in res["coverage"]["hands"].values() for q in h["questions"]]
     assert states and any("crops" in q for q in states)
-    # (a 16-tile state question of 4:3 tiles is shrunk to the API's image bounds: its tiles may be
-    # under 320 px, docs/interactions.md; what was sent is recorded)
-    assert all(len(q["crops"]) == len(q["frames"]) and len(q["tile_size"]) == 2 for q in states if "crops" in q)
+
+    # a question with a crop sends its tiles at >= 320 px too (grid.state_tiles: 18 in 6x3 for 4:3)
+    assert all(len(q["crops"]) == len(q["frames"]) <= G.state_tiles(W, W * 3 // 4) and max(q["tile_size"]) >= 320
+               for q in states if "crops" in q and any(q["crops"]))
     # the typed record reads them back
     typed = read_result(tmp_path / "o" / "result.json")
     assert any(r.tile_crops for r in typed.rounds)

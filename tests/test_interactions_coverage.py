@@ -21,7 +21,7 @@ class PerfectSession:
 
     def __init__(self, n: int, fps: float, truth: list[tuple[int, int, str]]):
         self.truth, self.n = truth, n
-        self.clip = SimpleNamespace(num_frames=n, fps=fps)
+        self.clip = SimpleNamespace(num_frames=n, fps=fps, width=640, height=480)
         self.pictures = np.arange(n)
         self.fps, self.num_frames = fps, n
         self.hand, self.slot, self.speed_curve = "right", "i0", None
@@ -61,6 +61,9 @@ class PerfectSession:
             rnd.answer_none = True
         else:
             rnd.answer_tile, rnd.answer_frame = tile + 1, frames[tile]
+
+
+TILES = 18                           # frames per state question of a 640x480 clip (grid.state_tiles)
 
 
 def run(ss, speed, max_gap_s=1.0):
@@ -177,7 +180,7 @@ class MisreadOnce(PerfectSession):
 
 def _coverage_frame(n, fps, away_from=()):
     """A first-pass coverage frame (flat speed) at least 2 s from every frame in `away_from`."""
-    fs = V.coverage_frames(n, fps, 1.0, I.STATE_TILES)
+    fs = V.coverage_frames(n, fps, 1.0, TILES)
     return next(f for f in fs[1:-1] if all(abs(f - t) > 2 * fps for t in away_from))
 
 
@@ -197,17 +200,20 @@ def test_a_blip_of_one_misread_tile_is_rejected(truth, seen):
     assert check["frame"] == at and not check["kept"] and at - 2 <= min(check["frames"]) < at < max(check["frames"]) <= at + 2
     assert next(s for s in cov["states"] if s["frame"] == at)["rejected"]
     assert at in cov["observed_frames"]                     # still observed: coverage holds
-    first = -(-len(V.coverage_frames(n, fps, 1.0, I.STATE_TILES)) // I.STATE_TILES)
+    first = -(-len(V.coverage_frames(n, fps, 1.0, TILES)) // TILES)
     assert len(ss.asked_states) == first + 1                # the confirmation is one extra question
 
 
-@pytest.mark.parametrize("length", [2, 4, 9])
+@pytest.mark.parametrize("length", [2, 4, 7])
 def test_a_real_short_interaction_seen_once_is_kept(length):
     """A short interaction that one coverage frame falls in looks like a blip; its nearest frames
     agree with it, so it stands and both its events are found."""
     fps, n = 15.0, 300
+    fs = V.coverage_frames(n, fps, 1.0, TILES)
     at = _coverage_frame(n, fps)
+    i = fs.index(at)
     for c in (at - length + 1, at):                         # the coverage frame at its end, at its start
+        assert fs[i - 1] < c and c + length <= fs[i + 1]    # seen at `at` only
         ss = PerfectSession(n, fps, [(c, c + length, "cube")])
         events, _, cov = run(ss, np.zeros(n))
         assert sorted((e.event, e.frame) for e in events) == [("contact", c), ("separation", c + length)]

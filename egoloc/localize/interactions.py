@@ -8,12 +8,14 @@ For each hand the track follows (`track --hand both`; a one-hand track is one ha
 the tracker or not:
 
 1. **Coverage** (`coverage.coverage_frames`): the per-frame state question
-   (`Session.ask_frame_states`, 16 frames each) at frames no more than `max_gap_s` apart (an
+   (`Session.ask_frame_states`, up to 18 frames each: `state_tiles`) at frames no more than `max_gap_s` apart (an
    option of the method), at both ends and around scene cuts, placed on the speed curve's cut
    points (`candidates.partition`) where the gaps allow. "Not visible" counts as observed.
 2. **Brackets from the states** (`coverage.changes`): consecutive visible observations in
    different states bracket a contact, a separation, or (another object held) a separation
-   then a contact. A bracket too wide for one grid is asked again inside (`refine_frames`).
+   then a contact. A bracket too wide for one grid is asked again inside (`refine_frames`),
+   and a state seen at one observation only, contradicted by both neighbours, is confirmed by
+   its nearest frames in the same questions (`coverage.lone`) or set aside.
    A hand holding something in its first observed frame, frame 0, has its contact there.
 3. **Localization**: one grid of the paper's prompt per event and trial (`coverage.grid_window`:
    the bracket frame by frame where the tiles allow, reaching past it by max(0.2 s, one
@@ -25,8 +27,8 @@ the tracker or not:
    it, is reported on its own with status "unpaired" -- two interactions are never merged and
    no event is dropped.
 
-Questions: per hand, one state question per 16 frames of coverage (a few more where brackets
-are wide) plus one grid per event and trial.
+Questions: per hand, one state question per `state_tiles` frames of coverage (a few more where
+brackets are wide or a state rests on one observation) plus one grid per event and trial.
 
 Confidence: `egoloc.localize.confidence` (one definition), per event and per interaction.
 
@@ -51,6 +53,7 @@ from .trials import lower_median, trial_seed
 from .records import AllInteractions, EventResult
 from ..result import Round
 from . import coverage as V
+from .. import grid as G
 
 HANDS = ("right", "left")
 PUBLISHED_MAX_FAILURES = 5
@@ -126,18 +129,24 @@ def to_clip_frames(ss, ev: FoundEvent) -> FoundEvent:
     return ev
 
 
-STATE_TILES = 16                    # frames per state question (a 4x4 grid)
 GRID_TILES = 16                     # tiles per event grid (a 4x4 grid: the paper's N_adj = 4)
 MARGIN_S = 0.2                      # a grid reaches this far (or one stride) past its bracket
 MAX_STRIDE = 2                      # a bracket wider than one grid at this stride is asked again
 MAX_REFINE = 3                      # ... at most this many times
 
 
+def state_tiles(ss) -> int:
+    """Frames per state question for the clip of `ss`: as many as keep a crop's tiles at
+    >= 320 px (grid.state_tiles: 18, a 6x3 grid, for 4:3 and 16:9 frames)."""
+    return G.state_tiles(int(ss.clip.width), int(ss.clip.height))
+
+
 def _observe(ss, frames: list[int], obs: dict, records: list) -> None:
-    """Ask the per-frame state question on `frames` (pictures), STATE_TILES at a time; record
+    """Ask the per-frame state question on `frames` (pictures), `state_tiles` at a time; record
     each answer. A failed question leaves its frames unobserved."""
-    for k in range(0, len(frames), STATE_TILES):
-        part = frames[k:k + STATE_TILES]
+    tiles = state_tiles(ss)
+    for k in range(0, len(frames), tiles):
+        part = frames[k:k + tiles]
         ss.slot = bracket_slot(ss.clip_frame(part[0]), ss.clip_frame(part[-1]))
         ans, rec = ss.ask_frame_states(part, 0, ss.image(kind="frames"))
         records.append(rec)
@@ -207,7 +216,7 @@ def find_events(ss, speed: np.ndarray, detected: np.ndarray, trials: int, seed: 
     points = tuple(sorted({x for br in brackets for x in (br.a, br.b)}))
     obs: dict[int, V.Observation] = {}
     records: list = []
-    _observe(ss, V.coverage_frames(n, fps, max_gap_s, STATE_TILES, pcuts, points), obs, records)
+    _observe(ss, V.coverage_frames(n, fps, max_gap_s, state_tiles(ss), pcuts, points), obs, records)
     checks, rejected = _refine_and_confirm(ss, obs, records)
     seen = sorted((o for o in obs.values() if o.frame not in rejected), key=lambda o: o.frame)
     events: list[FoundEvent] = []

@@ -258,8 +258,9 @@ class Session:
         tiles = self.tiles(frames)
         tw = self._send_width(tiles, self._tile_width(len(frames)))
         images = [t.image for t in tiles]
-        img = G.build_grid(images, tile_width=tw)
-        return img, tiles, G.tile_size(images, tw)
+        least = G.MIN_TILE_LONG_SIDE if any(t.crop is not None for t in tiles) else None   # a crop keeps its 320 px
+        img = G.build_grid(images, tile_width=tw, min_long=least)
+        return img, tiles, G.tile_size(images, tw, least)
 
     def _crop_record(self, tiles: list[G.Tile]) -> list | None:
         """Each tile's crop box (null: the whole frame), or None where crops are off."""
