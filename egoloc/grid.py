@@ -296,14 +296,14 @@ def send_width(img_w: int, img_h: int, width: int | None = None, min_long: int =
     return max(w, need)
 
 
-STATE_MOST_TILES = 18      # 6x3: the most 4:3 or 16:9 tiles of 320 px that the size bounds hold
+GRID_MOST_TILES = 18      # 6x3: the most 4:3 or 16:9 tiles of 320 px that the size bounds hold
 
 
-def state_tiles(frame_w: int, frame_h: int, most: int = STATE_MOST_TILES,
-                min_long: int = MIN_TILE_LONG_SIDE) -> int:
-    """How many frames one per-frame state question shows: the most, up to `most`, whose grid
-    keeps a crop of this frame's shape at >= `min_long` px on its long side within the size
-    bounds (18 in 6x3 for 4:3 and 16:9 frames, 12 in 6x2 for square ones, 16 in 8x2 for 3:4).
+def crop_grid_tiles(frame_w: int, frame_h: int, most: int = GRID_MOST_TILES,
+                    min_long: int = MIN_TILE_LONG_SIDE) -> int:
+    """How many tiles a grid of crops may hold (the every-interaction search's state questions
+    and event grids): the most, up to `most`, whose grid keeps a crop of this frame's shape at
+    >= `min_long` px on its long side within the size bounds (18 in 6x3 for 4:3 and 16:9 frames, 12 in 6x2 for square ones, 16 in 8x2 for 3:4).
     Why: a fingertip is judged on the pixels sent, and a question's frames are as cheap as its
     tiles allow."""
     w, h = max(1, int(frame_w)), max(1, int(frame_h))

@@ -72,7 +72,7 @@ def test_a_state_question_keeps_its_crops_at_320_px(W, H, n):
     side within the size bounds: 6x3 for 4:3 and 16:9, fewer for other shapes; and any grid of
     crops is arranged to keep them there (16 tiles of 4:3: 6x3, where 4x4 would shrink them to
     252 px)."""
-    k = G.state_tiles(W, H)
+    k = G.crop_grid_tiles(W, H)
     assert k == n
     least = G.MIN_TILE_LONG_SIDE
     cw = int(W * G.CROP_MAX_FRAC)
@@ -82,7 +82,7 @@ def test_a_state_question_keeps_its_crops_at_320_px(W, H, n):
         img = G.build_grid([crop] * m, tile_width=w, min_long=least)
         assert max(G.tile_size([crop] * m, w, least)) >= least
         assert max(img.shape[:2]) <= G.MAX_LONG_SIDE and min(img.shape[:2]) <= G.MAX_SHORT_SIDE
-    if k < G.STATE_MOST_TILES:                   # one more frame would shrink the tiles
+    if k < G.GRID_MOST_TILES:                   # one more frame would shrink the tiles
         assert max(G.tile_size([crop] * (k + 1), w, least)) < least
     if W * 3 == H * 4:                           # the plain square layout would
         assert max(G.tile_size([crop] * 16, w)) < least
@@ -175,8 +175,8 @@ def test_every_interaction_rounds_record_sizes_and_crops(small_clip, tmp_path):
     states = [q for h in res["coverage"]["hands"].values() for q in h["questions"]]
     assert states and any("crops" in q for q in states)
 
-    # a question with a crop sends its tiles at >= 320 px too (grid.state_tiles: 18 in 6x3 for 4:3)
-    assert all(len(q["crops"]) == len(q["frames"]) <= G.state_tiles(W, W * 3 // 4) and max(q["tile_size"]) >= 320
+    # a question with a crop sends its tiles at >= 320 px too (grid.crop_grid_tiles: 18 in 6x3 for 4:3)
+    assert all(len(q["crops"]) == len(q["frames"]) <= G.crop_grid_tiles(W, W * 3 // 4) and max(q["tile_size"]) >= 320
                for q in states if "crops" in q and any(q["crops"]))
     # the typed record reads them back
     typed = read_result(tmp_path / "o" / "result.json")

@@ -63,7 +63,7 @@ class PerfectSession:
             rnd.answer_tile, rnd.answer_frame = tile + 1, frames[tile]
 
 
-TILES = 18                           # frames per state question of a 640x480 clip (grid.state_tiles)
+TILES = 18                           # frames per state question of a 640x480 clip (grid.crop_grid_tiles)
 
 
 def run(ss, speed, max_gap_s=1.0):

@@ -8,7 +8,7 @@ For each hand the track follows (`track --hand both`; a one-hand track is one ha
 the tracker or not:
 
 1. **Coverage** (`coverage.coverage_frames`): the per-frame state question
-   (`Session.ask_frame_states`, up to 18 frames each: `state_tiles`) at frames no more than `max_gap_s` apart (an
+   (`Session.ask_frame_states`, up to 18 frames each: `question_tiles`) at frames no more than `max_gap_s` apart (an
    option of the method), at both ends and around scene cuts, placed on the speed curve's cut
    points (`candidates.partition`) where the gaps allow. "Not visible" counts as observed.
 2. **Brackets from the states** (`coverage.changes`): consecutive visible observations in
@@ -27,7 +27,7 @@ the tracker or not:
    it, is reported on its own with status "unpaired" -- two interactions are never merged and
    no event is dropped.
 
-Questions: per hand, one state question per `state_tiles` frames of coverage (a few more where
+Questions: per hand, one state question per `question_tiles` frames of coverage (a few more where
 brackets are wide or a state rests on one observation) plus one grid per event and trial.
 
 Confidence: `egoloc.localize.confidence` (one definition), per event and per interaction.
@@ -129,22 +129,22 @@ def to_clip_frames(ss, ev: FoundEvent) -> FoundEvent:
     return ev
 
 
-GRID_TILES = 16                     # tiles per event grid (a 4x4 grid: the paper's N_adj = 4)
 MARGIN_S = 0.2                      # a grid reaches this far (or one stride) past its bracket
 MAX_STRIDE = 2                      # a bracket wider than one grid at this stride is asked again
 MAX_REFINE = 3                      # ... at most this many times
 
 
-def state_tiles(ss) -> int:
-    """Frames per state question for the clip of `ss`: as many as keep a crop's tiles at
-    >= 320 px (grid.state_tiles: 18, a 6x3 grid, for 4:3 and 16:9 frames)."""
-    return G.state_tiles(int(ss.clip.width), int(ss.clip.height))
+def question_tiles(ss) -> int:
+    """Frames per state question and tiles per event grid for the clip of `ss`: as many as keep
+    a crop's tiles at >= 320 px (grid.crop_grid_tiles: 18, a 6x3 grid, for 4:3 and 16:9
+    frames). An event grid that holds its whole bracket frame by frame cannot skip the event."""
+    return G.crop_grid_tiles(int(ss.clip.width), int(ss.clip.height))
 
 
 def _observe(ss, frames: list[int], obs: dict, records: list) -> None:
-    """Ask the per-frame state question on `frames` (pictures), `state_tiles` at a time; record
+    """Ask the per-frame state question on `frames` (pictures), `question_tiles` at a time; record
     each answer. A failed question leaves its frames unobserved."""
-    tiles = state_tiles(ss)
+    tiles = question_tiles(ss)
     for k in range(0, len(frames), tiles):
         part = frames[k:k + tiles]
         ss.slot = bracket_slot(ss.clip_frame(part[0]), ss.clip_frame(part[-1]))
@@ -181,7 +181,7 @@ def _refine_and_confirm(ss, obs: dict, records: list) -> tuple[list[dict], set[i
     back). A lone observation that every one of its answered neighbours contradicts is set
     aside (it brackets nothing; it still counts as observed); one that a neighbour agrees with
     stands. -> (each check: frame, frames asked, kept), the set-aside frames."""
-    width = max(1, (GRID_TILES - 4) * MAX_STRIDE - 1)   # a bracket a grid shows at stride <= 2, two margin tiles a side
+    width = max(1, (question_tiles(ss) - 4) * MAX_STRIDE - 1)   # a bracket a grid shows at stride <= 2, two margin tiles a side
     checks: list[dict] = []
     checked: set[int] = set()
     rejected: set[int] = set()
@@ -216,7 +216,7 @@ def find_events(ss, speed: np.ndarray, detected: np.ndarray, trials: int, seed: 
     points = tuple(sorted({x for br in brackets for x in (br.a, br.b)}))
     obs: dict[int, V.Observation] = {}
     records: list = []
-    _observe(ss, V.coverage_frames(n, fps, max_gap_s, state_tiles(ss), pcuts, points), obs, records)
+    _observe(ss, V.coverage_frames(n, fps, max_gap_s, question_tiles(ss), pcuts, points), obs, records)
     checks, rejected = _refine_and_confirm(ss, obs, records)
     seen = sorted((o for o in obs.values() if o.frame not in rejected), key=lambda o: o.frame)
     events: list[FoundEvent] = []
@@ -228,7 +228,7 @@ def find_events(ss, speed: np.ndarray, detected: np.ndarray, trials: int, seed: 
         else:                                           # not seen before: the contact is in [0, first]
             seen = [V.Observation(0, V.FREE)] + seen
     for ch in V.changes(seen):
-        frames, stride = V.grid_window(ch.a, ch.b, n, fps, GRID_TILES, MARGIN_S, pcuts)
+        frames, stride = V.grid_window(ch.a, ch.b, n, fps, question_tiles(ss), MARGIN_S, pcuts)
         ss.slot = bracket_slot(ss.clip_frame(ch.a), ss.clip_frame(ch.b))   # named again once paired
         pair = {"frames": [ch.a, ch.b], "answer": "+".join(ch.events),
                 "states": [obs[f].state if f in obs else V.FREE for f in (ch.a, ch.b)]}
