@@ -112,6 +112,11 @@ def test_variants_grid_list_and_ablations():
     assert [v.key for v in fast] == ["egoloc", "tpivot (N_adj=2)", "tpivot (N_adj=3)"]
     assert fast[0].label == "EgoLoc (3x3 grids)"
     assert make_variants(["egoloc"], params={"sampling": "fast"})[0].label == "EgoLoc (3x3 grids, fast sampling)"
+    # searching every interaction, EgoLoc asks the search's questions (its sampling's grids are unused)
+    every = make_variants(["egoloc", "egoloc-2d", "egoloc-long-published"], [2, 3], interactions="all")
+    assert [v.key for v in every] == ["egoloc", "egoloc-2d", "egoloc-long-published (N_adj=2)",
+                                      "egoloc-long-published (N_adj=3)"]
+    assert [v.label for v in every[:2]] == ["EgoLoc (per-frame state search)", "EgoLoc-2D (per-frame state search)"]
     assert [v.key for v in make_variants(["egoloc", "tpivot"])] == ["egoloc", "tpivot"]
     with pytest.raises(InputError):
         make_variants(["egoloc", "pivot"])

@@ -115,8 +115,12 @@ def _applies(key: str, method, sampling: str | None) -> bool:
     return False
 
 
+#: the grid note of a sampled method searching every interaction: its own questions, not the sampling's
+SEARCH_NOTE = "per-frame state search"
+
+
 def make_variants(methods: Sequence[str], grids: Sequence[int] = (2,), params: dict | None = None, *,
-                  discriminator_table: bool = False) -> list[Variant]:
+                  discriminator_table: bool = False, interactions: str = "one") -> list[Variant]:
     """The table's rows: each method at each N_adj (a method without N_adj, or whose sampling has
     its own grid, has one row, labelled with what that grid shows), with
     `params` (LocateConfig options by name) given to every method they are an option of: shared
@@ -124,7 +128,10 @@ def make_variants(methods: Sequence[str], grids: Sequence[int] = (2,), params: d
     that differs from the defaults is named in the row's label.
 
     `discriminator_table` gives every method with a VLM discriminator the four rows of the
-    paper's Table III: both discriminators, speed only, VLM only, and no feedback."""
+    paper's Table III: both discriminators, speed only, VLM only, and no feedback.
+
+    `interactions="all"`: a sampled method with an every-interaction search (EgoLoc) asks that
+    search's questions, not its sampling's grids, and is labelled so (SEARCH_NOTE)."""
     from ..localize.methods import METHODS, SAMPLINGS
     from ..localize.types import LocateConfig
     from ..registry import config_fields
@@ -160,7 +167,8 @@ def make_variants(methods: Sequence[str], grids: Sequence[int] = (2,), params: d
         has_grid = "n_adj" in config_fields(entry.config)
         table = discriminator_table and "vlm_discriminator" in config_fields(entry.config)
         samp = SAMPLINGS.get(s_name) if entry.sampled else None
-        own_grid = bool(samp and samp.own_grid)          # N_adj does not apply: one row, its own grid named
+        search = interactions == "all" and entry.sampled and entry.run_all is not None
+        own_grid = bool(samp and samp.own_grid) or search   # N_adj does not apply: one row, its own grid named
         for g in (grids if has_grid and not own_grid else grids[:1]):
             for sw_notes, sw in (_TABLE_III if table else [([], {})]):
                 p: dict[str, Any] = {k: v for k, v in params.items()
@@ -172,7 +180,9 @@ def make_variants(methods: Sequence[str], grids: Sequence[int] = (2,), params: d
                 p.update(given)
                 p.update(sw)
                 notes = [n for k, v in given.items() if (n := _note(k, v))] + sw_notes
-                if own_grid:
+                if search:
+                    grid_notes = [SEARCH_NOTE]
+                elif own_grid:
                     grid_notes = [samp.grid_note] if samp.grid_note else []
                 else:
                     grid_notes = [f"N_adj={g}"] if has_grid else []
@@ -443,7 +453,8 @@ def evaluate(data: str | Path | Sequence[str | Path], out: str | Path, methods: 
     if spec is None:
         from ..vlm import default_vlm_spec
         spec = default_vlm_spec()
-    variants = make_variants(opt.methods, opt.grids, opt.params, discriminator_table=opt.discriminator_table)
+    variants = make_variants(opt.methods, opt.grids, opt.params, discriminator_table=opt.discriminator_table,
+                             interactions=opt.interactions)
     # Fail on a bad spec or config before any work: the backend and every LocateConfig are built once here.
     from ..vlm import preflight
     backend = preflight(spec)
