@@ -230,3 +230,19 @@ def test_lone_leaves_the_ends_and_agreeing_neighbours_alone():
     assert V.confirmed(o(10, "free"), [o(9, "holding", "a"), o(11, "free")]) is True
     assert V.confirmed(o(10, "free"), [o(9, "holding", "a"), o(11, "not_visible")]) is False
     assert V.confirmed(o(10, "free"), [o(9, "not_visible")]) is None
+
+
+def test_a_one_second_bracket_is_shown_frame_by_frame():
+    """With 18 tiles an event grid holds a bracket of max_gap_s = 1 s at 15 FPS frame by frame
+    (plus a margin tile a side), so the perfect observer places each event on its frame, not a
+    stride late."""
+    fps, n = 15.0, 300
+    a, b = 100, 115                                          # the widest bracket 1 s coverage leaves
+    frames, _ = V.grid_window(a, b, n, fps, TILES, 0.2)
+    assert set(range(a, b + 1)) <= set(frames) and len(frames) <= TILES
+    ss = PerfectSession(n, fps, [(40, 80, "cup"), (130, 200, "box"), (231, 290, "mug")])
+    assert I.question_tiles(ss) == TILES                     # a 640x480 clip's crops fit 6x3 at 320 px
+    events, _, _ = run(ss, np.zeros(n))
+    assert sorted((e.event, e.frame) for e in events) == sorted(
+        [("contact", 40), ("separation", 80), ("contact", 130), ("separation", 200), ("contact", 231),
+         ("separation", 290)])
