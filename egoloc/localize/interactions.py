@@ -9,8 +9,9 @@ the tracker or not:
 
 1. **Coverage** (`coverage.coverage_frames`): the per-frame state question
    (`Session.ask_frame_states`, up to 18 frames each: `question_tiles`) at frames no more
-   than `max_gap_s` apart (an option of the method), at both ends and around scene cuts, placed on the speed curve's cut
-   points (`candidates.partition`) where the gaps allow. "Not visible" counts as observed.
+   than `max_gap_s` apart (an option of the method), at both ends and around scene cuts,
+   placed on the speed curve's cut points (`candidates.partition`) where the gaps allow.
+   "Not visible" counts as observed.
 2. **Brackets from the states** (`coverage.changes`): consecutive visible observations in
    different states bracket a contact, a separation, or (another object held) a separation
    then a contact. A bracket too wide for one grid is asked again inside (`refine_frames`),
