@@ -8,12 +8,15 @@ For each hand the track follows (`track --hand both`; a one-hand track is one ha
 the tracker or not:
 
 1. **Coverage** (`coverage.coverage_frames`): the per-frame state question
-   (`Session.ask_frame_states`, 16 frames each) at frames no more than `max_gap_s` apart (an
-   option of the method), at both ends and around scene cuts, placed on the speed curve's cut
-   points (`candidates.partition`) where the gaps allow. "Not visible" counts as observed.
+   (`Session.ask_frame_states`, up to 18 frames each: `question_tiles`) at frames no more
+   than `max_gap_s` apart (an option of the method), at both ends and around scene cuts,
+   placed on the speed curve's cut points (`candidates.partition`) where the gaps allow.
+   "Not visible" counts as observed.
 2. **Brackets from the states** (`coverage.changes`): consecutive visible observations in
    different states bracket a contact, a separation, or (another object held) a separation
-   then a contact. A bracket too wide for one grid is asked again inside (`refine_frames`).
+   then a contact. A bracket too wide for one grid is asked again inside (`refine_frames`),
+   and a state seen at one observation only, contradicted by both neighbours, is confirmed by
+   its nearest frames in the same questions (`coverage.lone`) or set aside.
    A hand holding something in its first observed frame, frame 0, has its contact there.
 3. **Localization**: one grid of the paper's prompt per event and trial (`coverage.grid_window`:
    the bracket frame by frame where the tiles allow, reaching past it by max(0.2 s, one
@@ -25,8 +28,8 @@ the tracker or not:
    it, is reported on its own with status "unpaired" -- two interactions are never merged and
    no event is dropped.
 
-Questions: per hand, one state question per 16 frames of coverage (a few more where brackets
-are wide) plus one grid per event and trial.
+Questions: per hand, one state question per `question_tiles` frames of coverage (a few more where
+brackets are wide or a state rests on one observation) plus one grid per event and trial.
 
 Confidence: `egoloc.localize.confidence` (one definition), per event and per interaction.
 
@@ -51,6 +54,7 @@ from .trials import lower_median, trial_seed
 from .records import AllInteractions, EventResult
 from ..result import Round
 from . import coverage as V
+from .. import grid as G
 
 HANDS = ("right", "left")
 PUBLISHED_MAX_FAILURES = 5
@@ -126,18 +130,24 @@ def to_clip_frames(ss, ev: FoundEvent) -> FoundEvent:
     return ev
 
 
-STATE_TILES = 16                    # frames per state question (a 4x4 grid)
-GRID_TILES = 16                     # tiles per event grid (a 4x4 grid: the paper's N_adj = 4)
 MARGIN_S = 0.2                      # a grid reaches this far (or one stride) past its bracket
 MAX_STRIDE = 2                      # a bracket wider than one grid at this stride is asked again
 MAX_REFINE = 3                      # ... at most this many times
 
 
+def question_tiles(ss) -> int:
+    """Frames per state question and tiles per event grid for the clip of `ss`: as many as keep
+    a crop's tiles at >= 320 px (grid.crop_grid_tiles: 18, a 6x3 grid, for 4:3 and 16:9
+    frames). An event grid that holds its whole bracket frame by frame cannot skip the event."""
+    return G.crop_grid_tiles(int(ss.clip.width), int(ss.clip.height))
+
+
 def _observe(ss, frames: list[int], obs: dict, records: list) -> None:
-    """Ask the per-frame state question on `frames` (pictures), STATE_TILES at a time; record
+    """Ask the per-frame state question on `frames` (pictures), `question_tiles` at a time; record
     each answer. A failed question leaves its frames unobserved."""
-    for k in range(0, len(frames), STATE_TILES):
-        part = frames[k:k + STATE_TILES]
+    tiles = question_tiles(ss)
+    for k in range(0, len(frames), tiles):
+        part = frames[k:k + tiles]
         ss.slot = bracket_slot(ss.clip_frame(part[0]), ss.clip_frame(part[-1]))
         ans, rec = ss.ask_frame_states(part, 0, ss.image(kind="frames"))
         records.append(rec)
@@ -165,6 +175,34 @@ def _grid_event(ss, event: str, frames: list[int], trial: int, bracket: tuple[in
     return EventResult(event, rnd.estimate, [rnd])
 
 
+def _refine_and_confirm(ss, obs: dict, records: list) -> tuple[list[dict], set[int]]:
+    """Step 2's second look, up to MAX_REFINE rounds, each one batch of state questions for the
+    hand: frames inside brackets too wide for one grid (densely), and the nearest frames of
+    every lone observation (`coverage.lone`: one misread tile would open a change and a change
+    back). A lone observation that every one of its answered neighbours contradicts is set
+    aside (it brackets nothing; it still counts as observed); one that a neighbour agrees with
+    stands. -> (each check: frame, frames asked, kept), the set-aside frames."""
+    width = max(1, (question_tiles(ss) - 4) * MAX_STRIDE - 1)   # a bracket a grid shows at stride <= 2, two margin tiles a side
+    checks: list[dict] = []
+    checked: set[int] = set()
+    rejected: set[int] = set()
+    for _ in range(MAX_REFINE):
+        kept = [o for o in obs.values() if o.frame not in rejected]
+        todo = {o.frame: V.confirm_frames(o.frame, kept, set(obs)) for o in V.lone(kept) if o.frame not in checked}
+        checked |= set(todo)
+        todo = {p: fs for p, fs in todo.items() if fs}
+        ask = set(V.refine_frames(V.changes(kept), width, set(obs))) | {f for fs in todo.values() for f in fs}
+        if not ask:
+            break
+        _observe(ss, sorted(ask), obs, records)
+        for p, fs in sorted(todo.items()):
+            verdict = V.confirmed(obs[p], [obs[f] for f in fs if f in obs])
+            checks.append({"frame": p, "frames": fs, "kept": verdict is not False})
+            if verdict is False:
+                rejected.add(p)
+    return checks, rejected
+
+
 def find_events(ss, speed: np.ndarray, detected: np.ndarray, trials: int, seed: int,
                 cand: C.CandidateConfig = C.CandidateConfig(), cuts: tuple[int, ...] = (),
                 max_gap_s: float = 1.0) -> tuple[list[FoundEvent], list, dict]:
@@ -179,14 +217,9 @@ def find_events(ss, speed: np.ndarray, detected: np.ndarray, trials: int, seed: 
     points = tuple(sorted({x for br in brackets for x in (br.a, br.b)}))
     obs: dict[int, V.Observation] = {}
     records: list = []
-    _observe(ss, V.coverage_frames(n, fps, max_gap_s, STATE_TILES, pcuts, points), obs, records)
-    width = max(1, (GRID_TILES - 4) * MAX_STRIDE - 1)   # a bracket a grid shows at stride <= 2, two margin tiles a side
-    for _ in range(MAX_REFINE):                          # densely where a bracket is too wide for one grid
-        more = V.refine_frames(V.changes(list(obs.values())), width, set(obs))
-        if not more:
-            break
-        _observe(ss, more, obs, records)
-    seen = sorted(obs.values(), key=lambda o: o.frame)
+    _observe(ss, V.coverage_frames(n, fps, max_gap_s, question_tiles(ss), pcuts, points), obs, records)
+    checks, rejected = _refine_and_confirm(ss, obs, records)
+    seen = sorted((o for o in obs.values() if o.frame not in rejected), key=lambda o: o.frame)
     events: list[FoundEvent] = []
     first = next((o for o in seen if o.key is not None), None)
     if first is not None and first.state == V.HOLDING:
@@ -196,7 +229,7 @@ def find_events(ss, speed: np.ndarray, detected: np.ndarray, trials: int, seed: 
         else:                                           # not seen before: the contact is in [0, first]
             seen = [V.Observation(0, V.FREE)] + seen
     for ch in V.changes(seen):
-        frames, stride = V.grid_window(ch.a, ch.b, n, fps, GRID_TILES, MARGIN_S, pcuts)
+        frames, stride = V.grid_window(ch.a, ch.b, n, fps, question_tiles(ss), MARGIN_S, pcuts)
         ss.slot = bracket_slot(ss.clip_frame(ch.a), ss.clip_frame(ch.b))   # named again once paired
         pair = {"frames": [ch.a, ch.b], "answer": "+".join(ch.events),
                 "states": [obs[f].state if f in obs else V.FREE for f in (ch.a, ch.b)]}
@@ -215,8 +248,10 @@ def find_events(ss, speed: np.ndarray, detected: np.ndarray, trials: int, seed: 
     observed = sorted(obs)
     cov = {"observed_frames": [ss.clip_frame(p) for p in observed],
            "longest_unobserved_s": round(_longest_s(ss, observed), 6),
-           "states": [{"frame": ss.clip_frame(o.frame), "state": o.state, "object": o.object}
-                      for o in sorted(obs.values(), key=lambda o: o.frame)],
+           "states": [{"frame": ss.clip_frame(o.frame), "state": o.state, "object": o.object,
+                       "rejected": o.frame in rejected} for o in sorted(obs.values(), key=lambda o: o.frame)],
+           "confirmations": [dict(c, frame=ss.clip_frame(c["frame"]), frames=[ss.clip_frame(p) for p in c["frames"]])
+                             for c in checks],
            "questions": [dict(r, frames=[ss.clip_frame(p) for p in r["frames"]]) for r in records]}
     out = [to_clip_frames(ss, e) for e in events]
     return out, [C.Bracket(ss.clip_frame(b.a), ss.clip_frame(b.b), b.kind) for b in brackets], cov
