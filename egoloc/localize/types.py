@@ -184,17 +184,18 @@ class LocateConfig:
         return 2 * int(self.entry.questions_per_event(self)) * int(self.trials)
 
     def to_dict(self) -> dict:
-        """The flat record of every option (result.json provenance params, config hashes): the
-        shared fields, the selected entries' options, and every other registered option at its
-        default, so that records of different methods have the same keys."""
-        from .methods import METHODS, SAMPLINGS
-
+        """The flat record of this configuration (result.json provenance params, config hashes):
+        the shared fields and the selected method's and sampling's options, nothing of any other
+        method or sampling, so that adding an option to one entry leaves every other entry's
+        records and hashes as they were. `sampling` itself is left out for a method that does not
+        sample; the one-interaction task and the worn camera leave out their defaults."""
         d = {f.name: getattr(self, f.name) for f in fields(LocateConfig)
              if f.name not in ("method_config", "sampling_config")}
-        for e in [*METHODS.entries(), *SAMPLINGS.entries()]:
-            if e.config is not None:
-                for k, v in asdict(e.config()).items():
-                    d.setdefault(k, v)
+        from .methods import METHODS
+
+        entry = METHODS.find(self.method)
+        if entry is not None and not entry.sampled:
+            del d["sampling"]
         d.update(self.options())
         if d["interactions"] == "one":   # the one-interaction task records (and hashes) exactly as before
             del d["interactions"]
