@@ -3,7 +3,7 @@
 Why it is built this way:
 
 - **Resumable at any kill.** Each clip folder gets `run.json` (the config hash, written *before*
-  the work starts) and `result.json` (written atomically *last*, by `locate_clip`). A clip counts
+  the work starts) and `result.json` (written atomically *last*, by `egoloc.pipeline.run_clip`). A clip counts
   as finished only when both exist and the hash matches, so a `kill -9` at any moment leaves each
   clip either finished or to be redone, never half-finished and mistaken for done. Work already
   paid for is not lost either: the VLM response cache and the stage caches are atomic, so a redone
@@ -432,16 +432,16 @@ def _fail(task: ClipTask, chash: str, message: str, secs: float) -> ClipOutcome:
 def _locate(task: ClipTask, out: Path, prog=None) -> tuple[LocateResult, dict]:
     from .clip import load_clip
     from .evaluate.truth import annotator
-    from .localize import locate, resolve_mode
-    from .stages import client_for, track_for
+    from .pipeline import run_clip
+    from .stages import client_for, config_mode, track_for
 
     prog = prog or worker_stages()
     clip = load_clip(task.clip_path, depth_dir=task.depth_dir, intrinsics=task.intrinsics)
     spec = vlm_spec_of(task.cfg)
     cfg = task.cfg if getattr(task.cfg, "vlm", None) else replace(task.cfg, vlm=spec)
     cfg.validate()
-    mode = resolve_mode(clip, cfg)
-    # the motion stage here (rather than inside locate_clip) only to show its progress;
+    mode = config_mode(clip, cfg)
+    # the motion stage here (rather than inside run_clip) only to show its progress;
     # tests/test_batch.py checks that the result is the same either way
     prog.stage(f"track ({mode}, {clip.num_frames} frames, {clip.width}x{clip.height})")
     t_track = time.perf_counter()
@@ -452,7 +452,7 @@ def _locate(task: ClipTask, out: Path, prog=None) -> tuple[LocateResult, dict]:
     client = client_for(spec, base_url=task.base_url, timeout=task.vlm_timeout, temperature=task.vlm_temperature,
                         detail=task.vlm_detail, use_cache=task.use_cache, rate_limiter=_limiter(task.rate_per_s),
                         shared=True)
-    result = locate(clip, out, cfg, client=client, track=track, track_s=t_track, annotate=annotator(clip))
+    result = run_clip(clip, cfg, out, client=client, track=track, track_s=t_track, annotate=annotator(clip))
     stats = client.stats.to_dict() if hasattr(client, "stats") else {}
     seg = None
     if task.segment_mp4:

@@ -27,6 +27,7 @@ LAYERS: tuple[tuple[str, ...], ...] = (
     ("motion", "vlm", "adapters"),
     ("stages",),                          # the track and the VLM client of a clip
     ("localize",),
+    ("pipeline",),                        # one clip: track -> localize -> assemble -> write
     ("evaluate", "review", "report.html"),   # the HTML report reads localize's confidence caution
     ("batch",),
     ("commands",),
@@ -155,14 +156,20 @@ def unit(module: str, root: str = "egoloc", layers=LAYERS) -> str:
     return next((".".join(parts[:k]) for k in range(len(parts), 0, -1) if ".".join(parts[:k]) in names), parts[0])
 
 
-def upward_imports(graph: dict[str, set[str]], layers=LAYERS, root: str = "egoloc") -> list[str]:
-    """Every import of a module from a package on its own layer or a higher one ("a -> b")."""
+#: imports upwards that are allowed, and why: the Python API's `locate` stays where users import
+#: it from (`from egoloc.localize import locate`) and calls the pipeline when called
+FACADES = {("egoloc.localize.api", "egoloc.pipeline"): "egoloc.localize.locate is egoloc.pipeline.run_clip"}
+
+
+def upward_imports(graph: dict[str, set[str]], layers=LAYERS, root: str = "egoloc", allowed=FACADES) -> list[str]:
+    """Every import of a module from a package on its own layer or a higher one ("a -> b"),
+    except the `allowed` (module, module) edges."""
     level = {u: i for i, layer in enumerate(layers) for u in layer}
     out = []
     for a in sorted(graph):
         for b in sorted(graph[a]):
             ua, ub = unit(a, root, layers), unit(b, root, layers)
-            if ua != ub and level[ub] >= level[ua]:
+            if ua != ub and level[ub] >= level[ua] and (a, b) not in allowed:
                 out.append(f"{a} -> {b}")
     return out
 

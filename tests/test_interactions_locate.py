@@ -13,7 +13,7 @@ import pytest
 import golden_one as G
 from egoloc.localize import LocateConfig, locate_clip
 from egoloc.localize import candidates as C
-from egoloc.localize.api import long_clip_hint
+from egoloc.pipeline.localize import long_clip_hint
 from egoloc.localize.interactions import FoundEvent, pair_events, published_minima
 from egoloc.localize.outputs import FIELDS, read_interactions_csv
 

@@ -200,12 +200,12 @@ def run_job(job: EvalJob) -> dict:
     out: dict[str, Any] = {"clip_path": job.clip_path, "variant": job.variant, "cfg": job.cfg,
                            "config_hash": key_hash(job.cfg), "egoloc_version": __version__}
     try:
-        from ..localize import locate
+        from ..pipeline import run_clip
         from ..stages import client_for
 
         cfg = _locate_config(job.cfg)
         client = client_for(cfg.vlm)
-        res = locate(job.clip_path, None, cfg, client=client)
+        res = run_clip(job.clip_path, cfg, client=client)
         out.update(job_record(res, client))
     except InputError as e:
         out.update(status="error", error=f"InputError: {e}", trials=[], vlm_calls=0)
