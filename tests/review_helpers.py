@@ -14,7 +14,7 @@ ODD_NAMES = ["<img src=x onerror=alert(1)>", "quote\"s 'n' \u00e9\u6f22", "plain
 
 def make_batch(root: Path) -> tuple[Path, Path]:
     """(data folder, locate output folder) with the clips of ODD_NAMES."""
-    from egoloc.batch import BatchOptions, run_batch
+    from egoloc.runner import BatchOptions, run_batch
     from egoloc.localize import LocateConfig
     from egoloc.synth import make_dataset
 

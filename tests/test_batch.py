@@ -16,7 +16,7 @@ from pathlib import Path
 import pytest
 
 from batch_helpers import tiny_clip, tiny_dataset
-from egoloc.batch import (LOG, RESULT, RUN, SUMMARY, BatchOptions, RateLimiter, clip_names, comparable,
+from egoloc.runner import (LOG, RESULT, RUN, SUMMARY, BatchOptions, RateLimiter, clip_names, comparable,
                           read_summary, run_batch)
 from egoloc.cache import read_json
 from egoloc.cli import main
@@ -262,7 +262,7 @@ def test_rate_limit_paces_the_vlm_calls(tmp_path):
 
 
 def test_execute_runs_in_order_in_process_and_maps_worker_failures():
-    from egoloc.batch import execute
+    from egoloc.runner import execute
 
     got = {}
     execute(abs, [-3, 4, -5], lambda i, v: got.__setitem__(i, v))
@@ -275,13 +275,13 @@ def test_execute_runs_in_order_in_process_and_maps_worker_failures():
 def test_the_default_backend_is_resolved_into_the_config_hash(tmp_path, monkeypatch):
     """No --vlm: the default depends on whether a key is set; a result computed with one default
     must not be skipped as finished under the other."""
-    from egoloc.batch import plan
+    from egoloc.runner import plan
 
     clip = tiny_clip(tmp_path / "c", 2)
     (t_off,), _ = plan([str(clip)], tmp_path / "o", LocateConfig(), BatchOptions(), "r")
     monkeypatch.setenv("OPENAI_API_KEY", "sk-test-not-used")
     (t_on,), _ = plan([str(clip)], tmp_path / "o", LocateConfig(), BatchOptions(), "r")
-    from egoloc.batch import config_hash
+    from egoloc.runner import config_hash
 
     assert t_off.cfg.vlm == "heuristic" and t_on.cfg.vlm.startswith("openai")
     assert config_hash(t_off) != config_hash(t_on)
@@ -378,7 +378,7 @@ RESERVED_CLIPS = ["summary.csv", "report.html", "batch.log", "interactions.csv",
 
 
 def test_clips_named_like_batch_files_get_their_own_folders(tmp_path, capsys):
-    from egoloc.batch import BATCH_FILES, clip_folder_name
+    from egoloc.runner import BATCH_FILES, clip_folder_name
 
     clips = tmp_path / "clips"
     for i, n in enumerate(RESERVED_CLIPS):

@@ -18,8 +18,8 @@ from pathlib import Path
 import pytest
 
 from batch_helpers import die_on_three, sleep_then_echo, tiny_clip, tiny_dataset
-from egoloc.batch import (LOCK, LOG, RESULT, SUMMARY, BatchLock, ItemTimeout, WorkerLost, execute,
-                          read_summary)
+from egoloc.pool import ItemTimeout, WorkerLost
+from egoloc.runner import LOCK, LOG, RESULT, SUMMARY, BatchLock, execute, read_summary
 from egoloc.cache import read_json
 from egoloc.cli import main
 

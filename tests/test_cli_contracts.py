@@ -193,14 +193,14 @@ def test_api_errors_name_the_field_and_the_cli_the_flag(tmp_path, capsys):
 # ---- summary.csv and the batch report --------------------------------------------------------------
 
 def test_timecodes():
-    from egoloc.batch import timecode
+    from egoloc.runner import timecode
 
     assert [timecode(v) for v in (0.0, 1.234, 61.5, 3725.0004, None)] == \
         ["00:00:00.000", "00:00:01.234", "00:01:01.500", "01:02:05.000", ""]
 
 
 def test_summary_has_timecodes_and_every_column_is_documented(tmp_path, capsys):
-    from egoloc.batch import SUMMARY_FIELDS, timecode
+    from egoloc.runner import SUMMARY_FIELDS, timecode
 
     for i in range(2):
         tiny_clip(tmp_path / "clips" / f"c{i}", i)

@@ -13,7 +13,7 @@ from egoloc.registry import opt
 
 
 def _task(cfg, clip):
-    from egoloc.batch import ClipTask
+    from egoloc.runner import ClipTask
 
     return ClipTask(clip_path=str(clip), name="c", out_dir=str(clip.parent / "out"), cfg=cfg, run_id="r")
 
@@ -28,7 +28,7 @@ def _combos() -> list[LocateConfig]:
 
 
 def _records(tmp_path) -> dict:
-    from egoloc.batch import config_hash
+    from egoloc.runner import config_hash
 
     clip = tmp_path / "clip.mp4"
     clip.write_bytes(b"x" * 10)

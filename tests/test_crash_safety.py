@@ -22,7 +22,7 @@ import pytest
 from egoloc_command import EGOLOC
 from _fault_server import FaultServer
 from batch_helpers import tiny_clip
-from egoloc.batch import comparable, read_summary
+from egoloc.runner import comparable, read_summary
 from egoloc.cache import read_json
 
 SECRET = "sk-test-SECRET-123"

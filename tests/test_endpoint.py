@@ -18,7 +18,7 @@ import pytest
 
 from _fault_server import FaultServer
 from batch_helpers import tiny_clip
-from egoloc.batch import NOT_RUN, STOP_AFTER_UNREACHABLE, read_summary
+from egoloc.runner import NOT_RUN, STOP_AFTER_UNREACHABLE, read_summary
 from egoloc.cache import read_json
 from egoloc.cli import main
 from egoloc.errors import InputError
@@ -448,3 +448,29 @@ def test_scrubber_fragment_bounds():
     for leak in (SECRET, SECRET[-4:], SECRET[3:9], hexed, hexed[10:18], hexed.upper()[:8], b64, b64[8:16]):
         assert "***" in scrub(f"x {leak} y") and leak not in scrub(f"x {leak} y"), leak
     assert scrub(f"x {hexed[10:17]} y") == f"x {hexed[10:17]} y"       # 7 hex digits: 3.5 key characters
+
+
+# ---- evaluate takes the server flags of locate -----------------------------------------------
+
+def test_evaluate_asks_the_server_of_base_url(clips, env, tmp_path, capsys):
+    with FaultServer("ok") as s:
+        rc = main(["evaluate", str(clips / "t0"), "--out", str(tmp_path / "ev"), "--vlm", "openai:gpt-4o",
+                   "--base-url", s.url, "--timeout", "5", "--methods", "greedy", "--trials", "1", "--quiet"])
+        posts = [r for r in s.requests if r["method"] == "POST"]
+    assert rc == 0, capsys.readouterr().err
+    assert posts and all(r["path"] == "/v1/chat/completions" for r in posts)
+    m = json.loads((tmp_path / "ev" / "metrics.json").read_text())
+    assert m["methods"]["greedy"]["vlm_calls_per_video"]["mean"] == len(posts)
+
+
+def test_evaluate_refuses_server_flags_it_cannot_use(clips, env, tmp_path, capsys):
+    closed = f"http://127.0.0.1:{closed_port()}/v1"
+    for extra, says in ((["--vlm", "heuristic", "--timeout", "5"], "--timeout applies to the"),
+                        (["--vlm", "openai:gpt-4o", "--base-url", closed, "--timeout", "-1"], "must be more than 0"),
+                        (["--vlm", "openai:gpt-4o", "--base-url", closed], "cannot reach the VLM endpoint"),
+                        (["--vlm", "sim", "--ray-address", "x:1"], "--ray-address needs --executor ray"),
+                        (["--vlm", "sim", "--jobs", "0"], "--jobs must be at least 1")):
+        rc = main(["evaluate", str(clips / "t0"), "--out", str(tmp_path / "ev"), *extra])
+        assert rc == 2, extra
+        assert says in one_line_error(capsys.readouterr().err), extra
+    assert not (tmp_path / "ev" / "runs").exists()

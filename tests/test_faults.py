@@ -17,7 +17,7 @@ import pytest
 
 from egoloc_command import EGOLOC
 from _fault_server import FAULTS, FaultServer, chaos, first_attempts_fail
-from egoloc.batch import comparable, read_summary
+from egoloc.runner import comparable, read_summary
 from egoloc.cache import read_json
 from egoloc.cli import main
 

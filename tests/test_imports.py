@@ -29,7 +29,8 @@ LAYERS: tuple[tuple[str, ...], ...] = (
     ("localize",),
     ("pipeline",),                        # one clip: track -> localize -> assemble -> write
     ("evaluate", "review", "report.html"),   # the HTML report reads localize's confidence caution
-    ("batch",),
+    ("runner",),                          # jobs, executor, progress, batch outputs
+    ("batch",),                           # the runner's names under their first published module
     ("commands",),
     ("cli",),
     ("__main__",),
@@ -202,7 +203,7 @@ def test_every_module_imports_only_lower_layers():
     found = upward_imports(g)
     assert not found, "imports from a higher layer (or a sibling): " + "; ".join(found)
     # what the layers rule out: the observer scoring through evaluation, evaluation through the batch
-    for a, b in (("egoloc.vlm.sim", "egoloc.evaluate.truth"), ("egoloc.evaluate.run", "egoloc.batch")):
+    for a, b in (("egoloc.vlm.sim", "egoloc.evaluate.truth"), ("egoloc.evaluate.run", "egoloc.runner.batch")):
         assert upward_imports({**g, a: g[a] | {b}}) == [f"{a} -> {b}"]
 
 

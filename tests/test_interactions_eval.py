@@ -339,7 +339,7 @@ def test_the_tracked_hand_is_the_prediction_hand(tmp_path):
 
 def test_run_job_passes_a_result_with_an_interactions_list(tmp_path, monkeypatch):
     """A locate result with a top-level `interactions` list (docs/formats.md §8) becomes trial 0's."""
-    import egoloc.localize as L
+    import egoloc.pipeline as P
     from egoloc.evaluate.run import EvalJob, JobOutcome, run_job
 
     clip = _clip(tmp_path, "a", 30, _ann(("right", 2, 10)))
@@ -350,7 +350,7 @@ def test_run_job_passes_a_result_with_an_interactions_list(tmp_path, monkeypatch
            "trials": [{"contact_frame": 2, "separation_frame": 10, "rounds": []}]}
     from egoloc.result import LocateResult
 
-    monkeypatch.setattr(L, "locate", lambda *a, **k: LocateResult.from_dict(res))   # evaluate reads it typed
+    monkeypatch.setattr(P, "run_clip", lambda *a, **k: LocateResult.from_dict(res))   # evaluate reads it typed
     out = run_job(EvalJob(str(clip), "egoloc", {"method": "egoloc", "vlm": "sim"}))
     assert out["error"] is None and out["hand"] == "right"
     assert JobOutcome.from_dict(out).trials[0].segments() == [S("right", 2, 10), S(None, 15, None)]

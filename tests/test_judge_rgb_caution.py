@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from batch_helpers import tiny_clip
-from egoloc.batch import RESULT
+from egoloc.runner import RESULT
 from egoloc.cache import read_json
 from egoloc.cli import main
 from egoloc.localize.confidence import JUDGE_RGB_CAP, JUDGE_RGB_CAUTION, capped, judge_caution

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from batch_helpers import tiny_clip
-from egoloc.batch import RESULT, SUMMARY, read_summary
+from egoloc.runner import RESULT, SUMMARY, read_summary
 from egoloc.cache import read_json
 from egoloc.cli import main
 

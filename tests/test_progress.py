@@ -9,7 +9,7 @@ import sys
 
 import pytest
 
-from egoloc.batch import ClipOutcome, Progress
+from egoloc.runner import ClipOutcome, Progress
 from egoloc.cli import main
 from batch_helpers import tiny_clip
 
@@ -90,7 +90,7 @@ def test_two_running_clips_show_their_stages_beside_the_bar():
 
 
 def test_worker_processes_report_their_stages(tmp_path):
-    from egoloc.batch import BatchOptions, run_batch
+    from egoloc.runner import BatchOptions, run_batch
     from egoloc.localize import LocateConfig
 
     for i in range(2):

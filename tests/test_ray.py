@@ -7,7 +7,7 @@ import os
 import pytest
 
 from batch_helpers import tiny_dataset
-from egoloc.batch import RESULT, SUMMARY, comparable, read_summary
+from egoloc.runner import RESULT, SUMMARY, comparable, read_summary
 from egoloc.cache import read_json
 from egoloc.cli import main
 
@@ -57,7 +57,7 @@ def test_ray_run_equals_local_run(tmp_path, monkeypatch):
 def test_an_evaluation_runs_on_ray_with_the_same_metrics(tmp_path, monkeypatch):
     import ray
 
-    from egoloc.batch import ray_mapper
+    from egoloc.runner import ray_mapper
     from egoloc.evaluate import evaluate
 
     monkeypatch.delenv("RAY_ADDRESS", raising=False)

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from egoloc.batch import RESULT, SUMMARY, read_summary
+from egoloc.runner import RESULT, SUMMARY, read_summary
 from egoloc.cache import read_json
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -28,7 +28,7 @@ OTHER_MEANINGS = {
     ("egoloc/cli.py", "egoloc"),            # the program's name
     ("egoloc/cache.py", "egoloc"),          # ~/.cache/egoloc
     ("egoloc/errors.py", "egoloc"),         # the package's own module name
-    ("egoloc/batch.py", "egoloc"),          # the progress bar's title
+    ("egoloc/runner/progress.py", "egoloc"),   # the progress bar's title
     ("egoloc/errors.py", "mediapipe"),      # the Python package a missing-dependency hint names
     ("egoloc/clip.py", "masks"),            # the clip format's masks/ folder
     ("egoloc/review/export.py", "masks"),

@@ -5,7 +5,7 @@ from pathlib import Path
 
 import pytest
 
-from egoloc.batch import BatchOptions, run_batch
+from egoloc.runner import BatchOptions, run_batch
 from egoloc.cli import main
 from egoloc.clip import load_annotation
 from egoloc.evaluate.run import job_record, trial_record

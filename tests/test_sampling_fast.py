@@ -428,7 +428,7 @@ def test_questions_vs_sr_figure(tmp_path):
 
 
 def test_summary_row_has_the_cost_estimate():
-    from egoloc.batch import SUMMARY_FIELDS, ClipOutcome
+    from egoloc.runner import SUMMARY_FIELDS, ClipOutcome
 
     est = images_cost([(968, 728)] * 4)
     row = ClipOutcome("c", "ok", "computed", estimate=est).row()

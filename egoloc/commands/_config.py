@@ -192,3 +192,24 @@ def evaluate_params(args: argparse.Namespace, methods: list[str]) -> dict[str, A
         params["view"] = args.view
     params.update(_settings(args, [m for m in methods if m in METHODS], args.sampling))
     return params
+
+
+def add_server_args(group, between=None) -> None:
+    """--base-url and --timeout, as locate and evaluate both take them; `between(group)` adds
+    the options listed between the two."""
+    group.add_argument("--base-url", metavar="URL", default=None,
+                       help="an OpenAI-compatible server (vLLM, Ollama, llama.cpp, LM Studio; without --vlm: "
+                            "openai:gpt-4o there, no key needed)")
+    if between is not None:
+        between(group)
+    group.add_argument("--timeout", type=float, default=None, metavar="SECONDS",
+                       help="seconds to wait for each read of a VLM reply for openai:/azure: (default 60, or "
+                            "$EGOLOC_VLM_TIMEOUT); a whole request gets twice that, or $EGOLOC_VLM_DEADLINE")
+
+
+def server_spec(args: argparse.Namespace) -> None:
+    """A server's URL and no --vlm: that server (OpenAI-compatible) is the backend."""
+    if args.vlm is None and args.base_url:
+        from ..vlm import default_vlm_spec
+
+        args.vlm = default_vlm_spec(base_url=args.base_url)

@@ -23,6 +23,9 @@ def register(sub) -> None:
     e.add_argument("--methods", default=default_methods,
                    help=f"comma list of {', '.join(METHODS.names())} (default {default_methods})")
     e.add_argument("--vlm", default=None, metavar="SPEC", help="backend for every method (default: as locate)")
+    from ._config import add_server_args
+
+    add_server_args(e)
     e.add_argument("--trials", type=bounded_int(1, MAX_TRIALS), default=EvalOptions.trials, metavar="K",
                    help=f"trials per clip (1..{MAX_TRIALS}, default {EvalOptions.trials})")
     e.add_argument("--seed", type=bounded_int(0, MAX_SEED), default=EvalOptions.seed, metavar="S",
@@ -60,13 +63,17 @@ def _grids(text: str | None) -> list[int]:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..errors import InputError
     from ..evaluate.run import EvalOptions, evaluate, render_markdown
-    from ._config import evaluate_params
+    from ..runner import check_executor, check_http, check_ray
+    from ._config import evaluate_params, server_spec
 
     methods = [m.strip() for m in args.methods.split(",") if m.strip()]
-    if args.jobs < 1:
-        raise InputError(f"--jobs must be at least 1 (got {args.jobs})")
+    check_executor(args.jobs, args.executor, args.ray_address)
+    server_spec(args)
+    if args.timeout is not None:
+        from ..vlm import default_vlm_spec
+
+        check_http(args.vlm or default_vlm_spec(), {"timeout": args.timeout})
     params = evaluate_params(args, methods)
     if params.get("object") is not None:                # --object or --set object=...
         from ..localize import LocateConfig
@@ -75,15 +82,12 @@ def run(args: argparse.Namespace) -> int:
         validate(LocateConfig(object=params["object"]), args.settings)   # a bad phrase stops before any clip
     opt = EvalOptions(methods=methods, vlm=args.vlm, trials=args.trials, seed=args.seed, grids=_grids(args.grid),
                       params=params, discriminator_table=args.discriminator_table, recall_gamma=args.recall_gamma,
-                      resume=not args.no_resume, jobs=args.jobs, interactions=args.interactions)
-    if args.ray_address and args.executor != "ray":
-        raise InputError("--ray-address needs --executor ray")
+                      resume=not args.no_resume, jobs=args.jobs, interactions=args.interactions,
+                      base_url=args.base_url, vlm_timeout=args.timeout)
+    check_ray(args.executor, args.ray_address)
     mapper = None
     if args.executor == "ray":
-        from ..batch import check_ray_address, ray_address_of, ray_mapper
-
-        if ray_address_of(args.ray_address):
-            check_ray_address(ray_address_of(args.ray_address))
+        from ..runner import ray_mapper
 
         mapper = ray_mapper(jobs=args.jobs, ray_address=args.ray_address, quiet=args.quiet)
     metrics = evaluate(args.data if len(args.data) > 1 else args.data[0], args.out, options=opt, mapper=mapper,

@@ -35,7 +35,7 @@ def run(args) -> int:
 
     import numpy as np
 
-    from ..batch import Progress
+    from ..runner import Progress
     from ..cache import atomic_write_json
     from ..clip import load_clip
     from ..errors import InputError

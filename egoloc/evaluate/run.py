@@ -82,6 +82,8 @@ class EvalJob:
     cfg: dict                     # LocateConfig fields
     run_file: str | None = None   # where the job's outcome is saved (resumption)
     cache_dir: str | None = None  # EGOLOC_CACHE for workers in other processes
+    base_url: str | None = None   # an OpenAI-compatible server (--base-url)
+    vlm_timeout: float | None = None   # HTTP backends' seconds per read (--timeout; None: the default)
 
 
 #: how an option appears in a row's label and key (others: "name=value")
@@ -198,13 +200,13 @@ def run_job(job: EvalJob) -> dict:
         os.environ["EGOLOC_CACHE"] = job.cache_dir
     t0 = time.perf_counter()
     out: dict[str, Any] = {"clip_path": job.clip_path, "variant": job.variant, "cfg": job.cfg,
-                           "config_hash": key_hash(job.cfg), "egoloc_version": __version__}
+                           "config_hash": job_hash(job.cfg, job.base_url), "egoloc_version": __version__}
     try:
         from ..pipeline import run_clip
         from ..stages import client_for
 
         cfg = _locate_config(job.cfg)
-        client = client_for(cfg.vlm)
+        client = client_for(cfg.vlm, base_url=job.base_url, timeout=job.vlm_timeout)
         res = run_clip(job.clip_path, cfg, client=client)
         out.update(job_record(res, client))
     except InputError as e:
@@ -216,6 +218,12 @@ def run_job(job: EvalJob) -> dict:
     if job.run_file and out["status"] != "error":
         atomic_write_json(job.run_file, out)
     return out
+
+
+def job_hash(cfg: dict, base_url: str | None = None) -> str:
+    """What a job's outcome depends on: its config, and the server when one is named (a hash
+    without it stays valid)."""
+    return key_hash(cfg if base_url is None else {"cfg": cfg, "base_url": base_url})
 
 
 def job_record(res: LocateResult, client) -> dict:
@@ -423,6 +431,8 @@ class EvalOptions:
     recall_gamma: int = 3
     resume: bool = True
     jobs: int = 1
+    base_url: str | None = None                  # an OpenAI-compatible server for every job
+    vlm_timeout: float | None = None             # HTTP backends' seconds per read (None: their default)
     interactions: str = "one"                    # "one": the paper's task; "all": every interaction (docs/formats.md §8)
 
 
@@ -442,11 +452,13 @@ def evaluate(data: str | Path | Sequence[str | Path], out: str | Path, methods: 
     spec = opt.vlm
     if spec is None:
         from ..vlm import default_vlm_spec
-        spec = default_vlm_spec()
+        spec = default_vlm_spec(base_url=opt.base_url)
     variants = make_variants(opt.methods, opt.grids, opt.params, discriminator_table=opt.discriminator_table)
     # Fail on a bad spec or config before any work: the backend and every LocateConfig are built once here.
-    from ..vlm import preflight
-    backend = preflight(spec)
+    from ..vlm import make_backend, preflight
+    if opt.vlm_timeout is not None:      # a bad --timeout fails here, not in every job
+        make_backend(spec, base_url=opt.base_url, timeout=opt.vlm_timeout)
+    backend = preflight(spec, base_url=opt.base_url)
     for v in variants:
         cfg = _locate_config(_cfg_dict(v, spec, opt))
         if hasattr(cfg, "validate"):
@@ -464,12 +476,13 @@ def evaluate(data: str | Path | Sequence[str | Path], out: str | Path, methods: 
             if opt.resume and run_file.exists():
                 try:
                     prev = read_json(run_file)
-                    if prev.get("config_hash") == key_hash(cfg) and prev.get("clip_path") == t.path:
+                    if prev.get("config_hash") == job_hash(cfg, opt.base_url) and prev.get("clip_path") == t.path:
                         cached[(t.name, v.key)] = JobOutcome.from_dict(prev)
                         continue
                 except (OSError, ValueError):
                     pass
-            jobs.append(EvalJob(t.path, v.key, cfg, str(run_file), os.environ.get("EGOLOC_CACHE")))
+            jobs.append(EvalJob(t.path, v.key, cfg, str(run_file), os.environ.get("EGOLOC_CACHE"), opt.base_url,
+                                opt.vlm_timeout))
     say(f"evaluate: {len(truths)} clips x {len(variants)} methods x {opt.trials} trials, vlm {spec}"
         f"{' (SIMULATED observer)' if backend.simulated else ''}; {len(jobs)} jobs to run, {len(cached)} resumed")
     by_path = {t.path: t for t in truths}
@@ -485,8 +498,7 @@ def evaluate(data: str | Path | Sequence[str | Path], out: str | Path, methods: 
             f"{res.vlm_calls} calls" if opt.interactions == "one" else
             f"{len(tr0.segments())} interactions found ({len(t.interactions)} true), {res.vlm_calls} calls")
         say(f"[{i}/{len(jobs)}] {t.name} {raw['variant']}: {msg} ({res.seconds:.1f}s)")
-    report = (_aggregate if opt.interactions == "one" else _aggregate_all)(truths, variants, outcomes, opt, spec,
-                                                                           backend)
+    report = _aggregate(truths, variants, outcomes, opt, spec, backend)
     _write(out, report, truths, variants, outcomes, opt)
     return report["metrics"]
 
@@ -529,138 +541,154 @@ def _job_result(outcomes: dict, clip: str, key: str, failures: list[dict]) -> Jo
     return res
 
 def _aggregate(truths, variants, outcomes, opt: EvalOptions, spec: str, backend) -> dict:
+    """Score every (variant, clip, trial) and summarize each variant: one loop for both tasks,
+    the scoring of one trial and the summary of a variant being the task's (`_OneScores`: the
+    paper's metrics; `_AllScores`: every interaction's, docs/formats.md §8)."""
     K = int(opt.trials)
     rows: list[dict] = []
     methods: dict[str, dict] = {}
     failures: list[dict] = []
     simulated = bool(backend.simulated)
+    scores = _OneScores if opt.interactions == "one" else _AllScores
     for v in variants:
-        per_trial_rows: list[list[dict]] = [[] for _ in range(K)]
-        calls, secs = [[] for _ in range(K)], []
-        costs: list[dict] = []           # per (video, trial): questions, image tokens, USD per model
-        for t in truths:
-            res = _job_result(outcomes, t.name, v.key, failures)
-            simulated = simulated or res.simulated
-            secs.append(res.seconds / K)
-            for k in range(K):
-                tr = res.trial(k)
-                row = score_trial(t, tr, recall_gamma=opt.recall_gamma)
-                c = res.trial_calls(tr)
-                row.update(clip=t.name, method=v.key, trial=k, num_frames=t.num_frames, fps=t.fps,
-                           contact_gt=t.contact, separation_gt=t.separation, vlm_calls=c,
-                           seconds=res.seconds / K, status=res.trial_status(tr), error=res.error)
-                per_trial_rows[k].append(row)
-                calls[k].append(float(c or 0))
-                if tr is not None:
-                    costs.append({"questions": float(c or 0), "usd": tr.cost, "image_tokens": tr.image_tokens})
-                rows.append(row)
-        trial_means = []
-        for k in range(K):
-            keys = [key for key in per_trial_rows[k][0] if key.startswith(("SR", "MAE", "MoF", "IoU", "missing"))]
-            m = M.mean_over_videos([{key: r[key] for key in keys} for r in per_trial_rows[k]])
-            m["vlm_calls_per_video"] = float(sum(calls[k]) / len(calls[k]))
-            for g in M.GAMMAS:
-                m[f"grid_recall@{g}"] = _pooled_recall(per_trial_rows[k], g)
-            m["grid_recall"] = _pooled_recall(per_trial_rows[k], opt.recall_gamma)
-            m["grids_per_video"] = sum(r["grids"] for r in per_trial_rows[k]) / len(per_trial_rows[k])
-            trial_means.append(m)
-        agg = {k: ms.to_dict() for k, ms in M.mean_std_over_trials(trial_means).items()}
-        spv = sum(secs) / len(secs)
-        agg["seconds_per_video"] = {"mean": spv, "std": None}   # one timing per job (all K trials)
-        for key, tkey in (("localize_seconds_per_video", "localize_s"), ("track_seconds_per_video", "track_s")):
-            vals = [float((outcomes[(t.name, v.key)].timings if (t.name, v.key) in outcomes else {}).get(tkey)
-                          or 0.0) for t in truths]
-            agg[key] = {"mean": sum(vals) / len(vals) / (K if tkey == "localize_s" else 1), "std": None}
-        agg["cost_per_video"] = _cost_summary(costs)
-        agg.update(label=v.label, method=v.method, params=v.params,
-                   failures=sum(1 for f in failures if f["method"] == v.key),
-                   per_trial=[{k: trial_means[i][k] for k in ("SR@1", "SR@2", "SR@3", "MAE", "MoF", "IoU")}
-                              for i in range(K)])
-        methods[v.key] = agg
-    metrics = {"videos": len(truths), "trials": K, "vlm": spec, "simulated": simulated,
-               "gammas": list(M.GAMMAS), "recall_gamma": opt.recall_gamma, "seed": opt.seed,
-               "methods": methods, "failures": failures,
-               "definitions": {
-                   "SR@g": "both contact and separation estimates per video; success if |est-gt| <= g frames; "
-                           "missing = failure",
-                   "MAE": "frames, mean of |est-gt| over both estimates; a missing estimate counts num_frames",
-                   "MoF": "fraction of frames with the right stage: pre f<Tc, in Tc<=f<Ts, post f>=Ts",
-                   "IoU": "IoU of the in-contact frame sets [Tc, Ts)",
-                   "grid_recall": "fraction of grids shown (all videos, both events) containing a frame within "
-                                  "recall_gamma of the event's truth",
-                   "aggregation": "per video -> mean over videos per trial -> mean and population std over trials"},
-               "provenance": {"egoloc_version": __version__, "backend": getattr(backend, "name", spec),
-                              "model": getattr(backend, "model", "")}}
-    return {"metrics": metrics, "rows": rows}
-
-
-def _aggregate_all(truths, variants, outcomes, opt: EvalOptions, spec: str, backend) -> dict:
-    """`--interactions all`: the docs/formats.md §8 metrics, counts pooled over the clips of a trial, then
-    mean and std over trials."""
-    K = int(opt.trials)
-    rows: list[dict] = []
-    methods: dict[str, dict] = {}
-    failures: list[dict] = []
-    simulated = bool(backend.simulated)
-    minutes = sum(t.num_frames / t.fps for t in truths) / 60.0
-    for v in variants:
-        scores: list[list[E.ClipInteractionScore]] = [[] for _ in range(K)]
-        calls = [0.0] * K
+        acc = scores(opt, truths, v)
         secs = []
         for t in truths:
             res = _job_result(outcomes, t.name, v.key, failures)
             simulated = simulated or res.simulated
             secs.append(res.seconds / K)
-            true = [E.Segment(i.hand, i.contact_frame, i.separation_frame) for i in t.interactions]
             for k in range(K):
                 tr = res.trial(k)
-                sc = E.score_clip(tr.segments(res.hand) if tr is not None else [], true, t.num_frames)
-                scores[k].append(sc)
-                c = res.trial_calls(tr)
-                calls[k] += float(c or 0)
-                base = {"clip": t.name, "method": v.key, "trial": k, "num_frames": t.num_frames, "fps": t.fps}
-                clip_m = E.summarize([sc], calls=float(c or 0), minutes=t.num_frames / t.fps / 60.0, buckets=())
-                rows.append({**base, "kind": "clip", "true_interactions": sc.n_true,
-                             "predicted_interactions": sc.n_pred,
-                             **{f"event_F1@{g}": clip_m[f"event_F1@{g}"] for g in E.GAMMAS},
-                             "vlm_calls": c, "seconds": res.seconds / K, "status": res.trial_status(tr),
-                             "error": res.error})
-                rows.extend({**base, **r} for r in sc.rows)
-        buckets = set().union(*(s.buckets() for sk in scores for s in sk))
-        trial_means = [E.summarize(scores[k], calls=calls[k], minutes=minutes, buckets=buckets) for k in range(K)]
-        for k in range(K):
-            trial_means[k]["vlm_calls_per_video"] = calls[k] / len(truths)
-        flat = {k: ms.to_dict() for k, ms in M.mean_std_over_trials(trial_means).items()}
-        agg: dict[str, Any] = {k: val for k, val in flat.items() if "/" not in k}
-        agg["per_hand"] = {h: {k.split("/", 1)[1]: val for k, val in flat.items() if k.startswith(h + "/")}
-                           for h in E.HAND_BUCKETS if h in buckets}
-        spv = sum(secs) / len(secs)
-        agg["seconds_per_video"] = {"mean": spv, "std": None}
+                rows.extend(acc.add(t, k, res, tr, res.trial_calls(tr)))
+        agg = acc.summary(sum(secs) / len(secs), outcomes)
         agg.update(label=v.label, method=v.method, params=v.params,
                    failures=sum(1 for f in failures if f["method"] == v.key),
-                   per_trial=[{k: trial_means[i][k] for k in ("event_F1@1", "event_F1@2", "event_F1@3", "MAE",
-                                                               "F1@tIoU0.5")} for i in range(K)])
+                   per_trial=[{k: acc.trial_means[i][k] for k in acc.PER_TRIAL} for i in range(K)])
         methods[v.key] = agg
-    metrics = {"videos": len(truths), "trials": K, "vlm": spec, "simulated": simulated, "interactions": "all",
-               "true_interactions": sum(len(t.interactions) for t in truths), "minutes": minutes,
-               "gammas": list(E.GAMMAS), "tious": list(E.TIOUS), "seed": opt.seed,
-               "methods": methods, "failures": failures,
-               "definitions": {
-                   "event_P/R/F1@g": "per event type, predicted events matched one-to-one to true events of a "
-                                     "compatible hand by optimal assignment on |frame difference|, pairs within g "
-                                     "frames only; contacts and separations pooled over the clips of a trial",
-                   "MAE": "frames, mean |difference| of the events paired by the assignment with no tolerance",
-                   "F1@tIoUx": "predicted [contact, separation) segments matched one-to-one to true ones of a "
-                               "compatible hand with temporal IoU >= x",
-                   "hands": "a prediction without a hand may match either hand; per-hand figures count a true "
-                            "event for its hand, an unmatched hand-less prediction for the nearest true event's",
-                   "empty": "P = R = F1 = 1 with no true and no predicted events; else a zero denominator gives 0",
-                   "vlm_calls_per_interaction": "VLM calls of a trial / true interactions",
-                   "vlm_calls_per_minute": "VLM calls of a trial / minutes of video",
-                   "aggregation": "counts pooled over clips per trial -> mean and population std over trials"},
+    metrics = {"videos": len(truths), "trials": K, "vlm": spec, "simulated": simulated, **scores.header(opt, truths),
+               "methods": methods, "failures": failures, "definitions": scores.DEFINITIONS,
                "provenance": {"egoloc_version": __version__, "backend": getattr(backend, "name", spec),
                               "model": getattr(backend, "model", "")}}
     return {"metrics": metrics, "rows": rows}
+
+
+class _OneScores:
+    """One variant's scores on the paper's task: per trial, a row per clip and the mean over clips."""
+
+    PER_TRIAL = ("SR@1", "SR@2", "SR@3", "MAE", "MoF", "IoU")
+    DEFINITIONS = {
+        "SR@g": "both contact and separation estimates per video; success if |est-gt| <= g frames; "
+                "missing = failure",
+        "MAE": "frames, mean of |est-gt| over both estimates; a missing estimate counts num_frames",
+        "MoF": "fraction of frames with the right stage: pre f<Tc, in Tc<=f<Ts, post f>=Ts",
+        "IoU": "IoU of the in-contact frame sets [Tc, Ts)",
+        "grid_recall": "fraction of grids shown (all videos, both events) containing a frame within "
+                       "recall_gamma of the event's truth",
+        "aggregation": "per video -> mean over videos per trial -> mean and population std over trials"}
+
+    def __init__(self, opt: EvalOptions, truths, v: Variant):
+        self.opt, self.truths, self.v, self.K = opt, truths, v, int(opt.trials)
+        self.per_trial_rows: list[list[dict]] = [[] for _ in range(self.K)]
+        self.calls: list[list[float]] = [[] for _ in range(self.K)]
+        self.costs: list[dict] = []           # per (video, trial): questions, image tokens, USD per model
+        self.trial_means: list[dict] = []
+
+    @staticmethod
+    def header(opt: EvalOptions, truths) -> dict:
+        return {"gammas": list(M.GAMMAS), "recall_gamma": opt.recall_gamma, "seed": opt.seed}
+
+    def add(self, t, k: int, res: JobOutcome, tr: JobTrial | None, c) -> list[dict]:
+        row = score_trial(t, tr, recall_gamma=self.opt.recall_gamma)
+        row.update(clip=t.name, method=self.v.key, trial=k, num_frames=t.num_frames, fps=t.fps,
+                   contact_gt=t.contact, separation_gt=t.separation, vlm_calls=c,
+                   seconds=res.seconds / self.K, status=res.trial_status(tr), error=res.error)
+        self.per_trial_rows[k].append(row)
+        self.calls[k].append(float(c or 0))
+        if tr is not None:
+            self.costs.append({"questions": float(c or 0), "usd": tr.cost, "image_tokens": tr.image_tokens})
+        return [row]
+
+    def summary(self, spv: float, outcomes: dict) -> dict:
+        K, v = self.K, self.v
+        for k in range(K):
+            rows = self.per_trial_rows[k]
+            keys = [key for key in rows[0] if key.startswith(("SR", "MAE", "MoF", "IoU", "missing"))]
+            m = M.mean_over_videos([{key: r[key] for key in keys} for r in rows])
+            m["vlm_calls_per_video"] = float(sum(self.calls[k]) / len(self.calls[k]))
+            for g in M.GAMMAS:
+                m[f"grid_recall@{g}"] = _pooled_recall(rows, g)
+            m["grid_recall"] = _pooled_recall(rows, self.opt.recall_gamma)
+            m["grids_per_video"] = sum(r["grids"] for r in rows) / len(rows)
+            self.trial_means.append(m)
+        agg = {k: ms.to_dict() for k, ms in M.mean_std_over_trials(self.trial_means).items()}
+        agg["seconds_per_video"] = {"mean": spv, "std": None}   # one timing per job (all K trials)
+        for key, tkey in (("localize_seconds_per_video", "localize_s"), ("track_seconds_per_video", "track_s")):
+            vals = [float((outcomes[(t.name, v.key)].timings if (t.name, v.key) in outcomes else {}).get(tkey)
+                          or 0.0) for t in self.truths]
+            agg[key] = {"mean": sum(vals) / len(vals) / (K if tkey == "localize_s" else 1), "std": None}
+        agg["cost_per_video"] = _cost_summary(self.costs)
+        return agg
+
+
+class _AllScores:
+    """One variant's scores on every interaction: counts pooled over the clips of a trial, then
+    mean and std over trials."""
+
+    PER_TRIAL = ("event_F1@1", "event_F1@2", "event_F1@3", "MAE", "F1@tIoU0.5")
+    DEFINITIONS = {
+        "event_P/R/F1@g": "per event type, predicted events matched one-to-one to true events of a "
+                          "compatible hand by optimal assignment on |frame difference|, pairs within g "
+                          "frames only; contacts and separations pooled over the clips of a trial",
+        "MAE": "frames, mean |difference| of the events paired by the assignment with no tolerance",
+        "F1@tIoUx": "predicted [contact, separation) segments matched one-to-one to true ones of a "
+                    "compatible hand with temporal IoU >= x",
+        "hands": "a prediction without a hand may match either hand; per-hand figures count a true "
+                 "event for its hand, an unmatched hand-less prediction for the nearest true event's",
+        "empty": "P = R = F1 = 1 with no true and no predicted events; else a zero denominator gives 0",
+        "vlm_calls_per_interaction": "VLM calls of a trial / true interactions",
+        "vlm_calls_per_minute": "VLM calls of a trial / minutes of video",
+        "aggregation": "counts pooled over clips per trial -> mean and population std over trials"}
+
+    def __init__(self, opt: EvalOptions, truths, v: Variant):
+        self.truths, self.v, self.K = truths, v, int(opt.trials)
+        self.scores: list[list[E.ClipInteractionScore]] = [[] for _ in range(self.K)]
+        self.calls = [0.0] * self.K
+        self.trial_means: list[dict] = []
+
+    @staticmethod
+    def minutes(truths) -> float:
+        return sum(t.num_frames / t.fps for t in truths) / 60.0
+
+    @classmethod
+    def header(cls, opt: EvalOptions, truths) -> dict:
+        return {"interactions": "all", "true_interactions": sum(len(t.interactions) for t in truths),
+                "minutes": cls.minutes(truths), "gammas": list(E.GAMMAS), "tious": list(E.TIOUS), "seed": opt.seed}
+
+    def add(self, t, k: int, res: JobOutcome, tr: JobTrial | None, c) -> list[dict]:
+        true = [E.Segment(i.hand, i.contact_frame, i.separation_frame) for i in t.interactions]
+        sc = E.score_clip(tr.segments(res.hand) if tr is not None else [], true, t.num_frames)
+        self.scores[k].append(sc)
+        self.calls[k] += float(c or 0)
+        base = {"clip": t.name, "method": self.v.key, "trial": k, "num_frames": t.num_frames, "fps": t.fps}
+        clip_m = E.summarize([sc], calls=float(c or 0), minutes=t.num_frames / t.fps / 60.0, buckets=())
+        row = {**base, "kind": "clip", "true_interactions": sc.n_true, "predicted_interactions": sc.n_pred,
+               **{f"event_F1@{g}": clip_m[f"event_F1@{g}"] for g in E.GAMMAS},
+               "vlm_calls": c, "seconds": res.seconds / self.K, "status": res.trial_status(tr), "error": res.error}
+        return [row, *({**base, **r} for r in sc.rows)]
+
+    def summary(self, spv: float, outcomes: dict) -> dict:
+        K, minutes = self.K, self.minutes(self.truths)
+        buckets = set().union(*(s.buckets() for sk in self.scores for s in sk))
+        self.trial_means = [E.summarize(self.scores[k], calls=self.calls[k], minutes=minutes, buckets=buckets)
+                            for k in range(K)]
+        for k in range(K):
+            self.trial_means[k]["vlm_calls_per_video"] = self.calls[k] / len(self.truths)
+        flat = {k: ms.to_dict() for k, ms in M.mean_std_over_trials(self.trial_means).items()}
+        agg: dict[str, Any] = {k: val for k, val in flat.items() if "/" not in k}
+        agg["per_hand"] = {h: {k.split("/", 1)[1]: val for k, val in flat.items() if k.startswith(h + "/")}
+                           for h in E.HAND_BUCKETS if h in buckets}
+        agg["seconds_per_video"] = {"mean": spv, "std": None}
+        return agg
 
 
 def metrics_markdown_all(metrics: dict, title: str | None = None) -> str:

@@ -175,6 +175,14 @@ class LocateConfig:
         for c in self._configs():
             c.validate()
 
+    def check_resources(self) -> None:
+        """`validate()`, then what the config names on disk: the hand detector's weights and the
+        pseudo-depth model's folder (before any clip starts, not on the first one)."""
+        self.validate()
+        from ..motion.pseudodepth import check_options
+
+        check_options(self.hands, self.depth_model)
+
     def question_budget(self) -> int | None:
         """At most how many VLM questions one clip asks (both events, every trial): the human
         backend's "question k of at most N". None for every interaction: how many events a clip
