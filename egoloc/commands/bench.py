@@ -127,20 +127,9 @@ def bench_video(path, repeat: int = 1, threads: int | None = None) -> dict:
             "track_threads": tr.diagnostics.get("track_threads")}
 
 
-def run(args) -> int:
-    import os
-    import platform
-    import resource
-    import sys
-    import time
-    from pathlib import Path
-
-    from ..cache import atomic_write_json
-    from ..clip import load_clip
+def _duration(args) -> float:
+    """The synthetic clip's seconds, once --frames and --fps are checked."""
     from ..errors import InputError
-    from ..motion.register import RegistrationConfig
-    from ..motion.stream import track_threads
-    from ..synth import render_clip
 
     if args.frames < 2:
         raise InputError(f"--frames must be at least 2 (got {args.frames})")
@@ -148,6 +137,46 @@ def run(args) -> int:
     duration = args.frames / args.fps
     if not 1.5 <= duration <= 600:
         raise InputError(f"--frames / --fps must be 1.5 to 600 seconds (got {duration:.2f} s)")
+    return duration
+
+
+def _read_passes(clip) -> tuple[int, float, float]:
+    """Frames decoded, and the seconds of one pass over the colour and over the depth frames."""
+    import time
+
+    t0 = time.perf_counter()
+    n = sum(1 for _ in clip.iter_frames())
+    decode_s = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    for i in range(clip.num_frames):
+        clip.depth(i)
+    return n, decode_s, time.perf_counter() - t0
+
+
+def _machine(ref_before: float) -> dict:
+    import os
+    import platform
+
+    return {"cpus": os.cpu_count(), "loadavg_1m": round(os.getloadavg()[0], 2),
+            "cpu_model": _cpu_model(), "python": platform.python_version(),
+            "platform": platform.platform(),
+            # the same fixed workload before the timed runs and after them (CPU s)
+            "reference_s": {"before": ref_before, "after": reference_s()}}
+
+
+def run(args) -> int:
+    import resource
+    import sys
+    import time
+    from pathlib import Path
+
+    from ..cache import atomic_write_json
+    from ..clip import load_clip
+    from ..motion.register import RegistrationConfig
+    from ..motion.stream import track_threads
+    from ..synth import render_clip
+
+    duration = _duration(args)
     threads = track_threads(args.threads)
     video = None
     if args.video is not None:
@@ -163,14 +192,7 @@ def run(args) -> int:
                        ego_motion=args.ego_motion, duration_s=duration)
     render_s = time.perf_counter() - t0
     clip = load_clip(path)
-
-    t0 = time.perf_counter()
-    n = sum(1 for _ in clip.iter_frames())
-    decode_s = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    for i in range(clip.num_frames):
-        clip.depth(i)
-    depth_read_s = time.perf_counter() - t0
+    n, decode_s, depth_read_s = _read_passes(clip)
 
     ref_before = reference_s()
     timing, tr = _timed_runs(clip, args.repeat, registration=RegistrationConfig(method=args.registration),
@@ -203,11 +225,7 @@ def run(args) -> int:
               f"{v['mode']}: hands {vs['hands']:.2f}, register {vs['register']:.2f}, decode {v['decode_s']:.2f} s "
               f"alone; hand in {v['detection_rate']:.0%} of frames", file=sys.stderr)
     res["peak_rss_mb"] = round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1)
-    res["machine"] = {"cpus": os.cpu_count(), "loadavg_1m": round(os.getloadavg()[0], 2),
-                      "cpu_model": _cpu_model(), "python": platform.python_version(),
-                      "platform": platform.platform(),
-                      # the same fixed workload before the timed runs and after them (CPU s)
-                      "reference_s": {"before": ref_before, "after": reference_s()}}
+    res["machine"] = _machine(ref_before)
     atomic_write_json(out / "bench.json", res)
     ref = res["machine"]["reference_s"]
     print(f"peak RSS {res['peak_rss_mb']:.0f} MB; machine reference {ref['before']:.3f} s before, "

@@ -41,46 +41,66 @@ def _options(cls, width: int, skip: tuple[str, ...] = ()) -> list[str]:
 def listing(name: str | None = None, width: int = 100) -> str:
     """The text `egoloc methods` prints (also the reference in docs)."""
     from ..errors import InputError
-    from ..hands import DETECTORS
     from ..localize.methods import METHODS, SAMPLINGS
-    from ..localize.types import LocateConfig
-    from ..vlm.registry import BACKENDS
-    from ._config import _NOT_SETTABLE
 
     if name is not None and name not in METHODS and name not in SAMPLINGS:
         raise InputError(f"{name!r} is neither a method ({', '.join(METHODS.names())}) nor a sampling "
                          f"({', '.join(SAMPLINGS.names())})")
-    lines: list[str] = []
-    methods = [e for e in METHODS if name in (None, e.name)]
-    samplings = [e for e in SAMPLINGS if name in (None, e.name)]
-    if methods:
-        lines += ["Methods (--method; default %s):" % METHODS.names()[0]]
-        for e in methods:
-            lines += _wrap(e.name, e.help or e.label, width)
-        seen: dict[type | None, list[str]] = {}
-        for e in methods:
-            seen.setdefault(e.config, []).append(e.name)
-        for cls, names in seen.items():
-            lines += ["", f"Options of {', '.join(names)} (--set KEY=VALUE):"]
-            lines += _options(cls, width)
-    if samplings:
-        sampled = ", ".join(e.name for e in METHODS if e.sampled)
-        lines += ["" if lines else None, f"Samplings of {sampled} (--sampling; default {SAMPLINGS.names()[0]}):"]
-        for e in samplings:
-            lines += _wrap(e.name, e.help or e.label, width)
-        for e in samplings:
-            lines += ["", f"Options of sampling {e.name} (--set KEY=VALUE):"]
-            lines += _options(e.config, width)
+    lines = _methods_part([e for e in METHODS if name in (None, e.name)], width)
+    lines += _samplings_part([e for e in SAMPLINGS if name in (None, e.name)], width, bool(lines))
     if name is None:
-        lines += ["", "Options of every method (--set KEY=VALUE, or their own flags):"]
-        lines += _options(LocateConfig, width, skip=_NOT_SETTABLE)
-        lines += ["", "VLM backends (--vlm SPEC):"]
-        for e in BACKENDS:
-            lines += _wrap(e.name, e.help or e.label, width)
-        lines += ["", "Hand detectors (--hands SPEC):"]
-        for e in DETECTORS:
-            lines += _wrap(e.name, e.help or e.label, width)
+        lines += _shared_part(width)
     return "\n".join(x for x in lines if x is not None) + "\n"
+
+
+def _methods_part(methods: list, width: int) -> list[str]:
+    from ..localize.methods import METHODS
+
+    if not methods:
+        return []
+    lines = ["Methods (--method; default %s):" % METHODS.names()[0]]
+    for e in methods:
+        lines += _wrap(e.name, e.help or e.label, width)
+    seen: dict[type | None, list[str]] = {}
+    for e in methods:
+        seen.setdefault(e.config, []).append(e.name)
+    for cls, names in seen.items():
+        lines += ["", f"Options of {', '.join(names)} (--set KEY=VALUE):"]
+        lines += _options(cls, width)
+    return lines
+
+
+def _samplings_part(samplings: list, width: int, after: bool) -> list:
+    from ..localize.methods import METHODS, SAMPLINGS
+
+    if not samplings:
+        return []
+    sampled = ", ".join(e.name for e in METHODS if e.sampled)
+    lines = ["" if after else None, f"Samplings of {sampled} (--sampling; default {SAMPLINGS.names()[0]}):"]
+    for e in samplings:
+        lines += _wrap(e.name, e.help or e.label, width)
+    for e in samplings:
+        lines += ["", f"Options of sampling {e.name} (--set KEY=VALUE):"]
+        lines += _options(e.config, width)
+    return lines
+
+
+def _shared_part(width: int) -> list[str]:
+    """The options every method shares, the VLM backends and the hand detectors."""
+    from ..hands import DETECTORS
+    from ..localize.types import LocateConfig
+    from ..vlm.registry import BACKENDS
+    from ._config import _NOT_SETTABLE
+
+    lines = ["", "Options of every method (--set KEY=VALUE, or their own flags):"]
+    lines += _options(LocateConfig, width, skip=_NOT_SETTABLE)
+    lines += ["", "VLM backends (--vlm SPEC):"]
+    for e in BACKENDS:
+        lines += _wrap(e.name, e.help or e.label, width)
+    lines += ["", "Hand detectors (--hands SPEC):"]
+    for e in DETECTORS:
+        lines += _wrap(e.name, e.help or e.label, width)
+    return lines
 
 
 def run(args: argparse.Namespace) -> int:
