@@ -227,14 +227,15 @@ def test_hands_flag_runs_mediapipe_on_a_clip_with_masks(tmp_path, synth_factory,
 def test_run_job_reports_errors_and_maps_in_processes(tmp_path):
     """A job whose config is bad comes back as an error record (never raises), also from a
     spawned worker process."""
-    from egoloc.evaluate.run import EvalJob, pool_mapper, run_job
+    from egoloc.evaluate.run import EvalJob, run_job
+    from egoloc.runner.executor import job_mapper
 
     clip = _fake_clip(tmp_path, "a", 10, 3, 7)
     jobs = [EvalJob(str(clip), "x", {"method": "egoloc", "vlm": "sim", "n_adj": 9}),
             EvalJob(str(clip), "y", {"method": "nope", "vlm": "sim"})]
     direct = run_job(jobs[0])
     assert direct["status"] == "error" and "N_adj" in direct["error"] and direct["trials"] == []
-    pooled = sorted(pool_mapper(2)(run_job, jobs), key=lambda r: r["variant"])
+    pooled = sorted(job_mapper("local", 2)(run_job, jobs), key=lambda r: r["variant"])
     assert [r["variant"] for r in pooled] == ["x", "y"]
     assert all(r["status"] == "error" for r in pooled) and "method" in pooled[1]["error"]
 

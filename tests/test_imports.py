@@ -21,6 +21,7 @@ LAYERS: tuple[tuple[str, ...], ...] = (
     ("egoloc", "errors", "_native", "grid", "sampling", "colors"),
     ("inputs", "cache", "registry", "hfmodels", "result", "_o3d", "interrupts"),
     ("video", "pool"),
+    ("runner.executor",),                 # in order, worker processes or Ray: the batch's and evaluation's
     ("clip",),
     ("hands", "report"),                  # report: plots and segments of result records
     ("synth",),

@@ -83,14 +83,10 @@ def run(args: argparse.Namespace) -> int:
     opt = EvalOptions(methods=methods, vlm=args.vlm, trials=args.trials, seed=args.seed, grids=_grids(args.grid),
                       params=params, discriminator_table=args.discriminator_table, recall_gamma=args.recall_gamma,
                       resume=not args.no_resume, jobs=args.jobs, interactions=args.interactions,
-                      base_url=args.base_url, vlm_timeout=args.timeout)
+                      base_url=args.base_url, vlm_timeout=args.timeout, executor=args.executor,
+                      ray_address=args.ray_address, quiet=args.quiet)
     check_ray(args.executor, args.ray_address)
-    mapper = None
-    if args.executor == "ray":
-        from ..runner import ray_mapper
-
-        mapper = ray_mapper(jobs=args.jobs, ray_address=args.ray_address, quiet=args.quiet)
-    metrics = evaluate(args.data if len(args.data) > 1 else args.data[0], args.out, options=opt, mapper=mapper,
+    metrics = evaluate(args.data if len(args.data) > 1 else args.data[0], args.out, options=opt,
                        progress=(lambda msg: None) if args.quiet else None)
     sys.stdout.write(render_markdown(metrics))
     if not args.quiet:

@@ -438,6 +438,9 @@ class EvalOptions:
     resume: bool = True
     jobs: int = 1
     base_url: str | None = None                  # an OpenAI-compatible server for every job
+    executor: str = "local"                      # where the jobs run: "local" (jobs > 1: worker processes) or "ray"
+    ray_address: str | None = None
+    quiet: bool = False                          # Ray's workers' logs not forwarded
     vlm_timeout: float | None = None             # HTTP backends' seconds per read (None: their default)
     interactions: str = "one"                    # "one": the paper's task; "all": every interaction (docs/formats.md §8)
 
@@ -447,7 +450,8 @@ def evaluate(data: str | Path | Sequence[str | Path], out: str | Path, methods: 
              progress: Callable[[str], None] | None = None,
              mapper: Callable[[Callable[[EvalJob], dict], list[EvalJob]], Iterable[dict]] | None = None) -> dict:
     """Evaluate methods on annotated clips; writes OUT/per_video.csv, OUT/metrics.json, OUT/metrics.md
-    and returns the metrics.json dict. `mapper(fn, jobs)` may run the jobs elsewhere (default: in order)."""
+    and returns the metrics.json dict. `mapper(fn, jobs)` may run the jobs elsewhere (default: egoloc.runner.executor's, as
+    `options` say)."""
     opt = replace(options or EvalOptions(), **{k: v for k, v in
                                                (("methods", methods), ("vlm", vlm), ("trials", trials)) if v is not None})
     if int(opt.trials) < 1:
@@ -493,8 +497,10 @@ def evaluate(data: str | Path | Sequence[str | Path], out: str | Path, methods: 
         f"{' (SIMULATED observer)' if backend.simulated else ''}; {len(jobs)} jobs to run, {len(cached)} resumed")
     by_path = {t.path: t for t in truths}
     outcomes: dict[tuple[str, str], JobOutcome] = dict(cached)
-    if mapper is None:
-        mapper = pool_mapper(int(opt.jobs)) if int(opt.jobs) > 1 else (lambda fn, js: (fn(j) for j in js))
+    if mapper is None:   # the batch's executor: in order, worker processes or Ray tasks
+        from ..runner.executor import job_mapper
+
+        mapper = job_mapper(opt.executor, int(opt.jobs), opt.ray_address, opt.quiet)
     for i, raw in enumerate(mapper(run_job, jobs), start=1):
         t = by_path[raw["clip_path"]]
         res = outcomes[(t.name, raw["variant"])] = JobOutcome.from_dict(raw)
@@ -511,21 +517,6 @@ def evaluate(data: str | Path | Sequence[str | Path], out: str | Path, methods: 
     report = _aggregate(truths, variants, outcomes, opt, spec, backend)
     _write(out, report, truths, variants, outcomes, opt)
     return report["metrics"]
-
-
-def pool_mapper(workers: int) -> Callable[[Callable[[EvalJob], dict], list[EvalJob]], Iterable[dict]]:
-    """Run jobs in `workers` spawned processes, yielding outcomes as they finish (the order of
-    the table does not depend on it). Spawned, not forked: the VLM and Open3D keep threads."""
-    def mapper(fn, jobs):
-        if not jobs:
-            return
-        from ..pool import pool_results   # the batch's pool: stops its workers on Ctrl-C / SIGTERM
-
-        for _, v, err in pool_results(fn, jobs, workers):
-            if err is not None:
-                raise err
-            yield v
-    return mapper
 
 
 def _cfg_dict(v: Variant, spec: str, opt: EvalOptions) -> dict:

@@ -25,8 +25,8 @@ worker processes or Ray; the shared rate limit), `progress`, `outputs` (summary.
 interactions.csv, folder names), `lock` and `batch` (`run_batch`).
 """
 from .batch import BatchResult, is_batch, outcome_on_disk, plan, run_batch
-from .executor import (RAY_CONNECT_TIMEOUT_S, RateLimiter, check_ray_address, execute, ray_address_of, ray_mapper,
-                       ray_results)
+from .executor import (RAY_CONNECT_TIMEOUT_S, RateLimiter, check_ray_address, execute, job_mapper, ray_address_of,
+                       ray_mapper, ray_results, results)
 from .jobs import (NOT_RUN, RESULT, RUN, STOP_AFTER_UNREACHABLE, ClipOutcome, ClipTask, config_hash, finished,
                    run_job, timecode, vlm_spec_of)
 from .lock import BatchLock
@@ -37,7 +37,7 @@ from .outputs import (BATCH_FILES, BATCH_SUFFIXES, INTERACTIONS, LOCK, LOG, REPO
 from .progress import ClipStages, Progress, done_line
 
 __all__ = ["BatchOptions", "BatchResult", "is_batch", "outcome_on_disk", "plan", "run_batch", "RAY_CONNECT_TIMEOUT_S",
-           "RateLimiter", "check_ray_address", "execute", "ray_address_of", "ray_mapper", "ray_results", "NOT_RUN",
+           "RateLimiter", "check_ray_address", "execute", "job_mapper", "results", "ray_address_of", "ray_mapper", "ray_results", "NOT_RUN",
            "RESULT", "RUN", "STOP_AFTER_UNREACHABLE", "ClipOutcome", "ClipTask", "config_hash", "finished",
            "run_job", "timecode", "vlm_spec_of", "BatchLock", "check_executor", "check_http", "check_ray", "BATCH_FILES", "BATCH_SUFFIXES", "INTERACTIONS", "LOCK",
            "LOG", "REPORT", "RESERVED_SUFFIX", "SUMMARY", "SUMMARY_FIELDS", "clip_folder_name", "clip_names",

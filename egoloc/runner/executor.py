@@ -55,30 +55,46 @@ class RateLimiter:
 
 
 
-def execute(fn: Callable[[Any], Any], items: Sequence[Any], on_done: Callable[[int, Any], None], *,
-            executor: str = "local", jobs: int = 1, ray_address: str | None = None, quiet: bool = False,
+def execute(fn: Callable[[Any], Any], items: Sequence[Any], on_done: Callable[[int, Any], None],
+            **how: Any) -> None:
+    """`results(fn, items, **how)`, with `on_done(i, value)` called in the caller's thread as each
+    item finishes (so the caller can rewrite its summary files without locks)."""
+    found = results(fn, items, **how)
+    try:
+        for i, v in found:
+            on_done(i, v)
+    finally:
+        found.close()          # now, not when the traceback lets go of it: the workers stop at once
+
+
+def _raise(i: int, e: BaseException):
+    raise e
+
+
+def results(fn: Callable[[Any], Any], items: Sequence[Any], *, executor: str = "local", jobs: int = 1,
+            ray_address: str | None = None, quiet: bool = False,
             on_error: Callable[[int, BaseException], Any] | None = None,
             adjust: Callable[[list, int], list] | None = None, stop: Callable[[], bool] | None = None,
             timeout_s: float | None = None, on_lost: Callable[[int, str], None] | None = None,
-            on_stage: Callable[[int, str], None] | None = None) -> None:
+            on_stage: Callable[[int, str], None] | None = None) -> Iterator[tuple[int, Any]]:
     """Run `fn(item)` for every item -- in this process, in `jobs` spawned worker processes, or as
-    Ray tasks -- and call `on_done(i, value)` in the caller's thread as each one finishes (so the
-    caller can rewrite its summary files without locks). `fn` and the items must be picklable
-    (a top-level function of dataclasses). A worker that dies is rebuilt and its item run once
-    more (`on_lost(i, how)`); an item that still fails, or runs past `timeout_s` (worker processes
-    only: with a time limit even one job runs in a worker), becomes `on_error(i, exc)`.
-    `adjust(items, concurrency)` may rewrite the items once the concurrency is known (rate-limit
-    shares). Once `stop()` is true no further item starts (items already running finish and are
-    reported). `on_stage(i, msg)`: what a worker process's item reports as it goes (`fn` reads
-    its reporter with `worker_stages()`). Evaluation and batches share this one executor."""
+    Ray tasks -- yielding (index, value) as each one finishes. `fn` and the items must be
+    picklable (a top-level function of dataclasses). A worker that dies is rebuilt and its item
+    run once more (`on_lost(i, how)`); an item that still fails, or runs past `timeout_s` (worker
+    processes only: with a time limit even one job runs in a worker), becomes `on_error(i, exc)`
+    (default: raised). `adjust(items, concurrency)` may rewrite the items once the concurrency is
+    known (rate-limit shares). Once `stop()` is true no further item starts (items already
+    running finish and are reported). `on_stage(i, msg)`: what a worker process's item reports as
+    it goes (`fn` reads its reporter with `worker_stages()`). Evaluation and batches share this
+    one executor."""
     stop = stop or (lambda: False)
     items = list(items)
-    fail = on_error or (lambda i, e: (_ for _ in ()).throw(e))
+    fail = on_error or _raise
     if executor == "ray":
         if timeout_s is not None:
             raise InputError("--clip-timeout applies to the local executor, not --executor ray")
-        _execute_ray(fn, items, on_done, jobs=jobs, ray_address=ray_address, quiet=quiet, on_error=fail,
-                     adjust=adjust, stop=stop)
+        yield from ray_results(fn, items, jobs=jobs, ray_address=ray_address, quiet=quiet, on_error=fail,
+                               adjust=adjust, stop=stop)
         return
     if executor != "local":
         raise InputError(f"--executor must be local or ray (got {executor!r})")
@@ -88,26 +104,19 @@ def execute(fn: Callable[[Any], Any], items: Sequence[Any], on_done: Callable[[i
         for i, it in enumerate(items):
             if stop():
                 return
-            on_done(i, fn(it))
+            yield i, fn(it)
         return
-    results = pool_results(fn, items, min(jobs, len(items)), stop=stop, timeout_s=timeout_s, on_lost=on_lost,
-                           on_stage=on_stage)
+    pool = pool_results(fn, items, min(jobs, len(items)), stop=stop, timeout_s=timeout_s, on_lost=on_lost,
+                        on_stage=on_stage)
     try:
-        for i, v, err in results:
+        for i, v, err in pool:
             # err: a worker died twice (out of memory, a segfault in a native library), ran past
             # its time limit, or fn raised
             if isinstance(err, MissingDependency):   # every other clip would fail alike: stop the batch now
                 raise err
-            on_done(i, fail(i, err) if err is not None else v)
+            yield i, (fail(i, err) if err is not None else v)
     finally:
-        results.close()        # now, not when the traceback lets go of it: the workers stop at once
-
-
-def _execute_ray(fn, items: list, on_done, *, jobs: int, ray_address: str | None, quiet: bool, on_error,
-                 adjust, stop=None) -> None:
-    for i, v in ray_results(fn, items, jobs=jobs, ray_address=ray_address, quiet=quiet, on_error=on_error,
-                            adjust=adjust, stop=stop):
-        on_done(i, v)
+        pool.close()
 
 
 def ray_results(fn, items: Sequence[Any], *, jobs: int = 1, ray_address: str | None = None, quiet: bool = False,
@@ -200,10 +209,15 @@ def check_ray_address(address: str, timeout_s: float = RAY_CONNECT_TIMEOUT_S) ->
             from None
 
 
-def ray_mapper(jobs: int = 1, ray_address: str | None = None, quiet: bool = False):
-    """A `mapper(fn, jobs)` for `egoloc.evaluate.evaluate(..., mapper=...)`: the evaluation's
-    (clip, method) jobs as Ray tasks, results yielded as they finish."""
+def job_mapper(executor: str = "local", jobs: int = 1, ray_address: str | None = None, quiet: bool = False):
+    """A `mapper(fn, items)` for `egoloc.evaluate.evaluate(..., mapper=...)`: `results` of the
+    evaluation's (clip, method) jobs, values yielded as they finish."""
     def mapper(fn, items):
-        for _, v in ray_results(fn, list(items), jobs=jobs, ray_address=ray_address, quiet=quiet):
+        for _, v in results(fn, list(items), executor=executor, jobs=jobs, ray_address=ray_address, quiet=quiet):
             yield v
     return mapper
+
+
+def ray_mapper(jobs: int = 1, ray_address: str | None = None, quiet: bool = False):
+    """`job_mapper` on Ray (on a cluster: docs/cluster.md)."""
+    return job_mapper("ray", jobs, ray_address, quiet)
