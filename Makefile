@@ -45,16 +45,18 @@ demo: install
 	$(BIN)/egoloc demo --out $(OUT)
 
 # Lint first (pyproject.toml [tool.ruff]: real bugs only), then the test suite, one worker per CPU
-# (pytest-xdist; a file's tests stay on one worker, so module fixtures are made once).
+# (pytest-xdist; a file's tests stay on one worker, so module fixtures are made once; the heaviest
+# files go first, in the order tests/conftest.py gives them from tests/slow.txt).
+XDIST  := -n auto --dist loadgroup --no-loadscope-reorder
 test: install-test
 	$(BIN)/ruff check egoloc tests
-	$(BIN)/python -m pytest -q -n auto --dist loadfile
+	$(BIN)/python -m pytest -q $(XDIST)
 
 # The quick loop while developing: lint and every test not marked slow (tests/slow.txt: renders,
 # CLI subprocesses, servers). `make test` is what CI and the README run.
 test-fast: install-test
 	$(BIN)/ruff check egoloc tests
-	$(BIN)/python -m pytest -q -n auto --dist loadfile -m "not slow"
+	$(BIN)/python -m pytest -q $(XDIST) -m "not slow"
 
 lint: install-test
 	$(BIN)/ruff check egoloc tests

@@ -19,29 +19,61 @@ def pytest_configure(config):
 SLOW_LIST = Path(__file__).with_name("slow.txt")
 
 
-def _slow_entries() -> set[str]:
-    return {ln.strip() for ln in SLOW_LIST.read_text().splitlines() if ln.strip() and not ln.startswith("#")}
+def _slow_entries() -> dict[str, float]:
+    """entry -> its seconds (0 where the line gives none)."""
+    out = {}
+    for ln in SLOW_LIST.read_text().splitlines():
+        if ln.strip() and not ln.startswith("#"):
+            key, *sec = ln.split()
+            out[key] = float(sec[0]) if sec else 0.0
+    return out
+
+
+def _group(item, default: str) -> str:
+    mark = item.get_closest_marker("xdist_group")
+    if mark is None:
+        item.add_marker(pytest.mark.xdist_group(default))
+        return default
+    return str(mark.args[0] if mark.args else mark.kwargs.get("name", "default"))
 
 
 def pytest_collection_modifyitems(config, items):
     """Mark the tests tests/slow.txt lists `slow` (`make test-fast` leaves them out). One list
     rather than decorators spread over 50 files: it is re-made from a `--durations=0` run. An entry
     whose file was collected but that matches no test fails the run, so a rename cannot leave a
-    heavy test in the quick loop unnoticed."""
+    heavy test in the quick loop unnoticed.
+
+    Each file is one xdist group (a test may name its own with `xdist_group`, to run beside its
+    file), and the groups run heaviest first by the seconds slow.txt gives them: `make test`
+    (`--dist loadgroup --no-loadscope-reorder`) hands them to the workers in that order, so the
+    long ones start early and the two workers finish together."""
     entries = _slow_entries()
     used: set[str] = set()
     files = set()
-    for item in items:
+    weight: dict[str, float] = {}
+    first: dict[str, int] = {}
+    counted: set[tuple[str, str]] = set()
+    groups = []
+    for i, item in enumerate(items):
         fname = Path(str(item.fspath)).name
         files.add(fname)
+        group = _group(item, fname)
+        groups.append(group)
+        first.setdefault(group, i)
+        weight.setdefault(group, 0.0)
         func = getattr(item, "originalname", None) or item.name.split("[")[0]
-        for key in (fname, f"{fname}::{func}"):
-            if key in entries:
-                item.add_marker(pytest.mark.slow)
-                used.add(key)
+        keys = [k for k in (fname, f"{fname}::{func}") if k in entries]
+        if keys:
+            item.add_marker(pytest.mark.slow)
+            used.update(keys)
+            if (group, keys[-1]) not in counted:          # a test's own entry over its file's
+                counted.add((group, keys[-1]))
+                weight[group] += entries[keys[-1]]
+    order = sorted(range(len(items)), key=lambda i: (-weight[groups[i]], first[groups[i]], i))
+    items[:] = [items[i] for i in order]
     if any("::" in str(a) for a in config.args):   # single tests picked by node id: no check
         return
-    stale = sorted(e for e in entries - used if e.split("::")[0] in files)
+    stale = sorted(e for e in set(entries) - used if e.split("::")[0] in files)
     if stale:
         raise pytest.UsageError(f"tests/slow.txt names tests that do not exist: {', '.join(stale)}")
 

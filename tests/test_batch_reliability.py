@@ -167,7 +167,6 @@ def test_ctrl_c_before_the_first_clip_finishes_leaves_a_summary(tmp_path):
     assert not (out / LOCK).exists()
 
 
-@pytest.mark.slow
 def test_ctrl_c_at_random_moments_never_hides_a_finished_clip(tmp_path):
     """20 batches of three tiny clips, each interrupted with SIGINT at a random moment after it
     started (half of them with --jobs 2): every clip whose result.json is on disk is in summary.csv

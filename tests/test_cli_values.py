@@ -19,7 +19,6 @@ from egoloc.cli import build_parser, main
 
 VALUES = ["0", "-1", "nan", "inf", "1e12", ""]
 BIG_INT = str(10**12)           # 1e12 as a whole number: a count this large must be refused, not run
-pytestmark = pytest.mark.slow
 
 
 def _recording(root: Path, n: int = 8) -> Path:

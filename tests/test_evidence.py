@@ -71,7 +71,6 @@ ROUND = re.compile(r'<div class="round"([^>]*)><div class="img"><img src="data:i
                    r'.*?<h3>(.*?)</h3>.*?<tr><th>grid frames</th><td>([^<]*)</td>', re.S)
 
 
-@pytest.mark.slow
 def test_every_report_grid_shows_the_frames_its_round_lists(recording, tmp_path, monkeypatch, capsys):
     monkeypatch.chdir(tmp_path)           # the README's form: a relative --out
     # whole-frame tiles, so each is compared with its frame (crop tiles: tests/test_crops.py)
@@ -151,7 +150,6 @@ def _plot_of(res, hands):
     return speed_plot_png(r, *speed_curve(r))
 
 
-@pytest.mark.slow
 def test_scene_cuts_are_recorded_and_drawn(recording, tmp_path):
     from egoloc.motion import compute_track
 

@@ -59,7 +59,6 @@ def golden_clip(tmp_path_factory):
     return G.render(tmp_path_factory.mktemp("golden"))
 
 
-@pytest.mark.slow
 @pytest.mark.parametrize("name", sorted(G.configs()))
 def test_golden_decisions_survive_perturbed_speeds(golden_clip, tmp_path, monkeypatch, name):
     cfg = G.configs()[name]
@@ -71,7 +70,6 @@ def test_golden_decisions_survive_perturbed_speeds(golden_clip, tmp_path, monkey
     assert G.decisions(moved) == G.decisions(base)
 
 
-@pytest.mark.slow
 def test_golden_decisions_survive_perturbed_poses(golden_clip, tmp_path, monkeypatch):
     """Every hand position (the camera poses applied to the hand) nudged by 1e-9 relative before
     the speed is taken: the track is recomputed, the decisions are the same."""
@@ -89,7 +87,6 @@ def test_golden_decisions_survive_perturbed_poses(golden_clip, tmp_path, monkeyp
     assert G.decisions(moved) == G.decisions(base)
 
 
-@pytest.mark.slow
 def test_readme_clips_decisions_survive_perturbed_speeds(demo_clips, tmp_path, monkeypatch):
     """The README's real clips (RGB only: 2D, MediaPipe, the offline judge) under perturbed speeds."""
     cfg = LocateConfig(vlm="heuristic")

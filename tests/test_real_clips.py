@@ -14,7 +14,6 @@ from egoloc.runner import RESULT, SUMMARY, read_summary
 from egoloc.cache import read_json
 
 ROOT = Path(__file__).resolve().parents[1]
-pytestmark = pytest.mark.slow
 
 
 @pytest.fixture(scope="module")

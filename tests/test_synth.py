@@ -388,7 +388,6 @@ def test_too_few_frames_is_bad_input(tmp_path, capsys):
 
 # Old generator versions stay the same clips: reference renders in tests/data/synth_refs,
 # compared with the tolerances any CPU meets (tests/synth_refs.py says which, and regenerates).
-@pytest.mark.slow
 @pytest.mark.parametrize("name", sorted(R.CASES))
 def test_old_versions_render_their_reference_clips(tmp_path, name):
     kw = R.CASES[name]

@@ -131,6 +131,7 @@ def test_track_cli_hand_both(two_hand_clip, tmp_path):
     assert bad.returncode == 2 and "Traceback" not in bad.stderr and len(bad.stderr.strip().splitlines()) == 1
 
 
+@pytest.mark.xdist_group("two_hands_rendered")   # its own group: runs beside the rest of the file
 @pytest.mark.timeout(1200)     # about 2 min on an idle 2-core machine: the suite's heaviest test
 def test_per_hand_tracks_on_a_rendered_two_hand_clip(tmp_path):
     """The renderer's own two-hand clips (both hands act, both forearms in view; per-hand masks and
