@@ -17,12 +17,12 @@ SMALL = dict(size=(64, 48), fps=5.0)
 
 @pytest.fixture(scope="module")
 def both(tmp_path_factory):
-    return render_clip(tmp_path_factory.mktemp("multi") / "both", seed=2, interactions=4, hand="both", **SMALL)
+    return render_clip(tmp_path_factory.mktemp("multi") / "both", seed=4, interactions=4, hand="both", **SMALL)
 
 
 @pytest.fixture(scope="module")
 def left(tmp_path_factory):
-    return render_clip(tmp_path_factory.mktemp("multi") / "left", seed=5, interactions=2, hand="left", **SMALL)
+    return render_clip(tmp_path_factory.mktemp("multi") / "left", seed=3, interactions=2, hand="left", **SMALL)
 
 
 def _ann(p):
@@ -121,14 +121,14 @@ def test_per_hand_gt_arrays(both, left):
 def test_same_seed_same_bytes_other_seed_other_clip(tmp_path, left):
     from test_synth import _digest
 
-    again = render_clip(tmp_path / "again", seed=5, interactions=2, hand="left", **SMALL)
+    again = render_clip(tmp_path / "again", seed=3, interactions=2, hand="left", **SMALL)
     assert _digest(again) == _digest(left)
-    other = render_clip(tmp_path / "other", seed=6, interactions=2, hand="left", **SMALL)
+    other = render_clip(tmp_path / "other", seed=1, interactions=2, hand="left", **SMALL)
     assert _digest(other) != _digest(left)
 
 
 def test_duration_stretches_idle_time_only(tmp_path):
-    p = render_clip(tmp_path / "long", seed=5, interactions=2, hand="left", duration_s=40.0, **SMALL)
+    p = render_clip(tmp_path / "long", seed=3, interactions=2, hand="left", duration_s=40.0, **SMALL)
     assert load_clip(p).num_frames == 200
     assert len(_ann(p)["interactions"]) == 2
 
