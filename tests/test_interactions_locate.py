@@ -134,11 +134,27 @@ def test_one_mode_warns_on_a_long_recording():
 # ---- end to end on a rendered two-hand clip -------------------------------------------------
 
 @pytest.fixture(scope="module")
-def two_hands(tmp_path_factory):
+def two_hands_clip(tmp_path_factory):
     from egoloc.synth import render_clip
 
     return render_clip(tmp_path_factory.mktemp("two") / "clip", seed=7, interactions=3, hand="both",
                        size=(96, 72), fps=8.0)
+
+
+@pytest.fixture(scope="module")
+def two_hands_tracks(tmp_path_factory):
+    return tmp_path_factory.mktemp("two-tracks")
+
+
+@pytest.fixture
+def two_hands(two_hands_clip, two_hands_tracks, _isolated_cache):
+    """The rendered clip, with one track cache for the tests of this file (its tracks are computed
+    once; content-keyed, so a copy of the clip finds them too); VLM answers stay each test's own."""
+    import os
+
+    (Path(os.environ["EGOLOC_CACHE"]) / "track").parent.mkdir(parents=True, exist_ok=True)
+    (Path(os.environ["EGOLOC_CACHE"]) / "track").symlink_to(two_hands_tracks, target_is_directory=True)
+    return two_hands_clip
 
 
 def _truth(clip):
