@@ -70,8 +70,15 @@ def _join_clips(parts, out: Path) -> int:
     return joins[0]
 
 
-def test_joined_synthetic_clips_restart_the_chain_without_a_spike(synth_factory, tmp_path):
-    a, b = synth_factory(seed=1, ego_motion="strong"), synth_factory(seed=4, ego_motion="strong")
+@pytest.fixture(scope="module")
+def one_scene(synth_factory):
+    """A single synthetic clip and its track (computed once for the two tests that read it)."""
+    a = synth_factory(seed=1, ego_motion="strong")
+    return a, compute_track(load_clip(a), use_cache=False)
+
+
+def test_joined_synthetic_clips_restart_the_chain_without_a_spike(one_scene, synth_factory, tmp_path):
+    (a, one), b = one_scene, synth_factory(seed=4, ego_motion="strong")
     join = _join_clips([a, b], tmp_path / "joined")
     clip = load_clip(tmp_path / "joined")
     tr = compute_track(clip, use_cache=False)
@@ -83,15 +90,13 @@ def test_joined_synthetic_clips_restart_the_chain_without_a_spike(synth_factory,
     np.testing.assert_allclose(tr.cam0_from_cam[join], tr.cam0_from_cam[join - 1], atol=1e-9)
     assert tr.diagnostics["registration"]["scene_starts"] == [0, join]
     # within each scene the track is the scene's own
-    one = compute_track(load_clip(a), use_cache=False)
     np.testing.assert_allclose(tr.speed[:join - 1], one.speed[:join - 1], atol=1e-6)
     d = json.loads(json.dumps(tr.to_dict()))
     assert d["cuts"] == [join] and d["diagnostics"]["cuts"]["cuts"] == [join]
 
 
-def test_no_cut_in_a_single_synthetic_clip(synth_factory):
-    tr = compute_track(load_clip(synth_factory(seed=1, ego_motion="strong")), use_cache=False)
-    assert tr.cuts == []
+def test_no_cut_in_a_single_synthetic_clip(one_scene):
+    assert one_scene[1].cuts == []
 
 
 def test_no_cut_inside_the_real_demo_clips(demo_clips):

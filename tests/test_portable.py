@@ -4,6 +4,7 @@ runs and of the README's real clips unchanged. Detector differences (MediaPipe) 
 they move a hand by pixels, not bits."""
 from __future__ import annotations
 
+import copy
 import dataclasses
 
 import numpy as np
@@ -59,18 +60,35 @@ def golden_clip(tmp_path_factory):
     return G.render(tmp_path_factory.mktemp("golden"))
 
 
+@pytest.fixture(scope="module")
+def golden_tracks(golden_clip):
+    """Config name -> its track of the golden clip, computed (uncached) once for the tests below:
+    configs whose motion stage is the same share one. Each test takes a deep copy."""
+    from egoloc.stages import config_mode
+
+    clip = load_clip(golden_clip)
+    made: dict = {}
+    out = {}
+    for name, cfg in G.configs().items():
+        key = (cfg.hands, config_mode(clip, cfg), cfg.depth_model, cfg.track_hand)
+        if key not in made:
+            made[key] = track_for(clip, cfg, use_cache=False)
+        out[name] = made[key]
+    return out
+
+
 @pytest.mark.parametrize("name", sorted(G.configs()))
-def test_golden_decisions_survive_perturbed_speeds(golden_clip, tmp_path, monkeypatch, name):
+def test_golden_decisions_survive_perturbed_speeds(golden_clip, golden_tracks, tmp_path, monkeypatch, name):
     cfg = G.configs()[name]
     monkeypatch.setenv("EGOLOC_CACHE", str(tmp_path / "cache"))
-    track = track_for(load_clip(golden_clip), cfg)
+    track = copy.deepcopy(golden_tracks[name])
     base = locate_clip(golden_clip, tmp_path / "a", cfg, track=track)
     monkeypatch.setenv("EGOLOC_CACHE", str(tmp_path / "cache2"))
     moved = locate_clip(golden_clip, tmp_path / "b", cfg, track=_perturbed_speeds(track, 1))
     assert G.decisions(moved) == G.decisions(base)
 
 
-def test_golden_decisions_survive_perturbed_poses(golden_clip, tmp_path, monkeypatch):
+def test_golden_decisions_survive_perturbed_poses(golden_clip, golden_tracks, tmp_path, monkeypatch):
     """Every hand position (the camera poses applied to the hand) nudged by 1e-9 relative before
     the speed is taken: the track is recomputed, the decisions are the same."""
     import egoloc.motion.pipeline as P
@@ -78,7 +96,7 @@ def test_golden_decisions_survive_perturbed_poses(golden_clip, tmp_path, monkeyp
     cfg = G.configs()["heuristic"]
     monkeypatch.setenv("EGOLOC_CACHE", str(tmp_path / "cache"))
     clip = load_clip(golden_clip)
-    base = locate_clip(golden_clip, tmp_path / "a", cfg, track=track_for(clip, cfg, use_cache=False))
+    base = locate_clip(golden_clip, tmp_path / "a", cfg, track=copy.deepcopy(golden_tracks["heuristic"]))
     real = P.scene_speed
     monkeypatch.setattr(P, "scene_speed", lambda world, *a, **k: real(_jitter(world, 2), *a, **k))
     moved_track = track_for(clip, cfg, use_cache=False)

@@ -223,7 +223,11 @@ def _locate(clip: Path, out: Path, server: FaultServer, env: dict) -> tuple[subp
 
 
 def test_a_clip_against_an_endless_or_dripping_server_ends_within_its_deadlines(clip, tmp_path):
-    env = dict(os.environ, OPENAI_API_KEY=KEY, EGOLOC_CACHE=str(tmp_path / "cache"), **KNOBS)
+    # a 1 s timeout, so the default deadline is 2 s: a byte every 0.5 s (the drips) never trips
+    # the timeout between two reads, only the deadline
+    env = {**os.environ, "OPENAI_API_KEY": KEY, "EGOLOC_CACHE": str(tmp_path / "cache"), **KNOBS,
+           "EGOLOC_VLM_TIMEOUT": "1"}
+    deadline_s = 2.0
     for k in ("EGOLOC_VLM_DEADLINE", "EGOLOC_VLM_MAX_BYTES"):
         env.pop(k, None)
     with FaultServer("ok") as s:                      # the baseline (and the track, cached for the others)
@@ -241,7 +245,7 @@ def test_a_clip_against_an_endless_or_dripping_server_ends_within_its_deadlines(
         assert res["status"] == "error" and st["failures"] == st["questions"] >= 1, (mode, st)
         assert st["calls"] == posts == 2 * st["questions"], (mode, st, posts)    # one retry each, no more
         # the deadline times the attempts, plus the run's own work (the track is cached)
-        assert wall < 20 + posts * (DEADLINE_S + 0.5), (mode, wall, posts)
+        assert wall < 20 + posts * (deadline_s + 0.5), (mode, wall, posts)
         assert mb <= base_mb + 100, (mode, mb, base_mb)
         raws = [r.get("raw") or "" for t in res["trials"] for r in t["rounds"]]
         assert all(len(r) <= KEPT_CHARS for r in raws)
