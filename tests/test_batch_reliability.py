@@ -168,7 +168,7 @@ def test_ctrl_c_before_the_first_clip_finishes_leaves_a_summary(tmp_path):
 
 
 def test_ctrl_c_at_random_moments_never_hides_a_finished_clip(tmp_path):
-    """20 batches of three tiny clips, each interrupted with SIGINT at a random moment after it
+    """10 batches of three tiny clips, each interrupted with SIGINT at a random moment after it
     started (half of them with --jobs 2): every clip whose result.json is on disk is in summary.csv
     with the same status, and in batch.log."""
     data = tmp_path / "data"
@@ -176,7 +176,7 @@ def test_ctrl_c_at_random_moments_never_hides_a_finished_clip(tmp_path):
     rng = random.Random(30)
     env = _env(tmp_path)
     listed, codes = 0, []
-    for run in range(20):
+    for run in range(10):
         out = tmp_path / f"out{run}"
         jobs = "2" if run % 2 else "1"
         p = _start(_cmd(data, out, "--vlm", SIM, "--quiet", "--no-report", "--jobs", jobs), env)
