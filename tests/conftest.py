@@ -109,6 +109,16 @@ def synth_factory(tmp_path_factory):
     return make
 
 
+@pytest.fixture(scope="session")
+def review_batch(tmp_path_factory):
+    """(data folder, locate output) of review_helpers.make_batch, made once per worker for
+    test_review.py and test_review_browser.py (one xdist group); a test copies the output before
+    it writes to it."""
+    from review_helpers import make_batch
+
+    return make_batch(tmp_path_factory.mktemp("review"))
+
+
 @pytest.fixture
 def demo_clips():
     if not DEMO_CLIPS.is_dir():

@@ -18,14 +18,15 @@ from egoloc.localize.confidence import clip_confidence, event_confidence
 from egoloc.result import Interaction, LocateResult, Round, Trial
 from egoloc.review.store import ReviewError, apply_update, load_output
 
-from review_helpers import ODD_NAMES, Running, make_batch
+from review_helpers import ODD_NAMES, Running
 
 EGOLOC = [sys.executable, "-m", "egoloc.cli"]
+pytestmark = pytest.mark.xdist_group("review")     # with test_review_browser.py: one review_batch
 
 
 @pytest.fixture(scope="module")
-def batch(tmp_path_factory):
-    return make_batch(tmp_path_factory.mktemp("review"))
+def batch(review_batch):
+    return review_batch
 
 
 @pytest.fixture

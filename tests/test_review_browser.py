@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from review_helpers import Running, make_batch, replicate
+from review_helpers import Running, replicate
 
 sync_api = pytest.importorskip("playwright.sync_api", reason="playwright is not installed (pip install -e '.[test]')")
 CHROMIUM = next((p for p in (shutil.which("chromium"), shutil.which("chromium-browser"), "/usr/bin/chromium")
@@ -18,14 +18,14 @@ CHROMIUM = next((p for p in (shutil.which("chromium"), shutil.which("chromium-br
 FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--no-first-run", "--disable-background-networking",
          "--disable-component-update", "--disable-sync"]
 pytestmark = [pytest.mark.skipif(CHROMIUM is None, reason="chromium is not installed (make system-deps)"),
-              pytest.mark.timeout(600)]
+              pytest.mark.timeout(600),
+              pytest.mark.xdist_group("review")]     # with test_review.py: one review_batch
 
 
 @pytest.fixture(scope="module")
-def batch20(tmp_path_factory):
+def batch20(review_batch, tmp_path_factory):
     root = tmp_path_factory.mktemp("review20")
-    data, out = make_batch(root)
-    names = replicate(out, root / "out20", 20)
+    names = replicate(review_batch[1], root / "out20", 20)
     return root / "out20", names
 
 
@@ -194,11 +194,11 @@ def test_each_interaction_of_a_recording_is_reviewed_in_turn(batch20, browser, t
     assert got == [("right", c - 1, "corrected"), ("left", s + 2, "rejected")] and rv["reviewed"] is True
 
 
-def test_frames_that_have_not_arrived_keep_their_boxes_and_nothing_is_404(tmp_path, browser):
+def test_frames_that_have_not_arrived_keep_their_boxes_and_nothing_is_404(review_batch, tmp_path, browser):
     """While the frames load (here: held back), each thumbnail is a grey box of a frame's shape
     with its number inside it, below the event's heading; the page's own requests (the favicon
     included) are never answered 404."""
-    _, out = make_batch(tmp_path)
+    out = Path(shutil.copytree(review_batch[1], tmp_path / "out"))    # the batch as located
     statuses: list[tuple[int, str]] = []
     held: list = []
     with Running(out, reviewer="ph") as srv:

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import subprocess
 import sys
 from dataclasses import replace
 from pathlib import Path
@@ -115,20 +114,30 @@ def test_both_needs_per_hand_masks(synth_factory):
         compute_track(clip, hands="masks", hand="both")
 
 
-def test_track_cli_hand_both(two_hand_clip, tmp_path):
+def _cli(argv: list[str], capsys) -> tuple[int, str, str]:
+    """`egoloc argv` in this process (the command line's parsing, output and exit status)."""
+    from egoloc.cli import main
+
+    try:
+        rc = main(argv)
+    except SystemExit as e:
+        rc = e.code
+    cap = capsys.readouterr()
+    return rc, cap.out, cap.err
+
+
+def test_track_cli_hand_both(two_hand_clip, tmp_path, capsys):
     out = tmp_path / "o"
-    r = subprocess.run([sys.executable, "-m", "egoloc", "track", str(two_hand_clip), "--out", str(out),
-                        "--hand", "both", "--no-cache"], capture_output=True, text=True)
-    assert r.returncode == 0, r.stderr
+    rc, stdout, stderr = _cli(["track", str(two_hand_clip), "--out", str(out), "--hand", "both", "--no-cache"], capsys)
+    assert rc == 0, stderr
     d = json.loads((out / "track.json").read_text())
     assert set(d["hands"]) == {"right", "left"}
     for h in ("right", "left"):
         assert len(d["hands"][h]["speed"]) == d["num_frames"] and len(d["hands"][h]["hand_world"]) == d["num_frames"]
     assert len(d["time_s"]) == d["num_frames"] and d["cuts"] == []
-    assert "right hand" in r.stdout and "left hand" in r.stdout
-    bad = subprocess.run([sys.executable, "-m", "egoloc", "track", str(two_hand_clip), "--out", str(out),
-                          "--hand", "both", "--mode", "3d-rgb"], capture_output=True, text=True)
-    assert bad.returncode == 2 and "Traceback" not in bad.stderr and len(bad.stderr.strip().splitlines()) == 1
+    assert "right hand" in stdout and "left hand" in stdout
+    rc, _, stderr = _cli(["track", str(two_hand_clip), "--out", str(out), "--hand", "both", "--mode", "3d-rgb"], capsys)
+    assert rc == 2 and "Traceback" not in stderr and len(stderr.strip().splitlines()) == 1
 
 
 @pytest.mark.xdist_group("two_hands_rendered")   # its own group: runs beside the rest of the file
