@@ -730,9 +730,12 @@ CASES: list[Case] = [
 
 def run_cli(argv: list[str], capsys) -> tuple[int, str, str]:
     """main(argv) as the console script runs it; a Python warning it lets through (which the
-    console script would print on stderr) is appended to the returned stderr."""
+    console script would print on stderr) is appended to the returned stderr. Garbage of earlier
+    tests in this worker (an unclosed socket's ResourceWarning) is collected first: not this run's."""
+    import gc
     import warnings
 
+    gc.collect()
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         try:
