@@ -214,11 +214,12 @@ def run_job(job: EvalJob) -> dict:
     try:
         from ..pipeline import run_clip
         from ..stages import client_for
+        from ..vlm.human import IMAGE_FOLDER
 
         cfg = _locate_config(job.cfg)
         client = client_for(cfg.vlm, base_url=job.base_url, timeout=job.vlm_timeout)
-        if job.run_file and hasattr(client.backend, "use_folder"):   # a person: the images beside the job's record
-            client.backend.use_folder(Path(job.run_file).with_suffix("").parent / "human" / Path(job.run_file).stem)
+        if job.run_file and client.backend.person:   # a person: the images beside the job's record
+            client.backend.use_folder(Path(job.run_file).parent / IMAGE_FOLDER / Path(job.run_file).stem)
         res = run_clip(job.clip_path, cfg, client=client)
         out.update(job_record(res, client))
     except InputError as e:
@@ -516,7 +517,7 @@ def evaluate(data: str | Path | Sequence[str | Path], out: str | Path, methods: 
         t = by_path[raw["clip_path"]]
         res = outcomes[(t.name, raw["variant"])] = JobOutcome.from_dict(raw)
         tr0 = res.trial(0) or JobTrial()
-        if getattr(backend, "name", "") == "human":   # a person answers the next clip: no truth shown
+        if getattr(backend, "person", False):   # a person answers the next clip: no truth shown
             msg = res.error or (f"c={tr0.contact_frame} s={tr0.separation_frame}" if opt.interactions == "one" else
                                 f"{len(tr0.segments())} interactions found") + f", {res.vlm_calls} calls"
         else:

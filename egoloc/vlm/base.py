@@ -69,6 +69,8 @@ class Backend(ABC):
     spec: str = ""             # the --vlm spec that made it (set by make_backend; provenance)
     model: str = ""
     simulated: bool = False
+    #: a person answers (the human backend): shown no truth, and its images kept where they can be found
+    person: bool = False
     #: backends that cost money per call set USD per 1M tokens (prompt, completion)
     price_per_mtok: tuple[float, float] | None = None
 

@@ -26,6 +26,7 @@ IMAGE_FOLDER = "human"   # under the clip's output folder
 class HumanBackend(Backend):
     name = "human"
     model = "human"
+    person = True
 
     def __init__(self, image_dir: str | Path | None = None, stdin=None, stderr=None):
         self._fixed_dir = Path(image_dir) if image_dir else None
