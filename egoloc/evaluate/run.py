@@ -517,14 +517,11 @@ def evaluate(data: str | Path | Sequence[str | Path], out: str | Path, methods: 
         t = by_path[raw["clip_path"]]
         res = outcomes[(t.name, raw["variant"])] = JobOutcome.from_dict(raw)
         tr0 = res.trial(0) or JobTrial()
-        if getattr(backend, "person", False):   # a person answers the next clip: no truth shown
-            msg = res.error or (f"c={tr0.contact_frame} s={tr0.separation_frame}" if opt.interactions == "one" else
-                                f"{len(tr0.segments())} interactions found") + f", {res.vlm_calls} calls"
-        else:
-            msg = res.error if res.error else (
-                f"c={tr0.contact_frame} (gt {t.contact}) s={tr0.separation_frame} (gt {t.separation}), "
-                f"{res.vlm_calls} calls" if opt.interactions == "one" else
-                f"{len(tr0.segments())} interactions found ({len(t.interactions)} true), {res.vlm_calls} calls")
+        truth = (lambda words: "") if backend.person else (lambda words: f" ({words})")   # a person: none shown
+        msg = res.error or (
+            f"c={tr0.contact_frame}{truth(f'gt {t.contact}')} s={tr0.separation_frame}{truth(f'gt {t.separation}')}"
+            if opt.interactions == "one" else
+            f"{len(tr0.segments())} interactions found{truth(f'{len(t.interactions)} true')}") + f", {res.vlm_calls} calls"
         say(f"[{i}/{len(jobs)}] {t.name} {raw['variant']}: {msg} ({res.seconds:.1f}s)")
     report = _aggregate(truths, variants, outcomes, opt, spec, backend)
     _write(out, report, truths, variants, outcomes, opt)
