@@ -477,10 +477,8 @@ def evaluate(data: str | Path | Sequence[str | Path], out: str | Path, methods: 
     variants = make_variants(opt.methods, opt.grids, opt.params, discriminator_table=opt.discriminator_table,
                              interactions=opt.interactions)
     # Fail on a bad spec or config before any work: the backend and every LocateConfig are built once here.
-    from ..vlm import make_backend, preflight
-    if opt.vlm_timeout is not None:      # a bad --timeout fails here, not in every job
-        make_backend(spec, base_url=opt.base_url, timeout=opt.vlm_timeout)
-    backend = preflight(spec, base_url=opt.base_url)
+    from ..vlm import preflight
+    backend = preflight(spec, base_url=opt.base_url, timeout=opt.vlm_timeout)   # a bad --timeout fails here, not in every job
     for v in variants:
         cfg = _locate_config(_cfg_dict(v, spec, opt))
         if hasattr(cfg, "validate"):

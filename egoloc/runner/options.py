@@ -112,9 +112,7 @@ class BatchOptions:
         """The VLM setup and the cluster fail before any clip starts: the backend's settings,
         base URL and spec (hf: only its directory), whether the server answers at all, and
         whether --ray-address accepts a connection."""
-        from ..vlm import make_backend, preflight
+        from ..vlm import preflight
 
-        if cfg.vlm or self.http():
-            make_backend(vlm_spec_of(cfg), base_url=self.base_url, **self.http())
         check_ray(self.executor, self.ray_address)
-        preflight(vlm_spec_of(cfg), base_url=self.base_url)
+        preflight(vlm_spec_of(cfg), base_url=self.base_url, **self.http())

@@ -146,17 +146,18 @@ def make_backend(spec: str, *, base_url: str | None = None, timeout: float | Non
     return backend
 
 
-def preflight(spec: str, *, base_url: str | None = None, probe: bool = True) -> Backend:
+def preflight(spec: str, *, base_url: str | None = None, probe: bool = True, **settings: Any) -> Backend:
     """Everything about the VLM setup that can be wrong, checked once before the first clip:
     the EGOLOC_VLM_* variables, the base URL (given to any backend), the spec and its options,
-    and (`probe`) that the backend's server answers at all. InputError (exit 2) otherwise."""
+    the HTTP backends' `settings` (make_backend's timeout, temperature, ...), and (`probe`) that
+    the backend's server answers at all. InputError (exit 2) otherwise."""
     from .endpoint import check_base_url
     from .retry import check_environment
 
     check_environment()
     if base_url is not None:
         check_base_url(base_url)
-    backend = make_backend(spec, base_url=base_url)
+    backend = make_backend(spec, base_url=base_url, **settings)
     if probe:
         backend.check_endpoint()
     return backend
