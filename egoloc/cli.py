@@ -16,7 +16,7 @@ import warnings
 
 from . import __version__
 from .errors import InputError, is_missing_package, missing_dependency
-from .interrupts import hold_until_exit, raise_interrupted
+from .interrupts import hold_until_exit, raise_interrupted, resend_lost
 
 DEBUG_HELP = "show tracebacks of unexpected errors (anywhere on the command line)"
 QUIET_HELP = "no progress on stderr (warnings, errors and the summary on stdout stay)"
@@ -102,6 +102,9 @@ def main(argv: list[str] | None = None, *, program: bool = False) -> int:
     main_thread = threading.current_thread() is threading.main_thread()
     old_term = signal.signal(signal.SIGTERM, raise_interrupted) if main_thread else None
     old_int = signal.signal(signal.SIGINT, raise_interrupted) if main_thread else None
+    old_unraisable = sys.unraisablehook
+    if main_thread:   # a signal that lands in a finalizer is sent again, not printed and lost
+        sys.unraisablehook = resend_lost(old_unraisable)
     old_pw = os.environ.get("PYTHONWARNINGS")
     quiet_numpy = warnings.catch_warnings()
     quiet_numpy.__enter__()
@@ -157,6 +160,7 @@ def main(argv: list[str] | None = None, *, program: bool = False) -> int:
         if main_thread and not program:   # a program's signals stay ignored until it exits
             signal.signal(signal.SIGTERM, old_term)
             signal.signal(signal.SIGINT, old_int)
+            sys.unraisablehook = old_unraisable
 
 
 def _internal(e: BaseException) -> int:

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import os
 import signal
+import sys
 import threading
 from typing import Iterable
 
@@ -40,6 +41,21 @@ def raise_interrupted(signum, frame) -> None:
         again_later(signum)
         return
     raise Interrupted(signum)
+
+
+def resend_lost(hook=None):
+    """A `sys.unraisablehook` for runs with `raise_interrupted`: an `Interrupted` raised inside a
+    finalizer (a weakref callback, a __del__, the garbage collector) cannot stop anything -- Python
+    prints it as a traceback and drops it -- so it is sent again (`again_later`), like one that
+    landed inside an import; any other unraisable exception goes to `hook` (default: Python's)."""
+    hook = hook or sys.__unraisablehook__
+
+    def resend(u) -> None:
+        if isinstance(u.exc_value, Interrupted):
+            again_later(u.exc_value.signum)
+            return
+        hook(u)
+    return resend
 
 
 class signals_held:
